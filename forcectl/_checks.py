@@ -1,0 +1,72 @@
+"""Input normalisation shared by every API boundary (internal).
+
+Public functions accept array-likes; these helpers convert them once, check
+shape and finiteness, and raise :class:`~forcectl.errors.InputError` or
+:class:`~forcectl.errors.ConfigError` naming the signal or parameter.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .errors import ConfigError, InputError
+
+__all__ = ["as_finite_array", "as_finite_vector", "check_positive", "finite_float"]
+
+
+def as_finite_vector(signal: str, value: ArrayLike, size: int | None = None) -> NDArray[np.float64]:
+    """Return ``value`` as a finite 1-D float64 array, or raise InputError naming ``signal``.
+
+    Args:
+        signal: Name used in the error message ("F_H", "q", ...).
+        value: Array-like input.
+        size: Required length, or None for any length.
+    """
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InputError(signal, f"cannot convert to a float array ({exc})") from None
+    if arr.ndim != 1 or (size is not None and arr.shape[0] != size):
+        want = f"({size},)" if size is not None else "a 1-D vector"
+        raise InputError(signal, f"expected shape {want}", value=arr.shape)
+    if not np.all(np.isfinite(arr)):
+        bad = int(np.flatnonzero(~np.isfinite(arr))[0])
+        raise InputError(signal, "non-finite element", element=bad, value=float(arr[bad]))
+    return arr
+
+
+def as_finite_array(signal: str, value: ArrayLike, shape: tuple[int | None, ...]) -> NDArray[np.float64]:
+    """Return ``value`` as a finite float64 array of ``shape`` (None = any size on that axis)."""
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InputError(signal, f"cannot convert to a float array ({exc})") from None
+    if arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape)):
+        raise InputError(signal, f"expected shape {shape}", value=arr.shape)
+    if not np.all(np.isfinite(arr)):
+        flat = int(np.flatnonzero(~np.isfinite(arr.ravel()))[0])
+        raise InputError(signal, "non-finite element", element=flat, value=float(arr.ravel()[flat]))
+    return arr
+
+
+def finite_float(parameter: str, value: Any, source: str | None = None) -> float:
+    """Return ``value`` as a finite float, or raise ConfigError naming ``parameter``."""
+    try:
+        out = float(value)
+    except (TypeError, ValueError):
+        raise ConfigError(parameter, value, "expected a number", source) from None
+    if not math.isfinite(out):
+        raise ConfigError(parameter, value, "must be finite", source)
+    return out
+
+
+def check_positive(parameter: str, value: Any, source: str | None = None, *, allow_zero: bool = False) -> float:
+    """Return ``value`` as a finite float > 0 (or >= 0), else raise ConfigError."""
+    out = finite_float(parameter, value, source)
+    if out < 0 or (out == 0 and not allow_zero):
+        raise ConfigError(parameter, value, "must be >= 0" if allow_zero else "must be > 0", source)
+    return out

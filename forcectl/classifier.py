@@ -1,0 +1,114 @@
+"""Operating structure from the signed distances to each structure and the force.
+
+The operating structure is the structure closest to the drill tip, provided
+its signed distance d_n is within its margin gamma_n (d_n <= gamma_n) and the
+tool-tissue force magnitude exceeds the contact threshold C. Its force
+threshold lambda_n becomes U for the gain schedule.
+
+Tie-breaking (deterministic): among structures at the same smallest distance,
+the one with the smaller force threshold wins (the more conservative choice),
+then the one earlier in the table.
+
+Fallback: when |F_T| > C but no structure is within its margin (for example a
+registration error places the tip outside every margin), there is no operating
+structure, and U is the smallest lambda of the table; the result says
+``fallback=True``. Without contact U is the same conservative value, so the
+gain schedule always receives a valid threshold.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from ._checks import as_finite_vector, check_positive
+from .config import StructureTable
+from .errors import ConfigError, InputError
+
+__all__ = ["ClassifierResult", "StructureClassifier"]
+
+
+@dataclass(frozen=True)
+class ClassifierResult:
+    """Outcome of one classification.
+
+    Attributes:
+        index: Table index of the operating structure, or None.
+        name: Name of the operating structure, or None.
+        U: Force threshold to use [N] (lambda of the operating structure, else
+            the table's smallest lambda).
+        safety_limit: U + the table's safety margin [N].
+        closest_index: Table index of the closest structure (always defined).
+        closest_name: Name of the closest structure.
+        closest_distance: Its signed distance [m].
+        in_contact: |F_T| > C.
+        fallback: True when in contact but no structure is within its margin.
+    """
+
+    index: int | None
+    name: str | None
+    U: float
+    safety_limit: float
+    closest_index: int
+    closest_name: str
+    closest_distance: float
+    in_contact: bool
+    fallback: bool
+
+
+class StructureClassifier:
+    """Decide the operating structure from distances and |F_T|.
+
+    Args:
+        table: The structure table (the paper's when omitted).
+        contact_threshold: C [N]. Must be below every lambda_n of the table.
+    """
+
+    def __init__(self, table: StructureTable | None = None, contact_threshold: float = 0.3):
+        self.table = table if table is not None else StructureTable.default()
+        self.contact_threshold = check_positive("contact_threshold", contact_threshold)
+        thresholds = self.table.thresholds
+        lowest = int(np.argmin(thresholds))
+        if self.contact_threshold >= thresholds[lowest]:
+            raise ConfigError(
+                "contact_threshold",
+                self.contact_threshold,
+                f"must be below every structure threshold; {self.table.names[lowest]} has {thresholds[lowest]} N",
+            )
+        self._margins = self.table.margins
+        self._thresholds = thresholds
+        self._names = self.table.names
+        self._fallback_U = float(thresholds[lowest])
+        self._safety_margin = self.table.safety_margin
+        # order used to break ties: smaller threshold first, then table order
+        self._tie_rank = np.lexsort((np.arange(len(thresholds)), thresholds)).argsort()
+
+    def classify(self, distances: ArrayLike, force_norm: float) -> ClassifierResult:
+        """Classify one tick.
+
+        Args:
+            distances: Signed distances d_n [m] in table order (negative inside).
+            force_norm: |F_T| [N], finite and >= 0.
+        """
+        d = as_finite_vector("distances", distances, len(self._names))
+        F = float(force_norm)
+        if not np.isfinite(F) or F < 0:
+            raise InputError("force_norm", "must be finite and >= 0", value=force_norm)
+        dmin = d.min()
+        ties = np.flatnonzero(d == dmin)
+        closest = int(ties[0]) if ties.size == 1 else int(ties[np.argmin(self._tie_rank[ties])])
+        in_contact = F > self.contact_threshold
+        within = d[closest] <= self._margins[closest]
+        if in_contact and within:
+            U = float(self._thresholds[closest])
+            return ClassifierResult(
+                closest, self._names[closest], U, U + self._safety_margin,
+                closest, self._names[closest], float(d[closest]), True, False,
+            )
+        U = self._fallback_U
+        return ClassifierResult(
+            None, None, U, U + self._safety_margin,
+            closest, self._names[closest], float(d[closest]), in_contact, in_contact,
+        )
