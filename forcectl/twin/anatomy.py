@@ -1,0 +1,167 @@
+"""The patient anatomy: a label volume, its voxel-to-patient affine and a structure table.
+
+Index order is explicit: ``labels[i, j, k]`` with ``i`` the fastest-varying
+index on disk (for a PNG stack: i = column, j = row, k = slice file). The
+affine maps homogeneous voxel coordinates ``(i, j, k, 1)`` to patient
+coordinates in metres, in the convention named by :attr:`Anatomy.convention`
+("LPS", as DICOM and 3D Slicer files store it, or "RAS").
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..config import StructureTable
+from ..errors import AnatomyError
+
+__all__ = ["Anatomy"]
+
+_CONVENTIONS = ("LPS", "RAS")
+
+
+@dataclass(frozen=True, eq=False)
+class Anatomy:
+    """A labelled volume with its geometry and the structures it contains.
+
+    Attributes:
+        labels: Integer label volume, shape (ni, nj, nk); 0 is background.
+        affine: 4 x 4 voxel-to-patient transform [m] (spacing, direction cosines, origin).
+        structures: The structure table in use (names, kinds, margins, thresholds).
+        label_values: For each structure name, the label values of its voxels.
+        convention: "LPS" or "RAS", the patient axes of ``affine``.
+        source: Where the data came from (file, folder or "phantom").
+    """
+
+    labels: NDArray[np.integer]
+    affine: NDArray[np.float64]
+    structures: StructureTable
+    label_values: Mapping[str, tuple[int, ...]]
+    convention: str = "LPS"
+    source: str = "<array>"
+    _inverse: NDArray[np.float64] = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        src = self.source
+        labels = np.array(self.labels, copy=True)  # our own read-only copy; the caller's array is untouched
+        if labels.ndim != 3 or min(labels.shape) < 1:
+            raise AnatomyError(src, "labels", f"expected a non-empty 3-D volume, got shape {labels.shape}")
+        if not np.issubdtype(labels.dtype, np.integer):
+            raise AnatomyError(src, "labels", f"expected an integer volume, got dtype {labels.dtype}")
+        affine = np.asarray(self.affine, dtype=np.float64)
+        if affine.shape != (4, 4):
+            raise AnatomyError(src, "affine", f"expected a 4x4 matrix, got shape {affine.shape}")
+        if not np.all(np.isfinite(affine)):
+            raise AnatomyError(src, "affine", "non-finite entry (spacing, direction or origin)")
+        if not np.allclose(affine[3], [0, 0, 0, 1]):
+            raise AnatomyError(src, "affine", f"last row must be [0, 0, 0, 1], got {affine[3].tolist()}")
+        if abs(np.linalg.det(affine[:3, :3])) < 1e-18:
+            raise AnatomyError(src, "affine", "singular (zero spacing or degenerate directions)")
+        if self.convention not in _CONVENTIONS:
+            raise AnatomyError(src, "convention", f"must be one of {_CONVENTIONS}, got {self.convention!r}")
+        if not isinstance(self.structures, StructureTable):
+            raise AnatomyError(src, "structures", "expected a StructureTable")
+        values: dict[str, tuple[int, ...]] = {}
+        for name, vals in self.label_values.items():
+            if name not in self.structures:
+                raise AnatomyError(src, f"label_values[{name}]", f"not in the structure table {self.structures.names}")
+            values[name] = tuple(int(v) for v in np.atleast_1d(vals))
+        present = set(np.unique(labels).tolist())
+        for s in self.structures:
+            if s.name not in values or not values[s.name]:
+                raise AnatomyError(src, s.name, "structure of the table has no label values")
+            missing = [v for v in values[s.name] if v not in present]
+            if missing:
+                raise AnatomyError(src, s.name, f"label value(s) {missing} do not occur in the volume (empty structure)")
+        labels.setflags(write=False)
+        affine.setflags(write=False)
+        object.__setattr__(self, "labels", labels)
+        object.__setattr__(self, "affine", affine)
+        object.__setattr__(self, "label_values", values)
+        inv = np.linalg.inv(affine)
+        inv.setflags(write=False)
+        object.__setattr__(self, "_inverse", inv)
+
+    @classmethod
+    def from_spacing(
+        cls,
+        labels: ArrayLike,
+        spacing: ArrayLike,
+        structures: StructureTable,
+        label_values: Mapping[str, tuple[int, ...] | int],
+        *,
+        origin: ArrayLike = (0.0, 0.0, 0.0),
+        convention: str = "LPS",
+        source: str = "<array>",
+    ) -> Anatomy:
+        """Build an axis-aligned anatomy from voxel spacing [m] and origin [m]."""
+        sp = np.asarray(spacing, dtype=np.float64)
+        if sp.shape != (3,) or not np.all(np.isfinite(sp)) or np.any(sp <= 0):
+            raise AnatomyError(source, "spacing", f"expected 3 finite positive values [m], got {spacing!r}")
+        org = np.asarray(origin, dtype=np.float64)
+        if org.shape != (3,) or not np.all(np.isfinite(org)):
+            raise AnatomyError(source, "origin", f"expected 3 finite values [m], got {origin!r}")
+        affine = np.eye(4)
+        affine[:3, :3] = np.diag(sp)
+        affine[:3, 3] = org
+        vals = {k: tuple(np.atleast_1d(v).astype(int).tolist()) for k, v in label_values.items()}
+        return cls(np.asarray(labels), affine, structures, vals, convention, source)
+
+    # -- geometry -------------------------------------------------------
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """Volume shape (ni, nj, nk)."""
+        s = self.labels.shape
+        return (int(s[0]), int(s[1]), int(s[2]))
+
+    @property
+    def spacing(self) -> NDArray[np.float64]:
+        """Voxel size along i, j, k [m] (norms of the affine's columns)."""
+        return np.linalg.norm(self.affine[:3, :3], axis=0)
+
+    @property
+    def is_axis_aligned(self) -> bool:
+        """True when the direction cosines are the identity (affine = diag(spacing) + origin)."""
+        return bool(np.allclose(self.affine[:3, :3], np.diag(self.spacing)))
+
+    def voxel_to_world(self, ijk: ArrayLike) -> NDArray[np.float64]:
+        """Patient point(s) [m] of voxel coordinates ``ijk`` (shape (3,) or (m, 3))."""
+        v = np.asarray(ijk, dtype=np.float64)
+        return v @ self.affine[:3, :3].T + self.affine[:3, 3]
+
+    def world_to_voxel(self, p: ArrayLike) -> NDArray[np.float64]:
+        """Continuous voxel coordinates of patient point(s) ``p`` [m] (shape (3,) or (m, 3))."""
+        v = np.asarray(p, dtype=np.float64)
+        return v @ self._inverse[:3, :3].T + self._inverse[:3, 3]
+
+    def mask(self, name: str) -> NDArray[np.bool_]:
+        """Boolean occupancy of structure ``name`` (a new array)."""
+        self.structures.index(name)
+        return np.isin(self.labels, self.label_values[name])
+
+    def voxel_volume_mm3(self) -> float:
+        """Volume of one voxel [mm^3]."""
+        return float(abs(np.linalg.det(self.affine[:3, :3])) * 1e9)
+
+    def bounds(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Axis-aligned patient-space bounding box (min, max) [m] of the voxel centres."""
+        n = np.array(self.shape) - 1
+        corners = np.array([[a, b, c] for a in (0, n[0]) for b in (0, n[1]) for c in (0, n[2])], dtype=float)
+        pts = self.voxel_to_world(corners)
+        return pts.min(axis=0), pts.max(axis=0)
+
+    def copy(self) -> Anatomy:
+        """An independent copy (the labels array is copied)."""
+        return Anatomy(self.labels.copy(), self.affine.copy(), self.structures, dict(self.label_values),
+                       self.convention, self.source)
+
+    def with_labels(self, labels: ArrayLike) -> Anatomy:
+        """The same geometry and table with a new label volume (same shape)."""
+        arr = np.asarray(labels)
+        if arr.shape != self.labels.shape:
+            raise AnatomyError(self.source, "labels", f"shape {arr.shape} differs from {self.labels.shape}")
+        return Anatomy(arr, self.affine.copy(), self.structures, dict(self.label_values), self.convention,
+                       self.source)
