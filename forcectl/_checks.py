@@ -45,7 +45,7 @@ def as_finite_array(signal: str, value: ArrayLike, shape: tuple[int | None, ...]
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError) as exc:
         raise InputError(signal, f"cannot convert to a float array ({exc})") from None
-    if arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape)):
+    if arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape, strict=False)):
         raise InputError(signal, f"expected shape {shape}", value=arr.shape)
     if not np.all(np.isfinite(arr)):
         flat = int(np.flatnonzero(~np.isfinite(arr.ravel()))[0])

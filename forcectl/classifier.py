@@ -104,11 +104,25 @@ class StructureClassifier:
         if in_contact and within:
             U = float(self._thresholds[closest])
             return ClassifierResult(
-                closest, self._names[closest], U, U + self._safety_margin,
-                closest, self._names[closest], float(d[closest]), True, False,
+                closest,
+                self._names[closest],
+                U,
+                U + self._safety_margin,
+                closest,
+                self._names[closest],
+                float(d[closest]),
+                True,
+                False,
             )
         U = self._fallback_U
         return ClassifierResult(
-            None, None, U, U + self._safety_margin,
-            closest, self._names[closest], float(d[closest]), in_contact, in_contact,
+            None,
+            None,
+            U,
+            U + self._safety_margin,
+            closest,
+            self._names[closest],
+            float(d[closest]),
+            in_contact,
+            in_contact,
         )

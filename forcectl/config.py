@@ -68,7 +68,9 @@ def _reject_unknown(section: str, data: Mapping[str, Any], allowed: Iterable[str
     allowed = set(allowed)
     for key in data:
         if key not in allowed:
-            raise ConfigError(f"{section}.{key}", data[key], f"unknown parameter; expected one of {sorted(allowed)}", source)
+            raise ConfigError(
+                f"{section}.{key}", data[key], f"unknown parameter; expected one of {sorted(allowed)}", source
+            )
 
 
 @dataclass(frozen=True)
@@ -161,9 +163,7 @@ class Structure:
         if self.kind not in _KINDS:
             raise ConfigError(f"{where}.kind", self.kind, f"must be one of {_KINDS}")
         object.__setattr__(self, "margin", check_positive(f"{where}.margin", self.margin, allow_zero=True))
-        object.__setattr__(
-            self, "force_threshold", check_positive(f"{where}.force_threshold", self.force_threshold)
-        )
+        object.__setattr__(self, "force_threshold", check_positive(f"{where}.force_threshold", self.force_threshold))
 
     @property
     def is_critical(self) -> bool:
@@ -235,9 +235,7 @@ class StructureTable:
                     raise ConfigError(f"structures[{i}].{key}", None, "missing", source)
             margin_mm = finite_float(f"structures[{i}].margin_mm", entry["margin_mm"], source)
             try:
-                items.append(
-                    Structure(str(entry["name"]), entry["kind"], margin_mm * 1e-3, entry["threshold_N"])
-                )
+                items.append(Structure(str(entry["name"]), entry["kind"], margin_mm * 1e-3, entry["threshold_N"]))
             except ConfigError as exc:
                 raise ConfigError(exc.parameter, exc.value, exc.reason, source) from None
         try:

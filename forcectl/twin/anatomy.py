@@ -75,7 +75,9 @@ class Anatomy:
                 raise AnatomyError(src, s.name, "structure of the table has no label values")
             missing = [v for v in values[s.name] if v not in present]
             if missing:
-                raise AnatomyError(src, s.name, f"label value(s) {missing} do not occur in the volume (empty structure)")
+                raise AnatomyError(
+                    src, s.name, f"label value(s) {missing} do not occur in the volume (empty structure)"
+                )
         labels.setflags(write=False)
         affine.setflags(write=False)
         object.__setattr__(self, "labels", labels)
@@ -155,13 +157,18 @@ class Anatomy:
 
     def copy(self) -> Anatomy:
         """An independent copy (the labels array is copied)."""
-        return Anatomy(self.labels.copy(), self.affine.copy(), self.structures, dict(self.label_values),
-                       self.convention, self.source)
+        return Anatomy(
+            self.labels.copy(),
+            self.affine.copy(),
+            self.structures,
+            dict(self.label_values),
+            self.convention,
+            self.source,
+        )
 
     def with_labels(self, labels: ArrayLike) -> Anatomy:
         """The same geometry and table with a new label volume (same shape)."""
         arr = np.asarray(labels)
         if arr.shape != self.labels.shape:
             raise AnatomyError(self.source, "labels", f"shape {arr.shape} differs from {self.labels.shape}")
-        return Anatomy(arr, self.affine.copy(), self.structures, dict(self.label_values), self.convention,
-                       self.source)
+        return Anatomy(arr, self.affine.copy(), self.structures, dict(self.label_values), self.convention, self.source)
