@@ -1,0 +1,65 @@
+import numpy as np
+import pytest
+
+from forcectl import ConfigError, InputError, Structure, StructureClassifier, StructureTable
+
+NAMES = ("facial_nerve", "tegmen", "sigmoid_sinus", "cortical_bone", "trabecular_bone")
+
+
+def clf():
+    return StructureClassifier(StructureTable.default(), contact_threshold=0.3)
+
+
+def test_closest_within_margin_and_force_above_C_is_operating():
+    d = [1.2e-3, 5e-3, 6e-3, 0.5e-3, 3e-3]  # cortical bone closest, but its margin is 0
+    res = clf().classify(d, 0.5)
+    assert res.name is None and res.fallback and res.U == 0.8
+    d = [1.2e-3, 5e-3, 6e-3, 2e-3, 3e-3]  # facial nerve closest and within 1.5 mm
+    res = clf().classify(d, 0.5)
+    assert res.name == "facial_nerve" and res.index == 0
+    assert res.U == 0.8 and res.safety_limit == pytest.approx(1.0)
+    assert not res.fallback and res.in_contact
+
+
+def test_bone_operating_when_touching():
+    d = [4e-3, 5e-3, 6e-3, -1e-4, 3e-3]
+    res = clf().classify(d, 1.0)
+    assert res.name == "cortical_bone" and res.U == 1.3 and res.safety_limit == pytest.approx(1.5)
+
+
+def test_no_operating_structure_without_contact():
+    d = [1e-4, 5e-3, 6e-3, 2e-3, 3e-3]
+    res = clf().classify(d, 0.3)  # F must exceed C strictly
+    assert res.name is None and not res.in_contact and not res.fallback
+    assert res.closest_name == "facial_nerve" and res.closest_distance == 1e-4
+
+
+def test_margin_boundary_inclusive():
+    d = [1.5e-3, 5e-3, 6e-3, 2e-3, 3e-3]
+    assert clf().classify(d, 1.0).name == "facial_nerve"
+    d[0] = 1.5e-3 + 1e-9
+    assert clf().classify(d, 1.0).name is None
+
+
+def test_tie_break_prefers_smaller_threshold_then_table_order():
+    d = [-1e-4, 5e-3, 6e-3, -1e-4, 3e-3]  # nerve and cortical tie
+    assert clf().classify(d, 1.0).name == "facial_nerve"
+    d = [5e-3, -2e-4, -2e-4, 4e-3, 3e-3]  # tegmen and sinus tie, same threshold -> table order
+    assert clf().classify(d, 1.0).name == "tegmen"
+    table = StructureTable((Structure("bone_a", "bone", 0.0, 1.3), Structure("nerve_b", "critical", 1e-3, 0.8)))
+    assert StructureClassifier(table).classify([0.0, 0.0], 1.0).name == "nerve_b"
+
+
+def test_input_validation():
+    with pytest.raises(InputError, match="distances"):
+        clf().classify([1.0, 2.0], 1.0)
+    with pytest.raises(InputError) as info:
+        clf().classify([1.0, np.nan, 1, 1, 1], 1.0)
+    assert info.value.signal == "distances" and info.value.element == 1
+    with pytest.raises(InputError, match="force_norm"):
+        clf().classify([1.0] * 5, np.inf)
+
+
+def test_contact_threshold_must_be_below_every_threshold():
+    with pytest.raises(ConfigError, match="contact_threshold"):
+        StructureClassifier(StructureTable.default(), contact_threshold=0.9)
