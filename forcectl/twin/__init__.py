@@ -2,6 +2,25 @@
 
 from __future__ import annotations
 
-from .anatomy import Anatomy
+from .anatomy import DEFAULT_CORTICAL_THICKNESS, Anatomy, bone_depth, split_bone_by_depth
+from .phantom import (
+    PHANTOM_LABELS,
+    PHANTOM_SURFACE_Z,
+    PhantomGeometry,
+    PhantomParams,
+    phantom_geometry,
+    temporal_bone_phantom,
+)
 
-__all__ = ["Anatomy"]
+__all__ = [
+    "DEFAULT_CORTICAL_THICKNESS",
+    "PHANTOM_LABELS",
+    "PHANTOM_SURFACE_Z",
+    "PhantomGeometry",
+    "PhantomParams",
+    "bone_depth",
+    "phantom_geometry",
+    "split_bone_by_depth",
+    "temporal_bone_phantom",
+    "Anatomy",
+]

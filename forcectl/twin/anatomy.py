@@ -11,14 +11,21 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any
 
+import edt
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .._checks import check_positive
 from ..config import StructureTable
 from ..errors import AnatomyError
 
-__all__ = ["Anatomy"]
+__all__ = ["DEFAULT_CORTICAL_THICKNESS", "Anatomy", "bone_depth", "split_bone_by_depth"]
+
+#: Default depth [m] below the outer bone surface that counts as cortical bone.
+DEFAULT_CORTICAL_THICKNESS = 1.5e-3
 
 _CONVENTIONS = ("LPS", "RAS")
 
@@ -34,6 +41,9 @@ class Anatomy:
         label_values: For each structure name, the label values of its voxels.
         convention: "LPS" or "RAS", the patient axes of ``affine``.
         source: Where the data came from (file, folder or "phantom").
+        metadata: Read-only extra information: loaders put their
+            :class:`~forcectl.twin.loaders.LoadReport` under ``"load_report"``, the
+            phantom its :class:`~forcectl.twin.phantom.PhantomGeometry` under ``"phantom"``.
     """
 
     labels: NDArray[np.integer]
@@ -42,6 +52,7 @@ class Anatomy:
     label_values: Mapping[str, tuple[int, ...]]
     convention: str = "LPS"
     source: str = "<array>"
+    metadata: Mapping[str, Any] = field(default_factory=dict)
     _inverse: NDArray[np.float64] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -86,6 +97,7 @@ class Anatomy:
         inv = np.linalg.inv(affine)
         inv.setflags(write=False)
         object.__setattr__(self, "_inverse", inv)
+        object.__setattr__(self, "metadata", MappingProxyType(dict(self.metadata)))
 
     @classmethod
     def from_spacing(
@@ -98,6 +110,7 @@ class Anatomy:
         origin: ArrayLike = (0.0, 0.0, 0.0),
         convention: str = "LPS",
         source: str = "<array>",
+        metadata: Mapping[str, Any] | None = None,
     ) -> Anatomy:
         """Build an axis-aligned anatomy from voxel spacing [m] and origin [m]."""
         sp = np.asarray(spacing, dtype=np.float64)
@@ -110,7 +123,7 @@ class Anatomy:
         affine[:3, :3] = np.diag(sp)
         affine[:3, 3] = org
         vals = {k: tuple(np.atleast_1d(v).astype(int).tolist()) for k, v in label_values.items()}
-        return cls(np.asarray(labels), affine, structures, vals, convention, source)
+        return cls(np.asarray(labels), affine, structures, vals, convention, source, dict(metadata or {}))
 
     # -- geometry -------------------------------------------------------
     @property
@@ -164,6 +177,7 @@ class Anatomy:
             dict(self.label_values),
             self.convention,
             self.source,
+            dict(self.metadata),
         )
 
     def with_labels(self, labels: ArrayLike) -> Anatomy:
@@ -171,4 +185,68 @@ class Anatomy:
         arr = np.asarray(labels)
         if arr.shape != self.labels.shape:
             raise AnatomyError(self.source, "labels", f"shape {arr.shape} differs from {self.labels.shape}")
-        return Anatomy(arr, self.affine.copy(), self.structures, dict(self.label_values), self.convention, self.source)
+        return Anatomy(
+            arr,
+            self.affine.copy(),
+            self.structures,
+            dict(self.label_values),
+            self.convention,
+            self.source,
+            dict(self.metadata),
+        )
+
+
+def bone_depth(tissue: ArrayLike, spacing: ArrayLike) -> NDArray[np.float64]:
+    """Depth [m] of every tissue voxel below the outer surface of the tissue.
+
+    The depth of a voxel is ``d_edt - h_min / 2``, where ``d_edt`` is the
+    Euclidean distance (anisotropic spacing honoured, computed with ``edt``)
+    from its centre to the centre of the nearest empty voxel and ``h_min`` the
+    smallest spacing: for a face-aligned surface this is the distance from the
+    voxel centre to the surface itself. The volume border is *not* a surface
+    (a bone cropped by the field of view is not cortical at the crop). Empty
+    voxels have depth 0; with no empty voxel at all every depth is ``inf``.
+
+    Args:
+        tissue: Boolean volume (ni, nj, nk), True inside the body (every labelled
+            voxel, so internal structures such as the nerve do not make a surface).
+        spacing: Voxel size along i, j, k [m].
+    """
+    mask = np.ascontiguousarray(np.asarray(tissue, dtype=bool))
+    sp = np.asarray(spacing, dtype=np.float64)
+    if not mask.any():
+        return np.zeros(mask.shape)
+    if mask.all():
+        return np.full(mask.shape, np.inf)
+    dist = edt.edt(mask, anisotropy=tuple(float(x) for x in sp), black_border=False).astype(np.float64)
+    return np.where(mask, np.maximum(dist - 0.5 * float(sp.min()), 0.0), 0.0)
+
+
+def split_bone_by_depth(
+    bone: ArrayLike,
+    tissue: ArrayLike,
+    spacing: ArrayLike,
+    cortical_thickness: float = DEFAULT_CORTICAL_THICKNESS,
+) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """Split a single bone mask into cortical and trabecular bone by depth.
+
+    A bone voxel is cortical when its :func:`bone_depth` (measured from the outer
+    surface of ``tissue``) is at most ``cortical_thickness``, trabecular otherwise:
+    ``cortical = bone & (depth <= t)``, ``trabecular = bone & (depth > t)``.
+
+    Args:
+        bone: Boolean bone occupancy (ni, nj, nk).
+        tissue: Boolean occupancy of everything that is not empty (bone plus the
+            structures inside it); the outer surface is its boundary with empty voxels.
+        spacing: Voxel size along i, j, k [m].
+        cortical_thickness: t [m], default 1.5 mm.
+
+    Returns:
+        (cortical, trabecular) boolean volumes; disjoint, their union is ``bone``.
+    """
+    t = check_positive("cortical_thickness", cortical_thickness)
+    b = np.asarray(bone, dtype=bool)
+    depth = bone_depth(np.asarray(tissue, dtype=bool) | b, spacing)
+    tol = 1e-6 * float(np.min(spacing))  # float32 distances from edt
+    cortical = b & (depth <= t + tol)
+    return cortical, b & ~cortical
