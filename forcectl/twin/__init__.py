@@ -11,6 +11,17 @@ from .phantom import (
     phantom_geometry,
     temporal_bone_phantom,
 )
+from .registration import (
+    Markups,
+    PivotResult,
+    RigidRegistration,
+    invert_transform,
+    load_slicer_markups,
+    perturbed_registration,
+    pivot_calibration,
+    register_points,
+    rms_displacement,
+)
 
 __all__ = [
     "DEFAULT_CORTICAL_THICKNESS",
@@ -22,5 +33,14 @@ __all__ = [
     "phantom_geometry",
     "split_bone_by_depth",
     "temporal_bone_phantom",
+    "Markups",
+    "PivotResult",
+    "RigidRegistration",
+    "invert_transform",
+    "load_slicer_markups",
+    "perturbed_registration",
+    "pivot_calibration",
+    "register_points",
+    "rms_displacement",
     "Anatomy",
 ]
