@@ -1,0 +1,67 @@
+"""Hardware abstraction: robot and force-sensor interfaces, simulated and replayed backends, force estimation."""
+
+from __future__ import annotations
+
+from .base import (
+    STATUS_COMMS_ERROR,
+    STATUS_ERROR_MASK,
+    STATUS_GAUGE_ERROR,
+    STATUS_OK,
+    STATUS_OVERTEMPERATURE,
+    STATUS_SATURATED,
+    STATUS_STUCK,
+    STATUS_SUPPLY_ERROR,
+    Clock,
+    ForceSensor,
+    JointState,
+    Robot,
+    SimClock,
+    WallClock,
+    WrenchSample,
+    status_names,
+)
+from .sim_rems import SimulatedREMS
+from .sim_sensors import (
+    DRILL_DEFAULTS,
+    WRIST_DEFAULTS,
+    Fault,
+    FaultInjection,
+    FaultKind,
+    SimulatedDrillSensor,
+    SimulatedForceSensor,
+    SimulatedWristSensor,
+)
+from .wrench import STANDARD_GRAVITY, ToolLoad, WrenchModel, rotate_wrench, transport_wrench
+
+__all__ = [
+    "DRILL_DEFAULTS",
+    "STANDARD_GRAVITY",
+    "STATUS_COMMS_ERROR",
+    "STATUS_ERROR_MASK",
+    "STATUS_GAUGE_ERROR",
+    "STATUS_OK",
+    "STATUS_OVERTEMPERATURE",
+    "STATUS_SATURATED",
+    "STATUS_STUCK",
+    "STATUS_SUPPLY_ERROR",
+    "WRIST_DEFAULTS",
+    "Clock",
+    "Fault",
+    "FaultInjection",
+    "FaultKind",
+    "ForceSensor",
+    "JointState",
+    "Robot",
+    "SimClock",
+    "SimulatedDrillSensor",
+    "SimulatedForceSensor",
+    "SimulatedREMS",
+    "SimulatedWristSensor",
+    "ToolLoad",
+    "WallClock",
+    "WrenchModel",
+    "WrenchSample",
+    "rotate_wrench",
+    "status_names",
+    "transport_wrench",
+]

@@ -1,0 +1,480 @@
+"""Simulated six-axis force sensors: the wrist sensor and the force-sensing drill.
+
+The simulator feeds the true wrench in the sensor's frame at its own rate
+(:meth:`SimulatedForceSensor.set_truth`, typically 1 kHz); the sensor measures
+on its own grid ``t_k = t0 + k / rate_hz`` (200 Hz by default) and delivers
+each sample ``latency_s`` later. A measurement is
+
+    raw_k = clip(truth(t_k) + b(t_k) + n_k + faults, +-s * range)
+    out_k = quantise(raw_k, resolution) - tare_offset
+
+with ``n_k ~ N(0, noise_std^2)`` per channel, a bias ``b`` that starts at
+``bias`` and drifts as a random walk (``bias_drift`` [unit/sqrt(s)]), and the
+saturation level ``s * range`` (``s = saturation_fraction`` = 1.05, as ATI
+flags loads above 105 % of the calibrated range). Saturation sets
+:data:`~forcectl.hal.base.STATUS_SATURATED`, which stays set on every sample
+until :meth:`~SimulatedForceSensor.tare`.
+
+Every measurement consumes a sequence number, also when it is lost
+(``drop_rate`` or a ``"dropout"`` fault): the gap is visible downstream.
+
+Faults are injected from a :class:`FaultInjection` schedule of :class:`Fault`
+entries (kinds ``nan``, ``inf``, ``stuck``, ``status``, ``spike``, ``offset``,
+``drift``, ``dropout``); the safety tests use them. All randomness comes from
+``numpy.random.default_rng(seed)``.
+
+Defaults (documented in docs/readme/hal.md):
+
+* wrist (ATI Mini40-like): range +-40/40/120 N, +-2 N*m; noise 20 mN, 0.5 mN*m;
+  resolution 10 mN, 0.25 mN*m; bias drift 2 mN/sqrt(s); latency 1 ms.
+* drill (force-sensing drill, JHU-like): range +-10 N, +-0.5 N*m; noise 5 mN,
+  0.1 mN*m; resolution 1 mN, 0.01 mN*m; bias drift 0.5 mN/sqrt(s); latency 1 ms.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .._checks import as_finite_vector, check_positive, finite_float
+from ..errors import ConfigError, InputError, SensorFault
+from .base import STATUS_GAUGE_ERROR, STATUS_OK, STATUS_SATURATED, ForceSensor, WrenchSample
+
+__all__ = [
+    "DRILL_DEFAULTS",
+    "WRIST_DEFAULTS",
+    "Fault",
+    "FaultInjection",
+    "FaultKind",
+    "SimulatedDrillSensor",
+    "SimulatedForceSensor",
+    "SimulatedWristSensor",
+]
+
+FaultKind = Literal["nan", "inf", "stuck", "status", "spike", "offset", "drift", "dropout"]
+_KINDS: tuple[str, ...] = ("nan", "inf", "stuck", "status", "spike", "offset", "drift", "dropout")
+_EPS_T = 1e-9  # tolerance when comparing times on the sample grid [s]
+
+
+@dataclass(frozen=True)
+class Fault:
+    """One scheduled fault on a simulated sensor.
+
+    A fault is active for measurements with ``start_s <= t_k < start_s + duration_s``;
+    ``duration_s = 0`` means exactly one sample (the first measured at or after
+    ``start_s``). Use ``math.inf`` for a fault that never ends.
+
+    Kinds:
+        ``nan`` / ``inf``: the ``element`` (or every channel when None) is NaN,
+            or ``+inf`` (``-inf`` if ``magnitude < 0``).
+        ``stuck``: the last sample delivered before the fault is repeated,
+            including its sequence number and timestamp.
+        ``status``: ``status`` bits are set in the status word.
+        ``spike``: ``magnitude`` [N or N*m] is added to ``element`` (all when None).
+        ``offset``: a constant ``magnitude`` is added while active.
+        ``drift``: an offset ramping from 0 at ``start_s`` to ``magnitude`` at
+            ``start_s + duration_s`` and held afterwards (``duration_s`` > 0).
+        ``dropout``: samples are lost (their sequence numbers are skipped).
+
+    Attributes:
+        kind: One of the kinds above.
+        start_s: Start time [s].
+        duration_s: Duration [s] (>= 0).
+        element: Channel 0..5, or None for all channels.
+        magnitude: Amplitude for spike/offset/drift [N or N*m]; sign for inf.
+        status: Status bits for ``status`` faults.
+    """
+
+    kind: FaultKind
+    start_s: float
+    duration_s: float = 0.0
+    element: int | None = None
+    magnitude: float = 0.0
+    status: int = STATUS_GAUGE_ERROR
+
+    def __post_init__(self) -> None:
+        if self.kind not in _KINDS:
+            raise ConfigError("fault.kind", self.kind, f"expected one of {_KINDS}")
+        finite_float("fault.start_s", self.start_s)
+        d = float(self.duration_s)
+        if math.isnan(d) or d < 0:
+            raise ConfigError("fault.duration_s", self.duration_s, "must be >= 0 (math.inf for never ending)")
+        if self.kind == "drift" and not (0 < d < math.inf):
+            raise ConfigError("fault.duration_s", self.duration_s, "a drift fault needs a finite ramp duration > 0")
+        if self.element is not None and not (0 <= int(self.element) <= 5):
+            raise ConfigError("fault.element", self.element, "expected a channel 0..5 or None")
+        finite_float("fault.magnitude", self.magnitude)
+        if self.kind == "status" and int(self.status) == STATUS_OK:
+            raise ConfigError("fault.status", self.status, "a status fault needs at least one bit set")
+
+    @property
+    def end_s(self) -> float:
+        """End of the active window [s] (``start_s`` for one-shot faults)."""
+        return self.start_s + self.duration_s
+
+
+class FaultInjection:
+    """A schedule of :class:`Fault` entries for one sensor (mutable: :meth:`add`).
+
+    Args:
+        faults: Initial faults.
+    """
+
+    def __init__(self, faults: Iterable[Fault] = ()):
+        self._faults: list[Fault] = []
+        self._fired: list[bool] = []
+        for f in faults:
+            self.add(f)
+
+    def add(self, fault: Fault) -> None:
+        """Schedule ``fault``."""
+        if not isinstance(fault, Fault):
+            raise ConfigError("fault", fault, "expected a forcectl.hal.Fault")
+        self._faults.append(fault)
+        self._fired.append(False)
+
+    @property
+    def faults(self) -> tuple[Fault, ...]:
+        """The scheduled faults, in insertion order."""
+        return tuple(self._faults)
+
+    def __len__(self) -> int:
+        return len(self._faults)
+
+    def active(self, t: float) -> list[Fault]:
+        """Faults active for a measurement at time ``t`` [s] (marks one-shot faults fired)."""
+        out: list[Fault] = []
+        for i, f in enumerate(self._faults):
+            if t + _EPS_T < f.start_s:
+                continue
+            if f.duration_s == 0.0:
+                if not self._fired[i]:
+                    self._fired[i] = True
+                    out.append(f)
+            elif t < f.end_s - _EPS_T or f.kind == "drift":
+                out.append(f)
+        return out
+
+    @classmethod
+    def random_dropouts(
+        cls, *, rate: float, burst_s: float, duration_s: float, seed: int = 0, start_s: float = 0.0
+    ) -> FaultInjection:
+        """Dropout bursts of ``burst_s`` starting as a Poisson process.
+
+        Bursts start at rate ``rate / burst_s`` per second, so that about a
+        fraction ``rate`` of ``[start_s, start_s + duration_s)`` is lost.
+        """
+        frac = check_positive("rate", rate)
+        burst = check_positive("burst_s", burst_s)
+        span = check_positive("duration_s", duration_s)
+        rng = np.random.default_rng(seed)
+        t = start_s
+        out = cls()
+        while True:
+            t += rng.exponential(burst / frac)
+            if t >= start_s + span:
+                return out
+            out.add(Fault("dropout", t, burst))
+            t += burst
+
+
+def _channels(parameter: str, value: ArrayLike, *, allow_zero: bool = True) -> NDArray[np.float64]:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim == 0:
+        arr = np.full(6, float(arr))
+    if arr.shape != (6,) or not np.all(np.isfinite(arr)):
+        raise ConfigError(parameter, value, "expected a finite scalar or 6 values [fx, fy, fz, tx, ty, tz]")
+    if np.any(arr < 0) or (not allow_zero and np.any(arr == 0)):
+        raise ConfigError(parameter, value, "must be " + (">= 0" if allow_zero else "> 0") + " on every channel")
+    out = arr.copy()
+    out.setflags(write=False)
+    return out
+
+
+class SimulatedForceSensor(ForceSensor):
+    """A simulated six-axis force/torque sensor (see the module docstring for the model).
+
+    Args:
+        name: Sensor name written into every sample.
+        frame: Frame the truth and the samples are expressed in.
+        calibrated_range: Full scale per channel [N, N*m] (scalar or (6,)).
+        noise_std: White noise standard deviation per channel [N, N*m].
+        resolution: Quantisation step per channel [N, N*m] (0: none).
+        bias: Initial bias (6,) [N, N*m]; None draws it from ``N(0, bias_std^2)``.
+        bias_std: Standard deviation of the random initial bias.
+        bias_drift: Random-walk intensity of the bias [unit/sqrt(s)].
+        latency_s: Delay between measurement and delivery [s].
+        drop_rate: Probability that a sample is lost (independent per sample).
+        saturation_fraction: Saturation level as a fraction of the range (1.05).
+        faults: Scheduled faults.
+        rate_hz: Sample rate [Hz].
+        t0: Time of the first measurement [s].
+        tare_samples: Number of recent raw measurements averaged by :meth:`tare`.
+        seed: Seed of the sensor's random generator.
+    """
+
+    def __init__(
+        self,
+        name: str,
+        frame: str,
+        *,
+        calibrated_range: ArrayLike,
+        noise_std: ArrayLike = 0.0,
+        resolution: ArrayLike = 0.0,
+        bias: ArrayLike | None = None,
+        bias_std: ArrayLike = 0.0,
+        bias_drift: ArrayLike = 0.0,
+        latency_s: float = 0.0,
+        drop_rate: float = 0.0,
+        saturation_fraction: float = 1.05,
+        faults: FaultInjection | Sequence[Fault] | None = None,
+        rate_hz: float = 200.0,
+        t0: float = 0.0,
+        tare_samples: int = 8,
+        seed: int = 0,
+    ):
+        self._name = str(name)
+        self._frame = str(frame)
+        self._rate_hz = check_positive("rate_hz", rate_hz)
+        self._range = _channels("calibrated_range", calibrated_range, allow_zero=False)
+        self.noise_std = _channels("noise_std", noise_std)
+        self.resolution = _channels("resolution", resolution)
+        self.bias_drift = _channels("bias_drift", bias_drift)
+        self.latency_s = check_positive("latency_s", latency_s, allow_zero=True)
+        self.drop_rate = finite_float("drop_rate", drop_rate)
+        if not 0.0 <= self.drop_rate < 1.0:
+            raise ConfigError("drop_rate", drop_rate, "must be in [0, 1)")
+        self.saturation_fraction = check_positive("saturation_fraction", saturation_fraction)
+        if int(tare_samples) < 1:
+            raise ConfigError("tare_samples", tare_samples, "must be >= 1")
+        self._rng = np.random.default_rng(seed)
+        if bias is None:
+            self._bias = self._rng.standard_normal(6) * _channels("bias_std", bias_std)
+        else:
+            self._bias = as_finite_vector("bias", bias, 6).copy()
+        self._sat_level = self._range * self.saturation_fraction
+        self.faults = faults if isinstance(faults, FaultInjection) else FaultInjection(faults or ())
+        self._t0 = finite_float("t0", t0)
+        self._k = 0  # index of the next measurement
+        self._seq = 0  # next sequence number
+        self._truth = np.zeros(6)
+        self._truth_t = -math.inf
+        self._has_truth = False
+        self._bias_t = self._t0
+        self._queue: deque[tuple[float, WrenchSample]] = deque()
+        self._latest: WrenchSample | None = None
+        self._raw_history: deque[NDArray[np.float64]] = deque(maxlen=int(tare_samples))
+        self._tare_offset = np.zeros(6)
+        self._tared = False
+        self._saturated = False
+        self._drift_offsets: dict[int, float] = {}
+        self.n_measured = 0
+        self.n_dropped = 0
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def is_tared(self) -> bool:
+        """True once :meth:`tare` succeeded."""
+        return self._tared
+
+    @property
+    def is_saturated(self) -> bool:
+        """True while the saturation latch is set (cleared by :meth:`tare`)."""
+        return self._saturated
+
+    @property
+    def bias(self) -> NDArray[np.float64]:
+        """The current true bias (6,) [N, N*m] (simulation truth, a copy)."""
+        return self._bias.copy()
+
+    @property
+    def tare_offset(self) -> NDArray[np.float64]:
+        """Offset subtracted since the last tare (6,) (a copy)."""
+        return self._tare_offset.copy()
+
+    @property
+    def next_measurement_time(self) -> float:
+        """Time of the next measurement on the sample grid [s]."""
+        return self._t0 + self._k / self._rate_hz
+
+    def inject(self, fault: Fault) -> None:
+        """Schedule ``fault`` (shortcut for ``self.faults.add``)."""
+        self.faults.add(fault)
+
+    # ------------------------------------------------------------------ simulation interface
+    def set_truth(self, t: float, wrench: ArrayLike) -> WrenchSample | None:
+        """Feed the true wrench (sensor frame, about its origin) at time ``t`` [s].
+
+        Measures every grid point ``t_k <= t`` not yet measured (zero-order
+        hold on the truth), delivers the samples due by ``t`` and returns
+        :meth:`latest`.
+
+        Raises:
+            InputError: ``t`` is earlier than the previous truth or ``wrench``
+                is not a finite (6,) vector (named ``"<name>.truth"``).
+        """
+        tt = float(t)
+        if not math.isfinite(tt) or tt < self._truth_t:
+            raise InputError(
+                f"{self._name}.t", f"truth time must be finite and non-decreasing (previous {self._truth_t})", value=t
+            )
+        self._truth = as_finite_vector(f"{self._name}.truth", wrench, 6).copy()
+        self._truth_t = tt
+        self._has_truth = True
+        period = 1.0 / self._rate_hz
+        while True:
+            tk = self._t0 + self._k * period
+            if tk > tt + _EPS_T:
+                break
+            self._measure(tk)
+            self._k += 1
+        return self.sample(tt)
+
+    def sample(self, t: float) -> WrenchSample | None:
+        """Deliver the samples due by time ``t`` [s] (measured + latency) and return the newest."""
+        q = self._queue
+        while q and q[0][0] <= t + _EPS_T:
+            self._latest = q.popleft()[1]
+        return self._latest
+
+    def latest(self) -> WrenchSample | None:
+        """The newest delivered sample (None before the first delivery)."""
+        return self._latest
+
+    def tare(self) -> None:
+        """Zero the output at the current load: the mean of the last raw measurements.
+
+        Clears the saturation latch.
+
+        Raises:
+            SensorFault: No measurement yet, or the current load saturates the sensor.
+        """
+        if not self._raw_history:
+            raise SensorFault(self._name, "cannot tare before the first measurement")
+        raw = np.mean(np.asarray(self._raw_history), axis=0)
+        if np.any(np.abs(raw) >= self._sat_level):
+            raise SensorFault(self._name, "cannot tare while the load saturates the sensor", STATUS_SATURATED)
+        self._tare_offset = raw
+        self._tared = True
+        self._saturated = False
+
+    # ------------------------------------------------------------------ internals
+    def _measure(self, tk: float) -> None:
+        self.n_measured += 1
+        dt = tk - self._bias_t
+        if dt > 0 and np.any(self.bias_drift > 0):
+            self._bias += self.bias_drift * math.sqrt(dt) * self._rng.standard_normal(6)
+        self._bias_t = tk
+        w = self._truth + self._bias
+        if np.any(self.noise_std > 0):
+            w = w + self.noise_std * self._rng.standard_normal(6)
+        lost = self.drop_rate > 0 and self._rng.random() < self.drop_rate
+        active = self.faults.active(tk) if len(self.faults) else []
+        status = STATUS_OK
+        stuck = False
+        nonfinite: list[tuple[int | None, float]] = []
+        for f in active:
+            kind = f.kind
+            if kind in ("spike", "offset"):
+                self._add(w, f.element, f.magnitude)
+            elif kind == "drift":
+                frac = min(1.0, max(0.0, (tk - f.start_s) / f.duration_s))
+                self._add(w, f.element, f.magnitude * frac)
+            elif kind == "status":
+                status |= int(f.status)
+            elif kind == "dropout":
+                lost = True
+            elif kind == "stuck":
+                stuck = True
+            elif kind == "nan":
+                nonfinite.append((f.element, math.nan))
+            elif kind == "inf":
+                nonfinite.append((f.element, -math.inf if f.magnitude < 0 else math.inf))
+        if np.any(np.abs(w) > self._sat_level):
+            self._saturated = True
+            w = np.clip(w, -self._sat_level, self._sat_level)
+        res = self.resolution
+        if np.any(res > 0):
+            step = np.where(res > 0, res, 1.0)
+            w = np.where(res > 0, np.round(w / step) * step, w)
+        self._raw_history.append(w)
+        out = w - self._tare_offset
+        for element, value in nonfinite:
+            if element is None:
+                out[:] = value
+            else:
+                out[element] = value
+        if self._saturated:
+            status |= STATUS_SATURATED
+        seq = self._seq
+        self._seq += 1
+        if lost:
+            self.n_dropped += 1
+            return
+        if stuck:
+            prev = self._queue[-1][1] if self._queue else self._latest
+            if prev is not None:
+                self._queue.append((tk + self.latency_s, prev))
+                return
+        sample = WrenchSample(self._name, tk, seq, out, self._frame, status)
+        self._queue.append((tk + self.latency_s, sample))
+
+    @staticmethod
+    def _add(w: NDArray[np.float64], element: int | None, value: float) -> None:
+        if element is None:
+            w += value
+        else:
+            w[element] += value
+
+
+#: Defaults of :class:`SimulatedWristSensor` (ATI Mini40-like, SI units).
+WRIST_DEFAULTS: dict[str, tuple[float, ...] | float] = {
+    "calibrated_range": (40.0, 40.0, 120.0, 2.0, 2.0, 2.0),
+    "noise_std": (0.02, 0.02, 0.02, 5e-4, 5e-4, 5e-4),
+    "resolution": (0.01, 0.01, 0.01, 2.5e-4, 2.5e-4, 2.5e-4),
+    "bias_std": (0.3, 0.3, 0.3, 0.01, 0.01, 0.01),
+    "bias_drift": (2e-3, 2e-3, 2e-3, 5e-5, 5e-5, 5e-5),
+    "latency_s": 1e-3,
+}
+
+#: Defaults of :class:`SimulatedDrillSensor` (force-sensing drill, mN resolution).
+DRILL_DEFAULTS: dict[str, tuple[float, ...] | float] = {
+    "calibrated_range": (10.0, 10.0, 10.0, 0.5, 0.5, 0.5),
+    "noise_std": (5e-3, 5e-3, 5e-3, 1e-4, 1e-4, 1e-4),
+    "resolution": (1e-3, 1e-3, 1e-3, 1e-5, 1e-5, 1e-5),
+    "bias_std": (0.05, 0.05, 0.05, 1e-3, 1e-3, 1e-3),
+    "bias_drift": (5e-4, 5e-4, 5e-4, 1e-5, 1e-5, 1e-5),
+    "latency_s": 1e-3,
+}
+
+
+class SimulatedWristSensor(SimulatedForceSensor):
+    """The wrist sensor between robot flange and drill handle (ATI Mini40-like).
+
+    It measures the hand wrench, the drill's weight and the reaction of the
+    tool-tissue force, in its own frame (see :class:`forcectl.hal.WrenchModel`).
+    Every keyword of :class:`SimulatedForceSensor` may be overridden; the
+    defaults are :data:`WRIST_DEFAULTS` at 200 Hz.
+    """
+
+    def __init__(self, *, name: str = "wrist", frame: str = "wrist_sensor", seed: int = 0, **overrides: object):
+        kwargs: dict[str, object] = {**WRIST_DEFAULTS, **overrides}
+        super().__init__(name, frame, seed=seed, **kwargs)  # type: ignore[arg-type]
+
+
+class SimulatedDrillSensor(SimulatedForceSensor):
+    """The force-sensing drill: tissue force on the burr in the tool frame (mN resolution).
+
+    Defaults are :data:`DRILL_DEFAULTS` at 200 Hz; every keyword of
+    :class:`SimulatedForceSensor` may be overridden.
+    """
+
+    def __init__(self, *, name: str = "drill", frame: str = "tool_tip", seed: int = 1, **overrides: object):
+        kwargs: dict[str, object] = {**DRILL_DEFAULTS, **overrides}
+        super().__init__(name, frame, seed=seed, **kwargs)  # type: ignore[arg-type]

@@ -1,0 +1,163 @@
+"""Contract tests every Robot and ForceSensor backend must pass."""
+
+import math
+
+import numpy as np
+import pytest
+
+from forcectl.admittance import RobotModel
+from forcectl.errors import InputError
+from forcectl.hal import ForceSensor, JointState, Robot, SimulatedDrillSensor, SimulatedREMS, SimulatedWristSensor
+from forcectl.hal.base import WrenchSample
+
+MODEL = RobotModel.rems()
+
+
+class SimRobotRig:
+    """Drives a SimulatedREMS at 1 kHz."""
+
+    name = "SimulatedREMS"
+
+    def __init__(self):
+        self.robot = SimulatedREMS(MODEL, seed=1)
+
+    def step(self, dt):
+        self.robot.advance(dt)
+
+
+class SimSensorRig:
+    def __init__(self, cls):
+        self.sensor = cls(seed=3)
+        self.t = 0.0
+        self.rng = np.random.default_rng(0)
+
+    def step(self, dt):
+        self.t += dt
+        self.sensor.set_truth(self.t, 0.5 * self.rng.standard_normal(6) * np.r_[1, 1, 1, 0.01, 0.01, 0.01])
+
+
+ROBOT_RIGS = {"SimulatedREMS": SimRobotRig}
+SENSOR_RIGS = {
+    "SimulatedWristSensor": lambda: SimSensorRig(SimulatedWristSensor),
+    "SimulatedDrillSensor": lambda: SimSensorRig(SimulatedDrillSensor),
+}
+
+
+def register_robot_rig(name, factory):
+    ROBOT_RIGS[name] = factory
+
+
+def register_sensor_rig(name, factory):
+    SENSOR_RIGS[name] = factory
+
+
+@pytest.fixture(params=sorted(ROBOT_RIGS))
+def robot_rig(request):
+    return ROBOT_RIGS[request.param]()
+
+
+@pytest.fixture(params=sorted(SENSOR_RIGS))
+def sensor_rig(request):
+    return SENSOR_RIGS[request.param]()
+
+
+def drive(rig, seconds, command=None):
+    states = []
+    n = int(round(seconds / 1e-3))
+    for i in range(n):
+        if command is not None and i % 2 == 0:
+            rig.robot.command_velocity(command, rig.robot.read_state().t)
+        rig.step(1e-3)
+        if i % 2 == 1:
+            states.append(rig.robot.read_state())
+    return states
+
+
+def test_robot_declares_model_rate_and_limits(robot_rig):
+    r = robot_rig.robot
+    assert isinstance(r, Robot)
+    assert r.control_rate_hz > 0
+    nv = r.nv
+    for arr in (r.q_lower, r.q_upper, r.velocity_limits):
+        assert arr.shape == (nv,) and np.all(np.isfinite(arr))
+    assert np.all(r.q_lower < r.q_upper) and np.all(r.velocity_limits > 0)
+
+
+def test_robot_states_monotonic(robot_rig):
+    states = drive(robot_rig, 0.2, command=0.3 * robot_rig.robot.velocity_limits)
+    assert all(isinstance(s, JointState) for s in states)
+    t = np.array([s.t for s in states])
+    seq = np.array([s.seq for s in states])
+    assert np.all(np.diff(t) >= 0) and np.all(np.diff(seq) > 0)
+    for s in states:
+        assert s.q.shape == (robot_rig.robot.model.nq,) and s.dq.shape == (robot_rig.robot.nv,)
+        assert not s.q.flags.writeable
+
+
+def test_stop_really_stops(robot_rig):
+    r = robot_rig.robot
+    drive(robot_rig, 0.1, command=0.5 * r.velocity_limits)
+    r.stop()
+    assert r.is_stopped
+    drive(robot_rig, 0.3, command=0.5 * r.velocity_limits)  # commands while stopped are ignored
+    a = r.read_state()
+    drive(robot_rig, 0.1)
+    b = r.read_state()
+    true_a = getattr(r, "true_state", a)
+    np.testing.assert_allclose(np.abs(b.dq), 0.0, atol=5 * getattr(r, "velocity_noise", 0.0) + 1e-12)
+    np.testing.assert_allclose(b.q, a.q, atol=10 * getattr(r, "encoder_noise", 0.0) + 1e-12)
+    if hasattr(r, "true_state"):
+        np.testing.assert_array_equal(r.true_state.dq, 0.0)
+        np.testing.assert_array_equal(r.true_state.q, true_a.q)
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+@pytest.mark.parametrize("element", [0, 4])
+def test_nonfinite_command_stops_and_names_dq(robot_rig, bad, element):
+    r = robot_rig.robot
+    drive(robot_rig, 0.05, command=0.5 * r.velocity_limits)
+    dq = 0.1 * r.velocity_limits.copy()
+    dq[element] = bad
+    with pytest.raises(InputError) as info:
+        r.command_velocity(dq, r.read_state().t)
+    assert info.value.signal == "dq" and info.value.element == element
+    assert r.is_stopped
+
+
+def test_wrong_shape_command_stops(robot_rig):
+    r = robot_rig.robot
+    with pytest.raises(InputError, match="dq"):
+        r.command_velocity(np.zeros(r.nv + 1), 0.0)
+    assert r.is_stopped
+    r.release()
+    assert not r.is_stopped
+
+
+def test_sensor_declares_units_frame_range(sensor_rig):
+    s = sensor_rig.sensor
+    assert isinstance(s, ForceSensor)
+    assert s.name and s.frame and s.rate_hz > 0
+    assert s.calibrated_range.shape == (6,) and np.all(s.calibrated_range > 0)
+
+
+def test_sensor_samples_monotonic_and_in_declared_frame(sensor_rig):
+    s = sensor_rig.sensor
+    got = []
+    for _ in range(200):
+        sensor_rig.step(1e-3)
+        x = s.latest()
+        if x is not None and (not got or got[-1] is not x):
+            got.append(x)
+    assert len(got) >= 0.2 * s.rate_hz * 0.8
+    assert all(isinstance(x, WrenchSample) for x in got)
+    assert np.all(np.diff([x.t for x in got]) > 0)
+    assert np.all(np.diff([x.seq for x in got]) > 0)
+    assert all(x.frame == s.frame and x.sensor == s.name and x.wrench.shape == (6,) for x in got)
+
+
+def test_sensor_tare(sensor_rig):
+    s = sensor_rig.sensor
+    for _ in range(20):
+        sensor_rig.step(1e-3)
+    s.tare()
+    assert s.is_tared

@@ -1,0 +1,93 @@
+import math
+
+import numpy as np
+import pytest
+
+from forcectl.admittance import RobotModel
+from forcectl.errors import ConfigError, InputError
+from forcectl.hal import SimulatedREMS
+
+
+@pytest.fixture(scope="module")
+def model():
+    return RobotModel.rems()
+
+
+def quiet(model, **kw):
+    return SimulatedREMS(model, encoder_noise=0.0, velocity_noise=0.0, **kw)
+
+
+def test_first_order_lag_matches_analytic_solution(model):
+    tau = 0.02
+    r = quiet(model, time_constant=tau, command_timeout_s=math.inf)
+    u = np.array([0.01, -0.005, 0.002, 0.1, -0.05])
+    r.command_velocity(u, 0.0)
+    for _ in range(100):
+        r.advance(1e-3)
+    T = 0.1
+    st = r.true_state
+    np.testing.assert_allclose(st.dq, u * (1 - math.exp(-T / tau)), rtol=1e-12)
+    np.testing.assert_allclose(st.q, u * (T - tau * (1 - math.exp(-T / tau))), rtol=1e-10, atol=1e-15)
+    assert r.t == pytest.approx(T)
+
+
+def test_step_size_independence(model):
+    u = np.array([0.01, 0.0, -0.01, 0.2, 0.1])
+    a, b = quiet(model), quiet(model)
+    a.command_velocity(u, 0.0)
+    b.command_velocity(u, 0.0)
+    for _ in range(40):
+        a.advance(1e-3)
+    for _ in range(10):
+        b.advance(4e-3)
+    np.testing.assert_allclose(a.true_state.q, b.true_state.q, rtol=1e-12)
+
+
+def test_velocity_and_position_limits_enforced_by_hardware(model):
+    r = quiet(model, command_timeout_s=math.inf)
+    r.command_velocity(10 * model.velocity_limits, 0.0)
+    for _ in range(5000):
+        r.advance(1e-3)
+        assert np.all(np.abs(r.true_state.dq) <= model.velocity_limits + 1e-15)
+        assert np.all(r.true_state.q <= model.q_upper) and np.all(r.true_state.q >= model.q_lower)
+    np.testing.assert_allclose(r.true_state.q, model.q_upper)
+    np.testing.assert_array_equal(r.true_state.dq, 0.0)
+    # moving away from the limit works again
+    r.command_velocity(-model.velocity_limits, r.t)
+    r.advance(1e-3)
+    assert np.all(r.true_state.dq < 0)
+
+
+def test_watchdog_zeroes_a_stale_command(model):
+    r = quiet(model, command_timeout_s=0.02)
+    r.command_velocity(0.5 * model.velocity_limits, 0.0)
+    for _ in range(20):
+        r.advance(1e-3)
+    np.testing.assert_allclose(r.commanded_velocity, 0.5 * model.velocity_limits)
+    r.advance(1e-3)
+    np.testing.assert_array_equal(r.commanded_velocity, 0.0)
+
+
+def test_encoder_noise_seeded_and_of_configured_size(model):
+    r = SimulatedREMS(model, encoder_noise=1e-4, seed=2)
+    qs = np.array([r.read_state().q for _ in range(4000)])
+    np.testing.assert_allclose(qs.std(axis=0), 1e-4, rtol=0.08)
+    r2 = SimulatedREMS(model, encoder_noise=1e-4, seed=2)
+    np.testing.assert_array_equal(r2.read_state().q, qs[0])
+    np.testing.assert_array_equal(r.true_state.q, model.q_neutral)
+
+
+def test_construction_validation(model):
+    with pytest.raises(ConfigError, match=r"q0\[0\]"):
+        SimulatedREMS(model, q0=[1.0, 0, 0, 0, 0])
+    with pytest.raises(ConfigError, match="time_constant"):
+        SimulatedREMS(model, time_constant=0.0)
+    with pytest.raises(InputError, match="q0"):
+        SimulatedREMS(model, q0=[0.0, 0.0])
+    with pytest.raises(InputError, match="dt"):
+        SimulatedREMS(model).advance(-1e-3)
+
+
+def test_default_model_is_rems():
+    r = SimulatedREMS()
+    assert r.nv == 5 and r.control_rate_hz == 500.0
