@@ -1,0 +1,402 @@
+"""QP backends for the admittance problem: a box-constrained strictly convex QP.
+
+Every backend solves::
+
+    minimise   0.5 * x^T H x + f^T x     subject to   lower <= x <= upper
+
+with H (n, n) symmetric positive (semi)definite. The backends differ in how
+they keep state between control ticks:
+
+* ``"daqp"`` (default): a persistent :class:`daqp.Model` workspace, set up once
+  and updated each tick; DAQP is a dual active-set solver and keeps the
+  previous active set as warm start. Exact to machine precision.
+* ``"osqp"``: a persistent :class:`osqp.OSQP` workspace (ADMM) whose sparsity
+  pattern (dense upper triangle of H, identity constraint matrix) is fixed at
+  set-up; each tick updates ``Px``, ``q``, ``l``, ``u`` and warm-starts from the
+  previous solution. Polishing and tight tolerances are on by default so the
+  result agrees with the active-set solution to about 1e-9.
+* ``"qpsolvers/<name>"`` or a bare ``"<name>"`` of any other solver that
+  :mod:`qpsolvers` knows: the problem is handed to ``qpsolvers.solve_problem``
+  fresh each tick (no persistent workspace; simple but slow), followed by
+  :func:`refine_active_set` (option ``refine``, default True) so that
+  first-order solvers agree with the exact active-set solution.
+
+Every backend accepts ``options``: the solver's own settings, plus
+``refine`` for the osqp and qpsolvers backends.
+"""
+
+from __future__ import annotations
+
+import abc
+import importlib.metadata
+import math
+import re
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import ConfigError
+
+__all__ = [
+    "DEFAULT_BACKEND",
+    "DaqpBackend",
+    "OsqpBackend",
+    "QPBackend",
+    "QpsolversBackend",
+    "available_backends",
+    "make_backend",
+    "refine_active_set",
+]
+
+DEFAULT_BACKEND = "daqp"
+_QPSOLVERS_PREFIX = "qpsolvers/"
+_PERSISTENT = ("daqp", "osqp")
+_BIG = 1e20  # finite stand-in for an infinite bound (solvers differ in how they take inf)
+
+
+def refine_active_set(
+    H: NDArray[np.float64],
+    f: NDArray[np.float64],
+    lower: NDArray[np.float64],
+    upper: NDArray[np.float64],
+    x: NDArray[np.float64],
+    dual: NDArray[np.float64] | None = None,
+    *,
+    tol: float = 1e-7,
+) -> NDArray[np.float64] | None:
+    """One exact active-set step from an approximate solution (a "polish" for first-order solvers).
+
+    The active set is read from ``x`` (within ``tol`` of a bound, relative to
+    the velocity scale) and, when given, from the box duals (``dual > 0`` at
+    the upper bound, ``< 0`` at the lower, OSQP's sign convention). Active
+    variables are fixed at their bound; the free ones solve the reduced KKT
+    system ``H_FF x_F = -(f_F + H_FA x_A)``. The refined point is returned
+    only if it is optimal for the box QP: free variables within their bounds
+    and every active bound's gradient ``g = H x + f`` pointing outwards
+    (``g <= 0`` at an upper bound, ``g >= 0`` at a lower one, tolerance
+    ``tol * (1 + |g|_inf)``); otherwise None and the caller keeps ``x``.
+    """
+    scale = tol * (1.0 + np.abs(x))
+    at_upper = x >= upper - scale
+    at_lower = (x <= lower + scale) & ~at_upper
+    if dual is not None:
+        dmax = float(np.max(np.abs(dual))) if dual.size else 0.0
+        dtol = 1e-6 * (1.0 + dmax)
+        at_upper |= dual > dtol
+        at_lower |= (dual < -dtol) & ~at_upper
+    xr = x.copy()
+    xr[at_upper] = upper[at_upper]
+    xr[at_lower] = lower[at_lower]
+    free = ~(at_upper | at_lower)
+    if free.any():
+        fixed = ~free
+        rhs = -(f[free] + H[np.ix_(free, fixed)] @ xr[fixed])
+        try:
+            xr[free] = np.linalg.solve(H[np.ix_(free, free)], rhs)
+        except np.linalg.LinAlgError:
+            return None
+        if np.any(xr[free] > upper[free]) or np.any(xr[free] < lower[free]):
+            return None
+    g = H @ xr + f
+    gtol = tol * (1.0 + float(np.max(np.abs(g))))
+    if np.any(g[at_upper] > gtol) or np.any(g[at_lower] < -gtol) or not np.all(np.isfinite(xr)):
+        return None
+    return xr
+
+
+class QPBackend(abc.ABC):
+    """A QP solver for ``min 0.5 x'Hx + f'x  s.t. lower <= x <= upper`` of fixed size n.
+
+    Attributes:
+        name: Backend name as accepted by :func:`make_backend`.
+        n: Number of variables.
+    """
+
+    name: str
+
+    def __init__(self, n: int):
+        self.n = int(n)
+
+    @abc.abstractmethod
+    def solve(
+        self,
+        H: NDArray[np.float64],
+        f: NDArray[np.float64],
+        lower: NDArray[np.float64],
+        upper: NDArray[np.float64],
+    ) -> tuple[NDArray[np.float64] | None, str, float]:
+        """Solve one QP.
+
+        Returns:
+            (x, status, fval): x is None when the solve failed; status is
+            ``"solved"`` on success, else the backend's own status text;
+            fval = 0.5 x'Hx + f'x (nan when failed).
+        """
+
+    @abc.abstractmethod
+    def reset(self) -> None:
+        """Forget warm-start information (the next solve starts cold)."""
+
+
+class DaqpBackend(QPBackend):
+    """Persistent DAQP workspace (dual active set, exact; warm-started by the previous active set)."""
+
+    name = "daqp"
+
+    # DAQP exit flags (https://darnstrom.github.io/daqp/parameters)
+    _EXITFLAGS = {
+        1: "solved",
+        2: "solved (soft constraints violated)",
+        -1: "primal infeasible",
+        -2: "cycling detected",
+        -3: "unbounded",
+        -4: "iteration limit reached",
+        -5: "nonconvex problem",
+        -6: "initial active set overdetermined",
+    }
+
+    def __init__(self, n: int, options: Mapping[str, Any] | None = None):
+        super().__init__(n)
+        import daqp
+
+        self._daqp = daqp
+        self._options = dict(options or {})
+        self._model: Any = None
+        self._A = np.zeros((0, self.n))
+
+    def _setup(
+        self, H: NDArray[np.float64], f: NDArray[np.float64], lower: NDArray[np.float64], upper: NDArray[np.float64]
+    ) -> None:
+        model = self._daqp.Model()
+        if self._options:
+            model.settings = self._options
+        flag, _ = model.setup(H, f, self._A, upper, lower)
+        if flag < 0:
+            raise ConfigError("backend.daqp", self._options, f"DAQP set-up failed with exit flag {flag}")
+        self._model = model
+
+    def solve(
+        self,
+        H: NDArray[np.float64],
+        f: NDArray[np.float64],
+        lower: NDArray[np.float64],
+        upper: NDArray[np.float64],
+    ) -> tuple[NDArray[np.float64] | None, str, float]:
+        """Update the persistent model with this tick's data and solve."""
+        if self._model is None:
+            self._setup(H, f, lower, upper)
+        else:
+            self._model.update(H=H, f=f, bupper=upper, blower=lower)
+        x, fval, flag, _info = self._model.solve()
+        if flag != 1:
+            self._model = None  # never warm-start from a failed state
+            return None, self._EXITFLAGS.get(int(flag), f"exit flag {flag}"), math.nan
+        return x, "solved", float(fval)
+
+    def reset(self) -> None:
+        """Drop the workspace; it is rebuilt (cold) on the next solve."""
+        self._model = None
+
+
+class OsqpBackend(QPBackend):
+    """Persistent OSQP workspace (ADMM) with warm start and polishing.
+
+    The sparsity of P (the full upper triangle of H, explicit zeros included)
+    and of A (identity) is fixed at set-up, so each tick only updates values.
+    Default settings: ``eps_abs = eps_rel = 1e-10``, ``polishing = False``,
+    ``warm_starting = True``, ``max_iter = 20000``, ``verbose = False``;
+    ``options`` overrides them. With ``refine=True`` (default) the OSQP
+    solution is followed by :func:`refine_active_set` using OSQP's duals: an
+    exact active-set polish that also works where OSQP skips its own
+    polishing (no active bound) and H is ill-conditioned (redundant robots
+    with small damping). OSQP's own polishing stays available
+    (``options={"polishing": True}``); note that OSQP 1.1 then prints
+    "Polishing not needed" on stdout whenever no bound is active.
+    """
+
+    name = "osqp"
+    _DEFAULTS: Mapping[str, Any] = {
+        "verbose": False,
+        "eps_abs": 1e-10,
+        "eps_rel": 1e-10,
+        "polishing": False,
+        "warm_starting": True,
+        "max_iter": 20000,
+    }
+
+    def __init__(self, n: int, options: Mapping[str, Any] | None = None):
+        super().__init__(n)
+        import osqp
+        import scipy.sparse as sp
+
+        self._osqp = osqp
+        opts = dict(options or {})
+        self.refine = bool(opts.pop("refine", True))
+        self._settings = {**self._DEFAULTS, **opts}
+        # column-major upper triangle: (0,0), (0,1), (1,1), (0,2), ...
+        self._rows = np.array([i for j in range(self.n) for i in range(j + 1)], dtype=np.intp)
+        self._cols = np.array([j for j in range(self.n) for _ in range(j + 1)], dtype=np.intp)
+        self._indptr = np.concatenate([[0], np.cumsum(np.arange(1, self.n + 1))]).astype(np.int64)
+        self._sp = sp
+        self._A = sp.identity(self.n, format="csc")
+        self._px = np.empty(self._rows.size)
+        self._solver: Any = None
+        self._lo = np.empty(self.n)
+        self._hi = np.empty(self.n)
+
+    def _setup(self, f: NDArray[np.float64]) -> None:
+        P = self._sp.csc_matrix((self._px.copy(), self._rows.copy(), self._indptr.copy()), shape=(self.n, self.n))
+        solver = self._osqp.OSQP()
+        try:
+            solver.setup(P, f, self._A, self._lo, self._hi, **self._settings)
+        except (ValueError, TypeError) as exc:
+            raise ConfigError("backend.osqp", self._settings, f"OSQP set-up failed ({exc})") from None
+        self._solver = solver
+
+    def solve(
+        self,
+        H: NDArray[np.float64],
+        f: NDArray[np.float64],
+        lower: NDArray[np.float64],
+        upper: NDArray[np.float64],
+    ) -> tuple[NDArray[np.float64] | None, str, float]:
+        """Update values of the persistent workspace (P, q, l, u) and solve, warm-started."""
+        np.take(H, self._rows * self.n + self._cols, out=self._px)
+        np.clip(lower, -_BIG, _BIG, out=self._lo)
+        np.clip(upper, -_BIG, _BIG, out=self._hi)
+        if self._solver is None:
+            self._setup(f)
+        else:
+            self._solver.update(Px=self._px, q=f, l=self._lo, u=self._hi)
+        res = self._solver.solve(raise_error=False)
+        status = str(res.info.status)
+        if res.info.status_val != 1:  # OSQP_SOLVED
+            self._solver = None
+            return None, status, math.nan
+        x = np.array(res.x, dtype=np.float64)
+        if self.refine:
+            xr = refine_active_set(H, f, lower, upper, x, np.asarray(res.y, dtype=np.float64))
+            if xr is not None:
+                return xr, "solved", float(0.5 * xr @ H @ xr + f @ xr)
+        return x, "solved", float(res.info.obj_val)
+
+    def reset(self) -> None:
+        """Drop the workspace; it is rebuilt (cold) on the next solve."""
+        self._solver = None
+
+
+class QpsolversBackend(QPBackend):
+    """Any solver known to qpsolvers, called through ``qpsolvers.solve_problem`` fresh each tick."""
+
+    def __init__(self, n: int, solver: str, options: Mapping[str, Any] | None = None):
+        super().__init__(n)
+        import qpsolvers
+
+        self._qpsolvers = qpsolvers
+        self.solver = solver
+        self.name = _QPSOLVERS_PREFIX + solver
+        opts = dict(options or {})
+        self.refine = bool(opts.pop("refine", True))
+        defaults: dict[str, Any] = {}
+        if solver == "osqp":
+            defaults = {"eps_abs": 1e-10, "eps_rel": 1e-10, "max_iter": 20000}
+        self._options = {**defaults, **opts}
+
+    def solve(
+        self,
+        H: NDArray[np.float64],
+        f: NDArray[np.float64],
+        lower: NDArray[np.float64],
+        upper: NDArray[np.float64],
+    ) -> tuple[NDArray[np.float64] | None, str, float]:
+        """Build a qpsolvers.Problem from this tick's data and solve it from scratch."""
+        lb = np.clip(lower, -_BIG, _BIG)
+        ub = np.clip(upper, -_BIG, _BIG)
+        P: Any = np.array(H)
+        if self.solver not in self._qpsolvers.dense_solvers:
+            import scipy.sparse as sp
+
+            P = sp.csc_matrix(P)
+        problem = self._qpsolvers.Problem(P, np.array(f), lb=lb, ub=ub)
+        try:
+            sol = self._qpsolvers.solve_problem(problem, solver=self.solver, **self._options)
+        except Exception as exc:  # qpsolvers re-raises many solver-specific errors
+            return None, f"{type(exc).__name__}: {exc}", math.nan
+        if not sol.found or sol.x is None:
+            return None, "not found", math.nan
+        x = np.asarray(sol.x, dtype=np.float64)
+        if self.refine:
+            xr = refine_active_set(H, f, lower, upper, x)
+            x = x if xr is None else xr
+        return x, "solved", float(0.5 * x @ H @ x + f @ x)
+
+    def reset(self) -> None:
+        """Nothing to forget: every tick is solved from scratch."""
+
+
+def _qpsolvers_known() -> tuple[str, ...]:
+    from qpsolvers import solvers
+
+    suffix = "_solve_problem"
+    return tuple(sorted(n[: -len(suffix)] for n in dir(solvers) if n.endswith(suffix)))
+
+
+def _qpsolvers_installed() -> tuple[str, ...]:
+    import qpsolvers
+
+    return tuple(sorted(qpsolvers.available_solvers))
+
+
+def _pip_package(solver: str) -> str:
+    """The pip requirement qpsolvers declares for ``solver`` (its extra), else ``qpsolvers[<solver>]``."""
+    try:
+        requires = importlib.metadata.requires("qpsolvers") or []
+    except importlib.metadata.PackageNotFoundError:  # pragma: no cover - qpsolvers is a dependency
+        requires = []
+    for req in requires:
+        if re.search(rf"extra\s*==\s*['\"]{re.escape(solver)}['\"]", req):
+            pkg = re.split(r"[\s;<>=!~\[]", req.strip(), maxsplit=1)[0]
+            return f"{pkg} (or qpsolvers[{solver}])"
+    return f"qpsolvers[{solver}]"
+
+
+def available_backends() -> tuple[str, ...]:
+    """Names accepted by :func:`make_backend` that can run on this installation.
+
+    The persistent ``"daqp"`` and ``"osqp"`` first, then ``"qpsolvers/<name>"``
+    for each solver qpsolvers finds installed.
+    """
+    return _PERSISTENT + tuple(_QPSOLVERS_PREFIX + s for s in _qpsolvers_installed())
+
+
+def make_backend(name: str, n: int, options: Mapping[str, Any] | None = None) -> QPBackend:
+    """Build the backend ``name`` for QPs with ``n`` variables.
+
+    Args:
+        name: ``"daqp"``, ``"osqp"`` (persistent workspaces), ``"qpsolvers/<solver>"``
+            or the bare name of any other solver qpsolvers knows.
+        n: Number of variables.
+        options: Solver settings passed to the backend (names are the solver's own).
+
+    Raises:
+        ConfigError: unknown name (lists the available backends) or a qpsolvers
+            solver that is not installed (names the pip package to install).
+    """
+    if not isinstance(name, str):
+        raise ConfigError("backend", name, f"expected a backend name; available: {list(available_backends())}")
+    if name == "daqp":
+        return DaqpBackend(n, options)
+    if name == "osqp":
+        return OsqpBackend(n, options)
+    solver = name[len(_QPSOLVERS_PREFIX) :] if name.startswith(_QPSOLVERS_PREFIX) else name
+    if solver in _qpsolvers_installed():
+        return QpsolversBackend(n, solver, options)
+    if solver in _qpsolvers_known():
+        raise ConfigError(
+            "backend",
+            name,
+            f"qpsolvers knows solver {solver!r} but it is not installed; pip install {_pip_package(solver)}",
+        )
+    raise ConfigError("backend", name, f"unknown QP backend; available: {list(available_backends())}")
