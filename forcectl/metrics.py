@@ -293,10 +293,11 @@ def tick_durations(t: Any, source: str = _DATAFRAME_SOURCE, nominal_dt: float | 
     """Per-tick durations [s] of the time column ``t`` (zero-order hold).
 
     ``dt[i] = t[i+1] - t[i]``; the last tick lasts as long as the one before it
-    (``nominal_dt`` when there is a single tick).
+    (``nominal_dt`` when there is a single tick). A repeated time stamp gives
+    a tick of zero duration (it carries no weight).
 
     Raises:
-        RecordingError: ``t`` is not finite or not strictly increasing, or a
+        RecordingError: ``t`` is not finite or decreases, or a
             single tick is given without ``nominal_dt``.
     """
     arr = np.asarray(t, dtype=np.float64)
@@ -313,11 +314,9 @@ def tick_durations(t: Any, source: str = _DATAFRAME_SOURCE, nominal_dt: float | 
             raise RecordingError(source, "a single tick has no duration; pass nominal_dt")
         return np.array([check_positive("nominal_dt", nominal_dt)])
     diff = np.diff(arr)
-    if np.any(diff <= 0):
-        bad = int(np.flatnonzero(diff <= 0)[0])
-        raise RecordingError(
-            source, f"column t is not strictly increasing at row {bad + 1} ({arr[bad]!r} -> {arr[bad + 1]!r})"
-        )
+    if np.any(diff < 0):
+        bad = int(np.flatnonzero(diff < 0)[0])
+        raise RecordingError(source, f"column t decreases at row {bad + 1} ({arr[bad]!r} -> {arr[bad + 1]!r})")
     return np.append(diff, diff[-1])
 
 
@@ -465,7 +464,7 @@ def compute_metrics(
 
     Raises:
         RecordingError: A required column is missing, non-finite, names a
-            structure outside the table, or ``t`` is not increasing.
+            structure outside the table, or ``t`` decreases.
         ConfigError: ``contact_threshold`` is not positive.
     """
     table = table if table is not None else StructureTable.default()

@@ -103,8 +103,9 @@ def test_tick_durations_zero_order_hold():
     np.testing.assert_allclose(tick_durations([2.0], nominal_dt=0.002), [0.002])
     with pytest.raises(RecordingError, match="single tick"):
         tick_durations([2.0])
-    with pytest.raises(RecordingError, match="not strictly increasing"):
-        tick_durations([0.0, 0.1, 0.1])
+    np.testing.assert_allclose(tick_durations([0.0, 0.1, 0.1, 0.2]), [0.1, 0.0, 0.1, 0.1])
+    with pytest.raises(RecordingError, match="decreases at row 2"):
+        tick_durations([0.0, 0.1, 0.05])
     with pytest.raises(RecordingError, match="non-finite"):
         tick_durations([0.0, np.nan])
 
