@@ -1,0 +1,803 @@
+"""SafetySupervisor: the safety layer of one control loop, before and after every tick.
+
+A tick is two calls around the admittance computation::
+
+    chk = sup.check(t, q, F_H, F_T, distances, samples=samples)
+    if chk.proceed:
+        dq_des = solver.solve(chk.q, chk.F_H, sigma, dt, dq_lower=chk.dq_lower, dq_upper=chk.dq_upper, J=J)
+        out = sup.finish(dq_des, J, sigma=sigma)          # or sup.solver_failed(err) on SolverError
+    else:
+        out = sup.finish(None)                            # the stop command
+    robot.command_velocity(out.dq, t); drill_on &= out.drill_enabled
+
+States: ``"disengaged"`` (zero command), ``"engaged"``, ``"fault"`` (latched:
+zero command, drill disabled). What each condition does:
+
+====================================  ==============================================
+condition                             reaction
+====================================  ==============================================
+non-finite / wrong-shape t, q, F_H,   no computation, stop, latched fault naming the
+F_T, distances, J, sigma, sample      signal, element and value (same tick)
+sample status error bit               stop, latched fault (signal = sensor, value = status)
+saturation (status bit or raw         stop, latched fault; stays latched until the
+reading >= 1.05 x calibrated range)   sensor is re-tared (:meth:`mark_tared`)
+no new seq for > stale_after_s        zero admittance velocity this tick (hold, not latched)
+no new seq for > fault_after_s        latched fault (signal = sensor)
+|F_T| > force_limit for > sustain     latched fault ("F_T", limit = force_limit)
+|F_H|, |F_T| beyond plausible range,  latched fault after debounce_ticks consecutive
+q beyond its limits + tolerance       ticks (a good tick resets the count)
+solver failure / non-finite solution  stop this tick, report naming the constraint
+                                      set; latched after debounce_ticks in a row
+deadline_misses missed deadlines      latched fault ("deadline")
+====================================  ==============================================
+
+:meth:`reset` leaves the FAULT state only when none of the causes is present on
+the last checked tick (and saturated sensors are re-tared); it never resumes
+motion by itself: the loop returns to "disengaged" and must :meth:`engage`
+again, which starts from the measured state with zero velocity.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from typing import Any, Literal, Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..errors import ConfigError, InputError, SafetyFault, SolverError
+from ..hal.base import STATUS_SATURATED
+from .deadline import Clock, DeadlineMonitor, DeadlineStatus
+from .force_monitor import ForceLimitMonitor
+from .freshness import FreshnessWatchdog, SampleCounts
+from .latch import FaultLatch, TickRecord
+from .limiter import CommandLimiter, LimitReport
+from .params import SafetyLimits, SafetyParams
+from .readings import SensorReading, readings_from
+
+__all__ = [
+    "DEFAULT_ERROR_MASK",
+    "DEFAULT_SATURATION_MASK",
+    "LimitedRobot",
+    "SafetyState",
+    "SafetySupervisor",
+    "TickCheck",
+    "TickOutcome",
+]
+
+SafetyState = Literal["disengaged", "engaged", "fault"]
+
+#: Status bit meaning "saturated" (``hal.STATUS_SATURATED``; ATI: load above 105 % of the range).
+DEFAULT_SATURATION_MASK = STATUS_SATURATED
+#: Every status bit makes a sample invalid (``hal``: any status other than STATUS_OK).
+DEFAULT_ERROR_MASK = 0xFFFFFFFF
+
+
+class LimitedRobot(Protocol):
+    """What the supervisor needs from a robot model (``admittance.RobotModel`` has it)."""
+
+    @property
+    def velocity_limits(self) -> NDArray[np.float64]: ...  # noqa: D102
+
+    @property
+    def q_lower(self) -> NDArray[np.float64]: ...  # noqa: D102
+
+    @property
+    def q_upper(self) -> NDArray[np.float64]: ...  # noqa: D102
+
+
+@dataclass(frozen=True)
+class TickCheck:
+    """Result of :meth:`SafetySupervisor.check`.
+
+    Attributes:
+        t: Tick time [s].
+        proceed: Inputs valid, engaged, not faulted, data fresh: compute the admittance.
+        q, F_H, F_T, distances: The validated inputs (None when invalid or not given).
+        force_norm: |F_T| [N] (nan when F_T is invalid).
+        dq_lower, dq_upper: The per-joint command window for the QP (None unless proceeding).
+        hold: A sensor is stale: zero admittance velocity this tick (not latched).
+        fault: The latched fault, if any.
+        reason: Why not proceeding ("" when proceeding).
+    """
+
+    t: float
+    proceed: bool
+    q: NDArray[np.float64] | None
+    F_H: NDArray[np.float64] | None
+    F_T: NDArray[np.float64] | None
+    distances: NDArray[np.float64] | None
+    force_norm: float
+    dq_lower: NDArray[np.float64] | None
+    dq_upper: NDArray[np.float64] | None
+    hold: bool
+    fault: SafetyFault | None
+    reason: str
+
+
+@dataclass(frozen=True)
+class TickOutcome:
+    """Result of :meth:`SafetySupervisor.finish`: the command to send.
+
+    Attributes:
+        t: Tick time [s].
+        dq: Joint velocity command (read-only) [unit/s].
+        stopped: This tick commanded a stop (fault, hold, disengaged, solver failure).
+        hold: Stopped because a sensor is stale (not latched).
+        fault: The latched fault, or None.
+        drill_enabled: False in the FAULT state.
+        report: "" or a description of what limited or stopped the tick.
+        limits: What the command limiter changed (None on stopping ticks).
+    """
+
+    t: float
+    dq: NDArray[np.float64]
+    stopped: bool
+    hold: bool
+    fault: SafetyFault | None
+    drill_enabled: bool
+    report: str
+    limits: LimitReport | None = None
+
+
+@dataclass
+class _Sensor:
+    watchdog: FreshnessWatchdog
+    calibrated_range: NDArray[np.float64] | None = None
+    tared: bool = False
+    saturated: bool = False
+    status: int = 0
+    last_error: str = ""
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def _ro(a: NDArray[np.float64]) -> NDArray[np.float64]:
+    a.flags.writeable = False
+    return a
+
+
+class SafetySupervisor:
+    """Validation, freshness, limits, deadline and the latched fault of one control loop.
+
+    Args:
+        limits: The resolved limits (see :meth:`SafetyParams.resolve`), or use
+            :meth:`for_model`.
+        params: The safety parameters the limits were resolved from.
+        sensors: Names of the force sensors whose samples are checked ("wrist",
+            "drill"); each must be tared before :meth:`engage` when
+            ``params.require_tare``. Samples of other sensors are tracked
+            (freshness, status) as they appear.
+        calibrated_ranges: Per sensor, the calibrated range (6,) [N, N*m] for
+            the raw saturation check.
+        n_structures: Expected length of ``distances`` (None: any length).
+        saturation_mask: Status bits meaning saturation.
+        error_mask: Status bits that make a sample invalid.
+        clock: Clock for the deadline monitor's begin()/end() (optional).
+    """
+
+    def __init__(
+        self,
+        limits: SafetyLimits,
+        params: SafetyParams | None = None,
+        *,
+        sensors: Iterable[str] = (),
+        calibrated_ranges: Mapping[str, ArrayLike] | None = None,
+        n_structures: int | None = None,
+        saturation_mask: int = DEFAULT_SATURATION_MASK,
+        error_mask: int = DEFAULT_ERROR_MASK,
+        clock: Clock | None = None,
+    ):
+        self.params = params if params is not None else SafetyParams()
+        self.limits = limits
+        self.limiter = CommandLimiter(limits)
+        self._nv = limits.nv
+        self._dt = limits.dt
+        self._n_structures = n_structures
+        self._sat_mask = int(saturation_mask)
+        self._err_mask = int(error_mask) | self._sat_mask
+        self.force_monitor = ForceLimitMonitor(self.params.force_limit, self.params.force_sustain_s)
+        self.deadline = DeadlineMonitor(
+            limits.dt, self.params.deadline_factor, self.params.deadline_misses, clock=clock
+        )
+        self.latch = FaultLatch(self.params.history_length)
+        self._sensors: dict[str, _Sensor] = {}
+        ranges = dict(calibrated_ranges or {})
+        for name in sensors:
+            self._add_sensor(str(name), ranges.pop(name, None))
+        for name, rng in ranges.items():
+            self._add_sensor(str(name), rng)
+        self._registered = tuple(self._sensors)
+        self._q_lo_tol = np.asarray(limits.q_lower) - self.params.joint_limit_tolerance
+        self._q_hi_tol = np.asarray(limits.q_upper) + self.params.joint_limit_tolerance
+        self._state: SafetyState = "disengaged"
+        self._zero = _ro(np.zeros(self._nv))
+        self._dq_prev = np.zeros(self._nv)
+        self._t_prev: float | None = None
+        self._debounce: dict[str, int] = {}
+        self._solver_failures = 0
+        self._causes: dict[str, str] = {}
+        self._chk: TickCheck | None = None
+        self._hold_reason = ""
+        self._last_deadline_missed = False
+        self._t_now = 0.0
+        self._event = ""
+
+    @classmethod
+    def for_model(
+        cls,
+        model: LimitedRobot,
+        params: SafetyParams | None = None,
+        dt: float = 1 / 500,
+        **kwargs: Any,
+    ) -> SafetySupervisor:
+        """Build from a robot model's velocity and position limits (``admittance.RobotModel``)."""
+        p = params if params is not None else SafetyParams()
+        limits = p.resolve(model.velocity_limits, model.q_lower, model.q_upper, dt)
+        return cls(limits, p, **kwargs)
+
+    def _add_sensor(self, name: str, calibrated_range: ArrayLike | None) -> _Sensor:
+        rng = None
+        if calibrated_range is not None:
+            rng = np.asarray(calibrated_range, dtype=np.float64).reshape(-1)
+            if rng.size != 6 or not np.all(np.isfinite(rng)) or np.any(rng <= 0):
+                raise ConfigError(f"sensors.{name}.calibrated_range", calibrated_range, "expected 6 finite values > 0")
+        s = _Sensor(FreshnessWatchdog(name, self.params.stale_after_s, self.params.fault_after_s), rng)
+        self._sensors[name] = s
+        return s
+
+    # -- limits in force ---------------------------------------------------------
+    @property
+    def velocity_limits(self) -> NDArray[np.float64]:
+        """|dq_i| caps [unit/s] (read-only)."""
+        return self.limits.velocity
+
+    @property
+    def acceleration_limits(self) -> NDArray[np.float64]:
+        """a_max per joint [unit/s^2] (read-only)."""
+        return self.limits.acceleration
+
+    @property
+    def cartesian_speed_limit(self) -> float:
+        """Tool-tip linear speed cap [m/s]."""
+        return self.limits.cartesian_speed
+
+    @property
+    def force_limit(self) -> float:
+        """Hard |F_T| limit [N]."""
+        return self.limits.force
+
+    # -- state -----------------------------------------------------------------
+    @property
+    def state(self) -> SafetyState:
+        """The state: "disengaged", "engaged" or "fault"."""
+        return "fault" if self.latch.latched else self._state
+
+    @property
+    def fault(self) -> SafetyFault | None:
+        """The latched fault, or None."""
+        return self.latch.fault
+
+    @property
+    def engaged(self) -> bool:
+        """True when engaged and not faulted."""
+        return self.state == "engaged"
+
+    @property
+    def last_command(self) -> NDArray[np.float64]:
+        """The previous command dq(k-1) [unit/s] (a copy)."""
+        return self._dq_prev.copy()
+
+    @property
+    def history(self) -> tuple[TickRecord, ...]:
+        """The ring buffer of the last ticks (oldest first)."""
+        return self.latch.history
+
+    def counts(self, sensor: str) -> SampleCounts:
+        """Lost / duplicated / out-of-order counters of one sensor."""
+        return self._sensor(sensor).watchdog.counts
+
+    def sample_age(self, sensor: str) -> float:
+        """Data age of a sensor at the last tick [s]."""
+        return self._sensor(sensor).watchdog.age_s
+
+    @property
+    def sensors(self) -> tuple[str, ...]:
+        """Names of the sensors tracked."""
+        return tuple(self._sensors)
+
+    def _sensor(self, name: str) -> _Sensor:
+        try:
+            return self._sensors[name]
+        except KeyError:
+            raise ConfigError("sensor", name, f"unknown sensor; tracked: {list(self._sensors)}") from None
+
+    # -- tare ------------------------------------------------------------------
+    def tare_allowed(self, dq_measured: ArrayLike | None = None) -> bool:
+        """True when a tare is allowed: not engaged, and the robot still (|dq_i| <= standstill_speed)."""
+        if self.engaged:
+            return False
+        if dq_measured is None:
+            return True
+        dq = np.asarray(dq_measured, dtype=np.float64)
+        return bool(np.all(np.isfinite(dq)) and np.all(np.abs(dq) <= self.params.standstill_speed))
+
+    def mark_tared(self, sensor: str, dq_measured: ArrayLike | None = None) -> None:
+        """Record a valid tare (bias) of ``sensor``; clears its saturation latch.
+
+        Raises:
+            InputError: engaged, or the robot moving (``dq_measured`` above
+                standstill_speed): a bias taken then would be wrong.
+        """
+        if not self.tare_allowed(dq_measured):
+            raise InputError(
+                "dq" if not self.engaged else "state",
+                "tare refused: the robot must be disengaged and still",
+                value=None if dq_measured is None else np.asarray(dq_measured).tolist(),
+            )
+        s = self._sensors.get(sensor) or self._add_sensor(sensor, None)
+        s.tared = True
+        s.saturated = False
+
+    def is_tared(self, sensor: str) -> bool:
+        """True when ``sensor`` has a valid tare."""
+        return self._sensor(sensor).tared
+
+    # -- engage / reset --------------------------------------------------------
+    def engage(self, t: float, q: ArrayLike) -> None:
+        """Start moving from the measured state ``q`` with zero velocity.
+
+        Raises:
+            SafetyFault: (not latched) refused: a fault is latched, a registered
+                sensor is not tared or is saturated, or q is not finite / outside
+                its limits.
+        """
+        t = float(t)
+        if self.latch.latched:
+            f = self.latch.fault
+            signal, why = (f.signal, f.reason) if f is not None else ("state", "fault")
+            raise SafetyFault(signal, f"engage refused: fault latched ({why})", t=t)
+        if self.params.require_tare:
+            for name in self._registered:
+                if not self._sensors[name].tared:
+                    raise SafetyFault(name, "engage refused: sensor has no valid tare", t=t)
+        for name, s in self._sensors.items():
+            if s.saturated:
+                raise SafetyFault(name, "engage refused: saturation latched, re-tare the sensor", t=t)
+        qv = np.asarray(q, dtype=np.float64)
+        if qv.shape != (self._nv,):
+            raise SafetyFault("q", f"engage refused: expected shape ({self._nv},)", value=qv.shape, t=t)
+        bad = np.flatnonzero(~np.isfinite(qv))
+        if bad.size:
+            i = int(bad[0])
+            raise SafetyFault("q", "engage refused: non-finite element", element=i, value=float(qv[i]), t=t)
+        out = np.flatnonzero((qv < self._q_lo_tol) | (qv > self._q_hi_tol))
+        if out.size:
+            i = int(out[0])
+            lim = (float(self.limits.q_lower[i]), float(self.limits.q_upper[i]))
+            raise SafetyFault(
+                "q", "engage refused: outside the joint limits", element=i, value=float(qv[i]), limit=lim, t=t
+            )
+        self._dq_prev = np.zeros(self._nv)
+        self._debounce.clear()
+        self._solver_failures = 0
+        self.force_monitor.reset()
+        for s in self._sensors.values():
+            s.watchdog.start(t)
+        self._state = "engaged"
+
+    def disengage(self) -> None:
+        """Stop commanding motion (zero velocity from the next tick); not a fault."""
+        self._state = "disengaged"
+
+    def reset(self) -> None:
+        """Leave the FAULT state once its cause is gone; returns to "disengaged".
+
+        The causes are judged on the last checked tick: every signal valid and
+        in range, every sensor fresh with an OK status, saturated sensors
+        re-tared, |F_T| within the force limit, the last timed tick on time.
+
+        Raises:
+            SafetyFault: reset refused, naming the cause still present.
+        """
+        if not self.latch.latched:
+            self._state = "disengaged"
+            return
+        t = math.nan if self._t_prev is None else self._t_prev
+        for name, s in self._sensors.items():
+            if s.saturated:
+                raise SafetyFault(name, "reset refused: saturation latched until the sensor is re-tared", t=t)
+        if self._causes:
+            key, why = next(iter(self._causes.items()))
+            raise SafetyFault(key, f"reset refused: cause still present ({why})", t=t)
+        if self._last_deadline_missed:
+            raise SafetyFault("deadline", "reset refused: the last tick missed its deadline", t=t)
+        self.latch.clear()
+        self._state = "disengaged"
+        self._dq_prev = np.zeros(self._nv)
+        self._debounce.clear()
+        self._solver_failures = 0
+        self.force_monitor.reset()
+
+    # -- deadline -------------------------------------------------------------
+    def report_tick_time(self, t_begin: float, t_end: float) -> DeadlineStatus:
+        """Time one tick of the real-time loop (call after sending the command).
+
+        A tick longer than deadline_factor * dt is a miss; deadline_misses in a
+        row latch a fault (signal "deadline"), effective on the next tick.
+        """
+        st = self.deadline.record(t_begin, t_end)
+        self._last_deadline_missed = st.missed
+        if st.tripped:
+            self.latch.trip(
+                "deadline",
+                f"{st.consecutive} consecutive ticks over {st.limit_s * 1e3:.3g} ms",
+                value=st.duration_s,
+                limit=st.limit_s,
+                t=t_begin,
+            )
+        return st
+
+    # -- the tick -----------------------------------------------------------------
+    def _vector(self, signal: str, x: Any, n: int | None) -> NDArray[np.float64] | None:
+        """Validated float vector, or None after recording the cause (and tripping)."""
+        try:
+            arr = np.asarray(x, dtype=np.float64)
+        except (TypeError, ValueError):
+            self._bad(signal, "cannot convert to a float array", None, repr(type(x).__name__))
+            return None
+        if arr.ndim != 1 or (n is not None and arr.shape[0] != n):
+            self._bad(signal, f"expected shape ({n if n is not None else 'n'},)", None, arr.shape)
+            return None
+        if not np.isfinite(arr).all():
+            i = int(np.flatnonzero(~np.isfinite(arr))[0])
+            self._bad(signal, "non-finite element", i, float(arr[i]))
+            return None
+        return arr
+
+    def _bad(self, signal: str, reason: str, element: int | None, value: Any, limit: Any = None) -> None:
+        at = f"[{element}]" if element is not None else ""
+        self._causes[signal] = f"{signal}{at} {reason}: {value!r}"
+        self.latch.trip(signal, reason, element=element, value=value, limit=limit, t=self._t_now)
+        if not self._event:
+            self._event = self._causes[signal]
+
+    def _over(
+        self, key: str, signal: str, over: bool, reason: str, element: int | None, value: Any, limit: Any
+    ) -> None:
+        """Debounced over-limit condition: trips after debounce_ticks consecutive ticks."""
+        if not over:
+            self._debounce.pop(key, None)
+            return
+        n = self._debounce.get(key, 0) + 1
+        self._debounce[key] = n
+        self._causes[key] = f"{reason}: {value!r} (limit {limit!r})"
+        if n >= self.params.debounce_ticks:
+            self.latch.trip(signal, reason, element=element, value=value, limit=limit, t=self._t_now)
+            if not self._event:
+                self._event = f"{signal} {reason}"
+
+    def check(
+        self,
+        t: float,
+        q: ArrayLike,
+        F_H: ArrayLike,
+        F_T: ArrayLike,
+        distances: ArrayLike | None = None,
+        *,
+        samples: Any = None,
+    ) -> TickCheck:
+        """Validate every input of a tick and decide whether it may compute.
+
+        Args:
+            t: Tick time [s], finite and non-decreasing.
+            q: Measured joint positions (nv,) [unit].
+            F_H: Hand wrench (6,) [N, N*m], world axes at the tip.
+            F_T: Tool-tissue force (3,) [N].
+            distances: Signed distances to the structures [m], or None.
+            samples: Sensor samples of this tick (see :func:`readings_from`), or None.
+
+        Returns:
+            A :class:`TickCheck`; call :meth:`finish` next, in every case.
+        """
+        self._event = ""
+        self._causes = {}
+        try:
+            t_f = float(t)
+        except (TypeError, ValueError):
+            t_f = math.nan
+        self._t_now = t_f if math.isfinite(t_f) else (self._t_prev if self._t_prev is not None else 0.0)
+        if not math.isfinite(t_f):
+            self._bad("t", "non-finite tick time", None, t_f)
+        elif self._t_prev is not None and t_f < self._t_prev:
+            self._bad("t", f"time went backwards from {self._t_prev!r}", None, t_f)
+        else:
+            self._t_prev = t_f
+        p = self.params
+        qv = self._vector("q", q, self._nv)
+        fh = self._vector("F_H", F_H, 6)
+        ft = self._vector("F_T", F_T, 3)
+        dist = None if distances is None else self._vector("distances", distances, self._n_structures)
+        if qv is not None:
+            out = (qv < self._q_lo_tol) | (qv > self._q_hi_tol)
+            i = int(np.argmax(out)) if out.any() else -1
+            self._over(
+                "q_range",
+                "q",
+                i >= 0,
+                "outside the joint limits",
+                i if i >= 0 else None,
+                float(qv[i]) if i >= 0 else None,
+                (float(self.limits.q_lower[i]), float(self.limits.q_upper[i])) if i >= 0 else None,
+            )
+        if fh is not None:
+            f = math.sqrt(fh[0] * fh[0] + fh[1] * fh[1] + fh[2] * fh[2])
+            m = math.sqrt(fh[3] * fh[3] + fh[4] * fh[4] + fh[5] * fh[5])
+            self._over(
+                "F_H_force",
+                "F_H",
+                f > p.hand_force_range,
+                "hand force beyond plausible range",
+                None,
+                f,
+                p.hand_force_range,
+            )
+            self._over(
+                "F_H_torque",
+                "F_H",
+                m > p.hand_torque_range,
+                "hand torque beyond plausible range",
+                None,
+                m,
+                p.hand_torque_range,
+            )
+        force_norm = math.nan
+        if ft is not None:
+            force_norm = math.sqrt(ft[0] * ft[0] + ft[1] * ft[1] + ft[2] * ft[2])
+            self._over(
+                "F_T_range",
+                "F_T",
+                force_norm > p.tissue_force_range,
+                "tool-tissue force beyond plausible range",
+                None,
+                force_norm,
+                p.tissue_force_range,
+            )
+            if self.force_monitor.update(t_f, force_norm):
+                self.latch.trip(
+                    "F_T",
+                    f"|F_T| above the hard limit for more than {p.force_sustain_s * 1e3:.3g} ms",
+                    value=force_norm,
+                    limit=p.force_limit,
+                    t=self._t_now,
+                )
+                if not self._event:
+                    self._event = "F_T over the hard limit"
+            if self.force_monitor.above:
+                self._causes["F_T_limit"] = f"|F_T| = {force_norm:.3g} N above {p.force_limit} N"
+        hold = self._check_sensors(t_f, samples)
+        # decision
+        fault = self.latch.fault
+        if fault is not None:
+            chk = TickCheck(
+                t_f,
+                False,
+                qv,
+                fh,
+                ft,
+                dist,
+                force_norm,
+                None,
+                None,
+                hold,
+                fault,
+                f"fault latched: {fault.signal}: {fault.reason}",
+            )
+        elif self._state != "engaged":
+            chk = TickCheck(t_f, False, qv, fh, ft, dist, force_norm, None, None, hold, None, "not engaged")
+        elif hold:
+            chk = TickCheck(t_f, False, qv, fh, ft, dist, force_norm, None, None, True, None, self._hold_reason)
+        elif qv is not None:
+            lo, hi = self.limiter.window(qv, self._dq_prev)
+            chk = TickCheck(t_f, True, qv, fh, ft, dist, force_norm, lo, hi, False, None, "")
+        else:  # unreachable: an invalid q latches a fault above
+            chk = TickCheck(t_f, False, None, fh, ft, dist, force_norm, None, None, hold, None, "q invalid")
+        self._chk = chk
+        return chk
+
+    def _check_sensors(self, t: float, samples: Any) -> bool:
+        """Status, finiteness, saturation and freshness of every sensor; True when holding."""
+        try:
+            readings = readings_from(samples)
+        except InputError as exc:
+            self._bad(exc.signal, exc.reason, None, None)
+            readings = ()
+        hold = False
+        self._hold_reason = ""
+        seen: set[str] = set()
+        for r in readings:
+            s = self._sensors.get(r.sensor) or self._add_sensor(r.sensor, None)
+            seen.add(r.sensor)
+            self._check_reading(t, s, r)
+        for name, s in self._sensors.items():
+            if name not in seen:
+                if not readings:
+                    continue  # no sensor information this tick: freshness not checked
+                s.watchdog.observe(t, None)
+            st = s.watchdog.state
+            if st == "stale":
+                hold = True
+                self._causes[name] = f"{name} stale: no new sample for {s.watchdog.age_s * 1e3:.3g} ms"
+                if not self._hold_reason:
+                    self._hold_reason = self._causes[name]
+            elif st == "lost":
+                self._bad(
+                    name,
+                    "no new sample (sequence number) within the fault deadline",
+                    None,
+                    s.watchdog.age_s,
+                    self.params.fault_after_s,
+                )
+            if s.saturated:
+                self._causes.setdefault(name, f"{name} saturated (re-tare needed)")
+        return hold
+
+    def _check_reading(self, t: float, s: _Sensor, r: SensorReading) -> None:
+        name = r.sensor
+        if r.seq is None:
+            s.watchdog.observe(t, None)
+            return
+        if r.t is not None and not math.isfinite(r.t):
+            self._bad(name, "non-finite sample timestamp", None, r.t)
+            return
+        s.status = r.status
+        if r.status & self._sat_mask:
+            s.saturated = True
+            s.tared = False
+            self._bad(name, "sensor saturated (status word)", None, r.status)
+        elif r.status & self._err_mask:
+            self._bad(name, "sensor status error", None, r.status)
+        if r.wrench is not None:
+            w = r.wrench
+            if w.shape != (6,):
+                self._bad(name, "expected a (6,) wrench", None, w.shape)
+            elif not np.isfinite(w).all():
+                i = int(np.flatnonzero(~np.isfinite(w))[0])
+                self._bad(name, "non-finite element", i, float(w[i]))
+            elif s.calibrated_range is not None:
+                sat = np.abs(w) >= self.params.saturation_fraction * s.calibrated_range
+                if sat.any():
+                    i = int(np.argmax(sat))
+                    s.saturated = True
+                    s.tared = False
+                    self._bad(
+                        name,
+                        "reading at or above the saturation fraction of the calibrated range",
+                        i,
+                        float(w[i]),
+                        float(self.params.saturation_fraction * s.calibrated_range[i]),
+                    )
+        s.watchdog.observe(t, r.seq, r.t)
+
+    def finish(
+        self,
+        dq_des: ArrayLike | None = None,
+        J: ArrayLike | None = None,
+        *,
+        sigma: float | None = None,
+    ) -> TickOutcome:
+        """Limit the admittance command of the checked tick (or produce the stop command).
+
+        Args:
+            dq_des: The admittance solution (nv,) [unit/s]; None on a stopping tick.
+            J: Tool-tip Jacobian (6, nv) or its linear rows (3, nv) [m/unit],
+                at the checked q; required when the tick proceeds.
+            sigma: The gain used (validated: finite and > 0 when given).
+
+        Returns:
+            The command to send and the safety state.
+        """
+        chk = self._chk
+        if chk is None:
+            raise ConfigError("tick", None, "finish() without check(): call check() first on every tick")
+        self._chk = None
+        J_lin = None
+        if J is not None:
+            Ja = np.asarray(J, dtype=np.float64)
+            if Ja.ndim != 2 or Ja.shape[1] != self._nv or Ja.shape[0] not in (3, 6):
+                self._bad("J", f"expected shape (6, {self._nv}) or (3, {self._nv})", None, Ja.shape)
+            elif not np.isfinite(Ja).all():
+                i = int(np.flatnonzero(~np.isfinite(Ja.ravel()))[0])
+                self._bad("J", "non-finite element", i, float(Ja.ravel()[i]))
+            else:
+                J_lin = Ja[:3]
+        if not chk.proceed or dq_des is None or self.latch.latched:
+            return self._stop_tick(chk, J_lin, None, sigma, chk.reason or "stop")
+        if J_lin is None:
+            self._bad("J", "the Jacobian is required to enforce the tool-tip speed cap", None, None)
+            return self._stop_tick(chk, None, None, sigma, "no Jacobian")
+        if sigma is not None and not (math.isfinite(sigma) and sigma > 0):
+            self._bad("sigma", "gain must be finite and > 0", None, sigma)
+            return self._stop_tick(chk, J_lin, None, sigma, "invalid sigma")
+        d = np.asarray(dq_des, dtype=np.float64)
+        if d.shape != (self._nv,) or not np.isfinite(d).all():
+            return self._solver_stop(chk, J_lin, "non-finite or wrong-shape solution", "solver output", sigma)
+        if chk.q is None or chk.dq_lower is None or chk.dq_upper is None:  # proceed implies all three
+            return self._stop_tick(chk, J_lin, None, sigma, "no window")
+        self._solver_failures = 0
+        dq, rep = self.limiter.limit(d, chk.q, self._dq_prev, J_lin, (chk.dq_lower, chk.dq_upper))
+        self._dq_prev = dq
+        out = _ro(dq.copy())
+        report = "" if rep.unchanged else _describe(rep)
+        self.latch.record(TickRecord(chk.t, chk.q, chk.F_H, chk.F_T, d, out, _num(sigma), False, report))
+        return TickOutcome(chk.t, out, False, False, None, True, report, rep)
+
+    def solver_failed(
+        self, error: SolverError | str, J: ArrayLike | None = None, *, sigma: float | None = None
+    ) -> TickOutcome:
+        """Finish a checked tick whose QP failed: stop this tick, report the constraint set.
+
+        ``debounce_ticks`` failures in a row latch a fault (signal "solver").
+        """
+        chk = self._chk
+        if chk is None:
+            raise ConfigError("tick", None, "solver_failed() without check()")
+        self._chk = None
+        J_lin = None
+        if J is not None:
+            Ja = np.asarray(J, dtype=np.float64)
+            if Ja.ndim == 2 and Ja.shape[1] == self._nv and np.isfinite(Ja).all():
+                J_lin = Ja[:3]
+        if isinstance(error, SolverError):
+            what, cset = f"backend {error.backend!r} status {error.status!r}", error.constraint_set
+        else:
+            what, cset = str(error), "joint bounds"
+        return self._solver_stop(chk, J_lin, what, cset, sigma)
+
+    def _solver_stop(
+        self, chk: TickCheck, J_lin: NDArray[np.float64] | None, what: str, cset: str, sigma: float | None
+    ) -> TickOutcome:
+        self._solver_failures += 1
+        report = f"solver failed ({what}); constraint set: {cset}; zero velocity this tick"
+        if self._solver_failures >= self.params.debounce_ticks:
+            self.latch.trip(
+                "solver",
+                f"{self._solver_failures} consecutive solver failures ({what}); constraints: {cset}",
+                value=what,
+                limit=cset,
+                t=chk.t,
+            )
+        return self._stop_tick(chk, J_lin, None, sigma, report)
+
+    def _stop_tick(
+        self,
+        chk: TickCheck,
+        J_lin: NDArray[np.float64] | None,
+        dq_des: NDArray[np.float64] | None,
+        sigma: float | None,
+        report: str,
+    ) -> TickOutcome:
+        dq = self.limiter.stop(self._dq_prev, chk.q, J_lin)
+        self._dq_prev = dq
+        out = _ro(dq.copy()) if dq.any() else self._zero
+        fault = self.latch.fault
+        if self._event and self._event not in report:
+            report = f"{self._event}; {report}"
+        self.latch.record(TickRecord(chk.t, chk.q, chk.F_H, chk.F_T, dq_des, out, _num(sigma), True, report))
+        return TickOutcome(chk.t, out, True, chk.hold and fault is None, fault, fault is None, report, None)
+
+
+def _num(x: float | None) -> float:
+    return math.nan if x is None else float(x)
+
+
+def _describe(rep: LimitReport) -> str:
+    parts = []
+    if rep.clipped:
+        parts.append("joint window" + (" (braking)" if rep.braking else ""))
+    if rep.cartesian_scaled:
+        parts.append("tool-tip speed cap")
+    if rep.acceleration_relaxed:
+        parts.append("acceleration relaxed for the hard limits")
+    return "limited: " + ", ".join(parts)
