@@ -8,8 +8,10 @@ level. See the README for the concepts and an API tour.
 
 from __future__ import annotations
 
+from .admittance import AdmittanceSolver, RobotModel, SolveResult
 from .classifier import ClassifierResult, StructureClassifier
 from .config import AdmittanceParams, GainParams, Structure, StructureTable
+from .controller import SituationalAwareController, TickResult
 from .errors import (
     AnatomyError,
     ConfigError,
@@ -28,6 +30,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "AdmittanceParams",
+    "AdmittanceSolver",
     "AnatomyError",
     "ClassifierResult",
     "ConfigError",
@@ -39,11 +42,15 @@ __all__ = [
     "ModelError",
     "RecordingError",
     "RegistrationError",
+    "RobotModel",
     "SafetyFault",
     "SensorFault",
+    "SituationalAwareController",
+    "SolveResult",
     "SolverError",
     "Structure",
     "StructureClassifier",
     "StructureTable",
+    "TickResult",
     "__version__",
 ]
