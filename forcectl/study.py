@@ -54,6 +54,7 @@ __all__ = [
     "SessionSpec",
     "StudyResult",
     "assemble_study",
+    "json_safe",
     "paired_wilcoxon",
     "run_session_spec",
     "run_study",
@@ -482,18 +483,19 @@ class StudyResult:
         }
         if self.sensitivity:
             out["sensitivity"] = [r.to_json_dict() for r in self.sensitivity]
-        return _json_clean(out)
+        return json_safe(out)
 
     def write_json(self, path: str | Path) -> None:
         """Write :meth:`to_json_dict` to ``path`` (strict JSON: NaN is null)."""
         Path(path).write_text(json.dumps(self.to_json_dict(), indent=2, allow_nan=False), encoding="utf-8")
 
 
-def _json_clean(x: Any) -> Any:
+def json_safe(x: Any) -> Any:
+    """Convert nested mappings/sequences of numpy or Python scalars to strict-JSON values (NaN -> None)."""
     if isinstance(x, Mapping):
-        return {str(k): _json_clean(v) for k, v in x.items()}
+        return {str(k): json_safe(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
-        return [_json_clean(v) for v in x]
+        return [json_safe(v) for v in x]
     if isinstance(x, (bool, np.bool_)):
         return bool(x)
     if isinstance(x, (int, np.integer)):
