@@ -31,6 +31,7 @@ import abc
 import importlib.metadata
 import math
 import re
+import warnings
 from collections.abc import Mapping
 from typing import Any
 
@@ -321,7 +322,9 @@ class QpsolversBackend(QPBackend):
             P = sp.csc_matrix(P)
         problem = self._qpsolvers.Problem(P, np.array(f), lb=lb, ub=ub)
         try:
-            sol = self._qpsolvers.solve_problem(problem, solver=self.solver, **self._options)
+            with warnings.catch_warnings():  # solver-side deprecation notices, not the user's concern
+                warnings.simplefilter("ignore", PendingDeprecationWarning)
+                sol = self._qpsolvers.solve_problem(problem, solver=self.solver, **self._options)
         except Exception as exc:  # qpsolvers re-raises many solver-specific errors
             return None, f"{type(exc).__name__}: {exc}", math.nan
         if not sol.found or sol.x is None:
@@ -355,10 +358,13 @@ def _pip_package(solver: str) -> str:
         requires = importlib.metadata.requires("qpsolvers") or []
     except importlib.metadata.PackageNotFoundError:  # pragma: no cover - qpsolvers is a dependency
         requires = []
-    for req in requires:
-        if re.search(rf"extra\s*==\s*['\"]{re.escape(solver)}['\"]", req):
-            pkg = re.split(r"[\s;<>=!~\[]", req.strip(), maxsplit=1)[0]
-            return f"{pkg} (or qpsolvers[{solver}])"
+    pkgs = [
+        re.split(r"[\s;<>=!~\[]", req.strip(), maxsplit=1)[0]
+        for req in requires
+        if re.search(rf"extra\s*==\s*['\"]{re.escape(solver)}['\"]", req)
+    ]
+    if pkgs:
+        return f"{' '.join(pkgs)} (or qpsolvers[{solver}])"
     return f"qpsolvers[{solver}]"
 
 

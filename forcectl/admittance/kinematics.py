@@ -22,7 +22,7 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
-from .._checks import as_finite_vector, finite_float
+from .._checks import as_finite_array, as_finite_vector, finite_float
 from ..errors import ModelError
 from .limits import JointLimits
 from .robots import REMS_SENSOR_FRAME, REMS_TOOL_FRAME, example_robot, rems_urdf_path
@@ -43,6 +43,13 @@ def _fast_vector(signal: str, x: ArrayLike, size: int) -> NDArray[np.float64]:
     if type(x) is np.ndarray and x.dtype == np.float64 and x.shape == (size,) and math.isfinite(x.dot(x)):
         return x
     return as_finite_vector(signal, x, size)
+
+
+def _fast_matrix(signal: str, x: ArrayLike, shape: tuple[int, int]) -> NDArray[np.float64]:
+    """Validated float64 matrix of ``shape``; cheap check first, ``as_finite_array`` otherwise."""
+    if type(x) is np.ndarray and x.dtype == np.float64 and x.shape == shape and math.isfinite(x.sum()):
+        return x
+    return as_finite_array(signal, x, shape)
 
 
 def _optional_vector(name: str, value: ArrayLike | None, default: NDArray[np.float64], nv: int) -> NDArray[np.float64]:

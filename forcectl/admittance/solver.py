@@ -35,11 +35,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .._checks import as_finite_array, check_positive
+from .._checks import check_positive
 from ..config import AdmittanceParams
 from ..errors import ConfigError, SolverError
 from .backends import DEFAULT_BACKEND, QPBackend, make_backend
-from .kinematics import RobotModel, _fast_vector
+from .kinematics import RobotModel, _fast_matrix, _fast_vector
 from .limits import check_extra_bound
 
 __all__ = ["AdmittanceSolver", "SolveResult"]
@@ -185,7 +185,7 @@ class AdmittanceSolver:
         if J is None:
             Jm = self.model.jacobian_unchecked(qv)
         else:
-            Jm = as_finite_array("J", J, (6, nv))
+            Jm = _fast_matrix("J", J, (6, nv))
         try:
             if dt_s != self._scale_dt:
                 self._scale_dt = dt_s
