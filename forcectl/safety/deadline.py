@@ -1,8 +1,8 @@
 """Deadline monitor for the real-time control loop (injected clock, no sleeping).
 
-Every tick is timed: a tick whose duration (end - begin) or whose start
-interval (begin - previous begin) exceeds ``factor * period`` is a deadline
-miss; ``max_consecutive`` misses in a row (default 5) trip a fault. A tick on
+Every tick is timed: a tick whose duration (end - begin) exceeds
+``factor * period``, or that starts more than ``factor * period`` after the
+previous tick ended (the loop was not scheduled), is a deadline miss; ``max_consecutive`` misses in a row (default 5) trip a fault. A tick on
 time resets the run of misses.
 
 The monitor also gives the loop its schedule, computed from the previous
@@ -40,7 +40,8 @@ class DeadlineStatus:
         t: Tick start time [s].
         duration_s: Tick duration [s].
         interval_s: Time since the previous tick start [s] (nan for the first tick).
-        missed: The tick took longer than factor * period (duration or interval).
+        missed: The tick took longer than factor * period, or started that long
+            after the previous one ended.
         consecutive: Misses in a row including this tick.
         tripped: consecutive reached the limit on this tick.
         limit_s: factor * period [s].
@@ -81,6 +82,7 @@ class DeadlineMonitor:
         """Forget the history (counts, schedule)."""
         self._begin: float | None = None
         self._prev_begin: float | None = None
+        self._prev_end: float | None = None
         self._consecutive = 0
         self.misses = 0
         self.ticks = 0
@@ -113,8 +115,10 @@ class DeadlineMonitor:
             raise InputError("tick_time", "tick ends before it begins", value=(t_begin, t_end))
         duration = t_end - t_begin
         interval = math.nan if self._prev_begin is None else t_begin - self._prev_begin
+        idle = 0.0 if self._prev_end is None else t_begin - self._prev_end
         self._prev_begin = t_begin
-        missed = duration > self.limit_s or (not math.isnan(interval) and interval > self.limit_s)
+        self._prev_end = t_end
+        missed = duration > self.limit_s or idle > self.limit_s
         self._consecutive = self._consecutive + 1 if missed else 0
         self.ticks += 1
         self.misses += int(missed)
