@@ -3,6 +3,17 @@
 from __future__ import annotations
 
 from .anatomy import DEFAULT_CORTICAL_THICKNESS, Anatomy, bone_depth, split_bone_by_depth
+from .loaders import (
+    BONE,
+    ColorTable,
+    LoadReport,
+    PlaneSplit,
+    SegmentRecord,
+    color_table,
+    load_label_map,
+    load_png_stack,
+    load_slicer_segmentation,
+)
 from .phantom import (
     PHANTOM_LABELS,
     PHANTOM_SURFACE_Z,
@@ -42,5 +53,14 @@ __all__ = [
     "pivot_calibration",
     "register_points",
     "rms_displacement",
+    "BONE",
+    "ColorTable",
+    "LoadReport",
+    "PlaneSplit",
+    "SegmentRecord",
+    "color_table",
+    "load_label_map",
+    "load_png_stack",
+    "load_slicer_segmentation",
     "Anatomy",
 ]
