@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from .anatomy import DEFAULT_CORTICAL_THICKNESS, Anatomy, bone_depth, split_bone_by_depth
+from .drilling import BurrContact, BurrDrilling
 from .loaders import (
     BONE,
     ColorTable,
@@ -33,8 +34,16 @@ from .registration import (
     register_points,
     rms_displacement,
 )
+from .sdf import SignedDistanceField, signed_distance
+from .twin import DigitalTwin, TwinState
 
 __all__ = [
+    "BurrContact",
+    "BurrDrilling",
+    "DigitalTwin",
+    "SignedDistanceField",
+    "TwinState",
+    "signed_distance",
     "DEFAULT_CORTICAL_THICKNESS",
     "PHANTOM_LABELS",
     "PHANTOM_SURFACE_Z",

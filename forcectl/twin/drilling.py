@@ -1,0 +1,308 @@
+"""Spherical-burr drilling: bone removal, injury accounting and dirty-region field refresh.
+
+The burr is a sphere of radius ``r`` [m] centred at the tool tip ``c`` (patient
+frame). Its *footprint* is the set of voxels whose centres ``x_v`` satisfy
+``|x_v - c| <= r``; it is found from a precomputed stencil of integer voxel
+offsets ``o`` (every offset with ``|A o| <= r + half the voxel diagonal``, ``A``
+the affine's linear part) around the voxel nearest to ``c``, tested exactly
+with ``|A (b + o - u)|^2 = |A o|^2 + 2 (A o) . e + |e|^2 <= r^2`` where
+``u`` is the continuous voxel coordinate of ``c``, ``b = round(u)`` and
+``e = A (b - u)``. Everything is vectorised over the few hundred stencil voxels.
+
+While the drill is on, every *bone* voxel (structures of kind "bone") in the
+footprint is removed; *critical* voxels are never removed, and each critical
+voxel the footprint covers counts once (unique voxels) as injury to its
+structure. Removed volume per structure = removed voxels x voxel volume.
+
+The bone fields are refreshed only where removal can have changed them: the
+voxel box of the removed footprints (the *dirty box*) grown by the band is
+recomputed from the current occupancy over that region grown by the band
+again (so every distance within the band sees all the bone that matters), and
+only the grown dirty box is written back. The fields of critical structures
+never change. Where a voxel belongs to a critical and a bone structure, it is
+treated as critical (never removed).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from types import MappingProxyType
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .._checks import check_positive
+from ..errors import InputError
+from .anatomy import Anatomy
+from .sdf import SignedDistanceField, as_point
+
+__all__ = ["BurrContact", "BurrDrilling"]
+
+_NONE = 255  # structure index of voxels that belong to no (remaining) structure
+
+
+@dataclass(frozen=True)
+class BurrContact:
+    """What the burr footprint covered at one step.
+
+    Attributes:
+        structures: Table indices of the structures with voxels in the footprint
+            (current occupancy, before this step's removal), ascending.
+        removed_voxels: Bone voxels removed by this step (0 when only probing).
+        new_injury_voxels: Critical voxels covered for the first time by this step.
+    """
+
+    structures: tuple[int, ...]
+    removed_voxels: int
+    new_injury_voxels: int
+
+    @property
+    def in_contact(self) -> bool:
+        """True when the footprint covers any structure voxel."""
+        return bool(self.structures)
+
+
+class BurrDrilling:
+    """Bone removal by a spherical burr on an anatomy, keeping its signed distance fields current.
+
+    Args:
+        anatomy: The anatomy being drilled (its labels are not modified; removal
+            is tracked in a separate occupancy mask).
+        fields: The anatomy's signed distance fields; the bone fields are
+            refreshed in place by :meth:`refresh`.
+        burr_radius: Burr radius r [m]. Default 1 mm (the paper's 2 mm burr).
+
+    Attributes:
+        anatomy, fields, burr_radius: As given.
+        voxel_volume_mm3: Volume of one voxel [mm^3].
+    """
+
+    def __init__(self, anatomy: Anatomy, fields: SignedDistanceField, *, burr_radius: float = 1e-3):
+        self.anatomy = anatomy
+        self.fields = fields
+        self.burr_radius = check_positive("burr_radius", burr_radius)
+        table = anatomy.structures
+        self._names = table.names
+        n = len(self._names)
+        if fields.names != self._names:
+            raise InputError("fields", f"built for {fields.names}, anatomy has {self._names}")
+        self._critical = table.critical_mask
+        self._shape = anatomy.shape
+        self._sid = np.full(anatomy.shape, _NONE, dtype=np.uint8)
+        for idx in list(np.flatnonzero(~self._critical)) + list(np.flatnonzero(self._critical)):
+            self._sid[anatomy.mask(self._names[int(idx)])] = idx  # critical last: it wins overlaps
+        self._sid_flat = self._sid.reshape(-1)
+        self._removed = np.zeros(anatomy.shape, dtype=bool)
+        self._removed_flat = self._removed.reshape(-1)
+        self._injured = np.zeros(anatomy.shape, dtype=bool)
+        self._injured_flat = self._injured.reshape(-1)
+        self._is_bone = np.zeros(256, dtype=bool)
+        self._is_bone[:n] = ~self._critical
+        self._is_crit = np.zeros(256, dtype=bool)
+        self._is_crit[:n] = self._critical
+        self._removed_count = np.zeros(n, dtype=np.int64)
+        self._injury_count = np.zeros(n, dtype=np.int64)
+        self._dirty: list[list[int] | None] = [None] * n
+        self.voxel_volume_mm3 = anatomy.voxel_volume_mm3()
+        self._build_stencil()
+        sp = anatomy.spacing
+        self._pad = np.ceil(fields.band / sp).astype(int) + 1
+        inv = np.linalg.inv(anatomy.affine)
+        self._inv = tuple(tuple(float(x) for x in row) for row in inv[:3])
+        self._version = 0
+
+    def _build_stencil(self) -> None:
+        A = self.anatomy.affine[:3, :3]
+        sp = self.anatomy.spacing
+        r = self.burr_radius
+        half_diag = 0.5 * float(np.linalg.norm(sp))
+        ext = np.ceil((r + half_diag) / sp).astype(int) + 1
+        grid = np.indices(tuple(2 * ext + 1)).reshape(3, -1).T - ext
+        world = grid @ A.T
+        keep = np.einsum("ij,ij->i", world, world) <= (r + half_diag) ** 2
+        self._offsets = np.ascontiguousarray(grid[keep])
+        self._P = np.ascontiguousarray(world[keep])
+        self._P2 = np.einsum("ij,ij->i", self._P, self._P)
+        self._ext = np.abs(self._offsets).max(axis=0)
+        s0 = self._shape[1] * self._shape[2]
+        s1 = self._shape[2]
+        self._strides = (s0, s1)
+        self._off_flat = self._offsets[:, 0] * s0 + self._offsets[:, 1] * s1 + self._offsets[:, 2]
+        self._A = A.copy()
+        self._r2 = r * r
+
+    # -- footprint -------------------------------------------------------
+    def _footprint(self, c: ArrayLike) -> tuple[NDArray[np.int64], tuple[int, int, int]]:
+        """Flat indices of the voxels whose centres lie within the burr, and the stencil base voxel."""
+        x, y, z = as_point("burr_centre", c)
+        a, b, cc = self._inv
+        u = (
+            a[0] * x + a[1] * y + a[2] * z + a[3],
+            b[0] * x + b[1] * y + b[2] * z + b[3],
+            cc[0] * x + cc[1] * y + cc[2] * z + cc[3],
+        )
+        base = (round(u[0]), round(u[1]), round(u[2]))
+        ex = self._ext
+        sh = self._shape
+        if any(base[k] + ex[k] < 0 or base[k] - ex[k] >= sh[k] for k in range(3)):
+            return np.empty(0, dtype=np.int64), base
+        e = self._A @ np.array([base[0] - u[0], base[1] - u[1], base[2] - u[2]])
+        d2 = self._P2 + 2.0 * (self._P @ e) + float(e @ e)
+        sel = d2 <= self._r2
+        base_flat = base[0] * self._strides[0] + base[1] * self._strides[1] + base[2]
+        if all(base[k] - ex[k] >= 0 and base[k] + ex[k] < sh[k] for k in range(3)):
+            return base_flat + self._off_flat[sel], base
+        idx = self._offsets[sel] + np.array(base)
+        ok = np.all((idx >= 0) & (idx < np.array(sh)), axis=1)
+        return base_flat + self._off_flat[sel][ok], base
+
+    def contact(self, burr_centre: ArrayLike) -> BurrContact:
+        """Structures the footprint at ``burr_centre`` [m, patient] covers; no side effects."""
+        flat, _ = self._footprint(burr_centre)
+        s = self._sid_flat[flat]
+        counts = np.bincount(s, minlength=256)
+        return BurrContact(tuple(int(i) for i in np.flatnonzero(counts[: len(self._names)])), 0, 0)
+
+    def drill(self, burr_centre: ArrayLike) -> BurrContact:
+        """One drilling step: remove the bone voxels in the footprint, count critical voxels as injury.
+
+        Args:
+            burr_centre: Burr centre (tool tip) [m], patient frame.
+
+        Returns:
+            The footprint's structures before removal and this step's removal and
+            new injury counts.
+        """
+        flat, base = self._footprint(burr_centre)
+        s = self._sid_flat[flat]
+        n = len(self._names)
+        counts = np.bincount(s, minlength=256)[:n]
+        touched = np.flatnonzero(counts)
+        if touched.size == 0:
+            return BurrContact((), 0, 0)
+        removed = 0
+        new_injury = 0
+        bone = self._is_bone[s]
+        if bone.any():
+            gone = flat[bone]
+            self._sid_flat[gone] = _NONE
+            self._removed_flat[gone] = True
+            ext = self._ext
+            for idx in touched:
+                if not self._critical[idx]:
+                    self._removed_count[idx] += counts[idx]
+                    removed += int(counts[idx])
+                    box = self._dirty[idx]
+                    lo = [max(base[k] - int(ext[k]), 0) for k in range(3)]
+                    hi = [min(base[k] + int(ext[k]) + 1, self._shape[k]) for k in range(3)]
+                    if box is None:
+                        self._dirty[idx] = lo + hi
+                    else:
+                        for k in range(3):
+                            box[k] = min(box[k], lo[k])
+                            box[3 + k] = max(box[3 + k], hi[k])
+            self._version += 1
+        crit = self._is_crit[s]
+        if crit.any():
+            cflat = flat[crit]
+            fresh = ~self._injured_flat[cflat]
+            if fresh.any():
+                newly = cflat[fresh]
+                self._injured_flat[newly] = True
+                self._injury_count += np.bincount(s[crit][fresh], minlength=256)[:n]
+                new_injury = int(newly.size)
+                self._version += 1
+        return BurrContact(tuple(int(i) for i in touched), removed, new_injury)
+
+    # -- field refresh -----------------------------------------------------
+    @property
+    def dirty(self) -> bool:
+        """True when bone has been removed since the last refresh."""
+        return any(b is not None for b in self._dirty)
+
+    def dirty_box(self, index: int) -> tuple[tuple[int, int, int], tuple[int, int, int]] | None:
+        """Voxel box (lo, hi exclusive) of the removals not yet refreshed in field ``index``, or None."""
+        b = self._dirty[index]
+        if b is None:
+            return None
+        return (b[0], b[1], b[2]), (b[3], b[4], b[5])
+
+    def refresh(self) -> int:
+        """Recompute the bone fields over their dirty regions; return the number of fields refreshed.
+
+        For each bone structure with a dirty box ``B``: the region ``R = B`` grown
+        by the band (in voxels) is written back, computed from the current
+        occupancy over ``R`` grown by the band again. Never a whole-volume rebuild
+        unless the dirty region covers the volume.
+        """
+        done = 0
+        sh = self._shape
+        pad = self._pad
+        for idx, box in enumerate(self._dirty):
+            if box is None:
+                continue
+            r_lo = [max(box[k] - int(pad[k]), 0) for k in range(3)]
+            r_hi = [min(box[3 + k] + int(pad[k]), sh[k]) for k in range(3)]
+            c_lo = [max(r_lo[k] - int(pad[k]), 0) for k in range(3)]
+            c_hi = [min(r_hi[k] + int(pad[k]), sh[k]) for k in range(3)]
+            occ = self.occupancy_box(idx, c_lo, c_hi)
+            self.fields.recompute_region(idx, occ, c_lo, r_lo, r_hi)
+            self._dirty[idx] = None
+            done += 1
+        return done
+
+    # -- state -------------------------------------------------------------
+    def occupancy_box(self, index: int, lo: list[int], hi: list[int]) -> NDArray[np.bool_]:
+        """Current occupancy of structure ``index`` over the voxel box ``[lo, hi)`` (a new array)."""
+        sl = tuple(slice(int(lo[k]), int(hi[k])) for k in range(3))
+        name = self._names[index]
+        occ = np.isin(self.anatomy.labels[sl], self.anatomy.label_values[name])
+        if not self._critical[index]:
+            occ &= ~self._removed[sl]
+        return occ
+
+    def occupancy(self, name: str) -> NDArray[np.bool_]:
+        """Current occupancy of structure ``name`` over the whole volume (a new array)."""
+        idx = self.anatomy.structures.index(name)
+        return self.occupancy_box(idx, [0, 0, 0], list(self._shape))
+
+    @property
+    def removed_mask(self) -> NDArray[np.bool_]:
+        """Read-only view of the removed-voxel mask (True where bone was drilled away)."""
+        v = self._removed.view()
+        v.setflags(write=False)
+        return v
+
+    @property
+    def injured_mask(self) -> NDArray[np.bool_]:
+        """Read-only view of the critical voxels the burr has covered."""
+        v = self._injured.view()
+        v.setflags(write=False)
+        return v
+
+    @property
+    def version(self) -> int:
+        """Counter incremented whenever removal or injury state changes."""
+        return self._version
+
+    @property
+    def removed_voxels(self) -> NDArray[np.int64]:
+        """Removed voxels per structure, table order (a new array; zero for critical ones)."""
+        return self._removed_count.copy()
+
+    @property
+    def injury_counts(self) -> NDArray[np.int64]:
+        """Unique injured voxels per structure, table order (a new array; zero for bone)."""
+        return self._injury_count.copy()
+
+    def removed_volume_mm3(self) -> MappingProxyType[str, float]:
+        """Removed volume [mm^3] per structure name (read-only mapping)."""
+        return MappingProxyType(
+            {name: float(self._removed_count[i]) * self.voxel_volume_mm3 for i, name in enumerate(self._names)}
+        )
+
+    def injury_voxels(self) -> MappingProxyType[str, int]:
+        """Unique injured voxels per critical structure name (read-only mapping)."""
+        return MappingProxyType(
+            {name: int(self._injury_count[i]) for i, name in enumerate(self._names) if self._critical[i]}
+        )

@@ -1,0 +1,503 @@
+"""Narrow-band signed distance fields, one per structure, with trilinear value and gradient.
+
+For each structure ``n`` of the anatomy's table the field ``phi_n`` [m] is
+positive outside the structure, negative inside and zero on its surface. It is
+computed with the ``edt`` package (exact Euclidean distance transform,
+anisotropic spacing honoured) from the structure's voxel occupancy:
+
+    raw(x)  = D_out(x) - D_in(x)
+    phi(x)  = raw(x) - sign(raw(x)) * h_n(x) / 2
+
+where ``D_out`` is the distance from an outside voxel centre to the nearest
+inside voxel centre, ``D_in`` the distance from an inside voxel centre to the
+nearest outside voxel centre, and ``h_n / 2`` moves the zero level from the
+voxel centres to the voxel faces half-way between them. ``h_n`` is the voxel
+size along the surface normal: the spacing ``h`` for isotropic voxels, and
+``sqrt(sum_k (n_k h_k)^2)`` with ``n = grad(raw) / |grad(raw)|`` for
+anisotropic voxels. For a voxelised slab this makes the error lie in
+``[-h_n/2, h_n/2)``.
+
+Narrow band: only ``|phi| <= band`` is meaningful; values are clamped to
+``[-band, band]`` and each field is stored (float32) cropped to its structure's
+voxel bounding box grown by ``band`` (plus one voxel), so memory scales with the
+structures, not the whole volume. A query point outside a field's box returns
+``+band`` (it is at least ``band`` from the structure). The default band is the
+largest margin gamma of the table plus the burr radius plus 0.5 mm, so every
+distance the classifier compares is exact.
+
+Queries interpolate trilinearly in continuous voxel coordinates
+``u = A^-1 (p - o)`` (``anatomy.world_to_voxel``, so rotated affines work);
+the gradient is that of the trilinear interpolant, mapped to patient axes by
+``grad_p = A^-T grad_u``. The single-point path is scalar Python with direct
+flat indexing into a memoryview of each field: for five fields this is faster
+than any numpy call, whose fixed overhead is a few microseconds.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import edt
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .._checks import as_finite_array, check_positive
+from ..errors import AnatomyError, InputError
+from .anatomy import Anatomy
+
+__all__ = ["DEFAULT_BAND_MARGIN", "SignedDistanceField", "as_point", "default_band", "signed_distance"]
+
+#: Margin [m] added to (largest gamma + burr radius) to give the default band.
+DEFAULT_BAND_MARGIN = 0.5e-3
+
+
+def signed_distance(
+    occupancy: NDArray[np.generic],
+    spacing: Sequence[float] | NDArray[np.float64],
+    band: float,
+    *,
+    isotropic: bool | None = None,
+) -> NDArray[np.float32]:
+    """Signed distance [m] of a voxel occupancy, positive outside, clamped to ``[-band, band]``.
+
+    Args:
+        occupancy: 3-D array, nonzero inside the structure.
+        spacing: Voxel size along each axis [m].
+        band: Clamp value [m] (> 0).
+        isotropic: Whether the spacing is isotropic (computed when None); selects
+            the constant half-voxel correction instead of the normal-dependent one.
+
+    Returns:
+        A new C-contiguous float32 array of the occupancy's shape (see the module
+        docstring for the formula).
+    """
+    occ = np.ascontiguousarray(occupancy != 0).view(np.uint8)
+    sp = tuple(float(s) for s in spacing)
+    if isotropic is None:
+        isotropic = max(sp) - min(sp) <= 1e-9 * max(sp)
+    if not occ.any():
+        return np.full(occ.shape, band, dtype=np.float32)
+    if occ.all():
+        return np.full(occ.shape, -band, dtype=np.float32)
+    raw = edt.edt(1 - occ, anisotropy=sp)  # outside: distance to the nearest inside centre
+    raw -= edt.edt(occ, anisotropy=sp)  # inside: minus the distance to the nearest outside centre
+    if isotropic:
+        half = np.float32(0.5 * sp[0])
+        raw -= np.copysign(half, raw)
+    else:
+        g = np.gradient(raw, *sp)
+        gn = np.sqrt(g[0] ** 2 + g[1] ** 2 + g[2] ** 2)
+        hn2 = (g[0] * sp[0]) ** 2 + (g[1] * sp[1]) ** 2 + (g[2] * sp[2]) ** 2
+        with np.errstate(invalid="ignore", divide="ignore"):
+            hn = np.where(gn > 1e-6, np.sqrt(hn2) / np.maximum(gn, 1e-30), np.float32(np.mean(sp)))
+        raw -= np.copysign(0.5 * hn, raw).astype(np.float32)
+    np.clip(raw, -band, band, out=raw)
+    return np.ascontiguousarray(raw, dtype=np.float32)
+
+
+def as_point(signal: str, p: Any) -> tuple[float, float, float]:
+    """Return ``p`` (a 3-sequence or (3,) array) as three finite floats, else raise InputError naming ``signal``.
+
+    The scalar fast path of the per-tick queries (no numpy conversion).
+    """
+    if type(p) is np.ndarray:
+        p = p.tolist()
+    try:
+        x, y, z = p
+        x = float(x)
+        y = float(y)
+        z = float(z)
+    except (TypeError, ValueError):
+        raise InputError(signal, "expected a point of 3 coordinates [m]", value=np.shape(p)) from None
+    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+        raise InputError(signal, "non-finite coordinate", value=(x, y, z))
+    return x, y, z
+
+
+class _Field:
+    """One cropped field: its box in volume voxel indices and float32 data."""
+
+    __slots__ = ("data", "flat", "hi", "lo", "n0", "n1", "n2", "o0", "o1", "o2", "s0", "s1")
+
+    def __init__(self, data: NDArray[np.float32], lo: tuple[int, int, int]):
+        self.data = data
+        self.lo: tuple[int, int, int] = lo
+        self.hi: tuple[int, int, int] = (lo[0] + data.shape[0], lo[1] + data.shape[1], lo[2] + data.shape[2])
+        self.o0, self.o1, self.o2 = lo
+        # largest valid base index along each axis (the cell [i0, i0 + 1] must exist)
+        self.n0, self.n1, self.n2 = data.shape[0] - 2, data.shape[1] - 2, data.shape[2] - 2
+        self.s0 = data.shape[1] * data.shape[2]
+        self.s1 = data.shape[2]
+        self.flat = memoryview(data.reshape(-1))  # type: ignore[arg-type]
+
+
+class SignedDistanceField:
+    """Narrow-band signed distance fields [m] of every structure of an anatomy (table order).
+
+    Build with :meth:`build`. Distances are to the structure surfaces from the
+    query point itself (the digital twin subtracts the burr radius).
+
+    Attributes:
+        anatomy: The anatomy the fields were built from.
+        names: Structure names in table order.
+        band: Narrow-band half-width [m]; values are clamped to ``[-band, band]``.
+    """
+
+    def __init__(
+        self,
+        anatomy: Anatomy,
+        fields: Sequence[NDArray[np.float32]],
+        boxes: Sequence[tuple[int, int, int]],
+        band: float,
+    ):
+        """Use :meth:`build`; this wraps already computed cropped fields."""
+        self.anatomy = anatomy
+        self.names = anatomy.structures.names
+        self.band = float(band)
+        if len(fields) != len(self.names) or len(boxes) != len(self.names):
+            raise AnatomyError(anatomy.source, "fields", f"expected {len(self.names)} fields, got {len(fields)}")
+        self._fields = [
+            _Field(np.ascontiguousarray(f, dtype=np.float32), (int(b[0]), int(b[1]), int(b[2])))
+            for f, b in zip(fields, boxes, strict=True)
+        ]
+        inv = np.linalg.inv(anatomy.affine)
+        self._inv = tuple(tuple(float(x) for x in row) for row in inv[:3])
+        self._inv_lin = inv[:3, :3].copy()
+        self._inv_off = inv[:3, 3].copy()
+        self._spacing = anatomy.spacing
+        self._isotropic = bool(np.ptp(self._spacing) <= 1e-9 * self._spacing.max())
+
+    # -- construction ---------------------------------------------------
+    @classmethod
+    def build(
+        cls,
+        anatomy: Anatomy,
+        band: float | None = None,
+        *,
+        burr_radius: float = 1e-3,
+        occupancies: Sequence[NDArray[np.bool_] | None] | None = None,
+    ) -> SignedDistanceField:
+        """Compute every structure's field with ``edt``.
+
+        Args:
+            anatomy: The labelled volume; its affine must have orthogonal columns.
+            band: Narrow-band half-width [m]; default ``max(gamma_n) + burr_radius + 0.5 mm``.
+            burr_radius: Burr radius [m] used for the default band.
+            occupancies: Optional per-structure occupancy volumes (table order,
+                full volume shape) replacing ``anatomy.mask(name)``; None entries
+                use the mask. The drilling model passes the current bone here.
+
+        Raises:
+            AnatomyError: a volume axis shorter than 2 voxels, a skewed affine, or
+                a wrong occupancy shape.
+            ConfigError: a non-positive band or burr radius.
+        """
+        r = check_positive("burr_radius", burr_radius)
+        b = default_band(anatomy, r) if band is None else check_positive("band", band)
+        check_geometry(anatomy)
+        sp = anatomy.spacing
+        pad = np.ceil(b / sp).astype(int) + 1
+        shape = np.array(anatomy.shape)
+        fields = []
+        boxes = []
+        iso = bool(np.ptp(sp) <= 1e-9 * sp.max())
+        for n, name in enumerate(anatomy.structures.names):
+            occ = occupancies[n] if occupancies is not None else None
+            if occ is None:
+                occ = anatomy.mask(name)
+            elif occ.shape != anatomy.shape:
+                raise AnatomyError(anatomy.source, f"occupancies[{name}]", f"shape {occ.shape} != {anatomy.shape}")
+            lo, hi = _bbox(occ)
+            if lo is None:  # empty (for example all bone drilled away): a minimal box, all +band
+                lo_b = np.zeros(3, dtype=int)
+                hi_b = np.minimum(shape, 2)
+            else:
+                lo_b = np.maximum(np.asarray(lo) - pad, 0)
+                hi_b = np.minimum(np.asarray(hi) + pad, shape)
+            sl = tuple(slice(int(a), int(c)) for a, c in zip(lo_b, hi_b, strict=True))
+            fields.append(signed_distance(occ[sl], sp, b, isotropic=iso))
+            boxes.append((int(lo_b[0]), int(lo_b[1]), int(lo_b[2])))
+        return cls(anatomy, fields, boxes, b)
+
+    # -- introspection --------------------------------------------------
+    @property
+    def n_structures(self) -> int:
+        """Number of structures (fields)."""
+        return len(self._fields)
+
+    def box(self, index: int) -> tuple[tuple[int, int, int], tuple[int, int, int]]:
+        """Voxel index box ``(lo, hi)`` (hi exclusive) of field ``index`` in the volume."""
+        f = self._fields[index]
+        return f.lo, f.hi
+
+    def field(self, index: int) -> NDArray[np.float32]:
+        """Read-only view of the stored (cropped, clamped) field ``index`` [m]."""
+        v = self._fields[index].data.view()
+        v.setflags(write=False)
+        return v
+
+    @property
+    def nbytes(self) -> int:
+        """Memory held by the fields [bytes]."""
+        return int(sum(f.data.nbytes for f in self._fields))
+
+    # -- single-point queries (hot path) --------------------------------
+    def _voxel(self, p: ArrayLike) -> tuple[float, float, float]:
+        x, y, z = as_point("p", p)
+        a, b, c = self._inv
+        return (
+            a[0] * x + a[1] * y + a[2] * z + a[3],
+            b[0] * x + b[1] * y + b[2] * z + b[3],
+            c[0] * x + c[1] * y + c[2] * z + c[3],
+        )
+
+    def _values(self, u: float, v: float, w: float) -> list[float]:
+        """Trilinear values of every field at continuous voxel coordinates (u, v, w)."""
+        i = math.floor(u)
+        j = math.floor(v)
+        k = math.floor(w)
+        fx = u - i
+        fy = v - j
+        fz = w - k
+        gx = 1.0 - fx
+        gy = 1.0 - fy
+        gz = 1.0 - fz
+        w00 = gx * gy
+        w01 = gx * fy
+        w10 = fx * gy
+        w11 = fx * fy
+        band = self.band
+        out = []
+        for f in self._fields:
+            a = i - f.o0
+            b = j - f.o1
+            c = k - f.o2
+            if 0 <= a <= f.n0 and 0 <= b <= f.n1 and 0 <= c <= f.n2:
+                s0 = f.s0
+                s1 = f.s1
+                m = f.flat
+                p = a * s0 + b * s1 + c
+                q = p + s1
+                r = p + s0
+                s = r + s1
+                out.append(
+                    w00 * (gz * m[p] + fz * m[p + 1])
+                    + w01 * (gz * m[q] + fz * m[q + 1])
+                    + w10 * (gz * m[r] + fz * m[r + 1])
+                    + w11 * (gz * m[s] + fz * m[s + 1])
+                )
+            else:
+                out.append(self._edge_value(f, u, v, w, band))
+        return out
+
+    @staticmethod
+    def _edge_value(f: _Field, u: float, v: float, w: float, band: float) -> float:
+        """Value at a point in the last cell layer or outside the box (+band)."""
+        a = u - f.o0
+        b = v - f.o1
+        c = w - f.o2
+        if not (0.0 <= a <= f.n0 + 1 and 0.0 <= b <= f.n1 + 1 and 0.0 <= c <= f.n2 + 1):
+            return band
+        i = min(int(a), f.n0)
+        j = min(int(b), f.n1)
+        k = min(int(c), f.n2)
+        fx = a - i
+        fy = b - j
+        fz = c - k
+        m = f.flat
+        p = i * f.s0 + j * f.s1 + k
+        q = p + f.s1
+        r = p + f.s0
+        s = r + f.s1
+        return (1 - fx) * (
+            (1 - fy) * ((1 - fz) * m[p] + fz * m[p + 1]) + fy * ((1 - fz) * m[q] + fz * m[q + 1])
+        ) + fx * ((1 - fy) * ((1 - fz) * m[r] + fz * m[r + 1]) + fy * ((1 - fz) * m[s] + fz * m[s + 1]))
+
+    def _gradient(self, index: int, u: float, v: float, w: float) -> tuple[float, float, float]:
+        """Gradient of field ``index``'s trilinear interpolant in patient axes [m/m]; zero outside its box."""
+        f = self._fields[index]
+        a = u - f.o0
+        b = v - f.o1
+        c = w - f.o2
+        if not (0.0 <= a <= f.n0 + 1 and 0.0 <= b <= f.n1 + 1 and 0.0 <= c <= f.n2 + 1):
+            return (0.0, 0.0, 0.0)
+        i = min(int(a), f.n0)
+        j = min(int(b), f.n1)
+        k = min(int(c), f.n2)
+        fx = a - i
+        fy = b - j
+        fz = c - k
+        gx = 1.0 - fx
+        gy = 1.0 - fy
+        gz = 1.0 - fz
+        m = f.flat
+        p = i * f.s0 + j * f.s1 + k
+        q = p + f.s1
+        r = p + f.s0
+        s = r + f.s1
+        c000 = m[p]
+        c001 = m[p + 1]
+        c010 = m[q]
+        c011 = m[q + 1]
+        c100 = m[r]
+        c101 = m[r + 1]
+        c110 = m[s]
+        c111 = m[s + 1]
+        du = gy * (gz * (c100 - c000) + fz * (c101 - c001)) + fy * (gz * (c110 - c010) + fz * (c111 - c011))
+        dv = gx * (gz * (c010 - c000) + fz * (c011 - c001)) + fx * (gz * (c110 - c100) + fz * (c111 - c101))
+        dw = gx * (gy * (c001 - c000) + fy * (c011 - c010)) + fx * (gy * (c101 - c100) + fy * (c111 - c110))
+        A = self._inv  # grad_p = A^-T grad_u
+        return (
+            A[0][0] * du + A[1][0] * dv + A[2][0] * dw,
+            A[0][1] * du + A[1][1] * dv + A[2][1] * dw,
+            A[0][2] * du + A[1][2] * dv + A[2][2] * dw,
+        )
+
+    def distances(self, p: ArrayLike) -> NDArray[np.float64]:
+        """Signed distance [m] from patient point ``p`` to every structure, table order.
+
+        Trilinear interpolation of each clamped field; ``+band`` outside a field's box.
+        """
+        u, v, w = self._voxel(p)
+        return np.array(self._values(u, v, w))
+
+    def distance_and_gradient(
+        self, p: ArrayLike, index: int, *, normalize: bool = True
+    ) -> tuple[float, NDArray[np.float64]]:
+        """Signed distance [m] to structure ``index`` and its gradient at ``p``.
+
+        Args:
+            p: Patient point [m].
+            index: Table index of the structure.
+            normalize: Return the unit outward normal ``grad / |grad|`` (default);
+                False returns the raw gradient of the interpolant (|grad| ~ 1 in
+                the band, 0 where the field is clamped or outside its box).
+        """
+        if not 0 <= index < len(self._fields):
+            raise InputError("index", f"expected a structure index in [0, {len(self._fields)})", value=index)
+        u, v, w = self._voxel(p)
+        f = self._fields[index]
+        d = self._edge_value(f, u, v, w, self.band)
+        g = self._gradient(index, u, v, w)
+        if normalize:
+            n = math.sqrt(g[0] * g[0] + g[1] * g[1] + g[2] * g[2])
+            if n > 0.0:
+                g = (g[0] / n, g[1] / n, g[2] / n)
+        return d, np.array(g)
+
+    def distances_and_closest_normal(self, p: ArrayLike) -> tuple[list[float], int, tuple[float, float, float]]:
+        """Distances to every structure (a list, table order), the closest index and its unit normal.
+
+        The fused hot-path query used by the digital twin: one voxel transform,
+        one trilinear pass over the fields, one gradient. The normal is (0, 0, 0)
+        where the closest field is flat (clamped).
+        """
+        u, v, w = self._voxel(p)
+        d = self._values(u, v, w)
+        n = 0
+        best = d[0]
+        for idx in range(1, len(d)):
+            if d[idx] < best:
+                best = d[idx]
+                n = idx
+        g = self._gradient(n, u, v, w)
+        norm = math.sqrt(g[0] * g[0] + g[1] * g[1] + g[2] * g[2])
+        if norm > 0.0:
+            g = (g[0] / norm, g[1] / norm, g[2] / norm)
+        return d, n, g
+
+    # -- batch queries ---------------------------------------------------
+    def distances_batch(self, P: ArrayLike) -> NDArray[np.float64]:
+        """Signed distances [m] at ``m`` patient points ``P`` (m, 3) to every structure: (m, n).
+
+        Vectorised trilinear interpolation; agrees with :meth:`distances`.
+        """
+        pts = as_finite_array("P", P, (None, 3))
+        U = pts @ self._inv_lin.T + self._inv_off
+        out = np.empty((pts.shape[0], len(self._fields)))
+        for n, f in enumerate(self._fields):
+            out[:, n] = self._batch_one(f, U)
+        return out
+
+    def _batch_one(self, f: _Field, U: NDArray[np.float64]) -> NDArray[np.float64]:
+        L = U - np.array([f.o0, f.o1, f.o2], dtype=np.float64)
+        top = np.array([f.n0 + 1, f.n1 + 1, f.n2 + 1], dtype=np.float64)
+        inside = np.all((L >= 0.0) & (L <= top), axis=1)
+        base = np.minimum(np.floor(np.clip(L, 0.0, top)).astype(np.int64), np.array([f.n0, f.n1, f.n2]))
+        fr = np.clip(L, 0.0, top) - base
+        data = f.data
+        i, j, k = base[:, 0], base[:, 1], base[:, 2]
+        fx, fy, fz = fr[:, 0], fr[:, 1], fr[:, 2]
+        c00 = data[i, j, k] * (1 - fz) + data[i, j, k + 1] * fz
+        c01 = data[i, j + 1, k] * (1 - fz) + data[i, j + 1, k + 1] * fz
+        c10 = data[i + 1, j, k] * (1 - fz) + data[i + 1, j, k + 1] * fz
+        c11 = data[i + 1, j + 1, k] * (1 - fz) + data[i + 1, j + 1, k + 1] * fz
+        val = (c00 * (1 - fy) + c01 * fy) * (1 - fx) + (c10 * (1 - fy) + c11 * fy) * fx
+        return np.where(inside, val, self.band)
+
+    # -- updates (drilling) ----------------------------------------------
+    def recompute_region(
+        self,
+        index: int,
+        occupancy: NDArray[np.generic],
+        occupancy_lo: Sequence[int],
+        region_lo: Sequence[int],
+        region_hi: Sequence[int],
+    ) -> None:
+        """Recompute field ``index`` on a sub-box and write back the region ``[region_lo, region_hi)``.
+
+        The caller passes the structure's current occupancy over a compute box
+        that contains the region grown by ``band`` (so every distance within the
+        band is exact); values are written only where the region overlaps the
+        field's own box. Used by the drilling model for dirty-region refreshes.
+
+        Args:
+            index: Table index of the structure.
+            occupancy: Current occupancy over the compute box (nonzero inside).
+            occupancy_lo: Volume voxel index of the compute box's first voxel.
+            region_lo: First voxel (inclusive) of the region to write back.
+            region_hi: Last voxel (exclusive) of the region to write back.
+        """
+        f = self._fields[index]
+        phi = signed_distance(occupancy, self._spacing, self.band, isotropic=self._isotropic)
+        lo = [max(int(region_lo[a]), f.lo[a], int(occupancy_lo[a])) for a in range(3)]
+        hi = [min(int(region_hi[a]), f.hi[a], int(occupancy_lo[a]) + occupancy.shape[a]) for a in range(3)]
+        if any(h <= low for low, h in zip(lo, hi, strict=True)):
+            return
+        dst = tuple(slice(lo[a] - f.lo[a], hi[a] - f.lo[a]) for a in range(3))
+        src = tuple(slice(lo[a] - int(occupancy_lo[a]), hi[a] - int(occupancy_lo[a])) for a in range(3))
+        f.data[dst] = phi[src]
+
+
+def default_band(anatomy: Anatomy, burr_radius: float) -> float:
+    """Default narrow band [m]: the largest gamma of the table + burr radius + 0.5 mm."""
+    return float(anatomy.structures.margins.max()) + float(burr_radius) + DEFAULT_BAND_MARGIN
+
+
+def check_geometry(anatomy: Anatomy) -> None:
+    """Raise AnatomyError unless every axis has >= 2 voxels and the affine's columns are orthogonal."""
+    if min(anatomy.shape) < 2:
+        raise AnatomyError(
+            anatomy.source, "labels", f"every axis needs >= 2 voxels for interpolation, got {anatomy.shape}"
+        )
+    cols = anatomy.affine[:3, :3] / anatomy.spacing
+    if not np.allclose(cols.T @ cols, np.eye(3), atol=1e-6):
+        raise AnatomyError(
+            anatomy.source, "affine", "direction cosines are not orthogonal (skewed grids are not supported)"
+        )
+
+
+def _bbox(mask: NDArray[np.generic]) -> tuple[tuple[int, int, int] | None, tuple[int, int, int] | None]:
+    """Voxel bounding box (lo inclusive, hi exclusive) of the nonzero voxels, or (None, None)."""
+    lo = []
+    hi = []
+    for axis in range(3):
+        other = tuple(a for a in range(3) if a != axis)
+        nz = np.flatnonzero(np.any(mask, axis=other))
+        if nz.size == 0:
+            return None, None
+        lo.append(int(nz[0]))
+        hi.append(int(nz[-1]) + 1)
+    return (lo[0], lo[1], lo[2]), (hi[0], hi[1], hi[2])
