@@ -639,8 +639,6 @@ class SafetySupervisor:
                     s.watchdog.age_s,
                     self.params.fault_after_s,
                 )
-            if s.saturated:
-                self._causes.setdefault(name, f"{name} saturated (re-tare needed)")
         return hold
 
     def _check_reading(self, t: float, s: _Sensor, r: SensorReading) -> None:
