@@ -262,27 +262,14 @@ def _load_table(path: str | None) -> StructureTable | None:
     return None if path is None else StructureTable.from_yaml(path)
 
 
-def _load_anatomy(spec: str, seed: int, table: StructureTable | None) -> Any:
-    """'phantom' -> the procedural phantom; otherwise a file or folder through forcectl.twin.loaders."""
-    if spec == "phantom":
-        from .twin import temporal_bone_phantom
+def _anatomy_source(spec: str, seed: int, table: StructureTable | None) -> Any:
+    """'phantom' or a file/folder, as a picklable recipe (loaded where the session runs)."""
+    from .study import AnatomySource
 
-        anatomy = temporal_bone_phantom(seed=seed)
-        return anatomy
-    from .twin import loaders
-
-    p = Path(spec)
-    if not p.exists():
-        raise ConfigError("--anatomy", spec, "no such file or folder")
-    kwargs: dict[str, Any] = {} if table is None else {"structures": table}
-    name = p.name.lower()
-    if p.is_dir():
-        return loaders.load_png_stack(p, **kwargs)
-    if name.endswith(".seg.nrrd"):
-        return loaders.load_slicer_segmentation(p, **kwargs)
-    if name.endswith((".nrrd", ".nhdr", ".nii", ".nii.gz")):
-        return loaders.load_label_map(p, **kwargs)
-    raise ConfigError("--anatomy", spec, "expected 'phantom', a .seg.nrrd, .nrrd, .nhdr, .nii(.gz) file or a folder")
+    try:
+        return AnatomySource.parse(spec, seed, table)
+    except ConfigError as exc:
+        raise ConfigError("--anatomy", exc.value, exc.reason) from None
 
 
 def _session_fn() -> Callable[..., Any]:
@@ -335,7 +322,7 @@ def _cmd_demo(o: dict[str, Any]) -> int:
     from .metrics import compute_metrics
 
     table = _load_table(o["table"])
-    anatomy = _load_anatomy(o["anatomy"], o["anatomy_seed"], table)
+    anatomy = _anatomy_source(o["anatomy"], o["anatomy_seed"], table).load()
     fn = _session_fn()
     extra = _session_options(fn, table)
     metrics_table = table if table is not None else getattr(anatomy, "structures", None) or StructureTable.default()
@@ -382,7 +369,7 @@ def _cmd_simulate(o: dict[str, Any]) -> int:
     if o["output"] is None:
         raise ConfigError("--output", None, "required: the recording file to write")
     table = _load_table(o["table"])
-    anatomy = _load_anatomy(o["anatomy"], o["anatomy_seed"], table)
+    anatomy = _anatomy_source(o["anatomy"], o["anatomy_seed"], table).load()
     fn = _session_fn()
     out = Path(o["output"])
     result = fn(
@@ -463,7 +450,7 @@ def _cmd_study(o: dict[str, Any]) -> int:
     from .study import run_study
 
     table = _load_table(o["table"])
-    anatomy = _load_anatomy(o["anatomy"], o["anatomy_seed"], table)
+    anatomy = _anatomy_source(o["anatomy"], o["anatomy_seed"], table)
     fn = _session_fn()
     out = Path(o["out_dir"])
     con = _console()

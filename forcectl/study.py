@@ -46,6 +46,7 @@ from .metrics import SET_NAMES, OperatingColumn, SessionMetrics, compute_metrics
 
 __all__ = [
     "CONDITIONS",
+    "AnatomySource",
     "DEFAULT_PROFILES",
     "ConditionSummary",
     "PairedTest",
@@ -66,6 +67,63 @@ CONDITIONS: tuple[Condition, Condition] = ("without", "with")
 DEFAULT_PROFILES: tuple[str, ...] = ("novice", "attending", "erratic")
 
 SessionFn = Callable[..., Any]
+
+
+@dataclass(frozen=True)
+class AnatomySource:
+    """A small picklable recipe for an anatomy, loaded where the session runs (e.g. on a Dask worker).
+
+    Attributes:
+        path: A 3D Slicer ``.seg.nrrd``, a label map (``.nrrd``, ``.nhdr``,
+            ``.nii``, ``.nii.gz``) or a folder of RGBA PNG slices; None for the
+            procedural temporal-bone phantom.
+        phantom_seed: Seed of the phantom's geometry (ignored for files).
+        structures: Control structure table given to the loader (None: the default).
+    """
+
+    path: str | None = None
+    phantom_seed: int = 0
+    structures: StructureTable | None = None
+
+    @classmethod
+    def parse(cls, spec: str | Path, phantom_seed: int = 0, structures: StructureTable | None = None) -> AnatomySource:
+        """``"phantom"`` or a path; a path must exist.
+
+        Raises:
+            ConfigError: The path does not exist or has an unknown suffix.
+        """
+        if str(spec) == "phantom":
+            return cls(None, int(phantom_seed), structures)
+        p = Path(spec)
+        if not p.exists():
+            raise ConfigError("anatomy", str(spec), "no such file or folder")
+        name = p.name.lower()
+        if not (p.is_dir() or name.endswith((".seg.nrrd", ".nrrd", ".nhdr", ".nii", ".nii.gz"))):
+            raise ConfigError(
+                "anatomy", str(spec), "expected 'phantom', a .seg.nrrd, .nrrd, .nhdr, .nii(.gz) file or a PNG folder"
+            )
+        return cls(str(p), int(phantom_seed), structures)
+
+    def load(self) -> Any:
+        """Build or load the :class:`forcectl.twin.Anatomy`."""
+        kwargs: dict[str, Any] = {} if self.structures is None else {"structures": self.structures}
+        if self.path is None:
+            from .twin import temporal_bone_phantom
+
+            return temporal_bone_phantom(seed=self.phantom_seed, **kwargs)
+        from .twin import loaders
+
+        p = Path(self.path)
+        if p.is_dir():
+            return loaders.load_png_stack(p, **kwargs)
+        if p.name.lower().endswith(".seg.nrrd"):
+            return loaders.load_slicer_segmentation(p, **kwargs)
+        return loaders.load_label_map(p, **kwargs)
+
+    @property
+    def label(self) -> str:
+        """A readable name: phantom(seed=N) or the path."""
+        return f"phantom(seed={self.phantom_seed})" if self.path is None else self.path
 
 
 @dataclass(frozen=True)
@@ -208,7 +266,8 @@ def run_session_spec(
 
     Args:
         spec: The session.
-        anatomy: Passed to the session function (None: its default phantom).
+        anatomy: Passed to the session function: an Anatomy, an
+            :class:`AnatomySource` (loaded here), or None (its default phantom).
         table: Metrics table; the anatomy's (else the paper's) when omitted.
         out_dir: Folder for the recording (kept); None records to a temporary
             file that is removed afterwards.
@@ -220,9 +279,11 @@ def run_session_spec(
     from .io.recording import read_recording
 
     fn = session_fn if session_fn is not None else _default_session_fn()
+    start = time.perf_counter()
+    if isinstance(anatomy, AnatomySource):
+        anatomy = anatomy.load()
     if table is None:
         table = getattr(anatomy, "structures", None) or StructureTable.default()
-    start = time.perf_counter()
     with contextlib.ExitStack() as stack:
         if out_dir is None:
             folder = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="forcectl-")))
@@ -605,9 +666,17 @@ def _run_all(
             with _dask_client(scheduler, workers) as client:
                 n_workers = len(client.scheduler_info().get("workers", {}))
                 anatomy = kwargs.get("anatomy")
-                if anatomy is not None and not isinstance(anatomy, (str, Path)):
-                    # ship a loaded anatomy to every worker once, not with every task
-                    kwargs = {**kwargs, "anatomy": client.scatter(anatomy, broadcast=True)}
+                if anatomy is not None and not isinstance(anatomy, AnatomySource):
+                    # ship an in-memory anatomy to every worker once, not with every task
+                    try:
+                        kwargs = {**kwargs, "anatomy": client.scatter(anatomy, broadcast=True)}
+                    except Exception as exc:
+                        raise ConfigError(
+                            "anatomy",
+                            type(anatomy).__name__,
+                            f"cannot be sent to Dask workers ({exc}); pass an AnatomySource (file path or phantom "
+                            "seed) so each worker loads it, or run serially",
+                        ) from None
                 futures = [
                     client.submit(run_session_spec, spec, key=f"forcectl-{label}-{spec.key}", pure=False, **kwargs)
                     for spec in specs
@@ -732,8 +801,11 @@ def run_study(
         profiles: Surgeon profile names.
         seeds: Number of seeds (0..N-1) or the seeds themselves.
         duration: Simulated duration per session [s].
-        anatomy: Anatomy for every session (an :class:`forcectl.twin.Anatomy`),
-            or None for the session function's default phantom.
+        anatomy: Anatomy for every session: an :class:`AnatomySource` (a
+            phantom seed or a file, loaded on each worker), an in-memory
+            :class:`forcectl.twin.Anatomy` (must be picklable for Dask), a
+            path or "phantom" (parsed into an AnatomySource), or None for the
+            session function's default phantom.
         scheduler: Address of an existing Dask scheduler; None starts a local
             cluster in-process.
         workers: Local cluster size; default one worker per core.
@@ -774,8 +846,14 @@ def run_study(
     if min_pairs < 1:
         raise ConfigError("min_pairs", min_pairs, "must be >= 1")
     fn = session_fn if session_fn is not None else _default_session_fn()
+    if isinstance(anatomy, (str, Path)):
+        anatomy = AnatomySource.parse(anatomy, structures=table)
     if table is None:
-        table = getattr(anatomy, "structures", None) or StructureTable.default()
+        if isinstance(anatomy, AnatomySource):
+            table = anatomy.structures
+        else:
+            table = getattr(anatomy, "structures", None)
+        table = table if table is not None else StructureTable.default()
     base_options = tuple(sorted((session_options or {}).items()))
     kwargs: dict[str, Any] = {
         "anatomy": anatomy,
