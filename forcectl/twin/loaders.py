@@ -335,7 +335,7 @@ def _assemble(
         raise ConfigError("missing_structures", missing_structures, "must be 'error' or 'drop'", src)
     shape = layers[0].shape
     n_struct = len(table)
-    # precedence codes: critical structures, bone structures, bone to split, plane splits, unmapped
+    # precedence (highest first): critical structures, plane splits, unmapped segments, bone, bone to split
     by_layer: dict[int, dict[int, _Segment]] = {}
     for seg in segments:
         by_layer.setdefault(seg.layer, {})[seg.value] = seg
@@ -369,13 +369,14 @@ def _assemble(
             return rank_of[("bone", None)]
         return rank_of[("s", t)]
 
-    acc = np.zeros(shape, dtype=np.int32)
+    rank_dtype = np.uint8 if len(ranks) < 256 else np.int32
+    acc = np.zeros(shape, dtype=rank_dtype)
     n_claims = np.zeros(shape, dtype=np.uint8) if len(layers) > 1 else None
     for li, layer in enumerate(layers):
         declared = by_layer.get(li, {})
         if not declared:
             continue
-        lut = np.zeros(max(declared) + 1, dtype=np.int32)
+        lut = np.zeros(max(declared) + 1, dtype=rank_dtype)
         for v, seg in declared.items():
             lut[v] = seg_rank(seg)
         r = lut[layer]  # every value of the layer is declared (checked above)
@@ -384,20 +385,21 @@ def _assemble(
         np.maximum(acc, r, out=acc)
     overlap = int(np.count_nonzero(n_claims > 1)) if n_claims is not None else 0
 
-    labels = np.zeros(shape, dtype=np.uint16 if n_struct + len(unmapped) + 1 > 255 else np.uint8)
     label_of = {s.name: i + 1 for i, s in enumerate(table)}
+    extra_labels: dict[str, int] = {seg.name: n_struct + 1 + i for i, seg in enumerate(unmapped)}
+    out_of_rank = np.zeros(
+        len(ranks) + 1, dtype=np.uint16 if n_struct + len(unmapped) + len(splits) > 254 else np.uint8
+    )
     for name in critical + bone:
-        labels[acc == rank_of[("s", name)]] = label_of[name]
+        out_of_rank[rank_of[("s", name)]] = label_of[name]
+    for i, seg in enumerate(unmapped):
+        out_of_rank[rank_of[("u", i)]] = extra_labels[seg.name]
+    labels = np.asarray(out_of_rank[acc], dtype=out_of_rank.dtype)  # plane splits, bone to split: 0 until below
 
     def world(mask: NDArray[np.bool_]) -> NDArray[np.float64]:
         ijk = np.argwhere(mask).astype(np.float64)
         return ijk @ affine[:3, :3].T + affine[:3, 3]
 
-    extra_labels: dict[str, int] = {}
-    for i, seg in enumerate(unmapped):
-        value = n_struct + 1 + i
-        labels[acc == rank_of[("u", i)]] = value
-        extra_labels[seg.name] = value
     for i, seg in enumerate(splits):
         ps = seg.target
         if not isinstance(ps, PlaneSplit):
@@ -1001,7 +1003,6 @@ def load_png_stack(
 
     names = list(ct.colors)
     palette = np.array([ct.colors[n] for n in names], dtype=np.float64)
-    packed_palette = {(r << 16) | (g << 8) | b: i + 1 for i, (r, g, b) in enumerate(ct.colors.values())}
     first = _read_rgba(files[0])
     size0 = (first.shape[1], first.shape[0])  # (columns, rows)
     vol = np.zeros((size0[0], size0[1], len(files)), dtype=np.uint8 if len(names) < 255 else np.uint16)
@@ -1021,31 +1022,31 @@ def load_png_stack(
         packed = (rgb[..., 0] << 16) | (rgb[..., 1] << 8) | rgb[..., 2]
         opaque = rgba[..., 3] > 0
         uniq, inv = np.unique(packed[opaque], return_inverse=True)
-        lab_u = np.zeros(len(uniq), dtype=np.int64)
-        for ui, u in enumerate(uniq.tolist()):
-            exact = packed_palette.get(int(u))
-            if exact is not None:
-                lab_u[ui] = exact
-                continue
-            c = np.array([(u >> 16) & 255, (u >> 8) & 255, u & 255], dtype=np.float64)
-            d = np.linalg.norm(palette - c, axis=1)
-            best = int(np.argmin(d))
-            n_pix = int(np.count_nonzero(inv == ui))
-            if d[best] <= tol:
-                lab_u[ui] = best + 1
-                near_counts[best + 1] += n_pix
-                max_dist = max(max_dist, float(d[best]))
-            elif allow_drop:
-                dropped += n_pix
-            else:
+        n_u = np.bincount(inv.reshape(-1), minlength=len(uniq))
+        rgb_u = np.stack([(uniq >> 16) & 255, (uniq >> 8) & 255, uniq & 255], axis=1).astype(np.float64)
+        dist = np.linalg.norm(rgb_u[:, None, :] - palette[None, :, :], axis=2)  # (unique colours, table)
+        best = np.argmin(dist, axis=1)
+        d_best = dist[np.arange(len(uniq)), best]
+        lab_u = (best + 1).astype(np.int64)  # distance 0 is an exact match
+        near = (d_best > 0) & (d_best <= tol)
+        if near.any():
+            near_counts += np.bincount(best[near] + 1, weights=n_u[near], minlength=len(names) + 1).astype(np.int64)
+            max_dist = max(max_dist, float(d_best[near].max()))
+        far = d_best > tol
+        if far.any():
+            if not allow_drop:
+                ui = int(np.flatnonzero(far)[0])
+                u = int(uniq[ui])
                 where = np.argwhere(opaque & (packed == u))[0]
                 raise AnatomyError(
                     str(f),
                     "color",
-                    f"unknown colour {tuple(int(x) for x in c)} at row {int(where[0])}, column {int(where[1])} "
-                    f"({n_pix} pixels): nearest is {names[best]!r} at distance {d[best]:.1f} > tolerance {tol}; "
-                    "add it to the colour table, raise the tolerance, or allow_drop=True",
+                    f"unknown colour {tuple(int(x) for x in rgb_u[ui])} at row {int(where[0])}, column {int(where[1])} "
+                    f"({int(n_u[ui])} pixels): nearest is {names[int(best[ui])]!r} at distance {d_best[ui]:.1f} > "
+                    f"tolerance {tol}; add it to the colour table, raise the tolerance, or allow_drop=True",
                 )
+            dropped += int(n_u[far].sum())
+            lab_u[far] = 0
         slice_labels = np.zeros((rows, cols), dtype=vol.dtype)
         slice_labels[opaque] = lab_u[inv.reshape(-1)]
         vol[:, :, k] = slice_labels.T  # i = column, j = row
