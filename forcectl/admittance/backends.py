@@ -83,26 +83,22 @@ def refine_active_set(
     at_upper = x >= upper - scale
     at_lower = (x <= lower + scale) & ~at_upper
     if dual is not None:
-        dmax = float(np.max(np.abs(dual))) if dual.size else 0.0
-        dtol = 1e-6 * (1.0 + dmax)
+        dtol = 1e-6 * (1.0 + float(np.abs(dual).max()))
         at_upper |= dual > dtol
         at_lower |= (dual < -dtol) & ~at_upper
-    xr = x.copy()
-    xr[at_upper] = upper[at_upper]
-    xr[at_lower] = lower[at_lower]
     free = ~(at_upper | at_lower)
-    if free.any():
-        fixed = ~free
-        rhs = -(f[free] + H[np.ix_(free, fixed)] @ xr[fixed])
-        try:
-            xr[free] = np.linalg.solve(H[np.ix_(free, free)], rhs)
-        except np.linalg.LinAlgError:
-            return None
-        if np.any(xr[free] > upper[free]) or np.any(xr[free] < lower[free]):
-            return None
+    # one n x n system without sub-matrix extraction: free rows H x = -f, active rows x_i = bound_i
+    M = np.where(free[:, None], H, np.eye(x.size))
+    r = np.where(free, -f, np.where(at_upper, upper, lower))
+    try:
+        xr = np.linalg.solve(M, r)
+    except np.linalg.LinAlgError:
+        return None
+    if not math.isfinite(xr.dot(xr)) or (xr > upper).any() or (xr < lower).any():
+        return None
     g = H @ xr + f
-    gtol = tol * (1.0 + float(np.max(np.abs(g))))
-    if np.any(g[at_upper] > gtol) or np.any(g[at_lower] < -gtol) or not np.all(np.isfinite(xr)):
+    gtol = tol * (1.0 + float(np.abs(g).max()))
+    if (g[at_upper] > gtol).any() or (g[at_lower] < -gtol).any():
         return None
     return xr
 
