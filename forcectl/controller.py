@@ -2,18 +2,23 @@
 
 Per tick (the only place that knows this order)::
 
-    inputs checked (finite, shapes)              -> else zero velocity, latched fault
+    safety.check: t, q, F_H, F_T, distances, samples  -> else stop (zero velocity); latched fault
+                  (finite, shapes, ranges, freshness,     on bad input, hold on stale data
+                  status words, hard force limit)
     twin.update(tip, |F_T|, t) or distances      -> operating structure, U
     GainSchedule.update(|F_T|, U, t)             -> sigma (held at 1.0 when assist=False)
-    AdmittanceSolver.solve(q, F_H, sigma, dt)    -> dq within the joint bounds
-    solver failure                               -> zero velocity for this tick
+    AdmittanceSolver.solve(q, F_H, sigma, dt,    -> dq within the joint bounds and the safety
+        dq_lower, dq_upper = safety window)          layer's acceleration / braking window
+    solver failure                               -> zero velocity for this tick (latched after 5)
+    safety.finish: velocity caps, tool-tip speed cap, acceleration, braking -> the command
 
-Faults are latched: once a tick has faulted, every following tick commands
-zero velocity and carries the same :class:`~forcectl.errors.SafetyFault`
-until :meth:`SituationalAwareController.reset` is called.
+Faults are latched by the safety layer (:class:`forcectl.safety.SafetySupervisor`,
+``self.safety``): once a tick has faulted, every following tick commands zero
+velocity, disables the drill (``TickResult.drill_enabled``) and carries the same
+:class:`~forcectl.errors.SafetyFault` until :meth:`SituationalAwareController.reset`
+succeeds, which it does only once the cause is gone.
 
-Safety-layer hook points are marked ``# safety:``; the safety layer
-(``forcectl.safety``) plugs in there.
+Safety integration owned by the safety layer (``# safety:`` marks the calls).
 """
 
 from __future__ import annotations
@@ -26,11 +31,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ._checks import as_finite_vector, check_positive
+from ._checks import check_positive
 from .classifier import ClassifierResult, StructureClassifier
 from .config import AdmittanceParams, GainParams, StructureTable
-from .errors import ForceCtlError, InputError, SafetyFault, SolverError
+from .errors import ConfigError, ForceCtlError, SafetyFault, SolverError
 from .gains import GainSchedule, Regime
+from .safety import SafetyParams, SafetySupervisor, TickOutcome
 
 if TYPE_CHECKING:  # imported lazily: the admittance and twin packages pull in Pinocchio / edt
     from .admittance import AdmittanceSolver, RobotModel
@@ -58,9 +64,13 @@ class TickResult:
         distances: Signed distances used (table order) [m], read-only.
         twin: The twin state, when a twin supplied the distances.
         fault: The latched fault, or None.
-        stopped: True when the command was forced to zero (fault, stale data, solver failure).
+        stopped: True when the command was forced to zero (fault, stale data, solver failure,
+            not engaged).
         solver_error: The solver failure of this tick, if any.
-        timings: Seconds spent per part ("twin", "gains", "solver", "total").
+        timings: Seconds spent per part ("safety", "twin", "gains", "solver", "total").
+        drill_enabled: False in the FAULT state: the drill must be switched off.
+        hold: Stopped because a sensor's data is stale (not a latched fault).
+        report: What the safety layer limited or why it stopped ("" when nothing).
     """
 
     t: float
@@ -78,6 +88,9 @@ class TickResult:
     stopped: bool = False
     solver_error: SolverError | None = None
     timings: dict[str, float] = field(default_factory=dict)
+    drill_enabled: bool = True
+    hold: bool = False
+    report: str = ""
 
 
 class SituationalAwareController:
@@ -89,6 +102,10 @@ class SituationalAwareController:
         gains: Gain-schedule parameters (paper defaults).
         admittance: Admittance gains G, weights W, damping.
         backend: QP backend name for the solver (None: the solver's default).
+        safety: The safety layer: :class:`~forcectl.safety.SafetyParams` (a
+            supervisor is built from them and the model's limits), a ready
+            :class:`~forcectl.safety.SafetySupervisor` (e.g. with registered,
+            tared sensors), or None for the default parameters.
         twin: A DigitalTwin supplying distances from the tool-tip position; when
             None, :meth:`step` needs ``distances``.
         dt: Control period [s] (1/500 by default).
@@ -104,7 +121,7 @@ class SituationalAwareController:
         gains: GainParams | None = None,
         admittance: AdmittanceParams | None = None,
         backend: str | None = None,
-        safety: Any = None,
+        safety: SafetyParams | SafetySupervisor | None = None,
         twin: DigitalTwin | None = None,
         dt: float = 1.0 / 500.0,
         assist: bool = True,
@@ -124,19 +141,45 @@ class SituationalAwareController:
         self.solver: AdmittanceSolver = AdmittanceSolver(model, self.admittance_params, **kwargs)
         self.dt = check_positive("dt", dt)
         self.assist = bool(assist)
-        self.safety = safety  # safety: the supervisor from forcectl.safety plugs in here
         self._nv = int(model.nv)
-        self._zero = np.zeros(self._nv)
-        self._zero.setflags(write=False)
-        self._fault: SafetyFault | None = None
+        # safety: the supervisor owns validation, limits and the latched fault
+        if isinstance(safety, SafetySupervisor):
+            if safety.limits.nv != self._nv or abs(safety.limits.dt - self.dt) > 1e-12:
+                raise ConfigError(
+                    "safety", safety, f"supervisor built for nv={safety.limits.nv}, dt={safety.limits.dt}"
+                )
+            self.safety = safety
+        elif safety is None or isinstance(safety, SafetyParams):
+            self.safety = SafetySupervisor.for_model(model, safety, self.dt, n_structures=len(table))
+        else:
+            raise ConfigError("safety", safety, "expected SafetyParams, SafetySupervisor or None")
         self._history: deque[TickResult] = deque(maxlen=_HISTORY)
-        self._dq_prev = np.zeros(self._nv)
 
     # -- state ------------------------------------------------------------
     @property
     def fault(self) -> SafetyFault | None:
         """The latched fault, or None."""
-        return self._fault
+        return self.safety.fault
+
+    @property
+    def velocity_limits(self) -> NDArray[np.float64]:
+        """Joint velocity caps in force [rad/s or m/s] (read-only)."""
+        return self.safety.velocity_limits
+
+    @property
+    def acceleration_limits(self) -> NDArray[np.float64]:
+        """Joint acceleration limits a_max in force [rad/s^2 or m/s^2] (read-only)."""
+        return self.safety.acceleration_limits
+
+    @property
+    def cartesian_speed_limit(self) -> float:
+        """Tool-tip linear speed cap [m/s]."""
+        return self.safety.cartesian_speed_limit
+
+    @property
+    def force_limit(self) -> float:
+        """Hard limit on |F_T| [N] (sustained above it for more than 10 ms latches a fault)."""
+        return self.safety.force_limit
 
     @property
     def history(self) -> tuple[TickResult, ...]:
@@ -144,33 +187,31 @@ class SituationalAwareController:
         return tuple(self._history)
 
     def engage(self, t: float, q: ArrayLike) -> None:
-        """Start (or restart) from the measured state with zero velocity."""
-        as_finite_vector("q", q, self._nv)
+        """Start (or restart) from the measured state with zero velocity.
+
+        Raises:
+            SafetyFault: (not latched) refused: a fault is latched, a registered
+                sensor has no valid tare or is saturated, q is non-finite or
+                outside the joint limits.
+        """
+        self.safety.engage(t, q)  # safety: tare check, watchdogs started, dq(k-1) = 0
         self.schedule.reset()
-        self._dq_prev = np.zeros(self._nv)
-        # safety: supervisor engage (tare check, watchdog reset)
 
     def reset(self) -> None:
-        """Leave the latched fault state; the next tick starts from zero velocity."""
-        self._fault = None
+        """Leave the latched fault state once its cause is gone; the next tick starts from zero velocity.
+
+        Raises:
+            SafetyFault: refused, naming the cause still present on the last tick.
+        """
+        self.safety.reset()  # safety: refuses while the cause is present
         self.schedule.reset()
-        self._dq_prev = np.zeros(self._nv)
 
     # -- the tick -----------------------------------------------------------
-    def _latch(
-        self, signal: str, reason: str, t: float, element: int | None = None, value: Any = None, limit: Any = None
-    ) -> SafetyFault:
-        if self._fault is None:
-            self._fault = SafetyFault(
-                signal, reason, element=element, value=value, limit=limit, t=t, history=tuple(self._history)
-            )
-        return self._fault
-
     def _stopped(
         self,
         t: float,
         force_norm: float,
-        reason_fault: SafetyFault | None,
+        out: TickOutcome,
         solver_error: SolverError | None = None,
         timings: dict[str, float] | None = None,
         cls: ClassifierResult | None = None,
@@ -181,7 +222,7 @@ class SituationalAwareController:
         d = distances if distances is not None else np.full(len(self.table), np.nan)
         res = TickResult(
             t=t,
-            dq=self._zero,
+            dq=out.dq,
             sigma=self.schedule.sigma,
             regime=self.schedule.regime,
             operating=cls.name if cls is not None else None,
@@ -191,12 +232,14 @@ class SituationalAwareController:
             force_norm=force_norm,
             distances=d,
             twin=twin_state,
-            fault=reason_fault,
+            fault=out.fault,
             stopped=True,
             solver_error=solver_error,
             timings=timings or {},
+            drill_enabled=out.drill_enabled,
+            hold=out.hold,
+            report=out.report,
         )
-        self._dq_prev = np.zeros(self._nv)
         self._history.append(res)
         return res
 
@@ -220,72 +263,83 @@ class SituationalAwareController:
                 force part is used).
             distances: Signed distances d_n [m] in table order; required when the
                 controller has no twin, ignored otherwise.
-            samples: Sensor freshness information for the safety layer.
+            samples: Sensor freshness information for the safety layer: a
+                ``hal.ForceEstimate``, a mapping ``{sensor: WrenchSample}``, or
+                None (freshness and status words are then not checked).
 
         Returns:
-            The tick result; ``dq`` is zero whenever ``fault`` is set or ``stopped``.
+            The tick result; ``dq`` is zero whenever ``fault`` is set or ``stopped``
+            (with the default immediate stop).
         """
         t0 = time.perf_counter()
-        if self._fault is not None:
-            return self._stopped(float(t), float("nan"), self._fault)
-        # safety: pre-tick checks (freshness, status words, ranges) go here
+        sup = self.safety
+        ft_in = F_T
         try:
-            tt = float(t)
-            if not np.isfinite(tt):
-                raise InputError("t", "must be finite", value=t)
-            qv = as_finite_vector("q", q, self._nv)
-            fh = as_finite_vector("F_H", F_H, 6)
-            ft_raw = np.asarray(F_T, dtype=np.float64)
-            ft = as_finite_vector("F_T", ft_raw[:3] if ft_raw.shape == (6,) else ft_raw, 3)
-        except InputError as exc:
-            fault = self._latch(
-                exc.signal, exc.reason, float(t) if np.isfinite(float(t)) else float("nan"), exc.element, exc.value
-            )
-            return self._stopped(float(t), float("nan"), fault)
-        force_norm = float(np.sqrt(ft @ ft))
+            ft_arr = np.asarray(F_T, dtype=np.float64)
+            if ft_arr.shape == (6,):
+                ft_in = ft_arr[:3]
+        except (TypeError, ValueError):
+            pass  # the safety check reports it
+        # safety: every input validated, freshness, status words, ranges, hard force limit
+        chk = sup.check(t, q, F_H, ft_in, distances if self.twin is None else None, samples=samples)
+        tt = chk.t
+        force_norm = chk.force_norm
+        timings: dict[str, float] = {"safety": time.perf_counter() - t0}
+        if not chk.proceed:
+            return self._stopped(tt, force_norm, sup.finish(None), timings=timings)
+        qv, fh = chk.q, chk.F_H
+        if qv is None or fh is None:  # proceed implies both are valid
+            return self._stopped(tt, force_norm, sup.finish(None), timings=timings)
 
-        timings: dict[str, float] = {}
         twin_state = None
         J = None
+        t1 = time.perf_counter()
         try:
+            p, _R, J = self.model.tip_and_jacobian(qv)
             if self.twin is not None:
-                p, _R, J = self.model.tip_and_jacobian(qv)
                 twin_state = self.twin.update(p, force_norm, tt)
                 cls = twin_state.classification
                 d = twin_state.distances
             else:
-                if distances is None:
-                    raise InputError("distances", "required when the controller has no digital twin")
-                d = as_finite_vector("distances", distances, len(self.table))
+                if chk.distances is None:
+                    sup.trip("distances", "required when the controller has no digital twin")
+                    return self._stopped(tt, force_norm, sup.finish(None, J), timings=timings)
+                d = chk.distances
                 cls = self.classifier.classify(d, force_norm)
-            t1 = time.perf_counter()
-            timings["twin"] = t1 - t0
+            t2 = time.perf_counter()
+            timings["twin"] = t2 - t1
             sigma_sched = self.schedule.update(force_norm, cls.U, tt)
             sigma = sigma_sched if self.assist else 1.0
-            t2 = time.perf_counter()
-            timings["gains"] = t2 - t1
+            t3 = time.perf_counter()
+            timings["gains"] = t3 - t2
         except ForceCtlError as exc:
             signal = getattr(exc, "signal", getattr(exc, "parameter", "controller"))
-            fault = self._latch(str(signal), str(exc), tt, getattr(exc, "element", None), getattr(exc, "value", None))
-            return self._stopped(tt, force_norm, fault, timings=timings, twin_state=twin_state)
+            sup.trip(str(signal), str(exc), element=getattr(exc, "element", None), value=getattr(exc, "value", None))
+            return self._stopped(tt, force_norm, sup.finish(None, J), timings=timings, twin_state=twin_state)
 
         try:
-            dq = self.solver.solve(qv, fh, sigma, self.dt, J=J)
+            # safety: the QP gets the acceleration / braking window as extra joint bounds
+            dq_des = self.solver.solve(qv, fh, sigma, self.dt, dq_lower=chk.dq_lower, dq_upper=chk.dq_upper, J=J)
         except SolverError as exc:
-            timings["solver"] = time.perf_counter() - t2
+            timings["solver"] = time.perf_counter() - t3
+            out = sup.solver_failed(exc, J, sigma=sigma)
             return self._stopped(
-                tt, force_norm, None, solver_error=exc, timings=timings, cls=cls, distances=d, twin_state=twin_state
+                tt, force_norm, out, solver_error=exc, timings=timings, cls=cls, distances=d, twin_state=twin_state
             )
-        # safety: post-solve limits (acceleration, Cartesian cap, braking) go here
-        t3 = time.perf_counter()
-        timings["solver"] = t3 - t2
-        timings["total"] = t3 - t0
-        dq.setflags(write=False)
+        t4 = time.perf_counter()
+        timings["solver"] = t4 - t3
+        # safety: final limits (velocity, tool-tip speed, acceleration, braking), always enforced
+        out = sup.finish(dq_des, J, sigma=sigma)
+        if out.stopped:
+            return self._stopped(tt, force_norm, out, timings=timings, cls=cls, distances=d, twin_state=twin_state)
+        t5 = time.perf_counter()
+        timings["safety"] += t5 - t4
+        timings["total"] = t5 - t0
         d = np.array(d)
         d.setflags(write=False)
         res = TickResult(
             t=tt,
-            dq=dq,
+            dq=out.dq,
             sigma=sigma,
             regime=self.schedule.regime,
             operating=cls.name,
@@ -298,7 +352,9 @@ class SituationalAwareController:
             fault=None,
             stopped=False,
             timings=timings,
+            drill_enabled=out.drill_enabled,
+            hold=False,
+            report=out.report,
         )
-        self._dq_prev = dq
         self._history.append(res)
         return res

@@ -392,17 +392,21 @@ class SafetySupervisor:
         self._state = "disengaged"
 
     def reset(self) -> None:
-        """Leave the FAULT state once its cause is gone; returns to "disengaged".
+        """Leave the FAULT state once its cause is gone (the explicit operator action).
 
         The causes are judged on the last checked tick: every signal valid and
         in range, every sensor fresh with an OK status, saturated sensors
         re-tared, |F_T| within the force limit, the last timed tick on time.
+        Faults reported from outside (:meth:`trip`) and solver failures are
+        per-tick causes, re-checked on the next tick. The loop returns to the
+        state it had before the fault ("engaged" or "disengaged") with the
+        previous command set to zero, so motion restarts from zero velocity
+        within the acceleration limit. Without a latched fault this does nothing.
 
         Raises:
             SafetyFault: reset refused, naming the cause still present.
         """
         if not self.latch.latched:
-            self._state = "disengaged"
             return
         t = math.nan if self._t_prev is None else self._t_prev
         for name, s in self._sensors.items():
@@ -414,11 +418,33 @@ class SafetySupervisor:
         if self._last_deadline_missed:
             raise SafetyFault("deadline", "reset refused: the last tick missed its deadline", t=t)
         self.latch.clear()
-        self._state = "disengaged"
         self._dq_prev = np.zeros(self._nv)
         self._debounce.clear()
         self._solver_failures = 0
         self.force_monitor.reset()
+
+    def trip(
+        self,
+        signal: str,
+        reason: str,
+        *,
+        element: int | None = None,
+        value: Any = None,
+        limit: Any = None,
+        t: float | None = None,
+    ) -> SafetyFault:
+        """Latch a fault found outside the supervisor (the controller's twin or classifier, a
+        missing signal); the current tick, if checked and not finished, becomes a stopping tick.
+
+        Returns:
+            The latched fault (the first one if already latched).
+        """
+        tt = self._t_now if t is None else float(t)
+        f = self.latch.trip(signal, reason, element=element, value=value, limit=limit, t=tt)
+        if not self._event:
+            at = f"[{element}]" if element is not None else ""
+            self._event = f"{signal}{at} {reason}"
+        return f
 
     # -- deadline -------------------------------------------------------------
     def report_tick_time(self, t_begin: float, t_end: float) -> DeadlineStatus:

@@ -164,14 +164,17 @@ def test_latched_fault_never_auto_resumes_and_reset_needs_the_cause_gone():
     for _ in range(30):  # good inputs again: still latched, still zero, same fault
         _, out = loop.tick()
         assert out.fault is fault and np.array_equal(out.dq, np.zeros(5))
-    sup.reset()
-    assert sup.state == "disengaged" and sup.fault is None
-    _, out = loop.tick()  # not engaged: still zero
-    assert out.stopped and np.array_equal(out.dq, np.zeros(5))
-    sup.engage(loop.t, loop.q)
+    sup.reset()  # the explicit reset: back to engaged, from zero velocity
+    assert sup.state == "engaged" and sup.fault is None
     _, out = loop.tick()
     assert not out.stopped
     assert np.all(np.abs(out.dq) <= sup.limits.max_step() * (1 + 1e-12)), "the first command never jumps"
+    sup.disengage()
+    _, out = loop.tick()  # not engaged: zero
+    assert out.stopped and np.array_equal(out.dq, np.zeros(5)) and out.fault is None
+    sup.engage(loop.t, loop.q)
+    _, out = loop.tick()
+    assert not out.stopped and np.all(np.abs(out.dq) <= sup.limits.max_step() * (1 + 1e-12))
 
 
 def test_engage_refused_while_faulted_and_with_bad_q():
@@ -234,7 +237,7 @@ def test_status_error_stops_and_latches():
         sup.reset()
     loop.tick()
     sup.reset()  # OK status again: the cause is gone
-    assert sup.state == "disengaged"
+    assert sup.state == "engaged"
 
 
 def test_saturation_stays_latched_until_re_tare():
@@ -249,6 +252,7 @@ def test_saturation_stays_latched_until_re_tare():
     with pytest.raises(SafetyFault, match="re-tared"):
         sup.reset()
     assert not sup.is_tared("wrist")
+    sup.disengage()
     sup.mark_tared("wrist")
     sup.reset()
     sup.engage(loop.t, loop.q)
