@@ -129,7 +129,11 @@ class BurrDrilling:
         self._strides = (s0, s1)
         self._off_flat = self._offsets[:, 0] * s0 + self._offsets[:, 1] * s1 + self._offsets[:, 2]
         self._A = A.copy()
+        self._Arows = tuple(tuple(float(x) for x in row) for row in A)
         self._r2 = r * r
+        # voxel centres exactly on the sphere (lattice ties) count as inside despite rounding
+        self._Q = 0.5 * (self._r2 * (1.0 + 1e-9) - self._P2)
+        self._buf = np.empty(len(self._P))
 
     # -- footprint -------------------------------------------------------
     def _footprint(self, c: ArrayLike) -> tuple[NDArray[np.int64], tuple[int, int, int]]:
@@ -146,9 +150,16 @@ class BurrDrilling:
         sh = self._shape
         if any(base[k] + ex[k] < 0 or base[k] - ex[k] >= sh[k] for k in range(3)):
             return np.empty(0, dtype=np.int64), base
-        e = self._A @ np.array([base[0] - u[0], base[1] - u[1], base[2] - u[2]])
-        d2 = self._P2 + 2.0 * (self._P @ e) + float(e @ e)
-        sel = d2 <= self._r2
+        # |P + e|^2 <= r^2  <=>  P.e + |e|^2 / 2 <= (r^2 - |P|^2) / 2 = Q
+        a0, a1, a2 = base[0] - u[0], base[1] - u[1], base[2] - u[2]
+        A = self._Arows
+        e0 = A[0][0] * a0 + A[0][1] * a1 + A[0][2] * a2
+        e1 = A[1][0] * a0 + A[1][1] * a1 + A[1][2] * a2
+        e2 = A[2][0] * a0 + A[2][1] * a1 + A[2][2] * a2
+        buf = self._buf
+        np.dot(self._P, np.array((e0, e1, e2)), out=buf)
+        buf += 0.5 * (e0 * e0 + e1 * e1 + e2 * e2)
+        sel = buf <= self._Q
         base_flat = base[0] * self._strides[0] + base[1] * self._strides[1] + base[2]
         if all(base[k] - ex[k] >= 0 and base[k] + ex[k] < sh[k] for k in range(3)):
             return base_flat + self._off_flat[sel], base

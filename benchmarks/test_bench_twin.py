@@ -1,0 +1,224 @@
+"""Digital-twin benchmarks: field queries, field builds, burr removal, dirty refresh, the per-tick update.
+
+Run: python -m pytest benchmarks/test_bench_twin.py --benchmark-enable -q
+(FORCECTL_BENCH_LARGE=1 adds the 512 x 512 x 505 build). With benchmarks disabled
+(the default) every test runs once on small inputs as a plain test.
+"""
+
+from __future__ import annotations
+
+import os
+import resource
+
+import numpy as np
+import pytest
+import scipy.ndimage as ndi
+
+from forcectl.twin.drilling import BurrDrilling
+from forcectl.twin.phantom import temporal_bone_phantom
+from forcectl.twin.sdf import SignedDistanceField
+from forcectl.twin.twin import DigitalTwin
+
+LARGE = os.environ.get("FORCECTL_BENCH_LARGE") == "1"
+
+
+@pytest.fixture(scope="module")
+def phantom():
+    return temporal_bone_phantom(seed=0)  # 120 x 120 x 80 voxels of 0.2 mm
+
+
+@pytest.fixture(scope="module")
+def fields(phantom):
+    return SignedDistanceField.build(phantom)
+
+
+def query_points(phantom, n=64, seed=0):
+    rng = np.random.default_rng(seed)
+    lo, hi = phantom.bounds()
+    return rng.uniform(lo + 2e-3, hi - 2e-3, size=(n, 3))
+
+
+# -- one query: distances to the five structures + gradient of the closest --------------
+def test_query_fused(benchmark, phantom, fields):
+    P = query_points(phantom)
+    it = iter(range(10**9))
+
+    def run():
+        return fields.distances_and_closest_normal(P[next(it) % len(P)])
+
+    d, n, g = benchmark(run)
+    assert len(d) == 5 and 0 <= n < 5
+
+
+def test_query_baseline_map_coordinates(benchmark, phantom, fields):
+    """Baseline: scipy.ndimage.map_coordinates (order 1) per structure on full-volume fields + gradient."""
+    full = []
+    for idx in range(fields.n_structures):
+        vol = np.full(phantom.shape, fields.band, dtype=np.float32)
+        (lo, hi) = fields.box(idx)
+        vol[tuple(slice(a, b) for a, b in zip(lo, hi, strict=True))] = fields.field(idx)
+        full.append(vol)
+    P = query_points(phantom)
+    U = phantom.world_to_voxel(P)
+    it = iter(range(10**9))
+    steps = np.vstack([np.eye(3), -np.eye(3)]) * 0.5
+
+    def run():
+        u = U[next(it) % len(U)]
+        d = [float(ndi.map_coordinates(f, u[:, None], order=1, mode="nearest")[0]) for f in full]
+        n = int(np.argmin(d))
+        g = ndi.map_coordinates(full[n], (u + steps).T, order=1, mode="nearest")
+        return d, n, (g[:3] - g[3:]) / phantom.spacing
+
+    d, n, _ = benchmark(run)
+    assert len(d) == 5
+    # the baseline computes the same distances as the fused query
+    u = U[0]
+    ref = fields.distances(phantom.voxel_to_world(u))
+    base = [float(ndi.map_coordinates(f, u[:, None], order=1, mode="nearest")[0]) for f in full]
+    np.testing.assert_allclose(base, ref, atol=1e-6)
+
+
+# -- the per-tick twin update without removal ----------------------------------------------
+@pytest.fixture(scope="module")
+def twin(phantom):
+    return DigitalTwin(phantom)
+
+
+def test_update_free_space(benchmark, twin):
+    t = iter(np.arange(0, 1e6, 0.002))
+    state = benchmark(lambda: twin.update([0.0, 0.0, 1.5e-3], 0.5, next(t), drill_on=False))
+    assert not state.in_contact
+
+
+def test_update_in_contact_drill_off(benchmark, twin):
+    t = iter(np.arange(1e6, 2e6, 0.002))
+    state = benchmark(lambda: twin.update([0.0, 0.0, 0.5e-3], 0.5, next(t), drill_on=False))
+    assert state.in_contact and state.removed_voxels == 0
+
+
+# -- one burr removal step -------------------------------------------------------------------
+def drilling_path(phantom, n):
+    """A raster of burr centres 0.05 mm apart inside the bone block under the surface."""
+    k = np.arange(n)
+    x = -8e-3 + (k % 300) * 0.05e-3
+    y = -8e-3 + (k // 300) * 2.5e-3
+    return np.column_stack([x, y, np.full(n, -2.5e-3)])
+
+
+def test_burr_removal_step(benchmark, phantom):
+    sdf = SignedDistanceField.build(phantom)
+    drill = BurrDrilling(phantom, sdf, burr_radius=1e-3)
+    path = drilling_path(phantom, 2400)
+    it = iter(range(10**9))
+    res = benchmark(lambda: drill.drill(path[next(it) % len(path)]))
+    assert res.structures
+
+
+def test_burr_removal_baseline_bruteforce(benchmark, phantom):
+    """Baseline: the footprint from a fresh mesh of the burr's voxel box every step (no stencil)."""
+    labels = phantom.labels
+    removed = np.zeros(phantom.shape, dtype=bool)
+    bone_vals = list(phantom.label_values["cortical_bone"]) + list(phantom.label_values["trabecular_bone"])
+    path = drilling_path(phantom, 2400)
+    it = iter(range(10**9))
+    r = 1e-3
+
+    def step():
+        c = path[next(it) % len(path)]
+        u = phantom.world_to_voxel(c)
+        lo = np.maximum(np.floor(u - r / phantom.spacing).astype(int), 0)
+        hi = np.minimum(np.ceil(u + r / phantom.spacing).astype(int) + 1, phantom.shape)
+        ijk = np.stack(np.meshgrid(*[np.arange(a, b) for a, b in zip(lo, hi, strict=True)], indexing="ij"), -1)
+        X = phantom.voxel_to_world(ijk.reshape(-1, 3))
+        inside = np.linalg.norm(X - c, axis=1) <= r
+        sel = tuple(ijk.reshape(-1, 3)[inside].T)
+        bone = np.isin(labels[sel], bone_vals) & ~removed[sel]
+        removed[tuple(np.array(sel)[:, bone])] = True
+        return int(bone.sum())
+
+    benchmark(step)
+
+
+# -- dirty refresh after a 1 mm stroke -----------------------------------------------------
+def test_dirty_refresh_after_1mm_stroke(benchmark, phantom):
+    sdf = SignedDistanceField.build(phantom)
+    drill = BurrDrilling(phantom, sdf, burr_radius=1e-3)
+    starts = iter(range(10**6))
+
+    def setup():
+        k = next(starts)
+        x0 = -9e-3 + (k % 9) * 2e-3
+        y0 = -9e-3 + ((k // 9) % 9) * 2e-3
+        z0 = -0.5e-3 - (k // 81) * 1.5e-3
+        for s in np.linspace(0.0, 1e-3, 21):  # 1 mm stroke, 0.05 mm per physics tick
+            drill.drill([x0 + s, y0, z0])
+        return (), {}
+
+    n = benchmark.pedantic(drill.refresh, setup=setup, rounds=30 if not benchmark.disabled else 1, iterations=1)
+    assert n >= 1 and not drill.dirty
+
+
+def test_dirty_refresh_baseline_full_rebuild(benchmark, phantom):
+    """Baseline: rebuild every field from the current occupancy."""
+    sdf = SignedDistanceField.build(phantom)
+    drill = BurrDrilling(phantom, sdf, burr_radius=1e-3)
+    for s in np.linspace(0.0, 1e-3, 21):
+        drill.drill([s, 0.0, -0.5e-3])
+    occ = [drill.occupancy(name) for name in phantom.structures.names]
+    out = benchmark.pedantic(
+        lambda: SignedDistanceField.build(phantom, occupancies=occ), rounds=3 if not benchmark.disabled else 1
+    )
+    assert out.n_structures == 5
+
+
+# -- building all fields -----------------------------------------------------------------
+def volume(benchmark, n_large=False):
+    if n_large:
+        return temporal_bone_phantom(seed=0, voxel_size=0.05e-3, size=(25.6e-3, 25.6e-3, 25.25e-3))  # 512x512x505
+    if benchmark.disabled:
+        return temporal_bone_phantom(seed=0, voxel_size=0.4e-3, size=(25.6e-3, 25.6e-3, 25.6e-3))  # 64^3
+    return temporal_bone_phantom(seed=0, voxel_size=0.1e-3, size=(25.6e-3, 25.6e-3, 25.6e-3))  # 256^3
+
+
+def scipy_signed_fields(an, band):
+    out = []
+    for name in an.structures.names:
+        m = an.mask(name)
+        d = ndi.distance_transform_edt(~m, sampling=an.spacing) - ndi.distance_transform_edt(m, sampling=an.spacing)
+        out.append(np.clip(d, -band, band).astype(np.float32))
+    return out
+
+
+def test_build_all_fields_256(benchmark):
+    an = volume(benchmark)
+    out = benchmark.pedantic(lambda: SignedDistanceField.build(an), rounds=3 if not benchmark.disabled else 1)
+    assert out.n_structures == 5
+    benchmark.extra_info["shape"] = an.shape
+    benchmark.extra_info["field_MB"] = out.nbytes / 1e6
+
+
+def test_build_all_fields_256_baseline_scipy(benchmark):
+    an = volume(benchmark)
+    band = SignedDistanceField.build(an).band if benchmark.disabled else 3e-3
+    out = benchmark.pedantic(lambda: scipy_signed_fields(an, band), rounds=1)
+    assert len(out) == 5
+
+
+@pytest.mark.skipif(not LARGE, reason="set FORCECTL_BENCH_LARGE=1 for the 512 x 512 x 505 volume")
+def test_build_all_fields_512x512x505(benchmark):
+    an = volume(benchmark, n_large=True)
+    assert an.shape == (512, 512, 505)
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    out = benchmark.pedantic(lambda: SignedDistanceField.build(an), rounds=1)
+    benchmark.extra_info["peak_rss_GB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
+    benchmark.extra_info["rss_before_GB"] = before / 1e6
+    benchmark.extra_info["field_MB"] = out.nbytes / 1e6
+    assert out.n_structures == 5
+
+
+@pytest.mark.skipif(not LARGE, reason="set FORCECTL_BENCH_LARGE=1 for the 512 x 512 x 505 volume")
+def test_build_all_fields_512x512x505_baseline_scipy(benchmark):
+    an = volume(benchmark, n_large=True)
+    out = benchmark.pedantic(lambda: scipy_signed_fields(an, 3e-3), rounds=1)
+    assert len(out) == 5
