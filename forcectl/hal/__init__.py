@@ -20,6 +20,7 @@ from .base import (
     WrenchSample,
     status_names,
 )
+from .estimation import FilterKind, ForceEstimate, ForceEstimator, LowPass, SteadyStateKalman, kalman_design
 from .sim_rems import SimulatedREMS
 from .sim_sensors import (
     DRILL_DEFAULTS,
@@ -49,18 +50,24 @@ __all__ = [
     "Fault",
     "FaultInjection",
     "FaultKind",
+    "FilterKind",
+    "ForceEstimate",
+    "ForceEstimator",
     "ForceSensor",
     "JointState",
+    "LowPass",
     "Robot",
     "SimClock",
     "SimulatedDrillSensor",
     "SimulatedForceSensor",
     "SimulatedREMS",
     "SimulatedWristSensor",
+    "SteadyStateKalman",
     "ToolLoad",
     "WallClock",
     "WrenchModel",
     "WrenchSample",
+    "kalman_design",
     "rotate_wrench",
     "status_names",
     "transport_wrench",
