@@ -446,7 +446,7 @@ def _assemble(
         if not keep:
             raise AnatomyError(src, "structures", "no structure of the table has voxels")
         new_table = StructureTable(tuple(keep), table.safety_margin)
-        remap = np.zeros(int(labels.max()) + 1, dtype=labels.dtype)
+        remap = np.zeros(max([int(labels.max()), n_struct, *extra_labels.values()]) + 1, dtype=labels.dtype)
         for j, s in enumerate(new_table):
             remap[label_of[s.name]] = j + 1
         base = len(new_table) + 1

@@ -376,6 +376,10 @@ def test_png_stack_index_order_spacing_and_report(tmp_path):
     with pytest.raises(AnatomyError, match="PlaneSplit") as exc:
         load_png_stack(tmp_path / "stack", spacing=(0.4e-3, 0.5e-3, 0.6e-3))
     assert exc.value.field == "tegmen"
+    dropped = load_png_stack(tmp_path / "stack", spacing=(0.4e-3, 0.5e-3, 0.6e-3), missing_structures="drop")
+    assert dropped.structures.names == table.names
+    np.testing.assert_array_equal(dropped.labels, a.labels)  # same table order -> same labels
+    assert dropped.metadata["extra_labels"] == a.metadata["extra_labels"]
 
 
 def test_png_stack_unknown_colour_and_allow_drop(tmp_path):
