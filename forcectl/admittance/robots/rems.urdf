@@ -28,7 +28,8 @@
     wrist, so rotations do not translate the last joint origin).
   - wrist force/torque sensor frame "wrist_sensor": 0.03 m below the tilt
     axis, on the tool axis (6-axis F/T sensor between tilt link and handle).
-  - drill handle "drill_handle": 0.03 m to 0.11 m below the tilt axis.
+  - drill handle "drill_handle": 0.045 m to 0.125 m below the tilt axis
+    (below the 0.015 m thick sensor).
   - tool tip frame "tool_tip": the burr centre, 0.15 m below the tilt axis
     (the last joint), so the neutral tip position is (0, 0, 0.25) m.
   Assumed masses (solid boxes/cylinders; inertias from the usual formulas)
