@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from .plan import DrillingPlan, PlanRegion
+from .runner import RateLimiter, SessionResult, TickStats, placement, run_session
+from .surgeons import PROFILES, SimulatedSurgeon, SurgeonProfile, surgeon_profile
 from .world import (
     CORTICAL,
     CRITICAL,
@@ -18,12 +21,23 @@ from .world import (
 __all__ = [
     "CORTICAL",
     "CRITICAL",
+    "PROFILES",
     "TRABECULAR",
     "Contact",
+    "DrillingPlan",
     "DrillingWorld",
     "Material",
+    "PlanRegion",
+    "RateLimiter",
+    "SessionResult",
+    "SimulatedSurgeon",
+    "SurgeonProfile",
+    "TickStats",
     "WorldState",
     "cap_depth",
     "cap_volume",
     "default_materials",
+    "placement",
+    "run_session",
+    "surgeon_profile",
 ]

@@ -1,0 +1,268 @@
+"""Drilling plans generated from an anatomy: where a simulated surgeon drills, in what order.
+
+A plan is a sequence of regions. Each region works on one structure: for a
+critical structure it thins the bone over it (sweeps at depth levels that go
+down until the burr centre is ``burr_radius + residual`` above the structure's
+shallowest point, leaving ``residual`` bone), for a bone structure it removes
+bone at a point of the surface far from every critical structure. Sweeps run
+along the structure's main lateral direction (along a tube, across a plate),
+as surgeons skeletonise the sinus or follow the nerve.
+
+The geometry is read from the label volume only (no phantom-specific
+knowledge), so a plan can be built for any loaded anatomy: the approach
+direction ``a`` (unit, from the bone towards the surgeon) is given, or taken
+as the direction from the material's centroid to the air's centroid.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .._checks import as_finite_vector, check_positive
+from ..errors import AnatomyError, ConfigError
+from ..twin.anatomy import Anatomy
+
+__all__ = ["DrillingPlan", "PlanRegion"]
+
+
+@dataclass(frozen=True)
+class PlanRegion:
+    """One region of the plan (patient frame, metres).
+
+    Attributes:
+        structure: The structure the region works on.
+        critical: True when thinning bone over a critical structure.
+        entry: Point above the bone surface, in air, where the region starts.
+        waypoints: (m, 3) burr-centre targets, in order, going down level by level.
+        final: Number of trailing waypoints (the deepest level's sweep) the
+            surgeon cycles through once reached.
+        target_depth: Depth of the deepest level below the bone surface [m].
+    """
+
+    structure: str
+    critical: bool
+    entry: NDArray[np.float64]
+    waypoints: NDArray[np.float64]
+    final: int
+    target_depth: float
+
+
+def _unit(v: NDArray[np.float64]) -> NDArray[np.float64]:
+    n = float(np.linalg.norm(v))
+    return v / n
+
+
+def _lateral_basis(a: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    helper = np.array([1.0, 0.0, 0.0]) if abs(a[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    u = _unit(np.cross(a, helper))
+    return u, np.cross(a, u)
+
+
+@dataclass(frozen=True)
+class DrillingPlan:
+    """The regions a simulated surgeon works through, with the approach direction.
+
+    Attributes:
+        regions: The regions, in order.
+        approach: Unit vector (3,) from the bone towards the surgeon (patient frame).
+    """
+
+    regions: tuple[PlanRegion, ...]
+    approach: NDArray[np.float64]
+
+    def __post_init__(self) -> None:
+        if not self.regions:
+            raise ConfigError("plan.regions", (), "a plan needs at least one region")
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """Structure of each region, in order."""
+        return tuple(r.structure for r in self.regions)
+
+    @classmethod
+    def from_anatomy(
+        cls,
+        anatomy: Anatomy,
+        *,
+        burr_radius: float = 1e-3,
+        residual: float = 0.6e-3,
+        approach: ArrayLike | None = None,
+        sweep: float = 1.5e-3,
+        level_step: float = 0.5e-3,
+        bone_depth: float = 2.5e-3,
+        order: tuple[str, ...] | None = None,
+    ) -> DrillingPlan:
+        """Build a plan from the label volume.
+
+        Args:
+            anatomy: The anatomy (the true one or the twin's; only labels and geometry are read).
+            burr_radius: Burr radius r [m].
+            residual: Bone left over a critical structure [m]: the deepest burr-centre
+                level is ``r + residual`` above the structure's shallowest point.
+            approach: Unit direction from the bone towards the surgeon; None estimates it.
+            sweep: Half-length of the lateral sweeps [m].
+            level_step: Depth between sweep levels [m].
+            bone_depth: Depth of the burr centre below the surface at the end of a
+                bone region [m] (clipped to stay clear of critical structures).
+            order: Structure names in drilling order; default: the first bone
+                structure, then the critical structures interleaved with the
+                remaining bone structures, as in the table.
+        """
+        r = check_positive("burr_radius", burr_radius)
+        residual = check_positive("residual", residual, allow_zero=True)
+        sweep = check_positive("sweep", sweep)
+        level_step = check_positive("level_step", level_step)
+        bone_depth = check_positive("bone_depth", bone_depth)
+        table = anatomy.structures
+        labels = anatomy.labels
+        sidx = np.full(labels.shape, -1, dtype=np.int16)
+        for i, name in enumerate(table.names):
+            sidx[np.isin(labels, anatomy.label_values[name])] = i
+        mat = sidx >= 0
+        if not mat.any():
+            raise AnatomyError(anatomy.source, "labels", "no material to plan on")
+        ijk_mat = np.argwhere(mat)
+        pts = anatomy.voxel_to_world(ijk_mat)
+        sid = sidx[mat]
+        if approach is None:
+            air = np.argwhere(~mat)
+            if air.shape[0] == 0:
+                raise AnatomyError(anatomy.source, "labels", "no air voxel: give the approach direction explicitly")
+            d = anatomy.voxel_to_world(air).mean(axis=0) - pts.mean(axis=0)
+            a = _unit(d) if np.linalg.norm(d) > 1e-9 else np.array([0.0, 0.0, 1.0])
+        else:
+            a = as_finite_vector("approach", approach, 3)
+            if np.linalg.norm(a) < 1e-9:
+                raise ConfigError("approach", approach, "must be a non-zero direction")
+            a = _unit(a)
+        u, v = _lateral_basis(a)
+        h = pts @ a
+        lat = np.stack([pts @ u, pts @ v], axis=1)
+        # surface height map on a lateral grid of about 1 mm bins
+        cell = max(1e-3, float(anatomy.spacing.max()))
+        lo = lat.min(axis=0)
+        bins = np.floor((lat - lo) / cell).astype(np.int64)
+        nb = bins.max(axis=0) + 1
+        flat = bins[:, 0] * nb[1] + bins[:, 1]
+        surf = np.full(int(nb[0] * nb[1]), -np.inf)
+        np.maximum.at(surf, flat, h)
+        critical = table.critical_mask
+        crit_pts = np.isin(sid, np.flatnonzero(critical))
+        crit_top = np.full(surf.shape, -np.inf)  # shallowest critical height per bin
+        if crit_pts.any():
+            np.maximum.at(crit_top, flat[crit_pts], h[crit_pts])
+
+        def surface_at(p: NDArray[np.float64]) -> float:
+            b = np.floor((np.array([p @ u, p @ v]) - lo) / cell).astype(np.int64)
+            b = np.clip(b, 0, nb - 1)
+            return float(surf[b[0] * nb[1] + b[1]])
+
+        regions: dict[str, PlanRegion] = {}
+        for i, s in enumerate(table):
+            m = sid == i
+            if not m.any():
+                continue
+            if s.is_critical:
+                hs = h[m]
+                band = hs >= hs.max() - 0.4e-3
+                bp = pts[m][band]
+                top = bp[np.argmin(np.linalg.norm(bp - bp.mean(axis=0), axis=1))]
+                # main lateral direction of the structure's top band (along a tube)
+                lb = bp - bp.mean(axis=0)
+                lb = lb - np.outer(lb @ a, a)
+                if lb.shape[0] > 2 and np.linalg.norm(lb) > 1e-9:
+                    _, _, vt = np.linalg.svd(lb, full_matrices=False)
+                    along = _unit(vt[0] - (vt[0] @ a) * a)
+                else:
+                    along = u
+                surface = surface_at(top)
+                final_h = float(top @ a) + r + residual
+                regions[s.name] = cls._region(s.name, True, top, a, along, surface, final_h, r, sweep, level_step)
+            else:
+                # bone: the surface bin farthest (laterally) from every critical structure's top, near the centre
+                has = np.isfinite(surf)
+                centre = lat.mean(axis=0)
+                idx = np.flatnonzero(has)
+                bxy = np.stack([idx // nb[1], idx % nb[1]], axis=1) * cell + lo + cell / 2
+                clear = surf[idx] - np.where(np.isfinite(crit_top[idx]), crit_top[idx], -np.inf)
+                if crit_pts.any():
+                    cb = np.unique(flat[crit_pts])  # lateral bins holding a critical structure
+                    ct = np.stack([cb // nb[1], cb % nb[1]], axis=1) * cell + lo + cell / 2
+                    dmin = np.min(np.linalg.norm(bxy[:, None, :] - ct[None, :, :], axis=2), axis=1)
+                else:
+                    dmin = np.full(idx.shape[0], 1.0)
+                dcen = np.linalg.norm(bxy - centre, axis=1)
+                span = float(np.ptp(lat, axis=0).max()) or 1.0
+                # keep away from the edges of the block: bins whose neighbourhood is all bone
+                edge_ok = dcen < 0.35 * span
+                score = np.minimum(dmin, 6e-3) - 0.3 * dcen + np.where(edge_ok, 0.0, -1.0)
+                best = int(np.argmax(score))
+                xy = bxy[best]
+                surface = float(surf[idx[best]])
+                depth = bone_depth if "trabecular" not in s.name else bone_depth + 1.5e-3
+                limit = clear[best] - r - max(residual, 0.5e-3)
+                depth = float(min(depth, limit)) if np.isfinite(limit) else depth
+                depth = max(depth, level_step)
+                # if the bone structure is only deeper (trabecular under the cortical shell), the depth reaches it
+                if "trabecular" in s.name:
+                    lay = m & (flat == idx[best])
+                    if lay.any():
+                        depth = max(depth, surface - float(h[lay].max()) + r * 0.5)
+                        depth = float(min(depth, limit)) if np.isfinite(limit) else depth
+                centre_pt = xy[0] * u + xy[1] * v + (surface - depth) * a
+                regions[s.name] = cls._region(
+                    s.name, False, centre_pt, a, u, surface, surface - depth, r, sweep, level_step
+                )
+        names = order if order is not None else cls._default_order(table.names, table.critical_mask, regions)
+        for n in names:
+            if n not in regions:
+                raise ConfigError("plan.order", n, f"no region for this structure; available {sorted(regions)}")
+        return cls(tuple(regions[n] for n in names), a)
+
+    @staticmethod
+    def _default_order(
+        names: tuple[str, ...], critical: NDArray[np.bool_], regions: dict[str, PlanRegion]
+    ) -> tuple[str, ...]:
+        bone = [n for n, c in zip(names, critical, strict=True) if not c and n in regions]
+        crit = [n for n, c in zip(names, critical, strict=True) if c and n in regions]
+        out: list[str] = []
+        if bone:
+            out.append(bone.pop(0))
+        # critical regions, with the remaining bone regions interleaved after the first one
+        for k, n in enumerate(crit):
+            out.append(n)
+            if k == 0 and bone:
+                out.append(bone.pop(0))
+        out.extend(bone)
+        return tuple(out)
+
+    @staticmethod
+    def _region(
+        name: str,
+        critical: bool,
+        anchor: NDArray[np.float64],
+        a: NDArray[np.float64],
+        along: NDArray[np.float64],
+        surface_h: float,
+        final_h: float,
+        r: float,
+        sweep: float,
+        level_step: float,
+    ) -> PlanRegion:
+        base = anchor - (anchor @ a) * a  # lateral position
+        entry = base + (surface_h + r + 2e-3) * a
+        levels = []
+        hgt = surface_h + r - level_step
+        while hgt > final_h + 1e-9:
+            levels.append(hgt)
+            hgt -= level_step
+        levels.append(final_h)
+        wps = []
+        for k, lev in enumerate(levels):
+            sgn = 1.0 if k % 2 == 0 else -1.0
+            wps.append(base + lev * a + sgn * sweep * along)
+            wps.append(base + lev * a - sgn * sweep * along)
+        return PlanRegion(name, critical, entry, np.array(wps), 2, float(surface_h + r - final_h))

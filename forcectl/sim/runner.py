@@ -1,0 +1,556 @@
+"""The multi-rate closed loop: a whole simulated drilling session, in simulated time.
+
+Rates (all on one simulated clock, ``t_k = k / 1000`` s):
+
+* physics, 1 kHz: ``SimulatedREMS.advance`` (actuator lag, hardware limits),
+  tool-tip pose, the surgeon's hand wrench, :class:`~forcectl.sim.world.DrillingWorld`
+  (true contact force, erosion, injury);
+* sensors, 200 Hz: the true wrist wrench (hand + drill weight + tissue reaction,
+  :class:`~forcectl.hal.WrenchModel`) and drill force are fed to the simulated
+  sensors (noise, bias, quantisation, 1 ms latency);
+* control, 500 Hz: encoders -> :class:`~forcectl.hal.estimation.ForceEstimator`
+  -> :class:`~forcectl.controller.SituationalAwareController` (digital twin,
+  gains, admittance QP) -> ``robot.command_velocity``; one recorded row per tick.
+
+Frames: the world and the surgeon work in the patient frame (the anatomy's);
+the robot, the estimator and the controller in the robot base frame. The
+anatomy is placed under the REMS tool tip: the rotation maps the plan's
+approach direction onto the base +z axis (the tool points down, -z) and the
+translation puts the first region's entry point (``burr_radius + 2 mm`` above
+the bone surface) at the neutral tool-tip position; for the phantom (approach
++z) this is a pure translation. The twin sees the anatomy through
+``registration_error_rms`` of registration error (a rigid perturbation of the
+true transform, drawn from the seed); ``operating_true`` in the recording is
+the operating structure from a twin with the true registration.
+
+Determinism: every random stream (surgeon, sensors, encoders, registration,
+bone porosity) is spawned from ``seed``; the two conditions of a pair consume
+them identically, so they differ only by the controller.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .._checks import check_positive
+from ..errors import ConfigError
+from ..hal.base import Clock
+from ..twin.anatomy import Anatomy
+from .plan import DrillingPlan
+from .surgeons import SimulatedSurgeon, SurgeonProfile, surgeon_profile
+from .world import DrillingWorld, Material
+
+__all__ = ["RateLimiter", "SessionResult", "TickStats", "placement", "run_session"]
+
+PHYSICS_RATE_HZ = 1000.0
+CONTROL_RATE_HZ = 500.0
+SENSOR_RATE_HZ = 200.0
+TARE_TIME_S = 0.1  # robot still, nobody holding the tool: sensor biases are taken
+_CLEARANCE = 2e-3  # entry point height above the bone surface (plus the burr radius) [m]
+
+
+# -- real-time mode --------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TickStats:
+    """Tick-time statistics of a :class:`RateLimiter`.
+
+    Attributes:
+        n: Ticks taken.
+        overruns: Ticks that started after their deadline (missed deadlines are skipped).
+        mean_period_s: Mean time between tick starts [s].
+        max_period_s: Longest time between tick starts [s].
+        max_lateness_s: Largest delay of a tick start after its deadline [s].
+        rate_hz: Achieved rate 1 / mean_period_s [Hz].
+    """
+
+    n: int
+    overruns: int
+    mean_period_s: float
+    max_period_s: float
+    max_lateness_s: float
+    rate_hz: float
+
+
+class RateLimiter:
+    """Keep a loop at ``rate_hz`` on ``clock``, scheduling each tick from the previous deadline.
+
+    ``deadline_{k+1} = deadline_k + T`` (never ``now + T``, which drifts by the
+    loop's own overhead). A tick that starts after its deadline counts as an
+    overrun and the deadlines it missed are skipped (no burst of catch-up ticks).
+
+    Args:
+        rate_hz: Target rate [Hz].
+        clock: Time source with ``now()`` [s] (``forcectl.hal.WallClock`` for hardware).
+        sleep: Function sleeping a duration [s]; default ``time.sleep``. Tests
+            inject one that advances a fake clock.
+    """
+
+    def __init__(self, rate_hz: float, clock: Clock, *, sleep: Callable[[float], None] | None = None):
+        self.rate_hz = check_positive("rate_hz", rate_hz)
+        self.period_s = 1.0 / self.rate_hz
+        self.clock = clock
+        self._sleep = sleep if sleep is not None else time.sleep
+        self._deadline: float | None = None
+        self._last_start: float | None = None
+        self._n = 0
+        self._overruns = 0
+        self._sum_period = 0.0
+        self._max_period = 0.0
+        self._max_late = 0.0
+
+    def wait(self) -> float:
+        """Block until the next deadline; return the tick's start time [s] on the clock."""
+        now = self.clock.now()
+        if self._deadline is None:
+            self._deadline = now
+        else:
+            self._deadline += self.period_s
+            if now > self._deadline:
+                self._overruns += 1
+                late = now - self._deadline
+                self._max_late = max(self._max_late, late)
+                missed = math.floor(late / self.period_s)
+                self._deadline += missed * self.period_s
+            else:
+                self._sleep(self._deadline - now)
+                now = self.clock.now()
+                self._max_late = max(self._max_late, now - self._deadline)
+        if self._last_start is not None:
+            dt = now - self._last_start
+            self._sum_period += dt
+            self._max_period = max(self._max_period, dt)
+        self._last_start = now
+        self._n += 1
+        return now
+
+    def stats(self) -> TickStats:
+        """Statistics over the ticks so far."""
+        intervals = max(self._n - 1, 0)
+        mean = self._sum_period / intervals if intervals else math.nan
+        return TickStats(
+            self._n, self._overruns, mean, self._max_period, self._max_late, 1.0 / mean if intervals else math.nan
+        )
+
+
+# -- placement --------------------------------------------------------------------------------------
+
+
+def _rotation_between(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Rotation matrix turning unit vector ``a`` onto unit vector ``b`` (Rodrigues)."""
+    v = np.cross(a, b)
+    c = float(a @ b)
+    if c > 1.0 - 1e-12:
+        return np.eye(3)
+    if c < -1.0 + 1e-12:  # opposite: half turn about any axis perpendicular to a
+        axis = np.cross(a, [1.0, 0.0, 0.0])
+        if np.linalg.norm(axis) < 1e-6:
+            axis = np.cross(a, [0.0, 1.0, 0.0])
+        axis /= np.linalg.norm(axis)
+        return 2.0 * np.outer(axis, axis) - np.eye(3)
+    K = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+    return np.eye(3) + K + K @ K / (1.0 + c)
+
+
+def placement(plan: DrillingPlan, tip_neutral_base: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``T_base_from_patient`` (4 x 4): approach direction onto base +z, first entry point at the neutral tip."""
+    R = _rotation_between(plan.approach, np.array([0.0, 0.0, 1.0]))
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = np.asarray(tip_neutral_base, dtype=np.float64) - R @ plan.regions[0].entry
+    return T
+
+
+# -- the session ------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SessionResult:
+    """Summary of one simulated session (the recording holds every tick).
+
+    Attributes:
+        surgeon: Profile name.
+        assist: True when the situational-aware controller ran (else sigma = 1).
+        seed: Session seed.
+        duration_s: Simulated duration [s] (after the tare).
+        n_ticks: Control ticks run (= recorded rows when recording).
+        recording: Path of the recording, or None.
+        wall_time_s: Wall-clock time of the loop [s].
+        realtime_factor: duration_s / wall_time_s.
+        injury_voxels: True injured voxels per critical structure (the world's count).
+        removed_volume_mm3: True removed bone per structure [mm^3].
+        faults: Control ticks that ended with a latched fault.
+        T_base_from_patient: True placement of the anatomy (4 x 4).
+        registration: ``T_patient_from_base`` the twin used (with error).
+        registration_error_rms_m: Requested RMS registration error [m].
+        mean_sigma: Mean gain over the ticks.
+        timings_s: Wall-clock seconds per part ("robot", "surgeon", "world",
+            "sensors", "estimation", "controller", "truth", "recording").
+        controller_timings_s: Controller time per part ("twin", "gains", "solver", "total").
+        tick_stats: Rate-limiter statistics in real-time mode, else None.
+    """
+
+    surgeon: str
+    assist: bool
+    seed: int
+    duration_s: float
+    n_ticks: int
+    recording: Path | None
+    wall_time_s: float
+    realtime_factor: float
+    injury_voxels: dict[str, int]
+    removed_volume_mm3: dict[str, float]
+    faults: int
+    T_base_from_patient: NDArray[np.float64]
+    registration: NDArray[np.float64]
+    registration_error_rms_m: float
+    mean_sigma: float
+    timings_s: dict[str, float] = field(default_factory=dict)
+    controller_timings_s: dict[str, float] = field(default_factory=dict)
+    tick_stats: TickStats | None = None
+
+
+def _progress_enabled(progress: bool | None, duration: float) -> bool:
+    if progress is not None:
+        return bool(progress)
+    try:
+        return duration >= 10.0 and sys.stderr.isatty()
+    except (AttributeError, ValueError):
+        return False
+
+
+def run_session(
+    anatomy: Anatomy | None = None,
+    surgeon: str | SurgeonProfile = "novice",
+    assist: bool = True,
+    seed: int = 0,
+    duration: float = 60.0,
+    *,
+    recording: str | os.PathLike[str] | None = None,
+    registration_error_rms: float = 0.5e-3,
+    burr_radius: float = 1e-3,
+    materials: dict[str, Material] | None = None,
+    removal_coefficient: float = 1.5e-3,
+    plan: DrillingPlan | None = None,
+    region_time: float = 12.0,
+    backend: str | None = None,
+    realtime: bool = False,
+    clock: Clock | None = None,
+    progress: bool | None = None,
+    metadata: dict[str, Any] | None = None,
+) -> SessionResult:
+    """Run one simulated drilling session and (optionally) record every control tick.
+
+    Args:
+        anatomy: The true anatomy; None builds ``temporal_bone_phantom()`` (seed 0).
+        surgeon: A profile name of :data:`~forcectl.sim.PROFILES` or a :class:`SurgeonProfile`.
+        assist: True runs the situational-aware controller; False holds sigma at 1.
+        seed: Seed of every random stream of the session.
+        duration: Simulated time [s] after the 0.1 s tare.
+        recording: MCAP path for the recording (one row per control tick), or None.
+        registration_error_rms: RMS registration error of the twin [m] (0: exact).
+        burr_radius: Burr radius [m] (world, twin and plan).
+        materials: World materials per structure (default :func:`default_materials`).
+        removal_coefficient: Preston coefficient k of the world [m/(N*s)].
+        plan: Drilling plan (default :meth:`DrillingPlan.from_anatomy`).
+        region_time: Time the surgeon spends on each plan region [s].
+        backend: QP backend of the admittance solver (None: its default).
+        realtime: Pace the control ticks on ``clock`` with a :class:`RateLimiter`
+            (hardware-in-the-loop style); default False (as fast as possible).
+        clock: Clock for the real-time mode (default ``WallClock``).
+        progress: Show a progress bar (None: only on a terminal, for runs >= 10 s).
+        metadata: Extra metadata stored in the recording.
+    """
+    from ..admittance import RobotModel
+    from ..controller import SituationalAwareController
+    from ..hal import SimulatedDrillSensor, SimulatedREMS, SimulatedWristSensor, WallClock, WrenchModel
+    from ..hal.estimation import ForceEstimator
+    from ..twin import DigitalTwin
+    from ..twin.registration import perturbed_registration
+
+    duration = check_positive("duration", duration)
+    registration_error_rms = check_positive("registration_error_rms", registration_error_rms, allow_zero=True)
+    profile = surgeon_profile(surgeon)
+    if anatomy is None:
+        from ..twin.phantom import temporal_bone_phantom
+
+        anatomy = temporal_bone_phantom()
+    if not isinstance(anatomy, Anatomy):
+        raise ConfigError("anatomy", type(anatomy).__name__, "expected a forcectl.twin.Anatomy or None (phantom)")
+    ss = np.random.SeedSequence(int(seed))
+    s_surgeon, s_reg, s_world, s_wrist, s_drill, s_robot = ss.spawn(6)
+    if plan is None:
+        plan = DrillingPlan.from_anatomy(anatomy, burr_radius=burr_radius)
+
+    model = RobotModel.rems()
+    robot = SimulatedREMS(model, seed=int(s_robot.generate_state(1)[0]))
+    q0 = np.array(model.q_neutral, dtype=np.float64)
+    tip0, _ = model.tool_pose(q0)
+    T_bp = placement(plan, np.asarray(tip0))
+    R_bp = T_bp[:3, :3].copy()
+    t_bp = T_bp[:3, 3].copy()
+    R_pb = R_bp.T.copy()
+    t_pb = -R_pb @ t_bp
+    T_pb = np.eye(4)
+    T_pb[:3, :3] = R_pb
+    T_pb[:3, 3] = t_pb
+    aligned = bool(np.allclose(R_bp, np.eye(3), atol=0.0, rtol=0.0))
+    reg_centre = np.mean([r.waypoints.mean(axis=0) for r in plan.regions], axis=0)
+    if registration_error_rms > 0:
+        T_twin = perturbed_registration(
+            np.random.default_rng(s_reg), registration_error_rms, base=T_pb, centre=reg_centre, radius=10e-3
+        )
+    else:
+        T_twin = T_pb.copy()
+
+    world = DrillingWorld(
+        anatomy,
+        burr_radius=burr_radius,
+        materials=materials,
+        seed=int(s_world.generate_state(1)[0]),
+        removal_coefficient=removal_coefficient,
+    )
+    hand = SimulatedSurgeon(profile, plan, np.random.default_rng(s_surgeon), region_time=region_time)
+    wrist = SimulatedWristSensor(seed=int(s_wrist.generate_state(1)[0]))
+    drill = SimulatedDrillSensor(seed=int(s_drill.generate_state(1)[0]))
+    wmodel = WrenchModel(model)
+    estimator = ForceEstimator(model, tool_mass=wmodel.tool.mass, tool_com=wmodel.tool.com)
+    twin = DigitalTwin(anatomy, registration=T_twin, burr_radius=burr_radius)
+    truth = DigitalTwin(anatomy, registration=T_pb, burr_radius=burr_radius)
+    kwargs: dict[str, Any] = {} if backend is None else {"backend": backend}
+    controller = SituationalAwareController(model, twin=twin, dt=1.0 / CONTROL_RATE_HZ, assist=assist, **kwargs)
+    table = anatomy.structures
+    names = table.names
+    C = controller.gain_params.contact_threshold
+    sensor_frame = wmodel.sensor_frame
+
+    recorder = None
+    if recording is not None:
+        from ..io.recording import SessionRecorder
+
+        meta = {
+            "surgeon": profile.name,
+            "surgeon_profile": {k: getattr(profile, k) for k in profile.__dataclass_fields__},
+            "assist": bool(assist),
+            "condition": "with" if assist else "without",
+            "seed": int(seed),
+            "duration_s": duration,
+            "anatomy": anatomy.source,
+            "structures": list(names),
+            "registration_error_rms_m": registration_error_rms,
+            "T_base_from_patient": T_bp.tolist(),
+            "T_patient_from_base_twin": np.asarray(T_twin).tolist(),
+            "rates_hz": {"physics": PHYSICS_RATE_HZ, "control": CONTROL_RATE_HZ, "sensors": SENSOR_RATE_HZ},
+            "burr_radius_m": burr_radius,
+            "removal_coefficient": removal_coefficient,
+            "plan": list(plan.names),
+            "region_time_s": region_time,
+        }
+        meta.update(metadata or {})
+        recorder = SessionRecorder(recording, meta, tick_format="binary")
+
+    dt = 1.0 / PHYSICS_RATE_HZ
+    per_control = int(round(PHYSICS_RATE_HZ / CONTROL_RATE_HZ))
+    sensor_period = 1.0 / SENSOR_RATE_HZ
+    zero3 = np.zeros(3)
+    zero6 = np.zeros(6)
+
+    def sense(
+        t: float,
+        q: NDArray[np.float64],
+        p_b: NDArray[np.float64],
+        R_b: NDArray[np.float64],
+        F_H_b: NDArray[np.float64],
+        F_T_b: NDArray[np.float64],
+    ) -> None:
+        p_S, R_S = model.frame_pose(q, sensor_frame)
+        W = wmodel.wrist_at(np.asarray(p_S), np.asarray(R_S), p_b, F_H_b, F_T_b)
+        D = np.zeros(6)
+        D[:3] = R_b.T @ F_T_b
+        wrist.set_truth(t, W)
+        drill.set_truth(t, D)
+
+    # -- tare: robot still, tool in air, nobody holding it ---------------------------------------
+    t = 0.0
+    next_sensor = 0.0
+    n_tare = int(round(TARE_TIME_S * PHYSICS_RATE_HZ))
+    wrist_samples: list[Any] = []
+    drill_samples: list[Any] = []
+    for _ in range(n_tare):
+        t += dt
+        robot.advance(dt)
+        if t >= next_sensor - 1e-9:
+            q = robot.true_state.q
+            p_b, R_b = model.tool_pose(q)
+            sense(t, q, np.asarray(p_b), np.asarray(R_b), zero6, zero3)
+            next_sensor += sensor_period
+            ws, ds = wrist.latest(), drill.latest()
+            if ws is not None and (not wrist_samples or ws is not wrist_samples[-1]):
+                wrist_samples.append(ws)
+            if ds is not None and (not drill_samples or ds is not drill_samples[-1]):
+                drill_samples.append(ds)
+    st = robot.true_state
+    estimator.tare(st.q, wrist_samples[-8:], drill_samples[-8:], dq=st.dq)
+    t_start = t
+    controller.engage(t_start, robot.read_state().q)
+
+    # -- the session ------------------------------------------------------------------------------
+    n_steps = int(round(duration * PHYSICS_RATE_HZ))
+    timing = dict.fromkeys(
+        ("robot", "surgeon", "world", "sensors", "estimation", "controller", "truth", "recording"), 0.0
+    )
+    ctl_timing: dict[str, float] = {}
+    limiter = None
+    if realtime:
+        limiter = RateLimiter(CONTROL_RATE_HZ, clock if clock is not None else WallClock())
+    show = _progress_enabled(progress, duration)
+    bar = None
+    if show:
+        from rich.progress import Progress
+
+        bar = Progress(transient=True)
+        bar.start()
+        task = bar.add_task(f"{profile.name} {'with' if assist else 'w/o'} s{seed}", total=n_steps)
+    pc = time.perf_counter
+    q = robot.true_state.q
+    p_b_arr, R_b_arr = (np.asarray(x) for x in model.tool_pose(q))
+    p_prev = R_pb @ p_b_arr + t_pb
+    felt = 0.0
+    F_T_b = zero3
+    F_H_b = zero6
+    drill_on = True
+    n_ticks = 0
+    faults = 0
+    sigma_sum = 0.0
+    drill_key = "drill_on"
+    d_keys = tuple(f"d_{n}" for n in names)
+    inj_keys = tuple(f"injury_{n}" for n in names)
+    wall0 = pc()
+    try:
+        for k in range(1, n_steps + 1):
+            t = t_start + k * dt
+            c0 = pc()
+            robot.advance(dt)
+            q = robot.true_state.q
+            pose = model.tool_pose(q)
+            p_b_arr = np.asarray(pose[0])
+            R_b_arr = np.asarray(pose[1])
+            p_pat = p_b_arr + t_pb if aligned else R_pb @ p_b_arr + t_pb
+            v_pat = (p_pat - p_prev) * PHYSICS_RATE_HZ
+            p_prev = p_pat
+            c1 = pc()
+            F_H_p = hand.hand_wrench_unchecked(t, p_pat, v_pat, felt)
+            drill_on = hand.drill_on
+            c2 = pc()
+            contact = world.step_unchecked(t, dt, p_pat, drill_on)
+            felt = contact.normal_force
+            c3 = pc()
+            if aligned:
+                F_T_b = contact.force
+                F_H_b = F_H_p
+            else:
+                F_T_b = R_bp @ contact.force
+                F_H_b = np.concatenate((R_bp @ F_H_p[:3], R_bp @ F_H_p[3:]))
+            if t >= next_sensor - 1e-9:
+                sense(t, q, p_b_arr, R_b_arr, F_H_b, F_T_b)
+                next_sensor += sensor_period
+            c4 = pc()
+            timing["robot"] += c1 - c0
+            timing["surgeon"] += c2 - c1
+            timing["world"] += c3 - c2
+            timing["sensors"] += c4 - c3
+            if k % per_control:
+                continue
+            # -- control tick (500 Hz) --
+            if limiter is not None:
+                limiter.wait()
+            c5 = pc()
+            js = robot.read_state()
+            ws = wrist.sample(t)
+            ds = drill.sample(t)
+            est = estimator.update(t, js.q, ws, ds, R_T=R_b_arr)
+            c6 = pc()
+            tick = controller.step(t, js.q, est.F_H, est.F_T)
+            robot.command_velocity(tick.dq, t)
+            c7 = pc()
+            tstate = truth.update(p_b_arr, tick.force_norm, t, drill_on=drill_on)
+            c8 = pc()
+            timing["estimation"] += c6 - c5
+            timing["controller"] += c7 - c6
+            timing["truth"] += c8 - c7
+            for key, val in tick.timings.items():
+                ctl_timing[key] = ctl_timing.get(key, 0.0) + val
+            n_ticks += 1
+            sigma_sum += tick.sigma
+            if tick.fault is not None:
+                faults += 1
+            if recorder is not None:
+                row: dict[str, Any] = {
+                    "t": t,
+                    "q": js.q,
+                    "dq": tick.dq,
+                    "F_W": ws.wrench if ws is not None else zero6,
+                    "F_D": ds.wrench if ds is not None else zero6,
+                    "F_H": est.F_H,
+                    "F_T": est.F_T,
+                    "force_norm": tick.force_norm,
+                    "sigma": tick.sigma,
+                    "regime": tick.regime,
+                    "operating": tick.operating or "",
+                    "U": tick.U,
+                }
+                dist = tick.distances
+                for i, key in enumerate(d_keys):
+                    row[key] = float(dist[i]) if dist.shape[0] > i else math.nan
+                row["contact"] = bool(tick.force_norm > C)
+                row[drill_key] = drill_on
+                inj = world.injury_counts
+                for i, key in enumerate(inj_keys):
+                    row[key] = int(inj[i])
+                row["fault"] = "" if tick.fault is None else f"{tick.fault.signal}: {tick.fault.reason}"
+                row["operating_true"] = tstate.operating or ""
+                row["F_T_true"] = F_T_b
+                row["region"] = hand.region
+                recorder.write_tick(row)
+                timing["recording"] += pc() - c8
+            if bar is not None and n_ticks % 500 == 0:
+                bar.update(task, completed=k)
+    finally:
+        if recorder is not None:
+            recorder.close()
+        if bar is not None:
+            bar.stop()
+    wall = pc() - wall0
+    ws_state = world.state()
+    crit = [s.name for s in table if s.is_critical]
+    return SessionResult(
+        surgeon=profile.name,
+        assist=bool(assist),
+        seed=int(seed),
+        duration_s=duration,
+        n_ticks=n_ticks,
+        recording=Path(recording) if recording is not None else None,
+        wall_time_s=wall,
+        realtime_factor=duration / wall if wall > 0 else math.inf,
+        injury_voxels={n: ws_state.injury_voxels[n] for n in crit},
+        removed_volume_mm3=dict(ws_state.removed_volume_mm3),
+        faults=faults,
+        T_base_from_patient=T_bp,
+        registration=np.asarray(T_twin),
+        registration_error_rms_m=registration_error_rms,
+        mean_sigma=sigma_sum / n_ticks if n_ticks else math.nan,
+        timings_s=timing,
+        controller_timings_s=ctl_timing,
+        tick_stats=limiter.stats() if limiter is not None else None,
+    )
