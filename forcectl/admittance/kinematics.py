@@ -15,7 +15,6 @@ can never alter the model's state.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +22,7 @@ import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
 from .._checks import as_finite_array, as_finite_vector, finite_float
-from ..errors import ModelError
+from ..errors import InputError, ModelError
 from .limits import JointLimits
 from .robots import REMS_SENSOR_FRAME, REMS_TOOL_FRAME, example_robot, rems_urdf_path
 
@@ -154,7 +153,7 @@ class RobotModel:
         else:
             try:
                 qn = as_finite_vector("q_neutral", q_neutral, self.nq)
-            except Exception as exc:
+            except InputError as exc:
                 raise ModelError(self.source, str(exc)) from None
         self._q_neutral = np.array(qn, dtype=np.float64, copy=True)
         self._q_neutral.setflags(write=False)
@@ -167,7 +166,6 @@ class RobotModel:
         tool_frame: str,
         *,
         sensor_frame: str | None = None,
-        package_dirs: Sequence[str | Path] | None = None,
         q_lower: ArrayLike | None = None,
         q_upper: ArrayLike | None = None,
         velocity_limits: ArrayLike | None = None,
@@ -179,8 +177,6 @@ class RobotModel:
             path: URDF file.
             tool_frame: Name of the tool tip frame (a link or fixed joint of the URDF).
             sensor_frame: Name of the wrist sensor frame, or None.
-            package_dirs: Unused for kinematics; accepted for symmetry with
-                geometry loaders (meshes are never read).
             q_lower: Override of the URDF's lower position limits (nv,).
             q_upper: Override of the URDF's upper position limits (nv,).
             velocity_limits: Override of the URDF's velocity limits (nv,).
@@ -189,7 +185,6 @@ class RobotModel:
         Raises:
             ModelError: the file cannot be read or parsed, or a frame is unknown.
         """
-        del package_dirs  # kinematics only: meshes are not resolved
         p = Path(path)
         if not p.is_file():
             raise ModelError(str(p), "URDF file not found")

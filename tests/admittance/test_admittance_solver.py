@@ -275,3 +275,49 @@ def test_named_problems_solve(problem):
     q, F, sigma, dt, extra = problem.args()
     r = AdmittanceSolver(model(problem.robot)).solve_result(q, F, sigma, dt, **extra)
     r.check()
+
+
+def test_pass_through_extra_bounds_that_do_not_bind(rems):
+    """Extra bounds that contain the free solution leave dq unchanged (SAFETY item 9)."""
+    solver = AdmittanceSolver(rems)
+    q = np.array([0.01, -0.01, 0.0, 0.1, 0.1])
+    F = np.array([1.0, 0.5, -0.5, 0.02, 0.0, 0.0])
+    free = solver.solve(q, F, 1.0, DT)
+    window = solver.solve(q, F, 1.0, DT, dq_lower=free - 1e-3, dq_upper=free + 1e-3)
+    np.testing.assert_allclose(window, free, atol=1e-15)
+
+
+def test_extra_window_wins_when_binding(rems):
+    solver = AdmittanceSolver(rems)
+    F = np.array([20.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    dq_prev = np.zeros(5)
+    a_dt = np.full(5, 0.001)  # acceleration window a_max * dt [m/s or rad/s]
+    dq = solver.solve(rems.q_neutral, F, 1.0, DT, dq_lower=dq_prev - a_dt, dq_upper=dq_prev + a_dt)
+    assert np.all(np.abs(dq - dq_prev) <= a_dt)
+    assert dq[0] == pytest.approx(0.001)
+
+
+@pytest.mark.parametrize("robot", ["rems", "panda"])
+def test_braking_at_a_position_limit_in_closed_loop(robot):
+    """Pushing at full force towards the limits for 6 s never crosses one (SAFETY item 10)."""
+    m = model(robot)
+    solver = AdmittanceSolver(m)
+    q = np.array(m.q_neutral)
+    F = np.array([100.0, -100.0, 100.0, 10.0, -10.0, 10.0])
+    for _ in range(3000):  # 6 s: 50 mm of stage travel at 20 mm/s takes 2.5 s
+        dq = solver.solve(q, F, 1.7, DT)
+        q = m.integrate(q, dq, DT)
+        assert m.within_limits(q, tol=1e-12)
+    assert np.any(np.isclose(q, m.q_upper, atol=1e-9) | np.isclose(q, m.q_lower, atol=1e-9))
+
+
+def test_outside_limits_never_moves_further_out(rems):
+    solver = AdmittanceSolver(rems)
+    q = np.array([0.055, -0.052, 0.0, 0.0, -0.6])
+    for F in (np.array([50.0, -50.0, 0, 0, -5.0, 0]), np.array([-50.0, 50.0, 0, 0, 5.0, 0])):
+        dq = solver.solve(q, F, 1.7, DT)
+        assert dq[0] <= 0.0 and dq[1] >= 0.0 and dq[4] >= 0.0
+
+
+def test_default_backend_is_persistent_daqp(rems):
+    assert AdmittanceSolver(rems).backend == "daqp"
