@@ -21,6 +21,7 @@ from .base import (
     status_names,
 )
 from .estimation import FilterKind, ForceEstimate, ForceEstimator, LowPass, SteadyStateKalman, kalman_design
+from .replay import SENSOR_PREFIXES, ReplayForceSensor, ReplayRobot, sample_columns
 from .sim_rems import SimulatedREMS
 from .sim_sensors import (
     DRILL_DEFAULTS,
@@ -36,6 +37,7 @@ from .wrench import STANDARD_GRAVITY, ToolLoad, WrenchModel, rotate_wrench, tran
 
 __all__ = [
     "DRILL_DEFAULTS",
+    "SENSOR_PREFIXES",
     "STANDARD_GRAVITY",
     "STATUS_COMMS_ERROR",
     "STATUS_ERROR_MASK",
@@ -56,6 +58,8 @@ __all__ = [
     "ForceSensor",
     "JointState",
     "LowPass",
+    "ReplayForceSensor",
+    "ReplayRobot",
     "Robot",
     "SimClock",
     "SimulatedDrillSensor",
@@ -69,6 +73,7 @@ __all__ = [
     "WrenchSample",
     "kalman_design",
     "rotate_wrench",
+    "sample_columns",
     "status_names",
     "transport_wrench",
 ]

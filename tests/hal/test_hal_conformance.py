@@ -7,8 +7,20 @@ import pytest
 
 from forcectl.admittance import RobotModel
 from forcectl.errors import InputError
-from forcectl.hal import ForceSensor, JointState, Robot, SimulatedDrillSensor, SimulatedREMS, SimulatedWristSensor
-from forcectl.hal.base import WrenchSample
+from forcectl.hal import (
+    ForceSensor,
+    JointState,
+    ReplayForceSensor,
+    ReplayRobot,
+    Robot,
+    SimClock,
+    SimulatedDrillSensor,
+    SimulatedREMS,
+    SimulatedWristSensor,
+    WrenchSample,
+    sample_columns,
+)
+from forcectl.io import SessionRecorder, read_recording
 
 MODEL = RobotModel.rems()
 
@@ -36,29 +48,66 @@ class SimSensorRig:
         self.sensor.set_truth(self.t, 0.5 * self.rng.standard_normal(6) * np.r_[1, 1, 1, 0.01, 0.01, 0.01])
 
 
-ROBOT_RIGS = {"SimulatedREMS": SimRobotRig}
+def record_session(path, seconds=1.0):
+    """A short simulated session recorded with the replay columns."""
+    robot = SimulatedREMS(MODEL, seed=2)
+    wrist, drill = SimulatedWristSensor(seed=5, drop_rate=0.05), SimulatedDrillSensor(seed=6)
+    rng = np.random.default_rng(7)
+    meta = {"sensors": {"wrist": {"rate_hz": 200.0, "frame": "wrist_sensor"}, "drill": {"rate_hz": 200.0}}}
+    with SessionRecorder(path, meta) as rec:
+        for i in range(int(round(seconds / 1e-3))):
+            t = i * 1e-3
+            wrist.set_truth(t, rng.standard_normal(6) * 0.5)
+            drill.set_truth(t, rng.standard_normal(6) * 0.1)
+            if i % 2 == 0:
+                state = robot.read_state()
+                dq = 0.3 * MODEL.velocity_limits * np.sin(2 * np.pi * np.arange(1, 6) * t)
+                robot.command_velocity(dq, t)
+                rec.write_tick({"t": t, **sample_columns(state, wrist.latest(), drill.latest())})
+            robot.advance(1e-3)
+    return read_recording(path)
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    return record_session(tmp_path_factory.mktemp("replay") / "session.mcap")
+
+
+class ReplayRobotRig:
+    def __init__(self, recording):
+        self.clock = SimClock()
+        self.robot = ReplayRobot(recording, clock=self.clock, model=MODEL)
+
+    def step(self, dt):
+        self.clock.advance(dt)
+
+
+class ReplaySensorRig:
+    def __init__(self, recording, name):
+        self.clock = SimClock()
+        self.sensor = ReplayForceSensor(recording, name, clock=self.clock)
+
+    def step(self, dt):
+        self.clock.advance(dt)
+
+
+ROBOT_RIGS = {"SimulatedREMS": lambda rec: SimRobotRig(), "ReplayRobot": ReplayRobotRig}
 SENSOR_RIGS = {
-    "SimulatedWristSensor": lambda: SimSensorRig(SimulatedWristSensor),
-    "SimulatedDrillSensor": lambda: SimSensorRig(SimulatedDrillSensor),
+    "SimulatedWristSensor": lambda rec: SimSensorRig(SimulatedWristSensor),
+    "SimulatedDrillSensor": lambda rec: SimSensorRig(SimulatedDrillSensor),
+    "ReplayForceSensor-wrist": lambda rec: ReplaySensorRig(rec, "wrist"),
+    "ReplayForceSensor-drill": lambda rec: ReplaySensorRig(rec, "drill"),
 }
 
 
-def register_robot_rig(name, factory):
-    ROBOT_RIGS[name] = factory
-
-
-def register_sensor_rig(name, factory):
-    SENSOR_RIGS[name] = factory
-
-
 @pytest.fixture(params=sorted(ROBOT_RIGS))
-def robot_rig(request):
-    return ROBOT_RIGS[request.param]()
+def robot_rig(request, recorded):
+    return ROBOT_RIGS[request.param](recorded)
 
 
 @pytest.fixture(params=sorted(SENSOR_RIGS))
-def sensor_rig(request):
-    return SENSOR_RIGS[request.param]()
+def sensor_rig(request, recorded):
+    return SENSOR_RIGS[request.param](recorded)
 
 
 def drive(rig, seconds, command=None):
