@@ -55,7 +55,7 @@ def test_phantom_baseline_full_volume_tubes(benchmark):
             out.append(best <= g.radii[name] ** 2)
         return out
 
-    masks = benchmark.pedantic(run, rounds=3, iterations=1)
+    masks = benchmark.pedantic(run, rounds=2, iterations=1)
     assert all(m.any() for m in masks)
 
 

@@ -1003,6 +1003,9 @@ def load_png_stack(
 
     names = list(ct.colors)
     palette = np.array([ct.colors[n] for n in names], dtype=np.float64)
+    pal_packed = np.array([(r << 16) | (g << 8) | b for r, g, b in (ct.colors[n] for n in names)], dtype=np.uint32)
+    order = np.argsort(pal_packed)
+    pal_sorted, pal_label = pal_packed[order], (order + 1).astype(np.int64)
     first = _read_rgba(files[0])
     size0 = (first.shape[1], first.shape[0])  # (columns, rows)
     vol = np.zeros((size0[0], size0[1], len(files)), dtype=np.uint8 if len(names) < 255 else np.uint16)
@@ -1021,34 +1024,41 @@ def load_png_stack(
         rgb = rgba[..., :3].astype(np.uint32)
         packed = (rgb[..., 0] << 16) | (rgb[..., 1] << 8) | rgb[..., 2]
         opaque = rgba[..., 3] > 0
-        uniq, inv = np.unique(packed[opaque], return_inverse=True)
-        n_u = np.bincount(inv.reshape(-1), minlength=len(uniq))
-        rgb_u = np.stack([(uniq >> 16) & 255, (uniq >> 8) & 255, uniq & 255], axis=1).astype(np.float64)
-        dist = np.linalg.norm(rgb_u[:, None, :] - palette[None, :, :], axis=2)  # (unique colours, table)
-        best = np.argmin(dist, axis=1)
-        d_best = dist[np.arange(len(uniq)), best]
-        lab_u = (best + 1).astype(np.int64)  # distance 0 is an exact match
-        near = (d_best > 0) & (d_best <= tol)
-        if near.any():
-            near_counts += np.bincount(best[near] + 1, weights=n_u[near], minlength=len(names) + 1).astype(np.int64)
-            max_dist = max(max_dist, float(d_best[near].max()))
-        far = d_best > tol
-        if far.any():
-            if not allow_drop:
-                ui = int(np.flatnonzero(far)[0])
-                u = int(uniq[ui])
-                where = np.argwhere(opaque & (packed == u))[0]
-                raise AnatomyError(
-                    str(f),
-                    "color",
-                    f"unknown colour {tuple(int(x) for x in rgb_u[ui])} at row {int(where[0])}, column {int(where[1])} "
-                    f"({int(n_u[ui])} pixels): nearest is {names[int(best[ui])]!r} at distance {d_best[ui]:.1f} > "
-                    f"tolerance {tol}; add it to the colour table, raise the tolerance, or allow_drop=True",
-                )
-            dropped += int(n_u[far].sum())
-            lab_u[far] = 0
+        px = packed[opaque]
+        pos = np.minimum(np.searchsorted(pal_sorted, px), len(pal_sorted) - 1)
+        exact = pal_sorted[pos] == px
+        lab_px = np.where(exact, pal_label[pos], 0)
+        rest = np.flatnonzero(~exact)
+        if rest.size:  # anti-aliased or unknown colours: nearest table colour per distinct colour
+            uniq, inv = np.unique(px[rest], return_inverse=True)
+            n_u = np.bincount(inv.reshape(-1), minlength=len(uniq))
+            rgb_u = np.stack([(uniq >> 16) & 255, (uniq >> 8) & 255, uniq & 255], axis=1).astype(np.float64)
+            dist = np.linalg.norm(rgb_u[:, None, :] - palette[None, :, :], axis=2)  # (distinct colours, table)
+            best = np.argmin(dist, axis=1)
+            d_best = dist[np.arange(len(uniq)), best]
+            lab_u = (best + 1).astype(np.int64)
+            near = d_best <= tol
+            if near.any():
+                near_counts += np.bincount(best[near] + 1, weights=n_u[near], minlength=len(names) + 1).astype(np.int64)
+                max_dist = max(max_dist, float(d_best[near].max()))
+            far = ~near
+            if far.any():
+                if not allow_drop:
+                    ui = int(np.flatnonzero(far)[0])
+                    u = int(uniq[ui])
+                    where = np.argwhere(opaque & (packed == u))[0]
+                    raise AnatomyError(
+                        str(f),
+                        "color",
+                        f"unknown colour {tuple(int(x) for x in rgb_u[ui])} at row {int(where[0])}, column {int(where[1])} "
+                        f"({int(n_u[ui])} pixels): nearest is {names[int(best[ui])]!r} at distance {d_best[ui]:.1f} > "
+                        f"tolerance {tol}; add it to the colour table, raise the tolerance, or allow_drop=True",
+                    )
+                dropped += int(n_u[far].sum())
+                lab_u[far] = 0
+            lab_px[rest] = lab_u[inv.reshape(-1)]
         slice_labels = np.zeros((rows, cols), dtype=vol.dtype)
-        slice_labels[opaque] = lab_u[inv.reshape(-1)]
+        slice_labels[opaque] = lab_px
         vol[:, :, k] = slice_labels.T  # i = column, j = row
     affine = np.eye(4)
     affine[:3, :3] = np.diag(sp)
