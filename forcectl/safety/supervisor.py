@@ -433,8 +433,9 @@ class SafetySupervisor:
         limit: Any = None,
         t: float | None = None,
     ) -> SafetyFault:
-        """Latch a fault found outside the supervisor (the controller's twin or classifier, a
-        missing signal); the current tick, if checked and not finished, becomes a stopping tick.
+        """Latch a fault found outside the supervisor (twin, classifier, a missing signal).
+
+        The current tick, if checked and not yet finished, becomes a stopping tick.
 
         Returns:
             The latched fault (the first one if already latched).
@@ -541,6 +542,8 @@ class SafetySupervisor:
         else:
             self._t_prev = t_f
         p = self.params
+        # sensors first: a bad sample is reported as the sensor's fault (the root cause)
+        hold = self._check_sensors(t_f, samples)
         qv = self._vector("q", q, self._nv)
         fh = self._vector("F_H", F_H, 6)
         ft = self._vector("F_T", F_T, 3)
@@ -602,7 +605,6 @@ class SafetySupervisor:
                     self._event = "F_T over the hard limit"
             if self.force_monitor.above:
                 self._causes["F_T_limit"] = f"|F_T| = {force_norm:.3g} N above {p.force_limit} N"
-        hold = self._check_sensors(t_f, samples)
         # decision
         fault = self.latch.fault
         if fault is not None:

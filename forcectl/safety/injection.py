@@ -1,0 +1,435 @@
+"""Fault injection: closed-loop runs of the controller against the simulated backends.
+
+One run (:func:`run_scenario`) drives :class:`~forcectl.controller.SituationalAwareController`
+with its safety layer at 500 Hz on a :class:`~forcectl.hal.SimulatedREMS`
+(1 kHz physics, actuator lag) and the simulated wrist and drill sensors
+(200 Hz, noise, bias, quantisation, tared before engaging), on an injected
+:class:`~forcectl.hal.SimClock`. A simulated hand pushes with
+``[2, 1, -1.5] N`` plus a 10 Hz tremor of 0.3 N; the drill touches bone with
+0.5 N. The sensors' frames are taken as world-aligned at the tool tip (the
+force estimator is bypassed: the sample is the signal), so a fault injected
+into a sensor reaches the controller unchanged.
+
+A :class:`Scenario` injects one fault at ``onset_s``: sensor faults from the
+``hal`` schedule (``nan``, ``inf``, ``stuck``, ``status``, ``spike``,
+``offset``, ``drift``, ``dropout``), a saturating load, random dropouts, a
+corrupted joint reading, deadline overruns or a failing QP. Every tick is
+checked independently of the safety layer's own bookkeeping:
+
+- velocity caps, tool-tip speed cap, braking window (every tick);
+- acceleration limit (every tick whose command and previous command were not stops);
+- no motion while the newest measurement of a sensor is older than
+  ``stale_after_s`` (ages computed here from the delivered samples).
+
+:func:`single_fault_matrix` runs the standard list of single faults and
+reports, per fault, the deadline and the measured reaction time (from the
+onset of the fault to the first tick in the expected safe state).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import SafetyFault, SolverError
+from ..hal import Fault, SimClock, SimulatedDrillSensor, SimulatedREMS, SimulatedWristSensor, WrenchSample
+from .params import SafetyParams
+from .supervisor import SafetySupervisor
+
+__all__ = ["Expect", "Scenario", "ScenarioResult", "run_scenario", "single_fault_matrix", "standard_scenarios"]
+
+Expect = Literal["fault", "hold", "ride"]
+
+_DT = 1.0 / 500.0
+_H = 1.0 / 1000.0
+_WARMUP = 0.05
+# bone contact: the bone structures within their (zero) margins, critical structures 3-5 mm away
+_DISTANCES = np.array([3e-3, 4e-3, 5e-3, -1e-4, 1e-3])
+_HAND = np.array([2.0, 1.0, -1.5])
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One injected fault and the safe state it must reach.
+
+    Attributes:
+        name: Row label.
+        expect: "fault" (latched, zero velocity, drill off), "hold" (zero
+            velocity, not latched) or "ride" (no stop; limits hold).
+        deadline_s: Longest allowed reaction time from ``onset_s`` [s] (nan for "ride").
+        onset_s: When the fault starts [s] (after the 50 ms warm-up).
+        signal: Expected ``SafetyFault.signal`` for "fault" rows (None: any).
+        wrist_faults, drill_faults: ``hal.Fault`` schedules.
+        wrist_drop_rate, drill_drop_rate: Independent sample loss probability.
+        latency_s: Sensor delivery latency [s] (None: the sensors' default, 1 ms).
+        drill_truth_offset: Added to the true drill force from onset (a load) [N], (3,).
+        q_fault: (element, value) written into the measured q from onset for one tick.
+        overrun: (n_ticks, duration_s): ticks from onset that take this long.
+        solver_failures: Ticks from onset whose QP fails.
+        duration_s: Run length after the warm-up [s].
+    """
+
+    name: str
+    expect: Expect
+    deadline_s: float = math.nan
+    onset_s: float = 0.2001
+    signal: str | None = None
+    wrist_faults: tuple[Fault, ...] = ()
+    drill_faults: tuple[Fault, ...] = ()
+    wrist_drop_rate: float = 0.0
+    drill_drop_rate: float = 0.0
+    latency_s: float | None = None
+    drill_truth_offset: tuple[float, float, float] | None = None
+    q_fault: tuple[int, float] | None = None
+    overrun: tuple[int, float] | None = None
+    solver_failures: int = 0
+    duration_s: float = 0.4
+
+
+@dataclass
+class ScenarioResult:
+    """What one run did.
+
+    Attributes:
+        scenario: The scenario.
+        reaction_s: Onset to the first tick in the expected safe state [s]
+            (nan when never reached, or for "ride").
+        reached: The safe state was reached (for "ride": no stop after onset).
+        within_deadline: reached and reaction_s <= deadline_s.
+        fault: The latched fault at the end of the run, if any.
+        violations: (t, limit name) of every tick that broke a limit.
+        stale_motion: Times of ticks that commanded motion with stale data.
+        ticks: Number of control ticks.
+        stopped_ticks: Ticks that commanded a stop.
+        counts: Per sensor (received, lost, duplicated, out_of_order).
+        expected_lost: Per sensor, the seq gaps seen by the harness.
+        max_step: Largest |dq(k) - dq(k-1)| / (a_max dt) over normal ticks (<= 1).
+        max_tip_speed: Largest commanded tool-tip speed [m/s].
+        max_age_s: Per sensor, the largest measurement age seen at a tick [s].
+    """
+
+    scenario: Scenario
+    reaction_s: float
+    reached: bool
+    within_deadline: bool
+    fault: SafetyFault | None
+    violations: list[tuple[float, str]]
+    stale_motion: list[float]
+    ticks: int
+    stopped_ticks: int
+    counts: dict[str, tuple[int, int, int, int]] = field(default_factory=dict)
+    expected_lost: dict[str, int] = field(default_factory=dict)
+    max_step: float = 0.0
+    max_tip_speed: float = 0.0
+    max_age_s: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        """Safe state within the deadline, no limit broken, no motion on stale data."""
+        return self.within_deadline and not self.violations and not self.stale_motion
+
+
+class _FailingSolver:
+    """Wraps a solver; raises SolverError while ``failing``."""
+
+    def __init__(self, inner: Any):
+        self.inner = inner
+        self.failing = False
+
+    def solve(self, *args: Any, **kwargs: Any) -> NDArray[np.float64]:
+        if self.failing:
+            raise SolverError("injected", "infeasible", "velocity bounds + acceleration/braking window")
+        out: NDArray[np.float64] = self.inner.solve(*args, **kwargs)
+        return out
+
+
+def run_scenario(
+    scenario: Scenario,
+    *,
+    seed: int = 0,
+    params: SafetyParams | None = None,
+    model: Any = None,
+    on_tick: Callable[[Any], None] | None = None,
+) -> ScenarioResult:
+    """Run one closed loop with ``scenario`` injected (see the module docstring).
+
+    Args:
+        scenario: The fault to inject.
+        seed: Seed of the sensors' and robot's random generators.
+        params: Safety parameters (defaults when None).
+        model: Robot model (``RobotModel.rems()`` when None).
+        on_tick: Called with every TickResult (for tests and plots).
+    """
+    from ..admittance import RobotModel
+    from ..controller import SituationalAwareController
+
+    sc = scenario
+    model = model if model is not None else RobotModel.rems()
+    p = params if params is not None else SafetyParams()
+    lat: dict[str, Any] = {} if sc.latency_s is None else {"latency_s": sc.latency_s}
+    wrist = SimulatedWristSensor(seed=seed, drop_rate=sc.wrist_drop_rate, faults=list(sc.wrist_faults), **lat)
+    drill = SimulatedDrillSensor(seed=seed + 1, drop_rate=sc.drill_drop_rate, faults=list(sc.drill_faults), **lat)
+    robot = SimulatedREMS(model, seed=seed)
+    sup = SafetySupervisor.for_model(
+        model,
+        p,
+        _DT,
+        sensors=("wrist", "drill"),
+        calibrated_ranges={"wrist": wrist.calibrated_range, "drill": drill.calibrated_range},
+        n_structures=len(_DISTANCES),
+    )
+    ctl = SituationalAwareController(model, safety=sup, dt=_DT)
+    failing = _FailingSolver(ctl.solver)
+    ctl.solver = failing  # type: ignore[assignment]
+    clock = SimClock(0.0)
+    onset = _WARMUP + sc.onset_s
+    offset = np.zeros(6) if sc.drill_truth_offset is None else np.r_[np.asarray(sc.drill_truth_offset), 0, 0, 0]
+    engaged = {"on": False}
+
+    def truth_hand(t: float) -> NDArray[np.float64]:
+        if not engaged["on"]:
+            return np.zeros(6)
+        f = _HAND + 0.3 * math.sin(2 * math.pi * 10.0 * t) * np.array([1.0, 0.0, 0.0])
+        return np.r_[f, 0.0, 0.0, 0.0]
+
+    def truth_drill(t: float) -> NDArray[np.float64]:
+        if not engaged["on"]:
+            return np.zeros(6)
+        w = np.array([0.0, 0.0, 0.5, 0.0, 0.0, 0.0])
+        return w + offset if t >= onset else w
+
+    t_phys = 0.0
+
+    def physics_to(t: float) -> None:
+        nonlocal t_phys
+        while t_phys < t - 1e-12:
+            t_phys = min(t_phys + _H, t)
+            robot.advance(_H)
+            wrist.set_truth(t_phys, truth_hand(t_phys))
+            drill.set_truth(t_phys, truth_drill(t_phys))
+
+    physics_to(_WARMUP)
+    wrist.tare()
+    drill.tare()
+    sup.mark_tared("wrist")
+    sup.mark_tared("drill")
+    t = _WARMUP
+    clock.set(t)
+    ctl.engage(t, robot.read_state().q)
+    engaged["on"] = True
+
+    limiter = sup.limiter
+    a_dt = limiter.limits.max_step()
+    violations: list[tuple[float, str]] = []
+    stale_motion: list[float] = []
+    seen: dict[str, set[int]] = {"wrist": set(), "drill": set()}
+    newest_t: dict[str, float] = {"wrist": -math.inf, "drill": -math.inf}
+    newest_seq: dict[str, int] = {"wrist": -1, "drill": -1}
+    max_age: dict[str, float] = {"wrist": 0.0, "drill": 0.0}
+    reaction = math.nan
+    reached = False
+    stopped_after = False
+    prev_dq = np.zeros(model.nv)
+    prev_stopped = True
+    ticks = stopped_ticks = 0
+    max_step = max_tip = 0.0
+    overrun_left = sc.overrun[0] if sc.overrun else 0
+    q_fault_done = False
+    t_end = _WARMUP + sc.duration_s
+    while t < t_end - 1e-12:
+        physics_to(t)
+        clock.set(t)
+        q = np.array(robot.read_state().q)
+        if sc.q_fault is not None and t >= onset and not q_fault_done:
+            q[sc.q_fault[0]] = sc.q_fault[1]
+            q_fault_done = True
+        ws, ds = wrist.latest(), drill.latest()
+        samples: dict[str, WrenchSample | None] = {"wrist": ws, "drill": ds}
+        for name, s in samples.items():
+            if s is not None and s.seq > newest_seq[name]:
+                newest_seq[name] = s.seq
+                newest_t[name] = s.t
+                seen[name].add(s.seq)
+        F_H = ws.wrench if ws is not None else np.zeros(6)
+        F_T = ds.wrench[:3] if ds is not None else np.zeros(3)
+        failing.failing = t >= onset and sc.solver_failures > 0 and t < onset + sc.solver_failures * _DT - 1e-12
+        res = ctl.step(t, q, F_H, F_T, _DISTANCES, samples=samples)
+        if on_tick is not None:
+            on_tick(res)
+        robot.command_velocity(res.dq, t)
+        ticks += 1
+        stopped_ticks += int(res.stopped)
+        # -- independent checks -------------------------------------------------
+        J_lin = model.jacobian(q)[:3] if np.all(np.isfinite(q)) else None
+        if J_lin is not None:
+            for name in limiter.violations(res.dq, q, None, J_lin):
+                violations.append((t, name))
+            max_tip = max(max_tip, float(np.linalg.norm(J_lin @ res.dq)))
+        elif np.any(res.dq != 0):
+            violations.append((t, "motion on an invalid joint state"))
+        if not res.stopped and not prev_stopped:
+            step = np.abs(res.dq - prev_dq)
+            max_step = max(max_step, float(np.max(step / a_dt)))
+            if np.any(step > a_dt * (1 + 1e-9)):
+                violations.append((t, "acceleration"))
+        for name in ("wrist", "drill"):
+            max_age[name] = max(max_age[name], t - newest_t[name])
+        oldest = max(t - newest_t["wrist"], t - newest_t["drill"])
+        if oldest > p.stale_after_s + 1e-9 and np.any(res.dq != 0):
+            stale_motion.append(t)
+        # -- reaction ---------------------------------------------------------------
+        if t >= onset - 1e-12 and not reached:
+            zero = not np.any(res.dq)
+            if sc.expect == "fault":
+                hit = res.fault is not None and zero and not res.drill_enabled
+            elif sc.expect == "hold":
+                hit = res.stopped and zero
+            else:
+                hit = False
+            if hit:
+                reached = True
+                reaction = t - onset
+        if sc.expect == "ride" and t >= onset and res.stopped:
+            stopped_after = True
+        prev_dq = np.array(res.dq)
+        prev_stopped = res.stopped
+        # -- timing of the tick ------------------------------------------------------
+        duration = 2e-4
+        if overrun_left and t >= onset - 1e-12 and sc.overrun is not None:
+            duration = sc.overrun[1]
+            overrun_left -= 1
+        sup.report_tick_time(t, t + duration)
+        t = t + max(_DT, duration)
+    if sc.expect == "ride":
+        reached = not stopped_after
+    within = reached and (sc.expect == "ride" or reaction <= sc.deadline_s + 1e-9)
+    if sc.expect == "fault" and sc.signal is not None and ctl.fault is not None and ctl.fault.signal != sc.signal:
+        within = False
+    counts = {}
+    expected_lost = {}
+    for name in ("wrist", "drill"):
+        c = sup.counts(name)
+        counts[name] = (c.received, c.lost, c.duplicated, c.out_of_order)
+        s = seen[name]
+        expected_lost[name] = (max(s) - min(s) + 1 - len(s)) if s else 0
+    return ScenarioResult(
+        scenario=sc,
+        reaction_s=reaction,
+        reached=reached,
+        within_deadline=within,
+        fault=ctl.fault,
+        violations=violations,
+        stale_motion=stale_motion,
+        ticks=ticks,
+        stopped_ticks=stopped_ticks,
+        counts=counts,
+        expected_lost=expected_lost,
+        max_step=max_step,
+        max_tip_speed=max_tip,
+        max_age_s=max_age,
+    )
+
+
+def standard_scenarios() -> list[Scenario]:
+    """The single-fault matrix: one row per fault kind, with its deadline.
+
+    Deadlines, from the fault onset (sensor period 5 ms, latency 1 ms, control period 2 ms):
+    content faults (NaN, Inf, status, saturation) 5 + 1 + 2 = 8 ms; stale data 10 + 2 = 12 ms
+    (hold), 20 + 2 = 22 ms (fault); hard force limit 5 + 1 + 10 + 2 + 2 = 20 ms; a corrupted
+    joint reading 2 ms (the tick that reads it); 5 overrunning ticks of 5 ms 25 + 2 = 27 ms;
+    5 failing QPs 5 ticks = 10 ms; one failing QP: the same tick (2 ms); a drift ramping to
+    10 N over 100 ms crosses the 5 N limit after about 50 ms, then 20 ms as for an offset.
+    """
+    on = 0.2001  # 0.1 ms after a sample and a control tick
+    t0 = _WARMUP + on
+    rows = [
+        Scenario("wrist NaN F_x", "fault", 0.008, signal="wrist", wrist_faults=(Fault("nan", t0, 0.0, element=0),)),
+        Scenario("wrist +Inf T_z", "fault", 0.008, signal="wrist", wrist_faults=(Fault("inf", t0, 0.0, element=5),)),
+        Scenario(
+            "drill -Inf F_z",
+            "fault",
+            0.008,
+            signal="drill",
+            drill_faults=(Fault("inf", t0, 0.0, element=2, magnitude=-1.0),),
+        ),
+        Scenario("joint state NaN q_3", "fault", 0.002, signal="q", q_fault=(3, math.nan)),
+        Scenario(
+            "drill status gauge error",
+            "fault",
+            0.008,
+            signal="drill",
+            drill_faults=(Fault("status", t0, 0.0),),
+        ),
+        Scenario("drill saturating load +12 N", "fault", 0.008, signal="drill", drill_truth_offset=(0.0, 0.0, 12.0)),
+        Scenario(
+            "drill 100 N spike (saturates)",
+            "fault",
+            0.008,
+            signal="drill",
+            drill_faults=(Fault("spike", t0, 0.0, element=2, magnitude=100.0),),
+        ),
+        Scenario(
+            "wrist 100 N spike F_z (in range)",
+            "ride",
+            wrist_faults=(Fault("spike", t0, 0.0, element=2, magnitude=100.0),),
+        ),
+        Scenario(
+            "drill +10 N offset F_x",
+            "fault",
+            0.020,
+            signal="F_T",
+            drill_faults=(Fault("offset", t0, math.inf, element=0, magnitude=10.0),),
+        ),
+        Scenario(
+            "drill drift to +10 N over 100 ms",
+            "fault",
+            0.070,
+            signal="F_T",
+            drill_faults=(Fault("drift", t0, 0.1, element=0, magnitude=10.0),),
+        ),
+        Scenario(
+            "wrist +10 N offset F_x",
+            "ride",
+            wrist_faults=(Fault("offset", t0, math.inf, element=0, magnitude=10.0),),
+        ),
+        Scenario("wrist stuck (same value, seq)", "hold", 0.012, wrist_faults=(Fault("stuck", t0, math.inf),)),
+        Scenario("wrist stuck -> fault", "fault", 0.022, signal="wrist", wrist_faults=(Fault("stuck", t0, math.inf),)),
+    ]
+    for burst_ms, expect, deadline in (
+        (5, "ride", math.nan),
+        (9, "ride", math.nan),
+        (11, "hold", 0.012),
+        (19, "hold", 0.012),
+        (21, "fault", 0.022),
+        (100, "fault", 0.022),
+    ):
+        rows.append(
+            Scenario(
+                f"drill dropout burst {burst_ms} ms",
+                expect,  # type: ignore[arg-type]
+                deadline,
+                signal="drill" if expect == "fault" else None,
+                latency_s=0.0,
+                drill_faults=(Fault("dropout", t0, burst_ms * 1e-3),),
+            )
+        )
+    rows += [
+        Scenario("5 deadline overruns of 5 ms", "fault", 0.027, signal="deadline", overrun=(5, 0.005)),
+        Scenario("4 deadline overruns of 5 ms", "ride", overrun=(4, 0.005)),
+        Scenario("one QP failure", "hold", 0.002, solver_failures=1),
+        Scenario("5 QP failures in a row", "fault", 0.010, signal="solver", solver_failures=5),
+    ]
+    return rows
+
+
+def single_fault_matrix(seed: int = 0, params: SafetyParams | None = None) -> list[ScenarioResult]:
+    """Run every :func:`standard_scenarios` row once (same seed, same model)."""
+    from ..admittance import RobotModel
+
+    model = RobotModel.rems()
+    return [run_scenario(sc, seed=seed, params=params, model=model) for sc in standard_scenarios()]
