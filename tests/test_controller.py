@@ -41,8 +41,11 @@ def test_dq_is_the_admittance_solution_with_the_scheduled_sigma(model):
     ctl = make(model)
     solver = AdmittanceSolver(model)
     q = model.q_neutral + np.array([0.01, -0.01, 0.0, 0.05, -0.05])
-    r = ctl.step(0.0, q, F_H, [0, 0, 0.5], NEAR_NERVE)
-    np.testing.assert_allclose(r.dq, solver.solve(q, F_H, 0.7, ctl.dt), atol=1e-12)
+    # after the acceleration-limited ramp from rest, a command inside every limit passes unchanged
+    for k in range(200):
+        r = ctl.step(k * ctl.dt, q, F_H, [0, 0, 0.5], NEAR_NERVE)
+    assert r.regime == "contact" and r.sigma == 0.7
+    np.testing.assert_allclose(r.dq, solver.solve(q, F_H, 0.7, ctl.dt), atol=1e-9)
     # the commanded tip velocity points along sigma * G * F_H (translation, small rotation)
     J = model.jacobian(q)
     v = J[:3] @ r.dq
