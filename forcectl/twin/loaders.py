@@ -143,6 +143,7 @@ class LoadReport:
         cortical_thickness: Depth [m] of the cortical split, or None when no split was made.
         dropped_structures: Table structures removed because nothing mapped to them
             (only with ``missing_structures="drop"``).
+        supplied_voxels: Voxels of each structure given separately through ``masks``.
         notes: Other remarks (assumed units, orientation defaults).
     """
 
@@ -161,6 +162,7 @@ class LoadReport:
     max_color_distance: float = 0.0
     cortical_thickness: float | None = None
     dropped_structures: tuple[str, ...] = ()
+    supplied_voxels: Mapping[str, int] = field(default_factory=dict)
     notes: tuple[str, ...] = ()
 
     def summary(self) -> str:
@@ -327,6 +329,7 @@ def _assemble(
     table: StructureTable,
     cortical_thickness: float,
     missing_structures: str,
+    masks: Mapping[str, ArrayLike] | None,
     extra_report: Mapping[str, Any],
     notes: list[str],
 ) -> Anatomy:
@@ -428,6 +431,17 @@ def _assemble(
         labels[cortical] = label_of[_CORTICAL]
         labels[trabecular] = label_of[_TRABECULAR]
         split_done = cortical_thickness
+    supplied: dict[str, int] = {}
+    for name, raw_mask in (masks or {}).items():
+        if name not in table:
+            raise AnatomyError(src, f"masks[{name}]", f"structure not in the table {table.names}")
+        mk = np.asarray(raw_mask)
+        if mk.shape != tuple(shape) or mk.dtype != bool:
+            raise AnatomyError(
+                src, f"masks[{name}]", f"expected a boolean volume of shape {tuple(shape)}, got {mk.dtype} {mk.shape}"
+            )
+        labels[mk] = label_of[name]  # a structure supplied separately overrides the mapped source
+        supplied[name] = int(np.count_nonzero(mk))
 
     counts_out = np.bincount(labels.ravel(), minlength=max(int(labels.max()), n_struct) + 1)
     structure_voxels = {name: int(counts_out[label_of[name]]) for name in table.names}
@@ -492,6 +506,7 @@ def _assemble(
         overlap_voxels=overlap,
         cortical_thickness=split_done,
         dropped_structures=dropped,
+        supplied_voxels=supplied,
         notes=tuple(notes),
         **extra_report,
     )
@@ -636,6 +651,7 @@ def load_slicer_segmentation(
     convention: str | None = None,
     cortical_thickness: float = DEFAULT_CORTICAL_THICKNESS,
     missing_structures: str = "error",
+    masks: Mapping[str, ArrayLike] | None = None,
 ) -> Anatomy:
     """Load a 3D Slicer segmentation (``.seg.nrrd``, 3-D or 4-D layered).
 
@@ -657,6 +673,9 @@ def load_slicer_segmentation(
         cortical_thickness: Depth [m] of the cortical split of a ``"bone"`` segment.
         missing_structures: "error" (default) when a table structure gets no voxel,
             or "drop" to remove it from the table (recorded in the report).
+        masks: Structures supplied separately: name -> boolean volume of the same
+            shape, assigned after the mapping (overriding it), e.g. a tegmen drawn
+            apart from a combined "sinus + dura" label.
 
     Raises:
         AnatomyError: Missing or invalid header field, unknown label, mapping
@@ -727,6 +746,7 @@ def load_slicer_segmentation(
         table=table,
         cortical_thickness=ct,
         missing_structures=missing_structures,
+        masks=masks,
         extra_report={},
         notes=notes,
     )
@@ -740,6 +760,7 @@ def load_label_map(
     convention: str | None = None,
     cortical_thickness: float = DEFAULT_CORTICAL_THICKNESS,
     missing_structures: str = "error",
+    masks: Mapping[str, ArrayLike] | None = None,
 ) -> Anatomy:
     """Load an integer label map from NRRD (``.nrrd``, ``.nhdr``) or NIfTI (``.nii``, ``.nii.gz``).
 
@@ -758,6 +779,7 @@ def load_label_map(
         convention: "LPS" / "RAS" to convert to, or None to keep the file's.
         cortical_thickness: Depth [m] of the cortical split for a "bone" label.
         missing_structures: "error" or "drop" (see :func:`load_slicer_segmentation`).
+        masks: Structures supplied separately (see :func:`load_slicer_segmentation`).
     """
     table = structures or StructureTable.default()
     ct = check_positive("cortical_thickness", cortical_thickness)
@@ -809,6 +831,7 @@ def load_label_map(
         table=table,
         cortical_thickness=ct,
         missing_structures=missing_structures,
+        masks=masks,
         extra_report={},
         notes=notes,
     )
@@ -942,6 +965,7 @@ def load_png_stack(
     structures: StructureTable | None = None,
     cortical_thickness: float = DEFAULT_CORTICAL_THICKNESS,
     missing_structures: str = "error",
+    masks: Mapping[str, ArrayLike] | None = None,
 ) -> Anatomy:
     """Load a stack of RGBA PNG slices where each colour is a label and alpha 0 is empty.
 
@@ -967,6 +991,7 @@ def load_png_stack(
         structures: Control table (default :meth:`StructureTable.default`).
         cortical_thickness: Depth [m] of the cortical split of "bone".
         missing_structures: "error" or "drop" (see :func:`load_slicer_segmentation`).
+        masks: Structures supplied separately (see :func:`load_slicer_segmentation`).
     """
     dirpath = Path(folder)
     src = str(dirpath)
@@ -1091,6 +1116,7 @@ def load_png_stack(
         table=table,
         cortical_thickness=ct_depth,
         missing_structures=missing_structures,
+        masks=masks,
         extra_report=extra,
         notes=notes,
     )

@@ -376,6 +376,16 @@ def test_png_stack_index_order_spacing_and_report(tmp_path):
     with pytest.raises(AnatomyError, match="PlaneSplit") as exc:
         load_png_stack(tmp_path / "stack", spacing=(0.4e-3, 0.5e-3, 0.6e-3))
     assert exc.value.field == "tegmen"
+    # the tegmen supplied separately as a mask (index order i = column, j = row, k = file)
+    tegmen = np.zeros((20, 16, 12), dtype=bool)
+    tegmen[2:18, 2:4, 9:11] = True
+    full = load_png_stack(tmp_path / "stack", spacing=(0.4e-3, 0.5e-3, 0.6e-3), masks={"tegmen": tegmen})
+    np.testing.assert_array_equal(full.mask("tegmen"), tegmen)
+    assert full.structures.names == StructureTable.default().names
+    assert full.metadata["load_report"].supplied_voxels == {"tegmen": int(tegmen.sum())}
+    with pytest.raises(AnatomyError, match="boolean volume") as exc:
+        load_png_stack(tmp_path / "stack", spacing=(0.4e-3, 0.5e-3, 0.6e-3), masks={"tegmen": tegmen[:, :, :5]})
+    assert exc.value.field == "masks[tegmen]"
     dropped = load_png_stack(tmp_path / "stack", spacing=(0.4e-3, 0.5e-3, 0.6e-3), missing_structures="drop")
     assert dropped.structures.names == table.names
     np.testing.assert_array_equal(dropped.labels, a.labels)  # same table order -> same labels
