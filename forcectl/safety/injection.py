@@ -315,8 +315,8 @@ def run_scenario(
     for name in ("wrist", "drill"):
         c = sup.counts(name)
         counts[name] = (c.received, c.lost, c.duplicated, c.out_of_order)
-        s = seen[name]
-        expected_lost[name] = (max(s) - min(s) + 1 - len(s)) if s else 0
+        got = seen[name]
+        expected_lost[name] = (max(got) - min(got) + 1 - len(got)) if got else 0
     return ScenarioResult(
         scenario=sc,
         reaction_s=reaction,
