@@ -13,7 +13,6 @@ Exit status: 0 success, 1 a forcectl or file error, 2 a usage error.
 from __future__ import annotations
 
 import argparse
-import inspect
 import math
 import sys
 from collections.abc import Callable, Mapping, Sequence
@@ -278,22 +277,6 @@ def _session_fn() -> Callable[..., Any]:
     return run_session
 
 
-def _accepts(fn: Callable[..., Any], name: str) -> bool:
-    try:
-        params = inspect.signature(fn).parameters
-    except (TypeError, ValueError):
-        return False
-    return name in params or any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
-
-
-def _session_options(fn: Callable[..., Any], table: StructureTable | None) -> dict[str, Any]:
-    if table is None:
-        return {}
-    if not _accepts(fn, "table"):
-        raise ConfigError("--table", "given", "this simulator's run_session takes no structure table")
-    return {"table": table}
-
-
 def _console() -> Any:
     from rich.console import Console
 
@@ -324,7 +307,6 @@ def _cmd_demo(o: dict[str, Any]) -> int:
     table = _load_table(o["table"])
     anatomy = _anatomy_source(o["anatomy"], o["anatomy_seed"], table).load()
     fn = _session_fn()
-    extra = _session_options(fn, table)
     metrics_table = table if table is not None else getattr(anatomy, "structures", None) or StructureTable.default()
     out = Path(o["out_dir"])
     out.mkdir(parents=True, exist_ok=True)
@@ -341,7 +323,6 @@ def _cmd_demo(o: dict[str, Any]) -> int:
             seed=o["seed"],
             duration=o["duration"],
             recording=path,
-            **extra,
         )
         rec = read_recording(path)
         results[cond] = (path, compute_metrics(rec, metrics_table, operating_column=o["operating_column"]))
@@ -379,7 +360,6 @@ def _cmd_simulate(o: dict[str, Any]) -> int:
         seed=o["seed"],
         duration=o["duration"],
         recording=out,
-        **_session_options(fn, table),
     )
     del result
     _console().print(
@@ -470,7 +450,6 @@ def _cmd_study(o: dict[str, Any]) -> int:
         operating_column=o["operating_column"],
         serial=o["serial"],
         sensitivity=o["sensitivity"],
-        session_options=_session_options(fn, table),
         progress=progress,
         session_fn=fn,
     )

@@ -202,7 +202,9 @@ def tip_positions(source: Any, model: Any = None) -> tuple[NDArray[np.float64], 
     Uses recorded tip columns when present (``tip_0..2``, ``tip_x/y/z`` or
     ``p_tip_0..2``); otherwise forward kinematics of the recorded joint
     positions ``q_<i>`` with ``model`` (a :class:`forcectl.admittance.RobotModel`,
-    the bundled REMS-like model when omitted), in the robot base frame.
+    the bundled REMS-like model when omitted), in the robot base frame, or in
+    the patient frame when the recording's metadata has ``T_base_from_patient``
+    (4 x 4, as the simulator writes it).
 
     Raises:
         RecordingError: Neither tip nor joint columns are present.
@@ -223,7 +225,15 @@ def tip_positions(source: Any, model: Any = None) -> tuple[NDArray[np.float64], 
 
         model = RobotModel.rems()
     q = ticks[qcols].to_numpy(dtype=np.float64)
-    return np.array([model.tool_pose(qi)[0] for qi in q]), "robot base"
+    p_base = np.array([model.tool_pose(qi)[0] for qi in q]).reshape(-1, 3)
+    meta = getattr(source, "metadata", None) or {}
+    T = meta.get("T_base_from_patient") if isinstance(meta, Mapping) else None
+    if T is not None:
+        T = np.asarray(T, dtype=np.float64)
+        if T.shape == (4, 4) and np.all(np.isfinite(T)):
+            # p_base = R p_patient + t  =>  p_patient = R^T (p_base - t)
+            return (p_base - T[:3, 3]) @ T[:3, :3], "patient"
+    return p_base, "robot base"
 
 
 def _runs(mask: NDArray[np.bool_]) -> list[tuple[int, int]]:
@@ -261,7 +271,7 @@ def plot_tip_trajectory(
     if len(ticks) == 0:
         raise RecordingError("<recording>", "no ticks to plot")
     t = ticks["t"].to_numpy(dtype=np.float64)
-    p, frame = tip_positions(ticks, model)
+    p, frame = tip_positions(source, model)
     force = ticks["force_norm"].to_numpy(dtype=np.float64) if "force_norm" in ticks else np.zeros(len(t))
     ops = ticks["operating"].fillna("").astype(str).to_numpy() if "operating" in ticks else np.full(len(t), "")
     names = list(structures) if structures is not None else sorted({o for o in ops if o}, key=list(ops).index)

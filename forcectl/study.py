@@ -253,6 +253,60 @@ def _default_session_fn() -> SessionFn:
     return run_session
 
 
+def _accepted(fn: SessionFn) -> set[str] | None:
+    """Keyword names ``fn`` accepts, or None when it takes ``**kwargs`` (or cannot be inspected)."""
+    import inspect
+
+    try:
+        params = inspect.signature(fn).parameters
+    except (TypeError, ValueError):
+        return None
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
+        return None
+    return set(params)
+
+
+def _is_forcectl_runner(fn: SessionFn) -> bool:
+    return getattr(fn, "__module__", "") == "forcectl.sim.runner" and getattr(fn, "__name__", "") == "run_session"
+
+
+def _sensitivity_supported(fn: SessionFn, name: str) -> bool:
+    """Can ``fn`` scale the parameter of sensitivity variant ``name``?"""
+    accepted = _accepted(fn)
+    kw = SENSITIVITY_PARAMETERS[name]
+    if accepted is None or kw in accepted:
+        return True
+    # forcectl's run_session takes a SurgeonProfile (scaled force bound) and a materials table (hardness)
+    return _is_forcectl_runner(fn) and {"surgeon", "materials"} <= accepted
+
+
+def _session_kwargs(fn: SessionFn, spec: SessionSpec, table: StructureTable) -> dict[str, Any]:
+    """Keyword arguments for ``fn`` from the spec: surgeon, options, sensitivity scales, no progress bar."""
+    accepted = _accepted(fn)
+    opts = dict(spec.options)
+    out: dict[str, Any] = {"surgeon": spec.profile}
+    fb = opts.pop("force_bound_scale", None)
+    hs = opts.pop("hardness_scale", None)
+    if fb is not None:
+        if accepted is None or "force_bound_scale" in accepted:
+            out["force_bound_scale"] = fb
+        else:
+            from .sim.surgeons import surgeon_profile
+
+            out["surgeon"] = surgeon_profile(spec.profile).scaled(force_bound=float(fb))
+    if hs is not None:
+        if accepted is None or "hardness_scale" in accepted:
+            out["hardness_scale"] = hs
+        else:
+            from .sim.world import default_materials
+
+            out["materials"] = default_materials(table, hardness_scale=float(hs))
+    if accepted is not None and "progress" in accepted:
+        out["progress"] = False  # the study has its own progress bar
+    out.update(opts)
+    return out
+
+
 def run_session_spec(
     spec: SessionSpec,
     *,
@@ -274,7 +328,10 @@ def run_session_spec(
         operating_column: Column defining the operating structure in the metrics.
         session_fn: ``run_session``-like callable (default
             :func:`forcectl.sim.runner.run_session`), called as
-            ``fn(anatomy=..., surgeon=..., assist=..., seed=..., duration=..., recording=path, **options)``.
+            ``fn(anatomy=..., surgeon=..., assist=..., seed=..., duration=..., recording=path, **options)``;
+            the sensitivity options ``force_bound_scale`` / ``hardness_scale``
+            become a scaled ``SurgeonProfile`` / ``materials`` table for
+            forcectl's ``run_session``, and ``progress=False`` is passed when accepted.
     """
     from .io.recording import read_recording
 
@@ -293,12 +350,11 @@ def run_session_spec(
         path = folder / f"{spec.key}.mcap"
         fn(
             anatomy=anatomy,
-            surgeon=spec.profile,
             assist=spec.assist,
             seed=spec.seed,
             duration=spec.duration,
             recording=path,
-            **dict(spec.options),
+            **_session_kwargs(fn, spec, table),
         )
         rec = read_recording(path)
         metrics = compute_metrics(rec, table, operating_column=operating_column, label=spec.key)
@@ -865,14 +921,8 @@ def run_study(
     variants: list[tuple[str, tuple[tuple[str, Any], ...]]] = [("baseline", base_options)]
     notes: list[str] = []
     if sensitivity:
-        import inspect
-
-        try:
-            accepted = set(inspect.signature(fn).parameters)
-        except (TypeError, ValueError):
-            accepted = set()
         for name, kw in SENSITIVITY_PARAMETERS.items():
-            if kw not in accepted:
+            if not _sensitivity_supported(fn, name):
                 notes.append(f"sensitivity on {name} skipped: the session function has no {kw} parameter")
                 continue
             for scale in sensitivity_scales:
