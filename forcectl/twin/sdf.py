@@ -288,6 +288,8 @@ class SignedDistanceField:
                     + w10 * (gz * m[r] + fz * m[r + 1])
                     + w11 * (gz * m[s] + fz * m[s + 1])
                 )
+            elif a < -1 or b < -1 or c < -1 or a > f.n0 + 1 or b > f.n1 + 1 or c > f.n2 + 1:
+                out.append(band)  # well outside the box
             else:
                 out.append(self._edge_value(f, u, v, w, band))
         return out

@@ -195,3 +195,33 @@ def test_custom_table_and_bad_input(anatomy):
     twin.update([0.0, 0.0, 0.0], 0.0, 1.0)
     with pytest.raises(InputError, match="t"):
         twin.update([0.0, 0.0, 0.0], 0.0, 0.5)
+
+
+def test_contact_is_exact_including_the_skipped_footprint(anatomy):
+    """in_contact equals the brute-force footprint test everywhere, with fresh and with stale bone fields."""
+    twin = DigitalTwin(anatomy, refresh_rate_hz=1e-3)  # refresh at the first removal only, then stale
+    lo = np.array([10, 20, 25])  # voxel box holding every sampled point + the burr radius
+    hi = np.array([52, 42, 60])
+    sl = tuple(slice(a, b) for a, b in zip(lo, hi, strict=True))
+    X = anatomy.voxel_to_world(np.indices(tuple(hi - lo)).reshape(3, -1).T + lo)
+    labelled = anatomy.labels[sl].reshape(-1) > 0
+    r = twin.burr_radius
+    rng = np.random.default_rng(11)
+
+    def brute(p):
+        present = labelled & ~twin.burr.removed_mask[sl].reshape(-1)
+        return bool(np.any(present & (np.sum((X - p) ** 2, axis=1) <= r * r)))
+
+    for k in range(3):  # carve a few holes, the fields go stale after the first refresh
+        twin.update([4e-3 + 1.5e-3 * k, 6e-3, TOP - 0.2e-3], 1.0, 0.001 * k)
+    assert twin.burr.dirty
+    P = np.column_stack(
+        [rng.uniform(3e-3, 9e-3, 300), rng.uniform(5e-3, 7e-3, 300), rng.uniform(TOP - 1.5e-3, TOP + 2.5e-3, 300)]
+    )
+    assert np.all(anatomy.world_to_voxel(P) - r / H >= lo) and np.all(anatomy.world_to_voxel(P) + r / H < hi - 1)
+    hits = 0
+    for p in P:
+        contact = twin.query(p, 0.5).in_contact
+        assert contact == brute(p)
+        hits += contact
+    assert 30 < hits < 270  # both outcomes are exercised
