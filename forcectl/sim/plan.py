@@ -124,14 +124,20 @@ class DrillingPlan:
         mat = sidx >= 0
         if not mat.any():
             raise AnatomyError(anatomy.source, "labels", "no material to plan on")
-        ijk_mat = np.argwhere(mat)
-        pts = anatomy.voxel_to_world(ijk_mat)
+        ijk_mat = np.argwhere(mat).astype(np.float64)
+        lin = np.asarray(anatomy.affine[:3, :3])
+        pts = ijk_mat @ lin.T
+        pts += anatomy.affine[:3, 3]
         sid = sidx[mat]
         if approach is None:
-            air = np.argwhere(~mat)
-            if air.shape[0] == 0:
+            n_all = float(mat.size)
+            n_air = n_all - ijk_mat.shape[0]
+            if n_air <= 0:
                 raise AnatomyError(anatomy.source, "labels", "no air voxel: give the approach direction explicitly")
-            d = anatomy.voxel_to_world(air).mean(axis=0) - pts.mean(axis=0)
+            ijk_sum_mat = ijk_mat.sum(axis=0)
+            ijk_sum_all = n_all * (np.asarray(labels.shape, dtype=np.float64) - 1.0) / 2.0
+            ijk_air = (ijk_sum_all - ijk_sum_mat) / n_air
+            d = anatomy.voxel_to_world(ijk_air) - anatomy.voxel_to_world(ijk_sum_mat / ijk_mat.shape[0])
             a = _unit(d) if np.linalg.norm(d) > 1e-9 else np.array([0.0, 0.0, 1.0])
         else:
             a = as_finite_vector("approach", approach, 3)
@@ -160,6 +166,8 @@ class DrillingPlan:
             b = np.clip(b, 0, nb - 1)
             return float(surf[b[0] * nb[1] + b[1]])
 
+        centre = lat.mean(axis=0)
+        span = float(np.ptp(lat, axis=0).max()) or 1.0
         regions: dict[str, PlanRegion] = {}
         for i, s in enumerate(table):
             m = sid == i
@@ -179,12 +187,11 @@ class DrillingPlan:
                 else:
                     along = u
                 surface = surface_at(top)
-                final_h = float(top @ a) + r + residual
+                final_h = float(hs.max()) + r + residual  # leaves `residual` bone over the shallowest point
                 regions[s.name] = cls._region(s.name, True, top, a, along, surface, final_h, r, sweep, level_step)
             else:
                 # bone: the surface bin farthest (laterally) from every critical structure's top, near the centre
                 has = np.isfinite(surf)
-                centre = lat.mean(axis=0)
                 idx = np.flatnonzero(has)
                 bxy = np.stack([idx // nb[1], idx % nb[1]], axis=1) * cell + lo + cell / 2
                 clear = surf[idx] - np.where(np.isfinite(crit_top[idx]), crit_top[idx], -np.inf)
@@ -195,7 +202,6 @@ class DrillingPlan:
                 else:
                     dmin = np.full(idx.shape[0], 1.0)
                 dcen = np.linalg.norm(bxy - centre, axis=1)
-                span = float(np.ptp(lat, axis=0).max()) or 1.0
                 # keep away from the edges of the block: bins whose neighbourhood is all bone
                 edge_ok = dcen < 0.35 * span
                 score = np.minimum(dmin, 6e-3) - 0.3 * dcen + np.where(edge_ok, 0.0, -1.0)

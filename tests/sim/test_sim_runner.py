@@ -1,0 +1,142 @@
+"""The multi-rate runner: one row per control tick, determinism, paired conditions, rate limiter."""
+
+import math
+
+import numpy as np
+import pytest
+
+from forcectl.errors import ConfigError
+from forcectl.io.recording import read_recording
+from forcectl.sim.plan import DrillingPlan
+from forcectl.sim.runner import RateLimiter, placement, run_session
+from forcectl.twin.phantom import temporal_bone_phantom
+
+
+@pytest.fixture(scope="module")
+def phantom():
+    return temporal_bone_phantom()
+
+
+@pytest.fixture(scope="module")
+def plan(phantom):
+    return DrillingPlan.from_anatomy(phantom)
+
+
+@pytest.fixture(scope="module")
+def pair(phantom, plan, tmp_path_factory):
+    """The same short novice session with and without assistance, and a repeat of the assisted one."""
+    d = tmp_path_factory.mktemp("sessions")
+    out = {}
+    for key, assist in (("with", True), ("without", False), ("with_again", True)):
+        path = d / f"{key}.mcap"
+        res = run_session(phantom, "novice", assist, seed=7, duration=1.5, recording=path, plan=plan, progress=False)
+        out[key] = (res, read_recording(path).ticks)
+    return out
+
+
+def test_one_recorded_row_per_control_tick_at_500_hz(pair):
+    res, ticks = pair["with"]
+    assert res.n_ticks == len(ticks) == 750
+    dt = np.diff(ticks["t"].to_numpy())
+    assert np.allclose(dt, 2e-3, atol=1e-9)
+    for col in ("q_0", "dq_4", "F_W_5", "F_D_0", "F_H_5", "F_T_2", "force_norm", "sigma", "regime", "operating", "U"):
+        assert col in ticks.columns
+    for name in ("facial_nerve", "tegmen", "sigmoid_sinus", "cortical_bone", "trabecular_bone"):
+        assert f"d_{name}" in ticks.columns and f"injury_{name}" in ticks.columns
+    for col in ("contact", "drill_on", "fault", "operating_true"):
+        assert col in ticks.columns
+    assert np.allclose(ticks["force_norm"], np.linalg.norm(ticks[["F_T_0", "F_T_1", "F_T_2"]].to_numpy(), axis=1))
+
+
+def test_same_seed_gives_a_bit_identical_session(pair):
+    a, b = pair["with"][1], pair["with_again"][1]
+    assert a.equals(b)
+
+
+def test_conditions_differ_only_by_the_controller(pair):
+    (rw, tw), (ro, to) = pair["with"], pair["without"]
+    assert np.all(to["sigma"] == 1.0)
+    assert set(tw["sigma"].round(6)) - {1.0}  # the schedule ran
+    assert np.array_equal(rw.registration, ro.registration)
+    assert np.array_equal(rw.T_base_from_patient, ro.T_base_from_patient)
+    # the first control tick precedes any controller effect: identical measurements and estimates
+    first = ["q_0", "q_1", "q_2", "F_W_0", "F_W_2", "F_D_2", "F_H_0", "F_H_2"]
+    assert np.array_equal(tw[first].iloc[0].to_numpy(), to[first].iloc[0].to_numpy())
+    # afterwards the paths separate only because sigma differs
+    assert not np.array_equal(tw["q_2"].to_numpy(), to["q_2"].to_numpy())
+
+
+def test_session_reaches_the_bone_and_removes_it(pair):
+    res, ticks = pair["without"]
+    assert res.removed_volume_mm3["cortical_bone"] > 0.0
+    assert ticks["contact"].any()
+    assert res.faults == 0
+
+
+def test_placement_puts_the_first_entry_under_the_neutral_tip(plan):
+    tip = np.array([0.0, 0.0, 0.25])
+    T = placement(plan, tip)
+    assert np.allclose(T[:3, :3] @ plan.approach, [0, 0, 1])
+    assert np.allclose(T[:3, :3] @ plan.regions[0].entry + T[:3, 3], tip)
+    assert np.allclose(T[:3, :3].T @ T[:3, :3], np.eye(3))
+    tilted = DrillingPlan(plan.regions, np.array([0.0, np.sin(0.3), np.cos(0.3)]))
+    T2 = placement(tilted, tip)
+    assert np.allclose(T2[:3, :3] @ tilted.approach, [0, 0, 1])
+    assert np.isclose(np.linalg.det(T2[:3, :3]), 1.0)
+
+
+def test_run_session_validates_its_arguments(phantom):
+    with pytest.raises(ConfigError, match="surgeon"):
+        run_session(phantom, "resident", True, duration=0.1)
+    with pytest.raises(ConfigError, match="duration"):
+        run_session(phantom, "novice", True, duration=-1.0)
+    with pytest.raises(ConfigError, match="anatomy"):
+        run_session("phantom", "novice", True, duration=0.1)
+
+
+class FakeClock:
+    """A clock whose time moves only when the loop works or sleeps."""
+
+    def __init__(self):
+        self.t = 0.0
+
+    def now(self):
+        return self.t
+
+    def sleep(self, dt):
+        assert dt >= 0
+        self.t += dt
+
+
+def test_rate_limiter_schedules_from_the_previous_deadline_without_drift():
+    clock = FakeClock()
+    lim = RateLimiter(1000.0, clock, sleep=clock.sleep)
+    starts = []
+    for k in range(2000):
+        starts.append(lim.wait())
+        clock.t += 0.3e-3 + (0.2e-3 if k % 7 == 0 else 0.0)  # work with jitter, always below the period
+    st = lim.stats()
+    assert st.overruns == 0
+    assert np.allclose(np.diff(starts), 1e-3, atol=1e-12)  # every tick exactly on its deadline
+    assert st.rate_hz == pytest.approx(1000.0, rel=1e-9)
+    assert starts[-1] == pytest.approx(1999e-3, abs=1e-9)
+
+
+def test_rate_limiter_counts_overruns_and_skips_missed_deadlines():
+    clock = FakeClock()
+    lim = RateLimiter(100.0, clock, sleep=clock.sleep)
+    lim.wait()
+    clock.t += 0.035  # a long tick: deadlines at 10, 20, 30 ms missed
+    s = lim.wait()
+    assert s == pytest.approx(0.035)
+    assert lim.stats().overruns == 1
+    assert lim.stats().max_lateness_s == pytest.approx(0.025)
+    nxt = lim.wait()  # back on the original grid: the 40 ms deadline
+    assert nxt == pytest.approx(0.040)
+    assert lim.stats().overruns == 1 and lim.stats().n == 3
+    assert math.isclose(lim.stats().max_period_s, 0.035)
+
+
+def test_rate_limiter_rejects_a_bad_rate():
+    with pytest.raises(ConfigError, match="rate_hz"):
+        RateLimiter(0.0, FakeClock())

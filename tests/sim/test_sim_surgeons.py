@@ -1,0 +1,177 @@
+"""Simulated surgeons: bounded hand force, tremor band, compensation against slowing, back-off."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from forcectl.config import StructureTable
+from forcectl.errors import ConfigError, InputError
+from forcectl.sim.plan import DrillingPlan, PlanRegion
+from forcectl.sim.surgeons import PROFILES, SimulatedSurgeon, SurgeonProfile, surgeon_profile
+
+G = 0.005  # admittance gain [m/(s*N)]
+
+
+def line_plan(depth=0.02):
+    """One region: entry at the origin, a single far waypoint straight down (-z)."""
+    wps = np.array([[0.0, 0.0, -depth], [0.0, 0.0, -depth - 1e-3]])
+    region = PlanRegion("cortical_bone", False, np.zeros(3), wps, 1, depth)
+    return DrillingPlan((region,), np.array([0.0, 0.0, 1.0]))
+
+
+def quiet(profile, **kw):
+    return dataclasses.replace(profile, tremor_amplitude=0.0, drift_amplitude=0.0, **kw)
+
+
+def closed_loop(surgeon, sigma, felt, seconds=4.0, dt=1e-3):
+    """Ideal admittance robot v = sigma*G*F_H; returns the time series of |F_H| and speed."""
+    p = np.zeros(3)
+    v = np.zeros(3)
+    F, V = [], []
+    for k in range(int(seconds / dt)):
+        w = surgeon.hand_wrench(k * dt, p, v, felt)
+        v = sigma * G * w[:3]
+        p = p + v * dt
+        F.append(np.linalg.norm(w[:3]))
+        V.append(np.linalg.norm(v))
+    return np.array(F), np.array(V)
+
+
+@pytest.mark.parametrize("name", sorted(PROFILES))
+def test_hand_force_is_bounded(name):
+    prof = PROFILES[name]
+    rng = np.random.default_rng(1)
+    s = SimulatedSurgeon(prof, line_plan(), np.random.default_rng(2))
+    for k in range(3000):
+        p = rng.normal(0, 0.01, 3)
+        v = rng.normal(0, 0.05, 3)
+        w = s.hand_wrench(k * 1e-3, p, v, rng.uniform(0, 5))
+        assert np.linalg.norm(w[:3]) <= prof.force_bound + 1e-12
+        assert np.all(w[3:] == 0.0)
+
+
+def test_tremor_is_in_the_physiological_band_with_the_profile_rms():
+    prof = dataclasses.replace(PROFILES["novice"], drift_amplitude=0.0, tremor_amplitude=0.1)
+    still = dataclasses.replace(prof, tremor_amplitude=0.0)
+    # the tool held at the plan's only point: the spring-damper part is zero, the force is tremor only
+    hold = DrillingPlan(
+        (PlanRegion("cortical_bone", False, np.zeros(3), np.zeros((2, 3)), 1, 0.0),), np.array([0, 0, 1.0])
+    )
+    a = SimulatedSurgeon(prof, hold, np.random.default_rng(5))
+    b = SimulatedSurgeon(still, hold, np.random.default_rng(5))
+    dt, n = 1e-3, 8192
+    p = np.zeros(3)
+    diff = np.array(
+        [
+            a.hand_wrench(k * dt, p, np.zeros(3), 0.0)[:3] - b.hand_wrench(k * dt, p, np.zeros(3), 0.0)[:3]
+            for k in range(n)
+        ]
+    )
+    freqs = np.fft.rfftfreq(n, dt)
+    for axis in range(3):
+        spec = np.abs(np.fft.rfft(diff[:, axis])) ** 2
+        band = (freqs >= 8.0) & (freqs <= 12.0)
+        assert spec[band].sum() > 0.95 * spec.sum()
+        assert np.sqrt(np.mean(diff[:, axis] ** 2)) == pytest.approx(0.1, rel=0.25)
+
+
+def test_surgeon_pushes_harder_when_the_robot_slows_down_up_to_the_bound():
+    prof = quiet(PROFILES["novice"])
+    felt = 0.5  # in contact, below the comfort force: no back-off
+    F1, V1 = closed_loop(SimulatedSurgeon(prof, line_plan(), np.random.default_rng(0)), 1.0, felt)
+    F3, V3 = closed_loop(SimulatedSurgeon(prof, line_plan(), np.random.default_rng(0)), 0.3, felt)
+    f1, f3 = F1[-1000:].mean(), F3[-1000:].mean()
+    # steady state: the intended feed speed is kept, so F_H = v_feed / (sigma G) while below the bound
+    assert V1[-1000:].mean() == pytest.approx(prof.feed_speed, rel=0.05)
+    assert f1 == pytest.approx(prof.feed_speed / (1.0 * G), rel=0.05)
+    assert f3 > 2.0 * f1
+    assert f3 <= prof.force_bound + 1e-12
+    F01, V01 = closed_loop(SimulatedSurgeon(prof, line_plan(), np.random.default_rng(0)), 0.1, felt)
+    assert F01[-1000:].mean() == pytest.approx(prof.force_bound, rel=1e-6)  # saturated
+    assert V01[-1000:].mean() == pytest.approx(0.1 * G * prof.force_bound, rel=1e-6)
+
+
+def test_backing_off_on_resistance_attending_more_than_novice():
+    speeds = {}
+    for name in ("attending", "novice"):
+        prof = quiet(PROFILES[name])
+        _, V_low = closed_loop(SimulatedSurgeon(prof, line_plan(), np.random.default_rng(0)), 1.0, 0.5)
+        _, V_high = closed_loop(SimulatedSurgeon(prof, line_plan(), np.random.default_rng(0)), 1.0, 2.5)
+        speeds[name] = V_high[-1000:].mean() / V_low[-1000:].mean()
+        assert speeds[name] < 1.0
+        expected = 1.0 / (1.0 + prof.backoff * (2.5 - prof.comfort_force))
+        assert speeds[name] == pytest.approx(expected, rel=0.05)
+    assert speeds["attending"] < speeds["novice"]
+
+
+def test_erratic_moves_arrive_at_the_profile_rate():
+    prof = quiet(PROFILES["erratic"])
+    s = SimulatedSurgeon(prof, line_plan(1.0), np.random.default_rng(3))
+    dt = 1e-2
+    events = 0
+    was = False
+    for k in range(int(200 / dt)):
+        s.hand_wrench(k * dt, np.zeros(3), np.zeros(3), 1.0)
+        now = k * dt < s._erratic_until
+        events += now and not was
+        was = now
+    expected = prof.erratic_rate * 200
+    assert abs(events - expected) < 4 * np.sqrt(expected)
+
+
+def test_deterministic_from_the_generator():
+    def run(seed):
+        s = SimulatedSurgeon(PROFILES["erratic"], line_plan(), np.random.default_rng(seed))
+        return np.array([s.hand_wrench(k * 1e-3, np.zeros(3), np.zeros(3), 0.0) for k in range(500)])
+
+    assert np.array_equal(run(4), run(4))
+    assert not np.array_equal(run(4), run(5))
+
+
+def test_plan_progress_visits_regions_in_order():
+    lab = np.zeros((60, 60, 40), dtype=np.int16)
+    lab[5:55, 5:55, :30] = 4
+    lab[10:50, 28:32, 12:15] = 1  # a "nerve" bar at depth
+    lab[40:50, 40:50, 10:12] = 2
+    lab[10:20, 10:20, 8:10] = 3
+    lab[20:40, 20:40, :20] = np.where(lab[20:40, 20:40, :20] == 4, 5, lab[20:40, 20:40, :20])
+    from forcectl.twin.anatomy import Anatomy
+
+    an = Anatomy.from_spacing(
+        lab,
+        [0.2e-3] * 3,
+        StructureTable.default(),
+        {"facial_nerve": 1, "tegmen": 2, "sigmoid_sinus": 3, "cortical_bone": 4, "trabecular_bone": 5},
+    )
+    plan = DrillingPlan.from_anatomy(an)
+    s = SimulatedSurgeon(quiet(PROFILES["novice"]), plan, np.random.default_rng(0), region_time=1.0)
+    p = plan.regions[0].entry.copy()
+    v = np.zeros(3)
+    seen = [s.region]
+    for k in range(12000):
+        w = s.hand_wrench(k * 1e-3, p, v, 0.0)
+        v = 1.7 * G * w[:3]
+        p = p + v * 1e-3
+        if s.region != seen[-1]:
+            seen.append(s.region)
+    assert seen[: len(plan.regions)] == list(plan.names)
+
+
+def test_profile_validation_and_lookup():
+    with pytest.raises(ConfigError, match="force_bound"):
+        dataclasses.replace(PROFILES["novice"], force_bound=0.0)
+    with pytest.raises(ConfigError, match="erratic"):
+        dataclasses.replace(PROFILES["novice"], erratic_rate=1.0)
+    with pytest.raises(ConfigError, match="surgeon"):
+        surgeon_profile("resident")
+    assert surgeon_profile("attending") is PROFILES["attending"]
+    scaled = PROFILES["novice"].scaled(force_bound=1.3)
+    assert scaled.force_bound == pytest.approx(1.3 * PROFILES["novice"].force_bound)
+    assert isinstance(scaled, SurgeonProfile)
+    s = SimulatedSurgeon(PROFILES["novice"], line_plan(), np.random.default_rng(0))
+    s.hand_wrench(1.0, np.zeros(3), np.zeros(3), 0.0)
+    with pytest.raises(ConfigError, match="backwards"):
+        s.hand_wrench(0.5, np.zeros(3), np.zeros(3), 0.0)
+    with pytest.raises(InputError, match="tip_position"):
+        s.hand_wrench(2.0, [0.0, np.inf, 0.0], np.zeros(3), 0.0)
