@@ -298,24 +298,28 @@ def _axis_coords(
 def _tube_mask(
     x: NDArray[np.float64], y: NDArray[np.float64], z: NDArray[np.float64], cl: NDArray[np.float64], r: float
 ) -> NDArray[np.bool_]:
-    """Voxels whose centre is within ``r`` of the polyline ``cl`` (evaluated in its bounding box)."""
+    """Voxels whose centre is within ``r`` of the polyline ``cl`` (each segment in its own bounding box).
+
+    For a segment a -> b, ``t = clip((q - a).(b - a) / |b - a|^2, 0, 1)`` and the
+    squared distance is ``|q - a - t (b - a)|^2``, evaluated on separable axes.
+    """
     out = np.zeros((len(x), len(y), len(z)), dtype=bool)
-    lo, hi = cl.min(axis=0) - r, cl.max(axis=0) + r
-    sl = []
-    for ax, axis in enumerate((x, y, z)):
-        idx = np.flatnonzero((axis >= lo[ax]) & (axis <= hi[ax]))
-        if idx.size == 0:
-            return out
-        sl.append(slice(int(idx[0]), int(idx[-1]) + 1))
-    X, Y, Z = np.meshgrid(x[sl[0]], y[sl[1]], z[sl[2]], indexing="ij")
-    P = np.stack([X, Y, Z], axis=-1)
-    best = np.full(X.shape, np.inf)
+    axes = (x, y, z)
     for a, b in zip(cl[:-1], cl[1:], strict=True):
+        lo, hi = np.minimum(a, b) - r, np.maximum(a, b) + r
+        sl = []
+        for ax, axis in enumerate(axes):
+            i0, i1 = np.searchsorted(axis, lo[ax], "left"), np.searchsorted(axis, hi[ax], "right")
+            sl.append(slice(int(i0), int(i1)))
+        if any(s_.stop <= s_.start for s_ in sl):
+            continue
+        X = x[sl[0]][:, None, None] - a[0]
+        Y = y[sl[1]][None, :, None] - a[1]
+        Z = z[sl[2]][None, None, :] - a[2]
         ab = b - a
-        t = np.clip(((P - a) @ ab) / float(ab @ ab), 0.0, 1.0)
-        d2 = np.sum((P - (a + t[..., None] * ab)) ** 2, axis=-1)
-        np.minimum(best, d2, out=best)
-    out[sl[0], sl[1], sl[2]] = best <= r * r
+        t = np.clip((X * ab[0] + Y * ab[1] + Z * ab[2]) / float(ab @ ab), 0.0, 1.0)
+        d2 = (X - t * ab[0]) ** 2 + (Y - t * ab[1]) ** 2 + (Z - t * ab[2]) ** 2
+        out[sl[0], sl[1], sl[2]] |= d2 <= r * r
     return out
 
 
