@@ -6,6 +6,7 @@ from .anatomy import DEFAULT_CORTICAL_THICKNESS, Anatomy, bone_depth, split_bone
 from .drilling import BurrContact, BurrDrilling
 from .loaders import (
     BONE,
+    DEFAULT_COLOR_TOLERANCE,
     ColorTable,
     LoadReport,
     PlaneSplit,
@@ -63,6 +64,7 @@ __all__ = [
     "register_points",
     "rms_displacement",
     "BONE",
+    "DEFAULT_COLOR_TOLERANCE",
     "ColorTable",
     "LoadReport",
     "PlaneSplit",

@@ -51,6 +51,7 @@ from .anatomy import DEFAULT_CORTICAL_THICKNESS, Anatomy, split_bone_by_depth
 
 __all__ = [
     "BONE",
+    "DEFAULT_COLOR_TOLERANCE",
     "ColorTable",
     "LoadReport",
     "PlaneSplit",

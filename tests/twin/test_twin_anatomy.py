@@ -112,3 +112,15 @@ def test_split_bone_by_depth_partitions_and_ignores_internal_structures():
     assert thicker.sum() > cortical.sum() and np.all(thicker[cortical])
     with pytest.raises(ConfigError, match="cortical_thickness"):
         split_bone_by_depth(bone, tissue, (h, h, h), -1.0)
+
+
+@pytest.mark.parametrize("module", ["anatomy", "loaders", "phantom", "registration"])
+def test_every_exported_name_resolves_and_is_reexported(module):
+    import importlib
+
+    import forcectl.twin as twin
+
+    mod = importlib.import_module(f"forcectl.twin.{module}")
+    for name in mod.__all__:
+        assert getattr(mod, name) is not None
+        assert getattr(twin, name) is getattr(mod, name), name
