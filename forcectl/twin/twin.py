@@ -235,8 +235,8 @@ class DigitalTwin:
         contact: BurrContact,
         refreshed: bool,
     ) -> TwinState:
-        r = self.burr_radius
-        d = np.array(phi) - r
+        d = np.array(phi)
+        d -= self.burr_radius
         for idx in contact.structures:
             if d[idx] > 0.0:
                 d[idx] = 0.0
