@@ -7,7 +7,7 @@ drilling time above the safety limit (lambda + 0.2 N), depending on the
 structure. Run once to set the profiles; the profiles are not retuned after
 seeing assisted results.
 
-Usage: python examples/sim_calibration.py [duration_s] [seeds]
+Usage: python examples/sim_calibration.py [duration_s] [seeds] [profile,profile,...]
 """
 
 import sys
@@ -23,6 +23,7 @@ from forcectl.sim import run_session
 
 DURATION_S = float(sys.argv[1]) if len(sys.argv) > 1 else 60.0  # simulated seconds per session
 SEEDS = int(sys.argv[2]) if len(sys.argv) > 2 else 1  # sessions per profile
+PROFILES_TO_RUN = sys.argv[3].split(",") if len(sys.argv) > 3 else ["attending", "novice", "erratic"]
 CONTACT_N = 0.3  # contact threshold C [N]
 
 
@@ -30,7 +31,7 @@ def main() -> None:
     table = StructureTable.default()
     limits = dict(zip(table.names, table.safety_limits, strict=True))
     with tempfile.TemporaryDirectory() as tmp:
-        for profile in ("attending", "novice", "erratic"):
+        for profile in PROFILES_TO_RUN:
             for seed in range(SEEDS):
                 path = Path(tmp) / f"{profile}-{seed}.mcap"
                 res = run_session(surgeon=profile, assist=False, seed=seed, duration=DURATION_S, recording=path)
@@ -41,7 +42,7 @@ def main() -> None:
                 print("  by operating_true: structure  mean contact F [N]  share above safety limit")
                 for s in m:
                     if s.touched:
-                        print(f"    {s.name:16s} {s.set('contact').mean_force_N:6.2f} {s.time_above_limit:8.1%}")
+                        print(f"    {s.structure:16s} {s.set('contact').mean_force_N:6.2f} {s.time_above_limit:8.1%}")
                 print("  by plan region (true |F_T|): region  mean contact F [N]  share above the region's limit")
                 f = np.linalg.norm(ticks[["F_T_true_0", "F_T_true_1", "F_T_true_2"]].to_numpy(), axis=1)
                 for region in dict.fromkeys(ticks["region"]):

@@ -55,6 +55,7 @@ __all__ = ["RateLimiter", "SessionResult", "TickStats", "placement", "run_sessio
 PHYSICS_RATE_HZ = 1000.0
 CONTROL_RATE_HZ = 500.0
 SENSOR_RATE_HZ = 200.0
+TRUTH_REFRESH_HZ = 10.0  # bone-field refresh of the ground-truth twin behind `operating_true`
 TARE_TIME_S = 0.1  # robot still, nobody holding the tool: sensor biases are taken
 _CLEARANCE = 2e-3  # entry point height above the bone surface (plus the burr radius) [m]
 
@@ -327,7 +328,8 @@ def run_session(
     wmodel = WrenchModel(model)
     estimator = ForceEstimator(model, tool_mass=wmodel.tool.mass, tool_com=wmodel.tool.com)
     twin = DigitalTwin(anatomy, registration=T_twin, burr_radius=burr_radius)
-    truth = DigitalTwin(anatomy, registration=T_pb, burr_radius=burr_radius)
+    # ground truth for `operating_true`: the true registration; its bone field refreshed at 10 Hz (cost)
+    truth = DigitalTwin(anatomy, registration=T_pb, burr_radius=burr_radius, refresh_rate_hz=TRUTH_REFRESH_HZ)
     kwargs: dict[str, Any] = {} if backend is None else {"backend": backend}
     controller = SituationalAwareController(model, twin=twin, dt=1.0 / CONTROL_RATE_HZ, assist=assist, **kwargs)
     table = anatomy.structures

@@ -231,12 +231,15 @@ class SimulatedSurgeon:
         self._tremor_phase = rng.uniform(0.0, 2.0 * math.pi, size=(3, 3))
         # three unit-amplitude sinusoids per axis have RMS sqrt(3/2): scale to the profile's RMS
         self._tremor_gain = profile.tremor_amplitude / math.sqrt(1.5)
-        self._drift = np.zeros(3)
-        self._noise = np.zeros((0, 3))
+        self._tw = self._tremor_w.ravel().tolist()
+        self._tp = self._tremor_phase.ravel().tolist()
+        self._drift = [0.0, 0.0, 0.0]
+        self._noise: list[tuple[float, ...]] = []
         self._noise_i = 0
+        self._xr = [0.0, 0.0, 0.0]
+        self._tgt: tuple[float, ...] = (0.0, 0.0, 0.0)
         self._felt = 0.0
         self._t: float | None = None
-        self._x_ref: NDArray[np.float64] | None = None
         self._region = 0
         self._region_start = 0.0
         self._wp = -1  # -1: going to the region's entry; >= 0: waypoint index
@@ -257,30 +260,37 @@ class SimulatedSurgeon:
             return reg.entry
         return reg.waypoints[self._wp]
 
-    def _advance_plan(self, t: float, p: NDArray[np.float64]) -> None:
+    def _set_target(self) -> None:
+        self._tgt = tuple(float(x) for x in self._target())
+
+    def _advance_plan(self, t: float, px: float, py: float, pz: float) -> None:
         reg = self.plan.regions[self._region]
+        tx, ty, tz = self._tgt
+        dist = math.sqrt((px - tx) ** 2 + (py - ty) ** 2 + (pz - tz) ** 2)
         if self._retracting:
-            if np.linalg.norm(p - reg.entry) < 4 * self.reach_tolerance or t - self._wp_start > self.waypoint_timeout:
+            if dist < 4 * self.reach_tolerance or t - self._wp_start > self.waypoint_timeout:
                 self._retracting = False
                 self._region = (self._region + 1) % len(self.plan.regions)
                 self._region_start = t
                 self._wp = -1
                 self._wp_start = t
+                self._set_target()
             return
         if t - self._region_start >= self.region_time and len(self.plan.regions) > 1:
             self._retracting = True
             self._wp = -1
             self._wp_start = t
+            self._set_target()
             return
-        target = self._target()
         tol = 4 * self.reach_tolerance if self._wp < 0 else self.reach_tolerance
-        if np.linalg.norm(p - target) < tol or t - self._wp_start > self.waypoint_timeout:
+        if dist < tol or t - self._wp_start > self.waypoint_timeout:
             n = reg.waypoints.shape[0]
             nxt = self._wp + 1
             if nxt >= n:
                 nxt = n - reg.final
             self._wp = nxt
             self._wp_start = t
+            self._set_target()
 
     @property
     def region(self) -> str:
@@ -298,13 +308,13 @@ class SimulatedSurgeon:
         return True
 
     # -- the hand ---------------------------------------------------------------
-    def _normal(self) -> NDArray[np.float64]:
-        if self._noise_i >= self._noise.shape[0]:
-            self._noise = self._rng.standard_normal((1024, 3))
+    def _normal(self) -> tuple[float, float, float]:
+        if self._noise_i >= len(self._noise):
+            self._noise = [tuple(row) for row in self._rng.standard_normal((1024, 3)).tolist()]
             self._noise_i = 0
         z = self._noise[self._noise_i]
         self._noise_i += 1
-        return z
+        return z[0], z[1], z[2]
 
     def hand_wrench(
         self, t: float, tip_position: ArrayLike, tip_velocity: ArrayLike, felt_force: float | ArrayLike
@@ -332,24 +342,28 @@ class SimulatedSurgeon:
     def hand_wrench_unchecked(
         self, t: float, p: NDArray[np.float64], v: NDArray[np.float64], felt: float
     ) -> NDArray[np.float64]:
-        """:meth:`hand_wrench` without input validation (the runner's hot path)."""
+        """:meth:`hand_wrench` without input validation (the runner's hot path).
+
+        Scalar arithmetic on Python floats: a call costs a few microseconds.
+        """
         prof = self.profile
+        px, py, pz = p.tolist()
+        vx, vy, vz = v.tolist()
         if self._t is None:
             dt = 0.0
-            self._x_ref = p.copy()
+            self._xr = [px, py, pz]
             self._region_start = t
             self._wp_start = t
+            self._set_target()
         else:
             dt = t - self._t
         self._t = t
-        x_ref = self._x_ref
-        assert x_ref is not None  # set on the first call
         # perception of the tool-tissue force (first-order lag)
         if dt > 0.0:
             self._felt += (felt - self._felt) * min(1.0, dt / prof.reaction_time)
-        self._advance_plan(t, p)
-        reg = self.plan.regions[self._region]
-        target = self._target()
+        self._advance_plan(t, px, py, pz)
+        critical = self.plan.regions[self._region].critical
+        tx, ty, tz = self._tgt
         # intended speed
         erratic = t < self._erratic_until
         if not erratic and t >= self._next_erratic:
@@ -361,42 +375,61 @@ class SimulatedSurgeon:
         elif self._felt < prof.contact_force or self._wp < 0 or self._retracting:
             speed = prof.free_speed
         else:
-            speed = prof.feed_speed * (prof.critical_speed_factor if reg.critical else 1.0)
-            comfort = prof.comfort_force_critical if reg.critical else prof.comfort_force
-            excess = self._felt - comfort
+            speed = prof.feed_speed * (prof.critical_speed_factor if critical else 1.0)
+            excess = self._felt - (prof.comfort_force_critical if critical else prof.comfort_force)
             if excess > 0.0:
                 speed /= 1.0 + prof.backoff * excess
         # reference point: towards the target at the intended speed, within the lead bound
-        to = target - x_ref
-        dist = math.sqrt(float(to @ to))
+        xr = self._xr
+        ox, oy, oz = tx - xr[0], ty - xr[1], tz - xr[2]
+        dist = math.sqrt(ox * ox + oy * oy + oz * oz)
         step = speed * dt
         if dist <= step or dist < 1e-12:
-            x_ref[:] = target
-            v_ref = np.zeros(3)
+            xr[0], xr[1], xr[2] = tx, ty, tz
+            ux = uy = uz = 0.0
         else:
-            direction = to / dist
-            x_ref += step * direction
-            v_ref = speed * direction
-        lead = x_ref - p
-        ln = math.sqrt(float(lead @ lead))
+            k = step / dist
+            xr[0] += k * ox
+            xr[1] += k * oy
+            xr[2] += k * oz
+            k = speed / dist
+            ux, uy, uz = k * ox, k * oy, k * oz
+        lx, ly, lz = xr[0] - px, xr[1] - py, xr[2] - pz
+        ln = math.sqrt(lx * lx + ly * ly + lz * lz)
         lead_max = self._lead_max if not erratic else 2.0 * self._lead_max
         if ln > lead_max:
-            x_ref[:] = p + lead * (lead_max / ln)
-            lead = x_ref - p
-        F = prof.stiffness * lead + prof.damping * (v_ref - v)
-        fn = math.sqrt(float(F @ F))
-        if fn > prof.force_bound:
-            F *= prof.force_bound / fn
-        # tremor and drift
+            k = lead_max / ln
+            lx, ly, lz = lx * k, ly * k, lz * k
+            xr[0], xr[1], xr[2] = px + lx, py + ly, pz + lz
+        K, D, bound = prof.stiffness, prof.damping, prof.force_bound
+        fx = K * lx + D * (ux - vx)
+        fy = K * ly + D * (uy - vy)
+        fz = K * lz + D * (uz - vz)
+        fn = math.sqrt(fx * fx + fy * fy + fz * fz)
+        if fn > bound:
+            k = bound / fn
+            fx, fy, fz = fx * k, fy * k, fz * k
+        # tremor (three sinusoids per axis in 8-12 Hz) and drift (Ornstein-Uhlenbeck)
         if prof.tremor_amplitude > 0.0:
-            F += self._tremor_gain * np.sin(self._tremor_w * t + self._tremor_phase).sum(axis=1)
+            g = self._tremor_gain
+            sin = math.sin
+            w, ph = self._tw, self._tp
+            fx += g * (sin(w[0] * t + ph[0]) + sin(w[1] * t + ph[1]) + sin(w[2] * t + ph[2]))
+            fy += g * (sin(w[3] * t + ph[3]) + sin(w[4] * t + ph[4]) + sin(w[5] * t + ph[5]))
+            fz += g * (sin(w[6] * t + ph[6]) + sin(w[7] * t + ph[7]) + sin(w[8] * t + ph[8]))
         if prof.drift_amplitude > 0.0 and dt > 0.0:
             a = math.exp(-dt / prof.drift_time_constant)
-            self._drift = a * self._drift + prof.drift_amplitude * math.sqrt(1.0 - a * a) * self._normal()
-            F += self._drift
-        fn = math.sqrt(float(F @ F))
-        if fn > prof.force_bound:
-            F *= prof.force_bound / fn
-        out = np.zeros(6)
-        out[:3] = F
-        return out
+            b = prof.drift_amplitude * math.sqrt(1.0 - a * a)
+            zx, zy, zz = self._normal()
+            dr = self._drift
+            dr[0] = a * dr[0] + b * zx
+            dr[1] = a * dr[1] + b * zy
+            dr[2] = a * dr[2] + b * zz
+            fx += dr[0]
+            fy += dr[1]
+            fz += dr[2]
+        fn = math.sqrt(fx * fx + fy * fy + fz * fz)
+        if fn > bound:
+            k = bound / fn
+            fx, fy, fz = fx * k, fy * k, fz * k
+        return np.array((fx, fy, fz, 0.0, 0.0, 0.0))
