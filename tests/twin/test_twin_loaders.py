@@ -141,6 +141,16 @@ def test_plane_split_of_sinus_and_dura(tmp_path):
     np.testing.assert_array_equal(a.mask("sigmoid_sinus"), dura & (k < 10))
     rep = a.metadata["load_report"]
     assert [s.target for s in rep.segments if s.name == "Sinus + Dura"] == ["tegmen|sigmoid_sinus"]
+    # below=None keeps the lower part under its own label, reported
+    table = StructureTable(tuple(st for st in StructureTable.default() if st.name != "sigmoid_sinus"))
+    upper_only = PlaneSplit(above="tegmen", below=None, point=split.point)
+    b = load_slicer_segmentation(
+        path, {"Bone": "bone", "Sinus + Dura": upper_only, "Nerve": "facial_nerve"}, structures=table
+    )
+    np.testing.assert_array_equal(b.mask("tegmen"), dura & (k >= 10))
+    rest = b.metadata["extra_labels"]["Sinus + Dura (below plane)"]
+    assert rest > len(table)
+    np.testing.assert_array_equal(b.labels == rest, dura & (k < 10))
     with pytest.raises(ConfigError, match="normal"):
         PlaneSplit("tegmen", "sigmoid_sinus", (0, 0, 0), (0, 0, 0))
 
