@@ -32,6 +32,7 @@ from __future__ import annotations
 import base64
 import json
 import math
+import operator
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -297,7 +298,8 @@ class SessionRecorder:
                 numeric = [i for i, k in enumerate(self._types) if k in ("number", "integer")]
                 packed: dict[int, str] = {}
                 if numeric:
-                    arr = np.array([[r[i] for i in numeric] for r in rows], dtype="<f8")
+                    pick = operator.itemgetter(*numeric)
+                    arr = np.array([pick(r) for r in rows], dtype="<f8").reshape(len(rows), len(numeric))
                     for j, i in enumerate(numeric):
                         packed[i] = base64.b64encode(np.ascontiguousarray(arr[:, j]).tobytes()).decode()
                 for i, name in enumerate(cols):
