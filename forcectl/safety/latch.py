@@ -10,8 +10,7 @@ state; the supervisor calls it from an explicit reset once the cause is gone.
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -21,8 +20,7 @@ from ..errors import SafetyFault
 __all__ = ["FaultLatch", "TickRecord"]
 
 
-@dataclass(frozen=True)
-class TickRecord:
+class TickRecord(NamedTuple):
     """What one control tick saw and commanded (the ring-buffer entry).
 
     Attributes:

@@ -89,10 +89,24 @@ class CommandLimiter:
         self._c2 = limits.cartesian_speed**2
         self._c = limits.cartesian_speed
         self._zero = np.zeros(limits.nv)
+        # outside the braking zone the hard window is just +-v: the zone where sqrt(2 b d) >= v and d / dt >= v
+        zone = np.maximum(self._v**2 / np.where(self._two_b > 0, self._two_b, np.inf), self._v * limits.dt)
+        self._free_lo: list[float] = (self._lo_q + zone).tolist()
+        self._free_hi: list[float] = (self._hi_q - zone).tolist()
+        self._neg_v = -self._v
+        self._neg_v.flags.writeable = False
 
     # -- windows ------------------------------------------------------------------
     def hard_window(self, q: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Velocity caps with braking before the position limits: (lower, upper) [unit/s]."""
+        """Velocity caps with braking before the position limits: (lower, upper) [unit/s].
+
+        The returned arrays may be shared and read-only; do not modify them.
+        """
+        for v, a, b in zip(q.tolist(), self._free_lo, self._free_hi, strict=True):
+            if not a <= v <= b:
+                break
+        else:
+            return self._neg_v, self._v
         d_up = np.maximum(self._hi_q - q, 0.0)
         d_lo = np.maximum(q - self._lo_q, 0.0)
         up = np.minimum(self._v, np.minimum(np.sqrt(self._two_b * d_up), d_up * self._inv_dt))
@@ -139,7 +153,7 @@ class CommandLimiter:
         """
         lo, hi = window if window is not None else self.window(q, dq_prev)
         x = np.minimum(np.maximum(dq_des, lo), hi)
-        clipped = not np.array_equal(x, dq_des)
+        clipped = x.tolist() != dq_des.tolist()
         v = J_lin @ x
         if float(v @ v) <= self._c2:
             if not clipped:

@@ -42,7 +42,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Literal, Protocol
+from typing import Any, Literal, NamedTuple, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -55,7 +55,7 @@ from .freshness import FreshnessWatchdog, SampleCounts
 from .latch import FaultLatch, TickRecord
 from .limiter import CommandLimiter, LimitReport
 from .params import SafetyLimits, SafetyParams
-from .readings import SensorReading, readings_from
+from .readings import readings_from
 
 __all__ = [
     "DEFAULT_ERROR_MASK",
@@ -88,8 +88,7 @@ class LimitedRobot(Protocol):
     def q_upper(self) -> NDArray[np.float64]: ...  # noqa: D102
 
 
-@dataclass(frozen=True)
-class TickCheck:
+class TickCheck(NamedTuple):
     """Result of :meth:`SafetySupervisor.check`.
 
     Attributes:
@@ -117,8 +116,7 @@ class TickCheck:
     reason: str
 
 
-@dataclass(frozen=True)
-class TickOutcome:
+class TickOutcome(NamedTuple):
     """Result of :meth:`SafetySupervisor.finish`: the command to send.
 
     Attributes:
@@ -146,6 +144,7 @@ class TickOutcome:
 class _Sensor:
     watchdog: FreshnessWatchdog
     calibrated_range: NDArray[np.float64] | None = None
+    saturation_levels: list[float] | None = None
     tared: bool = False
     saturated: bool = False
     status: int = 0
@@ -211,6 +210,8 @@ class SafetySupervisor:
         self._registered = tuple(self._sensors)
         self._q_lo_tol = np.asarray(limits.q_lower) - self.params.joint_limit_tolerance
         self._q_hi_tol = np.asarray(limits.q_upper) + self.params.joint_limit_tolerance
+        self._q_lo_tol_l: list[float] = self._q_lo_tol.tolist()
+        self._q_hi_tol_l: list[float] = self._q_hi_tol.tolist()
         self._state: SafetyState = "disengaged"
         self._zero = _ro(np.zeros(self._nv))
         self._dq_prev = np.zeros(self._nv)
@@ -243,7 +244,8 @@ class SafetySupervisor:
             rng = np.asarray(calibrated_range, dtype=np.float64).reshape(-1)
             if rng.size != 6 or not np.all(np.isfinite(rng)) or np.any(rng <= 0):
                 raise ConfigError(f"sensors.{name}.calibrated_range", calibrated_range, "expected 6 finite values > 0")
-        s = _Sensor(FreshnessWatchdog(name, self.params.stale_after_s, self.params.fault_after_s), rng)
+        levels = None if rng is None else (rng * self.params.saturation_fraction).tolist()
+        s = _Sensor(FreshnessWatchdog(name, self.params.stale_after_s, self.params.fault_after_s), rng, levels)
         self._sensors[name] = s
         return s
 
@@ -467,21 +469,23 @@ class SafetySupervisor:
         return st
 
     # -- the tick -----------------------------------------------------------------
-    def _vector(self, signal: str, x: Any, n: int | None) -> NDArray[np.float64] | None:
-        """Validated float vector, or None after recording the cause (and tripping)."""
+    def _vector(self, signal: str, x: Any, n: int | None) -> tuple[NDArray[np.float64] | None, list[float]]:
+        """A private validated float copy of ``x`` and its values as a list; (None, []) after tripping."""
         try:
-            arr = np.asarray(x, dtype=np.float64)
+            arr = np.array(x, dtype=np.float64)
         except (TypeError, ValueError):
             self._bad(signal, "cannot convert to a float array", None, repr(type(x).__name__))
-            return None
+            return None, []
         if arr.ndim != 1 or (n is not None and arr.shape[0] != n):
             self._bad(signal, f"expected shape ({n if n is not None else 'n'},)", None, arr.shape)
-            return None
-        if not np.isfinite(arr).all():
-            i = int(np.flatnonzero(~np.isfinite(arr))[0])
-            self._bad(signal, "non-finite element", i, float(arr[i]))
-            return None
-        return arr
+            return None, []
+        lst: list[float] = arr.tolist()
+        if not math.isfinite(sum(lst)):  # NaN and +-Inf propagate through the sum; an overflow is re-checked
+            for i, v in enumerate(lst):
+                if not math.isfinite(v):
+                    self._bad(signal, "non-finite element", i, v)
+                    return None, []
+        return arr, lst
 
     def _bad(self, signal: str, reason: str, element: int | None, value: Any, limit: Any = None) -> None:
         at = f"[{element}]" if element is not None else ""
@@ -495,7 +499,8 @@ class SafetySupervisor:
     ) -> None:
         """Debounced over-limit condition: trips after debounce_ticks consecutive ticks."""
         if not over:
-            self._debounce.pop(key, None)
+            if key in self._debounce:
+                del self._debounce[key]
             return
         n = self._debounce.get(key, 0) + 1
         self._debounce[key] = n
@@ -544,25 +549,29 @@ class SafetySupervisor:
         p = self.params
         # sensors first: a bad sample is reported as the sensor's fault (the root cause)
         hold = self._check_sensors(t_f, samples)
-        qv = self._vector("q", q, self._nv)
-        fh = self._vector("F_H", F_H, 6)
-        ft = self._vector("F_T", F_T, 3)
-        dist = None if distances is None else self._vector("distances", distances, self._n_structures)
+        qv, q_l = self._vector("q", q, self._nv)
+        fh, fh_l = self._vector("F_H", F_H, 6)
+        ft, ft_l = self._vector("F_T", F_T, 3)
+        dist = None if distances is None else self._vector("distances", distances, self._n_structures)[0]
         if qv is not None:
-            out = (qv < self._q_lo_tol) | (qv > self._q_hi_tol)
-            i = int(np.argmax(out)) if out.any() else -1
-            self._over(
-                "q_range",
-                "q",
-                i >= 0,
-                "outside the joint limits",
-                i if i >= 0 else None,
-                float(qv[i]) if i >= 0 else None,
-                (float(self.limits.q_lower[i]), float(self.limits.q_upper[i])) if i >= 0 else None,
-            )
+            i = -1
+            for j, (v, a, b) in enumerate(zip(q_l, self._q_lo_tol_l, self._q_hi_tol_l, strict=True)):
+                if v < a or v > b:
+                    i = j
+                    break
+            if i >= 0 or "q_range" in self._debounce:
+                self._over(
+                    "q_range",
+                    "q",
+                    i >= 0,
+                    "outside the joint limits",
+                    i if i >= 0 else None,
+                    q_l[i] if i >= 0 else None,
+                    (float(self.limits.q_lower[i]), float(self.limits.q_upper[i])) if i >= 0 else None,
+                )
         if fh is not None:
-            f = math.sqrt(fh[0] * fh[0] + fh[1] * fh[1] + fh[2] * fh[2])
-            m = math.sqrt(fh[3] * fh[3] + fh[4] * fh[4] + fh[5] * fh[5])
+            f = math.hypot(fh_l[0], fh_l[1], fh_l[2])
+            m = math.hypot(fh_l[3], fh_l[4], fh_l[5])
             self._over(
                 "F_H_force",
                 "F_H",
@@ -583,7 +592,7 @@ class SafetySupervisor:
             )
         force_norm = math.nan
         if ft is not None:
-            force_norm = math.sqrt(ft[0] * ft[0] + ft[1] * ft[1] + ft[2] * ft[2])
+            force_norm = math.hypot(ft_l[0], ft_l[1], ft_l[2])
             self._over(
                 "F_T_range",
                 "F_T",
@@ -636,22 +645,30 @@ class SafetySupervisor:
 
     def _check_sensors(self, t: float, samples: Any) -> bool:
         """Status, finiteness, saturation and freshness of every sensor; True when holding."""
+        if samples is None:
+            return self._freshness(t, None)
+        if type(samples) is dict:
+            seen = set()
+            for name, smp in samples.items():
+                seen.add(name)
+                self._check_sample(t, str(name), smp)
+            return self._freshness(t, seen)
         try:
             readings = readings_from(samples)
         except InputError as exc:
             self._bad(exc.signal, exc.reason, None, None)
-            readings = ()
+            return self._freshness(t, None)
+        for r in readings:
+            self._check_sample(t, r.sensor, r)
+        return self._freshness(t, {r.sensor for r in readings})
+
+    def _freshness(self, t: float, seen: set[str] | None) -> bool:
         hold = False
         self._hold_reason = ""
-        seen: set[str] = set()
-        for r in readings:
-            s = self._sensors.get(r.sensor) or self._add_sensor(r.sensor, None)
-            seen.add(r.sensor)
-            self._check_reading(t, s, r)
         for name, s in self._sensors.items():
+            if seen is None:
+                continue  # no sensor information this tick: freshness not checked
             if name not in seen:
-                if not readings:
-                    continue  # no sensor information this tick: freshness not checked
                 s.watchdog.observe(t, None)
             st = s.watchdog.state
             if st == "stale":
@@ -669,42 +686,56 @@ class SafetySupervisor:
                 )
         return hold
 
-    def _check_reading(self, t: float, s: _Sensor, r: SensorReading) -> None:
-        name = r.sensor
-        if r.seq is None:
+    def _check_sample(self, t: float, name: str, smp: Any) -> None:
+        """One sensor's newest sample: a WrenchSample, a SensorReading, or None."""
+        s = self._sensors.get(name) or self._add_sensor(name, None)
+        if smp is None:
             s.watchdog.observe(t, None)
             return
-        if r.t is not None and not math.isfinite(r.t):
-            self._bad(name, "non-finite sample timestamp", None, r.t)
+        try:
+            seq, ts, status, wrench = smp.seq, smp.t, smp.status, smp.wrench
+        except AttributeError:
+            self._bad(name, f"expected a WrenchSample or SensorReading, got {type(smp).__name__}", None, None)
             return
-        s.status = r.status
-        if r.status & self._sat_mask:
+        if seq is None:
+            s.watchdog.observe(t, None)
+            return
+        if ts is not None and not math.isfinite(ts):
+            self._bad(name, "non-finite sample timestamp", None, ts)
+            return
+        status = int(status or 0)
+        s.status = status
+        if status & self._sat_mask:
             s.saturated = True
             s.tared = False
-            self._bad(name, "sensor saturated (status word)", None, r.status)
-        elif r.status & self._err_mask:
-            self._bad(name, "sensor status error", None, r.status)
-        if r.wrench is not None:
-            w = r.wrench
+            self._bad(name, "sensor saturated (status word)", None, status)
+        elif status & self._err_mask:
+            self._bad(name, "sensor status error", None, status)
+        if wrench is not None:
+            w = np.asarray(wrench, dtype=np.float64)
             if w.shape != (6,):
                 self._bad(name, "expected a (6,) wrench", None, w.shape)
-            elif not np.isfinite(w).all():
-                i = int(np.flatnonzero(~np.isfinite(w))[0])
-                self._bad(name, "non-finite element", i, float(w[i]))
-            elif s.calibrated_range is not None:
-                sat = np.abs(w) >= self.params.saturation_fraction * s.calibrated_range
-                if sat.any():
-                    i = int(np.argmax(sat))
-                    s.saturated = True
-                    s.tared = False
-                    self._bad(
-                        name,
-                        "reading at or above the saturation fraction of the calibrated range",
-                        i,
-                        float(w[i]),
-                        float(self.params.saturation_fraction * s.calibrated_range[i]),
-                    )
-        s.watchdog.observe(t, r.seq, r.t)
+            else:
+                lst: list[float] = w.tolist()
+                bad = -1
+                if not math.isfinite(sum(lst)):
+                    bad = next((i for i, v in enumerate(lst) if not math.isfinite(v)), -1)
+                if bad >= 0:
+                    self._bad(name, "non-finite element", bad, lst[bad])
+                elif s.saturation_levels is not None:
+                    for i, (v, lim) in enumerate(zip(lst, s.saturation_levels, strict=True)):
+                        if abs(v) >= lim:
+                            s.saturated = True
+                            s.tared = False
+                            self._bad(
+                                name,
+                                "reading at or above the saturation fraction of the calibrated range",
+                                i,
+                                v,
+                                lim,
+                            )
+                            break
+        s.watchdog.observe(t, int(seq), None if ts is None else float(ts))
 
     def finish(
         self,
@@ -733,7 +764,7 @@ class SafetySupervisor:
             Ja = np.asarray(J, dtype=np.float64)
             if Ja.ndim != 2 or Ja.shape[1] != self._nv or Ja.shape[0] not in (3, 6):
                 self._bad("J", f"expected shape (6, {self._nv}) or (3, {self._nv})", None, Ja.shape)
-            elif not np.isfinite(Ja).all():
+            elif not math.isfinite(Ja.sum()) and not np.isfinite(Ja).all():  # the sum: NaN/Inf propagate
                 i = int(np.flatnonzero(~np.isfinite(Ja.ravel()))[0])
                 self._bad("J", "non-finite element", i, float(Ja.ravel()[i]))
             else:
@@ -746,15 +777,17 @@ class SafetySupervisor:
         if sigma is not None and not (math.isfinite(sigma) and sigma > 0):
             self._bad("sigma", "gain must be finite and > 0", None, sigma)
             return self._stop_tick(chk, J_lin, None, sigma, "invalid sigma")
-        d = np.asarray(dq_des, dtype=np.float64)
-        if d.shape != (self._nv,) or not np.isfinite(d).all():
+        d = np.array(dq_des, dtype=np.float64)
+        if d.shape != (self._nv,) or not math.isfinite(sum(d.tolist())) and not np.isfinite(d).all():
             return self._solver_stop(chk, J_lin, "non-finite or wrong-shape solution", "solver output", sigma)
         if chk.q is None or chk.dq_lower is None or chk.dq_upper is None:  # proceed implies all three
             return self._stop_tick(chk, J_lin, None, sigma, "no window")
         self._solver_failures = 0
         dq, rep = self.limiter.limit(d, chk.q, self._dq_prev, J_lin, (chk.dq_lower, chk.dq_upper))
+        if dq is d:  # never hand out the array recorded as dq_des
+            dq = dq.copy()
         self._dq_prev = dq
-        out = _ro(dq.copy())
+        out = _ro(dq)
         report = "" if rep.unchanged else _describe(rep)
         self.latch.record(TickRecord(chk.t, chk.q, chk.F_H, chk.F_T, d, out, _num(sigma), False, report))
         return TickOutcome(chk.t, out, False, False, None, True, report, rep)
