@@ -1,8 +1,10 @@
 """Force estimation: raw wrist and drill samples + joint positions -> F_H and F_T.
 
 Model (see :mod:`forcectl.hal.wrench`): the drill reports ``D = [R_T^T F_T, 0]
-+ b_D`` and the wrist sensor ``W = M^-1-side of (F_H + [F_T, 0]) + G_S(R_S) +
-b_W``. The wrist sensor and the tool tip sit on the same rigid body, so the
++ b_D`` and the wrist sensor the hand wrench, the tissue reaction and the
+tool's weight, transported to its own frame, plus its bias:
+``W = M^-1 blockdiag(R_T^T, R_T^T) (F_H + [F_T, 0]) + G_S(R_S) + b_W``.
+The wrist sensor and the tool tip sit on the same rigid body, so the
 map from a sensor-frame wrench about the sensor origin to a tool-frame wrench
 about the tip is a constant 6x6 matrix
 
@@ -370,8 +372,10 @@ class ForceEstimator:
         sensor_frame: Wrist-sensor frame; default ``model.sensor_frame``.
         wrist_noise_std: Wrist noise per channel for the Kalman design [N, N*m].
         drill_noise_std: Drill force noise per axis for the Kalman design [N].
-        hand_process_std: Kalman white acceleration noise of F_H [N/s^2, N*m/s^2].
-        tissue_process_std: Kalman white acceleration noise of F_T [N/s^2].
+        hand_process_std: Kalman white acceleration noise of F_H [N/s^2, N*m/s^2]
+            (defaults give about 29 Hz bandwidth on forces and torques).
+        tissue_process_std: Kalman white acceleration noise of F_T [N/s^2]
+            (default 50: about 29 Hz bandwidth, 3.6 mN steady-state std per axis).
         cutoff_hz: Low-pass cutoff [Hz].
         max_extrapolation_s: Longest Kalman extrapolation after the newest sample [s].
         max_gap_s: A gap between valid samples longer than this restarts the filter [s].
@@ -389,7 +393,7 @@ class ForceEstimator:
         sensor_frame: str | None = None,
         wrist_noise_std: ArrayLike = WRIST_DEFAULTS["noise_std"],
         drill_noise_std: ArrayLike = DRILL_DEFAULTS["noise_std"][:3],  # type: ignore[index]
-        hand_process_std: ArrayLike = (200.0, 200.0, 200.0, 5.0, 5.0, 5.0),
+        hand_process_std: ArrayLike = (200.0, 200.0, 200.0, 25.0, 25.0, 25.0),
         tissue_process_std: ArrayLike = 50.0,
         cutoff_hz: float = 20.0,
         max_extrapolation_s: float = 0.01,
