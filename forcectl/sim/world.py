@@ -418,9 +418,12 @@ class DrillingWorld:
         # physical position of each voxel relative to c: stencil offset + (rounded - continuous) index
         P = self._stencil_phys[mat] + (np.rint(ijk) - ijk) @ self._lin.T
         P2 = np.einsum("ij,ij->i", P, P)
-        rc = self._reach + self.cache_margin
-        near = P2 <= rc * rc
-        idx, P, P2, s, f = idx[mat][near], P[near], P2[near], s[mat][near].astype(np.int64), f[mat][near]
+        # a voxel can overlap (o > 0) only if its distance is below r + h/2 - (1 - f) h: keep those
+        # within the cache margin of that reach
+        f = f[mat]
+        reach_v = self._reach - (1.0 - f) * self._h + self.cache_margin
+        near = P2 <= reach_v * reach_v
+        idx, P, P2, s, f = idx[mat][near], P[near], P2[near], s[mat][near].astype(np.int64), f[near]
         bone = self._drillable[s]
         u = np.unique(s)
         P = np.ascontiguousarray(P)
