@@ -209,16 +209,25 @@ def test_build_all_fields_256_baseline_scipy(benchmark):
 def test_build_all_fields_512x512x505(benchmark):
     an = volume(benchmark, n_large=True)
     assert an.shape == (512, 512, 505)
+    # ru_maxrss is the process high-water mark: it includes generating the phantom (~3.4 GB at this size);
+    # the build alone from a loaded volume peaked at 1.9 GB (docs/readme/twin.md)
     before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     out = benchmark.pedantic(lambda: SignedDistanceField.build(an), rounds=1)
     benchmark.extra_info["peak_rss_GB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
-    benchmark.extra_info["rss_before_GB"] = before / 1e6
+    benchmark.extra_info["peak_rss_before_build_GB"] = before / 1e6
     benchmark.extra_info["field_MB"] = out.nbytes / 1e6
     assert out.n_structures == 5
 
 
 @pytest.mark.skipif(not LARGE, reason="set FORCECTL_BENCH_LARGE=1 for the 512 x 512 x 505 volume")
-def test_build_all_fields_512x512x505_baseline_scipy(benchmark):
+def test_build_one_field_512x512x505_baseline_scipy(benchmark):
+    """Baseline for ONE structure only: scipy needs ~2.5 min and ~7.8 GB per signed field at this size."""
     an = volume(benchmark, n_large=True)
-    out = benchmark.pedantic(lambda: scipy_signed_fields(an, 3e-3), rounds=1)
-    assert len(out) == 5
+    m = an.mask("facial_nerve")
+
+    def one():
+        return ndi.distance_transform_edt(~m, sampling=an.spacing) - ndi.distance_transform_edt(m, sampling=an.spacing)
+
+    out = benchmark.pedantic(one, rounds=1)
+    benchmark.extra_info["peak_rss_GB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
+    assert out.shape == an.shape
