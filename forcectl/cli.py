@@ -301,36 +301,37 @@ def _pct(v: float) -> str:
 def _cmd_demo(o: dict[str, Any]) -> int:
     from rich.table import Table
 
-    from .io.recording import read_recording
-    from .metrics import compute_metrics
+    from .study import run_study
 
     table = _load_table(o["table"])
-    anatomy = _anatomy_source(o["anatomy"], o["anatomy_seed"], table).load()
-    fn = _session_fn()
-    metrics_table = table if table is not None else getattr(anatomy, "structures", None) or StructureTable.default()
+    anatomy = _anatomy_source(o["anatomy"], o["anatomy_seed"], table)
     out = Path(o["out_dir"])
-    out.mkdir(parents=True, exist_ok=True)
     con = _console()
-    results = {}
-    for assist in (False, True):
-        cond = "with" if assist else "without"
-        path = out / f"demo-{o['profile']}-{cond}-s{o['seed']:03d}.mcap"
-        con.print(f"simulating {o['duration']:g} s, {o['profile']} surgeon, {cond} assistance ...")
-        fn(
-            anatomy=anatomy,
-            surgeon=o["profile"],
-            assist=assist,
-            seed=o["seed"],
-            duration=o["duration"],
-            recording=path,
-        )
-        rec = read_recording(path)
-        results[cond] = (path, compute_metrics(rec, metrics_table, operating_column=o["operating_column"]))
-    t = Table(title="Share of drilling time above the safety limit (lambda + margin)", title_justify="left")
-    for col in ("structure", "limit [N]", "drilling w/o [s]", "without", "drilling w/ [s]", "with"):
+    con.print(
+        f"simulating {o['duration']:g} s of a {o['profile']} surgeon on {anatomy.label}, without and with "
+        "assistance (same seed, same surgeon; the two sessions run in parallel) ..."
+    )
+    # the demo is the smallest study: one profile, one seed, both conditions, one worker per session
+    result = run_study(
+        profiles=(o["profile"],),
+        seeds=[o["seed"]],
+        duration=o["duration"],
+        anatomy=anatomy,
+        workers=2,
+        out_dir=out,
+        table=table,
+        operating_column=o["operating_column"],
+        progress=None,
+        session_fn=_session_fn(),
+    )
+    for note in result.notes:
+        con.print(f"note: {note}")
+    a = result.outcome(o["profile"], "without", o["seed"])
+    b = result.outcome(o["profile"], "with", o["seed"])
+    t = Table(title="Share of drilling time above the safety limit (lambda + 0.2 N)", title_justify="left")
+    for col in ("structure", "limit (N)", "drilling w/o (s)", "without", "drilling with (s)", "with"):
         t.add_column(col, justify="left" if col == "structure" else "right")
-    a, b = results["without"][1], results["with"][1]
-    for sa, sb in zip(a.structures, b.structures, strict=True):
+    for sa, sb in zip(a.metrics.structures, b.metrics.structures, strict=True):
         t.add_row(
             sa.structure,
             f"{sa.safety_limit:.2f}",
@@ -340,9 +341,13 @@ def _cmd_demo(o: dict[str, Any]) -> int:
             _pct(sb.time_above_limit),
         )
     con.print(t)
-    con.print("'-' = the structure was never the operating structure.")
-    for cond, (path, _) in results.items():
-        con.print(f"recording {cond} assistance: {path}")
+    con.print("'-': the structure was never the operating structure in that session.")
+    inj_a = ", ".join(f"{k} {v}" for k, v in a.injury_voxels.items())
+    inj_b = ", ".join(f"{k} {v}" for k, v in b.injury_voxels.items())
+    con.print(f"injured voxels without: {inj_a}; with: {inj_b}")
+    con.print(f"recording without assistance: {a.recording}")
+    con.print(f"recording with assistance: {b.recording}")
+    con.print(f"({result.wall_time_s:.1f} s wall clock; 'forcectl report' draws the figures from the recordings)")
     return 0
 
 
