@@ -406,3 +406,31 @@ def test_finish_requires_check():
     sup = make()
     with pytest.raises(Exception, match="check"):
         sup.finish(np.zeros(5), J6)
+
+
+def test_force_estimate_as_samples():
+    from forcectl.hal import ForceEstimate
+
+    sup = make()
+    sup.engage(0.0, np.zeros(5))
+
+    def est(t, seq, age, status=0):
+        return ForceEstimate(t, F_H, F_T, age, age, seq, seq, status, 0)
+
+    J = J6
+    for k in range(10):
+        t = k * DT
+        chk = sup.check(t, np.zeros(5), F_H, F_T, D, samples=est(t, k // 2, t - (k // 2) * 0.004))
+        assert chk.proceed
+        sup.finish(np.zeros(5), J)
+    chk = sup.check(10 * DT, np.zeros(5), F_H, F_T, D, samples=est(10 * DT, 5, 0.0, STATUS_GAUGE_ERROR))
+    out = sup.finish(np.zeros(5), J)
+    assert out.fault.signal == "wrist" and out.fault.value == STATUS_GAUGE_ERROR
+    # a sensor without any sample yet (seq None) ages from engage and is lost after 20 ms
+    sup2 = make()
+    sup2.engage(0.0, np.zeros(5))
+    outs = []
+    for k in range(12):
+        sup2.check(k * DT, np.zeros(5), F_H, F_T, D, samples=est(k * DT, None, math.inf))
+        outs.append(sup2.finish(np.zeros(5), J))
+    assert [o.hold for o in outs[:6]] == [False] * 6 and outs[6].hold and outs[-1].fault.signal == "wrist"
