@@ -185,3 +185,20 @@ def test_bad_burr_centre_raises(anatomy):
         drill.drill([0.0, np.inf, 0.0])
     with pytest.raises(InputError, match="burr_centre"):
         drill.contact([0.0, 0.0])
+
+
+def test_rotated_affine_footprint_matches_brute_force(anatomy):
+    c, s = np.cos(0.5), np.sin(0.5)
+    R = np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+    affine = np.eye(4)
+    affine[:3, :3] = R * H
+    affine[:3, 3] = [0.02, 0.01, -0.03]
+    rot = Anatomy(anatomy.labels, affine, anatomy.structures, anatomy.label_values)
+    sdf = SignedDistanceField.build(rot)
+    drill = BurrDrilling(rot, sdf, burr_radius=0.9e-3)
+    centre = rot.voxel_to_world([30.3, 29.6, 30.2])
+    res = drill.drill(centre)
+    inside = footprint_reference(rot, centre, 0.9e-3).reshape(rot.shape)
+    bone = np.isin(rot.labels, [LABELS["cortical_bone"], LABELS["trabecular_bone"]])
+    np.testing.assert_array_equal(drill.removed_mask, inside & bone)
+    assert res.removed_voxels == int((inside & bone).sum()) > 0

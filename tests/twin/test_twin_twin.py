@@ -225,3 +225,11 @@ def test_contact_is_exact_including_the_skipped_footprint(anatomy):
         assert contact == brute(p)
         hits += contact
     assert 30 < hits < 270  # both outcomes are exercised
+
+
+def test_far_away_tip_reports_the_band(anatomy):
+    twin = DigitalTwin(anatomy)
+    s = twin.update([1.0, -2.0, 3.0], 0.5, 0.0)  # metres away from the volume
+    np.testing.assert_allclose(s.distances, twin.fields.band - twin.burr_radius)
+    assert not s.in_contact and s.operating is None and s.classification.fallback
+    np.testing.assert_array_equal(s.normal, np.zeros(3))
