@@ -11,6 +11,7 @@ from .base import (
     STATUS_SATURATED,
     STATUS_STUCK,
     STATUS_SUPPLY_ERROR,
+    WRENCH_UNITS,
     Clock,
     ForceSensor,
     JointState,
@@ -18,6 +19,7 @@ from .base import (
     SimClock,
     WallClock,
     WrenchSample,
+    joint_units,
     status_names,
 )
 from .estimation import FilterKind, ForceEstimate, ForceEstimator, LowPass, SteadyStateKalman, kalman_design
@@ -47,6 +49,7 @@ __all__ = [
     "STATUS_SATURATED",
     "STATUS_STUCK",
     "STATUS_SUPPLY_ERROR",
+    "WRENCH_UNITS",
     "WRIST_DEFAULTS",
     "Clock",
     "Fault",
@@ -71,6 +74,7 @@ __all__ = [
     "WallClock",
     "WrenchModel",
     "WrenchSample",
+    "joint_units",
     "kalman_design",
     "rotate_wrench",
     "sample_columns",

@@ -47,10 +47,15 @@ __all__ = [
     "JointState",
     "Robot",
     "SimClock",
+    "WRENCH_UNITS",
     "WallClock",
     "WrenchSample",
+    "joint_units",
     "status_names",
 ]
+
+#: Units of the six wrench channels ``[fx, fy, fz, tx, ty, tz]``.
+WRENCH_UNITS = ("N", "N", "N", "N*m", "N*m", "N*m")
 
 # --------------------------------------------------------------------------- status word
 #: No error: the sample is valid.
@@ -228,6 +233,29 @@ class WrenchSample:
 
 
 # --------------------------------------------------------------------------- robot
+def joint_units(model: Any) -> tuple[str, ...]:
+    """Unit of each velocity degree of freedom: ``"m"`` (prismatic) or ``"rad"`` (revolute).
+
+    Read from ``model.joint_units`` when the model has it, else from the
+    Pinocchio joint types (``JointModelP*`` are prismatic); other joints are
+    reported as ``"rad"``.
+    """
+    given = getattr(model, "joint_units", None)
+    if given is not None and not callable(given):
+        return tuple(str(u) for u in given)
+    factory = getattr(model, "pinocchio_model", None)
+    if callable(factory):
+        pm = factory()
+        out: list[str] = []
+        for joint in list(pm.joints)[1:]:
+            kind = joint.shortname()
+            unit = "m" if kind.startswith("JointModelP") else "rad"
+            out.extend([unit] * int(joint.nv))
+        if len(out) == int(model.nv):
+            return tuple(out)
+    return ("rad",) * int(model.nv)
+
+
 class Robot(ABC):
     """A velocity-controlled robot arm.
 
@@ -247,6 +275,7 @@ class Robot(ABC):
     _control_rate_hz: float
     _stopped: bool = False
     _last_command_t: float = 0.0
+    _joint_units: tuple[str, ...] | None = None
 
     @property
     def model(self) -> Any:
@@ -262,6 +291,15 @@ class Robot(ABC):
     def nv(self) -> int:
         """Number of velocity degrees of freedom."""
         return int(self._model.nv)
+
+    @property
+    def joint_units(self) -> tuple[str, ...]:
+        """Unit of each joint position (``"m"`` or ``"rad"``; velocities are per second)."""
+        units = getattr(self, "_joint_units", None)
+        if units is None:
+            units = joint_units(self._model)
+            self._joint_units = units
+        return units
 
     @property
     def q_lower(self) -> NDArray[np.float64]:
@@ -376,6 +414,11 @@ class ForceSensor(ABC):
     def calibrated_range(self) -> NDArray[np.float64]:
         """Full-scale range per channel [N, N*m] (read-only (6,))."""
         return self._range
+
+    @property
+    def units(self) -> tuple[str, ...]:
+        """Units of the six channels (:data:`WRENCH_UNITS`)."""
+        return WRENCH_UNITS
 
     @abstractmethod
     def latest(self) -> WrenchSample | None:

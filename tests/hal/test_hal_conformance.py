@@ -130,6 +130,7 @@ def test_robot_declares_model_rate_and_limits(robot_rig):
     for arr in (r.q_lower, r.q_upper, r.velocity_limits):
         assert arr.shape == (nv,) and np.all(np.isfinite(arr))
     assert np.all(r.q_lower < r.q_upper) and np.all(r.velocity_limits > 0)
+    assert len(r.joint_units) == nv and set(r.joint_units) <= {"m", "rad"}
 
 
 def test_robot_states_monotonic(robot_rig):
@@ -187,6 +188,7 @@ def test_sensor_declares_units_frame_range(sensor_rig):
     assert isinstance(s, ForceSensor)
     assert s.name and s.frame and s.rate_hz > 0
     assert s.calibrated_range.shape == (6,) and np.all(s.calibrated_range > 0)
+    assert s.units == ("N", "N", "N", "N*m", "N*m", "N*m")
 
 
 def test_sensor_samples_monotonic_and_in_declared_frame(sensor_rig):

@@ -91,3 +91,4 @@ def test_construction_validation(model):
 def test_default_model_is_rems():
     r = SimulatedREMS()
     assert r.nv == 5 and r.control_rate_hz == 500.0
+    assert r.joint_units == ("m", "m", "m", "rad", "rad")  # x/y/z stages, roll, tilt
