@@ -135,6 +135,13 @@ class SituationalAwareController:
         self.table = table
         self.gain_params = gains if gains is not None else GainParams()
         self.schedule = GainSchedule(self.gain_params)
+        lam_min = float(table.thresholds.min())
+        if not self.gain_params.contact_threshold < lam_min:  # C >= U refused at load time, not mid-run
+            raise ConfigError(
+                "gains.contact_threshold",
+                self.gain_params.contact_threshold,
+                f"must be < every structure's force threshold (smallest: {lam_min} N)",
+            )
         self.classifier = StructureClassifier(table, self.gain_params.contact_threshold)
         self.admittance_params = admittance if admittance is not None else AdmittanceParams()
         kwargs: dict[str, Any] = {} if backend is None else {"backend": backend}

@@ -434,3 +434,64 @@ def test_force_estimate_as_samples():
         sup2.check(k * DT, np.zeros(5), F_H, F_T, D, samples=est(k * DT, None, math.inf))
         outs.append(sup2.finish(np.zeros(5), J))
     assert [o.hold for o in outs[:6]] == [False] * 6 and outs[6].hold and outs[-1].fault.signal == "wrist"
+
+
+def test_controller_exposes_the_limits_and_refuses_inconsistent_configuration():
+    from forcectl import GainParams, StructureTable
+    from forcectl.admittance import RobotModel
+    from forcectl.controller import SituationalAwareController
+    from forcectl.errors import ConfigError
+
+    model = RobotModel.rems()
+    ctl = SituationalAwareController(model, safety=SafetyParams(cartesian_speed_limit=0.03, force_limit=4.0))
+    np.testing.assert_array_equal(ctl.velocity_limits, model.velocity_limits)
+    np.testing.assert_allclose(ctl.acceleration_limits, np.asarray(model.velocity_limits) / 0.1)
+    assert ctl.cartesian_speed_limit == 0.03 and ctl.force_limit == 4.0
+    with pytest.raises(ConfigError) as exc:  # C >= U for a structure
+        SituationalAwareController(model, gains=GainParams(contact_threshold=0.9))
+    assert exc.value.parameter == "gains.contact_threshold"
+    with pytest.raises(ConfigError) as exc:
+        SituationalAwareController(model, table=StructureTable.default().with_thresholds({"tegmen": 0.25}))
+    assert exc.value.parameter == "gains.contact_threshold"
+    with pytest.raises(ConfigError) as exc:
+        SituationalAwareController(model, safety=SafetyParams(velocity_limits=(1.0,)))
+    assert exc.value.parameter == "safety.velocity_limits[0]"
+    with pytest.raises(ConfigError):
+        SituationalAwareController(model, safety="strict")
+
+
+def test_controller_with_a_supervisor_refuses_to_engage_without_tare_and_reports_drill_off():
+    from forcectl.admittance import RobotModel
+    from forcectl.controller import SituationalAwareController
+
+    model = RobotModel.rems()
+    sup = SafetySupervisor.for_model(model, SafetyParams(), sensors=("wrist", "drill"), n_structures=5)
+    ctl = SituationalAwareController(model, safety=sup)
+    q = np.asarray(model.q_neutral, dtype=float)
+    with pytest.raises(SafetyFault, match="tare"):
+        ctl.engage(0.0, q)
+    sup.mark_tared("wrist")
+    sup.mark_tared("drill")
+    ctl.engage(0.0, q)
+    fresh = {"wrist": SensorReading("wrist", 1, 0.0), "drill": SensorReading("drill", 1, 0.0)}
+    r = ctl.step(0.0, q, F_H, F_T, D, samples=fresh)
+    assert not r.stopped and r.drill_enabled
+    bad = {"wrist": SensorReading("wrist", 2, 0.002, STATUS_GAUGE_ERROR), "drill": SensorReading("drill", 2, 0.002)}
+    r = ctl.step(0.002, q, F_H, F_T, D, samples=bad)
+    assert r.fault.signal == "wrist" and r.stopped and not r.drill_enabled and not np.any(r.dq)
+    assert ctl.fault is r.fault
+    with pytest.raises(SafetyFault, match="reset refused"):
+        ctl.reset()
+    ok = {"wrist": SensorReading("wrist", 3, 0.004), "drill": SensorReading("drill", 3, 0.004)}
+    r = ctl.step(0.004, q, F_H, F_T, D, samples=ok)
+    assert r.fault is not None  # never auto-resumes
+    ctl.reset()
+    r = ctl.step(
+        0.006,
+        q,
+        F_H,
+        F_T,
+        D,
+        samples={"wrist": SensorReading("wrist", 4, 0.006), "drill": SensorReading("drill", 4, 0.006)},
+    )
+    assert r.fault is None and r.drill_enabled and np.all(np.abs(r.dq) <= sup.limits.max_step() * (1 + 1e-12))
