@@ -32,6 +32,7 @@ from __future__ import annotations
 import base64
 import json
 import math
+import numbers
 import operator
 import os
 from collections.abc import Mapping
@@ -251,7 +252,7 @@ class SessionRecorder:
         if self._closed:
             raise RecordingError(str(self.path), "write_tick after close()")
         t = mapping.get("t")
-        if not isinstance(t, float | int) or isinstance(t, bool) or not t >= self._last_t or t == math.inf:
+        if not isinstance(t, numbers.Real) or isinstance(t, bool) or not math.isfinite(t) or t < self._last_t:
             raise RecordingError(str(self.path), f"tick field 't' must be a finite non-decreasing time [s], got {t!r}")
         row = self._fast_row(mapping)
         if row is None:
@@ -263,12 +264,13 @@ class SessionRecorder:
             self._cols = cols
             self._types = tuple(_schema_type(v) for v in flat.values())
             row = list(flat.values())
-        self._last_t = float(t)
+        tf = float(t)
+        self._last_t = tf
         if not self._rows:
-            self._batch_t0 = float(t)
+            self._batch_t0 = tf
         self._rows.append(row)
         self.n_ticks += 1
-        if t - self._batch_t0 >= self.chunk_duration_s:
+        if tf - self._batch_t0 >= self.chunk_duration_s:
             self._emit_batch()
             self._flush()
 

@@ -134,6 +134,10 @@ def test_nonfinite_values_survive(tmp_path):
 
 
 def test_write_validation(tmp_path):
+    first = SessionRecorder(tmp_path / "first.mcap", {})
+    with pytest.raises(RecordingError, match="'t'"):
+        first.write_tick({"t": -math.inf})
+    first.close()
     rec = SessionRecorder(tmp_path / "s.mcap", {})
     with pytest.raises(RecordingError, match="'t'"):
         rec.write_tick({"q": 1.0})
@@ -142,6 +146,11 @@ def test_write_validation(tmp_path):
         rec.write_tick({"t": 0.5})
     with pytest.raises(RecordingError, match="'t'"):
         rec.write_tick({"t": math.nan})
+    with pytest.raises(RecordingError, match="'t'"):
+        rec.write_tick({"t": math.inf})
+    with pytest.raises(RecordingError, match="'t'"):
+        rec.write_tick({"t": True})
+    rec.write_tick({"t": np.int64(1)})  # numpy numbers are fine
     with pytest.raises(RecordingError, match="unsupported type"):
         rec.write_tick({"t": 2.0, "x": object()})
     rec.close()
