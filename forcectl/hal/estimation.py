@@ -56,7 +56,7 @@ import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
 from .._checks import as_finite_vector, check_positive
-from ..errors import ConfigError, ModelError, SensorFault
+from ..errors import ConfigError, InputError, ModelError, SensorFault
 from .base import STATUS_OK, WrenchSample
 from .sim_sensors import DRILL_DEFAULTS, WRIST_DEFAULTS
 from .wrench import STANDARD_GRAVITY, ToolLoad
@@ -327,10 +327,11 @@ def _skew(v: NDArray[np.float64]) -> NDArray[np.float64]:
 class _Track:
     """Book-keeping for one sensor: newest valid sample, gaps, status."""
 
-    __slots__ = ("name", "seq", "t", "status", "received", "n_rejected", "n_lost")
+    __slots__ = ("name", "frame", "seq", "t", "status", "received", "n_rejected", "n_lost")
 
-    def __init__(self, name: str):
+    def __init__(self, name: str, frame: str):
         self.name = name
+        self.frame = frame
         self.seq: int | None = None
         self.t = -math.inf
         self.status = STATUS_OK
@@ -342,6 +343,10 @@ class _Track:
         """0: nothing new; k >= 1: a new valid sample, k sample periods after the previous."""
         if s is None or s is self.received:
             return 0
+        if s.frame != self.frame:
+            raise InputError(
+                f"{self.name}.frame", f"expected {self.name} samples in frame {self.frame!r}", value=s.frame
+            )
         self.received = s
         self.status = int(s.status)
         if self.seq is not None and s.seq <= self.seq:
@@ -417,8 +422,9 @@ class ForceEstimator:
         )
         self._bias_W: NDArray[np.float64] | None = None
         self._bias_D: NDArray[np.float64] | None = None
-        self._wrist = _Track("wrist")
-        self._drill = _Track("drill")
+        self.tool_frame: str = str(getattr(model, "tool_frame", "tool_tip"))
+        self._wrist = _Track("wrist", self.sensor_frame)
+        self._drill = _Track("drill", self.tool_frame)
         self._F_T_raw = np.zeros(3)
         self._mg = self.tool.mass * self.tool.gravity
         self._G3 = -_skew(self._mg)  # a x mg = -[mg]x a
@@ -534,8 +540,8 @@ class ForceEstimator:
         self._bias_D = D
         self._fT.reset()
         self._fH.reset()
-        self._wrist = _Track("wrist")
-        self._drill = _Track("drill")
+        self._wrist = _Track("wrist", self.sensor_frame)
+        self._drill = _Track("drill", self.tool_frame)
 
     @staticmethod
     def _stack(name: str, samples: WrenchSample | Sequence[WrenchSample], max_spread: float) -> NDArray[np.float64]:
@@ -577,7 +583,8 @@ class ForceEstimator:
 
         Raises:
             SensorFault: No valid tare.
-            InputError: ``q`` is malformed or non-finite.
+            InputError: ``q`` is malformed or non-finite, or a sample is in
+                another frame than the wrist-sensor / tool frame (``"wrist.frame"``).
         """
         bW, bD = self._bias_W, self._bias_D
         if bW is None or bD is None:

@@ -217,6 +217,8 @@ def test_refuses_without_tare_and_tare_checks(wm):
     assert est.is_tared
     with pytest.raises(InputError, match="q"):
         est.update(0.0, [0.0, math.nan, 0, 0, 0], w, d)
+    with pytest.raises(InputError, match=r"drill\.frame"):
+        est.update(0.01, q, w, sample("wrist", 0.01, 5, np.zeros(6)))  # a wrist sample passed as drill
     with pytest.raises(ConfigError, match="filter"):
         ForceEstimator(MODEL, filter="median")  # type: ignore[arg-type]
 
