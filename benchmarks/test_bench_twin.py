@@ -98,21 +98,23 @@ def test_update_in_contact_drill_off(benchmark, twin):
 
 
 # -- one burr removal step -------------------------------------------------------------------
-def drilling_path(phantom, n):
-    """A raster of burr centres 0.05 mm apart inside the bone block under the surface."""
+def drilling_path(phantom, n=16000):
+    """A raster of burr centres 0.05 mm apart in the bone block: 8 rows 2.5 mm apart at 5 depths."""
     k = np.arange(n)
-    x = -8e-3 + (k % 300) * 0.05e-3
-    y = -8e-3 + (k // 300) * 2.5e-3
-    return np.column_stack([x, y, np.full(n, -2.5e-3)])
+    x = -10e-3 + (k % 400) * 0.05e-3
+    row = k // 400
+    y = -9e-3 + (row % 8) * 2.5e-3
+    z = -1.5e-3 - (row // 8) * 2.5e-3
+    return np.column_stack([x, y, z])
 
 
 def test_burr_removal_step(benchmark, phantom):
     sdf = SignedDistanceField.build(phantom)
     drill = BurrDrilling(phantom, sdf, burr_radius=1e-3)
-    path = drilling_path(phantom, 2400)
+    path = drilling_path(phantom)
     it = iter(range(10**9))
-    res = benchmark(lambda: drill.drill(path[next(it) % len(path)]))
-    assert res.structures
+    benchmark(lambda: drill.drill(path[next(it) % len(path)]))
+    assert drill.removed_voxels.sum() > 0
 
 
 def test_burr_removal_baseline_bruteforce(benchmark, phantom):
@@ -120,7 +122,7 @@ def test_burr_removal_baseline_bruteforce(benchmark, phantom):
     labels = phantom.labels
     removed = np.zeros(phantom.shape, dtype=bool)
     bone_vals = list(phantom.label_values["cortical_bone"]) + list(phantom.label_values["trabecular_bone"])
-    path = drilling_path(phantom, 2400)
+    path = drilling_path(phantom)
     it = iter(range(10**9))
     r = 1e-3
 
