@@ -43,10 +43,14 @@ def main() -> None:
                 for s in m:
                     if s.touched:
                         print(f"    {s.structure:16s} {s.set('contact').mean_force_N:6.2f} {s.time_above_limit:8.1%}")
-                print("  by plan region (true |F_T|): region  mean contact F [N]  share above the region's limit")
+                print(
+                    "  by plan region (true |F_T|; critical: within 1.5 mm): region  mean contact F [N]  share above limit"
+                )
                 f = np.linalg.norm(ticks[["F_T_true_0", "F_T_true_1", "F_T_true_2"]].to_numpy(), axis=1)
                 for region in dict.fromkeys(ticks["region"]):
                     sel = (ticks["region"] == region).to_numpy()
+                    if table[region].is_critical:  # near the structure: within its margin (twin distance)
+                        sel &= ticks[f"d_{region}"].to_numpy() <= table[region].margin
                     c = sel & (f > CONTACT_N)
                     if c.any():
                         print(

@@ -246,6 +246,7 @@ def run_session(
     plan: DrillingPlan | None = None,
     region_time: float = 12.0,
     backend: str | None = None,
+    twin_refresh_hz: float = 50.0,
     realtime: bool = False,
     clock: Clock | None = None,
     progress: bool | None = None,
@@ -267,6 +268,7 @@ def run_session(
         plan: Drilling plan (default :meth:`DrillingPlan.from_anatomy`).
         region_time: Time the surgeon spends on each plan region [s].
         backend: QP backend of the admittance solver (None: its default).
+        twin_refresh_hz: Bone-field refresh rate of the controller's digital twin [Hz].
         realtime: Pace the control ticks on ``clock`` with a :class:`RateLimiter`
             (hardware-in-the-loop style); default False (as fast as possible).
         clock: Clock for the real-time mode (default ``WallClock``).
@@ -327,7 +329,7 @@ def run_session(
     drill = SimulatedDrillSensor(seed=int(s_drill.generate_state(1)[0]))
     wmodel = WrenchModel(model)
     estimator = ForceEstimator(model, tool_mass=wmodel.tool.mass, tool_com=wmodel.tool.com)
-    twin = DigitalTwin(anatomy, registration=T_twin, burr_radius=burr_radius)
+    twin = DigitalTwin(anatomy, registration=T_twin, burr_radius=burr_radius, refresh_rate_hz=twin_refresh_hz)
     # ground truth for `operating_true`: the true registration; its bone field refreshed at 10 Hz (cost)
     truth = DigitalTwin(anatomy, registration=T_pb, burr_radius=burr_radius, refresh_rate_hz=TRUTH_REFRESH_HZ)
     kwargs: dict[str, Any] = {} if backend is None else {"backend": backend}
@@ -358,6 +360,7 @@ def run_session(
             "removal_coefficient": removal_coefficient,
             "plan": list(plan.names),
             "region_time_s": region_time,
+            "twin_refresh_hz": twin_refresh_hz,
         }
         meta.update(metadata or {})
         recorder = SessionRecorder(recording, meta, tick_format="binary")
