@@ -509,7 +509,7 @@ class ForceEstimator:
         *,
         dq: ArrayLike | None = None,
         still_tol: float = 1e-3,
-        max_spread: float = 0.1,
+        max_std: float = 0.05,
     ) -> None:
         """Record the sensor biases with the robot still and the tool unloaded.
 
@@ -519,8 +519,9 @@ class ForceEstimator:
             drill: Drill sample(s) taken at ``q`` (averaged).
             dq: Joint velocities, checked against ``still_tol`` when given.
             still_tol: Largest |dq| accepted [rad/s or m/s].
-            max_spread: Largest peak-to-peak force spread across the samples [N]
-                (a larger one means the tool is being handled).
+            max_std: Largest standard deviation of a force channel across the
+                samples [N] (default 0.05 N, 2.5x the wrist noise; a larger one
+                means the tool is being handled).
 
         Raises:
             SensorFault: A sample is flagged or non-finite, the robot moves,
@@ -532,8 +533,8 @@ class ForceEstimator:
             v = as_finite_vector("dq", dq)
             if np.max(np.abs(v)) > still_tol:
                 raise SensorFault("wrist", f"tare refused: robot not still (max |dq| = {np.max(np.abs(v)):.3g})")
-        W = self._stack("wrist", wrist, max_spread)
-        D = self._stack("drill", drill, max_spread)
+        W = self._stack("wrist", wrist, max_std)
+        D = self._stack("drill", drill, max_std)
         _, R_T = self.model.tool_pose(qq)
         R_S = np.asarray(R_T) @ self._R_TS
         self._bias_W = W - self.tool.gravity_wrench(R_S)
@@ -544,7 +545,7 @@ class ForceEstimator:
         self._drill = _Track("drill", self.tool_frame)
 
     @staticmethod
-    def _stack(name: str, samples: WrenchSample | Sequence[WrenchSample], max_spread: float) -> NDArray[np.float64]:
+    def _stack(name: str, samples: WrenchSample | Sequence[WrenchSample], max_std: float) -> NDArray[np.float64]:
         seq = [samples] if isinstance(samples, WrenchSample) else list(samples)
         if not seq:
             raise SensorFault(name, "tare refused: no samples")
@@ -556,9 +557,9 @@ class ForceEstimator:
             if not np.isfinite(s.wrench).all():
                 raise SensorFault(name, "tare refused: non-finite sample")
         arr = np.array([s.wrench for s in seq])
-        spread = float(np.max(np.ptp(arr[:, :3], axis=0)))
-        if spread > max_spread:
-            raise SensorFault(name, f"tare refused: load not steady (force spread {spread:.3g} N > {max_spread} N)")
+        spread = float(np.max(np.std(arr[:, :3], axis=0)))
+        if spread > max_std:
+            raise SensorFault(name, f"tare refused: load not steady (force std {spread:.3g} N > {max_std} N)")
         return np.asarray(arr.mean(axis=0))
 
     # ------------------------------------------------------------------ hot path

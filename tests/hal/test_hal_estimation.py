@@ -267,3 +267,40 @@ def test_closed_loop_with_simulated_sensors_tracks_truth_between_samples(wm):
     np.testing.assert_allclose(e.F_T, [0.0, 0.0, 2.0], atol=1e-8)
     np.testing.assert_allclose(e.F_H, F_H, atol=1e-8)
     assert e.drill_age_s <= 0.005 + 1e-12
+
+
+def test_noisy_hand_wrench_rms_below_documented_bound(wm):
+    """Default wrist (20 mN) and drill (5 mN) noise: RMS |F_H force error| <= 30 mN (raw about 36 mN)."""
+    kw = dict(bias=np.zeros(6), bias_drift=0.0, latency_s=0.0)
+    wrist = SimulatedWristSensor(seed=8, **kw)
+    drill = SimulatedDrillSensor(seed=9, **kw)
+    q = MODEL.q_neutral.copy()
+    q[3:] = [0.2, -0.1]
+    est = ForceEstimator(MODEL, tool_mass=wm.tool.mass, tool_com=wm.tool.com)
+    ws, ds = [], []
+    for i in range(500):
+        t = i * 1e-3
+        w = wrist.set_truth(t, wm.wrist(q, np.zeros(6), np.zeros(3)))
+        d = drill.set_truth(t, wm.drill(q, np.zeros(3)))
+        if w is not None and (not ws or ws[-1] is not w):
+            ws.append(w)
+        if d is not None and (not ds or ds[-1] is not d):
+            ds.append(d)
+    est.tare(q, ws, ds)
+    F_H = np.array([1.0, -0.5, -2.0, 0.02, 0.0, -0.01])
+    F_T = np.array([0.1, 0.0, 1.2])
+    errs = []
+    for i in range(500, 10501):
+        t = i * 1e-3
+        wrist.set_truth(t, wm.wrist(q, F_H, F_T))
+        drill.set_truth(t, wm.drill(q, F_T))
+        if i % 2 == 0:
+            e = est.update(t, q, wrist.latest(), drill.latest())
+            if t > 0.7:
+                errs.append(e.F_H - F_H)
+    errs = np.asarray(errs)
+    rms_f = math.sqrt(np.mean(np.sum(errs[:, :3] ** 2, axis=1)))
+    rms_tau = math.sqrt(np.mean(np.sum(errs[:, 3:] ** 2, axis=1)))
+    assert rms_f < 30e-3
+    assert rms_tau < 4e-3
+    np.testing.assert_allclose(errs.mean(axis=0), 0.0, atol=3e-3)  # unbiased after the tare
