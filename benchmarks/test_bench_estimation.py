@@ -182,7 +182,7 @@ def test_baseline_one_json_message_per_tick(benchmark, tmp_path):
     fh.close()
 
 
-@pytest.mark.parametrize("fmt", ["json", "binary"])
+@pytest.mark.parametrize("fmt", ["json", "binary", "per_tick"])
 @pytest.mark.benchmark(group="recording-tick")
 def test_session_recorder_write_tick(benchmark, tmp_path, fmt):
     rec = SessionRecorder(tmp_path / f"{fmt}.mcap", {"bench": True}, tick_format=fmt)

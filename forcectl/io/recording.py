@@ -8,8 +8,9 @@ file opens in Foxglove and in the ``mcap`` Python reader):
 * ``/forcectl/tick`` (schema ``forcectl.TickBatch``): the control ticks of one
   chunk (at most ``chunk_duration_s`` of recorded time) in one message, column
   by column: ``{"t0", "n", "format", "types", "columns": {name: values}}``.
-  Batching keeps the cost per tick a few microseconds (one JSON message per
-  tick costs about 40 us at 500 Hz). Numpy arrays are flattened to
+  Batching cuts the cost per tick 1.5-4x against one JSON message per tick
+  (about 40-60 us), which ``tick_format="per_tick"`` writes instead (schema
+  ``forcectl.Tick``, a flat object per tick, plottable in Foxglove). Numpy arrays are flattened to
   ``name_0 .. name_k``; ``None`` is written as ``""``. The columns are those of
   "Recording columns" in docs/CONTRACTS.md. With ``format = "json"`` values are
   JSON arrays (non-finite floats as ``NaN`` / ``Infinity``, Python's dialect);
@@ -144,9 +145,11 @@ class SessionRecorder:
         chunk_duration_s: Recorded time spanned by one chunk before it is
             written and flushed [s] (default 0.1 s: at most 100 ms lost on a kill).
         compression: ``"zstd"`` (default, when available), ``"lz4"`` or ``"none"``.
-        tick_format: ``"json"`` (columns as JSON number arrays, readable
-            anywhere) or ``"binary"`` (numeric columns as base64 little-endian
-            float64, about 4x cheaper to write; bit-exact).
+        tick_format: ``"json"`` (default: the ticks of a chunk column-wise as
+            JSON number arrays), ``"binary"`` (numeric columns as base64
+            little-endian float64, 2-3x cheaper to write; bit-exact) or
+            ``"per_tick"`` (one flat JSON message per tick, plottable in
+            Foxglove; the costliest, about 40-60 us per tick).
         fsync: Also ``os.fsync`` after each chunk (survives power loss; slower).
 
     Raises:
@@ -178,8 +181,10 @@ class SessionRecorder:
             )
         self.metadata: dict[str, Any] = _to_jsonable(dict(metadata or {}))
         self._fsync = bool(fsync)
-        if tick_format not in ("json", "binary"):
-            raise RecordingError(str(self.path), f"unknown tick_format {tick_format!r}; expected 'json' or 'binary'")
+        if tick_format not in ("json", "binary", "per_tick"):
+            raise RecordingError(
+                str(self.path), f"unknown tick_format {tick_format!r}; expected 'json', 'binary' or 'per_tick'"
+            )
         self.tick_format = tick_format
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -293,6 +298,9 @@ class SessionRecorder:
         rows = self._rows
         if not rows:
             return
+        if self.tick_format == "per_tick":
+            self._emit_rows()
+            return
         cols = self._cols
         columns: dict[str, Any] = {}
         try:
@@ -370,7 +378,29 @@ class SessionRecorder:
         self.close()
 
     # ------------------------------------------------------------------ internals
+    def _emit_rows(self) -> None:
+        """One message per tick (``tick_format="per_tick"``): a flat JSON object, Foxglove-plottable."""
+        rows, cols = self._rows, self._cols
+        self._rows = []
+        channel = self._tick_channel if self._tick_channel is not None else self._register_ticks()
+        it = cols.index("t")
+        for r in rows:
+            try:
+                data = json.dumps(dict(zip(cols, r, strict=True)), default=_json_default).encode()
+            except (TypeError, ValueError) as exc:
+                raise RecordingError(str(self.path), f"cannot encode tick fields ({exc})") from None
+            t = float(r[it])
+            ns = int(t * 1e9) if t > 0 else 0
+            self._seq += 1
+            self._writer.add_message(channel, log_time=ns, data=data, publish_time=ns, sequence=self._seq)
+
     def _register_ticks(self) -> int:
+        if self.tick_format == "per_tick":
+            props = {k: {"type": v} for k, v in zip(self._cols, self._types, strict=True)}
+            row_schema = {"type": "object", "title": "forcectl.Tick", "properties": props, "required": ["t"]}
+            sid = self._writer.register_schema("forcectl.Tick", "jsonschema", json.dumps(row_schema).encode())
+            self._tick_channel = self._writer.register_channel(TICK_TOPIC, "json", sid)
+            return self._tick_channel
         schema = {
             "type": "object",
             "title": "forcectl.TickBatch",
@@ -499,7 +529,14 @@ def read_recording(path: str | os.PathLike[str]) -> Recording:
 
 def _decode_ticks(path: str, batches: list[dict[str, Any]]) -> pd.DataFrame:
     frames = []
+    singles: list[dict[str, Any]] = []
     for b in batches:
+        if "columns" not in b:  # a per-tick message
+            singles.append(b)
+            continue
+        if singles:
+            frames.append(pd.DataFrame.from_records(singles))
+            singles = []
         try:
             n = int(b["n"])
             cols = b["columns"]
@@ -523,6 +560,8 @@ def _decode_ticks(path: str, batches: list[dict[str, Any]]) -> pd.DataFrame:
         if len(frame) != n:
             raise RecordingError(path, f"tick batch declares {n} rows but holds {len(frame)}")
         frames.append(frame)
+    if singles:
+        frames.append(pd.DataFrame.from_records(singles))
     if not frames:
         return pd.DataFrame({"t": pd.Series(dtype=float)})
     if len(frames) == 1:

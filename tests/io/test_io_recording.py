@@ -40,7 +40,7 @@ def make_tick(i, rng):
     return tick
 
 
-@pytest.mark.parametrize("fmt", ["json", "binary"])
+@pytest.mark.parametrize("fmt", ["json", "binary", "per_tick"])
 def test_round_trip_bit_exact(tmp_path, fmt):
     rng = np.random.default_rng(0)
     ticks = [make_tick(i, rng) for i in range(300)]
@@ -95,6 +95,26 @@ def test_readable_by_the_mcap_reader(tmp_path):
         assert n == 200
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
         assert json.loads(meta["forcectl"]["json"]) == {"a": 1}
+
+
+def test_per_tick_messages_for_foxglove(tmp_path):
+    from mcap.reader import make_reader
+
+    path = tmp_path / "p.mcap"
+    rng = np.random.default_rng(5)
+    with SessionRecorder(path, {}, tick_format="per_tick") as rec:
+        for i in range(120):
+            rec.write_tick(make_tick(i, rng))
+    with open(path, "rb") as fh:
+        reader = make_reader(fh)
+        msgs = [json.loads(m.data) for _, _, m in reader.iter_messages(topics=[TICK_TOPIC])]
+        times = [m.log_time for _, _, m in reader.iter_messages(topics=[TICK_TOPIC])]
+        schema = next(s for s in reader.get_summary().schemas.values() if s.name == "forcectl.Tick")
+    assert len(msgs) == 120 and msgs[3]["t"] == pytest.approx(0.006)
+    assert times == [int(m["t"] * 1e9) for m in msgs]
+    props = json.loads(schema.data)["properties"]
+    assert props["q_0"] == {"type": "number"} and props["contact"] == {"type": "boolean"}
+    assert props["regime"] == {"type": "string"} and props["injury_tegmen"] == {"type": "integer"}
 
 
 def test_chunks_cut_by_recorded_time(tmp_path):
