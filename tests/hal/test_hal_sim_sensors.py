@@ -2,6 +2,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from forcectl.errors import ConfigError, InputError, SensorFault
 from forcectl.hal import (
@@ -224,3 +226,34 @@ def test_sample_is_read_only():
     x = s.set_truth(0.0, np.ones(6))
     with pytest.raises(ValueError):
         x.wrench[0] = 2.0
+
+
+fault_st = st.builds(
+    Fault,
+    kind=st.sampled_from(["nan", "inf", "stuck", "status", "spike", "offset", "dropout"]),
+    start_s=st.floats(0.0, 0.2),
+    duration_s=st.sampled_from([0.0, 0.004, 0.011, 0.05]),
+    element=st.one_of(st.none(), st.integers(0, 5)),
+    magnitude=st.floats(-50.0, 50.0),
+)
+
+
+@settings(max_examples=40, deadline=None)
+@given(faults=st.lists(fault_st, max_size=4), drop_rate=st.sampled_from([0.0, 0.05, 0.3]), seed=st.integers(0, 99))
+def test_sequence_invariants_under_any_fault_schedule(faults, drop_rate, seed):
+    """Delivered samples never go back in time or sequence; gaps account for every lost sample."""
+    s = ideal(faults=faults, drop_rate=drop_rate, seed=seed, latency_s=0.002)
+    delivered = run(s, lambda t: np.full(6, 0.5), 0.3)
+    seqs = [x.seq for x in delivered]
+    ts = [x.t for x in delivered]
+    assert all(b >= a for a, b in zip(seqs, seqs[1:], strict=False))
+    assert all(b >= a for a, b in zip(ts, ts[1:], strict=False))
+    assert all(0 <= q < s.n_measured for q in seqs)
+    stuck = any(f.kind == "stuck" for f in faults)
+    if not stuck:
+        assert len(set(seqs)) == len(seqs)  # no repeats without a stuck fault
+        # every measured sample was either delivered, lost, or is still in flight (latency)
+        in_flight = s.n_measured - s.n_dropped - len(delivered)
+        assert 0 <= in_flight <= 1
+    for x in delivered:
+        assert x.wrench.shape == (6,) and x.frame == "f"
