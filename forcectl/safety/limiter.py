@@ -51,8 +51,10 @@ class LimitReport:
     Attributes:
         clipped: Some joint was moved to the edge of its window.
         cartesian_scaled: The tool-tip speed cap was active.
-        acceleration_relaxed: The acceleration window had to be left for the
-            hard limits (position/velocity/Cartesian) to hold.
+        acceleration_relaxed: The acceleration window may have been left for the
+            hard limits (position/velocity/Cartesian) to hold: the braking window
+            and the acceleration window were disjoint (the measured state jumped),
+            or the tool-tip cap was out of reach within the acceleration window.
         braking: Some joint's window was narrowed by braking before a position limit.
     """
 
@@ -121,12 +123,21 @@ class CommandLimiter:
         This is the per-joint box to hand to the admittance QP
         (``AdmittanceSolver.solve(..., dq_lower=lo, dq_upper=hi)``).
         """
+        lo, hi, _ = self.window_info(q, dq_prev)
+        return lo, hi
+
+    def window_info(
+        self, q: NDArray[np.float64], dq_prev: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], bool]:
+        """:meth:`window` and whether H and A were disjoint for some joint (acceleration relaxed)."""
         lo_h, hi_h = self.hard_window(q)
         lo_a = dq_prev - self._a_dt
         hi_a = dq_prev + self._a_dt
         lo = np.maximum(lo_h, np.minimum(lo_a, hi_h))
         hi = np.minimum(hi_h, np.maximum(hi_a, lo_h))
-        return lo, hi
+        if hi_h is self._v:  # outside the braking zone: |dq_prev| <= v, so A always meets H
+            return lo, hi, False
+        return lo, hi, bool(np.any(hi_h < lo_a) or np.any(lo_h > hi_a))
 
     # -- limiting -------------------------------------------------------------
     def limit(
@@ -136,6 +147,7 @@ class CommandLimiter:
         dq_prev: NDArray[np.float64],
         J_lin: NDArray[np.float64],
         window: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
+        disjoint: bool | None = None,
     ) -> tuple[NDArray[np.float64], LimitReport]:
         """Limit a desired command (all inputs finite, validated by the caller).
 
@@ -145,20 +157,26 @@ class CommandLimiter:
             dq_prev: Previous command (nv,) [unit/s].
             J_lin: Linear rows of the tool-tip Jacobian (3, nv) [m/unit].
             window: The precomputed :meth:`window` for (q, dq_prev), to save work.
+            disjoint: The flag of :meth:`window_info` for that window (computed when None).
 
         Returns:
             (dq, report): dq satisfies the hard window and the tool-tip cap on
             every call, and the acceleration window unless
             ``report.acceleration_relaxed``.
         """
-        lo, hi = window if window is not None else self.window(q, dq_prev)
+        if window is None:
+            lo, hi, disjoint = self.window_info(q, dq_prev)
+        else:
+            lo, hi = window
+            if disjoint is None:
+                disjoint = self.window_info(q, dq_prev)[2]
         x = np.minimum(np.maximum(dq_des, lo), hi)
         clipped = x.tolist() != dq_des.tolist()
         v = J_lin @ x
         if float(v @ v) <= self._c2:
-            if not clipped:
+            if not clipped and not disjoint:
                 return x, _PASS
-            return x, LimitReport(clipped=True, braking=self._braking_active(q))
+            return x, LimitReport(clipped=clipped, acceleration_relaxed=disjoint, braking=self._braking_active(q))
         anchor = np.minimum(np.maximum(self._zero, lo), hi)
         va = J_lin @ anchor
         ca = float(va @ va)
@@ -170,7 +188,9 @@ class CommandLimiter:
             s = (-b + np.sqrt(max(b * b - a2 * c, 0.0))) / a2 if a2 > 0 else 0.0
             s = min(max(s, 0.0), 1.0) * _CAP_SHRINK
             out = anchor + s * (x - anchor)
-            return out, LimitReport(clipped=clipped, cartesian_scaled=True, braking=self._braking_active(q))
+            return out, LimitReport(
+                clipped=clipped, cartesian_scaled=True, acceleration_relaxed=disjoint, braking=self._braking_active(q)
+            )
         out = anchor * (self._c / np.sqrt(ca) * _CAP_SHRINK)
         return out, LimitReport(
             clipped=clipped, cartesian_scaled=True, acceleration_relaxed=True, braking=self._braking_active(q)

@@ -224,6 +224,7 @@ class SafetySupervisor:
         self._last_deadline_missed = False
         self._t_now = 0.0
         self._event = ""
+        self._disjoint = False
 
     @classmethod
     def for_model(
@@ -636,7 +637,7 @@ class SafetySupervisor:
         elif hold:
             chk = TickCheck(t_f, False, qv, fh, ft, dist, force_norm, None, None, True, None, self._hold_reason)
         elif qv is not None:
-            lo, hi = self.limiter.window(qv, self._dq_prev)
+            lo, hi, self._disjoint = self.limiter.window_info(qv, self._dq_prev)
             chk = TickCheck(t_f, True, qv, fh, ft, dist, force_norm, lo, hi, False, None, "")
         else:  # unreachable: an invalid q latches a fault above
             chk = TickCheck(t_f, False, None, fh, ft, dist, force_norm, None, None, hold, None, "q invalid")
@@ -783,7 +784,7 @@ class SafetySupervisor:
         if chk.q is None or chk.dq_lower is None or chk.dq_upper is None:  # proceed implies all three
             return self._stop_tick(chk, J_lin, None, sigma, "no window")
         self._solver_failures = 0
-        dq, rep = self.limiter.limit(d, chk.q, self._dq_prev, J_lin, (chk.dq_lower, chk.dq_upper))
+        dq, rep = self.limiter.limit(d, chk.q, self._dq_prev, J_lin, (chk.dq_lower, chk.dq_upper), self._disjoint)
         if dq is d:  # never hand out the array recorded as dq_des
             dq = dq.copy()
         self._dq_prev = dq

@@ -88,13 +88,14 @@ def test_random_joint_states_caps_and_braking_hold_and_acceleration_unless_flagg
         assert np.linalg.norm(J[:3] @ out.dq) <= 0.05 * (1 + 1e-9)
         lo, hi = lim.hard_window(q)
         assert np.all(out.dq <= hi + 1e-15) and np.all(out.dq >= lo - 1e-15)
-        if not out.stopped and not prev_stopped and not out.limits.acceleration_relaxed:
-            # the acceleration window is left only for the hard limits, and then it is said so
-            within = np.all(np.abs(out.dq - prev) <= step * (1 + 1e-9))
-            assert within or out.limits.clipped
-            if not within:
+        if not out.stopped and not prev_stopped:
+            within = bool(np.all(np.abs(out.dq - prev) <= step * (1 + 1e-9)))
+            if out.limits.acceleration_relaxed:
+                # relaxed only when the braking window missed the acceleration window, or the tool-tip cap did
                 a_lo, a_hi = prev - step, prev + step
-                assert np.any((hi < a_lo) | (lo > a_hi)), "left the acceleration window without a hard-limit conflict"
+                assert np.any((hi < a_lo) | (lo > a_hi)) or out.limits.cartesian_scaled
+            else:
+                assert within, "acceleration limit (not flagged as relaxed)"
         prev_stopped = out.stopped
 
 
