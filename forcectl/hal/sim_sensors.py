@@ -265,7 +265,6 @@ class SimulatedForceSensor(ForceSensor):
         self._seq = 0  # next sequence number
         self._truth = np.zeros(6)
         self._truth_t = -math.inf
-        self._has_truth = False
         self._bias_t = self._t0
         self._queue: deque[tuple[float, WrenchSample]] = deque()
         self._latest: WrenchSample | None = None
@@ -273,7 +272,6 @@ class SimulatedForceSensor(ForceSensor):
         self._tare_offset = np.zeros(6)
         self._tared = False
         self._saturated = False
-        self._drift_offsets: dict[int, float] = {}
         self.n_measured = 0
         self.n_dropped = 0
 
@@ -326,7 +324,6 @@ class SimulatedForceSensor(ForceSensor):
             )
         self._truth = as_finite_vector(f"{self._name}.truth", wrench, 6).copy()
         self._truth_t = tt
-        self._has_truth = True
         period = 1.0 / self._rate_hz
         while True:
             tk = self._t0 + self._k * period
