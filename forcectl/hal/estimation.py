@@ -42,6 +42,15 @@ sensor, the sequence number and the age ``t - t_sample`` of the newest *valid*
 sample it used (status OK and finite; None / inf before the first one) and the
 status word of the newest sample received, so the safety layer can act on
 stale, lost or flagged data.
+
+Accuracy with the default sensors and filters (tests in
+``tests/hal/test_hal_estimation.py``): noise-free samples give the true forces
+to 1e-11 N at any tool orientation; with the default drill noise (5 mN per
+axis) the RMS of ``|F_T error|`` is about 6.3 mN (bound 7 mN; raw 8.7 mN);
+with the default wrist noise (20 mN) the RMS of the force part of ``F_H`` is
+about 26 mN (bound 30 mN). The Kalman filters have a -3 dB bandwidth of about
+29 Hz and a phase delay of 3 ms at 10 Hz; the 20 Hz low-pass delays ramps by
+5.7 ms.
 """
 
 from __future__ import annotations
@@ -408,7 +417,9 @@ class ForceEstimator:
         self.tool = ToolLoad(tool_mass, np.asarray(tool_com, dtype=np.float64), np.asarray(gravity, dtype=np.float64))
         frame = sensor_frame if sensor_frame is not None else getattr(model, "sensor_frame", None)
         if not frame:
-            raise ModelError(type(model).__name__, "no wrist sensor frame: pass sensor_frame=")
+            raise ModelError(
+                str(getattr(model, "source", type(model).__name__)), "no wrist sensor frame: pass sensor_frame="
+            )
         self.sensor_frame: str = frame
         self.nq = int(model.nq)
         self.period_s = 1.0 / check_positive("sample_rate_hz", sample_rate_hz)
@@ -445,7 +456,7 @@ class ForceEstimator:
             pT, RT = (np.asarray(a) for a in self.model.tool_pose(q))
             if not (np.allclose(RT.T @ RS, R_TS, atol=1e-9) and np.allclose(RT.T @ (pS - pT), s, atol=1e-9)):
                 raise ModelError(
-                    type(self.model).__name__,
+                    str(getattr(self.model, "source", type(self.model).__name__)),
                     f"wrist sensor frame {self.sensor_frame!r} is not rigidly attached to the tool frame",
                 )
         M = np.zeros((6, 6))
