@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from .anatomy import DEFAULT_CORTICAL_THICKNESS, Anatomy, bone_depth, split_bone_by_depth
-from .drilling import BurrContact, BurrDrilling
+from .drilling import BurrContact, BurrDrilling, ReadOnlyMapping
 from .loaders import (
     BONE,
     DEFAULT_COLOR_TOLERANCE,
@@ -42,6 +42,7 @@ __all__ = [
     "BurrContact",
     "BurrDrilling",
     "DigitalTwin",
+    "ReadOnlyMapping",
     "SignedDistanceField",
     "TwinState",
     "signed_distance",

@@ -25,8 +25,9 @@ treated as critical (never removed).
 
 from __future__ import annotations
 
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
-from types import MappingProxyType
+from typing import TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -36,9 +37,35 @@ from ..errors import InputError
 from .anatomy import Anatomy
 from .sdf import SignedDistanceField, as_point
 
-__all__ = ["BurrContact", "BurrDrilling"]
+__all__ = ["BurrContact", "BurrDrilling", "ReadOnlyMapping"]
 
 _NONE = 255  # structure index of voxels that belong to no (remaining) structure
+
+_V = TypeVar("_V")
+
+
+class ReadOnlyMapping(Mapping[str, _V]):
+    """An immutable, picklable name -> value mapping (item assignment raises TypeError)."""
+
+    __slots__ = ("_data",)
+
+    def __init__(self, data: Mapping[str, _V]):
+        self._data = dict(data)
+
+    def __getitem__(self, key: str) -> _V:
+        return self._data[key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._data)
+
+    def __len__(self) -> int:
+        return len(self._data)
+
+    def __repr__(self) -> str:
+        return f"ReadOnlyMapping({self._data!r})"
+
+    def __reduce__(self) -> tuple[type[ReadOnlyMapping[_V]], tuple[dict[str, _V]]]:
+        return (ReadOnlyMapping, (self._data,))
 
 
 @dataclass(frozen=True)
@@ -306,14 +333,14 @@ class BurrDrilling:
         """Unique injured voxels per structure, table order (a new array; zero for bone)."""
         return self._injury_count.copy()
 
-    def removed_volume_mm3(self) -> MappingProxyType[str, float]:
+    def removed_volume_mm3(self) -> ReadOnlyMapping[float]:
         """Removed volume [mm^3] per structure name (read-only mapping)."""
-        return MappingProxyType(
+        return ReadOnlyMapping(
             {name: float(self._removed_count[i]) * self.voxel_volume_mm3 for i, name in enumerate(self._names)}
         )
 
-    def injury_voxels(self) -> MappingProxyType[str, int]:
+    def injury_voxels(self) -> ReadOnlyMapping[int]:
         """Unique injured voxels per critical structure name (read-only mapping)."""
-        return MappingProxyType(
+        return ReadOnlyMapping(
             {name: int(self._injury_count[i]) for i, name in enumerate(self._names) if self._critical[i]}
         )

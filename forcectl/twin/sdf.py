@@ -135,6 +135,10 @@ class _Field:
         self.s1 = data.shape[2]
         self.flat = memoryview(data.reshape(-1))  # type: ignore[arg-type]
 
+    def __reduce__(self) -> tuple[type[_Field], tuple[NDArray[np.float32], tuple[int, int, int]]]:
+        # memoryviews do not pickle: rebuild from the data (pickle, copy.deepcopy, Dask)
+        return (_Field, (self.data, self.lo))
+
 
 class SignedDistanceField:
     """Narrow-band signed distance fields [m] of every structure of an anatomy (table order).

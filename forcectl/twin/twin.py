@@ -25,7 +25,6 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from types import MappingProxyType
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -35,7 +34,7 @@ from ..classifier import ClassifierResult, StructureClassifier
 from ..config import StructureTable
 from ..errors import ConfigError, InputError
 from .anatomy import Anatomy
-from .drilling import BurrContact, BurrDrilling
+from .drilling import BurrContact, BurrDrilling, ReadOnlyMapping
 from .sdf import DEFAULT_BAND_MARGIN, SignedDistanceField, as_point
 
 __all__ = ["DigitalTwin", "TwinState"]
@@ -172,8 +171,8 @@ class DigitalTwin:
         self._last_refresh = -math.inf
         self._period = 1.0 / self.refresh_rate_hz
         self._maps_version = -1
-        self._injury: Mapping[str, int] = MappingProxyType({})
-        self._removed: Mapping[str, float] = MappingProxyType({})
+        self._injury: Mapping[str, int] = ReadOnlyMapping({})
+        self._removed: Mapping[str, float] = ReadOnlyMapping({})
         self._empty = BurrContact((), 0, 0)
 
     # -- properties --------------------------------------------------------

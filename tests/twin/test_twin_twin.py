@@ -233,3 +233,23 @@ def test_far_away_tip_reports_the_band(anatomy):
     np.testing.assert_allclose(s.distances, twin.fields.band - twin.burr_radius)
     assert not s.in_contact and s.operating is None and s.classification.fallback
     np.testing.assert_array_equal(s.normal, np.zeros(3))
+
+
+def test_deepcopy_gives_an_independent_twin_and_states_pickle(anatomy):
+    import copy
+    import pickle
+
+    twin = DigitalTwin(anatomy)
+    twin.update([6e-3, 6e-3, TOP + 2e-3], 0.0, 0.0)
+    clone = copy.deepcopy(twin, memo={id(anatomy): anatomy})  # share the (immutable) anatomy
+    s = twin.update([6e-3, 6e-3, TOP + 0.2e-3], 1.0, 0.001)  # drills the original only
+    assert s.removed_voxels > 0
+    assert not clone.burr.removed_mask.any()
+    q = clone.query([6e-3, 6e-3, TOP + 0.2e-3], 1.0)
+    assert q.in_contact and q.removed_volume_mm3["cortical_bone"] == 0.0
+    np.testing.assert_allclose(clone.fields.field(3), DigitalTwin(anatomy).fields.field(3))
+    back = pickle.loads(pickle.dumps(s))
+    np.testing.assert_array_equal(back.distances, s.distances)
+    assert back.removed_volume_mm3 == s.removed_volume_mm3 and back.injury_voxels == s.injury_voxels
+    with pytest.raises(TypeError):
+        back.injury_voxels["tegmen"] = 1  # type: ignore[index]
