@@ -108,7 +108,7 @@ def test_estimator_update_500hz_kalman(benchmark):
         t, w, d = next(it)
         return est.update(t, q, w, d)
 
-    e = benchmark.pedantic(step, rounds=20_000, iterations=1, warmup_rounds=100) if benchmark.enabled else step()
+    e = benchmark.pedantic(step, rounds=20_000, iterations=1, warmup_rounds=100)
     assert np.isfinite(e.F_T).all()
 
 
@@ -123,7 +123,7 @@ def test_estimator_update_500hz_kalman_with_tool_rotation(benchmark):
         t, w, d = next(it)
         return est.update(t, q, w, d, R_T=R)
 
-    e = benchmark.pedantic(step, rounds=20_000, iterations=1, warmup_rounds=100) if benchmark.enabled else step()
+    e = benchmark.pedantic(step, rounds=20_000, iterations=1, warmup_rounds=100)
     assert np.isfinite(e.F_T).all()
 
 
@@ -177,7 +177,7 @@ def test_baseline_one_json_message_per_tick(benchmark, tmp_path):
             ns = int(state["t"] * 1e9)
             w.add_message(ch, log_time=ns, data=json.dumps(flatten_tick(tick)).encode(), publish_time=ns)
 
-    benchmark.pedantic(step, rounds=20, iterations=1) if benchmark.enabled else step()
+    benchmark.pedantic(step, rounds=20, iterations=1)
     w.finish()
     fh.close()
 
@@ -195,6 +195,6 @@ def test_session_recorder_write_tick(benchmark, tmp_path, fmt):
             tick["t"] = state["t"]
             rec.write_tick(tick)
 
-    benchmark.pedantic(step, rounds=20, iterations=1) if benchmark.enabled else step()
+    benchmark.pedantic(step, rounds=20, iterations=1)
     rec.close()
     assert rec.n_ticks >= 1
