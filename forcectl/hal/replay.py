@@ -202,7 +202,8 @@ class ReplayForceSensor(ForceSensor):
         prefix: Column prefix (default ``SENSOR_PREFIXES[name]``).
         frame: Frame name (default from metadata ``sensors.<name>.frame``, else
             ``"wrist_sensor"`` / ``"tool_tip"``).
-        rate_hz: Sample rate (default from metadata, else the median sample spacing).
+        rate_hz: Sample rate (default from metadata ``sensors.<name>.rate_hz`` or
+            ``rates_hz.sensors``, else sequence numbers per second of the samples).
         calibrated_range: Range (default from metadata, else the simulated defaults).
         time_offset: Added to ``clock.now()`` to get recording time [s].
     """
@@ -261,9 +262,14 @@ class ReplayForceSensor(ForceSensor):
         if rate_hz is None:
             rate_hz = info.get("rate_hz")
         if rate_hz is None:
-            d = np.diff(self._samples_t)
-            d = d[np.isfinite(d) & (d > 0)]
-            rate_hz = 1.0 / float(np.median(d)) if len(d) else 200.0
+            rate_hz = (meta.get("rates_hz") or {}).get("sensors")
+        if rate_hz is None:
+            # sequence numbers per second (lost samples consumed numbers too); in the fallback
+            # mode the numbers are consecutive, so this is the mean spacing of the samples
+            ok = np.isfinite(self._samples_t)
+            ts, ns = self._samples_t[ok], self._samples_seq[ok]
+            span = float(ts[-1] - ts[0]) if len(ts) > 1 else 0.0
+            rate_hz = float(ns[-1] - ns[0]) / span if span > 0 and ns[-1] > ns[0] else 200.0
         self._rate_hz = float(rate_hz)
         if calibrated_range is None:
             calibrated_range = info.get("calibrated_range")

@@ -138,6 +138,7 @@ def test_replay_without_sequence_columns(tmp_path):
     clock = SimClock()
     s = ReplayForceSensor(r, "wrist", clock=clock)
     assert s.n_samples == 7
+    assert s.rate_hz == pytest.approx(6 / 0.036)  # mean spacing of the 7 samples (one every 6 ms)
     clock.set(0.0065)
     x = s.latest()
     assert x.seq == 1 and x.t == pytest.approx(0.006) and x.wrench[0] == 1.0
