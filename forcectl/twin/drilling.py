@@ -25,6 +25,7 @@ treated as critical (never removed).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from typing import TypeVar
@@ -133,9 +134,16 @@ class BurrDrilling:
         self.voxel_volume_mm3 = anatomy.voxel_volume_mm3()
         self._build_stencil()
         sp = anatomy.spacing
-        self._pad = np.ceil(fields.band / sp).astype(int) + 1
+        # a removal changes stored values (phi = D -+ h/2, clamped at the band) only where the distance D
+        # to the removed voxels is <= band + h/2, and those values need the occupancy within that
+        # distance again: ceil((band + h/2) / h_k) voxels along axis k each (+1 for the normal-dependent
+        # half-voxel correction of anisotropic grids, which looks at the neighbours)
+        iso = bool(np.ptp(sp) <= 1e-9 * sp.max())
+        self._pad = np.ceil((fields.band + 0.5 * sp.max()) / sp - 1e-9).astype(int) + (0 if iso else 1)
         inv = np.linalg.inv(anatomy.affine)
         self._inv = tuple(tuple(float(x) for x in row) for row in inv[:3])
+        # half-extent [voxels] of the burr sphere along each index axis: r * |row k of A^-1|
+        self._sphere_ext = tuple(float(self.burr_radius * np.linalg.norm(inv[k, :3])) * (1 + 1e-9) for k in range(3))
         self._version = 0
 
     def _build_stencil(self) -> None:
@@ -163,8 +171,8 @@ class BurrDrilling:
         self._buf = np.empty(len(self._P))
 
     # -- footprint -------------------------------------------------------
-    def _footprint(self, c: ArrayLike) -> tuple[NDArray[np.int64], tuple[int, int, int]]:
-        """Flat indices of the voxels whose centres lie within the burr, and the stencil base voxel."""
+    def _footprint(self, c: ArrayLike) -> tuple[NDArray[np.int64], tuple[float, float, float]]:
+        """Flat indices of the voxels whose centres lie within the burr, and the centre's voxel coordinates."""
         x, y, z = as_point("burr_centre", c)
         a, b, cc = self._inv
         u = (
@@ -176,7 +184,7 @@ class BurrDrilling:
         ex = self._ext
         sh = self._shape
         if any(base[k] + ex[k] < 0 or base[k] - ex[k] >= sh[k] for k in range(3)):
-            return np.empty(0, dtype=np.int64), base
+            return np.empty(0, dtype=np.int64), u
         # |P + e|^2 <= r^2  <=>  P.e + |e|^2 / 2 <= (r^2 - |P|^2) / 2 = Q
         a0, a1, a2 = base[0] - u[0], base[1] - u[1], base[2] - u[2]
         A = self._Arows
@@ -189,10 +197,10 @@ class BurrDrilling:
         sel = buf <= self._Q
         base_flat = base[0] * self._strides[0] + base[1] * self._strides[1] + base[2]
         if all(base[k] - ex[k] >= 0 and base[k] + ex[k] < sh[k] for k in range(3)):
-            return base_flat + self._off_flat[sel], base
+            return base_flat + self._off_flat[sel], u
         idx = self._offsets[sel] + np.array(base)
         ok = np.all((idx >= 0) & (idx < np.array(sh)), axis=1)
-        return base_flat + self._off_flat[sel][ok], base
+        return base_flat + self._off_flat[sel][ok], u
 
     def contact(self, burr_centre: ArrayLike) -> BurrContact:
         """Structures the footprint at ``burr_centre`` [m, patient] covers; no side effects."""
@@ -211,7 +219,7 @@ class BurrDrilling:
             The footprint's structures before removal and this step's removal and
             new injury counts.
         """
-        flat, base = self._footprint(burr_centre)
+        flat, u = self._footprint(burr_centre)
         s = self._sid_flat[flat]
         n = len(self._names)
         counts = np.bincount(s, minlength=256)[:n]
@@ -225,14 +233,15 @@ class BurrDrilling:
             gone = flat[bone]
             self._sid_flat[gone] = _NONE
             self._removed_flat[gone] = True
-            ext = self._ext
+            ext = self._sphere_ext
             for idx in touched:
                 if not self._critical[idx]:
                     self._removed_count[idx] += counts[idx]
                     removed += int(counts[idx])
                     box = self._dirty[idx]
-                    lo = [max(base[k] - int(ext[k]), 0) for k in range(3)]
-                    hi = [min(base[k] + int(ext[k]) + 1, self._shape[k]) for k in range(3)]
+                    # index-space bounding box of the sphere: every voxel it can hold
+                    lo = [max(math.ceil(u[k] - ext[k]), 0) for k in range(3)]
+                    hi = [min(math.floor(u[k] + ext[k]) + 1, self._shape[k]) for k in range(3)]
                     if box is None:
                         self._dirty[idx] = lo + hi
                     else:

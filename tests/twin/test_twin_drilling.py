@@ -202,3 +202,34 @@ def test_rotated_affine_footprint_matches_brute_force(anatomy):
     bone = np.isin(rot.labels, [LABELS["cortical_bone"], LABELS["trabecular_bone"]])
     np.testing.assert_array_equal(drill.removed_mask, inside & bone)
     assert res.removed_voxels == int((inside & bone).sum()) > 0
+
+
+def test_refresh_exact_when_a_protrusion_is_drilled_off():
+    """Removing a thin bone pillar changes outside distances up to a band away: still exact."""
+    shape = (50, 50, 50)
+    idx = np.indices(shape).transpose(1, 2, 3, 0) * H
+    x, y, z = idx[..., 0], idx[..., 1], idx[..., 2]
+    lab = np.zeros(shape, dtype=np.int16)
+    lab[z <= 3e-3] = LABELS["trabecular_bone"]
+    lab[(z > 3e-3) & (z <= 6e-3) & (np.hypot(x - 5e-3, y - 5e-3) <= 0.4e-3)] = LABELS["cortical_bone"]  # the pillar
+    lab[(z <= 3e-3) & (z > 2.4e-3) & (x < 1e-3)] = LABELS["cortical_bone"]
+    lab[(z < 1e-3) & (x > 8e-3)] = LABELS["facial_nerve"]
+    lab[(z < 1e-3) & (x < 1e-3)] = LABELS["tegmen"]
+    lab[(z < 1e-3) & (y > 8e-3)] = LABELS["sigmoid_sinus"]
+    an = Anatomy.from_spacing(lab, (H, H, H), StructureTable.default(), LABELS)
+    sdf = SignedDistanceField.build(an)
+    drill = BurrDrilling(an, sdf, burr_radius=0.8e-3)
+    for zc in np.linspace(6.5e-3, 3.4e-3, 40):  # sweep the pillar away from the top down
+        drill.drill([5e-3, 5e-3, zc])
+    assert drill.occupancy("cortical_bone")[20:30, 20:30, 16:].sum() == 0  # the pillar is gone
+    drill.refresh()
+    ref = rebuilt(an, drill)
+    P = an.voxel_to_world(np.indices(shape).reshape(3, -1).T)
+    a = sdf.distances_batch(P)
+    b = ref.distances_batch(P)
+    assert np.abs(a - b).max() < 1e-6
+    # far from the pillar's former place the cortical distance grew by more than a millimetre
+    p = np.array([[5e-3, 5e-3, 8e-3]])
+    assert sdf.distances_batch(p)[0, 3] > 2.5e-3 and ref.distances_batch(p)[0, 3] == pytest.approx(
+        sdf.distances_batch(p)[0, 3]
+    )
