@@ -293,7 +293,9 @@ class SituationalAwareController:
         force_norm = chk.force_norm
         timings: dict[str, float] = {"safety": time.perf_counter() - t0}
         if not chk.proceed:
-            return self._stopped(tt, force_norm, sup.finish(None), timings=timings)
+            # a ramped stop (finite stop deceleration) keeps the tool-tip cap: it needs J at the measured q
+            J_stop = self.model.jacobian(chk.q) if chk.q is not None and sup.moving else None
+            return self._stopped(tt, force_norm, sup.finish(None, J_stop), timings=timings)
         qv, fh = chk.q, chk.F_H
         if qv is None or fh is None:  # proceed implies both are valid
             return self._stopped(tt, force_norm, sup.finish(None), timings=timings)

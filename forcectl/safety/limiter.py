@@ -202,21 +202,30 @@ class CommandLimiter:
         q: NDArray[np.float64] | None = None,
         J_lin: NDArray[np.float64] | None = None,
     ) -> NDArray[np.float64]:
-        """The command of a stopping tick: towards zero at the stop deceleration.
+        r"""The command of a stopping tick: towards zero along the same path, at the stop deceleration.
 
         With an infinite stop deceleration (the default) this is exactly zero.
-        Otherwise |dq_i| shrinks by stop_deceleration_i * dt per tick, clipped to
-        the hard window (when q is known) and scaled under the tool-tip cap
-        (when J_lin is known); without q the command is zero.
+        Otherwise the previous command is scaled by one common factor
+
+        .. math:: s = \max_i \max(1 - d_i\,dt / |dq_i|, 0)
+
+        the largest one for which no joint slows faster than its stop
+        deceleration d_i: the tool keeps its direction, every joint reaches zero
+        at the same tick, after max_i |dq_i| / d_i, and the limiting joint
+        decelerates at exactly d_i. The result is clipped to the hard window and
+        scaled under the tool-tip cap (when J_lin is known). Without q the
+        command is zero.
         """
-        if q is None:
+        if q is None or not np.any(dq_prev):
             return self._zero.copy()
-        mag = np.maximum(np.abs(dq_prev) - self._d_dt, 0.0)  # an infinite deceleration gives 0
-        if not np.any(mag):
+        mag = np.abs(dq_prev)
+        moving = mag > 0
+        ratio = np.maximum(1.0 - self._d_dt[moving] / mag[moving], 0.0)  # an infinite deceleration gives 0
+        s = float(ratio.max())
+        if s <= 0.0:
             return self._zero.copy()
-        out = np.copysign(mag, dq_prev)
         lo, hi = self.hard_window(q)
-        out = np.minimum(np.maximum(out, lo), hi)
+        out = np.minimum(np.maximum(dq_prev * s, lo), hi)
         if J_lin is not None:
             v = J_lin @ out
             s2 = float(v @ v)

@@ -21,9 +21,9 @@ Defaults and why (SI units; joint quantities are rad or m per joint type):
 - ``stop_deceleration`` None: a stop (fault, stale data) commands exactly zero
   velocity on the tick it is decided; the robot's servo does the deceleration
   (at these speeds, <= 50 mm/s at the tip, that is the shortest stop). A
-  finite per-joint value ramps the command down at that rate instead; it must
-  be at least the acceleration limit, so a stop is never slower than normal
-  braking.
+  finite per-joint value ramps the command down instead, along the same path,
+  in the shortest time in which no joint decelerates faster than that value;
+  it must be at least the acceleration limit.
 - ``braking_fraction`` 0.5: joints brake towards their position limits at half
   the acceleration limit, ``|v| <= sqrt(2 * 0.5 * a_max * d)``, leaving margin
   so the acceleration window can always follow the braking curve.
@@ -89,8 +89,9 @@ class SafetyParams:
             |dq(k) - dq(k-1)| <= a_max * dt; None derives
             ``velocity_limits / acceleration_ramp_s``.
         acceleration_ramp_s: Ramp time used when acceleration_limits is None [s]. Default 0.1.
-        stop_deceleration: Per-joint deceleration of a stop [unit/s^2], or None
-            (default) for an immediate zero command.
+        stop_deceleration: Per-joint deceleration of a stop [unit/s^2] (the
+            command is scaled down along its path, no joint decelerating faster),
+            or None (default) for an immediate zero command.
         braking_fraction: Share of a_max used to brake before position limits
             (0, 1]. Default 0.5.
         cartesian_speed_limit: Tool-tip linear speed cap |J_v dq| [m/s]. Default 0.05.

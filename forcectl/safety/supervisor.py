@@ -293,6 +293,11 @@ class SafetySupervisor:
         return self._dq_prev.copy()
 
     @property
+    def moving(self) -> bool:
+        """True when the previous command was not zero."""
+        return bool(self._dq_prev.any())
+
+    @property
     def history(self) -> tuple[TickRecord, ...]:
         """The ring buffer of the last ticks (oldest first)."""
         return self.latch.history

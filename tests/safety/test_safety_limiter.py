@@ -127,11 +127,17 @@ def test_stop_is_immediate_by_default_and_ramped_when_configured():
     assert np.array_equal(limiter().stop(prev, np.zeros(5), J_LIN), np.zeros(5))
     lim = limiter(acceleration_limits=(1.0,), stop_deceleration=(2.0,))
     out = lim.stop(prev, np.zeros(5), None)
-    np.testing.assert_allclose(np.abs(out), np.maximum(np.abs(prev) - 2.0 * DT, 0))
-    assert np.all(np.sign(out) * np.sign(prev) >= 0)
-    for _ in range(200):
-        out = lim.stop(out, np.zeros(5), J_LIN)
-    assert np.array_equal(out, np.zeros(5))
+    # one common factor (the path is kept), the largest with no joint slowing faster than 2 m/s^2 (rad/s^2)
+    np.testing.assert_allclose(out, (1 - 2.0 * DT / 0.25) * prev)
+    n = 1
+    while np.any(out):
+        new = lim.stop(out, np.zeros(5), None)  # (prev is above the tool-tip cap: without J, no cap here)
+        assert np.all(np.abs(new - out) <= 2.0 * DT * (1 + 1e-12))  # the stop deceleration
+        assert np.all(np.abs(new) <= np.abs(out))
+        if np.any(new):
+            np.testing.assert_allclose(new / np.linalg.norm(new), prev / np.linalg.norm(prev))
+        out, n = new, n + 1
+    assert n == int(np.ceil(0.25 / (2.0 * DT)))  # max |dq_i| / d_i
     assert np.array_equal(lim.stop(prev, None, None), np.zeros(5))  # unknown state: zero
 
 

@@ -495,3 +495,26 @@ def test_controller_with_a_supervisor_refuses_to_engage_without_tare_and_reports
         samples={"wrist": SensorReading("wrist", 4, 0.006), "drill": SensorReading("drill", 4, 0.006)},
     )
     assert r.fault is None and r.drill_enabled and np.all(np.abs(r.dq) <= sup.limits.max_step() * (1 + 1e-12))
+
+
+def test_finite_stop_deceleration_ramps_down_on_a_fault_keeping_the_direction():
+    decel = np.array([1.0, 1.0, 1.0, 12.5, 12.5])
+    sup = make(acceleration_limits=(0.2, 0.2, 0.2, 2.5, 2.5), stop_deceleration=tuple(decel))
+    loop = Loop(sup)
+    for _ in range(100):
+        loop.tick()
+    prev = sup.last_command
+    assert np.max(np.abs(prev) / decel) > 5 * DT  # a ramp of several ticks
+    bad = F_T.copy()
+    bad[0] = math.nan
+    outs = [loop.tick(F_T=bad if k == 0 else F_T)[1] for k in range(40)]
+    assert all(o.stopped and o.fault is not None and not o.drill_enabled for o in outs)
+    n_ramp = 0
+    for o in outs:
+        assert np.all(np.abs(o.dq - prev) <= decel * DT * (1 + 1e-9))
+        if np.any(o.dq):
+            n_ramp += 1
+            cos = o.dq @ prev / (np.linalg.norm(o.dq) * np.linalg.norm(prev))
+            assert cos == pytest.approx(1.0)  # path-preserving
+        prev = o.dq
+    assert n_ramp >= 5 and not np.any(outs[-1].dq)
