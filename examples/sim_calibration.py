@@ -34,7 +34,9 @@ def main() -> None:
         for profile in PROFILES_TO_RUN:
             for seed in range(SEEDS):
                 path = Path(tmp) / f"{profile}-{seed}.mcap"
-                res = run_session(surgeon=profile, assist=False, seed=seed, duration=DURATION_S, recording=path)
+                res = run_session(
+                    surgeon=profile, assist=False, seed=seed, duration=DURATION_S, recording=path, twin_refresh_hz=5.0
+                )
                 rec = read_recording(path)
                 ticks = rec.ticks
                 m = compute_metrics(rec, table, operating_column="operating_true")

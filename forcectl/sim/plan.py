@@ -16,6 +16,7 @@ as the direction from the material's centroid to the air's centroid.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -93,6 +94,8 @@ class DrillingPlan:
         sweep: float = 1.5e-3,
         level_step: float = 0.5e-3,
         bone_depth: float = 2.5e-3,
+        widen: int = 4,
+        widen_step: float = 0.7e-3,
         order: tuple[str, ...] | None = None,
     ) -> DrillingPlan:
         """Build a plan from the label volume.
@@ -107,6 +110,8 @@ class DrillingPlan:
             level_step: Depth between sweep levels [m].
             bone_depth: Depth of the burr centre below the surface at the end of a
                 bone region [m] (clipped to stay clear of critical structures).
+            widen: Parallel sweep lines added on each side at the final depth (widening the exposure).
+            widen_step: Spacing of those lines [m].
             order: Structure names in drilling order; default: the first bone
                 structure, then the critical structures interleaved with the
                 remaining bone structures, as in the table.
@@ -115,6 +120,10 @@ class DrillingPlan:
         residual = check_positive("residual", residual, allow_zero=True)
         sweep = check_positive("sweep", sweep)
         level_step = check_positive("level_step", level_step)
+        widen_step = check_positive("widen_step", widen_step)
+        if int(widen) < 0:
+            raise ConfigError("widen", widen, "must be >= 0")
+        widen = int(widen)
         bone_depth = check_positive("bone_depth", bone_depth)
         table = anatomy.structures
         labels = anatomy.labels
@@ -161,6 +170,19 @@ class DrillingPlan:
         if crit_pts.any():
             np.maximum.at(crit_top, flat[crit_pts], h[crit_pts])
 
+        # lowest allowed burr-centre height per lateral bin: r + residual above every critical
+        # structure within r (+ one bin) laterally
+        from scipy.ndimage import maximum_filter
+
+        reach_bins = int(np.ceil(r / cell)) + 1
+        grid = crit_top.reshape(int(nb[0]), int(nb[1]))
+        floor_grid = maximum_filter(grid, size=2 * reach_bins + 1, mode="nearest") + r + max(residual, 0.3e-3)
+
+        def floor(p: NDArray[np.float64]) -> float:
+            b = np.floor((np.array([p @ u, p @ v]) - lo) / cell).astype(np.int64)
+            b = np.clip(b, 0, nb - 1)
+            return float(floor_grid[b[0], b[1]])
+
         def surface_at(p: NDArray[np.float64]) -> float:
             b = np.floor((np.array([p @ u, p @ v]) - lo) / cell).astype(np.int64)
             b = np.clip(b, 0, nb - 1)
@@ -188,7 +210,9 @@ class DrillingPlan:
                     along = u
                 surface = surface_at(top)
                 final_h = float(hs.max()) + r + residual  # leaves `residual` bone over the shallowest point
-                regions[s.name] = cls._region(s.name, True, top, a, along, surface, final_h, r, sweep, level_step)
+                regions[s.name] = cls._region(
+                    s.name, True, top, a, along, surface, final_h, r, sweep, level_step, floor, widen, widen_step
+                )
             else:
                 # bone: the surface bin farthest (laterally) from every critical structure's top, near the centre
                 has = np.isfinite(surf)
@@ -220,7 +244,19 @@ class DrillingPlan:
                         depth = float(min(depth, limit)) if np.isfinite(limit) else depth
                 centre_pt = xy[0] * u + xy[1] * v + (surface - depth) * a
                 regions[s.name] = cls._region(
-                    s.name, False, centre_pt, a, u, surface, surface - depth, r, sweep, level_step
+                    s.name,
+                    False,
+                    centre_pt,
+                    a,
+                    u,
+                    surface,
+                    surface - depth,
+                    r,
+                    sweep,
+                    level_step,
+                    floor,
+                    widen,
+                    widen_step,
                 )
         names = order if order is not None else cls._default_order(table.names, table.critical_mask, regions)
         for n in names:
@@ -257,8 +293,12 @@ class DrillingPlan:
         r: float,
         sweep: float,
         level_step: float,
+        floor: Callable[[NDArray[np.float64]], float],
+        widen: int,
+        widen_step: float,
     ) -> PlanRegion:
         base = anchor - (anchor @ a) * a  # lateral position
+        across = np.cross(a, along)
         entry = base + (surface_h + r + 2e-3) * a
         levels = []
         hgt = surface_h + r - level_step
@@ -266,9 +306,23 @@ class DrillingPlan:
             levels.append(hgt)
             hgt -= level_step
         levels.append(final_h)
+
+        def at(lateral: NDArray[np.float64], level: float) -> NDArray[np.float64]:
+            # never deeper than the clearance over any critical structure
+            return lateral + max(level, floor(lateral)) * a
+
         wps = []
         for k, lev in enumerate(levels):
             sgn = 1.0 if k % 2 == 0 else -1.0
-            wps.append(base + lev * a + sgn * sweep * along)
-            wps.append(base + lev * a - sgn * sweep * along)
-        return PlanRegion(name, critical, entry, np.array(wps), 2, float(surface_h + r - final_h))
+            wps.append(at(base + sgn * sweep * along, lev))
+            wps.append(at(base - sgn * sweep * along, lev))
+        # at the final depth, widen the exposure with parallel sweeps on alternate sides
+        n_final = 2
+        for j in range(1, widen + 1):
+            for side in (1.0, -1.0):
+                off = base + side * j * widen_step * across
+                sgn = 1.0 if len(wps) % 4 == 0 else -1.0
+                wps.append(at(off + sgn * sweep * along, final_h))
+                wps.append(at(off - sgn * sweep * along, final_h))
+                n_final += 2
+        return PlanRegion(name, critical, entry, np.array(wps), n_final, float(surface_h + r - final_h))

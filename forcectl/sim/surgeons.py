@@ -131,7 +131,7 @@ class SurgeonProfile:
 PROFILES: Mapping[str, SurgeonProfile] = {
     "attending": SurgeonProfile(
         name="attending",
-        feed_speed=2.0e-3,
+        feed_speed=4.5e-3,
         free_speed=8e-3,
         critical_speed_factor=0.6,
         force_bound=2.0,
@@ -147,7 +147,7 @@ PROFILES: Mapping[str, SurgeonProfile] = {
     ),
     "novice": SurgeonProfile(
         name="novice",
-        feed_speed=3.5e-3,
+        feed_speed=7.0e-3,
         free_speed=12e-3,
         critical_speed_factor=0.8,
         force_bound=3.0,
@@ -163,7 +163,7 @@ PROFILES: Mapping[str, SurgeonProfile] = {
     ),
     "erratic": SurgeonProfile(
         name="erratic",
-        feed_speed=3.0e-3,
+        feed_speed=6.0e-3,
         free_speed=15e-3,
         critical_speed_factor=0.9,
         force_bound=4.0,

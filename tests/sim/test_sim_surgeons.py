@@ -13,7 +13,7 @@ from forcectl.sim.surgeons import PROFILES, SimulatedSurgeon, SurgeonProfile, su
 G = 0.005  # admittance gain [m/(s*N)]
 
 
-def line_plan(depth=0.02):
+def line_plan(depth=0.05):
     """One region: entry at the origin, a single far waypoint straight down (-z)."""
     wps = np.array([[0.0, 0.0, -depth], [0.0, 0.0, -depth - 1e-3]])
     region = PlanRegion("cortical_bone", False, np.zeros(3), wps, 1, depth)
@@ -77,7 +77,7 @@ def test_tremor_is_in_the_physiological_band_with_the_profile_rms():
 
 
 def test_surgeon_pushes_harder_when_the_robot_slows_down_up_to_the_bound():
-    prof = quiet(PROFILES["novice"])
+    prof = quiet(PROFILES["novice"], feed_speed=3e-3, force_bound=3.0)
     felt = 0.5  # in contact, below the comfort force: no back-off
     F1, V1 = closed_loop(SimulatedSurgeon(prof, line_plan(), np.random.default_rng(0)), 1.0, felt)
     F3, V3 = closed_loop(SimulatedSurgeon(prof, line_plan(), np.random.default_rng(0)), 0.3, felt)
@@ -95,7 +95,7 @@ def test_surgeon_pushes_harder_when_the_robot_slows_down_up_to_the_bound():
 def test_backing_off_on_resistance_attending_more_than_novice():
     speeds = {}
     for name in ("attending", "novice"):
-        prof = quiet(PROFILES[name])
+        prof = quiet(PROFILES[name], feed_speed=3e-3)
         _, V_low = closed_loop(SimulatedSurgeon(prof, line_plan(), np.random.default_rng(0)), 1.0, 0.5)
         _, V_high = closed_loop(SimulatedSurgeon(prof, line_plan(), np.random.default_rng(0)), 1.0, 2.5)
         speeds[name] = V_high[-1000:].mean() / V_low[-1000:].mean()
