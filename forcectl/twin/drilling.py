@@ -36,7 +36,7 @@ from numpy.typing import ArrayLike, NDArray
 from .._checks import check_positive
 from ..errors import InputError
 from .anatomy import Anatomy
-from .sdf import SignedDistanceField, as_point
+from .sdf import SignedDistanceField, _bbox, as_point
 
 __all__ = ["BurrContact", "BurrDrilling", "ReadOnlyMapping"]
 
@@ -279,8 +279,9 @@ class BurrDrilling:
 
         For each bone structure with a dirty box ``B``: the region ``R = B`` grown
         by the band (in voxels) is written back, computed from the current
-        occupancy over ``R`` grown by the band again. Never a whole-volume rebuild
-        unless the dirty region covers the volume.
+        occupancy over ``R`` grown by the band again, cropped to the bounding box
+        of the structure's remaining voxels there grown by the band (plus ``R``).
+        Never a whole-volume rebuild unless the dirty region covers the volume.
         """
         done = 0
         sh = self._shape
@@ -293,6 +294,15 @@ class BurrDrilling:
             c_lo = [max(r_lo[k] - int(pad[k]), 0) for k in range(3)]
             c_hi = [min(r_hi[k] + int(pad[k]), sh[k]) for k in range(3)]
             occ = self.occupancy_box(idx, c_lo, c_hi)
+            # crop away compute-box parts farther than the margin from any remaining voxel of the
+            # structure (typically the air above the drilled surface): they hold no seed that any
+            # distance within the band of the region can reach
+            b_lo, b_hi = _bbox(occ)
+            if b_lo is not None and b_hi is not None:
+                k_lo = [max(min(c_lo[k] + b_lo[k] - int(pad[k]), r_lo[k]), c_lo[k]) for k in range(3)]
+                k_hi = [min(max(c_lo[k] + b_hi[k] + int(pad[k]), r_hi[k]), c_hi[k]) for k in range(3)]
+                occ = occ[tuple(slice(k_lo[k] - c_lo[k], k_hi[k] - c_lo[k]) for k in range(3))]
+                c_lo = k_lo
             self.fields.recompute_region(idx, occ, c_lo, r_lo, r_hi)
             self._dirty[idx] = None
             done += 1
