@@ -15,13 +15,18 @@ voxel centres to the voxel faces half-way between them. ``h_n`` is the voxel
 size along the surface normal: the spacing ``h`` for isotropic voxels, and
 ``sqrt(sum_k (n_k h_k)^2)`` with ``n = grad(raw) / |grad(raw)|`` for
 anisotropic voxels. For a voxelised slab this makes the error lie in
-``[-h_n/2, h_n/2)``.
+``[-h_n/2, h_n/2)``; against analytic spheres, slabs and cylinders the
+interpolated error stays within half a voxel in the band, except within a few
+voxels of a medial axis (a sphere's centre, a tube's axis), where the distance
+has a kink that trilinear interpolation rounds off (up to about one voxel). The
+distance transform of a voxelised oblique surface is stair-stepped, so the
+normal (the gradient direction) wobbles by up to about 20 degrees.
 
 Narrow band: only ``|phi| <= band`` is meaningful; values are clamped to
 ``[-band, band]`` and each field is stored (float32) cropped to its structure's
 voxel bounding box grown by ``band`` (plus one voxel), so memory scales with the
 structures, not the whole volume. A query point outside a field's box returns
-``+band`` (it is at least ``band`` from the structure). The default band is the
+``+band`` (it is at least ``band`` from the structure, or outside the volume). The default band is the
 largest margin gamma of the table plus the burr radius plus 0.5 mm, so every
 distance the classifier compares is exact.
 
