@@ -241,12 +241,12 @@ class SignedDistanceField:
 
     def box(self, index: int) -> tuple[tuple[int, int, int], tuple[int, int, int]]:
         """Voxel index box ``(lo, hi)`` (hi exclusive) of field ``index`` in the volume."""
-        f = self._fields[index]
+        f = self._fields[self._check_index(index)]
         return f.lo, f.hi
 
     def field(self, index: int) -> NDArray[np.float32]:
         """Read-only view of the stored (cropped, clamped) field ``index`` [m]."""
-        v = self._fields[index].data.view()
+        v = self._fields[self._check_index(index)].data.view()
         v.setflags(write=False)
         return v
 
@@ -254,6 +254,11 @@ class SignedDistanceField:
     def nbytes(self) -> int:
         """Memory held by the fields [bytes]."""
         return int(sum(f.data.nbytes for f in self._fields))
+
+    def _check_index(self, index: int) -> int:
+        if not isinstance(index, (int, np.integer)) or not 0 <= index < len(self._fields):
+            raise InputError("index", f"expected a structure index in [0, {len(self._fields)})", value=index)
+        return int(index)
 
     # -- single-point queries (hot path) --------------------------------
     def _voxel(self, p: ArrayLike) -> tuple[float, float, float]:
@@ -389,8 +394,7 @@ class SignedDistanceField:
                 False returns the raw gradient of the interpolant (|grad| ~ 1 in
                 the band, 0 where the field is clamped or outside its box).
         """
-        if not 0 <= index < len(self._fields):
-            raise InputError("index", f"expected a structure index in [0, {len(self._fields)})", value=index)
+        self._check_index(index)
         u, v, w = self._voxel(p)
         f = self._fields[index]
         d = self._edge_value(f, u, v, w, self.band)

@@ -300,6 +300,10 @@ def test_bad_input_raises_named_errors():
         sdf.distances_batch(np.zeros((3, 2)))
     with pytest.raises(InputError, match="index"):
         sdf.distance_and_gradient([0.0, 0.0, 0.0], 3)
+    with pytest.raises(InputError, match="index"):
+        sdf.field(-1)
+    with pytest.raises(InputError, match="index"):
+        sdf.box(1)
     with pytest.raises(ConfigError, match="band"):
         SignedDistanceField.build(an, band=-1.0)
     flat = Anatomy.from_spacing(np.ones((5, 5, 1), dtype=np.int16), (H, H, H), one_structure_table(), {"shape": 1})
