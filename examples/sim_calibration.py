@@ -52,7 +52,7 @@ def main() -> None:
                 for region in dict.fromkeys(ticks["region"]):
                     sel = (ticks["region"] == region).to_numpy()
                     if table[region].is_critical:  # near the structure: within its margin (twin distance)
-                        sel &= ticks[f"d_{region}"].to_numpy() <= table[region].margin
+                        sel = sel & (ticks[f"d_{region}"].to_numpy() <= table[region].margin)
                     c = sel & (f > CONTACT_N)
                     if c.any():
                         print(

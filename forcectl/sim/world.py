@@ -239,8 +239,8 @@ class DrillingWorld:
             cortical bone fed at 2 mm/s resists with about 1.3 N.
         removal_threshold: A voxel is removed once its remaining fraction falls
             below this value. Default 0.02.
-        cache_margin: Burr travel [m] before the local voxel cache is rebuilt.
-            Default half a voxel.
+        cache_margin: Burr travel [m] before the local voxel cache is rebuilt (cost only; the physics does not depend on it).
+            Default 1.5 voxels.
     """
 
     def __init__(
@@ -293,7 +293,7 @@ class DrillingWorld:
         self._inv_h = 1.0 / self._h
         r = self.burr_radius
         self._reach = r + 0.5 * self._h  # voxels closer than this overlap the burr
-        self.cache_margin = check_positive("cache_margin", cache_margin) if cache_margin is not None else 0.5 * self._h
+        self.cache_margin = check_positive("cache_margin", cache_margin) if cache_margin is not None else 1.5 * self._h
         rc = self._reach + self.cache_margin
         # index half-widths that cover a physical ball of radius rc (+ half a voxel diagonal for rounding)
         half = np.ceil(
@@ -388,14 +388,19 @@ class DrillingWorld:
         ca = self._cache
         if ca is None or not ca.any_bone:
             return
-        f = ca.f
-        gone = (f < self.removal_threshold) & (f > 0.0) & ~ca.crit
-        if gone.any():
-            n = self._n
-            self._removed += np.bincount(ca.s[gone], weights=f[gone], minlength=n) * self._vvox
-            self._removed_voxels += np.bincount(ca.s[gone], minlength=n)
-            f[gone] = 0.0
-        self._frac[ca.idx] = f
+        self._frac[ca.idx] = ca.f
+
+    def _remove_low(self, ca: _Cache, low: NDArray[np.bool_]) -> float:
+        """Remove the cached voxels flagged ``low`` that still hold material; return their volume [m^3]."""
+        low &= ca.f > 0.0
+        if not low.any():
+            return 0.0
+        n = self._n
+        rest = np.bincount(ca.s[low], weights=ca.f[low], minlength=n) * self._vvox
+        self._removed += rest
+        self._removed_voxels += np.bincount(ca.s[low], minlength=n)
+        ca.f[low] = 0.0
+        return float(rest.sum())
 
     def _invalidate_cache(self) -> None:
         self._flush()
@@ -610,6 +615,10 @@ class DrillingWorld:
                     ca.f -= ob * ratio
                     self._removed += vsb * (ratio * self._vvox)
                 removed = ratio * ob_sum * self._vvox
+                # a voxel below the removal threshold is gone (critical voxels stay at 1)
+                low = ca.f < self.removal_threshold
+                if low.any():
+                    removed += self._remove_low(ca, low)
         material = self._names[single] if single >= 0 else self._names[int(vs.argmax())]
         return Contact(
             t,

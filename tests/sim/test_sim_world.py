@@ -201,3 +201,14 @@ def test_hardness_scale_scales_bone_only():
     base = default_materials()
     assert m["cortical_bone"].hardness == pytest.approx(1.3 * base["cortical_bone"].hardness)
     assert m["facial_nerve"] == base["facial_nerve"]
+
+
+def test_physics_does_not_depend_on_the_cache_margin():
+    a = slab()
+    runs = []
+    for margin in (0.1e-3, 0.45e-3):
+        w = DrillingWorld(a, cache_margin=margin)
+        f = [c.normal_force for c in push(w, 3e-3, 900)]
+        runs.append((f, w.removed_volume_m3.copy()))
+    assert np.allclose(runs[0][0], runs[1][0], rtol=1e-9, atol=1e-12)
+    assert np.allclose(runs[0][1], runs[1][1], rtol=1e-9, atol=1e-18)
