@@ -236,7 +236,8 @@ class SafetyParams:
 
         Raises:
             ConfigError: a length that does not match the robot, a limit above the
-                robot's, non-finite or inverted position limits, dt <= 0, a stop
+                robot's, NaN or inverted position limits (+-inf is allowed for
+                continuous joints), non-finite velocity limits, dt <= 0, a stop
                 deceleration below the acceleration limit.
         """
         dt = check_positive("dt", dt, source)
@@ -245,8 +246,8 @@ class SafetyParams:
         if np.any(v_model <= 0):
             i = int(np.flatnonzero(v_model <= 0)[0])
             raise ConfigError(f"robot.velocity_limits[{i}]", float(v_model[i]), "must be > 0", source)
-        lo = self._robot_vector("robot.q_lower", q_lower, source, n)
-        hi = self._robot_vector("robot.q_upper", q_upper, source, n)
+        lo = self._robot_vector("robot.q_lower", q_lower, source, n, allow_inf=True)
+        hi = self._robot_vector("robot.q_upper", q_upper, source, n, allow_inf=True)
         bad = np.flatnonzero(~(lo < hi))
         if bad.size:
             i = int(bad[0])
@@ -293,7 +294,9 @@ class SafetyParams:
         )
 
     @staticmethod
-    def _robot_vector(name: str, value: ArrayLike, source: str | None, n: int | None = None) -> NDArray[np.float64]:
+    def _robot_vector(
+        name: str, value: ArrayLike, source: str | None, n: int | None = None, allow_inf: bool = False
+    ) -> NDArray[np.float64]:
         try:
             arr = np.array(value, dtype=np.float64).reshape(-1)
         except (TypeError, ValueError):
@@ -302,10 +305,12 @@ class SafetyParams:
             raise ConfigError(name, value, f"expected {n} values, one per joint", source)
         if arr.size == 0:
             raise ConfigError(name, value, "expected at least one joint", source)
-        bad = np.flatnonzero(~np.isfinite(arr))
+        bad = np.flatnonzero(np.isnan(arr) if allow_inf else ~np.isfinite(arr))
         if bad.size:
             i = int(bad[0])
-            raise ConfigError(f"{name}[{i}]", float(arr[i]), "must be finite", source)
+            raise ConfigError(
+                f"{name}[{i}]", float(arr[i]), "must be a number" if allow_inf else "must be finite", source
+            )
         return arr
 
     @staticmethod
@@ -332,8 +337,8 @@ class SafetyLimits:
         acceleration: a_max [unit/s^2].
         braking: Deceleration used for braking before position limits [unit/s^2].
         stop_deceleration: Deceleration of a stop [unit/s^2]; inf = immediate zero.
-        q_lower: Lower position limits [unit].
-        q_upper: Upper position limits [unit].
+        q_lower: Lower position limits [unit] (-inf for a continuous joint).
+        q_upper: Upper position limits [unit] (+inf for a continuous joint).
         cartesian_speed: Tool-tip linear speed cap [m/s].
         force: Hard |F_T| limit [N].
         dt: Control period [s].

@@ -101,3 +101,19 @@ def test_resolve_refuses_inconsistent_robot_settings():
     with pytest.raises(ConfigError) as exc:
         SafetyParams(acceleration_limits=(1.0, 2.0)).resolve(V, LO, HI, 0.002)
     assert exc.value.parameter == "safety.acceleration_limits"
+
+
+def test_continuous_joints_have_infinite_position_limits():
+    from forcectl.safety import CommandLimiter
+
+    lo = LO.copy()
+    hi = HI.copy()
+    lo[3], hi[3] = -np.inf, np.inf
+    lim = SafetyParams().resolve(V, lo, hi, 0.002)
+    w_lo, w_hi = CommandLimiter(lim).hard_window(np.array([0, 0, 0, 1e3, 0.0]))
+    assert w_lo[3] == -V[3] and w_hi[3] == V[3]
+    with pytest.raises(ConfigError) as exc:
+        SafetyParams().resolve(V, np.array([np.nan, 0, 0, 0, 0]) - 1, HI, 0.002)
+    assert exc.value.parameter == "robot.q_lower[0]"
+    with pytest.raises(ConfigError):
+        SafetyParams().resolve(V, np.full(5, np.inf), np.full(5, np.inf), 0.002)
