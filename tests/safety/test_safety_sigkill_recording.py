@@ -55,6 +55,9 @@ def test_sigkill_mid_run_keeps_the_fault_and_loses_at_most_100_ms(tmp_path):
                 os.kill(proc.pid, signal.SIGSTOP)
         os.kill(proc.pid, signal.SIGKILL)
     finally:
+        if proc.poll() is None and proc.returncode is None:
+            proc.send_signal(signal.SIGKILL)  # never leave the writer running if the test failed early
+            os.kill(proc.pid, signal.SIGCONT)
         proc.wait(timeout=60)
     assert proc.returncode == -signal.SIGKILL
     r = read_recording(path)
