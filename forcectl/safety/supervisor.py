@@ -31,10 +31,14 @@ solver failure / non-finite solution  stop this tick, report naming the constrai
 deadline_misses missed deadlines      latched fault ("deadline")
 ====================================  ==============================================
 
-:meth:`reset` leaves the FAULT state only when none of the causes is present on
-the last checked tick (and saturated sensors are re-tared); it never resumes
-motion by itself: the loop returns to "disengaged" and must :meth:`engage`
-again, which starts from the measured state with zero velocity.
+:meth:`reset` (the explicit operator action) leaves the FAULT state only when
+none of the causes is present on the last checked tick (and saturated sensors
+are re-tared); nothing else ever leaves it. After a reset the loop is back in
+the state it had before the fault, with the previous command set to zero, so
+motion restarts from zero velocity within the acceleration limit;
+:meth:`engage` likewise starts from the measured state with zero velocity.
+"Zero command" above is exact with the default immediate stop; with a finite
+``stop_deceleration`` the command ramps down to zero along its path.
 """
 
 from __future__ import annotations
