@@ -370,7 +370,11 @@ def plot_force_sets(
             label=label,
         )
     ax.set_title("share of drilling time above safety limit")
-    ax.set_ylim(0, 1)
+    top = max(
+        (pool_metrics(ms)[n].time_above_limit for ms in groups.values() for n in names),
+        key=lambda v: v if math.isfinite(v) else 0.0,
+    )
+    ax.set_ylim(0, min(1.0, max(0.05, 1.2 * top if math.isfinite(top) else 0.05)))
     ax.set_xticks(x, [n.replace("_", "\n") for n in names], fontsize=7)
     ax.grid(axis="y", alpha=0.3)
     h0, l0 = axes[0].get_legend_handles_labels()
@@ -382,9 +386,13 @@ def plot_force_sets(
 
 
 def find_excursion(source: Any, *, min_duration_s: float = 0.0) -> tuple[int, int] | None:
-    """Index range [a, b) of the longest run of ticks with |F_T| >= U (needs ``U`` and ``force_norm``).
+    """Index range [a, b) of the run of ticks with |F_T| >= U where the gain decays most.
 
-    Returns None when the force never reached U for at least ``min_duration_s``.
+    The decay exponent of the schedule inside a run starting at t0 is
+    (|F_T| - U) * (t - t0) (times eta); the run with the largest exponent is
+    the one whose decay is most visible. Needs the ``t``, ``force_norm`` and
+    ``U`` columns. Returns None when the force never reached U for at least
+    ``min_duration_s``.
 
     Raises:
         RecordingError: The columns are missing.
@@ -397,11 +405,13 @@ def find_excursion(source: Any, *, min_duration_s: float = 0.0) -> tuple[int, in
     u = ticks["U"].to_numpy(dtype=np.float64)
     t = ticks["t"].to_numpy(dtype=np.float64)
     best: tuple[int, int] | None = None
-    best_len = -1.0
+    best_exponent = -1.0
     for a, b in _runs(f >= u):
-        dur = t[b - 1] - t[a]
-        if dur >= min_duration_s and dur > best_len:
-            best, best_len = (a, b), dur
+        if t[b - 1] - t[a] < min_duration_s:
+            continue
+        exponent = float(np.max((f[a:b] - u[a:b]) * (t[a:b] - t[a])))
+        if exponent > best_exponent:
+            best, best_exponent = (a, b), exponent
     return best
 
 
@@ -422,7 +432,8 @@ def plot_gain_decay(
         stem: Output path without suffix.
         before_s: Time shown before the excursion starts [s].
         after_s: Time shown after it ends [s].
-        excursion: Index range [a, b) to show; the longest excursion by default.
+        excursion: Index range [a, b) to show; by default the excursion with
+            the deepest decay (:func:`find_excursion`).
         contact_threshold: C [N], drawn as a reference line.
         title: Figure title.
 

@@ -83,9 +83,12 @@ def test_runs_are_half_open_ranges():
     assert _runs(np.ones(3, dtype=bool)) == [(0, 3)]
 
 
-def test_find_excursion_picks_the_longest_run_above_U():
+def test_find_excursion_picks_the_deepest_decay():
     df = pd.DataFrame({"t": np.arange(10) * 0.1, "force_norm": [0, 2, 0, 2, 2, 2, 0, 2, 2, 0], "U": [1.0] * 10})
-    assert find_excursion(df) == (3, 6)
+    assert find_excursion(df) == (3, 6)  # exponent (2 - 1) * 0.2 beats (2 - 1) * 0.1
+    df2 = df.assign(force_norm=[0, 2, 0, 1.2, 1.2, 1.2, 0, 2, 5, 0])
+    assert find_excursion(df2) == (7, 9)  # shorter, but (5 - 1) * 0.1 > 0.2 * 0.2
+    assert find_excursion(df, min_duration_s=0.15) == (3, 6)
     assert find_excursion(df.assign(force_norm=0.0)) is None
     with pytest.raises(RecordingError, match="U"):
         find_excursion(df.drop(columns="U"))
