@@ -35,7 +35,13 @@ def main() -> None:
             for seed in range(SEEDS):
                 path = Path(tmp) / f"{profile}-{seed}.mcap"
                 res = run_session(
-                    surgeon=profile, assist=False, seed=seed, duration=DURATION_S, recording=path, twin_refresh_hz=5.0
+                    surgeon=profile,
+                    assist=False,
+                    seed=seed,
+                    duration=DURATION_S,
+                    recording=path,
+                    twin_refresh_hz=5.0,
+                    region_time=DURATION_S / 5,
                 )
                 rec = read_recording(path)
                 ticks = rec.ticks

@@ -91,7 +91,7 @@ class DrillingPlan:
         burr_radius: float = 1e-3,
         residual: float = 0.6e-3,
         approach: ArrayLike | None = None,
-        sweep: float = 1.5e-3,
+        sweep: float = 2.5e-3,
         level_step: float = 0.5e-3,
         bone_depth: float = 2.5e-3,
         widen: int = 4,

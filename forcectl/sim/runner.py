@@ -21,7 +21,9 @@ the bone surface) at the neutral tool-tip position; for the phantom (approach
 +z) this is a pure translation. The twin sees the anatomy through
 ``registration_error_rms`` of registration error (a rigid perturbation of the
 true transform, drawn from the seed); ``operating_true`` in the recording is
-the operating structure from a twin with the true registration.
+the operating structure from the true geometry: static fields of the true
+anatomy for the critical structures (never drilled) and the world's contact
+for the bone structures, classified with the controller's rule.
 
 Determinism: every random stream (surgeon, sensors, encoders, registration,
 bone porosity) is spawned from ``seed``; the two conditions of a pair consume
@@ -55,7 +57,6 @@ __all__ = ["RateLimiter", "SessionResult", "TickStats", "placement", "run_sessio
 PHYSICS_RATE_HZ = 1000.0
 CONTROL_RATE_HZ = 500.0
 SENSOR_RATE_HZ = 200.0
-TRUTH_REFRESH_HZ = 10.0  # bone-field refresh of the ground-truth twin behind `operating_true`
 TARE_TIME_S = 0.1  # robot still, nobody holding the tool: sensor biases are taken
 _CLEARANCE = 2e-3  # entry point height above the bone surface (plus the burr radius) [m]
 
@@ -174,6 +175,38 @@ def placement(plan: DrillingPlan, tip_neutral_base: NDArray[np.float64]) -> NDAr
 
 
 # -- the session ------------------------------------------------------------------------------------
+
+
+class _TrueOperating:
+    """The operating structure from the true anatomy and registration (the recording's ``operating_true``).
+
+    Distances from the burr surface, table order: for critical structures the
+    static signed fields of the true anatomy at the true tip (exact: they are
+    never drilled); for a bone structure ``-depth`` while the world reports the
+    burr overlapping it, else its static distance clipped to at least half a
+    voxel (the burr is in air or in a drilled cavity). The classifier is the
+    controller's rule (closest structure within its margin, |F_T| > C).
+    """
+
+    def __init__(self, anatomy: Anatomy, world: DrillingWorld, burr_radius: float, contact_threshold: float):
+        from ..classifier import StructureClassifier
+        from ..twin.sdf import SignedDistanceField
+
+        table = anatomy.structures
+        band = float(table.margins.max()) + burr_radius + 0.5e-3
+        self.fields = SignedDistanceField.build(anatomy, band)
+        self.classifier = StructureClassifier(table, contact_threshold)
+        self.r = burr_radius
+        self.bone = [i for i, s in enumerate(table) if not s.is_critical]
+        self.half_voxel = 0.5 * float(anatomy.spacing.min())
+
+    def operating(self, p_patient: NDArray[np.float64], force_norm: float, contact: Any) -> str:
+        d = self.fields.distances(p_patient) - self.r
+        sf = contact.structure_forces
+        for i in self.bone:
+            d[i] = -contact.depth if sf[i] > 0.0 else max(float(d[i]), self.half_voxel)
+        name = self.classifier.classify(d, force_norm).name
+        return name or ""
 
 
 @dataclass(frozen=True)
@@ -330,10 +363,11 @@ def run_session(
     wmodel = WrenchModel(model)
     estimator = ForceEstimator(model, tool_mass=wmodel.tool.mass, tool_com=wmodel.tool.com)
     twin = DigitalTwin(anatomy, registration=T_twin, burr_radius=burr_radius, refresh_rate_hz=twin_refresh_hz)
-    # ground truth for `operating_true`: the true registration; its bone field refreshed at 10 Hz (cost)
-    truth = DigitalTwin(anatomy, registration=T_pb, burr_radius=burr_radius, refresh_rate_hz=TRUTH_REFRESH_HZ)
+    # ground truth for `operating_true`: static fields of the true anatomy (exact for the critical
+    # structures, which are never drilled) and the world's contact for the bone structures
     kwargs: dict[str, Any] = {} if backend is None else {"backend": backend}
     controller = SituationalAwareController(model, twin=twin, dt=1.0 / CONTROL_RATE_HZ, assist=assist, **kwargs)
+    truth = _TrueOperating(anatomy, world, burr_radius, controller.gain_params.contact_threshold)
     table = anatomy.structures
     names = table.names
     C = controller.gain_params.contact_threshold
@@ -489,7 +523,7 @@ def run_session(
             tick = controller.step(t, js.q, est.F_H, est.F_T)
             robot.command_velocity(tick.dq, t)
             c7 = pc()
-            tstate = truth.update(p_b_arr, tick.force_norm, t, drill_on=drill_on)
+            op_true = truth.operating(p_pat, tick.force_norm, contact)
             c8 = pc()
             timing["estimation"] += c6 - c5
             timing["controller"] += c7 - c6
@@ -524,7 +558,7 @@ def run_session(
                 for i, key in enumerate(inj_keys):
                     row[key] = int(inj[i])
                 row["fault"] = "" if tick.fault is None else f"{tick.fault.signal}: {tick.fault.reason}"
-                row["operating_true"] = tstate.operating or ""
+                row["operating_true"] = op_true
                 row["F_T_true"] = F_T_b
                 row["region"] = hand.region
                 recorder.write_tick(row)
