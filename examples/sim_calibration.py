@@ -41,7 +41,6 @@ def main() -> None:
                     duration=DURATION_S,
                     recording=path,
                     twin_refresh_hz=5.0,
-                    region_time=DURATION_S / 5,
                 )
                 rec = read_recording(path)
                 ticks = rec.ticks

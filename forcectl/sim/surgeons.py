@@ -131,7 +131,7 @@ class SurgeonProfile:
 PROFILES: Mapping[str, SurgeonProfile] = {
     "attending": SurgeonProfile(
         name="attending",
-        feed_speed=4.5e-3,
+        feed_speed=6.0e-3,
         free_speed=8e-3,
         critical_speed_factor=0.6,
         force_bound=2.0,
