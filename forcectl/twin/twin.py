@@ -126,7 +126,8 @@ class DigitalTwin:
         registration: 4 x 4 rigid ``T_patient_from_base`` [m]; identity when None.
         burr_radius: Burr radius r [m]. Default 1 mm.
         contact_threshold: C [N] of the classifier. Default 0.3.
-        drilling: Whether ``update`` with ``drill_on`` removes bone. Default True.
+        drilling: Whether ``update`` with ``drill_on`` removes bone and counts injury
+            (False: a probe that never changes the anatomy). Default True.
         refresh_rate_hz: Rate of the dirty-region bone field refresh [Hz]. Default 50.
         table: Structure table for the classifier (thresholds, margins); must
             name the anatomy's structures in the same order. Default: the anatomy's.
