@@ -25,6 +25,7 @@ from .errors import (
     SolverError,
 )
 from .gains import GainSchedule, GainState
+from .safety import SafetyParams, SafetySupervisor
 
 __version__ = "0.1.0"
 
@@ -44,6 +45,8 @@ __all__ = [
     "RegistrationError",
     "RobotModel",
     "SafetyFault",
+    "SafetyParams",
+    "SafetySupervisor",
     "SensorFault",
     "SituationalAwareController",
     "SolveResult",
