@@ -34,7 +34,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._checks import check_positive
-from ..errors import InputError
+from ..errors import ConfigError
 from .anatomy import Anatomy
 from .sdf import SignedDistanceField, _bbox, as_point
 
@@ -113,7 +113,9 @@ class BurrDrilling:
         self._names = table.names
         n = len(self._names)
         if fields.names != self._names:
-            raise InputError("fields", f"built for {fields.names}, anatomy has {self._names}")
+            raise ConfigError("fields", fields.names, f"built for other structures; the anatomy has {self._names}")
+        if n >= _NONE:
+            raise ConfigError("structures", n, f"at most {_NONE - 1} structures can be drilled")
         self._critical = table.critical_mask
         self._shape = anatomy.shape
         self._sid = np.full(anatomy.shape, _NONE, dtype=np.uint8)

@@ -233,3 +233,14 @@ def test_refresh_exact_when_a_protrusion_is_drilled_off():
     assert sdf.distances_batch(p)[0, 3] > 2.5e-3 and ref.distances_batch(p)[0, 3] == pytest.approx(
         sdf.distances_batch(p)[0, 3]
     )
+
+
+def test_fields_of_another_anatomy_are_refused(anatomy):
+    from forcectl.config import Structure
+    from forcectl.errors import ConfigError
+
+    other = Anatomy.from_spacing(
+        np.ones((4, 4, 4), dtype=np.int16), (H, H, H), StructureTable((Structure("b", "bone", 0.0, 1.3),)), {"b": 1}
+    )
+    with pytest.raises(ConfigError, match="fields"):
+        BurrDrilling(anatomy, SignedDistanceField.build(other))
