@@ -140,3 +140,11 @@ def test_rate_limiter_counts_overruns_and_skips_missed_deadlines():
 def test_rate_limiter_rejects_a_bad_rate():
     with pytest.raises(ConfigError, match="rate_hz"):
         RateLimiter(0.0, FakeClock())
+
+
+def test_operating_true_is_set_only_in_contact_and_names_the_touched_bone(pair):
+    _, ticks = pair["without"]
+    op = ticks["operating_true"].fillna("").astype(str)
+    assert (op[~ticks["contact"].astype(bool)] == "").all()
+    touched = op[op != ""]
+    assert len(touched) > 0 and set(touched) <= {"cortical_bone", "trabecular_bone"}
