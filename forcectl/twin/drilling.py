@@ -121,6 +121,13 @@ class BurrDrilling:
         self._sid = np.full(anatomy.shape, _NONE, dtype=np.uint8)
         for idx in list(np.flatnonzero(~self._critical)) + list(np.flatnonzero(self._critical)):
             self._sid[anatomy.mask(self._names[int(idx)])] = idx  # critical last: it wins overlaps
+        # structures whose every voxel carries their own index (no overlap with a later one): their
+        # current occupancy is simply sid == index (removed voxels carry _NONE)
+        counts = np.bincount(self._sid.reshape(-1), minlength=256)
+        self._exclusive = [
+            bool(counts[i] == sum(int(np.count_nonzero(anatomy.labels == v)) for v in anatomy.label_values[nm]))
+            for i, nm in enumerate(self._names)
+        ]
         self._sid_flat = self._sid.reshape(-1)
         self._removed = np.zeros(anatomy.shape, dtype=bool)
         self._removed_flat = self._removed.reshape(-1)
@@ -314,6 +321,8 @@ class BurrDrilling:
     def occupancy_box(self, index: int, lo: list[int], hi: list[int]) -> NDArray[np.bool_]:
         """Current occupancy of structure ``index`` over the voxel box ``[lo, hi)`` (a new array)."""
         sl = tuple(slice(int(lo[k]), int(hi[k])) for k in range(3))
+        if self._exclusive[index]:
+            return self._sid[sl] == index
         name = self._names[index]
         occ = np.isin(self.anatomy.labels[sl], self.anatomy.label_values[name])
         if not self._critical[index]:

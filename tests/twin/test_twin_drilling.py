@@ -244,3 +244,22 @@ def test_fields_of_another_anatomy_are_refused(anatomy):
     )
     with pytest.raises(ConfigError, match="fields"):
         BurrDrilling(anatomy, SignedDistanceField.build(other))
+
+
+def test_voxels_in_a_bone_and_a_critical_structure_are_never_removed(anatomy):
+    values = dict(LABELS)
+    values["cortical_bone"] = (LABELS["cortical_bone"], LABELS["facial_nerve"])  # the nerve is also "cortical"
+    an = Anatomy.from_spacing(anatomy.labels, (H, H, H), StructureTable.default(), values)
+    sdf = SignedDistanceField.build(an)
+    drill = BurrDrilling(an, sdf, burr_radius=1e-3)
+    top = (an.shape[2] - 10) * H
+    c = np.array([6.03e-3, 6.11e-3, top - 2.2e-3])
+    res = drill.drill(c)
+    nerve = an.labels == LABELS["facial_nerve"]
+    assert res.new_injury_voxels > 0 and not (drill.removed_mask & nerve).any()
+    occ = drill.occupancy("cortical_bone")
+    assert occ[nerve].all()  # still part of the (never drilled) cortical occupancy
+    drill.refresh()
+    ref = rebuilt(an, drill)
+    P = an.voxel_to_world(np.argwhere(footprint_reference(an, c, 2e-3).reshape(an.shape)))
+    np.testing.assert_allclose(sdf.distances_batch(P), ref.distances_batch(P), atol=1e-6)
