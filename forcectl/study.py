@@ -656,7 +656,7 @@ def _dask_client(scheduler: str | None, workers: int | None) -> Iterator[Any]:
         n_workers=n,
         threads_per_worker=1,
         processes=True,
-        dashboard_address=None,
+        dashboard_address=":0",  # a free port: several studies (or tests) may run at once
         silence_logs=40,
     )
     client = Client(cluster)
