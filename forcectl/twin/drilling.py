@@ -214,9 +214,8 @@ class BurrDrilling:
     def contact(self, burr_centre: ArrayLike) -> BurrContact:
         """Structures the footprint at ``burr_centre`` [m, patient] covers; no side effects."""
         flat, _ = self._footprint(burr_centre)
-        s = self._sid_flat[flat]
-        counts = np.bincount(s, minlength=256)
-        return BurrContact(tuple(int(i) for i in np.flatnonzero(counts[: len(self._names)])), 0, 0)
+        counts = np.bincount(self._sid_flat[flat], minlength=256)[: len(self._names)].tolist()
+        return BurrContact(tuple(i for i, c in enumerate(counts) if c), 0, 0)
 
     def drill(self, burr_centre: ArrayLike) -> BurrContact:
         """One drilling step: remove the bone voxels in the footprint, count critical voxels as injury.
