@@ -516,23 +516,50 @@ def _cmd_report(o: dict[str, Any], paths: Sequence[str]) -> int:
     st = session_table(metrics)
     render(st[st.structure.isin(keep)], "Per session: share of drilling time above the safety limit, forces [N]", con)
     groups: dict[str, list[Any]] = {}
+    participants: dict[tuple[str, str], list[Any]] = {}
     for r, m in zip(recs, metrics, strict=True):
         assist = r.metadata.get("assist")
         cond = "with" if assist is True else "without" if assist is False else "recorded"
         groups.setdefault(cond, []).append(m)
+        who = str(r.metadata.get("participant") or r.metadata.get("surgeon") or "unknown")
+        participants.setdefault((who, cond), []).append(m)
+    order = {"without": 0, "with": 1, "recorded": 2}
+    groups = dict(sorted(groups.items(), key=lambda kv: order[kv[0]]))
+    participants = dict(sorted(participants.items(), key=lambda kv: (kv[0][0], order[kv[0][1]])))
     pooled = {c: pool_metrics(ms, label=c) for c, ms in groups.items()}
+    import pandas as pd
+
+    rows = []
+    for (who, cond), ms in participants.items():
+        pm = pool_metrics(ms, label=f"{who}-{cond}")
+        for n in keep:
+            rows.append(
+                {
+                    "participant": who,
+                    "condition": cond,
+                    "sessions": len(ms),
+                    "structure": n,
+                    "drilling_time_s": pm[n].drilling_time_s,
+                    "time_above_limit": pm[n].time_above_limit,
+                    "contact_mean_N": pm[n].contact.mean_force_N,
+                    "max_force_N": pm[n].contact.max_force_N,
+                }
+            )
+    render(pd.DataFrame(rows), "Per participant and condition (pooled sessions)", con)
     rows = []
     for n in keep:
         row: dict[str, Any] = {"structure": n}
         for c, pm in pooled.items():
             row[f"{c} ({len(groups[c])})"] = pm[n].time_above_limit
         rows.append(row)
-    import pandas as pd
-
     render(pd.DataFrame(rows), "Pooled share of drilling time above the safety limit", con)
     if o["json"] is not None:
         data = {
             "sessions": {m.label: m.to_dict() for m in metrics},
+            "participants": {
+                f"{who}/{cond}": pool_metrics(ms, label=f"{who}-{cond}").to_dict()
+                for (who, cond), ms in participants.items()
+            },
             "pooled": {c: pm.to_dict() for c, pm in pooled.items()},
         }
         Path(o["json"]).write_text(json.dumps(json_safe(data), indent=2, allow_nan=False), encoding="utf-8")

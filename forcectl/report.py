@@ -154,14 +154,15 @@ def _fmt(v: Any, column: str) -> str:
 def render(df: pd.DataFrame, title: str, console: Any = None) -> None:
     """Print ``df`` as a rich table on ``console`` (stdout when omitted); NaN shows as '-'."""
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
     console = console if console is not None else Console()
-    table = Table(title=title, title_justify="left")
+    table = Table(title=escape(title), title_justify="left")
     for col in df.columns:
-        table.add_column(str(col), justify="left" if df[col].dtype == object else "right")
+        table.add_column(escape(str(col)), justify="left" if df[col].dtype == object else "right")
     for row in df.itertuples(index=False):
-        table.add_row(*(_fmt(v, str(c)) for v, c in zip(row, df.columns, strict=True)))
+        table.add_row(*(escape(_fmt(v, str(c))) for v, c in zip(row, df.columns, strict=True)))
     console.print(table)
 
 
