@@ -87,3 +87,22 @@ def test_run_study_validates_its_arguments():
         run_study(profiles=("a", "a"), session_fn=scripted_session, serial=True)
     with pytest.raises(ConfigError, match="workers"):
         run_study(workers=0, session_fn=scripted_session)
+
+
+def test_without_dask_runs_serially_and_says_so(monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "distributed", None)  # import distributed -> ImportError
+    r = run_study(profiles=("novice",), seeds=2, duration=0.2, session_fn=scripted_session, progress=False)
+    assert r.workers == 0
+    assert any("not installed" in n and "serially" in n for n in r.notes)
+    with pytest.raises(ConfigError, match="scheduler"):
+        run_study(seeds=1, duration=0.2, scheduler="tcp://127.0.0.1:1", session_fn=scripted_session, progress=False)
+
+
+def test_progress_bar_only_on_a_terminal():
+    from forcectl.study import _progress
+
+    assert _progress(3, None).disable  # pytest captures output: not a terminal
+    assert not _progress(3, True).disable
+    assert _progress(3, False).disable
