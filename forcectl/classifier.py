@@ -18,7 +18,8 @@ gain schedule always receives a valid threshold.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -30,8 +31,7 @@ from .errors import ConfigError, InputError
 __all__ = ["ClassifierResult", "StructureClassifier"]
 
 
-@dataclass(frozen=True)
-class ClassifierResult:
+class ClassifierResult(NamedTuple):
     """Outcome of one classification.
 
     Attributes:
@@ -77,13 +77,14 @@ class StructureClassifier:
                 self.contact_threshold,
                 f"must be below every structure threshold; {self.table.names[lowest]} has {thresholds[lowest]} N",
             )
-        self._margins = self.table.margins
-        self._thresholds = thresholds
+        self._margins: list[float] = self.table.margins.tolist()
+        self._thresholds: list[float] = thresholds.tolist()
         self._names = self.table.names
+        self._shape = (len(self._names),)
         self._fallback_U = float(thresholds[lowest])
-        self._safety_margin = self.table.safety_margin
+        self._safety_margin = float(self.table.safety_margin)
         # order used to break ties: smaller threshold first, then table order
-        self._tie_rank = np.lexsort((np.arange(len(thresholds)), thresholds)).argsort()
+        self._tie_rank: list[int] = np.lexsort((np.arange(len(thresholds)), thresholds)).argsort().tolist()
 
     def classify(self, distances: ArrayLike, force_norm: float) -> ClassifierResult:
         """Classify one tick.
@@ -92,37 +93,25 @@ class StructureClassifier:
             distances: Signed distances d_n [m] in table order (negative inside).
             force_norm: |F_T| [N], finite and >= 0.
         """
-        d = as_finite_vector("distances", distances, len(self._names))
+        if isinstance(distances, np.ndarray) and distances.dtype == np.float64 and distances.shape == self._shape:
+            dl = distances.tolist()  # the hot path: a plain list is faster than numpy for a handful of values
+        else:
+            dl = as_finite_vector("distances", distances, len(self._names)).tolist()
+        for i, v in enumerate(dl):
+            if not math.isfinite(v):
+                raise InputError("distances", "non-finite element", element=i, value=v)
         F = float(force_norm)
-        if not np.isfinite(F) or F < 0:
+        if not math.isfinite(F) or F < 0:
             raise InputError("force_norm", "must be finite and >= 0", value=force_norm)
-        dmin = d.min()
-        ties = np.flatnonzero(d == dmin)
-        closest = int(ties[0]) if ties.size == 1 else int(ties[np.argmin(self._tie_rank[ties])])
+        dmin = min(dl)
+        closest = -1
+        for i, v in enumerate(dl):
+            if v == dmin and (closest < 0 or self._tie_rank[i] < self._tie_rank[closest]):
+                closest = i
+        name = self._names[closest]
         in_contact = F > self.contact_threshold
-        within = d[closest] <= self._margins[closest]
-        if in_contact and within:
-            U = float(self._thresholds[closest])
-            return ClassifierResult(
-                closest,
-                self._names[closest],
-                U,
-                U + self._safety_margin,
-                closest,
-                self._names[closest],
-                float(d[closest]),
-                True,
-                False,
-            )
+        if in_contact and dmin <= self._margins[closest]:
+            U = self._thresholds[closest]
+            return ClassifierResult(closest, name, U, U + self._safety_margin, closest, name, dmin, True, False)
         U = self._fallback_U
-        return ClassifierResult(
-            None,
-            None,
-            U,
-            U + self._safety_margin,
-            closest,
-            self._names[closest],
-            float(d[closest]),
-            in_contact,
-            in_contact,
-        )
+        return ClassifierResult(None, None, U, U + self._safety_margin, closest, name, dmin, in_contact, in_contact)
