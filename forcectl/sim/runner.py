@@ -45,7 +45,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .._checks import check_positive
-from ..errors import ConfigError
+from ..errors import ConfigError, SafetyFault
 from ..hal.base import Clock
 from ..twin.anatomy import Anatomy
 from .plan import DrillingPlan
@@ -224,7 +224,8 @@ class SessionResult:
         realtime_factor: duration_s / wall_time_s.
         injury_voxels: True injured voxels per critical structure (the world's count).
         removed_volume_mm3: True removed bone per structure [mm^3].
-        faults: Control ticks that ended with a latched fault.
+        faults: Latched safety faults (episodes) during the session.
+        fault_ticks: Control ticks spent stopped by a latched fault.
         T_base_from_patient: True placement of the anatomy (4 x 4).
         registration: ``T_patient_from_base`` the twin used (with error).
         registration_error_rms_m: Requested RMS registration error [m].
@@ -246,6 +247,7 @@ class SessionResult:
     injury_voxels: dict[str, int]
     removed_volume_mm3: dict[str, float]
     faults: int
+    fault_ticks: int
     T_base_from_patient: NDArray[np.float64]
     registration: NDArray[np.float64]
     registration_error_rms_m: float
@@ -283,6 +285,7 @@ def run_session(
     realtime: bool = False,
     clock: Clock | None = None,
     progress: bool | None = None,
+    fault_reset_s: float | None = 0.5,
     metadata: dict[str, Any] | None = None,
 ) -> SessionResult:
     """Run one simulated drilling session and (optionally) record every control tick.
@@ -306,6 +309,9 @@ def run_session(
             (hardware-in-the-loop style); default False (as fast as possible).
         clock: Clock for the real-time mode (default ``WallClock``).
         progress: Show a progress bar (None: only on a terminal, for runs >= 10 s).
+        fault_reset_s: After a latched safety fault the simulated operator resets the
+            controller this long after the stop [s] (retrying each tick while the
+            cause persists); None leaves the robot stopped for the rest of the session.
         metadata: Extra metadata stored in the recording.
     """
     from ..admittance import RobotModel
@@ -316,6 +322,8 @@ def run_session(
     from ..twin.registration import perturbed_registration
 
     duration = check_positive("duration", duration)
+    if fault_reset_s is not None:
+        fault_reset_s = check_positive("fault_reset_s", fault_reset_s)
     registration_error_rms = check_positive("registration_error_rms", registration_error_rms, allow_zero=True)
     profile = surgeon_profile(surgeon)
     if anatomy is None:
@@ -395,6 +403,7 @@ def run_session(
             "plan": list(plan.names),
             "region_time_s": region_time,
             "twin_refresh_hz": twin_refresh_hz,
+            "fault_reset_s": fault_reset_s,
         }
         meta.update(metadata or {})
         recorder = SessionRecorder(recording, meta, tick_format="binary")
@@ -471,6 +480,8 @@ def run_session(
     drill_on = True
     n_ticks = 0
     faults = 0
+    fault_ticks = 0
+    fault_since: float | None = None
     sigma_sum = 0.0
     drill_key = "drill_on"
     d_keys = tuple(f"d_{n}" for n in names)
@@ -533,7 +544,19 @@ def run_session(
             n_ticks += 1
             sigma_sum += tick.sigma
             if tick.fault is not None:
-                faults += 1
+                fault_ticks += 1
+                if fault_since is None:
+                    fault_since = t
+                    faults += 1
+                elif fault_reset_s is not None and t - fault_since >= fault_reset_s - 1e-9:
+                    # the operator acknowledges the stop; the reset is refused while the cause persists
+                    try:
+                        controller.reset()
+                        fault_since = None
+                    except SafetyFault:
+                        pass
+            else:
+                fault_since = None
             if recorder is not None:
                 row: dict[str, Any] = {
                     "t": t,
@@ -585,6 +608,7 @@ def run_session(
         injury_voxels={n: ws_state.injury_voxels[n] for n in crit},
         removed_volume_mm3=dict(ws_state.removed_volume_mm3),
         faults=faults,
+        fault_ticks=fault_ticks,
         T_base_from_patient=T_bp,
         registration=np.asarray(T_twin),
         registration_error_rms_m=registration_error_rms,
