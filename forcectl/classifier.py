@@ -35,7 +35,7 @@ class ClassifierResult(NamedTuple):
     """Outcome of one classification.
 
     Attributes:
-        index: Table index of the operating structure, or None.
+        operating_index: Table index of the operating structure, or None.
         name: Name of the operating structure, or None.
         U: Force threshold to use [N] (lambda of the operating structure, else
             the table's smallest lambda).
@@ -47,7 +47,7 @@ class ClassifierResult(NamedTuple):
         fallback: True when in contact but no structure is within its margin.
     """
 
-    index: int | None
+    operating_index: int | None
     name: str | None
     U: float
     safety_limit: float

@@ -16,7 +16,7 @@ def test_closest_within_margin_and_force_above_C_is_operating():
     assert res.name is None and res.fallback and res.U == 0.8
     d = [1.2e-3, 5e-3, 6e-3, 2e-3, 3e-3]  # facial nerve closest and within 1.5 mm
     res = clf().classify(d, 0.5)
-    assert res.name == "facial_nerve" and res.index == 0
+    assert res.name == "facial_nerve" and res.operating_index == 0
     assert res.U == 0.8 and res.safety_limit == pytest.approx(1.0)
     assert not res.fallback and res.in_contact
 

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from types import MappingProxyType
 from typing import Any
 
 import edt
@@ -19,6 +18,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._checks import check_positive
+from .._mapping import ReadOnlyMapping
 from ..config import StructureTable
 from ..errors import AnatomyError
 
@@ -97,7 +97,7 @@ class Anatomy:
         inv = np.linalg.inv(affine)
         inv.setflags(write=False)
         object.__setattr__(self, "_inverse", inv)
-        object.__setattr__(self, "metadata", MappingProxyType(dict(self.metadata)))
+        object.__setattr__(self, "metadata", ReadOnlyMapping(dict(self.metadata)))
 
     @classmethod
     def from_spacing(

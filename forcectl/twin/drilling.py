@@ -26,14 +26,13 @@ treated as critical (never removed).
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
-from typing import TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._checks import check_positive
+from .._mapping import ReadOnlyMapping
 from ..errors import ConfigError
 from .anatomy import Anatomy
 from .sdf import SignedDistanceField, _bbox, as_point
@@ -41,32 +40,6 @@ from .sdf import SignedDistanceField, _bbox, as_point
 __all__ = ["BurrContact", "BurrDrilling", "ReadOnlyMapping"]
 
 _NONE = 255  # structure index of voxels that belong to no (remaining) structure
-
-_V = TypeVar("_V")
-
-
-class ReadOnlyMapping(Mapping[str, _V]):
-    """An immutable, picklable name -> value mapping (item assignment raises TypeError)."""
-
-    __slots__ = ("_data",)
-
-    def __init__(self, data: Mapping[str, _V]):
-        self._data = dict(data)
-
-    def __getitem__(self, key: str) -> _V:
-        return self._data[key]
-
-    def __iter__(self) -> Iterator[str]:
-        return iter(self._data)
-
-    def __len__(self) -> int:
-        return len(self._data)
-
-    def __repr__(self) -> str:
-        return f"ReadOnlyMapping({self._data!r})"
-
-    def __reduce__(self) -> tuple[type[ReadOnlyMapping[_V]], tuple[dict[str, _V]]]:
-        return (ReadOnlyMapping, (self._data,))
 
 
 @dataclass(frozen=True)
