@@ -116,6 +116,14 @@ _ANATOMY = _Opt(
     "phantom",
     "anatomy: 'phantom' or a .seg.nrrd / label-map .nrrd/.nii(.gz) file / PNG-stack folder",
 )
+_ANATOMY_MAPPING = _Opt(
+    "anatomy_mapping",
+    ("--anatomy-mapping",),
+    _string,
+    None,
+    "YAML mapping of the anatomy's segments (label values, names or colours) to structure names or 'bone'",
+    metavar="FILE",
+)
 _ANATOMY_SEED = _Opt("anatomy_seed", ("--anatomy-seed",), _nonneg_int, 0, "seed of the phantom's geometry")
 _TABLE = _Opt(
     "table", ("--table",), _string, None, "structure-table YAML (e.g. from 'forcectl thresholds'); default the paper's"
@@ -136,6 +144,7 @@ _OPTIONS: dict[str, tuple[_Opt, ...]] = {
         _Opt("duration", ("--duration",), _positive_float, 20.0, "simulated seconds per session"),
         _Opt("out_dir", ("--out-dir",), _string, "forcectl-demo", "folder for the recordings"),
         _ANATOMY,
+        _ANATOMY_MAPPING,
         _ANATOMY_SEED,
         _TABLE,
         _OPERATING,
@@ -154,6 +163,7 @@ _OPTIONS: dict[str, tuple[_Opt, ...]] = {
         ),
         _Opt("output", ("-o", "--output"), _string, None, "recording to write (.mcap; required)", metavar="PATH"),
         _ANATOMY,
+        _ANATOMY_MAPPING,
         _ANATOMY_SEED,
         _TABLE,
     ),
@@ -172,6 +182,7 @@ _OPTIONS: dict[str, tuple[_Opt, ...]] = {
         _Opt("no_figures", ("--no-figures",), _boolean, False, "do not draw figures", True),
         _Opt("no_progress", ("--no-progress",), _boolean, False, "no progress bar", True),
         _ANATOMY,
+        _ANATOMY_MAPPING,
         _ANATOMY_SEED,
         _TABLE,
         _OPERATING,
@@ -261,14 +272,17 @@ def _load_table(path: str | None) -> StructureTable | None:
     return None if path is None else StructureTable.from_yaml(path)
 
 
-def _anatomy_source(spec: str, seed: int, table: StructureTable | None) -> Any:
+def _anatomy_source(o: Mapping[str, Any], table: StructureTable | None) -> Any:
     """'phantom' or a file/folder, as a picklable recipe (loaded where the session runs)."""
     from .study import AnatomySource
 
+    mapping = None
+    if o["anatomy_mapping"] is not None:
+        mapping = load_yaml(o["anatomy_mapping"])
     try:
-        return AnatomySource.parse(spec, seed, table)
+        return AnatomySource.parse(o["anatomy"], o["anatomy_seed"], table, mapping)
     except ConfigError as exc:
-        raise ConfigError("--anatomy", exc.value, exc.reason) from None
+        raise ConfigError(f"--{exc.parameter.replace('_', '-')}", exc.value, exc.reason) from None
 
 
 def _session_fn() -> Callable[..., Any]:
@@ -304,7 +318,7 @@ def _cmd_demo(o: dict[str, Any]) -> int:
     from .study import run_study
 
     table = _load_table(o["table"])
-    anatomy = _anatomy_source(o["anatomy"], o["anatomy_seed"], table)
+    anatomy = _anatomy_source(o, table)
     out = Path(o["out_dir"])
     con = _console()
     con.print(
@@ -355,7 +369,7 @@ def _cmd_simulate(o: dict[str, Any]) -> int:
     if o["output"] is None:
         raise ConfigError("--output", None, "required: the recording file to write")
     table = _load_table(o["table"])
-    anatomy = _anatomy_source(o["anatomy"], o["anatomy_seed"], table).load()
+    anatomy = _anatomy_source(o, table).load()
     fn = _session_fn()
     out = Path(o["output"])
     result = fn(
@@ -435,7 +449,7 @@ def _cmd_study(o: dict[str, Any]) -> int:
     from .study import run_study
 
     table = _load_table(o["table"])
-    anatomy = _anatomy_source(o["anatomy"], o["anatomy_seed"], table)
+    anatomy = _anatomy_source(o, table)
     fn = _session_fn()
     out = Path(o["out_dir"])
     con = _console()

@@ -79,21 +79,33 @@ class AnatomySource:
             procedural temporal-bone phantom.
         phantom_seed: Seed of the phantom's geometry (ignored for files).
         structures: Control structure table given to the loader (None: the default).
+        mapping: Source segment (name, label value or colour name) -> control
+            structure name, "bone" or None, as (key, target) pairs; required for
+            label maps, optional otherwise (see :mod:`forcectl.twin.loaders`).
     """
 
     path: str | None = None
     phantom_seed: int = 0
     structures: StructureTable | None = None
+    mapping: tuple[tuple[Any, Any], ...] | None = None
 
     @classmethod
-    def parse(cls, spec: str | Path, phantom_seed: int = 0, structures: StructureTable | None = None) -> AnatomySource:
-        """``"phantom"`` or a path; a path must exist.
+    def parse(
+        cls,
+        spec: str | Path,
+        phantom_seed: int = 0,
+        structures: StructureTable | None = None,
+        mapping: Mapping[Any, Any] | None = None,
+    ) -> AnatomySource:
+        """``"phantom"`` or a path; a path must exist, and a label map needs a mapping.
 
         Raises:
-            ConfigError: The path does not exist or has an unknown suffix.
+            ConfigError: The path does not exist, has an unknown suffix, or is a
+                label map without a mapping.
         """
+        pairs = None if mapping is None else tuple(mapping.items())
         if str(spec) == "phantom":
-            return cls(None, int(phantom_seed), structures)
+            return cls(None, int(phantom_seed), structures, pairs)
         p = Path(spec)
         if not p.exists():
             raise ConfigError("anatomy", str(spec), "no such file or folder")
@@ -102,7 +114,11 @@ class AnatomySource:
             raise ConfigError(
                 "anatomy", str(spec), "expected 'phantom', a .seg.nrrd, .nrrd, .nhdr, .nii(.gz) file or a PNG folder"
             )
-        return cls(str(p), int(phantom_seed), structures)
+        if pairs is None and not p.is_dir() and not name.endswith(".seg.nrrd"):
+            raise ConfigError(
+                "anatomy_mapping", None, f"the label map {p} needs a mapping of label values to structures"
+            )
+        return cls(str(p), int(phantom_seed), structures, pairs)
 
     def load(self) -> Any:
         """Build or load the :class:`forcectl.twin.Anatomy`."""
@@ -113,12 +129,17 @@ class AnatomySource:
             return temporal_bone_phantom(seed=self.phantom_seed, **kwargs)
         from .twin import loaders
 
+        mapping = None if self.mapping is None else dict(self.mapping)
         p = Path(self.path)
         if p.is_dir():
-            return loaders.load_png_stack(p, **kwargs)
+            return loaders.load_png_stack(p, mapping=mapping, **kwargs)
         if p.name.lower().endswith(".seg.nrrd"):
-            return loaders.load_slicer_segmentation(p, **kwargs)
-        return loaders.load_label_map(p, **kwargs)
+            return loaders.load_slicer_segmentation(p, mapping, **kwargs)
+        if mapping is None:
+            raise ConfigError(
+                "anatomy_mapping", None, f"the label map {p} needs a mapping of label values to structures"
+            )
+        return loaders.load_label_map(p, mapping, **kwargs)
 
     @property
     def label(self) -> str:

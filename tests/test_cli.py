@@ -184,3 +184,32 @@ def test_subprocess_entry_point(tmp_path, recordings):
     assert bad.returncode == 1
     assert "Traceback" not in bad.stderr
     assert bad.stderr.strip().count("\n") == 0 and "missing.mcap" in bad.stderr
+
+
+def test_simulate_on_a_loaded_label_map(tmp_path, capsys):
+    import nibabel as nib
+
+    from forcectl.io.recording import read_recording
+    from forcectl.twin import temporal_bone_phantom
+
+    ph = temporal_bone_phantom()
+    affine_mm = ph.affine.copy()
+    affine_mm[:3, :] *= 1e3
+    nii = tmp_path / "phantom.nii.gz"
+    nib.save(nib.Nifti1Image(ph.labels.astype(np.int16), affine_mm), str(nii))
+    mapping = tmp_path / "map.yaml"
+    mapping.write_text(yaml.safe_dump({v[0]: k for k, v in ph.label_values.items()}))
+    out = tmp_path / "s.mcap"
+    args = ["simulate", "--anatomy", str(nii), "--anatomy-mapping", str(mapping), "--duration", "0.2", "-o", str(out)]
+    assert main([*args, "--no-assist", "--seed", "3"]) == 0
+    rec = read_recording(out)
+    assert rec.metadata["assist"] is False and rec.metadata["seed"] == 3
+    assert str(nii) in str(rec.metadata["anatomy"])
+    assert len(rec.ticks) > 50
+    capsys.readouterr()
+    assert main(["simulate", "--anatomy", str(nii), "-o", str(out)]) == 1
+    assert "anatomy-mapping" in _error_line(capsys)
+    assert main(["simulate", "--anatomy", str(tmp_path / "none.nii"), "-o", str(out)]) == 1
+    assert "none.nii" in _error_line(capsys)
+    assert main(["simulate", "--duration", "0.1"]) == 1
+    assert "--output" in _error_line(capsys)
