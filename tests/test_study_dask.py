@@ -106,3 +106,24 @@ def test_progress_bar_only_on_a_terminal():
     assert _progress(3, None).disable  # pytest captures output: not a terminal
     assert not _progress(3, True).disable
     assert _progress(3, False).disable
+
+
+def test_existing_cluster_by_address(tmp_path):
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster:
+        r = run_study(
+            profiles=("novice",),
+            seeds=2,
+            duration=0.2,
+            scheduler=cluster.scheduler_address,
+            session_fn=scripted_session,
+            progress=False,
+        )
+    assert r.workers == 1
+    ref = run_study(
+        profiles=("novice",), seeds=2, duration=0.2, serial=True, session_fn=scripted_session, progress=False
+    )
+    assert [json_safe(o.metrics.to_dict()) for o in r.outcomes] == [
+        json_safe(o.metrics.to_dict()) for o in ref.outcomes
+    ]
