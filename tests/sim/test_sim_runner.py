@@ -156,8 +156,8 @@ def test_latched_fault_is_reset_by_the_operator_once_the_cause_is_gone(phantom, 
     from forcectl.sim.surgeons import PROFILES
 
     brute = dataclasses.replace(PROFILES["novice"], feed_speed=25e-3, free_speed=25e-3, force_bound=8.0, backoff=0.0)
-    kept = run_session(phantom, brute, False, seed=1, duration=1.0, plan=plan, fault_reset_s=None, progress=False)
-    reset = run_session(phantom, brute, False, seed=1, duration=1.0, plan=plan, fault_reset_s=0.1, progress=False)
+    kept = run_session(phantom, brute, False, seed=1, duration=1.5, plan=plan, fault_reset_s=None, progress=False)
+    reset = run_session(phantom, brute, False, seed=1, duration=1.5, plan=plan, fault_reset_s=0.1, progress=False)
     assert kept.faults == 1  # latched: stopped until the end
     assert reset.faults >= 1
     assert reset.fault_ticks < kept.fault_ticks
