@@ -50,7 +50,7 @@ from ..hal.base import Clock
 from ..twin.anatomy import Anatomy
 from .plan import DrillingPlan
 from .surgeons import SimulatedSurgeon, SurgeonProfile, surgeon_profile
-from .world import DrillingWorld, Material
+from .world import DrillingWorld, Material, default_materials
 
 __all__ = ["RateLimiter", "SessionResult", "TickStats", "placement", "run_session"]
 
@@ -278,6 +278,8 @@ def run_session(
     burr_radius: float = 1e-3,
     materials: dict[str, Material] | None = None,
     removal_coefficient: float = 1.5e-3,
+    hardness_scale: float = 1.0,
+    force_bound_scale: float = 1.0,
     plan: DrillingPlan | None = None,
     region_time: float = 12.0,
     backend: str | None = None,
@@ -301,6 +303,9 @@ def run_session(
         burr_radius: Burr radius [m] (world, twin and plan).
         materials: World materials per structure (default :func:`default_materials`).
         removal_coefficient: Preston coefficient k of the world [m/(N*s)].
+        hardness_scale: Multiplies every bone hardness of the default materials
+            (sensitivity studies; ignored when ``materials`` is given).
+        force_bound_scale: Multiplies the surgeon's hand-force bound (sensitivity studies).
         plan: Drilling plan (default :meth:`DrillingPlan.from_anatomy`).
         region_time: Time the surgeon spends on each plan region [s].
         backend: QP backend of the admittance solver (None: its default).
@@ -326,6 +331,9 @@ def run_session(
         fault_reset_s = check_positive("fault_reset_s", fault_reset_s)
     registration_error_rms = check_positive("registration_error_rms", registration_error_rms, allow_zero=True)
     profile = surgeon_profile(surgeon)
+    if force_bound_scale != 1.0:
+        profile = profile.scaled(force_bound=force_bound_scale)
+    hardness_scale = check_positive("hardness_scale", hardness_scale)
     if anatomy is None:
         from ..twin.phantom import temporal_bone_phantom
 
@@ -358,6 +366,8 @@ def run_session(
     else:
         T_twin = T_pb.copy()
 
+    if materials is None and hardness_scale != 1.0:
+        materials = default_materials(anatomy.structures, hardness_scale=hardness_scale)
     world = DrillingWorld(
         anatomy,
         burr_radius=burr_radius,
@@ -400,6 +410,8 @@ def run_session(
             "rates_hz": {"physics": PHYSICS_RATE_HZ, "control": CONTROL_RATE_HZ, "sensors": SENSOR_RATE_HZ},
             "burr_radius_m": burr_radius,
             "removal_coefficient": removal_coefficient,
+            "hardness_scale": hardness_scale,
+            "force_bound_scale": force_bound_scale,
             "plan": list(plan.names),
             "region_time_s": region_time,
             "twin_refresh_hz": twin_refresh_hz,
