@@ -119,20 +119,21 @@ def test_controller_tick_baseline_given_distances(benchmark, phantom):
 
 @pytest.mark.benchmark(group="world-step")
 def test_world_step_in_contact(benchmark, phantom):
-    """One 1 kHz physics step of the true world while drilling cortical bone."""
+    """One 1 kHz physics step of the true world while cutting a groove in the cortical shell."""
     world = DrillingWorld(phantom)
-    p = np.array([7.4e-3, 1.6e-3, 0.9e-3])
+    p = np.array([-6e-3, -3e-3, 0.7e-3])  # burr bottom 0.3 mm under the surface z = 0
     t = [0.0]
+    contacts = []
 
     def step():
         t[0] += 1e-3
-        p[2] -= 2e-6  # 2 mm/s feed
-        return world.step_unchecked(t[0], 1e-3, p, True)
+        p[0] += 2e-6  # 2 mm/s along x: always new bone ahead
+        c = world.step_unchecked(t[0], 1e-3, p, True)
+        contacts.append(c.in_contact)
+        return c
 
-    for _ in range(200):
-        step()
-    c = benchmark(step)
-    assert c.in_contact
+    benchmark.pedantic(step, rounds=3000, iterations=1, warmup_rounds=200)
+    assert np.mean(contacts) > 0.95
 
 
 @pytest.mark.benchmark(group="world-step")

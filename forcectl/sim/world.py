@@ -209,7 +209,7 @@ class _Cache:
     centre: NDArray[np.float64]
     idx: NDArray[np.int64]  # flat indices into the padded volume
     P: NDArray[np.float64]  # (m, 3) positions relative to the centre [m]
-    Pm2: NDArray[np.float64]  # -2 P
+    A: NDArray[np.float64]  # (m, 5) rows [-2 P, |P|^2, 1]: A @ [dc, 1, |dc|^2] = |P - dc|^2
     P2: NDArray[np.float64]  # |P|^2 [m^2]
     s: NDArray[np.int64]  # structure index
     f: NDArray[np.float64]  # remaining fraction (critical voxels: 1)
@@ -436,7 +436,7 @@ class DrillingWorld:
             c.copy(),
             idx,
             P,
-            -2.0 * P,
+            np.ascontiguousarray(np.column_stack((-2.0 * P, P2, np.ones_like(P2)))),
             P2,
             s,
             f.copy(),
@@ -540,10 +540,8 @@ class DrillingWorld:
         r = self.burr_radius
         # overlap o = max(0, min(w, 1) + f - 1), w = (r + h/2 - d) / h: the partial-volume weight of the
         # voxel, its remaining material taken to sit on the side away from the burr (eroded from the burr side)
-        d2 = ca.Pm2 @ dc
-        d2 += ca.P2
-        d2 += dd
-        np.maximum(d2, 0.0, out=d2)
+        # |x_v - c|^2 = |P|^2 - 2 P.dc + |dc|^2 in one product (+1e-18 m^2 keeps rounding >= 0)
+        d2 = ca.A @ np.array((dc[0], dc[1], dc[2], 1.0, dd + 1e-18))
         d = np.sqrt(d2)
         o = d * self._minus_inv_h
         o += self._reach_minus_h_over_h
@@ -617,6 +615,7 @@ class DrillingWorld:
                 removed = ratio * ob_sum * self._vvox
                 # a voxel below the removal threshold is gone (critical voxels stay at 1)
                 low = ca.f < self.removal_threshold
+                low &= o > 0.0  # only the voxels eroded this step can have crossed the threshold
                 if low.any():
                     removed += self._remove_low(ca, low)
         material = self._names[single] if single >= 0 else self._names[int(vs.argmax())]
