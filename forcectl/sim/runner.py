@@ -52,7 +52,7 @@ from .plan import DrillingPlan
 from .surgeons import SimulatedSurgeon, SurgeonProfile, surgeon_profile
 from .world import DrillingWorld, Material, default_materials
 
-__all__ = ["RateLimiter", "SessionResult", "TickStats", "placement", "run_session"]
+__all__ = ["RateLimiter", "SessionResult", "TickStats", "placement", "run_session", "wrist_truth"]
 
 PHYSICS_RATE_HZ = 1000.0
 CONTROL_RATE_HZ = 500.0
@@ -175,6 +175,39 @@ def placement(plan: DrillingPlan, tip_neutral_base: NDArray[np.float64]) -> NDAr
 
 
 # -- the session ------------------------------------------------------------------------------------
+
+
+def _cross(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, float, float]:
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def wrist_truth(
+    p_S: NDArray[np.float64],
+    R_S: NDArray[np.float64],
+    p_T: NDArray[np.float64],
+    F_H: NDArray[np.float64],
+    F_T: NDArray[np.float64],
+    mg: tuple[float, ...],
+    com: tuple[float, ...],
+) -> NDArray[np.float64]:
+    """True wrist-sensor wrench (sensor axes, about its origin): the model of ``hal.WrenchModel.wrist_at``.
+
+    ``f = R_S^T (f_H + F_T + m g)``,
+    ``tau = R_S^T (tau_H + r x (f_H + F_T)) + c_S x R_S^T m g``, ``r = p_T - p_S``,
+    written out on floats (the hot path of the 200 Hz sensor feed; equivalence is tested).
+    """
+    fh = F_H.tolist()
+    ft = F_T.tolist()
+    f = (fh[0] + ft[0], fh[1] + ft[1], fh[2] + ft[2])
+    r = (p_T - p_S).tolist()
+    rxf = _cross(r, f)
+    tau = (fh[3] + rxf[0], fh[4] + rxf[1], fh[5] + rxf[2])
+    Rt = R_S.T
+    fs = Rt @ np.array((f[0] + mg[0], f[1] + mg[1], f[2] + mg[2]))
+    gs = (Rt @ np.array(mg)).tolist()
+    ts = Rt @ np.array(tau)
+    cg = _cross(com, gs)
+    return np.array((fs[0], fs[1], fs[2], ts[0] + cg[0], ts[1] + cg[1], ts[2] + cg[2]))
 
 
 class _TrueOperating:
@@ -390,6 +423,8 @@ def run_session(
     names = table.names
     C = controller.gain_params.contact_threshold
     sensor_frame = wmodel.sensor_frame
+    mg = tuple((wmodel.tool.mass * wmodel.tool.gravity).tolist())
+    com = tuple(np.asarray(wmodel.tool.com, dtype=np.float64).tolist())
 
     recorder = None
     if recording is not None:
@@ -435,7 +470,7 @@ def run_session(
         F_T_b: NDArray[np.float64],
     ) -> None:
         p_S, R_S = model.frame_pose(q, sensor_frame)
-        W = wmodel.wrist_at(np.asarray(p_S), np.asarray(R_S), p_b, F_H_b, F_T_b)
+        W = wrist_truth(np.asarray(p_S), np.asarray(R_S), p_b, F_H_b, F_T_b, mg, com)
         D = np.zeros(6)
         D[:3] = R_b.T @ F_T_b
         wrist.set_truth(t, W)
