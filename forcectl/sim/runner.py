@@ -576,7 +576,7 @@ def run_session(
             js = robot.read_state()
             ws = wrist.sample(t)
             ds = drill.sample(t)
-            est = estimator.update(t, js.q, ws, ds, R_T=R_b_arr)
+            est = estimator.update(t, js.q, ws, ds)  # from the measured joints only
             c6 = pc()
             tick = controller.step(t, js.q, est.F_H, est.F_T)
             robot.command_velocity(tick.dq, t)
