@@ -381,6 +381,7 @@ class DrillingWorld:
         self._area = 0.0  # projected contact area [m^2], refreshed every _area_every contact steps
         self._area_every = 8
         self._area_age = 0
+        self._step_count = 0  # physics steps with erosion (the removal check runs on every 4th)
 
     # -- cache ------------------------------------------------------------
     def _flush(self) -> None:
@@ -392,9 +393,6 @@ class DrillingWorld:
 
     def _remove_low(self, ca: _Cache, low: NDArray[np.bool_]) -> float:
         """Remove the cached voxels flagged ``low`` that still hold material; return their volume [m^3]."""
-        low &= ca.f > 0.0
-        if not low.any():
-            return 0.0
         n = self._n
         rest = np.bincount(ca.s[low], weights=ca.f[low], minlength=n) * self._vvox
         self._removed += rest
@@ -613,11 +611,14 @@ class DrillingWorld:
                     ca.f -= ob * ratio
                     self._removed += vsb * (ratio * self._vvox)
                 removed = ratio * ob_sum * self._vvox
-                # a voxel below the removal threshold is gone (critical voxels stay at 1)
-                low = ca.f < self.removal_threshold
-                low &= o > 0.0  # only the voxels eroded this step can have crossed the threshold
-                if low.any():
-                    removed += self._remove_low(ca, low)
+                # a voxel below the removal threshold is gone (critical voxels stay at 1); checked on
+                # every 4th physics step (a removal is late by at most 3 ms, for < 2 % of a voxel)
+                self._step_count += 1
+                if self._step_count & 3 == 0:
+                    low = ca.f < self.removal_threshold
+                    low &= ca.f > 0.0
+                    if low.any():
+                        removed += self._remove_low(ca, low)
         material = self._names[single] if single >= 0 else self._names[int(vs.argmax())]
         return Contact(
             t,
