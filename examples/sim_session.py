@@ -19,7 +19,7 @@ def main() -> None:
             path = Path(tmp) / f"novice-{'with' if assist else 'without'}.mcap"
             res = run_session(surgeon="novice", assist=assist, seed=0, duration=DURATION_S, recording=path)
             metrics = compute_metrics(read_recording(path), table)
-            shares = {k: f"{v:.1%}" for k, v in metrics.time_above_limit().items()}
+            shares = {k: f"{v:.1%}" for k, v in metrics.time_above_limit.items()}
             print(f"assist={assist}: {res.realtime_factor:.2f}x real time, mean sigma {res.mean_sigma:.2f}")
             print(f"  share of drilling time above the safety limit: {shares}")
             print(f"  injured voxels: {res.injury_voxels}")
