@@ -207,6 +207,7 @@ class _Cache:
     """
 
     centre: NDArray[np.float64]
+    centre_xyz: tuple[float, float, float]
     idx: NDArray[np.int64]  # flat indices into the padded volume
     P: NDArray[np.float64]  # (m, 3) positions relative to the centre [m]
     A: NDArray[np.float64]  # (m, 5) rows [-2 P, |P|^2, 1]: A @ [dc, 1, |dc|^2] = |P - dc|^2
@@ -432,6 +433,7 @@ class DrillingWorld:
         P = np.ascontiguousarray(P)
         ca = _Cache(
             c.copy(),
+            (float(c[0]), float(c[1]), float(c[2])),
             idx,
             P,
             np.ascontiguousarray(np.column_stack((-2.0 * P, P2, np.ones_like(P2)))),
@@ -460,7 +462,7 @@ class DrillingWorld:
         o: NDArray[np.float64],
         d: NDArray[np.float64],
         d2: NDArray[np.float64],
-        dc: NDArray[np.float64],
+        dc: tuple[float, float, float],
         normal: tuple[float, float, float],
     ) -> float:
         """Area [m^2] of the overlapped material projected on the plane normal to the contact normal.
@@ -472,7 +474,7 @@ class DrillingWorld:
         """
         n = np.asarray(normal)
         pn = ca.P @ n
-        pn -= float(dc @ n)
+        pn -= dc[0] * normal[0] + dc[1] * normal[1] + dc[2] * normal[2]
         cosw = -pn / np.maximum(d, 1e-12)
         np.maximum(cosw, 0.0, out=cosw)
         cosw *= o > 0.0
@@ -520,9 +522,11 @@ class DrillingWorld:
         """:meth:`step` without input validation (the runner's hot path; ``c`` a float64 (3,) array)."""
         self._t = t
         ca = self._cache
+        cx, cy, cz = c.tolist()
         if ca is not None:
-            dc = c - ca.centre
-            dd = float(dc @ dc)
+            ox, oy, oz = ca.centre_xyz
+            dx, dy, dz = cx - ox, cy - oy, cz - oz
+            dd = dx * dx + dy * dy + dz * dz
             if dd > self._margin2:
                 ca = None
         if ca is None:
@@ -531,15 +535,14 @@ class DrillingWorld:
                     self._invalidate_cache()
                 return self._free(t)
             ca = self._refresh_cache(c)
-            dc = self._zero3
-            dd = 0.0
+            dx = dy = dz = dd = 0.0
         if ca.n == 0:
             return self._free(t)
         r = self.burr_radius
         # overlap o = max(0, min(w, 1) + f - 1), w = (r + h/2 - d) / h: the partial-volume weight of the
         # voxel, its remaining material taken to sit on the side away from the burr (eroded from the burr side)
         # |x_v - c|^2 = |P|^2 - 2 P.dc + |dc|^2 in one product (+1e-18 m^2 keeps rounding >= 0)
-        d2 = ca.A @ np.array((dc[0], dc[1], dc[2], 1.0, dd + 1e-18))
+        d2 = ca.A @ np.array((dx, dy, dz, 1.0, dd + 1e-18))
         d = np.sqrt(d2)
         o = d * self._minus_inv_h
         o += self._reach_minus_h_over_h
@@ -552,7 +555,7 @@ class DrillingWorld:
         n = self._n
         single = ca.single
         if single >= 0:
-            vs = self._onehot[single] * msum
+            vs = self._onehot[single]  # shares (one structure present)
             K = self._stiff_l[single]
             D = self._damp_l[single]
         else:
@@ -569,7 +572,6 @@ class DrillingWorld:
         # normal: from the overlapped material's centroid towards the burr centre
         mx, my, mz = (o @ ca.P).tolist()
         inv = 1.0 / msum
-        dx, dy, dz = dc.tolist() if dd > 0.0 else (0.0, 0.0, 0.0)
         nx, ny, nz = dx - mx * inv, dy - my * inv, dz - mz * inv
         nn = math.sqrt(nx * nx + ny * ny + nz * nz)
         if nn > 1e-12:
@@ -597,7 +599,7 @@ class DrillingWorld:
                 H = float(vsb @ self._hard) / ob_sum if ob_sum > 0.0 else 1.0
             if ob_sum > 0.0:
                 if self._area_age <= 0:
-                    self._area = self._projected_area(ca, o, d, d2, dc, (nx, ny, nz))
+                    self._area = self._projected_area(ca, o, d, d2, (dx, dy, dz), (nx, ny, nz))
                     self._area_age = self._area_every
                 self._area_age -= 1
                 u = self.removal_coefficient * Fn * (ob_sum * inv) / H  # surface recession speed [m/s]
@@ -619,7 +621,12 @@ class DrillingWorld:
                     low &= ca.f > 0.0
                     if low.any():
                         removed += self._remove_low(ca, low)
-        material = self._names[single] if single >= 0 else self._names[int(vs.argmax())]
+        if single >= 0:
+            material = self._names[single]
+            sforces = vs * Fn
+        else:
+            material = self._names[int(vs.argmax())]
+            sforces = vs * (Fn * inv)
         return Contact(
             t,
             np.array((Fn * nx, Fn * ny, Fn * nz)),
@@ -628,7 +635,7 @@ class DrillingWorld:
             rate,
             np.array((nx, ny, nz)),
             material,
-            vs * (Fn * inv),
+            sforces,
             removed,
             new_inj,
         )
