@@ -32,7 +32,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ._checks import check_positive
-from .classifier import ClassifierResult, StructureClassifier
+from .classifier import ClassifierResult, ClassifierRule, StructureClassifier
 from .config import AdmittanceParams, GainParams, StructureTable
 from .errors import ConfigError, ForceCtlError, SafetyFault, SolverError
 from .gains import GainSchedule, Regime
@@ -111,6 +111,9 @@ class SituationalAwareController:
         dt: Control period [s] (1/500 by default).
         assist: False holds sigma at 1.0 (plain admittance control, the
             unassisted condition); the schedule still runs so the regime is reported.
+        classifier_rule: Operating-structure rule used with ``distances``
+            ("critical_first" or "closest", see :mod:`forcectl.classifier`); with a
+            twin, the twin's classifier decides.
     """
 
     def __init__(
@@ -125,6 +128,7 @@ class SituationalAwareController:
         twin: DigitalTwin | None = None,
         dt: float = 1.0 / 500.0,
         assist: bool = True,
+        classifier_rule: ClassifierRule = "critical_first",
     ):
         from .admittance import AdmittanceSolver
 
@@ -142,7 +146,7 @@ class SituationalAwareController:
                 self.gain_params.contact_threshold,
                 f"must be < every structure's force threshold (smallest: {lam_min} N)",
             )
-        self.classifier = StructureClassifier(table, self.gain_params.contact_threshold)
+        self.classifier = StructureClassifier(table, self.gain_params.contact_threshold, classifier_rule)
         self.admittance_params = admittance if admittance is not None else AdmittanceParams()
         kwargs: dict[str, Any] = {} if backend is None else {"backend": backend}
         self.solver: AdmittanceSolver = AdmittanceSolver(model, self.admittance_params, **kwargs)

@@ -11,14 +11,46 @@ def clf():
 
 
 def test_closest_within_margin_and_force_above_C_is_operating():
-    d = [1.2e-3, 5e-3, 6e-3, 0.5e-3, 3e-3]  # cortical bone closest, but its margin is 0
-    res = clf().classify(d, 0.5)
-    assert res.name is None and res.fallback and res.U == 0.8
     d = [1.2e-3, 5e-3, 6e-3, 2e-3, 3e-3]  # facial nerve closest and within 1.5 mm
     res = clf().classify(d, 0.5)
     assert res.name == "facial_nerve" and res.operating_index == 0
     assert res.U == 0.8 and res.safety_limit == pytest.approx(1.0)
     assert not res.fallback and res.in_contact
+
+
+def test_literal_rule_needs_the_closest_structure_within_its_margin():
+    literal = StructureClassifier(StructureTable.default(), 0.3, rule="closest")
+    d = [1.2e-3, 5e-3, 6e-3, 0.5e-3, 3e-3]  # cortical bone closest but 0.5 mm away (margin 0)
+    res = literal.classify(d, 0.5)
+    assert res.name is None and res.fallback and res.U == 0.8
+    d = [1.2e-3, 5e-3, 6e-3, -1e-4, 3e-3]  # cutting bone 1.2 mm above the nerve: bone is closest
+    assert literal.classify(d, 0.5).name == "cortical_bone"
+
+
+def test_critical_first_rule_protects_a_critical_structure_under_the_bone_being_cut():
+    d = [1.2e-3, 5e-3, 6e-3, -1e-4, 3e-3]  # cutting bone 1.2 mm above the nerve
+    res = clf().classify(d, 1.0)
+    assert res.name == "facial_nerve" and res.U == 0.8 and res.closest_name == "cortical_bone"
+    d = [1.6e-3, 1.4e-3, 6e-3, -1e-4, 3e-3]  # nerve outside its margin, tegmen inside
+    assert clf().classify(d, 1.0).name == "tegmen"
+    d = [1.6e-3, 1.7e-3, 6e-3, -1e-4, 3e-3]  # no critical structure within its margin: the bone
+    assert clf().classify(d, 1.0).name == "cortical_bone"
+    d = [1.6e-3, 1.7e-3, 6e-3, 0.5e-3, 3e-3]  # nothing within its margin: fallback
+    res = clf().classify(d, 1.0)
+    assert res.name is None and res.fallback
+
+
+def test_critical_first_picks_a_non_critical_candidate_behind_a_closer_non_candidate():
+    table = StructureTable((Structure("nerve", "critical", 1e-3, 0.8), Structure("bone", "bone", 2e-3, 1.3)))
+    res = StructureClassifier(table).classify([1.5e-3, 1.8e-3], 1.0)  # nerve closest but outside 1 mm
+    assert res.name == "bone" and res.closest_name == "nerve"
+    literal = StructureClassifier(table, rule="closest")
+    assert literal.classify([1.5e-3, 1.8e-3], 1.0).name is None
+
+
+def test_unknown_rule_is_refused():
+    with pytest.raises(ConfigError, match="classifier.rule"):
+        StructureClassifier(StructureTable.default(), 0.3, rule="nearest")  # type: ignore[arg-type]
 
 
 def test_bone_operating_when_touching():

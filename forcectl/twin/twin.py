@@ -16,8 +16,10 @@ Per update the twin
 4. drills (while ``drill_on``): removes the bone voxels in the footprint and
    counts critical voxels as injury (:class:`~forcectl.twin.drilling.BurrDrilling`);
 5. refreshes the dirty bone fields when ``t - t_last_refresh >= 1 / refresh_rate_hz``;
-6. classifies with :class:`~forcectl.classifier.StructureClassifier`: the closest
-   structure is the operating one when ``d_n <= gamma_n`` and ``|F_T| > C``.
+6. classifies with :class:`~forcectl.classifier.StructureClassifier`: with
+   ``|F_T| > C``, the operating structure is the closest critical structure within
+   its margin (``d_n <= gamma_n``), else the closest bone structure within its
+   margin (rule "critical_first"; "closest" is the literal rule).
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._checks import check_positive
-from ..classifier import ClassifierResult, StructureClassifier
+from ..classifier import ClassifierResult, ClassifierRule, StructureClassifier
 from ..config import StructureTable
 from ..errors import ConfigError, InputError
 from .anatomy import Anatomy
@@ -132,6 +134,8 @@ class DigitalTwin:
         table: Structure table for the classifier (thresholds, margins); must
             name the anatomy's structures in the same order. Default: the anatomy's.
         band: Narrow band of the fields [m]; default ``max(gamma_n) + r + 0.5 mm``.
+        classifier_rule: Operating-structure rule of the classifier, "critical_first"
+            (default) or "closest" (see :mod:`forcectl.classifier`).
 
     Raises:
         ConfigError: a non-rigid registration, non-positive radius or rate, or a
@@ -149,6 +153,7 @@ class DigitalTwin:
         refresh_rate_hz: float = 50.0,
         table: StructureTable | None = None,
         band: float | None = None,
+        classifier_rule: ClassifierRule = "critical_first",
     ):
         self.anatomy = anatomy
         self.table = table if table is not None else anatomy.structures
@@ -160,7 +165,7 @@ class DigitalTwin:
         self.refresh_rate_hz = check_positive("refresh_rate_hz", refresh_rate_hz)
         self.drilling_enabled = bool(drilling)
         self._T = _check_registration(registration)
-        self.classifier = StructureClassifier(self.table, contact_threshold)
+        self.classifier = StructureClassifier(self.table, contact_threshold, classifier_rule)
         if band is None:
             band = float(self.table.margins.max()) + self.burr_radius + DEFAULT_BAND_MARGIN
         self.fields = SignedDistanceField.build(anatomy, band, burr_radius=self.burr_radius)

@@ -67,11 +67,14 @@ def test_operating_structure_with_force_above_and_below_C(anatomy):
     above = twin.query(p, force_norm=0.5)
     assert below.operating is None and not below.classification.in_contact
     assert above.classification.in_contact
-    # inside the cortical/trabecular bone, bone is the closest (negative distance): bone operates
-    assert above.closest in ("cortical_bone", "trabecular_bone") and above.operating == above.closest
-    assert above.classification.U == pytest.approx(1.3)
-    # a table that makes bone never closest-within-margin: only the nerve qualifies
+    # inside the cortical/trabecular bone, bone is the closest (negative distance), but the nerve is
+    # within its 1.5 mm margin: under the default "critical_first" rule the nerve operates
+    assert above.closest in ("cortical_bone", "trabecular_bone")
     assert 0 < above.distance("facial_nerve") < 1.5e-3
+    assert above.operating == "facial_nerve" and above.classification.U == pytest.approx(0.8)
+    # the literal "closest" rule lets the bone operate
+    literal = DigitalTwin(anatomy, drilling=False, classifier_rule="closest").query(p, force_norm=0.5)
+    assert literal.operating == literal.closest and literal.classification.U == pytest.approx(1.3)
 
 
 def test_operating_nerve_when_closest():
