@@ -121,7 +121,8 @@ class BurrDrilling:
         # distance again: ceil((band + h/2) / h_k) voxels along axis k each (+1 for the normal-dependent
         # half-voxel correction of anisotropic grids, which looks at the neighbours)
         iso = bool(np.ptp(sp) <= 1e-9 * sp.max())
-        self._pad = np.ceil((fields.band + 0.5 * sp.max()) / sp - 1e-9).astype(int) + (0 if iso else 1)
+        # (per field: each has its own band)
+        self._pads = [np.ceil((b + 0.5 * sp.max()) / sp - 1e-9).astype(int) + (0 if iso else 1) for b in fields.bands]
         inv = np.linalg.inv(anatomy.affine)
         self._inv = tuple(tuple(float(x) for x in row) for row in inv[:3])
         # half-extent [voxels] of the burr sphere along each index axis: r * |row k of A^-1|
@@ -266,10 +267,10 @@ class BurrDrilling:
         """
         done = 0
         sh = self._shape
-        pad = self._pad
         for idx, box in enumerate(self._dirty):
             if box is None:
                 continue
+            pad = self._pads[idx]
             r_lo = [max(box[k] - int(pad[k]), 0) for k in range(3)]
             r_hi = [min(box[3 + k] + int(pad[k]), sh[k]) for k in range(3)]
             c_lo = [max(r_lo[k] - int(pad[k]), 0) for k in range(3)]

@@ -49,10 +49,17 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._checks import as_finite_array, check_positive
-from ..errors import AnatomyError, InputError
+from ..errors import AnatomyError, ConfigError, InputError
 from .anatomy import Anatomy
 
-__all__ = ["DEFAULT_BAND_MARGIN", "SignedDistanceField", "as_point", "default_band", "signed_distance"]
+__all__ = [
+    "DEFAULT_BAND_MARGIN",
+    "SignedDistanceField",
+    "as_point",
+    "default_band",
+    "signed_distance",
+    "structure_bands",
+]
 
 #: Margin [m] added to (largest gamma + burr radius) to give the default band.
 DEFAULT_BAND_MARGIN = 0.5e-3
@@ -127,9 +134,13 @@ def as_point(signal: str, p: Any) -> tuple[float, float, float]:
 class _Field:
     """One cropped field: its box in volume voxel indices and float32 data."""
 
-    __slots__ = ("data", "flat", "hi", "lo", "n0", "n1", "n2", "o0", "o1", "o2", "s0", "s1")
+    __slots__ = ("band", "clamp", "data", "flat", "hi", "lo", "n0", "n1", "n2", "o0", "o1", "o2", "s0", "s1")
 
-    def __init__(self, data: NDArray[np.float32], lo: tuple[int, int, int]):
+    def __init__(self, data: NDArray[np.float32], lo: tuple[int, int, int], band: float):
+        self.band = float(band)
+        # values at (or interpolated to) this field's clamp mean "at least band": reported as the
+        # largest band of all fields, so that distances of fields with different bands compare right
+        self.clamp = float(np.float32(band)) * (1.0 - 1e-6)
         self.data = data
         self.lo: tuple[int, int, int] = lo
         self.hi: tuple[int, int, int] = (lo[0] + data.shape[0], lo[1] + data.shape[1], lo[2] + data.shape[2])
@@ -140,9 +151,9 @@ class _Field:
         self.s1 = data.shape[2]
         self.flat = memoryview(data.reshape(-1))  # type: ignore[arg-type]
 
-    def __reduce__(self) -> tuple[type[_Field], tuple[NDArray[np.float32], tuple[int, int, int]]]:
+    def __reduce__(self) -> tuple[type[_Field], tuple[NDArray[np.float32], tuple[int, int, int], float]]:
         # memoryviews do not pickle: rebuild from the data (pickle, copy.deepcopy, Dask)
-        return (_Field, (self.data, self.lo))
+        return (_Field, (self.data, self.lo, self.band))
 
 
 class SignedDistanceField:
@@ -154,7 +165,9 @@ class SignedDistanceField:
     Attributes:
         anatomy: The anatomy the fields were built from.
         names: Structure names in table order.
-        band: Narrow-band half-width [m]; values are clamped to ``[-band, band]``.
+        bands: Narrow-band half-width of each field [m], table order; field n is
+            clamped to ``[-bands[n], bands[n]]``.
+        band: The largest of ``bands`` [m].
     """
 
     def __init__(
@@ -162,17 +175,24 @@ class SignedDistanceField:
         anatomy: Anatomy,
         fields: Sequence[NDArray[np.float32]],
         boxes: Sequence[tuple[int, int, int]],
-        band: float,
+        band: float | Sequence[float],
     ):
         """Use :meth:`build`; this wraps already computed cropped fields."""
         self.anatomy = anatomy
         self.names = anatomy.structures.names
-        self.band = float(band)
         if len(fields) != len(self.names) or len(boxes) != len(self.names):
             raise AnatomyError(anatomy.source, "fields", f"expected {len(self.names)} fields, got {len(fields)}")
+        if isinstance(band, (int, float, np.floating, np.integer)):
+            bands = [float(band)] * len(self.names)
+        else:
+            bands = [float(b) for b in band]
+        if len(bands) != len(self.names):
+            raise ConfigError("bands", bands, f"expected {len(self.names)} values, one per structure")
+        self.bands: tuple[float, ...] = tuple(bands)
+        self.band = max(self.bands)
         self._fields = [
-            _Field(np.ascontiguousarray(f, dtype=np.float32), (int(b[0]), int(b[1]), int(b[2])))
-            for f, b in zip(fields, boxes, strict=True)
+            _Field(np.ascontiguousarray(f, dtype=np.float32), (int(b[0]), int(b[1]), int(b[2])), bd)
+            for f, b, bd in zip(fields, boxes, bands, strict=True)
         ]
         inv = np.linalg.inv(anatomy.affine)
         self._inv = tuple(tuple(float(x) for x in row) for row in inv[:3])
@@ -186,7 +206,7 @@ class SignedDistanceField:
     def build(
         cls,
         anatomy: Anatomy,
-        band: float | None = None,
+        band: float | Sequence[float] | None = None,
         *,
         burr_radius: float = 1e-3,
         occupancies: Sequence[NDArray[np.bool_] | None] | None = None,
@@ -195,7 +215,9 @@ class SignedDistanceField:
 
         Args:
             anatomy: The labelled volume; its affine must have orthogonal columns.
-            band: Narrow-band half-width [m]; default ``max(gamma_n) + burr_radius + 0.5 mm``.
+            band: Narrow-band half-width [m], one value for every field or one per
+                structure (table order; see :func:`structure_bands`); default
+                ``max(gamma_n) + burr_radius + 0.5 mm`` for every field.
             burr_radius: Burr radius [m] used for the default band.
             occupancies: Optional per-structure occupancy volumes (table order,
                 full volume shape) replacing ``anatomy.mask(name)``; None entries
@@ -207,15 +229,24 @@ class SignedDistanceField:
             ConfigError: a non-positive band or burr radius.
         """
         r = check_positive("burr_radius", burr_radius)
-        b = default_band(anatomy, r) if band is None else check_positive("band", band)
+        n_s = len(anatomy.structures)
+        if band is None:
+            bands = [default_band(anatomy, r)] * n_s
+        elif isinstance(band, (int, float, np.floating, np.integer)):
+            bands = [check_positive("band", band)] * n_s
+        else:
+            bands = [check_positive(f"band[{i}]", b) for i, b in enumerate(band)]
+            if len(bands) != n_s:
+                raise ConfigError("band", band, f"expected {n_s} values, one per structure")
         check_geometry(anatomy)
         sp = anatomy.spacing
-        pad = np.ceil(b / sp).astype(int) + 1
         shape = np.array(anatomy.shape)
         fields = []
         boxes = []
         iso = bool(np.ptp(sp) <= 1e-9 * sp.max())
         for n, name in enumerate(anatomy.structures.names):
+            b = bands[n]
+            pad = np.ceil(b / sp).astype(int) + 1
             occ = occupancies[n] if occupancies is not None else None
             if occ is None:
                 occ = anatomy.mask(name)
@@ -231,7 +262,7 @@ class SignedDistanceField:
             sl = tuple(slice(int(a), int(c)) for a, c in zip(lo_b, hi_b, strict=True))
             fields.append(signed_distance(occ[sl], sp, b, isotropic=iso))
             boxes.append((int(lo_b[0]), int(lo_b[1]), int(lo_b[2])))
-        return cls(anatomy, fields, boxes, b)
+        return cls(anatomy, fields, boxes, bands)
 
     # -- introspection --------------------------------------------------
     @property
@@ -285,8 +316,8 @@ class SignedDistanceField:
         w01 = gx * fy
         w10 = fx * gy
         w11 = fx * fy
-        band = self.band
         out = []
+        far = self.band
         for f in self._fields:
             a = i - f.o0
             b = j - f.o1
@@ -299,16 +330,18 @@ class SignedDistanceField:
                 q = p + s1
                 r = p + s0
                 s = r + s1
-                out.append(
+                val = (
                     w00 * (gz * m[p] + fz * m[p + 1])
                     + w01 * (gz * m[q] + fz * m[q + 1])
                     + w10 * (gz * m[r] + fz * m[r + 1])
                     + w11 * (gz * m[s] + fz * m[s + 1])
                 )
+                out.append(far if val >= f.clamp else val)
             elif a < -1 or b < -1 or c < -1 or a > f.n0 + 1 or b > f.n1 + 1 or c > f.n2 + 1:
-                out.append(band)  # well outside the box
+                out.append(far)  # well outside the box
             else:
-                out.append(self._edge_value(f, u, v, w, band))
+                val = self._edge_value(f, u, v, w, far)
+                out.append(far if val >= f.clamp else val)
         return out
 
     @staticmethod
@@ -377,7 +410,9 @@ class SignedDistanceField:
     def distances(self, p: ArrayLike) -> NDArray[np.float64]:
         """Signed distance [m] from patient point ``p`` to every structure, table order.
 
-        Trilinear interpolation of each clamped field; ``+band`` outside a field's box.
+        Trilinear interpolation of each clamped field; where a field reaches its own
+        band (or outside its box) the value is the largest band, :attr:`band`, so that
+        fields with different bands compare correctly ("at least that far").
         """
         u, v, w = self._voxel(p)
         return np.array(self._values(u, v, w))
@@ -398,6 +433,8 @@ class SignedDistanceField:
         u, v, w = self._voxel(p)
         f = self._fields[index]
         d = self._edge_value(f, u, v, w, self.band)
+        if d >= f.clamp:
+            d = self.band
         g = self._gradient(index, u, v, w)
         if normalize:
             n = math.sqrt(g[0] * g[0] + g[1] * g[1] + g[2] * g[2])
@@ -453,7 +490,7 @@ class SignedDistanceField:
         c10 = data[i + 1, j, k] * (1 - fz) + data[i + 1, j, k + 1] * fz
         c11 = data[i + 1, j + 1, k] * (1 - fz) + data[i + 1, j + 1, k + 1] * fz
         val = (c00 * (1 - fy) + c01 * fy) * (1 - fx) + (c10 * (1 - fy) + c11 * fy) * fx
-        return np.where(inside, val, self.band)
+        return np.where(inside & (val < f.clamp), val, self.band)
 
     # -- updates (drilling) ----------------------------------------------
     def recompute_region(
@@ -485,13 +522,26 @@ class SignedDistanceField:
             return
         dst = tuple(slice(lo[a] - f.lo[a], hi[a] - f.lo[a]) for a in range(3))
         src = tuple(slice(lo[a] - int(occupancy_lo[a]), hi[a] - int(occupancy_lo[a])) for a in range(3))
-        phi = signed_distance(occupancy, self._spacing, self.band, isotropic=self._isotropic)
+        phi = signed_distance(occupancy, self._spacing, f.band, isotropic=self._isotropic)
         f.data[dst] = phi[src]
 
 
 def default_band(anatomy: Anatomy, burr_radius: float) -> float:
     """Default narrow band [m]: the largest gamma of the table + burr radius + 0.5 mm."""
     return float(anatomy.structures.margins.max()) + float(burr_radius) + DEFAULT_BAND_MARGIN
+
+
+def structure_bands(anatomy: Anatomy, burr_radius: float) -> list[float]:
+    """Per-structure narrow bands [m]: ``gamma_n + burr radius + 0.5 mm`` (table order).
+
+    A field only has to be exact where its structure can be decided on: within
+    its own margin gamma_n of the burr surface. Bone (gamma = 0) thus needs a
+    band of 1.5 mm for a 1 mm burr where a critical structure (gamma = 1.5 mm)
+    needs 3 mm; the bone fields are the ones refreshed while drilling, and the
+    refresh cost grows with the cube of the band.
+    """
+    r = float(burr_radius)
+    return [float(m) + r + DEFAULT_BAND_MARGIN for m in anatomy.structures.margins]
 
 
 def check_geometry(anatomy: Anatomy) -> None:

@@ -133,7 +133,9 @@ class DigitalTwin:
         refresh_rate_hz: Rate of the dirty-region bone field refresh [Hz]. Default 50.
         table: Structure table for the classifier (thresholds, margins); must
             name the anatomy's structures in the same order. Default: the anatomy's.
-        band: Narrow band of the fields [m]; default ``max(gamma_n) + r + 0.5 mm``.
+        band: Narrow band of every field [m]; default per structure ``gamma_n + r + 0.5 mm``
+            (3 mm for the critical structures, 1.5 mm for bone with a 1 mm burr; the bone
+            fields are the ones refreshed while drilling, at a cost growing with the band cubed).
         classifier_rule: Operating-structure rule of the classifier, "critical_first"
             (default) or "closest" (see :mod:`forcectl.classifier`).
 
@@ -166,9 +168,13 @@ class DigitalTwin:
         self.drilling_enabled = bool(drilling)
         self._T = _check_registration(registration)
         self.classifier = StructureClassifier(self.table, contact_threshold, classifier_rule)
+        bands: float | list[float]
         if band is None:
-            band = float(self.table.margins.max()) + self.burr_radius + DEFAULT_BAND_MARGIN
-        self.fields = SignedDistanceField.build(anatomy, band, burr_radius=self.burr_radius)
+            # each field only needs to be exact within its own margin of the burr surface
+            bands = [max(float(m), 0.0) + self.burr_radius + DEFAULT_BAND_MARGIN for m in self.table.margins]
+        else:
+            bands = check_positive("band", band)
+        self.fields = SignedDistanceField.build(anatomy, bands, burr_radius=self.burr_radius)
         self.burr = BurrDrilling(anatomy, self.fields, burr_radius=self.burr_radius)
         self.names = self.table.names
         self._contact_bound = self.burr_radius + float(np.linalg.norm(anatomy.spacing))

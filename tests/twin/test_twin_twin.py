@@ -45,12 +45,14 @@ def rotation(axis, angle):
 
 def test_distances_are_from_the_burr_surface(anatomy):
     twin = DigitalTwin(anatomy, burr_radius=0.5e-3, drilling=False)
-    p = np.array([6e-3, 6e-3, TOP + 1.2e-3])
+    p = np.array([6e-3, 6e-3, TOP + 0.6e-3])
     state = twin.query(p)
     centre = twin.fields.distances(p)
     np.testing.assert_allclose(state.distances, centre - 0.5e-3)
-    # the bone surface lies at TOP - H/2: the burr surface is 1.2 mm + H/2 - 0.5 mm above it
-    assert state.distance("cortical_bone") == pytest.approx(1.2e-3 + 0.5 * H - 0.5e-3, abs=0.5 * H)
+    # the bone surface lies at TOP - H/2: the burr surface is 0.6 mm + H/2 - 0.5 mm above it (inside the
+    # bone field's own band, gamma + r + 0.5 mm = 1.0 mm from the surface)
+    assert twin.fields.bands[3] == pytest.approx(1.0e-3)
+    assert state.distance("cortical_bone") == pytest.approx(0.6e-3 + 0.5 * H - 0.5e-3, abs=0.5 * H)
     assert state.closest == "cortical_bone"
     assert not state.in_contact and state.contacts == ()
     np.testing.assert_allclose(state.normal, [0.0, 0.0, 1.0], atol=1e-6)
