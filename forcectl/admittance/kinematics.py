@@ -115,6 +115,7 @@ class RobotModel:
         if m.nv == 0:
             raise ModelError(self.source, "the model has no moving joints")
         self._frame_names = tuple(f.name for f in m.frames)
+        self._frame_ids = {name: int(m.getFrameId(name)) for name in self._frame_names}
         self.tool_frame = str(tool_frame)
         self._tool_id = self._frame_id(self.tool_frame)
         self.sensor_frame = None if sensor_frame is None else str(sensor_frame)
@@ -311,9 +312,10 @@ class RobotModel:
 
     # -- kinematics --------------------------------------------------------
     def _frame_id(self, frame: str) -> int:
-        if not isinstance(frame, str) or frame not in self._frame_names:
+        fid = self._frame_ids.get(frame) if isinstance(frame, str) else None
+        if fid is None:
             raise ModelError(self.source, f"unknown frame {frame!r}; valid frames: {list(self._frame_names)}")
-        return int(self._model.getFrameId(frame))
+        return fid
 
     def check_q(self, q: ArrayLike) -> NDArray[np.float64]:
         """Return q as a finite (nq,) float64 array or raise InputError naming ``q``."""

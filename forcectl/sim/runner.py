@@ -316,7 +316,7 @@ def run_session(
     plan: DrillingPlan | None = None,
     region_time: float = 12.0,
     backend: str | None = None,
-    twin_refresh_hz: float = 50.0,
+    twin_refresh_hz: float = 10.0,
     realtime: bool = False,
     clock: Clock | None = None,
     progress: bool | None = None,
@@ -343,6 +343,12 @@ def run_session(
         region_time: Time the surgeon spends on each plan region [s].
         backend: QP backend of the admittance solver (None: its default).
         twin_refresh_hz: Bone-field refresh rate of the controller's digital twin [Hz].
+            Default 10 (the DigitalTwin's own default is 50; the published JHU twin
+            ran at 28). Bone contact is decided from the burr footprint exactly on
+            every tick and the critical-structure fields never change, so the
+            operating structure does not depend on this rate; only the reported
+            distance to bone away from contact lags the removal by at most one
+            period. At 50 Hz the refresh is about a third of a session's time.
         realtime: Pace the control ticks on ``clock`` with a :class:`RateLimiter`
             (hardware-in-the-loop style); default False (as fast as possible).
         clock: Clock for the real-time mode (default ``WallClock``).
