@@ -158,6 +158,14 @@ def test_sensitivity_options_become_a_scaled_profile_and_materials():
     assert _sensitivity_supported(run_session, "force_bound") and _sensitivity_supported(run_session, "hardness")
     spec = SessionSpec("novice", True, 0, 1.0, (("force_bound_scale", 1.3), ("hardness_scale", 0.7)), "x")
     kw = _session_kwargs(run_session, spec, TABLE)
+    # run_session takes the scales itself
+    assert kw["force_bound_scale"] == 1.3 and kw["hardness_scale"] == 0.7 and kw["progress"] is False
+
+    def legacy(*, anatomy, surgeon, assist, seed, duration, recording, materials=None, progress=None):
+        del anatomy, surgeon, assist, seed, duration, recording, materials, progress
+
+    # a session function without the scale options gets a scaled profile and scaled materials
+    kw = _session_kwargs(legacy, spec, TABLE)
     assert kw["surgeon"].force_bound == pytest.approx(PROFILES["novice"].force_bound * 1.3)
     assert kw["surgeon"].feed_speed == PROFILES["novice"].feed_speed
     base = default_materials(TABLE)
