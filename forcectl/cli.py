@@ -181,6 +181,14 @@ _OPTIONS: dict[str, tuple[_Opt, ...]] = {
         _Opt("sensitivity", ("--sensitivity",), _boolean, False, "also run with force bound and hardness +-30%%", True),
         _Opt("no_figures", ("--no-figures",), _boolean, False, "do not draw figures", True),
         _Opt("no_progress", ("--no-progress",), _boolean, False, "no progress bar", True),
+        _Opt(
+            "resume",
+            ("--resume",),
+            _boolean,
+            False,
+            "reuse complete recordings of the same sessions already in --out-dir (an interrupted study)",
+            True,
+        ),
         _ANATOMY,
         _ANATOMY_MAPPING,
         _ANATOMY_SEED,
@@ -471,6 +479,7 @@ def _cmd_study(o: dict[str, Any]) -> int:
         sensitivity=o["sensitivity"],
         progress=progress,
         session_fn=fn,
+        reuse_recordings=o["resume"],
     )
     where = "serially" if result.workers == 0 else f"on {result.workers} Dask workers"
     con.print(f"{len(result.outcomes)} sessions in {result.wall_time_s:.1f} s {where}")

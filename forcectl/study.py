@@ -173,6 +173,21 @@ class SessionSpec:
         """The condition name: "with" or "without" assistance."""
         return "with" if self.assist else "without"
 
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form (stored in each recording's metadata as ``study_spec``)."""
+        return json.loads(
+            json.dumps(
+                {
+                    "profile": self.profile,
+                    "assist": self.assist,
+                    "seed": self.seed,
+                    "duration": self.duration,
+                    "options": [[k, v] for k, v in self.options],
+                    "variant": self.variant,
+                }
+            )
+        )
+
     @property
     def key(self) -> str:
         """A file-name-safe identifier, e.g. ``novice-with-s003``."""
@@ -324,8 +339,41 @@ def _session_kwargs(fn: SessionFn, spec: SessionSpec, table: StructureTable) -> 
             out["materials"] = default_materials(table, hardness_scale=float(hs))
     if accepted is not None and "progress" in accepted:
         out["progress"] = False  # the study has its own progress bar
+    if accepted is None or "metadata" in accepted:
+        out["metadata"] = {"study_spec": spec.to_dict()}  # lets a resumed study recognise the recording
     out.update(opts)
     return out
+
+
+def _reusable(path: Path, spec: SessionSpec, anatomy: Any) -> Any:
+    """The recording at ``path`` if it is a complete recording of ``spec`` on ``anatomy``, else None."""
+    from .io.recording import read_recording
+
+    if not path.is_file():
+        return None
+    try:
+        rec = read_recording(path)
+    except ForceCtlError:
+        return None
+    meta = rec.metadata
+    if rec.truncated:
+        return None
+    if "study_spec" in meta:
+        if meta["study_spec"] != spec.to_dict():
+            return None
+    elif spec.options or not (
+        # a recording made without a study: forcectl's run_session metadata must say the same
+        meta.get("surgeon") == spec.profile
+        and meta.get("assist") is spec.assist
+        and meta.get("seed") == spec.seed
+        and isinstance(meta.get("duration_s"), (int, float))
+        and math.isclose(float(meta["duration_s"]), spec.duration)
+    ):
+        return None
+    source = getattr(anatomy, "source", None)
+    if source is not None and "anatomy" in meta and meta["anatomy"] != source:
+        return None
+    return rec
 
 
 def run_session_spec(
@@ -336,6 +384,7 @@ def run_session_spec(
     out_dir: str | None = None,
     operating_column: OperatingColumn = "operating",
     session_fn: SessionFn | None = None,
+    reuse: bool = False,
 ) -> SessionOutcome:
     """Run one session, record it, and compute its metrics from the recording.
 
@@ -353,6 +402,10 @@ def run_session_spec(
             the sensitivity options ``force_bound_scale`` / ``hardness_scale``
             become a scaled ``SurgeonProfile`` / ``materials`` table for
             forcectl's ``run_session``, and ``progress=False`` is passed when accepted.
+        reuse: Keep an existing recording of this spec in ``out_dir`` instead
+            of simulating again, when it is complete (not truncated) and its
+            metadata ``study_spec`` (and anatomy source) match. Sessions are
+            deterministic, so the result is the same.
     """
     from .io.recording import read_recording
 
@@ -369,15 +422,17 @@ def run_session_spec(
             folder = Path(out_dir)
             folder.mkdir(parents=True, exist_ok=True)
         path = folder / f"{spec.key}.mcap"
-        fn(
-            anatomy=anatomy,
-            assist=spec.assist,
-            seed=spec.seed,
-            duration=spec.duration,
-            recording=path,
-            **_session_kwargs(fn, spec, table),
-        )
-        rec = read_recording(path)
+        rec = _reusable(path, spec, anatomy) if reuse and out_dir is not None else None
+        if rec is None:
+            fn(
+                anatomy=anatomy,
+                assist=spec.assist,
+                seed=spec.seed,
+                duration=spec.duration,
+                recording=path,
+                **_session_kwargs(fn, spec, table),
+            )
+            rec = read_recording(path)
         metrics = compute_metrics(rec, table, operating_column=operating_column, label=spec.key)
         ticks = rec.ticks
         injury = {}
@@ -871,6 +926,7 @@ def run_study(
     min_pairs: int = 3,
     progress: bool | None = None,
     session_fn: SessionFn | None = None,
+    reuse_recordings: bool = False,
 ) -> StudyResult:
     """Run profiles x {without, with} x seeds sessions and compare the conditions.
 
@@ -899,6 +955,9 @@ def run_study(
         min_pairs: Fewest non-zero paired differences for a p-value.
         progress: Show a progress bar; None shows it only on a terminal.
         session_fn: The session function (default :func:`forcectl.sim.runner.run_session`).
+        reuse_recordings: Resume an interrupted study: sessions whose complete
+            recording is already in ``out_dir`` (same spec, same anatomy) are
+            read instead of simulated again.
 
     Returns:
         The study result; sensitivity variants in ``result.sensitivity``.
@@ -938,6 +997,7 @@ def run_study(
         "out_dir": str(out_dir) if out_dir is not None else None,
         "operating_column": operating_column,
         "session_fn": fn,
+        "reuse": bool(reuse_recordings),
     }
     variants: list[tuple[str, tuple[tuple[str, Any], ...]]] = [("baseline", base_options)]
     notes: list[str] = []

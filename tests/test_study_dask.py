@@ -127,3 +127,39 @@ def test_existing_cluster_by_address(tmp_path):
     assert [json_safe(o.metrics.to_dict()) for o in r.outcomes] == [
         json_safe(o.metrics.to_dict()) for o in ref.outcomes
     ]
+
+
+def test_resume_reuses_complete_recordings_of_the_same_spec(tmp_path):
+    calls = []
+
+    def counted(*, metadata=None, **kw):
+        calls.append(kw["seed"])
+        scripted_session(**kw)
+        # the study passes its spec; a real run_session stores it in the recording's metadata
+        from forcectl.io.recording import read_recording
+
+        rec = read_recording(kw["recording"])
+        with SessionRecorder(kw["recording"], {**rec.metadata, **(metadata or {})}) as out:
+            for row in rec.ticks.to_dict("records"):
+                out.write_tick(row)
+
+    kw = dict(profiles=("novice",), seeds=2, duration=0.2, serial=True, progress=False, out_dir=tmp_path)
+    first = run_study(session_fn=counted, **kw)
+    assert len(calls) == 4
+    again = run_study(session_fn=counted, reuse_recordings=True, **kw)
+    assert len(calls) == 4  # nothing simulated again
+    assert [json_safe(o.metrics.to_dict()) for o in first.outcomes] == [
+        json_safe(o.metrics.to_dict()) for o in again.outcomes
+    ]
+    # another duration is another spec: simulated (here over the same files)
+    other = tmp_path / "other"
+    for f in tmp_path.glob("*.mcap"):
+        (other / f.name).parent.mkdir(exist_ok=True)
+        (other / f.name).write_bytes(f.read_bytes())
+    run_study(session_fn=counted, reuse_recordings=True, **{**kw, "duration": 0.3, "out_dir": other})
+    assert len(calls) == 8
+    # a truncated recording is simulated again
+    victim = tmp_path / "novice-with-s001.mcap"
+    victim.write_bytes(victim.read_bytes()[: victim.stat().st_size // 2])
+    run_study(session_fn=counted, reuse_recordings=True, **kw)
+    assert calls[8:] == [1]
