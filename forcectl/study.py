@@ -302,46 +302,21 @@ def _accepted(fn: SessionFn) -> set[str] | None:
     return set(params)
 
 
-def _is_forcectl_runner(fn: SessionFn) -> bool:
-    return getattr(fn, "__module__", "") == "forcectl.sim.runner" and getattr(fn, "__name__", "") == "run_session"
-
-
 def _sensitivity_supported(fn: SessionFn, name: str) -> bool:
-    """Can ``fn`` scale the parameter of sensitivity variant ``name``?"""
+    """Does ``fn`` take the scale of sensitivity variant ``name`` (e.g. ``hardness_scale``)?"""
     accepted = _accepted(fn)
-    kw = SENSITIVITY_PARAMETERS[name]
-    if accepted is None or kw in accepted:
-        return True
-    # forcectl's run_session takes a SurgeonProfile (scaled force bound) and a materials table (hardness)
-    return _is_forcectl_runner(fn) and {"surgeon", "materials"} <= accepted
+    return accepted is None or SENSITIVITY_PARAMETERS[name] in accepted
 
 
 def _session_kwargs(fn: SessionFn, spec: SessionSpec, table: StructureTable) -> dict[str, Any]:
-    """Keyword arguments for ``fn`` from the spec: surgeon, options, sensitivity scales, no progress bar."""
+    """Keyword arguments for ``fn`` from the spec: surgeon, options, no progress bar, the spec as metadata."""
+    del table  # the structure table travels with the anatomy
     accepted = _accepted(fn)
-    opts = dict(spec.options)
-    out: dict[str, Any] = {"surgeon": spec.profile}
-    fb = opts.pop("force_bound_scale", None)
-    hs = opts.pop("hardness_scale", None)
-    if fb is not None:
-        if accepted is None or "force_bound_scale" in accepted:
-            out["force_bound_scale"] = fb
-        else:
-            from .sim.surgeons import surgeon_profile
-
-            out["surgeon"] = surgeon_profile(spec.profile).scaled(force_bound=float(fb))
-    if hs is not None:
-        if accepted is None or "hardness_scale" in accepted:
-            out["hardness_scale"] = hs
-        else:
-            from .sim.world import default_materials
-
-            out["materials"] = default_materials(table, hardness_scale=float(hs))
+    out: dict[str, Any] = {"surgeon": spec.profile, **dict(spec.options)}
     if accepted is not None and "progress" in accepted:
         out["progress"] = False  # the study has its own progress bar
     if accepted is None or "metadata" in accepted:
         out["metadata"] = {"study_spec": spec.to_dict()}  # lets a resumed study recognise the recording
-    out.update(opts)
     return out
 
 
@@ -398,10 +373,8 @@ def run_session_spec(
         operating_column: Column defining the operating structure in the metrics.
         session_fn: ``run_session``-like callable (default
             :func:`forcectl.sim.runner.run_session`), called as
-            ``fn(anatomy=..., surgeon=..., assist=..., seed=..., duration=..., recording=path, **options)``;
-            the sensitivity options ``force_bound_scale`` / ``hardness_scale``
-            become a scaled ``SurgeonProfile`` / ``materials`` table for
-            forcectl's ``run_session``, and ``progress=False`` is passed when accepted.
+            ``fn(anatomy=..., surgeon=..., assist=..., seed=..., duration=..., recording=path, **options)``,
+            plus ``progress=False`` and ``metadata={"study_spec": ...}`` when it accepts them.
         reuse: Keep an existing recording of this spec in ``out_dir`` instead
             of simulating again, when it is complete (not truncated) and its
             metadata ``study_spec`` (and anatomy source) match. Sessions are
@@ -948,8 +921,9 @@ def run_study(
         operating_column: "operating" or "operating_true".
         serial: Run in this process, without Dask.
         sensitivity: Also run the study with the surgeon's force bound and the
-            bone hardness each scaled by ``sensitivity_scales`` (when the session
-            function accepts ``force_bound_scale`` / ``hardness_scale``).
+            bone hardness each scaled by ``sensitivity_scales`` (passed as
+            ``force_bound_scale`` / ``hardness_scale``; a variant the session
+            function does not accept is skipped with a note).
         sensitivity_scales: The scales of the sensitivity check. Default (0.7, 1.3).
         session_options: Extra keyword arguments for every session.
         min_pairs: Fewest non-zero paired differences for a p-value.

@@ -149,35 +149,19 @@ def test_session_spec_key_and_condition():
     assert v.key == "novice-without-s003-hardness_x0_7"
 
 
-def test_sensitivity_options_become_a_scaled_profile_and_materials():
+def test_sensitivity_options_reach_the_session_function():
     from forcectl.sim.runner import run_session
-    from forcectl.sim.surgeons import PROFILES
-    from forcectl.sim.world import default_materials
     from forcectl.study import _sensitivity_supported, _session_kwargs
 
     assert _sensitivity_supported(run_session, "force_bound") and _sensitivity_supported(run_session, "hardness")
     spec = SessionSpec("novice", True, 0, 1.0, (("force_bound_scale", 1.3), ("hardness_scale", 0.7)), "x")
     kw = _session_kwargs(run_session, spec, TABLE)
-    # run_session takes the scales itself
-    assert kw["force_bound_scale"] == 1.3 and kw["hardness_scale"] == 0.7 and kw["progress"] is False
-
-    def legacy(*, anatomy, surgeon, assist, seed, duration, recording, materials=None, progress=None):
-        del anatomy, surgeon, assist, seed, duration, recording, materials, progress
-
-    # a session function without the scale options gets a scaled profile and scaled materials
-    kw = _session_kwargs(legacy, spec, TABLE)
-    assert kw["surgeon"].force_bound == pytest.approx(PROFILES["novice"].force_bound * 1.3)
-    assert kw["surgeon"].feed_speed == PROFILES["novice"].feed_speed
-    base = default_materials(TABLE)
-    for name, mat in kw["materials"].items():
-        expected = base[name].hardness * (0.7 if base[name].drillable else 1.0)
-        assert mat.hardness == pytest.approx(expected)
+    assert kw["force_bound_scale"] == 1.3 and kw["hardness_scale"] == 0.7 and kw["surgeon"] == "novice"
     assert kw["progress"] is False
-    plain = _session_kwargs(run_session, SessionSpec("novice", False, 0, 1.0), TABLE)
-    assert plain == {"surgeon": "novice", "progress": False}
+    assert kw["metadata"] == {"study_spec": spec.to_dict()}
 
     def other(*, anatomy, surgeon, assist, seed, duration, recording, hardness_scale=1.0):
         del anatomy, surgeon, assist, seed, duration, recording, hardness_scale
 
     assert _sensitivity_supported(other, "hardness") and not _sensitivity_supported(other, "force_bound")
-    assert _session_kwargs(other, spec, TABLE)["hardness_scale"] == 0.7
+    assert _session_kwargs(other, SessionSpec("novice", False, 0, 1.0), TABLE) == {"surgeon": "novice"}
