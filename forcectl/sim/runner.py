@@ -362,6 +362,7 @@ def run_session(
     from ..controller import SituationalAwareController
     from ..hal import SimulatedDrillSensor, SimulatedREMS, SimulatedWristSensor, WallClock, WrenchModel
     from ..hal.estimation import ForceEstimator
+    from ..safety import SafetySupervisor
     from ..twin import DigitalTwin
     from ..twin.registration import perturbed_registration
 
@@ -423,7 +424,18 @@ def run_session(
     # ground truth for `operating_true`: static fields of the true anatomy (exact for the critical
     # structures, which are never drilled) and the world's contact for the bone structures
     kwargs: dict[str, Any] = {} if backend is None else {"backend": backend}
-    controller = SituationalAwareController(model, twin=twin, dt=1.0 / CONTROL_RATE_HZ, assist=assist, **kwargs)
+    # the safety layer watches both sensors (freshness by sequence number, status words, saturation)
+    supervisor = SafetySupervisor.for_model(
+        model,
+        None,
+        1.0 / CONTROL_RATE_HZ,
+        sensors=(wrist.name, drill.name),
+        calibrated_ranges={wrist.name: wrist.calibrated_range, drill.name: drill.calibrated_range},
+        n_structures=len(anatomy.structures),
+    )
+    controller = SituationalAwareController(
+        model, twin=twin, dt=1.0 / CONTROL_RATE_HZ, assist=assist, safety=supervisor, **kwargs
+    )
     truth = _TrueOperating(anatomy, world, burr_radius, controller.gain_params.contact_threshold)
     table = anatomy.structures
     names = table.names
@@ -503,6 +515,8 @@ def run_session(
                 drill_samples.append(ds)
     st = robot.true_state
     estimator.tare(st.q, wrist_samples[-8:], drill_samples[-8:], dq=st.dq)
+    supervisor.mark_tared(wrist.name, st.dq)
+    supervisor.mark_tared(drill.name, st.dq)
     t_start = t
     controller.engage(t_start, robot.read_state().q)
 
@@ -554,6 +568,9 @@ def run_session(
             p_prev = p_pat
             c1 = pc()
             F_H_p = hand.hand_wrench_unchecked(t, p_pat, v_pat, felt)
+            # the simulated drill motor is not interlocked with tick.drill_enabled: after a stop the
+            # spinning burr clears the bone it presses on, the force relaxes and the simulated
+            # operator's reset can succeed (a real set-up would also have the surgeon back off)
             drill_on = hand.drill_on
             c2 = pc()
             contact = world.step_unchecked(t, dt, p_pat, drill_on)
@@ -584,7 +601,7 @@ def run_session(
             ds = drill.sample(t)
             est = estimator.update(t, js.q, ws, ds)  # from the measured joints only
             c6 = pc()
-            tick = controller.step(t, js.q, est.F_H, est.F_T)
+            tick = controller.step(t, js.q, est.F_H, est.F_T, samples={wrist.name: ws, drill.name: ds})
             robot.command_velocity(tick.dq, t)
             c7 = pc()
             op_true = truth.operating(p_pat, tick.force_norm, contact)
