@@ -25,17 +25,24 @@ from .errors import (
     SolverError,
 )
 from .gains import GainSchedule, GainState
+from .hal import ForceEstimator, SimClock, SimulatedDrillSensor, SimulatedREMS, SimulatedWristSensor
+from .io import SessionRecorder, read_recording
 from .safety import SafetyParams, SafetySupervisor
+from .sim import SessionResult, run_session
+from .twin import Anatomy, DigitalTwin, SignedDistanceField, TwinState, temporal_bone_phantom
 
 __version__ = "0.1.0"
 
 __all__ = [
     "AdmittanceParams",
     "AdmittanceSolver",
+    "Anatomy",
     "AnatomyError",
     "ClassifierResult",
     "ConfigError",
+    "DigitalTwin",
     "ForceCtlError",
+    "ForceEstimator",
     "GainParams",
     "GainSchedule",
     "GainState",
@@ -48,6 +55,13 @@ __all__ = [
     "SafetyParams",
     "SafetySupervisor",
     "SensorFault",
+    "SessionRecorder",
+    "SessionResult",
+    "SignedDistanceField",
+    "SimClock",
+    "SimulatedDrillSensor",
+    "SimulatedREMS",
+    "SimulatedWristSensor",
     "SituationalAwareController",
     "SolveResult",
     "SolverError",
@@ -55,5 +69,9 @@ __all__ = [
     "StructureClassifier",
     "StructureTable",
     "TickResult",
+    "TwinState",
     "__version__",
+    "read_recording",
+    "run_session",
+    "temporal_bone_phantom",
 ]
