@@ -2,7 +2,7 @@ import importlib
 
 import pytest
 
-PACKAGES = ["forcectl", "forcectl.twin", "forcectl.admittance", "forcectl.hal", "forcectl.sim", "forcectl.io"]
+PACKAGES = ["forcectl", "forcectl.twin", "forcectl.admittance", "forcectl.hal", "forcectl.sim", "forcectl.io", "forcectl.safety"]
 
 
 @pytest.mark.parametrize("name", PACKAGES)
