@@ -482,7 +482,8 @@ def _cmd_study(o: dict[str, Any]) -> int:
         reuse_recordings=o["resume"],
     )
     where = "serially" if result.workers == 0 else f"on {result.workers} Dask workers"
-    con.print(f"{len(result.outcomes)} sessions in {result.wall_time_s:.1f} s {where}")
+    n_sessions = len(result.outcomes) + sum(len(v.outcomes) for v in result.sensitivity)
+    con.print(f"{n_sessions} sessions in {result.wall_time_s:.1f} s {where}")
     for note in result.notes:
         con.print(f"note: {note}")
     _print_study(result, con)
