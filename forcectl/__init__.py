@@ -27,8 +27,10 @@ from .errors import (
 from .gains import GainSchedule, GainState
 from .hal import ForceEstimator, SimClock, SimulatedDrillSensor, SimulatedREMS, SimulatedWristSensor
 from .io import SessionRecorder, read_recording
+from .metrics import SessionMetrics, ThresholdEstimate, compute_metrics, derive_thresholds, pool_metrics
 from .safety import SafetyParams, SafetySupervisor
 from .sim import SessionResult, run_session
+from .study import AnatomySource, StudyResult, run_study
 from .twin import Anatomy, DigitalTwin, SignedDistanceField, TwinState, temporal_bone_phantom
 
 __version__ = "0.1.0"
@@ -38,6 +40,7 @@ __all__ = [
     "AdmittanceSolver",
     "Anatomy",
     "AnatomyError",
+    "AnatomySource",
     "ClassifierResult",
     "ConfigError",
     "DigitalTwin",
@@ -55,6 +58,7 @@ __all__ = [
     "SafetyParams",
     "SafetySupervisor",
     "SensorFault",
+    "SessionMetrics",
     "SessionRecorder",
     "SessionResult",
     "SignedDistanceField",
@@ -68,10 +72,16 @@ __all__ = [
     "Structure",
     "StructureClassifier",
     "StructureTable",
+    "StudyResult",
+    "ThresholdEstimate",
     "TickResult",
     "TwinState",
     "__version__",
+    "compute_metrics",
+    "derive_thresholds",
+    "pool_metrics",
     "read_recording",
     "run_session",
+    "run_study",
     "temporal_bone_phantom",
 ]
