@@ -212,7 +212,7 @@ def test_build_all_fields_512x512x505(benchmark):
     an = volume(benchmark, n_large=True)
     assert an.shape == (512, 512, 505)
     # ru_maxrss is the process high-water mark: it includes generating the phantom (~3.4 GB at this size);
-    # the build alone from a loaded volume peaked at 1.9 GB (docs/readme/twin.md)
+    # the build alone from a loaded volume peaked at 1.9 GB (README, "Signed distance fields")
     before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     out = benchmark.pedantic(lambda: SignedDistanceField.build(an), rounds=1)
     benchmark.extra_info["peak_rss_GB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6

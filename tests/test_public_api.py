@@ -2,7 +2,15 @@ import importlib
 
 import pytest
 
-PACKAGES = ["forcectl", "forcectl.twin", "forcectl.admittance", "forcectl.hal", "forcectl.sim", "forcectl.io", "forcectl.safety"]
+PACKAGES = [
+    "forcectl",
+    "forcectl.twin",
+    "forcectl.admittance",
+    "forcectl.hal",
+    "forcectl.sim",
+    "forcectl.io",
+    "forcectl.safety",
+]
 
 
 @pytest.mark.parametrize("name", PACKAGES)

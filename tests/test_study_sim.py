@@ -1,7 +1,7 @@
 """The study on the closed-loop simulator: serial vs a real 2-worker LocalCluster, thresholds from attending sessions.
 
 Sessions are short (1 s simulated) so the module stays fast; the full study is
-measured separately (see docs/readme/experiments.md).
+measured separately (see the README, "Experiments").
 """
 
 from __future__ import annotations

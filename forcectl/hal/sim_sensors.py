@@ -23,7 +23,7 @@ entries (kinds ``nan``, ``inf``, ``stuck``, ``status``, ``spike``, ``offset``,
 ``drift``, ``dropout``); the safety tests use them. All randomness comes from
 ``numpy.random.default_rng(seed)``.
 
-Defaults (documented in docs/readme/hal.md):
+Defaults (documented in the README, "Hardware abstraction"):
 
 * wrist (ATI Mini40-like): range +-40/40/120 N, +-2 N*m; noise 20 mN, 0.5 mN*m;
   resolution 10 mN, 0.25 mN*m; bias drift 2 mN/sqrt(s); latency 1 ms.

@@ -2,7 +2,7 @@
 
 The parts are usable on their own; :class:`SafetySupervisor` composes them for
 one control loop (the controller calls it before and after every tick). See
-``docs/readme/safety.md`` for what happens on each fault.
+the README section "Safety behaviour" for what happens on each fault.
 """
 
 from __future__ import annotations

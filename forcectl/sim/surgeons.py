@@ -127,7 +127,7 @@ class SurgeonProfile:
         )
 
 
-#: The calibrated profiles (see docs/readme/sim.md for the calibration runs; not retuned afterwards).
+#: The calibrated profiles (see the README, "Calibration", for the calibration runs; not retuned afterwards).
 PROFILES: Mapping[str, SurgeonProfile] = {
     "attending": SurgeonProfile(
         name="attending",
