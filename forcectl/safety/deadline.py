@@ -16,20 +16,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Protocol
 
 from .._checks import check_positive
 from ..errors import ConfigError, InputError
+from ..hal.base import Clock
 
 __all__ = ["Clock", "DeadlineMonitor", "DeadlineStatus"]
-
-
-class Clock(Protocol):
-    """Anything with ``now() -> float`` seconds (``hal.SimClock``, ``hal.WallClock``)."""
-
-    def now(self) -> float:
-        """Current time [s]."""
-        ...
 
 
 @dataclass(frozen=True)
