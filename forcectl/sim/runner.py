@@ -350,7 +350,9 @@ def run_session(
             distance to bone away from contact lags the removal by at most one
             period. At 50 Hz the refresh is about a third of a session's time.
         realtime: Pace the control ticks on ``clock`` with a :class:`RateLimiter`
-            (hardware-in-the-loop style); default False (as fast as possible).
+            (hardware-in-the-loop style); default False (as fast as possible). Each tick
+            is also timed for the safety layer's deadline monitor (longer than 2 periods:
+            a miss; 5 in a row latch a "deadline" fault).
         clock: Clock for the real-time mode (default ``WallClock``).
         progress: Show a progress bar (None: only on a terminal, for runs >= 10 s).
         fault_reset_s: After a latched safety fault the simulated operator resets the
@@ -528,7 +530,8 @@ def run_session(
     ctl_timing: dict[str, float] = {}
     limiter = None
     if realtime:
-        limiter = RateLimiter(CONTROL_RATE_HZ, clock if clock is not None else WallClock())
+        rt_clock = clock if clock is not None else WallClock()
+        limiter = RateLimiter(CONTROL_RATE_HZ, rt_clock)
     show = _progress_enabled(progress, duration)
     bar = None
     if show:
@@ -593,8 +596,7 @@ def run_session(
             if k % per_control:
                 continue
             # -- control tick (500 Hz) --
-            if limiter is not None:
-                limiter.wait()
+            tick_begin = limiter.wait() if limiter is not None else 0.0
             c5 = pc()
             js = robot.read_state()
             ws = wrist.sample(t)
@@ -603,6 +605,8 @@ def run_session(
             c6 = pc()
             tick = controller.step(t, js.q, est.F_H, est.F_T, samples={wrist.name: ws, drill.name: ds})
             robot.command_velocity(tick.dq, t)
+            if limiter is not None:  # deadline monitor: > 2 periods flagged, 5 in a row latch a fault
+                supervisor.report_tick_time(tick_begin, rt_clock.now())
             c7 = pc()
             op_true = truth.operating(p_pat, tick.force_norm, contact)
             c8 = pc()
