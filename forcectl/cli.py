@@ -331,7 +331,7 @@ def _cmd_demo(o: dict[str, Any]) -> int:
     con = _console()
     con.print(
         f"simulating {o['duration']:g} s of a {o['profile']} surgeon on {anatomy.label}, without and with "
-        "assistance (same seed, same surgeon; the two sessions run in parallel) ..."
+        "assistance (same seed, same surgeon; in parallel when Dask is installed) ..."
     )
     # the demo is the smallest study: one profile, one seed, both conditions, one worker per session
     result = run_study(
@@ -347,7 +347,7 @@ def _cmd_demo(o: dict[str, Any]) -> int:
         session_fn=_session_fn(),
     )
     for note in result.notes:
-        con.print(f"note: {note}")
+        con.print(f"note: {note}", markup=False, highlight=False)
     a = result.outcome(o["profile"], "without", o["seed"])
     b = result.outcome(o["profile"], "with", o["seed"])
     t = Table(title="Share of drilling time above the safety limit (lambda + 0.2 N)", title_justify="left")
@@ -485,7 +485,7 @@ def _cmd_study(o: dict[str, Any]) -> int:
     n_sessions = len(result.outcomes) + sum(len(v.outcomes) for v in result.sensitivity)
     con.print(f"{n_sessions} sessions in {result.wall_time_s:.1f} s {where}")
     for note in result.notes:
-        con.print(f"note: {note}")
+        con.print(f"note: {note}", markup=False, highlight=False)
     _print_study(result, con)
     for variant in result.sensitivity:
         from .report import render, time_above_limit_table
@@ -493,7 +493,7 @@ def _cmd_study(o: dict[str, Any]) -> int:
         ta = time_above_limit_table(variant)
         render(ta.drop(columns=["note"]), f"Sensitivity: {variant.variant}", con)
     for note in (n for v in result.sensitivity for n in v.notes):
-        con.print(f"note: {note}")
+        con.print(f"note: {note}", markup=False, highlight=False)
     if o["json"] is not None:
         result.write_json(o["json"])
         con.print(f"wrote {o['json']}")
