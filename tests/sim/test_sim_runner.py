@@ -183,18 +183,20 @@ def test_wrist_truth_equals_the_hal_wrench_model():
         assert np.allclose(wrist_truth(p_S, R_S, np.asarray(p_T), F_H, F_T, mg, com), ref, atol=1e-12)
 
 
-def test_realtime_mode_feeds_the_deadline_monitor(phantom, plan):
-    class SlowClock:
-        """Each reading advances 5 ms: every control tick takes longer than 2 periods (4 ms)."""
+class _StepClock:
+    """An injected clock whose every reading advances by ``step`` seconds."""
 
-        def __init__(self):
-            self.t = 0.0
+    def __init__(self, step):
+        self.t = 0.0
+        self.step = step
 
-        def now(self):
-            self.t += 5e-3
-            return self.t
+    def now(self):
+        self.t += self.step
+        return self.t
 
-    slow = run_session(
+
+def _realtime(phantom, plan, step):
+    return run_session(
         phantom,
         "attending",
         True,
@@ -202,32 +204,15 @@ def test_realtime_mode_feeds_the_deadline_monitor(phantom, plan):
         duration=0.05,
         plan=plan,
         realtime=True,
-        clock=SlowClock(),
+        clock=_StepClock(step),
         fault_reset_s=None,
         progress=False,
     )
+
+
+def test_realtime_mode_feeds_the_deadline_monitor(phantom, plan):
+    slow = _realtime(phantom, plan, 5e-3)  # every tick takes longer than 2 periods (4 ms)
     assert slow.tick_stats is not None and slow.tick_stats.overruns > 0
     assert slow.faults == 1  # five misses in a row latched the deadline fault
     assert slow.fault_ticks >= slow.n_ticks - 6
-
-    class FastClock:
-        def __init__(self):
-            self.t = 0.0
-
-        def now(self):
-            self.t += 1e-4
-            return self.t
-
-    fast = run_session(
-        phantom,
-        "attending",
-        True,
-        seed=0,
-        duration=0.05,
-        plan=plan,
-        realtime=True,
-        clock=FastClock(),
-        fault_reset_s=None,
-        progress=False,
-    )
-    assert fast.faults == 0
+    assert _realtime(phantom, plan, 1e-4).faults == 0
