@@ -16,7 +16,7 @@ import scipy.ndimage as ndi
 
 from forcectl.twin.drilling import BurrDrilling
 from forcectl.twin.phantom import temporal_bone_phantom
-from forcectl.twin.sdf import SignedDistanceField
+from forcectl.twin.sdf import SignedDistanceField, structure_bands
 from forcectl.twin.twin import DigitalTwin
 
 LARGE = os.environ.get("FORCECTL_BENCH_LARGE") == "1"
@@ -143,8 +143,8 @@ def test_burr_removal_baseline_bruteforce(benchmark, phantom):
 
 
 # -- dirty refresh after a 1 mm stroke -----------------------------------------------------
-def test_dirty_refresh_after_1mm_stroke(benchmark, phantom):
-    sdf = SignedDistanceField.build(phantom)
+def _refresh_after_strokes(benchmark, phantom, band):
+    sdf = SignedDistanceField.build(phantom, band)
     drill = BurrDrilling(phantom, sdf, burr_radius=1e-3)
     starts = iter(range(10**6))
 
@@ -159,6 +159,16 @@ def test_dirty_refresh_after_1mm_stroke(benchmark, phantom):
 
     n = benchmark.pedantic(drill.refresh, setup=setup, rounds=30 if not benchmark.disabled else 1, iterations=1)
     assert n >= 1 and not drill.dirty
+
+
+def test_dirty_refresh_after_1mm_stroke(benchmark, phantom):
+    """One band (3 mm) for every field."""
+    _refresh_after_strokes(benchmark, phantom, None)
+
+
+def test_dirty_refresh_after_1mm_stroke_structure_bands(benchmark, phantom):
+    """Per-structure bands as the DigitalTwin uses them (bone 1.5 mm)."""
+    _refresh_after_strokes(benchmark, phantom, structure_bands(phantom, 1e-3))
 
 
 def test_dirty_refresh_baseline_full_rebuild(benchmark, phantom):
