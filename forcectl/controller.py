@@ -348,8 +348,8 @@ class SituationalAwareController:
         t5 = time.perf_counter()
         timings["safety"] += t5 - t4
         timings["total"] = t5 - t0
-        d = np.array(d)
-        d.setflags(write=False)
+        if d.flags.writeable:  # the supervisor's private copy: freeze it rather than copy it again
+            d.setflags(write=False)
         res = TickResult(
             t=tt,
             dq=out.dq,

@@ -1,14 +1,11 @@
 import json
 import math
-import os
-import signal
-import subprocess
-import sys
 import textwrap
 
 import numpy as np
 import pandas as pd
 import pytest
+from sigkill_helpers import run_and_sigkill
 
 from forcectl.errors import RecordingError
 from forcectl.io import EVENT_TOPIC, META_TOPIC, TICK_TOPIC, SessionRecorder, flatten_tick, read_recording
@@ -236,23 +233,7 @@ WRITER = textwrap.dedent(
 
 def test_sigkill_leaves_readable_file_losing_at_most_100ms(tmp_path):
     path = tmp_path / "killed.mcap"
-    progress = tmp_path / "progress.txt"
-    proc = subprocess.Popen([sys.executable, "-c", WRITER, str(path), str(progress)], stdout=subprocess.PIPE, text=True)
-    try:
-        assert proc.stdout.readline().strip() == "ready"
-        # stop the writer mid-run, note the last tick it wrote, then kill it hard
-        os.kill(proc.pid, signal.SIGSTOP)
-        last_t = None
-        while last_t is None:
-            try:
-                last_t = float(progress.read_text())
-            except (FileNotFoundError, ValueError):
-                os.kill(proc.pid, signal.SIGCONT)
-                os.kill(proc.pid, signal.SIGSTOP)
-        os.kill(proc.pid, signal.SIGKILL)
-    finally:
-        proc.wait(timeout=30)
-    assert proc.returncode == -signal.SIGKILL
+    last_t = run_and_sigkill(WRITER, path, tmp_path / "progress.txt")
     r = read_recording(path)
     assert r.truncated and r.metadata == {"run": "killed"}
     t = r.ticks["t"].to_numpy()

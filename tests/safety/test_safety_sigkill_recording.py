@@ -1,12 +1,9 @@
 """A controller run with a latched fault, recorded and killed with SIGKILL, reads back up to its last chunk."""
 
-import os
-import signal
-import subprocess
-import sys
 import textwrap
 
 import numpy as np
+from sigkill_helpers import run_and_sigkill
 
 from forcectl.io import read_recording
 
@@ -41,25 +38,7 @@ CHILD = textwrap.dedent(
 
 def test_sigkill_mid_run_keeps_the_fault_and_loses_at_most_100_ms(tmp_path):
     path = tmp_path / "killed.mcap"
-    progress = tmp_path / "progress.txt"
-    proc = subprocess.Popen([sys.executable, "-c", CHILD, str(path), str(progress)], stdout=subprocess.PIPE, text=True)
-    try:
-        assert proc.stdout.readline().strip() == "ready"
-        os.kill(proc.pid, signal.SIGSTOP)
-        last_t = None
-        while last_t is None:
-            try:
-                last_t = float(progress.read_text())
-            except (FileNotFoundError, ValueError):
-                os.kill(proc.pid, signal.SIGCONT)
-                os.kill(proc.pid, signal.SIGSTOP)
-        os.kill(proc.pid, signal.SIGKILL)
-    finally:
-        if proc.poll() is None and proc.returncode is None:
-            proc.send_signal(signal.SIGKILL)  # never leave the writer running if the test failed early
-            os.kill(proc.pid, signal.SIGCONT)
-        proc.wait(timeout=60)
-    assert proc.returncode == -signal.SIGKILL
+    last_t = run_and_sigkill(CHILD, path, tmp_path / "progress.txt")
     r = read_recording(path)
     assert r.truncated and r.metadata == {"run": "safety-kill"}
     t = r.ticks["t"].to_numpy()
