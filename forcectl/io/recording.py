@@ -218,6 +218,7 @@ class SessionRecorder:
         self._tick_channel: int | None = None
         self._keys: tuple[str, ...] = ()
         self._cols: tuple[str, ...] = ()
+        self._t_index = 0
         self._types: tuple[str, ...] = ()
         self._rows: list[list[Any]] = []
         self._batch_t0 = 0.0
@@ -267,8 +268,44 @@ class SessionRecorder:
                 self._emit_batch()
             self._keys = tuple(mapping)
             self._cols = cols
+            self._t_index = cols.index("t")
             self._types = tuple(_schema_type(v) for v in flat.values())
             row = list(flat.values())
+        tf = float(t)
+        self._last_t = tf
+        if not self._rows:
+            self._batch_t0 = tf
+        self._rows.append(row)
+        self.n_ticks += 1
+        if tf - self._batch_t0 >= self.chunk_duration_s:
+            self._emit_batch()
+            self._flush()
+
+    def write_flat(self, row: list[Any]) -> None:
+        """Record one tick given as its flattened values, in :attr:`columns` order.
+
+        The hot path of long sessions: a caller that records the same fields
+        every tick writes its first tick with :meth:`write_tick` (which fixes the
+        columns) and every later one as a flat list, built with ``list.extend``
+        of ``array.tolist()``; no dict is built per tick. The list is kept
+        as it is (the caller must not reuse it). Values must have the column's
+        type (numbers for numeric columns); ``"t"`` is checked like in :meth:`write_tick`.
+
+        Raises:
+            RecordingError: No tick was written yet, the row length is not
+                ``len(columns)``, or ``t`` is missing, not finite or decreasing.
+        """
+        if self._closed:
+            raise RecordingError(str(self.path), "write_flat after close()")
+        if not self._cols:
+            raise RecordingError(str(self.path), "write_flat before the first write_tick (no columns yet)")
+        if len(row) != len(self._cols):
+            raise RecordingError(
+                str(self.path), f"write_flat row has {len(row)} values, expected {len(self._cols)} columns"
+            )
+        t = row[self._t_index]
+        if not isinstance(t, numbers.Real) or isinstance(t, bool) or not math.isfinite(t) or t < self._last_t:
+            raise RecordingError(str(self.path), f"tick field 't' must be a finite non-decreasing time [s], got {t!r}")
         tf = float(t)
         self._last_t = tf
         if not self._rows:

@@ -553,9 +553,20 @@ def run_session(
     fault_ticks = 0
     fault_since: float | None = None
     sigma_sum = 0.0
-    drill_key = "drill_on"
-    d_keys = tuple(f"d_{n}" for n in names)
-    inj_keys = tuple(f"injury_{n}" for n in names)
+    n_struct = len(names)
+    nan_pad = [math.nan] * n_struct
+    zeros6 = [0.0] * 6
+
+    def _vec(name: str, n: int) -> list[str]:
+        return [f"{name}_{i}" for i in range(n)]
+
+    # the recorded columns (docs/CONTRACTS.md "Recording columns"), flattened as SessionRecorder does
+    cols = (
+        ["t", *_vec("q", model.nq), *_vec("dq", model.nq), *_vec("F_W", 6), *_vec("F_D", 6), *_vec("F_H", 6)]
+        + [*_vec("F_T", 3), "force_norm", "sigma", "regime", "operating", "U", *(f"d_{n}" for n in names)]
+        + ["contact", "drill_on", *(f"injury_{n}" for n in names), "fault", "operating_true", *_vec("F_T_true", 3)]
+        + ["region"]
+    )
     wall0 = pc()
     try:
         for k in range(1, n_steps + 1):
@@ -632,33 +643,37 @@ def run_session(
             else:
                 fault_since = None
             if recorder is not None:
-                row: dict[str, Any] = {
-                    "t": t,
-                    "q": js.q,
-                    "dq": tick.dq,
-                    "F_W": ws.wrench if ws is not None else zero6,
-                    "F_D": ds.wrench if ds is not None else zero6,
-                    "F_H": est.F_H,
-                    "F_T": est.F_T,
-                    "force_norm": tick.force_norm,
-                    "sigma": tick.sigma,
-                    "regime": tick.regime,
-                    "operating": tick.operating or "",
-                    "U": tick.U,
-                }
-                dist = tick.distances
-                for i, key in enumerate(d_keys):
-                    row[key] = float(dist[i]) if dist.shape[0] > i else math.nan
-                row["contact"] = bool(tick.force_norm > C)
-                row[drill_key] = drill_on
-                inj = world.injury_counts
-                for i, key in enumerate(inj_keys):
-                    row[key] = int(inj[i])
-                row["fault"] = "" if tick.fault is None else f"{tick.fault.signal}: {tick.fault.reason}"
-                row["operating_true"] = op_true
-                row["F_T_true"] = F_T_b
-                row["region"] = hand.region
-                recorder.write_tick(row)
+                # one flat list per tick, in the column order fixed by the first tick (see `cols` above)
+                row: list[Any] = [t]
+                ext = row.extend
+                ext(js.q.tolist())
+                ext(tick.dq.tolist())
+                ext(ws.wrench.tolist() if ws is not None else zeros6)
+                ext(ds.wrench.tolist() if ds is not None else zeros6)
+                ext(est.F_H.tolist())
+                ext(est.F_T.tolist())
+                dist = tick.distances.tolist()
+                ext(
+                    (
+                        tick.force_norm,
+                        tick.sigma,
+                        tick.regime,
+                        tick.operating or "",
+                        tick.U,
+                    )
+                )
+                ext(dist if len(dist) == n_struct else dist + nan_pad[len(dist) :])
+                row.append(bool(tick.force_norm > C))
+                row.append(drill_on)
+                ext(world.injury_counts.tolist())
+                row.append("" if tick.fault is None else f"{tick.fault.signal}: {tick.fault.reason}")
+                row.append(op_true)
+                ext(F_T_b.tolist())
+                row.append(hand.region)
+                if recorder.n_ticks:
+                    recorder.write_flat(row)
+                else:
+                    recorder.write_tick(dict(zip(cols, row, strict=True)))
                 timing["recording"] += pc() - c8
             if bar is not None and n_ticks % 500 == 0:
                 bar.update(task, completed=k)

@@ -259,3 +259,40 @@ def test_to_parquet(tmp_path):
     meta = pq.read_schema(out).metadata
     assert json.loads(meta[b"forcectl.metadata"]) == {"seed": 9}
     assert json.loads(meta[b"forcectl.events"])[0]["kind"] == "note"
+
+
+@pytest.mark.parametrize("fmt", ["json", "binary", "per_tick"])
+def test_write_flat_records_the_same_as_write_tick(tmp_path, fmt):
+    rng = np.random.default_rng(1)
+    ticks = [make_tick(i, rng) for i in range(120)]
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    with SessionRecorder(a, {}, tick_format=fmt) as rec:
+        for tk in ticks:
+            rec.write_tick(tk)
+    with SessionRecorder(b, {}, tick_format=fmt) as rec:
+        rec.write_tick(ticks[0])
+        for tk in ticks[1:]:
+            rec.write_flat(list(flatten_tick(tk).values()))
+        assert rec.n_ticks == len(ticks)
+    da, db = read_recording(a).ticks, read_recording(b).ticks
+    assert list(da.columns) == list(db.columns)
+    for c in da.columns:
+        assert da[c].tolist() == db[c].tolist() or np.array_equal(da[c].to_numpy(), db[c].to_numpy(), equal_nan=True)
+
+
+def test_write_flat_validation(tmp_path):
+    rec = SessionRecorder(tmp_path / "s.mcap", {})
+    with pytest.raises(RecordingError, match="before the first write_tick"):
+        rec.write_flat([0.0])
+    rec.write_tick({"t": 1.0, "q": np.zeros(2)})
+    with pytest.raises(RecordingError, match="3 columns"):
+        rec.write_flat([2.0, 0.0])
+    with pytest.raises(RecordingError, match="non-decreasing"):
+        rec.write_flat([0.5, 0.0, 0.0])
+    with pytest.raises(RecordingError, match="'t'"):
+        rec.write_flat([math.nan, 0.0, 0.0])
+    rec.write_flat([2.0, 1.0, 1.0])
+    rec.close()
+    with pytest.raises(RecordingError, match="after close"):
+        rec.write_flat([3.0, 0.0, 0.0])
+    assert read_recording(tmp_path / "s.mcap").ticks["q_1"].tolist() == [0.0, 1.0]
