@@ -69,6 +69,10 @@ DEFAULT_PROFILES: tuple[str, ...] = ("novice", "attending", "erratic")
 SessionFn = Callable[..., Any]
 
 
+_ANATOMY_CACHE: dict[Any, Any] = {}  # AnatomySource -> Anatomy, per process (see AnatomySource.load)
+_ANATOMY_CACHE_SIZE = 4
+
+
 @dataclass(frozen=True)
 class AnatomySource:
     """A small picklable recipe for an anatomy, loaded where the session runs (e.g. on a Dask worker).
@@ -121,7 +125,21 @@ class AnatomySource:
         return cls(str(p), int(phantom_seed), structures, pairs)
 
     def load(self) -> Any:
-        """Build or load the :class:`forcectl.twin.Anatomy`."""
+        """Build or load the :class:`forcectl.twin.Anatomy`, once per process.
+
+        The anatomy is cached per process (the last few sources): a Dask worker
+        running many sessions on one anatomy builds or reads it once. Sessions
+        never modify it (the world and the twin drill their own copies).
+        """
+        cached = _ANATOMY_CACHE.get(self)
+        if cached is None:
+            cached = self._load()
+            while len(_ANATOMY_CACHE) >= _ANATOMY_CACHE_SIZE:
+                _ANATOMY_CACHE.pop(next(iter(_ANATOMY_CACHE)))
+            _ANATOMY_CACHE[self] = cached
+        return cached
+
+    def _load(self) -> Any:
         kwargs: dict[str, Any] = {} if self.structures is None else {"structures": self.structures}
         if self.path is None:
             from .twin import temporal_bone_phantom

@@ -165,3 +165,13 @@ def test_sensitivity_options_reach_the_session_function():
 
     assert _sensitivity_supported(other, "hardness") and not _sensitivity_supported(other, "force_bound")
     assert _session_kwargs(other, SessionSpec("novice", False, 0, 1.0), TABLE) == {"surgeon": "novice"}
+
+
+def test_anatomy_source_loads_once_per_process():
+    from forcectl.study import AnatomySource
+
+    src = AnatomySource(phantom_seed=5)
+    a = src.load()
+    assert src.load() is a  # cached: a worker builds the phantom once
+    assert AnatomySource(phantom_seed=5).load() is a  # equal sources share it
+    assert AnatomySource(phantom_seed=6).load() is not a

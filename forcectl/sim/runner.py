@@ -36,6 +36,7 @@ import math
 import os
 import sys
 import time
+import weakref
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -210,6 +211,26 @@ def wrist_truth(
     return np.array((fs[0], fs[1], fs[2], ts[0] + cg[0], ts[1] + cg[1], ts[2] + cg[2]))
 
 
+_DERIVED: dict[int, tuple[weakref.ref[Anatomy], dict[Any, Any]]] = {}
+
+
+def _derived(anatomy: Anatomy, key: Any, build: Callable[[], Any]) -> Any:
+    """``build()`` once per (anatomy object, key) in this process: plans and static fields reused across sessions.
+
+    Keyed by the anatomy's identity (anatomies are never modified by a session:
+    the world and the twin drill their own copies); entries go with the anatomy.
+    """
+    entry = _DERIVED.get(id(anatomy))
+    if entry is None or entry[0]() is not anatomy:
+        aid = id(anatomy)
+        entry = (weakref.ref(anatomy, lambda _ref: _DERIVED.pop(aid, None)), {})
+        _DERIVED[aid] = entry
+    cache = entry[1]
+    if key not in cache:
+        cache[key] = build()
+    return cache[key]
+
+
 class _TrueOperating:
     """The operating structure from the true anatomy and registration (the recording's ``operating_true``).
 
@@ -227,7 +248,8 @@ class _TrueOperating:
 
         table = anatomy.structures
         band = float(table.margins.max()) + burr_radius + 0.5e-3
-        self.fields = SignedDistanceField.build(anatomy, band)
+        # static: the true anatomy's fields, shared by every session on this anatomy (read only)
+        self.fields = _derived(anatomy, ("true_fields", band), lambda: SignedDistanceField.build(anatomy, band))
         self.classifier = StructureClassifier(table, contact_threshold)
         self.r = burr_radius
         self.bone = [i for i, s in enumerate(table) if not s.is_critical]
@@ -385,7 +407,8 @@ def run_session(
     ss = np.random.SeedSequence(int(seed))
     s_surgeon, s_reg, s_world, s_wrist, s_drill, s_robot = ss.spawn(6)
     if plan is None:
-        plan = DrillingPlan.from_anatomy(anatomy, burr_radius=burr_radius)
+        anat = anatomy
+        plan = _derived(anat, ("plan", burr_radius), lambda: DrillingPlan.from_anatomy(anat, burr_radius=burr_radius))
 
     model = RobotModel.rems()
     robot = SimulatedREMS(model, seed=int(s_robot.generate_state(1)[0]))

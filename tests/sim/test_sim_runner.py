@@ -216,3 +216,22 @@ def test_realtime_mode_feeds_the_deadline_monitor(phantom, plan):
     assert slow.faults == 1  # five misses in a row latched the deadline fault
     assert slow.fault_ticks >= slow.n_ticks - 6
     assert _realtime(phantom, plan, 1e-4).faults == 0
+
+
+def test_plan_and_true_fields_are_built_once_per_anatomy():
+    from forcectl.sim import runner
+    from forcectl.twin.phantom import temporal_bone_phantom
+
+    a = temporal_bone_phantom(seed=3)
+    calls = []
+    p1 = runner._derived(a, ("k", 1), lambda: calls.append(1) or object())
+    p2 = runner._derived(a, ("k", 1), lambda: calls.append(1) or object())
+    assert p1 is p2 and calls == [1]
+    b = a.copy()  # another object with equal content: its own entry
+    assert runner._derived(b, ("k", 1), object) is not p1
+    n = len(runner._DERIVED)
+    del b
+    import gc
+
+    gc.collect()
+    assert len(runner._DERIVED) == n - 1  # entries go with their anatomy
