@@ -10,6 +10,12 @@ linear rows first::
 
 Every array handed out is either a fresh copy or read-only, so that callers
 can never alter the model's state.
+
+Speed: when every joint is a 1-DOF revolute or prismatic joint (the REMS, the
+Panda, the UR5), poses and Jacobians come from compiled kernels built once from
+the Pinocchio model (:mod:`forcectl.admittance._chain`, about 1 us per call
+instead of 2.5-3.3 us through Pinocchio's Python bindings); any other model
+uses Pinocchio. Both give the same values up to floating-point rounding.
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .._checks import as_finite_array, as_finite_vector, finite_float
 from ..errors import InputError, ModelError
+from ._chain import chain_tables, frame_jacobian_kernel, frame_pose_kernel
 from .limits import JointLimits
 from .robots import REMS_SENSOR_FRAME, REMS_TOOL_FRAME, example_robot, rems_urdf_path
 
@@ -30,6 +37,7 @@ __all__ = ["RobotModel"]
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 _UNBOUNDED = 1e10  # |limit| at or beyond this (Pinocchio's "no limit" fill values) means unbounded
+_F64 = np.dtype(np.float64)
 
 
 def _fast_vector(signal: str, x: ArrayLike, size: int) -> NDArray[np.float64]:
@@ -158,6 +166,14 @@ class RobotModel:
                 raise ModelError(self.source, str(exc)) from None
         self._q_neutral = np.array(qn, dtype=np.float64, copy=True)
         self._q_neutral.setflags(write=False)
+        # compiled kinematics (None: a joint type the kernels do not cover, Pinocchio is used)
+        self._chain = chain_tables(m)
+        self._qshape = (self.nq,)
+        self._jshape = (6, self.nv)
+        self._row0 = int(m.njoints)  # table row of frame id k is njoints + k
+        self._tool_row = self._row0 + self._tool_id
+        self._p_scratch = np.empty(3)
+        self._R_scratch = np.empty((3, 3))
 
     # -- construction ------------------------------------------------------
     @classmethod
@@ -321,9 +337,33 @@ class RobotModel:
         """Return q as a finite (nq,) float64 array or raise InputError naming ``q``."""
         return _fast_vector("q", q, self.nq)
 
+    @property
+    def compiled(self) -> bool:
+        """True when poses and Jacobians come from the compiled kernels (else Pinocchio)."""
+        return self._chain is not None
+
+    def _pose(self, q: ArrayLike, fid: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        ch = self._chain
+        if ch is not None:
+            p = np.empty(3)
+            R = np.empty((3, 3))
+            if type(q) is np.ndarray and q.dtype is _F64 and q.shape == self._qshape:
+                if frame_pose_kernel(q, ch.geo, ch.ws, self._row0 + fid, p, R):
+                    return p, R
+            frame_pose_kernel(self.check_q(q), ch.geo, ch.ws, self._row0 + fid, p, R)
+            return p, R
+        qv = self.check_q(q)
+        pin.forwardKinematics(self._model, self._data, qv)
+        M = pin.updateFramePlacement(self._model, self._data, fid)
+        return np.array(M.translation), np.array(M.rotation)
+
     def tool_pose(self, q: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Tool tip position p [m] (3,) and rotation R (3, 3) in world axes."""
-        return self.frame_pose(q, self.tool_frame)
+        """Tool tip position p [m] (3,) and rotation R (3, 3) in world axes (new arrays).
+
+        Raises:
+            InputError: q malformed.
+        """
+        return self._pose(q, self._tool_id)
 
     def frame_pose(self, q: ArrayLike, frame: str) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Position [m] (3,) and rotation (3, 3) of any frame in world axes (new arrays).
@@ -332,11 +372,10 @@ class RobotModel:
             ModelError: unknown frame (the message lists the valid ones).
             InputError: q malformed.
         """
-        fid = self._frame_id(frame)
-        qv = self.check_q(q)
-        pin.forwardKinematics(self._model, self._data, qv)
-        M = pin.updateFramePlacement(self._model, self._data, fid)
-        return np.array(M.translation), np.array(M.rotation)
+        fid = self._frame_ids.get(frame) if type(frame) is str else None
+        if fid is None:
+            fid = self._frame_id(frame)
+        return self._pose(q, fid)
 
     def jacobian(self, q: ArrayLike) -> NDArray[np.float64]:
         """Tool tip frame Jacobian (6, nv), LOCAL_WORLD_ALIGNED, linear rows first (a new array)."""
@@ -344,18 +383,34 @@ class RobotModel:
 
     def jacobian_unchecked(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
         """:meth:`jacobian` for an already validated float64 (nq,) array (hot path)."""
+        ch = self._chain
+        if ch is not None:
+            J = np.empty(self._jshape)
+            frame_jacobian_kernel(q, ch.geo, ch.ws, self._tool_row, self._p_scratch, self._R_scratch, J)
+            return J
         return pin.computeFrameJacobian(self._model, self._data, q, self._tool_id, _LWA)
 
     def tip_and_jacobian(self, q: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """Tip position p [m], rotation R and Jacobian J from one kinematics pass (new arrays).
 
-        ``computeFrameJacobian`` runs the forward kinematics and updates the tool
-        frame placement, which is read back without a second pass.
+        Raises:
+            InputError: q malformed.
         """
+        ch = self._chain
+        if ch is not None:
+            p = np.empty(3)
+            R = np.empty((3, 3))
+            J = np.empty(self._jshape)
+            if type(q) is np.ndarray and q.dtype is _F64 and q.shape == self._qshape:
+                if frame_jacobian_kernel(q, ch.geo, ch.ws, self._tool_row, p, R, J):
+                    return p, R, J
+            frame_jacobian_kernel(self.check_q(q), ch.geo, ch.ws, self._tool_row, p, R, J)
+            return p, R, J
+        # computeFrameJacobian runs the forward kinematics and updates the tool frame placement
         qv = self.check_q(q)
-        J = pin.computeFrameJacobian(self._model, self._data, qv, self._tool_id, _LWA)
+        Jp = pin.computeFrameJacobian(self._model, self._data, qv, self._tool_id, _LWA)
         M = self._data.oMf[self._tool_id]
-        return np.array(M.translation), np.array(M.rotation), J
+        return np.array(M.translation), np.array(M.rotation), Jp
 
     def integrate(self, q: ArrayLike, dq: ArrayLike, dt: float) -> NDArray[np.float64]:
         """Configuration reached from q moving at velocity dq for dt [s] (q ⊕ dq dt; a new array)."""
