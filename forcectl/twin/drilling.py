@@ -273,6 +273,13 @@ class BurrDrilling:
             pad = self._pads[idx]
             r_lo = [max(box[k] - int(pad[k]), 0) for k in range(3)]
             r_hi = [min(box[3 + k] + int(pad[k]), sh[k]) for k in range(3)]
+            self._dirty[idx] = None
+            done += 1
+            if self._exclusive[idx] and self.fields._isotropic:
+                # the band-limited kernel reads the structure ids in place (no occupancy copy); it only
+                # looks a band beyond the region, which is the compute box below
+                self.fields._region_iso(idx, self._sid, idx, (0, 0, 0), r_lo, r_hi)
+                continue
             c_lo = [max(r_lo[k] - int(pad[k]), 0) for k in range(3)]
             c_hi = [min(r_hi[k] + int(pad[k]), sh[k]) for k in range(3)]
             occ = self.occupancy_box(idx, c_lo, c_hi)
@@ -286,8 +293,6 @@ class BurrDrilling:
                 occ = occ[tuple(slice(k_lo[k] - c_lo[k], k_hi[k] - c_lo[k]) for k in range(3))]
                 c_lo = k_lo
             self.fields.recompute_region(idx, occ, c_lo, r_lo, r_hi)
-            self._dirty[idx] = None
-            done += 1
         return done
 
     # -- state -------------------------------------------------------------

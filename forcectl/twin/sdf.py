@@ -49,6 +49,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._checks import as_finite_array, check_positive
+from .._jit import njit
 from ..errors import AnatomyError, ConfigError, InputError
 from .anatomy import Anatomy
 
@@ -95,21 +96,183 @@ def signed_distance(
         return np.full(occ.shape, -band, dtype=np.float32)
     # one multi-label transform (labels 1 = outside, 2 = inside): every voxel gets the distance to the
     # nearest centre of the other label, |raw|; identical to two binary transforms, about a third faster
+    if isotropic and max(sp) - min(sp) <= 1e-9 * max(sp):
+        # squared distances in voxel units are exact integers (float32 holds them up to 2^24): the
+        # values then depend on the voxel alone, not on the box, and the band-limited refresh kernel
+        # (_region_iso) reproduces them bit for bit
+        sq = np.ascontiguousarray(edt.edtsq(occ + np.uint8(1), anisotropy=(1.0, 1.0, 1.0)), dtype=np.float32)
+        _signed_from_squared_iso(sq.reshape(-1), occ.reshape(-1), sp[0], float(band))
+        return np.ascontiguousarray(sq, dtype=np.float32)
     inside = occ.view(np.bool_)
     raw = edt.edt(occ + np.uint8(1), anisotropy=sp)
-    if isotropic:
+    if isotropic:  # declared isotropic by the caller (nearly equal spacings): the constant correction
         raw -= np.float32(0.5 * sp[0])
         np.negative(raw, out=raw, where=inside)
-    else:
-        np.negative(raw, out=raw, where=inside)
-        g = np.gradient(raw, *sp)
-        gn = np.sqrt(g[0] ** 2 + g[1] ** 2 + g[2] ** 2)
-        hn2 = (g[0] * sp[0]) ** 2 + (g[1] * sp[1]) ** 2 + (g[2] * sp[2]) ** 2
-        with np.errstate(invalid="ignore", divide="ignore"):
-            hn = np.where(gn > 1e-6, np.sqrt(hn2) / np.maximum(gn, 1e-30), np.float32(np.mean(sp)))
-        raw -= np.copysign(0.5 * hn, raw).astype(np.float32)
+        np.clip(raw, -band, band, out=raw)
+        return np.ascontiguousarray(raw, dtype=np.float32)
+    np.negative(raw, out=raw, where=inside)
+    g = np.gradient(raw, *sp)
+    gn = np.sqrt(g[0] ** 2 + g[1] ** 2 + g[2] ** 2)
+    hn2 = (g[0] * sp[0]) ** 2 + (g[1] * sp[1]) ** 2 + (g[2] * sp[2]) ** 2
+    with np.errstate(invalid="ignore", divide="ignore"):
+        hn = np.where(gn > 1e-6, np.sqrt(hn2) / np.maximum(gn, 1e-30), np.float32(np.mean(sp)))
+    raw -= np.copysign(0.5 * hn, raw).astype(np.float32)
     np.clip(raw, -band, band, out=raw)
     return np.ascontiguousarray(raw, dtype=np.float32)
+
+
+# -- compiled kernels (isotropic grids) -------------------------------------------------------
+@njit
+def _phi_iso(k: float, inside: bool, h: float, band: float) -> float:
+    """Clamped signed distance from the squared voxel distance ``k`` to the nearest voxel of the other label."""
+    r = math.sqrt(np.float64(k)) * h - 0.5 * h  # float64 even for a float32 k
+    if inside:
+        r = -r
+    if r > band:
+        return band
+    if r < -band:
+        return -band
+    return r
+
+
+@njit
+def _signed_from_squared_iso(sq: NDArray[np.float32], occ: NDArray[np.uint8], h: float, band: float) -> None:
+    """In place: squared voxel distances (flat, exact integers) -> the clamped signed field."""
+    for i in range(sq.size):
+        sq[i] = _phi_iso(np.float64(sq[i]), occ[i] != 0, h, band)
+
+
+@njit
+def _minplus(dst: NDArray[np.float32], src: NDArray[np.float32], w: np.float32) -> None:
+    """``dst = min(dst, src + w)`` elementwise (same lengths; vectorised by LLVM)."""
+    for j in range(dst.size):
+        v = src[j] + w
+        dst[j] = v if v < dst[j] else dst[j]
+
+
+@njit
+def _region_iso(
+    occ: NDArray[np.uint8],
+    label: int,
+    a0: int,
+    a1: int,
+    a2: int,
+    b0: int,
+    b1: int,
+    b2: int,
+    p: int,
+    h: float,
+    band: float,
+    dst: NDArray[np.float32],
+    d0: int,
+    d1: int,
+    d2: int,
+) -> None:
+    """Signed field of ``occ == label`` on the sub-box ``[a, b)`` of ``occ``, written to ``dst[d:d + b - a]``.
+
+    A band-limited separable exact Euclidean distance transform in voxel units:
+    squared distances are exact integers (held in float32, exact far beyond the
+    values used here), and those above ``p^2`` are capped at ``p^2 + 1``, where
+    ``p = window(band, h)`` makes every such value clamp to the band anyway. So
+    each pass only needs ``p`` voxels on either side: pass 1 (axis 0, the 1-D
+    distance by a forward and a backward sweep) runs on the sub-box's planes
+    grown by ``p`` in axes 1 and 2, pass 2 (axis 1) and pass 3 (axis 2) take
+    the minimum of ``g + d^2`` over the ``2p + 1`` offsets ``d`` on the sub-box's
+    rows. Every squared distance up to ``p^2`` is the exact minimum over the
+    whole ``occ`` box, so the result equals :func:`signed_distance` of ``occ``
+    on the sub-box, bit for bit (both map the squared distance through
+    :func:`_phi_iso`). Voxels outside ``occ`` are no seeds, as in ``edt``. The
+    work arrays hold both labels: [0] the distance to ``label`` voxels (used
+    by the others), [1] to the other voxels (used by ``label`` voxels).
+    """
+    n0, n1, n2 = occ.shape
+    cap = np.float32(p * p + 1)
+    one = np.float32(1.0)
+    mx = b0 - a0
+    my = b1 - a1
+    mz = b2 - a2
+    ny = my + 2 * p
+    lz = mz + 2 * p
+    plane = ny * lz
+    # pass 1 (axis 0): linear 1-D distance to the nearest voxel of each label, over the sub-box's planes
+    # grown by p along axes 1 and 2 (flattened; voxels outside occ are never seeds)
+    x_lo = max(a0 - p, 0)
+    x_hi = min(b0 + p, n0)
+    ini = np.full((2, x_hi - x_lo, plane), cap, dtype=np.float32)
+    zero = np.float32(0.0)
+    for x in range(x_lo, x_hi):
+        xi = x - x_lo
+        for y in range(max(a1 - p, 0), min(b1 + p, n1)):
+            row = (y - a1 + p) * lz + p - a2
+            line = occ[x, y]
+            for z in range(max(a2 - p, 0), min(b2 + p, n2)):
+                if line[z] == label:
+                    ini[0, xi, row + z] = zero
+                else:
+                    ini[1, xi, row + z] = zero
+    far = np.float32(p + 1)
+    g = np.empty((2, mx, plane), dtype=np.float32)
+    run = np.empty(plane, dtype=np.float32)
+    for c in range(2):
+        # forward sweep: distance to the last seed at or before x
+        run[:] = far
+        for x in range(x_lo, b0):
+            src = ini[c, x - x_lo]
+            for j in range(plane):
+                v = run[j] + one
+                s = src[j]
+                run[j] = s if s < v else v
+            if x >= a0:
+                g[c, x - a0] = run
+        run[:] = far
+        for x in range(x_hi - 1, a0 - 1, -1):
+            src = ini[c, x - x_lo]
+            for j in range(plane):
+                v = run[j] + one
+                s = src[j]
+                run[j] = s if s < v else v
+            if x < b0:
+                out = g[c, x - a0]
+                for j in range(plane):
+                    v = out[j]
+                    v = run[j] if run[j] < v else v
+                    out[j] = v * v if v <= p else cap
+    # pass 2 (axis 1): rows of the sub-box, min over the 2p + 1 row offsets
+    rows = my * lz
+    g2 = np.full((2, mx, rows), cap, dtype=np.float32)
+    for c in range(2):
+        for x in range(mx):
+            for d in range(-p, p + 1):
+                _minplus(g2[c, x], g[c, x, (p + d) * lz : (p + d) * lz + rows], np.float32(d * d))
+    # pass 3 (axis 2): shifts within each padded row (the pad columns hold don't-care values)
+    n3 = rows - 2 * p
+    g3 = np.full((2, mx, n3), cap, dtype=np.float32)
+    for c in range(2):
+        for x in range(mx):
+            for d in range(-p, p + 1):
+                _minplus(g3[c, x], g2[c, x, p + d : p + d + n3], np.float32(d * d))
+    # signed values through a table of the p^2 + 2 possible squared distances
+    lut = np.empty((2, p * p + 2), dtype=np.float32)
+    for k in range(p * p + 2):
+        lut[0, k] = _phi_iso(float(k), False, h, band)
+        lut[1, k] = _phi_iso(float(k), True, h, band)
+    for x in range(mx):
+        src_in = g3[0, x]
+        src_out = g3[1, x]
+        for y in range(my):
+            line = occ[a0 + x, a1 + y]
+            out = dst[d0 + x, d1 + y]
+            base = y * lz
+            for z in range(mz):
+                if line[a2 + z] == label:
+                    out[d2 + z] = lut[1, int(src_out[base + z])]
+                else:
+                    out[d2 + z] = lut[0, int(src_in[base + z])]
+
+
+def window(band: float, h: float) -> int:
+    """Voxels ``p`` beyond which a squared distance is clamped: ``ceil((band + h/2) / h)``."""
+    return int(math.ceil((band + 0.5 * h) / h - 1e-9))
 
 
 def as_point(signal: str, p: Any) -> tuple[float, float, float]:
@@ -520,10 +683,55 @@ class SignedDistanceField:
         hi = [min(int(region_hi[a]), f.hi[a], int(occupancy_lo[a]) + occupancy.shape[a]) for a in range(3)]
         if any(h <= low for low, h in zip(lo, hi, strict=True)):
             return
+        if self._isotropic:
+            self._region_iso(index, np.ascontiguousarray(occupancy != 0).view(np.uint8), 1, occupancy_lo, lo, hi)
+            return
         dst = tuple(slice(lo[a] - f.lo[a], hi[a] - f.lo[a]) for a in range(3))
         src = tuple(slice(lo[a] - int(occupancy_lo[a]), hi[a] - int(occupancy_lo[a])) for a in range(3))
         phi = signed_distance(occupancy, self._spacing, f.band, isotropic=self._isotropic)
         f.data[dst] = phi[src]
+
+    def _region_iso(
+        self,
+        index: int,
+        occ: NDArray[np.uint8],
+        label: int,
+        occ_lo: Sequence[int],
+        region_lo: Sequence[int],
+        region_hi: Sequence[int],
+    ) -> None:
+        """Isotropic grids: recompute field ``index`` on ``[region_lo, region_hi)`` from ``occ == label``.
+
+        ``occ`` (uint8, any strides) covers the volume box starting at ``occ_lo``;
+        only the part of the region inside the field's box and ``occ`` is written,
+        and only ``occ`` within the band of that part is read (see the kernel,
+        :func:`_region_iso`, for why the result equals a full rebuild). The
+        drilling model passes its whole structure-id volume here.
+        """
+        f = self._fields[index]
+        lo = [max(int(region_lo[a]), f.lo[a], int(occ_lo[a])) for a in range(3)]
+        hi = [min(int(region_hi[a]), f.hi[a], int(occ_lo[a]) + occ.shape[a]) for a in range(3)]
+        if lo[0] >= hi[0] or lo[1] >= hi[1] or lo[2] >= hi[2]:
+            return
+        h = float(self._spacing[0])
+        o0, o1, o2 = int(occ_lo[0]), int(occ_lo[1]), int(occ_lo[2])
+        _region_iso(
+            occ,
+            int(label),
+            lo[0] - o0,
+            lo[1] - o1,
+            lo[2] - o2,
+            hi[0] - o0,
+            hi[1] - o1,
+            hi[2] - o2,
+            window(f.band, h),
+            h,
+            f.band,
+            f.data,
+            lo[0] - f.lo[0],
+            lo[1] - f.lo[1],
+            lo[2] - f.lo[2],
+        )
 
 
 def default_band(anatomy: Anatomy, burr_radius: float) -> float:
