@@ -184,6 +184,24 @@ class JointState:
         object.__setattr__(self, "q", _readonly(self.q))
         object.__setattr__(self, "dq", _readonly(self.dq))
 
+    @classmethod
+    def unchecked(cls, t: float, seq: int, q: NDArray[np.float64], dq: NDArray[np.float64]) -> JointState:
+        """A state wrapping ``q`` and ``dq`` without copying them (the simulated robot's hot path).
+
+        The caller hands over private float64 arrays nobody else writes to; they
+        are made read-only here (about 0.5 us, against 2-3 us for the checked
+        constructor's two copies).
+        """
+        q.setflags(write=False)
+        dq.setflags(write=False)
+        js = object.__new__(cls)
+        _set = object.__setattr__
+        _set(js, "t", t)
+        _set(js, "seq", seq)
+        _set(js, "q", q)
+        _set(js, "dq", dq)
+        return js
+
 
 @dataclass(frozen=True, slots=True)
 class WrenchSample:
@@ -215,6 +233,26 @@ class WrenchSample:
         if w.shape != (6,):
             raise InputError(f"{self.sensor}.wrench", "expected shape (6,)", value=w.shape)
         object.__setattr__(self, "wrench", w)
+
+    @classmethod
+    def unchecked(
+        cls, sensor: str, t: float, seq: int, wrench: NDArray[np.float64], frame: str, status: int = STATUS_OK
+    ) -> WrenchSample:
+        """A sample wrapping ``wrench`` without copying or checking it (the simulated sensors' hot path).
+
+        ``wrench`` must be a private float64 array of shape (6,) that nobody else
+        writes to; it is made read-only here.
+        """
+        wrench.setflags(write=False)
+        s = object.__new__(cls)
+        _set = object.__setattr__
+        _set(s, "sensor", sensor)
+        _set(s, "t", t)
+        _set(s, "seq", seq)
+        _set(s, "wrench", wrench)
+        _set(s, "frame", frame)
+        _set(s, "status", status)
+        return s
 
     @property
     def ok(self) -> bool:

@@ -29,6 +29,16 @@ Defaults (documented in the README, "Hardware abstraction"):
   resolution 10 mN, 0.25 mN*m; bias drift 2 mN/sqrt(s); latency 1 ms.
 * drill (force-sensing drill, JHU-like): range +-10 N, +-0.5 N*m; noise 5 mN,
   0.1 mN*m; resolution 1 mN, 0.01 mN*m; bias drift 0.5 mN/sqrt(s); latency 1 ms.
+
+Speed: a measurement is one compiled kernel (:func:`sensor_measure`: bias walk,
+noise, saturation, quantisation, tare offset, tare history) on arrays
+preallocated in ``__init__``, unless a fault is active (then the fault effects
+are applied between its two halves, :func:`sensor_measure_raw` and
+:func:`sensor_measure_finish`). Without random drops the Gaussian draws come
+from the sensor's generator in blocks, which gives the same values in the same
+order as one draw per measurement (with ``drop_rate > 0`` the uniform draws
+interleave, so each measurement draws its own). A 200 Hz ``set_truth`` that
+measures costs about 3-4 us, ``sample`` between samples well under 1 us.
 """
 
 from __future__ import annotations
@@ -43,6 +53,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._checks import as_finite_vector, check_positive, finite_float
+from .._jit import njit
 from ..errors import ConfigError, InputError, SensorFault
 from .base import STATUS_GAUGE_ERROR, STATUS_OK, STATUS_SATURATED, ForceSensor, WrenchSample
 
@@ -55,11 +66,98 @@ __all__ = [
     "SimulatedDrillSensor",
     "SimulatedForceSensor",
     "SimulatedWristSensor",
+    "sensor_measure",
+    "sensor_measure_finish",
+    "sensor_measure_raw",
 ]
 
 FaultKind = Literal["nan", "inf", "stuck", "status", "spike", "offset", "drift", "dropout"]
 _KINDS: tuple[str, ...] = ("nan", "inf", "stuck", "status", "spike", "offset", "drift", "dropout")
 _EPS_T = 1e-9  # tolerance when comparing times on the sample grid [s]
+_NOISE_BLOCK = 512  # measurements per block of Gaussian draws
+
+# rows of a sensor's state array S (6 columns): truth, bias, raw scratch, then the parameters
+# (noise std, drift intensity, saturation level, resolution, tare offset), a book-keeping row
+# [next history row, rows filled, any drift > 0, any noise > 0, 0, 0] and the tare history
+_TRUTH, _BIAS, _RAW, _NOISE, _DRIFT, _SAT, _RES, _TARE, _META, _HIST = range(10)
+
+
+@njit
+def sensor_measure_raw(S: NDArray[np.float64], z: NDArray[np.float64], zi: int, dt: float) -> int:
+    """Unclipped measurement ``S[raw] = truth + b + n``; the bias ``b`` walks over ``dt`` first, in place.
+
+    ``S`` is the sensor's state array (rows: truth, bias, raw, noise std, drift
+    intensity, saturation level, resolution, tare offset, book-keeping, tare
+    history). ``z[zi:]`` are the next standard normal draws: 6 for the bias
+    walk (when ``dt > 0`` and a drift intensity is > 0), then 6 for the noise
+    (when a noise std is > 0). Returns the index after the draws used.
+    """
+    if dt > 0.0 and S[_META, 2] != 0.0:
+        sq = math.sqrt(dt)
+        for i in range(6):
+            S[_BIAS, i] += S[_DRIFT, i] * sq * z[zi + i]
+        zi += 6
+    for i in range(6):
+        S[_RAW, i] = S[_TRUTH, i] + S[_BIAS, i]
+    if S[_META, 3] != 0.0:
+        for i in range(6):
+            S[_RAW, i] = S[_RAW, i] + S[_NOISE, i] * z[zi + i]
+        zi += 6
+    return zi
+
+
+@njit
+def sensor_measure_finish(S: NDArray[np.float64], out: NDArray[np.float64]) -> bool:
+    """Saturate, quantise, store in the tare history, subtract the tare offset.
+
+    The raw row of ``S`` is clipped to +- the saturation level and rounded to
+    multiples of the resolution (half to even, where > 0), in place; it is
+    stored in the tare history (a ring); ``out = raw - tare offset``. Returns
+    True when a channel exceeded the saturation level.
+    """
+    saturated = False
+    for i in range(6):
+        if abs(S[_RAW, i]) > S[_SAT, i]:
+            saturated = True
+    if saturated:
+        for i in range(6):
+            lim = S[_SAT, i]
+            x = S[_RAW, i]
+            S[_RAW, i] = -lim if x < -lim else (lim if x > lim else x)
+    for i in range(6):
+        r = S[_RES, i]
+        if r > 0.0:
+            S[_RAW, i] = np.rint(S[_RAW, i] / r) * r
+    cap = S.shape[0] - _HIST
+    k = int(S[_META, 0])
+    S[_HIST + k, :] = S[_RAW, :]
+    S[_META, 0] = (k + 1) % cap
+    if S[_META, 1] < cap:
+        S[_META, 1] += 1.0
+    for i in range(6):
+        out[i] = S[_RAW, i] - S[_TARE, i]
+    return saturated
+
+
+@njit
+def sensor_measure(
+    S: NDArray[np.float64], z: NDArray[np.float64], zi: int, dt: float, out: NDArray[np.float64]
+) -> tuple[int, bool]:
+    """A whole measurement without faults: :func:`sensor_measure_raw` then :func:`sensor_measure_finish`.
+
+    Returns ``(index after the draws used, saturated)``.
+    """
+    zi = sensor_measure_raw(S, z, zi, dt)
+    return zi, sensor_measure_finish(S, out)
+
+
+@njit
+def _copy_if_finite(src: NDArray[np.float64], dst: NDArray[np.float64]) -> bool:
+    for i in range(src.shape[0]):
+        if not math.isfinite(src[i]):
+            return False
+    dst[:] = src
+    return True
 
 
 @dataclass(frozen=True)
@@ -254,22 +352,34 @@ class SimulatedForceSensor(ForceSensor):
         if int(tare_samples) < 1:
             raise ConfigError("tare_samples", tare_samples, "must be >= 1")
         self._rng = np.random.default_rng(seed)
+        cap = int(tare_samples)
+        self._S = S = np.zeros((_HIST + cap, 6))
+        self._truth, self._bias, self._w = S[_TRUTH], S[_BIAS], S[_RAW]  # views of the state array
         if bias is None:
-            self._bias = self._rng.standard_normal(6) * _channels("bias_std", bias_std)
+            S[_BIAS] = self._rng.standard_normal(6) * _channels("bias_std", bias_std)
         else:
-            self._bias = as_finite_vector("bias", bias, 6).copy()
+            S[_BIAS] = as_finite_vector("bias", bias, 6)
         self._sat_level = self._range * self.saturation_fraction
+        S[_NOISE] = self.noise_std
+        S[_DRIFT] = self.bias_drift
+        S[_SAT] = self._sat_level
+        S[_RES] = self.resolution
+        self._drifts = bool(np.any(self.bias_drift > 0))
+        self._noisy = bool(np.any(self.noise_std > 0))
+        S[_META, 2] = float(self._drifts)
+        S[_META, 3] = float(self._noisy)
         self.faults = faults if isinstance(faults, FaultInjection) else FaultInjection(faults or ())
         self._t0 = finite_float("t0", t0)
+        self._period = 1.0 / self._rate_hz
         self._k = 0  # index of the next measurement
+        self._next_t = self._t0  # its time on the grid
         self._seq = 0  # next sequence number
-        self._truth = np.zeros(6)
         self._truth_t = -math.inf
         self._bias_t = self._t0
         self._queue: deque[tuple[float, WrenchSample]] = deque()
         self._latest: WrenchSample | None = None
-        self._raw_history: deque[NDArray[np.float64]] = deque(maxlen=int(tare_samples))
-        self._tare_offset = np.zeros(6)
+        self._z = np.empty(0)  # block of Gaussian draws, consumed from _zi on
+        self._zi = 0
         self._tared = False
         self._saturated = False
         self.n_measured = 0
@@ -294,7 +404,7 @@ class SimulatedForceSensor(ForceSensor):
     @property
     def tare_offset(self) -> NDArray[np.float64]:
         """Offset subtracted since the last tare (6,) (a copy)."""
-        return self._tare_offset.copy()
+        return self._S[_TARE].copy()
 
     @property
     def next_measurement_time(self) -> float:
@@ -322,15 +432,18 @@ class SimulatedForceSensor(ForceSensor):
             raise InputError(
                 f"{self._name}.t", f"truth time must be finite and non-decreasing (previous {self._truth_t})", value=t
             )
-        self._truth = as_finite_vector(f"{self._name}.truth", wrench, 6).copy()
+        if not (
+            type(wrench) is np.ndarray
+            and wrench.shape == (6,)
+            and wrench.dtype == np.float64
+            and _copy_if_finite(wrench, self._truth)
+        ):
+            self._truth[:] = as_finite_vector(f"{self._name}.truth", wrench, 6)
         self._truth_t = tt
-        period = 1.0 / self._rate_hz
-        while True:
-            tk = self._t0 + self._k * period
-            if tk > tt + _EPS_T:
-                break
-            self._measure(tk)
+        while self._next_t <= tt + _EPS_T:
+            self._measure(self._next_t)
             self._k += 1
+            self._next_t = self._t0 + self._k * self._period
         return self.sample(tt)
 
     def sample(self, t: float) -> WrenchSample | None:
@@ -352,12 +465,15 @@ class SimulatedForceSensor(ForceSensor):
         Raises:
             SensorFault: No measurement yet, or the current load saturates the sensor.
         """
-        if not self._raw_history:
+        nxt, filled = int(self._S[_META, 0]), int(self._S[_META, 1])
+        if not filled:
             raise SensorFault(self._name, "cannot tare before the first measurement")
-        raw = np.mean(np.asarray(self._raw_history), axis=0)
+        hist = self._S[_HIST:]
+        rows = np.arange(nxt - filled, nxt) % hist.shape[0]  # oldest first
+        raw = np.mean(hist[rows], axis=0)
         if np.any(np.abs(raw) >= self._sat_level):
             raise SensorFault(self._name, "cannot tare while the load saturates the sensor", STATUS_SATURATED)
-        self._tare_offset = raw
+        self._S[_TARE] = raw
         self._tared = True
         self._saturated = False
 
@@ -365,14 +481,58 @@ class SimulatedForceSensor(ForceSensor):
     def _measure(self, tk: float) -> None:
         self.n_measured += 1
         dt = tk - self._bias_t
-        if dt > 0 and np.any(self.bias_drift > 0):
-            self._bias += self.bias_drift * math.sqrt(dt) * self._rng.standard_normal(6)
         self._bias_t = tk
-        w = self._truth + self._bias
-        if np.any(self.noise_std > 0):
-            w = w + self.noise_std * self._rng.standard_normal(6)
-        lost = self.drop_rate > 0 and self._rng.random() < self.drop_rate
-        active = self.faults.active(tk) if len(self.faults) else []
+        rng = self._rng
+        need = (6 if dt > 0 and self._drifts else 0) + (6 if self._noisy else 0)
+        if self.drop_rate > 0:  # uniform draws interleave with the Gaussian ones: this measurement's own
+            z = rng.standard_normal(need) if need else self._z
+            zi = 0
+            lost = rng.random() < self.drop_rate
+        else:
+            if self._zi + need > self._z.shape[0]:  # next block; the leftover draws come first
+                fresh = rng.standard_normal(12 * _NOISE_BLOCK)
+                self._z = np.concatenate((self._z[self._zi :], fresh))
+                self._zi = 0
+            z = self._z
+            zi = self._zi
+            lost = False
+        active = self.faults.active(tk) if len(self.faults) else None
+        out = np.empty(6)
+        if not active:
+            zi, sat = sensor_measure(self._S, z, zi, dt, out)
+            status = STATUS_OK
+        else:
+            zi = sensor_measure_raw(self._S, z, zi, dt)
+            status, stuck, lost, nonfinite = self._apply_faults(active, tk, self._w, lost)
+            sat = sensor_measure_finish(self._S, out)
+            for element, value in nonfinite:
+                if element is None:
+                    out[:] = value
+                else:
+                    out[element] = value
+        if self.drop_rate <= 0:
+            self._zi = zi
+        if sat:
+            self._saturated = True
+        if self._saturated:
+            status |= STATUS_SATURATED
+        seq = self._seq
+        self._seq += 1
+        if lost:
+            self.n_dropped += 1
+            return
+        if active and stuck:
+            prev = self._queue[-1][1] if self._queue else self._latest
+            if prev is not None:
+                self._queue.append((tk + self.latency_s, prev))
+                return
+        sample = WrenchSample.unchecked(self._name, tk, seq, out, self._frame, status)
+        self._queue.append((tk + self.latency_s, sample))
+
+    def _apply_faults(
+        self, active: list[Fault], tk: float, w: NDArray[np.float64], lost: bool
+    ) -> tuple[int, bool, bool, list[tuple[int | None, float]]]:
+        """Fault effects on the raw measurement ``w`` (in place): ``(status, stuck, lost, non-finite)``."""
         status = STATUS_OK
         stuck = False
         nonfinite: list[tuple[int | None, float]] = []
@@ -393,34 +553,7 @@ class SimulatedForceSensor(ForceSensor):
                 nonfinite.append((f.element, math.nan))
             elif kind == "inf":
                 nonfinite.append((f.element, -math.inf if f.magnitude < 0 else math.inf))
-        if np.any(np.abs(w) > self._sat_level):
-            self._saturated = True
-            w = np.clip(w, -self._sat_level, self._sat_level)
-        res = self.resolution
-        if np.any(res > 0):
-            step = np.where(res > 0, res, 1.0)
-            w = np.where(res > 0, np.round(w / step) * step, w)
-        self._raw_history.append(w)
-        out = w - self._tare_offset
-        for element, value in nonfinite:
-            if element is None:
-                out[:] = value
-            else:
-                out[element] = value
-        if self._saturated:
-            status |= STATUS_SATURATED
-        seq = self._seq
-        self._seq += 1
-        if lost:
-            self.n_dropped += 1
-            return
-        if stuck:
-            prev = self._queue[-1][1] if self._queue else self._latest
-            if prev is not None:
-                self._queue.append((tk + self.latency_s, prev))
-                return
-        sample = WrenchSample(self._name, tk, seq, out, self._frame, status)
-        self._queue.append((tk + self.latency_s, sample))
+        return status, stuck, lost, nonfinite
 
     @staticmethod
     def _add(w: NDArray[np.float64], element: int | None, value: float) -> None:
