@@ -35,6 +35,13 @@ Filtering, per axis, on the sensor's sample grid (200 Hz):
   ``tau = 1 / (2 pi cutoff_hz)``; ramp lag ``T (1 - a) / a``.
 * ``"none"``: the latest sample as is.
 
+Speed: the wrench algebra is one compiled kernel (:func:`estimator_measure`)
+and the Kalman step another (:func:`kalman_step`, also behind
+:meth:`SteadyStateKalman.update`); with the default filter a whole
+:meth:`ForceEstimator.update` is one fused kernel call
+(:func:`estimator_step`) on arrays preallocated in ``__init__``, about 4-5 us
+per 500 Hz tick (plus the model's ``tool_pose`` when ``R_T`` is not given).
+
 The controller calls :meth:`ForceEstimator.update` at 500 Hz; between samples
 the Kalman output is extrapolated with its velocity estimate to the call time
 (at most ``max_extrapolation_s``). Each :class:`ForceEstimate` carries, per
@@ -65,14 +72,142 @@ import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
 from .._checks import as_finite_vector, check_positive
+from .._jit import njit
 from ..errors import ConfigError, InputError, ModelError, SensorFault
 from .base import STATUS_OK, WrenchSample
 from .sim_sensors import DRILL_DEFAULTS, WRIST_DEFAULTS
 from .wrench import STANDARD_GRAVITY, ToolLoad
 
-__all__ = ["FilterKind", "ForceEstimate", "ForceEstimator", "LowPass", "SteadyStateKalman", "kalman_design"]
+__all__ = [
+    "FilterKind",
+    "ForceEstimate",
+    "ForceEstimator",
+    "LowPass",
+    "SteadyStateKalman",
+    "estimator_measure",
+    "estimator_step",
+    "kalman_design",
+    "kalman_step",
+]
 
 FilterKind = Literal["kalman", "lowpass", "none"]
+
+# -- kernels ------------------------------------------------------------------------------------------
+# offsets into an estimator's constants-and-scratch vector E (see ForceEstimator.__init__)
+_E_BD, _E_BW, _E_M, _E_MG, _E_CT, _E_FT, _E_H, _E_KT, _E_KH, _E_DT, _E_SIZE = 0, 6, 12, 48, 51, 54, 57, 63, 69, 81, 82
+
+
+@njit
+def _all_finite(x: NDArray[np.float64]) -> bool:
+    for i in range(x.shape[0]):
+        if not math.isfinite(x[i]):
+            return False
+    return True
+
+
+@njit
+def kalman_step(X: NDArray[np.float64], K: NDArray[np.float64], dt: float, z: NDArray[np.float64], steps: int) -> None:
+    """One steady-state constant-velocity Kalman step for n axes, in place on ``X = [x_1..x_n, x'_1..x'_n]``.
+
+    ``K`` is the gain, flat ``[k0_1..k0_n, k1_1..k1_n]``. ``steps >= 1``: predict
+    ``steps`` periods ``dt``, correct with ``z`` (n,):
+    ``x <- (1 - k0) (x + h x') + k0 z``, ``x' <- -k1 x + (1 - k1 h) x' + k1 z``
+    with ``h = steps dt`` (the rows of ``X <- A_k X + B z``).
+    ``steps < 0``: restart at ``z`` with zero rate.
+    """
+    n = z.shape[0]
+    if steps < 0:
+        for i in range(n):
+            X[i] = z[i]
+            X[n + i] = 0.0
+        return
+    h = steps * dt
+    for i in range(n):
+        k0 = K[i]
+        k1 = K[n + i]
+        x = X[i]
+        v = X[n + i]
+        X[i] = ((1.0 - k0) * x + ((1.0 - k0) * h) * v) + k0 * z[i]
+        X[n + i] = (-k1 * x + (1.0 - k1 * h) * v) + k1 * z[i]
+
+
+@njit
+def estimator_measure(
+    E: NDArray[np.float64],
+    R_T: NDArray[np.float64],
+    D: NDArray[np.float64],
+    W: NDArray[np.float64],
+    drill: bool,
+    wrist: bool,
+) -> None:
+    """Raw estimates from bias-free samples (the model of the module docstring), into ``E``.
+
+    ``drill``: ``F_T = R_T (D - b_D)[:3]``; ``wrist``:
+    ``F_H = blockdiag(R_T, R_T) M (W - b_W) - [m g + F_T, (R_T c_T) x m g]``
+    with the newest ``F_T``. ``E`` holds the constants (``b_D``, ``b_W``, ``M``,
+    ``m g``, ``c_T``) and receives ``F_T`` and ``F_H`` (offsets ``_E_*``).
+    """
+    if drill:
+        d0 = D[0] - E[_E_BD]
+        d1 = D[1] - E[_E_BD + 1]
+        d2 = D[2] - E[_E_BD + 2]
+        for r in range(3):
+            E[_E_FT + r] = R_T[r, 0] * d0 + R_T[r, 1] * d1 + R_T[r, 2] * d2
+    if wrist:
+        w = np.empty(6)
+        for i in range(6):
+            w[i] = W[i] - E[_E_BW + i]
+        v = np.zeros(6)
+        for r in range(6):
+            acc = 0.0
+            for c in range(6):
+                acc += E[_E_M + 6 * r + c] * w[c]
+            v[r] = acc
+        # gravity moment about the tip: (R_T c_T) x m g
+        c0 = R_T[0, 0] * E[_E_CT] + R_T[0, 1] * E[_E_CT + 1] + R_T[0, 2] * E[_E_CT + 2]
+        c1 = R_T[1, 0] * E[_E_CT] + R_T[1, 1] * E[_E_CT + 1] + R_T[1, 2] * E[_E_CT + 2]
+        c2 = R_T[2, 0] * E[_E_CT] + R_T[2, 1] * E[_E_CT + 1] + R_T[2, 2] * E[_E_CT + 2]
+        g0, g1, g2 = E[_E_MG], E[_E_MG + 1], E[_E_MG + 2]
+        gm = (c1 * g2 - c2 * g1, c2 * g0 - c0 * g2, c0 * g1 - c1 * g0)
+        for r in range(3):
+            f = R_T[r, 0] * v[0] + R_T[r, 1] * v[1] + R_T[r, 2] * v[2]
+            tq = R_T[r, 0] * v[3] + R_T[r, 1] * v[4] + R_T[r, 2] * v[5]
+            E[_E_H + r] = f - (E[_E_MG + r] + E[_E_FT + r])
+            E[_E_H + 3 + r] = tq - gm[r]
+
+
+@njit
+def estimator_step(
+    E: NDArray[np.float64],
+    XT: NDArray[np.float64],
+    XH: NDArray[np.float64],
+    R_T: NDArray[np.float64],
+    D: NDArray[np.float64],
+    W: NDArray[np.float64],
+    steps_d: int,
+    steps_w: int,
+    tau_t: float,
+    tau_h: float,
+    F_H: NDArray[np.float64],
+    F_T: NDArray[np.float64],
+) -> None:
+    """A whole Kalman-filtered estimate: :func:`estimator_measure`, :func:`kalman_step`, extrapolation.
+
+    ``steps_d`` / ``steps_w``: 0 no new drill / wrist sample, k >= 1 a new one k
+    periods after the previous, -1 a new one that restarts its filter. ``XT``
+    (6,) and ``XH`` (12,) are the filter states. Outputs ``F_T = x + tau_t x'``
+    and ``F_H = x + tau_h x'`` (zeros for a negative tau: filter not started).
+    """
+    estimator_measure(E, R_T, D, W, steps_d != 0, steps_w != 0)
+    dt = E[_E_DT]
+    if steps_d != 0:
+        kalman_step(XT, E[_E_KT : _E_KT + 6], dt, E[_E_FT : _E_FT + 3], steps_d)
+    if steps_w != 0:
+        kalman_step(XH, E[_E_KH : _E_KH + 12], dt, E[_E_H : _E_H + 6], steps_w)
+    for i in range(3):
+        F_T[i] = XT[i] + tau_t * XT[3 + i] if tau_t >= 0.0 else 0.0
+    for i in range(6):
+        F_H[i] = XH[i] + tau_h * XH[6 + i] if tau_h >= 0.0 else 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -176,6 +311,7 @@ class SteadyStateKalman:
         self.B[n2:] = np.diag(self.K[1])
         self._A: dict[int, NDArray[np.float64]] = {}
         self._A1 = self.transition(1)
+        self._K = np.ascontiguousarray(self.K.ravel())  # [k0_1..k0_n, k1_1..k1_n] for kalman_step
         self.X = np.zeros(2 * n2)
         self.initialised = False
 
@@ -206,19 +342,19 @@ class SteadyStateKalman:
         return self.X[self.n :]
 
     def reset(self, z: NDArray[np.float64] | None = None) -> None:
-        """Restart the filter at ``z`` (rate 0), or uninitialised when None."""
-        self.X = np.zeros(2 * self.n)
+        """Restart the filter at ``z`` (rate 0), or uninitialised when None (in place on ``X``)."""
+        self.X[:] = 0.0
         if z is not None:
             self.X[: self.n] = z
         self.initialised = z is not None
 
     def update(self, z: NDArray[np.float64], steps: int = 1) -> None:
-        """Predict ``steps`` sample periods (>= 1), then correct with measurement ``z`` (n,)."""
+        """Predict ``steps`` sample periods (>= 1), then correct with measurement ``z`` (n,) (:func:`kalman_step`)."""
         if not self.initialised:
             self.reset(z)
             return
-        A = self._A1 if steps == 1 else self.transition(steps)
-        self.X = A @ self.X + self.B @ z
+        zz = np.ascontiguousarray(z, dtype=np.float64)
+        kalman_step(self.X, self._K, self.dt, zz, int(steps))
 
     def extrapolate(self, tau: float) -> NDArray[np.float64]:
         """Value predicted ``tau`` seconds after the last sample (new array)."""
@@ -360,7 +496,7 @@ class _Track:
         self.status = int(s.status)
         if self.seq is not None and s.seq <= self.seq:
             return 0  # repeated (stuck) or out-of-order: not fresh data
-        if s.status != STATUS_OK or not math.isfinite(float(s.wrench.sum())):
+        if s.status != STATUS_OK or not _all_finite(s.wrench):
             self.n_rejected += 1
             return 0
         if self.seq is None:
@@ -436,9 +572,24 @@ class ForceEstimator:
         self.tool_frame: str = str(getattr(model, "tool_frame", "tool_tip"))
         self._wrist = _Track("wrist", self.sensor_frame)
         self._drill = _Track("drill", self.tool_frame)
-        self._F_T_raw = np.zeros(3)
         self._mg = self.tool.mass * self.tool.gravity
-        self._G3 = -_skew(self._mg)  # a x mg = -[mg]x a
+        # constants and scratch of the kernels (offsets _E_*): biases, M, m g, c_T, raw F_T and F_H, gains
+        E = np.zeros(_E_SIZE)
+        E[_E_M : _E_M + 36] = self._M.ravel()
+        E[_E_MG : _E_MG + 3] = self._mg
+        E[_E_CT : _E_CT + 3] = self._c_T
+        E[_E_DT] = self.period_s
+        if filter == "kalman":
+            E[_E_KT : _E_KT + 6] = self._fT._K
+            E[_E_KH : _E_KH + 12] = self._fH._K
+        self._E = E
+        self._F_T_raw = E[_E_FT : _E_FT + 3]  # views
+        self._h_raw = E[_E_H : _E_H + 6]
+        self._kalman = filter == "kalman"
+        # a model with check_q (forcectl's RobotModel) validates q in tool_pose itself (InputError naming q)
+        self._model_checks_q = callable(getattr(model, "check_q", None))
+        self._no_sample = np.zeros(6)
+        self._no_sample.setflags(write=False)  # stands in for a missing sample (samples are read-only)
 
     # ------------------------------------------------------------------ set-up
     def _rigid_offset(self) -> None:
@@ -550,6 +701,8 @@ class ForceEstimator:
         R_S = np.asarray(R_T) @ self._R_TS
         self._bias_W = W - self.tool.gravity_wrench(R_S)
         self._bias_D = D
+        self._E[_E_BW : _E_BW + 6] = self._bias_W
+        self._E[_E_BD : _E_BD + 6] = D
         self._fT.reset()
         self._fH.reset()
         self._wrist = _Track("wrist", self.sensor_frame)
@@ -598,36 +751,71 @@ class ForceEstimator:
             InputError: ``q`` is malformed or non-finite, or a sample is in
                 another frame than the wrist-sensor / tool frame (``"wrist.frame"``).
         """
-        bW, bD = self._bias_W, self._bias_D
-        if bW is None or bD is None:
+        if self._bias_W is None:
             raise SensorFault("wrist", "no valid tare: call ForceEstimator.tare() with the robot still and unloaded")
         if R_T is None:
-            qq = as_finite_vector("q", q, self.nq)
-            R_T = np.asarray(self.model.tool_pose(qq)[1])
-        period = self.period_s
-        kd = self._drill.accept(drill, period)
-        if kd and drill is not None:
-            self._F_T_raw = R_T @ (drill.wrench[:3] - bD[:3])
-            self._feed(self._fT, self._F_T_raw, kd)
-        kw = self._wrist.accept(wrist, period)
-        if kw and wrist is not None:
-            v = self._M @ (wrist.wrench - bW)  # tool axes, about the tip
-            h = (R_T @ v.reshape(2, 3).T).T.ravel()  # world axes: [R_T v_f, R_T v_tau]
-            h[:3] -= self._mg + self._F_T_raw
-            h[3:] -= self._G3 @ (R_T @ self._c_T)  # gravity moment (R_T c_T) x m g
-            self._feed(self._fH, h, kw)
+            if not self._model_checks_q:
+                q = as_finite_vector("q", q, self.nq)
+            R_T = self.model.tool_pose(q)[1]
+        R = R_T if type(R_T) is np.ndarray and R_T.dtype == np.float64 else np.asarray(R_T, dtype=np.float64)
+        dtrack, wtrack = self._drill, self._wrist
+        # a sample seen before is skipped here (the common case at 500 Hz over 200 Hz samples)
+        kd = 0 if drill is None or drill is dtrack.received else dtrack.accept(drill, self.period_s)
+        try:
+            kw = 0 if wrist is None or wrist is wtrack.received else wtrack.accept(wrist, self.period_s)
+        except InputError:  # a wrist sample in the wrong frame: the new drill sample still counts
+            if kd:
+                self._feed_raw(R, drill, None, kd, 0)
+            raise
         tt = float(t)
-        return ForceEstimate(
-            tt,
-            self._output(self._fH, tt - self._wrist.t),
-            self._output(self._fT, tt - self._drill.t),
-            tt - self._wrist.t,
-            tt - self._drill.t,
-            self._wrist.seq,
-            self._drill.seq,
-            self._wrist.status,
-            self._drill.status,
-        )
+        age_w = tt - wtrack.t
+        age_d = tt - dtrack.t
+        fT, fH = self._fT, self._fH
+        if self._kalman:
+            sd = self._steps(fT, kd) if kd else 0
+            sw = self._steps(fH, kw) if kw else 0
+            xmax = self.max_extrapolation_s
+            F_H = np.empty(6)
+            F_T = np.empty(3)
+            estimator_step(
+                self._E,
+                fT.X,
+                fH.X,
+                R,
+                drill.wrench if kd and drill is not None else self._no_sample,
+                wrist.wrench if kw and wrist is not None else self._no_sample,
+                sd,
+                sw,
+                ((age_d if age_d < xmax else xmax) if age_d > 0.0 else 0.0) if fT.initialised else -1.0,
+                ((age_w if age_w < xmax else xmax) if age_w > 0.0 else 0.0) if fH.initialised else -1.0,
+                F_H,
+                F_T,
+            )
+        else:
+            self._feed_raw(R, drill, wrist, kd, kw)
+            F_H = self._output(fH, age_w)
+            F_T = self._output(fT, age_d)
+        return ForceEstimate(tt, F_H, F_T, age_w, age_d, wtrack.seq, dtrack.seq, wtrack.status, dtrack.status)
+
+    def _steps(self, filt: Any, k: int) -> int:
+        """Kernel step code of a new sample k periods after the previous (0: none, -1: restart the filter)."""
+        if not k:
+            return 0
+        if k * self.period_s > self.max_gap_s or not filt.initialised:
+            filt.initialised = True
+            return -1
+        return k
+
+    def _feed_raw(
+        self, R_T: NDArray[np.float64], drill: WrenchSample | None, wrist: WrenchSample | None, kd: int, kw: int
+    ) -> None:
+        """Raw estimates of the new samples (:func:`estimator_measure`) into the filters, one at a time."""
+        if kd and drill is not None:
+            estimator_measure(self._E, R_T, drill.wrench, self._no_sample, True, False)
+            self._feed(self._fT, self._F_T_raw, kd)
+        if kw and wrist is not None:
+            estimator_measure(self._E, R_T, self._no_sample, wrist.wrench, False, True)
+            self._feed(self._fH, self._h_raw, kw)
 
     def _feed(self, filt: Any, z: NDArray[np.float64], steps: int) -> None:
         if steps * self.period_s > self.max_gap_s:
