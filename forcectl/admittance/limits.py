@@ -40,6 +40,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .._checks import as_finite_vector, check_positive
 from ..errors import InputError, ModelError, SolverError
+from ._qp import bounds_kernel
 
 __all__ = ["JointLimits"]
 
@@ -90,7 +91,7 @@ class JointLimits:
     nq: int
     _identity: bool = field(init=False, repr=False)
     _gather: NDArray[np.intp] = field(init=False, repr=False)
-    _q_bounds: NDArray[np.float64] = field(init=False, repr=False)
+    _q_index_f: NDArray[np.float64] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         nv = len(self.names)
@@ -119,9 +120,9 @@ class JointLimits:
         object.__setattr__(self, "q_index", idx)
         object.__setattr__(self, "_identity", self.nq == nv and bool(np.all(idx == np.arange(nv))))
         object.__setattr__(self, "_gather", np.where(idx >= 0, idx, 0))
-        q_bounds = np.vstack([hi, lo])
-        q_bounds.setflags(write=False)
-        object.__setattr__(self, "_q_bounds", q_bounds)
+        q_index_f = idx.astype(np.float64)  # the kernels take one float dtype
+        q_index_f.setflags(write=False)
+        object.__setattr__(self, "_q_index_f", q_index_f)
 
     @property
     def nv(self) -> int:
@@ -191,32 +192,33 @@ class JointLimits:
         """Hot-path form of :meth:`bounds`: validated inputs, results written into ``lower``/``upper``.
 
         ``scale`` is :meth:`scale` of dt, ``work`` a (2, nv) scratch array owned by
-        the caller (so that several solvers may share one JointLimits). No
-        validation is done here.
+        the caller (kept for compatibility; the compiled kernel needs no scratch).
+        No validation is done here. One implementation with the solver's hot path
+        (:func:`forcectl.admittance._qp.bounds_kernel`).
         """
-        qp = self.joint_positions(q)
-        # Rows of the stacked buffer: 0 -> upper bound, 1 -> minus the lower bound, so one
-        # subtract / scale / clamp sequence serves both (u = min(v, max((q_upper - q)/dt, 0)),
-        # -l = min(v, max((q - q_lower)/dt, 0))).
-        buf = work
-        np.subtract(self._q_bounds, qp, out=buf)
-        np.multiply(buf, scale, out=buf)
-        np.maximum(buf, 0.0, out=buf)
-        np.minimum(buf, self.velocity, out=buf)
-        upper[:] = buf[0]
-        np.negative(buf[1], out=lower)
-        if dq_lower is not None:
-            np.maximum(lower, dq_lower, out=lower)
-        if dq_upper is not None:
-            np.minimum(upper, dq_upper, out=upper)
-        if (dq_lower is not None or dq_upper is not None) and (lower > upper).any():
-            i = int(np.flatnonzero(lower > upper)[0])
-            raise SolverError(
-                "bounds",
-                "infeasible",
-                f"{_BOUNDS_SET} with extra bounds dq_lower/dq_upper: empty at joint {self.names[i]!r} "
-                f"(joint box ∩ extra window gives [{lower[i]:.6g}, {upper[i]:.6g}])",
-            )
+        bad = bounds_kernel(
+            q,
+            self.q_upper,
+            self.q_lower,
+            self.velocity,
+            self._q_index_f,
+            float(scale[0, 0]),
+            float(scale[1, 0]),
+            dq_lower,
+            dq_upper,
+            lower,
+            upper,
+        )
+        if bad >= 0:
+            self._raise_empty(bad, lower, upper)
+
+    def _raise_empty(self, i: int, lower: NDArray[np.float64], upper: NDArray[np.float64]) -> None:
+        raise SolverError(
+            "bounds",
+            "infeasible",
+            f"{_BOUNDS_SET} with extra bounds dq_lower/dq_upper: empty at joint {self.names[i]!r} "
+            f"(joint box ∩ extra window gives [{lower[i]:.6g}, {upper[i]:.6g}])",
+        )
 
     def violation(self, q: ArrayLike, dq: ArrayLike, dt: float) -> NDArray[np.float64]:
         """Per-joint amount [m/s or rad/s] by which ``dq`` leaves the box of :meth:`bounds` (0 inside)."""

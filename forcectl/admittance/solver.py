@@ -21,7 +21,13 @@ and objective = 2 (0.5 dq'H dq + f'dq) + |W sigma G F_H|^2. For nv < 6 (the
 one where the damping picks the small-velocity solution.
 
 The hot path (:meth:`AdmittanceSolver.solve`) writes into buffers allocated
-once; the only per-call arrays are the Jacobian and the returned dq.
+once; the only per-call arrays are the Jacobian and the returned dq. The QP
+matrices and the box are built by one compiled kernel
+(:func:`forcectl.admittance._qp.admittance_kernel`) for every backend; with the
+``"boxqp"`` backend the same call also solves the QP, so a tick costs one
+compiled call after cheap type checks (inputs that are not float64 arrays of
+the right shape, or that the kernel finds non-finite, go through the full
+validators, which name the signal).
 """
 
 from __future__ import annotations
@@ -38,9 +44,13 @@ from numpy.typing import ArrayLike, NDArray
 from .._checks import check_positive
 from ..config import AdmittanceParams
 from ..errors import ConfigError, SolverError
-from .backends import DEFAULT_BACKEND, QPBackend, make_backend
+from ._qp import BUILD_BAD_INPUT, BUILD_INFEASIBLE, admittance_kernel
+from .backends import DEFAULT_BACKEND, BoxQPBackend, QPBackend, make_backend
 from .kinematics import RobotModel, _fast_matrix, _fast_vector
 from .limits import check_extra_bound
+
+_F64 = np.dtype(np.float64)
+_BOX = "joint bounds (velocity, position over dt, extra)"
 
 __all__ = ["AdmittanceSolver", "SolveResult"]
 
@@ -97,7 +107,7 @@ class AdmittanceSolver:
 
     Example:
         >>> model = RobotModel.rems()
-        >>> solver = AdmittanceSolver(model)            # persistent DAQP workspace
+        >>> solver = AdmittanceSolver(model)            # compiled box-QP solver, warm-started
         >>> dq = solver.solve(model.q_neutral, [2.0, 0, 0, 0, 0, 0], sigma=1.0, dt=0.002)
 
     Attributes:
@@ -119,7 +129,8 @@ class AdmittanceSolver:
         Args:
             model: Robot model (tool frame Jacobian and joint limits).
             params: Admittance parameters; default ``AdmittanceParams()``.
-            backend: ``"daqp"`` (default, persistent), ``"osqp"`` (persistent),
+            backend: ``"boxqp"`` (default: compiled exact active set, fused with the build),
+                ``"daqp"`` (persistent), ``"osqp"`` (persistent),
                 ``"qpsolvers/<name>"`` or any other qpsolvers solver name.
             backend_options: Solver settings passed through to the backend.
 
@@ -137,24 +148,32 @@ class AdmittanceSolver:
         nv = model.nv
         self._backend: QPBackend = make_backend(backend, nv, backend_options)
         self.backend = self._backend.name
-        self._limits = model.limits
+        self._limits = lim = model.limits
         w2 = params.weight_diagonal**2
-        self._w2col = w2.reshape(6, 1).copy()
         self._w2 = w2
         self._neg_g = -params.gain_matrix_diagonal  # -G diagonal [m/(s*N)], [rad/(s*N*m)]
         self._damping = float(params.damping)
-        # buffers reused every tick
-        self._WJ = np.empty((6, nv))
-        self._H = np.empty((nv, nv))
-        self._H_diag = np.einsum("ii->i", self._H)  # writable view of the diagonal
-        self._b = np.empty(6)  # -(sigma G F_H)
-        self._f = np.empty(nv)
-        self._lower = np.empty(nv)
-        self._upper = np.empty(nv)
-        self._work = np.empty((2, nv))
-        self._scale = np.zeros((2, 1))  # [[1/dt], [-1/dt]] for the last dt seen
-        self._scale_dt = math.nan
-        self._weighted = params.weights is not None
+        # the kernel's constants (layout in forcectl.admittance._qp)
+        self._cfg = np.concatenate(
+            [lim.q_upper, lim.q_lower, lim.velocity, lim._q_index_f, w2, self._neg_g, [self._damping]]
+        )
+        self._cfg.setflags(write=False)
+        # buffers reused every tick: H, f, lower, upper, b = -(sigma G F_H), views of one array
+        self._wsp = np.zeros(nv * nv + 3 * nv + 6)
+        o = nv * nv
+        self._H = self._wsp[:o].reshape(nv, nv)
+        self._f = self._wsp[o : o + nv]
+        self._lower = self._wsp[o + nv : o + 2 * nv]
+        self._upper = self._wsp[o + 2 * nv : o + 3 * nv]
+        self._b = self._wsp[o + 3 * nv :]
+        self._x_scratch = np.empty(nv)
+        self._nv = nv
+        self._qshape = (model.nq,)
+        self._vshape = (nv,)
+        self._jshape = (6, nv)
+        # the boxqp backend is solved inside the build kernel (one compiled call per tick)
+        self._fused = isinstance(self._backend, BoxQPBackend)
+        self._state = self._backend.state if isinstance(self._backend, BoxQPBackend) else np.zeros((2, nv))
 
     def __repr__(self) -> str:
         return f"AdmittanceSolver(model={self.model!r}, backend={self.backend!r})"
@@ -164,6 +183,97 @@ class AdmittanceSolver:
         self._backend.reset()
 
     # -- the QP ------------------------------------------------------------
+    def _validated(
+        self,
+        q: ArrayLike,
+        F_H: ArrayLike,
+        sigma: float,
+        dt: float,
+        dq_lower: ArrayLike | None,
+        dq_upper: ArrayLike | None,
+        J: ArrayLike | None,
+    ) -> tuple[Any, ...]:
+        """The full validation (raises naming the first bad signal or parameter)."""
+        qv = self.model.check_q(q)
+        F = _fast_vector("F_H", F_H, 6)
+        s = _scalar("sigma", sigma, allow_zero=True)
+        dt_s = _scalar("dt", dt, allow_zero=False)
+        nv = self._nv
+        xl = None if dq_lower is None else check_extra_bound("dq_lower", dq_lower, nv, math.inf)
+        xu = None if dq_upper is None else check_extra_bound("dq_upper", dq_upper, nv, -math.inf)
+        Jm = self.model.jacobian_unchecked(qv) if J is None else _fast_matrix("J", J, (6, nv))
+        return qv, Jm, F, s, dt_s, xl, xu
+
+    def _fast_args(
+        self,
+        q: Any,
+        F_H: Any,
+        sigma: Any,
+        dt: Any,
+        dq_lower: Any,
+        dq_upper: Any,
+        J: Any,
+    ) -> bool:
+        """True when every input has the type, dtype and shape the kernel takes (values checked there)."""
+        return (
+            type(q) is np.ndarray
+            and q.dtype is _F64
+            and q.shape == self._qshape
+            and type(F_H) is np.ndarray
+            and F_H.dtype is _F64
+            and F_H.shape == (6,)
+            and type(sigma) is float
+            and 0.0 <= sigma < math.inf
+            and type(dt) is float
+            and 0.0 < dt < math.inf
+            and (
+                dq_lower is None
+                or (type(dq_lower) is np.ndarray and dq_lower.dtype is _F64 and dq_lower.shape == self._vshape)
+            )
+            and (
+                dq_upper is None
+                or (type(dq_upper) is np.ndarray and dq_upper.dtype is _F64 and dq_upper.shape == self._vshape)
+            )
+            and (J is None or (type(J) is np.ndarray and J.dtype is _F64 and J.shape == self._jshape))
+        )
+
+    def _kernel(
+        self,
+        q: ArrayLike,
+        F_H: ArrayLike,
+        sigma: float,
+        dt: float,
+        dq_lower: ArrayLike | None,
+        dq_upper: ArrayLike | None,
+        J: ArrayLike | None,
+        x: NDArray[np.float64] | None,
+    ) -> float:
+        """Build the QP into the buffers and, when ``x`` is given (boxqp only), solve it into x; returns fval."""
+        solve = x is not None
+        out = x if x is not None else self._x_scratch
+        code = BUILD_BAD_INPUT
+        fval = math.nan
+        if self._fast_args(q, F_H, sigma, dt, dq_lower, dq_upper, J):
+            Jm = self.model.jacobian_unchecked(q) if J is None else J  # type: ignore[arg-type]
+            code, fval = admittance_kernel(
+                q, Jm, F_H, sigma, dt, dq_lower, dq_upper, self._cfg, self._wsp, self._state, out, solve
+            )
+        if code == BUILD_BAD_INPUT:  # not the fast types, or a bad value: validate in full (raises)
+            qv, Jv, F, s, dt_s, xl, xu = self._validated(q, F_H, sigma, dt, dq_lower, dq_upper, J)
+            code, fval = admittance_kernel(qv, Jv, F, s, dt_s, xl, xu, self._cfg, self._wsp, self._state, out, solve)
+            if code == BUILD_BAD_INPUT:  # pragma: no cover - the validators accept only finite values
+                raise SolverError(self.backend, "non-finite input", _BOX)
+        if code == BUILD_INFEASIBLE:
+            i = int(np.flatnonzero(self._lower > self._upper)[0])
+            try:
+                self._limits._raise_empty(i, self._lower, self._upper)
+            except SolverError as exc:
+                raise SolverError(self.backend, exc.status, exc.constraint_set) from None
+        if code != 0:
+            status = BoxQPBackend.STATUS.get(code, f"code {code}")
+            raise SolverError(self.backend, status, _BOX)
+        return fval
+
     def _build(
         self,
         q: ArrayLike,
@@ -175,47 +285,35 @@ class AdmittanceSolver:
         J: ArrayLike | None,
     ) -> None:
         """Validate inputs and fill H, f, lower, upper (buffers)."""
-        qv = self.model.check_q(q)
-        F = _fast_vector("F_H", F_H, 6)
-        s = _scalar("sigma", sigma, allow_zero=True)
-        dt_s = _scalar("dt", dt, allow_zero=False)
-        nv = self.model.nv
-        xl = None if dq_lower is None else check_extra_bound("dq_lower", dq_lower, nv, math.inf)
-        xu = None if dq_upper is None else check_extra_bound("dq_upper", dq_upper, nv, -math.inf)
-        if J is None:
-            Jm = self.model.jacobian_unchecked(qv)
-        else:
-            Jm = _fast_matrix("J", J, (6, nv))
-        try:
-            if dt_s != self._scale_dt:
-                self._scale_dt = dt_s
-                self._scale[0, 0] = 1.0 / dt_s
-                self._scale[1, 0] = -1.0 / dt_s
-            self._limits.bounds_into(qv, self._scale, xl, xu, self._work, self._lower, self._upper)
-        except SolverError as exc:
-            raise SolverError(self.backend, exc.status, exc.constraint_set) from None
-        if self._weighted:
-            np.multiply(self._w2col, Jm, out=self._WJ)  # W^2 J
-            WJ = self._WJ
-        else:
-            WJ = Jm  # W = I
-        np.dot(Jm.T, WJ, out=self._H)  # J' W^2 J
-        self._H_diag += self._damping
-        np.multiply(self._neg_g, F, out=self._b)
-        self._b *= s  # b = -sigma G F_H, the target twist with a minus sign [m/s, rad/s]
-        np.dot(WJ.T, self._b, out=self._f)  # f = -J' W^2 sigma G F_H
+        self._kernel(q, F_H, sigma, dt, dq_lower, dq_upper, J, None)
 
     def _run(self) -> tuple[NDArray[np.float64], float]:
         x, status, fval = self._backend.solve(self._H, self._f, self._lower, self._upper)
         if x is None:
-            raise SolverError(self.backend, status, "joint bounds (velocity, position over dt, extra)")
+            raise SolverError(self.backend, status, _BOX)
         if not (x.shape == (self.model.nv,) and math.isfinite(x.dot(x))):
             self._backend.reset()
-            raise SolverError(self.backend, "non-finite solution", "joint bounds (velocity, position over dt, extra)")
+            raise SolverError(self.backend, "non-finite solution", _BOX)
         # project onto the box: a no-op up to the solver's tolerance, so the bounds hold exactly
         np.minimum(x, self._upper, out=x)
         np.maximum(x, self._lower, out=x)
         return x, fval
+
+    def _solve(
+        self,
+        q: ArrayLike,
+        F_H: ArrayLike,
+        sigma: float,
+        dt: float,
+        dq_lower: ArrayLike | None,
+        dq_upper: ArrayLike | None,
+        J: ArrayLike | None,
+    ) -> tuple[NDArray[np.float64], float]:
+        if self._fused:
+            x = np.empty(self._nv)
+            return x, self._kernel(q, F_H, sigma, dt, dq_lower, dq_upper, J, x)
+        self._kernel(q, F_H, sigma, dt, dq_lower, dq_upper, J, None)
+        return self._run()
 
     def solve(
         self,
@@ -245,8 +343,7 @@ class AdmittanceSolver:
             SolverError: the extra bounds make the box empty, or the QP failed;
                 the caller should command zero velocity for this tick.
         """
-        self._build(q, F_H, sigma, dt, dq_lower, dq_upper, J)
-        return self._run()[0]
+        return self._solve(q, F_H, sigma, dt, dq_lower, dq_upper, J)[0]
 
     def solve_result(
         self,
@@ -261,8 +358,7 @@ class AdmittanceSolver:
     ) -> SolveResult:
         """Like :meth:`solve`, returning a :class:`SolveResult` with status, timing, objective and box."""
         t0 = time.perf_counter()
-        self._build(q, F_H, sigma, dt, dq_lower, dq_upper, J)
-        x, fval = self._run()
+        x, fval = self._solve(q, F_H, sigma, dt, dq_lower, dq_upper, J)
         elapsed = time.perf_counter() - t0
         const = float(self._b @ (self._w2 * self._b))  # |W sigma G F_H|^2
         objective = max(2.0 * fval + const, 0.0)

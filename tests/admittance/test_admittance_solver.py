@@ -141,7 +141,7 @@ def test_solve_result_fields_and_check(rems):
     solver = AdmittanceSolver(rems)
     r = solver.solve_result(rems.q_neutral, [100.0, 0, 0, 0, 0, 0], 1.0, DT)
     assert isinstance(r, SolveResult)
-    assert r.backend == "daqp" and r.status == "solved" and r.solve_time_s > 0
+    assert r.backend == "boxqp" and r.status == "solved" and r.solve_time_s > 0
     assert r.dq[0] == pytest.approx(0.02)  # the velocity limit of x_stage
     for arr in (r.dq, r.lower, r.upper):
         assert not arr.flags.writeable
@@ -319,5 +319,6 @@ def test_outside_limits_never_moves_further_out(rems):
         assert dq[0] <= 0.0 and dq[1] >= 0.0 and dq[4] >= 0.0
 
 
-def test_default_backend_is_persistent_daqp(rems):
-    assert AdmittanceSolver(rems).backend == "daqp"
+def test_default_backend_is_compiled_boxqp(rems):
+    assert AdmittanceSolver(rems).backend == "boxqp"
+    assert AdmittanceSolver(rems, backend="daqp").backend == "daqp"

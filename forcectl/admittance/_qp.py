@@ -1,0 +1,334 @@
+"""Compiled kernels of the admittance QP: the joint box, the QP matrices and an exact box-QP solver.
+
+One implementation each, used by :class:`~forcectl.admittance.JointLimits`
+(``bounds_into``), :class:`~forcectl.admittance.AdmittanceSolver` (``_build`` and the
+fused hot path of :meth:`~forcectl.admittance.AdmittanceSolver.solve`) and the
+``"boxqp"`` backend (:class:`~forcectl.admittance.backends.BoxQPBackend`).
+
+Layouts (float64 throughout, integers stored exactly):
+
+``cfg`` (4 nv + 13,): ``q_upper``, ``q_lower``, ``velocity``, ``q_index`` (each nv; q_index -1
+for joints without a scalar position), then ``W^2`` (6), ``-G`` (6) and ``damping``.
+
+``wsp`` (nv^2 + 3 nv + 6,): ``H`` (nv x nv, row-major), ``f``, ``lower``, ``upper`` (each nv)
+and ``b = -sigma G F_H`` (6).
+
+``state`` (2, nv): the box solver's warm start, row 0 the active set of the last
+solution (-1 at the lower bound, +1 at the upper, 0 free) and row 1 the last solution.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from .._jit import njit
+
+__all__ = [
+    "BUILD_BAD_INPUT",
+    "BUILD_INFEASIBLE",
+    "BUILD_OK",
+    "QP_ITERATION_LIMIT",
+    "QP_NOT_CONVEX",
+    "admittance_kernel",
+    "bounds_kernel",
+    "box_qp_kernel",
+]
+
+BUILD_OK = 0
+BUILD_BAD_INPUT = 1  # a non-finite q, F_H or J, or a NaN / excluding infinity in the extra bounds
+BUILD_INFEASIBLE = 2  # the extra bounds make the box empty for some joint
+QP_NOT_CONVEX = 3  # H is not positive definite on the free variables
+QP_ITERATION_LIMIT = 4
+
+_INF = math.inf
+
+
+@njit
+def bounds_kernel(
+    q: Any, qu: Any, ql: Any, vel: Any, qidx: Any, s_up: float, s_lo: float, xl: Any, xu: Any, lower: Any, upper: Any
+) -> int:
+    """Joint box of one period into ``lower``/``upper``; returns -1, or the first joint where it is empty.
+
+    ``upper = min(v, max((q_upper - q) s_up, 0), xu)`` and
+    ``lower = -min(v, max((q_lower - q) s_lo, 0))`` then ``max(., xl)``, with
+    ``s_up = 1/dt`` and ``s_lo = -1/dt``; ``xl``/``xu`` may be None. The empty-box
+    test is made only when an extra bound is given (the joint box contains 0).
+    """
+    n = lower.shape[0]
+    for i in range(n):
+        k = int(qidx[i])
+        qp = q[k] if k >= 0 else 0.0
+        u = (qu[i] - qp) * s_up
+        m = (ql[i] - qp) * s_lo
+        if not u > 0.0:
+            u = 0.0
+        if not m > 0.0:
+            m = 0.0
+        if u > vel[i]:
+            u = vel[i]
+        if m > vel[i]:
+            m = vel[i]
+        upper[i] = u
+        lower[i] = -m
+    if xl is not None:
+        for i in range(n):
+            if xl[i] > lower[i]:
+                lower[i] = xl[i]
+    if xu is not None:
+        for i in range(n):
+            if xu[i] < upper[i]:
+                upper[i] = xu[i]
+    if xl is not None or xu is not None:
+        for i in range(n):
+            if lower[i] > upper[i]:
+                return i
+    return -1
+
+
+@njit
+def _cholesky_solve(A: Any, idx: Any, nf: int, rhs: Any, L: Any, out: Any) -> bool:
+    """Solve A[F, F] y = rhs (F = idx[:nf]) by Cholesky; False when A[F, F] is not positive definite."""
+    for a in range(nf):
+        ia = idx[a]
+        for c in range(a + 1):
+            s = A[ia, idx[c]]
+            for k in range(c):
+                s -= L[a, k] * L[c, k]
+            if a == c:
+                if not s > 0.0:
+                    return False
+                L[a, a] = math.sqrt(s)
+            else:
+                L[a, c] = s / L[c, c]
+    for a in range(nf):  # forward: L z = rhs
+        s = rhs[a]
+        for k in range(a):
+            s -= L[a, k] * out[k]
+        out[a] = s / L[a, a]
+    for a in range(nf - 1, -1, -1):  # backward: L' y = z
+        s = out[a]
+        for k in range(a + 1, nf):
+            s -= L[k, a] * out[k]
+        out[a] = s / L[a, a]
+    return True
+
+
+@njit
+def box_qp_kernel(H: Any, f: Any, lo: Any, hi: Any, x: Any, state: Any) -> tuple[int, float]:
+    """Exact minimiser of ``0.5 x'Hx + f'x`` on ``lo <= x <= hi`` (H symmetric positive definite).
+
+    A primal active-set method warm-started from ``state`` (see the module
+    docstring; updated on success): the start is the last solution clipped
+    into the new box with the last active set where its bound is still finite.
+    Each iteration fixes the active variables at their bounds and solves the
+    free ones exactly (Cholesky of H restricted to them); a free solution
+    outside the box is approached up to the first bound it crosses, which
+    becomes active; otherwise the active bound whose gradient points inwards
+    the most (beyond 1e-13 of the gradient's scale) is released, and none
+    means the KKT conditions hold. x is then exactly inside the box.
+
+    A release that is undone at once by a zero step (rounding at a degenerate
+    vertex) is not repeated before the next proper step, so the method cannot cycle there.
+
+    Returns ``(code, fval)``: code 0 and ``fval = 0.5 x'Hx + f'x`` on success,
+    :data:`QP_NOT_CONVEX` or :data:`QP_ITERATION_LIMIT` with fval = nan otherwise
+    (x is then meaningless and the warm start is cleared).
+    """
+    n = f.shape[0]
+    act = np.empty(n)
+    for i in range(n):
+        a = state[0, i]
+        if a < 0.0 and lo[i] > -_INF:
+            x[i] = lo[i]
+            act[i] = -1.0
+        elif a > 0.0 and hi[i] < _INF:
+            x[i] = hi[i]
+            act[i] = 1.0
+        else:
+            xi = state[1, i]
+            if xi < lo[i]:
+                xi = lo[i]
+            if xi > hi[i]:
+                xi = hi[i]
+            x[i] = xi
+            act[i] = 0.0
+    idx = np.empty(n, dtype=np.int64)
+    rhs = np.empty(n)
+    xs = np.empty(n)
+    L = np.empty((n, n))
+    max_iter = 10 * n + 50
+    released = -1  # the bound released last
+    skip = -1  # a bound not to release again before the next proper step
+    for _it in range(max_iter):
+        nf = 0
+        for i in range(n):
+            if act[i] == 0.0:
+                idx[nf] = i
+                nf += 1
+        if nf > 0:
+            for a in range(nf):
+                i = idx[a]
+                s = -f[i]
+                for j in range(n):
+                    if act[j] != 0.0:
+                        s -= H[i, j] * x[j]
+                rhs[a] = s
+            if not _cholesky_solve(H, idx, nf, rhs, L, xs):
+                state[0, :] = 0.0
+                state[1, :] = 0.0
+                return QP_NOT_CONVEX, math.nan
+            alpha = 1.0
+            block = -1
+            side = 0.0
+            for a in range(nf):
+                i = idx[a]
+                if xs[a] > hi[i]:
+                    t = (hi[i] - x[i]) / (xs[a] - x[i])
+                    if t < alpha:
+                        alpha, block, side = t, i, 1.0
+                    elif block < 0:
+                        block, side = i, 1.0
+                elif xs[a] < lo[i]:
+                    t = (lo[i] - x[i]) / (xs[a] - x[i])
+                    if t < alpha:
+                        alpha, block, side = t, i, -1.0
+                    elif block < 0:
+                        block, side = i, -1.0
+            if block >= 0:
+                if alpha <= 0.0:
+                    alpha = 0.0
+                    if block == released:
+                        skip = block
+                else:
+                    skip = -1
+                released = -1
+                for a in range(nf):
+                    i = idx[a]
+                    xi = x[i] + alpha * (xs[a] - x[i])
+                    if xi < lo[i]:
+                        xi = lo[i]
+                    if xi > hi[i]:
+                        xi = hi[i]
+                    x[i] = xi
+                x[block] = hi[block] if side > 0.0 else lo[block]
+                act[block] = side
+                continue
+            for a in range(nf):
+                x[idx[a]] = xs[a]
+        # KKT: the gradient at an active bound must point outwards
+        worst = -1
+        worst_v = 0.0
+        gscale = 0.0
+        for i in range(n):
+            g = f[i]
+            sc = abs(f[i])
+            for j in range(n):
+                g += H[i, j] * x[j]
+                sc += abs(H[i, j] * x[j])
+            if sc > gscale:
+                gscale = sc
+            v = g * act[i]  # > 0: the objective decreases when x leaves this bound into the box
+            if act[i] != 0.0 and i != skip and v > worst_v:
+                worst_v = v
+                worst = i
+        if worst < 0 or worst_v <= 1e-13 * gscale:
+            fval = 0.0
+            for i in range(n):
+                s = 0.0
+                for j in range(n):
+                    s += H[i, j] * x[j]
+                fval += x[i] * (0.5 * s + f[i])
+                state[0, i] = act[i]
+                state[1, i] = x[i]
+            return 0, fval
+        act[worst] = 0.0
+        released = worst
+    state[0, :] = 0.0
+    state[1, :] = 0.0
+    return QP_ITERATION_LIMIT, math.nan
+
+
+@njit
+def _all_finite(a: Any) -> bool:
+    for v in a.flat:
+        if not math.isfinite(v):
+            return False
+    return True
+
+
+@njit
+def _extra_ok(x: Any, forbidden: float) -> bool:
+    for v in x:
+        if math.isnan(v) or v == forbidden:
+            return False
+    return True
+
+
+@njit
+def admittance_kernel(
+    q: Any,
+    J: Any,
+    F: Any,
+    sigma: float,
+    dt: float,
+    xl: Any,
+    xu: Any,
+    cfg: Any,
+    wsp: Any,
+    state: Any,
+    x: Any,
+    solve: bool,
+) -> tuple[int, float]:
+    """Build the admittance QP of one tick into ``wsp`` and, with ``solve``, solve it into ``x``.
+
+    Checks q, F_H and J finite and the extra bounds free of NaN and of the
+    excluding infinity (:data:`BUILD_BAD_INPUT` otherwise, nothing else done:
+    the caller's validators then name the signal); the box as in
+    :func:`bounds_kernel` (:data:`BUILD_INFEASIBLE` when empty); then::
+
+        H = J' W^2 J + damping I,   b = (-G F_H) sigma,   f = (W^2 J)' b
+
+    and with ``solve`` the box QP by :func:`box_qp_kernel` (warm start ``state``).
+    Returns ``(code, fval)``: code 0 (:data:`BUILD_OK`) and fval (nan without
+    ``solve``), or the first failure's code.
+    """
+    nv = x.shape[0]
+    if not (_all_finite(q) and _all_finite(F) and _all_finite(J)):
+        return BUILD_BAD_INPUT, math.nan
+    if xl is not None and not _extra_ok(xl, _INF):
+        return BUILD_BAD_INPUT, math.nan
+    if xu is not None and not _extra_ok(xu, -_INF):
+        return BUILD_BAD_INPUT, math.nan
+    o_f = nv * nv
+    H = wsp[:o_f].reshape((nv, nv))
+    f = wsp[o_f : o_f + nv]
+    lower = wsp[o_f + nv : o_f + 2 * nv]
+    upper = wsp[o_f + 2 * nv : o_f + 3 * nv]
+    b = wsp[o_f + 3 * nv : o_f + 3 * nv + 6]
+    c = 4 * nv
+    bad = bounds_kernel(
+        q, cfg[:nv], cfg[nv : 2 * nv], cfg[2 * nv : 3 * nv], cfg[3 * nv : c], 1.0 / dt, -1.0 / dt, xl, xu, lower, upper
+    )
+    if bad >= 0:
+        return BUILD_INFEASIBLE, math.nan
+    damping = cfg[c + 12]
+    for k in range(6):
+        b[k] = (cfg[c + 6 + k] * F[k]) * sigma
+    for i in range(nv):
+        s = 0.0
+        for k in range(6):
+            s += (cfg[c + k] * J[k, i]) * b[k]
+        f[i] = s
+        for j in range(i, nv):
+            s = 0.0
+            for k in range(6):
+                s += J[k, i] * (cfg[c + k] * J[k, j])
+            H[i, j] = s
+            H[j, i] = s
+        H[i, i] += damping
+    if not solve:
+        return BUILD_OK, math.nan
+    return box_qp_kernel(H, f, lower, upper, x, state)
