@@ -1,0 +1,222 @@
+"""The compiled world step against a brute-force NumPy reference of the same model, and its hot-path API.
+
+The reference evaluates every material voxel of the volume at every step (no cache,
+no skipping), in absolute patient coordinates, following the model as the module
+docstring states it: partial-volume overlap, equivalent cap depth, spring-damper
+force, Preston removal over the projected contact area (refreshed every 8 eroding
+steps), removal threshold checked on every 4th eroding step, unique injured voxels.
+"""
+
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from forcectl.config import StructureTable
+from forcectl.sim.world import Contact, DrillingWorld, LiveContact, cap_depth, default_materials
+from forcectl.twin.anatomy import Anatomy
+
+H = 0.2e-3
+LABELS = {"facial_nerve": 1, "tegmen": 2, "sigmoid_sinus": 3, "cortical_bone": 4, "trabecular_bone": 5}
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def mixed_anatomy():
+    """Cortical slab (k < 16, top face z = 15.5 h) around a trabecular core and a nerve block reaching its top."""
+    lab = np.zeros((30, 30, 28), dtype=np.int16)
+    lab[:, :, :16] = 4
+    lab[6:24, 6:24, 4:15] = 5  # one cortical voxel above it
+    lab[17:23, 10:20, 12:16] = 1  # nerve reaching the surface at x in [17, 23) voxels
+    lab[0, 0, 27] = 2
+    lab[29, 0, 27] = 3
+    return Anatomy.from_spacing(lab, [H] * 3, StructureTable.default(), LABELS)
+
+
+class Reference:
+    """The world's model on the whole volume in NumPy (what the kernel must reproduce)."""
+
+    def __init__(self, anatomy, frac0, r=1e-3, k=1.5e-3, thr=0.02):
+        names = anatomy.structures.names
+        mats = default_materials(anatomy.structures)
+        s = np.full(anatomy.labels.shape, -1)
+        for i, name in enumerate(names):
+            s[np.isin(anatomy.labels, anatomy.label_values[name])] = i
+        keep = s >= 0
+        ijk = np.argwhere(keep).astype(float)
+        self.X = ijk @ anatomy.affine[:3, :3].T + anatomy.affine[:3, 3]
+        self.s = s[keep]
+        self.f = frac0[keep].copy()
+        self.n = len(names)
+        self.stiff = np.array([mats[m].stiffness for m in names])
+        self.damp = np.array([mats[m].damping for m in names])
+        self.hard = np.array([mats[m].hardness for m in names])
+        self.bone = np.array([mats[m].drillable for m in names])[self.s]
+        self.r, self.k, self.thr = r, k, thr
+        self.vvox = H**3
+        self.injured = np.zeros(self.s.shape, dtype=bool)
+        self.injury = np.zeros(self.n, dtype=int)
+        self.removed = np.zeros(self.n)
+        self.removed_voxels = np.zeros(self.n, dtype=int)
+        self.delta_prev = 0.0
+        self.area = 0.0
+        self.area_age = 0
+        self.eroding_steps = 0
+
+    def step(self, dt, c, drill_on):
+        P = self.X - c
+        d = np.sqrt(np.einsum("ij,ij->i", P, P) + 1e-18)
+        w = (self.r + 0.5 * H - d) / H
+        o = np.maximum(np.minimum(w, 1.0) + self.f - 1.0, 0.0)
+        msum = o.sum()
+        if msum <= 0.0:
+            self.delta_prev = 0.0
+            self.area_age = 0
+            return 0.0, np.zeros(3), np.zeros(self.n), 0.0
+        vs = np.bincount(self.s, weights=o, minlength=self.n)
+        K = vs @ self.stiff / msum
+        D = vs @ self.damp / msum
+        delta = cap_depth(msum * self.vvox, self.r)
+        rate = (delta - self.delta_prev) / dt
+        self.delta_prev = delta
+        Fn = max(K * delta + D * rate, 0.0)
+        nrm = -(o @ P) / msum
+        nrm /= np.linalg.norm(nrm)
+        hit = ~self.bone & (d < self.r) & ~self.injured
+        self.injured |= hit
+        self.injury += np.bincount(self.s[hit], minlength=self.n)
+        removed = 0.0
+        ob = o * self.bone
+        ob_sum = ob.sum()
+        if drill_on and Fn > 0.0 and ob_sum > 0.0:
+            H_ = np.bincount(self.s, weights=ob, minlength=self.n) @ self.hard / ob_sum
+            if self.area_age <= 0:
+                pn = P @ nrm
+                cosw = np.where(o > 0.0, np.maximum(-pn / d, 0.0), 0.0)
+                rho2 = cosw @ (d * d - pn * pn) / cosw.sum()
+                self.area = max(2.0 * np.pi * rho2, np.pi * H * H)
+                self.area_age = 8
+            self.area_age -= 1
+            u = self.k * Fn * (ob_sum / msum) / H_
+            ratio = min(u * self.area * dt / (ob_sum * self.vvox), 1.0)
+            self.f -= ob * ratio
+            self.removed += np.bincount(self.s, weights=ob * ratio * self.vvox, minlength=self.n)
+            removed = ratio * ob_sum * self.vvox
+            self.eroding_steps += 1
+            if self.eroding_steps % 4 == 0:
+                low = (self.f < self.thr) & (self.f > 0.0)
+                rest = np.bincount(self.s[low], weights=self.f[low], minlength=self.n) * self.vvox
+                self.removed += rest
+                self.removed_voxels += np.bincount(self.s[low], minlength=self.n)
+                self.f[low] = 0.0
+                removed += rest.sum()
+        return Fn, Fn * nrm, vs / msum * Fn, removed
+
+
+def trajectory():
+    """Down into the cortical top, across into the nerve (injury), up to free space, down with the drill off."""
+    pts = []
+    p = np.array([9 * H + 0.03e-3, 15 * H + 0.01e-3, 15.5 * H + 1.2e-3])
+    for v, steps in (
+        ((0.0, 0.0, -2e-6), 250),  # descend 0.5 mm: contact then cutting
+        ((4e-6, 0.0, 0.0), 550),  # 2.2 mm sideways into the nerve block
+        ((0.0, 0.0, 3e-6), 450),  # up into free space
+        ((-3e-6, 1e-6, 0.0), 200),  # across in the air
+        ((0.0, 0.0, -2.5e-6), 600),  # down again onto the nerve's edge, the drill off at the end
+    ):
+        for _ in range(steps):
+            p = p + np.array(v)
+            pts.append(p.copy())
+    drill = np.ones(len(pts), dtype=bool)
+    drill[-150:] = False
+    return pts, drill
+
+
+def test_kernel_matches_the_brute_force_reference():
+    a = mixed_anatomy()
+    world = DrillingWorld(a, seed=7)
+    ref = Reference(a, world.remaining_fraction())
+    pts, drill = trajectory()
+    saw = {"contact": 0, "free": 0, "removed": 0.0, "injury": 0}
+    for k, (p, on) in enumerate(zip(pts, drill, strict=True)):
+        c = world.step_unchecked((k + 1) * 1e-3, 1e-3, p, bool(on))
+        Fn, force, sforces, removed = ref.step(1e-3, p, on)
+        assert c.normal_force == pytest.approx(Fn, rel=1e-9, abs=1e-12), k
+        assert np.allclose(c.force, force, rtol=1e-9, atol=1e-12), k
+        assert np.allclose(c.structure_forces, sforces, rtol=1e-9, atol=1e-12), k
+        assert c.removed_volume_m3 == pytest.approx(removed, rel=1e-9, abs=1e-21), k
+        saw["contact" if Fn > 0 else "free"] += 1
+        saw["removed"] += removed
+        saw["injury"] += c.new_injury_voxels
+    assert np.array_equal(world.injury_counts, ref.injury)
+    assert list(world.state().removed_voxels.values()) == ref.removed_voxels.tolist()
+    assert np.allclose(world.removed_volume_m3, ref.removed, rtol=1e-9, atol=1e-20)
+    frac = world.remaining_fraction()
+    assert np.allclose(frac[a.labels > 0], ref.f, rtol=0, atol=1e-12)
+    # the trajectory exercised every branch: contact and free space, removal, removed voxels, injury
+    assert saw["contact"] > 500 and saw["free"] > 300
+    assert saw["removed"] > 0 and ref.removed_voxels.sum() > 0 and ref.injury[0] > 0 == ref.injury[3]
+
+
+def test_step_unchecked_returns_one_live_object_and_step_a_snapshot():
+    a = mixed_anatomy()
+    world = DrillingWorld(a)
+    p = np.array([9 * H, 15 * H, 15.5 * H + 0.9e-3])
+    live = world.step_unchecked(1e-3, 1e-3, p, True)
+    assert isinstance(live, LiveContact) and live.in_contact and live.material == "cortical_bone"
+    first = live.snapshot()
+    assert isinstance(first, Contact) and first.normal_force == live.normal_force > 0
+    assert world.step_unchecked(2e-3, 1e-3, p + [0, 0, 2e-3], True) is live  # free space: same object
+    assert live.normal_force == 0.0 and not live.in_contact and live.material is None and live.t == 2e-3
+    assert np.all(live.force == 0.0) and np.all(live.structure_forces == 0.0)
+    assert first.normal_force > 0 and np.linalg.norm(first.force) == pytest.approx(first.normal_force)
+    with pytest.raises(ValueError):
+        live.force[0] = 1.0  # read-only views of the world's output
+    # step() returns independent snapshots with the same values as the live object
+    w2 = DrillingWorld(a)
+    snaps = [w2.step(k * 1e-3, 1e-3, p + [0, 0, -k * 1e-5], [0, 0, 0], True) for k in range(1, 4)]
+    assert len({s.normal_force for s in snaps}) == 3 and all(type(s) is Contact for s in snaps)
+    assert snaps[0].force is not snaps[1].force and snaps[0].structure_forces is not snaps[1].structure_forces
+    w3 = DrillingWorld(a)
+    for k in range(1, 4):
+        lc = w3.step_unchecked(k * 1e-3, 1e-3, p + [0, 0, -k * 1e-5], True)
+        s = snaps[k - 1]
+        assert lc.normal_force == s.normal_force and np.array_equal(lc.force, s.force)
+        assert lc.depth == s.depth and lc.depth_rate == s.depth_rate and lc.material == s.material
+        assert np.array_equal(lc.normal, s.normal) and np.array_equal(lc.structure_forces, s.structure_forces)
+        assert lc.removed_volume_m3 == s.removed_volume_m3 and lc.new_injury_voxels == s.new_injury_voxels
+
+
+def test_far_away_and_huge_positions_are_free_space():
+    world = DrillingWorld(mixed_anatomy())
+    for p in ([1.0, 1.0, 1.0], [-1e30, 0.0, 0.0], [0.0, 1e300, -1e300]):
+        c = world.step(0.001, 1e-3, p, [0, 0, 0], True)
+        assert c.normal_force == 0.0 and c.material is None
+
+
+def test_interpreted_kernel_gives_the_same_results():
+    """NUMBA_DISABLE_JIT=1 runs the kernels as Python: the same forces and removal, up to rounding."""
+    code = textwrap.dedent(
+        """
+        import runpy, sys
+        import numpy as np
+        from forcectl.sim.world import DrillingWorld
+        here = runpy.run_path(%r)
+        w = DrillingWorld(here["mixed_anatomy"](), seed=3)
+        pts, drill = here["trajectory"]()
+        F = [w.step_unchecked((k + 1) * 1e-3, 1e-3, p, bool(on)).normal_force
+             for k, (p, on) in enumerate(zip(pts[::3], drill[::3]))]
+        np.save(sys.argv[1], np.concatenate((F, w.removed_volume_m3, w.injury_counts)))
+        """
+    ) % str(Path(__file__).resolve())
+    out = {}
+    for mode in ("0", "1"):
+        path = Path(os.environ.get("TMPDIR", "/tmp")) / f"world_kernel_{os.getpid()}_{mode}.npy"
+        env = dict(os.environ, NUMBA_DISABLE_JIT=mode)
+        subprocess.run([sys.executable, "-c", code, str(path)], check=True, env=env, cwd=ROOT, timeout=240)
+        out[mode] = np.load(path)
+        path.unlink()
+    assert np.allclose(out["0"], out["1"], rtol=1e-9, atol=1e-15)
