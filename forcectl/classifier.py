@@ -36,9 +36,10 @@ import math
 from typing import Literal, NamedTuple
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from ._checks import as_finite_vector, check_positive
+from ._jit import njit
 from .config import StructureTable
 from .errors import ConfigError, InputError
 
@@ -46,6 +47,50 @@ __all__ = ["ClassifierResult", "ClassifierRule", "StructureClassifier"]
 
 ClassifierRule = Literal["critical_first", "closest"]
 _RULES = ("critical_first", "closest")
+
+
+@njit
+def _best_k(d: NDArray[np.float64], cp: NDArray[np.float64], critical: float) -> int:
+    """Index of the closest structure of the given kind within its margin, or -1 (tie-break rank)."""
+    best = -1
+    for i in range(d.size):
+        v = d[i]
+        if cp[3, i] == critical and v <= cp[0, i]:
+            if best < 0 or v < d[best] or (v == d[best] and cp[2, i] < cp[2, best]):
+                best = i
+    return best
+
+
+@njit
+def _classify_k(
+    d: NDArray[np.float64], F: float, C: float, cp: NDArray[np.float64], critical_first: bool
+) -> tuple[int, int, int]:
+    """The classification rule on distances ``d`` and force ``F`` (module docstring).
+
+    ``cp`` (4, n): margins, thresholds, tie-break rank, critical (1.0) per
+    structure. Returns (operating index or -1, closest index, index of the first
+    non-finite distance or -1; then the other two are meaningless).
+    """
+    n = d.size
+    for i in range(n):
+        if not math.isfinite(d[i]):
+            return -1, -1, i
+    dmin = d[0]
+    for i in range(1, n):
+        if d[i] < dmin:
+            dmin = d[i]
+    closest = -1
+    for i in range(n):
+        if d[i] == dmin and (closest < 0 or cp[2, i] < cp[2, closest]):
+            closest = i
+    if F > C:
+        op = closest if dmin <= cp[0, closest] else -1
+        if critical_first and not (op >= 0 and cp[3, op] == 1.0):
+            op = _best_k(d, cp, 1.0)
+            if op < 0:
+                op = _best_k(d, cp, 0.0)
+        return op, closest, -1
+    return -1, closest, -1
 
 
 class ClassifierResult(NamedTuple):
@@ -113,16 +158,10 @@ class StructureClassifier:
         self._tie_rank: list[int] = np.lexsort((np.arange(len(thresholds)), thresholds)).argsort().tolist()
         self._critical: list[bool] = self.table.critical_mask.tolist()
         self._critical_first = rule == "critical_first" and any(self._critical)
-
-    def _best_candidate(self, dl: list[float], critical: bool) -> int:
-        """Index of the closest structure of the given kind within its margin, or -1 (tie-break rank)."""
-        best = -1
-        margins, rank, crit = self._margins, self._tie_rank, self._critical
-        for i, v in enumerate(dl):
-            if crit[i] == critical and v <= margins[i]:
-                if best < 0 or v < dl[best] or (v == dl[best] and rank[i] < rank[best]):
-                    best = i
-        return best
+        self._limits = [u + self._safety_margin for u in self._thresholds]
+        self._fallback_limit = self._fallback_U + self._safety_margin
+        # the kernel's table: margins, thresholds, tie-break rank, critical flag (rows)
+        self._cp = np.array([self._margins, self._thresholds, self._tie_rank, self._critical], dtype=np.float64)
 
     def classify(self, distances: ArrayLike, force_norm: float) -> ClassifierResult:
         """Classify one tick.
@@ -132,31 +171,36 @@ class StructureClassifier:
             force_norm: |F_T| [N], finite and >= 0.
         """
         if isinstance(distances, np.ndarray) and distances.dtype == np.float64 and distances.shape == self._shape:
-            dl = distances.tolist()  # the hot path: a plain list is faster than numpy for a handful of values
+            d = distances
         else:
-            dl = as_finite_vector("distances", distances, len(self._names)).tolist()
-        for i, v in enumerate(dl):
-            if not math.isfinite(v):
-                raise InputError("distances", "non-finite element", element=i, value=v)
+            d = as_finite_vector("distances", distances, len(self._names))
         F = float(force_norm)
+        op, closest, bad = _classify_k(d, F, self.contact_threshold, self._cp, self._critical_first)
+        if bad >= 0:
+            raise InputError("distances", "non-finite element", element=bad, value=float(d[bad]))
         if not math.isfinite(F) or F < 0:
             raise InputError("force_norm", "must be finite and >= 0", value=force_norm)
-        dmin = min(dl)
-        closest = -1
-        for i, v in enumerate(dl):
-            if v == dmin and (closest < 0 or self._tie_rank[i] < self._tie_rank[closest]):
-                closest = i
-        name = self._names[closest]
-        in_contact = F > self.contact_threshold
-        if in_contact:
-            op = closest if dmin <= self._margins[closest] else -1
-            if self._critical_first and not (op >= 0 and self._critical[op]):
-                op = self._best_candidate(dl, True)
-                if op < 0:
-                    op = self._best_candidate(dl, False)
-            if op >= 0:
-                U = self._thresholds[op]
-                opname = self._names[op]
-                return ClassifierResult(op, opname, U, U + self._safety_margin, closest, name, dmin, True, False)
-        U = self._fallback_U
-        return ClassifierResult(None, None, U, U + self._safety_margin, closest, name, dmin, in_contact, in_contact)
+        return self.result(op, closest, float(d[closest]), F > self.contact_threshold)
+
+    def result(self, op: int, closest: int, closest_distance: float, in_contact: bool) -> ClassifierResult:
+        """The :class:`ClassifierResult` of a decided tick (operating index or -1, closest index).
+
+        For callers that ran the rule's kernel (:func:`_classify_k`) themselves,
+        such as the digital twin's fused tick; :meth:`classify` uses it too.
+        """
+        if op >= 0:
+            U = self._thresholds[op]
+            return ClassifierResult(
+                op, self._names[op], U, self._limits[op], closest, self._names[closest], closest_distance, True, False
+            )
+        return ClassifierResult(
+            None,
+            None,
+            self._fallback_U,
+            self._fallback_limit,
+            closest,
+            self._names[closest],
+            closest_distance,
+            in_contact,
+            in_contact,
+        )

@@ -26,12 +26,15 @@ treated as critical (never removed).
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._checks import check_positive
+from .._jit import njit
 from .._mapping import ReadOnlyMapping
 from ..errors import ConfigError
 from .anatomy import Anatomy
@@ -40,6 +43,124 @@ from .sdf import SignedDistanceField, _bbox, as_point
 __all__ = ["BurrContact", "BurrDrilling", "ReadOnlyMapping"]
 
 _NONE = 255  # structure index of voxels that belong to no (remaining) structure
+
+
+# Integer state of a BurrDrilling (one int64 array, so the kernel takes few arguments):
+# [0:3] volume shape, [3:5] strides of axes 0 and 1, [5:8] stencil half-extent, [8] n structures,
+# [9] version, then per structure (n each): critical flag, removed voxels, injured voxels,
+# dirty box (7 each: flag, lo[3], hi[3]), voxels covered by the last footprint.
+_HDR = 16
+
+
+@njit
+def _burr_k(
+    x: float,
+    y: float,
+    z: float,
+    geo: NDArray[np.float64],
+    sti: NDArray[np.int64],
+    stf: NDArray[np.float64],
+    ist: NDArray[np.int64],
+    sid: NDArray[np.uint8],
+    removed: NDArray[np.bool_],
+    injured: NDArray[np.bool_],
+    drill: bool,
+) -> tuple[int, int, int, int]:
+    """One footprint of the burr centred at patient point (x, y, z); with ``drill`` also removal and injury.
+
+    ``geo``: inverse affine (3 x 4, row-major), the affine's linear part (3 x 3)
+    and the burr's half-extent in voxels per axis (3). ``sti`` (m, 4): stencil
+    offsets and their flat offsets; ``stf`` (m, 4): ``A o`` and ``Q``. A stencil
+    voxel is in the footprint when ``(A o).e + |e|^2 / 2 <= Q`` (module
+    docstring). Writes the per-structure footprint counts into ``ist`` and
+    updates removal, injury, dirty boxes and the version there.
+
+    Returns (structures touched, bone voxels removed, new injured voxels,
+    bit mask of the touched structures below 62).
+    """
+    n = ist[8]
+    cnt = _HDR + 10 * n
+    for i in range(n):
+        ist[cnt + i] = 0
+    u0 = geo[0] * x + geo[1] * y + geo[2] * z + geo[3]
+    u1 = geo[4] * x + geo[5] * y + geo[6] * z + geo[7]
+    u2 = geo[8] * x + geo[9] * y + geo[10] * z + geo[11]
+    b0 = round(u0)
+    b1 = round(u1)
+    b2 = round(u2)
+    sh0 = ist[0]
+    sh1 = ist[1]
+    sh2 = ist[2]
+    ex0 = ist[5]
+    ex1 = ist[6]
+    ex2 = ist[7]
+    if b0 + ex0 < 0 or b0 - ex0 >= sh0 or b1 + ex1 < 0 or b1 - ex1 >= sh1 or b2 + ex2 < 0 or b2 - ex2 >= sh2:
+        return 0, 0, 0, 0
+    a0 = b0 - u0
+    a1 = b1 - u1
+    a2 = b2 - u2
+    e0 = geo[12] * a0 + geo[13] * a1 + geo[14] * a2
+    e1 = geo[15] * a0 + geo[16] * a1 + geo[17] * a2
+    e2 = geo[18] * a0 + geo[19] * a1 + geo[20] * a2
+    half = 0.5 * (e0 * e0 + e1 * e1 + e2 * e2)
+    clip = not (
+        b0 - ex0 >= 0 and b0 + ex0 < sh0 and b1 - ex1 >= 0 and b1 + ex1 < sh1 and b2 - ex2 >= 0 and b2 + ex2 < sh2
+    )
+    base = b0 * ist[3] + b1 * ist[4] + b2
+    crit = _HDR
+    n_removed = 0
+    n_injured = 0
+    for m in range(stf.shape[0]):
+        if stf[m, 0] * e0 + stf[m, 1] * e1 + stf[m, 2] * e2 + half > stf[m, 3]:
+            continue
+        if clip:
+            i = b0 + sti[m, 0]
+            j = b1 + sti[m, 1]
+            k = b2 + sti[m, 2]
+            if i < 0 or j < 0 or k < 0 or i >= sh0 or j >= sh1 or k >= sh2:
+                continue
+        f = base + sti[m, 3]
+        sv = np.int64(sid[f])
+        if sv >= n:
+            continue  # no (remaining) structure
+        ist[cnt + sv] += 1
+        if drill:
+            if ist[crit + sv] == 0:
+                sid[f] = _NONE
+                removed[f] = True
+                n_removed += 1
+            elif not injured[f]:
+                injured[f] = True
+                ist[_HDR + 2 * n + sv] += 1
+                n_injured += 1
+    touched = 0
+    mask = 0
+    for s in range(n):
+        c = ist[cnt + s]
+        if c == 0:
+            continue
+        touched += 1
+        if s < 62:
+            mask |= 1 << s
+        if drill and ist[crit + s] == 0:
+            ist[_HDR + n + s] += c
+            d = _HDR + 3 * n + 7 * s
+            for k in range(3):
+                uk = u0 if k == 0 else (u1 if k == 1 else u2)
+                lo = max(math.ceil(uk - geo[21 + k]), 0)
+                hi = min(math.floor(uk + geo[21 + k]) + 1, ist[k])
+                if ist[d] == 0:
+                    ist[d + 1 + k] = lo
+                    ist[d + 4 + k] = hi
+                else:
+                    ist[d + 1 + k] = min(ist[d + 1 + k], lo)
+                    ist[d + 4 + k] = max(ist[d + 4 + k], hi)
+            ist[d] = 1
+    if n_removed > 0:
+        ist[9] += 1
+    if n_injured > 0:
+        ist[9] += 1
+    return touched, n_removed, n_injured, mask
 
 
 @dataclass(frozen=True)
@@ -101,18 +222,13 @@ class BurrDrilling:
             bool(counts[i] == sum(int(np.count_nonzero(anatomy.labels == v)) for v in anatomy.label_values[nm]))
             for i, nm in enumerate(self._names)
         ]
-        self._sid_flat = self._sid.reshape(-1)
         self._removed = np.zeros(anatomy.shape, dtype=bool)
-        self._removed_flat = self._removed.reshape(-1)
         self._injured = np.zeros(anatomy.shape, dtype=bool)
-        self._injured_flat = self._injured.reshape(-1)
-        self._is_bone = np.zeros(256, dtype=bool)
-        self._is_bone[:n] = ~self._critical
-        self._is_crit = np.zeros(256, dtype=bool)
-        self._is_crit[:n] = self._critical
-        self._removed_count = np.zeros(n, dtype=np.int64)
-        self._injury_count = np.zeros(n, dtype=np.int64)
-        self._dirty: list[list[int] | None] = [None] * n
+        self._ist = np.zeros(_HDR + 11 * n, dtype=np.int64)
+        self._ist[8] = n
+        self._ist[_HDR : _HDR + n] = self._critical
+        self._views()
+        self._any_dirty = False
         self.voxel_volume_mm3 = anatomy.voxel_volume_mm3()
         self._build_stencil()
         sp = anatomy.spacing
@@ -124,10 +240,30 @@ class BurrDrilling:
         # (per field: each has its own band)
         self._pads = [np.ceil((b + 0.5 * sp.max()) / sp - 1e-9).astype(int) + (0 if iso else 1) for b in fields.bands]
         inv = np.linalg.inv(anatomy.affine)
-        self._inv = tuple(tuple(float(x) for x in row) for row in inv[:3])
         # half-extent [voxels] of the burr sphere along each index axis: r * |row k of A^-1|
-        self._sphere_ext = tuple(float(self.burr_radius * np.linalg.norm(inv[k, :3])) * (1 + 1e-9) for k in range(3))
-        self._version = 0
+        sphere_ext = [float(self.burr_radius * np.linalg.norm(inv[k, :3])) * (1 + 1e-9) for k in range(3)]
+        self._geo = np.concatenate([inv[:3].reshape(-1), self._A.reshape(-1), sphere_ext])
+        self._touched: dict[int, tuple[int, ...]] = {}
+
+    _VIEWS = ("_sid_flat", "_removed_flat", "_injured_flat", "_removed_count", "_injury_count", "_dirty")
+
+    def _views(self) -> None:
+        """Flat views of the volumes and named views of the kernel's integer state (table order)."""
+        n = len(self._names)
+        self._sid_flat = self._sid.reshape(-1)
+        self._removed_flat = self._removed.reshape(-1)
+        self._injured_flat = self._injured.reshape(-1)
+        self._removed_count = self._ist[_HDR + n : _HDR + 2 * n]
+        self._injury_count = self._ist[_HDR + 2 * n : _HDR + 3 * n]
+        self._dirty = self._ist[_HDR + 3 * n : _HDR + 10 * n].reshape(n, 7)
+
+    def __getstate__(self) -> dict[str, Any]:
+        # views do not survive pickling or deepcopy as views: rebuilt by __setstate__
+        return {k: v for k, v in self.__dict__.items() if k not in self._VIEWS}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._views()
 
     def _build_stencil(self) -> None:
         A = self.anatomy.affine[:3, :3]
@@ -138,58 +274,68 @@ class BurrDrilling:
         grid = np.indices(tuple(2 * ext + 1)).reshape(3, -1).T - ext
         world = grid @ A.T
         keep = np.einsum("ij,ij->i", world, world) <= (r + half_diag) ** 2
-        self._offsets = np.ascontiguousarray(grid[keep])
-        self._P = np.ascontiguousarray(world[keep])
-        self._P2 = np.einsum("ij,ij->i", self._P, self._P)
-        self._ext = np.abs(self._offsets).max(axis=0)
+        offsets = grid[keep]
+        P = world[keep]
+        P2 = np.einsum("ij,ij->i", P, P)
         s0 = self._shape[1] * self._shape[2]
         s1 = self._shape[2]
-        self._strides = (s0, s1)
-        self._off_flat = self._offsets[:, 0] * s0 + self._offsets[:, 1] * s1 + self._offsets[:, 2]
+        self._ist[0:3] = self._shape
+        self._ist[3:5] = (s0, s1)
+        self._ist[5:8] = np.abs(offsets).max(axis=0)
         self._A = A.copy()
-        self._Arows = tuple(tuple(float(x) for x in row) for row in A)
-        self._r2 = r * r
-        # voxel centres exactly on the sphere (lattice ties) count as inside despite rounding
-        self._Q = 0.5 * (self._r2 * (1.0 + 1e-9) - self._P2)
-        self._buf = np.empty(len(self._P))
+        r2 = r * r
+        # voxel centres exactly on the sphere (lattice ties) count as inside despite rounding:
+        # |P + e|^2 <= r^2  <=>  P.e + |e|^2 / 2 <= (r^2 - |P|^2) / 2 = Q
+        Q = 0.5 * (r2 * (1.0 + 1e-9) - P2)
+        self._sti = np.ascontiguousarray(
+            np.column_stack([offsets, offsets[:, 0] * s0 + offsets[:, 1] * s1 + offsets[:, 2]]), dtype=np.int64
+        )
+        self._stf = np.ascontiguousarray(np.column_stack([P, Q]), dtype=np.float64)
 
     # -- footprint -------------------------------------------------------
-    def _footprint(self, c: ArrayLike) -> tuple[NDArray[np.int64], tuple[float, float, float]]:
-        """Flat indices of the voxels whose centres lie within the burr, and the centre's voxel coordinates."""
-        x, y, z = as_point("burr_centre", c)
-        a, b, cc = self._inv
-        u = (
-            a[0] * x + a[1] * y + a[2] * z + a[3],
-            b[0] * x + b[1] * y + b[2] * z + b[3],
-            cc[0] * x + cc[1] * y + cc[2] * z + cc[3],
+    def _structures(self, touched: int, mask: int) -> tuple[int, ...]:
+        """Table indices of the structures of the last footprint (from the kernel's counts)."""
+        if touched == 0:
+            return ()
+        if len(self._names) <= 62:
+            t = self._touched.get(mask)
+            if t is None:
+                t = self._touched[mask] = tuple(i for i in range(len(self._names)) if mask >> i & 1)
+            return t
+        n = len(self._names)
+        cnt = self._ist[_HDR + 10 * n : _HDR + 11 * n]
+        return tuple(int(i) for i in np.flatnonzero(cnt))
+
+    def burr_unchecked(self, x: float, y: float, z: float, drill: bool) -> tuple[int, int, int, int]:
+        """Hot path, no validation: one footprint at patient point (x, y, z) [m] (finite floats).
+
+        With ``drill`` removes bone and counts injury as :meth:`drill`, else has no
+        side effects (:meth:`contact`). Returns ``(touched, removed, new_injury, mask)``:
+        the number of structures in the footprint, bone voxels removed, new injured
+        voxels and a bit mask of the touched structure indices (bits below 62).
+        """
+        res = _burr_k(
+            x,
+            y,
+            z,
+            self._geo,
+            self._sti,
+            self._stf,
+            self._ist,
+            self._sid_flat,
+            self._removed_flat,
+            self._injured_flat,
+            drill,
         )
-        base = (round(u[0]), round(u[1]), round(u[2]))
-        ex = self._ext
-        sh = self._shape
-        if any(base[k] + ex[k] < 0 or base[k] - ex[k] >= sh[k] for k in range(3)):
-            return np.empty(0, dtype=np.int64), u
-        # |P + e|^2 <= r^2  <=>  P.e + |e|^2 / 2 <= (r^2 - |P|^2) / 2 = Q
-        a0, a1, a2 = base[0] - u[0], base[1] - u[1], base[2] - u[2]
-        A = self._Arows
-        e0 = A[0][0] * a0 + A[0][1] * a1 + A[0][2] * a2
-        e1 = A[1][0] * a0 + A[1][1] * a1 + A[1][2] * a2
-        e2 = A[2][0] * a0 + A[2][1] * a1 + A[2][2] * a2
-        buf = self._buf
-        np.dot(self._P, np.array((e0, e1, e2)), out=buf)
-        buf += 0.5 * (e0 * e0 + e1 * e1 + e2 * e2)
-        sel = buf <= self._Q
-        base_flat = base[0] * self._strides[0] + base[1] * self._strides[1] + base[2]
-        if all(base[k] - ex[k] >= 0 and base[k] + ex[k] < sh[k] for k in range(3)):
-            return base_flat + self._off_flat[sel], u
-        idx = self._offsets[sel] + np.array(base)
-        ok = np.all((idx >= 0) & (idx < np.array(sh)), axis=1)
-        return base_flat + self._off_flat[sel][ok], u
+        if res[1]:
+            self._any_dirty = True
+        return res
 
     def contact(self, burr_centre: ArrayLike) -> BurrContact:
         """Structures the footprint at ``burr_centre`` [m, patient] covers; no side effects."""
-        flat, _ = self._footprint(burr_centre)
-        counts = np.bincount(self._sid_flat[flat], minlength=256)[: len(self._names)].tolist()
-        return BurrContact(tuple(i for i, c in enumerate(counts) if c), 0, 0)
+        x, y, z = as_point("burr_centre", burr_centre)
+        touched, _, _, mask = self.burr_unchecked(x, y, z, False)
+        return BurrContact(self._structures(touched, mask), 0, 0)
 
     def drill(self, burr_centre: ArrayLike) -> BurrContact:
         """One drilling step: remove the bone voxels in the footprint, count critical voxels as injury.
@@ -201,80 +347,46 @@ class BurrDrilling:
             The footprint's structures before removal and this step's removal and
             new injury counts.
         """
-        flat, u = self._footprint(burr_centre)
-        s = self._sid_flat[flat]
-        n = len(self._names)
-        counts = np.bincount(s, minlength=256)[:n]
-        touched = np.flatnonzero(counts)
-        if touched.size == 0:
-            return BurrContact((), 0, 0)
-        removed = 0
-        new_injury = 0
-        bone = self._is_bone[s]
-        if bone.any():
-            gone = flat[bone]
-            self._sid_flat[gone] = _NONE
-            self._removed_flat[gone] = True
-            ext = self._sphere_ext
-            for idx in touched:
-                if not self._critical[idx]:
-                    self._removed_count[idx] += counts[idx]
-                    removed += int(counts[idx])
-                    box = self._dirty[idx]
-                    # index-space bounding box of the sphere: every voxel it can hold
-                    lo = [max(math.ceil(u[k] - ext[k]), 0) for k in range(3)]
-                    hi = [min(math.floor(u[k] + ext[k]) + 1, self._shape[k]) for k in range(3)]
-                    if box is None:
-                        self._dirty[idx] = lo + hi
-                    else:
-                        for k in range(3):
-                            box[k] = min(box[k], lo[k])
-                            box[3 + k] = max(box[3 + k], hi[k])
-            self._version += 1
-        crit = self._is_crit[s]
-        if crit.any():
-            cflat = flat[crit]
-            fresh = ~self._injured_flat[cflat]
-            if fresh.any():
-                newly = cflat[fresh]
-                self._injured_flat[newly] = True
-                self._injury_count += np.bincount(s[crit][fresh], minlength=256)[:n]
-                new_injury = int(newly.size)
-                self._version += 1
-        return BurrContact(tuple(int(i) for i in touched), removed, new_injury)
+        x, y, z = as_point("burr_centre", burr_centre)
+        touched, removed, injury, mask = self.burr_unchecked(x, y, z, True)
+        return BurrContact(self._structures(touched, mask), removed, injury)
 
     # -- field refresh -----------------------------------------------------
     @property
     def dirty(self) -> bool:
         """True when bone has been removed since the last refresh."""
-        return any(b is not None for b in self._dirty)
+        return self._any_dirty
 
     def dirty_box(self, index: int) -> tuple[tuple[int, int, int], tuple[int, int, int]] | None:
         """Voxel box (lo, hi exclusive) of the removals not yet refreshed in field ``index``, or None."""
-        b = self._dirty[index]
-        if b is None:
+        b = self._dirty[index].tolist()
+        if not b[0]:
             return None
-        return (b[0], b[1], b[2]), (b[3], b[4], b[5])
+        return (b[1], b[2], b[3]), (b[4], b[5], b[6])
 
     def refresh(self) -> int:
         """Recompute the bone fields over their dirty regions; return the number of fields refreshed.
 
         For each bone structure with a dirty box ``B``: the region ``R = B`` grown
         by the band (in voxels) is written back, computed from the current
-        occupancy over ``R`` grown by the band again, cropped to the bounding box
-        of the structure's remaining voxels there grown by the band (plus ``R``).
+        occupancy over ``R`` grown by the band again (isotropic grids: the
+        band-limited kernel reads the structure ids in place; otherwise the
+        occupancy there, cropped to the bounding box of the structure's remaining
+        voxels grown by the band, plus ``R``).
         Never a whole-volume rebuild unless the dirty region covers the volume.
         """
         done = 0
         sh = self._shape
-        for idx, box in enumerate(self._dirty):
-            if box is None:
+        for idx in range(len(self._names)):
+            b = self._dirty[idx].tolist()
+            if not b[0]:
                 continue
+            box = b[1:]
+            self._dirty[idx, 0] = 0
+            done += 1
             pad = self._pads[idx]
             r_lo = [max(box[k] - int(pad[k]), 0) for k in range(3)]
             r_hi = [min(box[3 + k] + int(pad[k]), sh[k]) for k in range(3)]
-            self._dirty[idx] = None
-            done += 1
             if self._exclusive[idx] and self.fields._isotropic:
                 # the band-limited kernel reads the structure ids in place (no occupancy copy); it only
                 # looks a band beyond the region, which is the compute box below
@@ -293,6 +405,7 @@ class BurrDrilling:
                 occ = occ[tuple(slice(k_lo[k] - c_lo[k], k_hi[k] - c_lo[k]) for k in range(3))]
                 c_lo = k_lo
             self.fields.recompute_region(idx, occ, c_lo, r_lo, r_hi)
+        self._any_dirty = False
         return done
 
     # -- state -------------------------------------------------------------
@@ -329,7 +442,7 @@ class BurrDrilling:
     @property
     def version(self) -> int:
         """Counter incremented whenever removal or injury state changes."""
-        return self._version
+        return int(self._ist[9])
 
     @property
     def removed_voxels(self) -> NDArray[np.int64]:
@@ -341,14 +454,49 @@ class BurrDrilling:
         """Unique injured voxels per structure, table order (a new array; zero for bone)."""
         return self._injury_count.copy()
 
-    def removed_volume_mm3(self) -> ReadOnlyMapping[float]:
-        """Removed volume [mm^3] per structure name (read-only mapping)."""
-        return ReadOnlyMapping(
-            {name: float(self._removed_count[i]) * self.voxel_volume_mm3 for i, name in enumerate(self._names)}
-        )
+    def removed_volume_mm3(self) -> Mapping[str, float]:
+        """Removed volume [mm^3] per structure name (read-only mapping, a snapshot)."""
+        index = self.__dict__.get("_all_index")
+        if index is None:
+            index = self._all_index = {name: i for i, name in enumerate(self._names)}
+        return CountsMapping(index, self._removed_count.tolist(), self.voxel_volume_mm3)
 
-    def injury_voxels(self) -> ReadOnlyMapping[int]:
-        """Unique injured voxels per critical structure name (read-only mapping)."""
-        return ReadOnlyMapping(
-            {name: int(self._injury_count[i]) for i, name in enumerate(self._names) if self._critical[i]}
-        )
+    def injury_voxels(self) -> Mapping[str, int]:
+        """Unique injured voxels per critical structure name (read-only mapping, a snapshot)."""
+        index = self.__dict__.get("_crit_index")
+        if index is None:
+            index = self._crit_index = {name: i for i, name in enumerate(self._names) if self._critical[i]}
+        return CountsMapping(index, self._injury_count.tolist(), None)
+
+
+class CountsMapping(Mapping[str, Any]):
+    """Immutable name -> count (or count x scale) mapping over a snapshot of per-structure counts.
+
+    Cheap to make once per tick: it shares the name -> index table and keeps the
+    counts as a list; values are computed on access (``int(count)``, or
+    ``float(count) * scale`` when ``scale`` is given). Equal to any mapping with
+    the same items; item assignment raises TypeError; picklable.
+    """
+
+    __slots__ = ("_counts", "_index", "_scale")
+
+    def __init__(self, index: dict[str, int], counts: list[int], scale: float | None):
+        self._index = index
+        self._counts = counts
+        self._scale = scale
+
+    def __getitem__(self, key: str) -> Any:
+        c = self._counts[self._index[key]]
+        return int(c) if self._scale is None else float(c) * self._scale
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._index)
+
+    def __len__(self) -> int:
+        return len(self._index)
+
+    def __repr__(self) -> str:
+        return f"ReadOnlyMapping({dict(self)!r})"
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (ReadOnlyMapping, (dict(self),))

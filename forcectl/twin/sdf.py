@@ -270,6 +270,240 @@ def _region_iso(
                     out[d2 + z] = lut[0, int(src_in[base + z])]
 
 
+# -- compiled kernels: trilinear queries ------------------------------------------------------
+# The fields live in one float32 buffer. ``meta`` (n, 9) int64 holds per field: offset into the
+# buffer, box origin (3, volume voxel indices), largest base index per axis (3; the cell [i, i + 1]
+# must exist) and the strides of axes 0 and 1. ``fp`` float64 holds the volume's inverse affine
+# (3 x 4, row-major, 12 values), then the clamp of every field (n), then the largest band.
+
+
+@njit
+def _voxel_k(fp: NDArray[np.float64], x: float, y: float, z: float) -> tuple[float, float, float]:
+    """Continuous voxel coordinates of patient point (x, y, z)."""
+    return (
+        fp[0] * x + fp[1] * y + fp[2] * z + fp[3],
+        fp[4] * x + fp[5] * y + fp[6] * z + fp[7],
+        fp[8] * x + fp[9] * y + fp[10] * z + fp[11],
+    )
+
+
+@njit
+def _edge_k(
+    buf: NDArray[np.float32], meta: NDArray[np.int64], f: int, u: float, v: float, w: float, far: float
+) -> float:
+    """Trilinear value of field ``f`` anywhere in its box (last cell layer included), ``far`` outside."""
+    a = u - meta[f, 1]
+    b = v - meta[f, 2]
+    c = w - meta[f, 3]
+    n0 = meta[f, 4]
+    n1 = meta[f, 5]
+    n2 = meta[f, 6]
+    if not (0.0 <= a <= n0 + 1 and 0.0 <= b <= n1 + 1 and 0.0 <= c <= n2 + 1):
+        return far
+    i = min(int(a), n0)
+    j = min(int(b), n1)
+    k = min(int(c), n2)
+    fx = a - i
+    fy = b - j
+    fz = c - k
+    s0 = meta[f, 7]
+    s1 = meta[f, 8]
+    p = meta[f, 0] + i * s0 + j * s1 + k
+    q = p + s1
+    r = p + s0
+    s = r + s1
+    return (1 - fx) * (
+        (1 - fy) * ((1 - fz) * buf[p] + fz * buf[p + 1]) + fy * ((1 - fz) * buf[q] + fz * buf[q + 1])
+    ) + fx * ((1 - fy) * ((1 - fz) * buf[r] + fz * buf[r + 1]) + fy * ((1 - fz) * buf[s] + fz * buf[s + 1]))
+
+
+@njit
+def _values_k(
+    buf: NDArray[np.float32],
+    meta: NDArray[np.int64],
+    fp: NDArray[np.float64],
+    u: float,
+    v: float,
+    w: float,
+    out: NDArray[np.float64],
+) -> None:
+    """Trilinear values of every field at continuous voxel coordinates (u, v, w) into ``out``.
+
+    A value at or above its field's clamp (or outside its box) is the largest band.
+    """
+    n = meta.shape[0]
+    far = fp[12 + n]
+    i = math.floor(u)
+    j = math.floor(v)
+    k = math.floor(w)
+    fx = u - i
+    fy = v - j
+    fz = w - k
+    gx = 1.0 - fx
+    gy = 1.0 - fy
+    gz = 1.0 - fz
+    w00 = gx * gy
+    w01 = gx * fy
+    w10 = fx * gy
+    w11 = fx * fy
+    for f in range(n):
+        a = i - meta[f, 1]
+        b = j - meta[f, 2]
+        c = k - meta[f, 3]
+        n0 = meta[f, 4]
+        n1 = meta[f, 5]
+        n2 = meta[f, 6]
+        if 0 <= a <= n0 and 0 <= b <= n1 and 0 <= c <= n2:
+            s0 = meta[f, 7]
+            s1 = meta[f, 8]
+            p = meta[f, 0] + a * s0 + b * s1 + c
+            q = p + s1
+            r = p + s0
+            s = r + s1
+            val = (
+                w00 * (gz * buf[p] + fz * buf[p + 1])
+                + w01 * (gz * buf[q] + fz * buf[q + 1])
+                + w10 * (gz * buf[r] + fz * buf[r + 1])
+                + w11 * (gz * buf[s] + fz * buf[s + 1])
+            )
+        elif a < -1 or b < -1 or c < -1 or a > n0 + 1 or b > n1 + 1 or c > n2 + 1:
+            out[f] = far  # well outside the box
+            continue
+        else:
+            val = _edge_k(buf, meta, f, u, v, w, far)
+        out[f] = far if val >= fp[12 + f] else val
+
+
+@njit
+def _gradient_k(
+    buf: NDArray[np.float32],
+    meta: NDArray[np.int64],
+    fp: NDArray[np.float64],
+    f: int,
+    u: float,
+    v: float,
+    w: float,
+    g: NDArray[np.float64],
+    normalize: bool,
+) -> None:
+    """Gradient of field ``f``'s trilinear interpolant in patient axes into ``g`` (3,); zero outside its box.
+
+    ``grad_p = A^-T grad_u``; with ``normalize`` the unit vector (zero stays zero).
+    """
+    a = u - meta[f, 1]
+    b = v - meta[f, 2]
+    c = w - meta[f, 3]
+    n0 = meta[f, 4]
+    n1 = meta[f, 5]
+    n2 = meta[f, 6]
+    if not (0.0 <= a <= n0 + 1 and 0.0 <= b <= n1 + 1 and 0.0 <= c <= n2 + 1):
+        g[0] = 0.0
+        g[1] = 0.0
+        g[2] = 0.0
+        return
+    i = min(int(a), n0)
+    j = min(int(b), n1)
+    k = min(int(c), n2)
+    fx = a - i
+    fy = b - j
+    fz = c - k
+    gx = 1.0 - fx
+    gy = 1.0 - fy
+    gz = 1.0 - fz
+    s0 = meta[f, 7]
+    s1 = meta[f, 8]
+    p = meta[f, 0] + i * s0 + j * s1 + k
+    q = p + s1
+    r = p + s0
+    s = r + s1
+    c000 = np.float64(buf[p])
+    c001 = np.float64(buf[p + 1])
+    c010 = np.float64(buf[q])
+    c011 = np.float64(buf[q + 1])
+    c100 = np.float64(buf[r])
+    c101 = np.float64(buf[r + 1])
+    c110 = np.float64(buf[s])
+    c111 = np.float64(buf[s + 1])
+    du = gy * (gz * (c100 - c000) + fz * (c101 - c001)) + fy * (gz * (c110 - c010) + fz * (c111 - c011))
+    dv = gx * (gz * (c010 - c000) + fz * (c011 - c001)) + fx * (gz * (c110 - c100) + fz * (c111 - c101))
+    dw = gx * (gy * (c001 - c000) + fy * (c011 - c010)) + fx * (gy * (c101 - c100) + fy * (c111 - c110))
+    g0 = fp[0] * du + fp[4] * dv + fp[8] * dw
+    g1 = fp[1] * du + fp[5] * dv + fp[9] * dw
+    g2 = fp[2] * du + fp[6] * dv + fp[10] * dw
+    if normalize:
+        nrm = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
+        if nrm > 0.0:
+            g0 = g0 / nrm
+            g1 = g1 / nrm
+            g2 = g2 / nrm
+    g[0] = g0
+    g[1] = g1
+    g[2] = g2
+
+
+@njit
+def _query_k(
+    buf: NDArray[np.float32],
+    meta: NDArray[np.int64],
+    fp: NDArray[np.float64],
+    x: float,
+    y: float,
+    z: float,
+    d: NDArray[np.float64],
+    g: NDArray[np.float64],
+) -> int:
+    """Distances of patient point (x, y, z) to every field into ``d``, the closest's unit normal into ``g``.
+
+    Returns the closest index (the first of equal minima).
+    """
+    u, v, w = _voxel_k(fp, x, y, z)
+    _values_k(buf, meta, fp, u, v, w, d)
+    n = 0
+    best = d[0]
+    for idx in range(1, d.size):
+        if d[idx] < best:
+            best = d[idx]
+            n = idx
+    _gradient_k(buf, meta, fp, n, u, v, w, g, True)
+    return n
+
+
+@njit
+def _distance_gradient_k(
+    buf: NDArray[np.float32],
+    meta: NDArray[np.int64],
+    fp: NDArray[np.float64],
+    x: float,
+    y: float,
+    z: float,
+    f: int,
+    normalize: bool,
+    g: NDArray[np.float64],
+) -> float:
+    """Distance to field ``f`` (the largest band where clamped) and its gradient into ``g``."""
+    u, v, w = _voxel_k(fp, x, y, z)
+    far = fp[12 + meta.shape[0]]
+    dist = _edge_k(buf, meta, f, u, v, w, far)
+    if dist >= fp[12 + f]:
+        dist = far
+    _gradient_k(buf, meta, fp, f, u, v, w, g, normalize)
+    return dist
+
+
+@njit
+def _batch_k(
+    buf: NDArray[np.float32],
+    meta: NDArray[np.int64],
+    fp: NDArray[np.float64],
+    P: NDArray[np.float64],
+    out: NDArray[np.float64],
+) -> None:
+    """:func:`_values_k` at every row of ``P`` (m, 3) into ``out`` (m, n)."""
+    for r in range(P.shape[0]):
+        u, v, w = _voxel_k(fp, P[r, 0], P[r, 1], P[r, 2])
+        _values_k(buf, meta, fp, u, v, w, out[r])
+
+
 def window(band: float, h: float) -> int:
     """Voxels ``p`` beyond which a squared distance is clamped: ``ceil((band + h/2) / h)``."""
     return int(math.ceil((band + 0.5 * h) / h - 1e-9))
@@ -295,9 +529,9 @@ def as_point(signal: str, p: Any) -> tuple[float, float, float]:
 
 
 class _Field:
-    """One cropped field: its box in volume voxel indices and float32 data."""
+    """One cropped field: its box in volume voxel indices and float32 data (a view into the shared buffer)."""
 
-    __slots__ = ("band", "clamp", "data", "flat", "hi", "lo", "n0", "n1", "n2", "o0", "o1", "o2", "s0", "s1")
+    __slots__ = ("band", "clamp", "data", "hi", "lo")
 
     def __init__(self, data: NDArray[np.float32], lo: tuple[int, int, int], band: float):
         self.band = float(band)
@@ -307,16 +541,6 @@ class _Field:
         self.data = data
         self.lo: tuple[int, int, int] = lo
         self.hi: tuple[int, int, int] = (lo[0] + data.shape[0], lo[1] + data.shape[1], lo[2] + data.shape[2])
-        self.o0, self.o1, self.o2 = lo
-        # largest valid base index along each axis (the cell [i0, i0 + 1] must exist)
-        self.n0, self.n1, self.n2 = data.shape[0] - 2, data.shape[1] - 2, data.shape[2] - 2
-        self.s0 = data.shape[1] * data.shape[2]
-        self.s1 = data.shape[2]
-        self.flat = memoryview(data.reshape(-1))  # type: ignore[arg-type]
-
-    def __reduce__(self) -> tuple[type[_Field], tuple[NDArray[np.float32], tuple[int, int, int], float]]:
-        # memoryviews do not pickle: rebuild from the data (pickle, copy.deepcopy, Dask)
-        return (_Field, (self.data, self.lo, self.band))
 
 
 class SignedDistanceField:
@@ -353,14 +577,25 @@ class SignedDistanceField:
             raise ConfigError("bands", bands, f"expected {len(self.names)} values, one per structure")
         self.bands: tuple[float, ...] = tuple(bands)
         self.band = max(self.bands)
-        self._fields = [
-            _Field(np.ascontiguousarray(f, dtype=np.float32), (int(b[0]), int(b[1]), int(b[2])), bd)
-            for f, b, bd in zip(fields, boxes, bands, strict=True)
-        ]
+        # every field in one float32 buffer, so that one kernel call queries them all
+        arrays = [np.asarray(f, dtype=np.float32) for f in fields]
+        sizes = [a.size for a in arrays]
+        self._buf = np.empty(int(sum(sizes)), dtype=np.float32)
+        self._meta = np.zeros((len(arrays), 9), dtype=np.int64)
+        self._fields = []
+        off = 0
+        for n, (a, b, bd) in enumerate(zip(arrays, boxes, bands, strict=True)):
+            if a.ndim != 3:
+                raise AnatomyError(anatomy.source, "fields", f"field {n} is not 3-D: shape {a.shape}")
+            view = self._buf[off : off + a.size].reshape(a.shape)
+            view[...] = a
+            lo = (int(b[0]), int(b[1]), int(b[2]))
+            self._fields.append(_Field(view, lo, bd))
+            sh = a.shape
+            self._meta[n] = (off, lo[0], lo[1], lo[2], sh[0] - 2, sh[1] - 2, sh[2] - 2, sh[1] * sh[2], sh[2])
+            off += a.size
         inv = np.linalg.inv(anatomy.affine)
-        self._inv = tuple(tuple(float(x) for x in row) for row in inv[:3])
-        self._inv_lin = inv[:3, :3].copy()
-        self._inv_off = inv[:3, 3].copy()
+        self._fp = np.concatenate([inv[:3].reshape(-1), [f.clamp for f in self._fields], [self.band]])
         self._spacing = anatomy.spacing
         self._isotropic = bool(np.ptp(self._spacing) <= 1e-9 * self._spacing.max())
 
@@ -454,122 +689,14 @@ class SignedDistanceField:
             raise InputError("index", f"expected a structure index in [0, {len(self._fields)})", value=index)
         return int(index)
 
+    def __reduce__(self) -> tuple[Any, ...]:
+        # the field views share one buffer: rebuild it (pickle, copy.deepcopy, Dask)
+        return (
+            SignedDistanceField,
+            (self.anatomy, [f.data for f in self._fields], [f.lo for f in self._fields], list(self.bands)),
+        )
+
     # -- single-point queries (hot path) --------------------------------
-    def _voxel(self, p: ArrayLike) -> tuple[float, float, float]:
-        x, y, z = as_point("p", p)
-        a, b, c = self._inv
-        return (
-            a[0] * x + a[1] * y + a[2] * z + a[3],
-            b[0] * x + b[1] * y + b[2] * z + b[3],
-            c[0] * x + c[1] * y + c[2] * z + c[3],
-        )
-
-    def _values(self, u: float, v: float, w: float) -> list[float]:
-        """Trilinear values of every field at continuous voxel coordinates (u, v, w)."""
-        i = math.floor(u)
-        j = math.floor(v)
-        k = math.floor(w)
-        fx = u - i
-        fy = v - j
-        fz = w - k
-        gx = 1.0 - fx
-        gy = 1.0 - fy
-        gz = 1.0 - fz
-        w00 = gx * gy
-        w01 = gx * fy
-        w10 = fx * gy
-        w11 = fx * fy
-        out = []
-        far = self.band
-        for f in self._fields:
-            a = i - f.o0
-            b = j - f.o1
-            c = k - f.o2
-            if 0 <= a <= f.n0 and 0 <= b <= f.n1 and 0 <= c <= f.n2:
-                s0 = f.s0
-                s1 = f.s1
-                m = f.flat
-                p = a * s0 + b * s1 + c
-                q = p + s1
-                r = p + s0
-                s = r + s1
-                val = (
-                    w00 * (gz * m[p] + fz * m[p + 1])
-                    + w01 * (gz * m[q] + fz * m[q + 1])
-                    + w10 * (gz * m[r] + fz * m[r + 1])
-                    + w11 * (gz * m[s] + fz * m[s + 1])
-                )
-                out.append(far if val >= f.clamp else val)
-            elif a < -1 or b < -1 or c < -1 or a > f.n0 + 1 or b > f.n1 + 1 or c > f.n2 + 1:
-                out.append(far)  # well outside the box
-            else:
-                val = self._edge_value(f, u, v, w, far)
-                out.append(far if val >= f.clamp else val)
-        return out
-
-    @staticmethod
-    def _edge_value(f: _Field, u: float, v: float, w: float, band: float) -> float:
-        """Value at a point in the last cell layer or outside the box (+band)."""
-        a = u - f.o0
-        b = v - f.o1
-        c = w - f.o2
-        if not (0.0 <= a <= f.n0 + 1 and 0.0 <= b <= f.n1 + 1 and 0.0 <= c <= f.n2 + 1):
-            return band
-        i = min(int(a), f.n0)
-        j = min(int(b), f.n1)
-        k = min(int(c), f.n2)
-        fx = a - i
-        fy = b - j
-        fz = c - k
-        m = f.flat
-        p = i * f.s0 + j * f.s1 + k
-        q = p + f.s1
-        r = p + f.s0
-        s = r + f.s1
-        return (1 - fx) * (
-            (1 - fy) * ((1 - fz) * m[p] + fz * m[p + 1]) + fy * ((1 - fz) * m[q] + fz * m[q + 1])
-        ) + fx * ((1 - fy) * ((1 - fz) * m[r] + fz * m[r + 1]) + fy * ((1 - fz) * m[s] + fz * m[s + 1]))
-
-    def _gradient(self, index: int, u: float, v: float, w: float) -> tuple[float, float, float]:
-        """Gradient of field ``index``'s trilinear interpolant in patient axes [m/m]; zero outside its box."""
-        f = self._fields[index]
-        a = u - f.o0
-        b = v - f.o1
-        c = w - f.o2
-        if not (0.0 <= a <= f.n0 + 1 and 0.0 <= b <= f.n1 + 1 and 0.0 <= c <= f.n2 + 1):
-            return (0.0, 0.0, 0.0)
-        i = min(int(a), f.n0)
-        j = min(int(b), f.n1)
-        k = min(int(c), f.n2)
-        fx = a - i
-        fy = b - j
-        fz = c - k
-        gx = 1.0 - fx
-        gy = 1.0 - fy
-        gz = 1.0 - fz
-        m = f.flat
-        p = i * f.s0 + j * f.s1 + k
-        q = p + f.s1
-        r = p + f.s0
-        s = r + f.s1
-        c000 = m[p]
-        c001 = m[p + 1]
-        c010 = m[q]
-        c011 = m[q + 1]
-        c100 = m[r]
-        c101 = m[r + 1]
-        c110 = m[s]
-        c111 = m[s + 1]
-        du = gy * (gz * (c100 - c000) + fz * (c101 - c001)) + fy * (gz * (c110 - c010) + fz * (c111 - c011))
-        dv = gx * (gz * (c010 - c000) + fz * (c011 - c001)) + fx * (gz * (c110 - c100) + fz * (c111 - c101))
-        dw = gx * (gy * (c001 - c000) + fy * (c011 - c010)) + fx * (gy * (c101 - c100) + fy * (c111 - c110))
-        A = self._inv  # grad_p = A^-T grad_u
-        return (
-            A[0][0] * du + A[1][0] * dv + A[2][0] * dw,
-            A[0][1] * du + A[1][1] * dv + A[2][1] * dw,
-            A[0][2] * du + A[1][2] * dv + A[2][2] * dw,
-        )
-
     def distances(self, p: ArrayLike) -> NDArray[np.float64]:
         """Signed distance [m] from patient point ``p`` to every structure, table order.
 
@@ -577,8 +704,11 @@ class SignedDistanceField:
         band (or outside its box) the value is the largest band, :attr:`band`, so that
         fields with different bands compare correctly ("at least that far").
         """
-        u, v, w = self._voxel(p)
-        return np.array(self._values(u, v, w))
+        x, y, z = as_point("p", p)
+        out = np.empty(len(self._fields))
+        u, v, w = _voxel_k(self._fp, x, y, z)
+        _values_k(self._buf, self._meta, self._fp, u, v, w, out)
+        return out
 
     def distance_and_gradient(
         self, p: ArrayLike, index: int, *, normalize: bool = True
@@ -592,68 +722,43 @@ class SignedDistanceField:
                 False returns the raw gradient of the interpolant (|grad| ~ 1 in
                 the band, 0 where the field is clamped or outside its box).
         """
-        self._check_index(index)
-        u, v, w = self._voxel(p)
-        f = self._fields[index]
-        d = self._edge_value(f, u, v, w, self.band)
-        if d >= f.clamp:
-            d = self.band
-        g = self._gradient(index, u, v, w)
-        if normalize:
-            n = math.sqrt(g[0] * g[0] + g[1] * g[1] + g[2] * g[2])
-            if n > 0.0:
-                g = (g[0] / n, g[1] / n, g[2] / n)
-        return d, np.array(g)
+        idx = self._check_index(index)
+        x, y, z = as_point("p", p)
+        g = np.empty(3)
+        d = _distance_gradient_k(self._buf, self._meta, self._fp, x, y, z, idx, bool(normalize), g)
+        return d, g
 
     def distances_and_closest_normal(self, p: ArrayLike) -> tuple[list[float], int, tuple[float, float, float]]:
         """Distances to every structure (a list, table order), the closest index and its unit normal.
 
-        The fused hot-path query used by the digital twin: one voxel transform,
-        one trilinear pass over the fields, one gradient. The normal is (0, 0, 0)
-        where the closest field is flat (clamped).
+        One voxel transform, one trilinear pass over the fields, one gradient (one
+        kernel call). The normal is (0, 0, 0) where the closest field is flat (clamped).
         """
-        u, v, w = self._voxel(p)
-        d = self._values(u, v, w)
-        n = 0
-        best = d[0]
-        for idx in range(1, len(d)):
-            if d[idx] < best:
-                best = d[idx]
-                n = idx
-        g = self._gradient(n, u, v, w)
-        norm = math.sqrt(g[0] * g[0] + g[1] * g[1] + g[2] * g[2])
-        if norm > 0.0:
-            g = (g[0] / norm, g[1] / norm, g[2] / norm)
-        return d, n, g
+        x, y, z = as_point("p", p)
+        d = np.empty(len(self._fields))
+        g = np.empty(3)
+        n = self.query_unchecked(x, y, z, d, g)
+        return d.tolist(), n, (float(g[0]), float(g[1]), float(g[2]))
+
+    def query_unchecked(self, x: float, y: float, z: float, d: NDArray[np.float64], g: NDArray[np.float64]) -> int:
+        """Hot path, no validation: distances at patient point (x, y, z) into ``d`` (n,), the closest's normal into ``g`` (3,).
+
+        ``x, y, z`` must be finite floats [m]; ``d`` and ``g`` float64 arrays of the
+        right sizes (written in place). Returns the closest index. Same values as
+        :meth:`distances_and_closest_normal`.
+        """
+        return int(_query_k(self._buf, self._meta, self._fp, x, y, z, d, g))
 
     # -- batch queries ---------------------------------------------------
     def distances_batch(self, P: ArrayLike) -> NDArray[np.float64]:
         """Signed distances [m] at ``m`` patient points ``P`` (m, 3) to every structure: (m, n).
 
-        Vectorised trilinear interpolation; agrees with :meth:`distances`.
+        The single-point kernel in a compiled loop: agrees with :meth:`distances`.
         """
-        pts = as_finite_array("P", P, (None, 3))
-        U = pts @ self._inv_lin.T + self._inv_off
+        pts = np.ascontiguousarray(as_finite_array("P", P, (None, 3)), dtype=np.float64)
         out = np.empty((pts.shape[0], len(self._fields)))
-        for n, f in enumerate(self._fields):
-            out[:, n] = self._batch_one(f, U)
+        _batch_k(self._buf, self._meta, self._fp, pts, out)
         return out
-
-    def _batch_one(self, f: _Field, U: NDArray[np.float64]) -> NDArray[np.float64]:
-        L = U - np.array([f.o0, f.o1, f.o2], dtype=np.float64)
-        top = np.array([f.n0 + 1, f.n1 + 1, f.n2 + 1], dtype=np.float64)
-        inside = np.all((L >= 0.0) & (L <= top), axis=1)
-        base = np.minimum(np.floor(np.clip(L, 0.0, top)).astype(np.int64), np.array([f.n0, f.n1, f.n2]))
-        fr = np.clip(L, 0.0, top) - base
-        data = f.data
-        i, j, k = base[:, 0], base[:, 1], base[:, 2]
-        fx, fy, fz = fr[:, 0], fr[:, 1], fr[:, 2]
-        c00 = data[i, j, k] * (1 - fz) + data[i, j, k + 1] * fz
-        c01 = data[i, j + 1, k] * (1 - fz) + data[i, j + 1, k + 1] * fz
-        c10 = data[i + 1, j, k] * (1 - fz) + data[i + 1, j, k + 1] * fz
-        c11 = data[i + 1, j + 1, k] * (1 - fz) + data[i + 1, j + 1, k + 1] * fz
-        val = (c00 * (1 - fy) + c01 * fy) * (1 - fx) + (c10 * (1 - fy) + c11 * fy) * fx
-        return np.where(inside & (val < f.clamp), val, self.band)
 
     # -- updates (drilling) ----------------------------------------------
     def recompute_region(

@@ -24,6 +24,7 @@ Per update the twin
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -32,12 +33,13 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._checks import check_positive
-from ..classifier import ClassifierResult, ClassifierRule, StructureClassifier
+from .._jit import njit
+from ..classifier import ClassifierResult, ClassifierRule, StructureClassifier, _classify_k
 from ..config import StructureTable
 from ..errors import ConfigError, InputError
 from .anatomy import Anatomy
-from .drilling import BurrContact, BurrDrilling, ReadOnlyMapping
-from .sdf import DEFAULT_BAND_MARGIN, SignedDistanceField, as_point
+from .drilling import _HDR, BurrDrilling, ReadOnlyMapping, _burr_k
+from .sdf import DEFAULT_BAND_MARGIN, SignedDistanceField, _query_k, as_point
 
 __all__ = ["DigitalTwin", "TwinState"]
 
@@ -45,6 +47,84 @@ __all__ = ["DigitalTwin", "TwinState"]
 def _readonly(a: NDArray[np.float64]) -> NDArray[np.float64]:
     a.setflags(write=False)
     return a
+
+
+# Parameters of the fused tick (constants, copied once from the twin's parts so that the kernel
+# takes few arguments). Floats ``P``: [0:12] T_patient_from_base (3 x 4 row-major), [12] burr
+# radius, [13] contact bound, [14] contact threshold C, [15] critical-first rule (1.0), then the
+# fields' parameters, the burr geometry, the classifier table and the stencil (offsets in ``I``).
+# Integers ``I``: [0] n, [1] fields' parameters, [2] burr geometry, [3] classifier table, [4]
+# stencil floats, [5] stencil size m, [6] fields' metadata, [7] stencil integers (offsets into
+# P or I).
+_PHDR = 16
+_IHDR = 8
+
+
+@njit
+def _finish_k(d: NDArray[np.float64], r: float, ist: NDArray[np.int64], touched: int) -> None:
+    """Distances from the burr surface (``phi - r``), 0 at most for the structures the footprint covers."""
+    n = d.size
+    cnt = _HDR + 10 * n
+    for i in range(n):
+        v = d[i] - r
+        if touched > 0 and ist[cnt + i] > 0 and v > 0.0:
+            v = 0.0
+        d[i] = v
+
+
+@njit
+def _tick_k(
+    x: float,
+    y: float,
+    z: float,
+    mode: int,
+    F: float,
+    classify: bool,
+    P: NDArray[np.float64],
+    I: NDArray[np.int64],  # noqa: E741
+    buf: NDArray[np.float32],
+    ist: NDArray[np.int64],
+    sid: NDArray[np.uint8],
+    removed: NDArray[np.bool_],
+    injured: NDArray[np.bool_],
+    out: NDArray[np.float64],
+) -> tuple[int, int, int, int, int, int, int]:
+    """One twin update without the refresh: transform, field query, footprint, (finish, classification).
+
+    ``mode``: 0 no footprint, 1 contact only, 2 drill. ``out`` (n + 6): distances,
+    tip in the patient frame, normal of the closest field. With ``classify`` the
+    distances are finished (burr surface, contact) and classified. Returns (closest
+    field, touched structures, removed voxels, new injury, touched mask, operating
+    index or -1, classifier's closest index or -1 without ``classify``).
+    """
+    n = I[0]
+    m = I[5]
+    fp = P[I[1] : I[1] + 13 + n]
+    geo = P[I[2] : I[2] + 24]
+    cp = P[I[3] : I[3] + 4 * n].reshape((4, n))
+    stf = P[I[4] : I[4] + 4 * m].reshape((m, 4))
+    meta = I[I[6] : I[6] + 9 * n].reshape((n, 9))
+    sti = I[I[7] : I[7] + 4 * m].reshape((m, 4))
+    px = P[0] * x + P[1] * y + P[2] * z + P[3]
+    py = P[4] * x + P[5] * y + P[6] * z + P[7]
+    pz = P[8] * x + P[9] * y + P[10] * z + P[11]
+    out[n] = px
+    out[n + 1] = py
+    out[n + 2] = pz
+    d = out[0:n]
+    closest = _query_k(buf, meta, fp, px, py, pz, d, out[n + 3 : n + 6])
+    touched = 0
+    n_removed = 0
+    n_injured = 0
+    mask = 0
+    if mode > 0 and d[closest] <= P[13]:
+        touched, n_removed, n_injured, mask = _burr_k(px, py, pz, geo, sti, stf, ist, sid, removed, injured, mode == 2)
+    op = -1
+    cc = -1
+    if classify:
+        _finish_k(d, P[12], ist, touched)
+        op, cc, _ = _classify_k(d, F, P[14], cp, P[15] != 0.0)
+    return closest, touched, n_removed, n_injured, mask, op, cc
 
 
 @dataclass(frozen=True)
@@ -99,6 +179,20 @@ class TwinState:
     def total_injury_voxels(self) -> int:
         """Sum of the injured voxels over all critical structures."""
         return int(sum(self.injury_voxels.values()))
+
+
+_STATE_FIELDS = tuple(f.name for f in dataclasses.fields(TwinState))
+
+
+def _new_state(*values: object) -> TwinState:
+    """A :class:`TwinState` from its field values in order, without the frozen dataclass's per-field setattr.
+
+    The hot path builds one state per tick; this is the same object (same
+    ``__dict__``) at a fraction of the cost.
+    """
+    s = object.__new__(TwinState)
+    object.__setattr__(s, "__dict__", dict(zip(_STATE_FIELDS, values, strict=True)))
+    return s
 
 
 def _check_registration(T: ArrayLike | None) -> NDArray[np.float64]:
@@ -185,7 +279,32 @@ class DigitalTwin:
         self._maps_version = -1
         self._injury: Mapping[str, int] = ReadOnlyMapping({})
         self._removed: Mapping[str, float] = ReadOnlyMapping({})
-        self._empty = BurrContact((), 0, 0)
+        self._contacts: dict[int, tuple[str, ...]] = {0: ()}
+        self._pack()
+
+    def _pack(self) -> None:
+        """The fused tick's constant parameters (see ``_tick_k``), copied from the fields, burr and classifier."""
+        f, b, c = self.fields, self.burr, self.classifier
+        n = len(self.names)
+        head = np.zeros(_PHDR)
+        head[0:12] = self._T[:3].reshape(-1)
+        head[12] = self.burr_radius
+        head[13] = self._contact_bound
+        head[14] = c.contact_threshold
+        head[15] = 1.0 if c._critical_first else 0.0
+        parts = [head, f._fp, b._geo, c._cp.reshape(-1), b._stf.reshape(-1)]
+        offs = np.cumsum([0] + [len(q) for q in parts])
+        self._P = np.ascontiguousarray(np.concatenate(parts), dtype=np.float64)
+        ihead = np.zeros(_IHDR, dtype=np.int64)
+        ihead[0] = n
+        ihead[1:5] = offs[1:5]
+        ihead[5] = b._stf.shape[0]
+        ihead[6] = _IHDR
+        ihead[7] = _IHDR + 9 * n
+        self._I = np.ascontiguousarray(np.concatenate([ihead, f._meta.reshape(-1), b._sti.reshape(-1)]), dtype=np.int64)
+        self._n = n
+        self._Pq = self._P.copy()
+        self._Pq[0:12] = np.eye(4)[:3].reshape(-1)
 
     # -- properties --------------------------------------------------------
     @property
@@ -227,53 +346,79 @@ class DigitalTwin:
             raise InputError("force_norm", "must be finite and >= 0 [N]", value=force_norm)
         return F
 
-    def _maps(self) -> tuple[Mapping[str, int], Mapping[str, float]]:
-        v = self.burr.version
-        if v != self._maps_version:
-            self._injury = self.burr.injury_voxels()
-            self._removed = self.burr.removed_volume_mm3()
-            self._maps_version = v
-        return self._injury, self._removed
+    def _contact_names(self, touched: int, mask: int) -> tuple[str, ...]:
+        if touched == 0:
+            return ()
+        t = self._contacts.get(mask) if self._n <= 62 else None
+        if t is None:
+            t = tuple(self.names[i] for i in self.burr._structures(touched, mask))
+            if self._n <= 62:
+                self._contacts[mask] = t
+        return t
 
-    def _state(
-        self,
-        t: float,
-        p: tuple[float, float, float],
-        phi: list[float],
-        closest_guess: int,
-        normal: tuple[float, float, float],
-        F: float,
-        contact: BurrContact,
-        refreshed: bool,
+    def _run(
+        self, P: NDArray[np.float64], x: float, y: float, z: float, F: float, t: float, mode: int, refresh_due: bool
     ) -> TwinState:
-        d = np.array(phi)
-        d -= self.burr_radius
-        for idx in contact.structures:
-            if d[idx] > 0.0:
-                d[idx] = 0.0
-        cls = self.classifier.classify(d, F)
-        if cls.closest_index != closest_guess:
-            _, g = self.fields.distance_and_gradient(p, cls.closest_index)
-            nrm = _readonly(g)
+        """The tick from validated inputs: one fused kernel call (plus the refresh when due) and the state."""
+        fl, bu, cl = self.fields, self.burr, self.classifier
+        n = self._n
+        out = np.empty(n + 6)
+        closest, touched, removed, _, mask, op, cc = _tick_k(
+            x,
+            y,
+            z,
+            mode,
+            F,
+            not refresh_due,
+            P,
+            self._I,
+            fl._buf,
+            bu._ist,
+            bu._sid_flat,
+            bu._removed_flat,
+            bu._injured_flat,
+            out,
+        )
+        if removed:
+            bu._any_dirty = True
+        refreshed = False
+        if refresh_due:
+            d = out[:n]
+            if bu._any_dirty:
+                bu.refresh()
+                self._last_refresh = t
+                refreshed = True
+                closest = fl.query_unchecked(float(out[n]), float(out[n + 1]), float(out[n + 2]), d, out[n + 3 :])
+            _finish_k(d, self.burr_radius, bu._ist, touched)
+            op, cc, _ = _classify_k(d, F, cl.contact_threshold, cl._cp, cl._critical_first)
+        out.setflags(write=False)  # the views below are read-only too
+        d = out[:n]
+        cls = cl.result(op, cc, float(out[cc]), F > cl.contact_threshold)
+        if cc != closest:  # the contact rule made another structure the closest: its normal
+            _, nrm = fl.distance_and_gradient(out[n : n + 3], cc)
+            nrm.setflags(write=False)
         else:
-            nrm = _readonly(np.array(normal))
-        injury, removed = self._maps()
-        d.setflags(write=False)
-        return TwinState(
+            nrm = out[n + 3 :]
+        v = bu._ist[9]
+        if v != self._maps_version:
+            self._injury = bu.injury_voxels()
+            self._removed = bu.removed_volume_mm3()
+            self._maps_version = v
+        return _new_state(
             t,
-            _readonly(np.array(p)),
+            out[n : n + 3],
             d,
             self.names,
             cls.closest_name,
             cls.closest_distance,
             cls.name,
             cls,
-            contact.in_contact,
-            tuple(self.names[i] for i in contact.structures),
+            touched > 0,
+            self._contact_names(touched, mask),
             nrm,
-            injury,
+            self._injury,
+            self._removed,
             removed,
-            contact.removed_voxels,
             refreshed,
         )
 
@@ -301,22 +446,39 @@ class DigitalTwin:
             raise InputError("t", "must be finite [s]", value=t)
         if tt < self._t:
             raise InputError("t", f"went backwards from {self._t} s", value=tt)
-        p = self._transform(x, y, z)
-        phi, n, g = self.fields.distances_and_closest_normal(p)
-        contact = self._empty
-        if phi[n] <= self._contact_bound:
-            if drill_on and self.drilling_enabled:
-                contact = self.burr.drill(p)
-            else:
-                contact = self.burr.contact(p)
-        refreshed = False
-        if self.burr.dirty and tt - self._last_refresh >= self._period:
-            self.burr.refresh()
-            self._last_refresh = tt
-            refreshed = True
-            phi, n, g = self.fields.distances_and_closest_normal(p)
         self._t = tt
-        return self._state(tt, p, phi, n, g, F, contact, refreshed)
+        return self._run(
+            self._P,
+            x,
+            y,
+            z,
+            F,
+            tt,
+            2 if drill_on and self.drilling_enabled else 1,
+            tt - self._last_refresh >= self._period,
+        )
+
+    def update_unchecked(
+        self, x: float, y: float, z: float, force_norm: float, t: float, drill_on: bool = True
+    ) -> TwinState:
+        """Hot path of :meth:`update` without input validation (same state, same result).
+
+        ``x, y, z``: the tip in the robot base frame [m], finite floats;
+        ``force_norm`` a finite float >= 0 [N]; ``t`` a finite float [s], not
+        before the last update's. One compiled kernel call per tick (plus the
+        field refresh when it is due).
+        """
+        self._t = t
+        return self._run(
+            self._P,
+            x,
+            y,
+            z,
+            force_norm,
+            t,
+            2 if drill_on and self.drilling_enabled else 1,
+            t - self._last_refresh >= self._period,
+        )
 
     def query(self, tip_position_patient: ArrayLike, force_norm: float = 0.0) -> TwinState:
         """The twin's view of a tip at ``tip_position_patient`` [m, patient frame]; no side effects.
@@ -326,9 +488,8 @@ class DigitalTwin:
         """
         p = self._point("tip_position_patient", tip_position_patient)
         F = self._force(force_norm)
-        phi, n, g = self.fields.distances_and_closest_normal(p)
-        contact = self.burr.contact(p) if phi[n] <= self._contact_bound else self._empty
-        return self._state(self._t, p, phi, n, g, F, contact, False)
+        # the same kernel with the identity transform (exact), no removal, no refresh
+        return self._run(self._Pq, p[0], p[1], p[2], F, self._t, 1, False)
 
     def refresh(self, t: float | None = None) -> int:
         """Refresh the dirty bone fields now; return the number of fields refreshed.
