@@ -9,7 +9,14 @@ at most the acceleration limit per tick.
 
 from __future__ import annotations
 
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
 from .._checks import check_positive
+from ..errors import ConfigError
+from . import _kernels as K
 
 __all__ = ["ForceLimitMonitor"]
 
@@ -19,35 +26,40 @@ _EPS = 1e-9
 class ForceLimitMonitor:
     """Trips when |F_T| stays above ``limit_N`` for longer than ``sustain_s``.
 
+    The state is one small array updated in place by the compiled kernel
+    :func:`forcectl.safety._kernels.force_update` (the supervisor's tick kernel
+    calls the same function).
+
     Args:
         limit_N: Hard limit [N].
         sustain_s: Allowed duration above the limit [s].
+        state: Optional float64 array of 4 elements to keep the state in (the
+            supervisor passes a view of its state buffer).
     """
 
-    def __init__(self, limit_N: float = 5.0, sustain_s: float = 0.010):
+    def __init__(self, limit_N: float = 5.0, sustain_s: float = 0.010, *, state: NDArray[np.float64] | None = None):
         self.limit_N = check_positive("safety.force_limit", limit_N)
         self.sustain_s = check_positive("safety.force_sustain_s", sustain_s)
+        self._s = np.zeros(4) if state is None else state
+        if self._s.shape != (4,) or self._s.dtype != np.float64:
+            raise ConfigError("state", self._s.shape, "expected a float64 array of 4 elements")
+        self._s[:] = (0.0, math.nan, self.limit_N, self.sustain_s + _EPS)
         self.reset()
 
     def reset(self) -> None:
         """End any run above the limit."""
-        self._since: float | None = None
+        self._s[K.FM_ACTIVE] = 0.0
 
     def update(self, t: float, force_norm: float) -> bool:
         """Account |F_T| = ``force_norm`` [N] at tick time ``t`` [s]; True when it trips."""
-        if force_norm > self.limit_N:
-            if self._since is None:
-                self._since = t
-            return t - self._since > self.sustain_s + _EPS
-        self._since = None
-        return False
+        return bool(K.force_update(self._s, float(t), float(force_norm)))
 
     @property
     def above(self) -> bool:
         """True while the force is in a run above the limit."""
-        return self._since is not None
+        return bool(self._s[K.FM_ACTIVE])
 
     @property
     def above_since(self) -> float | None:
         """Start of the current run above the limit [s], or None."""
-        return self._since
+        return float(self._s[K.FM_SINCE]) if self._s[K.FM_ACTIVE] else None

@@ -26,8 +26,12 @@ import math
 from dataclasses import dataclass
 from typing import Literal
 
+import numpy as np
+from numpy.typing import NDArray
+
 from .._checks import check_positive
 from ..errors import ConfigError
+from . import _kernels as K
 
 __all__ = ["FreshnessState", "FreshnessWatchdog", "SampleCounts"]
 
@@ -35,6 +39,8 @@ FreshnessState = Literal["fresh", "stale", "lost", "waiting"]
 
 # Time comparisons tolerate this much rounding [s] (tick times are sums of floats).
 _EPS = 1e-9
+# state codes of the kernel (``_kernels.ST_*``) as names
+_STATES: tuple[FreshnessState, ...] = ("waiting", "fresh", "stale", "lost")
 
 
 @dataclass(frozen=True)
@@ -59,38 +65,51 @@ class SampleCounts:
 class FreshnessWatchdog:
     """Tracks one sensor stream by sequence number and classifies each tick.
 
+    The state lives in one small float64 array updated in place by the
+    compiled kernel :func:`forcectl.safety._kernels.observe` (the supervisor's
+    per-sample kernel calls the same function); sequence numbers are exact up
+    to 2**53.
+
     Args:
         sensor: Sensor name used in reports ("wrist", "drill").
         stale_after_s: Age above which data is stale [s].
         fault_after_s: Age above which the stream is lost (fault) [s].
+        state: Optional float64 array of ``_kernels.W_SIZE`` elements to keep
+            the state in (the supervisor passes a view of its sensor buffer).
     """
 
-    def __init__(self, sensor: str, stale_after_s: float = 0.010, fault_after_s: float = 0.020):
+    def __init__(
+        self,
+        sensor: str,
+        stale_after_s: float = 0.010,
+        fault_after_s: float = 0.020,
+        *,
+        state: NDArray[np.float64] | None = None,
+    ):
         self.sensor = sensor
         self.stale_after_s = check_positive("safety.stale_after_s", stale_after_s)
         self.fault_after_s = check_positive("safety.fault_after_s", fault_after_s)
         if not self.fault_after_s > self.stale_after_s:
             raise ConfigError("safety.fault_after_s", fault_after_s, f"must be > stale_after_s ({stale_after_s})")
+        self._w = np.zeros(K.W_SIZE) if state is None else state
+        if self._w.shape != (K.W_SIZE,) or self._w.dtype != np.float64:
+            raise ConfigError("state", self._w.shape, f"expected a float64 array of {K.W_SIZE} elements")
         self.reset()
 
     def reset(self) -> None:
         """Forget the stream (a sensor restart may start its sequence again)."""
-        self._seq: int | None = None
-        self._sample_t = math.nan
-        self._t_new: float | None = None
-        self._t_start: float | None = None
-        self._received = 0
-        self._lost = 0
-        self._dup = 0
-        self._ooo = 0
-        self._repeats = 0
-        self._age = math.inf
-        self._state: FreshnessState = "waiting"
+        w = self._w
+        w[:] = 0.0
+        w[K.W_SAMPLE_T : K.W_T_START + 1] = math.nan
+        w[K.W_AGE] = math.inf
+        w[K.W_STALE] = self.stale_after_s + _EPS
+        w[K.W_FAULT] = self.fault_after_s + _EPS
 
     def start(self, t: float) -> None:
         """Start the age clock at ``t`` for a stream that has not delivered yet."""
-        if self._t_start is None:
-            self._t_start = float(t)
+        if not self._w[K.W_HAS_TSTART]:
+            self._w[K.W_HAS_TSTART] = 1.0
+            self._w[K.W_T_START] = float(t)
 
     # -- per tick ------------------------------------------------------------
     def observe(self, t: float, seq: int | None, sample_t: float | None = None) -> FreshnessState:
@@ -108,57 +127,36 @@ class FreshnessWatchdog:
             "fresh" (age <= stale_after_s), "stale", "lost" (age > fault_after_s),
             or "waiting" (no sample ever and the age clock not started).
         """
-        if seq is not None:
-            seq = int(seq)
-            if self._seq is None or seq > self._seq:
-                if self._seq is not None:
-                    self._lost += seq - self._seq - 1
-                self._seq = seq
-                self._received += 1
-                raw = math.nan if sample_t is None else float(sample_t)
-                self._sample_t = raw
-                self._t_new = raw if math.isfinite(raw) and raw <= t else t
-            elif seq == self._seq:
-                if sample_t is not None and sample_t != self._sample_t and math.isfinite(self._sample_t):
-                    self._dup += 1
-                    self._sample_t = float(sample_t)
-                else:
-                    self._repeats += 1
-            else:
-                self._ooo += 1
-        else:
-            self._repeats += 1
-        ref = self._t_new if self._t_new is not None else self._t_start
-        if ref is None:
-            self._age = math.inf
-            self._state = "waiting"
-            return self._state
-        self._age = max(t - ref, 0.0)
-        if self._age > self.fault_after_s + _EPS:
-            self._state = "lost"
-        elif self._age > self.stale_after_s + _EPS:
-            self._state = "stale"
-        else:
-            self._state = "fresh"
-        return self._state
+        st = K.observe(
+            self._w,
+            float(t),
+            seq is not None,
+            0 if seq is None else int(seq),
+            sample_t is not None,
+            math.nan if sample_t is None else float(sample_t),
+        )
+        return _STATES[st]
 
     # -- inspection ------------------------------------------------------------
     @property
     def state(self) -> FreshnessState:
         """State after the last :meth:`observe`."""
-        return self._state
+        return _STATES[int(self._w[K.W_STATE])]
 
     @property
     def age_s(self) -> float:
         """Data age at the last :meth:`observe` [s] (inf before any data)."""
-        return self._age
+        return float(self._w[K.W_AGE])
 
     @property
     def last_seq(self) -> int | None:
         """Newest sequence number seen."""
-        return self._seq
+        return int(self._w[K.W_SEQ]) if self._w[K.W_HAS_SEQ] else None
 
     @property
     def counts(self) -> SampleCounts:
         """Integrity counters so far."""
-        return SampleCounts(self._received, self._lost, self._dup, self._ooo, self._repeats)
+        w = self._w
+        return SampleCounts(
+            int(w[K.W_RECEIVED]), int(w[K.W_LOST]), int(w[K.W_DUP]), int(w[K.W_OOO]), int(w[K.W_REPEATS])
+        )

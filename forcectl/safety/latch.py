@@ -9,13 +9,13 @@ state; the supervisor calls it from an explicit reset once the cause is gone.
 
 from __future__ import annotations
 
-from collections import deque
 from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
-from ..errors import SafetyFault
+from ..errors import ConfigError, SafetyFault
+from . import _kernels as K
 
 __all__ = ["FaultLatch", "TickRecord"]
 
@@ -49,15 +49,41 @@ class TickRecord(NamedTuple):
 class FaultLatch:
     """Holds at most one latched :class:`SafetyFault` and the recent tick history.
 
+    The ring buffer is a preallocated array, one row per tick (layout in
+    :mod:`forcectl.safety._kernels`); :class:`TickRecord` s are built from it
+    only when asked for (:attr:`history`, a trip). It has one row more than
+    ``history_length``: the row at :attr:`head` is the tick being written (the
+    supervisor's tick kernels fill it in place, then :meth:`commit` closes it),
+    never part of the history.
+
     Args:
         history_length: Ticks kept in the ring buffer (default 50).
+        nv: Joints per record (None: taken from the first record).
+        rows: Optional float64 array (history_length + 1, ``ring_width(nv)``)
+            to keep the ring in (the supervisor passes a view of its state buffer).
     """
 
-    def __init__(self, history_length: int = 50):
-        self._ring: deque[TickRecord] = deque(maxlen=history_length)
+    def __init__(self, history_length: int = 50, nv: int | None = None, *, rows: NDArray[np.float64] | None = None):
+        self._n = int(history_length)
+        self._slots = self._n + 1
+        self._nv = 0
+        self.rows = np.zeros((self._slots, 0))
+        if nv is not None:
+            self._allocate(int(nv))
+            if rows is not None:
+                if rows.shape != self.rows.shape or rows.dtype != np.float64:
+                    raise ConfigError("rows", rows.shape, f"expected a float64 array of shape {self.rows.shape}")
+                self.rows = rows
+        self._events = [""] * self._slots
+        self.head = 0
+        self._count = 0
         self._fault: SafetyFault | None = None
         self._pending = False
         self.suppressed = 0
+
+    def _allocate(self, nv: int) -> None:
+        self._nv = nv
+        self.rows = np.zeros((self._slots, K.ring_width(nv)))
 
     @property
     def fault(self) -> SafetyFault | None:
@@ -75,15 +101,63 @@ class FaultLatch:
         The first record after a trip is the tick that tripped; it is added to
         the fault's history too, so the history ends with the faulting tick.
         """
-        self._ring.append(rec)
-        if self._pending and self._fault is not None:
-            self._fault.history = tuple(self._ring)
-        self._pending = False
+        dq = np.asarray(rec.dq, dtype=np.float64).reshape(-1)
+        if self.rows.shape[1] == 0:
+            self._allocate(dq.size)
+        nv = self._nv
+        row = self.rows[self.head]
+        row[0] = rec.t
+        flags = K.R_STOPPED if rec.stopped else 0
+        for col, x, n, bit in (
+            (1, rec.q, nv, K.R_Q),
+            (1 + nv, rec.F_H, 6, K.R_FH),
+            (7 + nv, rec.F_T, 3, K.R_FT),
+            (10 + nv, rec.dq_des, nv, K.R_DQDES),
+        ):
+            if x is not None:
+                row[col : col + n] = x
+                flags |= bit
+        row[10 + 2 * nv : 10 + 3 * nv] = dq
+        row[10 + 3 * nv] = rec.sigma
+        row[-1] = flags
+        self.commit(rec.event)
+
+    def commit(self, event: str) -> None:
+        """Close the row at :attr:`head` (written in place by a kernel) with its event text."""
+        self._events[self.head] = event
+        self.head = (self.head + 1) % self._slots
+        if self._count < self._n:
+            self._count += 1
+        if self._pending:
+            if self._fault is not None:
+                self._fault.history = self.history
+            self._pending = False
 
     @property
     def history(self) -> tuple[TickRecord, ...]:
         """The ring buffer, oldest first."""
-        return tuple(self._ring)
+        nv = self._nv
+        out = []
+        for k in range(self._count):
+            i = (self.head - self._count + k) % self._slots
+            row = self.rows[i]
+            flags = int(row[-1])
+            dq = row[10 + 2 * nv : 10 + 3 * nv].copy()
+            dq.flags.writeable = False
+            out.append(
+                TickRecord(
+                    float(row[0]),
+                    row[1 : 1 + nv].copy() if flags & K.R_Q else None,
+                    row[1 + nv : 7 + nv].copy() if flags & K.R_FH else None,
+                    row[7 + nv : 10 + nv].copy() if flags & K.R_FT else None,
+                    row[10 + nv : 10 + 2 * nv].copy() if flags & K.R_DQDES else None,
+                    dq,
+                    float(row[10 + 3 * nv]),
+                    bool(flags & K.R_STOPPED),
+                    self._events[i],
+                )
+            )
+        return tuple(out)
 
     def trip(
         self,
@@ -98,7 +172,7 @@ class FaultLatch:
         """Enter the FAULT state (if not already in it); return the latched fault."""
         if self._fault is None:
             self._fault = SafetyFault(
-                signal, reason, element=element, value=value, limit=limit, t=t, history=tuple(self._ring)
+                signal, reason, element=element, value=value, limit=limit, t=t, history=self.history
             )
             self._pending = True
         else:

@@ -36,12 +36,13 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from . import _kernels as K
 from .params import SafetyLimits
 
 __all__ = ["CommandLimiter", "LimitReport"]
 
 # Scale applied to a Cartesian-capped command so rounding never leaves it above the cap.
-_CAP_SHRINK = 1.0 - 1e-12
+_CAP_SHRINK = K.CAP_SHRINK
 
 
 @dataclass(frozen=True)
@@ -69,11 +70,29 @@ class LimitReport:
         return not (self.clipped or self.cartesian_scaled or self.acceleration_relaxed)
 
 
-_PASS = LimitReport()
+#: The report of each combination of the kernel's ``LIM_*`` flags (made once, shared).
+REPORTS: tuple[LimitReport, ...] = tuple(
+    LimitReport(
+        clipped=bool(f & K.LIM_CLIPPED),
+        cartesian_scaled=bool(f & K.LIM_CARTESIAN),
+        acceleration_relaxed=bool(f & K.LIM_RELAXED),
+        braking=bool(f & K.LIM_BRAKING),
+    )
+    for f in range(16)
+)
+_PASS = REPORTS[0]
+
+
+def _f64(x: NDArray[np.float64]) -> NDArray[np.float64]:
+    return np.asarray(x, dtype=np.float64)
 
 
 class CommandLimiter:
     """Enforces velocity, acceleration, braking and tool-tip speed limits on joint commands.
+
+    The arithmetic is in compiled kernels (:mod:`forcectl.safety._kernels`:
+    ``hard_window``, ``window``, ``limit``, ``stop``) on the constants prepared
+    here (``C``, ``K``); the supervisor's tick calls the same kernels.
 
     Args:
         limits: The resolved limits (see :meth:`SafetyParams.resolve`).
@@ -83,37 +102,36 @@ class CommandLimiter:
         self.limits = limits
         self._v = np.asarray(limits.velocity)
         self._a_dt = np.asarray(limits.acceleration) * limits.dt
-        self._two_b = 2.0 * np.asarray(limits.braking)
-        self._d_dt = np.asarray(limits.stop_deceleration) * limits.dt
-        self._lo_q = np.asarray(limits.q_lower)
-        self._hi_q = np.asarray(limits.q_upper)
-        self._inv_dt = 1.0 / limits.dt
-        self._c2 = limits.cartesian_speed**2
         self._c = limits.cartesian_speed
-        self._zero = np.zeros(limits.nv)
+        two_b = 2.0 * np.asarray(limits.braking)
+        lo_q = np.asarray(limits.q_lower)
+        hi_q = np.asarray(limits.q_upper)
         # outside the braking zone the hard window is just +-v: the zone where sqrt(2 b d) >= v and d / dt >= v
-        zone = np.maximum(self._v**2 / np.where(self._two_b > 0, self._two_b, np.inf), self._v * limits.dt)
-        self._free_lo: list[float] = (self._lo_q + zone).tolist()
-        self._free_hi: list[float] = (self._hi_q - zone).tolist()
-        self._neg_v = -self._v
-        self._neg_v.flags.writeable = False
+        zone = np.maximum(self._v**2 / np.where(two_b > 0, two_b, np.inf), self._v * limits.dt)
+        C = np.empty((8, limits.nv))
+        C[K.C_V] = self._v
+        C[K.C_ADT] = self._a_dt
+        C[K.C_TWO_B] = two_b
+        C[K.C_DDT] = np.asarray(limits.stop_deceleration) * limits.dt
+        C[K.C_LO_Q] = lo_q
+        C[K.C_HI_Q] = hi_q
+        C[K.C_FREE_LO] = lo_q + zone
+        C[K.C_FREE_HI] = hi_q - zone
+        C.flags.writeable = False
+        self.C = C
+        self.K = np.array([1.0 / limits.dt, self._c**2, self._c])
+        self.K.flags.writeable = False
+        self._lo = np.empty(limits.nv)  # scratch
+        self._hi = np.empty(limits.nv)
+        self._zero3 = np.zeros((3, limits.nv))
 
     # -- windows ------------------------------------------------------------------
     def hard_window(self, q: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Velocity caps with braking before the position limits: (lower, upper) [unit/s].
-
-        The returned arrays may be shared and read-only; do not modify them.
-        """
-        for v, a, b in zip(q.tolist(), self._free_lo, self._free_hi, strict=True):
-            if not a <= v <= b:
-                break
-        else:
-            return self._neg_v, self._v
-        d_up = np.maximum(self._hi_q - q, 0.0)
-        d_lo = np.maximum(q - self._lo_q, 0.0)
-        up = np.minimum(self._v, np.minimum(np.sqrt(self._two_b * d_up), d_up * self._inv_dt))
-        lo = np.minimum(self._v, np.minimum(np.sqrt(self._two_b * d_lo), d_lo * self._inv_dt))
-        return -lo, up
+        """Velocity caps with braking before the position limits: (lower, upper) [unit/s]."""
+        lo = np.empty(self.limits.nv)
+        hi = np.empty(self.limits.nv)
+        K.hard_window(_f64(q), self.C, float(self.K[K.K_INV_DT]), lo, hi)
+        return lo, hi
 
     def window(
         self, q: NDArray[np.float64], dq_prev: NDArray[np.float64]
@@ -130,14 +148,10 @@ class CommandLimiter:
         self, q: NDArray[np.float64], dq_prev: NDArray[np.float64]
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], bool]:
         """:meth:`window` and whether H and A were disjoint for some joint (acceleration relaxed)."""
-        lo_h, hi_h = self.hard_window(q)
-        lo_a = dq_prev - self._a_dt
-        hi_a = dq_prev + self._a_dt
-        lo = np.maximum(lo_h, np.minimum(lo_a, hi_h))
-        hi = np.minimum(hi_h, np.maximum(hi_a, lo_h))
-        if hi_h is self._v:  # outside the braking zone: |dq_prev| <= v, so A always meets H
-            return lo, hi, False
-        return lo, hi, bool(np.any(hi_h < lo_a) or np.any(lo_h > hi_a))
+        lo = np.empty(self.limits.nv)
+        hi = np.empty(self.limits.nv)
+        w = K.window(_f64(q), _f64(dq_prev), self.C, float(self.K[K.K_INV_DT]), lo, hi)
+        return lo, hi, bool(w & K.WIN_DISJOINT)
 
     # -- limiting -------------------------------------------------------------
     def limit(
@@ -155,7 +169,8 @@ class CommandLimiter:
             dq_des: Desired joint velocity (nv,) [unit/s].
             q: Measured joint positions (nv,) [unit].
             dq_prev: Previous command (nv,) [unit/s].
-            J_lin: Linear rows of the tool-tip Jacobian (3, nv) [m/unit].
+            J_lin: Linear rows of the tool-tip Jacobian (3, nv) [m/unit] (or the
+                whole (6, nv) Jacobian: its first three rows are used).
             window: The precomputed :meth:`window` for (q, dq_prev), to save work.
             disjoint: The flag of :meth:`window_info` for that window (computed when None).
 
@@ -164,37 +179,16 @@ class CommandLimiter:
             every call, and the acceleration window unless
             ``report.acceleration_relaxed``.
         """
+        w = K.window(_f64(q), _f64(dq_prev), self.C, float(self.K[K.K_INV_DT]), self._lo, self._hi)
         if window is None:
-            lo, hi, disjoint = self.window_info(q, dq_prev)
+            lo, hi = self._lo, self._hi
         else:
-            lo, hi = window
-            if disjoint is None:
-                disjoint = self.window_info(q, dq_prev)[2]
-        x = np.minimum(np.maximum(dq_des, lo), hi)
-        clipped = x.tolist() != dq_des.tolist()
-        v = J_lin @ x
-        if float(v @ v) <= self._c2:
-            if not clipped and not disjoint:
-                return x, _PASS
-            return x, LimitReport(clipped=clipped, acceleration_relaxed=disjoint, braking=self._braking_active(q))
-        anchor = np.minimum(np.maximum(self._zero, lo), hi)
-        va = J_lin @ anchor
-        ca = float(va @ va)
-        if ca <= self._c2:
-            w = v - va
-            a2 = float(w @ w)
-            b = float(va @ w)
-            c = ca - self._c2
-            s = (-b + np.sqrt(max(b * b - a2 * c, 0.0))) / a2 if a2 > 0 else 0.0
-            s = min(max(s, 0.0), 1.0) * _CAP_SHRINK
-            out = anchor + s * (x - anchor)
-            return out, LimitReport(
-                clipped=clipped, cartesian_scaled=True, acceleration_relaxed=disjoint, braking=self._braking_active(q)
-            )
-        out = anchor * (self._c / np.sqrt(ca) * _CAP_SHRINK)
-        return out, LimitReport(
-            clipped=clipped, cartesian_scaled=True, acceleration_relaxed=True, braking=self._braking_active(q)
-        )
+            lo, hi = _f64(window[0]), _f64(window[1])
+            if disjoint is not None:
+                w = (w & K.WIN_BRAKING) | (K.WIN_DISJOINT if disjoint else 0)
+        out = np.empty(self.limits.nv)
+        f = K.limit(_f64(dq_des), lo, hi, _f64(J_lin), float(self.K[K.K_C2]), self._c, w, out)
+        return out, REPORTS[f]
 
     def stop(
         self,
@@ -216,26 +210,20 @@ class CommandLimiter:
         scaled under the tool-tip cap (when J_lin is known). Without q the
         command is zero.
         """
-        if q is None or not np.any(dq_prev):
-            return self._zero.copy()
-        mag = np.abs(dq_prev)
-        moving = mag > 0
-        ratio = np.maximum(1.0 - self._d_dt[moving] / mag[moving], 0.0)  # an infinite deceleration gives 0
-        s = float(ratio.max())
-        if s <= 0.0:
-            return self._zero.copy()
-        lo, hi = self.hard_window(q)
-        out = np.minimum(np.maximum(dq_prev * s, lo), hi)
-        if J_lin is not None:
-            v = J_lin @ out
-            s2 = float(v @ v)
-            if s2 > self._c2:
-                out = out * (self._c / np.sqrt(s2) * _CAP_SHRINK)
+        out = np.empty(self.limits.nv)
+        K.stop(
+            _f64(dq_prev),
+            self._lo if q is None else _f64(q),
+            q is not None,
+            self._zero3 if J_lin is None else _f64(J_lin),
+            J_lin is not None,
+            self.C,
+            self.K,
+            self._lo,
+            self._hi,
+            out,
+        )
         return out
-
-    def _braking_active(self, q: NDArray[np.float64]) -> bool:
-        lo_h, hi_h = self.hard_window(q)
-        return bool(np.any(hi_h < self._v) or np.any(lo_h > -self._v))
 
     # -- checks (used by tests and the supervisor's post-check) ---------------------
     def violations(

@@ -53,11 +53,12 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..errors import ConfigError, InputError, SafetyFault, SolverError
 from ..hal.base import STATUS_SATURATED
+from . import _kernels as K
 from .deadline import Clock, DeadlineMonitor, DeadlineStatus
 from .force_monitor import ForceLimitMonitor
 from .freshness import FreshnessWatchdog, SampleCounts
 from .latch import FaultLatch, TickRecord
-from .limiter import CommandLimiter, LimitReport
+from .limiter import REPORTS, CommandLimiter, LimitReport
 from .params import SafetyLimits, SafetyParams
 from .readings import readings_from
 
@@ -154,6 +155,16 @@ class _Sensor:
     status: int = 0
     last_error: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
+    #: the kernel's buffer (``_kernels.SENSOR_SIZE``): saturation levels (inf without
+    #: a calibrated range), then the watchdog's state (``watchdog`` keeps it there)
+    buf: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+
+
+_F64 = np.dtype(np.float64)
+_NDARRAY = np.ndarray
+_SHAPE3 = (3,)
+_SHAPE6 = (6,)
+_isfinite = math.isfinite
 
 
 def _ro(a: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -200,12 +211,18 @@ class SafetySupervisor:
         self._n_structures = n_structures
         self._sat_mask = int(saturation_mask)
         self._err_mask = int(error_mask) | self._sat_mask
-        self.force_monitor = ForceLimitMonitor(self.params.force_limit, self.params.force_sustain_s)
+        # one state buffer for the tick kernels (layout: _kernels.unpack); the parts keep their state in it
+        self._S = np.zeros(K.state_size(self._nv, self.params.history_length))
+        PS, fm, Kc, C, JS, ring = K.unpack(self._S, self._nv)
+        self.force_monitor = ForceLimitMonitor(self.params.force_limit, self.params.force_sustain_s, state=fm)
         self.deadline = DeadlineMonitor(
             limits.dt, self.params.deadline_factor, self.params.deadline_misses, clock=clock
         )
-        self.latch = FaultLatch(self.params.history_length)
+        self.latch = FaultLatch(self.params.history_length, self._nv, rows=ring)
+        Kc[:] = self.limiter.K
+        C[:] = self.limiter.C
         self._sensors: dict[str, _Sensor] = {}
+        self._n_sensors = 0
         ranges = dict(calibrated_ranges or {})
         for name in sensors:
             self._add_sensor(str(name), ranges.pop(name, None))
@@ -214,13 +231,27 @@ class SafetySupervisor:
         self._registered = tuple(self._sensors)
         self._q_lo_tol = np.asarray(limits.q_lower) - self.params.joint_limit_tolerance
         self._q_hi_tol = np.asarray(limits.q_upper) + self.params.joint_limit_tolerance
-        self._q_lo_tol_l: list[float] = self._q_lo_tol.tolist()
-        self._q_hi_tol_l: list[float] = self._q_hi_tol.tolist()
+        # per-joint state of the tick kernels: window (lo, hi), dq(k-1), q range with tolerance
+        self._JS = JS
+        self._JS[K.JS_Q_LO_TOL] = self._q_lo_tol
+        self._JS[K.JS_Q_HI_TOL] = self._q_hi_tol
+        self._dq_prev = self._JS[K.JS_PREV]  # a view: updated in place
+        self._lo_ro = _ro(self._JS[K.JS_LO].view())
+        self._hi_ro = _ro(self._JS[K.JS_HI].view())
+        p = self.params
+        self._PS = PS
+        self._PS[: K.PS_DEBOUNCE + 1] = (
+            p.hand_force_range,
+            p.hand_torque_range,
+            p.tissue_force_range,
+            p.debounce_ticks,
+        )
+        self._dummy = (np.zeros(self._nv), np.zeros(6), np.zeros(3))
+        self._shape_q = (self._nv,)
+        self._shapes_J = ((6, self._nv), (3, self._nv))
         self._state: SafetyState = "disengaged"
         self._zero = _ro(np.zeros(self._nv))
-        self._dq_prev = np.zeros(self._nv)
         self._t_prev: float | None = None
-        self._debounce: dict[str, int] = {}
         self._solver_failures = 0
         self._causes: dict[str, str] = {}
         self._chk: TickCheck | None = None
@@ -228,7 +259,7 @@ class SafetySupervisor:
         self._last_deadline_missed = False
         self._t_now = 0.0
         self._event = ""
-        self._disjoint = False
+        self._wflags = 0
 
     @classmethod
     def for_model(
@@ -250,8 +281,13 @@ class SafetySupervisor:
             if rng.size != 6 or not np.all(np.isfinite(rng)) or np.any(rng <= 0):
                 raise ConfigError(f"sensors.{name}.calibrated_range", calibrated_range, "expected 6 finite values > 0")
         levels = None if rng is None else (rng * self.params.saturation_fraction).tolist()
-        s = _Sensor(FreshnessWatchdog(name, self.params.stale_after_s, self.params.fault_after_s), rng, levels)
+        buf = np.full(K.SENSOR_SIZE, np.inf)
+        if levels is not None:
+            buf[:6] = levels
+        wd = FreshnessWatchdog(name, self.params.stale_after_s, self.params.fault_after_s, state=buf[6:])
+        s = _Sensor(wd, rng, levels, buf=buf)
         self._sensors[name] = s
+        self._n_sensors = len(self._sensors)
         return s
 
     # -- limits in force ---------------------------------------------------------
@@ -391,8 +427,8 @@ class SafetySupervisor:
             raise SafetyFault(
                 "q", "engage refused: outside the joint limits", element=i, value=float(qv[i]), limit=lim, t=t
             )
-        self._dq_prev = np.zeros(self._nv)
-        self._debounce.clear()
+        self._dq_prev[:] = 0.0
+        self._PS[K.PS_DEB_Q : K.PS_DEB_FT + 1] = 0.0
         self._solver_failures = 0
         self.force_monitor.reset()
         for s in self._sensors.values():
@@ -430,8 +466,8 @@ class SafetySupervisor:
         if self._last_deadline_missed:
             raise SafetyFault("deadline", "reset refused: the last tick missed its deadline", t=t)
         self.latch.clear()
-        self._dq_prev = np.zeros(self._nv)
-        self._debounce.clear()
+        self._dq_prev[:] = 0.0
+        self._PS[K.PS_DEB_Q : K.PS_DEB_FT + 1] = 0.0
         self._solver_failures = 0
         self.force_monitor.reset()
 
@@ -479,23 +515,32 @@ class SafetySupervisor:
         return st
 
     # -- the tick -----------------------------------------------------------------
-    def _vector(self, signal: str, x: Any, n: int | None) -> tuple[NDArray[np.float64] | None, list[float]]:
-        """A private validated float copy of ``x`` and its values as a list; (None, []) after tripping."""
+    def _vector(self, signal: str, x: Any, n: int | None) -> NDArray[np.float64] | None:
+        """A private validated float copy of ``x``; None after tripping."""
         try:
             arr = np.array(x, dtype=np.float64)
         except (TypeError, ValueError):
             self._bad(signal, "cannot convert to a float array", None, repr(type(x).__name__))
-            return None, []
+            return None
         if arr.ndim != 1 or (n is not None and arr.shape[0] != n):
             self._bad(signal, f"expected shape ({n if n is not None else 'n'},)", None, arr.shape)
-            return None, []
-        lst: list[float] = arr.tolist()
-        if not math.isfinite(sum(lst)):  # NaN and +-Inf propagate through the sum; an overflow is re-checked
-            for i, v in enumerate(lst):
-                if not math.isfinite(v):
-                    self._bad(signal, "non-finite element", i, v)
-                    return None, []
-        return arr, lst
+            return None
+        i = K.first_nonfinite(arr)
+        if i >= 0:
+            self._bad(signal, "non-finite element", i, float(arr[i]))
+            return None
+        return arr
+
+    @staticmethod
+    def _input(x: Any, n: int) -> tuple[NDArray[np.float64] | None, tuple[str, Any] | None]:
+        """``x`` as a float64 (n,) array for the tick kernel, or (None, (reason, value)); nothing reported here."""
+        try:
+            arr = np.asarray(x, dtype=np.float64)
+        except (TypeError, ValueError):
+            return None, ("cannot convert to a float array", repr(type(x).__name__))
+        if arr.ndim != 1 or arr.shape[0] != n:
+            return None, (f"expected shape ({n},)", arr.shape)
+        return arr, None
 
     def _bad(self, signal: str, reason: str, element: int | None, value: Any, limit: Any = None) -> None:
         at = f"[{element}]" if element is not None else ""
@@ -505,17 +550,11 @@ class SafetySupervisor:
             self._event = self._causes[signal]
 
     def _over(
-        self, key: str, signal: str, over: bool, reason: str, element: int | None, value: Any, limit: Any
+        self, key: str, signal: str, tripped: bool, reason: str, element: int | None, value: Any, limit: Any
     ) -> None:
-        """Debounced over-limit condition: trips after debounce_ticks consecutive ticks."""
-        if not over:
-            if key in self._debounce:
-                del self._debounce[key]
-            return
-        n = self._debounce.get(key, 0) + 1
-        self._debounce[key] = n
+        """Report a debounced over-limit condition (counted by the tick kernel); trips when ``tripped``."""
         self._causes[key] = f"{reason}: {value!r} (limit {limit!r})"
-        if n >= self.params.debounce_ticks:
+        if tripped:
             self.latch.trip(signal, reason, element=element, value=value, limit=limit, t=self._t_now)
             if not self._event:
                 self._event = f"{signal} {reason}"
@@ -532,6 +571,14 @@ class SafetySupervisor:
     ) -> TickCheck:
         """Validate every input of a tick and decide whether it may compute.
 
+        The numeric checks of q, F_H and F_T (finiteness, debounced ranges, the
+        sustained force limit) and the command window are one compiled kernel
+        call (:func:`forcectl.safety._kernels.check_tick`), each sensor sample
+        one more (:func:`~forcectl.safety._kernels.check_sample`); float64
+        arrays of the right shape are passed without conversion. ``dq_lower``
+        and ``dq_upper`` of the result are read-only views of the supervisor's
+        window arrays, overwritten by the next check.
+
         Args:
             t: Tick time [s], finite and non-decreasing.
             q: Measured joint positions (nv,) [unit].
@@ -544,88 +591,75 @@ class SafetySupervisor:
             A :class:`TickCheck`; call :meth:`finish` next, in every case.
         """
         self._event = ""
-        self._causes = {}
-        try:
-            t_f = float(t)
-        except (TypeError, ValueError):
-            t_f = math.nan
-        self._t_now = t_f if math.isfinite(t_f) else (self._t_prev if self._t_prev is not None else 0.0)
-        if not math.isfinite(t_f):
-            self._bad("t", "non-finite tick time", None, t_f)
-        elif self._t_prev is not None and t_f < self._t_prev:
-            self._bad("t", f"time went backwards from {self._t_prev!r}", None, t_f)
+        if self._causes:
+            self._causes = {}
+        if type(t) is float:
+            t_f = t
         else:
-            self._t_prev = t_f
-        p = self.params
+            try:
+                t_f = float(t)
+            except (TypeError, ValueError):
+                t_f = math.nan
+        t_prev = self._t_prev
+        if _isfinite(t_f):
+            self._t_now = t_f
+            if t_prev is not None and t_f < t_prev:
+                self._bad("t", f"time went backwards from {t_prev!r}", None, t_f)
+            else:
+                self._t_prev = t_f
+        else:
+            self._t_now = t_prev if t_prev is not None else 0.0
+            self._bad("t", "non-finite tick time", None, t_f)
         # sensors first: a bad sample is reported as the sensor's fault (the root cause)
         hold = self._check_sensors(t_f, samples)
-        qv, q_l = self._vector("q", q, self._nv)
-        fh, fh_l = self._vector("F_H", F_H, 6)
-        ft, ft_l = self._vector("F_T", F_T, 3)
-        dist = None if distances is None else self._vector("distances", distances, self._n_structures)[0]
-        if qv is not None:
-            i = -1
-            for j, (v, a, b) in enumerate(zip(q_l, self._q_lo_tol_l, self._q_hi_tol_l, strict=True)):
-                if v < a or v > b:
-                    i = j
-                    break
-            if i >= 0 or "q_range" in self._debounce:
-                self._over(
-                    "q_range",
-                    "q",
-                    i >= 0,
-                    "outside the joint limits",
-                    i if i >= 0 else None,
-                    q_l[i] if i >= 0 else None,
-                    (float(self.limits.q_lower[i]), float(self.limits.q_upper[i])) if i >= 0 else None,
-                )
-        if fh is not None:
-            f = math.hypot(fh_l[0], fh_l[1], fh_l[2])
-            m = math.hypot(fh_l[3], fh_l[4], fh_l[5])
-            self._over(
-                "F_H_force",
-                "F_H",
-                f > p.hand_force_range,
-                "hand force beyond plausible range",
-                None,
-                f,
-                p.hand_force_range,
+        nv = self._nv
+        q_err = fh_err = ft_err = None
+        qa = q if (type(q) is _NDARRAY and q.dtype is _F64 and q.shape == self._shape_q) else None
+        if qa is None:
+            qa, q_err = self._input(q, nv)
+        fa = F_H if (type(F_H) is _NDARRAY and F_H.dtype is _F64 and F_H.shape == _SHAPE6) else None
+        if fa is None:
+            fa, fh_err = self._input(F_H, 6)
+        ta = F_T if (type(F_T) is _NDARRAY and F_T.dtype is _F64 and F_T.shape == _SHAPE3) else None
+        if ta is None:
+            ta, ft_err = self._input(F_T, 3)
+        valid = 0
+        d_q, d_fh, d_ft = self._dummy
+        if qa is not None:
+            valid = K.IN_Q
+            d_q = qa
+        if fa is not None:
+            valid |= K.IN_FH
+            d_fh = fa
+        if ta is not None:
+            valid |= K.IN_FT
+            d_ft = ta
+        qc = np.empty(nv)
+        fc = np.empty(6)
+        tc = np.empty(3)
+        latch = self.latch
+        code, force_norm = K.check_tick(
+            t_f,
+            d_q,
+            d_fh,
+            d_ft,
+            qc,
+            fc,
+            tc,
+            valid,
+            self._state == "engaged" and latch._fault is None and not hold,
+            self._S,
+            latch.head,
+        )
+        if code & K.CK_PROBLEMS or valid != 7:
+            qv, fh, ft, dist = self._report_check(
+                code, force_norm, (qa, fa, ta), (q_err, fh_err, ft_err), (qc, fc, tc), distances
             )
-            self._over(
-                "F_H_torque",
-                "F_H",
-                m > p.hand_torque_range,
-                "hand torque beyond plausible range",
-                None,
-                m,
-                p.hand_torque_range,
-            )
-        force_norm = math.nan
-        if ft is not None:
-            force_norm = math.hypot(ft_l[0], ft_l[1], ft_l[2])
-            self._over(
-                "F_T_range",
-                "F_T",
-                force_norm > p.tissue_force_range,
-                "tool-tissue force beyond plausible range",
-                None,
-                force_norm,
-                p.tissue_force_range,
-            )
-            if self.force_monitor.update(t_f, force_norm):
-                self.latch.trip(
-                    "F_T",
-                    f"|F_T| above the hard limit for more than {p.force_sustain_s * 1e3:.3g} ms",
-                    value=force_norm,
-                    limit=p.force_limit,
-                    t=self._t_now,
-                )
-                if not self._event:
-                    self._event = "F_T over the hard limit"
-            if self.force_monitor.above:
-                self._causes["F_T_limit"] = f"|F_T| = {force_norm:.3g} N above {p.force_limit} N"
+        else:
+            qv, fh, ft = qc, fc, tc
+            dist = None if distances is None else self._vector("distances", distances, self._n_structures)
         # decision
-        fault = self.latch.fault
+        fault = latch._fault
         if fault is not None:
             chk = TickCheck(
                 t_f,
@@ -646,23 +680,107 @@ class SafetySupervisor:
         elif hold:
             chk = TickCheck(t_f, False, qv, fh, ft, dist, force_norm, None, None, True, None, self._hold_reason)
         elif qv is not None:
-            lo, hi, self._disjoint = self.limiter.window_info(qv, self._dq_prev)
-            chk = TickCheck(t_f, True, qv, fh, ft, dist, force_norm, lo, hi, False, None, "")
+            self._wflags = (code >> 13) & 3  # CK_DISJOINT / CK_BRAKING as WIN_* flags
+            chk = TickCheck(t_f, True, qv, fh, ft, dist, force_norm, self._lo_ro, self._hi_ro, False, None, "")
         else:  # unreachable: an invalid q latches a fault above
             chk = TickCheck(t_f, False, None, fh, ft, dist, force_norm, None, None, hold, None, "q invalid")
         self._chk = chk
         return chk
+
+    def _report_check(
+        self,
+        code: int,
+        force_norm: float,
+        inputs: tuple[NDArray[np.float64] | None, ...],
+        errors: tuple[tuple[str, Any] | None, ...],
+        copies: tuple[NDArray[np.float64], ...],
+        distances: Any,
+    ) -> tuple[NDArray[np.float64] | None, ...]:
+        """The rare path of :meth:`check`: report what the kernel found, in the order of the checks."""
+        PS = self._PS
+        vals: list[NDArray[np.float64] | None] = [None, None, None]
+        for k, (signal, bit, idx) in enumerate(
+            (("q", K.CK_Q_BAD, K.PS_Q_BAD), ("F_H", K.CK_FH_BAD, K.PS_FH_BAD), ("F_T", K.CK_FT_BAD, K.PS_FT_BAD))
+        ):
+            err = errors[k]
+            x = inputs[k]
+            if err is not None:
+                self._bad(signal, err[0], None, err[1])
+            elif code & bit and x is not None:
+                i = int(PS[idx])
+                self._bad(signal, "non-finite element", i, float(x[i]))
+            else:
+                vals[k] = copies[k]
+        dist = None if distances is None else self._vector("distances", distances, self._n_structures)
+        p = self.params
+        if code & K.CK_Q_OVER:
+            i = int(PS[K.PS_Q_OUT])
+            lim = (float(self.limits.q_lower[i]), float(self.limits.q_upper[i]))
+            self._over(
+                "q_range", "q", bool(code & K.CK_Q_TRIP), "outside the joint limits", i, float(copies[0][i]), lim
+            )
+        if code & K.CK_FHF_OVER:
+            f = float(PS[K.PS_FH_F])
+            self._over(
+                "F_H_force",
+                "F_H",
+                bool(code & K.CK_FHF_TRIP),
+                "hand force beyond plausible range",
+                None,
+                f,
+                p.hand_force_range,
+            )
+        if code & K.CK_FHM_OVER:
+            m = float(PS[K.PS_FH_M])
+            self._over(
+                "F_H_torque",
+                "F_H",
+                bool(code & K.CK_FHM_TRIP),
+                "hand torque beyond plausible range",
+                None,
+                m,
+                p.hand_torque_range,
+            )
+        if code & K.CK_FT_OVER:
+            self._over(
+                "F_T_range",
+                "F_T",
+                bool(code & K.CK_FT_TRIP),
+                "tool-tissue force beyond plausible range",
+                None,
+                force_norm,
+                p.tissue_force_range,
+            )
+        if code & K.CK_FTLIM_TRIP:
+            self.latch.trip(
+                "F_T",
+                f"|F_T| above the hard limit for more than {p.force_sustain_s * 1e3:.3g} ms",
+                value=force_norm,
+                limit=p.force_limit,
+                t=self._t_now,
+            )
+            if not self._event:
+                self._event = "F_T over the hard limit"
+        if code & K.CK_FT_ABOVE:
+            self._causes["F_T_limit"] = f"|F_T| = {force_norm:.3g} N above {p.force_limit} N"
+        return vals[0], vals[1], vals[2], dist
 
     def _check_sensors(self, t: float, samples: Any) -> bool:
         """Status, finiteness, saturation and freshness of every sensor; True when holding."""
         if samples is None:
             return self._freshness(t, None)
         if type(samples) is dict:
-            seen = set()
+            all_fresh = True
             for name, smp in samples.items():
-                seen.add(name)
-                self._check_sample(t, str(name), smp)
-            return self._freshness(t, seen)
+                if type(name) is not str:
+                    all_fresh = False
+                    name = str(name)
+                if self._check_sample(t, name, smp) != K.ST_FRESH:
+                    all_fresh = False
+            if all_fresh and len(samples) == self._n_sensors:  # every sensor seen, and fresh
+                self._hold_reason = ""
+                return False
+            return self._freshness(t, set(samples))
         try:
             readings = readings_from(samples)
         except InputError as exc:
@@ -672,7 +790,7 @@ class SafetySupervisor:
             self._check_sample(t, r.sensor, r)
         return self._freshness(t, {r.sensor for r in readings})
 
-    def _freshness(self, t: float, seen: set[str] | None) -> bool:
+    def _freshness(self, t: float, seen: set[Any] | None) -> bool:
         hold = False
         self._hold_reason = ""
         for name, s in self._sensors.items():
@@ -696,56 +814,69 @@ class SafetySupervisor:
                 )
         return hold
 
-    def _check_sample(self, t: float, name: str, smp: Any) -> None:
-        """One sensor's newest sample: a WrenchSample, a SensorReading, or None."""
+    def _check_sample(self, t: float, name: str, smp: Any) -> int:
+        """One sensor's newest sample (a WrenchSample, a SensorReading, or None); its freshness state (-1: bad)."""
         s = self._sensors.get(name) or self._add_sensor(name, None)
         if smp is None:
-            s.watchdog.observe(t, None)
-            return
+            return K.observe(s.buf[6:], t, False, 0, False, math.nan)
         try:
             seq, ts, status, wrench = smp.seq, smp.t, smp.status, smp.wrench
         except AttributeError:
             self._bad(name, f"expected a WrenchSample or SensorReading, got {type(smp).__name__}", None, None)
-            return
+            return -1
         if seq is None:
-            s.watchdog.observe(t, None)
-            return
-        if ts is not None and not math.isfinite(ts):
-            self._bad(name, "non-finite sample timestamp", None, ts)
-            return
-        status = int(status or 0)
+            return K.observe(s.buf[6:], t, False, 0, False, math.nan)
+        if ts is not None:
+            if not _isfinite(ts):
+                self._bad(name, "non-finite sample timestamp", None, ts)
+                return -1
+            if type(ts) is not float:
+                ts = float(ts)
+        if type(status) is not int:
+            status = int(status or 0)
         s.status = status
-        if status & self._sat_mask:
-            s.saturated = True
-            s.tared = False
-            self._bad(name, "sensor saturated (status word)", None, status)
-        elif status & self._err_mask:
-            self._bad(name, "sensor status error", None, status)
-        if wrench is not None:
-            w = np.asarray(wrench, dtype=np.float64)
-            if w.shape != (6,):
-                self._bad(name, "expected a (6,) wrench", None, w.shape)
+        if status & self._err_mask:
+            if status & self._sat_mask:
+                s.saturated = True
+                s.tared = False
+                self._bad(name, "sensor saturated (status word)", None, status)
             else:
-                lst: list[float] = w.tolist()
-                bad = -1
-                if not math.isfinite(sum(lst)):
-                    bad = next((i for i, v in enumerate(lst) if not math.isfinite(v)), -1)
-                if bad >= 0:
-                    self._bad(name, "non-finite element", bad, lst[bad])
-                elif s.saturation_levels is not None:
-                    for i, (v, lim) in enumerate(zip(lst, s.saturation_levels, strict=True)):
-                        if abs(v) >= lim:
-                            s.saturated = True
-                            s.tared = False
-                            self._bad(
-                                name,
-                                "reading at or above the saturation fraction of the calibrated range",
-                                i,
-                                v,
-                                lim,
-                            )
-                            break
-        s.watchdog.observe(t, int(seq), None if ts is None else float(ts))
+                self._bad(name, "sensor status error", None, status)
+        w = None
+        if wrench is not None:
+            if type(wrench) is _NDARRAY and wrench.dtype is _F64 and wrench.shape == _SHAPE6:
+                w = wrench
+            else:
+                w = np.asarray(wrench, dtype=np.float64)
+                if w.shape != _SHAPE6:
+                    self._bad(name, "expected a (6,) wrench", None, w.shape)
+                    w = None
+        code = K.check_sample(
+            self._dummy[1] if w is None else w,
+            s.buf,
+            t,
+            seq if type(seq) is int else int(seq),
+            ts is not None,
+            math.nan if ts is None else ts,
+            w is not None,
+        )
+        if code > 3 and w is not None:  # the rare path: report what the kernel found
+            bad = code // 4 % 8 - 1
+            if bad >= 0:
+                self._bad(name, "non-finite element", bad, float(w[bad]))
+            else:
+                i = code // 32 - 1
+                s.saturated = True
+                s.tared = False
+                levels = s.saturation_levels
+                self._bad(
+                    name,
+                    "reading at or above the saturation fraction of the calibrated range",
+                    i,
+                    float(w[i]),
+                    None if levels is None else levels[i],
+                )
+        return code & 3
 
     def finish(
         self,
@@ -755,6 +886,11 @@ class SafetySupervisor:
         sigma: float | None = None,
     ) -> TickOutcome:
         """Limit the admittance command of the checked tick (or produce the stop command).
+
+        On a proceeding tick with float64 arrays of the right shapes (the
+        controller's case) this is one compiled kernel call
+        (:func:`forcectl.safety._kernels.finish_tick`: NaN checks of J and
+        dq_des, the limiter, the ring-buffer row).
 
         Args:
             dq_des: The admittance solution (nv,) [unit/s]; None on a stopping tick.
@@ -769,38 +905,72 @@ class SafetySupervisor:
         if chk is None:
             raise ConfigError("tick", None, "finish() without check(): call check() first on every tick")
         self._chk = None
+        latch = self.latch
+        if (
+            chk.proceed
+            and latch._fault is None
+            and type(dq_des) is _NDARRAY
+            and dq_des.dtype is _F64
+            and dq_des.shape == self._shape_q
+            and type(J) is _NDARRAY
+            and J.dtype is _F64
+            and J.shape in self._shapes_J
+            and (sigma is None or (type(sigma) is float and sigma > 0.0 and sigma != math.inf))
+        ):
+            out = np.empty(self._nv)
+            f = K.finish_tick(
+                dq_des,
+                J,
+                out,
+                self._wflags,
+                self._S,
+                latch.head,
+                math.nan if sigma is None else sigma,
+            )
+            if f >= 0:
+                self._solver_failures = 0
+                out.flags.writeable = False
+                report = _DESCRIPTIONS[f]
+                latch.commit(report)
+                return TickOutcome(chk.t, out, False, False, None, True, report, REPORTS[f])
+        return self._finish(chk, dq_des, J, sigma)
+
+    def _finish(self, chk: TickCheck, dq_des: Any, J: Any, sigma: float | None) -> TickOutcome:
+        """:meth:`finish` for every case (stops, conversions, bad input)."""
         J_lin = None
+        Ja = None
         if J is not None:
             Ja = np.asarray(J, dtype=np.float64)
             if Ja.ndim != 2 or Ja.shape[1] != self._nv or Ja.shape[0] not in (3, 6):
                 self._bad("J", f"expected shape (6, {self._nv}) or (3, {self._nv})", None, Ja.shape)
-            elif not math.isfinite(Ja.sum()) and not np.isfinite(Ja).all():  # the sum: NaN/Inf propagate
-                i = int(np.flatnonzero(~np.isfinite(Ja.ravel()))[0])
-                self._bad("J", "non-finite element", i, float(Ja.ravel()[i]))
+                Ja = None
             else:
-                J_lin = Ja[:3]
+                i = K.first_nonfinite_2d(Ja)
+                if i >= 0:
+                    self._bad("J", "non-finite element", i, float(Ja.ravel()[i]))
+                    Ja = None
+                else:
+                    J_lin = Ja[:3]
         if not chk.proceed or dq_des is None or self.latch.latched:
             return self._stop_tick(chk, J_lin, None, sigma, chk.reason or "stop")
-        if J_lin is None:
+        if Ja is None:
             self._bad("J", "the Jacobian is required to enforce the tool-tip speed cap", None, None)
             return self._stop_tick(chk, None, None, sigma, "no Jacobian")
         if sigma is not None and not (math.isfinite(sigma) and sigma > 0):
             self._bad("sigma", "gain must be finite and > 0", None, sigma)
             return self._stop_tick(chk, J_lin, None, sigma, "invalid sigma")
         d = np.array(dq_des, dtype=np.float64)
-        if d.shape != (self._nv,) or not math.isfinite(sum(d.tolist())) and not np.isfinite(d).all():
+        if d.shape != (self._nv,) or K.first_nonfinite(d) >= 0:
             return self._solver_stop(chk, J_lin, "non-finite or wrong-shape solution", "solver output", sigma)
         if chk.q is None or chk.dq_lower is None or chk.dq_upper is None:  # proceed implies all three
             return self._stop_tick(chk, J_lin, None, sigma, "no window")
         self._solver_failures = 0
-        dq, rep = self.limiter.limit(d, chk.q, self._dq_prev, J_lin, (chk.dq_lower, chk.dq_upper), self._disjoint)
-        if dq is d:  # never hand out the array recorded as dq_des
-            dq = dq.copy()
-        self._dq_prev = dq
-        out = _ro(dq)
-        report = "" if rep.unchanged else _describe(rep)
-        self.latch.record(TickRecord(chk.t, chk.q, chk.F_H, chk.F_T, d, out, _num(sigma), False, report))
-        return TickOutcome(chk.t, out, False, False, None, True, report, rep)
+        out = np.empty(self._nv)
+        f = K.finish_tick(d, Ja, out, self._wflags, self._S, self.latch.head, _num(sigma))
+        out.flags.writeable = False
+        report = _DESCRIPTIONS[f]
+        self.latch.commit(report)
+        return TickOutcome(chk.t, out, False, False, None, True, report, REPORTS[f])
 
     def solver_failed(
         self, error: SolverError | str, J: ArrayLike | None = None, *, sigma: float | None = None
@@ -816,7 +986,7 @@ class SafetySupervisor:
         J_lin = None
         if J is not None:
             Ja = np.asarray(J, dtype=np.float64)
-            if Ja.ndim == 2 and Ja.shape[1] == self._nv and np.isfinite(Ja).all():
+            if Ja.ndim == 2 and Ja.shape[1] == self._nv and K.first_nonfinite_2d(Ja) < 0:
                 J_lin = Ja[:3]
         if isinstance(error, SolverError):
             what, cset = f"backend {error.backend!r} status {error.status!r}", error.constraint_set
@@ -848,8 +1018,8 @@ class SafetySupervisor:
         report: str,
     ) -> TickOutcome:
         dq = self.limiter.stop(self._dq_prev, chk.q, J_lin)
-        self._dq_prev = dq
-        out = _ro(dq.copy()) if dq.any() else self._zero
+        self._dq_prev[:] = dq
+        out = _ro(dq) if dq.any() else self._zero
         fault = self.latch.fault
         if self._event and self._event not in report:
             report = f"{self._event}; {report}"
@@ -870,3 +1040,7 @@ def _describe(rep: LimitReport) -> str:
     if rep.acceleration_relaxed:
         parts.append("acceleration relaxed for the hard limits")
     return "limited: " + ", ".join(parts)
+
+
+#: The report text of each combination of the limiter's flags ("" when unchanged).
+_DESCRIPTIONS: tuple[str, ...] = tuple("" if r.unchanged else _describe(r) for r in REPORTS)
