@@ -23,7 +23,10 @@ and the drill handle, the drill sensor measures the burr force):
   moment about it).
 
 :class:`WrenchModel` evaluates this model from a robot model and its inverse
-(used by :class:`~forcectl.hal.estimation.ForceEstimator`).
+(used by :class:`~forcectl.hal.estimation.ForceEstimator`). The forward model is
+a compiled kernel, :func:`wrist_truth_into`; :func:`sensor_truth` gives both true
+readings at once (the simulator's 200 Hz sensor feed, through
+:meth:`WrenchModel.truth_unchecked`).
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._checks import as_finite_vector, check_positive
+from .._jit import njit
 from ..errors import ModelError
 
 __all__ = [
@@ -42,11 +46,83 @@ __all__ = [
     "ToolLoad",
     "WrenchModel",
     "rotate_wrench",
+    "sensor_truth",
     "transport_wrench",
+    "wrist_truth_into",
 ]
 
 #: Gravity in the world (robot base) frame [m/s^2], z up.
 STANDARD_GRAVITY = np.array([0.0, 0.0, -9.81])
+
+
+@njit
+def wrist_truth_into(
+    p_S: NDArray[np.float64],
+    R_S: NDArray[np.float64],
+    p_T: NDArray[np.float64],
+    F_H: NDArray[np.float64],
+    F_T: NDArray[np.float64],
+    mg: NDArray[np.float64],
+    com: NDArray[np.float64],
+    W: NDArray[np.float64],
+) -> None:
+    """True wrist-sensor wrench (sensor axes, about its origin) into ``W`` (6,).
+
+    ``f = F_H[:3] + F_T``, ``r = p_T - p_S``,
+    ``W = [R_S^T (f + m g), R_S^T (F_H[3:] + r x f) + c_S x R_S^T m g]``:
+    the model of the module docstring, with ``mg`` = m g (world axes) and
+    ``com`` = c_S (sensor frame).
+    """
+    f0 = F_H[0] + F_T[0]
+    f1 = F_H[1] + F_T[1]
+    f2 = F_H[2] + F_T[2]
+    r0 = p_T[0] - p_S[0]
+    r1 = p_T[1] - p_S[1]
+    r2 = p_T[2] - p_S[2]
+    t0 = F_H[3] + (r1 * f2 - r2 * f1)
+    t1 = F_H[4] + (r2 * f0 - r0 * f2)
+    t2 = F_H[5] + (r0 * f1 - r1 * f0)
+    a0 = f0 + mg[0]
+    a1 = f1 + mg[1]
+    a2 = f2 + mg[2]
+    gs = np.empty(3)
+    for i in range(3):  # column i of R_S is row i of R_S^T
+        W[i] = R_S[0, i] * a0 + R_S[1, i] * a1 + R_S[2, i] * a2
+        W[3 + i] = R_S[0, i] * t0 + R_S[1, i] * t1 + R_S[2, i] * t2
+        gs[i] = R_S[0, i] * mg[0] + R_S[1, i] * mg[1] + R_S[2, i] * mg[2]
+    W[3] += com[1] * gs[2] - com[2] * gs[1]
+    W[4] += com[2] * gs[0] - com[0] * gs[2]
+    W[5] += com[0] * gs[1] - com[1] * gs[0]
+
+
+@njit
+def sensor_truth(
+    p_S: NDArray[np.float64],
+    R_S: NDArray[np.float64],
+    p_T: NDArray[np.float64],
+    R_T: NDArray[np.float64],
+    F_H: NDArray[np.float64],
+    F_T: NDArray[np.float64],
+    mg: NDArray[np.float64],
+    com: NDArray[np.float64],
+    W: NDArray[np.float64],
+    D: NDArray[np.float64],
+) -> None:
+    """Both true readings in one call: the wrist wrench into ``W``, the drill's into ``D``.
+
+    ``W`` as :func:`wrist_truth_into`, ``D = [R_T^T F_T, 0, 0, 0]`` (tool axes). Poses in world axes (``p_S``, ``R_S`` the wrist sensor, ``p_T``, ``R_T`` the
+    tool tip), ``F_H`` the hand wrench at the tip and ``F_T`` the tissue force,
+    world axes; ``mg`` = m g [N] (world), ``com`` the tool's centre of mass in the
+    sensor frame [m].
+    """
+    wrist_truth_into(p_S, R_S, p_T, F_H, F_T, mg, com, W)
+    for i in range(3):
+        D[i] = R_T[0, i] * F_T[0] + R_T[1, i] * F_T[1] + R_T[2, i] * F_T[2]
+        D[3 + i] = 0.0
+
+
+def _f64(x: ArrayLike) -> NDArray[np.float64]:
+    return np.ascontiguousarray(x, dtype=np.float64)
 
 
 def rotate_wrench(wrench: NDArray[np.float64], R: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -119,6 +195,8 @@ class WrenchModel:
             )
         self.sensor_frame: str = frame
         self.tool_frame: str = str(getattr(model, "tool_frame", "tool_tip"))
+        self._mg = np.ascontiguousarray(self.tool.mass * self.tool.gravity, dtype=np.float64)
+        self._com = np.ascontiguousarray(self.tool.com, dtype=np.float64)
 
     def poses(
         self, q: ArrayLike
@@ -150,12 +228,31 @@ class WrenchModel:
         F_H: NDArray[np.float64],
         F_T: NDArray[np.float64],
     ) -> NDArray[np.float64]:
-        """:meth:`wrist` from precomputed poses (no validation; hot path)."""
-        r = p_T - p_S
-        w = transport_wrench(F_H, r)
-        w[:3] += F_T
-        w[3:] += np.cross(r, F_T)
-        return rotate_wrench(w, R_S.T) + self.tool.gravity_wrench(R_S)
+        """:meth:`wrist` from precomputed poses (no validation; kernel :func:`wrist_truth_into`), a new array."""
+        W = np.empty(6)
+        wrist_truth_into(_f64(p_S), _f64(R_S), _f64(p_T), _f64(F_H), _f64(F_T), self._mg, self._com, W)
+        return W
+
+    def truth_unchecked(
+        self,
+        p_S: NDArray[np.float64],
+        R_S: NDArray[np.float64],
+        p_T: NDArray[np.float64],
+        R_T: NDArray[np.float64],
+        F_H: NDArray[np.float64],
+        F_T: NDArray[np.float64],
+        W: NDArray[np.float64],
+        D: NDArray[np.float64],
+    ) -> None:
+        """True wrist and drill readings into ``W`` and ``D`` (preallocated (6,)), no validation (hot path).
+
+        The simulator's 200 Hz sensor feed in one kernel call (:func:`sensor_truth`):
+        ``W`` as :meth:`wrist_at`, ``D`` as :meth:`drill`, from the wrist-sensor pose
+        ``(p_S, R_S)``, the tool-tip pose ``(p_T, R_T)`` (world axes), the hand wrench
+        ``F_H`` (6,) at the tip and the tissue force ``F_T`` (3,), world axes; all
+        float64 arrays.
+        """
+        sensor_truth(p_S, R_S, p_T, R_T, F_H, F_T, self._mg, self._com, W, D)
 
     def drill(self, q: ArrayLike, F_T: ArrayLike) -> NDArray[np.float64]:
         """True drill reading ``[R_T^T F_T, 0, 0, 0]`` (tool axes, about the tip)."""
