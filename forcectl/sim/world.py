@@ -903,6 +903,9 @@ class DrillingWorld:
         self._injury_ro = _readonly(self._injury)
         self._removed_ro = _readonly(self._removed)
         self._contact = LiveContact(F, I, self._names)
+        # a first step far outside the volume (free space) leaves the state as it is: it loads the compiled
+        # kernel (about 0.3 s once per process, from numba's disk cache) here rather than in the first step
+        _world_step(W, np.full(3, 1e30), 0.0, 1.0, False)
 
     # -- stepping ---------------------------------------------------------
     def step(self, t: float, dt: float, tip_position: ArrayLike, tip_velocity: ArrayLike, drill_on: bool) -> Contact:
