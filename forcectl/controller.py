@@ -45,6 +45,7 @@ if TYPE_CHECKING:  # imported lazily: the admittance and twin packages pull in P
 __all__ = ["SituationalAwareController", "TickResult"]
 
 _HISTORY = 50
+_new_object = object.__new__
 
 
 @dataclass(frozen=True)
@@ -91,6 +92,52 @@ class TickResult:
     drill_enabled: bool = True
     hold: bool = False
     report: str = ""
+
+
+def _running_tick(
+    t: float,
+    dq: NDArray[np.float64],
+    sigma: float,
+    regime: Regime,
+    cls: ClassifierResult,
+    force_norm: float,
+    distances: NDArray[np.float64],
+    twin: TwinState | None,
+    timings: dict[str, float],
+    drill_enabled: bool,
+    report: str,
+) -> TickResult:
+    """The TickResult of a tick that ran (no fault, not stopped), built without the frozen ``__init__``.
+
+    A frozen dataclass sets each of its 18 fields through ``object.__setattr__``
+    (about 3.5 us per tick); filling the new instance's ``__dict__`` in one
+    update gives the same object (same class, fields, equality, immutability
+    afterwards) for about 1.5 us.
+    """
+    res = _new_object(TickResult)
+    res.__dict__.update(
+        {
+            "t": t,
+            "dq": dq,
+            "sigma": sigma,
+            "regime": regime,
+            "operating": cls.name,
+            "U": cls.U,
+            "safety_limit": cls.safety_limit,
+            "fallback": cls.fallback,
+            "force_norm": force_norm,
+            "distances": distances,
+            "twin": twin,
+            "fault": None,
+            "stopped": False,
+            "solver_error": None,
+            "timings": timings,
+            "drill_enabled": drill_enabled,
+            "hold": False,
+            "report": report,
+        }
+    )
+    return res
 
 
 class SituationalAwareController:
@@ -282,20 +329,22 @@ class SituationalAwareController:
             The tick result; ``dq`` is zero whenever ``fault`` is set or ``stopped``
             (with the default immediate stop).
         """
-        t0 = time.perf_counter()
+        pc = time.perf_counter
+        t0 = pc()
         sup = self.safety
         ft_in = F_T
-        try:
-            ft_arr = np.asarray(F_T, dtype=np.float64)
-            if ft_arr.shape == (6,):
-                ft_in = ft_arr[:3]
-        except (TypeError, ValueError):
-            pass  # the safety check reports it
+        if not (type(F_T) is np.ndarray and F_T.shape == (3,)):
+            try:
+                ft_arr = np.asarray(F_T, dtype=np.float64)
+                if ft_arr.shape == (6,):
+                    ft_in = ft_arr[:3]
+            except (TypeError, ValueError):
+                pass  # the safety check reports it
         # safety: every input validated, freshness, status words, ranges, hard force limit
         chk = sup.check(t, q, F_H, ft_in, distances if self.twin is None else None, samples=samples)
         tt = chk.t
         force_norm = chk.force_norm
-        timings: dict[str, float] = {"safety": time.perf_counter() - t0}
+        timings: dict[str, float] = {"safety": pc() - t0}
         if not chk.proceed:
             # a ramped stop (finite stop deceleration) keeps the tool-tip cap: it needs J at the measured q
             J_stop = self.model.jacobian(chk.q) if chk.q is not None and sup.moving else None
@@ -306,7 +355,7 @@ class SituationalAwareController:
 
         twin_state = None
         J = None
-        t1 = time.perf_counter()
+        t1 = pc()
         try:
             p, _R, J = self.model.tip_and_jacobian(qv)
             if self.twin is not None:
@@ -319,11 +368,11 @@ class SituationalAwareController:
                     return self._stopped(tt, force_norm, sup.finish(None, J), timings=timings)
                 d = chk.distances
                 cls = self.classifier.classify(d, force_norm)
-            t2 = time.perf_counter()
+            t2 = pc()
             timings["twin"] = t2 - t1
             sigma_sched = self.schedule.update(force_norm, cls.U, tt)
             sigma = sigma_sched if self.assist else 1.0
-            t3 = time.perf_counter()
+            t3 = pc()
             timings["gains"] = t3 - t2
         except ForceCtlError as exc:
             signal = getattr(exc, "signal", getattr(exc, "parameter", "controller"))
@@ -334,40 +383,34 @@ class SituationalAwareController:
             # safety: the QP gets the acceleration / braking window as extra joint bounds
             dq_des = self.solver.solve(qv, fh, sigma, self.dt, dq_lower=chk.dq_lower, dq_upper=chk.dq_upper, J=J)
         except SolverError as exc:
-            timings["solver"] = time.perf_counter() - t3
+            timings["solver"] = pc() - t3
             out = sup.solver_failed(exc, J, sigma=sigma)
             return self._stopped(
                 tt, force_norm, out, solver_error=exc, timings=timings, cls=cls, distances=d, twin_state=twin_state
             )
-        t4 = time.perf_counter()
+        t4 = pc()
         timings["solver"] = t4 - t3
         # safety: final limits (velocity, tool-tip speed, acceleration, braking), always enforced
         out = sup.finish(dq_des, J, sigma=sigma)
         if out.stopped:
             return self._stopped(tt, force_norm, out, timings=timings, cls=cls, distances=d, twin_state=twin_state)
-        t5 = time.perf_counter()
+        t5 = pc()
         timings["safety"] += t5 - t4
         timings["total"] = t5 - t0
         if d.flags.writeable:  # the supervisor's private copy: freeze it rather than copy it again
             d.setflags(write=False)
-        res = TickResult(
-            t=tt,
-            dq=out.dq,
-            sigma=sigma,
-            regime=self.schedule.regime,
-            operating=cls.name,
-            U=cls.U,
-            safety_limit=cls.safety_limit,
-            fallback=cls.fallback,
-            force_norm=force_norm,
-            distances=d,
-            twin=twin_state,
-            fault=None,
-            stopped=False,
-            timings=timings,
-            drill_enabled=out.drill_enabled,
-            hold=False,
-            report=out.report,
+        res = _running_tick(
+            tt,
+            out.dq,
+            sigma,
+            self.schedule.regime,
+            cls,
+            force_norm,
+            d,
+            twin_state,
+            timings,
+            out.drill_enabled,
+            out.report,
         )
         self._history.append(res)
         return res

@@ -22,8 +22,10 @@ integers are stored exactly):
 Columns 16-18 (the topology): for a joint row ``[parent joint, idx_q, idx_v]``;
 for a frame row ``[parent joint, -1, -1]``.
 
-``ws`` (njoints + 1, 12): workspace, the world placement of each joint (R row-major, p), and
-a scratch row.
+Both live in one array ``tab`` (one argument per kernel call, which is what a
+call costs): rows ``0 .. njoints`` are the workspace (the world placement of each
+joint, R row-major then p, in columns 0-11, and a scratch row), rows
+``G + i`` with ``G = njoints + 1`` are the table rows above.
 
 Joint motion (Pinocchio's conventions): ``oMi = oMparent * placement * M_j(q)``
 with ``M_j`` a rotation by q about the axis (revolute) or a translation by q
@@ -55,11 +57,21 @@ _AXES = {"X": (1.0, 0.0, 0.0), "Y": (0.0, 1.0, 0.0), "Z": (0.0, 0.0, 1.0)}
 
 @dataclass(frozen=True, eq=False)
 class ChainTables:
-    """The kinematic tables of one model (see the module docstring); ``ws`` is scratch."""
+    """The kinematic tables of one model (see the module docstring).
 
-    geo: NDArray[np.float64]
-    ws: NDArray[np.float64]
+    Attributes:
+        tab: Workspace rows then table rows.
+        G: Index of the first table row (njoints + 1).
+        njoints: Number of joints including Pinocchio's universe.
+    """
+
+    tab: NDArray[np.float64]
+    G: int
     njoints: int
+
+    def frame_row(self, frame_id: int) -> int:
+        """Row of ``tab`` holding the frame with this Pinocchio id."""
+        return self.G + self.njoints + frame_id
 
 
 def _joint_kind_axis(joint: Any) -> tuple[float, tuple[float, float, float]] | None:
@@ -105,27 +117,29 @@ def chain_tables(model: Any) -> ChainTables | None:
         geo[nj + k, :9] = np.asarray(M.rotation).reshape(9)
         geo[nj + k, 9:12] = np.asarray(M.translation)
         topo[nj + k, 0] = int(fr.parentJoint)
-    geo.setflags(write=False)
-    return ChainTables(geo, np.zeros((nj + 1, 12)), nj)
+    tab = np.concatenate([np.zeros((nj + 1, 19)), geo])
+    return ChainTables(tab, nj + 1, nj)
 
 
 @njit
-def _forward(q: Any, geo: Any, ws: Any, last: int) -> None:
-    """World placements of joints 1..last into ws (each needs only its parent, which comes first)."""
-    ws[0, :] = 0.0
+def _forward(q: Any, tab: Any, G: int, last: int) -> None:
+    """World placements of joints 1..last into the workspace rows (a parent comes before its child)."""
+    ws = tab
+    ws[0, :12] = 0.0
     ws[0, 0] = 1.0
     ws[0, 4] = 1.0
     ws[0, 8] = 1.0
     for j in range(1, last + 1):
-        par = int(geo[j, 16])
-        qj = q[int(geo[j, 17])]
-        ax = geo[j, 12]
-        ay = geo[j, 13]
-        az = geo[j, 14]
+        g = G + j
+        par = int(tab[g, 16])
+        qj = q[int(tab[g, 17])]
+        ax = tab[g, 12]
+        ay = tab[g, 13]
+        az = tab[g, 14]
         # local placement L = placement * M_j(q): Lr = Pr @ Rj, Lp = Pp (+ Pr @ axis q if prismatic)
-        lr = ws[-1, :9]  # scratch row: the local placement
-        lp = ws[-1, 9:]
-        if geo[j, 15] == 1.0:
+        lr = ws[G - 1, :9]  # scratch row: the local placement
+        lp = ws[G - 1, 9:12]
+        if tab[g, 15] == 1.0:
             c = math.cos(qj)
             s = math.sin(qj)
             t = 1.0 - c
@@ -146,19 +160,19 @@ def _forward(q: Any, geo: Any, ws: Any, last: int) -> None:
             r20 = t * ax * az - s * ay
             r21 = t * ay * az + s * ax
             for i in range(3):
-                p0 = geo[j, 3 * i]
-                p1 = geo[j, 3 * i + 1]
-                p2 = geo[j, 3 * i + 2]
+                p0 = tab[g, 3 * i]
+                p1 = tab[g, 3 * i + 1]
+                p2 = tab[g, 3 * i + 2]
                 lr[3 * i] = p0 * r00 + p1 * r10 + p2 * r20
                 lr[3 * i + 1] = p0 * r01 + p1 * r11 + p2 * r21
                 lr[3 * i + 2] = p0 * r02 + p1 * r12 + p2 * r22
-                lp[i] = geo[j, 9 + i]
+                lp[i] = tab[g, 9 + i]
         else:
             for i in range(3):
-                lr[3 * i] = geo[j, 3 * i]
-                lr[3 * i + 1] = geo[j, 3 * i + 1]
-                lr[3 * i + 2] = geo[j, 3 * i + 2]
-                lp[i] = geo[j, 9 + i] + (geo[j, 3 * i] * ax + geo[j, 3 * i + 1] * ay + geo[j, 3 * i + 2] * az) * qj
+                lr[3 * i] = tab[g, 3 * i]
+                lr[3 * i + 1] = tab[g, 3 * i + 1]
+                lr[3 * i + 2] = tab[g, 3 * i + 2]
+                lp[i] = tab[g, 9 + i] + (tab[g, 3 * i] * ax + tab[g, 3 * i + 1] * ay + tab[g, 3 * i + 2] * az) * qj
         # world placement: oR = oR_par @ Lr, op = op_par + oR_par @ Lp
         for i in range(3):
             a0 = ws[par, 3 * i]
@@ -170,16 +184,16 @@ def _forward(q: Any, geo: Any, ws: Any, last: int) -> None:
 
 
 @njit
-def _frame_into(geo: Any, ws: Any, row: int, p: Any, R: Any) -> None:
-    """p, R of the frame in ``row`` of the tables from the joint placements in ws."""
-    par = int(geo[row, 16])
+def _frame_into(tab: Any, row: int, p: Any, R: Any) -> None:
+    """p, R of the frame in ``row`` from the joint placements in the workspace rows."""
+    par = int(tab[row, 16])
     for i in range(3):
-        a0 = ws[par, 3 * i]
-        a1 = ws[par, 3 * i + 1]
-        a2 = ws[par, 3 * i + 2]
+        a0 = tab[par, 3 * i]
+        a1 = tab[par, 3 * i + 1]
+        a2 = tab[par, 3 * i + 2]
         for k in range(3):
-            R[i, k] = a0 * geo[row, k] + a1 * geo[row, 3 + k] + a2 * geo[row, 6 + k]
-        p[i] = ws[par, 9 + i] + (a0 * geo[row, 9] + a1 * geo[row, 10] + a2 * geo[row, 11])
+            R[i, k] = a0 * tab[row, k] + a1 * tab[row, 3 + k] + a2 * tab[row, 6 + k]
+        p[i] = tab[par, 9 + i] + (a0 * tab[row, 9] + a1 * tab[row, 10] + a2 * tab[row, 11])
 
 
 @njit
@@ -191,39 +205,41 @@ def _finite(q: Any) -> bool:
 
 
 @njit
-def frame_pose_kernel(q: Any, geo: Any, ws: Any, row: int, p: Any, R: Any) -> bool:
+def frame_pose_kernel(q: Any, tab: Any, G: int, row: int, p: Any, R: Any) -> bool:
     """World position ``p`` (3,) and rotation ``R`` (3, 3) of one frame at q, written in place.
 
-    ``row`` is the frame's table row (njoints + Pinocchio frame id). Returns False (and writes nothing) when q has a non-finite element.
+    ``row`` is the frame's row of ``tab`` (:meth:`ChainTables.frame_row`). Returns False (and writes nothing) when q has a non-finite element.
     """
     if not _finite(q):
         return False
-    _forward(q, geo, ws, int(geo[row, 16]))
-    _frame_into(geo, ws, row, p, R)
+    _forward(q, tab, G, int(tab[row, 16]))
+    _frame_into(tab, row, p, R)
     return True
 
 
 @njit
-def frame_jacobian_kernel(q: Any, geo: Any, ws: Any, row: int, p: Any, R: Any, J: Any) -> bool:
+def frame_jacobian_kernel(q: Any, tab: Any, G: int, row: int, p: Any, R: Any, J: Any) -> bool:
     """Pose (p, R) of one frame and its 6 x nv LOCAL_WORLD_ALIGNED Jacobian J at q, written in place.
 
-    ``row`` is the frame's table row (njoints + Pinocchio frame id). Returns False (and writes nothing) when q has a non-finite element.
+    ``row`` is the frame's row of ``tab`` (:meth:`ChainTables.frame_row`). Returns False (and writes nothing) when q has a non-finite element.
     """
     if not _finite(q):
         return False
-    _forward(q, geo, ws, int(geo[row, 16]))
-    _frame_into(geo, ws, row, p, R)
+    _forward(q, tab, G, int(tab[row, 16]))
+    _frame_into(tab, row, p, R)
     J[:, :] = 0.0
-    j = int(geo[row, 16])
+    ws = tab
+    j = int(tab[row, 16])
     while j > 0:
-        iv = int(geo[j, 18])
-        ax = geo[j, 12]
-        ay = geo[j, 13]
-        az = geo[j, 14]
+        g = G + j
+        iv = int(tab[g, 18])
+        ax = tab[g, 12]
+        ay = tab[g, 13]
+        az = tab[g, 14]
         w0 = ws[j, 0] * ax + ws[j, 1] * ay + ws[j, 2] * az
         w1 = ws[j, 3] * ax + ws[j, 4] * ay + ws[j, 5] * az
         w2 = ws[j, 6] * ax + ws[j, 7] * ay + ws[j, 8] * az
-        if geo[j, 15] == 1.0:
+        if tab[g, 15] == 1.0:
             d0 = p[0] - ws[j, 9]
             d1 = p[1] - ws[j, 10]
             d2 = p[2] - ws[j, 11]
@@ -237,5 +253,5 @@ def frame_jacobian_kernel(q: Any, geo: Any, ws: Any, row: int, p: Any, R: Any, J
             J[0, iv] = w0
             J[1, iv] = w1
             J[2, iv] = w2
-        j = int(geo[j, 16])
+        j = int(tab[g, 16])
     return True

@@ -170,8 +170,10 @@ class RobotModel:
         self._chain = chain_tables(m)
         self._qshape = (self.nq,)
         self._jshape = (6, self.nv)
-        self._row0 = int(m.njoints)  # table row of frame id k is njoints + k
+        self._row0 = 0 if self._chain is None else self._chain.frame_row(0)  # row of frame id k: _row0 + k
         self._tool_row = self._row0 + self._tool_id
+        self._tab = None if self._chain is None else self._chain.tab  # the hot calls read these directly
+        self._G = 0 if self._chain is None else self._chain.G
         self._p_scratch = np.empty(3)
         self._R_scratch = np.empty((3, 3))
 
@@ -347,10 +349,10 @@ class RobotModel:
         if ch is not None:
             p = np.empty(3)
             R = np.empty((3, 3))
-            if type(q) is np.ndarray and q.dtype is _F64 and q.shape == self._qshape:
-                if frame_pose_kernel(q, ch.geo, ch.ws, self._row0 + fid, p, R):
+            if type(q) is np.ndarray and q.dtype == _F64 and q.shape == self._qshape:
+                if frame_pose_kernel(q, ch.tab, ch.G, self._row0 + fid, p, R):
                     return p, R
-            frame_pose_kernel(self.check_q(q), ch.geo, ch.ws, self._row0 + fid, p, R)
+            frame_pose_kernel(self.check_q(q), ch.tab, ch.G, self._row0 + fid, p, R)
             return p, R
         qv = self.check_q(q)
         pin.forwardKinematics(self._model, self._data, qv)
@@ -363,6 +365,12 @@ class RobotModel:
         Raises:
             InputError: q malformed.
         """
+        tab = self._tab
+        if tab is not None and type(q) is np.ndarray and q.dtype == _F64 and q.shape == self._qshape:
+            p = np.empty(3)
+            R = np.empty((3, 3))
+            if frame_pose_kernel(q, tab, self._G, self._tool_row, p, R):
+                return p, R
         return self._pose(q, self._tool_id)
 
     def frame_pose(self, q: ArrayLike, frame: str) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -386,7 +394,7 @@ class RobotModel:
         ch = self._chain
         if ch is not None:
             J = np.empty(self._jshape)
-            frame_jacobian_kernel(q, ch.geo, ch.ws, self._tool_row, self._p_scratch, self._R_scratch, J)
+            frame_jacobian_kernel(q, ch.tab, ch.G, self._tool_row, self._p_scratch, self._R_scratch, J)
             return J
         return pin.computeFrameJacobian(self._model, self._data, q, self._tool_id, _LWA)
 
@@ -401,10 +409,10 @@ class RobotModel:
             p = np.empty(3)
             R = np.empty((3, 3))
             J = np.empty(self._jshape)
-            if type(q) is np.ndarray and q.dtype is _F64 and q.shape == self._qshape:
-                if frame_jacobian_kernel(q, ch.geo, ch.ws, self._tool_row, p, R, J):
+            if type(q) is np.ndarray and q.dtype == _F64 and q.shape == self._qshape:
+                if frame_jacobian_kernel(q, ch.tab, ch.G, self._tool_row, p, R, J):
                     return p, R, J
-            frame_jacobian_kernel(self.check_q(q), ch.geo, ch.ws, self._tool_row, p, R, J)
+            frame_jacobian_kernel(self.check_q(q), ch.tab, ch.G, self._tool_row, p, R, J)
             return p, R, J
         # computeFrameJacobian runs the forward kinematics and updates the tool frame placement
         qv = self.check_q(q)

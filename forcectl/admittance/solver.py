@@ -217,10 +217,10 @@ class AdmittanceSolver:
         """True when every input has the type, dtype and shape the kernel takes (values checked there)."""
         return (
             type(q) is np.ndarray
-            and q.dtype is _F64
+            and q.dtype == _F64
             and q.shape == self._qshape
             and type(F_H) is np.ndarray
-            and F_H.dtype is _F64
+            and F_H.dtype == _F64
             and F_H.shape == (6,)
             and type(sigma) is float
             and 0.0 <= sigma < math.inf
@@ -228,13 +228,13 @@ class AdmittanceSolver:
             and 0.0 < dt < math.inf
             and (
                 dq_lower is None
-                or (type(dq_lower) is np.ndarray and dq_lower.dtype is _F64 and dq_lower.shape == self._vshape)
+                or (type(dq_lower) is np.ndarray and dq_lower.dtype == _F64 and dq_lower.shape == self._vshape)
             )
             and (
                 dq_upper is None
-                or (type(dq_upper) is np.ndarray and dq_upper.dtype is _F64 and dq_upper.shape == self._vshape)
+                or (type(dq_upper) is np.ndarray and dq_upper.dtype == _F64 and dq_upper.shape == self._vshape)
             )
-            and (J is None or (type(J) is np.ndarray and J.dtype is _F64 and J.shape == self._jshape))
+            and (J is None or (type(J) is np.ndarray and J.dtype == _F64 and J.shape == self._jshape))
         )
 
     def _kernel(
@@ -251,28 +251,33 @@ class AdmittanceSolver:
         """Build the QP into the buffers and, when ``x`` is given (boxqp only), solve it into x; returns fval."""
         solve = x is not None
         out = x if x is not None else self._x_scratch
-        code = BUILD_BAD_INPUT
-        fval = math.nan
         if self._fast_args(q, F_H, sigma, dt, dq_lower, dq_upper, J):
             Jm = self.model.jacobian_unchecked(q) if J is None else J  # type: ignore[arg-type]
             code, fval = admittance_kernel(
                 q, Jm, F_H, sigma, dt, dq_lower, dq_upper, self._cfg, self._wsp, self._state, out, solve
             )
-        if code == BUILD_BAD_INPUT:  # not the fast types, or a bad value: validate in full (raises)
-            qv, Jv, F, s, dt_s, xl, xu = self._validated(q, F_H, sigma, dt, dq_lower, dq_upper, J)
-            code, fval = admittance_kernel(qv, Jv, F, s, dt_s, xl, xu, self._cfg, self._wsp, self._state, out, solve)
-            if code == BUILD_BAD_INPUT:  # pragma: no cover - the validators accept only finite values
-                raise SolverError(self.backend, "non-finite input", _BOX)
+            if code == 0:
+                return fval
+            if code != BUILD_BAD_INPUT:
+                self._fail(code)
+        # not the fast types, or a bad value: validate in full (raises naming the signal)
+        qv, Jv, F, s, dt_s, xl, xu = self._validated(q, F_H, sigma, dt, dq_lower, dq_upper, J)
+        code, fval = admittance_kernel(qv, Jv, F, s, dt_s, xl, xu, self._cfg, self._wsp, self._state, out, solve)
+        if code == BUILD_BAD_INPUT:  # pragma: no cover - the validators accept only finite values
+            raise SolverError(self.backend, "non-finite input", _BOX)
+        if code != 0:
+            self._fail(code)
+        return fval
+
+    def _fail(self, code: int) -> None:
+        """Raise the SolverError of a kernel failure code."""
         if code == BUILD_INFEASIBLE:
             i = int(np.flatnonzero(self._lower > self._upper)[0])
             try:
                 self._limits._raise_empty(i, self._lower, self._upper)
             except SolverError as exc:
                 raise SolverError(self.backend, exc.status, exc.constraint_set) from None
-        if code != 0:
-            status = BoxQPBackend.STATUS.get(code, f"code {code}")
-            raise SolverError(self.backend, status, _BOX)
-        return fval
+        raise SolverError(self.backend, BoxQPBackend.STATUS.get(code, f"code {code}"), _BOX)
 
     def _build(
         self,
@@ -343,7 +348,12 @@ class AdmittanceSolver:
             SolverError: the extra bounds make the box empty, or the QP failed;
                 the caller should command zero velocity for this tick.
         """
-        return self._solve(q, F_H, sigma, dt, dq_lower, dq_upper, J)[0]
+        if self._fused:  # one compiled call: build and solve
+            x = np.empty(self._nv)
+            self._kernel(q, F_H, sigma, dt, dq_lower, dq_upper, J, x)
+            return x
+        self._kernel(q, F_H, sigma, dt, dq_lower, dq_upper, J, None)
+        return self._run()[0]
 
     def solve_result(
         self,

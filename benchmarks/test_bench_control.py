@@ -1,0 +1,143 @@
+"""Kinematics, admittance solve and controller tick: compiled kernels against Pinocchio / DAQP baselines.
+
+python -m pytest benchmarks/test_bench_control.py --benchmark-enable -q -s
+
+Each group holds the compiled variant and its baseline measured in the same
+process (the machine is shared, so compare within a group, medians):
+
+* ``pose``: ``RobotModel.tool_pose`` / ``frame_pose`` / ``tip_and_jacobian`` (compiled
+  serial chain) against the same call through Pinocchio's Python bindings, as
+  RobotModel did before (forwardKinematics + updateFramePlacement + copies,
+  computeFrameJacobian).
+* ``solve``: one REMS admittance solve with the safety window, Jacobian given,
+  default ``boxqp`` backend (build and solve in one compiled call) against
+  ``daqp`` (compiled build, DAQP solve).
+* ``tick``: ``SituationalAwareController.step`` with the distances given (no twin),
+  default backend against ``daqp``; the tick's own ``timings`` are printed.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from forcectl.admittance import AdmittanceSolver, RobotModel
+from forcectl.controller import SituationalAwareController
+
+DT = 0.002
+
+
+@pytest.fixture(scope="module")
+def rems() -> RobotModel:
+    return RobotModel.rems()
+
+
+def _qs(model: RobotModel, n: int = 64) -> list[np.ndarray]:
+    rng = np.random.default_rng(0)
+    lo, hi = np.array(model.q_lower), np.array(model.q_upper)
+    return [rng.uniform(lo + 0.1 * (hi - lo), hi - 0.1 * (hi - lo)) for _ in range(n)]
+
+
+def _pinocchio_calls(model: RobotModel):
+    pm = model.pinocchio_model()
+    pd = pm.createData()
+    tool = pm.getFrameId(model.tool_frame)
+    sensor = pm.getFrameId(model.sensor_frame or model.tool_frame)
+    lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+    def pose(q, fid):
+        pin.forwardKinematics(pm, pd, q)
+        M = pin.updateFramePlacement(pm, pd, fid)
+        return np.array(M.translation), np.array(M.rotation)
+
+    def tip_and_jacobian(q):
+        J = pin.computeFrameJacobian(pm, pd, q, tool, lwa)
+        M = pd.oMf[tool]
+        return np.array(M.translation), np.array(M.rotation), J
+
+    return {
+        "tool_pose": lambda q: pose(q, tool),
+        "frame_pose": lambda q: pose(q, sensor),
+        "tip_and_jacobian": tip_and_jacobian,
+    }
+
+
+@pytest.mark.parametrize("call", ["tool_pose", "frame_pose", "tip_and_jacobian"])
+@pytest.mark.parametrize("variant", ["compiled", "pinocchio"])
+def test_bench_kinematics(benchmark, rems, call, variant):
+    compiled = {
+        "tool_pose": rems.tool_pose,
+        "frame_pose": lambda q: rems.frame_pose(q, "wrist_sensor"),
+        "tip_and_jacobian": rems.tip_and_jacobian,
+    }[call]
+    baseline = _pinocchio_calls(rems)[call]
+    qs = _qs(rems)
+    for q in qs:  # same values up to rounding
+        for a, b in zip(compiled(q), baseline(q), strict=True):
+            np.testing.assert_allclose(a, b, atol=1e-12, rtol=0)
+    fn = compiled if variant == "compiled" else baseline
+    benchmark.group = f"pose {call}"
+    cycle = itertools.cycle(qs)
+    benchmark(lambda: fn(next(cycle)))
+
+
+@pytest.mark.parametrize("backend", ["boxqp", "daqp"])
+def test_bench_solve_with_window(benchmark, rems, backend):
+    solver = AdmittanceSolver(rems, backend=backend)
+    ref = AdmittanceSolver(rems, backend="daqp")
+    rng = np.random.default_rng(1)
+    ticks = []
+    for q in _qs(rems):
+        F = rng.normal(size=6) * np.array([10.0, 10.0, 10.0, 0.3, 0.3, 0.3])
+        c = rng.normal(size=5) * 0.005
+        lo, hi = c - 0.01, c + 0.01
+        try:
+            ref.solve(q, F, 1.7, DT, dq_lower=lo, dq_upper=hi)
+        except Exception:  # an empty window: not a timing case
+            continue
+        ticks.append((q, F, lo, hi, rems.jacobian(q)))
+    for q, F, lo, hi, J in ticks:
+        np.testing.assert_allclose(
+            solver.solve(q, F, 1.7, DT, dq_lower=lo, dq_upper=hi, J=J),
+            ref.solve(q, F, 1.7, DT, dq_lower=lo, dq_upper=hi, J=J),
+            atol=1e-9,
+        )
+    benchmark.group = "solve rems with safety window"
+    cycle = itertools.cycle(ticks)
+
+    def run():
+        q, F, lo, hi, J = next(cycle)
+        return solver.solve(q, F, 1.7, DT, dq_lower=lo, dq_upper=hi, J=J)
+
+    benchmark(run)
+
+
+@pytest.mark.parametrize("backend", ["boxqp", "daqp"])
+def test_bench_tick_given_distances(benchmark, rems, backend):
+    ctl = SituationalAwareController(rems, assist=True, backend=backend)
+    q = np.array(rems.q_neutral, dtype=np.float64)
+    ctl.engage(0.0, q)
+    F_H = np.array([0.0, 0.0, -1.0, 0.0, 0.0, 0.0])
+    F_T = np.array([0.0, 0.0, 0.9])
+    d = np.array([2e-3, 2e-3, 2e-3, -0.2e-3, 1e-3])
+    t = [0.0]
+    parts: dict[str, float] = {}
+    n = [0]
+
+    def tick():
+        t[0] += DT
+        res = ctl.step(t[0], q, F_H, F_T, d)
+        for k, v in res.timings.items():
+            parts[k] = parts.get(k, 0.0) + v
+        n[0] += 1
+        return res
+
+    benchmark.group = "controller tick, distances given"
+    res = benchmark(tick)
+    assert res.fault is None and res.operating == "cortical_bone"
+    mean = {k: v / n[0] * 1e6 for k, v in parts.items()}
+    benchmark.extra_info["timings_us_mean"] = mean
+    print(f"\n{backend}: tick parts, us mean: " + ", ".join(f"{k} {v:.1f}" for k, v in mean.items()))
