@@ -1,0 +1,205 @@
+"""The simulated hardware, estimation and surgeon on the session's hot path, against their pre-kernel versions.
+
+python -m pytest benchmarks/test_bench_hal.py --benchmark-enable -q -s
+
+The baseline is the same classes at commit ``BASELINE`` (before the compiled
+kernels), loaded from git into this process, so both run on the same machine
+state. ``hal-second`` times one simulated second of the runner's calls into
+this part (1000 physics steps: ``advance``, ``true_state``, ``hand_wrench_unchecked``;
+200 sensor feeds: true wrist/drill wrench + ``set_truth`` x 2; 500 control
+ticks: ``read_state``, ``sample`` x 2, ``ForceEstimator.update``,
+``command_velocity``). ``test_per_call_ratios`` prints the median of every call,
+old and new, and their ratio. With benchmarks disabled (the suite's default)
+everything runs once on a short stretch.
+"""
+
+import math
+import subprocess
+import sys
+import time
+import types
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import forcectl.hal.estimation as est_new
+import forcectl.hal.sim_rems as rems_new
+import forcectl.hal.sim_sensors as sens_new
+import forcectl.sim.surgeons as surg_new
+from forcectl.admittance import RobotModel
+from forcectl.hal import WrenchModel
+from forcectl.sim.plan import DrillingPlan
+from forcectl.sim.runner import wrist_truth
+from forcectl.twin.phantom import temporal_bone_phantom
+
+BASELINE = "aa14ac3"  # the last commit before the hal kernels
+ROOT = Path(__file__).resolve().parents[1]
+MODEL = RobotModel.rems()
+
+
+def _load_baseline(path, package):
+    try:
+        src = subprocess.run(
+            ["git", "show", f"{BASELINE}:{path}"], cwd=ROOT, capture_output=True, text=True, check=True
+        ).stdout
+    except (OSError, subprocess.CalledProcessError) as exc:
+        pytest.skip(f"baseline {BASELINE}:{path} not available ({exc})")
+    name = f"{package}._baseline_{Path(path).stem}"
+    mod = types.ModuleType(name)
+    mod.__package__ = package
+    sys.modules[name] = mod  # dataclasses look their module up
+    exec(compile(src, f"{BASELINE}:{path}", "exec"), mod.__dict__)
+    return mod
+
+
+@pytest.fixture(scope="module")
+def versions():
+    old = types.SimpleNamespace(
+        rems=_load_baseline("forcectl/hal/sim_rems.py", "forcectl.hal"),
+        sens=_load_baseline("forcectl/hal/sim_sensors.py", "forcectl.hal"),
+        est=_load_baseline("forcectl/hal/estimation.py", "forcectl.hal"),
+        surg=_load_baseline("forcectl/sim/surgeons.py", "forcectl.sim"),
+        new_truth=False,
+    )
+    new = types.SimpleNamespace(rems=rems_new, sens=sens_new, est=est_new, surg=surg_new, new_truth=True)
+    return {"baseline": old, "kernels": new}
+
+
+@pytest.fixture(scope="module")
+def plan():
+    return DrillingPlan.from_anatomy(temporal_bone_phantom(), burr_radius=1e-3)
+
+
+class Rig:
+    """The runner's calls into the hal and the surgeon, on one version of the classes."""
+
+    def __init__(self, v, plan):
+        self.v = v
+        self.robot = v.rems.SimulatedREMS(MODEL, seed=7)
+        self.hand = v.surg.SimulatedSurgeon(v.surg.surgeon_profile("novice"), plan, np.random.default_rng(3))
+        self.wrist = v.sens.SimulatedWristSensor(seed=11)
+        self.drill = v.sens.SimulatedDrillSensor(seed=12)
+        self.wm = WrenchModel(MODEL)
+        self.est = v.est.ForceEstimator(MODEL, tool_mass=self.wm.tool.mass, tool_com=self.wm.tool.com)
+        self.mg = tuple((self.wm.tool.mass * self.wm.tool.gravity).tolist())
+        self.com = tuple(np.asarray(self.wm.tool.com).tolist())
+        self.W, self.D = np.zeros(6), np.zeros(6)
+        self.t = 0.0
+        self.k = 0
+        self.felt = 0.0
+        self.times = {}
+        wl, dl = [], []
+        for _ in range(100):  # tare: robot still, nobody holding the tool
+            self.t += 1e-3
+            self.robot.advance(1e-3)
+            if round(self.t * 1000) % 5 == 0:
+                self.sense(self.robot.true_state.q, np.zeros(6), np.zeros(3), timed=False)
+                wl.append(self.wrist.latest())
+                dl.append(self.drill.latest())
+        st = self.robot.true_state
+        self.est.tare(st.q, [w for w in wl[-8:] if w], [d for d in dl[-8:] if d], dq=st.dq)
+        self.p_prev = np.asarray(MODEL.tool_pose(st.q)[0])
+
+    def _time(self, key, dt_ns):
+        self.times.setdefault(key, []).append(dt_ns)
+
+    def sense(self, q, F_H, F_T, timed=True):
+        pc = time.perf_counter_ns
+        p_S, R_S = MODEL.frame_pose(q, self.wm.sensor_frame)
+        p_T, R_T = MODEL.tool_pose(q)
+        a = pc()
+        if self.v.new_truth:
+            self.wm.truth_unchecked(p_S, R_S, p_T, R_T, F_H, F_T, self.W, self.D)
+            W, D = self.W, self.D
+        else:
+            W = wrist_truth(p_S, R_S, p_T, F_H, F_T, self.mg, self.com)
+            D = np.zeros(6)
+            D[:3] = R_T.T @ F_T
+        b = pc()
+        self.wrist.set_truth(self.t, W)
+        c = pc()
+        self.drill.set_truth(self.t, D)
+        d = pc()
+        if timed:
+            self._time("sensor truth", b - a)
+            self._time("set_truth wrist", c - b)
+            self._time("set_truth drill", d - c)
+
+    def run(self, steps, timed=True):
+        pc = time.perf_counter_ns
+        robot, hand, wrist, drill, est = self.robot, self.hand, self.wrist, self.drill, self.est
+        for _ in range(steps):
+            self.k += 1
+            self.t += 1e-3
+            t = self.t
+            a = pc()
+            robot.advance(1e-3)
+            b = pc()
+            q = robot.true_state.q
+            c = pc()
+            p = np.asarray(MODEL.tool_pose(q)[0])
+            v = (p - self.p_prev) * 1000.0
+            self.p_prev = p
+            d = pc()
+            F_H = hand.hand_wrench_unchecked(t, p, v, self.felt)
+            e = pc()
+            F_T = np.array([0.0, 0.0, 0.5 + 0.5 * math.sin(7 * t)])
+            self.felt = float(F_T[2])
+            if timed:
+                self._time("advance", b - a)
+                self._time("true_state", c - b)
+                self._time("hand_wrench_unchecked", e - d)
+            if self.k % 5 == 0:
+                self.sense(q, F_H, F_T, timed)
+            if self.k % 2:
+                continue
+            a = pc()
+            js = robot.read_state()
+            b = pc()
+            ws = wrist.sample(t)
+            ds = drill.sample(t)
+            c = pc()
+            fe = est.update(t, js.q, ws, ds)
+            d = pc()
+            dq = np.array([fe.F_H[0], fe.F_H[1], fe.F_H[2], 0.0, 0.0]) * 1e-3
+            d2 = pc()
+            robot.command_velocity(dq, t)
+            e = pc()
+            if timed:
+                self._time("read_state", b - a)
+                self._time("sample x 2", c - b)
+                self._time("estimator.update", d - c)
+                self._time("command_velocity", e - d2)
+
+
+@pytest.mark.parametrize("version", ["baseline", "kernels"])
+@pytest.mark.benchmark(group="hal-second")
+def test_one_simulated_second_of_hal_calls(benchmark, versions, plan, version):
+    rig = Rig(versions[version], plan)
+    rig.run(200, timed=False)  # warm-up: kernels compiled or loaded
+    if benchmark.enabled:
+        benchmark.pedantic(rig.run, args=(1000, False), rounds=15, iterations=1)
+    else:
+        rig.run(50, timed=False)
+    assert np.isfinite(rig.robot.true_state.q).all()
+
+
+def test_per_call_ratios(versions, plan, request):
+    enabled = request.config.getoption("benchmark_enable", False)
+    rigs = {name: Rig(v, plan) for name, v in versions.items()}
+    for rig in rigs.values():
+        rig.run(300, timed=False)
+    steps = 4000 if enabled else 100
+    for _ in range(steps // 100):  # interleaved, so both see the same machine load
+        for rig in rigs.values():
+            rig.run(100)
+    base, new = rigs["baseline"].times, rigs["kernels"].times
+    print(f"\nper call, median over {steps} physics steps [us]: baseline -> kernels (ratio)")
+    for key in base:
+        b, n = np.median(base[key]) / 1e3, np.median(new[key]) / 1e3
+        print(f"  {key:24s} {b:7.2f} -> {n:6.2f}  ({b / n:5.1f}x)")
+    tb = sum(np.sum(v) for v in base.values()) / 1e6 / (steps / 1000)
+    tn = sum(np.sum(v) for v in new.values()) / 1e6 / (steps / 1000)
+    print(f"  total [ms per simulated second]: {tb:.1f} -> {tn:.1f}  ({tb / tn:.1f}x)")
+    assert set(base) == set(new)
