@@ -178,10 +178,8 @@ class Rig:
 def test_one_simulated_second_of_hal_calls(benchmark, versions, plan, version):
     rig = Rig(versions[version], plan)
     rig.run(200, timed=False)  # warm-up: kernels compiled or loaded
-    if benchmark.enabled:
-        benchmark.pedantic(rig.run, args=(1000, False), rounds=15, iterations=1)
-    else:
-        rig.run(50, timed=False)
+    steps = 1000 if benchmark.enabled else 50
+    benchmark.pedantic(rig.run, args=(steps, False), rounds=15, iterations=1)
     assert np.isfinite(rig.robot.true_state.q).all()
 
 
