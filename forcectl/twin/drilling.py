@@ -25,7 +25,6 @@ treated as critical (never removed).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -68,12 +67,13 @@ def _burr_k(
 ) -> tuple[int, int, int, int]:
     """One footprint of the burr centred at patient point (x, y, z); with ``drill`` also removal and injury.
 
-    ``geo``: inverse affine (3 x 4, row-major), the affine's linear part (3 x 3)
-    and the burr's half-extent in voxels per axis (3). ``sti`` (m, 4): stencil
+    ``geo``: inverse affine (3 x 4, row-major) and the affine's linear part
+    (3 x 3, row-major). ``sti`` (m, 4): stencil
     offsets and their flat offsets; ``stf`` (m, 4): ``A o`` and ``Q``. A stencil
     voxel is in the footprint when ``(A o).e + |e|^2 / 2 <= Q`` (module
     docstring). Writes the per-structure footprint counts into ``ist`` and
-    updates removal, injury, dirty boxes and the version there.
+    updates removal, injury, dirty boxes (grown by the box of the removed
+    voxels) and the version there.
 
     Returns (structures touched, bone voxels removed, new injured voxels,
     bit mask of the touched structures below 62).
@@ -110,6 +110,9 @@ def _burr_k(
     crit = _HDR
     n_removed = 0
     n_injured = 0
+    # offsets (from the base voxel) of the removed voxels' box
+    r0 = r1 = r2 = np.int64(1 << 40)
+    q0 = q1 = q2 = np.int64(-(1 << 40))
     for m in range(stf.shape[0]):
         if stf[m, 0] * e0 + stf[m, 1] * e1 + stf[m, 2] * e2 + half > stf[m, 3]:
             continue
@@ -129,6 +132,12 @@ def _burr_k(
                 sid[f] = _NONE
                 removed[f] = True
                 n_removed += 1
+                r0 = min(r0, sti[m, 0])
+                r1 = min(r1, sti[m, 1])
+                r2 = min(r2, sti[m, 2])
+                q0 = max(q0, sti[m, 0])
+                q1 = max(q1, sti[m, 1])
+                q2 = max(q2, sti[m, 2])
             elif not injured[f]:
                 injured[f] = True
                 ist[_HDR + 2 * n + sv] += 1
@@ -145,10 +154,19 @@ def _burr_k(
         if drill and ist[crit + s] == 0:
             ist[_HDR + n + s] += c
             d = _HDR + 3 * n + 7 * s
+            # the box of this step's removed voxels (of every bone structure; they are within the
+            # sphere's box): every voxel whose stored value the removal can change is within the band
+            # of it
             for k in range(3):
-                uk = u0 if k == 0 else (u1 if k == 1 else u2)
-                lo = max(math.ceil(uk - geo[21 + k]), 0)
-                hi = min(math.floor(uk + geo[21 + k]) + 1, ist[k])
+                if k == 0:
+                    lo = b0 + r0
+                    hi = b0 + q0 + 1
+                elif k == 1:
+                    lo = b1 + r1
+                    hi = b1 + q1 + 1
+                else:
+                    lo = b2 + r2
+                    hi = b2 + q2 + 1
                 if ist[d] == 0:
                     ist[d + 1 + k] = lo
                     ist[d + 4 + k] = hi
@@ -240,9 +258,7 @@ class BurrDrilling:
         # (per field: each has its own band)
         self._pads = [np.ceil((b + 0.5 * sp.max()) / sp - 1e-9).astype(int) + (0 if iso else 1) for b in fields.bands]
         inv = np.linalg.inv(anatomy.affine)
-        # half-extent [voxels] of the burr sphere along each index axis: r * |row k of A^-1|
-        sphere_ext = [float(self.burr_radius * np.linalg.norm(inv[k, :3])) * (1 + 1e-9) for k in range(3)]
-        self._geo = np.concatenate([inv[:3].reshape(-1), self._A.reshape(-1), sphere_ext])
+        self._geo = np.concatenate([inv[:3].reshape(-1), self._A.reshape(-1)])
         self._touched: dict[int, tuple[int, ...]] = {}
 
     _VIEWS = ("_sid_flat", "_removed_flat", "_injured_flat", "_removed_count", "_injury_count", "_dirty")

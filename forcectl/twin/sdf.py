@@ -188,55 +188,56 @@ def _region_iso(
     n0, n1, n2 = occ.shape
     cap = np.float32(p * p + 1)
     one = np.float32(1.0)
+    zero = np.float32(0.0)
     mx = b0 - a0
     my = b1 - a1
     mz = b2 - a2
     ny = my + 2 * p
     lz = mz + 2 * p
     plane = ny * lz
-    # pass 1 (axis 0): linear 1-D distance to the nearest voxel of each label, over the sub-box's planes
-    # grown by p along axes 1 and 2 (flattened; voxels outside occ are never seeds)
+    # pass 1 (axis 0): linear 1-D distance to the nearest voxel of each label, on the sub-box's planes
+    # grown by p along axes 1 and 2 (flattened); positions outside occ are never seeds and keep
+    # the value p + 1 (capped below)
     x_lo = max(a0 - p, 0)
     x_hi = min(b0 + p, n0)
-    ini = np.full((2, x_hi - x_lo, plane), cap, dtype=np.float32)
-    zero = np.float32(0.0)
-    for x in range(x_lo, x_hi):
-        xi = x - x_lo
-        for y in range(max(a1 - p, 0), min(b1 + p, n1)):
-            row = (y - a1 + p) * lz + p - a2
-            line = occ[x, y]
-            for z in range(max(a2 - p, 0), min(b2 + p, n2)):
-                if line[z] == label:
-                    ini[0, xi, row + z] = zero
-                else:
-                    ini[1, xi, row + z] = zero
+    y_lo = max(a1 - p, 0)
+    y_hi = min(b1 + p, n1)
+    z_lo = max(a2 - p, 0)
+    z_hi = min(b2 + p, n2)
     far = np.float32(p + 1)
     g = np.empty((2, mx, plane), dtype=np.float32)
-    run = np.empty(plane, dtype=np.float32)
-    for c in range(2):
-        # forward sweep: distance to the last seed at or before x
-        run[:] = far
-        for x in range(x_lo, b0):
-            src = ini[c, x - x_lo]
-            for j in range(plane):
-                v = run[j] + one
-                s = src[j]
-                run[j] = s if s < v else v
-            if x >= a0:
-                g[c, x - a0] = run
-        run[:] = far
-        for x in range(x_hi - 1, a0 - 1, -1):
-            src = ini[c, x - x_lo]
-            for j in range(plane):
-                v = run[j] + one
-                s = src[j]
-                run[j] = s if s < v else v
-            if x < b0:
-                out = g[c, x - a0]
-                for j in range(plane):
-                    v = out[j]
-                    v = run[j] if run[j] < v else v
-                    out[j] = v * v if v <= p else cap
+    run_in = np.empty(plane, dtype=np.float32)
+    run_out = np.empty(plane, dtype=np.float32)
+    for sweep in range(2):
+        run_in[:] = far
+        run_out[:] = far
+        for step in range(x_hi - x_lo):
+            x = x_lo + step if sweep == 0 else x_hi - 1 - step
+            for y in range(y_lo, y_hi):
+                line = occ[x, y, z_lo:z_hi]
+                j0 = (y - a1 + p) * lz + z_lo - a2 + p
+                ri = run_in[j0 : j0 + z_hi - z_lo]
+                ro = run_out[j0 : j0 + z_hi - z_lo]
+                for z in range(z_hi - z_lo):
+                    e = line[z] == label
+                    vi = ri[z] + one
+                    vo = ro[z] + one
+                    ri[z] = zero if e else vi
+                    ro[z] = vo if e else zero
+            if a0 <= x < b0:
+                gi = g[0, x - a0]
+                go = g[1, x - a0]
+                if sweep == 0:
+                    gi[:] = run_in
+                    go[:] = run_out
+                else:
+                    for j in range(plane):
+                        v = gi[j]
+                        v = run_in[j] if run_in[j] < v else v
+                        gi[j] = v * v if v <= p else cap
+                        v = go[j]
+                        v = run_out[j] if run_out[j] < v else v
+                        go[j] = v * v if v <= p else cap
     # pass 2 (axis 1): rows of the sub-box, min over the 2p + 1 row offsets
     rows = my * lz
     g2 = np.full((2, mx, rows), cap, dtype=np.float32)

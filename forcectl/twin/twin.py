@@ -100,7 +100,7 @@ def _tick_k(
     n = I[0]
     m = I[5]
     fp = P[I[1] : I[1] + 13 + n]
-    geo = P[I[2] : I[2] + 24]
+    geo = P[I[2] : I[2] + 21]
     cp = P[I[3] : I[3] + 4 * n].reshape((4, n))
     stf = P[I[4] : I[4] + 4 * m].reshape((m, 4))
     meta = I[I[6] : I[6] + 9 * n].reshape((n, 9))
@@ -182,16 +182,54 @@ class TwinState:
 
 
 _STATE_FIELDS = tuple(f.name for f in dataclasses.fields(TwinState))
+_new_object = object.__new__
+_set = object.__setattr__
 
 
-def _new_state(*values: object) -> TwinState:
-    """A :class:`TwinState` from its field values in order, without the frozen dataclass's per-field setattr.
+def _new_state(
+    t: float,
+    tip_patient: NDArray[np.float64],
+    distances: NDArray[np.float64],
+    names: tuple[str, ...],
+    closest: str,
+    closest_distance: float,
+    operating: str | None,
+    classification: ClassifierResult,
+    in_contact: bool,
+    contacts: tuple[str, ...],
+    normal: NDArray[np.float64],
+    injury_voxels: Mapping[str, int],
+    removed_volume_mm3: Mapping[str, float],
+    removed_voxels: int,
+    fields_refreshed: bool,
+) -> TwinState:
+    """A :class:`TwinState` from its field values, without the frozen dataclass's per-field setattr.
 
-    The hot path builds one state per tick; this is the same object (same
+    The hot path builds one state per tick; this is the same object (the same
     ``__dict__``) at a fraction of the cost.
     """
-    s = object.__new__(TwinState)
-    object.__setattr__(s, "__dict__", dict(zip(_STATE_FIELDS, values, strict=True)))
+    s = _new_object(TwinState)
+    _set(
+        s,
+        "__dict__",
+        {
+            "t": t,
+            "tip_patient": tip_patient,
+            "distances": distances,
+            "names": names,
+            "closest": closest,
+            "closest_distance": closest_distance,
+            "operating": operating,
+            "classification": classification,
+            "in_contact": in_contact,
+            "contacts": contacts,
+            "normal": normal,
+            "injury_voxels": injury_voxels,
+            "removed_volume_mm3": removed_volume_mm3,
+            "removed_voxels": removed_voxels,
+            "fields_refreshed": fields_refreshed,
+        },
+    )
     return s
 
 
