@@ -4,7 +4,8 @@ Every variant solves the same tick, from (q, F_H, sigma) to dq, Jacobian
 included, cycling through the same 64 seeded ticks (random q inside the
 limits, hand wrenches up to ~30 N so that some ticks hit a bound):
 
-* ``forcectl-daqp``   AdmittanceSolver, persistent DAQP workspace (the default)
+* ``forcectl-boxqp``  AdmittanceSolver, compiled exact box-QP solver fused with the build (the default)
+* ``forcectl-daqp``   AdmittanceSolver, persistent DAQP workspace
 * ``forcectl-osqp``   AdmittanceSolver, persistent OSQP workspace + exact refinement
 * ``naive-qpsolvers-osqp``  Jacobian + numpy QP + ``qpsolvers.solve_qp(..., solver="osqp")``
   set up fresh each tick (tight tolerances, polishing on)
@@ -47,7 +48,7 @@ AGREE = {"naive-qpsolvers-osqp": 3e-4, "pink-osqp": 3e-4}
 AGREE_DEFAULT = 1e-6
 
 ROBOTS = ("rems", "panda")
-VARIANTS = ("forcectl-daqp", "forcectl-osqp", "naive-qpsolvers-osqp", "pink-daqp", "pink-osqp")
+VARIANTS = ("forcectl-boxqp", "forcectl-daqp", "forcectl-osqp", "naive-qpsolvers-osqp", "pink-daqp", "pink-osqp")
 
 
 def load(robot: str) -> RobotModel:
@@ -138,7 +139,7 @@ def make_variant(name: str, model: RobotModel) -> Callable[[np.ndarray, np.ndarr
 def test_bench_solve_tick(benchmark, robot, variant):
     model = load(robot)
     data = ticks(model)
-    ref = make_variant("forcectl-daqp", model)
+    ref = make_variant("forcectl-boxqp", model)
     run = make_variant(variant, model)
     worst = 0.0
     for q, F in data:
@@ -148,7 +149,7 @@ def test_bench_solve_tick(benchmark, robot, variant):
         # every variant keeps every bound
         assert np.all(np.abs(got) <= model.velocity_limits * (1 + 1e-9))
     tol = AGREE.get(variant, AGREE_DEFAULT)
-    assert worst <= tol, f"{variant} differs from forcectl-daqp by {worst:.3g} (allowed {tol:.1g})"
+    assert worst <= tol, f"{variant} differs from forcectl-boxqp by {worst:.3g} (allowed {tol:.1g})"
     benchmark.group = f"solve tick {robot}"
     benchmark.extra_info["max_abs_diff_vs_default"] = worst
     cycle = itertools.cycle(data)

@@ -174,6 +174,34 @@ class AdmittanceSolver:
         # the boxqp backend is solved inside the build kernel (one compiled call per tick)
         self._fused = isinstance(self._backend, BoxQPBackend)
         self._state = self._backend.state if isinstance(self._backend, BoxQPBackend) else np.zeros((2, nv))
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Load the compiled kernel now (numba's disk cache, a few ms) rather than on the first tick.
+
+        Runs the kernel on the neutral configuration with and without extra
+        bounds into scratch arrays; the buffers are overwritten by every tick and
+        the backend's warm start is not touched.
+        """
+        q0 = np.array(self.model.q_neutral, dtype=np.float64)
+        J0 = self.model.jacobian_unchecked(q0)
+        lo = np.full(self._nv, -math.inf)
+        hi = np.full(self._nv, math.inf)
+        for xl, xu in ((None, None), (lo, hi)):
+            admittance_kernel(
+                q0,
+                J0,
+                np.zeros(6),
+                0.0,
+                1.0,
+                xl,
+                xu,
+                self._cfg,
+                self._wsp,
+                np.zeros((2, self._nv)),
+                np.empty(self._nv),
+                self._fused,
+            )
 
     def __repr__(self) -> str:
         return f"AdmittanceSolver(model={self.model!r}, backend={self.backend!r})"
