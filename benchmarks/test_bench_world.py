@@ -163,3 +163,31 @@ def test_world_step_free_space(benchmark, phantom, baseline):
         benchmark,
     )
     assert np.all(forces["new"] == 0.0) and np.all(forces["old"] == 0.0)
+
+
+@pytest.mark.benchmark(group="world")
+def test_world_inside_a_session(benchmark, phantom, baseline, monkeypatch):
+    """The runner's own 'world' timing (ms wall per simulated second), with each implementation in the runner."""
+    import forcectl.sim.runner as runner_mod
+
+    duration = 1.0 if benchmark.disabled else 10.0
+    rounds = 1 if benchmark.disabled else 2
+    out = {"new": [], "old": []}
+    results = {}
+    for _ in range(rounds):
+        for key, cls in (("new", DrillingWorld), ("old", baseline.DrillingWorld)):
+            monkeypatch.setattr(runner_mod, "DrillingWorld", cls)
+            res = run_session(phantom, "novice", True, seed=0, duration=duration, progress=False)
+            out[key].append(res.timings_s["world"] / duration * 1e3)
+            results[key] = res
+    monkeypatch.setattr(runner_mod, "DrillingWorld", DrillingWorld)
+    new, old = float(np.median(out["new"])), float(np.median(out["old"]))
+    print(
+        f"\nworld inside a {duration:.0f} s session (median of {rounds}): new {new:.2f} ms per simulated s "
+        f"({new:.2f} us per step), old {old:.2f} ms per simulated s, ratio {old / new:.1f}x"
+    )
+    benchmark.extra_info.update({"new_ms_per_sim_s": new, "old_ms_per_sim_s": old})
+    benchmark.pedantic(lambda: None, rounds=1, iterations=1)
+    a, b = results["new"], results["old"]
+    assert a.injury_voxels == b.injury_voxels
+    assert a.removed_volume_mm3 == pytest.approx(b.removed_volume_mm3, rel=1e-6, abs=1e-9)
