@@ -60,18 +60,24 @@ def test_rems_advance_matches_the_vectorised_model(stopped):
         u = vmax * rng.uniform(-1.2, 1.2, 5)
         h = float(rng.choice([1e-3, 4e-3, 0.05]))
         ref_q, ref_dq = reference_advance(q, dq, u, lo, hi, vmax, h, 0.01, stopped)
-        qq, dd = q.copy(), dq.copy()
-        rems_advance(qq, dd, u.copy(), lim, h, 0.01, stopped, False)
-        np.testing.assert_allclose(qq, ref_q, rtol=1e-15, atol=1e-18)
-        np.testing.assert_allclose(dd, ref_dq, rtol=1e-15, atol=1e-18)
+        X = np.zeros((3, 2, 5))
+        X[1] = q, dq
+        rems_advance(X, 1, 2, u.copy(), lim, h, 0.01, stopped, False)
+        np.testing.assert_allclose(X[2, 0], ref_q, rtol=1e-15, atol=1e-18)
+        np.testing.assert_allclose(X[2, 1], ref_dq, rtol=1e-15, atol=1e-18)
+        np.testing.assert_array_equal(X[1], np.stack((q, dq)))  # the source row is left alone
+        rems_advance(X, 1, 1, u.copy(), lim, h, 0.01, stopped, False)  # in place
+        np.testing.assert_array_equal(X[1], X[2])
 
 
 def test_rems_advance_watchdog_zeroes_a_stale_command():
     lim = np.ascontiguousarray(np.stack((MODEL.q_lower, MODEL.q_upper, MODEL.velocity_limits)))
-    q, dq, u = MODEL.q_neutral.copy(), np.zeros(5), np.full(5, 0.01)
-    rems_advance(q, dq, u, lim, 1e-3, 0.01, False, True)
+    X = np.zeros((1, 2, 5))
+    X[0, 0] = MODEL.q_neutral
+    u = np.full(5, 0.01)
+    rems_advance(X, 0, 0, u, lim, 1e-3, 0.01, False, True)
     np.testing.assert_array_equal(u, 0.0)
-    np.testing.assert_array_equal(q, MODEL.q_neutral)
+    np.testing.assert_array_equal(X[0, 0], MODEL.q_neutral)
 
 
 def test_rems_command_clips_and_refuses_non_finite():
@@ -108,17 +114,25 @@ def test_read_state_noise_is_the_generator_stream_in_order():
         np.testing.assert_array_equal(s.dq, r.true_state.dq)
 
 
-def test_true_state_is_a_snapshot_per_step():
-    r = SimulatedREMS(MODEL, seed=0)
-    r.command_velocity(0.5 * np.asarray(MODEL.velocity_limits), 0.0)
-    r.advance(1e-3)
-    a = r.true_state
-    assert r.true_state is a  # one object per step
-    q_a = a.q.copy()
-    r.advance(1e-3)
-    b = r.true_state
-    assert b is not a and not np.array_equal(b.q, q_a)
-    np.testing.assert_array_equal(a.q, q_a)  # the old snapshot did not move
+def test_states_are_read_only_snapshots_that_never_change():
+    """True states and readings stay as handed out, across the blocks of the state rings."""
+    r = SimulatedREMS(MODEL, seed=0, command_timeout_s=math.inf)
+    r.command_velocity(0.05 * np.asarray(MODEL.velocity_limits), 0.0)
+    kept = []
+    for k in range(700):  # more than two blocks of rows
+        r.advance(1e-3)
+        a = r.true_state
+        assert r.true_state is a  # one object per step
+        s = r.read_state()
+        assert not (a.q.flags.writeable or a.dq.flags.writeable or s.q.flags.writeable or s.dq.flags.writeable)
+        if k % 50 == 0:
+            kept.append((a, a.q.copy(), a.dq.copy(), s, s.q.copy(), s.dq.copy()))
+    for a, q, dq, s, sq, sdq in kept:
+        np.testing.assert_array_equal(a.q, q)
+        np.testing.assert_array_equal(a.dq, dq)
+        np.testing.assert_array_equal(s.q, sq)
+        np.testing.assert_array_equal(s.dq, sdq)
+    assert len({float(a.q[3]) for a, *_ in kept}) == len(kept)  # the robot moved
 
 
 # -- simulated sensors -----------------------------------------------------------------------------

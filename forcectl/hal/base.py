@@ -186,14 +186,12 @@ class JointState:
 
     @classmethod
     def unchecked(cls, t: float, seq: int, q: NDArray[np.float64], dq: NDArray[np.float64]) -> JointState:
-        """A state wrapping ``q`` and ``dq`` without copying them (the simulated robot's hot path).
+        """A state wrapping ``q`` and ``dq`` without copying or checking them (the simulated robot's hot path).
 
-        The caller hands over private float64 arrays nobody else writes to; they
-        are made read-only here (about 0.5 us, against 2-3 us for the checked
-        constructor's two copies).
+        The caller hands over read-only float64 views of data nobody writes to
+        any more (about 0.3 us, against 2-3 us for the checked constructor's two
+        copies).
         """
-        q.setflags(write=False)
-        dq.setflags(write=False)
         js = object.__new__(cls)
         _set = object.__setattr__
         _set(js, "t", t)

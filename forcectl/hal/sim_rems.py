@@ -46,12 +46,44 @@ from .base import JointState, Robot
 __all__ = ["SimulatedREMS", "rems_advance", "rems_command", "rems_read"]
 
 _NOISE_BLOCK = 1024  # encoder readings per block of noise draws
+_ROWS = 256  # states per block of the state and reading rings
+
+
+class _Ring:
+    """Blocks of (2, n) rows written once each, read through a read-only view.
+
+    Snapshots handed out are read-only views of rows that are never written
+    again (a full block is replaced by a new one, the old one lives on while a
+    snapshot refers to it): no copy and no ``setflags`` per snapshot.
+    """
+
+    __slots__ = ("w", "r", "k")
+
+    def __init__(self, n: int):
+        self.w = np.zeros((_ROWS, 2, n))
+        self.r = self.w.view()
+        self.r.setflags(write=False)
+        self.k = 0
+
+    def next_row(self) -> int:
+        """Index of a fresh row (a new block when this one is full)."""
+        k = self.k + 1
+        if k == _ROWS:
+            last = self.w[self.k]
+            self.w = np.empty_like(self.w)
+            self.w[0] = last
+            self.r = self.w.view()
+            self.r.setflags(write=False)
+            k = 1
+            self.k = 0
+        return k
 
 
 @njit
 def rems_advance(
-    q: NDArray[np.float64],
-    dq: NDArray[np.float64],
+    X: NDArray[np.float64],
+    i: int,
+    j: int,
     u: NDArray[np.float64],
     lim: NDArray[np.float64],
     h: float,
@@ -59,74 +91,75 @@ def rems_advance(
     stopped: bool,
     stale: bool,
 ) -> None:
-    """One exact step of the actuator lag and the hardware limits, in place (see the module docstring).
+    """One exact step of the actuator lag and the hardware limits: state ``X[i]`` -> ``X[j]``.
 
-    ``lim`` is (3, n): lower and upper position limits and velocity limits.
-    ``stale``: the command is older than the watchdog timeout (``u`` is zeroed).
+    ``X[k]`` is a state ``[q, dq]`` (2, n) (``i == j`` steps in place). ``lim``
+    is (3, n): lower and upper position limits and velocity limits. ``stale``:
+    the command is older than the watchdog timeout (``u`` is zeroed).
     ``stopped``: velocities below 1e-9 snap to zero (brake).
     """
-    n = q.shape[0]
+    n = u.shape[0]
     if stale:
-        for i in range(n):
-            if u[i] != 0.0:
+        for k in range(n):
+            if u[k] != 0.0:
                 u[:] = 0.0
                 break
     a = math.exp(-h / tau)
     c = tau * (1.0 - a)
-    for i in range(n):
-        ui = u[i]
-        diff = dq[i] - ui
-        qi = q[i] + ui * h + diff * c
-        vi = ui + diff * a
-        vmax = lim[2, i]
-        if vi < -vmax:
-            vi = -vmax
-        elif vi > vmax:
-            vi = vmax
-        if qi <= lim[0, i]:
-            qi = lim[0, i]
-            if vi < 0.0:
-                vi = 0.0
-        elif qi >= lim[1, i]:
-            qi = lim[1, i]
-            if vi > 0.0:
-                vi = 0.0
-        if stopped and abs(vi) < 1e-9:
-            vi = 0.0
-        q[i] = qi
-        dq[i] = vi
+    for k in range(n):
+        uk = u[k]
+        diff = X[i, 1, k] - uk
+        qk = X[i, 0, k] + uk * h + diff * c
+        vk = uk + diff * a
+        vmax = lim[2, k]
+        if vk < -vmax:
+            vk = -vmax
+        elif vk > vmax:
+            vk = vmax
+        if qk <= lim[0, k]:
+            qk = lim[0, k]
+            if vk < 0.0:
+                vk = 0.0
+        elif qk >= lim[1, k]:
+            qk = lim[1, k]
+            if vk > 0.0:
+                vk = 0.0
+        if stopped and abs(vk) < 1e-9:
+            vk = 0.0
+        X[j, 0, k] = qk
+        X[j, 1, k] = vk
 
 
 @njit
 def rems_read(
-    q: NDArray[np.float64],
-    dq: NDArray[np.float64],
+    X: NDArray[np.float64],
+    i: int,
     z: NDArray[np.float64],
     zi: int,
     encoder_noise: float,
     velocity_noise: float,
-    q_out: NDArray[np.float64],
-    dq_out: NDArray[np.float64],
+    out: NDArray[np.float64],
+    k: int,
 ) -> int:
-    """Noisy encoder reading: ``q + encoder_noise z``, ``dq + velocity_noise z'`` into the outputs.
+    """Noisy encoder reading of state ``X[i] = [q, dq]`` into ``out[k] = [q + encoder_noise z, dq + velocity_noise z']``.
 
     ``z[zi:]`` are the next standard normal draws (n for q when
     ``encoder_noise > 0``, then n for dq when ``velocity_noise > 0``); returns
     the index after the draws used.
     """
-    n = q.shape[0]
+    n = X.shape[2]
     if encoder_noise > 0.0:
-        for i in range(n):
-            q_out[i] = q[i] + encoder_noise * z[zi + i]
+        for m in range(n):
+            out[k, 0, m] = X[i, 0, m] + encoder_noise * z[zi + m]
         zi += n
     else:
-        q_out[:] = q
+        out[k, 0, :] = X[i, 0, :]
     if velocity_noise > 0.0:
-        for i in range(n):
-            dq_out[i] = dq[i] + velocity_noise * z[zi + i]
+        for m in range(n):
+            out[k, 1, m] = X[i, 1, m] + velocity_noise * z[zi + m]
         zi += n
     else:
-        dq_out[:] = dq
+        out[k, 1, :] = X[i, 1, :]
     return zi
 
 
@@ -202,8 +235,9 @@ class SimulatedREMS(Robot):
         if outside.any():
             i = int(np.flatnonzero(outside)[0])
             raise ConfigError(f"q0[{i}]", float(q[i]), f"outside the joint limits [{self._lo[i]}, {self._hi[i]}]")
-        self._q = q
-        self._dq = np.zeros(self._nq)
+        self._X = _Ring(self._nq)  # the true state [q, dq], one row per step
+        self._X.w[0, 0] = q
+        self._readings = _Ring(self._nq)
         self._u = np.zeros(self._nq)
         self._lim = np.ascontiguousarray(np.stack((self._lo, self._hi, self._vmax)))
         self._t = float(t0)
@@ -229,7 +263,8 @@ class SimulatedREMS(Robot):
         """
         js = self._true
         if js is None:
-            js = self._true = JointState.unchecked(self._t, -1, self._q.copy(), self._dq.copy())
+            X = self._X
+            js = self._true = JointState.unchecked(self._t, -1, X.r[X.k, 0], X.r[X.k, 1])
         return js
 
     @property
@@ -243,7 +278,10 @@ class SimulatedREMS(Robot):
         if not (h > 0 and math.isfinite(h)):
             raise InputError("dt", "step must be finite and > 0", value=dt)
         stale = self._t + h - self._cmd_t > self.command_timeout_s + 1e-12
-        rems_advance(self._q, self._dq, self._u, self._lim, h, self.time_constant, self._stopped, stale)
+        X = self._X
+        j = X.next_row()
+        rems_advance(X.w, X.k, j, self._u, self._lim, h, self.time_constant, self._stopped, stale)
+        X.k = j
         self._t += h
         self._true = None
 
@@ -258,10 +296,12 @@ class SimulatedREMS(Robot):
             fresh = self._rng.standard_normal(_NOISE_BLOCK * max(need, 1))
             self._z = np.concatenate((self._z[self._zi :], fresh))
             self._zi = 0
-        q = np.empty(n)
-        dq = np.empty(n)
-        self._zi = rems_read(self._q, self._dq, self._z, self._zi, enc, vel, q, dq)
-        return JointState.unchecked(self._t, self._seq, q, dq)
+        X, out = self._X, self._readings
+        k = out.next_row()
+        self._zi = rems_read(X.w, X.k, self._z, self._zi, enc, vel, out.w, k)
+        out.k = k
+        r = out.r
+        return JointState.unchecked(self._t, self._seq, r[k, 0], r[k, 1])
 
     def command_velocity(self, dq: ArrayLike, t: float) -> None:
         """Command joint velocities ``dq`` at time ``t`` (see :meth:`Robot.command_velocity`).
