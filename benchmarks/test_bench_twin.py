@@ -16,7 +16,7 @@ import scipy.ndimage as ndi
 
 from forcectl.twin.drilling import BurrDrilling
 from forcectl.twin.phantom import temporal_bone_phantom
-from forcectl.twin.sdf import SignedDistanceField, structure_bands
+from forcectl.twin.sdf import SignedDistanceField, signed_distance, structure_bands
 from forcectl.twin.twin import DigitalTwin
 
 LARGE = os.environ.get("FORCECTL_BENCH_LARGE") == "1"
@@ -97,6 +97,40 @@ def test_update_in_contact_drill_off(benchmark, twin):
     assert state.in_contact and state.removed_voxels == 0
 
 
+def test_query_free_space(benchmark, twin):
+    state = benchmark(lambda: twin.query([0.0, 0.0, 4e-3], 0.5))
+    assert not state.in_contact
+
+
+def session_path(n=2500, seed=0):
+    """A burr entering the bone block obliquely at 4.6 mm/s, one point per 500 Hz tick (5 s)."""
+    rng = np.random.default_rng(seed)
+    c = np.array([-4e-3, -3e-3, 0.6e-3])
+    v = np.array([0.004, 0.002, -0.0015])
+    out = []
+    for _ in range(n):
+        out.append(c.copy())
+        c = c + v * 0.002 + rng.normal(0.0, 2e-6, 3)
+    return np.array(out)
+
+
+def test_update_drilling_with_10hz_refresh(benchmark, phantom):
+    """Mean per update over a 5 s drilling path at 500 Hz, the 10 Hz bone-field refresh included."""
+    P = session_path(2500 if not benchmark.disabled else 100)
+
+    def setup():
+        return (DigitalTwin(phantom, refresh_rate_hz=10.0),), {}
+
+    def run(twin):
+        for k in range(len(P)):
+            twin.update(P[k], 0.5, k * 0.002)
+        return twin
+
+    twin = benchmark.pedantic(run, setup=setup, rounds=5 if not benchmark.disabled else 1, iterations=1)
+    benchmark.extra_info["updates_per_round"] = len(P)
+    assert twin.burr.removed_voxels.sum() > 0
+
+
 # -- one burr removal step -------------------------------------------------------------------
 def drilling_path(phantom, n=16000):
     """A raster of burr centres 0.05 mm apart in the bone block: 8 rows 2.5 mm apart at 5 depths."""
@@ -169,6 +203,52 @@ def test_dirty_refresh_after_1mm_stroke(benchmark, phantom):
 def test_dirty_refresh_after_1mm_stroke_structure_bands(benchmark, phantom):
     """Per-structure bands as the DigitalTwin uses them (bone 1.5 mm)."""
     _refresh_after_strokes(benchmark, phantom, structure_bands(phantom, 1e-3))
+
+
+def test_dirty_refresh_baseline_edt_compute_box(benchmark, phantom):
+    """Baseline: the former refresh, edt over the compute box (dirty box grown by two bands) per dirty field."""
+    bands = structure_bands(phantom, 1e-3)
+    sdf = SignedDistanceField.build(phantom, bands)
+    drill = BurrDrilling(phantom, sdf, burr_radius=1e-3)
+    starts = iter(range(10**6))
+    sp = phantom.spacing
+    sh = phantom.shape
+
+    def setup():
+        k = next(starts)
+        x0 = -9e-3 + (k % 9) * 2e-3
+        y0 = -9e-3 + ((k // 9) % 9) * 2e-3
+        z0 = -0.5e-3 - (k // 81) * 1.5e-3
+        for s in np.linspace(0.0, 1e-3, 21):
+            drill.drill([x0 + s, y0, z0])
+        return (), {}
+
+    def refresh_by_edt():
+        n = 0
+        for idx in range(sdf.n_structures):
+            box = drill.dirty_box(idx)
+            if box is None:
+                continue
+            pad = np.ceil((bands[idx] + 0.5 * sp.max()) / sp - 1e-9).astype(int)
+            r_lo = np.maximum(np.array(box[0]) - pad, 0)
+            r_hi = np.minimum(np.array(box[1]) + pad, sh)
+            c_lo = np.maximum(r_lo - pad, 0)
+            c_hi = np.minimum(r_hi + pad, sh)
+            occ = drill.occupancy_box(idx, list(c_lo), list(c_hi))
+            phi = signed_distance(occ, sp, bands[idx])
+            f_lo, f_hi = sdf.box(idx)
+            lo = np.maximum(r_lo, f_lo)
+            hi = np.minimum(r_hi, f_hi)
+            sdf._fields[idx].data[tuple(slice(a - b, c - b) for a, b, c in zip(lo, f_lo, hi, strict=True))] = phi[
+                tuple(slice(a - b, c - b) for a, b, c in zip(lo, c_lo, hi, strict=True))
+            ]
+            n += 1
+        drill._dirty[:, 0] = 0  # marked clean by hand (this baseline bypasses drill.refresh)
+        drill._any_dirty = False
+        return n
+
+    n = benchmark.pedantic(refresh_by_edt, setup=setup, rounds=30 if not benchmark.disabled else 1, iterations=1)
+    assert n >= 1
 
 
 def test_dirty_refresh_baseline_full_rebuild(benchmark, phantom):

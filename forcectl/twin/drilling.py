@@ -46,7 +46,7 @@ _NONE = 255  # structure index of voxels that belong to no (remaining) structure
 
 # Integer state of a BurrDrilling (one int64 array, so the kernel takes few arguments):
 # [0:3] volume shape, [3:5] strides of axes 0 and 1, [5:8] stencil half-extent, [8] n structures,
-# [9] version, then per structure (n each): critical flag, removed voxels, injured voxels,
+# [9] version, [10] removals, [11] injuries (change counters), then per structure (n each): critical flag, removed voxels, injured voxels,
 # dirty box (7 each: flag, lo[3], hi[3]), voxels covered by the last footprint.
 _HDR = 16
 
@@ -176,8 +176,10 @@ def _burr_k(
             ist[d] = 1
     if n_removed > 0:
         ist[9] += 1
+        ist[10] += 1
     if n_injured > 0:
         ist[9] += 1
+        ist[11] += 1
     return touched, n_removed, n_injured, mask
 
 

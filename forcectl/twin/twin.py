@@ -314,7 +314,8 @@ class DigitalTwin:
         self._t = math.nan
         self._last_refresh = -math.inf
         self._period = 1.0 / self.refresh_rate_hz
-        self._maps_version = -1
+        self._removed_version = -1
+        self._injury_version = -1
         self._injury: Mapping[str, int] = ReadOnlyMapping({})
         self._removed: Mapping[str, float] = ReadOnlyMapping({})
         self._contacts: dict[int, tuple[str, ...]] = {0: ()}
@@ -437,11 +438,13 @@ class DigitalTwin:
             nrm.setflags(write=False)
         else:
             nrm = out[n + 3 :]
-        v = bu._ist[9]
-        if v != self._maps_version:
-            self._injury = bu.injury_voxels()
+        ist = bu._ist
+        if ist[10] != self._removed_version:  # snapshots only when their counts changed
             self._removed = bu.removed_volume_mm3()
-            self._maps_version = v
+            self._removed_version = ist[10]
+        if ist[11] != self._injury_version:
+            self._injury = bu.injury_voxels()
+            self._injury_version = ist[11]
         return _new_state(
             t,
             out[n : n + 3],
