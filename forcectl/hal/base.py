@@ -193,12 +193,15 @@ class JointState:
         copies).
         """
         js = object.__new__(cls)
-        _set = object.__setattr__
-        _set(js, "t", t)
-        _set(js, "seq", seq)
-        _set(js, "q", q)
-        _set(js, "dq", dq)
+        _JS_T(js, t)
+        _JS_SEQ(js, seq)
+        _JS_Q(js, q)
+        _JS_DQ(js, dq)
         return js
+
+
+# the slots' own setters (a frozen dataclass refuses plain assignment)
+_JS_T, _JS_SEQ, _JS_Q, _JS_DQ = (JointState.__dict__[name].__set__ for name in ("t", "seq", "q", "dq"))
 
 
 @dataclass(frozen=True, slots=True)
@@ -243,13 +246,12 @@ class WrenchSample:
         """
         wrench.setflags(write=False)
         s = object.__new__(cls)
-        _set = object.__setattr__
-        _set(s, "sensor", sensor)
-        _set(s, "t", t)
-        _set(s, "seq", seq)
-        _set(s, "wrench", wrench)
-        _set(s, "frame", frame)
-        _set(s, "status", status)
+        _WS_SENSOR(s, sensor)
+        _WS_T(s, t)
+        _WS_SEQ(s, seq)
+        _WS_WRENCH(s, wrench)
+        _WS_FRAME(s, frame)
+        _WS_STATUS(s, status)
         return s
 
     @property
@@ -266,6 +268,11 @@ class WrenchSample:
     def torque(self) -> NDArray[np.float64]:
         """The torque part ``[tx, ty, tz]`` [N*m]."""
         return self.wrench[3:]
+
+
+_WS_SENSOR, _WS_T, _WS_SEQ, _WS_WRENCH, _WS_FRAME, _WS_STATUS = (
+    WrenchSample.__dict__[name].__set__ for name in ("sensor", "t", "seq", "wrench", "frame", "status")
+)
 
 
 # --------------------------------------------------------------------------- robot

@@ -47,6 +47,7 @@ __all__ = ["SimulatedREMS", "rems_advance", "rems_command", "rems_read"]
 
 _NOISE_BLOCK = 1024  # encoder readings per block of noise draws
 _ROWS = 256  # states per block of the state and reading rings
+_joint_state = JointState.unchecked
 
 
 class _Ring:
@@ -65,18 +66,15 @@ class _Ring:
         self.r.setflags(write=False)
         self.k = 0
 
-    def next_row(self) -> int:
-        """Index of a fresh row (a new block when this one is full)."""
-        k = self.k + 1
-        if k == _ROWS:
-            last = self.w[self.k]
-            self.w = np.empty_like(self.w)
-            self.w[0] = last
-            self.r = self.w.view()
-            self.r.setflags(write=False)
-            k = 1
-            self.k = 0
-        return k
+    def new_block(self) -> int:
+        """Start a new block with the current row as row 0; returns 1, the next fresh row."""
+        last = self.w[self.k]
+        self.w = np.empty_like(self.w)
+        self.w[0] = last
+        self.r = self.w.view()
+        self.r.setflags(write=False)
+        self.k = 0
+        return 1
 
 
 @njit
@@ -264,7 +262,7 @@ class SimulatedREMS(Robot):
         js = self._true
         if js is None:
             X = self._X
-            js = self._true = JointState.unchecked(self._t, -1, X.r[X.k, 0], X.r[X.k, 1])
+            js = self._true = _joint_state(self._t, -1, X.r[X.k, 0], X.r[X.k, 1])
         return js
 
     @property
@@ -279,7 +277,9 @@ class SimulatedREMS(Robot):
             raise InputError("dt", "step must be finite and > 0", value=dt)
         stale = self._t + h - self._cmd_t > self.command_timeout_s + 1e-12
         X = self._X
-        j = X.next_row()
+        j = X.k + 1
+        if j == _ROWS:
+            j = X.new_block()
         rems_advance(X.w, X.k, j, self._u, self._lim, h, self.time_constant, self._stopped, stale)
         X.k = j
         self._t += h
@@ -297,11 +297,13 @@ class SimulatedREMS(Robot):
             self._z = np.concatenate((self._z[self._zi :], fresh))
             self._zi = 0
         X, out = self._X, self._readings
-        k = out.next_row()
+        k = out.k + 1
+        if k == _ROWS:
+            k = out.new_block()
         self._zi = rems_read(X.w, X.k, self._z, self._zi, enc, vel, out.w, k)
         out.k = k
         r = out.r
-        return JointState.unchecked(self._t, self._seq, r[k, 0], r[k, 1])
+        return _joint_state(self._t, self._seq, r[k, 0], r[k, 1])
 
     def command_velocity(self, dq: ArrayLike, t: float) -> None:
         """Command joint velocities ``dq`` at time ``t`` (see :meth:`Robot.command_velocity`).
