@@ -197,6 +197,7 @@ class SituationalAwareController:
         self.admittance_params = admittance if admittance is not None else AdmittanceParams()
         kwargs: dict[str, Any] = {} if backend is None else {"backend": backend}
         self.solver: AdmittanceSolver = AdmittanceSolver(model, self.admittance_params, **kwargs)
+        self._solver_type = AdmittanceSolver
         self.dt = check_positive("dt", dt)
         self.assist = bool(assist)
         self._nv = int(model.nv)
@@ -381,7 +382,11 @@ class SituationalAwareController:
 
         try:
             # safety: the QP gets the acceleration / braking window as extra joint bounds
-            dq_des = self.solver.solve(qv, fh, sigma, self.dt, dq_lower=chk.dq_lower, dq_upper=chk.dq_upper, J=J)
+            solver = self.solver
+            if type(solver) is self._solver_type:  # the validated hot path (a replaced solver gets solve())
+                dq_des = solver.solve_unchecked(qv, fh, sigma, self.dt, chk.dq_lower, chk.dq_upper, J)
+            else:
+                dq_des = solver.solve(qv, fh, sigma, self.dt, dq_lower=chk.dq_lower, dq_upper=chk.dq_upper, J=J)
         except SolverError as exc:
             timings["solver"] = pc() - t3
             out = sup.solver_failed(exc, J, sigma=sigma)

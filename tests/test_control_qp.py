@@ -220,3 +220,32 @@ def test_interpreted_kernels_give_the_same_dq():
     interpreted = np.array(json.loads(run.stdout))
     compiled_run = subprocess.run([sys.executable, "-c", _SCRIPT], capture_output=True, text=True, check=True)
     np.testing.assert_allclose(interpreted, np.array(json.loads(compiled_run.stdout)), atol=1e-15, rtol=0)
+
+
+def test_solve_unchecked_equals_solve_and_still_checks_values():
+    model = RobotModel.rems()
+    fast = AdmittanceSolver(model)
+    ref = AdmittanceSolver(model)
+    rng = np.random.default_rng(12)
+    q = np.array(model.q_neutral)
+    for k in range(100):
+        F = rng.normal(size=6) * 10
+        J = model.jacobian(q)
+        lo = hi = None
+        if k % 2:
+            lo, hi = np.full(5, -0.01), np.full(5, 0.012)
+        a = fast.solve_unchecked(q, F, 1.7, DT, lo, hi, J)
+        b = ref.solve(q, F, 1.7, DT, dq_lower=lo, dq_upper=hi, J=J)
+        np.testing.assert_array_equal(a, b)
+        q = q + a * DT
+    bad = np.array([0.0, np.nan, 0, 0, 0, 0])
+    with pytest.raises(InputError, match="F_H"):
+        fast.solve_unchecked(q, bad, 1.0, DT, None, None, model.jacobian(q))
+    with pytest.raises(SolverError, match="infeasible"):
+        fast.solve_unchecked(q, np.zeros(6), 1.0, DT, np.full(5, 1.0), None, model.jacobian(q))
+    daqp = AdmittanceSolver(model, backend="daqp")  # other backends: the same call through solve()
+    np.testing.assert_allclose(
+        daqp.solve_unchecked(q, np.ones(6), 1.0, DT, None, None, model.jacobian(q)),
+        fast.solve(q, np.ones(6), 1.0, DT),
+        atol=1e-12,
+    )

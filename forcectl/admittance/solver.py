@@ -383,6 +383,34 @@ class AdmittanceSolver:
         self._kernel(q, F_H, sigma, dt, dq_lower, dq_upper, J, None)
         return self._run()[0]
 
+    def solve_unchecked(
+        self,
+        q: NDArray[np.float64],
+        F_H: NDArray[np.float64],
+        sigma: float,
+        dt: float,
+        dq_lower: NDArray[np.float64] | None,
+        dq_upper: NDArray[np.float64] | None,
+        J: NDArray[np.float64],
+    ) -> NDArray[np.float64]:
+        """:meth:`solve` for inputs whose types and shapes are already validated (the controller's hot path).
+
+        Requires float64 ndarrays ``q`` (nq,), ``F_H`` (6,), ``J`` (6, nv) and
+        ``dq_lower``/``dq_upper`` (nv,) or None, and floats ``sigma`` >= 0, ``dt`` > 0
+        (the safety layer's ``check`` and :meth:`RobotModel.tip_and_jacobian`
+        produce exactly these). The values are still checked in the kernel: a
+        non-finite one goes through the full validation and raises as in
+        :meth:`solve`. Returns a new dq (nv,); same result as :meth:`solve`.
+        """
+        if self._fused:
+            x = np.empty(self._nv)
+            code, _ = admittance_kernel(
+                q, J, F_H, sigma, dt, dq_lower, dq_upper, self._cfg, self._wsp, self._state, x, True
+            )
+            if code == 0:
+                return x
+        return self.solve(q, F_H, sigma, dt, dq_lower=dq_lower, dq_upper=dq_upper, J=J)
+
     def solve_result(
         self,
         q: ArrayLike,
