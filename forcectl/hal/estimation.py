@@ -243,6 +243,48 @@ class ForceEstimate:
         return math.sqrt(float(self.F_T @ self.F_T))
 
 
+_FE_SETTERS = tuple(
+    ForceEstimate.__dict__[name].__set__
+    for name in (
+        "t",
+        "F_H",
+        "F_T",
+        "wrist_age_s",
+        "drill_age_s",
+        "wrist_seq",
+        "drill_seq",
+        "wrist_status",
+        "drill_status",
+    )
+)
+
+
+def _estimate(
+    t: float,
+    F_H: NDArray[np.float64],
+    F_T: NDArray[np.float64],
+    wrist_age_s: float,
+    drill_age_s: float,
+    wrist_seq: int | None,
+    drill_seq: int | None,
+    wrist_status: int,
+    drill_status: int,
+) -> ForceEstimate:
+    """``ForceEstimate(...)`` through the slots' own setters (0.5 us less than the frozen constructor; hot path)."""
+    e = object.__new__(ForceEstimate)
+    s0, s1, s2, s3, s4, s5, s6, s7, s8 = _FE_SETTERS
+    s0(e, t)
+    s1(e, F_H)
+    s2(e, F_T)
+    s3(e, wrist_age_s)
+    s4(e, drill_age_s)
+    s5(e, wrist_seq)
+    s6(e, drill_seq)
+    s7(e, wrist_status)
+    s8(e, drill_status)
+    return e
+
+
 # --------------------------------------------------------------------------- filters
 def kalman_design(
     dt: float, noise_std: float, process_std: float
@@ -795,7 +837,7 @@ class ForceEstimator:
             self._feed_raw(R, drill, wrist, kd, kw)
             F_H = self._output(fH, age_w)
             F_T = self._output(fT, age_d)
-        return ForceEstimate(tt, F_H, F_T, age_w, age_d, wtrack.seq, dtrack.seq, wtrack.status, dtrack.status)
+        return _estimate(tt, F_H, F_T, age_w, age_d, wtrack.seq, dtrack.seq, wtrack.status, dtrack.status)
 
     def _steps(self, filt: Any, k: int) -> int:
         """Kernel step code of a new sample k periods after the previous (0: none, -1: restart the filter)."""
