@@ -7,7 +7,9 @@ offsets ``o`` (every offset with ``|A o| <= r + half the voxel diagonal``, ``A``
 the affine's linear part) around the voxel nearest to ``c``, tested exactly
 with ``|A (b + o - u)|^2 = |A o|^2 + 2 (A o) . e + |e|^2 <= r^2`` where
 ``u`` is the continuous voxel coordinate of ``c``, ``b = round(u)`` and
-``e = A (b - u)``. Everything is vectorised over the few hundred stencil voxels.
+``e = A (b - u)``. One compiled kernel (``_burr_k``) loops over the few hundred
+stencil voxels and does the removal, injury and dirty-box bookkeeping in the
+same pass; the digital twin's per-tick kernel calls it too.
 
 While the drill is on, every *bone* voxel (structures of kind "bone") in the
 footprint is removed; *critical* voxels are never removed, and each critical
@@ -15,7 +17,7 @@ voxel the footprint covers counts once (unique voxels) as injury to its
 structure. Removed volume per structure = removed voxels x voxel volume.
 
 The bone fields are refreshed only where removal can have changed them: the
-voxel box of the removed footprints (the *dirty box*) grown by the band is
+voxel box of the removed voxels (the *dirty box*) grown by the band is
 recomputed from the current occupancy over that region grown by the band
 again (so every distance within the band sees all the bone that matters), and
 only the grown dirty box is written back. The fields of critical structures

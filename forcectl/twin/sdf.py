@@ -33,9 +33,19 @@ distance the classifier compares is exact.
 Queries interpolate trilinearly in continuous voxel coordinates
 ``u = A^-1 (p - o)`` (``anatomy.world_to_voxel``, so rotated affines work);
 the gradient is that of the trilinear interpolant, mapped to patient axes by
-``grad_p = A^-T grad_u``. The single-point path is scalar Python with direct
-flat indexing into a memoryview of each field: for five fields this is faster
-than any numpy call, whose fixed overhead is a few microseconds.
+``grad_p = A^-T grad_u``. All fields live in one float32 buffer, and every
+query (single point, fused closest-normal, batch) is one call of the compiled
+kernels below (``_query_k`` and friends, :mod:`forcectl._jit`); the digital
+twin's per-tick kernel calls the same ones.
+
+Refresh after drilling (isotropic grids): :meth:`SignedDistanceField.recompute_region`
+runs a band-limited exact distance transform over the region only
+(``_region_iso``): squared distances in voxel units are integers, capped above
+``p^2`` with ``p = ceil((band + h/2) / h)`` (every larger value clamps), so each
+separable pass looks only ``p`` voxels along its axis. Isotropic builds take
+``edt``'s squared distances in voxel units through the same scalar map
+(``_phi_iso``), so a refreshed region equals a full rebuild bit for bit.
+Anisotropic grids refresh with ``edt`` over the region grown by the band.
 """
 
 from __future__ import annotations
@@ -101,7 +111,7 @@ def signed_distance(
         # values then depend on the voxel alone, not on the box, and the band-limited refresh kernel
         # (_region_iso) reproduces them bit for bit
         sq = np.ascontiguousarray(edt.edtsq(occ + np.uint8(1), anisotropy=(1.0, 1.0, 1.0)), dtype=np.float32)
-        _signed_from_squared_iso(sq.reshape(-1), occ.reshape(-1), sp[0], float(band))
+        _signed_from_squared_iso(sq.reshape(-1), occ.reshape(-1), sp[0], float(band), window(float(band), sp[0]))
         return np.ascontiguousarray(sq, dtype=np.float32)
     inside = occ.view(np.bool_)
     raw = edt.edt(occ + np.uint8(1), anisotropy=sp)
@@ -136,10 +146,22 @@ def _phi_iso(k: float, inside: bool, h: float, band: float) -> float:
 
 
 @njit
-def _signed_from_squared_iso(sq: NDArray[np.float32], occ: NDArray[np.uint8], h: float, band: float) -> None:
-    """In place: squared voxel distances (flat, exact integers) -> the clamped signed field."""
+def _signed_from_squared_iso(sq: NDArray[np.float32], occ: NDArray[np.uint8], h: float, band: float, p: int) -> None:
+    """In place: squared voxel distances (flat, exact integers) -> the clamped signed field.
+
+    Through a table of :func:`_phi_iso` over ``k = 0 .. p^2 + 1`` (``p = window(band, h)``):
+    every larger ``k`` clamps exactly like ``p^2 + 1``, so this is :func:`_phi_iso` per voxel.
+    """
+    cap = p * p + 1
+    lut = np.empty((2, cap + 1), dtype=np.float32)
+    for k in range(cap + 1):
+        lut[0, k] = _phi_iso(float(k), False, h, band)
+        lut[1, k] = _phi_iso(float(k), True, h, band)
+    fcap = np.float32(cap)
     for i in range(sq.size):
-        sq[i] = _phi_iso(np.float64(sq[i]), occ[i] != 0, h, band)
+        v = sq[i]
+        k = int(v) if v < fcap else cap  # inf included
+        sq[i] = lut[1, k] if occ[i] != 0 else lut[0, k]
 
 
 @njit

@@ -20,6 +20,12 @@ Per update the twin
    ``|F_T| > C``, the operating structure is the closest critical structure within
    its margin (``d_n <= gamma_n``), else the closest bone structure within its
    margin (rule "critical_first"; "closest" is the literal rule).
+
+Steps 1-4 and 6 are one call of a compiled kernel (``_tick_k``, built from the
+fields', drilling model's and classifier's own kernels, so each algorithm has
+one implementation); step 5, when due, runs between them. The hot-path entry
+:meth:`DigitalTwin.update_unchecked` skips the input validation of
+:meth:`DigitalTwin.update` and is otherwise the same.
 """
 
 from __future__ import annotations
