@@ -179,15 +179,19 @@ class AdmittanceSolver:
     def _warm_up(self) -> None:
         """Load the compiled kernel now (numba's disk cache, a few ms) rather than on the first tick.
 
-        Runs the kernel on the neutral configuration with and without extra
-        bounds into scratch arrays; the buffers are overwritten by every tick and
+        Runs the kernel on the neutral configuration without extra bounds and
+        with writable and read-only ones (each is its own compiled variant) into
+        scratch arrays; the buffers are overwritten by every tick and
         the backend's warm start is not touched.
         """
         q0 = np.array(self.model.q_neutral, dtype=np.float64)
         J0 = self.model.jacobian_unchecked(q0)
         lo = np.full(self._nv, -math.inf)
         hi = np.full(self._nv, math.inf)
-        for xl, xu in ((None, None), (lo, hi)):
+        lo_ro, hi_ro = lo.copy(), hi.copy()
+        lo_ro.setflags(write=False)  # the safety layer hands its window out read-only
+        hi_ro.setflags(write=False)
+        for xl, xu in ((None, None), (lo, hi), (lo_ro, hi_ro)):
             admittance_kernel(
                 q0,
                 J0,
