@@ -880,9 +880,7 @@ class DrillingWorld:
             mt = mats[name]
             mat[i] = (mt.stiffness, mt.damping, mt.hardness, 1.0 if mt.drillable else 0.0)
         F[I[_I_F_SPHYS] : I[_I_F_SPHYS] + 3 * S] = (offs @ lin.T).ravel()
-        self._frac = F[I[_I_F_FRAC] : I[_I_F_FRAC] + V]
-        self._frac[:] = frac.ravel()
-        self._removed = F[I[_I_F_REMOVED] : I[_I_F_REMOVED] + n]  # m^3
+        F[I[_I_F_FRAC] : I[_I_F_FRAC] + V] = frac.ravel()
         I[_I_AREA_EVERY] = 8  # contact steps between refreshes of the projected contact area
         I[_I_CACHE_N] = -1
         I[_I_N], I[_I_S], I[_I_V], I[_I_PAD] = n, S, V, pad
@@ -891,21 +889,51 @@ class DrillingWorld:
         I[_I_BLOCK] = b
         I[_I_OCC_SHAPE : _I_OCC_SHAPE + 3] = occ_shape
         I[I[_I_I_SFLAT] : I[_I_I_SFLAT] + S] = offs @ strides
-        self._injury = I[I[_I_I_INJURY] : I[_I_I_INJURY] + n]
-        self._removed_voxels = I[I[_I_I_RVOX] : I[_I_I_RVOX] + n]
-        self._sidx = B[:V]
-        self._sidx[:] = sidx.ravel()
+        B[:V] = sidx.ravel()
         B[I[_I_B_OCC] : I[_I_B_OCC] + dil.size] = dil.ravel()
-        self._W, self._F, self._I, self._B = W, F, I, B
+        self._bind(W)
         self._initial_volume = (
             np.bincount(self._sidx[self._sidx >= 0], weights=self._frac[self._sidx >= 0], minlength=n) * vvox
         )
-        self._injury_ro = _readonly(self._injury)
-        self._removed_ro = _readonly(self._removed)
-        self._contact = LiveContact(F, I, self._names)
         # a first step far outside the volume (free space) leaves the state as it is: it loads the compiled
         # kernel (about 0.3 s once per process, from numba's disk cache) here rather than in the first step
         _world_step(W, np.full(3, 1e30), 0.0, 1.0, False)
+
+    def _bind(self, W: NDArray[np.float64]) -> None:
+        """Set the views of the state buffer ``W`` that the methods read (and the live contact)."""
+        F, I, B = _split(W)
+        n, V = int(I[_I_N]), int(I[_I_V])
+        self._W, self._F, self._I, self._B = W, F, I, B
+        self._frac = F[I[_I_F_FRAC] : I[_I_F_FRAC] + V]
+        self._removed = F[I[_I_F_REMOVED] : I[_I_F_REMOVED] + n]  # m^3
+        self._injury = I[I[_I_I_INJURY] : I[_I_I_INJURY] + n]
+        self._removed_voxels = I[I[_I_I_RVOX] : I[_I_I_RVOX] + n]
+        self._sidx = B[:V]
+        self._injury_ro = _readonly(self._injury)
+        self._removed_ro = _readonly(self._removed)
+        self._contact = LiveContact(F, I, self._names)
+
+    _VIEWS = (
+        "_F",
+        "_I",
+        "_B",
+        "_frac",
+        "_removed",
+        "_injury",
+        "_removed_voxels",
+        "_sidx",
+        "_injury_ro",
+        "_removed_ro",
+        "_contact",
+    )
+
+    def __getstate__(self) -> dict[str, Any]:
+        # the views of W do not survive pickling or deepcopy as views: rebuilt by __setstate__
+        return {k: v for k, v in self.__dict__.items() if k not in self._VIEWS}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._bind(self._W)
 
     # -- stepping ---------------------------------------------------------
     def step(self, t: float, dt: float, tip_position: ArrayLike, tip_velocity: ArrayLike, drill_on: bool) -> Contact:

@@ -220,3 +220,28 @@ def test_interpreted_kernel_gives_the_same_results():
         out[mode] = np.load(path)
         path.unlink()
     assert np.allclose(out["0"], out["1"], rtol=1e-9, atol=1e-15)
+
+
+@pytest.mark.parametrize("how", ["pickle", "deepcopy"])
+def test_a_copied_world_steps_like_the_original(how):
+    """The state views are rebuilt on the copy's own buffer: the copy and the original evolve alike, apart."""
+    import copy
+    import pickle
+
+    a = mixed_anatomy()
+    pts, drill = trajectory()
+    w = DrillingWorld(a, seed=5)
+    for k in range(300):
+        w.step_unchecked((k + 1) * 1e-3, 1e-3, pts[k], True)
+    w2 = pickle.loads(pickle.dumps(w)) if how == "pickle" else copy.deepcopy(w)
+    for k in range(300, 1000):
+        c1 = w.step_unchecked((k + 1) * 1e-3, 1e-3, pts[k], True)
+        c2 = w2.step_unchecked((k + 1) * 1e-3, 1e-3, pts[k], True)
+        assert c1 is not c2 and c1.normal_force == c2.normal_force and np.array_equal(c1.force, c2.force)
+    assert w.state() == w2.state() and w.state().injury_voxels["facial_nerve"] > 0
+    assert np.array_equal(w.remaining_fraction(), w2.remaining_fraction())
+    assert np.array_equal(w.injury_counts, w2.injury_counts) and np.array_equal(
+        w.removed_volume_m3, w2.removed_volume_m3
+    )
+    w2.step_unchecked(2.0, 1e-3, pts[500], True)  # stepping the copy leaves the original alone
+    assert w.state().t != w2.state().t
