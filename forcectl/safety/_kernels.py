@@ -91,18 +91,24 @@ JS_LO, JS_HI, JS_PREV, JS_Q_LO_TOL, JS_Q_HI_TOL = range(5)
     PS_FH_F,
     PS_FH_M,
     PS_WIN,
-    PS_SPARE,
-) = range(16)
-PS_SIZE = 16
+    PS_ERR_MASK,
+    PS_SAT_MASK,
+    PS_SCODE0,
+    PS_SCODE1,
+    PS_HEAD,
+    PS_COUNT,
+    PS_NROWS,
+) = range(22)
+PS_SIZE = 22
 # the supervisor's one state buffer S: PS | force monitor | limiter K | limiter C | JS | ring
 S_FM = PS_SIZE
 S_K = S_FM + 4
 S_C = S_K + 3
 
 
-def state_size(nv: int, history_length: int) -> int:
-    """Length of the supervisor's state buffer for nv joints and the ring buffer (history_length + 1 rows)."""
-    return S_C + 13 * nv + (history_length + 1) * ring_width(nv)
+def state_size(nv: int, history_length: int, n_sensors: int) -> int:
+    """Length of the supervisor's state buffer: nv joints, the ring (history_length + 1 rows), the sensors."""
+    return S_C + 13 * nv + (history_length + 1) * ring_width(nv) + n_sensors * SENSOR_SIZE
 
 
 # check_tick result bits
@@ -120,13 +126,23 @@ CK_FT_TRIP = 1024
 CK_FTLIM_TRIP = 2048
 CK_FT_ABOVE = 4096
 #: any of these: the Python side reports (the rare path)
-CK_PROBLEMS = 8191
+CK_SAMPLE = 32768  # a sample had a problem (its code in PS_SCODE0 / PS_SCODE1)
+CK_PROBLEMS = 8191 | CK_SAMPLE
 CK_DISJOINT = 8192
 CK_BRAKING = 16384
+CK_NOT_FRESH = 65536  # a sample's stream is not fresh
+CK_WINDOW = 131072  # the command window was computed
+# per-sample codes of the tick kernel (besides the state and the indices of check_sample)
+SC_TS_BAD = 256
+SC_STATUS_ERR = 512
+SC_STATUS_SAT = 1024
+# kinds of a sample handed to the tick kernel
+KIND_NONE, KIND_WRENCH, KIND_NO_WRENCH = 0, 1, 2
 # valid-input bits of check_tick
 IN_Q, IN_FH, IN_FT = 1, 2, 4
-# ring row flags
-R_Q, R_FH, R_FT, R_DQDES, R_STOPPED = 1, 2, 4, 8, 16
+# ring row flags; a row without R_EVENT has the description of its limiter flags (bits 6-9) as event
+R_Q, R_FH, R_FT, R_DQDES, R_STOPPED, R_EVENT = 1, 2, 4, 8, 16, 32
+R_LIM_SHIFT = 6
 
 
 @njit
@@ -551,17 +567,21 @@ def unpack(
     NDArray[np.float64],
     NDArray[np.float64],
     NDArray[np.float64],
+    NDArray[np.float64],
 ]:
-    """Views of the supervisor's state buffer: (PS, fm, K, C, JS, ring)."""
+    """Views of the supervisor's state buffer: (PS, fm, K, C, JS, ring, sensors)."""
     c1 = S_C + 8 * nv
     c2 = c1 + 5 * nv
+    nrows = int(S[PS_NROWS])  # history_length + 1, set at construction
+    c3 = c2 + nrows * ring_width(nv)
     return (
         S[0:PS_SIZE],
         S[S_FM : S_FM + 4],
         S[S_K : S_K + 3],
         S[S_C:c1].reshape((8, nv)),
         S[c1:c2].reshape((5, nv)),
-        S[c2:].reshape((-1, ring_width(nv))),
+        S[c2:c3].reshape((nrows, ring_width(nv))),
+        S[c3:].reshape((-1, SENSOR_SIZE)),
     )
 
 
@@ -582,6 +602,30 @@ def _debounce(PS: NDArray[np.float64], k: int, over: bool, over_bit: int, trip_b
 
 
 @njit
+def _tick_sample(
+    w: NDArray[np.float64],
+    sb: NDArray[np.float64],
+    t: float,
+    kind: int,
+    seq: int,
+    has_ts: bool,
+    ts: float,
+    status: int,
+    err_mask: int,
+    sat_mask: int,
+) -> int:
+    """One sample inside the tick kernel: timestamp, status word, wrench, watchdog; its code."""
+    if kind == KIND_NONE:
+        return observe(sb[6:], t, False, 0, False, math.nan)
+    if has_ts and not math.isfinite(ts):  # the sample is refused: the watchdog does not see it
+        return SC_TS_BAD | int(sb[6 + W_STATE])
+    code = 0
+    if status & err_mask:
+        code = SC_STATUS_SAT if status & sat_mask else SC_STATUS_ERR
+    return code | check_sample(w, sb, t, seq, has_ts, ts, kind == KIND_WRENCH)
+
+
+@njit
 def check_tick(
     t: float,
     q: NDArray[np.float64],
@@ -593,25 +637,61 @@ def check_tick(
     valid: int,
     want_window: bool,
     S: NDArray[np.float64],
-    head: int,
+    ns: int,
+    w0: NDArray[np.float64],
+    k0: int,
+    kind0: int,
+    seq0: int,
+    hts0: bool,
+    ts0: float,
+    st0: int,
+    w1: NDArray[np.float64],
+    k1: int,
+    kind1: int,
+    seq1: int,
+    hts1: bool,
+    ts1: float,
+    st1: int,
+    all_seen: bool,
 ) -> tuple[int, float]:
     """The numeric part of ``SafetySupervisor.check`` for q, F_H and F_T.
 
-    For each input present (``valid`` bits ``IN_*``): finiteness (a finite one
-    is copied into its private array and the ring row ``head``), then the
-    debounced range checks (joint limits, hand force / torque, tissue force),
-    the sustained hard force limit, and, when ``want_window`` and q is valid,
-    the command window into ``JS`` rows lo / hi.
+    First the ``ns`` (0-2) sensor samples handed over (wrench, sensor slot,
+    kind ``KIND_*``, seq, timestamp, status): timestamp, status word,
+    finiteness, saturation, watchdog. Then, for each input present (``valid``
+    bits ``IN_*``): finiteness (a finite one is copied into its private array
+    and the current ring row), the debounced range checks (joint limits, hand
+    force / torque, tissue force), the sustained hard force limit, and the
+    command window into ``JS`` rows lo / hi when ``want_window``, q is valid,
+    and the samples (``all_seen``: every sensor's) are clean and fresh.
 
     Returns:
         (flags ``CK_*``, |F_T| or nan). Indices and norms of what was found are
         in ``PS`` (``PS_Q_BAD`` ... ``PS_FH_M``).
     """
     nv = qc.shape[0]
-    PS, fm, K, C, JS, ring = unpack(S, nv)
-    row = ring[head]
-    row[0] = t
+    PS, fm, K, C, JS, ring, sens = unpack(S, nv)
     code = 0
+    if ns > 0:
+        em = int(PS[PS_ERR_MASK])
+        sm = int(PS[PS_SAT_MASK])
+        c0 = _tick_sample(w0, sens[k0], t, kind0, seq0, hts0, ts0, st0, em, sm)
+        PS[PS_SCODE0] = c0
+        if c0 & ~3:
+            code |= CK_SAMPLE
+        if c0 & 3 != ST_FRESH:
+            code |= CK_NOT_FRESH
+        if ns > 1:
+            c1 = _tick_sample(w1, sens[k1], t, kind1, seq1, hts1, ts1, st1, em, sm)
+            PS[PS_SCODE1] = c1
+            if c1 & ~3:
+                code |= CK_SAMPLE
+            if c1 & 3 != ST_FRESH:
+                code |= CK_NOT_FRESH
+    if not all_seen or code & (CK_SAMPLE | CK_NOT_FRESH):
+        want_window = False
+    row = ring[int(PS[PS_HEAD])]
+    row[0] = t
     rflags = 0
     q_ok = False
     fh_ok = False
@@ -671,12 +751,13 @@ def check_tick(
     if want_window and q_ok:
         w = window(qc, JS[JS_PREV], C, K[K_INV_DT], JS[JS_LO], JS[JS_HI])
         PS[PS_WIN] = w
+        code |= CK_WINDOW
         if w & WIN_DISJOINT:
             code |= CK_DISJOINT
         if w & WIN_BRAKING:
             code |= CK_BRAKING
     row[ring.shape[1] - 1] = rflags
-    return code, force_norm
+    return code, float(force_norm)  # float(): a Python float also when run uncompiled
 
 
 @njit
@@ -686,14 +767,14 @@ def finish_tick(
     out: NDArray[np.float64],
     wflags: int,
     S: NDArray[np.float64],
-    head: int,
     sigma: float,
 ) -> int:
     """The limiting part of ``SafetySupervisor.finish`` on a proceeding tick.
 
     Checks J and dq_des for NaN / Inf (returns -1 / -2 then, nothing changed),
     limits dq_des to the window in ``JS`` and the tool-tip cap into ``out``,
-    makes ``out`` the previous command and completes the ring row ``head``.
+    makes ``out`` the previous command, completes the current ring row and
+    moves the ring on (its event: the description of the limiter flags).
 
     Returns:
         The ``LIM_*`` flags, or -1 (J not finite), -2 (dq_des not finite).
@@ -702,9 +783,10 @@ def finish_tick(
         return -1
     if first_nonfinite(dq_des) >= 0:
         return -2
-    _PS, _fm, K, _C, JS, ring = unpack(S, out.shape[0])
+    PS, _fm, K, _C, JS, ring, _s = unpack(S, out.shape[0])
     flags = limit(dq_des, JS[JS_LO], JS[JS_HI], J, K[K_C2], K[K_C], wflags, out)
     nv = out.shape[0]
+    head = int(PS[PS_HEAD])
     row = ring[head]
     c = 10 + nv
     for i in range(nv):
@@ -713,5 +795,14 @@ def finish_tick(
         row[c + nv + i] = out[i]
     row[10 + 3 * nv] = sigma
     last = ring.shape[1] - 1
-    row[last] = (int(row[last]) | R_DQDES) & ~R_STOPPED
+    row[last] = ((int(row[last]) | R_DQDES) & (R_Q | R_FH | R_FT | R_DQDES)) | (flags << R_LIM_SHIFT)
+    advance(PS[PS_HEAD : PS_HEAD + 2], ring.shape[0])
     return flags
+
+
+@njit
+def advance(ctr: NDArray[np.float64], nrows: int) -> None:
+    """Close the current ring row: ``ctr`` = (head, count); the head moves on, count <= nrows - 1."""
+    ctr[0] = (int(ctr[0]) + 1) % nrows
+    if ctr[1] < nrows - 1:
+        ctr[1] += 1.0

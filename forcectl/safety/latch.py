@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 
 from ..errors import ConfigError, SafetyFault
 from . import _kernels as K
+from .limiter import DESCRIPTIONS
 
 __all__ = ["FaultLatch", "TickRecord"]
 
@@ -53,17 +54,25 @@ class FaultLatch:
     :mod:`forcectl.safety._kernels`); :class:`TickRecord` s are built from it
     only when asked for (:attr:`history`, a trip). It has one row more than
     ``history_length``: the row at :attr:`head` is the tick being written (the
-    supervisor's tick kernels fill it in place, then :meth:`commit` closes it),
-    never part of the history.
+    supervisor's tick kernels fill it in place and move the ring on, or
+    :meth:`commit` closes it), never part of the history.
 
     Args:
         history_length: Ticks kept in the ring buffer (default 50).
         nv: Joints per record (None: taken from the first record).
         rows: Optional float64 array (history_length + 1, ``ring_width(nv)``)
-            to keep the ring in (the supervisor passes a view of its state buffer).
+            to keep the ring in, and ``counters`` (2,): head and count; the
+            supervisor passes views of its state buffer.
     """
 
-    def __init__(self, history_length: int = 50, nv: int | None = None, *, rows: NDArray[np.float64] | None = None):
+    def __init__(
+        self,
+        history_length: int = 50,
+        nv: int | None = None,
+        *,
+        rows: NDArray[np.float64] | None = None,
+        counters: NDArray[np.float64] | None = None,
+    ):
         self._n = int(history_length)
         self._slots = self._n + 1
         self._nv = 0
@@ -74,9 +83,11 @@ class FaultLatch:
                 if rows.shape != self.rows.shape or rows.dtype != np.float64:
                     raise ConfigError("rows", rows.shape, f"expected a float64 array of shape {self.rows.shape}")
                 self.rows = rows
+        self._ctr = np.zeros(2) if counters is None else counters
+        if self._ctr.shape != (2,) or self._ctr.dtype != np.float64:
+            raise ConfigError("counters", self._ctr.shape, "expected a float64 array of 2 elements")
+        self._ctr[:] = 0.0
         self._events = [""] * self._slots
-        self.head = 0
-        self._count = 0
         self._fault: SafetyFault | None = None
         self._pending = False
         self.suppressed = 0
@@ -84,6 +95,11 @@ class FaultLatch:
     def _allocate(self, nv: int) -> None:
         self._nv = nv
         self.rows = np.zeros((self._slots, K.ring_width(nv)))
+
+    @property
+    def head(self) -> int:
+        """Index of the ring row being written."""
+        return int(self._ctr[0])
 
     @property
     def fault(self) -> SafetyFault | None:
@@ -123,11 +139,12 @@ class FaultLatch:
         self.commit(rec.event)
 
     def commit(self, event: str) -> None:
-        """Close the row at :attr:`head` (written in place by a kernel) with its event text."""
-        self._events[self.head] = event
-        self.head = (self.head + 1) % self._slots
-        if self._count < self._n:
-            self._count += 1
+        """Close the row at :attr:`head` (written in place) with its event text; the ring moves on."""
+        h = self.head
+        self._events[h] = event
+        row = self.rows[h]
+        row[-1] = int(row[-1]) | K.R_EVENT
+        K.advance(self._ctr, self._slots)
         if self._pending:
             if self._fault is not None:
                 self._fault.history = self.history
@@ -138,12 +155,15 @@ class FaultLatch:
         """The ring buffer, oldest first."""
         nv = self._nv
         out = []
-        for k in range(self._count):
-            i = (self.head - self._count + k) % self._slots
+        count = int(self._ctr[1])
+        head = self.head
+        for k in range(count):
+            i = (head - count + k) % self._slots
             row = self.rows[i]
             flags = int(row[-1])
             dq = row[10 + 2 * nv : 10 + 3 * nv].copy()
             dq.flags.writeable = False
+            event = self._events[i] if flags & K.R_EVENT else DESCRIPTIONS[(flags >> K.R_LIM_SHIFT) & 15]
             out.append(
                 TickRecord(
                     float(row[0]),
@@ -154,7 +174,7 @@ class FaultLatch:
                     dq,
                     float(row[10 + 3 * nv]),
                     bool(flags & K.R_STOPPED),
-                    self._events[i],
+                    event,
                 )
             )
         return tuple(out)

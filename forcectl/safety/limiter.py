@@ -83,6 +83,21 @@ REPORTS: tuple[LimitReport, ...] = tuple(
 _PASS = REPORTS[0]
 
 
+def _describe(rep: LimitReport) -> str:
+    parts = []
+    if rep.clipped:
+        parts.append("joint window" + (" (braking)" if rep.braking else ""))
+    if rep.cartesian_scaled:
+        parts.append("tool-tip speed cap")
+    if rep.acceleration_relaxed:
+        parts.append("acceleration relaxed for the hard limits")
+    return "limited: " + ", ".join(parts)
+
+
+#: The report text of each combination of the flags ("" when the command passed unchanged).
+DESCRIPTIONS: tuple[str, ...] = tuple("" if r.unchanged else _describe(r) for r in REPORTS)
+
+
 def _f64(x: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.asarray(x, dtype=np.float64)
 

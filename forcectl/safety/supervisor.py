@@ -58,6 +58,7 @@ from .deadline import Clock, DeadlineMonitor, DeadlineStatus
 from .force_monitor import ForceLimitMonitor
 from .freshness import FreshnessWatchdog, SampleCounts
 from .latch import FaultLatch, TickRecord
+from .limiter import DESCRIPTIONS as _DESCRIPTIONS
 from .limiter import REPORTS, CommandLimiter, LimitReport
 from .params import SafetyLimits, SafetyParams
 from .readings import readings_from
@@ -158,6 +159,8 @@ class _Sensor:
     #: the kernel's buffer (``_kernels.SENSOR_SIZE``): saturation levels (inf without
     #: a calibrated range), then the watchdog's state (``watchdog`` keeps it there)
     buf: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    #: row of ``buf`` in the supervisor's state buffer (-1: a sensor first seen in a tick)
+    slot: int = -1
 
 
 _F64 = np.dtype(np.float64)
@@ -165,6 +168,8 @@ _NDARRAY = np.ndarray
 _SHAPE3 = (3,)
 _SHAPE6 = (6,)
 _isfinite = math.isfinite
+# "no sample" for the tick kernel's unused sample slots: (sensor, kind, seq, has_ts, ts, status, wrench)
+_NO_SAMPLE: tuple[Any, ...] = (_Sensor(None, slot=0), 0, 0, False, math.nan, 0, None)  # type: ignore[arg-type]
 
 
 def _ro(a: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -211,23 +216,28 @@ class SafetySupervisor:
         self._n_structures = n_structures
         self._sat_mask = int(saturation_mask)
         self._err_mask = int(error_mask) | self._sat_mask
+        ranges = dict(calibrated_ranges or {})
+        plan = [(str(name), ranges.pop(name, None)) for name in sensors]
+        plan += [(str(name), rng) for name, rng in ranges.items()]
+        slots = {name: k for k, name in enumerate(dict.fromkeys(name for name, _ in plan))}
         # one state buffer for the tick kernels (layout: _kernels.unpack); the parts keep their state in it
-        self._S = np.zeros(K.state_size(self._nv, self.params.history_length))
-        PS, fm, Kc, C, JS, ring = K.unpack(self._S, self._nv)
+        self._S = np.zeros(K.state_size(self._nv, self.params.history_length, len(slots)))
+        self._S[K.PS_NROWS] = self.params.history_length + 1
+        PS, fm, Kc, C, JS, ring, sens = K.unpack(self._S, self._nv)
+        self._sens = sens
         self.force_monitor = ForceLimitMonitor(self.params.force_limit, self.params.force_sustain_s, state=fm)
         self.deadline = DeadlineMonitor(
             limits.dt, self.params.deadline_factor, self.params.deadline_misses, clock=clock
         )
-        self.latch = FaultLatch(self.params.history_length, self._nv, rows=ring)
+        self.latch = FaultLatch(self.params.history_length, self._nv, rows=ring, counters=PS[K.PS_HEAD : K.PS_HEAD + 2])
         Kc[:] = self.limiter.K
         C[:] = self.limiter.C
+        PS[K.PS_ERR_MASK] = self._err_mask
+        PS[K.PS_SAT_MASK] = self._sat_mask
         self._sensors: dict[str, _Sensor] = {}
         self._n_sensors = 0
-        ranges = dict(calibrated_ranges or {})
-        for name in sensors:
-            self._add_sensor(str(name), ranges.pop(name, None))
-        for name, rng in ranges.items():
-            self._add_sensor(str(name), rng)
+        for name, rng in plan:
+            self._add_sensor(name, rng, slots[name])
         self._registered = tuple(self._sensors)
         self._q_lo_tol = np.asarray(limits.q_lower) - self.params.joint_limit_tolerance
         self._q_hi_tol = np.asarray(limits.q_upper) + self.params.joint_limit_tolerance
@@ -274,18 +284,17 @@ class SafetySupervisor:
         limits = p.resolve(model.velocity_limits, model.q_lower, model.q_upper, dt)
         return cls(limits, p, **kwargs)
 
-    def _add_sensor(self, name: str, calibrated_range: ArrayLike | None) -> _Sensor:
+    def _add_sensor(self, name: str, calibrated_range: ArrayLike | None, slot: int = -1) -> _Sensor:
         rng = None
         if calibrated_range is not None:
             rng = np.asarray(calibrated_range, dtype=np.float64).reshape(-1)
             if rng.size != 6 or not np.all(np.isfinite(rng)) or np.any(rng <= 0):
                 raise ConfigError(f"sensors.{name}.calibrated_range", calibrated_range, "expected 6 finite values > 0")
         levels = None if rng is None else (rng * self.params.saturation_fraction).tolist()
-        buf = np.full(K.SENSOR_SIZE, np.inf)
-        if levels is not None:
-            buf[:6] = levels
+        buf = np.full(K.SENSOR_SIZE, np.inf) if slot < 0 else self._sens[slot]  # registered: in the state buffer
+        buf[:6] = np.inf if levels is None else levels
         wd = FreshnessWatchdog(name, self.params.stale_after_s, self.params.fault_after_s, state=buf[6:])
-        s = _Sensor(wd, rng, levels, buf=buf)
+        s = _Sensor(wd, rng, levels, buf=buf, slot=slot)
         self._sensors[name] = s
         self._n_sensors = len(self._sensors)
         return s
@@ -610,8 +619,52 @@ class SafetySupervisor:
         else:
             self._t_now = t_prev if t_prev is not None else 0.0
             self._bad("t", "non-finite tick time", None, t_f)
-        # sensors first: a bad sample is reported as the sensor's fault (the root cause)
-        hold = self._check_sensors(t_f, samples)
+        # sensors first: a bad sample is reported as the sensor's fault (the root cause). Up to two
+        # samples of registered sensors in a dict (the controller's case) go into the tick kernel.
+        ns = 0
+        a0: tuple[Any, ...] = _NO_SAMPLE
+        a1: tuple[Any, ...] = _NO_SAMPLE
+        a: tuple[Any, ...]
+        if type(samples) is dict and len(samples) <= 2:
+            sensors = self._sensors
+            for name, smp in samples.items():
+                s = sensors.get(name) if type(name) is str else None
+                if s is None or s.slot < 0:
+                    ns = -1
+                    break
+                if smp is None:
+                    a = (s, K.KIND_NONE, 0, False, math.nan, 0, None)
+                else:
+                    try:
+                        seq, ts, status, wrench = smp.seq, smp.t, smp.status, smp.wrench
+                    except AttributeError:
+                        ns = -1
+                        break
+                    if seq is None:
+                        a = (s, K.KIND_NONE, 0, False, math.nan, 0, None)
+                    elif (
+                        type(seq) is int
+                        and type(status) is int
+                        and (ts is None or type(ts) is float)
+                        and (
+                            wrench is None
+                            or (type(wrench) is _NDARRAY and wrench.dtype is _F64 and wrench.shape == _SHAPE6)
+                        )
+                    ):
+                        kind = K.KIND_NO_WRENCH if wrench is None else K.KIND_WRENCH
+                        a = (s, kind, seq, ts is not None, math.nan if ts is None else ts, status, wrench)
+                    else:
+                        ns = -1
+                        break
+                if ns == 0:
+                    a0 = a
+                else:
+                    a1 = a
+                ns += 1
+        hold = False
+        if ns <= 0:
+            ns = 0
+            hold = self._check_sensors(t_f, samples)
         nv = self._nv
         q_err = fh_err = ft_err = None
         qa = q if (type(q) is _NDARRAY and q.dtype is _F64 and q.shape == self._shape_q) else None
@@ -638,6 +691,7 @@ class SafetySupervisor:
         fc = np.empty(6)
         tc = np.empty(3)
         latch = self.latch
+        dw = self._dummy[1]
         code, force_norm = K.check_tick(
             t_f,
             d_q,
@@ -649,9 +703,33 @@ class SafetySupervisor:
             valid,
             self._state == "engaged" and latch._fault is None and not hold,
             self._S,
-            latch.head,
+            ns,
+            dw if a0[6] is None else a0[6],
+            a0[0].slot,
+            a0[1],
+            a0[2],
+            a0[3],
+            a0[4],
+            a0[5],
+            dw if a1[6] is None else a1[6],
+            a1[0].slot,
+            a1[1],
+            a1[2],
+            a1[3],
+            a1[4],
+            a1[5],
+            ns == 0 or ns == self._n_sensors,
         )
-        if code & K.CK_PROBLEMS or valid != 7:
+        if ns:
+            if code & K.CK_SAMPLE:
+                self._report_sample(a0, int(self._PS[K.PS_SCODE0]))
+                if ns > 1:
+                    self._report_sample(a1, int(self._PS[K.PS_SCODE1]))
+            if code & K.CK_NOT_FRESH or ns != self._n_sensors:
+                hold = self._freshness(t_f, set(samples))
+            else:
+                self._hold_reason = ""
+        if code & (K.CK_PROBLEMS & ~K.CK_SAMPLE) or valid != 7:
             qv, fh, ft, dist = self._report_check(
                 code, force_norm, (qa, fa, ta), (q_err, fh_err, ft_err), (qc, fc, tc), distances
             )
@@ -680,7 +758,13 @@ class SafetySupervisor:
         elif hold:
             chk = TickCheck(t_f, False, qv, fh, ft, dist, force_norm, None, None, True, None, self._hold_reason)
         elif qv is not None:
-            self._wflags = (code >> 13) & 3  # CK_DISJOINT / CK_BRAKING as WIN_* flags
+            if code & K.CK_WINDOW:
+                self._wflags = (code >> 13) & 3  # CK_DISJOINT / CK_BRAKING as WIN_* flags
+            else:  # the kernel left it (a sensor not seen or not yet delivering): compute it now
+                JS = self._JS
+                self._wflags = K.window(
+                    qv, JS[K.JS_PREV], self.limiter.C, float(self.limiter.K[K.K_INV_DT]), JS[K.JS_LO], JS[K.JS_HI]
+                )
             chk = TickCheck(t_f, True, qv, fh, ft, dist, force_norm, self._lo_ro, self._hi_ro, False, None, "")
         else:  # unreachable: an invalid q latches a fault above
             chk = TickCheck(t_f, False, None, fh, ft, dist, force_norm, None, None, hold, None, "q invalid")
@@ -764,6 +848,43 @@ class SafetySupervisor:
         if code & K.CK_FT_ABOVE:
             self._causes["F_T_limit"] = f"|F_T| = {force_norm:.3g} N above {p.force_limit} N"
         return vals[0], vals[1], vals[2], dist
+
+    def _report_sample(self, a: tuple[Any, ...], code: int) -> None:
+        """Report what the tick kernel found in one sample ``a`` (as built in :meth:`check`)."""
+        s, kind, _seq, _has_ts, ts, status, wrench = a
+        if kind == K.KIND_NONE:
+            return
+        name = s.watchdog.sensor
+        if code & K.SC_TS_BAD:
+            self._bad(name, "non-finite sample timestamp", None, ts)
+            return
+        s.status = status
+        if code & K.SC_STATUS_SAT:
+            s.saturated = True
+            s.tared = False
+            self._bad(name, "sensor saturated (status word)", None, status)
+        elif code & K.SC_STATUS_ERR:
+            self._bad(name, "sensor status error", None, status)
+        if wrench is not None:
+            self._report_wrench(s, name, code, wrench)
+
+    def _report_wrench(self, s: _Sensor, name: str, code: int, w: NDArray[np.float64]) -> None:
+        """Report the non-finite or saturated element found by ``check_sample`` (its code)."""
+        bad = code // 4 % 8 - 1
+        i = code // 32 % 8 - 1
+        if bad >= 0:
+            self._bad(name, "non-finite element", bad, float(w[bad]))
+        elif i >= 0:
+            s.saturated = True
+            s.tared = False
+            levels = s.saturation_levels
+            self._bad(
+                name,
+                "reading at or above the saturation fraction of the calibrated range",
+                i,
+                float(w[i]),
+                None if levels is None else levels[i],
+            )
 
     def _check_sensors(self, t: float, samples: Any) -> bool:
         """Status, finiteness, saturation and freshness of every sensor; True when holding."""
@@ -861,21 +982,7 @@ class SafetySupervisor:
             w is not None,
         )
         if code > 3 and w is not None:  # the rare path: report what the kernel found
-            bad = code // 4 % 8 - 1
-            if bad >= 0:
-                self._bad(name, "non-finite element", bad, float(w[bad]))
-            else:
-                i = code // 32 - 1
-                s.saturated = True
-                s.tared = False
-                levels = s.saturation_levels
-                self._bad(
-                    name,
-                    "reading at or above the saturation fraction of the calibrated range",
-                    i,
-                    float(w[i]),
-                    None if levels is None else levels[i],
-                )
+            self._report_wrench(s, name, code, w)
         return code & 3
 
     def finish(
@@ -924,14 +1031,12 @@ class SafetySupervisor:
                 out,
                 self._wflags,
                 self._S,
-                latch.head,
                 math.nan if sigma is None else sigma,
             )
             if f >= 0:
                 self._solver_failures = 0
                 out.flags.writeable = False
                 report = _DESCRIPTIONS[f]
-                latch.commit(report)
                 return TickOutcome(chk.t, out, False, False, None, True, report, REPORTS[f])
         return self._finish(chk, dq_des, J, sigma)
 
@@ -966,10 +1071,9 @@ class SafetySupervisor:
             return self._stop_tick(chk, J_lin, None, sigma, "no window")
         self._solver_failures = 0
         out = np.empty(self._nv)
-        f = K.finish_tick(d, Ja, out, self._wflags, self._S, self.latch.head, _num(sigma))
+        f = K.finish_tick(d, Ja, out, self._wflags, self._S, _num(sigma))
         out.flags.writeable = False
         report = _DESCRIPTIONS[f]
-        self.latch.commit(report)
         return TickOutcome(chk.t, out, False, False, None, True, report, REPORTS[f])
 
     def solver_failed(
@@ -1029,18 +1133,3 @@ class SafetySupervisor:
 
 def _num(x: float | None) -> float:
     return math.nan if x is None else float(x)
-
-
-def _describe(rep: LimitReport) -> str:
-    parts = []
-    if rep.clipped:
-        parts.append("joint window" + (" (braking)" if rep.braking else ""))
-    if rep.cartesian_scaled:
-        parts.append("tool-tip speed cap")
-    if rep.acceleration_relaxed:
-        parts.append("acceleration relaxed for the hard limits")
-    return "limited: " + ", ".join(parts)
-
-
-#: The report text of each combination of the limiter's flags ("" when unchanged).
-_DESCRIPTIONS: tuple[str, ...] = tuple("" if r.unchanged else _describe(r) for r in REPORTS)
