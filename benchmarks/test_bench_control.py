@@ -135,6 +135,10 @@ def test_bench_tick_given_distances(benchmark, rems, backend):
         n[0] += 1
         return res
 
+    for _ in range(200):  # load every compiled kernel first (else the calibration sees ms-long ticks)
+        tick()
+    parts.clear()
+    n[0] = 0
     benchmark.group = "controller tick, distances given"
     res = benchmark(tick)
     assert res.fault is None and res.operating == "cortical_bone"
