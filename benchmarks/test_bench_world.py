@@ -167,11 +167,15 @@ def test_world_step_free_space(benchmark, phantom, baseline):
 
 @pytest.mark.benchmark(group="world")
 def test_world_inside_a_session(benchmark, phantom, baseline, monkeypatch):
-    """The runner's own 'world' timing (ms wall per simulated second), with each implementation in the runner."""
+    """The runner's own 'world' timing (ms wall per simulated second), with each implementation in the runner.
+
+    Rounds alternate between the two; the median and the minimum (the least disturbed by the other
+    processes of a shared machine) are printed.
+    """
     import forcectl.sim.runner as runner_mod
 
     duration = 1.0 if benchmark.disabled else 10.0
-    rounds = 1 if benchmark.disabled else 2
+    rounds = 1 if benchmark.disabled else 3
     out = {"new": [], "old": []}
     results = {}
     for _ in range(rounds):
@@ -182,11 +186,13 @@ def test_world_inside_a_session(benchmark, phantom, baseline, monkeypatch):
             results[key] = res
     monkeypatch.setattr(runner_mod, "DrillingWorld", DrillingWorld)
     new, old = float(np.median(out["new"])), float(np.median(out["old"]))
+    new_min, old_min = min(out["new"]), min(out["old"])
     print(
-        f"\nworld inside a {duration:.0f} s session (median of {rounds}): new {new:.2f} ms per simulated s "
-        f"({new:.2f} us per step), old {old:.2f} ms per simulated s, ratio {old / new:.1f}x"
+        f"\nworld inside a {duration:.0f} s session ({rounds} rounds), ms per simulated s = us per step: "
+        f"new median {new:.2f}, min {new_min:.2f} | old median {old:.2f}, min {old_min:.2f} | "
+        f"ratio median {old / new:.1f}x, min {old_min / new_min:.1f}x"
     )
-    benchmark.extra_info.update({"new_ms_per_sim_s": new, "old_ms_per_sim_s": old})
+    benchmark.extra_info.update({"new_ms_per_sim_s": out["new"], "old_ms_per_sim_s": out["old"]})
     benchmark.pedantic(lambda: None, rounds=1, iterations=1)
     a, b = results["new"], results["old"]
     assert a.injury_voxels == b.injury_voxels

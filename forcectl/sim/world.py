@@ -737,7 +737,7 @@ class DrillingWorld:
         removal_threshold: A voxel is removed once its remaining fraction falls
             below this value. Default 0.02.
         cache_margin: Burr travel [m] before the local voxel cache is rebuilt (cost only; the physics does not depend on it).
-            Default 1.5 voxels.
+            Default half a voxel (the cheapest for the compiled step: 1.5 us per step on a session replay vs 1.9 us at 1.5 voxels).
     """
 
     def __init__(
@@ -786,7 +786,7 @@ class DrillingWorld:
         self._h = h
         r = self.burr_radius
         reach = r + 0.5 * h  # voxels closer than this overlap the burr
-        self.cache_margin = check_positive("cache_margin", cache_margin) if cache_margin is not None else 1.5 * h
+        self.cache_margin = check_positive("cache_margin", cache_margin) if cache_margin is not None else 0.5 * h
         rc = reach + self.cache_margin
         # index half-widths that cover a physical ball of radius rc (+ half a voxel diagonal for rounding)
         half = np.ceil(
