@@ -213,6 +213,9 @@ class SituationalAwareController:
         else:
             raise ConfigError("safety", safety, "expected SafetyParams, SafetySupervisor or None")
         self._history: deque[TickResult] = deque(maxlen=_HISTORY)
+        self._U_min = float(table.thresholds.min())  # U reported on a stop before any classification
+        self._no_distances = np.full(len(table), np.nan)
+        self._no_distances.setflags(write=False)
 
     # -- state ------------------------------------------------------------
     @property
@@ -277,27 +280,30 @@ class SituationalAwareController:
         distances: NDArray[np.float64] | None = None,
         twin_state: TwinState | None = None,
     ) -> TickResult:
-        U = cls.U if cls is not None else float(self.table.thresholds.min())
-        d = distances if distances is not None else np.full(len(self.table), np.nan)
-        res = TickResult(
-            t=t,
-            dq=out.dq,
-            sigma=self.schedule.sigma,
-            regime=self.schedule.regime,
-            operating=cls.name if cls is not None else None,
-            U=U,
-            safety_limit=U + self.table.safety_margin,
-            fallback=cls.fallback if cls is not None else False,
-            force_norm=force_norm,
-            distances=d,
-            twin=twin_state,
-            fault=out.fault,
-            stopped=True,
-            solver_error=solver_error,
-            timings=timings or {},
-            drill_enabled=out.drill_enabled,
-            hold=out.hold,
-            report=out.report,
+        U = cls.U if cls is not None else self._U_min
+        d = distances if distances is not None else self._no_distances
+        res = _new_object(TickResult)  # as in _running_tick: the fields in one update
+        res.__dict__.update(
+            {
+                "t": t,
+                "dq": out.dq,
+                "sigma": self.schedule.sigma,
+                "regime": self.schedule.regime,
+                "operating": cls.name if cls is not None else None,
+                "U": U,
+                "safety_limit": U + self.table.safety_margin,
+                "fallback": cls.fallback if cls is not None else False,
+                "force_norm": force_norm,
+                "distances": d,
+                "twin": twin_state,
+                "fault": out.fault,
+                "stopped": True,
+                "solver_error": solver_error,
+                "timings": timings or {},
+                "drill_enabled": out.drill_enabled,
+                "hold": out.hold,
+                "report": out.report,
+            }
         )
         self._history.append(res)
         return res
