@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from forcectl.admittance import RobotModel
+from forcectl.errors import ConfigError
 from forcectl.hal import SimulatedREMS, SimulatedWristSensor, WrenchModel, WrenchSample
 from forcectl.hal.estimation import ForceEstimator, SteadyStateKalman, estimator_measure, kalman_step
 from forcectl.hal.sim_rems import rems_advance, rems_command
@@ -298,6 +299,7 @@ def test_sensor_truth_against_the_runner_and_the_transport_form():
 _SCENARIO = r"""
 import json, math, numpy as np
 from forcectl.admittance import RobotModel
+from forcectl.errors import ConfigError
 from forcectl.hal import SimulatedREMS, SimulatedWristSensor, SimulatedDrillSensor, WrenchModel, Fault
 from forcectl.hal.estimation import ForceEstimator
 from forcectl.sim.plan import DrillingPlan, PlanRegion
@@ -355,3 +357,17 @@ def test_interpreted_kernels_give_the_compiled_results():
     assert len(compiled) == len(interpreted)
     for a, b in zip(compiled, interpreted, strict=True):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+
+
+def test_sensor_parameters_assigned_later_reach_the_kernel():
+    s = SimulatedForceSensor("wrist", "wrist_sensor", calibrated_range=10.0, noise_std=0.5, seed=0)
+    s.noise_std = 0.0
+    s.resolution = 0.25
+    s.set_truth(0.0, np.full(6, 1.1))
+    np.testing.assert_array_equal(s.latest().wrench, np.full(6, 1.0))  # no noise, quantised to 0.25
+    s.saturation_fraction = 0.1  # saturates at 1.0
+    s.set_truth(1 / 200, np.full(6, 1.1))
+    assert s.latest().status and s.is_saturated
+    np.testing.assert_array_equal(s.latest().wrench, np.full(6, 1.0))
+    with pytest.raises(ConfigError, match="noise_std"):
+        s.noise_std = -1.0

@@ -341,33 +341,28 @@ class SimulatedForceSensor(ForceSensor):
         self._frame = str(frame)
         self._rate_hz = check_positive("rate_hz", rate_hz)
         self._range = _channels("calibrated_range", calibrated_range, allow_zero=False)
-        self.noise_std = _channels("noise_std", noise_std)
-        self.resolution = _channels("resolution", resolution)
-        self.bias_drift = _channels("bias_drift", bias_drift)
+        noise = _channels("noise_std", noise_std)
+        res = _channels("resolution", resolution)
+        drift = _channels("bias_drift", bias_drift)
         self.latency_s = check_positive("latency_s", latency_s, allow_zero=True)
         self.drop_rate = finite_float("drop_rate", drop_rate)
         if not 0.0 <= self.drop_rate < 1.0:
             raise ConfigError("drop_rate", drop_rate, "must be in [0, 1)")
-        self.saturation_fraction = check_positive("saturation_fraction", saturation_fraction)
+        sat = check_positive("saturation_fraction", saturation_fraction)
         if int(tare_samples) < 1:
             raise ConfigError("tare_samples", tare_samples, "must be >= 1")
         self._rng = np.random.default_rng(seed)
-        cap = int(tare_samples)
-        self._S = S = np.zeros((_HIST + cap, 6))
+        self._S = S = np.zeros((_HIST + int(tare_samples), 6))
         self._truth, self._bias, self._w = S[_TRUTH], S[_BIAS], S[_RAW]  # views of the state array
         if bias is None:
             S[_BIAS] = self._rng.standard_normal(6) * _channels("bias_std", bias_std)
         else:
             S[_BIAS] = as_finite_vector("bias", bias, 6)
-        self._sat_level = self._range * self.saturation_fraction
-        S[_NOISE] = self.noise_std
-        S[_DRIFT] = self.bias_drift
-        S[_SAT] = self._sat_level
-        S[_RES] = self.resolution
-        self._drifts = bool(np.any(self.bias_drift > 0))
-        self._noisy = bool(np.any(self.noise_std > 0))
-        S[_META, 2] = float(self._drifts)
-        S[_META, 3] = float(self._noisy)
+        # the kernel reads these from S: the properties' setters keep it up to date
+        self.noise_std = noise
+        self.resolution = res
+        self.bias_drift = drift
+        self.saturation_fraction = sat
         self.faults = faults if isinstance(faults, FaultInjection) else FaultInjection(faults or ())
         self._t0 = finite_float("t0", t0)
         self._period = 1.0 / self._rate_hz
@@ -386,6 +381,51 @@ class SimulatedForceSensor(ForceSensor):
         self.n_dropped = 0
 
     # ------------------------------------------------------------------ properties
+    @property
+    def noise_std(self) -> NDArray[np.float64]:
+        """White noise standard deviation per channel [N, N*m] (read-only (6,); assignable)."""
+        return self._noise_std
+
+    @noise_std.setter
+    def noise_std(self, value: ArrayLike) -> None:
+        self._noise_std = _channels("noise_std", value)
+        self._S[_NOISE] = self._noise_std
+        self._noisy = bool(np.any(self._noise_std > 0))
+        self._S[_META, 3] = float(self._noisy)
+
+    @property
+    def resolution(self) -> NDArray[np.float64]:
+        """Quantisation step per channel [N, N*m] (read-only (6,); assignable)."""
+        return self._resolution
+
+    @resolution.setter
+    def resolution(self, value: ArrayLike) -> None:
+        self._resolution = _channels("resolution", value)
+        self._S[_RES] = self._resolution
+
+    @property
+    def bias_drift(self) -> NDArray[np.float64]:
+        """Random-walk intensity of the bias per channel [unit/sqrt(s)] (read-only (6,); assignable)."""
+        return self._bias_drift
+
+    @bias_drift.setter
+    def bias_drift(self, value: ArrayLike) -> None:
+        self._bias_drift = _channels("bias_drift", value)
+        self._S[_DRIFT] = self._bias_drift
+        self._drifts = bool(np.any(self._bias_drift > 0))
+        self._S[_META, 2] = float(self._drifts)
+
+    @property
+    def saturation_fraction(self) -> float:
+        """Saturation level as a fraction of the calibrated range (assignable)."""
+        return self._saturation_fraction
+
+    @saturation_fraction.setter
+    def saturation_fraction(self, value: float) -> None:
+        self._saturation_fraction = check_positive("saturation_fraction", value)
+        self._sat_level = self._range * self._saturation_fraction
+        self._S[_SAT] = self._sat_level
+
     @property
     def is_tared(self) -> bool:
         """True once :meth:`tare` succeeded."""
