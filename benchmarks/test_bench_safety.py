@@ -3,7 +3,9 @@
 Groups:
 - ``safety-tick``: SafetySupervisor.check + finish (every check of the layer) against a bare
   velocity clip (the least a controller does) and against a naive composition of the shared
-  validation helpers (forcectl._checks) plus numpy clips, which checks less.
+  validation helpers (forcectl._checks) plus numpy clips, which checks less; also with
+  read-only inputs as the simulator passes them (JointState.q, WrenchSample.wrench) and
+  without distances (the controller with a twin).
 - ``controller-tick``: SituationalAwareController.step with the safety layer against the same
   kinematics + gain schedule + solver without it.
 """
@@ -30,8 +32,9 @@ J = MODEL.jacobian(Q)
 DQ = np.linalg.lstsq(J, 0.7 * 0.005 * F_H, rcond=None)[0]
 
 
-_W = [WrenchSample("wrist", i * 0.005, i, F_H, "tip") for i in range(40000)]
-_D = [WrenchSample("drill", i * 0.005, i, np.r_[F_T, 0, 0, 0], "tip") for i in range(40000)]
+_N = 200000  # enough samples for every round of the benchmarks (the sequence number must not wrap)
+_W = [WrenchSample("wrist", i * 0.005, i, F_H, "tip") for i in range(_N)]
+_D = [WrenchSample("drill", i * 0.005, i, np.r_[F_T, 0, 0, 0], "tip") for i in range(_N)]
 
 
 class Ticker:
@@ -42,7 +45,7 @@ class Ticker:
 
     def next(self):
         self.k += 1
-        i = (self.k * 2 // 5) % 40000
+        i = (self.k * 2 // 5) % _N
         return self.k * DT, {"wrist": _W[i], "drill": _D[i]}
 
 
@@ -105,6 +108,28 @@ def test_supervisor_check_and_finish(benchmark):
     out = benchmark(tick)
     assert not out.stopped and out.fault is None
     np.testing.assert_allclose(out.dq, DQ, atol=1e-15)  # inside every limit: passes unchanged
+
+
+@pytest.mark.benchmark(group="safety-tick")
+def test_supervisor_check_and_finish_as_in_a_session(benchmark):
+    sup = make_supervisor()
+    ticker = Ticker()
+    q, fh, ft = (np.array(x) for x in (Q, F_H, F_T))
+    for x in (q, fh, ft):
+        x.setflags(write=False)
+    for _ in range(200):
+        t, s = ticker.next()
+        sup.check(t, q, fh, ft, samples=s)
+        sup.finish(DQ, J, sigma=0.7)
+
+    def tick():
+        t, s = ticker.next()
+        sup.check(t, q, fh, ft, samples=s)
+        return sup.finish(DQ, J, sigma=0.7)
+
+    out = benchmark(tick)
+    assert not out.stopped and out.fault is None
+    np.testing.assert_allclose(out.dq, DQ, atol=1e-15)
 
 
 @pytest.mark.benchmark(group="controller-tick")
