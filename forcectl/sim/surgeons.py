@@ -369,7 +369,7 @@ class SimulatedSurgeon:
     """A surgeon's hand: hand wrench from the plan, the tool's motion and the felt force.
 
     Args:
-        profile: The surgeon's parameters.
+        profile: The surgeon's parameters (read into the kernel's arrays at construction).
         plan: The drilling plan (patient frame).
         rng: Random generator (tremor phases and frequencies, drift, erratic moves).
         region_time: Time spent on each region of the plan [s]. Default 12.
@@ -393,9 +393,11 @@ class SimulatedSurgeon:
             raise ConfigError("plan", plan, "expected a DrillingPlan")
         self.profile = profile
         self.plan = plan
-        self.region_time = check_positive("region_time", region_time)
-        self.reach_tolerance = check_positive("reach_tolerance", reach_tolerance)
-        self.waypoint_timeout = check_positive("waypoint_timeout", waypoint_timeout)
+        times = (
+            check_positive("region_time", region_time),
+            check_positive("reach_tolerance", reach_tolerance),
+            check_positive("waypoint_timeout", waypoint_timeout),
+        )
         self._rng = rng
         lo, hi = TREMOR_BAND_HZ
         self._tremor_w = 2.0 * math.pi * rng.uniform(lo, hi, size=(3, 3))
@@ -425,9 +427,7 @@ class SimulatedSurgeon:
             self._tremor_gain,
             self._lead_max,
         )
-        S[_REGION_TIME] = self.region_time
-        S[_REACH] = self.reach_tolerance
-        S[_WP_TIMEOUT] = self.waypoint_timeout
+        S[_REGION_TIME], S[_REACH], S[_WP_TIMEOUT] = times
         S[_TREMOR_W : _TREMOR_W + 9] = self._tremor_w.ravel()
         S[_TREMOR_PH : _TREMOR_PH + 9] = self._tremor_phase.ravel()
         I = np.zeros(_I_PLAN + 4 * len(regions), dtype=np.int64)
@@ -450,6 +450,33 @@ class SimulatedSurgeon:
         self._t: float | None = None
         self._erratic_until = -1.0
         self._next_erratic = self._draw_erratic(0.0)
+
+    @property
+    def region_time(self) -> float:
+        """Time spent on each region of the plan [s] (assignable)."""
+        return float(self._S[_REGION_TIME])
+
+    @region_time.setter
+    def region_time(self, value: float) -> None:
+        self._S[_REGION_TIME] = check_positive("region_time", value)
+
+    @property
+    def reach_tolerance(self) -> float:
+        """Distance at which a waypoint counts as reached [m] (assignable)."""
+        return float(self._S[_REACH])
+
+    @reach_tolerance.setter
+    def reach_tolerance(self, value: float) -> None:
+        self._S[_REACH] = check_positive("reach_tolerance", value)
+
+    @property
+    def waypoint_timeout(self) -> float:
+        """Time after which an unreached waypoint is given up [s] (assignable)."""
+        return float(self._S[_WP_TIMEOUT])
+
+    @waypoint_timeout.setter
+    def waypoint_timeout(self, value: float) -> None:
+        self._S[_WP_TIMEOUT] = check_positive("waypoint_timeout", value)
 
     # -- plan progress -------------------------------------------------------
     def _draw_erratic(self, t: float) -> float:
