@@ -170,3 +170,31 @@ def test_interpreted_kernels_give_the_same_values():
     np.testing.assert_allclose(R, R_c, atol=1e-15, rtol=0)
     np.testing.assert_allclose(J, J_c, atol=1e-15, rtol=0)
     np.testing.assert_allclose(p3, m.frame_pose(q, "panda_link3")[0], atol=1e-15, rtol=0)
+
+
+def test_kernel_tables_give_the_same_values_from_compiled_code():
+    from forcectl._jit import njit
+    from forcectl.admittance._chain import frame_jacobian_kernel, frame_pose_kernel
+
+    @njit
+    def caller(q, tab, G, row, p, R, J):  # another kernel calling the kinematics
+        ok = frame_pose_kernel(q, tab, G, row, p, R)
+        return ok and frame_jacobian_kernel(q, tab, G, row, p, R, J)
+
+    m = RobotModel.from_example_robot_data("ur5")
+    q = np.array(m.q_neutral) + 0.2
+    tab, G, row = m.kernel_tables()
+    p, R, J = np.empty(3), np.empty((3, 3)), np.empty((6, m.nv))
+    assert caller(q, tab, G, row, p, R, J)
+    p_ref, R_ref, J_ref = m.tip_and_jacobian(q)
+    np.testing.assert_array_equal(p, p_ref)
+    np.testing.assert_array_equal(R, R_ref)
+    np.testing.assert_array_equal(J, J_ref)
+    tab, G, row = m.kernel_tables("shoulder_link")
+    assert frame_pose_kernel(q, tab, G, row, p, R)
+    np.testing.assert_array_equal(p, m.frame_pose(q, "shoulder_link")[0])
+    bad = q.copy()
+    bad[0] = np.nan
+    assert not frame_pose_kernel(bad, tab, G, row, p, R)
+    with pytest.raises(ModelError, match="unknown frame"):
+        m.kernel_tables("nope")

@@ -344,6 +344,27 @@ class RobotModel:
         """True when poses and Jacobians come from the compiled kernels (else Pinocchio)."""
         return self._chain is not None
 
+    def kernel_tables(self, frame: str | None = None) -> tuple[NDArray[np.float64], int, int] | None:
+        """``(tab, G, row)`` for calling the compiled kinematics from other compiled code, or None.
+
+        With them, ``forcectl.admittance._chain.frame_pose_kernel(q, tab, G, row, p, R)``
+        and ``frame_jacobian_kernel(q, tab, G, row, p, R, J)`` (njit functions,
+        callable from Python or from inside another njit kernel) give exactly what
+        :meth:`frame_pose` / :meth:`tip_and_jacobian` give for ``frame`` (default:
+        the tool frame), written into ``p`` (3,), ``R`` (3, 3), ``J`` (6, nv) and
+        returning False for a non-finite q. ``q`` must be a float64 (nq,) array
+        (not checked there). ``tab`` is this model's own workspace: use it from
+        one thread at a time, as the model itself. None when the model is not
+        :attr:`compiled`.
+
+        Raises:
+            ModelError: unknown frame.
+        """
+        fid = self._tool_id if frame is None else self._frame_id(frame)
+        if self._tab is None:
+            return None
+        return self._tab, self._G, self._row0 + fid
+
     def _pose(self, q: ArrayLike, fid: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         ch = self._chain
         if ch is not None:
