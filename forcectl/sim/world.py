@@ -776,7 +776,6 @@ class DrillingWorld:
 
         # geometry
         lin = np.array(anatomy.affine[:3, :3], dtype=np.float64)
-        org = np.array(anatomy.affine[:3, 3], dtype=np.float64)
         inv = np.linalg.inv(anatomy.affine)
         inv_lin = inv[:3, :3].copy()
         inv_org = inv[:3, 3].copy()
@@ -794,7 +793,6 @@ class DrillingWorld:
         ).astype(int)
         pad = int(half.max()) + 1
         self._pad = pad
-        del org
 
         # per-voxel structure index (-1 none) and remaining fraction, padded so stencils never leave the array
         labels = anatomy.labels
