@@ -32,6 +32,7 @@ them identically, so they differ only by the controller.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import sys
@@ -46,8 +47,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .._checks import check_positive
+from .._jit import njit
+from ..admittance._chain import frame_pose_kernel
+from ..classifier import _classify_k
 from ..errors import ConfigError, SafetyFault
 from ..hal.base import Clock
+from ..hal.wrench import sensor_truth
 from ..twin.anatomy import Anatomy
 from .plan import DrillingPlan
 from .surgeons import SimulatedSurgeon, SurgeonProfile, surgeon_profile
@@ -182,6 +187,81 @@ def _cross(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, float, fl
     return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
 
 
+@njit
+def _tip_step(
+    q: NDArray[np.float64],
+    tab: NDArray[np.float64],
+    G: int,
+    row: int,
+    R_pb: NDArray[np.float64],
+    t_pb: NDArray[np.float64],
+    aligned: bool,
+    rate: float,
+    p_b: NDArray[np.float64],
+    R_b: NDArray[np.float64],
+    p_pat: NDArray[np.float64],
+    v_pat: NDArray[np.float64],
+) -> bool:
+    """Tool-tip pose (base, into ``p_b``, ``R_b``), its patient-frame position and finite-difference velocity.
+
+    ``p_pat <- R_pb p_b + t_pb`` (``p_b + t_pb`` when ``aligned``), ``v_pat <-
+    (p_pat_new - p_pat_old) * rate``: one physics step's kinematics in one call.
+    Returns False for a non-finite ``q``.
+    """
+    ok: bool = frame_pose_kernel(q, tab, G, row, p_b, R_b)
+    for i in range(3):
+        if aligned:
+            x = p_b[i] + t_pb[i]
+        else:
+            x = R_pb[i, 0] * p_b[0] + R_pb[i, 1] * p_b[1] + R_pb[i, 2] * p_b[2] + t_pb[i]
+        v_pat[i] = (x - p_pat[i]) * rate
+        p_pat[i] = x
+    return ok
+
+
+@njit
+def _to_base(
+    R_bp: NDArray[np.float64],
+    aligned: bool,
+    f_pat: NDArray[np.float64],
+    h_pat: NDArray[np.float64],
+    F_T_b: NDArray[np.float64],
+    F_H_b: NDArray[np.float64],
+) -> None:
+    """Tissue force (3,) and hand wrench (6,) from patient to base axes, into ``F_T_b``, ``F_H_b``."""
+    for i in range(3):
+        if aligned:
+            F_T_b[i] = f_pat[i]
+            F_H_b[i] = h_pat[i]
+            F_H_b[3 + i] = h_pat[3 + i]
+        else:
+            F_T_b[i] = R_bp[i, 0] * f_pat[0] + R_bp[i, 1] * f_pat[1] + R_bp[i, 2] * f_pat[2]
+            F_H_b[i] = R_bp[i, 0] * h_pat[0] + R_bp[i, 1] * h_pat[1] + R_bp[i, 2] * h_pat[2]
+            F_H_b[3 + i] = R_bp[i, 0] * h_pat[3] + R_bp[i, 1] * h_pat[4] + R_bp[i, 2] * h_pat[5]
+
+
+@njit
+def _sense_truth(
+    q: NDArray[np.float64],
+    tab: NDArray[np.float64],
+    G: int,
+    row_S: int,
+    p_b: NDArray[np.float64],
+    R_b: NDArray[np.float64],
+    F_H_b: NDArray[np.float64],
+    F_T_b: NDArray[np.float64],
+    mg: NDArray[np.float64],
+    com: NDArray[np.float64],
+    p_S: NDArray[np.float64],
+    R_S: NDArray[np.float64],
+    W: NDArray[np.float64],
+    D: NDArray[np.float64],
+) -> None:
+    """True wrist (``W``) and drill (``D``) readings: the sensor frame's pose, then :func:`forcectl.hal.wrench.sensor_truth`."""
+    frame_pose_kernel(q, tab, G, row_S, p_S, R_S)
+    sensor_truth(p_S, R_S, p_b, R_b, F_H_b, F_T_b, mg, com, W, D)
+
+
 def wrist_truth(
     p_S: NDArray[np.float64],
     R_S: NDArray[np.float64],
@@ -214,6 +294,12 @@ def wrist_truth(
 _DERIVED: dict[int, tuple[weakref.ref[Anatomy], dict[Any, Any]]] = {}
 
 
+def _forget(aid: int, _ref: object) -> None:
+    cache = _DERIVED  # None while the interpreter shuts down
+    if cache is not None:
+        cache.pop(aid, None)
+
+
 def _derived(anatomy: Anatomy, key: Any, build: Callable[[], Any]) -> Any:
     """``build()`` once per (anatomy object, key) in this process: plans and static fields reused across sessions.
 
@@ -223,12 +309,34 @@ def _derived(anatomy: Anatomy, key: Any, build: Callable[[], Any]) -> Any:
     entry = _DERIVED.get(id(anatomy))
     if entry is None or entry[0]() is not anatomy:
         aid = id(anatomy)
-        entry = (weakref.ref(anatomy, lambda _ref: _DERIVED.pop(aid, None)), {})
+        entry = (weakref.ref(anatomy, functools.partial(_forget, aid)), {})
         _DERIVED[aid] = entry
     cache = entry[1]
     if key not in cache:
         cache[key] = build()
     return cache[key]
+
+
+@njit
+def _true_operating(
+    d: NDArray[np.float64],
+    r: float,
+    sf: NDArray[np.float64],
+    depth: float,
+    is_bone: NDArray[np.bool_],
+    half_voxel: float,
+    F: float,
+    C: float,
+    cp: NDArray[np.float64],
+    critical_first: bool,
+) -> int:
+    """Operating index (or -1) from the static centre distances ``d`` (overwritten with burr-surface distances)."""
+    for i in range(d.size):
+        d[i] -= r
+        if is_bone[i]:
+            d[i] = -depth if sf[i] > 0.0 else max(d[i], half_voxel)
+    op, _closest, _bad = _classify_k(d, F, C, cp, critical_first)
+    return int(op)
 
 
 class _TrueOperating:
@@ -251,17 +359,33 @@ class _TrueOperating:
         # static: the true anatomy's fields, shared by every session on this anatomy (read only)
         self.fields = _derived(anatomy, ("true_fields", band), lambda: SignedDistanceField.build(anatomy, band))
         self.classifier = StructureClassifier(table, contact_threshold)
-        self.r = burr_radius
-        self.bone = [i for i, s in enumerate(table) if not s.is_critical]
+        self.r = float(burr_radius)
+        self.is_bone = np.array([not s.is_critical for s in table], dtype=np.bool_)
         self.half_voxel = 0.5 * float(anatomy.spacing.min())
+        self.names = table.names
+        self.C = float(contact_threshold)
+        # the classifier's rule table and mode, for its kernel (the same rule as StructureClassifier.classify)
+        self._cp = self.classifier._cp
+        self._critical_first = bool(self.classifier._critical_first)
+        self._d = np.empty(len(table))
+        self._g = np.empty(3)
 
     def operating(self, p_patient: NDArray[np.float64], force_norm: float, contact: Any) -> str:
-        d = self.fields.distances(p_patient) - self.r
-        sf = contact.structure_forces
-        for i in self.bone:
-            d[i] = -contact.depth if sf[i] > 0.0 else max(float(d[i]), self.half_voxel)
-        name = self.classifier.classify(d, force_norm).name
-        return name or ""
+        d = self._d
+        self.fields.query_unchecked(float(p_patient[0]), float(p_patient[1]), float(p_patient[2]), d, self._g)
+        op = _true_operating(
+            d,
+            self.r,
+            contact.structure_forces,
+            float(contact.depth),
+            self.is_bone,
+            self.half_voxel,
+            float(force_norm),
+            self.C,
+            self._cp,
+            self._critical_first,
+        )
+        return self.names[op] if op >= 0 else ""
 
 
 @dataclass(frozen=True)
@@ -501,23 +625,31 @@ def run_session(
     dt = 1.0 / PHYSICS_RATE_HZ
     per_control = int(round(PHYSICS_RATE_HZ / CONTROL_RATE_HZ))
     sensor_period = 1.0 / SENSOR_RATE_HZ
-    zero3 = np.zeros(3)
-    zero6 = np.zeros(6)
 
-    def sense(
-        t: float,
-        q: NDArray[np.float64],
-        p_b: NDArray[np.float64],
-        R_b: NDArray[np.float64],
-        F_H_b: NDArray[np.float64],
-        F_T_b: NDArray[np.float64],
-    ) -> None:
-        p_S, R_S = model.frame_pose(q, sensor_frame)
-        W = wrist_truth(np.asarray(p_S), np.asarray(R_S), p_b, F_H_b, F_T_b, mg, com)
-        D = np.zeros(6)
-        D[:3] = R_b.T @ F_T_b
-        wrist.set_truth(t, W)
-        drill.set_truth(t, D)
+    # compiled kinematics of the tool tip and the wrist sensor (the REMS model is a serial chain)
+    tables = model.kernel_tables()
+    tables_S = model.kernel_tables(sensor_frame)
+    if tables is None or tables_S is None:
+        raise ConfigError("robot_model", model.source, "the simulator needs the compiled serial-chain kinematics")
+    tab, G_k, row_T = tables
+    row_S = tables_S[2]
+    mg_a = np.array(mg, dtype=np.float64)
+    com_a = np.array(com, dtype=np.float64)
+    p_b_arr = np.empty(3)  # tool tip, base frame (written in place each physics step)
+    R_b_arr = np.empty((3, 3))
+    p_pat = np.empty(3)  # tool tip, patient frame, and its finite-difference velocity
+    v_pat = np.zeros(3)
+    F_T_b = np.zeros(3)  # true tissue force and hand wrench, base axes
+    F_H_b = np.zeros(6)
+    p_S_arr = np.empty(3)
+    R_S_arr = np.empty((3, 3))
+    W_true = np.empty(6)
+    D_true = np.empty(6)
+
+    def sense(t: float, q: NDArray[np.float64]) -> None:
+        _sense_truth(q, tab, G_k, row_S, p_b_arr, R_b_arr, F_H_b, F_T_b, mg_a, com_a, p_S_arr, R_S_arr, W_true, D_true)
+        wrist.set_truth(t, W_true)
+        drill.set_truth(t, D_true)
 
     # -- tare: robot still, tool in air, nobody holding it ---------------------------------------
     t = 0.0
@@ -530,8 +662,8 @@ def run_session(
         robot.advance(dt)
         if t >= next_sensor - 1e-9:
             q = robot.true_state.q
-            p_b, R_b = model.tool_pose(q)
-            sense(t, q, np.asarray(p_b), np.asarray(R_b), zero6, zero3)
+            _tip_step(q, tab, G_k, row_T, R_pb, t_pb, aligned, PHYSICS_RATE_HZ, p_b_arr, R_b_arr, p_pat, v_pat)
+            sense(t, q)  # F_H_b and F_T_b are zero: nobody holds the tool, nothing touched
             next_sensor += sensor_period
             ws, ds = wrist.latest(), drill.latest()
             if ws is not None and (not wrist_samples or ws is not wrist_samples[-1]):
@@ -547,9 +679,7 @@ def run_session(
 
     # -- the session ------------------------------------------------------------------------------
     n_steps = int(round(duration * PHYSICS_RATE_HZ))
-    timing = dict.fromkeys(
-        ("robot", "surgeon", "world", "sensors", "estimation", "controller", "truth", "recording"), 0.0
-    )
+    tm_robot = tm_surgeon = tm_world = tm_sensors = tm_estimation = tm_controller = tm_truth = tm_recording = 0.0
     ctl_timing: dict[str, float] = {}
     limiter = None
     if realtime:
@@ -565,11 +695,8 @@ def run_session(
         task = bar.add_task(f"{profile.name} {'with' if assist else 'w/o'} s{seed}", total=n_steps)
     pc = time.perf_counter
     q = robot.true_state.q
-    p_b_arr, R_b_arr = (np.asarray(x) for x in model.tool_pose(q))
-    p_prev = R_pb @ p_b_arr + t_pb
+    _tip_step(q, tab, G_k, row_T, R_pb, t_pb, aligned, PHYSICS_RATE_HZ, p_b_arr, R_b_arr, p_pat, v_pat)
     felt = 0.0
-    F_T_b = zero3
-    F_H_b = zero6
     drill_on = True
     n_ticks = 0
     faults = 0
@@ -597,12 +724,7 @@ def run_session(
             c0 = pc()
             robot.advance(dt)
             q = robot.true_state.q
-            pose = model.tool_pose(q)
-            p_b_arr = np.asarray(pose[0])
-            R_b_arr = np.asarray(pose[1])
-            p_pat = p_b_arr + t_pb if aligned else R_pb @ p_b_arr + t_pb
-            v_pat = (p_pat - p_prev) * PHYSICS_RATE_HZ
-            p_prev = p_pat
+            _tip_step(q, tab, G_k, row_T, R_pb, t_pb, aligned, PHYSICS_RATE_HZ, p_b_arr, R_b_arr, p_pat, v_pat)
             c1 = pc()
             F_H_p = hand.hand_wrench_unchecked(t, p_pat, v_pat, felt)
             # the simulated drill motor is not interlocked with tick.drill_enabled: after a stop the
@@ -613,20 +735,15 @@ def run_session(
             contact = world.step_unchecked(t, dt, p_pat, drill_on)
             felt = contact.normal_force
             c3 = pc()
-            if aligned:
-                F_T_b = contact.force
-                F_H_b = F_H_p
-            else:
-                F_T_b = R_bp @ contact.force
-                F_H_b = np.concatenate((R_bp @ F_H_p[:3], R_bp @ F_H_p[3:]))
+            _to_base(R_bp, aligned, contact.force, F_H_p, F_T_b, F_H_b)
             if t >= next_sensor - 1e-9:
-                sense(t, q, p_b_arr, R_b_arr, F_H_b, F_T_b)
+                sense(t, q)
                 next_sensor += sensor_period
             c4 = pc()
-            timing["robot"] += c1 - c0
-            timing["surgeon"] += c2 - c1
-            timing["world"] += c3 - c2
-            timing["sensors"] += c4 - c3
+            tm_robot += c1 - c0
+            tm_surgeon += c2 - c1
+            tm_world += c3 - c2
+            tm_sensors += c4 - c3
             if k % per_control:
                 continue
             # -- control tick (500 Hz) --
@@ -644,9 +761,9 @@ def run_session(
             c7 = pc()
             op_true = truth.operating(p_pat, tick.force_norm, contact)
             c8 = pc()
-            timing["estimation"] += c6 - c5
-            timing["controller"] += c7 - c6
-            timing["truth"] += c8 - c7
+            tm_estimation += c6 - c5
+            tm_controller += c7 - c6
+            tm_truth += c8 - c7
             for key, val in tick.timings.items():
                 ctl_timing[key] = ctl_timing.get(key, 0.0) + val
             n_ticks += 1
@@ -697,7 +814,7 @@ def run_session(
                     recorder.write_flat(row)
                 else:
                     recorder.write_tick(dict(zip(cols, row, strict=True)))
-                timing["recording"] += pc() - c8
+                tm_recording += pc() - c8
             if bar is not None and n_ticks % 500 == 0:
                 bar.update(task, completed=k)
     finally:
@@ -706,6 +823,16 @@ def run_session(
         if bar is not None:
             bar.stop()
     wall = pc() - wall0
+    timing = {
+        "robot": tm_robot,
+        "surgeon": tm_surgeon,
+        "world": tm_world,
+        "sensors": tm_sensors,
+        "estimation": tm_estimation,
+        "controller": tm_controller,
+        "truth": tm_truth,
+        "recording": tm_recording,
+    }
     ws_state = world.state()
     crit = [s.name for s in table if s.is_critical]
     return SessionResult(
