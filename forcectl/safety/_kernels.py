@@ -640,25 +640,21 @@ def check_tick(
     ns: int,
     w0: NDArray[np.float64],
     k0: int,
-    kind0: int,
     seq0: int,
-    hts0: bool,
     ts0: float,
     st0: int,
     w1: NDArray[np.float64],
     k1: int,
-    kind1: int,
     seq1: int,
-    hts1: bool,
     ts1: float,
     st1: int,
     all_seen: bool,
 ) -> tuple[int, float]:
     """The numeric part of ``SafetySupervisor.check`` for q, F_H and F_T.
 
-    First the ``ns`` (0-2) sensor samples handed over (wrench, sensor slot,
-    kind ``KIND_*``, seq, timestamp, status): timestamp, status word,
-    finiteness, saturation, watchdog. Then, for each input present (``valid``
+    First the ``ns`` (0 or 2) sensor samples handed over (wrench, sensor slot,
+    seq, timestamp, status): timestamp, status word, finiteness, saturation,
+    watchdog. Then, for each input present (``valid``
     bits ``IN_*``): finiteness (a finite one is copied into its private array
     and the current ring row), the debounced range checks (joint limits, hand
     force / torque, tissue force), the sustained hard force limit, and the
@@ -675,14 +671,14 @@ def check_tick(
     if ns > 0:
         em = int(PS[PS_ERR_MASK])
         sm = int(PS[PS_SAT_MASK])
-        c0 = _tick_sample(w0, sens[k0], t, kind0, seq0, hts0, ts0, st0, em, sm)
+        c0 = _tick_sample(w0, sens[k0], t, KIND_WRENCH, seq0, True, ts0, st0, em, sm)
         PS[PS_SCODE0] = c0
         if c0 & ~3:
             code |= CK_SAMPLE
         if c0 & 3 != ST_FRESH:
             code |= CK_NOT_FRESH
         if ns > 1:
-            c1 = _tick_sample(w1, sens[k1], t, kind1, seq1, hts1, ts1, st1, em, sm)
+            c1 = _tick_sample(w1, sens[k1], t, KIND_WRENCH, seq1, True, ts1, st1, em, sm)
             PS[PS_SCODE1] = c1
             if c1 & ~3:
                 code |= CK_SAMPLE
@@ -764,7 +760,8 @@ def check_tick(
 def finish_tick(
     dq_des: NDArray[np.float64],
     J: NDArray[np.float64],
-    out: NDArray[np.float64],
+    block: NDArray[np.float64],
+    i_out: int,
     wflags: int,
     S: NDArray[np.float64],
     sigma: float,
@@ -772,7 +769,8 @@ def finish_tick(
     """The limiting part of ``SafetySupervisor.finish`` on a proceeding tick.
 
     Checks J and dq_des for NaN / Inf (returns -1 / -2 then, nothing changed),
-    limits dq_des to the window in ``JS`` and the tool-tip cap into ``out``,
+    limits dq_des to the window in ``JS`` and the tool-tip cap into row
+    ``i_out`` of ``block`` (the caller hands out a read-only view of that row),
     makes ``out`` the previous command, completes the current ring row and
     moves the ring on (its event: the description of the limiter flags).
 
@@ -783,6 +781,7 @@ def finish_tick(
         return -1
     if first_nonfinite(dq_des) >= 0:
         return -2
+    out = block[i_out]
     PS, _fm, K, _C, JS, ring, _s = unpack(S, out.shape[0])
     flags = limit(dq_des, JS[JS_LO], JS[JS_HI], J, K[K_C2], K[K_C], wflags, out)
     nv = out.shape[0]

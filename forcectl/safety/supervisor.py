@@ -168,8 +168,10 @@ _NDARRAY = np.ndarray
 _SHAPE3 = (3,)
 _SHAPE6 = (6,)
 _isfinite = math.isfinite
-# "no sample" for the tick kernel's unused sample slots: (sensor, kind, seq, has_ts, ts, status, wrench)
-_NO_SAMPLE: tuple[Any, ...] = (_Sensor(None, slot=0), 0, 0, False, math.nan, 0, None)  # type: ignore[arg-type]
+# commands handed out by finish() are read-only rows of blocks this long (one allocation per block)
+_OUT_BLOCK = 512
+# the tick kernel's unused sample slots (slot -1: not in the state buffer; never read with ns = 0)
+_NO_SENSOR = _Sensor(None, slot=-1)  # type: ignore[arg-type]
 
 
 def _ro(a: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -258,6 +260,8 @@ class SafetySupervisor:
         )
         self._dummy = (np.zeros(self._nv), np.zeros(6), np.zeros(3))
         self._shape_q = (self._nv,)
+        self._out_w = self._out_ro = np.zeros((0, self._nv))
+        self._out_i = _OUT_BLOCK  # the first proceeding tick allocates a block
         self._shapes_J = ((6, self._nv), (3, self._nv))
         self._state: SafetyState = "disengaged"
         self._zero = _ro(np.zeros(self._nv))
@@ -619,79 +623,69 @@ class SafetySupervisor:
         else:
             self._t_now = t_prev if t_prev is not None else 0.0
             self._bad("t", "non-finite tick time", None, t_f)
-        # sensors first: a bad sample is reported as the sensor's fault (the root cause). Up to two
-        # samples of registered sensors in a dict (the controller's case) go into the tick kernel.
+        # sensors first: a bad sample is reported as the sensor's fault (the root cause). Two regular
+        # samples of the two registered sensors in a dict (the controller's case) go into the tick kernel.
         ns = 0
-        a0: tuple[Any, ...] = _NO_SAMPLE
-        a1: tuple[Any, ...] = _NO_SAMPLE
-        a: tuple[Any, ...]
-        if type(samples) is dict and len(samples) <= 2:
-            sensors = self._sensors
-            for name, smp in samples.items():
-                s = sensors.get(name) if type(name) is str else None
-                if s is None or s.slot < 0:
-                    ns = -1
-                    break
-                if smp is None:
-                    a = (s, K.KIND_NONE, 0, False, math.nan, 0, None)
-                else:
-                    try:
-                        seq, ts, status, wrench = smp.seq, smp.t, smp.status, smp.wrench
-                    except AttributeError:
-                        ns = -1
-                        break
-                    if seq is None:
-                        a = (s, K.KIND_NONE, 0, False, math.nan, 0, None)
-                    elif (
-                        type(seq) is int
-                        and type(status) is int
-                        and (ts is None or type(ts) is float)
-                        and (
-                            wrench is None
-                            or (type(wrench) is _NDARRAY and wrench.dtype is _F64 and wrench.shape == _SHAPE6)
-                        )
-                    ):
-                        kind = K.KIND_NO_WRENCH if wrench is None else K.KIND_WRENCH
-                        a = (s, kind, seq, ts is not None, math.nan if ts is None else ts, status, wrench)
-                    else:
-                        ns = -1
-                        break
-                if ns == 0:
-                    a0 = a
-                else:
-                    a1 = a
-                ns += 1
         hold = False
-        if ns <= 0:
-            ns = 0
+        x0 = x1 = _NO_SENSOR
+        w0 = w1 = self._dummy[1]
+        seq0 = seq1 = st0 = st1 = 0
+        ts0 = ts1 = 0.0
+        if type(samples) is dict and len(samples) == 2 and self._n_sensors == 2:
+            (n0, m0), (n1, m1) = samples.items()
+            x0 = self._sensors.get(n0, _NO_SENSOR)
+            x1 = self._sensors.get(n1, _NO_SENSOR)
+            if x0.slot >= 0 and x1.slot >= 0:
+                try:
+                    seq0, ts0, st0, w0 = m0.seq, m0.t, m0.status, m0.wrench
+                    seq1, ts1, st1, w1 = m1.seq, m1.t, m1.status, m1.wrench
+                except AttributeError:  # None or not a sample: the general path reports it
+                    pass
+                else:
+                    if (
+                        type(seq0) is int
+                        and type(seq1) is int
+                        and type(ts0) is float
+                        and type(ts1) is float
+                        and type(st0) is int
+                        and type(st1) is int
+                        and type(w0) is _NDARRAY
+                        and type(w1) is _NDARRAY
+                        and w0.dtype is _F64
+                        and w1.dtype is _F64
+                        and w0.shape == _SHAPE6
+                        and w1.shape == _SHAPE6
+                    ):
+                        ns = 2
+            if not ns:
+                x0 = x1 = _NO_SENSOR
+                w0 = w1 = self._dummy[1]
+                seq0 = seq1 = st0 = st1 = 0
+                ts0 = ts1 = 0.0
+        if not ns:
             hold = self._check_sensors(t_f, samples)
-        nv = self._nv
-        q_err = fh_err = ft_err = None
-        qa = q if (type(q) is _NDARRAY and q.dtype is _F64 and q.shape == self._shape_q) else None
-        if qa is None:
-            qa, q_err = self._input(q, nv)
-        fa = F_H if (type(F_H) is _NDARRAY and F_H.dtype is _F64 and F_H.shape == _SHAPE6) else None
-        if fa is None:
-            fa, fh_err = self._input(F_H, 6)
-        ta = F_T if (type(F_T) is _NDARRAY and F_T.dtype is _F64 and F_T.shape == _SHAPE3) else None
-        if ta is None:
-            ta, ft_err = self._input(F_T, 3)
-        valid = 0
-        d_q, d_fh, d_ft = self._dummy
-        if qa is not None:
-            valid = K.IN_Q
-            d_q = qa
-        if fa is not None:
-            valid |= K.IN_FH
-            d_fh = fa
-        if ta is not None:
-            valid |= K.IN_FT
-            d_ft = ta
-        qc = np.empty(nv)
+        if (
+            type(q) is _NDARRAY
+            and type(F_H) is _NDARRAY
+            and type(F_T) is _NDARRAY
+            and q.dtype is _F64
+            and F_H.dtype is _F64
+            and F_T.dtype is _F64
+            and q.shape == self._shape_q
+            and F_H.shape == _SHAPE6
+            and F_T.shape == _SHAPE3
+        ):
+            valid = 7
+            d_q, d_fh, d_ft = q, F_H, F_T
+            inputs: tuple[Any, ...] = (q, F_H, F_T)
+            errors: tuple[Any, ...] = (None, None, None)
+        else:
+            valid, inputs, errors = self._inputs(q, F_H, F_T)
+            d_q, d_fh, d_ft = (d if x is None else x for x, d in zip(inputs, self._dummy, strict=True))
+        qc = np.empty(self._nv)
         fc = np.empty(6)
         tc = np.empty(3)
         latch = self.latch
-        dw = self._dummy[1]
         code, force_norm = K.check_tick(
             t_f,
             d_q,
@@ -704,35 +698,28 @@ class SafetySupervisor:
             self._state == "engaged" and latch._fault is None and not hold,
             self._S,
             ns,
-            dw if a0[6] is None else a0[6],
-            a0[0].slot,
-            a0[1],
-            a0[2],
-            a0[3],
-            a0[4],
-            a0[5],
-            dw if a1[6] is None else a1[6],
-            a1[0].slot,
-            a1[1],
-            a1[2],
-            a1[3],
-            a1[4],
-            a1[5],
-            ns == 0 or ns == self._n_sensors,
+            w0,
+            x0.slot,
+            seq0,
+            ts0,
+            st0,
+            w1,
+            x1.slot,
+            seq1,
+            ts1,
+            st1,
+            True,
         )
         if ns:
             if code & K.CK_SAMPLE:
-                self._report_sample(a0, int(self._PS[K.PS_SCODE0]))
-                if ns > 1:
-                    self._report_sample(a1, int(self._PS[K.PS_SCODE1]))
-            if code & K.CK_NOT_FRESH or ns != self._n_sensors:
+                self._report_sample(x0, ts0, st0, w0, int(self._PS[K.PS_SCODE0]))
+                self._report_sample(x1, ts1, st1, w1, int(self._PS[K.PS_SCODE1]))
+            if code & K.CK_NOT_FRESH:
                 hold = self._freshness(t_f, set(samples))
             else:
                 self._hold_reason = ""
         if code & (K.CK_PROBLEMS & ~K.CK_SAMPLE) or valid != 7:
-            qv, fh, ft, dist = self._report_check(
-                code, force_norm, (qa, fa, ta), (q_err, fh_err, ft_err), (qc, fc, tc), distances
-            )
+            qv, fh, ft, dist = self._report_check(code, force_norm, inputs, errors, (qc, fc, tc), distances)
         else:
             qv, fh, ft = qc, fc, tc
             dist = None if distances is None else self._vector("distances", distances, self._n_structures)
@@ -849,11 +836,17 @@ class SafetySupervisor:
             self._causes["F_T_limit"] = f"|F_T| = {force_norm:.3g} N above {p.force_limit} N"
         return vals[0], vals[1], vals[2], dist
 
-    def _report_sample(self, a: tuple[Any, ...], code: int) -> None:
-        """Report what the tick kernel found in one sample ``a`` (as built in :meth:`check`)."""
-        s, kind, _seq, _has_ts, ts, status, wrench = a
-        if kind == K.KIND_NONE:
-            return
+    def _inputs(self, q: Any, F_H: Any, F_T: Any) -> tuple[int, tuple[Any, ...], tuple[Any, ...]]:
+        """q, F_H, F_T as float64 arrays for the tick kernel: (valid bits, arrays or None, errors or None)."""
+        qa, q_err = self._input(q, self._nv)
+        fa, fh_err = self._input(F_H, 6)
+        ta, ft_err = self._input(F_T, 3)
+        valid = (K.IN_Q if qa is not None else 0) | (K.IN_FH if fa is not None else 0)
+        valid |= K.IN_FT if ta is not None else 0
+        return valid, (qa, fa, ta), (q_err, fh_err, ft_err)
+
+    def _report_sample(self, s: _Sensor, ts: float, status: int, wrench: NDArray[np.float64], code: int) -> None:
+        """Report what the tick kernel found in one sample (its code)."""
         name = s.watchdog.sensor
         if code & K.SC_TS_BAD:
             self._bad(name, "non-finite sample timestamp", None, ts)
@@ -865,8 +858,7 @@ class SafetySupervisor:
             self._bad(name, "sensor saturated (status word)", None, status)
         elif code & K.SC_STATUS_ERR:
             self._bad(name, "sensor status error", None, status)
-        if wrench is not None:
-            self._report_wrench(s, name, code, wrench)
+        self._report_wrench(s, name, code, wrench)
 
     def _report_wrench(self, s: _Sensor, name: str, code: int, w: NDArray[np.float64]) -> None:
         """Report the non-finite or saturated element found by ``check_sample`` (its code)."""
@@ -1024,21 +1016,26 @@ class SafetySupervisor:
             and J.shape in self._shapes_J
             and (sigma is None or (type(sigma) is float and sigma > 0.0 and sigma != math.inf))
         ):
-            out = np.empty(self._nv)
-            f = K.finish_tick(
-                dq_des,
-                J,
-                out,
-                self._wflags,
-                self._S,
-                math.nan if sigma is None else sigma,
-            )
+            i = self._out_i
+            if i == _OUT_BLOCK:
+                i = self._new_out_block()
+            f = K.finish_tick(dq_des, J, self._out_w, i, self._wflags, self._S, math.nan if sigma is None else sigma)
             if f >= 0:
-                self._solver_failures = 0
-                out.flags.writeable = False
+                self._out_i = i + 1
+                if self._solver_failures:
+                    self._solver_failures = 0
+                out = self._out_ro[i]
                 report = _DESCRIPTIONS[f]
                 return TickOutcome(chk.t, out, False, False, None, True, report, REPORTS[f])
         return self._finish(chk, dq_des, J, sigma)
+
+    def _new_out_block(self) -> int:
+        """A fresh block of command rows (the ones handed out stay valid: each row is used once)."""
+        self._out_w = np.empty((_OUT_BLOCK, self._nv))
+        self._out_ro = self._out_w.view()
+        self._out_ro.setflags(write=False)
+        self._out_i = 0
+        return 0
 
     def _finish(self, chk: TickCheck, dq_des: Any, J: Any, sigma: float | None) -> TickOutcome:
         """:meth:`finish` for every case (stops, conversions, bad input)."""
@@ -1070,9 +1067,10 @@ class SafetySupervisor:
         if chk.q is None or chk.dq_lower is None or chk.dq_upper is None:  # proceed implies all three
             return self._stop_tick(chk, J_lin, None, sigma, "no window")
         self._solver_failures = 0
-        out = np.empty(self._nv)
-        f = K.finish_tick(d, Ja, out, self._wflags, self._S, _num(sigma))
-        out.flags.writeable = False
+        i = self._out_i if self._out_i < _OUT_BLOCK else self._new_out_block()
+        f = K.finish_tick(d, Ja, self._out_w, i, self._wflags, self._S, _num(sigma))
+        self._out_i = i + 1
+        out = self._out_ro[i]
         report = _DESCRIPTIONS[f]
         return TickOutcome(chk.t, out, False, False, None, True, report, REPORTS[f])
 
