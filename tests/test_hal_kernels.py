@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from forcectl.admittance import RobotModel
-from forcectl.errors import ConfigError
+from forcectl.errors import ConfigError, InputError
 from forcectl.hal import SimulatedREMS, SimulatedWristSensor, WrenchModel, WrenchSample
 from forcectl.hal.estimation import ForceEstimator, SteadyStateKalman, estimator_measure, kalman_step
 from forcectl.hal.sim_rems import rems_advance, rems_command
@@ -299,7 +299,7 @@ def test_sensor_truth_against_the_runner_and_the_transport_form():
 _SCENARIO = r"""
 import json, math, numpy as np
 from forcectl.admittance import RobotModel
-from forcectl.errors import ConfigError
+from forcectl.errors import ConfigError, InputError
 from forcectl.hal import SimulatedREMS, SimulatedWristSensor, SimulatedDrillSensor, WrenchModel, Fault
 from forcectl.hal.estimation import ForceEstimator
 from forcectl.sim.plan import DrillingPlan, PlanRegion
@@ -371,3 +371,79 @@ def test_sensor_parameters_assigned_later_reach_the_kernel():
     np.testing.assert_array_equal(s.latest().wrench, np.full(6, 1.0))
     with pytest.raises(ConfigError, match="noise_std"):
         s.noise_std = -1.0
+
+
+# -- fused entry points with the compiled kinematics -----------------------------------------------------------
+
+
+class _PinocchioOnly:
+    """The model without its compiled kinematics (kernel_tables), as a non-compiled model."""
+
+    def __init__(self, model):
+        self._m = model
+
+    def __getattr__(self, name):
+        if name == "kernel_tables":
+            raise AttributeError(name)
+        return getattr(self._m, name)
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_advance_with_pose_is_advance_then_tool_pose(compiled):
+    model = MODEL if compiled else _PinocchioOnly(MODEL)
+    a, b = SimulatedREMS(model, seed=1), SimulatedREMS(MODEL, seed=1)
+    for r in (a, b):
+        r.command_velocity(0.3 * np.asarray(MODEL.velocity_limits), 0.0)
+    p, R = np.empty(3), np.empty((3, 3))
+    for _ in range(600):  # across blocks of the state ring, into the joint limits
+        q = a.advance_with_pose(1e-3, p, R)
+        b.advance(1e-3)
+        p_ref, R_ref = MODEL.tool_pose(b.true_state.q)
+        np.testing.assert_array_equal(q, b.true_state.q)
+        np.testing.assert_array_equal(p, p_ref)
+        np.testing.assert_array_equal(R, R_ref)
+        assert np.array_equal(q, a.true_state.q) and not q.flags.writeable
+    with pytest.raises(InputError, match="dt"):
+        a.advance_with_pose(0.0, p, R)
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_truth_from_q_is_the_truth_at_the_sensor_pose(compiled):
+    wm = WrenchModel(MODEL if compiled else _PinocchioOnly(MODEL))
+    rng = np.random.default_rng(8)
+    W, D, W2, D2 = (np.empty(6) for _ in range(4))
+    for _ in range(50):
+        q = MODEL.q_lower + (MODEL.q_upper - MODEL.q_lower) * rng.random(5)
+        p_T, R_T = MODEL.tool_pose(q)
+        p_S, R_S = MODEL.frame_pose(q, wm.sensor_frame)
+        F_H, F_T = rng.standard_normal(6), rng.standard_normal(3)
+        wm.truth_unchecked(p_S, R_S, p_T, R_T, F_H, F_T, W, D)
+        wm.truth_from_q_unchecked(q, p_T, R_T, F_H, F_T, W2, D2)
+        np.testing.assert_array_equal(W2, W)
+        np.testing.assert_array_equal(D2, D)
+    q[2] = math.nan
+    with pytest.raises(InputError, match="q"):
+        wm.truth_from_q_unchecked(q, p_T, R_T, F_H, F_T, W2, D2)
+
+
+def test_estimator_with_compiled_tool_rotation_equals_the_given_rotation():
+    wm = WrenchModel(MODEL)
+    q0 = MODEL.q_neutral.copy()
+    w0 = wm.wrist(q0, np.zeros(6), np.zeros(3))
+    ests = [ForceEstimator(MODEL), ForceEstimator(MODEL)]
+    for e in ests:
+        e.tare(
+            q0, WrenchSample("wrist", 0, 0, w0, "wrist_sensor"), WrenchSample("drill", 0, 0, np.zeros(6), "tool_tip")
+        )
+    rng = np.random.default_rng(6)
+    for k in range(1, 40):
+        q = MODEL.q_lower + (MODEL.q_upper - MODEL.q_lower) * rng.random(5)
+        w = WrenchSample("wrist", k / 200, k, w0 + rng.standard_normal(6), "wrist_sensor")
+        d = WrenchSample("drill", k / 200, k, rng.standard_normal(6), "tool_tip")
+        a = ests[0].update(k / 200, q, w, d)
+        b = ests[1].update(k / 200, q, w, d, R_T=MODEL.tool_pose(q)[1])
+        np.testing.assert_array_equal(a.F_H, b.F_H)
+        np.testing.assert_array_equal(a.F_T, b.F_T)
+    q[0] = math.inf
+    with pytest.raises(InputError, match="q"):
+        ests[0].update(1.0, q, None, None)

@@ -73,6 +73,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .._checks import as_finite_vector, check_positive
 from .._jit import njit
+from ..admittance._chain import frame_pose_kernel
 from ..errors import ConfigError, InputError, ModelError, SensorFault
 from .base import STATUS_OK, WrenchSample
 from .sim_sensors import DRILL_DEFAULTS, WRIST_DEFAULTS
@@ -630,6 +631,11 @@ class ForceEstimator:
         self._kalman = filter == "kalman"
         # a model with check_q (forcectl's RobotModel) validates q in tool_pose itself (InputError naming q)
         self._model_checks_q = callable(getattr(model, "check_q", None))
+        # the model's compiled kinematics, called directly for R_T (RobotModel.kernel_tables), or None
+        tables = getattr(model, "kernel_tables", None)
+        self._kin = tables() if callable(tables) else None
+        self._p_T = np.empty(3)
+        self._R_T = np.empty((3, 3))
         self._no_sample = np.zeros(6)
         self._no_sample.setflags(write=False)  # stands in for a missing sample (samples are read-only)
 
@@ -796,9 +802,19 @@ class ForceEstimator:
         if self._bias_W is None:
             raise SensorFault("wrist", "no valid tare: call ForceEstimator.tare() with the robot still and unloaded")
         if R_T is None:
-            if not self._model_checks_q:
-                q = as_finite_vector("q", q, self.nq)
-            R_T = self.model.tool_pose(q)[1]
+            kin = self._kin
+            if (
+                kin is not None
+                and type(q) is np.ndarray
+                and q.dtype == np.float64
+                and q.shape == (self.nq,)
+                and frame_pose_kernel(q, kin[0], kin[1], kin[2], self._p_T, self._R_T)
+            ):
+                R_T = self._R_T  # scratch, used within this call only
+            else:  # not compiled, or q malformed: the model's tool_pose (which raises InputError naming q)
+                if not self._model_checks_q:
+                    q = as_finite_vector("q", q, self.nq)
+                R_T = self.model.tool_pose(q)[1]
         R = R_T if type(R_T) is np.ndarray and R_T.dtype == np.float64 else np.asarray(R_T, dtype=np.float64)
         dtrack, wtrack = self._drill, self._wrist
         # a sample seen before is skipped here (the common case at 500 Hz over 200 Hz samples)

@@ -40,10 +40,11 @@ from numpy.typing import ArrayLike, NDArray
 
 from .._checks import as_finite_vector, check_positive
 from .._jit import njit
+from ..admittance._chain import frame_pose_kernel
 from ..errors import ConfigError, InputError
 from .base import JointState, Robot
 
-__all__ = ["SimulatedREMS", "rems_advance", "rems_command", "rems_read"]
+__all__ = ["SimulatedREMS", "rems_advance", "rems_advance_pose", "rems_command", "rems_read"]
 
 _NOISE_BLOCK = 1024  # encoder readings per block of noise draws
 _ROWS = 256  # states per block of the state and reading rings
@@ -126,6 +127,33 @@ def rems_advance(
             vk = 0.0
         X[j, 0, k] = qk
         X[j, 1, k] = vk
+
+
+@njit
+def rems_advance_pose(
+    X: NDArray[np.float64],
+    i: int,
+    j: int,
+    u: NDArray[np.float64],
+    lim: NDArray[np.float64],
+    h: float,
+    tau: float,
+    stopped: bool,
+    stale: bool,
+    tab: NDArray[np.float64],
+    G: int,
+    row: int,
+    p: NDArray[np.float64],
+    R: NDArray[np.float64],
+) -> None:
+    """:func:`rems_advance` ``X[i] -> X[j]``, then the pose of one frame at the new q into ``p``, ``R``.
+
+    ``(tab, G, row)`` are the model's compiled kinematics
+    (:meth:`~forcectl.admittance.RobotModel.kernel_tables`); the pose is exactly
+    the model's ``frame_pose`` (the state stays within the limits, so q is finite).
+    """
+    rems_advance(X, i, j, u, lim, h, tau, stopped, stale)
+    frame_pose_kernel(X[j, 0], tab, G, row, p, R)
 
 
 @njit
@@ -236,6 +264,8 @@ class SimulatedREMS(Robot):
         self._X = _Ring(self._nq)  # the true state [q, dq], one row per step
         self._X.w[0, 0] = q
         self._readings = _Ring(self._nq)
+        tables = getattr(model, "kernel_tables", None)
+        self._kin = tables() if callable(tables) else None  # the tool frame's compiled kinematics, or None
         self._u = np.zeros(self._nq)
         self._lim = np.ascontiguousarray(np.stack((self._lo, self._hi, self._vmax)))
         self._t = float(t0)
@@ -284,6 +314,46 @@ class SimulatedREMS(Robot):
         X.k = j
         self._t += h
         self._true = None
+
+    def advance_with_pose(self, dt: float, p: NDArray[np.float64], R: NDArray[np.float64]) -> NDArray[np.float64]:
+        """:meth:`advance`, then the tool-tip pose at the new true q into ``p`` and ``R`` (the simulator's hot path).
+
+        Args:
+            dt: Step [s] (finite, > 0; checked as in :meth:`advance`).
+            p: Preallocated float64 (3,), receives the tool-tip position [m] (world).
+            R: Preallocated float64 (3, 3), receives the tool rotation (world).
+
+        Returns:
+            The new true joint positions (read-only; the same array as
+            ``true_state.q``). ``p`` and ``R`` are exactly ``model.tool_pose(q)``.
+
+        One compiled call (:func:`rems_advance_pose`) when the model has compiled
+        kinematics (``RobotModel.kernel_tables()``), else :meth:`advance` and
+        ``model.tool_pose``. ``p`` and ``R`` are not checked.
+        """
+        kin = self._kin
+        if kin is None:
+            self.advance(dt)
+            q = self.true_state.q
+            pp, RR = self._model.tool_pose(q)
+            p[:] = pp
+            R[:] = RR
+            return q
+        h = float(dt)
+        if not (h > 0 and math.isfinite(h)):
+            raise InputError("dt", "step must be finite and > 0", value=dt)
+        stale = self._t + h - self._cmd_t > self.command_timeout_s + 1e-12
+        X = self._X
+        j = X.k + 1
+        if j == _ROWS:
+            j = X.new_block()
+        rems_advance_pose(
+            X.w, X.k, j, self._u, self._lim, h, self.time_constant, self._stopped, stale, kin[0], kin[1], kin[2], p, R
+        )
+        X.k = j
+        self._t += h
+        self._true = None
+        return X.r[j, 0]
 
     # ------------------------------------------------------------------ Robot interface
     def read_state(self) -> JointState:

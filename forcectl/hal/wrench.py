@@ -39,6 +39,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .._checks import as_finite_vector, check_positive
 from .._jit import njit
+from ..admittance._chain import frame_pose_kernel
 from ..errors import ModelError
 
 __all__ = [
@@ -47,6 +48,7 @@ __all__ = [
     "WrenchModel",
     "rotate_wrench",
     "sensor_truth",
+    "sensor_truth_q",
     "transport_wrench",
     "wrist_truth_into",
 ]
@@ -119,6 +121,35 @@ def sensor_truth(
     for i in range(3):
         D[i] = R_T[0, i] * F_T[0] + R_T[1, i] * F_T[1] + R_T[2, i] * F_T[2]
         D[3 + i] = 0.0
+
+
+@njit
+def sensor_truth_q(
+    q: NDArray[np.float64],
+    tab: NDArray[np.float64],
+    G: int,
+    row: int,
+    p_T: NDArray[np.float64],
+    R_T: NDArray[np.float64],
+    F_H: NDArray[np.float64],
+    F_T: NDArray[np.float64],
+    mg: NDArray[np.float64],
+    com: NDArray[np.float64],
+    S: NDArray[np.float64],
+    W: NDArray[np.float64],
+    D: NDArray[np.float64],
+) -> bool:
+    """:func:`sensor_truth` with the wrist-sensor pose computed from ``q`` by the compiled kinematics.
+
+    ``(tab, G, row)``: the sensor frame's kinematics tables
+    (:meth:`~forcectl.admittance.RobotModel.kernel_tables`); ``S`` (4, 3) is
+    scratch (receives ``[p_S; R_S]``). Returns False, writing nothing, for a
+    non-finite ``q``.
+    """
+    if not frame_pose_kernel(q, tab, G, row, S[0], S[1:]):
+        return False
+    sensor_truth(S[0], S[1:], p_T, R_T, F_H, F_T, mg, com, W, D)
+    return True
 
 
 def _f64(x: ArrayLike) -> NDArray[np.float64]:
@@ -197,6 +228,9 @@ class WrenchModel:
         self.tool_frame: str = str(getattr(model, "tool_frame", "tool_tip"))
         self._mg = np.ascontiguousarray(self.tool.mass * self.tool.gravity, dtype=np.float64)
         self._com = np.ascontiguousarray(self.tool.com, dtype=np.float64)
+        tables = getattr(model, "kernel_tables", None)
+        self._kin_S = tables(frame) if callable(tables) else None  # the sensor frame's compiled kinematics
+        self._pose_S = np.empty((4, 3))
 
     def poses(
         self, q: ArrayLike
@@ -253,6 +287,32 @@ class WrenchModel:
         float64 arrays.
         """
         sensor_truth(p_S, R_S, p_T, R_T, F_H, F_T, self._mg, self._com, W, D)
+
+    def truth_from_q_unchecked(
+        self,
+        q: NDArray[np.float64],
+        p_T: NDArray[np.float64],
+        R_T: NDArray[np.float64],
+        F_H: NDArray[np.float64],
+        F_T: NDArray[np.float64],
+        W: NDArray[np.float64],
+        D: NDArray[np.float64],
+    ) -> None:
+        """:meth:`truth_unchecked` with the wrist-sensor pose from the joint positions ``q`` (nq,).
+
+        One compiled call (:func:`sensor_truth_q`) when the model has compiled
+        kinematics, else ``model.frame_pose`` and :meth:`truth_unchecked`. The
+        caller already has the tool pose ``(p_T, R_T)`` at ``q``; ``W`` and ``D``
+        are preallocated float64 (6,). No validation of the arrays; a non-finite
+        ``q`` raises the model's InputError.
+        """
+        kin = self._kin_S
+        if kin is not None and sensor_truth_q(
+            q, kin[0], kin[1], kin[2], p_T, R_T, F_H, F_T, self._mg, self._com, self._pose_S, W, D
+        ):
+            return
+        p_S, R_S = self.model.frame_pose(q, self.sensor_frame)
+        sensor_truth(np.asarray(p_S), np.asarray(R_S), p_T, R_T, F_H, F_T, self._mg, self._com, W, D)
 
     def drill(self, q: ArrayLike, F_T: ArrayLike) -> NDArray[np.float64]:
         """True drill reading ``[R_T^T F_T, 0, 0, 0]`` (tool axes, about the tip)."""
