@@ -255,3 +255,23 @@ def test_uncompiled_kernels_give_the_same_results():
     log, counts, hist = _drive(_supervisor(7), True, 8)
     want = json.loads(json.dumps([log, [list(c.__dict__.values()) for c in counts], hist]))
     assert json.loads(proc.stdout) == want
+
+
+def test_commands_handed_out_stay_as_they_were_and_read_only():
+    """finish() hands out rows of preallocated blocks: each tick's command is its own, unchanged later."""
+    p = SafetyParams()
+    sup = SafetySupervisor(p.resolve(V, LO, HI, DT), p)
+    sup.engage(0.0, np.zeros(5))
+    rng = np.random.default_rng(9)
+    kept, copies = [], []
+    for k in range(1, 1300):  # more than two blocks
+        sup.check(k * DT, np.zeros(5), np.zeros(6), np.zeros(3))
+        out = sup.finish(rng.uniform(-V, V) * 0.01, J6, sigma=1.0)
+        assert not out.dq.flags.writeable
+        kept.append(out.dq)
+        copies.append(out.dq.copy())
+    for a, b in zip(kept, copies, strict=True):
+        assert np.array_equal(a, b)
+    assert not any(np.shares_memory(a, b) for a, b in zip(kept, kept[1:], strict=False))
+    with pytest.raises(ValueError):
+        kept[0][0] = 1.0
