@@ -165,11 +165,12 @@ def _signed_from_squared_iso(sq: NDArray[np.float32], occ: NDArray[np.uint8], h:
 
 
 @njit
-def _minplus(dst: NDArray[np.float32], src: NDArray[np.float32], w: np.float32) -> None:
-    """``dst = min(dst, src + w)`` elementwise (same lengths; vectorised by LLVM)."""
+def _minplus(dst: NDArray[np.int16], src: NDArray[np.int16], w: np.int16) -> None:
+    """``dst = min(dst, src + w)`` elementwise on int16 (same lengths; no overflow: vectorised 16 wide)."""
     for j in range(dst.size):
-        v = src[j] + w
-        dst[j] = v if v < dst[j] else dst[j]
+        v = np.int16(src[j] + w)
+        d = dst[j]
+        dst[j] = v if v < d else d
 
 
 @njit
@@ -193,8 +194,8 @@ def _region_iso(
     """Signed field of ``occ == label`` on the sub-box ``[a, b)`` of ``occ``, written to ``dst[d:d + b - a]``.
 
     A band-limited separable exact Euclidean distance transform in voxel units:
-    squared distances are exact integers (held in float32, exact far beyond the
-    values used here), and those above ``p^2`` are capped at ``p^2 + 1``, where
+    squared distances are exact integers (int16: ``p <= MAX_WINDOW``), and those
+    above ``p^2`` are capped at ``p^2 + 1``, where
     ``p = window(band, h)`` makes every such value clamp to the band anyway. So
     each pass only needs ``p`` voxels on either side: pass 1 (axis 0, the 1-D
     distance by a forward and a backward sweep) runs on the sub-box's planes
@@ -208,9 +209,8 @@ def _region_iso(
     by the others), [1] to the other voxels (used by ``label`` voxels).
     """
     n0, n1, n2 = occ.shape
-    cap = np.float32(p * p + 1)
-    one = np.float32(1.0)
-    zero = np.float32(0.0)
+    cap = np.int16(p * p + 1)
+    zero = np.int16(0)
     mx = b0 - a0
     my = b1 - a1
     mz = b2 - a2
@@ -226,10 +226,10 @@ def _region_iso(
     y_hi = min(b1 + p, n1)
     z_lo = max(a2 - p, 0)
     z_hi = min(b2 + p, n2)
-    far = np.float32(p + 1)
-    g = np.empty((2, mx, plane), dtype=np.float32)
-    run_in = np.empty(plane, dtype=np.float32)
-    run_out = np.empty(plane, dtype=np.float32)
+    far = np.int16(p + 1)
+    g = np.empty((2, mx, plane), dtype=np.int16)
+    run_in = np.empty(plane, dtype=np.int16)
+    run_out = np.empty(plane, dtype=np.int16)
     for sweep in range(2):
         run_in[:] = far
         run_out[:] = far
@@ -242,8 +242,8 @@ def _region_iso(
                 ro = run_out[j0 : j0 + z_hi - z_lo]
                 for z in range(z_hi - z_lo):
                     e = line[z] == label
-                    vi = ri[z] + one
-                    vo = ro[z] + one
+                    vi = np.int16(min(ri[z] + 1, far))
+                    vo = np.int16(min(ro[z] + 1, far))
                     ri[z] = zero if e else vi
                     ro[z] = vo if e else zero
             if a0 <= x < b0:
@@ -256,24 +256,24 @@ def _region_iso(
                     for j in range(plane):
                         v = gi[j]
                         v = run_in[j] if run_in[j] < v else v
-                        gi[j] = v * v if v <= p else cap
+                        gi[j] = np.int16(v * v) if v <= p else cap
                         v = go[j]
                         v = run_out[j] if run_out[j] < v else v
-                        go[j] = v * v if v <= p else cap
+                        go[j] = np.int16(v * v) if v <= p else cap
     # pass 2 (axis 1): rows of the sub-box, min over the 2p + 1 row offsets
     rows = my * lz
-    g2 = np.full((2, mx, rows), cap, dtype=np.float32)
+    g2 = np.full((2, mx, rows), cap, dtype=np.int16)
     for c in range(2):
         for x in range(mx):
             for d in range(-p, p + 1):
-                _minplus(g2[c, x], g[c, x, (p + d) * lz : (p + d) * lz + rows], np.float32(d * d))
+                _minplus(g2[c, x], g[c, x, (p + d) * lz : (p + d) * lz + rows], np.int16(d * d))
     # pass 3 (axis 2): shifts within each padded row (the pad columns hold don't-care values)
     n3 = rows - 2 * p
-    g3 = np.full((2, mx, n3), cap, dtype=np.float32)
+    g3 = np.full((2, mx, n3), cap, dtype=np.int16)
     for c in range(2):
         for x in range(mx):
             for d in range(-p, p + 1):
-                _minplus(g3[c, x], g2[c, x, p + d : p + d + n3], np.float32(d * d))
+                _minplus(g3[c, x], g2[c, x, p + d : p + d + n3], np.int16(d * d))
     # signed values through a table of the p^2 + 2 possible squared distances
     lut = np.empty((2, p * p + 2), dtype=np.float32)
     for k in range(p * p + 2):
@@ -525,6 +525,10 @@ def _batch_k(
     for r in range(P.shape[0]):
         u, v, w = _voxel_k(fp, P[r, 0], P[r, 1], P[r, 2])
         _values_k(buf, meta, fp, u, v, w, out[r])
+
+
+#: Largest window (voxels) of the band-limited refresh kernel: its int16 sums reach 2 p^2 + 1.
+MAX_WINDOW = 127
 
 
 def window(band: float, h: float) -> int:
@@ -843,6 +847,16 @@ class SignedDistanceField:
             return
         h = float(self._spacing[0])
         o0, o1, o2 = int(occ_lo[0]), int(occ_lo[1]), int(occ_lo[2])
+        p = window(f.band, h)
+        if p > MAX_WINDOW:  # the kernel's int16 sums would overflow: edt over the region grown by p
+            c_lo = [max(lo[a] - p, int(occ_lo[a])) for a in range(3)]
+            c_hi = [min(hi[a] + p, int(occ_lo[a]) + occ.shape[a]) for a in range(3)]
+            sub = occ[tuple(slice(c_lo[a] - int(occ_lo[a]), c_hi[a] - int(occ_lo[a])) for a in range(3))] == label
+            phi = signed_distance(sub, self._spacing, f.band, isotropic=True)
+            f.data[tuple(slice(lo[a] - f.lo[a], hi[a] - f.lo[a]) for a in range(3))] = phi[
+                tuple(slice(lo[a] - c_lo[a], hi[a] - c_lo[a]) for a in range(3))
+            ]
+            return
         _region_iso(
             occ,
             int(label),
@@ -852,7 +866,7 @@ class SignedDistanceField:
             hi[0] - o0,
             hi[1] - o1,
             hi[2] - o2,
-            window(f.band, h),
+            p,
             h,
             f.band,
             f.data,

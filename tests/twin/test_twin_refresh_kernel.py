@@ -82,3 +82,31 @@ def test_refresh_after_drilling_equals_a_full_rebuild_exactly():
         mine = sdf.field(idx)[tuple(slice(a - b, c - b) for a, b, c in zip(a0, lo, a1, strict=True))]
         theirs = ref.field(idx)[tuple(slice(a - b, c - b) for a, b, c in zip(a0, rlo, a1, strict=True))]
         np.testing.assert_array_equal(mine, theirs)
+
+
+def test_refresh_beyond_the_kernels_window_falls_back_to_edt_exactly():
+    """A band of more than MAX_WINDOW voxels (here 0.02 mm voxels, 3 mm band): edt over the region, same result."""
+    from forcectl.config import StructureTable
+    from forcectl.twin.anatomy import Anatomy
+    from forcectl.twin.sdf import MAX_WINDOW
+
+    h = 0.02e-3
+    names = ("facial_nerve", "tegmen", "sigmoid_sinus", "cortical_bone", "trabecular_bone")
+    labels_of = {name: i + 1 for i, name in enumerate(names)}
+    shape = (40, 36, 30)
+    lab = np.zeros(shape, dtype=np.int16)
+    lab[:, :, :20] = labels_of["trabecular_bone"]
+    lab[:, :, 14:20] = labels_of["cortical_bone"]
+    lab[30:, 30:, :4] = labels_of["facial_nerve"]
+    lab[:4, :4, :4] = labels_of["tegmen"]
+    lab[:4, 30:, :4] = labels_of["sigmoid_sinus"]
+    an = Anatomy.from_spacing(lab, (h, h, h), StructureTable.default(), labels_of)
+    bands = [3e-3] * 5
+    assert window(3e-3, h) > MAX_WINDOW
+    sdf = SignedDistanceField.build(an, bands)
+    drill = BurrDrilling(an, sdf, burr_radius=0.1e-3)
+    for x in np.linspace(0.2e-3, 0.5e-3, 10):
+        drill.drill([x, 0.3e-3, 0.39e-3])
+    assert drill.refresh() >= 1
+    ref = SignedDistanceField.build(an, bands, occupancies=[drill.occupancy(n) for n in names])
+    np.testing.assert_array_equal(sdf.field(3), ref.field(3))
