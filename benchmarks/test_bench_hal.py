@@ -63,7 +63,8 @@ def versions():
         new_truth=False,
     )
     new = types.SimpleNamespace(rems=rems_new, sens=sens_new, est=est_new, surg=surg_new, new_truth=True)
-    return {"baseline": old, "kernels": new}
+    fused = types.SimpleNamespace(**{**vars(new), "fused": True})
+    return {"baseline": old, "kernels": new, "fused": fused}
 
 
 @pytest.fixture(scope="module")
@@ -85,6 +86,8 @@ class Rig:
         self.mg = tuple((self.wm.tool.mass * self.wm.tool.gravity).tolist())
         self.com = tuple(np.asarray(self.wm.tool.com).tolist())
         self.W, self.D = np.zeros(6), np.zeros(6)
+        self.fused = getattr(v, "fused", False)
+        self.p_T, self.R_T = np.empty(3), np.empty((3, 3))
         self.t = 0.0
         self.k = 0
         self.felt = 0.0
@@ -106,8 +109,24 @@ class Rig:
 
     def sense(self, q, F_H, F_T, timed=True):
         pc = time.perf_counter_ns
+        if self.fused:  # the tool pose is at hand (advance_with_pose), the sensor pose comes from q
+            a = pc()
+            self.wm.truth_from_q_unchecked(q, self.p_T, self.R_T, F_H, F_T, self.W, self.D)
+            W, D = self.W, self.D
+            b = pc()
+            self._time("frame_pose + sensor truth", b - a)
+            self.wrist.set_truth(self.t, W)
+            c = pc()
+            self.drill.set_truth(self.t, D)
+            d = pc()
+            if timed:
+                self._time("set_truth wrist", c - b)
+                self._time("set_truth drill", d - c)
+            return
+        a0 = pc()
         p_S, R_S = MODEL.frame_pose(q, self.wm.sensor_frame)
-        p_T, R_T = MODEL.tool_pose(q)
+        a1 = pc()
+        p_T, R_T = MODEL.tool_pose(q)  # the runner has it from the physics step: not timed
         a = pc()
         if self.v.new_truth:
             self.wm.truth_unchecked(p_S, R_S, p_T, R_T, F_H, F_T, self.W, self.D)
@@ -122,7 +141,7 @@ class Rig:
         self.drill.set_truth(self.t, D)
         d = pc()
         if timed:
-            self._time("sensor truth", b - a)
+            self._time("frame_pose + sensor truth", (a1 - a0) + (b - a))
             self._time("set_truth wrist", c - b)
             self._time("set_truth drill", d - c)
 
@@ -134,11 +153,14 @@ class Rig:
             self.t += 1e-3
             t = self.t
             a = pc()
-            robot.advance(1e-3)
+            if self.fused:
+                q = robot.advance_with_pose(1e-3, self.p_T, self.R_T)
+                p = self.p_T.copy()
+            else:
+                robot.advance(1e-3)
+                q = robot.true_state.q
+                p = np.asarray(MODEL.tool_pose(q)[0])
             b = pc()
-            q = robot.true_state.q
-            c = pc()
-            p = np.asarray(MODEL.tool_pose(q)[0])
             v = (p - self.p_prev) * 1000.0
             self.p_prev = p
             d = pc()
@@ -147,8 +169,7 @@ class Rig:
             F_T = np.array([0.0, 0.0, 0.5 + 0.5 * math.sin(7 * t)])
             self.felt = float(F_T[2])
             if timed:
-                self._time("advance", b - a)
-                self._time("true_state", c - b)
+                self._time("advance + true_state + tool_pose", b - a)
                 self._time("hand_wrench_unchecked", e - d)
             if self.k % 5 == 0:
                 self.sense(q, F_H, F_T, timed)
@@ -173,7 +194,7 @@ class Rig:
                 self._time("command_velocity", e - d2)
 
 
-@pytest.mark.parametrize("version", ["baseline", "kernels"])
+@pytest.mark.parametrize("version", ["baseline", "kernels", "fused"])
 @pytest.mark.benchmark(group="hal-second")
 def test_one_simulated_second_of_hal_calls(benchmark, versions, plan, version):
     rig = Rig(versions[version], plan)
@@ -192,12 +213,13 @@ def test_per_call_ratios(versions, plan, request):
     for _ in range(steps // 100):  # interleaved, so both see the same machine load
         for rig in rigs.values():
             rig.run(100)
-    base, new = rigs["baseline"].times, rigs["kernels"].times
-    print(f"\nper call, median over {steps} physics steps [us]: baseline -> kernels (ratio)")
+    base, new, fused = (rigs[k].times for k in ("baseline", "kernels", "fused"))
+    print(
+        f"\nper call, median over {steps} physics steps [us]: baseline | kernels (ratio) | fused entry points (ratio)"
+    )
     for key in base:
-        b, n = np.median(base[key]) / 1e3, np.median(new[key]) / 1e3
-        print(f"  {key:24s} {b:7.2f} -> {n:6.2f}  ({b / n:5.1f}x)")
-    tb = sum(np.sum(v) for v in base.values()) / 1e6 / (steps / 1000)
-    tn = sum(np.sum(v) for v in new.values()) / 1e6 / (steps / 1000)
-    print(f"  total [ms per simulated second]: {tb:.1f} -> {tn:.1f}  ({tb / tn:.1f}x)")
-    assert set(base) == set(new)
+        b, n, f = (np.median(x[key]) / 1e3 for x in (base, new, fused))
+        print(f"  {key:34s} {b:7.2f} | {n:6.2f} ({b / n:4.1f}x) | {f:6.2f} ({b / f:4.1f}x)")
+    tb, tn, tf = (sum(np.sum(v) for v in x.values()) / 1e6 / (steps / 1000) for x in (base, new, fused))
+    print(f"  total [ms per simulated second]: {tb:.1f} | {tn:.1f} ({tb / tn:.1f}x) | {tf:.1f} ({tb / tf:.1f}x)")
+    assert set(base) == set(new) == set(fused)
