@@ -39,8 +39,9 @@ Speed: the wrench algebra is one compiled kernel (:func:`estimator_measure`)
 and the Kalman step another (:func:`kalman_step`, also behind
 :meth:`SteadyStateKalman.update`); with the default filter a whole
 :meth:`ForceEstimator.update` is one fused kernel call
-(:func:`estimator_step`) on arrays preallocated in ``__init__``, about 4-5 us
-per 500 Hz tick (plus the model's ``tool_pose`` when ``R_T`` is not given).
+(:func:`estimator_step`) on arrays preallocated in ``__init__``, about 4 us
+per 500 Hz tick; without ``R_T`` the tool rotation comes from the model's
+compiled kinematics (``RobotModel.kernel_tables``, about 1 us more).
 
 The controller calls :meth:`ForceEstimator.update` at 500 Hz; between samples
 the Kalman output is extrapolated with its velocity estimate to the call time

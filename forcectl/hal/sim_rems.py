@@ -26,8 +26,12 @@ Speed: the step, the encoder reading and the command are compiled kernels
 (:func:`rems_advance`, :func:`rems_read`, :func:`rems_command`) on state arrays
 preallocated in ``__init__``; the encoder noise is drawn from the robot's
 generator in blocks, which gives the same values in the same order as one draw
-per reading. A session step costs about 1 us (``advance``), a reading and a
-command about 1.5 us each.
+per reading. States and readings are read-only rows of write-once rings (no
+copy per snapshot). A step costs about 1 us (``advance``), a reading about
+1.8 us, a command about 1 us. For the simulator, :meth:`SimulatedREMS.advance_with_pose`
+also writes the tool-tip pose of the new state, through the model's compiled
+kinematics, in the same kernel call (:func:`rems_advance_pose`, about 1.6 us
+for what ``advance`` + ``true_state.q`` + ``tool_pose`` do in 3-4 us).
 """
 
 from __future__ import annotations
