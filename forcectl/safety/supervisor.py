@@ -275,6 +275,36 @@ class SafetySupervisor:
         self._event = ""
         self._wflags = 0
 
+    # -- pickle / deepcopy ------------------------------------------------------
+    def __getstate__(self) -> dict[str, Any]:
+        return self.__dict__.copy()
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._rebind()
+
+    def _rebind(self) -> None:
+        """Point every part's state at views of the state buffer again.
+
+        Pickling and ``copy.deepcopy`` copy the views of one buffer apart; the
+        kernels work on the buffer, so the views are rebuilt from it.
+        """
+        PS, fm, _Kc, _C, JS, ring, sens = K.unpack(self._S, self._nv)
+        self._PS = PS
+        self._JS = JS
+        self._sens = sens
+        self._dq_prev = JS[K.JS_PREV]
+        self._lo_ro = _ro(JS[K.JS_LO].view())
+        self._hi_ro = _ro(JS[K.JS_HI].view())
+        self.force_monitor._s = fm
+        self.latch.rows = ring
+        self.latch._ctr = PS[K.PS_HEAD : K.PS_HEAD + 2]
+        for s in self._sensors.values():
+            if s.slot >= 0:
+                s.buf = sens[s.slot]
+            s.watchdog._w = s.buf[6:]
+        self._out_i = _OUT_BLOCK  # the command block too: the next proceeding tick allocates a new one
+
     @classmethod
     def for_model(
         cls,

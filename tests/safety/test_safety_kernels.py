@@ -275,3 +275,38 @@ def test_commands_handed_out_stay_as_they_were_and_read_only():
     assert not any(np.shares_memory(a, b) for a, b in zip(kept, kept[1:], strict=False))
     with pytest.raises(ValueError):
         kept[0][0] = 1.0
+
+
+@pytest.mark.parametrize("how", ["deepcopy", "pickle"])
+def test_a_copied_supervisor_continues_like_the_original_and_independently(how):
+    import copy
+    import pickle
+
+    a = _supervisor()
+    rng = np.random.default_rng(10)
+    a.mark_tared("wrist")
+    a.mark_tared("drill")
+    a.engage(0.0, np.zeros(5))
+
+    def tick(sup, k, fh):
+        s = {
+            n: WrenchSample(n, k * DT - 1e-3, k // 3, np.r_[fh] if n == "wrist" else np.zeros(6), "tip")
+            for n in ("wrist", "drill")
+        }
+        chk = sup.check(k * DT, np.zeros(5) + 1e-4 * (k % 7), fh, np.zeros(3), samples=s)
+        out = sup.finish(0.004 * np.r_[fh[:3], 0, 0], J6, sigma=1.0) if chk.proceed else sup.finish(None, J6)
+        return out.dq.tolist(), out.stopped, out.report, chk.hold
+
+    for k in range(1, 300):
+        tick(a, k, rng.normal(0, 2, 6))
+    assert a.state == "engaged"
+    b = copy.deepcopy(a) if how == "deepcopy" else pickle.loads(pickle.dumps(a))
+    for k in range(300, 900):
+        fh = rng.normal(0, 2, 6)
+        assert tick(a, k, fh) == tick(b, k, fh)
+    assert [r.t for r in a.history] == [r.t for r in b.history]
+    assert a.counts("wrist") == b.counts("wrist") and a.sample_age("drill") == b.sample_age("drill")
+    # independent: a fault in one leaves the other running
+    a.trip("test", "injected")
+    assert a.state == "fault" and b.state == "engaged"
+    assert not tick(b, 900, np.zeros(6))[1]
