@@ -153,15 +153,16 @@ def _signed_from_squared_iso(sq: NDArray[np.float32], occ: NDArray[np.uint8], h:
     every larger ``k`` clamps exactly like ``p^2 + 1``, so this is :func:`_phi_iso` per voxel.
     """
     cap = p * p + 1
-    lut = np.empty((2, cap + 1), dtype=np.float32)
-    for k in range(cap + 1):
-        lut[0, k] = _phi_iso(float(k), False, h, band)
-        lut[1, k] = _phi_iso(float(k), True, h, band)
+    stride = cap + 1
+    lut = np.empty(2 * stride, dtype=np.float32)  # outside, then inside
+    for k in range(stride):
+        lut[k] = _phi_iso(float(k), False, h, band)
+        lut[stride + k] = _phi_iso(float(k), True, h, band)
     fcap = np.float32(cap)
     for i in range(sq.size):
         v = sq[i]
         k = int(v) if v < fcap else cap  # inf included
-        sq[i] = lut[1, k] if occ[i] != 0 else lut[0, k]
+        sq[i] = lut[k + stride * (occ[i] != 0)]
 
 
 @njit
