@@ -246,15 +246,16 @@ class SimulatedREMS(Robot):
         self._model = model
         self._control_rate_hz = check_positive("control_rate_hz", control_rate_hz)
         self.time_constant = check_positive("time_constant", time_constant)
-        self.encoder_noise = check_positive("encoder_noise", encoder_noise, allow_zero=True)
-        self.velocity_noise = check_positive("velocity_noise", velocity_noise, allow_zero=True)
+        self._nq = int(model.nq)
+        self._draws = 0  # noise draws per reading (n per noisy signal)
+        self.encoder_noise = encoder_noise
+        self.velocity_noise = velocity_noise
         self.command_timeout_s = float(command_timeout_s)
         if math.isnan(self.command_timeout_s) or self.command_timeout_s <= 0:
             raise ConfigError("command_timeout_s", command_timeout_s, "must be > 0 (math.inf disables the watchdog)")
         self._lo = np.array(model.q_lower, dtype=np.float64)
         self._hi = np.array(model.q_upper, dtype=np.float64)
         self._vmax = np.array(model.velocity_limits, dtype=np.float64)
-        self._nq = int(model.nq)
         if self._nq != int(model.nv):
             raise ConfigError(
                 "model", getattr(model, "name", model), "SimulatedREMS needs nq == nv (no free-flyer joints)"
@@ -282,6 +283,26 @@ class SimulatedREMS(Robot):
         self._last_command_t = float(t0)
 
     # ------------------------------------------------------------------ simulator side
+    @property
+    def encoder_noise(self) -> float:
+        """Standard deviation of the reported joint positions [rad or m] (assignable)."""
+        return self._enc
+
+    @encoder_noise.setter
+    def encoder_noise(self, value: float) -> None:
+        self._enc = check_positive("encoder_noise", value, allow_zero=True)
+        self._draws = self._nq * ((self._enc > 0) + (getattr(self, "_vel", 0.0) > 0))
+
+    @property
+    def velocity_noise(self) -> float:
+        """Standard deviation of the reported joint velocities [rad/s or m/s] (assignable)."""
+        return self._vel
+
+    @velocity_noise.setter
+    def velocity_noise(self, value: float) -> None:
+        self._vel = check_positive("velocity_noise", value, allow_zero=True)
+        self._draws = self._nq * ((self._enc > 0) + (self._vel > 0))
+
     @property
     def t(self) -> float:
         """Hardware time [s] (advanced by :meth:`advance`)."""
@@ -363,9 +384,7 @@ class SimulatedREMS(Robot):
     def read_state(self) -> JointState:
         """Encoder reading at the current hardware time (noisy q and dq; kernel :func:`rems_read`)."""
         self._seq += 1
-        n = self._nq
-        enc, vel = self.encoder_noise, self.velocity_noise
-        need = (n if enc > 0 else 0) + (n if vel > 0 else 0)
+        need = self._draws
         if self._zi + need > self._z.shape[0]:  # next block; the leftover draws come first
             fresh = self._rng.standard_normal(_NOISE_BLOCK * max(need, 1))
             self._z = np.concatenate((self._z[self._zi :], fresh))
@@ -374,7 +393,7 @@ class SimulatedREMS(Robot):
         k = out.k + 1
         if k == _ROWS:
             k = out.new_block()
-        self._zi = rems_read(X.w, X.k, self._z, self._zi, enc, vel, out.w, k)
+        self._zi = rems_read(X.w, X.k, self._z, self._zi, self._enc, self._vel, out.w, k)
         out.k = k
         r = out.r
         return _joint_state(self._t, self._seq, r[k, 0], r[k, 1])
