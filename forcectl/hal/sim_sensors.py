@@ -75,6 +75,7 @@ FaultKind = Literal["nan", "inf", "stuck", "status", "spike", "offset", "drift",
 _KINDS: tuple[str, ...] = ("nan", "inf", "stuck", "status", "spike", "offset", "drift", "dropout")
 _EPS_T = 1e-9  # tolerance when comparing times on the sample grid [s]
 _NOISE_BLOCK = 512  # measurements per block of Gaussian draws
+_wrench_sample = WrenchSample.unchecked
 
 # rows of a sensor's state array S (6 columns): truth, bias, raw scratch, then the parameters
 # (noise std, drift intensity, saturation level, resolution, tare offset), a book-keeping row
@@ -536,7 +537,7 @@ class SimulatedForceSensor(ForceSensor):
             z = self._z
             zi = self._zi
             lost = False
-        active = self.faults.active(tk) if len(self.faults) else None
+        active = self.faults.active(tk) if self.faults._faults else None
         out = np.empty(6)
         if not active:
             zi, sat = sensor_measure(self._S, z, zi, dt, out)
@@ -566,7 +567,7 @@ class SimulatedForceSensor(ForceSensor):
             if prev is not None:
                 self._queue.append((tk + self.latency_s, prev))
                 return
-        sample = WrenchSample.unchecked(self._name, tk, seq, out, self._frame, status)
+        sample = _wrench_sample(self._name, tk, seq, out, self._frame, status)
         self._queue.append((tk + self.latency_s, sample))
 
     def _apply_faults(
