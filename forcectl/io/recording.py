@@ -34,7 +34,6 @@ import base64
 import json
 import math
 import numbers
-import operator
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -304,7 +303,9 @@ class SessionRecorder:
                 str(self.path), f"write_flat row has {len(row)} values, expected {len(self._cols)} columns"
             )
         t = row[self._t_index]
-        if not isinstance(t, numbers.Real) or isinstance(t, bool) or not math.isfinite(t) or t < self._last_t:
+        if not (type(t) is float or (isinstance(t, numbers.Real) and not isinstance(t, bool))) or not (
+            math.isfinite(t) and t >= self._last_t
+        ):
             raise RecordingError(str(self.path), f"tick field 't' must be a finite non-decreasing time [s], got {t!r}")
         tf = float(t)
         self._last_t = tf
@@ -342,15 +343,18 @@ class SessionRecorder:
         columns: dict[str, Any] = {}
         try:
             if self.tick_format == "binary":
+                # column-wise in one transpose (every row of a batch has len(cols) values); numeric columns
+                # as one (n_numeric, n_rows) float64 block whose rows are the packed columns
+                by_col = list(zip(*rows, strict=True))
                 numeric = [i for i, k in enumerate(self._types) if k in ("number", "integer")]
                 packed: dict[int, str] = {}
                 if numeric:
-                    pick = operator.itemgetter(*numeric)
-                    arr = np.array([pick(r) for r in rows], dtype="<f8").reshape(len(rows), len(numeric))
+                    arr = np.array([by_col[i] for i in numeric], dtype="<f8")
                     for j, i in enumerate(numeric):
-                        packed[i] = base64.b64encode(np.ascontiguousarray(arr[:, j]).tobytes()).decode()
+                        packed[i] = base64.b64encode(arr[j].tobytes()).decode()
                 for i, name in enumerate(cols):
-                    columns[name] = packed[i] if i in packed else [_scalar(r[i]) for r in rows]
+                    # other columns as they are: numpy scalars go through json.dumps' default (_json_default)
+                    columns[name] = packed[i] if i in packed else list(by_col[i])
             else:
                 columns = dict(zip(cols, map(list, zip(*rows, strict=True)), strict=True))
             msg = {
