@@ -120,6 +120,9 @@ class ClassifierResult(NamedTuple):
     fallback: bool
 
 
+_new_result = tuple.__new__
+
+
 class StructureClassifier:
     """Decide the operating structure from distances and |F_T|.
 
@@ -188,19 +191,34 @@ class StructureClassifier:
         For callers that ran the rule's kernel (:func:`_classify_k`) themselves,
         such as the digital twin's fused tick; :meth:`classify` uses it too.
         """
+        # tuple.__new__ directly: the NamedTuple's own __new__ is one more Python call per tick
         if op >= 0:
             U = self._thresholds[op]
-            return ClassifierResult(
-                op, self._names[op], U, self._limits[op], closest, self._names[closest], closest_distance, True, False
+            return _new_result(
+                ClassifierResult,
+                (
+                    op,
+                    self._names[op],
+                    U,
+                    self._limits[op],
+                    closest,
+                    self._names[closest],
+                    closest_distance,
+                    True,
+                    False,
+                ),
             )
-        return ClassifierResult(
-            None,
-            None,
-            self._fallback_U,
-            self._fallback_limit,
-            closest,
-            self._names[closest],
-            closest_distance,
-            in_contact,
-            in_contact,
+        return _new_result(
+            ClassifierResult,
+            (
+                None,
+                None,
+                self._fallback_U,
+                self._fallback_limit,
+                closest,
+                self._names[closest],
+                closest_distance,
+                in_contact,
+                in_contact,
+            ),
         )

@@ -461,7 +461,7 @@ class DigitalTwin:
             cls.name,
             cls,
             touched > 0,
-            self._contact_names(touched, mask),
+            self._contacts.get(mask) or self._contact_names(touched, mask) if touched else (),
             nrm,
             self._injury,
             self._removed,
