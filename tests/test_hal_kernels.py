@@ -403,6 +403,7 @@ def test_advance_with_pose_is_advance_then_tool_pose(compiled):
         np.testing.assert_array_equal(p, p_ref)
         np.testing.assert_array_equal(R, R_ref)
         assert np.array_equal(q, a.true_state.q) and not q.flags.writeable
+        assert np.array_equal(a.true_q, q) and not a.true_q.flags.writeable
     with pytest.raises(InputError, match="dt"):
         a.advance_with_pose(0.0, p, R)
 
