@@ -303,11 +303,11 @@ class SessionRecorder:
                 str(self.path), f"write_flat row has {len(row)} values, expected {len(self._cols)} columns"
             )
         t = row[self._t_index]
-        if not (type(t) is float or (isinstance(t, numbers.Real) and not isinstance(t, bool))) or not (
-            math.isfinite(t) and t >= self._last_t
-        ):
+        if not (type(t) is float or (isinstance(t, numbers.Real) and not isinstance(t, bool))):
             raise RecordingError(str(self.path), f"tick field 't' must be a finite non-decreasing time [s], got {t!r}")
         tf = float(t)
+        if not (math.isfinite(tf) and tf >= self._last_t):
+            raise RecordingError(str(self.path), f"tick field 't' must be a finite non-decreasing time [s], got {t!r}")
         self._last_t = tf
         if not self._rows:
             self._batch_t0 = tf
