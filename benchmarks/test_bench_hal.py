@@ -30,7 +30,6 @@ import forcectl.sim.surgeons as surg_new
 from forcectl.admittance import RobotModel
 from forcectl.hal import WrenchModel
 from forcectl.sim.plan import DrillingPlan
-from forcectl.sim.runner import wrist_truth
 from forcectl.twin.phantom import temporal_bone_phantom
 
 BASELINE = "aa14ac3"  # the last commit before the hal kernels
@@ -60,6 +59,7 @@ def versions():
         sens=_load_baseline("forcectl/hal/sim_sensors.py", "forcectl.hal"),
         est=_load_baseline("forcectl/hal/estimation.py", "forcectl.hal"),
         surg=_load_baseline("forcectl/sim/surgeons.py", "forcectl.sim"),
+        runner=_load_baseline("forcectl/sim/runner.py", "forcectl.sim"),  # its float-level wrist_truth
         new_truth=False,
     )
     new = types.SimpleNamespace(rems=rems_new, sens=sens_new, est=est_new, surg=surg_new, new_truth=True)
@@ -132,7 +132,7 @@ class Rig:
             self.wm.truth_unchecked(p_S, R_S, p_T, R_T, F_H, F_T, self.W, self.D)
             W, D = self.W, self.D
         else:
-            W = wrist_truth(p_S, R_S, p_T, F_H, F_T, self.mg, self.com)
+            W = self.v.runner.wrist_truth(p_S, R_S, p_T, F_H, F_T, self.mg, self.com)
             D = np.zeros(6)
             D[:3] = R_T.T @ F_T
         b = pc()

@@ -366,7 +366,8 @@ class SituationalAwareController:
         try:
             p, _R, J = self.model.tip_and_jacobian(qv)
             if self.twin is not None:
-                twin_state = self.twin.update(p, force_norm, tt)
+                # p from the forward kinematics of a validated q; t and |F_T| checked by the safety layer
+                twin_state = self.twin.update_unchecked(float(p[0]), float(p[1]), float(p[2]), force_norm, tt)
                 cls = twin_state.classification
                 d = twin_state.distances
             else:

@@ -20,7 +20,6 @@ from forcectl.hal.estimation import ForceEstimator, SteadyStateKalman, estimator
 from forcectl.hal.sim_rems import rems_advance, rems_command
 from forcectl.hal.sim_sensors import SimulatedForceSensor
 from forcectl.hal.wrench import rotate_wrench, sensor_truth, transport_wrench, wrist_truth_into
-from forcectl.sim.runner import wrist_truth
 
 MODEL = RobotModel.rems()
 
@@ -268,7 +267,7 @@ def test_estimator_output_is_the_filtered_and_extrapolated_model():
 # -- wrench model -----------------------------------------------------------------------------------------
 
 
-def test_sensor_truth_against_the_runner_and_the_transport_form():
+def test_sensor_truth_against_the_transport_form():
     wm = WrenchModel(MODEL)
     mg = wm.tool.mass * wm.tool.gravity
     com = np.asarray(wm.tool.com, dtype=np.float64)
@@ -280,8 +279,6 @@ def test_sensor_truth_against_the_runner_and_the_transport_form():
         F_H, F_T = rng.standard_normal(6), rng.standard_normal(3)
         W, D = np.empty(6), np.empty(6)
         sensor_truth(p_S, R_S, p_T, R_T, F_H, F_T, mg, com, W, D)
-        runner = wrist_truth(p_S, R_S, p_T, F_H, F_T, tuple(mg), tuple(com))
-        np.testing.assert_allclose(W, runner, rtol=0, atol=1e-14)
         # the docstring's form: transport to the sensor origin, rotate to its axes, add the tool weight
         w = transport_wrench(F_H, p_T - p_S) + np.r_[F_T, np.cross(p_T - p_S, F_T)]
         g = R_S.T @ mg

@@ -58,7 +58,7 @@ from .plan import DrillingPlan
 from .surgeons import SimulatedSurgeon, SurgeonProfile, surgeon_profile
 from .world import DrillingWorld, Material, default_materials
 
-__all__ = ["RateLimiter", "SessionResult", "TickStats", "placement", "run_session", "wrist_truth"]
+__all__ = ["RateLimiter", "SessionResult", "TickStats", "placement", "run_session"]
 
 PHYSICS_RATE_HZ = 1000.0
 CONTROL_RATE_HZ = 500.0
@@ -183,10 +183,6 @@ def placement(plan: DrillingPlan, tip_neutral_base: NDArray[np.float64]) -> NDAr
 # -- the session ------------------------------------------------------------------------------------
 
 
-def _cross(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, float, float]:
-    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
-
-
 @njit
 def _tip_step(
     q: NDArray[np.float64],
@@ -260,35 +256,6 @@ def _sense_truth(
     """True wrist (``W``) and drill (``D``) readings: the sensor frame's pose, then :func:`forcectl.hal.wrench.sensor_truth`."""
     frame_pose_kernel(q, tab, G, row_S, p_S, R_S)
     sensor_truth(p_S, R_S, p_b, R_b, F_H_b, F_T_b, mg, com, W, D)
-
-
-def wrist_truth(
-    p_S: NDArray[np.float64],
-    R_S: NDArray[np.float64],
-    p_T: NDArray[np.float64],
-    F_H: NDArray[np.float64],
-    F_T: NDArray[np.float64],
-    mg: tuple[float, ...],
-    com: tuple[float, ...],
-) -> NDArray[np.float64]:
-    """True wrist-sensor wrench (sensor axes, about its origin): the model of ``hal.WrenchModel.wrist_at``.
-
-    ``f = R_S^T (f_H + F_T + m g)``,
-    ``tau = R_S^T (tau_H + r x (f_H + F_T)) + c_S x R_S^T m g``, ``r = p_T - p_S``,
-    written out on floats (the hot path of the 200 Hz sensor feed; equivalence is tested).
-    """
-    fh = F_H.tolist()
-    ft = F_T.tolist()
-    f = (fh[0] + ft[0], fh[1] + ft[1], fh[2] + ft[2])
-    r = (p_T - p_S).tolist()
-    rxf = _cross(r, f)
-    tau = (fh[3] + rxf[0], fh[4] + rxf[1], fh[5] + rxf[2])
-    Rt = R_S.T
-    fs = Rt @ np.array((f[0] + mg[0], f[1] + mg[1], f[2] + mg[2]))
-    gs = (Rt @ np.array(mg)).tolist()
-    ts = Rt @ np.array(tau)
-    cg = _cross(com, gs)
-    return np.array((fs[0], fs[1], fs[2], ts[0] + cg[0], ts[1] + cg[1], ts[2] + cg[2]))
 
 
 _DERIVED: dict[int, tuple[weakref.ref[Anatomy], dict[Any, Any]]] = {}
@@ -590,8 +557,6 @@ def run_session(
     names = table.names
     C = controller.gain_params.contact_threshold
     sensor_frame = wmodel.sensor_frame
-    mg = tuple((wmodel.tool.mass * wmodel.tool.gravity).tolist())
-    com = tuple(np.asarray(wmodel.tool.com, dtype=np.float64).tolist())
 
     recorder = None
     if recording is not None:
@@ -633,8 +598,8 @@ def run_session(
         raise ConfigError("robot_model", model.source, "the simulator needs the compiled serial-chain kinematics")
     tab, G_k, row_T = tables
     row_S = tables_S[2]
-    mg_a = np.array(mg, dtype=np.float64)
-    com_a = np.array(com, dtype=np.float64)
+    mg_a = np.ascontiguousarray(wmodel.tool.mass * wmodel.tool.gravity, dtype=np.float64)  # tool weight [N]
+    com_a = np.ascontiguousarray(wmodel.tool.com, dtype=np.float64)  # its centre, sensor frame [m]
     p_b_arr = np.empty(3)  # tool tip, base frame (written in place each physics step)
     R_b_arr = np.empty((3, 3))
     p_pat = np.empty(3)  # tool tip, patient frame, and its finite-difference velocity
@@ -661,7 +626,7 @@ def run_session(
         t += dt
         robot.advance(dt)
         if t >= next_sensor - 1e-9:
-            q = robot.true_state.q
+            q = robot.true_q
             _tip_step(q, tab, G_k, row_T, R_pb, t_pb, aligned, PHYSICS_RATE_HZ, p_b_arr, R_b_arr, p_pat, v_pat)
             sense(t, q)  # F_H_b and F_T_b are zero: nobody holds the tool, nothing touched
             next_sensor += sensor_period
@@ -694,7 +659,7 @@ def run_session(
         bar.start()
         task = bar.add_task(f"{profile.name} {'with' if assist else 'w/o'} s{seed}", total=n_steps)
     pc = time.perf_counter
-    q = robot.true_state.q
+    q = robot.true_q
     _tip_step(q, tab, G_k, row_T, R_pb, t_pb, aligned, PHYSICS_RATE_HZ, p_b_arr, R_b_arr, p_pat, v_pat)
     felt = 0.0
     drill_on = True
@@ -723,7 +688,7 @@ def run_session(
             t = t_start + k * dt
             c0 = pc()
             robot.advance(dt)
-            q = robot.true_state.q
+            q = robot.true_q
             _tip_step(q, tab, G_k, row_T, R_pb, t_pb, aligned, PHYSICS_RATE_HZ, p_b_arr, R_b_arr, p_pat, v_pat)
             c1 = pc()
             F_H_p = hand.hand_wrench_unchecked(t, p_pat, v_pat, felt)

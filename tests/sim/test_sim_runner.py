@@ -163,26 +163,6 @@ def test_latched_fault_is_reset_by_the_operator_once_the_cause_is_gone(phantom, 
     assert reset.fault_ticks < kept.fault_ticks
 
 
-def test_wrist_truth_equals_the_hal_wrench_model():
-    from forcectl.admittance import RobotModel
-    from forcectl.hal import WrenchModel
-    from forcectl.sim.runner import wrist_truth
-
-    model = RobotModel.rems()
-    wm = WrenchModel(model)
-    rng = np.random.default_rng(0)
-    lo, hi = np.asarray(model.q_lower), np.asarray(model.q_upper)
-    mg = tuple((wm.tool.mass * wm.tool.gravity).tolist())
-    com = tuple(np.asarray(wm.tool.com).tolist())
-    for _ in range(20):
-        q = lo + (hi - lo) * rng.random(lo.shape)
-        p_S, R_S = (np.asarray(a) for a in model.frame_pose(q, wm.sensor_frame))
-        p_T, _ = model.tool_pose(q)
-        F_H, F_T = rng.normal(size=6), rng.normal(size=3)
-        ref = wm.wrist_at(p_S, R_S, np.asarray(p_T), F_H, F_T)
-        assert np.allclose(wrist_truth(p_S, R_S, np.asarray(p_T), F_H, F_T, mg, com), ref, atol=1e-12)
-
-
 class _StepClock:
     """An injected clock whose every reading advances by ``step`` seconds."""
 
