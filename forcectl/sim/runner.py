@@ -461,7 +461,8 @@ def run_session(
             every tick and the critical-structure fields never change, so the
             operating structure does not depend on this rate; only the reported
             distance to bone away from contact lags the removal by at most one
-            period. At 50 Hz the refresh is about a third of a session's time.
+            period. A refresh costs about 0.3 ms (the band-limited kernel over the
+            drilled region), so 50 Hz adds about 12 ms per simulated second.
         realtime: Pace the control ticks on ``clock`` with a :class:`RateLimiter`
             (hardware-in-the-loop style); default False (as fast as possible). Each tick
             is also timed for the safety layer's deadline monitor (longer than 2 periods:
