@@ -52,7 +52,7 @@ from ..admittance._chain import frame_pose_kernel
 from ..classifier import _classify_k
 from ..errors import ConfigError, SafetyFault
 from ..hal.base import Clock
-from ..hal.wrench import sensor_truth
+from ..hal.wrench import sensor_truth_q
 from ..twin.anatomy import Anatomy
 from .plan import DrillingPlan
 from .surgeons import SimulatedSurgeon, SurgeonProfile, surgeon_profile
@@ -234,28 +234,6 @@ def _to_base(
             F_T_b[i] = R_bp[i, 0] * f_pat[0] + R_bp[i, 1] * f_pat[1] + R_bp[i, 2] * f_pat[2]
             F_H_b[i] = R_bp[i, 0] * h_pat[0] + R_bp[i, 1] * h_pat[1] + R_bp[i, 2] * h_pat[2]
             F_H_b[3 + i] = R_bp[i, 0] * h_pat[3] + R_bp[i, 1] * h_pat[4] + R_bp[i, 2] * h_pat[5]
-
-
-@njit
-def _sense_truth(
-    q: NDArray[np.float64],
-    tab: NDArray[np.float64],
-    G: int,
-    row_S: int,
-    p_b: NDArray[np.float64],
-    R_b: NDArray[np.float64],
-    F_H_b: NDArray[np.float64],
-    F_T_b: NDArray[np.float64],
-    mg: NDArray[np.float64],
-    com: NDArray[np.float64],
-    p_S: NDArray[np.float64],
-    R_S: NDArray[np.float64],
-    W: NDArray[np.float64],
-    D: NDArray[np.float64],
-) -> None:
-    """True wrist (``W``) and drill (``D``) readings: the sensor frame's pose, then :func:`forcectl.hal.wrench.sensor_truth`."""
-    frame_pose_kernel(q, tab, G, row_S, p_S, R_S)
-    sensor_truth(p_S, R_S, p_b, R_b, F_H_b, F_T_b, mg, com, W, D)
 
 
 _DERIVED: dict[int, tuple[weakref.ref[Anatomy], dict[Any, Any]]] = {}
@@ -607,13 +585,12 @@ def run_session(
     v_pat = np.zeros(3)
     F_T_b = np.zeros(3)  # true tissue force and hand wrench, base axes
     F_H_b = np.zeros(6)
-    p_S_arr = np.empty(3)
-    R_S_arr = np.empty((3, 3))
+    S_scratch = np.empty((4, 3))  # the wrist sensor's pose [p_S; R_S], scratch of sensor_truth_q
     W_true = np.empty(6)
     D_true = np.empty(6)
 
     def sense(t: float, q: NDArray[np.float64]) -> None:
-        _sense_truth(q, tab, G_k, row_S, p_b_arr, R_b_arr, F_H_b, F_T_b, mg_a, com_a, p_S_arr, R_S_arr, W_true, D_true)
+        sensor_truth_q(q, tab, G_k, row_S, p_b_arr, R_b_arr, F_H_b, F_T_b, mg_a, com_a, S_scratch, W_true, D_true)
         wrist.set_truth(t, W_true)
         drill.set_truth(t, D_true)
 
