@@ -5,11 +5,10 @@ Every tick is timed: a tick whose duration (end - begin) exceeds
 previous tick ended (the loop was not scheduled), is a deadline miss; ``max_consecutive`` misses in a row (default 5) trip a fault. A tick on
 time resets the run of misses.
 
-The monitor also gives the loop its schedule, computed from the previous
-deadline rather than from "now" (which drifts): deadline k is
-``t_start + k * period``; when a tick overruns one or more deadlines those are
-counted as ``overruns`` and skipped, so the loop does not try to catch up with a
-burst of short ticks.
+The monitor only watches; pacing the loop (each deadline from the previous
+one, no drift, missed deadlines skipped and counted) is the job of one class,
+:class:`forcectl.sim.RateLimiter`, which the real-time runner uses together
+with this monitor.
 """
 
 from __future__ import annotations
@@ -71,16 +70,14 @@ class DeadlineMonitor:
         self.reset()
 
     def reset(self) -> None:
-        """Forget the history (counts, schedule)."""
+        """Forget the history (counts)."""
         self._begin: float | None = None
         self._prev_begin: float | None = None
         self._prev_end: float | None = None
         self._consecutive = 0
         self.misses = 0
         self.ticks = 0
-        self.overruns = 0
         self.max_duration_s = 0.0
-        self._next: float | None = None
         self.last: DeadlineStatus | None = None
 
     # -- clock-driven use -------------------------------------------------------
@@ -131,19 +128,3 @@ class DeadlineMonitor:
     def consecutive(self) -> int:
         """Misses in a row so far."""
         return self._consecutive
-
-    # -- schedule -------------------------------------------------------------------
-    def next_deadline(self, now: float) -> float:
-        """The next tick start on the fixed grid t_start + k * period after ``now`` [s].
-
-        The first call fixes t_start = now. Grid points already passed are
-        skipped and counted in ``overruns``.
-        """
-        if self._next is None:
-            self._next = now
-        self._next += self.period_s
-        if now > self._next:
-            skipped = math.floor((now - self._next) / self.period_s) + 1
-            self.overruns += skipped
-            self._next += skipped * self.period_s
-        return self._next

@@ -136,14 +136,6 @@ def test_deadline_monitor_flags_a_late_start():
     assert not mon.record(0.0060, 0.0065).missed
 
 
-def test_deadline_schedule_from_previous_deadline_counts_overruns():
-    mon = DeadlineMonitor(0.002)
-    assert mon.next_deadline(0.0) == pytest.approx(0.002)
-    assert mon.next_deadline(0.0021) == pytest.approx(0.004)  # no drift from "now"
-    assert mon.next_deadline(0.0095) == pytest.approx(0.010)  # 0.006 and 0.008 were missed
-    assert mon.overruns == 2
-
-
 def test_deadline_input_checks():
     mon = DeadlineMonitor(0.002)
     with pytest.raises(InputError):
