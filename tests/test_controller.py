@@ -112,3 +112,13 @@ def test_custom_gain_params_are_used(model):
     assert r.sigma == 2.0
     r = ctl.step(0.002, model.q_neutral, F_H, [0, 0, 0.25], FAR)
     assert r.regime == "contact"
+
+
+def test_history_keeps_the_last_50_ticks_oldest_first(model):
+    ctl = make(model)
+    q = model.q_neutral
+    results = [ctl.step(0.002 * k, q, F_H, [0, 0, 0.1], FAR) for k in range(60)]
+    hist = ctl.history
+    assert len(hist) == 50
+    assert [r.t for r in hist] == [r.t for r in results[10:]]
+    assert all(a is b for a, b in zip(hist, results[10:], strict=True))  # the results themselves, no copies
