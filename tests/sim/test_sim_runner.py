@@ -215,3 +215,77 @@ def test_plan_and_true_fields_are_built_once_per_anatomy():
 
     gc.collect()
     assert len(runner._DERIVED) == n - 1  # entries go with their anatomy
+
+
+def test_runner_kernels_against_numpy():
+    from forcectl.admittance import RobotModel
+    from forcectl.sim.runner import _tip_step, _to_base
+
+    model = RobotModel.rems()
+    tab, G, row = model.kernel_tables()
+    rng = np.random.default_rng(4)
+    a = rng.standard_normal(3)
+    R_pb = _rotation(a / np.linalg.norm(a), 0.7)
+    t_pb = rng.standard_normal(3) * 0.01
+    for aligned in (True, False):
+        R = np.eye(3) if aligned else R_pb
+        p_b, R_b, p_pat, v_pat = np.empty(3), np.empty((3, 3)), np.zeros(3), np.empty(3)
+        prev = p_pat.copy()
+        for _ in range(5):
+            q = model.q_lower + (model.q_upper - model.q_lower) * rng.random(model.nq)
+            assert _tip_step(q, tab, G, row, R, t_pb, aligned, 1000.0, p_b, R_b, p_pat, v_pat)
+            p_ref, R_ref = model.tool_pose(q)
+            np.testing.assert_allclose(p_b, p_ref, atol=1e-15)
+            np.testing.assert_allclose(R_b, R_ref, atol=1e-15)
+            np.testing.assert_allclose(p_pat, R @ p_ref + t_pb, atol=1e-15)
+            np.testing.assert_allclose(v_pat, (R @ p_ref + t_pb - prev) * 1000.0, atol=1e-12)
+            prev = p_pat.copy()
+        f, h = rng.standard_normal(3), rng.standard_normal(6)
+        F_T, F_H = np.empty(3), np.empty(6)
+        _to_base(R.T, aligned, f, h, F_T, F_H)
+        np.testing.assert_allclose(F_T, R.T @ f, atol=1e-15)
+        np.testing.assert_allclose(F_H, np.r_[R.T @ h[:3], R.T @ h[3:]], atol=1e-15)
+    q_bad = np.full(model.nq, np.nan)
+    assert not _tip_step(q_bad, tab, G, row, R_pb, t_pb, False, 1000.0, p_b, R_b, p_pat, v_pat)
+
+
+def _rotation(axis, angle):
+    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
+_INTERPRETED = r"""
+import json, sys
+from forcectl.sim import run_session
+r = run_session(None, "novice", True, seed=2, duration=0.1, recording=sys.argv[1], progress=False)
+print(json.dumps({"sigma": r.mean_sigma, "removed": r.removed_volume_mm3}))
+"""
+
+
+def test_session_interpreted_equals_compiled(tmp_path):
+    """NUMBA_DISABLE_JIT=1 runs every kernel of a session as Python: the same recorded session up to rounding."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    from forcectl.io import read_recording
+
+    out = {}
+    for mode in ("0", "1"):
+        path = tmp_path / f"s{mode}.mcap"
+        env = dict(os.environ, NUMBA_DISABLE_JIT=mode)
+        proc = subprocess.run(
+            [sys.executable, "-c", _INTERPRETED, str(path)], capture_output=True, text=True, env=env, timeout=900
+        )
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        out[mode] = (json.loads(proc.stdout.strip().splitlines()[-1]), read_recording(path).ticks)
+    (a, ta), (b, tb) = out["0"], out["1"]
+    assert a["sigma"] == pytest.approx(b["sigma"], abs=1e-12)
+    assert a["removed"] == pytest.approx(b["removed"], rel=1e-9, abs=1e-12)
+    assert list(ta.columns) == list(tb.columns) and len(ta) == len(tb) == 50
+    for c in ta.columns:
+        if ta[c].dtype.kind == "f":
+            np.testing.assert_allclose(ta[c].to_numpy(), tb[c].to_numpy(), rtol=1e-9, atol=1e-9, err_msg=c)
+        else:
+            assert ta[c].tolist() == tb[c].tolist(), c
