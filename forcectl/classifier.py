@@ -165,6 +165,7 @@ class StructureClassifier:
         self._fallback_limit = self._fallback_U + self._safety_margin
         # the kernel's table: margins, thresholds, tie-break rank, critical flag (rows)
         self._cp = np.array([self._margins, self._thresholds, self._tie_rank, self._critical], dtype=np.float64)
+        self._cp.setflags(write=False)
 
     def classify(self, distances: ArrayLike, force_norm: float) -> ClassifierResult:
         """Classify one tick.
@@ -184,6 +185,18 @@ class StructureClassifier:
         if not math.isfinite(F) or F < 0:
             raise InputError("force_norm", "must be finite and >= 0", value=force_norm)
         return self.result(op, closest, float(d[closest]), F > self.contact_threshold)
+
+    @property
+    def rule_table(self) -> tuple[NDArray[np.float64], bool]:
+        """``(cp, critical_first)`` for running the rule's kernel from compiled code.
+
+        ``cp`` (4, n), read-only: margins [m], thresholds [N], tie-break rank and
+        critical flag (1.0 / 0.0) per structure; ``critical_first``: the rule in
+        use. ``_classify_k(d, F, contact_threshold, cp, critical_first)`` is then
+        exactly :meth:`classify`'s decision (the digital twin's fused tick and
+        the simulator's ground truth call it so).
+        """
+        return self._cp, self._critical_first
 
     def result(self, op: int, closest: int, closest_distance: float, in_contact: bool) -> ClassifierResult:
         """The :class:`ClassifierResult` of a decided tick (operating index or -1, closest index).

@@ -310,8 +310,7 @@ class _TrueOperating:
         self.names = table.names
         self.C = float(contact_threshold)
         # the classifier's rule table and mode, for its kernel (the same rule as StructureClassifier.classify)
-        self._cp = self.classifier._cp
-        self._critical_first = bool(self.classifier._critical_first)
+        self._cp, self._critical_first = self.classifier.rule_table
         self._d = np.empty(len(table))
         self._g = np.empty(3)
 
