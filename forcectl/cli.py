@@ -331,15 +331,16 @@ def _cmd_demo(o: dict[str, Any]) -> int:
     con = _console()
     con.print(
         f"simulating {o['duration']:g} s of a {o['profile']} surgeon on {anatomy.label}, without and with "
-        "assistance (same seed, same surgeon; in parallel when Dask is installed) ..."
+        "assistance (same seed, same surgeon) ..."
     )
-    # the demo is the smallest study: one profile, one seed, both conditions, one worker per session
+    # the demo is the smallest study: one profile, one seed, both conditions, run in this process (a
+    # 20 s session takes about a second; starting a Dask cluster would cost more than it saves)
     result = run_study(
         profiles=(o["profile"],),
         seeds=[o["seed"]],
         duration=o["duration"],
         anatomy=anatomy,
-        workers=2,
+        serial=True,
         out_dir=out,
         table=table,
         operating_column=o["operating_column"],
