@@ -96,6 +96,66 @@ def test_controller_tick_with_twin(benchmark, phantom):
         t[0] += 2e-3
         return ctl.step(t[0], q, F_H, F_T)
 
+    for _ in range(200):  # load every kernel before pytest-benchmark calibrates its rounds
+        tick()
+    res = benchmark(tick)
+    assert res.fault is None and res.operating is not None
+
+
+@pytest.mark.benchmark(group="controller-tick")
+def test_estimation_and_controller_tick_with_twin(benchmark, phantom):
+    """The issue's tick: estimation (from raw wrist and drill samples) + twin + gains + QP, with safety.
+
+    Also timed: feeding the two simulated sensors (``set_truth``, about 4 us each
+    when a sample is due), so this is an upper bound of estimation + controller.
+    Sensor samples come from the simulated sensors at 200 Hz on a constant truth
+    (hand pushing down 1 N, 0.9 N of tissue force); between samples the
+    estimator predicts, as in a session.
+    """
+    from forcectl.hal import SimulatedDrillSensor, SimulatedWristSensor, WrenchModel
+    from forcectl.hal.estimation import ForceEstimator
+    from forcectl.safety import SafetySupervisor
+
+    model = RobotModel.rems()
+    q = np.array(model.q_neutral, dtype=np.float64)
+    tip, _ = model.tool_pose(q)
+    T = np.eye(4)
+    T[:3, 3] = np.array([0.0, 0.0, 1e-3 - 0.2e-3]) - np.asarray(tip)  # tip 0.2 mm into the cortical shell
+    wm = WrenchModel(model)
+    wrist, drill = SimulatedWristSensor(seed=1), SimulatedDrillSensor(seed=2)
+    sup = SafetySupervisor.for_model(
+        model,
+        None,
+        2e-3,
+        sensors=(wrist.name, drill.name),
+        calibrated_ranges={wrist.name: wrist.calibrated_range, drill.name: drill.calibrated_range},
+        n_structures=len(phantom.structures),
+    )
+    ctl = SituationalAwareController(model, twin=DigitalTwin(phantom, registration=T), assist=True, safety=sup)
+    est = ForceEstimator(model, tool_mass=wm.tool.mass, tool_com=wm.tool.com)
+    W0, D0 = wm.wrist(q, np.zeros(6), np.zeros(3)), wm.drill(q, np.zeros(3))
+    tare_w, tare_d = [], []
+    for k in range(1, 41):  # 0.2 s of tare, nobody holding the tool
+        tare_w.append(wrist.set_truth(k * 5e-3, W0))
+        tare_d.append(drill.set_truth(k * 5e-3, D0))
+    est.tare(q, [s for s in tare_w if s is not None][-8:], [s for s in tare_d if s is not None][-8:])
+    sup.mark_tared(wrist.name, np.zeros(model.nv))
+    sup.mark_tared(drill.name, np.zeros(model.nv))
+    F_H = np.array([0.0, 0.0, -1.0, 0.0, 0.0, 0.0])
+    F_T = np.array([0.0, 0.0, 0.9])
+    W, D = wm.wrist(q, F_H, F_T), wm.drill(q, F_T)
+    t = [0.2]
+    ctl.engage(t[0], q)
+    names = (wrist.name, drill.name)
+
+    def tick():
+        t[0] += 2e-3
+        ws, ds = wrist.set_truth(t[0], W), drill.set_truth(t[0], D)
+        e = est.update(t[0], q, ws, ds)
+        return ctl.step(t[0], q, e.F_H, e.F_T, samples={names[0]: ws, names[1]: ds})
+
+    for _ in range(200):  # settle the filter and load every kernel before timing
+        tick()
     res = benchmark(tick)
     assert res.fault is None and res.operating is not None
 
