@@ -580,7 +580,7 @@ def run_session(
     com_a = np.ascontiguousarray(wmodel.tool.com, dtype=np.float64)  # its centre, sensor frame [m]
     p_b_arr = np.empty(3)  # tool tip, base frame (written in place each physics step)
     R_b_arr = np.empty((3, 3))
-    p_pat = np.empty(3)  # tool tip, patient frame, and its finite-difference velocity
+    p_pat = np.zeros(3)  # tool tip, patient frame, and its finite-difference velocity
     v_pat = np.zeros(3)
     F_T_b = np.zeros(3)  # true tissue force and hand wrench, base axes
     F_H_b = np.zeros(6)
