@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import math
 import os
 import subprocess
 import sys
@@ -249,3 +250,49 @@ def test_solve_unchecked_equals_solve_and_still_checks_values():
         fast.solve(q, np.ones(6), 1.0, DT),
         atol=1e-12,
     )
+
+
+@pytest.mark.parametrize(
+    "sigma, dt", [(math.nan, DT), (math.inf, DT), (-1.0, DT), (1.0, 0.0), (1.0, math.nan), (1.0, -DT)]
+)
+def test_solve_unchecked_refuses_bad_sigma_and_dt_like_solve(sigma, dt):
+    model = RobotModel.rems()
+    s = AdmittanceSolver(model)
+    q = np.array(model.q_neutral)
+    J = model.jacobian(q)
+    with pytest.raises(ConfigError) as fast:
+        s.solve_unchecked(q, np.ones(6), sigma, dt, None, None, J)
+    with pytest.raises(ConfigError) as ref:
+        s.solve(q, np.ones(6), sigma, dt)
+    assert str(fast.value) == str(ref.value) and ("sigma" in str(ref.value) or "dt" in str(ref.value))
+
+
+@pytest.mark.parametrize("backend", ["boxqp", "daqp"])
+def test_solver_survives_pickle_and_deepcopy(backend):
+    import copy
+    import pickle
+
+    model = RobotModel.rems()
+    s = AdmittanceSolver(model, backend=backend)
+    q = np.array(model.q_neutral)
+    F = np.array([2.0, -1.0, 0.5, 0.0, 0.0, 0.0])
+    s.solve(q, F, 1.7, DT)
+    try:
+        copies = [pickle.loads(pickle.dumps(s)), copy.deepcopy(s)]
+    except (TypeError, pickle.PicklingError):
+        pytest.skip(f"the {backend} backend's workspace cannot be copied")
+    F2 = np.array([-1.0, 3.0, 0.0, 0.0, 0.1, 0.0])
+    ref_dq = s.solve(q, F2, 0.7, DT)
+    ref_qp = s.qp(q, F2, 0.7, DT)
+    for c in copies:
+        np.testing.assert_allclose(c.solve(q, F2, 0.7, DT), ref_dq, atol=1e-12)
+        for a, b in zip(c.qp(q, F2, 0.7, DT), ref_qp, strict=True):  # the views follow the copy's workspace
+            np.testing.assert_array_equal(a, b)
+        assert c.solve_result(q, F2, 0.7, DT).objective == pytest.approx(s.objective(q, F2, 0.7, ref_dq), abs=1e-15)
+
+
+def test_jacobian_of_a_non_finite_q_is_nan_not_garbage():
+    model = RobotModel.rems()
+    q = np.array(model.q_neutral)
+    q[1] = math.nan
+    assert np.isnan(model.jacobian_unchecked(q)).all()

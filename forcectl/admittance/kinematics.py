@@ -415,7 +415,8 @@ class RobotModel:
         ch = self._chain
         if ch is not None:
             J = np.empty(self._jshape)
-            frame_jacobian_kernel(q, ch.tab, ch.G, self._tool_row, self._p_scratch, self._R_scratch, J)
+            if not frame_jacobian_kernel(q, ch.tab, ch.G, self._tool_row, self._p_scratch, self._R_scratch, J):
+                J.fill(math.nan)  # non-finite q: NaN like Pinocchio, never uninitialised memory
             return J
         return pin.computeFrameJacobian(self._model, self._data, q, self._tool_id, _LWA)
 

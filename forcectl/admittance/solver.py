@@ -160,14 +160,9 @@ class AdmittanceSolver:
         self._cfg.setflags(write=False)
         # buffers reused every tick: H, f, lower, upper, b = -(sigma G F_H), views of one array
         self._wsp = np.zeros(nv * nv + 3 * nv + 6)
-        o = nv * nv
-        self._H = self._wsp[:o].reshape(nv, nv)
-        self._f = self._wsp[o : o + nv]
-        self._lower = self._wsp[o + nv : o + 2 * nv]
-        self._upper = self._wsp[o + 2 * nv : o + 3 * nv]
-        self._b = self._wsp[o + 3 * nv :]
-        self._x_scratch = np.empty(nv)
         self._nv = nv
+        self._bind_views()
+        self._x_scratch = np.empty(nv)
         self._qshape = (model.nq,)
         self._vshape = (nv,)
         self._jshape = (6, nv)
@@ -175,6 +170,27 @@ class AdmittanceSolver:
         self._fused = isinstance(self._backend, BoxQPBackend)
         self._state = self._backend.state if isinstance(self._backend, BoxQPBackend) else np.zeros((2, nv))
         self._warm_up()
+
+    def _bind_views(self) -> None:
+        """H, f, lower, upper and b as views of the one workspace the kernel writes."""
+        nv = self._nv
+        o = nv * nv
+        self._H = self._wsp[:o].reshape(nv, nv)
+        self._f = self._wsp[o : o + nv]
+        self._lower = self._wsp[o + nv : o + 2 * nv]
+        self._upper = self._wsp[o + 2 * nv : o + 3 * nv]
+        self._b = self._wsp[o + 3 * nv :]
+
+    def __getstate__(self) -> dict[str, Any]:
+        # the views are rebuilt on unpickling (a pickled view would become a detached copy)
+        state = dict(self.__dict__)
+        for name in ("_H", "_f", "_lower", "_upper", "_b"):
+            state.pop(name, None)
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._bind_views()
 
     def _warm_up(self) -> None:
         """Load the compiled kernel now (numba's disk cache, a few ms) rather than on the first tick.
@@ -406,7 +422,7 @@ class AdmittanceSolver:
         non-finite one goes through the full validation and raises as in
         :meth:`solve`. Returns a new dq (nv,); same result as :meth:`solve`.
         """
-        if self._fused:
+        if self._fused and 0.0 <= sigma < math.inf and 0.0 < dt < math.inf:  # else: solve() names the parameter
             x = np.empty(self._nv)
             code, _ = admittance_kernel(
                 q, J, F_H, sigma, dt, dq_lower, dq_upper, self._cfg, self._wsp, self._state, x, True
