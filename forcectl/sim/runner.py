@@ -50,7 +50,7 @@ from .._checks import check_positive
 from .._jit import njit
 from ..admittance._chain import frame_pose_kernel
 from ..classifier import _classify_k
-from ..errors import ConfigError, SafetyFault
+from ..errors import ConfigError, InputError, SafetyFault
 from ..hal.base import Clock
 from ..hal.wrench import sensor_truth_q
 from ..twin.anatomy import Anatomy
@@ -237,6 +237,7 @@ def _to_base(
 
 
 _DERIVED: dict[int, tuple[weakref.ref[Anatomy], dict[Any, Any]]] = {}
+_DERIVED_ANATOMIES = 4  # anatomies whose derived data are kept (the oldest go first)
 
 
 def _forget(aid: int, _ref: object) -> None:
@@ -249,13 +250,18 @@ def _derived(anatomy: Anatomy, key: Any, build: Callable[[], Any]) -> Any:
     """``build()`` once per (anatomy object, key) in this process: plans and static fields reused across sessions.
 
     Keyed by the anatomy's identity (anatomies are never modified by a session:
-    the world and the twin drill their own copies); entries go with the anatomy.
+    the world and the twin drill their own copies). Derived data may refer to
+    their anatomy (a field keeps it), so the cache is bounded: the last
+    ``_DERIVED_ANATOMIES`` anatomies are kept, older entries are dropped; an
+    entry also goes when its anatomy is collected.
     """
-    entry = _DERIVED.get(id(anatomy))
+    aid = id(anatomy)
+    entry = _DERIVED.pop(aid, None)  # re-inserted last: the most recently used
     if entry is None or entry[0]() is not anatomy:
-        aid = id(anatomy)
         entry = (weakref.ref(anatomy, functools.partial(_forget, aid)), {})
-        _DERIVED[aid] = entry
+    _DERIVED[aid] = entry
+    while len(_DERIVED) > _DERIVED_ANATOMIES:
+        _DERIVED.pop(next(iter(_DERIVED)))
     cache = entry[1]
     if key not in cache:
         cache[key] = build()
@@ -439,7 +445,7 @@ def run_session(
             operating structure does not depend on this rate; only the reported
             distance to bone away from contact lags the removal by at most one
             period. A refresh costs about 0.3 ms (the band-limited kernel over the
-            drilled region), so 50 Hz adds about 12 ms per simulated second.
+            drilled region): about 3 ms per simulated second at 10 Hz, 15 ms at 50 Hz.
         realtime: Pace the control ticks on ``clock`` with a :class:`RateLimiter`
             (hardware-in-the-loop style); default False (as fast as possible). Each tick
             is also timed for the safety layer's deadline monitor (longer than 2 periods:
@@ -589,7 +595,10 @@ def run_session(
     D_true = np.empty(6)
 
     def sense(t: float, q: NDArray[np.float64]) -> None:
-        sensor_truth_q(q, tab, G_k, row_S, p_b_arr, R_b_arr, F_H_b, F_T_b, mg_a, com_a, S_scratch, W_true, D_true)
+        if not sensor_truth_q(
+            q, tab, G_k, row_S, p_b_arr, R_b_arr, F_H_b, F_T_b, mg_a, com_a, S_scratch, W_true, D_true
+        ):
+            raise InputError("robot.true_q", "non-finite true joint state of the simulated robot", value=q.tolist())
         wrist.set_truth(t, W_true)
         drill.set_truth(t, D_true)
 
@@ -666,7 +675,8 @@ def run_session(
             c0 = pc()
             robot.advance(dt)
             q = robot.true_q
-            _tip_step(q, tab, G_k, row_T, R_pb, t_pb, aligned, PHYSICS_RATE_HZ, p_b_arr, R_b_arr, p_pat, v_pat)
+            if not _tip_step(q, tab, G_k, row_T, R_pb, t_pb, aligned, PHYSICS_RATE_HZ, p_b_arr, R_b_arr, p_pat, v_pat):
+                raise InputError("robot.true_q", "non-finite true joint state of the simulated robot", value=q.tolist())
             c1 = pc()
             F_H_p = hand.hand_wrench_unchecked(t, p_pat, v_pat, felt)
             # the simulated drill motor is not interlocked with tick.drill_enabled: after a stop the

@@ -1,6 +1,7 @@
 """The multi-rate runner: one row per control tick, determinism, paired conditions, rate limiter."""
 
 import math
+import weakref
 
 import numpy as np
 import pytest
@@ -199,6 +200,8 @@ def test_realtime_mode_feeds_the_deadline_monitor(phantom, plan):
 
 
 def test_plan_and_true_fields_are_built_once_per_anatomy():
+    import gc
+
     from forcectl.sim import runner
     from forcectl.twin.phantom import temporal_bone_phantom
 
@@ -211,10 +214,18 @@ def test_plan_and_true_fields_are_built_once_per_anatomy():
     assert runner._derived(b, ("k", 1), object) is not p1
     n = len(runner._DERIVED)
     del b
-    import gc
-
     gc.collect()
     assert len(runner._DERIVED) == n - 1  # entries go with their anatomy
+    # a derived value that refers to its anatomy (a field keeps it) must not keep anatomies forever: bounded
+    refs = []
+    for _ in range(runner._DERIVED_ANATOMIES + 3):
+        c = a.copy()
+        runner._derived(c, ("holder",), lambda c=c: [c])  # the value holds the anatomy, like a field
+        refs.append(weakref.ref(c))
+        del c
+    gc.collect()
+    assert len(runner._DERIVED) <= runner._DERIVED_ANATOMIES
+    assert sum(r() is not None for r in refs) <= runner._DERIVED_ANATOMIES  # the oldest were released
 
 
 def test_runner_kernels_against_numpy():
