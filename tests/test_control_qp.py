@@ -296,3 +296,15 @@ def test_jacobian_of_a_non_finite_q_is_nan_not_garbage():
     q = np.array(model.q_neutral)
     q[1] = math.nan
     assert np.isnan(model.jacobian_unchecked(q)).all()
+
+
+@pytest.mark.parametrize("backend", ["boxqp", "daqp", "osqp"])
+def test_overflowing_qp_is_a_solver_error_on_every_backend(backend):
+    model = RobotModel.rems()
+    s = AdmittanceSolver(model, backend=backend)
+    q = np.array(model.q_neutral)
+    with pytest.raises(SolverError):
+        s.solve(q, np.array([1e300, 0, 0, 0, 0, 0.0]), 1e300, DT)  # sigma G F_H overflows to inf
+    np.testing.assert_allclose(
+        s.solve(q, np.array([1.0, 0, 0, 0, 0, 0]), 1.0, DT), s.solve(q, np.array([1.0, 0, 0, 0, 0, 0]), 1.0, DT)
+    )

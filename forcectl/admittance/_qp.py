@@ -42,6 +42,7 @@ BUILD_BAD_INPUT = 1  # a non-finite q, F_H or J, or a NaN / excluding infinity i
 BUILD_INFEASIBLE = 2  # the extra bounds make the box empty for some joint
 QP_NOT_CONVEX = 3  # H is not positive definite on the free variables
 QP_ITERATION_LIMIT = 4
+QP_NOT_FINITE = 5  # H or f overflowed (e.g. sigma * G * F_H beyond float range): no backend can solve it
 
 _INF = math.inf
 
@@ -329,6 +330,8 @@ def admittance_kernel(
             H[i, j] = s
             H[j, i] = s
         H[i, i] += damping
+    if not (_all_finite(f) and _all_finite(H)):
+        return QP_NOT_FINITE, math.nan
     if not solve:
         return BUILD_OK, math.nan
     return box_qp_kernel(H, f, lower, upper, x, state)

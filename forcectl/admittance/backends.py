@@ -48,7 +48,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import ConfigError
-from ._qp import QP_ITERATION_LIMIT, QP_NOT_CONVEX, box_qp_kernel
+from ._qp import QP_ITERATION_LIMIT, QP_NOT_CONVEX, QP_NOT_FINITE, box_qp_kernel
 
 __all__ = [
     "DEFAULT_BACKEND",
@@ -220,6 +220,7 @@ class BoxQPBackend(QPBackend):
     STATUS = {
         QP_NOT_CONVEX: "Hessian not positive definite on the free variables",
         QP_ITERATION_LIMIT: "iteration limit reached",
+        QP_NOT_FINITE: "non-finite QP (H or f overflowed)",
     }
 
     def __init__(self, n: int, options: Mapping[str, Any] | None = None):
