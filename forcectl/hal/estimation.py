@@ -134,6 +134,25 @@ def kalman_step(X: NDArray[np.float64], K: NDArray[np.float64], dt: float, z: ND
 
 
 @njit
+def _m_row(E: NDArray[np.float64], r: int, w: tuple[float, float, float, float, float, float]) -> float:
+    """Row ``r`` of ``M w`` (``M`` at offset ``_E_M`` of ``E``, row-major)."""
+    acc = 0.0
+    for c in range(6):
+        acc += E[_E_M + 6 * r + c] * w[c]
+    return acc
+
+
+@njit
+def _all_finite_3x3(R: NDArray[np.float64]) -> bool:
+    """True when every element of the (3, 3) ``R`` is finite (the check of a caller-supplied ``R_T``)."""
+    for i in range(3):
+        for j in range(3):
+            if not math.isfinite(R[i, j]):
+                return False
+    return True
+
+
+@njit
 def estimator_measure(
     E: NDArray[np.float64],
     R_T: NDArray[np.float64],
@@ -156,15 +175,20 @@ def estimator_measure(
         for r in range(3):
             E[_E_FT + r] = R_T[r, 0] * d0 + R_T[r, 1] * d1 + R_T[r, 2] * d2
     if wrist:
-        w = np.empty(6)
-        for i in range(6):
-            w[i] = W[i] - E[_E_BW + i]
-        v = np.zeros(6)
-        for r in range(6):
-            acc = 0.0
-            for c in range(6):
-                acc += E[_E_M + 6 * r + c] * w[c]
-            v[r] = acc
+        w = (
+            W[0] - E[_E_BW],
+            W[1] - E[_E_BW + 1],
+            W[2] - E[_E_BW + 2],
+            W[3] - E[_E_BW + 3],
+            W[4] - E[_E_BW + 4],
+            W[5] - E[_E_BW + 5],
+        )
+        v0 = _m_row(E, 0, w)  # v = M w, row by row
+        v1 = _m_row(E, 1, w)
+        v2 = _m_row(E, 2, w)
+        v3 = _m_row(E, 3, w)
+        v4 = _m_row(E, 4, w)
+        v5 = _m_row(E, 5, w)
         # gravity moment about the tip: (R_T c_T) x m g
         c0 = R_T[0, 0] * E[_E_CT] + R_T[0, 1] * E[_E_CT + 1] + R_T[0, 2] * E[_E_CT + 2]
         c1 = R_T[1, 0] * E[_E_CT] + R_T[1, 1] * E[_E_CT + 1] + R_T[1, 2] * E[_E_CT + 2]
@@ -172,8 +196,8 @@ def estimator_measure(
         g0, g1, g2 = E[_E_MG], E[_E_MG + 1], E[_E_MG + 2]
         gm = (c1 * g2 - c2 * g1, c2 * g0 - c0 * g2, c0 * g1 - c1 * g0)
         for r in range(3):
-            f = R_T[r, 0] * v[0] + R_T[r, 1] * v[1] + R_T[r, 2] * v[2]
-            tq = R_T[r, 0] * v[3] + R_T[r, 1] * v[4] + R_T[r, 2] * v[5]
+            f = R_T[r, 0] * v0 + R_T[r, 1] * v1 + R_T[r, 2] * v2
+            tq = R_T[r, 0] * v3 + R_T[r, 1] * v4 + R_T[r, 2] * v5
             E[_E_H + r] = f - (E[_E_MG + r] + E[_E_FT + r])
             E[_E_H + 3 + r] = tq - gm[r]
 
@@ -353,8 +377,9 @@ class SteadyStateKalman:
         self.B = np.zeros((2 * n2, n2))
         self.B[:n2] = np.diag(self.K[0])
         self.B[n2:] = np.diag(self.K[1])
+        # the matrix form X <- A_k X + B z (transition(), its cache _A, and B) is the reference the
+        # tests check kalman_step against; the filter itself steps with kalman_step on the gains _K
         self._A: dict[int, NDArray[np.float64]] = {}
-        self._A1 = self.transition(1)
         self._K = np.ascontiguousarray(self.K.ravel())  # [k0_1..k0_n, k1_1..k1_n] for kalman_step
         self.X = np.zeros(2 * n2)
         self.initialised = False
@@ -528,10 +553,12 @@ class _Track:
         self.n_rejected = 0
         self.n_lost = 0
 
-    def accept(self, s: WrenchSample | None, period: float) -> int:
-        """0: nothing new; k >= 1: a new valid sample, k sample periods after the previous."""
-        if s is None or s is self.received:
-            return 0
+    def accept(self, s: WrenchSample, period: float) -> int:
+        """0: nothing new; k >= 1: a new valid sample, k sample periods after the previous.
+
+        ``s`` is a sample other than :attr:`received` (the caller skips None and the
+        sample it already passed, the common case at 500 Hz over 200 Hz samples).
+        """
         if s.frame != self.frame:
             raise InputError(
                 f"{self.name}.frame", f"expected {self.name} samples in frame {self.frame!r}", value=s.frame
@@ -551,6 +578,23 @@ class _Track:
         self.seq = int(s.seq)
         self.t = float(s.t)
         return k
+
+
+def _checked_rotation(R_T: Any) -> NDArray[np.float64]:
+    """A caller-supplied tool rotation as float64, or InputError("R_T") unless finite (3, 3)."""
+    if type(R_T) is np.ndarray and R_T.dtype == np.float64:
+        R = R_T
+    else:
+        try:
+            R = np.asarray(R_T, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise InputError("R_T", "expected a finite (3, 3) tool rotation", value=type(R_T).__name__) from None
+    if R.ndim != 2 or R.shape != (3, 3):
+        raise InputError("R_T", "expected a finite (3, 3) tool rotation", value=R.shape)
+    if not _all_finite_3x3(R):
+        i = int(np.flatnonzero(~np.isfinite(R.ravel()))[0])
+        raise InputError("R_T", "tool rotation must be finite", element=i, value=float(R.ravel()[i]))
+    return R
 
 
 class ForceEstimator:
@@ -627,8 +671,7 @@ class ForceEstimator:
             E[_E_KT : _E_KT + 6] = self._fT._K
             E[_E_KH : _E_KH + 12] = self._fH._K
         self._E = E
-        self._F_T_raw = E[_E_FT : _E_FT + 3]  # views
-        self._h_raw = E[_E_H : _E_H + 6]
+        self._bind()
         self._kalman = filter == "kalman"
         # a model with check_q (forcectl's RobotModel) validates q in tool_pose itself (InputError naming q)
         self._model_checks_q = callable(getattr(model, "check_q", None))
@@ -639,6 +682,23 @@ class ForceEstimator:
         self._R_T = np.empty((3, 3))
         self._no_sample = np.zeros(6)
         self._no_sample.setflags(write=False)  # stands in for a missing sample (samples are read-only)
+
+    _VIEWS = ("_F_T_raw", "_h_raw")
+
+    def _bind(self) -> None:
+        """The raw ``F_T`` and ``F_H`` the lowpass and "none" filters are fed: views of ``E``."""
+        E = self._E
+        self._F_T_raw = E[_E_FT : _E_FT + 3]
+        self._h_raw = E[_E_H : _E_H + 6]
+
+    def __getstate__(self) -> dict[str, Any]:
+        # the views of E do not survive pickling or deepcopy as views: rebuilt by __setstate__
+        return {k: v for k, v in self.__dict__.items() if k not in self._VIEWS}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._bind()
+        self._no_sample.setflags(write=False)
 
     # ------------------------------------------------------------------ set-up
     def _rigid_offset(self) -> None:
@@ -793,12 +853,14 @@ class ForceEstimator:
             wrist: Newest wrist sample (or None); a sample seen before is not re-used.
             drill: Newest drill sample (or None).
             R_T: Tool rotation at ``q`` if the caller already has it (skips one
-                forward-kinematics pass).
+                forward-kinematics pass): a finite (3, 3) array (not checked for
+                orthonormality).
 
         Raises:
             SensorFault: No valid tare.
-            InputError: ``q`` is malformed or non-finite, or a sample is in
-                another frame than the wrist-sensor / tool frame (``"wrist.frame"``).
+            InputError: ``q`` is malformed or non-finite, ``R_T`` is given but not a
+                finite (3, 3) array (``"R_T"``), or a sample is in another frame than
+                the wrist-sensor / tool frame (``"wrist.frame"``).
         """
         if self._bias_W is None:
             raise SensorFault("wrist", "no valid tare: call ForceEstimator.tare() with the robot still and unloaded")
@@ -815,8 +877,10 @@ class ForceEstimator:
             else:  # not compiled, or q malformed: the model's tool_pose (which raises InputError naming q)
                 if not self._model_checks_q:
                     q = as_finite_vector("q", q, self.nq)
-                R_T = self.model.tool_pose(q)[1]
-        R = R_T if type(R_T) is np.ndarray and R_T.dtype == np.float64 else np.asarray(R_T, dtype=np.float64)
+                R_T = np.asarray(self.model.tool_pose(q)[1], dtype=np.float64)
+            R = R_T
+        else:  # the caller's rotation goes straight into the kernels: check its shape and values
+            R = _checked_rotation(R_T)
         dtrack, wtrack = self._drill, self._wrist
         # a sample seen before is skipped here (the common case at 500 Hz over 200 Hz samples)
         kd = 0 if drill is None or drill is dtrack.received else dtrack.accept(drill, self.period_s)

@@ -71,6 +71,15 @@ class _Ring:
         self.r.setflags(write=False)
         self.k = 0
 
+    def __getstate__(self) -> tuple[NDArray[np.float64], int]:
+        # r is a view of w: a copy (pickle, deepcopy) would detach it, so it is rebuilt by __setstate__
+        return self.w, self.k
+
+    def __setstate__(self, state: tuple[NDArray[np.float64], int]) -> None:
+        self.w, self.k = state
+        self.r = self.w.view()
+        self.r.setflags(write=False)
+
     def new_block(self) -> int:
         """Start a new block with the current row as row 0; returns 1, the next fresh row."""
         last = self.w[self.k]
@@ -281,6 +290,13 @@ class SimulatedREMS(Robot):
         self._zi = 0
         self._true: JointState | None = None  # true_state of the current step, built on demand
         self._last_command_t = float(t0)
+
+    def __getstate__(self) -> dict[str, Any]:
+        # the rings rebuild their read-only views themselves (_Ring.__setstate__); the cached
+        # true_state snapshot is rebuilt on demand from the copied ring
+        state = self.__dict__.copy()
+        state["_true"] = None
+        return state
 
     # ------------------------------------------------------------------ simulator side
     @property

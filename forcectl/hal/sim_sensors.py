@@ -354,7 +354,7 @@ class SimulatedForceSensor(ForceSensor):
             raise ConfigError("tare_samples", tare_samples, "must be >= 1")
         self._rng = np.random.default_rng(seed)
         self._S = S = np.zeros((_HIST + int(tare_samples), 6))
-        self._truth, self._bias, self._w = S[_TRUTH], S[_BIAS], S[_RAW]  # views of the state array
+        self._bind()
         if bias is None:
             S[_BIAS] = self._rng.standard_normal(6) * _channels("bias_std", bias_std)
         else:
@@ -381,6 +381,23 @@ class SimulatedForceSensor(ForceSensor):
         self.n_measured = 0
         self.n_dropped = 0
 
+    _VIEWS = ("_truth", "_bias", "_w")
+
+    def _bind(self) -> None:
+        """The rows of the state array ``S`` the methods write through (views of ``S``)."""
+        S = self._S
+        self._truth, self._bias, self._w = S[_TRUTH], S[_BIAS], S[_RAW]
+
+    def __getstate__(self) -> dict[str, object]:
+        # the views of S do not survive pickling or deepcopy as views: rebuilt by __setstate__
+        return {k: v for k, v in self.__dict__.items() if k not in self._VIEWS}
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        self.__dict__.update(state)
+        self._bind()
+        for name in ("_range", "_noise_std", "_resolution", "_bias_drift"):  # read-only, as handed out
+            getattr(self, name).setflags(write=False)
+
     # ------------------------------------------------------------------ properties
     @property
     def noise_std(self) -> NDArray[np.float64]:
@@ -391,8 +408,7 @@ class SimulatedForceSensor(ForceSensor):
     def noise_std(self, value: ArrayLike) -> None:
         self._noise_std = _channels("noise_std", value)
         self._S[_NOISE] = self._noise_std
-        self._noisy = bool(np.any(self._noise_std > 0))
-        self._S[_META, 3] = float(self._noisy)
+        self._S[_META, 3] = float(np.any(self._noise_std > 0))  # any noise: the kernel draws 6 normals
 
     @property
     def resolution(self) -> NDArray[np.float64]:
@@ -413,8 +429,7 @@ class SimulatedForceSensor(ForceSensor):
     def bias_drift(self, value: ArrayLike) -> None:
         self._bias_drift = _channels("bias_drift", value)
         self._S[_DRIFT] = self._bias_drift
-        self._drifts = bool(np.any(self._bias_drift > 0))
-        self._S[_META, 2] = float(self._drifts)
+        self._S[_META, 2] = float(np.any(self._bias_drift > 0))  # any drift: the bias walk draws 6 normals
 
     @property
     def saturation_fraction(self) -> float:
@@ -524,7 +539,8 @@ class SimulatedForceSensor(ForceSensor):
         dt = tk - self._bias_t
         self._bias_t = tk
         rng = self._rng
-        need = (6 if dt > 0 and self._drifts else 0) + (6 if self._noisy else 0)
+        meta = self._S[_META]
+        need = (6 if dt > 0 and meta[2] else 0) + (6 if meta[3] else 0)
         if self.drop_rate > 0:  # uniform draws interleave with the Gaussian ones: this measurement's own
             z = rng.standard_normal(need) if need else self._z
             zi = 0

@@ -87,14 +87,16 @@ def wrist_truth_into(
     a0 = f0 + mg[0]
     a1 = f1 + mg[1]
     a2 = f2 + mg[2]
-    gs = np.empty(3)
     for i in range(3):  # column i of R_S is row i of R_S^T
         W[i] = R_S[0, i] * a0 + R_S[1, i] * a1 + R_S[2, i] * a2
         W[3 + i] = R_S[0, i] * t0 + R_S[1, i] * t1 + R_S[2, i] * t2
-        gs[i] = R_S[0, i] * mg[0] + R_S[1, i] * mg[1] + R_S[2, i] * mg[2]
-    W[3] += com[1] * gs[2] - com[2] * gs[1]
-    W[4] += com[2] * gs[0] - com[0] * gs[2]
-    W[5] += com[0] * gs[1] - com[1] * gs[0]
+    # the weight in sensor axes, R_S^T m g, for the gravity moment c_S x R_S^T m g
+    gs0 = R_S[0, 0] * mg[0] + R_S[1, 0] * mg[1] + R_S[2, 0] * mg[2]
+    gs1 = R_S[0, 1] * mg[0] + R_S[1, 1] * mg[1] + R_S[2, 1] * mg[2]
+    gs2 = R_S[0, 2] * mg[0] + R_S[1, 2] * mg[1] + R_S[2, 2] * mg[2]
+    W[3] += com[1] * gs2 - com[2] * gs1
+    W[4] += com[2] * gs0 - com[0] * gs2
+    W[5] += com[0] * gs1 - com[1] * gs0
 
 
 @njit

@@ -400,11 +400,12 @@ class SimulatedSurgeon:
         )
         self._rng = rng
         lo, hi = TREMOR_BAND_HZ
-        self._tremor_w = 2.0 * math.pi * rng.uniform(lo, hi, size=(3, 3))
-        self._tremor_phase = rng.uniform(0.0, 2.0 * math.pi, size=(3, 3))
+        # kept in S only (the kernel's state): tremor frequencies and phases, gain, largest lead
+        tremor_w = 2.0 * math.pi * rng.uniform(lo, hi, size=(3, 3))
+        tremor_phase = rng.uniform(0.0, 2.0 * math.pi, size=(3, 3))
         # three unit-amplitude sinusoids per axis have RMS sqrt(3/2): scale to the profile's RMS
-        self._tremor_gain = profile.tremor_amplitude / math.sqrt(1.5)
-        self._lead_max = profile.force_bound / profile.stiffness
+        tremor_gain = profile.tremor_amplitude / math.sqrt(1.5)
+        lead_max = profile.force_bound / profile.stiffness
         regions = plan.regions
         S = np.zeros(_S_SIZE)
         pr = profile
@@ -424,12 +425,12 @@ class SimulatedSurgeon:
             pr.drift_time_constant,
             pr.erratic_speed,
             pr.contact_force,
-            self._tremor_gain,
-            self._lead_max,
+            tremor_gain,
+            lead_max,
         )
         S[_REGION_TIME], S[_REACH], S[_WP_TIMEOUT] = times
-        S[_TREMOR_W : _TREMOR_W + 9] = self._tremor_w.ravel()
-        S[_TREMOR_PH : _TREMOR_PH + 9] = self._tremor_phase.ravel()
+        S[_TREMOR_W : _TREMOR_W + 9] = tremor_w.ravel()
+        S[_TREMOR_PH : _TREMOR_PH + 9] = tremor_phase.ravel()
         I = np.zeros(_I_PLAN + 4 * len(regions), dtype=np.int64)
         I[_WP] = -1  # -1: going to the region's entry; >= 0: waypoint index
         I[_NREG] = len(regions)

@@ -304,3 +304,24 @@ def test_noisy_hand_wrench_rms_below_documented_bound(wm):
     assert rms_f < 30e-3
     assert rms_tau < 4e-3
     np.testing.assert_allclose(errs.mean(axis=0), 0.0, atol=3e-3)  # unbiased after the tare
+
+
+@pytest.mark.parametrize("filt", ["kalman", "lowpass"])
+def test_given_tool_rotation_is_checked(wm, filt):
+    """A caller's R_T goes into the kernels: (3, 3) and finite, else InputError naming R_T, state untouched."""
+    q0 = MODEL.q_neutral.copy()
+    est, ref = tared(wm, q0, filter=filt), tared(wm, q0, filter=filt)
+    R = MODEL.tool_pose(q0)[1]
+    rng = np.random.default_rng(2)
+    bad = [np.eye(2), np.eye(3)[:2], np.ones(3), np.full((3, 3), np.nan), [[1.0, 0, 0], [0, np.inf, 0], [0, 0, 1]]]
+    for k in range(1, 30):
+        w = sample("wrist", k * T, k, rng.standard_normal(6))
+        d = sample("drill", k * T, k, rng.standard_normal(6))
+        with pytest.raises(InputError, match="R_T") as err:
+            est.update(k * T, q0, w, d, R_T=bad[k % len(bad)])
+        assert err.value.signal == "R_T"
+        a = est.update(k * T, q0, w, d, R_T=R.tolist() if k % 2 else R)  # a nested list is converted
+        b = ref.update(k * T, q0, w, d)
+        np.testing.assert_array_equal(a.F_H, b.F_H)
+        np.testing.assert_array_equal(a.F_T, b.F_T)
+        assert np.all(np.isfinite(a.F_H)) and np.all(np.isfinite(a.F_T))
