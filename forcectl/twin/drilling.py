@@ -329,8 +329,8 @@ class BurrDrilling:
     def burr_unchecked(self, x: float, y: float, z: float, drill: bool) -> tuple[int, int, int, int]:
         """Hot path, no validation: one footprint at patient point (x, y, z) [m] (finite floats).
 
-        With ``drill`` removes bone and counts injury as :meth:`drill`, else has no
-        side effects (:meth:`contact`). Returns ``(touched, removed, new_injury, mask)``:
+        With ``drill`` removes bone and counts injury as :meth:`drill`, else changes
+        no state (:meth:`contact`; only the footprint's scratch counts are written). Returns ``(touched, removed, new_injury, mask)``:
         the number of structures in the footprint, bone voxels removed, new injured
         voxels and a bit mask of the touched structure indices (bits below 62).
         """
@@ -352,7 +352,7 @@ class BurrDrilling:
         return res
 
     def contact(self, burr_centre: ArrayLike) -> BurrContact:
-        """Structures the footprint at ``burr_centre`` [m, patient] covers; no side effects."""
+        """Structures the footprint at ``burr_centre`` [m, patient] covers; no state change (scratch counts only)."""
         x, y, z = as_point("burr_centre", burr_centre)
         touched, _, _, mask = self.burr_unchecked(x, y, z, False)
         return BurrContact(self._structures(touched, mask), 0, 0)

@@ -23,7 +23,11 @@ Per update the twin
 
 Steps 1-4 and 6 are one call of a compiled kernel (``_tick_k``, built from the
 fields', drilling model's and classifier's own kernels, so each algorithm has
-one implementation); step 5, when due, runs between them. The hot-path entry
+one implementation; the transform is ``_to_patient_k``, also behind
+:meth:`DigitalTwin.base_to_patient`). Step 5 runs only when due and bone is
+dirty; such a tick then queries the refreshed fields and repeats the finish and
+step 6 from Python (the kernel skips them when bone was dirty before it), every
+other tick is the fused call alone. The hot-path entry
 :meth:`DigitalTwin.update_unchecked` skips the input validation of
 :meth:`DigitalTwin.update` and is otherwise the same.
 """
@@ -79,6 +83,16 @@ def _finish_k(d: NDArray[np.float64], r: float, ist: NDArray[np.int64], touched:
 
 
 @njit
+def _to_patient_k(P: NDArray[np.float64], x: float, y: float, z: float) -> tuple[float, float, float]:
+    """``T_patient_from_base`` (``P[0:12]``, 3 x 4 row-major) applied to the base-frame point (x, y, z)."""
+    return (
+        P[0] * x + P[1] * y + P[2] * z + P[3],
+        P[4] * x + P[5] * y + P[6] * z + P[7],
+        P[8] * x + P[9] * y + P[10] * z + P[11],
+    )
+
+
+@njit
 def _tick_k(
     x: float,
     y: float,
@@ -111,9 +125,7 @@ def _tick_k(
     stf = P[I[4] : I[4] + 4 * m].reshape((m, 4))
     meta = I[I[6] : I[6] + 9 * n].reshape((n, 9))
     sti = I[I[7] : I[7] + 4 * m].reshape((m, 4))
-    px = P[0] * x + P[1] * y + P[2] * z + P[3]
-    py = P[4] * x + P[5] * y + P[6] * z + P[7]
-    pz = P[8] * x + P[9] * y + P[10] * z + P[11]
+    px, py, pz = _to_patient_k(P, x, y, z)
     out[n] = px
     out[n + 1] = py
     out[n + 2] = pz
@@ -316,9 +328,9 @@ class DigitalTwin:
         self.burr = BurrDrilling(anatomy, self.fields, burr_radius=self.burr_radius)
         self.names = self.table.names
         self._contact_bound = self.burr_radius + float(np.linalg.norm(anatomy.spacing))
-        self._Tt = tuple(tuple(float(x) for x in row) for row in self._T[:3])
         self._t = math.nan
         self._last_refresh = -math.inf
+        self._unfused_ticks = 0  # ticks classified from Python after a refresh (see _run); the rest are fused
         self._period = 1.0 / self.refresh_rate_hz
         self._removed_version = -1
         self._injury_version = -1
@@ -336,8 +348,9 @@ class DigitalTwin:
         head[12] = self.burr_radius
         head[13] = self._contact_bound
         head[14] = c.contact_threshold
-        head[15] = 1.0 if c._critical_first else 0.0
-        parts = [head, f._fp, b._geo, c._cp.reshape(-1), b._stf.reshape(-1)]
+        cp, critical_first = c.rule_table
+        head[15] = 1.0 if critical_first else 0.0
+        parts = [head, f._fp, b._geo, cp.reshape(-1), b._stf.reshape(-1)]
         offs = np.cumsum([0] + [len(q) for q in parts])
         self._P = np.ascontiguousarray(np.concatenate(parts), dtype=np.float64)
         ihead = np.zeros(_IHDR, dtype=np.int64)
@@ -365,21 +378,13 @@ class DigitalTwin:
     def base_to_patient(self, p_base: ArrayLike) -> NDArray[np.float64]:
         """Map a point from the robot base frame to the patient frame [m]."""
         x, y, z = self._point("tip_position_base", p_base)
-        return np.array(self._transform(x, y, z))
+        return np.array(_to_patient_k(self._P, x, y, z))
 
     # -- internals -----------------------------------------------------------
     @staticmethod
     def _point(signal: str, p: ArrayLike) -> tuple[float, float, float]:
         x, y, z = as_point(signal, p)
         return x, y, z
-
-    def _transform(self, x: float, y: float, z: float) -> tuple[float, float, float]:
-        a, b, c = self._Tt
-        return (
-            a[0] * x + a[1] * y + a[2] * z + a[3],
-            b[0] * x + b[1] * y + b[2] * z + b[3],
-            c[0] * x + c[1] * y + c[2] * z + c[3],
-        )
 
     @staticmethod
     def _force(force_norm: float) -> float:
@@ -404,7 +409,13 @@ class DigitalTwin:
     def _run(
         self, P: NDArray[np.float64], x: float, y: float, z: float, F: float, t: float, mode: int, refresh_due: bool
     ) -> TwinState:
-        """The tick from validated inputs: one fused kernel call (plus the refresh when due) and the state."""
+        """The tick from validated inputs: one fused kernel call (plus the refresh when due) and the state.
+
+        ``refresh_due``: the refresh period has passed. A refresh runs only if bone
+        is dirty after the footprint; the kernel classifies (the fused path) unless
+        bone is already dirty before it, so only a tick that refreshes the fields
+        finishes and classifies again from Python, on the refreshed distances.
+        """
         fl, bu, cl = self.fields, self.burr, self.classifier
         n = self._n
         out = np.empty(n + 6)
@@ -414,7 +425,7 @@ class DigitalTwin:
             z,
             mode,
             F,
-            not refresh_due,
+            not (refresh_due and bu._any_dirty),
             P,
             self._I,
             fl._buf,
@@ -427,15 +438,16 @@ class DigitalTwin:
         if removed:
             bu._any_dirty = True
         refreshed = False
-        if refresh_due:
+        if refresh_due and bu._any_dirty:  # query again on the refreshed fields, then finish and classify
             d = out[:n]
-            if bu._any_dirty:
-                bu.refresh()
-                self._last_refresh = t
-                refreshed = True
-                closest = fl.query_unchecked(float(out[n]), float(out[n + 1]), float(out[n + 2]), d, out[n + 3 :])
+            bu.refresh()
+            self._last_refresh = t
+            refreshed = True
+            self._unfused_ticks += 1
+            closest = fl.query_unchecked(float(out[n]), float(out[n + 1]), float(out[n + 2]), d, out[n + 3 :])
             _finish_k(d, self.burr_radius, bu._ist, touched)
-            op, cc, _ = _classify_k(d, F, cl.contact_threshold, cl._cp, cl._critical_first)
+            cp, critical_first = cl.rule_table
+            op, cc, _ = _classify_k(d, F, cl.contact_threshold, cp, critical_first)
         out.setflags(write=False)  # the views below are read-only too
         d = out[:n]
         cls = cl.result(op, cc, float(out[cc]), F > cl.contact_threshold)
@@ -528,10 +540,11 @@ class DigitalTwin:
         )
 
     def query(self, tip_position_patient: ArrayLike, force_norm: float = 0.0) -> TwinState:
-        """The twin's view of a tip at ``tip_position_patient`` [m, patient frame]; no side effects.
+        """The twin's view of a tip at ``tip_position_patient`` [m, patient frame]; no state change.
 
-        No bone is removed, no field refreshed; contact is the footprint on the
-        current occupancy. ``t`` of the result is the last update's time.
+        No bone is removed, no field refreshed (only the footprint's scratch
+        counts are written); contact is the footprint on the current occupancy.
+        ``t`` of the result is the last update's time.
         """
         p = self._point("tip_position_patient", tip_position_patient)
         F = self._force(force_norm)

@@ -10,9 +10,11 @@ import numpy as np
 import pytest
 import scipy.ndimage as ndi
 
+import forcectl.twin.twin as twin_module
+from forcectl.classifier import StructureClassifier
 from forcectl.twin.drilling import BurrDrilling
 from forcectl.twin.phantom import temporal_bone_phantom
-from forcectl.twin.sdf import SignedDistanceField
+from forcectl.twin.sdf import DEFAULT_BAND_MARGIN, SignedDistanceField
 from forcectl.twin.twin import _STATE_FIELDS, DigitalTwin, TwinState
 
 
@@ -57,6 +59,8 @@ def test_queries_match_scipy_trilinear_on_full_volume_fields(phantom):
 
 
 def test_update_unchecked_equals_update(phantom):
+    # API equivalence only (both feed DigitalTwin._run): the kernel itself is checked against
+    # the separate fields, drilling model and classifier in test_fused_tick_matches_its_parts_called_separately
     a = DigitalTwin(phantom, refresh_rate_hz=10.0)
     b = copy.deepcopy(a, memo={id(phantom): phantom})
     for k, p in enumerate(drilling_path(400)):
@@ -103,3 +107,94 @@ def test_fields_and_drilling_survive_pickling_and_deepcopy_as_independent_copies
     np.testing.assert_array_equal(back.distances(q), clone.fields.distances(q))
     back._buf[:] = 0.0  # its own buffer
     assert clone.fields.distances(q)[3] != 0.0
+
+
+def _rigid(angle, axis, t):
+    axis = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
+    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    T = np.eye(4)
+    T[:3, :3] = np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+    T[:3, 3] = t
+    return T
+
+
+def test_fused_tick_matches_its_parts_called_separately(phantom):
+    """The compiled tick against the fields' distances, BurrDrilling and StructureClassifier.classify."""
+    T = _rigid(0.4, [0.2, -0.3, 1.0], [0.03, -0.01, 0.02])
+    r, rate = 1e-3, 10.0
+    twin = DigitalTwin(phantom, registration=T, burr_radius=r, refresh_rate_hz=rate)
+    # the same parts, built and called one by one
+    bands = [max(float(m), 0.0) + r + DEFAULT_BAND_MARGIN for m in phantom.structures.margins]
+    fields = SignedDistanceField.build(phantom, bands, burr_radius=r)
+    burr = BurrDrilling(phantom, fields, burr_radius=r)
+    classifier = StructureClassifier(phantom.structures, 0.3)
+    Tinv = np.linalg.inv(T)
+    path = drilling_path(300)
+    path = np.vstack([np.array([[-4e-3, -3e-3, 4e-3]]) + np.arange(20)[:, None] * [1e-4, 0, 0], path])
+    last_refresh = -np.inf
+    n_contact = n_refresh = n_operating = 0
+    for k, p in enumerate(path):
+        t = k * 0.002
+        drill_on = k % 7 != 3  # some ticks probe only
+        F = 0.1 if k % 11 == 5 else 0.6  # some below the contact threshold
+        base = (Tinv @ np.append(p, 1.0))[:3]
+        s = twin.update(base, F, t, drill_on=drill_on)
+        # reference: transform, raw distances, footprint, refresh when due and dirty, burr surface, classify
+        q = (T @ np.append(base, 1.0))[:3]
+        np.testing.assert_allclose(s.tip_patient, q, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(twin.base_to_patient(base), q, rtol=0, atol=1e-15)
+        q = np.array(s.tip_patient)  # the same point to the last bit (the sum order differs from T @ x)
+        c = burr.drill(q) if drill_on else burr.contact(q)
+        refreshed = t - last_refresh >= 1.0 / rate and burr.dirty
+        if refreshed:
+            burr.refresh()
+            last_refresh = t
+        d = fields.distances(q) - r
+        for i in c.structures:
+            d[i] = min(d[i], 0.0)
+        cls = classifier.classify(d, F)
+        np.testing.assert_array_equal(s.distances, d)
+        assert s.classification == cls
+        assert (s.closest, s.operating, s.closest_distance) == (cls.closest_name, cls.name, cls.closest_distance)
+        assert s.contacts == tuple(twin.names[i] for i in c.structures)
+        assert (s.removed_voxels, s.fields_refreshed) == (c.removed_voxels, refreshed)
+        _, g = fields.distance_and_gradient(q, cls.closest_index)
+        np.testing.assert_allclose(s.normal, g, rtol=0, atol=1e-12)
+        n_contact += s.in_contact
+        n_refresh += refreshed
+        n_operating += cls.name is not None
+    assert n_contact > 100 and n_refresh >= 3 and n_operating > 100
+    np.testing.assert_array_equal(twin.burr.removed_mask, burr.removed_mask)
+    assert twin.burr.injury_voxels() == burr.injury_voxels()
+
+
+def test_only_ticks_that_refresh_the_fields_leave_the_fused_kernel(phantom, monkeypatch):
+    """Finish and classification run from Python only on a tick that refreshes; every other tick is fused."""
+    calls = {"finish": 0, "classify": 0}
+
+    def counting(name, f):
+        def g(*args):
+            calls[name] += 1
+            return f(*args)
+
+        return g
+
+    # the kernel bound the compiled originals; only the Python-level fallback sees these
+    monkeypatch.setattr(twin_module, "_finish_k", counting("finish", twin_module._finish_k))
+    monkeypatch.setattr(twin_module, "_classify_k", counting("classify", twin_module._classify_k))
+    twin = DigitalTwin(phantom, refresh_rate_hz=50.0)
+    # free space for 1 s at 500 Hz (the refresh period passes 50 times, nothing is dirty), drill on and off
+    for k in range(500):
+        s = twin.update([0.0, 0.0, 1.5e-3 + 1e-6 * (k % 5)], 0.5, k * 0.002, drill_on=k % 2 == 0)
+        assert not s.in_contact and not s.fields_refreshed
+    assert calls == {"finish": 0, "classify": 0} and twin._unfused_ticks == 0
+    # drilling: exactly the refreshing ticks take the Python path
+    n_refreshed = 0
+    for k, p in enumerate(drilling_path(200)):
+        n_refreshed += twin.update(p, 0.5, 1.0 + k * 0.002).fields_refreshed
+    assert n_refreshed >= 3
+    assert calls == {"finish": n_refreshed, "classify": n_refreshed} and twin._unfused_ticks == n_refreshed
+    # free space again: the removal left over from the drilling is refreshed once, then every tick is fused
+    late = [twin.update([0.0, 0.0, 1.5e-3], 0.5, 2.0 + k * 0.002).fields_refreshed for k in range(100)]
+    assert late == [True] + [False] * 99
+    assert calls["classify"] == n_refreshed + 1 == twin._unfused_ticks
