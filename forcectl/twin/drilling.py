@@ -330,9 +330,10 @@ class BurrDrilling:
         """Hot path, no validation: one footprint at patient point (x, y, z) [m] (finite floats).
 
         With ``drill`` removes bone and counts injury as :meth:`drill`, else changes
-        no state (:meth:`contact`; only the footprint's scratch counts are written). Returns ``(touched, removed, new_injury, mask)``:
-        the number of structures in the footprint, bone voxels removed, new injured
-        voxels and a bit mask of the touched structure indices (bits below 62).
+        no state (:meth:`contact`; only the footprint's scratch counts are written).
+        Returns ``(touched, removed, new_injury, mask)``: the number of structures in
+        the footprint, bone voxels removed, new injured voxels and a bit mask of the
+        touched structure indices (bits below 62).
         """
         res = _burr_k(
             x,
