@@ -38,13 +38,33 @@ class ForceLimitMonitor:
     """
 
     def __init__(self, limit_N: float = 5.0, sustain_s: float = 0.010, *, state: NDArray[np.float64] | None = None):
-        self.limit_N = check_positive("safety.force_limit", limit_N)
-        self.sustain_s = check_positive("safety.force_sustain_s", sustain_s)
         self._s = np.zeros(4) if state is None else state
         if self._s.shape != (4,) or self._s.dtype != np.float64:
             raise ConfigError("state", self._s.shape, "expected a float64 array of 4 elements")
-        self._s[:] = (0.0, math.nan, self.limit_N, self.sustain_s + _EPS)
+        self._s[:] = (0.0, math.nan, 0.0, 0.0)
+        self.limit_N = limit_N
+        self.sustain_s = sustain_s
         self.reset()
+
+    @property
+    def limit_N(self) -> float:
+        """The hard limit on |F_T| [N] (assignable; the kernel's state follows)."""
+        return self._limit_N
+
+    @limit_N.setter
+    def limit_N(self, value: float) -> None:
+        self._limit_N = check_positive("safety.force_limit", value)
+        self._s[K.FM_LIMIT] = self._limit_N
+
+    @property
+    def sustain_s(self) -> float:
+        """How long |F_T| may stay above the limit before it trips [s] (assignable)."""
+        return self._sustain_s
+
+    @sustain_s.setter
+    def sustain_s(self, value: float) -> None:
+        self._sustain_s = check_positive("safety.force_sustain_s", value)
+        self._s[K.FM_SUSTAIN] = self._sustain_s + _EPS
 
     def reset(self) -> None:
         """End any run above the limit."""

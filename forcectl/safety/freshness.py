@@ -87,14 +87,41 @@ class FreshnessWatchdog:
         state: NDArray[np.float64] | None = None,
     ):
         self.sensor = sensor
-        self.stale_after_s = check_positive("safety.stale_after_s", stale_after_s)
-        self.fault_after_s = check_positive("safety.fault_after_s", fault_after_s)
-        if not self.fault_after_s > self.stale_after_s:
+        stale = check_positive("safety.stale_after_s", stale_after_s)
+        fault = check_positive("safety.fault_after_s", fault_after_s)
+        if not fault > stale:
             raise ConfigError("safety.fault_after_s", fault_after_s, f"must be > stale_after_s ({stale_after_s})")
+        self._stale_after_s, self._fault_after_s = stale, fault
         self._w = np.zeros(K.W_SIZE) if state is None else state
         if self._w.shape != (K.W_SIZE,) or self._w.dtype != np.float64:
             raise ConfigError("state", self._w.shape, f"expected a float64 array of {K.W_SIZE} elements")
         self.reset()
+
+    @property
+    def stale_after_s(self) -> float:
+        """Age of the newest sample beyond which the stream is stale [s] (assignable; < fault_after_s)."""
+        return self._stale_after_s
+
+    @stale_after_s.setter
+    def stale_after_s(self, value: float) -> None:
+        v = check_positive("safety.stale_after_s", value)
+        if not self._fault_after_s > v:
+            raise ConfigError("safety.stale_after_s", value, f"must be < fault_after_s ({self._fault_after_s})")
+        self._stale_after_s = v
+        self._w[K.W_STALE] = v + _EPS
+
+    @property
+    def fault_after_s(self) -> float:
+        """Age beyond which the stream is lost and a fault latches [s] (assignable; > stale_after_s)."""
+        return self._fault_after_s
+
+    @fault_after_s.setter
+    def fault_after_s(self, value: float) -> None:
+        v = check_positive("safety.fault_after_s", value)
+        if not v > self._stale_after_s:
+            raise ConfigError("safety.fault_after_s", value, f"must be > stale_after_s ({self._stale_after_s})")
+        self._fault_after_s = v
+        self._w[K.W_FAULT] = v + _EPS
 
     def reset(self) -> None:
         """Forget the stream (a sensor restart may start its sequence again)."""
