@@ -186,7 +186,9 @@ class CommandLimiter:
             dq_prev: Previous command (nv,) [unit/s].
             J_lin: Linear rows of the tool-tip Jacobian (3, nv) [m/unit] (or the
                 whole (6, nv) Jacobian: its first three rows are used).
-            window: The precomputed :meth:`window` for (q, dq_prev), to save work.
+            window: The precomputed :meth:`window` for (q, dq_prev) (e.g. the one the QP
+                was given): its bounds are used as they are; the braking flags are
+                recomputed from (q, dq_prev), a few floating-point operations.
             disjoint: The flag of :meth:`window_info` for that window (computed when None).
 
         Returns:
