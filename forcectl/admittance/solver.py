@@ -327,19 +327,6 @@ class AdmittanceSolver:
                 raise SolverError(self.backend, exc.status, exc.constraint_set) from None
         raise SolverError(self.backend, BoxQPBackend.STATUS.get(code, f"code {code}"), _BOX)
 
-    def _build(
-        self,
-        q: ArrayLike,
-        F_H: ArrayLike,
-        sigma: float,
-        dt: float,
-        dq_lower: ArrayLike | None,
-        dq_upper: ArrayLike | None,
-        J: ArrayLike | None,
-    ) -> None:
-        """Validate inputs and fill H, f, lower, upper (buffers)."""
-        self._kernel(q, F_H, sigma, dt, dq_lower, dq_upper, J, None)
-
     def _run(self) -> tuple[NDArray[np.float64], float]:
         x, status, fval = self._backend.solve(self._H, self._f, self._lower, self._upper)
         if x is None:
@@ -396,12 +383,7 @@ class AdmittanceSolver:
             SolverError: the extra bounds make the box empty, or the QP failed;
                 the caller should command zero velocity for this tick.
         """
-        if self._fused:  # one compiled call: build and solve
-            x = np.empty(self._nv)
-            self._kernel(q, F_H, sigma, dt, dq_lower, dq_upper, J, x)
-            return x
-        self._kernel(q, F_H, sigma, dt, dq_lower, dq_upper, J, None)
-        return self._run()[0]
+        return self._solve(q, F_H, sigma, dt, dq_lower, dq_upper, J)[0]  # boxqp: one compiled call
 
     def solve_unchecked(
         self,
@@ -469,7 +451,7 @@ class AdmittanceSolver:
 
         Useful to hand the same problem to another solver or to check optimality.
         """
-        self._build(q, F_H, sigma, dt, dq_lower, dq_upper, J)
+        self._kernel(q, F_H, sigma, dt, dq_lower, dq_upper, J, None)  # validate and fill H, f, lower, upper
         return self._H.copy(), self._f.copy(), self._lower.copy(), self._upper.copy()
 
     def objective(self, q: ArrayLike, F_H: ArrayLike, sigma: float, dq: ArrayLike) -> float:
