@@ -94,20 +94,27 @@ class TickResult:
     report: str = ""
 
 
-def _running_tick(
+def _tick_result(
     t: float,
     dq: NDArray[np.float64],
     sigma: float,
     regime: Regime,
-    cls: ClassifierResult,
+    operating: str | None,
+    U: float,
+    safety_limit: float,
+    fallback: bool,
     force_norm: float,
     distances: NDArray[np.float64],
     twin: TwinState | None,
+    fault: SafetyFault | None,
+    stopped: bool,
+    solver_error: SolverError | None,
     timings: dict[str, float],
     drill_enabled: bool,
+    hold: bool,
     report: str,
 ) -> TickResult:
-    """The TickResult of a tick that ran (no fault, not stopped), built without the frozen ``__init__``.
+    """A TickResult built without the frozen ``__init__`` (every tick, running or stopped).
 
     A frozen dataclass sets each of its 18 fields through ``object.__setattr__``
     (about 3.5 us per tick); filling the new instance's ``__dict__`` in one
@@ -121,19 +128,19 @@ def _running_tick(
             "dq": dq,
             "sigma": sigma,
             "regime": regime,
-            "operating": cls.name,
-            "U": cls.U,
-            "safety_limit": cls.safety_limit,
-            "fallback": cls.fallback,
+            "operating": operating,
+            "U": U,
+            "safety_limit": safety_limit,
+            "fallback": fallback,
             "force_norm": force_norm,
             "distances": distances,
             "twin": twin,
-            "fault": None,
-            "stopped": False,
-            "solver_error": None,
+            "fault": fault,
+            "stopped": stopped,
+            "solver_error": solver_error,
             "timings": timings,
             "drill_enabled": drill_enabled,
-            "hold": False,
+            "hold": hold,
             "report": report,
         }
     )
@@ -282,28 +289,25 @@ class SituationalAwareController:
     ) -> TickResult:
         U = cls.U if cls is not None else self._U_min
         d = distances if distances is not None else self._no_distances
-        res = _new_object(TickResult)  # as in _running_tick: the fields in one update
-        res.__dict__.update(
-            {
-                "t": t,
-                "dq": out.dq,
-                "sigma": self.schedule.sigma,
-                "regime": self.schedule.regime,
-                "operating": cls.name if cls is not None else None,
-                "U": U,
-                "safety_limit": U + self.table.safety_margin,
-                "fallback": cls.fallback if cls is not None else False,
-                "force_norm": force_norm,
-                "distances": d,
-                "twin": twin_state,
-                "fault": out.fault,
-                "stopped": True,
-                "solver_error": solver_error,
-                "timings": timings or {},
-                "drill_enabled": out.drill_enabled,
-                "hold": out.hold,
-                "report": out.report,
-            }
+        res = _tick_result(
+            t,
+            out.dq,
+            self.schedule.sigma,
+            self.schedule.regime,
+            cls.name if cls is not None else None,
+            U,
+            U + self.table.safety_margin,
+            cls.fallback if cls is not None else False,
+            force_norm,
+            d,
+            twin_state,
+            out.fault,
+            True,
+            solver_error,
+            timings or {},
+            out.drill_enabled,
+            out.hold,
+            out.report,
         )
         self._history.append(res)
         return res
@@ -411,17 +415,24 @@ class SituationalAwareController:
         timings["total"] = t5 - t0
         if d.flags.writeable:  # the supervisor's private copy: freeze it rather than copy it again
             d.setflags(write=False)
-        res = _running_tick(
+        res = _tick_result(
             tt,
             out.dq,
             sigma,
             self.schedule.regime,
-            cls,
+            cls.name,
+            cls.U,
+            cls.safety_limit,
+            cls.fallback,
             force_norm,
             d,
             twin_state,
+            None,
+            False,
+            None,
             timings,
             out.drill_enabled,
+            False,
             out.report,
         )
         self._history.append(res)
