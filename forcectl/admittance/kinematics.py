@@ -386,12 +386,6 @@ class RobotModel:
         Raises:
             InputError: q malformed.
         """
-        tab = self._tab
-        if tab is not None and type(q) is np.ndarray and q.dtype == _F64 and q.shape == self._qshape:
-            p = np.empty(3)
-            R = np.empty((3, 3))
-            if frame_pose_kernel(q, tab, self._G, self._tool_row, p, R):
-                return p, R
         return self._pose(q, self._tool_id)
 
     def frame_pose(self, q: ArrayLike, frame: str) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
