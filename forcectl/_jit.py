@@ -77,7 +77,9 @@ def cache_dir(digest: str | None = None) -> Path:
     bases = []
     if os.environ.get("NUMBA_CACHE_DIR"):
         bases.append(Path(os.environ["NUMBA_CACHE_DIR"]))
-    bases.append(Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"))
+    user = Path(os.environ.get("XDG_CACHE_HOME") or Path(os.path.expanduser("~")) / ".cache")
+    if user.is_absolute():  # without a home folder "~" stays relative: never a cache under the cwd
+        bases.append(user)
     bases.append(Path(tempfile.gettempdir()))
     for base in bases:
         parent = base / "forcectl-numba"

@@ -61,3 +61,11 @@ def test_unwritable_bases_are_skipped(tmp_path, monkeypatch):
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(blocked))
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
     assert _jit.cache_dir("d1") == tmp_path / "xdg" / "forcectl-numba" / "d1"
+
+
+def test_no_home_folder_falls_back_to_the_temporary_folder(tmp_path, monkeypatch):
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    monkeypatch.delenv("XDG_CACHE_HOME", raising=False)
+    monkeypatch.setattr(_jit.os.path, "expanduser", lambda p: p)  # "~" stays "~": no home
+    monkeypatch.setattr(_jit.tempfile, "gettempdir", lambda: str(tmp_path))
+    assert _jit.cache_dir("d2") == tmp_path / "forcectl-numba" / "d2"
