@@ -16,15 +16,18 @@ the Python side turns into the fault reports (the rare path).
 
 State layouts (indices are the constants below):
 
-- watchdog ``wi`` (int64[10]) and ``wf`` (float64[6]);
+- watchdog ``w`` (float64[W_SIZE = 16]): sequence number and sample counts, state, sample, newest and start times, age, and the stale / fault ages (``W_*``);
 - force monitor ``fm`` (float64[4]): active, since, limit, sustain + eps;
 - limiter ``C`` (float64[8, nv]): velocity cap, a_max * dt, 2 * braking,
   stop deceleration * dt, q_lower, q_upper, and the braking-free zone
   [free_lo, free_hi]; ``K`` (float64[3]): 1 / dt, cap^2, cap;
 - supervisor ``JS`` (float64[5, nv]): window lower, window upper, previous
-  command, q_lower - tol, q_upper + tol; ``PS`` (float64[16]) below;
+  command, q_lower - tol, q_upper + tol; ``PS`` (float64[PS_SIZE = 22]) below;
 - tick ring buffer ``ring`` (float64[H, 12 + 3 nv]): t, q, F_H, F_T, dq_des,
-  dq, sigma, flags (which of q, F_H, F_T, dq_des are present; stopped).
+  dq, sigma, flags (which of q, F_H, F_T, dq_des are present; stopped);
+- the supervisor's one buffer ``S``: PS | fm | K | C | JS | ring | one
+  ``SENSOR_SIZE`` row per registered sensor (its watchdog state included),
+  split by :func:`unpack`.
 """
 
 from __future__ import annotations

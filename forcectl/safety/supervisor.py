@@ -102,7 +102,8 @@ class TickCheck(NamedTuple):
         proceed: Inputs valid, engaged, not faulted, data fresh: compute the admittance.
         q, F_H, F_T, distances: The validated inputs (None when invalid or not given).
         force_norm: |F_T| [N] (nan when F_T is invalid).
-        dq_lower, dq_upper: The per-joint command window for the QP (None unless proceeding).
+        dq_lower, dq_upper: The per-joint command window for the QP (None unless proceeding):
+            read-only views of the supervisor's state, overwritten by the next :meth:`check`.
         hold: A sensor is stale: zero admittance velocity this tick (not latched).
         fault: The latched fault, if any.
         reason: Why not proceeding ("" when proceeding).
