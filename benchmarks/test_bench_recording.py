@@ -1,9 +1,15 @@
 """Per-tick cost of SessionRecorder: the Foxglove per-tick protobuf format against the chunked TickBatch baseline.
 
 Each round writes one second of a simulated session at 500 Hz through ``write_flat`` (the path the
-session runner takes), chunk encoding, compression and the 0.1 s flushes included. Compare the
-groups' means in one run: the per-tick cost is the mean divided by 500.
+session runner takes), chunk encoding, compression and the 0.1 s flushes included; the rows are built
+before the round (in ``setup``), so only the recorder is timed. Compare the groups' means in one run:
+the per-tick cost is the mean divided by 500 (back to back: the writer's thread has no time between
+ticks, so the calls wait for it as in a simulation faster than real time). The calling thread's CPU
+time per tick (printed, and in ``extra_info``) is what a real-time loop feels: at 500 Hz the writer's
+thread finishes a chunk long before the next tick.
 """
+
+import time
 
 import numpy as np
 import pytest
@@ -27,30 +33,47 @@ def _first_tick(rng):
     return tick
 
 
+def _rows(rec, rng, t0):
+    """One second of flat rows like the first one: floats redrawn, ``t`` advancing, strings kept."""
+    proto = list(rec._rows[0]) if rec._rows else []  # noqa: SLF001 - the benchmark mirrors the first row
+    floats = [i for i, v in enumerate(proto) if type(v) is float]
+    t_index = list(rec.columns).index("t")
+    noise = rng.standard_normal((TICKS, len(floats))).tolist()
+    rows = []
+    for k in range(TICKS):
+        row = proto.copy()
+        for j, i in enumerate(floats):
+            row[i] = noise[k][j]
+        row[t_index] = t0 + 0.002 * (k + 1)
+        rows.append(row)
+    return rows
+
+
 @pytest.mark.parametrize("fmt", ["binary", "foxglove"])
 @pytest.mark.benchmark(group="recording-write-flat")
 def test_write_flat_one_second(benchmark, tmp_path, fmt):
+    """Wall time of the calls (waits for the writer's thread included) and the calling thread's CPU time."""
     rng = np.random.default_rng(0)
     rec = SessionRecorder(tmp_path / f"{fmt}.mcap", {"bench": True}, tick_format=fmt)
-    first = _first_tick(rng)
-    rec.write_tick(first)
-    template = list(rec.columns)
-    kinds = [type(v) for v in rec._rows[0]] if rec._rows else []  # noqa: SLF001 - the benchmark mirrors the first row
-    floats = [i for i, k in enumerate(kinds) if k is float]
-    t_index = template.index("t")
-    proto = list(rec._rows[0])  # noqa: SLF001
-    noise = rng.standard_normal((TICKS, len(floats))).tolist()
-    state = {"t": 0.0}
+    rec.write_tick(_first_tick(rng))
+    state: dict = {"t": 0.0, "cpu_s": []}
+
+    def setup():
+        state["batch"] = _rows(rec, rng, state["t"])
+        state["t"] += 0.002 * TICKS
+        return (), {}
 
     def second():
-        for k in range(TICKS):
-            state["t"] += 0.002
-            row = proto.copy()
-            for j, i in enumerate(floats):
-                row[i] = noise[k][j]
-            row[t_index] = state["t"]
-            rec.write_flat(row)
+        write = rec.write_flat
+        c0 = time.thread_time()
+        for row in state["batch"]:
+            write(row)
+        state["cpu_s"].append(time.thread_time() - c0)
 
-    benchmark.pedantic(second, rounds=15, iterations=1, warmup_rounds=1)
+    benchmark.pedantic(second, setup=setup, rounds=15, iterations=1, warmup_rounds=1)
     rec.close()
+    cpu = sorted(state["cpu_s"])
+    benchmark.extra_info["calling_thread_cpu_us_per_tick_median"] = 1e6 * cpu[len(cpu) // 2] / TICKS
+    benchmark.extra_info["calling_thread_cpu_us_per_tick_min"] = 1e6 * cpu[0] / TICKS
+    print(f"{fmt}: calling thread CPU per tick median {1e6 * cpu[len(cpu) // 2] / TICKS:.2f} us")
     assert rec.n_ticks > TICKS

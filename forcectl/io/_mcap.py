@@ -6,10 +6,13 @@ the whole per-tick budget of a recording; see docs/benchmarks.md). This writer t
 messages as blocks of already serialised MCAP message records (the tick codec
 builds a whole chunk of tick records in a few numpy operations) and does the
 bookkeeping once per block: message indexes from offset arrays, statistics
-from counts. Everything that is not a message (header, schemas, channels,
-metadata, chunk and message indexes, statistics, summary, footer) is written
-with the ``mcap`` package's own record classes, so the file is standard MCAP
-(spec: "MCAP format specification", version 0x30) and reads in every MCAP tool.
+from counts. Compressing a chunk, its CRC, the file write and the flush run on
+a writer thread (all of them C calls that release the GIL), so the thread that
+records never waits for zstd; one chunk is in flight at most. The chunk and
+message index records are packed here; everything else (header, schemas,
+channels, metadata, chunk indexes, statistics, summary, footer) is written with
+the ``mcap`` package's own record classes, so the file is standard MCAP (spec:
+"MCAP format specification", version 0x30) and reads in every MCAP tool.
 
 Schemas and channels are written in the data section before the first chunk
 that uses them (not inside chunks) and repeated in the summary, so a file cut
@@ -18,7 +21,10 @@ short by a crash is readable sequentially up to its last complete chunk.
 
 from __future__ import annotations
 
+import os
+import queue
 import struct
+import threading
 import zlib
 from collections import defaultdict
 from collections.abc import Callable
@@ -29,7 +35,6 @@ from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import (
     Channel,
-    Chunk,
     ChunkIndex,
     DataEnd,
     Footer,
@@ -55,7 +60,7 @@ MESSAGE_HEADER_DTYPE = np.dtype(
         ("publish_time", "<u8"),
     ]
 )
-_INDEX_DTYPE = np.dtype([("log_time", "<u8"), ("offset", "<u8")])
+_CHUNK_HEAD = struct.Struct("<BQQQQII")
 
 
 class MessageBlock:
@@ -64,7 +69,7 @@ class MessageBlock:
     Attributes:
         channel_id: The channel of every record.
         data: The records, back to back (each with its MCAP message header).
-        log_times_ns: Log time of each record [ns], ``uint64``.
+        log_times_ns: Log time of each record [ns], ``uint64``, non-decreasing.
         offsets: Byte offset of each record within ``data``, ``uint64``.
     """
 
@@ -75,6 +80,18 @@ class MessageBlock:
         self.data = data
         self.log_times_ns = log_times_ns
         self.offsets = offsets
+
+
+class _ChunkJob:
+    """One chunk laid out on the caller's thread, to be compressed and written on the writer's."""
+
+    __slots__ = ("indexes", "raw", "t_hi", "t_lo")
+
+    def __init__(self, raw: bytes, t_lo: int, t_hi: int, indexes: list[tuple[int, bytes]]):
+        self.raw = raw
+        self.t_lo = t_lo
+        self.t_hi = t_hi
+        self.indexes = indexes
 
 
 def message_record(channel_id: int, sequence: int, log_time_ns: int, data: bytes) -> bytes:
@@ -99,10 +116,16 @@ class McapFileWriter:
         stream: Binary file opened for writing.
         compression: ``"zstd"``, ``"lz4"`` or ``""`` (none).
         zstd_level: zstd compression level (1: fastest of the positive levels).
+        fsync: Also ``os.fsync`` the file after every chunk.
     """
 
-    def __init__(self, stream: BinaryIO, compression: str = "zstd", zstd_level: int = 1):
+    def __init__(self, stream: BinaryIO, compression: str = "zstd", zstd_level: int = 1, *, fsync: bool = False):
         self._stream = stream
+        self._fsync = fsync
+        self._thread: threading.Thread | None = None
+        self._jobs: queue.SimpleQueue[_ChunkJob | None] = queue.SimpleQueue()
+        self._done = threading.Lock()  # held from a chunk's hand-over until it is flushed
+        self._error: OSError | None = None
         self._builder = RecordBuilder()
         self._compress = _compressor(compression, zstd_level)
         self.compression = compression
@@ -117,6 +140,7 @@ class McapFileWriter:
         self._offset = 0
 
     def _write(self) -> None:
+        self.wait()  # never interleave with a chunk in flight
         data = self._builder.end()
         self._stream.write(data)
         self._offset += len(data)
@@ -158,58 +182,128 @@ class McapFileWriter:
         self._write()
         self._metadata_indexes.append(MetadataIndex(offset=offset, length=length, name=name))
 
-    def write_chunk(self, blocks: list[MessageBlock]) -> None:
-        """Write one chunk with the given message blocks (in order) and its message indexes."""
+    def write_chunk(self, blocks: list[MessageBlock], *, wait: bool = False) -> None:
+        """Write one chunk with the given message blocks (in order) and its message indexes, then flush.
+
+        The records, their message indexes and the chunk's times are laid out on the
+        calling thread; compression, CRC, the file write and the flush (C calls that
+        release the GIL) run on the writer's thread. One chunk is in flight at most:
+        the next call (and every other write) waits for it first.
+
+        Args:
+            blocks: The chunk's message blocks, in order.
+            wait: Return only once the chunk is flushed to the operating system.
+
+        Raises:
+            OSError: A previous chunk could not be written (re-raised here).
+        """
         blocks = [b for b in blocks if len(b.offsets)]
         if not blocks:
+            if wait:
+                self.wait()
             return
-        index: dict[int, list[np.ndarray]] = defaultdict(list)
+        index: dict[int, list[tuple[np.ndarray, np.ndarray]]] = defaultdict(list)
         base = 0
         t_lo, t_hi = 1 << 64, 0
-        for b in blocks:
-            rec = np.empty(len(b.offsets), dtype=_INDEX_DTYPE)
-            rec["log_time"] = b.log_times_ns
-            rec["offset"] = b.offsets + np.uint64(base)
-            index[b.channel_id].append(rec)
+        for b in blocks:  # each block's log times are non-decreasing: its first and last are its span
+            n = len(b.offsets)
+            index[b.channel_id].append((b.log_times_ns, b.offsets + np.uint64(base) if base else b.offsets))
             base += len(b.data)
-            lo, hi = int(b.log_times_ns.min()), int(b.log_times_ns.max())
-            t_lo = min(t_lo, lo)
-            t_hi = max(t_hi, hi)
-            self._counts[b.channel_id] += len(b.offsets)
-            self._n_messages += len(b.offsets)
+            t_lo = min(t_lo, int(b.log_times_ns[0]))
+            t_hi = max(t_hi, int(b.log_times_ns[-1]))
+            self._counts[b.channel_id] += n
+            self._n_messages += n
         self._t_min = t_lo if self._t_min is None else min(self._t_min, t_lo)
         self._t_max = max(self._t_max, t_hi)
-        raw = b"".join(b.data for b in blocks)
-        packed = self._compress(raw)
-        chunk_start = self._offset
-        Chunk(
-            message_start_time=t_lo,
-            message_end_time=t_hi,
-            uncompressed_size=len(raw),
-            uncompressed_crc=zlib.crc32(raw),
-            compression=self.compression,
-            data=packed,
-        ).write(self._builder)
-        chunk_length = self._builder.count
-        self._write()
-        offsets: dict[int, int] = {}
         parts = []
-        pos = self._offset
         for cid, recs in index.items():
-            entries = np.concatenate(recs)
-            entries.sort(order="log_time", kind="stable")
+            times = recs[0][0] if len(recs) == 1 else np.concatenate([r[0] for r in recs])
+            offs = recs[0][1] if len(recs) == 1 else np.concatenate([r[1] for r in recs])
+            entries = np.empty((len(times), 2), dtype="<u8")
+            entries[:, 0] = times
+            entries[:, 1] = offs
+            if len(recs) > 1 and not bool(np.all(times[1:] >= times[:-1])):
+                entries = entries[np.argsort(times, kind="stable")]
             body = entries.tobytes()
+            parts.append((cid, struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 2 + 4 + len(body), cid, len(body)) + body))
+        raw = blocks[0].data if len(blocks) == 1 else b"".join(b.data for b in blocks)
+        self._submit(_ChunkJob(raw, t_lo, t_hi, parts))
+        if wait:
+            self.wait()
+
+    # -- the writer's thread ----------------------------------------------------------------
+    def _submit(self, job: _ChunkJob) -> None:
+        self._done.acquire()  # held while a chunk is in flight: waits for the previous one
+        if self._error is not None:
+            self._done.release()
+            self._raise_error()
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._work, name="forcectl-mcap-writer", daemon=True)
+            self._thread.start()
+        self._jobs.put(job)
+
+    def wait(self) -> None:
+        """Block until the chunk in flight (if any) is written and flushed.
+
+        Raises:
+            OSError: Writing it failed (the error of the writer's thread).
+        """
+        self._done.acquire()
+        self._done.release()
+        self._raise_error()
+
+    def _raise_error(self) -> None:
+        if self._error is not None:
+            exc, self._error = self._error, None
+            raise exc
+
+    @property
+    def busy(self) -> bool:
+        """True while a chunk is being compressed or written."""
+        return self._done.locked()
+
+    def _work(self) -> None:
+        while True:
+            job = self._jobs.get()
+            if job is None:
+                return
+            try:
+                self._write_job(job)
+            except OSError as exc:
+                self._error = exc
+            finally:
+                self._done.release()
+
+    def _write_job(self, job: _ChunkJob) -> None:
+        raw = job.raw
+        packed = self._compress(raw)
+        comp = self.compression.encode()
+        chunk_start = self._offset
+        # chunk record: opcode, length, start/end time, uncompressed size and CRC, compression, records
+        body_len = 8 + 8 + 8 + 4 + 4 + len(comp) + 8 + len(packed)
+        head = (
+            _CHUNK_HEAD.pack(Opcode.CHUNK, body_len, job.t_lo, job.t_hi, len(raw), zlib.crc32(raw), len(comp))
+            + comp
+            + struct.pack("<Q", len(packed))
+        )
+        self._stream.write(head)
+        self._stream.write(packed)
+        chunk_length = len(head) + len(packed)
+        pos = chunk_start + chunk_length
+        offsets: dict[int, int] = {}
+        for cid, part in job.indexes:
             offsets[cid] = pos
-            part = struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 2 + 4 + len(body), cid, len(body)) + body
-            parts.append(part)
             pos += len(part)
-        index_bytes = b"".join(parts)
+        index_bytes = b"".join(part for _, part in job.indexes)
         self._stream.write(index_bytes)
-        self._offset += len(index_bytes)
+        self._offset = pos
+        self._stream.flush()
+        if self._fsync:
+            os.fsync(self._stream.fileno())
         self._chunk_indexes.append(
             ChunkIndex(
-                message_start_time=t_lo,
-                message_end_time=t_hi,
+                message_start_time=job.t_lo,
+                message_end_time=job.t_hi,
                 chunk_start_offset=chunk_start,
                 chunk_length=chunk_length,
                 message_index_offsets=offsets,
@@ -220,6 +314,23 @@ class McapFileWriter:
             )
         )
 
+    def _stop(self) -> None:
+        """Wait for the chunk in flight, then end the writer's thread (its error, if any, is raised after)."""
+        if self._thread is not None:
+            self._done.acquire()
+            self._done.release()
+            self._jobs.put(None)
+            self._thread.join()
+            self._thread = None
+        self._raise_error()
+
+    def abandon(self) -> None:
+        """End the writer's thread after a write error (the file is not finished; nothing is raised)."""
+        try:
+            self._stop()
+        except OSError:
+            pass
+
     @property
     def n_chunks(self) -> int:
         """Chunks written so far."""
@@ -227,6 +338,7 @@ class McapFileWriter:
 
     def finish(self) -> None:
         """Write the data end, the summary (schemas, channels, statistics, indexes), the footer and the magic."""
+        self._stop()
         DataEnd(data_section_crc=0).write(self._builder)
         self._write()
         summary_start = self._offset

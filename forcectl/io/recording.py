@@ -19,11 +19,13 @@ Layout of a recording written with the default ``tick_format="foxglove"``
 message, numbers as JSON arrays or base64 float64); ``"per_tick"`` one JSON
 object per tick (schema ``forcectl.Tick`` as JSON schema). They stay readable and writable.
 
-Crash safety: ticks are collected in memory and written and flushed to the
-operating system as one MCAP chunk as soon as they span ``chunk_duration_s`` of
-recorded time (default 0.1 s), and on every event. A process killed with
-SIGKILL therefore leaves a file whose complete chunks are readable; at most
-``chunk_duration_s`` of ticks are lost. :func:`read_recording` reads such a
+Crash safety: ticks are collected in memory and handed over as one MCAP chunk
+as soon as they span ``chunk_duration_s`` of recorded time (default 0.1 s), and
+on every event. The chunk is compressed, written and flushed to the operating
+system on the writer's thread (:mod:`forcectl.io._mcap`), and the next tick
+waits for it if it is not done yet (events and :meth:`SessionRecorder.flush`
+wait at once). A process killed with SIGKILL therefore leaves a file whose
+complete chunks are readable; at most ``chunk_duration_s`` and one tick of ticks are lost. :func:`read_recording` reads such a
 truncated file sequentially, keeps every complete chunk and reports
 ``truncated=True``. (The data reaches the OS page cache; pass ``fsync=True`` to
 survive a power loss too, at a cost per chunk.)
@@ -32,6 +34,7 @@ survive a power loss too, at a cost per chunk.)
 from __future__ import annotations
 
 import base64
+import contextlib
 import json
 import math
 import numbers
@@ -219,18 +222,10 @@ class SessionRecorder:
         except OSError as exc:
             raise RecordingError(str(self.path), f"cannot create ({exc.strerror})") from None
         try:
-            self._writer = McapFileWriter(self._file, _COMPRESSION[compression])
+            self._writer = McapFileWriter(self._file, _COMPRESSION[compression], fsync=self._fsync)
         except ImportError as exc:  # the compression library is missing
-            self._writer = McapFileWriter(self._file, "")
+            self._writer = McapFileWriter(self._file, "", fsync=self._fsync)
             self.metadata.setdefault("_recording_note", f"compression {compression} unavailable ({exc}); none used")
-        w = self._writer
-        w.start(profile=_PROFILE, library="forcectl")
-        meta_schema = w.register_schema(
-            "forcectl.Meta", "jsonschema", json.dumps({"type": "object", "title": "forcectl.Meta"}).encode()
-        )
-        event_schema = w.register_schema("forcectl.Event", "jsonschema", json.dumps(_EVENT_SCHEMA).encode())
-        self._meta_channel = w.register_channel(META_TOPIC, "json", meta_schema)
-        self._event_channel = w.register_channel(EVENT_TOPIC, "json", event_schema)
         self._scene: SceneWriter | None = None
         self._scene_channels: dict[str, int] = {}
         self._tick_channel: int | None = None
@@ -241,17 +236,37 @@ class SessionRecorder:
         self._types: tuple[str, ...] = ()
         self._rows: list[list[Any]] = []
         self._batch_t0 = 0.0
-        w.add_metadata("forcectl", {"json": json.dumps(self.metadata)})
         self._seq = 0
-        first = [single_block(self._meta_channel, 0, 0, json.dumps(self.metadata).encode())]
-        if tick_format == "foxglove":
-            first += self._start_scene(meshes, scene_rate_hz)
-        w.write_chunk(first)
+        self._in_flight = False
+        self._closed = False
         self._last_t = -math.inf
         self.n_ticks = 0
         self.n_chunks = 0
-        self._closed = False
+        try:
+            self._start(meshes, scene_rate_hz)
+        except OSError as exc:
+            self._closed = True
+            self._writer.abandon()
+            with contextlib.suppress(OSError):
+                self._file.close()
+            raise RecordingError(str(self.path), f"cannot write ({exc.strerror or exc})") from None
         self._flush()
+
+    def _start(self, meshes: Sequence[StructureMesh] | None, scene_rate_hz: float) -> None:
+        """The header, schemas, channels, metadata and the first chunk (metadata message, scene), on the OS."""
+        w = self._writer
+        w.start(profile=_PROFILE, library="forcectl")
+        meta_schema = w.register_schema(
+            "forcectl.Meta", "jsonschema", json.dumps({"type": "object", "title": "forcectl.Meta"}).encode()
+        )
+        event_schema = w.register_schema("forcectl.Event", "jsonschema", json.dumps(_EVENT_SCHEMA).encode())
+        self._meta_channel = w.register_channel(META_TOPIC, "json", meta_schema)
+        self._event_channel = w.register_channel(EVENT_TOPIC, "json", event_schema)
+        w.add_metadata("forcectl", {"json": json.dumps(self.metadata)})
+        first = [single_block(self._meta_channel, 0, 0, json.dumps(self.metadata).encode())]
+        if self.tick_format == "foxglove":
+            first += self._start_scene(meshes, scene_rate_hz)
+        w.write_chunk(first, wait=True)
 
     def _start_scene(self, meshes: Sequence[StructureMesh] | None, rate_hz: float) -> list[MessageBlock]:
         scene = self._scene = SceneWriter(self.metadata, meshes, scene_rate_hz=rate_hz)
@@ -306,6 +321,7 @@ class SessionRecorder:
             types = tuple(_schema_type(v) for v in flat.values())
             if self._rows and (cols != self._cols or types != self._types):
                 self._emit_batch()
+                self._in_flight = True
                 self._flush()
             if (cols, types) != (self._cols, self._types):
                 self._tick_channel = None
@@ -348,6 +364,9 @@ class SessionRecorder:
         self._append(row, tf)
 
     def _append(self, row: list[Any], t: float) -> None:
+        if self._in_flight:  # the chunk handed to the writer at the previous tick must be on the OS by now
+            self._in_flight = False
+            self._wait()
         self._last_t = t
         if not self._rows:
             self._batch_t0 = t
@@ -355,6 +374,7 @@ class SessionRecorder:
         self.n_ticks += 1
         if t - self._batch_t0 >= self.chunk_duration_s:
             self._emit_batch()
+            self._in_flight = True
             self._flush()
 
     def _fast_row(self, mapping: Mapping[str, Any]) -> list[Any] | None:
@@ -388,7 +408,17 @@ class SessionRecorder:
             raise RecordingError(str(self.path), f"cannot encode tick fields ({exc})") from None
         except RecordingError as exc:
             raise RecordingError(str(self.path), exc.detail) from None
-        self._writer.write_chunk(blocks)
+        try:
+            self._writer.write_chunk(blocks)
+        except OSError as exc:
+            raise RecordingError(str(self.path), f"cannot write ({exc.strerror or exc})") from None
+
+    def _wait(self) -> None:
+        """Wait for the chunk in flight (errors of the writer's thread as RecordingError)."""
+        try:
+            self._writer.wait()
+        except OSError as exc:
+            raise RecordingError(str(self.path), f"cannot write ({exc.strerror or exc})") from None
 
     def _foxglove_blocks(self, rows: list[list[Any]]) -> list[MessageBlock]:
         if self._encoder is None:
@@ -477,12 +507,16 @@ class SessionRecorder:
             log = self._scene.log(tt, str(kind), str(detail))
             blocks.append(single_block(self._scene_channels[LOG_TOPIC], self._next_seq(), _ns(tt), log))
         self._writer.write_chunk(blocks)
+        self._in_flight = False
+        self._wait()
         self._flush()
 
     def flush(self) -> None:
         """Write the pending ticks as a chunk and flush the file now."""
         if not self._closed:
             self._emit_batch()
+            self._in_flight = False
+            self._wait()
             self._flush()
 
     def close(self) -> None:
@@ -498,6 +532,8 @@ class SessionRecorder:
                 self._file.flush()
                 if self._fsync:
                     os.fsync(self._file.fileno())
+            except OSError as exc:
+                raise RecordingError(str(self.path), f"cannot write ({exc.strerror or exc})") from None
             finally:
                 self._file.close()
 
@@ -508,7 +544,5 @@ class SessionRecorder:
         self.close()
 
     def _flush(self) -> None:
-        self._file.flush()
-        if self._fsync:
-            os.fsync(self._file.fileno())
+        """Count a chunk handed to the writer (which flushes, and fsyncs if asked, after every chunk)."""
         self.n_chunks += 1

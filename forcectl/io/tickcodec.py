@@ -217,27 +217,42 @@ class TickEncoder:
         if self._pick_str is None:
             head["length"] = L - 9
             return MessageBlock(self.channel_id, block.tobytes(), ns, np.arange(n, dtype=np.uint64) * np.uint64(L))
-        cache, pick, single = self._str_cache, self._pick_str, self._single_str
-        tails = []
-        for r in rows:
-            key = pick(r)
-            tail = cache.get(key)
-            if tail is None:
-                tail = self._strings((key,) if single else key)
-                if len(cache) < 4096:
-                    cache[key] = tail
-            tails.append(tail)
-        extra = np.fromiter(map(len, tails), dtype=np.uint64, count=n)
+        return self._with_strings(rows, block, head, ns)
+
+    def _with_strings(self, rows: list[list[Any]], block: np.ndarray, head: np.ndarray, ns: np.ndarray) -> MessageBlock:
+        """Append each row's string fields: rows with the same strings (runs; they change rarely) in one copy."""
+        n, L = len(rows), self._row.itemsize
+        pick, single = self._pick_str, self._single_str
+        assert pick is not None
+        keys = list(map(pick, rows))
+        starts = [0]
+        starts += [i for i in range(1, n) if keys[i] != keys[i - 1]]
+        tails = [self._tail(keys[i], single) for i in starts]
+        starts.append(n)
+        extra = np.empty(n, dtype=np.uint64)
+        for a, b, tail in zip(starts, starts[1:], tails, strict=False):
+            extra[a:b] = len(tail)
         head["length"] = extra + np.uint64(L - 9)
         offsets = np.zeros(n, dtype=np.uint64)
         np.cumsum((extra + np.uint64(L))[:-1], out=offsets[1:])
-        mv = memoryview(block.tobytes())
-        parts: list[bytes | memoryview] = []
-        app = parts.append
-        for i, tail in enumerate(tails):
-            app(mv[i * L : (i + 1) * L])
-            app(tail)
-        return MessageBlock(self.channel_id, b"".join(parts), ns, offsets)
+        records = block.view(np.uint8).reshape(n, L)
+        out = np.empty(int(offsets[-1]) + L + len(tails[-1]), dtype=np.uint8)
+        for a, b, tail in zip(starts, starts[1:], tails, strict=False):
+            seg = out[int(offsets[a]) : int(offsets[a]) + (b - a) * (L + len(tail))].reshape(b - a, L + len(tail))
+            seg[:, :L] = records[a:b]
+            if tail:
+                seg[:, L:] = np.frombuffer(tail, dtype=np.uint8)
+        return MessageBlock(self.channel_id, out.tobytes(), ns, offsets)
+
+    def _tail(self, key: Any, single: bool) -> bytes:
+        """The encoded string fields of one row's strings (cached: a session has few distinct ones)."""
+        cache = self._str_cache
+        tail = cache.get(key)
+        if tail is None:
+            tail = self._strings((key,) if single else key)
+            if len(cache) < 4096:
+                cache[key] = tail
+        return tail
 
 
 # ---------------------------------------------------------------------- decoding

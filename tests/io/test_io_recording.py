@@ -1,5 +1,6 @@
 import json
 import math
+import os
 import textwrap
 
 import numpy as np
@@ -296,3 +297,27 @@ def test_write_flat_validation(tmp_path):
     with pytest.raises(RecordingError, match="after close"):
         rec.write_flat([3.0, 0.0, 0.0])
     assert read_recording(tmp_path / "s.mcap").ticks["q_1"].tolist() == [0.0, 1.0]
+
+
+@pytest.mark.skipif(not os.path.exists("/dev/full"), reason="needs /dev/full (Linux) to fail a write")
+def test_write_error_on_the_writer_thread_is_a_recording_error():
+    # /dev/full opens but every flush fails with ENOSPC: the writer's thread reports it to the caller
+    with pytest.raises(RecordingError, match="cannot write"):
+        SessionRecorder("/dev/full", {"k": 1})
+
+
+def test_events_and_flush_are_on_the_os_when_they_return(tmp_path):
+    path = tmp_path / "s.mcap"
+    rng = np.random.default_rng(5)
+    rec = SessionRecorder(path, {})
+    for i in range(10):
+        rec.write_tick(make_tick(i, rng))
+    rec.write_event(0.02, "fault", "wrist: stale")
+    # the file is read while the recorder is still open: the event's chunk is complete on the OS
+    r = read_recording(path)
+    assert r.truncated and len(r.ticks) == 10 and list(r.events["kind"]) == ["fault"]
+    rec.write_tick(make_tick(10, rng))
+    rec.flush()
+    assert len(read_recording(path).ticks) == 11
+    rec.close()
+    assert not read_recording(path).truncated
