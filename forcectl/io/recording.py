@@ -181,6 +181,14 @@ class SessionRecorder:
         meshes: Structure surfaces written once to ``/forcectl/scene/anatomy``
             (``tick_format="foxglove"`` only; see :func:`forcectl.view.meshes.structure_meshes`).
         scene_rate_hz: Rate of the tool and tip-transform scene messages [Hz] (``"foxglove"`` only).
+        robot: A robot model with ``tool_pose(q) -> (p, R)`` (a
+            :class:`~forcectl.admittance.kinematics.RobotModel`): the scene's tool frame
+            follows the recorded joints ``q_0..`` (``"foxglove"`` only; default: base axes).
+        bone: The drilled bone's surface for the scene (``"foxglove"`` only): an object with
+            ``meshes()``, ``carve(tips, force_norm, drill_on)`` and ``updates()``, as
+            :class:`forcectl.view.drilled.DrilledBone`; its surface is re-published at
+            ``bone_rate_hz`` of recorded time on ``/forcectl/scene/anatomy`` while it is drilled.
+        bone_rate_hz: Most bone surface updates per second of recorded time [Hz].
 
     Raises:
         RecordingError: The file cannot be created, or an option is unknown.
@@ -201,6 +209,9 @@ class SessionRecorder:
         fsync: bool = False,
         meshes: Sequence[StructureMesh] | None = None,
         scene_rate_hz: float = 30.0,
+        robot: Any = None,
+        bone: Any = None,
+        bone_rate_hz: float = 1.0,
     ):
         if not isinstance(path, str | os.PathLike):
             raise RecordingError(repr(path), f"parameter path must be a file path, got {type(path).__name__}")
@@ -242,6 +253,11 @@ class SessionRecorder:
         self._last_t = -math.inf
         self.n_ticks = 0
         self.n_chunks = 0
+        self._robot = robot
+        self._bone = bone if tick_format == "foxglove" else None
+        self._bone_period_s = 1.0 / check_positive("bone_rate_hz", bone_rate_hz)
+        self._bone_next_t = -math.inf
+        self._bone_cols: tuple[int, int, int, int, int] | None = None
         try:
             self._start(meshes, scene_rate_hz)
         except OSError as exc:
@@ -269,7 +285,12 @@ class SessionRecorder:
         w.write_chunk(first, wait=True)
 
     def _start_scene(self, meshes: Sequence[StructureMesh] | None, rate_hz: float) -> list[MessageBlock]:
-        scene = self._scene = SceneWriter(self.metadata, meshes, scene_rate_hz=rate_hz)
+        robot = self._robot
+        rotation = None if robot is None else (lambda q: robot.tool_pose(q)[1])
+        if self._bone is not None:  # the bone as tiles (re-published where drilled), the rest as given
+            names = set(self._bone.names)
+            meshes = [m for m in meshes or () if m.name not in names] + list(self._bone.meshes())
+        scene = self._scene = SceneWriter(self.metadata, meshes, scene_rate_hz=rate_hz, tool_rotation=rotation)
         for topic, (name, data) in scene.schemas().items():
             if topic == ANATOMY_TOPIC and not scene.meshes:
                 continue
@@ -436,7 +457,35 @@ class SessionRecorder:
             extra = self._scene.tool_blocks(rows, self._t_index, self._scene_channels, self._seq + 1)
             self._seq += sum(len(b.offsets) for b in extra)
             blocks += extra
+        if self._bone is not None:
+            blocks += self._bone_blocks(rows)
         return blocks
+
+    def _bone_blocks(self, rows: list[list[Any]]) -> list[MessageBlock]:
+        """Carve the chunk's ticks into the bone; ask for a re-mesh at the bone rate; the finished ones."""
+        bone = self._bone
+        assert bone is not None
+        if self._bone_cols is None:
+            c = {name: i for i, name in enumerate(self._cols)}
+            tip = next((p for p in ("tip_patient", "tip") if all(f"{p}_{i}" in c for i in range(3))), None)
+            if tip is None or "force_norm" not in c:
+                self._bone = None  # nothing to carve with: the anatomy stays as it was
+                return []
+            drill = c.get("drill_on", c["force_norm"])
+            self._bone_cols = (c[f"{tip}_0"], c[f"{tip}_1"], c[f"{tip}_2"], c["force_norm"], drill)
+        ix, iy, iz, f, d = self._bone_cols
+        has_drill = d != f
+        arr = np.array([(r[ix], r[iy], r[iz], r[f], bool(r[d]) if has_drill else True) for r in rows], dtype=float)
+        bone.carve(arr[:, :3], arr[:, 3], arr[:, 4] > 0)
+        t = float(rows[-1][self._t_index])
+        if t >= self._bone_next_t and bone.request(t):
+            self._bone_next_t = t + self._bone_period_s
+        return self._bone_updates(bone.updates())
+
+    def _bone_updates(self, updates: list[tuple[float, list[StructureMesh]]]) -> list[MessageBlock]:
+        assert self._scene is not None
+        cid = self._scene_channels[ANATOMY_TOPIC]
+        return [single_block(cid, self._next_seq(), _ns(t), self._scene.anatomy_update(m, t)) for t, m in updates]
 
     def _batch_block(self, rows: list[list[Any]]) -> MessageBlock:
         """The chunked ``forcectl.TickBatch`` message of ``rows`` (``"json"`` and ``"binary"``)."""
@@ -525,6 +574,10 @@ class SessionRecorder:
             return
         try:
             self._emit_batch()
+            if self._bone is not None and self._scene is not None:  # the bone as it was left
+                last = self._bone.finish(max(self._last_t, 0.0))
+                if last:
+                    self._writer.write_chunk(self._bone_updates(last))
         finally:
             self._closed = True
             try:

@@ -8,23 +8,29 @@ compiled in ``foxglove-schemas-protobuf``):
   and ``patient -> tool_tip`` (the tip position, at ``scene_rate_hz``).
 * ``/forcectl/scene/anatomy`` (``foxglove.SceneUpdate``): one triangle-list
   entity per structure in frame ``patient`` (marching cubes of the label
-  volume, one colour per structure, critical ones translucent); once.
-* ``/forcectl/scene/tool`` (``foxglove.SceneUpdate``): the burr (a sphere of
-  the metadata's ``burr_radius_m``), the tool-tissue force F_T (red) and the
+  volume, one colour per structure, critical ones translucent); at the start,
+  then, while the bone is drilled, the re-meshed tiles of the bone (entities of
+  the same id replace the old ones; tiles drilled away are deleted).
+* ``/forcectl/scene/tool`` (``foxglove.SceneUpdate``), in frame ``tool_tip``: the
+  burr (a sphere of the metadata's ``burr_radius_m``), the shaft (a cylinder
+  along the tool's +z axis, from the burr towards the handle), the tool-tissue force F_T (red) and the
   hand force (force part of F_H, blue) as arrows at the tip [``arrow_m_per_N``
   metres per newton], and a text with sigma, the regime and the operating
   structure; at ``scene_rate_hz``.
 * ``/forcectl/log`` (``foxglove.Log``): every event, for Foxglove's Log panel.
 
-Forces are recorded in base axes; they are rotated into the patient frame with
-``T_base_from_patient``. The tool needs the tick columns ``tip_patient_0..2``
-[m] (or ``tip_0..2``, taken as patient frame), ``F_T_0..2`` and ``F_H_0..2`` [N].
+Forces are recorded in base axes. The ``tool_tip`` frame is the tool's own
+(``R_base_from_tool`` from the recorded joint positions ``q_0..`` through a
+robot model's ``tool_pose``, when the recorder is given one; else the base
+axes, the REMS's drill pointing down -z), placed at the recorded tip. The
+tool needs the tick columns ``tip_patient_0..2`` [m] (or ``tip_0..2``, taken
+as patient frame), ``F_T_0..2`` and ``F_H_0..2`` [N].
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -100,6 +106,10 @@ class SceneWriter:
         meshes: Structure surfaces for the anatomy channel, or None for none.
         scene_rate_hz: Tool messages per second of recorded time [Hz].
         arrow_m_per_N: Arrow length per newton [m/N].
+        tool_rotation: ``q -> R_base_from_tool`` (3, 3) (e.g. ``lambda q: model.tool_pose(q)[1]``
+            of a :class:`~forcectl.admittance.kinematics.RobotModel`), or None for base axes.
+        shaft_length_m: Drawn length of the shaft above the burr [m].
+        shaft_diameter_m: Shaft diameter [m] (the REMS burr shaft: 2.35 mm).
     """
 
     def __init__(
@@ -109,14 +119,21 @@ class SceneWriter:
         *,
         scene_rate_hz: float = 30.0,
         arrow_m_per_N: float = 0.01,
+        tool_rotation: Callable[[NDArray[np.float64]], Any] | None = None,
+        shaft_length_m: float = 0.03,
+        shaft_diameter_m: float = 2.35e-3,
     ):
-        from foxglove_schemas_protobuf import FrameTransform_pb2, Log_pb2, SceneUpdate_pb2
+        from foxglove_schemas_protobuf import FrameTransform_pb2, Log_pb2, SceneEntityDeletion_pb2, SceneUpdate_pb2
 
         self._pb = (FrameTransform_pb2, SceneUpdate_pb2, Log_pb2)
+        self._deletion = SceneEntityDeletion_pb2.SceneEntityDeletion
         T = np.asarray(metadata.get("T_base_from_patient", np.eye(4)), dtype=np.float64)
         self.T_base_from_patient = T if T.shape == (4, 4) and np.all(np.isfinite(T)) else np.eye(4)
         self.R_patient_from_base = self.T_base_from_patient[:3, :3].T
-        self._R = self.R_patient_from_base.tolist()
+        self.tool_rotation = tool_rotation
+        self.shaft_length_m = float(shaft_length_m)
+        self.shaft_diameter_m = float(shaft_diameter_m)
+        self._q_cols: list[int] = []
         self._tip_cols: list[int] | None = None
         self._force_cols: list[tuple[str, list[int]]] = []
         self._label_cols: list[tuple[str, int]] = []
@@ -148,10 +165,24 @@ class SceneWriter:
 
     def anatomy(self) -> bytes:
         """SceneUpdate with one triangle list per structure (frame ``patient``)."""
+        return self.anatomy_update(self.meshes, 0.0)
+
+    def anatomy_update(self, meshes: Sequence[StructureMesh], t: float) -> bytes:
+        """SceneUpdate of the given surfaces at time ``t`` [s]: entity ``anatomy/<name>`` per mesh.
+
+        An entity replaces the one of the same id; a mesh without vertices deletes it (a tile
+        of bone drilled away). The entity's ``structure`` metadata is the name up to a ``/``.
+        """
         su = self._pb[1].SceneUpdate()
-        for m in self.meshes:
+        sec, nanos = divmod(int(t * 1e9) if t > 0 else 0, 1_000_000_000)
+        for m in meshes:
+            if not len(m.vertices):
+                gone = su.deletions.add(id=f"anatomy/{m.name}", type=self._deletion.MATCHING_ID)
+                gone.timestamp.seconds, gone.timestamp.nanos = sec, nanos
+                continue
             ent = su.entities.add(frame_id="patient", id=f"anatomy/{m.name}")
-            ent.metadata.add(key="structure", value=m.name)
+            ent.timestamp.seconds, ent.timestamp.nanos = sec, nanos
+            ent.metadata.add(key="structure", value=m.name.split("/")[0])
             tri = ent.triangles.add()
             tri.pose.orientation.w = 1.0
             points = tri.points
@@ -185,6 +216,9 @@ class SceneWriter:
             if all(f"{name}_{i}" in c for i in range(3))
         ]
         self._label_cols = [(key, c[key]) for key in ("sigma", "regime", "operating") if key in c]
+        self._q_cols = []
+        while f"q_{len(self._q_cols)}" in c:
+            self._q_cols.append(c[f"q_{len(self._q_cols)}"])
         self._build_templates()
 
     def _build_templates(self) -> None:
@@ -199,6 +233,13 @@ class SceneWriter:
         d = 2 * self.burr_radius_m
         sph.size.x = sph.size.y = sph.size.z = d
         sph.color.r, sph.color.g, sph.color.b, sph.color.a = (0.75, 0.75, 0.8, 1.0)
+        shaft = ent.cylinders.add()  # along the tool's +z, from the burr's centre towards the handle
+        shaft.pose.position.z = self.shaft_length_m / 2
+        shaft.pose.orientation.w = 1.0
+        shaft.size.x = shaft.size.y = self.shaft_diameter_m
+        shaft.size.z = self.shaft_length_m
+        shaft.bottom_scale = shaft.top_scale = 1.0
+        shaft.color.r, shaft.color.g, shaft.color.b, shaft.color.a = (0.55, 0.55, 0.6, 1.0)
         self._arrows = {}
         for name, _ in self._force_cols:
             arrow = ent.arrows.add()
@@ -230,11 +271,14 @@ class SceneWriter:
                 continue
             self._next_t = t + self.period_s
             ns = int(t * 1e9) if t > 0 else 0
+            R_bt = self._tool_axes(row)
             tf = self._tf
             tf.timestamp.seconds, tf.timestamp.nanos = divmod(ns, 1_000_000_000)
             tf.translation.x, tf.translation.y, tf.translation.z = tip
+            o = tf.rotation
+            o.x, o.y, o.z, o.w = _quat_from_matrix(self.R_patient_from_base @ R_bt)
             recs[TF_TOPIC].append((ns, tf.SerializeToString()))
-            recs[TOOL_TOPIC].append((ns, self._tool(ns, row)))
+            recs[TOOL_TOPIC].append((ns, self._tool(ns, row, R_bt.T.tolist())))
         blocks = []
         for topic, items in recs.items():
             if not items:
@@ -251,9 +295,18 @@ class SceneWriter:
             blocks.append(MessageBlock(cid, b"".join(parts), np.array(times, np.uint64), np.array(offs, np.uint64)))
         return blocks
 
-    def _tool(self, ns: int, row: Sequence[Any]) -> bytes:
+    def _tool_axes(self, row: Sequence[Any]) -> NDArray[np.float64]:
+        """R_base_from_tool of a row (identity without a robot model or joint columns)."""
+        if self.tool_rotation is None or not self._q_cols:
+            return _EYE3
+        q = np.array([row[i] for i in self._q_cols], dtype=np.float64)
+        if not np.all(np.isfinite(q)):
+            return _EYE3
+        return np.asarray(self.tool_rotation(q), dtype=np.float64).reshape(3, 3)
+
+    def _tool(self, ns: int, row: Sequence[Any], R: list[list[float]]) -> bytes:
+        """The tool SceneUpdate; ``R`` rotates the base-axes forces into the tool frame (R_tool_from_base)."""
         self._ent.timestamp.seconds, self._ent.timestamp.nanos = divmod(ns, 1_000_000_000)
-        R = self._R
         for name, (i, j, k) in self._force_cols:
             arrow = self._arrows[name]
             v = (row[i], row[j], row[k])
@@ -275,6 +328,7 @@ class SceneWriter:
         return self._su.SerializeToString()
 
 
+_EYE3 = np.eye(3)
 _ARROW_RGBA = {"F_T": (0.9, 0.1, 0.1, 1.0), "F_H": (0.1, 0.3, 0.9, 1.0)}
 
 

@@ -13,7 +13,7 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def write_session(path, anatomy, n=1000):
+def write_session(path, anatomy, n=1000, *, bone=None, robot=None, q=None, meshes=None):
     """2 s at 500 Hz: the tip goes down into the bone near the centre; sigma and the forces vary every tick."""
     lo, hi = anatomy.bounds()
     c = (lo + hi) / 2
@@ -23,7 +23,8 @@ def write_session(path, anatomy, n=1000):
     force = np.where(t > 0.4, 0.9 + 0.6 * np.sin(5 * t) ** 2, 0.0)
     sigma = np.where(force < 0.3, 1.7, 0.3 + 0.4 * np.cos(7 * t) ** 2)
     meta = {"anatomy": anatomy.source, "burr_radius_m": 1e-3, "T_base_from_patient": np.eye(4).tolist(), "assist": True}
-    with SessionRecorder(path, meta) as rec:
+    extra = {} if q is None else {"q": q}
+    with SessionRecorder(path, meta, bone=bone, robot=robot, meshes=meshes) as rec:
         for i in range(n):
             F_T = np.array([0.1, -0.2, -1.0]) * force[i]
             rec.write_tick(
@@ -39,6 +40,7 @@ def write_session(path, anatomy, n=1000):
                     "drill_on": True,
                     "fault": "",
                     "tip_patient": tip[i],
+                    **extra,
                 }
             )
     return path
