@@ -10,6 +10,7 @@ with the structure's safety limit.
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +18,7 @@ import numpy as np
 
 from .config import StructureTable
 from .errors import RecordingError
+from .io.atomic import atomic_output
 
 __all__ = ["closest_approach", "plot_fixture_excursion"]
 
@@ -48,6 +50,11 @@ def plot_fixture_excursion(
     title: str = "",
 ) -> list[Path]:
     """Draw the excursion (PNG and SVG at ``out_stem``); returns the paths.
+
+    Both files are written beside their targets and renamed only when both are
+    complete (:func:`forcectl.io.atomic.atomic_output`, as every figure of
+    :mod:`forcectl.figures`): a save that fails leaves the previous figures as
+    they were, never a half-written or mismatched pair.
 
     Args:
         without_fixtures: Recording (``read_recording``) of the session without fixtures.
@@ -85,11 +92,12 @@ def plot_fixture_excursion(
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     stem = Path(out_stem)
-    stem.parent.mkdir(parents=True, exist_ok=True)
-    paths = []
-    for suffix in (".png", ".svg"):
-        p = stem.with_suffix(suffix)
-        fig.savefig(p, dpi=130)
-        paths.append(p)
-    plt.close(fig)
+    paths = [stem.with_suffix(suffix) for suffix in (".png", ".svg")]
+    try:
+        with contextlib.ExitStack() as stack:
+            for p in paths:
+                tmp = stack.enter_context(atomic_output(p))
+                fig.savefig(tmp, format=p.suffix[1:], dpi=130)
+    finally:
+        plt.close(fig)
     return paths

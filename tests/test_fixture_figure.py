@@ -33,3 +33,24 @@ def test_closest_approach_and_figure(tmp_path):
 def test_no_distance_columns_is_a_recording_error():
     with pytest.raises(RecordingError):
         closest_approach(pd.DataFrame({"t": [0.0, 0.1]}), TABLE)
+
+
+def test_failed_save_leaves_the_previous_figures(tmp_path, monkeypatch):
+    """Both files or neither: an SVG that fails to render keeps the old PNG and SVG, and no partial file."""
+    import matplotlib.figure
+
+    a, b = rec(0.1), rec(0.3)
+    paths = plot_fixture_excursion(a, b, tmp_path / "fig")
+    before = {p: p.read_bytes() for p in paths}
+    real = matplotlib.figure.Figure.savefig
+
+    def savefig(self, fname, *args, **kwargs):
+        if kwargs.get("format") == "svg":
+            raise OSError(28, "No space left on device")
+        return real(self, fname, *args, **kwargs)
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", savefig)
+    with pytest.raises(OSError):
+        plot_fixture_excursion(rec(0.5), b, tmp_path / "fig", title="new")
+    assert {p: p.read_bytes() for p in paths} == before
+    assert sorted(q.name for q in tmp_path.iterdir()) == ["fig.png", "fig.svg"]
