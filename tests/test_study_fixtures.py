@@ -124,3 +124,36 @@ def test_cli_refuses_unknown_conditions_in_one_line(capsys):
     assert main(["study", "--conditions", "without,magic", "--seeds", "1", "--duration", "1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--conditions" in err[0] and "magic" in err[0]
+
+
+def test_a_resumed_study_keeps_the_removed_volume(tmp_path):
+    """The removed volume is not in the recording: its sidecar gives it back to a reused session, for that spec only."""
+    from types import SimpleNamespace
+
+    from forcectl.io.recording import SessionRecorder
+    from forcectl.study.session import run_session_spec, volume_sidecar
+
+    calls = []
+
+    def fn(*, anatomy, surgeon, assist, seed, duration, recording, metadata=None, fixtures=None):
+        calls.append(seed)
+        with SessionRecorder(recording, {"surgeon": surgeon, **(metadata or {})}) as rec:
+            for row in ticks(seed, "with").to_dict("records"):
+                rec.write_tick(row)
+        return SimpleNamespace(removed_volume_mm3={"cortical_bone": 10.0 + seed, "trabecular_bone": 2.5})
+
+    spec = SessionSpec("attending", True, 3, 1.2)
+    first = run_session_spec(spec, out_dir=str(tmp_path), session_fn=fn)
+    assert first.removed_volume_mm3 == {"cortical_bone": 13.0, "trabecular_bone": 2.5}
+    assert volume_sidecar(tmp_path / f"{spec.key}.mcap").is_file()
+    again = run_session_spec(spec, out_dir=str(tmp_path), session_fn=fn, reuse=True)
+    assert calls == [3] and again.removed_volume_mm3 == first.removed_volume_mm3
+    # a sidecar of another spec (or a damaged one) gives nothing rather than a wrong volume
+    side = volume_sidecar(tmp_path / f"{spec.key}.mcap")
+    data = json.loads(side.read_text())
+    data["study_spec"]["seed"] = 4
+    side.write_text(json.dumps(data))
+    assert run_session_spec(spec, out_dir=str(tmp_path), session_fn=fn, reuse=True).removed_volume_mm3 == {}
+    side.write_text("{not json")
+    assert run_session_spec(spec, out_dir=str(tmp_path), session_fn=fn, reuse=True).removed_volume_mm3 == {}
+    assert calls == [3]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import json
 import math
 import tempfile
 import time
@@ -16,12 +17,12 @@ import numpy as np
 from ..chatter import ChatterMetrics, chatter_metrics
 from ..config import StructureTable
 from ..errors import ConfigError, ForceCtlError
-from ..io.atomic import atomic_output
+from ..io.atomic import atomic_output, write_text_atomic
 from ..metrics import OperatingColumn, SessionMetrics, compute_metrics
 from .source import AnatomySource
 from .spec import SENSITIVITY_PARAMETERS, SessionSpec
 
-__all__ = ["SessionFn", "SessionOutcome", "fault_counts", "run_session_spec"]
+__all__ = ["SessionFn", "SessionOutcome", "fault_counts", "run_session_spec", "volume_sidecar"]
 
 SessionFn = Callable[..., Any]
 
@@ -51,8 +52,9 @@ class SessionOutcome:
             structure's margin gamma_n at most, ``max(gamma_n - min distance, 0)`` [m]
             (the twin's view).
         removed_volume_mm3: Bone removed per structure [mm^3] as the session
-            function reported it (the world's truth), empty when it did not
-            (or when the recording was reused).
+            function reported it (the world's truth), empty when it did not;
+            a reused recording gets it from its sidecar (:func:`volume_sidecar`)
+            when the run that made it wrote one.
     """
 
     spec: SessionSpec
@@ -82,6 +84,34 @@ def fault_counts(ticks: Any) -> tuple[int, int]:
         return 0, 0
     episodes = int(active[0]) + int(np.count_nonzero(active[1:] & ~active[:-1]))
     return int(active.sum()), episodes
+
+
+def volume_sidecar(recording: Path) -> Path:
+    """The file beside a kept recording that holds the session's removed bone volume (``<key>.volume.json``).
+
+    The removed volume is the world's truth, which the recording does not hold;
+    the sidecar lets a resumed study (``reuse``) report it for the sessions it
+    does not simulate again. It is written atomically after the recording and
+    holds ``{"study_spec": ..., "removed_volume_mm3": {structure: mm^3}}``.
+    """
+    return recording.with_suffix(".volume.json")
+
+
+def _write_volume(path: Path, spec: SessionSpec, removed: dict[str, float]) -> None:
+    if removed:
+        text = json.dumps({"study_spec": spec.to_dict(), "removed_volume_mm3": removed}, sort_keys=True)
+        write_text_atomic(volume_sidecar(path), text + "\n")
+
+
+def _read_volume(path: Path, spec: SessionSpec) -> dict[str, float]:
+    """The sidecar's removed volume when it belongs to ``spec``; empty when absent, damaged or another spec's."""
+    try:
+        data = json.loads(volume_sidecar(path).read_text())
+        if data["study_spec"] != json.loads(json.dumps(spec.to_dict())):
+            return {}
+        return {str(k): float(v) for k, v in data["removed_volume_mm3"].items()}
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return {}
 
 
 def _default_session_fn() -> SessionFn:
@@ -219,6 +249,10 @@ def run_session_spec(
                 )
             removed = {str(k): float(v) for k, v in dict(getattr(res, "removed_volume_mm3", None) or {}).items()}
             rec = read_recording(path)
+            if out_dir is not None:
+                _write_volume(path, spec, removed)
+        else:
+            removed = _read_volume(path, spec)
         metrics = compute_metrics(rec, table, operating_column=operating_column, label=spec.key)
         ticks = rec.ticks
         injury = {}
