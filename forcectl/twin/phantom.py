@@ -283,7 +283,7 @@ def phantom_geometry(seed: int = 0, params: PhantomParams | None = None) -> Phan
     )
 
 
-def _axis_coords(
+def axis_coords(
     p: PhantomParams,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Voxel-centre coordinates along x, y, z [m] and the origin (centre of voxel 0)."""
@@ -295,7 +295,7 @@ def _axis_coords(
     return x, y, z, np.array([x[0], y[0], z[0]])
 
 
-def _tube_mask(
+def tube_mask(
     x: NDArray[np.float64], y: NDArray[np.float64], z: NDArray[np.float64], cl: NDArray[np.float64], r: float
 ) -> NDArray[np.bool_]:
     """Voxels whose centre is within ``r`` of the polyline ``cl`` (each segment in its own bounding box).
@@ -321,6 +321,26 @@ def _tube_mask(
         d2 = (X - t * ab[0]) ** 2 + (Y - t * ab[1]) ** 2 + (Z - t * ab[2]) ** 2
         out[sl[0], sl[1], sl[2]] |= d2 <= r * r
     return out
+
+
+def bone_block(
+    p: PhantomParams, geo: PhantomGeometry, x: NDArray[np.float64], y: NDArray[np.float64], z: NDArray[np.float64]
+) -> tuple[NDArray[np.uint8], NDArray[np.bool_]]:
+    """The labels of the bone block (cortical shell, trabecular core) and the mask of bone deeper than ``min_cover``.
+
+    ``x``, ``y``, ``z`` are the voxel-centre axes of :func:`axis_coords`; the block spans
+    ``geo.bone_min`` to ``geo.bone_max``.
+    """
+    inx = (x >= geo.bone_min[0]) & (x <= geo.bone_max[0])
+    iny = (y >= geo.bone_min[1]) & (y <= geo.bone_max[1])
+    inz = (z >= geo.bone_min[2]) & (z < geo.bone_max[2])
+    tissue = inx[:, None, None] & iny[None, :, None] & inz[None, None, :]
+    h = p.voxel_size
+    depth = bone_depth(tissue, (h, h, h))
+    labels = np.zeros(p.shape, dtype=np.uint8)
+    labels[tissue & (depth <= p.cortical_thickness + 1e-6 * h)] = PHANTOM_LABELS["cortical_bone"]
+    labels[tissue & (depth > p.cortical_thickness + 1e-6 * h)] = PHANTOM_LABELS["trabecular_bone"]
+    return labels, tissue & (depth >= p.min_cover)
 
 
 def temporal_bone_phantom(
@@ -363,19 +383,10 @@ def temporal_bone_phantom(
     if extra:
         raise ConfigError("structures", table.names, f"the phantom has no voxels for {extra}")
     geo = phantom_geometry(seed, p)
-    x, y, z, origin = _axis_coords(p)
+    x, y, z, origin = axis_coords(p)
     src = f"phantom(seed={seed})"
-
-    inx = (x >= geo.bone_min[0]) & (x <= geo.bone_max[0])
-    iny = (y >= geo.bone_min[1]) & (y <= geo.bone_max[1])
-    inz = (z >= geo.bone_min[2]) & (z < geo.bone_max[2])
-    tissue = inx[:, None, None] & iny[None, :, None] & inz[None, None, :]
+    labels, deep = bone_block(p, geo, x, y, z)
     h = p.voxel_size
-    depth = bone_depth(tissue, (h, h, h))
-    labels = np.zeros(p.shape, dtype=np.uint8)
-    labels[tissue & (depth <= p.cortical_thickness + 1e-6 * h)] = PHANTOM_LABELS["cortical_bone"]
-    labels[tissue & (depth > p.cortical_thickness + 1e-6 * h)] = PHANTOM_LABELS["trabecular_bone"]
-    deep = tissue & (depth >= p.min_cover)
 
     # tegmen plate: |n.(q - p0)| <= t/2 within its x/y extent
     n, p0 = geo.tegmen_normal, geo.tegmen_point
@@ -390,7 +401,7 @@ def temporal_bone_phantom(
         plate[:, iy, :] = (np.abs(s) <= 0.5 * geo.tegmen_thickness) & sx_[:, None, None]
     labels[plate & deep] = PHANTOM_LABELS["tegmen"]
     for name in ("sigmoid_sinus", "facial_nerve"):  # the nerve wins where the two would meet
-        m = _tube_mask(x, y, z, np.asarray(geo.centerlines[name]), geo.radii[name]) & deep
+        m = tube_mask(x, y, z, np.asarray(geo.centerlines[name]), geo.radii[name]) & deep
         labels[m] = PHANTOM_LABELS[name]
 
     present = np.bincount(labels.ravel(), minlength=len(PHANTOM_LABELS) + 1)

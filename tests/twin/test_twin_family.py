@@ -17,16 +17,25 @@ def family():
 
 def test_draws_are_deterministic_and_within_ranges():
     for seed in range(20):
-        p, side = draw_params(seed)
-        assert (p, side) == draw_params(seed)
+        d = draw_params(seed)
+        p, side = d.phantom, d.side
+        assert d == draw_params(seed)
         r = FAMILY_RANGES
         assert r.cortical_thickness[0] <= p.cortical_thickness <= r.cortical_thickness[1]
-        assert r.sinus_radius[0] <= p.sinus_radius <= r.sinus_radius[1]
-        assert r.cover_sinus[0] <= p.sinus_depth - p.sinus_radius <= r.cover_sinus[1]
-        assert r.cover_tegmen[0] <= p.tegmen_depth - p.tegmen_thickness / 2 <= r.cover_tegmen[1]
+        assert r.sinus_thickness[0] <= d.sinus.thickness <= r.sinus_thickness[1]
+        assert r.cover_sinus[0] <= d.sinus.cover <= r.cover_sinus[1]
+        assert r.cover_tegmen[0] <= d.tegmen.cover <= r.cover_tegmen[1]
+        assert r.cover_nerve[0] <= p.nerve_depth - p.nerve_radius <= r.cover_nerve[1]
+        assert r.tegmen_thickness[0] <= d.tegmen.thickness <= r.tegmen_thickness[1]
         assert r.bone_height[0] <= p.bone_height <= r.bone_height[1]
+        (x_lo, x_hi), _ = d.sinus.region
+        assert r.sinus_width[0] - 1e-12 <= x_hi - x_lo <= r.sinus_width[1] + 1e-12
+        _, (y_lo, y_hi) = d.tegmen.region
+        assert r.tegmen_width[0] - 1e-12 <= y_hi - y_lo <= r.tegmen_width[1] + 1e-12
+        # the sinodural angle: the sinus strip ends where the tegmen's begins
+        assert d.sinus.region[1][1] == d.tegmen.region[1][0]
         assert side in ("left", "right")
-    assert {draw_params(s)[1] for s in range(20)} == {"left", "right"}
+    assert {draw_params(s).side for s in range(20)} == {"left", "right"}
     assert draw_params(0) != draw_params(1)
     with pytest.raises(ConfigError, match="cover_sinus"):
         FamilyRanges(cover_sinus=(2e-3, 1e-3))
