@@ -10,6 +10,11 @@ region, time with the burr within each structure's margin (critical structures:
 ``d <= margin``; bone: in contact, ``d <= 0``), the closest approach, the injured
 voxels, and the structures a session never came near (with the reason when the
 plan's region for it was never reached in the session's time).
+
+:func:`structure_bands` and :func:`removed_near` measure the bone a session removed
+near each critical structure (the skeletonising): the volume [mm^3] taken from the
+bone voxels whose centre lies within the structure's margin of its nearest voxel,
+from the world's remaining fraction per voxel before and after the session.
 """
 
 from __future__ import annotations
@@ -19,12 +24,14 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from ..config import StructureTable
+from ..errors import ConfigError
 from ..twin.anatomy import Anatomy
 from .plan import DrillingPlan
 
-__all__ = ["PlanReach", "SessionCoverage", "plan_reach", "session_coverage"]
+__all__ = ["PlanReach", "SessionCoverage", "plan_reach", "removed_near", "session_coverage", "structure_bands"]
 
 
 @dataclass(frozen=True)
@@ -144,3 +151,49 @@ def session_coverage(recording: Any, table: StructureTable) -> SessionCoverage:
                     f"(margin {s.margin * 1e3:.2f} mm)"
                 )
     return SessionCoverage(duration, region_time, near, closest, injury, missing)
+
+
+def structure_bands(anatomy: Anatomy) -> dict[str, NDArray[np.int64]]:
+    """Critical structure -> flat indices (C order) of the bone voxels within its margin.
+
+    A bone voxel (a structure that is not critical) is in the band of critical
+    structure ``s`` when the distance from its centre to the centre of the nearest
+    voxel of ``s`` is at most ``s.margin`` (anisotropic spacing honoured). Computed
+    once per anatomy (one distance transform per critical structure).
+    """
+    import edt
+
+    table = anatomy.structures
+    bone = np.zeros(anatomy.shape, dtype=bool)
+    for s in table:
+        if not s.is_critical:
+            bone |= anatomy.mask(s.name)
+    out: dict[str, NDArray[np.int64]] = {}
+    spacing = tuple(float(x) for x in anatomy.spacing)
+    for s in table:
+        if not s.is_critical:
+            continue
+        m = np.asarray(anatomy.mask(s.name))
+        if not m.any():
+            out[s.name] = np.zeros(0, dtype=np.int64)
+            continue
+        d = edt.edt(np.ascontiguousarray(~m), anisotropy=spacing, black_border=False)
+        out[s.name] = np.flatnonzero(bone & (d <= s.margin + 1e-9)).astype(np.int64)
+    return out
+
+
+def removed_near(
+    initial: NDArray[np.float64], final: NDArray[np.float64], bands: Mapping[str, NDArray[np.int64]], voxel_m3: float
+) -> dict[str, float]:
+    """Bone volume [mm^3] removed within each band: ``sum(initial - final) * voxel volume`` over its voxels.
+
+    Args:
+        initial: Remaining material fraction per voxel before the session (the anatomy's shape).
+        final: The same after the session.
+        bands: :func:`structure_bands` of the anatomy.
+        voxel_m3: Volume of one voxel [m^3].
+    """
+    if initial.shape != final.shape:
+        raise ConfigError("final", final.shape, f"expected the shape of the initial fractions {initial.shape}")
+    a, b = initial.ravel(), final.ravel()
+    return {name: float(np.sum(a[idx] - b[idx]) * voxel_m3 * 1e9) for name, idx in bands.items()}

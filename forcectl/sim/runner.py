@@ -63,6 +63,7 @@ from .backends import (
     _derived,
     placement,
 )
+from .coverage import removed_near, structure_bands
 from .plan import DrillingPlan, crop_to_plan
 from .surgeons import SurgeonProfile, surgeon_profile
 from .world import Material
@@ -189,6 +190,8 @@ class SessionResult:
         controller_timings_s: Controller time per part ("safety", "twin", "gains", "solver", "total").
         tick_stats: Rate-limiter statistics in real-time mode, else None.
         recovery_ticks: Control ticks spent in the recovery mode (withdrawal admitted).
+        removed_near_mm3: True bone removed within each critical structure's margin [mm^3]
+            (:func:`forcectl.sim.coverage.removed_near`).
     """
 
     surgeon: str
@@ -211,6 +214,7 @@ class SessionResult:
     controller_timings_s: dict[str, float] = field(default_factory=dict)
     tick_stats: TickStats | None = None
     recovery_ticks: int = 0
+    removed_near_mm3: dict[str, float] = field(default_factory=dict)
 
 
 def session_anatomy(anatomy: Anatomy, plan: DrillingPlan) -> Anatomy:
@@ -345,6 +349,7 @@ def run_session(
         recovery=recovery,
         fixtures=fixtures,
     )
+    initial_fraction = setup.world.remaining_fraction()  # for the bone removed near each structure
     recorder = None
     if recording is not None:
         from ..io.recording import SessionRecorder
@@ -411,6 +416,10 @@ def run_session(
         if recorder is not None:
             recorder.close()
     ws_state = setup.world.state()
+    bands = _derived(anatomy, ("bands",), lambda: structure_bands(anatomy))
+    near = removed_near(
+        initial_fraction, setup.world.remaining_fraction(), bands, float(abs(np.linalg.det(anatomy.affine[:3, :3])))
+    )
     crit = [st.name for st in anatomy.structures if st.is_critical]
     return SessionResult(
         surgeon=profile.name,
@@ -433,6 +442,7 @@ def run_session(
         controller_timings_s=stats.controller_timings,
         tick_stats=stats.limiter.stats() if stats.limiter is not None else None,
         recovery_ticks=stats.recovery_ticks,
+        removed_near_mm3=near,
     )
 
 

@@ -109,6 +109,9 @@ def study_json(result: StudyResult) -> dict[str, Any]:
                 "fault_ticks": o.fault_ticks,
                 "fault_episodes": o.fault_episodes,
                 "wall_time_s": o.wall_time_s,
+                "injury_voxels": dict(o.injury_voxels),
+                "removed_volume_mm3": dict(o.removed_volume_mm3),
+                "removed_near_mm3": dict(o.removed_near_mm3),
             }
             for o in result.outcomes
         ],

@@ -53,6 +53,9 @@ class SessionOutcome:
         removed_volume_mm3: Bone removed per structure [mm^3] as the session
             function reported it (the world's truth), empty when it did not
             (or when the recording was reused).
+        removed_near_mm3: Bone removed within each critical structure's margin [mm^3]
+            (the world's truth, :func:`forcectl.sim.coverage.removed_near`), empty
+            like ``removed_volume_mm3``.
     """
 
     spec: SessionSpec
@@ -66,6 +69,7 @@ class SessionOutcome:
     min_distance_m: dict[str, float] = field(default_factory=dict)
     margin_penetration_m: dict[str, float] = field(default_factory=dict)
     removed_volume_mm3: dict[str, float] = field(default_factory=dict)
+    removed_near_mm3: dict[str, float] = field(default_factory=dict)
 
 
 def fault_counts(ticks: Any) -> tuple[int, int]:
@@ -207,6 +211,7 @@ def run_session_spec(
         path = folder / f"{spec.key}.mcap"
         rec = _reusable(path, spec, anatomy) if reuse and out_dir is not None else None
         removed: dict[str, float] = {}
+        near: dict[str, float] = {}
         if rec is None:
             with atomic_output(path) as tmp:
                 res = fn(
@@ -218,6 +223,7 @@ def run_session_spec(
                     **_session_kwargs(fn, spec, table),
                 )
             removed = {str(k): float(v) for k, v in dict(getattr(res, "removed_volume_mm3", None) or {}).items()}
+            near = {str(k): float(v) for k, v in dict(getattr(res, "removed_near_mm3", None) or {}).items()}
             rec = read_recording(path)
         metrics = compute_metrics(rec, table, operating_column=operating_column, label=spec.key)
         ticks = rec.ticks
@@ -248,6 +254,7 @@ def run_session_spec(
         min_distance_m=closest,
         margin_penetration_m=penetration,
         removed_volume_mm3=removed,
+        removed_near_mm3=near,
     )
 
 

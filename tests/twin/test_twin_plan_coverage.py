@@ -9,6 +9,7 @@ import pandas as pd
 import pytest
 
 from forcectl.config import StructureTable
+from forcectl.errors import ConfigError
 from forcectl.sim.coverage import plan_reach, session_coverage
 from forcectl.sim.plan import DrillingPlan
 from forcectl.twin import drawn_anatomy
@@ -97,3 +98,48 @@ def test_crop_to_plan_keeps_the_patient_frame_and_every_structure(anatomies):
     ijk = small.world_to_voxel(np.concatenate([r.waypoints for r in plan.regions]))
     assert ijk.min() >= 0 and np.all(ijk.max(axis=0) <= np.array(small.shape) - 1)
     assert crop_to_plan(small, DrillingPlan.from_anatomy(small), pad=1.0) is small  # nothing to crop
+
+
+def test_bands_and_bone_removed_near_each_structure(anatomies):
+    from forcectl.sim.coverage import removed_near, structure_bands
+
+    a = anatomies[0]
+    bands = structure_bands(a)
+    assert set(bands) == set(CRITICAL)
+    labels = np.asarray(a.labels).ravel()
+    bone = np.concatenate([a.label_values["cortical_bone"], a.label_values["trabecular_bone"]])
+    pts = {n: a.voxel_to_world(np.argwhere(a.mask(n)).astype(float)) for n in CRITICAL}
+    for name, idx in bands.items():
+        assert idx.size > 0 and np.isin(labels[idx], bone).all()  # bone only
+        # every band voxel lies within the margin of the structure; the voxels just outside it do not
+        ijk = np.stack(np.unravel_index(idx[:: max(1, idx.size // 50)], a.shape), 1).astype(float)
+        from scipy.spatial import cKDTree
+
+        d, _ = cKDTree(pts[name]).query(a.voxel_to_world(ijk))
+        assert d.max() <= 1.5e-3 + 1e-9
+    initial = np.ones(a.shape)
+    final = initial.copy()
+    vox = float(np.prod(a.spacing))
+    nerve = bands["facial_nerve"]
+    final.ravel()[nerve[:10]] = 0.25  # three quarters of ten voxels drilled away near the nerve
+    far = np.setdiff1d(np.flatnonzero(np.isin(labels, bone)), np.concatenate(list(bands.values())))
+    final.ravel()[far[:100]] = 0.0  # bone far from every structure: counted nowhere
+    got = removed_near(initial, final, bands, vox)
+    expect = 7.5 * vox * 1e9
+    assert got["facial_nerve"] == pytest.approx(expect)
+    overlap = {n: np.isin(nerve[:10], bands[n]).sum() for n in ("tegmen", "sigmoid_sinus")}
+    for n, k in overlap.items():
+        assert got[n] == pytest.approx(0.75 * k * vox * 1e9)
+    with pytest.raises(ConfigError, match="final"):
+        removed_near(initial, final[:-1], bands, vox)
+
+
+def test_a_session_reports_the_bone_removed_near_each_structure(anatomies):
+    from forcectl.sim import run_session
+
+    res = run_session(anatomies[0], "novice", duration=2.0, seed=1, progress=False)
+    assert set(res.removed_near_mm3) == set(CRITICAL)
+    assert all(v >= 0.0 for v in res.removed_near_mm3.values())
+    # the bone removed in each band is part of the bone removed
+    bone = res.removed_volume_mm3["cortical_bone"] + res.removed_volume_mm3["trabecular_bone"]
+    assert bone > 0.0 and max(res.removed_near_mm3.values()) <= bone * (1 + 1e-9)
