@@ -12,7 +12,7 @@ import yaml
 
 from forcectl.cli import main
 from forcectl.config import StructureTable
-from forcectl.io.recording import SessionRecorder
+from forcectl.io.recording import SessionRecorder, read_recording
 
 
 def write_recording(path, *, seed=0, assist=False, nerve_force=1.1, n=600, operating_name="facial_nerve"):
@@ -229,3 +229,9 @@ def test_simulate_scene_writes_the_anatomy_for_foxglove(tmp_path):
 
     assert anatomy_messages(scene) >= 1
     assert anatomy_messages(plain) == 0
+    import foxglove_schemas_protobuf.SceneUpdate_pb2 as su
+
+    with open(scene, "rb") as f:
+        tool = [m.data for _, _, m in make_reader(f).iter_messages(topics=["/forcectl/scene/tool"])]
+    assert tool and len(su.SceneUpdate.FromString(tool[-1]).entities[0].cylinders) == 1  # the shaft
+    assert read_recording(scene).metadata["robot"] == "rems"  # the replay's tool follows the REMS's joints

@@ -101,8 +101,9 @@ def run(o: Options, ns: argparse.Namespace) -> int:
     live = None
     if o["view"]:
         from ..view.live import start_live_view
+        from ..view.replay import robot_of
 
-        live = start_live_view(anatomy, o["view_port"])
+        live = start_live_view(anatomy, o["view_port"], robot=robot_of({"robot": "rems"}))  # the simulated REMS
         console().print(f"live view at {live[0].url}")
     fn = session_fn()
     partial = out.with_name(f"{out.stem}.interrupted{out.suffix}")

@@ -80,6 +80,15 @@ OPTIONS: tuple[Opt, ...] = (
         "reuse complete recordings of the same sessions already in --out-dir (an interrupted study)",
         True,
     ),
+    Opt(
+        "scene",
+        ("--scene",),
+        boolean,
+        False,
+        "also write the anatomy, the drilled bone and the tool into every session's recording "
+        "(recordings/PROFILE-CONDITION-sSEED.mcap), for Foxglove's 3D panel (needs the view extra)",
+        True,
+    ),
     ANATOMY,
     ANATOMY_MAPPING,
     *LOADER_OPTIONS,
@@ -182,6 +191,13 @@ def _check(o: Options, ns: argparse.Namespace) -> tuple[Any, Any]:
     anatomy = anatomy_source(o, table)
     refuse_output(o, "json", input_files(o, ns, "table", "anatomy_mapping", "anatomy"))
     check_out_dir(o)
+    if o["scene"]:
+        if o["anatomies"] is not None:
+            raise o.error("scene", "cannot be combined with --anatomies (run one study per anatomy)")
+        try:
+            import skimage  # noqa: F401  (marching cubes of the label volume)
+        except ImportError as exc:
+            raise o.error("scene", f"needs the view extra ({exc.name} missing): pip install 'forcectl[view]'") from None
     anatomy.load()  # a broken anatomy file fails here with one line, not on every worker
     return table, anatomy
 
@@ -214,6 +230,7 @@ def run(o: Options, ns: argparse.Namespace) -> int:
         session_fn=fn,
         reuse_recordings=o["resume"],
         conditions=o["conditions"],
+        session_options={"scene": True} if o["scene"] else None,
     )
     where = "serially" if result.workers == 0 else f"on {result.workers} Dask workers"
     n_sessions = len(result.outcomes) + sum(len(v.outcomes) for v in result.sensitivity)

@@ -54,7 +54,7 @@ def run(o: dict[str, Any], ns: argparse.Namespace) -> int:
     from ..io.recording import read_recording
     from ..view.app import SessionView, check_port
     from ..view.records import Timeline
-    from ..view.replay import Replay
+    from ..view.replay import Replay, robot_of
 
     check_port(o["host"], port)
     rec = read_recording(ns.recording)
@@ -65,7 +65,7 @@ def run(o: dict[str, Any], ns: argparse.Namespace) -> int:
     anatomy = _anatomy(o, rec.metadata)
     if anatomy is None:
         err_console().print("warning: the recording names no phantom and no --anatomy was given: no structures drawn")
-    view = SessionView(anatomy, rec.metadata, host=o["host"], port=port)
+    view = SessionView(anatomy, rec.metadata, host=o["host"], port=port, robot=robot_of(rec.metadata))
     replay = Replay(view, timeline, speed=o["speed"])
     console().print(f"view of {ns.recording} ({timeline.duration_s:.1f} s) at {view.url} (Ctrl-C to stop)")
     try:

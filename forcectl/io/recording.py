@@ -123,6 +123,14 @@ def flatten_tick(mapping: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
+def robot_name(robot: Any) -> str:
+    """The name a recording keeps of a robot model: its ``name``, else its URDF's stem (``"rems"``)."""
+    name = getattr(robot, "name", None)
+    if isinstance(name, str) and name:
+        return name
+    return Path(str(getattr(robot, "source", "robot"))).stem or "robot"
+
+
 def _scalar(v: Any) -> Any:
     """Plain Python value for numpy scalars; other values unchanged."""
     return v.item() if isinstance(v, np.generic) else v
@@ -183,7 +191,8 @@ class SessionRecorder:
         scene_rate_hz: Rate of the tool and tip-transform scene messages [Hz] (``"foxglove"`` only).
         robot: A robot model with ``tool_pose(q) -> (p, R)`` (a
             :class:`~forcectl.admittance.kinematics.RobotModel`): the scene's tool frame
-            follows the recorded joints ``q_0..`` (``"foxglove"`` only; default: base axes).
+            follows the recorded joints ``q_0..`` (``"foxglove"`` only; default: base axes);
+            the metadata gets its name as ``"robot"`` (see :func:`robot_name`).
         bone: The drilled bone's surface for the scene (``"foxglove"`` only): an object with
             ``meshes()``, ``carve(tips, force_norm, drill_on)`` and ``updates()``, as
             :class:`forcectl.view.drilled.DrilledBone`; its surface is re-published at
@@ -254,6 +263,8 @@ class SessionRecorder:
         self.n_ticks = 0
         self.n_chunks = 0
         self._robot = robot
+        if robot is not None and tick_format == "foxglove":
+            self.metadata.setdefault("robot", robot_name(robot))
         self._bone = bone if tick_format == "foxglove" else None
         self._bone_period_s = 1.0 / check_positive("bone_rate_hz", bone_rate_hz)
         self._bone_next_t = -math.inf

@@ -380,12 +380,12 @@ def run_session(
             "recovery": bool(recovery),
         }
         meta.update(metadata or {})
-        meshes = None
-        if scene:  # the anatomy surfaces for Foxglove's 3D panel (needs scikit-image: the view extra)
-            from ..view.meshes import structure_meshes
+        options: dict[str, Any] = {}
+        if scene:  # the anatomy, the drilled bone and the tool for Foxglove's 3D panel (needs the view extra)
+            from ..view.drilled import scene_options
 
-            meshes = structure_meshes(anatomy)
-        recorder = SessionRecorder(recording, meta, meshes=meshes)
+            options = scene_options(anatomy, burr_radius, robot=setup.model)
+        recorder = SessionRecorder(recording, meta, **options)
     sim_clock = _SessionClock()
     rt_clock = (clock if clock is not None else WallClock()) if realtime else None
     loop = ControlLoop(

@@ -48,6 +48,16 @@ def _xyz(v: Any) -> tuple[float, float, float]:
     return (float(a[0]), float(a[1]), float(a[2]))
 
 
+def _wxyz_z_to(d: np.ndarray) -> tuple[float, float, float, float]:
+    """Unit quaternion (w, x, y, z) rotating +z onto the unit vector ``d``."""
+    dx, dy, dz = (float(v) for v in d)
+    if dz < -1 + 1e-12:
+        return (0.0, 1.0, 0.0, 0.0)
+    x, y, w = -dy, dx, 1.0 + dz  # half-way quaternion: axis z cross d, w = 1 + cos
+    n = math.sqrt(x * x + y * y + w * w)
+    return (w / n, x / n, y / n, 0.0)
+
+
 def check_port(host: str, port: int) -> None:
     """Raise a ConfigError naming ``port`` when it cannot be bound on ``host``."""
     if not isinstance(port, int) or isinstance(port, bool) or not 0 < port < 65536:
@@ -77,6 +87,9 @@ class SessionView:
         mesh_period_s: Shortest time between two re-meshings of the drilled bone [s].
         arrow_mm_per_N: Arrow length per newton [mm/N].
         contact_threshold_N: C [N] (carving, see :class:`BoneCarver`).
+        robot: A robot model with ``tool_pose(q) -> (p, R)``: the shaft follows the
+            records' joints ``q_0..`` along the tool's +z (default: the base's +z, the
+            REMS's drill pointing down), as in the recording's scene.
 
     Raises:
         ConfigError: The port is in use.
@@ -94,6 +107,7 @@ class SessionView:
         mesh_period_s: float = 1.0,
         arrow_mm_per_N: float = 5.0,
         contact_threshold_N: float = 0.3,
+        robot: Any = None,
     ):
         import viser
 
@@ -102,6 +116,7 @@ class SessionView:
         T = np.asarray(meta.get("T_base_from_patient", np.eye(4)), dtype=np.float64)
         self._R_pb = (T[:3, :3] if T.shape == (4, 4) and np.all(np.isfinite(T)) else np.eye(3)).T
         self.burr_radius_m = float(meta.get("burr_radius_m") or 1e-3)
+        self.robot = robot
         self.anatomy = anatomy
         self.history_s = history_s
         self.arrow_mm_per_N = arrow_mm_per_N
@@ -287,7 +302,9 @@ class SessionView:
         if np.all(np.isfinite(tip)):
             r = self.burr_radius_m * _MM
             self._burr.position = _xyz(tip)
-            self._shaft.position = _xyz(tip + np.array([0.0, 0.0, _SHAFT_MM / 2 + r]))
+            axis = self._R_pb.T @ self._tool_axis_base(rec)  # the tool's +z, patient axes
+            self._shaft.position = _xyz(tip + axis * (_SHAFT_MM / 2 + r))
+            self._shaft.wxyz = _wxyz_z_to(axis)
             pts = np.zeros((2, 2, 3))
             for k, name in enumerate(("F_T", "F_H")):
                 f = self._R_pb @ vector(rec, name)
@@ -306,6 +323,17 @@ class SessionView:
                     h.color = mixed if on else base
                     h.opacity = min(1.0, self._opacity[name] + 0.15) if on else self._opacity[name]
             self._highlighted = op
+
+    def _tool_axis_base(self, rec: Mapping[str, Any]) -> np.ndarray:
+        """The tool's +z (burr towards the handle) in base axes: from the robot model and ``q_0..``, else +z."""
+        if self.robot is not None:
+            q: list[float] = []
+            while f"q_{len(q)}" in rec:
+                q.append(float(rec[f"q_{len(q)}"]))
+            if q and all(map(math.isfinite, q)):
+                R = np.asarray(self.robot.tool_pose(np.array(q))[1], dtype=np.float64)
+                return R[:, 2]
+        return np.array([0.0, 0.0, 1.0])
 
     def _render_panel(self, rec: Mapping[str, Any], hist: np.ndarray, events: list[str]) -> None:
         f = float(rec.get("force_norm", math.nan))

@@ -22,8 +22,10 @@ __all__ = ["VIEW_PORT_DEFAULT", "hold", "start_live_view"]
 VIEW_PORT_DEFAULT = 8080
 
 
-def start_live_view(anatomy: Any, port: int, host: str = "127.0.0.1") -> tuple[SessionView, ViewSubscriber]:
-    """A view on ``host:port`` and the loop subscriber that feeds it.
+def start_live_view(
+    anatomy: Any, port: int, host: str = "127.0.0.1", robot: Any = None
+) -> tuple[SessionView, ViewSubscriber]:
+    """A view on ``host:port`` and the loop subscriber that feeds it (``robot``: see :class:`SessionView`).
 
     Raises:
         ConfigError: The view extra is not installed, or the port is in use.
@@ -33,7 +35,7 @@ def start_live_view(anatomy: Any, port: int, host: str = "127.0.0.1") -> tuple[S
         import viser  # noqa: F401
     except ImportError as exc:
         raise ConfigError("--view", exc.name, "the view needs the view extra: pip install 'forcectl[view]'") from None
-    view = SessionView(anatomy, {}, host=host, port=port)
+    view = SessionView(anatomy, {}, host=host, port=port, robot=robot)
     return view, ViewSubscriber(view)
 
 

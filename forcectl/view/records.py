@@ -3,7 +3,7 @@
 The view is fed records (mappings with a recording row's flattened fields:
 ``t``, ``tip_patient_0..2``, ``F_T_0..2``, ``F_H_0..5``, ``force_norm``,
 ``sigma``, ``regime``, ``operating``, ``U``, ``fault``, ``drill_on``;
-``safety_limit`` when known). Replay reads them from a recording
+``safety_limit`` when known; ``q_0..`` for the tool's axis). Replay reads them from a recording
 (:class:`Timeline`); the live view gets them from the control loop through
 :func:`record_from_loop_tick`, so both take the same path through the view.
 """
@@ -48,6 +48,10 @@ def record_from_loop_tick(tick: Any) -> dict[str, Any]:
         rec[f"F_T_{i}"] = v
     for i, v in enumerate(_vec(tick.F_H, 6)):
         rec[f"F_H_{i}"] = v
+    q = getattr(tick, "q", None)
+    if q is not None:
+        for i, v in enumerate(np.asarray(q, dtype=np.float64).ravel().tolist()):
+            rec[f"q_{i}"] = v
     fault = getattr(tick, "fault", None)
     rec.update(
         force_norm=float(tick.force_norm),
@@ -102,6 +106,10 @@ class Timeline:
         self.regime = text("regime")
         self.operating = text("operating")
         self.fault = text("fault")
+        nq = 0
+        while f"q_{nq}" in ticks:
+            nq += 1
+        self.q = np.stack([num(f"q_{i}") for i in range(nq)], axis=1) if nq else np.zeros((n, 0))
 
     def __len__(self) -> int:
         return len(self.t)
@@ -133,6 +141,8 @@ class Timeline:
             fault=self.fault[i],
             drill_on=bool(self.drill_on[i]),
         )
+        for k, v in enumerate(self.q[i].tolist()):
+            rec[f"q_{k}"] = v
         return rec
 
 

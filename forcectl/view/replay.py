@@ -15,7 +15,7 @@ from typing import Any
 from .app import SessionView
 from .records import Timeline
 
-__all__ = ["SPEEDS", "Replay", "anatomy_of"]
+__all__ = ["SPEEDS", "Replay", "anatomy_of", "robot_of"]
 
 #: Playback speeds offered in the panel (session seconds per wall second).
 SPEEDS = ("0.1", "0.25", "0.5", "1", "2", "4", "8")
@@ -35,6 +35,18 @@ def anatomy_of(metadata: dict[str, Any]) -> Any:
         except ValueError:
             seed = 0
     return temporal_bone_phantom(seed=seed)
+
+
+def robot_of(metadata: dict[str, Any]) -> Any:
+    """The robot model a recording names in its ``"robot"`` metadata, when it is the bundled REMS (else None)."""
+    if str(metadata.get("robot", "")) != "rems":
+        return None
+    try:
+        from ..admittance.kinematics import RobotModel
+
+        return RobotModel.rems()
+    except ImportError:  # Pinocchio missing: the shaft is drawn along the base's +z
+        return None
 
 
 class Replay:

@@ -111,3 +111,28 @@ def test_tool_shaft_along_the_tool_axis(tmp_path, phantom):
     x, y, z, w = tf.rotation.x, tf.rotation.y, tf.rotation.z, tf.rotation.w
     axis = np.array([2 * (x * z + y * w), 2 * (y * z - x * w), 1 - 2 * (x * x + y * y)])  # the tool's +z
     np.testing.assert_allclose(axis, [np.sin(np.pi / 6), 0, np.cos(np.pi / 6)], atol=1e-9)
+
+
+def test_view_shaft_follows_the_tool_axis(phantom):
+    pytest.importorskip("viser")
+    from view_helpers import free_port
+
+    from forcectl.view.app import SessionView
+
+    class Tilted:
+        def tool_pose(self, q):
+            a = float(q[0])
+            return np.zeros(3), np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+
+    view = SessionView(None, {"burr_radius_m": 1e-3}, port=free_port(), robot=Tilted())
+    try:
+        rec = {"t": 0.0, "tip_patient_0": 0.0, "tip_patient_1": 0.0, "tip_patient_2": 0.0, "q_0": np.pi / 6}
+        view.feed(rec)
+        view.render()
+        w, x, y, z = view._shaft.wxyz  # noqa: SLF001 - the scene handle the view drew
+        axis = np.array([2 * (x * z + y * w), 2 * (y * z - x * w), 1 - 2 * (x * x + y * y)])
+        np.testing.assert_allclose(axis, [np.sin(np.pi / 6), 0, np.cos(np.pi / 6)], atol=1e-9)
+        centre = np.asarray(view._shaft.position)  # noqa: SLF001
+        np.testing.assert_allclose(centre / np.linalg.norm(centre), axis, atol=1e-9)  # above the burr, on the axis
+    finally:
+        view.close()
