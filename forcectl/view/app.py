@@ -2,8 +2,10 @@
 
 :class:`SessionView` draws the anatomy's structures (marching cubes of the
 label volume, one colour per structure, critical ones translucent), the bone
-as it is drilled (:class:`~forcectl.view.carve.BoneCarver`, re-meshed at most
-once per ``mesh_period_s``), the burr and the tool shaft, the F_T (red) and
+as it is drilled (:class:`~forcectl.view.drilled.DrilledBone`: the tiles the
+burr touched are re-meshed at most once per ``mesh_period_s``, on the bone's own
+thread, which yields the GIL between tiles, so a loop in the same process does
+not wait for marching cubes), the burr and the tool shaft, the F_T (red) and
 F_H (blue, force part) arrows at the tip, the operating structure highlighted,
 and a panel with sigma, the regime, the operating structure, |F_T| against U
 and the safety limit, the fault state, and time plots of |F_T| and sigma.
@@ -29,7 +31,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..twin.anatomy import Anatomy
-from .carve import BoneCarver
+from .drilled import DrilledBone
 from .meshes import structure_meshes
 from .records import record_from_loop_tick, vector
 
@@ -86,7 +88,7 @@ class SessionView:
         render_hz: Browser updates per second [Hz].
         mesh_period_s: Shortest time between two re-meshings of the drilled bone [s].
         arrow_mm_per_N: Arrow length per newton [mm/N].
-        contact_threshold_N: C [N] (carving, see :class:`BoneCarver`).
+        contact_threshold_N: C [N] (carving, see :class:`~forcectl.view.carve.BoneCarver`).
         robot: A robot model with ``tool_pose(q) -> (p, R)``: the shaft follows the
             records' joints ``q_0..`` along the tool's +z (default: the base's +z, the
             REMS's drill pointing down), as in the recording's scene.
@@ -135,8 +137,7 @@ class SessionView:
         self._events: deque[str] = deque(maxlen=5)
         self._dirty = False
         self.n_fed = 0
-        self.carver = BoneCarver(anatomy, self.burr_radius_m, contact_threshold_N) if anatomy is not None else None
-        self._mesh_version = 0
+        self.carver = DrilledBone(anatomy, self.burr_radius_m, contact_threshold_N) if anatomy is not None else None
         self._mesh_time = 0.0
         self._meshes: dict[str, Any] = {}
         self._colours: dict[str, tuple[int, int, int]] = {}
@@ -154,8 +155,12 @@ class SessionView:
         scene.set_up_direction("+z")
         scene.configure_environment_map(None)  # the image-based light washes the colours out; the default lights stay
         centre = np.zeros(3)
-        if self.anatomy is not None:
-            for m in structure_meshes(self.anatomy):
+        if self.anatomy is not None and self.carver is not None:
+            critical = tuple(s.name for s in self.anatomy.structures if s.is_critical)
+            self.carver.meshes()  # every tile of the bone, meshed once
+            order = {s.name: k for k, s in enumerate(self.anatomy.structures)}
+            meshes = structure_meshes(self.anatomy, names=critical) + self.carver.merged()
+            for m in sorted(meshes, key=lambda m: order[m.name]):
                 self._add_mesh(m)
             lo, hi = self.anatomy.bounds()
             centre = (lo + hi) / 2 * _MM
@@ -286,16 +291,16 @@ class SessionView:
             hist = np.array(self._history, dtype=np.float64) if self._history else np.zeros((0, 5))
             events = list(self._events)
             self._dirty = False
-            remesh = self.carver is not None and self.carver.version != self._mesh_version
-            removed = self.carver.removed.copy() if remesh and self.carver is not None else None
-            version = self.carver.version if self.carver is not None else 0
         self._render_tool(rec)
         self._render_panel(rec, hist, events)
+        bone = self.carver
+        if bone is None:
+            return
         now = time.monotonic()
-        if removed is not None and now - self._mesh_time >= self.mesh_period_s:
-            self._remesh(removed)
-            self._mesh_version = version
+        if now - self._mesh_time >= self.mesh_period_s and bone.request(float(rec["t"])):
             self._mesh_time = now
+        if bone.updates():  # tiles re-meshed on the bone's thread: the structures they belong to are redrawn
+            self._remesh()
 
     def _render_tool(self, rec: Mapping[str, Any]) -> None:
         tip = vector(rec, "tip_patient") * _MM
@@ -357,9 +362,9 @@ class SessionView:
             self.gui_force_plot.data = (hist[:, 0], hist[:, 1], hist[:, 2], hist[:, 3])
             self.gui_sigma_plot.data = (hist[:, 0], hist[:, 4])
 
-    def _remesh(self, removed: np.ndarray) -> None:
-        assert self.anatomy is not None and self.carver is not None
-        for m in structure_meshes(self.anatomy, removed=removed, names=self.carver.bone_names):
+    def _remesh(self) -> None:
+        assert self.carver is not None
+        for m in self.carver.merged():
             self._add_mesh(m)  # same scene name: replaces the mesh in the browser
         self._highlighted = ""  # re-apply the highlight to the new meshes
 
@@ -371,6 +376,16 @@ class SessionView:
                 return True
             time.sleep(0.05)
         return False
+
+    def settle(self, timeout_s: float = 30.0) -> None:
+        """Re-mesh what was drilled so far and draw it now (tests, screenshots; blocks up to ``timeout_s``)."""
+        if self.carver is not None:
+            t = float(self._latest["t"]) if self._latest is not None else 0.0
+            self.carver.finish(t)
+            with self._render_lock:
+                self._remesh()
+        self._dirty = True
+        self.render()
 
     def close(self) -> None:
         """Stop the render thread and the server."""

@@ -73,6 +73,7 @@ class DrilledBone:
         self._n_tiles = (ni, nj, nk)
         self._dirty: set[Tile] = set()
         self._results: list[tuple[float, list[StructureMesh]]] = []
+        self._cache: dict[str, StructureMesh] = {}  # the newest surface of every tile, by mesh name
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
 
@@ -107,6 +108,28 @@ class DrilledBone:
         with self._lock:
             self._dirty.update((int(a), int(b), int(c)) for a, b, c in tiles.tolist())
         return True
+
+    def carve_all(self, tips_m: ArrayLike, force_norm_N: ArrayLike, drill_on: ArrayLike) -> bool:
+        """Same as :meth:`carve` (the name :class:`~forcectl.view.carve.BoneCarver` gives it)."""
+        return self.carve(tips_m, force_norm_N, drill_on)
+
+    def reset(self) -> None:
+        """Put every removed voxel back (a seek backwards in replay); the tiles they were in are re-meshed next."""
+        if not self.removed.any():
+            return
+        i, j, k = np.nonzero(self.removed)
+        for name, solid in self._solid.items():
+            solid[i + 1, j + 1, k + 1] = self.anatomy.mask(name)[i, j, k]
+        self.removed[:] = False
+        T = self.tile_voxels
+        p = np.stack([i, j, k], axis=1) + 1
+        lo, hi = (p - 1) // T, p // T
+        tiles = np.unique(
+            np.concatenate([np.where(np.array(c, dtype=bool), hi, lo) for c in itertools.product((0, 1), repeat=3)]),
+            axis=0,
+        )
+        with self._lock:
+            self._dirty.update((int(a), int(b), int(c)) for a, b, c in tiles.tolist())
 
     # -- meshing --------------------------------------------------------------------------------
     def _tile_mesh(self, name: str, tile: Tile) -> StructureMesh | None:
@@ -143,7 +166,25 @@ class DrilledBone:
         """Every tile's surface now (the anatomy at the start; empty tiles left out)."""
         ni, nj, nk = self._n_tiles
         tiles = list(itertools.product(range(ni), range(nj), range(nk)))
-        return [m for m in self._mesh_tiles(tiles, yield_gil=False) if len(m.vertices)]
+        meshes = self._mesh_tiles(tiles, yield_gil=False)
+        with self._lock:
+            self._cache = {m.name: m for m in meshes}
+        return [m for m in meshes if len(m.vertices)]
+
+    def merged(self) -> list[StructureMesh]:
+        """One surface per bone structure, joined from the newest tiles (for a viewer that draws whole structures)."""
+        with self._lock:
+            tiles = list(self._cache.values())
+        out = []
+        for name in self.names:
+            mine = [m for m in tiles if m.name.split("/")[0] == name and len(m.vertices)]
+            if not mine:
+                continue
+            starts = np.cumsum([0] + [len(m.vertices) for m in mine[:-1]])
+            verts = np.concatenate([m.vertices for m in mine])
+            faces = np.concatenate([m.faces + s0 for m, s0 in zip(mine, starts, strict=True)])
+            out.append(StructureMesh(name, verts, faces, mine[0].rgba, mine[0].critical))
+        return out
 
     # -- updates off the caller's thread ---------------------------------------------------------
     @property
@@ -171,6 +212,7 @@ class DrilledBone:
         meshes = self._mesh_tiles(tiles, yield_gil=True)
         with self._lock:
             self._results.append((t, meshes))
+            self._cache.update((m.name, m) for m in meshes)
 
     def updates(self) -> list[tuple[float, list[StructureMesh]]]:
         """The finished re-meshings since the last call: (time [s], the changed tiles' meshes)."""

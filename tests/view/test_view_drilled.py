@@ -136,3 +136,28 @@ def test_view_shaft_follows_the_tool_axis(phantom):
         np.testing.assert_allclose(centre / np.linalg.norm(centre), axis, atol=1e-9)  # above the burr, on the axis
     finally:
         view.close()
+
+
+def test_view_redraws_the_drilled_bone_from_its_tiles(tmp_path, phantom):
+    pytest.importorskip("viser")
+    from view_helpers import free_port
+
+    from forcectl.io import read_recording
+    from forcectl.view.app import SessionView
+    from forcectl.view.records import Timeline
+
+    tl = Timeline(read_recording(write_session(tmp_path / "s.mcap", phantom, n=600)).ticks)
+    view = SessionView(phantom, {"burr_radius_m": 1e-3}, port=free_port(), mesh_period_s=1e9)
+    try:
+        for i in range(len(tl)):
+            view.feed(tl.record(i))
+        view.settle()
+        removed = view.carver.removed
+        assert removed.any()
+        drilled = {m.name: m for m in structure_meshes(phantom, removed=removed, names=view.carver.names, step=1)}
+        shown = {m.name: m for m in view.carver.merged()}
+        for name, m in drilled.items():
+            assert _area(shown[name].vertices, shown[name].faces) == pytest.approx(_area(m.vertices, m.faces), rel=1e-9)
+        assert len(view._meshes["cortical_bone"].vertices) == len(shown["cortical_bone"].vertices)  # noqa: SLF001
+    finally:
+        view.close()
