@@ -77,3 +77,52 @@ def test_write_flat_one_second(benchmark, tmp_path, fmt):
     benchmark.extra_info["calling_thread_cpu_us_per_tick_min"] = 1e6 * cpu[0] / TICKS
     print(f"{fmt}: calling thread CPU per tick median {1e6 * cpu[len(cpu) // 2] / TICKS:.2f} us")
     assert rec.n_ticks > TICKS
+
+
+@pytest.mark.benchmark(group="recording-write-flat")
+def test_write_flat_one_second_drilling_the_scene(benchmark, tmp_path):
+    """The Foxglove format with the scene: the tool frame from the REMS model and the bone carved every chunk.
+
+    The tip sweeps through the phantom's bone in contact, so every chunk carves and the bone's
+    thread re-meshes the touched tiles once a second (its CPU is not the calling thread's).
+    """
+    pytest.importorskip("skimage")
+    from forcectl.admittance.kinematics import RobotModel
+    from forcectl.twin.phantom import temporal_bone_phantom
+    from forcectl.view.drilled import scene_options
+
+    anatomy = temporal_bone_phantom(seed=0)
+    lo, hi = anatomy.bounds()
+    centre = (lo + hi) / 2
+    rng = np.random.default_rng(0)
+    rec = SessionRecorder(
+        tmp_path / "scene.mcap", {"bench": True}, **scene_options(anatomy, 1e-3, robot=RobotModel.rems())
+    )
+    first = _first_tick(rng)
+    first["tip_patient"] = centre.copy()
+    rec.write_tick(first)
+    tip = [list(rec.columns).index(f"tip_patient_{i}") for i in range(3)]
+    state: dict = {"t": 0.0, "cpu_s": []}
+
+    def setup():
+        rows = _rows(rec, rng, state["t"])
+        for k, row in enumerate(rows):  # a 6 mm/s sweep through the bone, a new voxel every few ticks
+            s = (state["t"] + 0.002 * k) * 6e-3
+            row[tip[0]], row[tip[1]], row[tip[2]] = centre[0] + 2e-3 * np.sin(s * 300), centre[1], hi[2] - 1e-3 - s
+        state["batch"] = rows
+        state["t"] += 0.002 * TICKS
+        return (), {}
+
+    def second():
+        write = rec.write_flat
+        c0 = time.thread_time()
+        for row in state["batch"]:
+            write(row)
+        state["cpu_s"].append(time.thread_time() - c0)
+
+    benchmark.pedantic(second, setup=setup, rounds=8, iterations=1, warmup_rounds=1)
+    rec.close()
+    cpu = sorted(state["cpu_s"])
+    benchmark.extra_info["calling_thread_cpu_us_per_tick_median"] = 1e6 * cpu[len(cpu) // 2] / TICKS
+    print(f"foxglove+scene: calling thread CPU per tick median {1e6 * cpu[len(cpu) // 2] / TICKS:.2f} us")
+    assert rec.n_ticks > TICKS

@@ -194,7 +194,8 @@ class SessionRecorder:
             follows the recorded joints ``q_0..`` (``"foxglove"`` only; default: base axes);
             the metadata gets its name as ``"robot"`` (see :func:`robot_name`).
         bone: The drilled bone's surface for the scene (``"foxglove"`` only): an object with
-            ``meshes()``, ``carve(tips, force_norm, drill_on)`` and ``updates()``, as
+            ``names``, ``meshes()``, ``submit(tips, force_norm, drill_on)``, ``request(t)``,
+            ``set_encoder(fn)``, ``encoded()`` and ``finish(t)``, as
             :class:`forcectl.view.drilled.DrilledBone`; its surface is re-published at
             ``bone_rate_hz`` of recorded time on ``/forcectl/scene/anatomy`` while it is drilled.
         bone_rate_hz: Most bone surface updates per second of recorded time [Hz].
@@ -302,6 +303,8 @@ class SessionRecorder:
             names = set(self._bone.names)
             meshes = [m for m in meshes or () if m.name not in names] + list(self._bone.meshes())
         scene = self._scene = SceneWriter(self.metadata, meshes, scene_rate_hz=rate_hz, tool_rotation=rotation)
+        if self._bone is not None:
+            self._bone.set_encoder(scene.anatomy_update)  # the updates are encoded on the bone's thread too
         for topic, (name, data) in scene.schemas().items():
             if topic == ANATOMY_TOPIC and not scene.meshes:
                 continue
@@ -487,16 +490,16 @@ class SessionRecorder:
         ix, iy, iz, f, d = self._bone_cols
         has_drill = d != f
         arr = np.array([(r[ix], r[iy], r[iz], r[f], bool(r[d]) if has_drill else True) for r in rows], dtype=float)
-        bone.carve(arr[:, :3], arr[:, 3], arr[:, 4] > 0)
+        bone.submit(arr[:, :3], arr[:, 3], arr[:, 4] > 0)  # carved on the bone's thread
         t = float(rows[-1][self._t_index])
         if t >= self._bone_next_t and bone.request(t):
             self._bone_next_t = t + self._bone_period_s
-        return self._bone_updates(bone.updates())
+        return self._bone_updates(bone.encoded())
 
-    def _bone_updates(self, updates: list[tuple[float, list[StructureMesh]]]) -> list[MessageBlock]:
-        assert self._scene is not None
+    def _bone_updates(self, updates: list[tuple[float, bytes]]) -> list[MessageBlock]:
+        """Blocks of the anatomy updates the bone's thread meshed and encoded."""
         cid = self._scene_channels[ANATOMY_TOPIC]
-        return [single_block(cid, self._next_seq(), _ns(t), self._scene.anatomy_update(m, t)) for t, m in updates]
+        return [single_block(cid, self._next_seq(), _ns(t), data) for t, data in updates]
 
     def _batch_block(self, rows: list[list[Any]]) -> MessageBlock:
         """The chunked ``forcectl.TickBatch`` message of ``rows`` (``"json"`` and ``"binary"``)."""
@@ -586,7 +589,8 @@ class SessionRecorder:
         try:
             self._emit_batch()
             if self._bone is not None and self._scene is not None:  # the bone as it was left
-                last = self._bone.finish(max(self._last_t, 0.0))
+                self._bone.finish(max(self._last_t, 0.0))
+                last = self._bone.encoded()
                 if last:
                     self._writer.write_chunk(self._bone_updates(last))
         finally:

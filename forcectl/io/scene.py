@@ -127,6 +127,9 @@ class SceneWriter:
 
         self._pb = (FrameTransform_pb2, SceneUpdate_pb2, Log_pb2)
         self._deletion = SceneEntityDeletion_pb2.SceneEntityDeletion
+        self._points_field = (
+            SceneUpdate_pb2.SceneUpdate().entities.add().triangles.add().DESCRIPTOR.fields_by_name["points"].number
+        )
         T = np.asarray(metadata.get("T_base_from_patient", np.eye(4)), dtype=np.float64)
         self.T_base_from_patient = T if T.shape == (4, 4) and np.all(np.isfinite(T)) else np.eye(4)
         self.R_patient_from_base = self.T_base_from_patient[:3, :3].T
@@ -185,9 +188,7 @@ class SceneWriter:
             ent.metadata.add(key="structure", value=m.name.split("/")[0])
             tri = ent.triangles.add()
             tri.pose.orientation.w = 1.0
-            points = tri.points
-            for x, y, z in m.vertices.tolist():
-                points.add(x=x, y=y, z=z)
+            tri.MergeFromString(_points_wire(self._points_field, m.vertices))  # parsed in C, not a Point3 per vertex
             tri.indices.extend(m.faces.ravel().tolist())
             tri.color.r, tri.color.g, tri.color.b, tri.color.a = m.rgba
         return su.SerializeToString()
@@ -329,6 +330,23 @@ class SceneWriter:
 
 
 _EYE3 = np.eye(3)
+#: A ``foxglove.Point3`` as a length-delimited repeated field: tag, length 27, then x, y, z (fields 1-3, doubles).
+_POINT_WIRE = np.dtype(
+    [("tag", "u1"), ("len", "u1"), ("tx", "u1"), ("x", "<f8"), ("ty", "u1"), ("y", "<f8"), ("tz", "u1"), ("z", "<f8")]
+)
+
+
+def _points_wire(field_number: int, vertices: NDArray[np.float64]) -> bytes:
+    """The wire bytes of ``vertices`` as the repeated ``Point3`` field ``field_number`` of a message."""
+    if field_number >= 16:
+        raise ValueError(f"points field number {field_number} needs a longer tag")
+    out = np.empty(len(vertices), dtype=_POINT_WIRE)
+    out["tag"], out["len"], out["tx"], out["ty"], out["tz"] = (field_number << 3) | 2, 27, 0x09, 0x11, 0x19
+    v = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+    out["x"], out["y"], out["z"] = v[:, 0], v[:, 1], v[:, 2]
+    return out.tobytes()
+
+
 _ARROW_RGBA = {"F_T": (0.9, 0.1, 0.1, 1.0), "F_H": (0.1, 0.3, 0.9, 1.0)}
 
 

@@ -7,7 +7,9 @@ into tiles of ``tile_voxels`` cubed voxels (marching cubes on each tile, with
 the tile's upper faces shared with its neighbours, so the tiles' surfaces are
 exactly the whole structure's) and, after drilling, re-meshes only the tiles
 the removed voxels touch, on a thread of its own that yields the GIL between
-tiles (marching cubes of one tile is a short C call).
+tiles (marching cubes of one tile is a short C call that holds the GIL).
+The recorder also hands its carving to that thread (:meth:`DrilledBone.submit`):
+its control thread only builds the chunk's tip, force and drill arrays.
 
 The carving rule is :class:`~forcectl.view.carve.BoneCarver`'s (bone voxels
 whose centre lies within the burr radius of the tip, on ticks with the drill
@@ -18,12 +20,14 @@ the live view and the replay remove the same voxels.
 from __future__ import annotations
 
 import itertools
+import queue
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from ..io.scene import StructureMesh
 from ..twin.anatomy import Anatomy
@@ -76,6 +80,12 @@ class DrilledBone:
         self._cache: dict[str, StructureMesh] = {}  # the newest surface of every tile, by mesh name
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
+        self._jobs: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
+        self._encoder: Callable[[list[StructureMesh], float], bytes] | None = None
+        self._encoded: list[tuple[float, bytes]] = []
+        self._pending = 0  # jobs handed to the bone's thread and not done
+        self._meshing = False  # a re-meshing is queued or running
+        self._visited = np.zeros(anatomy.shape, dtype=bool)  # burr centres carved already (their sphere is gone)
 
     # -- carving --------------------------------------------------------------------------------
     def carve(self, tips_m: ArrayLike, force_norm_N: ArrayLike, drill_on: ArrayLike) -> bool:
@@ -87,7 +97,14 @@ class DrilledBone:
             keep = drill & (force > self.contact_threshold_N) & np.all(np.isfinite(tips), axis=1)
         if not keep.any():
             return False
-        ijk = np.unique(np.rint(self.anatomy.world_to_voxel(tips[keep])).astype(np.int64).reshape(-1, 3), axis=0)
+        ijk = _unique_rows(np.rint(self.anatomy.world_to_voxel(tips[keep])).astype(np.int64).reshape(-1, 3))
+        inside = np.all((ijk >= 0) & (ijk < self._shape), axis=1)
+        centres = ijk[inside]
+        fresh = ~self._visited[centres[:, 0], centres[:, 1], centres[:, 2]]
+        self._visited[centres[fresh, 0], centres[fresh, 1], centres[fresh, 2]] = True
+        ijk = np.concatenate([centres[fresh], ijk[~inside]])  # a centre carved before has no bone left around it
+        if len(ijk) == 0:
+            return False
         idx = (ijk[:, None, :] + self._stencil[None, :, :]).reshape(-1, 3)
         idx = idx[np.all((idx >= 0) & (idx < self._shape), axis=1)]
         i, j, k = idx.T
@@ -98,16 +115,18 @@ class DrilledBone:
         self.removed[i, j, k] = True
         for solid in self._solid.values():
             solid[i + 1, j + 1, k + 1] = False
+        self._touch(i, j, k)
+        return True
+
+    def _touch(self, i: NDArray[np.int64], j: NDArray[np.int64], k: NDArray[np.int64]) -> None:
+        """Mark the tiles whose surface the voxels (i, j, k) change as to be re-meshed."""
         p = np.stack([i, j, k], axis=1) + 1  # padded sample index
         T = self.tile_voxels
         lo, hi = (p - 1) // T, p // T  # a sample on a tile's lower face is also its lower neighbour's upper face
-        tiles = np.unique(
-            np.concatenate([np.where(np.array(c, dtype=bool), hi, lo) for c in itertools.product((0, 1), repeat=3)]),
-            axis=0,
-        )
+        corners = [np.where(np.array(c, dtype=bool), hi, lo) for c in itertools.product((0, 1), repeat=3)]
+        tiles = _unique_rows(np.concatenate(corners))
         with self._lock:
             self._dirty.update((int(a), int(b), int(c)) for a, b, c in tiles.tolist())
-        return True
 
     def carve_all(self, tips_m: ArrayLike, force_norm_N: ArrayLike, drill_on: ArrayLike) -> bool:
         """Same as :meth:`carve` (the name :class:`~forcectl.view.carve.BoneCarver` gives it)."""
@@ -115,21 +134,14 @@ class DrilledBone:
 
     def reset(self) -> None:
         """Put every removed voxel back (a seek backwards in replay); the tiles they were in are re-meshed next."""
+        self._visited[:] = False
         if not self.removed.any():
             return
         i, j, k = np.nonzero(self.removed)
         for name, solid in self._solid.items():
             solid[i + 1, j + 1, k + 1] = self.anatomy.mask(name)[i, j, k]
         self.removed[:] = False
-        T = self.tile_voxels
-        p = np.stack([i, j, k], axis=1) + 1
-        lo, hi = (p - 1) // T, p // T
-        tiles = np.unique(
-            np.concatenate([np.where(np.array(c, dtype=bool), hi, lo) for c in itertools.product((0, 1), repeat=3)]),
-            axis=0,
-        )
-        with self._lock:
-            self._dirty.update((int(a), int(b), int(c)) for a, b, c in tiles.tolist())
+        self._touch(i, j, k)
 
     # -- meshing --------------------------------------------------------------------------------
     def _tile_mesh(self, name: str, tile: Tile) -> StructureMesh | None:
@@ -189,29 +201,62 @@ class DrilledBone:
     # -- updates off the caller's thread ---------------------------------------------------------
     @property
     def busy(self) -> bool:
-        """True while a re-meshing runs."""
-        return self._thread is not None and self._thread.is_alive()
+        """True while the bone's thread has carving or meshing to do."""
+        return self._pending > 0
+
+    def _start(self) -> None:
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._work, name="forcectl-bone", daemon=True)
+            self._thread.start()
+
+    def submit(self, tips_m: ArrayLike, force_norm_N: ArrayLike, drill_on: ArrayLike) -> None:
+        """:meth:`carve` on the bone's thread (the recorder's path: the control thread only hands the arrays over)."""
+        with self._lock:
+            self._pending += 1
+        self._start()
+        self._jobs.put(("carve", (tips_m, force_norm_N, drill_on)))
 
     def request(self, t: float) -> bool:
-        """Re-mesh the drilled tiles on the mesher's thread, stamped with time ``t`` [s].
+        """Re-mesh the drilled tiles on the bone's thread (after the carving handed over before), stamped ``t`` [s].
 
-        Returns False (and does nothing) while a re-meshing runs or when no tile changed.
+        Returns False (and does nothing) while a re-meshing is queued or running.
         """
-        if self.busy:
-            return False
+        with self._lock:
+            if self._meshing:
+                return False
+            self._meshing = True
+            self._pending += 1
+        self._start()
+        self._jobs.put(("mesh", float(t)))
+        return True
+
+    def _work(self) -> None:
+        while True:
+            kind, arg = self._jobs.get()
+            try:
+                if kind == "carve":
+                    self.carve(*arg)
+                elif kind == "mesh":
+                    self._mesh_dirty(arg)
+                elif kind == "sync":
+                    arg.set()
+            finally:
+                with self._lock:
+                    self._pending -= kind != "sync"
+                    if kind == "mesh":
+                        self._meshing = False
+
+    def _mesh_dirty(self, t: float) -> None:
         with self._lock:
             tiles, self._dirty = sorted(self._dirty), set()
         if not tiles:
-            return False
-        self._thread = threading.Thread(target=self._run, args=(float(t), tiles), name="forcectl-bone-mesher")
-        self._thread.daemon = True
-        self._thread.start()
-        return True
-
-    def _run(self, t: float, tiles: list[Tile]) -> None:
+            return
         meshes = self._mesh_tiles(tiles, yield_gil=True)
+        blob = self._encoder(meshes, t) if self._encoder is not None else None
         with self._lock:
             self._results.append((t, meshes))
+            if blob is not None:
+                self._encoded.append((t, blob))
             self._cache.update((m.name, m) for m in meshes)
 
     def updates(self) -> list[tuple[float, list[StructureMesh]]]:
@@ -220,13 +265,41 @@ class DrilledBone:
             out, self._results = self._results, []
         return out
 
+    def set_encoder(self, encode: Callable[[list[StructureMesh], float], bytes] | None) -> None:
+        """Also encode every re-meshing on the bone's thread (``encode(meshes, t)``; see :meth:`encoded`)."""
+        self._encoder = encode
+
+    def encoded(self) -> list[tuple[float, bytes]]:
+        """The encoded re-meshings since the last call (time [s], bytes); clears :meth:`updates` too."""
+        with self._lock:
+            out, self._encoded, self._results = self._encoded, [], []
+        return out
+
     def finish(self, t: float) -> list[tuple[float, list[StructureMesh]]]:
-        """Wait for the re-meshing in flight, re-mesh what is left (stamped ``t`` [s]); every pending update."""
-        if self._thread is not None:
-            self._thread.join()
-        if self.request(t) and self._thread is not None:
-            self._thread.join()
+        """Carve and re-mesh everything handed over (what is left stamped ``t`` [s]); every pending update."""
+        self._start()
+        with self._lock:
+            self._meshing = True
+            self._pending += 1
+        self._jobs.put(("mesh", float(t)))
+        done = threading.Event()
+        self._jobs.put(("sync", done))
+        done.wait()
         return self.updates()
+
+
+def _unique_rows(a: NDArray[np.int64]) -> NDArray[np.int64]:
+    """The distinct rows of an (n, 3) array of non-negative-offset integers (one 1-D unique, not a row sort)."""
+    if len(a) == 0:
+        return a
+    lo = a.min(axis=0)
+    span = a.max(axis=0) - lo + 1
+    code = ((a[:, 0] - lo[0]) * span[1] + (a[:, 1] - lo[1])) * span[2] + (a[:, 2] - lo[2])
+    u = np.unique(code)
+    c2 = u % span[2]
+    c1 = (u // span[2]) % span[1]
+    c0 = u // (span[2] * span[1])
+    return np.stack([c0 + lo[0], c1 + lo[1], c2 + lo[2]], axis=1)
 
 
 def scene_options(anatomy: Anatomy, burr_radius_m: float, robot: object = None) -> dict[str, object]:

@@ -50,6 +50,11 @@ def test_carving_matches_the_views_carver_and_remeshes_only_touched_tiles(phanto
     carver.carve_all(tips, force, drill)
     assert bone.removed.any() and np.array_equal(bone.removed, carver.removed)
     assert not bone.carve(tips, force, drill)  # nothing left there to remove
+    chunked = DrilledBone(phantom, 1e-3)  # chunk by chunk (burr centres met before are skipped): the same voxels
+    for a in range(0, 40, 7):
+        chunked.submit(tips[a : a + 7], force[a : a + 7], drill[a : a + 7])
+    chunked.finish(0.0)
+    assert np.array_equal(chunked.removed, carver.removed)
     assert bone.request(1.5)
     (t, meshes), *rest = bone.finish(2.0)
     assert t == 1.5 and not rest
