@@ -133,6 +133,7 @@ class SceneWriter:
         T = np.asarray(metadata.get("T_base_from_patient", np.eye(4)), dtype=np.float64)
         self.T_base_from_patient = T if T.shape == (4, 4) and np.all(np.isfinite(T)) else np.eye(4)
         self.R_patient_from_base = self.T_base_from_patient[:3, :3].T
+        self._q_base = _quat_from_matrix(self.R_patient_from_base)
         self.tool_rotation = tool_rotation
         self.shaft_length_m = float(shaft_length_m)
         self.shaft_diameter_m = float(shaft_diameter_m)
@@ -273,13 +274,17 @@ class SceneWriter:
             self._next_t = t + self.period_s
             ns = int(t * 1e9) if t > 0 else 0
             R_bt = self._tool_axes(row)
+            if R_bt is _EYE3:  # no robot model: the tool frame has the base's axes, the same every time
+                quat, R_tb = self._q_base, _EYE3_LIST
+            else:
+                quat, R_tb = _quat_from_matrix(self.R_patient_from_base @ R_bt), R_bt.T.tolist()
             tf = self._tf
             tf.timestamp.seconds, tf.timestamp.nanos = divmod(ns, 1_000_000_000)
             tf.translation.x, tf.translation.y, tf.translation.z = tip
             o = tf.rotation
-            o.x, o.y, o.z, o.w = _quat_from_matrix(self.R_patient_from_base @ R_bt)
+            o.x, o.y, o.z, o.w = quat
             recs[TF_TOPIC].append((ns, tf.SerializeToString()))
-            recs[TOOL_TOPIC].append((ns, self._tool(ns, row, R_bt.T.tolist())))
+            recs[TOOL_TOPIC].append((ns, self._tool(ns, row, R_tb)))
         blocks = []
         for topic, items in recs.items():
             if not items:
@@ -330,6 +335,7 @@ class SceneWriter:
 
 
 _EYE3 = np.eye(3)
+_EYE3_LIST = _EYE3.tolist()
 #: A ``foxglove.Point3`` as a length-delimited repeated field: tag, length 27, then x, y, z (fields 1-3, doubles).
 _POINT_WIRE = np.dtype(
     [("tag", "u1"), ("len", "u1"), ("tx", "u1"), ("x", "<f8"), ("ty", "u1"), ("y", "<f8"), ("tz", "u1"), ("z", "<f8")]
