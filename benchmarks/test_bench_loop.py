@@ -72,47 +72,58 @@ def _drive(s, t, k):
     return tt, k
 
 
-@pytest.mark.benchmark(group="loop-overhead")
-def test_loop_overhead_per_tick(benchmark, phantom, plan):
-    """loop.tick() against the same tick composed inline (estimator + controller + command), same session."""
+def _engaged_loop(phantom, plan):
+    """A session's setup, tared and engaged under a ControlLoop on a SimClock."""
     from forcectl.hal import SimClock
 
+    s, st, w, d = _setup(phantom, plan)
+    clock = SimClock(0.0)
+    loop = ControlLoop(s.controller, s.robot, s.wrist, s.drill, estimator=s.estimator, clock=clock, drill_switch=s)
+    clock.set(s.robot.t)
+    loop.tare(w, d, state=st)
+    loop.engage()
+    return s, clock, loop
+
+
+@pytest.mark.benchmark(group="loop-overhead")
+def test_loop_overhead_per_tick(benchmark, phantom, plan):
+    """loop.tick() against the same tick composed inline (estimator + controller + command).
+
+    Two identical sessions (same seed) run side by side, tick for tick: one
+    ticked by the loop, the other composed inline, so both see the same load.
+    """
     n = 300 if benchmark.disabled else 3000
     times = {"loop": [], "inline": [], "controller": []}
-    for mode in ("inline", "loop"):
-        s, st, w, d = _setup(phantom, plan)
-        clock = SimClock(0.0)
-        loop = ControlLoop(s.controller, s.robot, s.wrist, s.drill, estimator=s.estimator, clock=clock, drill_switch=s)
-        t0 = s.robot.t
-        clock.set(t0)
-        loop.tare(w, d, state=st)
-        loop.engage()
-        pc = time.perf_counter
-        k = 0
-        names = (s.wrist.name, s.drill.name)
-        for i in range(n):
-            tt, k = _drive(s, t0, k)
-            clock.set(tt)
-            if mode == "loop":
-                c0 = pc()
-                loop.tick()
-                times["loop"].append(pc() - c0)
-            else:
-                c0 = pc()
-                js = s.robot.read_state()
-                ws, ds = s.wrist.latest(), s.drill.latest()
-                est = s.estimator.update(tt, js.q, ws, ds)
-                res = s.controller.step(tt, js.q, est.F_H, est.F_T, samples={names[0]: ws, names[1]: ds})
-                s.robot.command_velocity(res.dq, tt)
-                times["inline"].append(pc() - c0)
-                times["controller"].append(res.timings.get("total", np.nan))
-            if i == 100:  # the first ticks load kernels: not counted
-                for key in ("loop",) if mode == "loop" else ("inline", "controller"):
-                    times[key].clear()
+    s_in, clock_in, _ = _engaged_loop(phantom, plan)
+    s_lp, clock_lp, loop = _engaged_loop(phantom, plan)
+    t0 = s_in.robot.t
+    pc = time.perf_counter
+    k_in = k_lp = 0
+    names = (s_in.wrist.name, s_in.drill.name)
+    for i in range(n):
+        tt, k_lp = _drive(s_lp, t0, k_lp)
+        clock_lp.set(tt)
+        c0 = pc()
+        loop.tick()
+        times["loop"].append(pc() - c0)
+        tt, k_in = _drive(s_in, t0, k_in)
+        clock_in.set(tt)
+        c0 = pc()
+        js = s_in.robot.read_state()
+        ws, ds = s_in.wrist.latest(), s_in.drill.latest()
+        est = s_in.estimator.update(tt, js.q, ws, ds)
+        res = s_in.controller.step(tt, js.q, est.F_H, est.F_T, samples={names[0]: ws, names[1]: ds})
+        s_in.robot.command_velocity(res.dq, tt)
+        times["inline"].append(pc() - c0)
+        times["controller"].append(res.timings.get("total", np.nan))
+        if i == 100:  # the first ticks load kernels: not counted
+            for v in times.values():
+                v.clear()
     med = {key: float(np.nanmedian(v)) * 1e6 for key, v in times.items()}
     print(
         f"\nper tick (median of {n - 101}): loop {med['loop']:.1f} us, inline composition {med['inline']:.1f} us, "
-        f"controller.step {med['controller']:.1f} us; loop overhead {med['loop'] - med['inline']:.1f} us"
+        f"controller.step {med['controller']:.1f} us; loop overhead {med['loop'] - med['inline']:.1f} us; "
+        f"load {os.getloadavg()[0]:.1f}"
     )
     benchmark.extra_info.update(med)
     benchmark.pedantic(lambda: None, rounds=1, iterations=1)

@@ -27,8 +27,9 @@ from __future__ import annotations
 
 import time
 from collections import deque
-from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from collections.abc import Mapping
+from types import MappingProxyType
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -49,12 +50,11 @@ if TYPE_CHECKING:  # imported lazily: the admittance and twin packages pull in P
 __all__ = ["SituationalAwareController", "TickResult"]
 
 _HISTORY = 50
-_new_object = object.__new__
+_NO_TIMINGS: Mapping[str, float] = MappingProxyType({})
 
 
-@dataclass(frozen=True)
-class TickResult:
-    """Outcome of one control tick.
+class TickResult(NamedTuple):
+    """Outcome of one control tick (immutable).
 
     Attributes:
         t: Controller time [s].
@@ -95,68 +95,12 @@ class TickResult:
     fault: SafetyFault | None = None
     stopped: bool = False
     solver_error: SolverError | None = None
-    timings: dict[str, float] = field(default_factory=dict)
+    timings: Mapping[str, float] = _NO_TIMINGS
     drill_enabled: bool = True
     hold: bool = False
     report: str = ""
     tip: NDArray[np.float64] | None = None
     recovery: bool = False
-
-
-def _tick_result(
-    t: float,
-    dq: NDArray[np.float64],
-    sigma: float,
-    regime: Regime,
-    operating: str | None,
-    U: float,
-    safety_limit: float,
-    fallback: bool,
-    force_norm: float,
-    distances: NDArray[np.float64],
-    twin: TwinState | None,
-    fault: SafetyFault | None,
-    stopped: bool,
-    solver_error: SolverError | None,
-    timings: dict[str, float],
-    drill_enabled: bool,
-    hold: bool,
-    report: str,
-    tip: NDArray[np.float64] | None,
-    recovery: bool = False,
-) -> TickResult:
-    """A TickResult built without the frozen ``__init__`` (every tick, running or stopped).
-
-    A frozen dataclass sets each of its 20 fields through ``object.__setattr__``;
-    filling the new instance's ``__dict__`` in one update gives the same object
-    (same class, fields, equality, immutability afterwards) for less.
-    """
-    res = _new_object(TickResult)
-    res.__dict__.update(
-        {
-            "t": t,
-            "dq": dq,
-            "sigma": sigma,
-            "regime": regime,
-            "operating": operating,
-            "U": U,
-            "safety_limit": safety_limit,
-            "fallback": fallback,
-            "force_norm": force_norm,
-            "distances": distances,
-            "twin": twin,
-            "fault": fault,
-            "stopped": stopped,
-            "solver_error": solver_error,
-            "timings": timings,
-            "drill_enabled": drill_enabled,
-            "hold": hold,
-            "report": report,
-            "tip": tip,
-            "recovery": recovery,
-        }
-    )
-    return res
 
 
 class SituationalAwareController:
@@ -320,27 +264,27 @@ class SituationalAwareController:
     ) -> TickResult:
         U = cls.U if cls is not None else self._U_min
         d = distances if distances is not None else self._last_d
-        res = _tick_result(
-            t,
-            out.dq,
-            self.schedule.sigma,
-            self.schedule.regime,
-            cls.name if cls is not None else None,
-            U,
-            U + self.table.safety_margin,
-            cls.fallback if cls is not None else False,
-            force_norm,
-            d,
-            twin_state,
-            out.fault,
-            not recovery,
-            solver_error,
-            timings or {},
-            out.drill_enabled,
-            out.hold,
-            out.report,
-            tip,
-            recovery,
+        res = TickResult(
+            t=t,
+            dq=out.dq,
+            sigma=self.schedule.sigma,
+            regime=self.schedule.regime,
+            operating=cls.name if cls is not None else None,
+            U=U,
+            safety_limit=U + self.table.safety_margin,
+            fallback=cls.fallback if cls is not None else False,
+            force_norm=force_norm,
+            distances=d,
+            twin=twin_state,
+            fault=out.fault,
+            stopped=not recovery,
+            solver_error=solver_error,
+            timings=timings or {},
+            drill_enabled=out.drill_enabled,
+            hold=out.hold,
+            report=out.report,
+            tip=tip,
+            recovery=recovery,
         )
         self._history.append(res)
         return res
@@ -528,26 +472,22 @@ class SituationalAwareController:
         t5 = pc()
         timings["safety"] += t5 - t4
         timings["total"] = t5 - t0
-        res = _tick_result(
-            tt,
-            out.dq,
-            sigma,
-            self.schedule.regime,
-            cls.name,
-            cls.U,
-            cls.safety_limit,
-            cls.fallback,
-            force_norm,
-            d,
-            twin_state,
-            None,
-            False,
-            None,
-            timings,
-            out.drill_enabled,
-            False,
-            out.report,
-            p,
+        res = TickResult(
+            t=tt,
+            dq=out.dq,
+            sigma=sigma,
+            regime=self.schedule.regime,
+            operating=cls.name,
+            U=cls.U,
+            safety_limit=cls.safety_limit,
+            fallback=cls.fallback,
+            force_norm=force_norm,
+            distances=d,
+            twin=twin_state,
+            drill_enabled=out.drill_enabled,
+            report=out.report,
+            tip=p,
+            timings=timings,
         )
         self._history.append(res)
         return res

@@ -60,14 +60,11 @@ __all__ = [
     "TickExtras",
 ]
 
-_new_object = object.__new__
 #: Frequent event kinds are written to the recording in batches: right after the recorder wrote a
 #: chunk of ticks (so no chunk is split), at the latest this many ticks after the event.
 EVENT_BATCH_TICKS = 100
 _BATCHED = frozenset({"regime", "overrun", "stale", "recovery"})
 _MAX_PENDING = 64
-_NAN3 = np.full(3, np.nan)
-_NAN3.setflags(write=False)
 
 
 class Estimator(Protocol):
@@ -229,6 +226,8 @@ class ControlLoop:
         self._zero6.setflags(write=False)
         self._zero3 = np.zeros(3)
         self._zero3.setflags(write=False)
+        self._zero6_list = [0.0] * 6
+        self._nan3_list = [math.nan] * 3
         self.n_ticks = 0
         self.n_overruns = 0
         self.n_faults = 0
@@ -476,7 +475,8 @@ class ControlLoop:
         self.last_result = res
         extras = self.extras
         xv = extras.values(res) if extras is not None else None
-        tick = self._loop_tick(res, q, F_H, F_T, period, compute, ws, ds, drill_on, xv)
+        extra = _Extra(self._extra_cols, xv) if xv is not None else _NO_EXTRA
+        tick = LoopTick(res, period, compute, q, F_H, F_T, self._engaged, extra, ws, ds, drill_on)
         self.n_ticks += 1
         self.last = tick
         self._events(tick, res)
@@ -488,58 +488,10 @@ class ControlLoop:
             s.offer(tick)
         return tick
 
-    def _loop_tick(
-        self,
-        res: TickResult,
-        q: NDArray[np.float64],
-        F_H: NDArray[np.float64],
-        F_T: NDArray[np.float64],
-        period: float,
-        compute: float,
-        ws: WrenchSample | None,
-        ds: WrenchSample | None,
-        drill_on: bool,
-        xv: list[Any] | None,
-    ) -> LoopTick:
-        """A LoopTick built without the frozen ``__init__`` (its 26 fields set in one dict update)."""
-        tw = res.twin
-        tick = _new_object(LoopTick)
-        tick.__dict__.update(
-            {
-                "t": res.t,
-                "period_s": period,
-                "compute_s": compute,
-                "q": q,
-                "dq": res.dq,
-                "F_H": F_H,
-                "F_T": F_T,
-                "force_norm": res.force_norm,
-                "sigma": res.sigma,
-                "regime": res.regime,
-                "operating": res.operating,
-                "U": res.U,
-                "safety_limit": res.safety_limit,
-                "distances": res.distances,
-                "tip_base": res.tip if res.tip is not None else _NAN3,
-                "tip_patient": tw.tip_patient if tw is not None else None,
-                "fault": res.fault,
-                "drill_enabled": res.drill_enabled,
-                "recovery": res.recovery,
-                "engaged": self._engaged,
-                "extra": _Extra(self._extra_cols, xv) if xv is not None else _NO_EXTRA,
-                "stopped": res.stopped,
-                "report": res.report,
-                "wrist": ws,
-                "drill": ds,
-                "drill_on": drill_on,
-            }
-        )
-        return tick
-
     def _events(self, tick: LoopTick, res: TickResult) -> None:
         """Fault, regime, stale, recovery and overrun events of this tick (transitions only)."""
         f = res.fault
-        t = tick.t
+        t = res.t
         if f is not None and f is not self._prev_fault:
             self._prev_fault = f
             self.n_faults += 1
@@ -572,29 +524,28 @@ class ControlLoop:
         rec = self.recorder
         if rec is None or rec.closed:
             return
-        row: list[Any] = [tick.t]
-        ext = row.extend
-        ext(tick.q.tolist())
-        ext(tick.dq.tolist())
+        res = tick.result
         ws, ds = tick.wrist, tick.drill
-        ext(ws.wrench.tolist() if ws is not None else self._zero6.tolist())
-        ext(ds.wrench.tolist() if ds is not None else self._zero6.tolist())
+        row: list[Any] = [res.t, *tick.q.tolist(), *res.dq.tolist()]
+        ext = row.extend
+        ext(ws.wrench.tolist() if ws is not None else self._zero6_list)
+        ext(ds.wrench.tolist() if ds is not None else self._zero6_list)
         ext(tick.F_H.tolist())
         ext(tick.F_T.tolist())
-        ext((tick.force_norm, tick.sigma, tick.regime, tick.operating or "", tick.U))
-        d = tick.distances.tolist()
+        ext((res.force_norm, res.sigma, res.regime, res.operating or "", res.U))
+        d = res.distances.tolist()
         ext(d if len(d) == self._n_struct else (d + [math.nan] * self._n_struct)[: self._n_struct])
-        f = tick.fault
-        tp = tick.tip_patient
+        f = res.fault
+        tw = res.twin
         ext(
             (
-                bool(tick.force_norm > self._C),
+                bool(res.force_norm > self._C),
                 tick.drill_on,
                 "" if f is None else f"{f.signal}: {f.reason}",
             )
         )
-        ext(tp.tolist() if tp is not None else _NAN3.tolist())
-        ext((tick.period_s, tick.compute_s, tick.recovery))
+        ext(tw.tip_patient.tolist() if tw is not None else self._nan3_list)
+        ext((tick.period_s, tick.compute_s, res.recovery))
         if xv is not None:
             ext(xv)
         if rec.n_ticks:

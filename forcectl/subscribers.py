@@ -17,7 +17,7 @@ import threading
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -26,70 +26,130 @@ from ._checks import check_positive
 from .errors import ConfigError, SafetyFault
 from .hal.base import WrenchSample
 
+if TYPE_CHECKING:
+    from .controller import TickResult
+
 __all__ = ["LoopEvent", "LoopTick", "Subscriber", "Subscription"]
 
 _EMPTY: Mapping[str, Any] = MappingProxyType({})
+_NAN3 = np.full(3, np.nan)
+_NAN3.setflags(write=False)
 
 
-@dataclass(frozen=True)
-class LoopTick:
-    """One control tick as the loop ran it (arrays are read-only).
+class LoopTick(NamedTuple):
+    """One control tick as the loop ran it (arrays are read-only; immutable like every tuple).
+
+    The loop's own measurements are fields; what the controller computed is read
+    through to its :class:`~forcectl.controller.TickResult` (``result``), so a
+    tick costs one small tuple whatever a subscriber reads.
 
     Attributes:
-        t: Tick time on the loop's clock [s].
+        result: The controller's result of this tick.
         period_s: Time since the previous tick's start [s] (nan on the first tick).
         compute_s: Tick start to command sent, on the loop's clock [s].
         q: Measured joint positions (nq,) [rad or m].
-        dq: Commanded joint velocities (nv,) [rad/s or m/s].
         F_H: Estimated hand wrench at the tip, base axes (6,) [N, N*m].
         F_T: Estimated tissue force on the tool, base axes (3,) [N].
-        force_norm: |F_T| [N].
-        sigma: Gain used.
-        regime: Gain-schedule regime ("free", "contact", "decay").
-        operating: Operating structure, or None.
-        U: Force threshold in force [N].
-        safety_limit: U + safety margin [N].
-        distances: Signed distances to the structures (table order) [m].
-        tip_base: Tool tip in the robot base frame (3,) [m] (nan when q was invalid).
-        tip_patient: Tool tip in the patient frame (3,) [m], or None without a twin.
-        fault: The latched fault, or None.
-        drill_enabled: The safety layer allows the drill (False in the fault state).
-        recovery: The command is a fault-recovery withdrawal.
         engaged: The loop is engaged (an operator engaged it and has not disengaged).
         extra: Backend extras (e.g. the simulator's truth), column name -> value.
-        stopped: The command was forced to zero (or to the recovery command).
-        report: What the safety layer limited or why it stopped ("" when nothing).
         wrist: The wrist sensor's newest sample at this tick, or None.
         drill: The drill sensor's newest sample at this tick, or None.
         drill_on: The drill runs this tick (operator request and safety interlock).
     """
 
-    t: float
+    result: TickResult
     period_s: float
     compute_s: float
     q: NDArray[np.float64]
-    dq: NDArray[np.float64]
     F_H: NDArray[np.float64]
     F_T: NDArray[np.float64]
-    force_norm: float
-    sigma: float
-    regime: str
-    operating: str | None
-    U: float
-    safety_limit: float
-    distances: NDArray[np.float64]
-    tip_base: NDArray[np.float64]
-    tip_patient: NDArray[np.float64] | None
-    fault: SafetyFault | None
-    drill_enabled: bool
-    recovery: bool
     engaged: bool
-    extra: Mapping[str, Any] = field(default_factory=lambda: _EMPTY)
-    stopped: bool = False
-    report: str = ""
+    extra: Mapping[str, Any] = _EMPTY
     wrist: WrenchSample | None = None
     drill: WrenchSample | None = None
     drill_on: bool = False
+
+    @property
+    def t(self) -> float:
+        """Tick time on the loop's clock [s]."""
+        return self.result.t
+
+    @property
+    def dq(self) -> NDArray[np.float64]:
+        """Commanded joint velocities (nv,) [rad/s or m/s]."""
+        return self.result.dq
+
+    @property
+    def force_norm(self) -> float:
+        """|F_T| [N]."""
+        return self.result.force_norm
+
+    @property
+    def sigma(self) -> float:
+        """Gain used."""
+        return self.result.sigma
+
+    @property
+    def regime(self) -> str:
+        """Gain-schedule regime ("free", "contact", "decay")."""
+        return self.result.regime
+
+    @property
+    def operating(self) -> str | None:
+        """Operating structure, or None."""
+        return self.result.operating
+
+    @property
+    def U(self) -> float:
+        """Force threshold in force [N]."""
+        return self.result.U
+
+    @property
+    def safety_limit(self) -> float:
+        """U + safety margin [N]."""
+        return self.result.safety_limit
+
+    @property
+    def distances(self) -> NDArray[np.float64]:
+        """Signed distances to the structures (table order) [m]."""
+        return self.result.distances
+
+    @property
+    def tip_base(self) -> NDArray[np.float64]:
+        """Tool tip in the robot base frame (3,) [m] (nan when q was invalid)."""
+        tip = self.result.tip
+        return tip if tip is not None else _NAN3
+
+    @property
+    def tip_patient(self) -> NDArray[np.float64] | None:
+        """Tool tip in the patient frame (3,) [m], or None without a twin."""
+        tw = self.result.twin
+        return tw.tip_patient if tw is not None else None
+
+    @property
+    def fault(self) -> SafetyFault | None:
+        """The latched fault, or None."""
+        return self.result.fault
+
+    @property
+    def drill_enabled(self) -> bool:
+        """The safety layer allows the drill (False in the fault state)."""
+        return self.result.drill_enabled
+
+    @property
+    def recovery(self) -> bool:
+        """The command is a fault-recovery withdrawal."""
+        return self.result.recovery
+
+    @property
+    def stopped(self) -> bool:
+        """The command was forced to zero (or to the recovery command)."""
+        return self.result.stopped
+
+    @property
+    def report(self) -> str:
+        """What the safety layer limited or why it stopped ("" when nothing)."""
+        return self.result.report
 
 
 @dataclass(frozen=True)
