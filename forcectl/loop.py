@@ -29,7 +29,7 @@ samples, zeros before the first), ``F_H_0..5``, ``F_T_0..2``, ``force_norm``,
 ``tip_patient_0..2`` (nan without a twin), ``period_s``, ``compute_s``,
 ``recovery``, then the backend's extra columns (:class:`TickExtras`). Events
 (engage, disengage, fault with the SafetyFault fields, reset, regime, overrun,
-stale, recovery, stop) go to ``recorder.write_event`` and to the subscribers.
+stale, recovery, stop) go to ``recorder.write_events`` and to the subscribers.
 """
 
 from __future__ import annotations
@@ -318,8 +318,7 @@ class ControlLoop:
         pending, self._pending = self._pending, []
         if rec is None or rec.closed:
             return
-        for ev in pending:
-            rec.write_event(ev.t, ev.kind, ev.detail, **ev.fields)
+        rec.write_events([(ev.t, ev.kind, ev.detail, ev.fields) for ev in pending])
         self._chunks_seen = rec.n_chunks
         self._pending_since = self.n_ticks
 

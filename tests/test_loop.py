@@ -257,3 +257,23 @@ def test_deadline_summary_of_a_recording(model, tmp_path):
     assert s.overrun_times_s[0] == pytest.approx(0.1 + 0.01, abs=1e-9)
     assert s.compute_max_s == 0.0
     assert "p99.9" in s.row()
+
+
+def test_batched_events_are_one_chunk_and_read_back_like_single_writes(tmp_path):
+    path = tmp_path / "events.mcap"
+    rec = SessionRecorder(path, {"test": 1}, tick_format="binary")
+    rec.write_tick({"t": 0.0, "x": 1.0})
+    rec.write_event(0.001, "fault", "stale wrist", signal="wrist")
+    chunks = rec.n_chunks
+    rec.write_events([(0.002, "regime", "free -> contact", {"regime": "contact"}), (0.004, "stale", "", {})])
+    assert rec.n_chunks == chunks + 1  # the pending ticks were written before: one chunk for both events
+    rec.write_events([])
+    assert rec.n_chunks == chunks + 1
+    with pytest.raises(Exception, match="finite"):
+        rec.write_events([(0.005, "regime", "", {}), (float("nan"), "stale", "", {})])
+    rec.close()
+    r = read_recording(path)
+    assert list(r.events["kind"]) == ["fault", "regime", "stale"]  # the refused batch wrote nothing
+    assert list(r.events["t"]) == pytest.approx([0.001, 0.002, 0.004])
+    assert r.events["regime"].iloc[1] == "contact" and r.events["signal"].iloc[0] == "wrist"
+    assert len(r.ticks) == 1

@@ -36,7 +36,7 @@ import json
 import math
 import numbers
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -462,20 +462,35 @@ class SessionRecorder:
 
     def write_event(self, t: float, kind: str, detail: str = "", **fields: Any) -> None:
         """Record an event (fault, note, phase change) at time ``t`` [s]; flushed at once."""
+        self.write_events([(t, kind, detail, fields)])
+
+    def write_events(self, events: Iterable[tuple[float, str, str, Mapping[str, Any]]]) -> None:
+        """Record several events ``(t [s], kind, detail, fields)`` in one chunk; flushed at once.
+
+        The same records as one :meth:`write_event` per event, for one chunk and
+        one flush (a control loop writes its frequent events this way).
+        """
         if self._closed:
             raise RecordingError(str(self.path), "write_event after close()")
-        try:
-            tt = float(t)
-        except (TypeError, ValueError):
-            raise RecordingError(str(self.path), f"event time must be a number [s], got {t!r}") from None
-        if not math.isfinite(tt):
-            raise RecordingError(str(self.path), f"event time must be finite, got {t!r}")
+        checked = []
+        for t, kind, detail, fields in events:
+            try:
+                tt = float(t)
+            except (TypeError, ValueError):
+                raise RecordingError(str(self.path), f"event time must be a number [s], got {t!r}") from None
+            if not math.isfinite(tt):
+                raise RecordingError(str(self.path), f"event time must be finite, got {t!r}")
+            checked.append((tt, str(kind), str(detail), fields))
+        if not checked:
+            return
         self._emit_batch()
-        msg = {"t": tt, "kind": str(kind), "detail": str(detail), **_to_jsonable(fields)}
-        blocks = [single_block(self._event_channel, self._next_seq(), _ns(tt), json.dumps(msg).encode())]
-        if self._scene is not None:
-            log = self._scene.log(tt, str(kind), str(detail))
-            blocks.append(single_block(self._scene_channels[LOG_TOPIC], self._next_seq(), _ns(tt), log))
+        blocks = []
+        for tt, kind, detail, fields in checked:
+            msg = {"t": tt, "kind": kind, "detail": detail, **_to_jsonable(fields)}
+            blocks.append(single_block(self._event_channel, self._next_seq(), _ns(tt), json.dumps(msg).encode()))
+            if self._scene is not None:
+                log = self._scene.log(tt, kind, detail)
+                blocks.append(single_block(self._scene_channels[LOG_TOPIC], self._next_seq(), _ns(tt), log))
         self._writer.write_chunk(blocks)
         self._flush()
 

@@ -14,7 +14,7 @@ with this monitor.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from .._checks import check_positive
 from ..errors import ConfigError, InputError
@@ -23,9 +23,8 @@ from ..hal.base import Clock
 __all__ = ["Clock", "DeadlineMonitor", "DeadlineStatus"]
 
 
-@dataclass(frozen=True)
-class DeadlineStatus:
-    """Timing of one tick.
+class DeadlineStatus(NamedTuple):
+    """Timing of one tick (immutable).
 
     Attributes:
         t: Tick start time [s].
