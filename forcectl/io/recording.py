@@ -19,11 +19,13 @@ Layout of a recording written with the default ``tick_format="foxglove"``
 message, numbers as JSON arrays or base64 float64); ``"per_tick"`` one JSON
 object per tick (schema ``forcectl.Tick`` as JSON schema). They stay readable and writable.
 
-Crash safety: ticks are collected in memory and written and flushed to the
-operating system as one MCAP chunk as soon as they span ``chunk_duration_s`` of
-recorded time (default 0.1 s), and on every event. A process killed with
-SIGKILL therefore leaves a file whose complete chunks are readable; at most
-``chunk_duration_s`` of ticks are lost. :func:`read_recording` reads such a
+Crash safety: ticks are collected in memory and handed over as one MCAP chunk
+as soon as they span ``chunk_duration_s`` of recorded time (default 0.1 s), and
+on every event. The chunk is compressed, written and flushed to the operating
+system on the writer's thread (:mod:`forcectl.io._mcap`), and the next tick
+waits for it if it is not done yet (events and :meth:`SessionRecorder.flush`
+wait at once). A process killed with SIGKILL therefore leaves a file whose
+complete chunks are readable; at most ``chunk_duration_s`` and one tick of ticks are lost. :func:`read_recording` reads such a
 truncated file sequentially, keeps every complete chunk and reports
 ``truncated=True``. (The data reaches the OS page cache; pass ``fsync=True`` to
 survive a power loss too, at a cost per chunk.)
@@ -32,6 +34,7 @@ survive a power loss too, at a cost per chunk.)
 from __future__ import annotations
 
 import base64
+import contextlib
 import json
 import math
 import numbers
@@ -120,6 +123,14 @@ def flatten_tick(mapping: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
+def robot_name(robot: Any) -> str:
+    """The name a recording keeps of a robot model: its ``name``, else its URDF's stem (``"rems"``)."""
+    name = getattr(robot, "name", None)
+    if isinstance(name, str) and name:
+        return name
+    return Path(str(getattr(robot, "source", "robot"))).stem or "robot"
+
+
 def _scalar(v: Any) -> Any:
     """Plain Python value for numpy scalars; other values unchanged."""
     return v.item() if isinstance(v, np.generic) else v
@@ -178,6 +189,15 @@ class SessionRecorder:
         meshes: Structure surfaces written once to ``/forcectl/scene/anatomy``
             (``tick_format="foxglove"`` only; see :func:`forcectl.view.meshes.structure_meshes`).
         scene_rate_hz: Rate of the tool and tip-transform scene messages [Hz] (``"foxglove"`` only).
+        robot: A robot model with ``tool_pose(q) -> (p, R)`` (a
+            :class:`~forcectl.admittance.kinematics.RobotModel`): the scene's tool frame
+            follows the recorded joints ``q_0..`` (``"foxglove"`` only; default: base axes);
+            the metadata gets its name as ``"robot"`` (see :func:`robot_name`).
+        bone: The drilled bone's surface for the scene (``"foxglove"`` only): an object with
+            ``meshes()``, ``carve(tips, force_norm, drill_on)`` and ``updates()``, as
+            :class:`forcectl.view.drilled.DrilledBone`; its surface is re-published at
+            ``bone_rate_hz`` of recorded time on ``/forcectl/scene/anatomy`` while it is drilled.
+        bone_rate_hz: Most bone surface updates per second of recorded time [Hz].
 
     Raises:
         RecordingError: The file cannot be created, or an option is unknown.
@@ -198,6 +218,9 @@ class SessionRecorder:
         fsync: bool = False,
         meshes: Sequence[StructureMesh] | None = None,
         scene_rate_hz: float = 30.0,
+        robot: Any = None,
+        bone: Any = None,
+        bone_rate_hz: float = 1.0,
     ):
         if not isinstance(path, str | os.PathLike):
             raise RecordingError(repr(path), f"parameter path must be a file path, got {type(path).__name__}")
@@ -219,18 +242,10 @@ class SessionRecorder:
         except OSError as exc:
             raise RecordingError(str(self.path), f"cannot create ({exc.strerror})") from None
         try:
-            self._writer = McapFileWriter(self._file, _COMPRESSION[compression])
+            self._writer = McapFileWriter(self._file, _COMPRESSION[compression], fsync=self._fsync)
         except ImportError as exc:  # the compression library is missing
-            self._writer = McapFileWriter(self._file, "")
+            self._writer = McapFileWriter(self._file, "", fsync=self._fsync)
             self.metadata.setdefault("_recording_note", f"compression {compression} unavailable ({exc}); none used")
-        w = self._writer
-        w.start(profile=_PROFILE, library="forcectl")
-        meta_schema = w.register_schema(
-            "forcectl.Meta", "jsonschema", json.dumps({"type": "object", "title": "forcectl.Meta"}).encode()
-        )
-        event_schema = w.register_schema("forcectl.Event", "jsonschema", json.dumps(_EVENT_SCHEMA).encode())
-        self._meta_channel = w.register_channel(META_TOPIC, "json", meta_schema)
-        self._event_channel = w.register_channel(EVENT_TOPIC, "json", event_schema)
         self._scene: SceneWriter | None = None
         self._scene_channels: dict[str, int] = {}
         self._tick_channel: int | None = None
@@ -241,20 +256,52 @@ class SessionRecorder:
         self._types: tuple[str, ...] = ()
         self._rows: list[list[Any]] = []
         self._batch_t0 = 0.0
-        w.add_metadata("forcectl", {"json": json.dumps(self.metadata)})
         self._seq = 0
-        first = [single_block(self._meta_channel, 0, 0, json.dumps(self.metadata).encode())]
-        if tick_format == "foxglove":
-            first += self._start_scene(meshes, scene_rate_hz)
-        w.write_chunk(first)
+        self._in_flight = False
+        self._closed = False
         self._last_t = -math.inf
         self.n_ticks = 0
         self.n_chunks = 0
-        self._closed = False
+        self._robot = robot
+        if robot is not None and tick_format == "foxglove":
+            self.metadata.setdefault("robot", robot_name(robot))
+        self._bone = bone if tick_format == "foxglove" else None
+        self._bone_period_s = 1.0 / check_positive("bone_rate_hz", bone_rate_hz)
+        self._bone_next_t = -math.inf
+        self._bone_cols: tuple[int, int, int, int, int] | None = None
+        try:
+            self._start(meshes, scene_rate_hz)
+        except OSError as exc:
+            self._closed = True
+            self._writer.abandon()
+            with contextlib.suppress(OSError):
+                self._file.close()
+            raise RecordingError(str(self.path), f"cannot write ({exc.strerror or exc})") from None
         self._flush()
 
+    def _start(self, meshes: Sequence[StructureMesh] | None, scene_rate_hz: float) -> None:
+        """The header, schemas, channels, metadata and the first chunk (metadata message, scene), on the OS."""
+        w = self._writer
+        w.start(profile=_PROFILE, library="forcectl")
+        meta_schema = w.register_schema(
+            "forcectl.Meta", "jsonschema", json.dumps({"type": "object", "title": "forcectl.Meta"}).encode()
+        )
+        event_schema = w.register_schema("forcectl.Event", "jsonschema", json.dumps(_EVENT_SCHEMA).encode())
+        self._meta_channel = w.register_channel(META_TOPIC, "json", meta_schema)
+        self._event_channel = w.register_channel(EVENT_TOPIC, "json", event_schema)
+        w.add_metadata("forcectl", {"json": json.dumps(self.metadata)})
+        first = [single_block(self._meta_channel, 0, 0, json.dumps(self.metadata).encode())]
+        if self.tick_format == "foxglove":
+            first += self._start_scene(meshes, scene_rate_hz)
+        w.write_chunk(first, wait=True)
+
     def _start_scene(self, meshes: Sequence[StructureMesh] | None, rate_hz: float) -> list[MessageBlock]:
-        scene = self._scene = SceneWriter(self.metadata, meshes, scene_rate_hz=rate_hz)
+        robot = self._robot
+        rotation = None if robot is None else (lambda q: robot.tool_pose(q)[1])
+        if self._bone is not None:  # the bone as tiles (re-published where drilled), the rest as given
+            names = set(self._bone.names)
+            meshes = [m for m in meshes or () if m.name not in names] + list(self._bone.meshes())
+        scene = self._scene = SceneWriter(self.metadata, meshes, scene_rate_hz=rate_hz, tool_rotation=rotation)
         for topic, (name, data) in scene.schemas().items():
             if topic == ANATOMY_TOPIC and not scene.meshes:
                 continue
@@ -306,6 +353,7 @@ class SessionRecorder:
             types = tuple(_schema_type(v) for v in flat.values())
             if self._rows and (cols != self._cols or types != self._types):
                 self._emit_batch()
+                self._in_flight = True
                 self._flush()
             if (cols, types) != (self._cols, self._types):
                 self._tick_channel = None
@@ -348,6 +396,9 @@ class SessionRecorder:
         self._append(row, tf)
 
     def _append(self, row: list[Any], t: float) -> None:
+        if self._in_flight:  # the chunk handed to the writer at the previous tick must be on the OS by now
+            self._in_flight = False
+            self._wait()
         self._last_t = t
         if not self._rows:
             self._batch_t0 = t
@@ -355,6 +406,7 @@ class SessionRecorder:
         self.n_ticks += 1
         if t - self._batch_t0 >= self.chunk_duration_s:
             self._emit_batch()
+            self._in_flight = True
             self._flush()
 
     def _fast_row(self, mapping: Mapping[str, Any]) -> list[Any] | None:
@@ -388,7 +440,17 @@ class SessionRecorder:
             raise RecordingError(str(self.path), f"cannot encode tick fields ({exc})") from None
         except RecordingError as exc:
             raise RecordingError(str(self.path), exc.detail) from None
-        self._writer.write_chunk(blocks)
+        try:
+            self._writer.write_chunk(blocks)
+        except OSError as exc:
+            raise RecordingError(str(self.path), f"cannot write ({exc.strerror or exc})") from None
+
+    def _wait(self) -> None:
+        """Wait for the chunk in flight (errors of the writer's thread as RecordingError)."""
+        try:
+            self._writer.wait()
+        except OSError as exc:
+            raise RecordingError(str(self.path), f"cannot write ({exc.strerror or exc})") from None
 
     def _foxglove_blocks(self, rows: list[list[Any]]) -> list[MessageBlock]:
         if self._encoder is None:
@@ -406,7 +468,35 @@ class SessionRecorder:
             extra = self._scene.tool_blocks(rows, self._t_index, self._scene_channels, self._seq + 1)
             self._seq += sum(len(b.offsets) for b in extra)
             blocks += extra
+        if self._bone is not None:
+            blocks += self._bone_blocks(rows)
         return blocks
+
+    def _bone_blocks(self, rows: list[list[Any]]) -> list[MessageBlock]:
+        """Carve the chunk's ticks into the bone; ask for a re-mesh at the bone rate; the finished ones."""
+        bone = self._bone
+        assert bone is not None
+        if self._bone_cols is None:
+            c = {name: i for i, name in enumerate(self._cols)}
+            tip = next((p for p in ("tip_patient", "tip") if all(f"{p}_{i}" in c for i in range(3))), None)
+            if tip is None or "force_norm" not in c:
+                self._bone = None  # nothing to carve with: the anatomy stays as it was
+                return []
+            drill = c.get("drill_on", c["force_norm"])
+            self._bone_cols = (c[f"{tip}_0"], c[f"{tip}_1"], c[f"{tip}_2"], c["force_norm"], drill)
+        ix, iy, iz, f, d = self._bone_cols
+        has_drill = d != f
+        arr = np.array([(r[ix], r[iy], r[iz], r[f], bool(r[d]) if has_drill else True) for r in rows], dtype=float)
+        bone.carve(arr[:, :3], arr[:, 3], arr[:, 4] > 0)
+        t = float(rows[-1][self._t_index])
+        if t >= self._bone_next_t and bone.request(t):
+            self._bone_next_t = t + self._bone_period_s
+        return self._bone_updates(bone.updates())
+
+    def _bone_updates(self, updates: list[tuple[float, list[StructureMesh]]]) -> list[MessageBlock]:
+        assert self._scene is not None
+        cid = self._scene_channels[ANATOMY_TOPIC]
+        return [single_block(cid, self._next_seq(), _ns(t), self._scene.anatomy_update(m, t)) for t, m in updates]
 
     def _batch_block(self, rows: list[list[Any]]) -> MessageBlock:
         """The chunked ``forcectl.TickBatch`` message of ``rows`` (``"json"`` and ``"binary"``)."""
@@ -492,12 +582,16 @@ class SessionRecorder:
                 log = self._scene.log(tt, kind, detail)
                 blocks.append(single_block(self._scene_channels[LOG_TOPIC], self._next_seq(), _ns(tt), log))
         self._writer.write_chunk(blocks)
+        self._in_flight = False
+        self._wait()
         self._flush()
 
     def flush(self) -> None:
         """Write the pending ticks as a chunk and flush the file now."""
         if not self._closed:
             self._emit_batch()
+            self._in_flight = False
+            self._wait()
             self._flush()
 
     def close(self) -> None:
@@ -506,6 +600,10 @@ class SessionRecorder:
             return
         try:
             self._emit_batch()
+            if self._bone is not None and self._scene is not None:  # the bone as it was left
+                last = self._bone.finish(max(self._last_t, 0.0))
+                if last:
+                    self._writer.write_chunk(self._bone_updates(last))
         finally:
             self._closed = True
             try:
@@ -513,6 +611,8 @@ class SessionRecorder:
                 self._file.flush()
                 if self._fsync:
                     os.fsync(self._file.fileno())
+            except OSError as exc:
+                raise RecordingError(str(self.path), f"cannot write ({exc.strerror or exc})") from None
             finally:
                 self._file.close()
 
@@ -523,7 +623,5 @@ class SessionRecorder:
         self.close()
 
     def _flush(self) -> None:
-        self._file.flush()
-        if self._fsync:
-            os.fsync(self._file.fileno())
+        """Count a chunk handed to the writer (which flushes, and fsyncs if asked, after every chunk)."""
         self.n_chunks += 1
