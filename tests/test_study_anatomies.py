@@ -79,3 +79,83 @@ def test_cli_study_over_two_drawn_anatomies(tmp_path, capsys):
     assert set(data["reduction_direction"]["novice"]) == set(data["reduction_holds"]["novice"])
     rows = data["coverage"]["drawn(seed=0)"]
     assert len(rows) == 2 and {"near_time_s", "region_time_s", "not_approached"} <= set(rows[0])
+    assert set(rows[0]["removed_near_mm3"]) == {"facial_nerve", "tegmen", "sigmoid_sinus"}
+    assert set(data["report"]["goals"]) >= {"pooled_reduction_everywhere", "attending_below_limit_everywhere"}
+    assert "goal injury never worse with assistance" in out and "Bone removed per session" in out
+    md = (tmp_path / "out" / "anatomies.md").read_text()
+    assert "Pooled over 2 anatomies x 1 seeds" in md and "| drawn(seed=1) | novice |" in md
+
+
+def _multi(seeds=range(5)):
+    import dataclasses
+
+    from forcectl.study.anatomies import MultiAnatomyResult
+
+    a = assemble_study(full_set(profiles=("novice", "attending"), seeds=seeds), TABLE)
+    # anatomy "y": injury with assistance above injury without on the nerve, and a latched fault
+    outs = []
+    for o in full_set(profiles=("novice", "attending"), seeds=seeds):
+        inj = dict(o.injury_voxels)
+        inj["facial_nerve"] = 9 if o.spec.assist else 1
+        faults = 1 if (o.spec.profile == "novice" and not o.spec.assist and o.spec.seed == 0) else 0
+        outs.append(
+            dataclasses.replace(
+                o,
+                injury_voxels=inj,
+                fault_episodes=faults,
+                removed_volume_mm3={"cortical_bone": 2.0, "trabecular_bone": 1.0},
+                removed_near_mm3={"facial_nerve": 0.5, "tegmen": 0.0, "sigmoid_sinus": 0.25},
+            )
+        )
+    b = assemble_study(outs, TABLE)
+    results = [a, b]
+    return MultiAnatomyResult(
+        ("x", "y"), (a, b), pool(results), count_reductions(results), count_reductions(results, None), {}
+    )
+
+
+def test_report_tables_and_goals_from_the_json(tmp_path):
+    from forcectl.study.anatomy_report import anatomy_report, markdown_report, write_markdown
+
+    multi = _multi()
+    data = multi.to_json_dict()
+    rep = data["report"]
+    pooled = rep["pooled"]["share_above_limit"]["novice"]["facial_nerve"]
+    assert pooled["p_value"] == pytest.approx(multi.pooled.tests["novice"]["facial_nerve"].p_value)
+    assert pooled["n_pairs"] == 10
+    assert pooled["without"] == pytest.approx(
+        multi.pooled.summary("novice", "without").time_above_limit["facial_nerve"]
+    )
+    assert rep["pooled"]["faults"]["novice"] == {"without": 1, "with": 0}
+    assert rep["per_anatomy"]["x"]["faults"]["novice"]["without"] == 0
+    inj = rep["per_anatomy"]["y"]["injury"]["novice"]
+    assert inj["with"]["facial_nerve"] == {"mean": 9.0, "max": 9.0, "sessions": 5}
+    assert rep["per_anatomy"]["y"]["removed_mm3"]["novice"]["with"]["sigmoid_sinus"] == pytest.approx(0.25)
+    assert rep["per_anatomy"]["y"]["removed_mm3"]["novice"]["with"]["cortical_bone"] == pytest.approx(2.0)
+    assert rep["per_anatomy"]["x"]["removed_mm3"]["novice"]["with"]["cortical_bone"] is None  # not reported
+    goals = rep["goals"]
+    assert goals["anatomies_needed"] == 2  # 80 % of 2
+    assert not goals["injury_never_worse_with_assistance"]
+    assert "y novice/facial_nerve" in goals["injury_worse"] and not any(
+        g.startswith("x ") for g in goals["injury_worse"]
+    )
+    # tegmen, sinus and trabecular bone are never drilled in the synthetic sessions: the pooled goal fails on them
+    assert not goals["pooled_reduction_everywhere"] and "novice/tegmen" in goals["pooled_failed"]
+    assert "novice/facial_nerve" not in goals["pooled_failed"]
+    att = rep["per_anatomy"]["x"]["attending_max_share"]["with"]
+    assert att == pytest.approx(
+        max(v for v in multi.per_anatomy[0].summary("attending", "with").time_above_limit.values() if v == v)
+    )
+    assert goals["attending_below_limit_everywhere"] == (
+        max(rep["per_anatomy"][k]["attending_max_share"]["with"] for k in "xy") < 0.1
+    )
+    md = markdown_report(anatomy_report(data))
+    assert "Pooled over 2 anatomies x 5 seeds" in md and "| paper (participants) |" in md
+    assert "| y | novice |" in md and "injury worse" not in md and "y novice/facial_nerve" in md
+    js = tmp_path / "multi.json"
+    multi.write_json(js)
+    out = tmp_path / "multi.md"
+    write_markdown(js, out)
+    assert out.read_text() == md  # the docs' table is made from the JSON alone
+    with pytest.raises(ConfigError, match="multi-anatomy"):
+        anatomy_report({"per_anatomy": {}})

@@ -26,7 +26,7 @@ def anatomies_option(parameter: str, value: Any, source: str | None) -> Any:
 
 
 def print_multi(result: Any, con: Any) -> None:
-    """Per-anatomy table, the pooled table, the count of anatomies where the reduction holds, coverage."""
+    """Per-anatomy table, the pooled table, the counts where the reduction holds, coverage, bone removed, the goals."""
     import pandas as pd
 
     from ..report import injury_table, render, time_above_limit_table
@@ -60,6 +60,20 @@ def print_multi(result: Any, con: Any) -> None:
                 missing[name] = missing.get(name, 0) + 1
         if missing:
             con.print(f"coverage {label}: never within the margin of {missing} (sessions)", markup=False)
+    report = result.to_json_dict()["report"]
+    removed = pd.DataFrame(
+        [
+            {"profile": p, "condition": c, **{k: round(v, 1) if v is not None else None for k, v in per[c].items()}}
+            for p, per in report["pooled"]["removed_mm3"].items()
+            for c in ("without", "with")
+        ]
+    )
+    render(
+        removed, "Bone removed per session [mm^3] (bone types; critical structures: within their margin), pooled", con
+    )
+    for goal, ok in report["goals"].items():
+        if isinstance(ok, bool):
+            con.print(f"goal {goal.replace('_', ' ')}: {'met' if ok else 'not met'}", markup=False)
 
 
 def run_anatomies(o: dict[str, Any], table: Any, fn: Any, out: Path, con: Any, progress: bool | None) -> int:
@@ -90,6 +104,13 @@ def run_anatomies(o: dict[str, Any], table: Any, fn: Any, out: Path, con: Any, p
         f"{result.pooled.wall_time_s:.1f} s"
     )
     print_multi(result, con)
+    from ..study.anatomy_report import anatomy_report, markdown_report
+
+    data = result.to_json_dict()
+    md = out / "anatomies.md"
+    md.parent.mkdir(parents=True, exist_ok=True)
+    md.write_text(markdown_report(anatomy_report(data)), encoding="utf-8")
+    con.print(f"wrote the tables (markdown) to {md}")
     if o["json"] is not None:
         result.write_json(o["json"])
         con.print(f"wrote {o['json']}")

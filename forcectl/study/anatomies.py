@@ -8,7 +8,9 @@ The pooled result treats every (anatomy, seed) as one pair: its seed is
 paired Wilcoxon tests run over all of them. The count of anatomies on which the
 reduction holds (relative change < 0 with p < 0.05 on that anatomy) is reported
 per profile and structure, and the plan coverage of every kept recording
-(:func:`forcectl.sim.coverage.session_coverage`) is summarised per anatomy.
+(:func:`forcectl.sim.coverage.session_coverage`, with the bone removed per bone type and
+near each critical structure) is kept per anatomy. The JSON's ``report``
+(:mod:`forcectl.study.anatomy_report`) holds the tables and goals made from it.
 """
 
 from __future__ import annotations
@@ -98,8 +100,14 @@ class MultiAnatomyResult:
     coverage: dict[str, list[dict[str, Any]]]
 
     def to_json_dict(self) -> dict[str, Any]:
-        """Per anatomy and pooled tables (the study JSON layout each), the counts and the coverage."""
-        return json_safe(
+        """Per anatomy and pooled tables (the study JSON layout each), the counts, the coverage and the report.
+
+        ``report`` is :func:`~forcectl.study.anatomy_report.anatomy_report` of the rest:
+        the tables and goals of the multi-anatomy question, made from this JSON alone.
+        """
+        from .anatomy_report import anatomy_report
+
+        data = json_safe(
             {
                 "anatomies": list(self.anatomies),
                 "per_anatomy": {a: r.to_json_dict() for a, r in zip(self.anatomies, self.per_anatomy, strict=True)},
@@ -110,6 +118,8 @@ class MultiAnatomyResult:
                 "coverage": self.coverage,
             }
         )
+        data["report"] = json_safe(anatomy_report(data))
+        return data
 
     def write_json(self, path: str | Path) -> None:
         """Write :meth:`to_json_dict` to ``path`` (strict JSON)."""
@@ -169,7 +179,8 @@ def _coverage(result: StudyResult) -> list[dict[str, Any]]:
         if o.recording is None:
             continue
         cov = session_coverage(read_recording(o.recording), result.table)
-        rows.append({"session": o.spec.key, **cov.to_dict()})
+        removed = {"removed_volume_mm3": dict(o.removed_volume_mm3), "removed_near_mm3": dict(o.removed_near_mm3)}
+        rows.append({"session": o.spec.key, **cov.to_dict(), **removed})
     return rows
 
 
