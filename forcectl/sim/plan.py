@@ -1,21 +1,35 @@
-"""Drilling plans generated from an anatomy: where a simulated surgeon drills, in what order.
+"""Drilling plans generated from an anatomy: a mastoidectomy, where a simulated surgeon drills and in what order.
 
-A plan is a sequence of regions. Each region works on one structure: for a
-critical structure it thins the bone over it (sweeps at depth levels that go
-down until the burr centre is ``burr_radius + residual`` above the structure's
-shallowest point, leaving ``residual`` bone), for a bone structure it removes
-bone at a point of the surface far from every critical structure. Sweeps run
-along the structure's main lateral direction (along a tube, across a plate),
-as surgeons skeletonise the sinus or follow the nerve.
+A plan is a sequence of regions, one per structure, built in steps that read as
+the operation (:meth:`DrillingPlan.from_anatomy`):
 
-The geometry is read from the label volume only (no phantom-specific
-knowledge), so a plan can be built for any loaded anatomy: the approach
-direction ``a`` (unit, from the bone towards the surgeon) is given, or taken
-as the direction from the material's centroid to the air's centroid.
+1. *Relief* (:class:`_Relief`): the anatomy seen along the approach direction ``a``
+   (unit, from the bone towards the surgeon; given, or from the material's centroid
+   towards the air's): a surface height map on about 1 mm lateral bins and the
+   *floor*, the lowest burr-centre height allowed over the critical structures
+   (``burr_radius + max(residual, 0.3 mm)`` above the shallowest critical voxel
+   within a burr radius and one bin).
+2. *Skeletonise* each critical structure: sweeps at depth levels 0.5 mm apart go
+   down until the burr centre is ``burr_radius + residual`` above the structure's
+   shallowest point, and, where the structure curves or slopes away under the
+   region (a sheet's flanks), further down along it on the floor, leaving
+   ``residual`` bone over it: towards the structure until its margin, not into it.
+   Sweeps run along the structure's main lateral direction (along a tube, along a
+   sheet's shallow ridge), with parallel lines widening the exposure at the deepest
+   level.
+3. *Remove bone* (cortical, then trabecular) where the region's footprint stays out
+   of every critical structure's margin, as deep as that allows up to the wanted
+   depth.
+4. *Lift* every straight move of a region that would dip below the floor (a chord
+   over a dome-shaped structure) until it does not.
+
+The geometry is read from the label volume only (no phantom-specific knowledge),
+so a plan can be built for any loaded anatomy.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,6 +44,9 @@ __all__ = ["DEFAULT_CROP_PAD", "DrillingPlan", "PlanRegion", "crop_to_plan"]
 #: Air and bone kept around the plan's path when a session crops its anatomy [m]: the surgeon's
 #: lead (force bound / stiffness), erratic overshoot and the fields' bands all stay well inside it.
 DEFAULT_CROP_PAD = 8e-3
+
+#: How far [m] a region over a critical structure follows the structure down below the level over its top.
+CONTOUR_DEPTH = 2e-3
 
 
 @dataclass(frozen=True)
@@ -101,6 +118,51 @@ class _Settings:
     widen_step: float
 
 
+class _DomeFloor:
+    """The lowest burr-centre height [m] keeping the centre at least ``rho`` from every given point, on lateral bins.
+
+    Over a point at lateral distance ``d < rho`` the centre must be ``sqrt(rho^2 - d^2)``
+    above it; ``d`` is taken between the nearest corners of two bins, so the floor is
+    conservative by at most a bin. Heights are along the approach.
+    """
+
+    def __init__(self, lat: NDArray[np.float64], h: NDArray[np.float64], rho: float, cell: float):
+        self.cell = cell
+        k = int(np.ceil(rho / cell)) + 1
+        if lat.shape[0] == 0:
+            self.lo = np.zeros(2)
+            self.grid = np.full((1, 1), -np.inf)
+            return
+        self.lo = lat.min(axis=0) - (k + 1) * cell
+        bins = np.floor((lat - self.lo) / cell).astype(np.int64)
+        nb = bins.max(axis=0) + k + 2
+        top = np.full((int(nb[0]), int(nb[1])), -np.inf)
+        np.maximum.at(top, (bins[:, 0], bins[:, 1]), h)
+        out = top.copy()
+        n0, n1 = top.shape
+        for di in range(-k, k + 1):
+            for dj in range(-k, k + 1):
+                d = max(0.0, float(np.hypot(di, dj)) * cell - cell * np.sqrt(2.0))
+                if d >= rho or (di == 0 and dj == 0):
+                    continue
+                add = float(np.sqrt(rho * rho - d * d))
+                # out[i, j] = max(out[i, j], top[i + di, j + dj] + add)
+                src = top[max(di, 0) : n0 + min(di, 0), max(dj, 0) : n1 + min(dj, 0)]
+                dst = out[max(-di, 0) : n0 + min(-di, 0), max(-dj, 0) : n1 + min(-dj, 0)]
+                np.maximum(dst, src + add, out=dst)
+        out[np.isfinite(top)] = np.maximum(out[np.isfinite(top)], top[np.isfinite(top)] + rho)
+        self.grid = out
+
+    def at(self, lat: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Floor [m] at lateral positions ``lat`` (m, 2); -inf away from every point."""
+        b = np.floor((np.atleast_2d(lat) - self.lo) / self.cell).astype(np.int64)
+        n = np.array(self.grid.shape)
+        inside = np.all((b >= 0) & (b < n), axis=1)
+        out = np.full(b.shape[0], -np.inf)
+        out[inside] = self.grid[b[inside, 0], b[inside, 1]]
+        return out
+
+
 class _Relief:
     """The anatomy seen along the approach: material heights, a surface height map and the floor over the critical structures.
 
@@ -141,6 +203,10 @@ class _Relief:
         reach_bins = int(np.ceil(r / self.cell)) + 1
         grid = self.crit_top.reshape(int(self.nb[0]), int(self.nb[1]))
         self.floor_grid = maximum_filter(grid, size=2 * reach_bins + 1, mode="nearest") + r + max(residual, 0.3e-3)
+        # lowest burr-centre height that keeps the burr out of every critical structure's margin (bone regions)
+        margin = max((s.margin for s in table if s.is_critical), default=0.0)
+        fine = max(0.5e-3, float(anatomy.spacing.max()))
+        self._margin = _DomeFloor(lat[self.crit_pts], self.h[self.crit_pts], r + margin + 0.2e-3, fine)
         self.centre = lat.mean(axis=0)
         self.span = float(np.ptp(lat, axis=0).max()) or 1.0
 
@@ -158,7 +224,18 @@ class _Relief:
         b = self._bin(p)
         return float(self.surf[b[0] * self.nb[1] + b[1]])
 
-    def deficit(self, p: NDArray[np.float64], q: NDArray[np.float64]) -> float:
+    def margin_floor(self, pts: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Lowest burr-centre heights [m] out of every critical margin at the lateral positions of ``pts`` (m, 3)."""
+        p = np.atleast_2d(pts)
+        return self._margin.at(np.stack([p @ self.u, p @ self.v], axis=1))
+
+    def bone_floor(self, p: NDArray[np.float64]) -> float:
+        """Lowest burr-centre height [m] for a bone region at ``p``: the floor, and out of every margin."""
+        return max(self.floor(p), float(self.margin_floor(p)[0]))
+
+    def deficit(
+        self, p: NDArray[np.float64], q: NDArray[np.float64], floor: Callable[[NDArray[np.float64]], float]
+    ) -> float:
         """How far [m] the straight move ``p -> q`` dips below the floor at most (0 when it never does).
 
         The move is sampled every quarter bin: over a structure that curves away (a
@@ -169,62 +246,94 @@ class _Relief:
         worst = 0.0
         for t in np.linspace(0.0, 1.0, n):
             x = p + t * (q - p)
-            worst = max(worst, self.floor(x) - float(x @ self.a))
+            worst = max(worst, floor(x) - float(x @ self.a))
         return worst
 
 
 def _critical_anchor(
-    pts_m: NDArray[np.float64], hs: NDArray[np.float64], a: NDArray[np.float64], u: NDArray[np.float64]
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """The centre of a critical structure's top band (within 0.4 mm of its top) and the band's main direction."""
-    band = hs >= hs.max() - 0.4e-3
-    bp = pts_m[band]
-    top = bp[np.argmin(np.linalg.norm(bp - bp.mean(axis=0), axis=1))]
-    # main lateral direction of the structure's top band (along a tube, along a sheet's apex ridge)
-    lb = bp - bp.mean(axis=0)
+    relief: _Relief, m: NDArray[np.bool_], cfg: _Settings
+) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+    """Where to skeletonise a critical structure: its anchor point, main lateral direction and top height [m].
+
+    The anchor is the shallowest part of the structure that no other critical
+    structure covers: over each lateral bin holding the structure, the floor is set
+    by this structure alone when it is within 0.2 mm of ``r + max(residual, 0.3 mm)``
+    over the structure's top there. Among those bins (or, if none, the least covered)
+    the shallowest wins. The direction is the main lateral direction of the
+    structure's top band (within 0.4 mm of that top, within 3 mm laterally): along a
+    tube, along a sheet's shallow ridge. ``m``: the structure's material points.
+    """
+    rl, a = relief, relief.a
+    own = np.full(rl.surf.shape, -np.inf)
+    np.maximum.at(own, rl.flat[m], rl.h[m])
+    bins = np.flatnonzero(np.isfinite(own))
+    covered = rl.floor_grid.ravel()[bins] - (own[bins] + cfg.r + max(cfg.residual, 0.3e-3))
+    free = covered <= 0.2e-3 + 1e-12
+    pick = bins[free] if free.any() else bins[covered <= covered.min() + 0.2e-3]
+    best = int(pick[np.argmax(own[pick])])
+    in_bin = m & (rl.flat == best)
+    top_h = float(own[best])
+    top = rl.pts[in_bin][int(np.argmax(rl.h[in_bin]))]
+    lat = rl.pts - np.outer(rl.pts @ a, a)
+    near = m & (np.linalg.norm(lat - (top - (top @ a) * a), axis=1) <= 3e-3) & (rl.h >= top_h - 0.4e-3)
+    lb = rl.pts[near] - rl.pts[near].mean(axis=0)
     lb = lb - np.outer(lb @ a, a)
     if lb.shape[0] > 2 and np.linalg.norm(lb) > 1e-9:
         _, _, vt = np.linalg.svd(lb, full_matrices=False)
         along = _unit(vt[0] - (vt[0] @ a) * a)
     else:
-        along = u
-    return top, along
+        along = relief.u
+    return top, along, top_h
 
 
-def _bone_site(relief: _Relief, m: NDArray[np.bool_], trabecular: bool, cfg: _Settings) -> NDArray[np.float64]:
-    """Where a bone region drills to: the burr-centre point at the region's final depth.
+def _footprint(
+    base: NDArray[np.float64], along: NDArray[np.float64], across: NDArray[np.float64], cfg: _Settings
+) -> NDArray[np.float64]:
+    """Lateral offsets (m, 3) of a region's sweep lines around ``base``: line ends and middles, every parallel line."""
+    return np.array(
+        [
+            base + s * cfg.sweep * along + w * cfg.widen_step * across
+            for s in (-1.0, 0.0, 1.0)
+            for w in range(-cfg.widen, cfg.widen + 1)
+        ]
+    )
 
-    The surface bin farthest (laterally) from every critical structure, near the
-    centre and away from the block's edges; the depth is ``bone_depth`` (+1.5 mm and
-    at least into the structure for trabecular bone, which lies under the cortical
-    shell), clipped to stay ``r + max(residual, 0.5 mm)`` above any critical structure
-    in that bin. ``m``: the structure's material points.
+
+def _bone_site(
+    relief: _Relief, m: NDArray[np.bool_], trabecular: bool, cfg: _Settings
+) -> tuple[NDArray[np.float64], float, float]:
+    """Where a bone region drills: its lateral centre (3,), surface height and final burr-centre height [m].
+
+    Bone is drilled out of every critical structure's margin, so the surgeon and the
+    metrics see bone there: the region's waypoints keep above the margin floor. The
+    wanted depth is ``bone_depth`` (trabecular bone: 1.5 mm more, and at least into
+    the structure, which lies under the cortical shell); among the surface bins away
+    from the block's edges, the one whose footprint allows most of it on average
+    wins, nearer the centre on a tie. ``m``: the structure's material points.
     """
     rl = relief
+    nb1 = int(rl.nb[1])
     idx = np.flatnonzero(np.isfinite(rl.surf))
-    bxy = np.stack([idx // rl.nb[1], idx % rl.nb[1]], axis=1) * rl.cell + rl.lo + rl.cell / 2
-    clear = rl.surf[idx] - np.where(np.isfinite(rl.crit_top[idx]), rl.crit_top[idx], -np.inf)
-    if rl.crit_pts.any():
-        cb = np.unique(rl.flat[rl.crit_pts])  # lateral bins holding a critical structure
-        ct = np.stack([cb // rl.nb[1], cb % rl.nb[1]], axis=1) * rl.cell + rl.lo + rl.cell / 2
-        dmin = np.min(np.linalg.norm(bxy[:, None, :] - ct[None, :, :], axis=2), axis=1)
-    else:
-        dmin = np.full(idx.shape[0], 1.0)
+    bxy = np.stack([idx // nb1, idx % nb1], axis=1) * rl.cell + rl.lo + rl.cell / 2
+    surface = rl.surf[idx]
+    want = np.full(idx.shape[0], cfg.bone_depth + (1.5e-3 if trabecular else 0.0))
+    if trabecular:  # reach the trabecular layer under the cortical shell
+        top = np.full(rl.surf.shape, -np.inf)
+        np.maximum.at(top, rl.flat[m], rl.h[m])
+        reach = surface - top[idx] + 0.5 * cfg.r
+        want = np.where(np.isfinite(reach), np.maximum(want, reach), np.inf)
+    offsets = _footprint(np.zeros(3), rl.u, rl.v, cfg)  # a bone region sweeps along u, its lines across (v)
+    lateral = bxy[:, None, 0, None] * rl.u + bxy[:, None, 1, None] * rl.v + offsets[None, :, :]
+    floor = rl.margin_floor(lateral.reshape(-1, 3)).reshape(lateral.shape[:2])
+    allowed = np.minimum(surface[:, None] - floor, want[:, None])  # per footprint point
+    with np.errstate(invalid="ignore"):  # inf / inf where the structure is absent from a bin: scored 0
+        share = np.where(np.isfinite(want), np.clip(allowed, 0.0, None).mean(axis=1) / want, 0.0)
     dcen = np.linalg.norm(bxy - rl.centre, axis=1)
-    score = np.minimum(dmin, 6e-3) - 0.3 * dcen + np.where(dcen < 0.35 * rl.span, 0.0, -1.0)
+    score = share - 0.1 * dcen / rl.span + np.where(dcen < 0.35 * rl.span, 0.0, -1.0)
     best = int(np.argmax(score))
-    surface = float(rl.surf[idx[best]])
-    limit = clear[best] - cfg.r - max(cfg.residual, 0.5e-3)
-    depth = cfg.bone_depth + (1.5e-3 if trabecular else 0.0)
-    depth = float(min(depth, limit)) if np.isfinite(limit) else depth
-    depth = max(depth, cfg.level_step)
-    if trabecular:  # the structure may lie only deeper (under the cortical shell): the depth reaches it
-        lay = m & (rl.flat == idx[best])
-        if lay.any():
-            depth = max(depth, surface - float(rl.h[lay].max()) + cfg.r * 0.5)
-            depth = float(min(depth, limit)) if np.isfinite(limit) else depth
+    depth = float(want[best]) if np.isfinite(want[best]) else cfg.bone_depth
     xy = bxy[best]
-    return np.asarray(xy[0] * rl.u + xy[1] * rl.v + (surface - depth) * rl.a, dtype=np.float64)
+    return xy[0] * rl.u + xy[1] * rl.v, float(surface[best]), float(surface[best]) - max(depth, cfg.level_step)
 
 
 def _levels(surface_h: float, final_h: float, cfg: _Settings) -> list[float]:
@@ -244,35 +353,40 @@ def _sweeps(
     levels: list[float],
     relief: _Relief,
     cfg: _Settings,
+    floor: Callable[[NDArray[np.float64]], float],
+    points: int = 2,
 ) -> tuple[list[NDArray[np.float64]], int]:
     """Sweep lines along ``along`` at each level, then ``widen`` parallel lines each side at the deepest level.
 
-    Every waypoint is kept at or above the floor; returns the waypoints and the
-    number of trailing ones (the deepest level's lines) the surgeon cycles through.
+    A line has ``points`` waypoints (its ends, and evenly spaced ones between them),
+    each at its level or, where the level would be lower, at the floor: over a
+    critical structure that curves away, the deeper levels follow its contour at
+    ``residual`` from it. Returns the waypoints and the number of trailing ones
+    (the deepest level's lines) the surgeon cycles through.
     """
     a = relief.a
     across = np.cross(a, along)
+    ts = np.linspace(1.0, -1.0, max(2, int(points)))
 
-    def at(lateral: NDArray[np.float64], level: float) -> NDArray[np.float64]:
-        return lateral + max(level, relief.floor(lateral)) * a
+    def line(centre: NDArray[np.float64], sgn: float, level: float) -> list[NDArray[np.float64]]:
+        lateral = [centre + sgn * t * cfg.sweep * along for t in ts]
+        return [p + max(level, floor(p)) * a for p in lateral]
 
-    wps = []
+    wps: list[NDArray[np.float64]] = []
     for k, lev in enumerate(levels):
-        sgn = 1.0 if k % 2 == 0 else -1.0
-        wps.append(at(base + sgn * cfg.sweep * along, lev))
-        wps.append(at(base - sgn * cfg.sweep * along, lev))
-    n_final = 2
+        wps += line(base, 1.0 if k % 2 == 0 else -1.0, lev)
+    n_final = len(ts)
     for j in range(1, cfg.widen + 1):
         for side in (1.0, -1.0):
             off = base + side * j * cfg.widen_step * across
-            sgn = 1.0 if len(wps) % 4 == 0 else -1.0
-            wps.append(at(off + sgn * cfg.sweep * along, levels[-1]))
-            wps.append(at(off - sgn * cfg.sweep * along, levels[-1]))
-            n_final += 2
+            wps += line(off, 1.0 if (len(wps) // len(ts)) % 2 == 0 else -1.0, levels[-1])
+            n_final += len(ts)
     return wps, n_final
 
 
-def _lift_moves(path: NDArray[np.float64], final: int, relief: _Relief) -> NDArray[np.float64]:
+def _lift_moves(
+    path: NDArray[np.float64], final: int, relief: _Relief, floor: Callable[[NDArray[np.float64]], float]
+) -> NDArray[np.float64]:
     """``path`` (entry, then waypoints) with every straight move raised until it stays above the floor.
 
     A move that dips below the floor raises both its ends by the deficit; raising a
@@ -284,7 +398,7 @@ def _lift_moves(path: NDArray[np.float64], final: int, relief: _Relief) -> NDArr
     n = out.shape[0]
     moves = [(i, i + 1) for i in range(n - 1)] + [(n - 1, n - final)]
     for i, j in moves:
-        lift = relief.deficit(out[i], out[j])
+        lift = relief.deficit(out[i], out[j], floor)
         if lift > 0.0:
             out[i] += lift * relief.a
             out[j] += lift * relief.a
@@ -300,29 +414,39 @@ def _region(
     final_h: float,
     relief: _Relief,
     cfg: _Settings,
+    points: int = 2,
 ) -> PlanRegion:
     """One region: entry above the anchor, sweep levels down to ``final_h``, every move above the floor."""
     a = relief.a
     base = anchor - (anchor @ a) * a  # lateral position
     entry = base + (surface_h + cfg.r + 2e-3) * a
-    wps, n_final = _sweeps(base, along, _levels(surface_h, final_h, cfg), relief, cfg)
-    path = _lift_moves(np.vstack([entry[None, :], *wps]), n_final, relief)
+    floor = relief.floor if critical else relief.bone_floor
+    wps, n_final = _sweeps(base, along, _levels(surface_h, final_h, cfg), relief, cfg, floor, points)
+    path = _lift_moves(np.vstack([entry[None, :], *wps]), n_final, relief, floor)
     return PlanRegion(name, critical, path[0], path[1:], n_final, float(surface_h + cfg.r - final_h))
 
 
 def _skeletonise(relief: _Relief, m: NDArray[np.bool_], name: str, cfg: _Settings) -> PlanRegion:
-    """Thin the bone over critical structure ``name`` layer by layer until ``residual`` is left over its top."""
-    hs = relief.h[m]
-    top, along = _critical_anchor(relief.pts[m], hs, relief.a, relief.u)
-    final_h = float(hs.max()) + cfg.r + cfg.residual
-    return _region(name, True, top, along, relief.surface_at(top), final_h, relief, cfg)
+    """Thin the bone over critical structure ``name`` layer by layer until ``residual`` is left over it.
+
+    The levels go down to ``residual`` over the structure's top and, where it curves
+    or slopes away under the region (a sheet's flanks, a tube's sides), further down
+    along it: to the lowest floor under the region's footprint, at most
+    :data:`CONTOUR_DEPTH` below the top's level. Every waypoint stays on or above the
+    floor, so the bone is thinned to ``residual`` along the structure, never into it.
+    """
+    top, along, top_h = _critical_anchor(relief, m, cfg)
+    final_h = top_h + cfg.r + cfg.residual
+    base = top - (top @ relief.a) * relief.a
+    floors = [relief.floor(p) for p in _footprint(base, along, np.cross(relief.a, along), cfg)]
+    deepest = max(min(min(floors), final_h), final_h - CONTOUR_DEPTH)
+    return _region(name, True, top, along, relief.surface_at(top), deepest, relief, cfg, points=3)
 
 
 def _remove_bone(relief: _Relief, m: NDArray[np.bool_], name: str, cfg: _Settings) -> PlanRegion:
-    """Remove bone of structure ``name`` at the site farthest from the critical structures."""
-    site = _bone_site(relief, m, "trabecular" in name, cfg)
-    surface = relief.surface_at(site)
-    return _region(name, False, site, relief.u, surface, float(site @ relief.a), relief, cfg)
+    """Remove bone of structure ``name`` where its footprint stays out of the critical structures' margins."""
+    site, surface, final_h = _bone_site(relief, m, "trabecular" in name, cfg)
+    return _region(name, False, site, relief.u, surface, final_h, relief, cfg)
 
 
 def _default_order(

@@ -32,6 +32,11 @@ def test_plan_skeletonises_every_critical_structure_of_drawn_anatomies(anatomies
             # within the margin, but the planned burr never enters the structure (bone is left over it)
             assert 0.0 < reach.closest_m[name] <= a.structures[a.structures.index(name)].margin, (a.source, name)
         assert reach.closest_m["cortical_bone"] == 0.0 and reach.closest_m["trabecular_bone"] == 0.0
+        # bone regions drill out of every critical margin: the surgeon and the metrics see bone there
+        bone_only = DrillingPlan(tuple(r for r in plan.regions if not r.critical), plan.approach)
+        near = plan_reach(bone_only, a).closest_m
+        for name in CRITICAL:
+            assert near[name] > a.structures[a.structures.index(name)].margin, (a.source, name, near[name])
 
 
 def test_a_plan_that_cannot_reach_a_structure_says_so(anatomies):
