@@ -58,8 +58,13 @@ class RobotBackend:
         registration: ``T_patient_from_base`` (4 x 4) known to the backend (a simulator), or None.
         drill: The drill's enable line (``set_enabled(on)``), or None.
         deadman: Returns True while the operator holds the deadman input, or None.
-        start: Called once before the tare (threads of a simulator), or None.
+        start: Called once before the tare, from the control thread after its priority
+            request (threads or the process of a simulator), or None.
         close: Called at shutdown after the robot is stopped, or None.
+        after_tick: Called after every tick with the loop and its LoopTick (a simulated
+            operator's hands: withdrawal and reset after a fault), or None.
+        sensors: Per sensor role, a factory ``(options, where) -> ForceSensor`` of the sensors
+            a simulator samples itself; the runner uses it for ``kind: simulated``.
     """
 
     robot: Robot
@@ -71,6 +76,8 @@ class RobotBackend:
     deadman: Callable[[], bool] | None = None
     start: Callable[[], None] | None = None
     close: Callable[[], None] | None = None
+    after_tick: Callable[[Any, Any], None] | None = None
+    sensors: Mapping[str, Callable[[Mapping[str, Any], str], Any]] = field(default_factory=dict)
 
 
 def resolve_factory(

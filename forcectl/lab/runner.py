@@ -13,7 +13,7 @@ Sequence (:class:`Lab`):
    engages: :meth:`Lab.engage` (API), Enter on the terminal (``engage: key``;
    ``r`` + Enter resets a fault, ``d`` + Enter disengages) or the backend's
    deadman (``engage: deadman``: pressed engages, released disengages, pressed
-   again while faulted resets).
+   again while faulted resets; a fault reset while it is held re-engages).
 3. :meth:`Lab.request_stop` (SIGINT / SIGTERM in the CLI), ``control.duration_s``
    or an error: zero velocity, drill off, robot stopped, recording closed,
    backends closed (:meth:`Lab.shutdown`, also after an error).
@@ -25,6 +25,7 @@ never engaged then.
 
 from __future__ import annotations
 
+import gc
 import sys
 import threading
 import time
@@ -40,6 +41,8 @@ from ..loop import ControlLoop
 from .config import LabConfig
 from .pacing import Pacer, SavedPriority, request_priority
 from .registry import ROBOT_BACKENDS, SENSOR_BACKENDS, RobotBackend, resolve_factory
+from .warmup import warm_up_controller
+from .writer import BackgroundRecorder
 
 __all__ = ["Lab", "LabResult", "Stopped"]
 
@@ -96,10 +99,12 @@ class Lab:
         self._disengage = threading.Event()
         self._key_input = key_input
         self._deadman_prev = False
+        self._fault_prev = False
         self._faults = 0
         self._closed = False
         self._saved: SavedPriority | None = None
         self._T = np.eye(4)
+        self._anatomy_obj: Any = None
         #: What the priority request got (one line; "" before :meth:`start`).
         self.priority = ""
 
@@ -133,9 +138,14 @@ class Lab:
         return AnatomySource.parse(c.anatomy, c.anatomy_seed, table, mapping).load()
 
     def _sensor(self, cfg: Any, role: str) -> ForceSensor:
-        factory = resolve_factory(cfg.kind, SENSOR_BACKENDS, cfg.where, self.config.source)
-        assert self.backend is not None
-        sensor = factory(cfg.options, name=role, where=cfg.where, clock=self.clock, truth=self.backend.truth.get(role))
+        backend = self.backend
+        assert backend is not None
+        own = backend.sensors.get(role) if cfg.kind == "simulated" else None
+        if own is not None:  # a simulator that samples its sensors itself
+            sensor = own(cfg.options, cfg.where)
+        else:
+            factory = resolve_factory(cfg.kind, SENSOR_BACKENDS, cfg.where, self.config.source)
+            sensor = factory(cfg.options, name=role, where=cfg.where, clock=self.clock, truth=backend.truth.get(role))
         if not isinstance(sensor, ForceSensor):
             raise ConfigError(f"{cfg.where}.kind", cfg.kind, "the backend did not return a forcectl.hal.ForceSensor")
         self.sensors.append(sensor)
@@ -164,6 +174,7 @@ class Lab:
             raise InputError(
                 "robot.q", "non-finite joint state at start; not engaging", element=i, value=float(st.q[i])
             )
+        self._anatomy_obj = anatomy
         twin = self._twin(anatomy)  # the slow part (the twin's fields) before any real-time thread
         # the priority before the threads start: the sensor and simulator threads inherit it
         self._saved = SavedPriority()
@@ -179,11 +190,16 @@ class Lab:
         self._warm_up()
 
     def _warm_up(self) -> None:
-        """Load every kernel before the first paced tick: a solve, and two disengaged ticks (zero command)."""
+        """Load every kernel before the first paced tick (the robot is never commanded to move).
+
+        A solve, the engaged paths on a copy of the controller
+        (:func:`~forcectl.lab.warmup.warm_up_controller`), two disengaged ticks (zero command).
+        """
         loop = self.loop
         assert loop is not None
         q = np.asarray(loop.robot.read_state().q, dtype=np.float64)
         loop.controller.solver.solve(q, np.zeros(6), 1.0, loop.dt)
+        warm_up_controller(loop.controller, q, (loop.wrist, loop.drill), self.clock.now(), self._anatomy_obj)
         for _ in range(2):
             loop.tick()
 
@@ -260,7 +276,7 @@ class Lab:
                 "recovery": c.run.recovery,
                 "clock": "wall",
             }
-            self.recorder = SessionRecorder(c.recording, meta)
+            self.recorder = BackgroundRecorder(SessionRecorder(c.recording, meta))
         return ControlLoop(
             ctl,
             robot,
@@ -323,14 +339,16 @@ class Lab:
         deadman = self.backend.deadman if self.backend is not None else None
         pressed = bool(deadman()) if deadman is not None else False  # read every tick, used in deadman mode
         if self.config.run.engage == "deadman" and deadman is not None:
-            if pressed and not self._deadman_prev:
-                if loop.fault is not None:
-                    loop.reset()
-                if loop.fault is None and not loop.engaged:  # pressing also engages once nothing is latched
-                    self._engage.set()
+            edge = pressed and not self._deadman_prev
+            if edge and loop.fault is not None:
+                loop.reset()
+            cleared = pressed and self._fault_prev and loop.fault is None  # a reset (hand, key, API) while held
+            if (edge or cleared) and loop.fault is None and not loop.engaged:  # held and nothing latched: engage
+                self._engage.set()
             elif not pressed and self._deadman_prev and loop.engaged:
                 loop.disengage("deadman released")
             self._deadman_prev = pressed
+            self._fault_prev = loop.fault is not None
         if self._engage.is_set():
             self._engage.clear()
             if not loop.engaged:
@@ -364,7 +382,11 @@ class Lab:
         sys.setswitchinterval(_SWITCH_S)  # the sensor threads get the interpreter lock within 0.2 ms
         if c.engage == "key":
             threading.Thread(target=self._keys, name="forcectl-keys", daemon=True).start()
+        gc.collect()
+        gc.freeze()  # the set-up's objects out of the collector's sight: a full collection scans only the run's
         pacer = Pacer(c.rate_hz, spin_s=c.spin_s, now=self.clock.now)
+        after = self.backend.after_tick if self.backend is not None else None
+        kick = self.recorder.kick if self.recorder is not None else None
         t0 = self.clock.now()
         engaged_s = 0.0
         try:
@@ -375,6 +397,10 @@ class Lab:
                     break
                 self._operator(loop)
                 tick = loop.tick(scheduled=pacer.deadline)
+                if after is not None:
+                    after(loop, tick)
+                if kick is not None:
+                    kick()  # the recording's writer works until the next deadline
                 if tick.engaged:
                     engaged_s += loop.dt
                 if on_tick is not None:
@@ -384,6 +410,7 @@ class Lab:
             raise
         finally:
             sys.setswitchinterval(switch)
+            gc.unfreeze()
             self.shutdown()
         return LabResult(
             loop.n_ticks,

@@ -31,9 +31,10 @@ from ..errors import ConfigError, InputError
 from ..hal.base import Clock, ForceSensor, JointState, Robot, WrenchSample
 from ..hal.wrench import sensor_truth_q
 from ..twin.anatomy import Anatomy
+from .hand import SimulatedOperator
 from .registry import RobotBackend
 
-__all__ = ["SimulatedLab", "ThreadedSimulatedSensor", "robot_from_config", "sensor_from_config"]
+__all__ = ["SimulatedLab", "ThreadedSimulatedSensor", "robot_from_config", "sensor_from_config", "sensor_options"]
 
 _PHYSICS_DT = 1e-3
 
@@ -75,6 +76,8 @@ class SimulatedLab:
         grab_s: The simulated surgeon takes the tool and presses the deadman this long after
             the first deadman query (the run's first tick) [s].
         region_time_s: Time per plan region [s].
+        fault_reset_s: The simulated surgeon's wait after a fault before the reset (and between
+            refused resets) [s]; see :class:`~forcectl.lab.hand.SimulatedOperator`.
     """
 
     def __init__(
@@ -86,6 +89,7 @@ class SimulatedLab:
         seed: int = 0,
         grab_s: float = 0.3,
         region_time_s: float = 12.0,
+        fault_reset_s: float = 0.5,
     ):
         from ..admittance import RobotModel
         from ..hal import SimulatedREMS, WrenchModel
@@ -125,9 +129,7 @@ class SimulatedLab:
         self.F_T_b, self.F_H_b = np.zeros(3), np.zeros(6)
         self._S = np.empty((4, 3))
         self.W_true, self.D_true = np.zeros(6), np.zeros(6)
-        self.grab_s = float(grab_s)
-        self._grab_at: float | None = None
-        self._grabbed = False
+        self.operator = SimulatedOperator(grab_s, fault_reset_s)
         self.drill_enabled = True
         self.felt = 0.0
         self._t0 = 0.0
@@ -149,11 +151,7 @@ class SimulatedLab:
         the tare): the hand pushes only from then on, so the tare sees nobody
         holding the tool.
         """
-        now = self.clock.now()
-        if self._grab_at is None:
-            self._grab_at = now + self.grab_s
-        self._grabbed = now >= self._grab_at
-        return self._grabbed
+        return self.operator.deadman(self.clock.now())
 
     def truth(self, role: str) -> Callable[[float], NDArray[np.float64]]:
         """The true wrench of the "wrist" or "drill" sensor at the current physics state."""
@@ -169,7 +167,7 @@ class SimulatedLab:
         """Start the physics thread (1 kHz on the wall clock)."""
         self._t0 = self._t = self.clock.now()
         with self.lock:  # the first step here: kernels loaded and the truth set before the thread runs
-            self._step(self._t)
+            self.step(self._t)
         self._thread = threading.Thread(target=self._run, name="forcectl-sim-physics", daemon=True)
         self._thread.start()
 
@@ -188,7 +186,7 @@ class SimulatedLab:
                 while self._t + _PHYSICS_DT <= now and n < 20:  # catch up, at most 20 ms at once
                     self._t += _PHYSICS_DT
                     with self.lock:
-                        self._step(self._t)
+                        self.step(self._t)
                     n += 1
                 if n == 20:
                     self._t = now  # fell behind (machine busy): the world time jumps instead of bursting
@@ -196,7 +194,11 @@ class SimulatedLab:
         except BaseException as exc:  # the loop sees the stale sensors and faults; the error is kept
             self.error = exc
 
-    def _step(self, t: float) -> None:
+    def step(self, t: float) -> None:
+        """One physics step to wall time ``t`` [s]: robot, tip, hand (or its withdrawal), world, sensor truths.
+
+        The caller owns the state (the physics thread under :attr:`lock`, or the simulator process).
+        """
         from ..sim.backends import _tip_step, _to_base
 
         tab, G, row_T, row_S = self._k
@@ -219,8 +221,11 @@ class SimulatedLab:
             raise InputError("robot.true_q", "non-finite true joint state of the simulated robot", value=q.tolist())
         hand = self.hand
         F_H_p = hand.hand_wrench_unchecked(t, self.p_pat, self.v_pat, self.felt)
-        if not self._grabbed:
+        op = self.operator
+        if not op.grabbed:
             F_H_p = np.zeros(6)  # nobody holds the tool yet (tare)
+        elif op.withdrawing:
+            F_H_p = hand.withdrawal_wrench()  # after a force fault: pulling the tool back out
         contact = self.world.step_unchecked(t, _PHYSICS_DT, self.p_pat, self.drill_enabled and hand.drill_on)
         self.felt = contact.normal_force
         _to_base(self.R_bp, self.aligned, contact.force, F_H_p, self.F_T_b, self.F_H_b)
@@ -243,22 +248,32 @@ class SimulatedLab:
 
 
 def robot_from_config(config: Mapping[str, Any], *, where: str, clock: Clock, anatomy: Anatomy) -> RobotBackend:
-    """``robot: {kind: simulated, surgeon: novice, seed: 0, grab_s: 0.3, region_time_s: 12}``."""
-    known = {"kind", "surgeon", "seed", "grab_s", "region_time_s"}
+    """``robot: {kind: simulated, surgeon, seed, grab_s, region_time_s, fault_reset_s, process}``.
+
+    ``process: true`` (the default) runs the simulation in its own process
+    (:mod:`forcectl.lab.simprocess`); ``false`` on threads of this process
+    (:class:`SimulatedLab`'s physics thread, :class:`ThreadedSimulatedSensor`).
+    """
+    known = {"kind", "surgeon", "seed", "grab_s", "region_time_s", "fault_reset_s", "process"}
     extra = sorted(set(config) - known)
     if extra:
         raise ConfigError(f"{where}.{extra[0]}", config[extra[0]], f"unknown option; expected {sorted(known)}")
     seed = config.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int):
         raise ConfigError(f"{where}.seed", seed, "expected an integer")
-    lab = SimulatedLab(
-        anatomy,
-        clock,
-        surgeon=str(config.get("surgeon", "novice")),
-        seed=seed,
-        grab_s=check_positive(f"{where}.grab_s", config.get("grab_s", 0.3), allow_zero=True),
-        region_time_s=_opt(config, "region_time_s", 12.0, where),
-    )
+    process = config.get("process", True)
+    if not isinstance(process, bool):
+        raise ConfigError(f"{where}.process", process, "expected true or false")
+    grab_s = check_positive(f"{where}.grab_s", config.get("grab_s", 0.3), allow_zero=True)
+    reset_s = _opt(config, "fault_reset_s", 0.5, where)
+    options = {
+        "surgeon": str(config.get("surgeon", "novice")),
+        "seed": seed,
+        "region_time_s": _opt(config, "region_time_s", 12.0, where),
+    }
+    if process:
+        return _process_backend(anatomy, options, grab_s, reset_s)
+    lab = SimulatedLab(anatomy, clock, grab_s=grab_s, fault_reset_s=reset_s, **options)
     return RobotBackend(
         robot=lab.robot,
         tool_mass=lab.wmodel.tool.mass,
@@ -269,6 +284,30 @@ def robot_from_config(config: Mapping[str, Any], *, where: str, clock: Clock, an
         deadman=lab.deadman,
         start=lab.start,
         close=lab.close,
+        after_tick=lab.operator.after_tick,
+    )
+
+
+def _process_backend(anatomy: Anatomy, options: dict[str, Any], grab_s: float, reset_s: float) -> RobotBackend:
+    from ..admittance import RobotModel
+    from .simprocess import SimulatorProcess
+
+    sp = SimulatorProcess(anatomy, RobotModel.rems(), options, grab_s=grab_s, fault_reset_s=reset_s)
+
+    def sensor(role: str) -> Callable[[Mapping[str, Any], str], ForceSensor]:
+        return lambda cfg, where: sp.sensor(role, sensor_options(cfg, role, where))
+
+    return RobotBackend(
+        robot=sp.robot,
+        tool_mass=sp.tool_mass,
+        tool_com=sp.tool_com,
+        registration=sp.T_pb,
+        drill=sp,
+        deadman=sp.deadman,
+        start=sp.start,
+        close=sp.close,
+        after_tick=sp.after_tick,
+        sensors={"wrist": sensor("wrist"), "drill": sensor("drill")},
     )
 
 
@@ -334,6 +373,28 @@ class ThreadedSimulatedSensor(ForceSensor):
         self._thread.join(1.0)
 
 
+def sensor_options(config: Mapping[str, Any], name: str, where: str) -> dict[str, Any]:
+    """The validated keyword arguments of a simulated sensor model (``seed``, ``rate_hz``, ``latency_s``).
+
+    Raises:
+        ConfigError: an unknown option, a role other than "wrist" / "drill", or a bad value.
+    """
+    known = {"kind", "seed", "rate_hz", "latency_s"}
+    extra = sorted(set(config) - known)
+    if extra:
+        raise ConfigError(f"{where}.{extra[0]}", config[extra[0]], f"unknown option; expected {sorted(known)}")
+    if name not in ("wrist", "drill"):
+        raise ConfigError(where, name, "a simulated sensor is a 'wrist' or a 'drill' sensor")
+    seed = config.get("seed", 0 if name == "wrist" else 1)
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise ConfigError(f"{where}.seed", seed, "expected an integer")
+    kw: dict[str, Any] = {"seed": seed}
+    for key in ("rate_hz", "latency_s"):
+        if key in config:
+            kw[key] = check_positive(f"{where}.{key}", config[key], allow_zero=key == "latency_s")
+    return kw
+
+
 def sensor_from_config(
     config: Mapping[str, Any],
     *,
@@ -342,25 +403,18 @@ def sensor_from_config(
     clock: Clock,
     truth: Callable[[float], NDArray[np.float64]] | None,
 ) -> ForceSensor:
-    """``sensors.<role>: {kind: simulated, seed, rate_hz, latency_s}`` (role "wrist" or "drill")."""
+    """``sensors.<role>: {kind: simulated, seed, rate_hz, latency_s}`` (role "wrist" or "drill") on its own thread.
+
+    The simulated robot in its own process samples its sensors itself (the
+    runner takes them from ``RobotBackend.sensors``); this factory serves a
+    robot backend that gives only ``truth``.
+    """
     from ..hal import SimulatedDrillSensor, SimulatedWristSensor
 
     if truth is None:
         raise ConfigError(
             f"{where}.kind", "simulated", "a simulated sensor needs a simulated robot (no truth to sense)"
         )
-    known = {"kind", "seed", "rate_hz", "latency_s"}
-    extra = sorted(set(config) - known)
-    if extra:
-        raise ConfigError(f"{where}.{extra[0]}", config[extra[0]], f"unknown option; expected {sorted(known)}")
-    if name not in ("wrist", "drill"):
-        raise ConfigError(where, name, "a simulated sensor is a 'wrist' or a 'drill' sensor")
+    kw = sensor_options(config, name, where)
     cls = SimulatedWristSensor if name == "wrist" else SimulatedDrillSensor
-    seed = config.get("seed", 0 if name == "wrist" else 1)
-    if isinstance(seed, bool) or not isinstance(seed, int):
-        raise ConfigError(f"{where}.seed", seed, "expected an integer")
-    kw: dict[str, Any] = {"seed": seed, "t0": clock.now()}
-    for key in ("rate_hz", "latency_s"):
-        if key in config:
-            kw[key] = check_positive(f"{where}.{key}", config[key], allow_zero=key == "latency_s")
-    return ThreadedSimulatedSensor(cls(**kw), truth, clock)
+    return ThreadedSimulatedSensor(cls(t0=clock.now(), **kw), truth, clock)
