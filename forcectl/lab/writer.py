@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import threading
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from typing import Any
 
 from .._checks import check_positive
@@ -92,6 +92,10 @@ class BackgroundRecorder:
         """Queue one event for the events channel."""
         self._put(("event", t, kind, detail, fields))
 
+    def write_events(self, events: Iterable[tuple[float, str, str, Mapping[str, Any]]]) -> None:
+        """Queue several events ``(t [s], kind, detail, fields)``, written in one chunk."""
+        self._put(("events", list(events)))
+
     def kick(self) -> None:
         """Wake the writer now (the control thread after its tick: the time until the next deadline is free)."""
         self._wake.set()
@@ -104,6 +108,8 @@ class BackgroundRecorder:
                 rec.write_flat(item[1])
             elif item[0] == "tick":
                 rec.write_tick(item[1])
+            elif item[0] == "events":
+                rec.write_events(item[1])
             else:
                 rec.write_event(item[1], item[2], item[3], **item[4])
 
