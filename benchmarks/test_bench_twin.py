@@ -14,9 +14,10 @@ import numpy as np
 import pytest
 import scipy.ndimage as ndi
 
+from forcectl.twin.distance_transform import signed_distance
 from forcectl.twin.drilling import BurrDrilling
 from forcectl.twin.phantom import temporal_bone_phantom
-from forcectl.twin.sdf import SignedDistanceField, signed_distance, structure_bands
+from forcectl.twin.sdf import SignedDistanceField, structure_bands
 from forcectl.twin.twin import DigitalTwin
 
 LARGE = os.environ.get("FORCECTL_BENCH_LARGE") == "1"

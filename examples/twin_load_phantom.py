@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from forcectl.twin import PHANTOM_SURFACE_Z, temporal_bone_phantom
+from forcectl.twin import temporal_bone_phantom
+from forcectl.twin.phantom import PHANTOM_SURFACE_Z
 
 SEED = 0  # geometric jitter of the phantom
 VOXEL_SIZE = 0.2e-3  # m

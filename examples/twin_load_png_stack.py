@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from forcectl.twin import PlaneSplit, color_table, load_png_stack
+from forcectl.twin.loaders import PlaneSplit, color_table, load_png_stack
 
 SPACING = (0.2e-3, 0.2e-3, 0.3e-3)  # m, column / row / slice
 TEGMEN_Z = 4.0e-3  # m: the part of "sinus + dura" above this plane is the tegmen

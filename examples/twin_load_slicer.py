@@ -13,7 +13,8 @@ from pathlib import Path
 import nrrd
 import numpy as np
 
-from forcectl.twin import load_slicer_markups, load_slicer_segmentation, register_points, temporal_bone_phantom
+from forcectl.twin import load_slicer_markups, register_points, temporal_bone_phantom
+from forcectl.twin.loaders import load_slicer_segmentation
 
 FLE = 0.25e-3  # m, simulated fiducial localisation error (per axis)
 

@@ -43,33 +43,51 @@ from ._jit import njit
 from .config import StructureTable
 from .errors import ConfigError, InputError
 
-__all__ = ["ClassifierResult", "ClassifierRule", "StructureClassifier"]
+__all__ = [
+    "RULE_DTYPE",
+    "ClassifierKernelState",
+    "ClassifierResult",
+    "ClassifierRule",
+    "StructureClassifier",
+    "classify_distances",
+]
 
 ClassifierRule = Literal["critical_first", "closest"]
 _RULES = ("critical_first", "closest")
 
 
+#: One structure's classification rule (one record per structure, table order).
+#:
+#: ``margin`` [m]: gamma, within which the structure is a candidate; ``threshold``
+#: [N]: lambda, its U; ``rank``: tie-break order (smaller threshold first, then
+#: table order); ``critical``: a critical structure (not bone).
+RULE_DTYPE = np.dtype([("margin", np.float64), ("threshold", np.float64), ("rank", np.int64), ("critical", np.bool_)])
+
+
 @njit
-def _best_k(d: NDArray[np.float64], cp: NDArray[np.float64], critical: float) -> int:
+def _best_k(d: NDArray[np.float64], rules: NDArray[np.void], critical: bool) -> int:
     """Index of the closest structure of the given kind within its margin, or -1 (tie-break rank)."""
     best = -1
     for i in range(d.size):
         v = d[i]
-        if cp[3, i] == critical and v <= cp[0, i]:
-            if best < 0 or v < d[best] or (v == d[best] and cp[2, i] < cp[2, best]):
+        if rules[i]["critical"] == critical and v <= rules[i]["margin"]:
+            if best < 0 or v < d[best] or (v == d[best] and rules[i]["rank"] < rules[best]["rank"]):
                 best = i
     return best
 
 
 @njit
-def _classify_k(
-    d: NDArray[np.float64], F: float, C: float, cp: NDArray[np.float64], critical_first: bool
+def classify_distances(
+    d: NDArray[np.float64], F: float, C: float, rules: NDArray[np.void], critical_first: bool
 ) -> tuple[int, int, int]:
-    """The classification rule on distances ``d`` and force ``F`` (module docstring).
+    """The classification rule (module docstring) on distances ``d`` [m] and force ``F`` [N]: the compiled entry point.
 
-    ``cp`` (4, n): margins, thresholds, tie-break rank, critical (1.0) per
-    structure. Returns (operating index or -1, closest index, index of the first
-    non-finite distance or -1; then the other two are meaningless).
+    ``C``: the contact threshold [N]; ``rules``: one :data:`RULE_DTYPE` record
+    per structure; ``critical_first``: the rule in use (both from
+    :attr:`StructureClassifier.kernel_state`). Returns (operating index or -1,
+    closest index, index of the first non-finite distance or -1; then the
+    other two are meaningless). :meth:`StructureClassifier.classify` is this
+    with validation and the result built.
     """
     n = d.size
     for i in range(n):
@@ -81,16 +99,30 @@ def _classify_k(
             dmin = d[i]
     closest = -1
     for i in range(n):
-        if d[i] == dmin and (closest < 0 or cp[2, i] < cp[2, closest]):
+        if d[i] == dmin and (closest < 0 or rules[i]["rank"] < rules[closest]["rank"]):
             closest = i
     if F > C:
-        op = closest if dmin <= cp[0, closest] else -1
-        if critical_first and not (op >= 0 and cp[3, op] == 1.0):
-            op = _best_k(d, cp, 1.0)
+        op = closest if dmin <= rules[closest]["margin"] else -1
+        if critical_first and not (op >= 0 and rules[op]["critical"]):
+            op = _best_k(d, rules, True)
             if op < 0:
-                op = _best_k(d, cp, 0.0)
+                op = _best_k(d, rules, False)
         return op, closest, -1
     return -1, closest, -1
+
+
+class ClassifierKernelState(NamedTuple):
+    """What :func:`classify_distances` needs besides the distances and the force.
+
+    Attributes:
+        contact_threshold: C [N].
+        rules: One :data:`RULE_DTYPE` record per structure, table order.
+        critical_first: Whether the rule is "critical_first" (and the table has a critical structure).
+    """
+
+    contact_threshold: float
+    rules: NDArray[np.void]
+    critical_first: bool
 
 
 class ClassifierResult(NamedTuple):
@@ -118,9 +150,6 @@ class ClassifierResult(NamedTuple):
     closest_distance: float
     in_contact: bool
     fallback: bool
-
-
-_new_result = tuple.__new__
 
 
 class StructureClassifier:
@@ -167,9 +196,11 @@ class StructureClassifier:
         self._critical_first = rule == "critical_first" and any(self._critical)
         self._limits = [u + self._safety_margin for u in self._thresholds]
         self._fallback_limit = self._fallback_U + self._safety_margin
-        # the kernel's table: margins, thresholds, tie-break rank, critical flag (rows)
-        self._cp = np.array([self._margins, self._thresholds, self._tie_rank, self._critical], dtype=np.float64)
-        self._cp.setflags(write=False)
+        self._rules = np.zeros(len(self._names), dtype=RULE_DTYPE)
+        self._rules["margin"] = self._margins
+        self._rules["threshold"] = self._thresholds
+        self._rules["rank"] = self._tie_rank
+        self._rules["critical"] = self._critical
 
     def classify(self, distances: ArrayLike, force_norm: float) -> ClassifierResult:
         """Classify one tick.
@@ -189,7 +220,7 @@ class StructureClassifier:
                 raise InputError("distances", f"expected {len(self._names)} distances [m], not a string")
             d = as_finite_vector("distances", distances, len(self._names))
         F = force_norm if type(force_norm) is float else real_number("force_norm", force_norm, "N")
-        op, closest, bad = _classify_k(d, F, self.contact_threshold, self._cp, self._critical_first)
+        op, closest, bad = classify_distances(d, F, self.contact_threshold, self._rules, self._critical_first)
         if bad >= 0:
             raise InputError("distances", "non-finite element", element=bad, value=float(d[bad]))
         if not math.isfinite(F) or F < 0:
@@ -197,51 +228,40 @@ class StructureClassifier:
         return self.result(op, closest, float(d[closest]), F > self.contact_threshold)
 
     @property
-    def rule_table(self) -> tuple[NDArray[np.float64], bool]:
-        """``(cp, critical_first)`` for running the rule's kernel from compiled code.
+    def kernel_state(self) -> ClassifierKernelState:
+        """``(contact_threshold, rules, critical_first)`` for :func:`classify_distances` (shared, not copied).
 
-        ``cp`` (4, n), read-only: margins [m], thresholds [N], tie-break rank and
-        critical flag (1.0 / 0.0) per structure; ``critical_first``: the rule in
-        use. ``_classify_k(d, F, contact_threshold, cp, critical_first)`` is then
-        exactly :meth:`classify`'s decision (the digital twin's fused tick and
-        the simulator's ground truth call it so).
+        ``classify_distances(d, F, *kernel_state)`` is exactly :meth:`classify`'s
+        decision (the digital twin's tick and the simulator's ground truth call it so).
         """
-        return self._cp, self._critical_first
+        return ClassifierKernelState(self.contact_threshold, self._rules, self._critical_first)
 
     def result(self, op: int, closest: int, closest_distance: float, in_contact: bool) -> ClassifierResult:
         """The :class:`ClassifierResult` of a decided tick (operating index or -1, closest index).
 
-        For callers that ran the rule's kernel (:func:`_classify_k`) themselves,
-        such as the digital twin's fused tick; :meth:`classify` uses it too.
+        For callers that ran :func:`classify_distances` themselves, such as the
+        digital twin's tick; :meth:`classify` uses it too.
         """
-        # tuple.__new__ directly: the NamedTuple's own __new__ is one more Python call per tick
         if op >= 0:
-            U = self._thresholds[op]
-            return _new_result(
-                ClassifierResult,
-                (
-                    op,
-                    self._names[op],
-                    U,
-                    self._limits[op],
-                    closest,
-                    self._names[closest],
-                    closest_distance,
-                    True,
-                    False,
-                ),
-            )
-        return _new_result(
-            ClassifierResult,
-            (
-                None,
-                None,
-                self._fallback_U,
-                self._fallback_limit,
+            return ClassifierResult(
+                op,
+                self._names[op],
+                self._thresholds[op],
+                self._limits[op],
                 closest,
                 self._names[closest],
                 closest_distance,
-                in_contact,
-                in_contact,
-            ),
+                True,
+                False,
+            )
+        return ClassifierResult(
+            None,
+            None,
+            self._fallback_U,
+            self._fallback_limit,
+            closest,
+            self._names[closest],
+            closest_distance,
+            in_contact,
+            in_contact,
         )

@@ -358,8 +358,7 @@ class SituationalAwareController:
         p.setflags(write=False)
         F = force_norm if force_norm == force_norm else 0.0
         if self.twin is not None:
-            # p from the forward kinematics of a validated q; t and |F_T| checked by the safety layer
-            twin_state = self.twin.update_unchecked(float(p[0]), float(p[1]), float(p[2]), F, t, drill_on)
+            twin_state = self.twin.update(p, F, t, drill_on=drill_on)
             cls = twin_state.classification
             d = twin_state.distances
         else:

@@ -22,10 +22,11 @@ from numpy.typing import NDArray
 
 from .._jit import njit
 from ..admittance._chain import frame_pose_kernel
-from ..classifier import _classify_k
+from ..classifier import classify_distances
 from ..errors import ConfigError, InputError
 from ..hal.wrench import sensor_truth_q
 from ..twin.anatomy import Anatomy
+from ..twin.field_kernels import query_fields
 from .plan import DrillingPlan
 from .surgeons import SimulatedSurgeon, SurgeonProfile
 from .world import DrillingWorld, Material, default_materials
@@ -166,7 +167,7 @@ def _true_operating(
     half_voxel: float,
     F: float,
     C: float,
-    cp: NDArray[np.float64],
+    rules: NDArray[np.void],
     critical_first: bool,
 ) -> int:
     """Operating index (or -1) from the static centre distances ``d`` (overwritten with burr-surface distances)."""
@@ -174,7 +175,7 @@ def _true_operating(
         d[i] -= r
         if is_bone[i]:
             d[i] = -depth if sf[i] > 0.0 else max(d[i], half_voxel)
-    op, _closest, _bad = _classify_k(d, F, C, cp, critical_first)
+    op, _closest, _bad = classify_distances(d, F, C, rules, critical_first)
     return int(op)
 
 
@@ -203,14 +204,16 @@ class _TrueOperating:
         self.half_voxel = 0.5 * float(anatomy.spacing.min())
         self.names = table.names
         self.C = float(contact_threshold)
-        # the classifier's rule table and mode, for its kernel (the same rule as StructureClassifier.classify)
-        self._cp, self._critical_first = self.classifier.rule_table
+        # the classifier's rules and mode, for its kernel (the same rule as StructureClassifier.classify)
+        _, self._rules, self._critical_first = self.classifier.kernel_state
         self._d = np.empty(len(table))
         self._g = np.empty(3)
 
     def operating(self, p_patient: NDArray[np.float64], force_norm: float, contact: Any) -> str:
         d = self._d
-        self.fields.query_unchecked(float(p_patient[0]), float(p_patient[1]), float(p_patient[2]), d, self._g)
+        fs = self.fields.kernel_state
+        x, y, z = float(p_patient[0]), float(p_patient[1]), float(p_patient[2])
+        query_fields(fs.values, fs.layout, fs.voxel_from_patient, x, y, z, d, self._g)
         op = _true_operating(
             d,
             self.r,
@@ -220,7 +223,7 @@ class _TrueOperating:
             self.half_voxel,
             float(force_norm),
             self.C,
-            self._cp,
+            self._rules,
             self._critical_first,
         )
         return self.names[op] if op >= 0 else ""

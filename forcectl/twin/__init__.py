@@ -1,99 +1,38 @@
-"""Digital twin: anatomy, signed distance fields, drilling and registration."""
+"""Digital twin: the patient anatomy, its signed distance fields, drilling and registration.
+
+The concepts a user composes are exported here; helpers (bone-depth splits,
+phantom geometry, colour tables, mapping records, the kernels and their state
+records) stay importable from their modules: :mod:`forcectl.twin.anatomy`,
+:mod:`forcectl.twin.phantom`, :mod:`forcectl.twin.family`,
+:mod:`forcectl.twin.loaders`, :mod:`forcectl.twin.registration`,
+:mod:`forcectl.twin.sdf`, :mod:`forcectl.twin.drilling`, :mod:`forcectl.twin.twin`.
+"""
 
 from __future__ import annotations
 
-from .anatomy import DEFAULT_CORTICAL_THICKNESS, Anatomy, bone_depth, split_bone_by_depth
-from .drilling import BurrContact, BurrDrilling, ReadOnlyMapping
-from .family import FAMILY_RANGES, FamilyRanges, draw_params, drawn_anatomy
-from .loaders import (
-    BONE,
-    DEFAULT_COLOR_TOLERANCE,
-    DEFAULT_MAX_VOXELS,
-    SINUS_AND_DURA,
-    AmbfVolume,
-    ColorTable,
-    DerivedTegmen,
-    LoadReport,
-    PlaneSplit,
-    SegmentRecord,
-    color_table,
-    load_anatomy,
-    load_label_map,
-    load_mapping,
-    load_png_stack,
-    load_slicer_segmentation,
-    parse_mapping,
-    read_ambf_volume,
-)
-from .phantom import (
-    PHANTOM_LABELS,
-    PHANTOM_SURFACE_Z,
-    PhantomGeometry,
-    PhantomParams,
-    phantom_geometry,
-    temporal_bone_phantom,
-)
-from .registration import (
-    Markups,
-    PivotResult,
-    RigidRegistration,
-    invert_transform,
-    load_slicer_markups,
-    perturbed_registration,
-    pivot_calibration,
-    register_points,
-    rms_displacement,
-)
-from .sdf import SignedDistanceField, signed_distance
+from .anatomy import Anatomy
+from .drilling import BurrContact, BurrDrilling
+from .family import drawn_anatomy
+from .loaders import load_anatomy, load_mapping
+from .phantom import PhantomParams, temporal_bone_phantom
+from .registration import RigidRegistration, load_slicer_markups, pivot_calibration, register_points
+from .sdf import SignedDistanceField
 from .twin import DigitalTwin, TwinState
 
 __all__ = [
+    "Anatomy",
     "BurrContact",
     "BurrDrilling",
     "DigitalTwin",
-    "ReadOnlyMapping",
+    "PhantomParams",
+    "RigidRegistration",
     "SignedDistanceField",
     "TwinState",
-    "signed_distance",
-    "DEFAULT_CORTICAL_THICKNESS",
-    "PHANTOM_LABELS",
-    "PHANTOM_SURFACE_Z",
-    "PhantomGeometry",
-    "PhantomParams",
-    "bone_depth",
-    "phantom_geometry",
-    "split_bone_by_depth",
-    "temporal_bone_phantom",
-    "Markups",
-    "PivotResult",
-    "RigidRegistration",
-    "invert_transform",
+    "drawn_anatomy",
+    "load_anatomy",
+    "load_mapping",
     "load_slicer_markups",
-    "perturbed_registration",
     "pivot_calibration",
     "register_points",
-    "rms_displacement",
-    "BONE",
-    "DEFAULT_COLOR_TOLERANCE",
-    "DEFAULT_MAX_VOXELS",
-    "SINUS_AND_DURA",
-    "AmbfVolume",
-    "ColorTable",
-    "DerivedTegmen",
-    "LoadReport",
-    "PlaneSplit",
-    "SegmentRecord",
-    "color_table",
-    "load_anatomy",
-    "load_label_map",
-    "load_mapping",
-    "load_png_stack",
-    "load_slicer_segmentation",
-    "parse_mapping",
-    "read_ambf_volume",
-    "Anatomy",
-    "FAMILY_RANGES",
-    "FamilyRanges",
-    "draw_params",
-    "drawn_anatomy",
+    "temporal_bone_phantom",
 ]

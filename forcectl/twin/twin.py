@@ -21,35 +21,37 @@ Per update the twin
    its margin (``d_n <= gamma_n``), else the closest bone structure within its
    margin (rule "critical_first"; "closest" is the literal rule).
 
-Steps 1-4 and 6 are one call of a compiled kernel (``_tick_k``, built from the
-fields', drilling model's and classifier's own kernels, so each algorithm has
-one implementation; the transform is ``_to_patient_k``, also behind
-:meth:`DigitalTwin.base_to_patient`). Step 5 runs only when due and bone is
-dirty; such a tick then queries the refreshed fields and repeats the finish and
-step 6 from Python (the kernel skips them when bone was dirty before it), every
-other tick is the fused call alone. The hot-path entry
-:meth:`DigitalTwin.update_unchecked` skips the input validation of
-:meth:`DigitalTwin.update` and is otherwise the same.
+Steps 1-4 and 6 are one call of a compiled kernel
+(:func:`~forcectl.twin.twin_kernel.twin_tick`, built from the fields',
+drilling model's and classifier's own kernels, so each algorithm has one
+implementation). Step 5 runs only when due and bone is dirty; such a tick then
+queries the refreshed fields and repeats the finish and step 6 from Python (the
+kernel skips them when bone was dirty before it), every other tick is the fused
+call alone. The kernel reads the parts' state through their ``kernel_state``
+(named records, documented by each part's kernel module) and the twin's own
+constants from one :data:`~forcectl.twin.twin_kernel.TWIN_DTYPE` record.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._checks import check_positive, real_number
-from .._jit import njit
-from ..classifier import ClassifierResult, ClassifierRule, StructureClassifier, _classify_k
+from .._mapping import ReadOnlyMapping
+from ..classifier import ClassifierRule, StructureClassifier, classify_distances
 from ..config import StructureTable
 from ..errors import ConfigError, InputError
 from .anatomy import Anatomy
-from .drilling import _HDR, BurrDrilling, ReadOnlyMapping, _burr_k
-from .sdf import DEFAULT_BAND_MARGIN, SignedDistanceField, _query_k, as_point
+from .drilling import BurrDrilling
+from .field_kernels import query_fields
+from .sdf import DEFAULT_BAND_MARGIN, SignedDistanceField, as_point
+from .state import TwinState
+from .twin_kernel import TWIN_DTYPE, finish_distances, to_patient, twin_tick
 
 __all__ = ["DigitalTwin", "TwinState"]
 
@@ -57,198 +59,6 @@ __all__ = ["DigitalTwin", "TwinState"]
 def _readonly(a: NDArray[np.float64]) -> NDArray[np.float64]:
     a.setflags(write=False)
     return a
-
-
-# Parameters of the fused tick (constants, copied once from the twin's parts so that the kernel
-# takes few arguments). Floats ``P``: [0:12] T_patient_from_base (3 x 4 row-major), [12] burr
-# radius, [13] contact bound, [14] contact threshold C, [15] critical-first rule (1.0), then the
-# fields' parameters, the burr geometry, the classifier table and the stencil (offsets in ``I``).
-# Integers ``I``: [0] n, [1] fields' parameters, [2] burr geometry, [3] classifier table, [4]
-# stencil floats, [5] stencil size m, [6] fields' metadata, [7] stencil integers (offsets into
-# P or I).
-_PHDR = 16
-_IHDR = 8
-
-
-@njit
-def _finish_k(d: NDArray[np.float64], r: float, ist: NDArray[np.int64], touched: int) -> None:
-    """Distances from the burr surface (``phi - r``), 0 at most for the structures the footprint covers."""
-    n = d.size
-    cnt = _HDR + 10 * n
-    for i in range(n):
-        v = d[i] - r
-        if touched > 0 and ist[cnt + i] > 0 and v > 0.0:
-            v = 0.0
-        d[i] = v
-
-
-@njit
-def _to_patient_k(P: NDArray[np.float64], x: float, y: float, z: float) -> tuple[float, float, float]:
-    """``T_patient_from_base`` (``P[0:12]``, 3 x 4 row-major) applied to the base-frame point (x, y, z)."""
-    return (
-        P[0] * x + P[1] * y + P[2] * z + P[3],
-        P[4] * x + P[5] * y + P[6] * z + P[7],
-        P[8] * x + P[9] * y + P[10] * z + P[11],
-    )
-
-
-@njit
-def _tick_k(
-    x: float,
-    y: float,
-    z: float,
-    mode: int,
-    F: float,
-    classify: bool,
-    P: NDArray[np.float64],
-    I: NDArray[np.int64],  # noqa: E741
-    buf: NDArray[np.float32],
-    ist: NDArray[np.int64],
-    sid: NDArray[np.uint8],
-    removed: NDArray[np.bool_],
-    injured: NDArray[np.bool_],
-    out: NDArray[np.float64],
-) -> tuple[int, int, int, int, int, int, int]:
-    """One twin update without the refresh: transform, field query, footprint, (finish, classification).
-
-    ``mode``: 0 no footprint, 1 contact only, 2 drill. ``out`` (n + 6): distances,
-    tip in the patient frame, normal of the closest field. With ``classify`` the
-    distances are finished (burr surface, contact) and classified. Returns (closest
-    field, touched structures, removed voxels, new injury, touched mask, operating
-    index or -1, classifier's closest index or -1 without ``classify``).
-    """
-    n = I[0]
-    m = I[5]
-    fp = P[I[1] : I[1] + 13 + n]
-    geo = P[I[2] : I[2] + 21]
-    cp = P[I[3] : I[3] + 4 * n].reshape((4, n))
-    stf = P[I[4] : I[4] + 4 * m].reshape((m, 4))
-    meta = I[I[6] : I[6] + 9 * n].reshape((n, 9))
-    sti = I[I[7] : I[7] + 4 * m].reshape((m, 4))
-    px, py, pz = _to_patient_k(P, x, y, z)
-    out[n] = px
-    out[n + 1] = py
-    out[n + 2] = pz
-    d = out[0:n]
-    closest = _query_k(buf, meta, fp, px, py, pz, d, out[n + 3 : n + 6])
-    touched = 0
-    n_removed = 0
-    n_injured = 0
-    mask = 0
-    if mode > 0 and d[closest] <= P[13]:
-        touched, n_removed, n_injured, mask = _burr_k(px, py, pz, geo, sti, stf, ist, sid, removed, injured, mode == 2)
-    op = -1
-    cc = -1
-    if classify:
-        _finish_k(d, P[12], ist, touched)
-        op, cc, _ = _classify_k(d, F, P[14], cp, P[15] != 0.0)
-    return closest, touched, n_removed, n_injured, mask, op, cc
-
-
-@dataclass(frozen=True)
-class TwinState:
-    """The twin's view of one instant (immutable; arrays are read-only).
-
-    Attributes:
-        t: Time of the update [s] (for :meth:`DigitalTwin.query`, the last update's time, NaN before any).
-        tip_patient: Burr centre in the patient frame [m], (3,).
-        distances: Signed distances from the burr surface to every structure [m],
-            table order, (n,); negative means the burr overlaps the structure.
-        names: Structure names in table order.
-        closest: Name of the closest structure (classifier tie-breaking).
-        closest_distance: Its distance [m].
-        operating: Name of the operating structure, or None.
-        classification: The classifier's full result (U, safety limit, fallback, ...).
-        in_contact: The burr footprint covers voxels of some structure (geometric
-            contact, exact on the current occupancy).
-        contacts: Names of the structures the footprint covers, table order.
-        normal: Unit outward normal of the closest structure at the tip [patient
-            frame], (3,); zeros where that field is clamped (far away).
-        injury_voxels: Unique injured voxels per critical structure.
-        removed_volume_mm3: Removed volume per structure [mm^3].
-        removed_voxels: Bone voxels removed by this update.
-        fields_refreshed: Whether this update refreshed the bone fields.
-    """
-
-    t: float
-    tip_patient: NDArray[np.float64]
-    distances: NDArray[np.float64]
-    names: tuple[str, ...]
-    closest: str
-    closest_distance: float
-    operating: str | None
-    classification: ClassifierResult
-    in_contact: bool
-    contacts: tuple[str, ...]
-    normal: NDArray[np.float64]
-    injury_voxels: Mapping[str, int]
-    removed_volume_mm3: Mapping[str, float]
-    removed_voxels: int = 0
-    fields_refreshed: bool = False
-
-    def distance(self, name: str) -> float:
-        """Distance [m] from the burr surface to structure ``name``."""
-        try:
-            return float(self.distances[self.names.index(name)])
-        except ValueError:
-            raise ConfigError("structure", name, f"unknown structure; the twin has {list(self.names)}") from None
-
-    @property
-    def total_injury_voxels(self) -> int:
-        """Sum of the injured voxels over all critical structures."""
-        return int(sum(self.injury_voxels.values()))
-
-
-_STATE_FIELDS = tuple(f.name for f in dataclasses.fields(TwinState))
-_new_object = object.__new__
-_set = object.__setattr__
-
-
-def _new_state(
-    t: float,
-    tip_patient: NDArray[np.float64],
-    distances: NDArray[np.float64],
-    names: tuple[str, ...],
-    closest: str,
-    closest_distance: float,
-    operating: str | None,
-    classification: ClassifierResult,
-    in_contact: bool,
-    contacts: tuple[str, ...],
-    normal: NDArray[np.float64],
-    injury_voxels: Mapping[str, int],
-    removed_volume_mm3: Mapping[str, float],
-    removed_voxels: int,
-    fields_refreshed: bool,
-) -> TwinState:
-    """A :class:`TwinState` from its field values, without the frozen dataclass's per-field setattr.
-
-    The hot path builds one state per tick; this is the same object (the same
-    ``__dict__``) at a fraction of the cost.
-    """
-    s = _new_object(TwinState)
-    _set(
-        s,
-        "__dict__",
-        {
-            "t": t,
-            "tip_patient": tip_patient,
-            "distances": distances,
-            "names": names,
-            "closest": closest,
-            "closest_distance": closest_distance,
-            "operating": operating,
-            "classification": classification,
-            "in_contact": in_contact,
-            "contacts": contacts,
-            "normal": normal,
-            "injury_voxels": injury_voxels,
-            "removed_volume_mm3": removed_volume_mm3,
-            "removed_voxels": removed_voxels,
-            "fields_refreshed": fields_refreshed,
-        },
-    )
-    return s
 
 
 def _check_registration(T: ArrayLike | None) -> NDArray[np.float64]:
@@ -345,29 +155,18 @@ class DigitalTwin:
         self._pack()
 
     def _pack(self) -> None:
-        """The fused tick's constant parameters (see ``_tick_k``), copied from the fields, burr and classifier."""
-        f, b, c = self.fields, self.burr, self.classifier
-        n = len(self.names)
-        head = np.zeros(_PHDR)
-        head[0:12] = self._T[:3].reshape(-1)
-        head[12] = self.burr_radius
-        head[13] = self._contact_bound
-        head[14] = c.contact_threshold
-        cp, critical_first = c.rule_table
-        head[15] = 1.0 if critical_first else 0.0
-        parts = [head, f._fp, b._geo, cp.reshape(-1), b._stf.reshape(-1)]
-        offs = np.cumsum([0] + [len(q) for q in parts])
-        self._P = np.ascontiguousarray(np.concatenate(parts), dtype=np.float64)
-        ihead = np.zeros(_IHDR, dtype=np.int64)
-        ihead[0] = n
-        ihead[1:5] = offs[1:5]
-        ihead[5] = b._stf.shape[0]
-        ihead[6] = _IHDR
-        ihead[7] = _IHDR + 9 * n
-        self._I = np.ascontiguousarray(np.concatenate([ihead, f._meta.reshape(-1), b._sti.reshape(-1)]), dtype=np.int64)
-        self._n = n
-        self._Pq = self._P.copy()
-        self._Pq[0:12] = np.eye(4)[:3].reshape(-1)
+        """The tick kernel's state arguments: the twin's record, then the parts' kernel state (see ``twin_tick``)."""
+        record = np.zeros(1, dtype=TWIN_DTYPE)
+        record[0]["patient_from_base"] = self._T[:3]
+        record[0]["burr_radius"] = self.burr_radius
+        record[0]["contact_bound"] = self._contact_bound
+        self._record = record
+        query_record = record.copy()  # query(): the same kernel with the identity transform (exact)
+        query_record[0]["patient_from_base"] = np.eye(4)[:3]
+        parts = (*self.fields.kernel_state, *self.burr.kernel_state, *self.classifier.kernel_state)
+        self._tick_state = (record, *parts)
+        self._query_state = (query_record, *parts)
+        self._n = len(self.names)
 
     # -- properties --------------------------------------------------------
     @property
@@ -403,13 +202,11 @@ class DigitalTwin:
     def base_to_patient(self, p_base: ArrayLike) -> NDArray[np.float64]:
         """Map a point from the robot base frame to the patient frame [m]."""
         x, y, z = self._point("tip_position_base", p_base)
-        return np.array(_to_patient_k(self._P, x, y, z))
+        return np.array(to_patient(self._record, x, y, z))
 
     # -- internals -----------------------------------------------------------
     @staticmethod
     def _point(signal: str, p: ArrayLike) -> tuple[float, float, float]:
-        if isinstance(p, (str, bytes)):  # "123" would unpack as the point (1, 2, 3)
-            raise InputError(signal, "expected a point of 3 coordinates [m], not text", value=p)
         x, y, z = as_point(signal, p)
         return x, y, z
 
@@ -442,72 +239,49 @@ class DigitalTwin:
             return ()
         t = self._contacts.get(mask) if self._n <= 62 else None
         if t is None:
-            t = tuple(self.names[i] for i in self.burr._structures(touched, mask))
+            t = tuple(self.names[i] for i in self.burr.structures_of(touched, mask))
             if self._n <= 62:
                 self._contacts[mask] = t
         return t
 
     def _run(
-        self, P: NDArray[np.float64], x: float, y: float, z: float, F: float, t: float, mode: int, refresh_due: bool
+        self, state: tuple[Any, ...], x: float, y: float, z: float, F: float, t: float, mode: int, refresh_due: bool
     ) -> TwinState:
         """The tick from validated inputs: one fused kernel call (plus the refresh when due) and the state.
 
+        ``state``: the kernel's state arguments (``_tick_state`` or ``_query_state``).
         ``refresh_due``: the refresh period has passed. A refresh runs only if bone
         is dirty after the footprint; the kernel classifies (the fused path) unless
         bone is already dirty before it, so only a tick that refreshes the fields
         finishes and classifies again from Python, on the refreshed distances.
         """
-        fl, bu, cl = self.fields, self.burr, self.classifier
         n = self._n
         out = np.empty(n + 6)
-        closest, touched, removed, _, mask, op, cc = _tick_k(
-            x,
-            y,
-            z,
-            mode,
-            F,
-            not (refresh_due and bu._any_dirty),
-            P,
-            self._I,
-            fl._buf,
-            bu._ist,
-            bu._sid_flat,
-            bu._removed_flat,
-            bu._injured_flat,
-            out,
+        closest, touched, removed, _, mask, op, cc, removals, injuries = twin_tick(
+            x, y, z, mode, F, not (refresh_due and self.burr.dirty), out, *state
         )
-        if removed:
-            bu._any_dirty = True
         refreshed = False
-        if refresh_due and bu._any_dirty:  # query again on the refreshed fields, then finish and classify
-            d = out[:n]
-            bu.refresh()
-            self._last_refresh = t
+        if refresh_due and self.burr.dirty:  # query again on the refreshed fields, then finish and classify
+            closest, op, cc = self._refresh_and_classify(out, F, t, touched)
             refreshed = True
-            self._unfused_ticks += 1
-            closest = fl.query_unchecked(float(out[n]), float(out[n + 1]), float(out[n + 2]), d, out[n + 3 :])
-            _finish_k(d, self.burr_radius, bu._ist, touched)
-            cp, critical_first = cl.rule_table
-            op, cc, _ = _classify_k(d, F, cl.contact_threshold, cp, critical_first)
         out.setflags(write=False)  # the views below are read-only too
-        d = out[:n]
+        cl = self.classifier
         cls = cl.result(op, cc, float(out[cc]), F > cl.contact_threshold)
         if cc != closest:  # the contact rule made another structure the closest: its normal
-            _, nrm = fl.distance_and_gradient(out[n : n + 3], cc)
+            _, nrm = self.fields.distance_and_gradient(out[n : n + 3], cc)
             nrm.setflags(write=False)
         else:
             nrm = out[n + 3 :]
-        ist = bu._ist
-        if ist[10] != self._removed_version:  # snapshots only when their counts changed
-            self._removed = bu.removed_volume_mm3()
-            self._removed_version = ist[10]
-        if ist[11] != self._injury_version:
-            self._injury = bu.injury_voxels()
-            self._injury_version = ist[11]
-        return _new_state(
+        if removals != self._removed_version:  # snapshots only when their counts changed
+            self._removed = self.burr.removed_volume_mm3()
+            self._removed_version = removals
+        if injuries != self._injury_version:
+            self._injury = self.burr.injury_voxels()
+            self._injury_version = injuries
+        return TwinState(
             t,
             out[n : n + 3],
-            d,
+            out[:n],
             self.names,
             cls.closest_name,
             cls.closest_distance,
@@ -518,9 +292,24 @@ class DigitalTwin:
             nrm,
             self._injury,
             self._removed,
-            removed,
+            int(removed),
             refreshed,
         )
+
+    def _refresh_and_classify(self, out: NDArray[np.float64], F: float, t: float, touched: int) -> tuple[int, int, int]:
+        """Refresh the dirty fields, then query, finish and classify again into ``out``: (closest, op, cc)."""
+        n = self._n
+        d = out[:n]
+        self.burr.refresh()
+        self._last_refresh = t
+        self._unfused_ticks += 1
+        values, layout, vfp = self.fields.kernel_state
+        closest = query_fields(
+            values, layout, vfp, float(out[n]), float(out[n + 1]), float(out[n + 2]), d, out[n + 3 :]
+        )
+        finish_distances(d, self.burr_radius, self.burr.kernel_state.structures, touched)
+        op, cc, _ = classify_distances(d, F, *self.classifier.kernel_state)
+        return int(closest), int(op), int(cc)
 
     # -- public API ------------------------------------------------------------
     def update(self, tip_position_base: ArrayLike, force_norm: float, t: float, *, drill_on: bool = True) -> TwinState:
@@ -545,7 +334,7 @@ class DigitalTwin:
             raise InputError("t", f"went backwards from {self._t} s", value=tt)
         self._t = tt
         return self._run(
-            self._P,
+            self._tick_state,
             x,
             y,
             z,
@@ -553,28 +342,6 @@ class DigitalTwin:
             tt,
             2 if drill_on and self.drilling_enabled else 1,
             tt - self._last_refresh >= self._period,
-        )
-
-    def update_unchecked(
-        self, x: float, y: float, z: float, force_norm: float, t: float, drill_on: bool = True
-    ) -> TwinState:
-        """Hot path of :meth:`update` without input validation (same state, same result).
-
-        ``x, y, z``: the tip in the robot base frame [m], finite floats;
-        ``force_norm`` a finite float >= 0 [N]; ``t`` a finite float [s], not
-        before the last update's. One compiled kernel call per tick (plus the
-        field refresh when it is due).
-        """
-        self._t = t
-        return self._run(
-            self._P,
-            x,
-            y,
-            z,
-            force_norm,
-            t,
-            2 if drill_on and self.drilling_enabled else 1,
-            t - self._last_refresh >= self._period,
         )
 
     def query(self, tip_position_patient: ArrayLike, force_norm: float = 0.0) -> TwinState:
@@ -593,7 +360,7 @@ class DigitalTwin:
         self._inside_anatomy("tip_position_patient", *p)
         F = self._force(force_norm)
         # the same kernel with the identity transform (exact), no removal, no refresh
-        return self._run(self._Pq, p[0], p[1], p[2], F, self._t, 1, False)
+        return self._run(self._query_state, p[0], p[1], p[2], F, self._t, 1, False)
 
     def refresh(self, t: float | None = None) -> int:
         """Refresh the dirty bone fields now; return the number of fields refreshed.

@@ -114,8 +114,11 @@ def test_split_bone_by_depth_partitions_and_ignores_internal_structures():
         split_bone_by_depth(bone, tissue, (h, h, h), -1.0)
 
 
-@pytest.mark.parametrize("module", ["anatomy", "loaders", "phantom", "registration"])
-def test_every_exported_name_resolves_and_is_reexported(module):
+@pytest.mark.parametrize(
+    "module", ["anatomy", "loaders", "phantom", "registration", "family", "sdf", "drilling", "twin", "state"]
+)
+def test_every_exported_name_resolves_and_the_package_reexports_the_same_objects(module):
+    """Each module's helpers resolve there; the package exports a few concepts, the very same objects."""
     import importlib
 
     import forcectl.twin as twin
@@ -123,4 +126,13 @@ def test_every_exported_name_resolves_and_is_reexported(module):
     mod = importlib.import_module(f"forcectl.twin.{module}")
     for name in mod.__all__:
         assert getattr(mod, name) is not None
-        assert getattr(twin, name) is getattr(mod, name), name
+        if name in twin.__all__:
+            assert getattr(twin, name) is getattr(mod, name), name
+
+
+def test_the_package_exports_the_concepts_a_user_composes():
+    import forcectl.twin as twin
+
+    assert len(twin.__all__) <= 16, twin.__all__
+    for name in ("DigitalTwin", "TwinState", "Anatomy", "SignedDistanceField", "BurrDrilling", "load_anatomy"):
+        assert name in twin.__all__

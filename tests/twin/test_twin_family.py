@@ -7,7 +7,8 @@ import pytest
 
 from forcectl.errors import ConfigError
 from forcectl.study import AnatomySource
-from forcectl.twin import FAMILY_RANGES, FamilyRanges, draw_params, drawn_anatomy
+from forcectl.twin import drawn_anatomy
+from forcectl.twin.family import FAMILY_RANGES, FamilyRanges, draw_params
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""The band-limited refresh kernel (sdf._region_iso) against full transforms, and the refresh against a rebuild."""
+"""The band-limited refresh kernel (distance_transform.region_signed_distance) against full transforms, and the refresh against a rebuild."""
 
 from __future__ import annotations
 
@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 import scipy.ndimage as ndi
 
+from forcectl.twin.distance_transform import region_signed_distance, signed_distance, window
 from forcectl.twin.drilling import BurrDrilling
 from forcectl.twin.phantom import temporal_bone_phantom
-from forcectl.twin.sdf import SignedDistanceField, _region_iso, signed_distance, window
+from forcectl.twin.sdf import SignedDistanceField
 
 H = 0.2e-3
 
@@ -36,7 +37,7 @@ def test_region_kernel_equals_full_transform_bit_for_bit(seed):
         lo = [int(rng.integers(0, s)) for s in shape]
         hi = [int(rng.integers(a + 1, s + 1)) for a, s in zip(lo, shape, strict=True)]
         dst = np.full(shape, np.nan, dtype=np.float32)
-        _region_iso(occ, 1, *lo, *hi, p, H, band, dst, *lo)
+        region_signed_distance(occ, 1, *lo, *hi, p, H, band, dst, *lo)
         sl = tuple(slice(a, b) for a, b in zip(lo, hi, strict=True))
         np.testing.assert_array_equal(dst[sl], full[sl])
         assert np.isnan(np.delete(dst.reshape(-1), np.flatnonzero(~np.isnan(dst.reshape(-1))))).all()
@@ -50,7 +51,7 @@ def test_region_kernel_reads_a_label_of_a_strided_view():
     full = signed_distance(sid == 2, (H, H, H), band)
     view = sid[:, ::1, :]  # the kernel only reads; any strides
     dst = np.zeros((10, 9, 8), dtype=np.float32)
-    _region_iso(view, 2, 10, 8, 7, 20, 17, 15, window(band, H), H, band, dst, 0, 0, 0)
+    region_signed_distance(view, 2, 10, 8, 7, 20, 17, 15, window(band, H), H, band, dst, 0, 0, 0)
     np.testing.assert_array_equal(dst, full[10:20, 8:17, 7:15])
 
 
@@ -88,7 +89,7 @@ def test_refresh_beyond_the_kernels_window_falls_back_to_edt_exactly():
     """A band of more than MAX_WINDOW voxels (here 0.02 mm voxels, 3 mm band): edt over the region, same result."""
     from forcectl.config import StructureTable
     from forcectl.twin.anatomy import Anatomy
-    from forcectl.twin.sdf import MAX_WINDOW
+    from forcectl.twin.distance_transform import MAX_WINDOW
 
     h = 0.02e-3
     names = ("facial_nerve", "tegmen", "sigmoid_sinus", "cortical_bone", "trabecular_bone")

@@ -9,7 +9,8 @@ import scipy.ndimage as ndi
 from forcectl.config import Structure, StructureTable
 from forcectl.errors import AnatomyError, ConfigError, InputError
 from forcectl.twin.anatomy import Anatomy
-from forcectl.twin.sdf import SignedDistanceField, signed_distance
+from forcectl.twin.distance_transform import signed_distance
+from forcectl.twin.sdf import SignedDistanceField
 
 H = 0.2e-3  # voxel size [m]
 

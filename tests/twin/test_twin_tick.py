@@ -15,7 +15,7 @@ from forcectl.classifier import StructureClassifier
 from forcectl.twin.drilling import BurrDrilling
 from forcectl.twin.phantom import temporal_bone_phantom
 from forcectl.twin.sdf import DEFAULT_BAND_MARGIN, SignedDistanceField
-from forcectl.twin.twin import _STATE_FIELDS, DigitalTwin, TwinState
+from forcectl.twin.twin import DigitalTwin, TwinState
 
 
 @pytest.fixture(scope="module")
@@ -58,31 +58,56 @@ def test_queries_match_scipy_trilinear_on_full_volume_fields(phantom):
         np.testing.assert_array_equal(g, g2)
 
 
-def test_update_unchecked_equals_update(phantom):
-    # API equivalence only (both feed DigitalTwin._run): the kernel itself is checked against
-    # the separate fields, drilling model and classifier in test_fused_tick_matches_its_parts_called_separately
+def _same_states(sa, sb):
+    np.testing.assert_array_equal(sa.distances, sb.distances)
+    np.testing.assert_array_equal(sa.normal, sb.normal)
+    np.testing.assert_array_equal(sa.tip_patient, sb.tip_patient)
+    assert (sa.contacts, sa.removed_voxels, sa.fields_refreshed, sa.classification) == (
+        sb.contacts,
+        sb.removed_voxels,
+        sb.fields_refreshed,
+        sb.classification,
+    )
+    assert sa.removed_volume_mm3 == sb.removed_volume_mm3 and sa.injury_voxels == sb.injury_voxels
+
+
+@pytest.mark.parametrize("how", ["deepcopy", "pickle"])
+def test_a_copy_made_mid_drilling_behaves_identically_and_independently(phantom, how):
+    """No views to re-point: a deep copy or a pickle of a drilling twin carries its whole state."""
     a = DigitalTwin(phantom, refresh_rate_hz=10.0)
-    b = copy.deepcopy(a, memo={id(phantom): phantom})
-    for k, p in enumerate(drilling_path(400)):
-        sa = a.update(p, 0.5, k * 0.002)
-        sb = b.update_unchecked(float(p[0]), float(p[1]), float(p[2]), 0.5, k * 0.002)
-        np.testing.assert_array_equal(sa.distances, sb.distances)
-        np.testing.assert_array_equal(sa.normal, sb.normal)
-        assert (sa.contacts, sa.removed_voxels, sa.fields_refreshed, sa.classification) == (
-            sb.contacts,
-            sb.removed_voxels,
-            sb.fields_refreshed,
-            sb.classification,
-        )
-    assert sa.removed_volume_mm3 == sb.removed_volume_mm3 and sum(sa.removed_volume_mm3.values()) > 0
+    path = drilling_path(600)
+    for k in range(300):
+        a.update(path[k], 0.5, k * 0.002)
+    assert a.burr.dirty or a.burr.removed_voxels.sum() > 0
+    b = copy.deepcopy(a) if how == "deepcopy" else pickle.loads(pickle.dumps(a))
+    n_refreshed = n_removing = 0
+    for k in range(300, 600):
+        sa = a.update(path[k], 0.5, k * 0.002)
+        sb = b.update(path[k], 0.5, k * 0.002)
+        _same_states(sa, sb)
+        n_refreshed += sa.fields_refreshed
+        n_removing += sa.removed_voxels > 0
+    assert n_refreshed >= 3 and n_removing > 50
     np.testing.assert_array_equal(a.burr.removed_mask, b.burr.removed_mask)
+    np.testing.assert_array_equal(a.fields.distances_batch(path), b.fields.distances_batch(path))
+    # independent: drilling the copy deeper leaves the original's bone, fields and counts alone
+    removed = a.burr.removed_voxels.copy()
+    before = a.fields.distances_batch(path)
+    deeper = path[-1] + np.array([0.0, 0.0, -1e-3])
+    for k in range(50):
+        b.update(deeper + [1e-5 * k, 0.0, 0.0], 0.5, 2.0 + k * 0.002)
+    b.refresh(3.0)
+    assert b.burr.removed_voxels.sum() > removed.sum()
+    np.testing.assert_array_equal(a.burr.removed_voxels, removed)
+    np.testing.assert_array_equal(a.fields.distances_batch(path), before)
+    assert a.update(path[-1], 0.5, 2.0).removed_voxels == 0  # the original's bone there is already gone
 
 
 def test_state_is_a_complete_read_only_twin_state(phantom):
     twin = DigitalTwin(phantom)
     s = twin.update([0.0, 0.0, 0.5e-3], 1.0, 0.0)
     assert isinstance(s, TwinState)
-    assert set(vars(s)) == {f.name for f in dataclasses.fields(TwinState)} == set(_STATE_FIELDS)
+    assert set(vars(s)) == {f.name for f in dataclasses.fields(TwinState)}
     for a in (s.distances, s.tip_patient, s.normal):
         assert not a.flags.writeable
     with pytest.raises(dataclasses.FrozenInstanceError):
@@ -105,7 +130,7 @@ def test_fields_and_drilling_survive_pickling_and_deepcopy_as_independent_copies
     assert clone.fields.distances(q)[3] > sdf.distances(q)[3]
     back = pickle.loads(pickle.dumps(clone.fields))
     np.testing.assert_array_equal(back.distances(q), clone.fields.distances(q))
-    back._buf[:] = 0.0  # its own buffer
+    back.kernel_state.values[:] = 0.0  # its own values
     assert clone.fields.distances(q)[3] != 0.0
 
 
@@ -180,8 +205,8 @@ def test_only_ticks_that_refresh_the_fields_leave_the_fused_kernel(phantom, monk
         return g
 
     # the kernel bound the compiled originals; only the Python-level fallback sees these
-    monkeypatch.setattr(twin_module, "_finish_k", counting("finish", twin_module._finish_k))
-    monkeypatch.setattr(twin_module, "_classify_k", counting("classify", twin_module._classify_k))
+    monkeypatch.setattr(twin_module, "finish_distances", counting("finish", twin_module.finish_distances))
+    monkeypatch.setattr(twin_module, "classify_distances", counting("classify", twin_module.classify_distances))
     twin = DigitalTwin(phantom, refresh_rate_hz=50.0)
     # free space for 1 s at 500 Hz (the refresh period passes 50 times, nothing is dirty), drill on and off
     for k in range(500):
