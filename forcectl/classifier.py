@@ -40,6 +40,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ._checks import as_finite_vector, check_positive, real_number
 from ._jit import njit
+from ._records import record_bytes, records
 from .config import StructureTable
 from .errors import ConfigError, InputError
 
@@ -78,17 +79,18 @@ def _best_k(d: NDArray[np.float64], rules: NDArray[np.void], critical: bool) -> 
 
 @njit
 def classify_distances(
-    d: NDArray[np.float64], F: float, C: float, rules: NDArray[np.void], critical_first: bool
+    d: NDArray[np.float64], F: float, C: float, rules_bytes: NDArray[np.uint8], critical_first: bool
 ) -> tuple[int, int, int]:
     """The classification rule (module docstring) on distances ``d`` [m] and force ``F`` [N]: the compiled entry point.
 
-    ``C``: the contact threshold [N]; ``rules``: one :data:`RULE_DTYPE` record
-    per structure; ``critical_first``: the rule in use (both from
+    ``C``: the contact threshold [N]; ``rules_bytes``: one :data:`RULE_DTYPE`
+    record per structure, stored as bytes (:mod:`forcectl._records`); ``critical_first``: the rule in use (both from
     :attr:`StructureClassifier.kernel_state`). Returns (operating index or -1,
     closest index, index of the first non-finite distance or -1; then the
     other two are meaningless). :meth:`StructureClassifier.classify` is this
     with validation and the result built.
     """
+    rules = rules_bytes.view(RULE_DTYPE)
     n = d.size
     for i in range(n):
         if not math.isfinite(d[i]):
@@ -116,12 +118,12 @@ class ClassifierKernelState(NamedTuple):
 
     Attributes:
         contact_threshold: C [N].
-        rules: One :data:`RULE_DTYPE` record per structure, table order.
+        rules: One :data:`RULE_DTYPE` record per structure, table order, as bytes (:mod:`forcectl._records`).
         critical_first: Whether the rule is "critical_first" (and the table has a critical structure).
     """
 
     contact_threshold: float
-    rules: NDArray[np.void]
+    rules: NDArray[np.uint8]
     critical_first: bool
 
 
@@ -196,11 +198,12 @@ class StructureClassifier:
         self._critical_first = rule == "critical_first" and any(self._critical)
         self._limits = [u + self._safety_margin for u in self._thresholds]
         self._fallback_limit = self._fallback_U + self._safety_margin
-        self._rules = np.zeros(len(self._names), dtype=RULE_DTYPE)
-        self._rules["margin"] = self._margins
-        self._rules["threshold"] = self._thresholds
-        self._rules["rank"] = self._tie_rank
-        self._rules["critical"] = self._critical
+        self._rules = record_bytes(RULE_DTYPE, len(self._names))
+        rules = records(self._rules, RULE_DTYPE)
+        rules["margin"] = self._margins
+        rules["threshold"] = self._thresholds
+        rules["rank"] = self._tie_rank
+        rules["critical"] = self._critical
 
     def classify(self, distances: ArrayLike, force_norm: float) -> ClassifierResult:
         """Classify one tick.

@@ -12,7 +12,8 @@ few hundred stencil voxels and does the removal, injury and dirty-box
 bookkeeping in the same pass; the digital twin's per-tick kernel calls it too.
 
 State (owned by :class:`~forcectl.twin.drilling.BurrDrilling`, handed out as
-its ``kernel_state``): one :data:`BURR_DTYPE` record (the volume's geometry and
+its ``kernel_state``; records stored as their bytes, :mod:`forcectl._records`):
+one :data:`BURR_DTYPE` record (the volume's geometry and
 change counters), one :data:`BURR_STRUCTURE_DTYPE` record per structure (table
 order), one :data:`STENCIL_DTYPE` record per stencil voxel, and three volumes of
 the anatomy's shape: the structure id of every voxel (``uint8``,
@@ -26,7 +27,15 @@ from numpy.typing import NDArray
 
 from .._jit import njit
 
-__all__ = ["BURR_DTYPE", "BURR_STRUCTURE_DTYPE", "NO_STRUCTURE", "STENCIL_DTYPE", "burr_footprint", "stencil"]
+__all__ = [
+    "BURR_DTYPE",
+    "BURR_STRUCTURE_DTYPE",
+    "NO_STRUCTURE",
+    "STENCIL_DTYPE",
+    "any_dirty",
+    "burr_footprint",
+    "stencil",
+]
 
 #: Structure id of voxels that belong to no (remaining) structure.
 NO_STRUCTURE = 255
@@ -106,6 +115,16 @@ def stencil(
 
 
 @njit
+def any_dirty(structures_bytes: NDArray[np.uint8]) -> bool:
+    """Whether any structure has removal not yet refreshed in its field (the records as stored)."""
+    structures = structures_bytes.view(BURR_STRUCTURE_DTYPE)
+    for i in range(structures.shape[0]):
+        if structures[i]["dirty"]:
+            return True
+    return False
+
+
+@njit
 def _grow_dirty(rec: NDArray[np.void], lo0: int, lo1: int, lo2: int, hi0: int, hi1: int, hi2: int) -> None:
     """Grow a structure's dirty box (``rec``: its BURR_STRUCTURE_DTYPE record) by ``[lo, hi)``."""
     dlo = rec["dirty_lo"]
@@ -124,9 +143,9 @@ def burr_footprint(
     x: float,
     y: float,
     z: float,
-    burr: NDArray[np.void],
-    structures: NDArray[np.void],
-    stencil: NDArray[np.void],
+    burr_bytes: NDArray[np.uint8],
+    structures_bytes: NDArray[np.uint8],
+    stencil_bytes: NDArray[np.uint8],
     sid: NDArray[np.uint8],
     removed: NDArray[np.bool_],
     injured: NDArray[np.bool_],
@@ -134,8 +153,9 @@ def burr_footprint(
 ) -> tuple[int, int, int, int]:
     """One footprint of the burr centred at patient point (x, y, z) [m]; with ``drill`` also removal and injury.
 
-    ``burr, structures, stencil, sid, removed, injured``: the drilling model's
-    kernel state (module docstring; the volumes C-contiguous). Writes every
+    ``burr_bytes, structures_bytes, stencil_bytes, sid, removed, injured``: the
+    drilling model's kernel state (module docstring; the records as stored, as
+    bytes; the volumes C-contiguous). Writes every
     structure's ``covered`` count; with ``drill`` removes the bone voxels
     (``sid`` to :data:`NO_STRUCTURE`, ``removed`` set), marks newly covered
     critical voxels ``injured``, and updates the counts, dirty boxes (grown by
@@ -144,10 +164,12 @@ def burr_footprint(
     Returns (structures touched, bone voxels removed, new injured voxels,
     bit mask of the touched structures below 62).
     """
+    structures = structures_bytes.view(BURR_STRUCTURE_DTYPE)
+    stencil = stencil_bytes.view(STENCIL_DTYPE)
     n = structures.shape[0]
     for i in range(n):
         structures[i]["covered"] = 0
-    g = burr[0]
+    g = burr_bytes.view(BURR_DTYPE)[0]
     vfp = g["voxel_from_patient"]
     u0 = vfp[0, 0] * x + vfp[0, 1] * y + vfp[0, 2] * z + vfp[0, 3]
     u1 = vfp[1, 0] * x + vfp[1, 1] * y + vfp[1, 2] * z + vfp[1, 3]

@@ -29,6 +29,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .._checks import check_positive
 from .._mapping import ReadOnlyMapping
+from .._records import record_bytes, records
 from ..errors import ConfigError
 from .anatomy import Anatomy
 from .burr_kernel import BURR_DTYPE, BURR_STRUCTURE_DTYPE, NO_STRUCTURE, burr_footprint, stencil
@@ -45,14 +46,16 @@ class BurrKernelState(NamedTuple):
         burr: One :data:`~forcectl.twin.burr_kernel.BURR_DTYPE` record (geometry, change counters).
         structures: One :data:`~forcectl.twin.burr_kernel.BURR_STRUCTURE_DTYPE` record per structure.
         stencil: The :data:`~forcectl.twin.burr_kernel.STENCIL_DTYPE` records of the burr.
+
+    The three records are stored as their bytes (``uint8``; :func:`forcectl._records.records` views them).
         structure_ids: Structure index of every voxel (uint8, the anatomy's shape; 255 for none).
         removed: Removed-voxel mask (the anatomy's shape).
         injured: Injured critical voxels (the anatomy's shape).
     """
 
-    burr: NDArray[np.void]
-    structures: NDArray[np.void]
-    stencil: NDArray[np.void]
+    burr: NDArray[np.uint8]
+    structures: NDArray[np.uint8]
+    stencil: NDArray[np.uint8]
     structure_ids: NDArray[np.uint8]
     removed: NDArray[np.bool_]
     injured: NDArray[np.bool_]
@@ -119,16 +122,17 @@ class BurrDrilling:
         ]
         self._removed = np.zeros(anatomy.shape, dtype=bool)
         self._injured = np.zeros(anatomy.shape, dtype=bool)
-        self._structures = np.zeros(n, dtype=BURR_STRUCTURE_DTYPE)
+        self._structures_bytes = record_bytes(BURR_STRUCTURE_DTYPE, n)
         self._structures["critical"] = self._critical
         self.voxel_volume_mm3 = anatomy.voxel_volume_mm3()
         A = anatomy.affine[:3, :3]
-        self._stencil = stencil(A, anatomy.spacing, self._shape, self.burr_radius)
-        self._burr = np.zeros(1, dtype=BURR_DTYPE)
+        stencil_records = stencil(A, anatomy.spacing, self._shape, self.burr_radius)
+        self._stencil_bytes = np.ascontiguousarray(stencil_records).view(np.uint8).copy()
+        self._burr_bytes = record_bytes(BURR_DTYPE, 1)
         g = self._burr[0]
         g["shape"] = self._shape
         g["strides"] = (self._shape[1] * self._shape[2], self._shape[2])
-        g["reach"] = np.abs(self._stencil["offset"]).max(axis=0)
+        g["reach"] = np.abs(stencil_records["offset"]).max(axis=0)
         g["voxel_from_patient"] = np.linalg.inv(anatomy.affine)[:3]
         g["linear"] = A
         sp = anatomy.spacing
@@ -152,7 +156,17 @@ class BurrDrilling:
         order, then the ``drill`` flag); the kernel keeps every count, dirty box
         and counter in the records, so nothing else needs telling.
         """
-        return BurrKernelState(self._burr, self._structures, self._stencil, self._sid, self._removed, self._injured)
+        return BurrKernelState(
+            self._burr_bytes, self._structures_bytes, self._stencil_bytes, self._sid, self._removed, self._injured
+        )
+
+    @property
+    def _burr(self) -> NDArray[np.void]:
+        return records(self._burr_bytes, BURR_DTYPE)
+
+    @property
+    def _structures(self) -> NDArray[np.void]:
+        return records(self._structures_bytes, BURR_STRUCTURE_DTYPE)
 
     # -- footprint -------------------------------------------------------
     def structures_of(self, touched: int, mask: int) -> tuple[int, ...]:

@@ -2,7 +2,8 @@
 
 Every structure's cropped field is stored (float32) in one flat array
 ``values``; one :data:`FIELD_DTYPE` record per field says where its box lies
-in the volume and in ``values``, and at which value it is clamped. The volume's
+in the volume and in ``values``, and at which value it is clamped (the records
+are stored as their bytes and viewed by each kernel: :mod:`forcectl._records`). The volume's
 ``voxel_from_patient`` (3 x 4: the inverse affine's first three rows) maps
 patient points [m] to continuous voxel coordinates ``u = A^-1 (p - o)``.
 :class:`~forcectl.twin.sdf.SignedDistanceField` owns the three arrays and
@@ -93,12 +94,21 @@ def _edge_k(values: NDArray[np.float32], layout: NDArray[np.void], f: int, u: fl
 
 @njit
 def field_values(
-    values: NDArray[np.float32], layout: NDArray[np.void], u: float, v: float, w: float, out: NDArray[np.float64]
+    values: NDArray[np.float32], layout: NDArray[np.uint8], u: float, v: float, w: float, out: NDArray[np.float64]
 ) -> None:
     """Trilinear values [m] of every field at continuous voxel coordinates (u, v, w) into ``out`` (n,).
 
-    A value at or above its field's clamp (or outside its box) is the field's ``far``.
+    ``layout``: the fields' records as stored (bytes). A value at or above its
+    field's clamp (or outside its box) is the field's ``far``.
     """
+    _values_k(values, layout.view(FIELD_DTYPE), u, v, w, out)
+
+
+@njit
+def _values_k(
+    values: NDArray[np.float32], layout: NDArray[np.void], u: float, v: float, w: float, out: NDArray[np.float64]
+) -> None:
+    """:func:`field_values` on the viewed records."""
     n = layout.shape[0]
     i = math.floor(u)
     j = math.floor(v)
@@ -209,7 +219,7 @@ def _gradient_k(
 @njit
 def query_fields(
     values: NDArray[np.float32],
-    layout: NDArray[np.void],
+    layout_bytes: NDArray[np.uint8],
     vfp: NDArray[np.float64],
     x: float,
     y: float,
@@ -219,14 +229,15 @@ def query_fields(
 ) -> int:
     """Distances [m] of patient point (x, y, z) to every field into ``d`` (n,), the closest's unit normal into ``g``.
 
-    ``values, layout, vfp``: the fields' kernel state
+    ``values, layout_bytes, vfp``: the fields' kernel state
     (:attr:`~forcectl.twin.sdf.SignedDistanceField.kernel_state`). The caller
     passes finite coordinates and float64 ``d`` (n,) and ``g`` (3,), written in
     place. Returns the closest index (the first of equal minima); the normal is
     zero where the closest field is flat (clamped).
     """
+    layout = layout_bytes.view(FIELD_DTYPE)
     u, v, w = voxel_coordinates(vfp, x, y, z)
-    field_values(values, layout, u, v, w, d)
+    _values_k(values, layout, u, v, w, d)
     n = 0
     best = d[0]
     for idx in range(1, d.size):
@@ -240,7 +251,7 @@ def query_fields(
 @njit
 def field_distance_gradient(
     values: NDArray[np.float32],
-    layout: NDArray[np.void],
+    layout_bytes: NDArray[np.uint8],
     vfp: NDArray[np.float64],
     x: float,
     y: float,
@@ -250,6 +261,7 @@ def field_distance_gradient(
     g: NDArray[np.float64],
 ) -> float:
     """Distance [m] of patient point (x, y, z) to field ``f`` (``far`` where clamped) and its gradient into ``g``."""
+    layout = layout_bytes.view(FIELD_DTYPE)
     u, v, w = voxel_coordinates(vfp, x, y, z)
     dist = _edge_k(values, layout, f, u, v, w)
     if dist >= layout[f]["clamp"]:
@@ -261,12 +273,13 @@ def field_distance_gradient(
 @njit
 def query_batch(
     values: NDArray[np.float32],
-    layout: NDArray[np.void],
+    layout_bytes: NDArray[np.uint8],
     vfp: NDArray[np.float64],
     P: NDArray[np.float64],
     out: NDArray[np.float64],
 ) -> None:
     """:func:`field_values` at every patient point row of ``P`` (m, 3) [m] into ``out`` (m, n)."""
+    layout = layout_bytes.view(FIELD_DTYPE)
     for r in range(P.shape[0]):
         u, v, w = voxel_coordinates(vfp, P[r, 0], P[r, 1], P[r, 2])
-        field_values(values, layout, u, v, w, out[r])
+        _values_k(values, layout, u, v, w, out[r])

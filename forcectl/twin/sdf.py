@@ -40,6 +40,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._checks import as_finite_array, check_positive
+from .._records import record_bytes, records
 from ..errors import AnatomyError, ConfigError, InputError
 from .anatomy import Anatomy
 from .distance_transform import (
@@ -92,12 +93,13 @@ class FieldsKernelState(NamedTuple):
 
     Attributes:
         values: Every field's cropped values [m], float32, one flat array.
-        layout: One :data:`~forcectl.twin.field_kernels.FIELD_DTYPE` record per field, table order.
+        layout: One :data:`~forcectl.twin.field_kernels.FIELD_DTYPE` record per field, table order,
+            stored as bytes (:func:`forcectl._records.records` views them).
         voxel_from_patient: The volume's inverse affine, first three rows (3, 4) [voxel / m].
     """
 
     values: NDArray[np.float32]
-    layout: NDArray[np.void]
+    layout: NDArray[np.uint8]
     voxel_from_patient: NDArray[np.float64]
 
 
@@ -138,14 +140,15 @@ class SignedDistanceField:
         arrays = [np.asarray(f, dtype=np.float32) for f in fields]
         # every field in one float32 array, so that one kernel call queries them all
         self._values = np.empty(int(sum(a.size for a in arrays)), dtype=np.float32)
-        self._layout = np.zeros(len(arrays), dtype=FIELD_DTYPE)
+        self._layout_bytes = record_bytes(FIELD_DTYPE, len(arrays))
+        layout = records(self._layout_bytes, FIELD_DTYPE)
         off = 0
         for n, (a, b, bd) in enumerate(zip(arrays, boxes, bands, strict=True)):
             if a.ndim != 3:
                 raise AnatomyError(anatomy.source, "fields", f"field {n} is not 3-D: shape {a.shape}")
             self._values[off : off + a.size] = a.reshape(-1)
             sh = a.shape
-            rec = self._layout[n]
+            rec = layout[n]
             rec["offset"] = off
             rec["lo"] = (int(b[0]), int(b[1]), int(b[2]))
             rec["top"] = (sh[0] - 2, sh[1] - 2, sh[2] - 2)
@@ -231,12 +234,12 @@ class SignedDistanceField:
         For compiled callers such as the digital twin's tick: they read them
         and never resize them; only :meth:`recompute_region` writes ``values``.
         """
-        return FieldsKernelState(self._values, self._layout, self._voxel_from_patient)
+        return FieldsKernelState(self._values, self._layout_bytes, self._voxel_from_patient)
 
     @property
     def n_structures(self) -> int:
         """Number of structures (fields)."""
-        return int(self._layout.shape[0])
+        return len(self.bands)
 
     @property
     def isotropic(self) -> bool:
@@ -245,14 +248,14 @@ class SignedDistanceField:
 
     def box(self, index: int) -> tuple[tuple[int, int, int], tuple[int, int, int]]:
         """Voxel index box ``(lo, hi)`` (hi exclusive) of field ``index`` in the volume."""
-        rec = self._layout[self._check_index(index)]
+        rec = records(self._layout_bytes, FIELD_DTYPE)[self._check_index(index)]
         lo = rec["lo"].tolist()
         hi = (rec["top"] + 2 + rec["lo"]).tolist()
         return (lo[0], lo[1], lo[2]), (hi[0], hi[1], hi[2])
 
     def _data(self, index: int) -> NDArray[np.float32]:
         """Field ``index``'s values as a 3-D view of its box (made on demand, never stored)."""
-        rec = self._layout[index]
+        rec = records(self._layout_bytes, FIELD_DTYPE)[index]
         shape = tuple((rec["top"] + 2).tolist())
         off = int(rec["offset"])
         return self._values[off : off + shape[0] * shape[1] * shape[2]].reshape(shape)
@@ -284,7 +287,7 @@ class SignedDistanceField:
         x, y, z = as_point("p", p)
         out = np.empty(self.n_structures)
         u, v, w = _voxel_coordinates(self._voxel_from_patient, x, y, z)
-        field_values(self._values, self._layout, u, v, w, out)
+        field_values(self._values, self._layout_bytes, u, v, w, out)
         return out
 
     def distance_and_gradient(
@@ -303,7 +306,7 @@ class SignedDistanceField:
         x, y, z = as_point("p", p)
         g = np.empty(3)
         d = field_distance_gradient(
-            self._values, self._layout, self._voxel_from_patient, x, y, z, idx, bool(normalize), g
+            self._values, self._layout_bytes, self._voxel_from_patient, x, y, z, idx, bool(normalize), g
         )
         return float(d), g
 
@@ -317,7 +320,7 @@ class SignedDistanceField:
         x, y, z = as_point("p", p)
         d = np.empty(self.n_structures)
         g = np.empty(3)
-        n = query_fields(self._values, self._layout, self._voxel_from_patient, x, y, z, d, g)
+        n = query_fields(self._values, self._layout_bytes, self._voxel_from_patient, x, y, z, d, g)
         return d.tolist(), int(n), (float(g[0]), float(g[1]), float(g[2]))
 
     # -- batch queries ---------------------------------------------------
@@ -328,7 +331,7 @@ class SignedDistanceField:
         """
         pts = np.ascontiguousarray(as_finite_array("P", P, (None, 3)), dtype=np.float64)
         out = np.empty((pts.shape[0], self.n_structures))
-        query_batch(self._values, self._layout, self._voxel_from_patient, pts, out)
+        query_batch(self._values, self._layout_bytes, self._voxel_from_patient, pts, out)
         return out
 
     # -- updates (drilling) ----------------------------------------------

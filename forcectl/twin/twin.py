@@ -43,6 +43,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .._checks import check_positive, real_number
 from .._mapping import ReadOnlyMapping
+from .._records import record_bytes, records
 from ..classifier import ClassifierRule, StructureClassifier, classify_distances
 from ..config import StructureTable
 from ..errors import ConfigError, InputError
@@ -156,13 +157,14 @@ class DigitalTwin:
 
     def _pack(self) -> None:
         """The tick kernel's state arguments: the twin's record, then the parts' kernel state (see ``twin_tick``)."""
-        record = np.zeros(1, dtype=TWIN_DTYPE)
-        record[0]["patient_from_base"] = self._T[:3]
-        record[0]["burr_radius"] = self.burr_radius
-        record[0]["contact_bound"] = self._contact_bound
+        record = record_bytes(TWIN_DTYPE, 1)
+        rec = records(record, TWIN_DTYPE)[0]
+        rec["patient_from_base"] = self._T[:3]
+        rec["burr_radius"] = self.burr_radius
+        rec["contact_bound"] = self._contact_bound
         self._record = record
         query_record = record.copy()  # query(): the same kernel with the identity transform (exact)
-        query_record[0]["patient_from_base"] = np.eye(4)[:3]
+        records(query_record, TWIN_DTYPE)[0]["patient_from_base"] = np.eye(4)[:3]
         parts = (*self.fields.kernel_state, *self.burr.kernel_state, *self.classifier.kernel_state)
         self._tick_state = (record, *parts)
         self._query_state = (query_record, *parts)
@@ -201,15 +203,10 @@ class DigitalTwin:
 
     def base_to_patient(self, p_base: ArrayLike) -> NDArray[np.float64]:
         """Map a point from the robot base frame to the patient frame [m]."""
-        x, y, z = self._point("tip_position_base", p_base)
+        x, y, z = as_point("tip_position_base", p_base)
         return np.array(to_patient(self._record, x, y, z))
 
     # -- internals -----------------------------------------------------------
-    @staticmethod
-    def _point(signal: str, p: ArrayLike) -> tuple[float, float, float]:
-        x, y, z = as_point(signal, p)
-        return x, y, z
-
     def _inside_anatomy(self, signal: str, x: float, y: float, z: float) -> None:
         """Refuse a patient-frame point farther outside the volume than the widest field band.
 
@@ -257,11 +254,11 @@ class DigitalTwin:
         """
         n = self._n
         out = np.empty(n + 6)
-        closest, touched, removed, _, mask, op, cc, removals, injuries = twin_tick(
-            x, y, z, mode, F, not (refresh_due and self.burr.dirty), out, *state
+        closest, touched, removed, _, mask, op, cc, removals, injuries, dirty = twin_tick(
+            x, y, z, mode, F, refresh_due, out, *state
         )
         refreshed = False
-        if refresh_due and self.burr.dirty:  # query again on the refreshed fields, then finish and classify
+        if refresh_due and dirty:  # query again on the refreshed fields, then finish and classify
             closest, op, cc = self._refresh_and_classify(out, F, t, touched)
             refreshed = True
         out.setflags(write=False)  # the views below are read-only too
@@ -325,7 +322,7 @@ class DigitalTwin:
         Returns:
             The new :class:`TwinState`.
         """
-        x, y, z = self._point("tip_position_base", tip_position_base)
+        x, y, z = as_point("tip_position_base", tip_position_base)
         F = self._force(force_norm)
         tt = t if type(t) is float else real_number("t", t, "s")
         if not math.isfinite(tt):
@@ -356,7 +353,7 @@ class DigitalTwin:
                 point), lies outside the anatomy's volume by more than the widest
                 field band, or the force is not a finite number >= 0.
         """
-        p = self._point("tip_position_patient", tip_position_patient)
+        p = as_point("tip_position_patient", tip_position_patient)
         self._inside_anatomy("tip_position_patient", *p)
         F = self._force(force_norm)
         # the same kernel with the identity transform (exact), no removal, no refresh

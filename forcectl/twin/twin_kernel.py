@@ -7,6 +7,7 @@ One call of :func:`twin_tick` does steps 1-4 and 6 of
 :func:`~forcectl.classifier.classify_distances`), so each algorithm has one
 implementation. The twin's own constants are one :data:`TWIN_DTYPE` record;
 the parts' state is theirs (their ``kernel_state``), passed through unchanged.
+Records travel as their bytes and each kernel views them (:mod:`forcectl._records`).
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from numpy.typing import NDArray
 
 from .._jit import njit
 from ..classifier import classify_distances
-from .burr_kernel import burr_footprint
+from .burr_kernel import BURR_DTYPE, BURR_STRUCTURE_DTYPE, any_dirty, burr_footprint
 from .field_kernels import query_fields
 
 __all__ = ["TWIN_DTYPE", "finish_distances", "to_patient", "twin_tick"]
@@ -34,9 +35,9 @@ TWIN_DTYPE = np.dtype(
 
 
 @njit
-def to_patient(twin: NDArray[np.void], x: float, y: float, z: float) -> tuple[float, float, float]:
-    """``T_patient_from_base`` of the twin's record applied to the base-frame point (x, y, z) [m]."""
-    T = twin[0]["patient_from_base"]
+def to_patient(twin: NDArray[np.uint8], x: float, y: float, z: float) -> tuple[float, float, float]:
+    """``T_patient_from_base`` of the twin's record (as stored, bytes) applied to the base-frame point (x, y, z) [m]."""
+    T = twin.view(TWIN_DTYPE)[0]["patient_from_base"]
     return (
         T[0, 0] * x + T[0, 1] * y + T[0, 2] * z + T[0, 3],
         T[1, 0] * x + T[1, 1] * y + T[1, 2] * z + T[1, 3],
@@ -45,11 +46,12 @@ def to_patient(twin: NDArray[np.void], x: float, y: float, z: float) -> tuple[fl
 
 
 @njit
-def finish_distances(d: NDArray[np.float64], r: float, structures: NDArray[np.void], touched: int) -> None:
+def finish_distances(d: NDArray[np.float64], r: float, structures_bytes: NDArray[np.uint8], touched: int) -> None:
     """In place: distances from the burr surface (``phi - r``) [m], 0 at most for the structures the footprint covers.
 
-    ``structures``: the drilling model's per-structure records (their ``covered`` counts).
+    ``structures_bytes``: the drilling model's per-structure records as stored (their ``covered`` counts).
     """
+    structures = structures_bytes.view(BURR_STRUCTURE_DTYPE)
     for i in range(d.size):
         v = d[i] - r
         if touched > 0 and structures[i]["covered"] > 0 and v > 0.0:
@@ -64,22 +66,22 @@ def twin_tick(
     z: float,
     mode: int,
     F: float,
-    classify: bool,
+    refresh_due: bool,
     out: NDArray[np.float64],
-    twin: NDArray[np.void],
+    twin: NDArray[np.uint8],
     values: NDArray[np.float32],
-    layout: NDArray[np.void],
+    layout: NDArray[np.uint8],
     vfp: NDArray[np.float64],
-    burr: NDArray[np.void],
-    structures: NDArray[np.void],
-    stencil: NDArray[np.void],
+    burr: NDArray[np.uint8],
+    structures: NDArray[np.uint8],
+    stencil: NDArray[np.uint8],
     sid: NDArray[np.uint8],
     removed: NDArray[np.bool_],
     injured: NDArray[np.bool_],
     C: float,
-    rules: NDArray[np.void],
+    rules: NDArray[np.uint8],
     critical_first: bool,
-) -> tuple[int, int, int, int, int, int, int, int, int]:
+) -> tuple[int, int, int, int, int, int, int, int, int, bool]:
     """One twin update without the refresh: transform, field query, footprint, (finish, classification).
 
     ``x, y, z``: the tip in the robot base frame [m]; ``mode``: 0 no footprint,
@@ -92,7 +94,8 @@ def twin_tick(
     removed voxels, new injury, touched mask, operating index or -1,
     classifier's closest index or -1 without ``classify``).
     """
-    n = layout.shape[0]
+    n = out.size - 6
+    classify = not (refresh_due and any_dirty(structures))
     px, py, pz = to_patient(twin, x, y, z)
     out[n] = px
     out[n + 1] = py
@@ -103,7 +106,7 @@ def twin_tick(
     n_removed = 0
     n_injured = 0
     mask = 0
-    rec = twin[0]
+    rec = twin.view(TWIN_DTYPE)[0]
     if mode > 0 and d[closest] <= rec["contact_bound"]:
         touched, n_removed, n_injured, mask = burr_footprint(
             px, py, pz, burr, structures, stencil, sid, removed, injured, mode == 2
@@ -113,5 +116,6 @@ def twin_tick(
     if classify:
         finish_distances(d, rec["burr_radius"], structures, touched)
         op, cc, _ = classify_distances(d, F, C, rules, critical_first)
-    g = burr[0]
-    return closest, touched, n_removed, n_injured, mask, op, cc, g["removal_changes"], g["injury_changes"]
+    g = burr.view(BURR_DTYPE)[0]
+    dirty = any_dirty(structures)
+    return closest, touched, n_removed, n_injured, mask, op, cc, g["removal_changes"], g["injury_changes"], dirty
