@@ -167,7 +167,7 @@ def _true_operating(
     half_voxel: float,
     F: float,
     C: float,
-    rules: NDArray[np.void],
+    rules: NDArray[np.uint8],
     critical_first: bool,
 ) -> int:
     """Operating index (or -1) from the static centre distances ``d`` (overwritten with burr-surface distances)."""
