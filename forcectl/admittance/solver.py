@@ -199,7 +199,6 @@ class AdmittanceSolver:
         # buffers reused every tick: H, f, lower, upper, b = -(sigma G F_H), views of one array
         self._wsp = np.zeros(nv * nv + 3 * nv + 6)
         self._nv = nv
-        self._bind_views()
         self._x_scratch = np.empty(nv)
         # what the last solve enforced (for solve_result): status, relaxation, rows
         self._status = STATUS_SOLVED
@@ -213,26 +212,35 @@ class AdmittanceSolver:
         self._state = self._backend.state if isinstance(self._backend, BoxQPBackend) else np.zeros((2, nv))
         self._warm_up()
 
-    def _bind_views(self) -> None:
-        """H, f, lower, upper and b as views of the one workspace the kernel writes."""
+    # the kernel's workspace, by name (views made on use: nothing to re-point on a copy or pickle)
+    @property
+    def _H(self) -> NDArray[np.float64]:
+        """The QP's Hessian (nv, nv), as the last build wrote it."""
         nv = self._nv
-        o = nv * nv
-        self._H = self._wsp[:o].reshape(nv, nv)
-        self._f = self._wsp[o : o + nv]
-        self._lower = self._wsp[o + nv : o + 2 * nv]
-        self._upper = self._wsp[o + 2 * nv : o + 3 * nv]
-        self._b = self._wsp[o + 3 * nv :]
+        return self._wsp[: nv * nv].reshape(nv, nv)
 
-    def __getstate__(self) -> dict[str, Any]:
-        # the views are rebuilt on unpickling (a pickled view would become a detached copy)
-        state = dict(self.__dict__)
-        for name in ("_H", "_f", "_lower", "_upper", "_b"):
-            state.pop(name, None)
-        return state
+    @property
+    def _f(self) -> NDArray[np.float64]:
+        """The QP's linear term (nv,)."""
+        o = self._nv * self._nv
+        return self._wsp[o : o + self._nv]
 
-    def __setstate__(self, state: dict[str, Any]) -> None:
-        self.__dict__.update(state)
-        self._bind_views()
+    @property
+    def _lower(self) -> NDArray[np.float64]:
+        """The box's lower bound (nv,) [rad/s or m/s]."""
+        o = self._nv * self._nv + self._nv
+        return self._wsp[o : o + self._nv]
+
+    @property
+    def _upper(self) -> NDArray[np.float64]:
+        """The box's upper bound (nv,) [rad/s or m/s]."""
+        o = self._nv * self._nv + 2 * self._nv
+        return self._wsp[o : o + self._nv]
+
+    @property
+    def _b(self) -> NDArray[np.float64]:
+        """The target twist ``-(sigma G F_H)`` (6,)."""
+        return self._wsp[self._nv * self._nv + 3 * self._nv :]
 
     def _warm_up(self) -> None:
         """Load the compiled kernel now (numba's disk cache, a few ms) rather than on the first tick.

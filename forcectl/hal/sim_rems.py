@@ -62,30 +62,32 @@ class _Ring:
     snapshot refers to it): no copy and no ``setflags`` per snapshot.
     """
 
-    __slots__ = ("w", "r", "k")
+    __slots__ = ("w", "_r", "k")
 
     def __init__(self, n: int):
         self.w = np.zeros((_ROWS, 2, n))
-        self.r = self.w.view()
-        self.r.setflags(write=False)
+        self._r = self._view()
         self.k = 0
 
-    def __getstate__(self) -> tuple[NDArray[np.float64], int]:
-        # r is a view of w: a copy (pickle, deepcopy) would detach it, so it is rebuilt by __setstate__
-        return self.w, self.k
+    def _view(self) -> NDArray[np.float64]:
+        r = self.w.view()
+        r.setflags(write=False)
+        return r
 
-    def __setstate__(self, state: tuple[NDArray[np.float64], int]) -> None:
-        self.w, self.k = state
-        self.r = self.w.view()
-        self.r.setflags(write=False)
+    @property
+    def r(self) -> NDArray[np.float64]:
+        """The read-only view of the current block (made again when it is not one of ``w``: a copy, a new block)."""
+        r = self._r
+        if r.base is not self.w:
+            r = self._r = self._view()
+        return r
 
     def new_block(self) -> int:
         """Start a new block with the current row as row 0; returns 1, the next fresh row."""
         last = self.w[self.k]
         self.w = np.empty_like(self.w)
         self.w[0] = last
-        self.r = self.w.view()
-        self.r.setflags(write=False)
+        self._r = self._view()
         self.k = 0
         return 1
 
@@ -290,13 +292,6 @@ class SimulatedREMS(Robot):
         self._true: JointState | None = None  # true_state of the current step, built on demand
         self._last_command_t = float(t0)
 
-    def __getstate__(self) -> dict[str, Any]:
-        # the rings rebuild their read-only views themselves (_Ring.__setstate__); the cached
-        # true_state snapshot is rebuilt on demand from the copied ring
-        state = self.__dict__.copy()
-        state["_true"] = None
-        return state
-
     # ------------------------------------------------------------------ simulator side
     @property
     def encoder_noise(self) -> float:
@@ -330,8 +325,8 @@ class SimulatedREMS(Robot):
         A snapshot: the same object until the next :meth:`advance`.
         """
         js = self._true
-        if js is None:
-            X = self._X
+        X = self._X
+        if js is None or js.q.base is not X.w:  # a new step, or a copy's (its arrays are not its ring's)
             js = self._true = _joint_state(self._t, -1, X.r[X.k, 0], X.r[X.k, 1])
         return js
 

@@ -282,6 +282,13 @@ class FaultInjection:
             t += burst
 
 
+def _readonly(a: NDArray[np.float64]) -> NDArray[np.float64]:
+    """A read-only view of ``a`` (the sensor's state stays writable for its kernels)."""
+    v = a.view()
+    v.setflags(write=False)
+    return v
+
+
 def _channels(parameter: str, value: ArrayLike, *, allow_zero: bool = True) -> NDArray[np.float64]:
     arr = np.asarray(value, dtype=np.float64)
     if arr.ndim == 0:
@@ -353,7 +360,6 @@ class SimulatedForceSensor(ForceSensor):
             raise ConfigError("tare_samples", tare_samples, "must be >= 1")
         self._rng = np.random.default_rng(seed)
         self._S = S = np.zeros((_HIST + int(tare_samples), 6))
-        self._bind()
         if bias is None:
             S[_BIAS] = self._rng.standard_normal(6) * _channels("bias_std", bias_std)
         else:
@@ -380,55 +386,42 @@ class SimulatedForceSensor(ForceSensor):
         self.n_measured = 0
         self.n_dropped = 0
 
-    _VIEWS = ("_truth", "_bias", "_w")
-
-    def _bind(self) -> None:
-        """The rows of the state array ``S`` the methods write through (views of ``S``)."""
-        S = self._S
-        self._truth, self._bias, self._w = S[_TRUTH], S[_BIAS], S[_RAW]
-
-    def __getstate__(self) -> dict[str, object]:
-        # the views of S do not survive pickling or deepcopy as views: rebuilt by __setstate__
-        return {k: v for k, v in self.__dict__.items() if k not in self._VIEWS}
-
-    def __setstate__(self, state: dict[str, object]) -> None:
-        self.__dict__.update(state)
-        self._bind()
-        for name in ("_range", "_noise_std", "_resolution", "_bias_drift"):  # read-only, as handed out
-            getattr(self, name).setflags(write=False)
-
     # ------------------------------------------------------------------ properties
+    @property
+    def calibrated_range(self) -> NDArray[np.float64]:
+        """Full-scale range per channel [N, N, N, N*m, N*m, N*m] (read-only (6,))."""
+        return _readonly(self._range)
+
     @property
     def noise_std(self) -> NDArray[np.float64]:
         """White noise standard deviation per channel [N, N*m] (read-only (6,); assignable)."""
-        return self._noise_std
+        return _readonly(self._S[_NOISE])
 
     @noise_std.setter
     def noise_std(self, value: ArrayLike) -> None:
-        self._noise_std = _channels("noise_std", value)
-        self._S[_NOISE] = self._noise_std
-        self._S[_META, 3] = float(np.any(self._noise_std > 0))  # any noise: the kernel draws 6 normals
+        noise = _channels("noise_std", value)
+        self._S[_NOISE] = noise
+        self._S[_META, 3] = float(np.any(noise > 0))  # any noise: the kernel draws 6 normals
 
     @property
     def resolution(self) -> NDArray[np.float64]:
         """Quantisation step per channel [N, N*m] (read-only (6,); assignable)."""
-        return self._resolution
+        return _readonly(self._S[_RES])
 
     @resolution.setter
     def resolution(self, value: ArrayLike) -> None:
-        self._resolution = _channels("resolution", value)
-        self._S[_RES] = self._resolution
+        self._S[_RES] = _channels("resolution", value)
 
     @property
     def bias_drift(self) -> NDArray[np.float64]:
         """Random-walk intensity of the bias per channel [unit/sqrt(s)] (read-only (6,); assignable)."""
-        return self._bias_drift
+        return _readonly(self._S[_DRIFT])
 
     @bias_drift.setter
     def bias_drift(self, value: ArrayLike) -> None:
-        self._bias_drift = _channels("bias_drift", value)
-        self._S[_DRIFT] = self._bias_drift
-        self._S[_META, 2] = float(np.any(self._bias_drift > 0))  # any drift: the bias walk draws 6 normals
+        drift = _channels("bias_drift", value)
+        self._S[_DRIFT] = drift
+        self._S[_META, 2] = float(np.any(drift > 0))  # any drift: the bias walk draws 6 normals
 
     @property
     def saturation_fraction(self) -> float:
@@ -438,8 +431,7 @@ class SimulatedForceSensor(ForceSensor):
     @saturation_fraction.setter
     def saturation_fraction(self, value: float) -> None:
         self._saturation_fraction = check_positive("saturation_fraction", value)
-        self._sat_level = self._range * self._saturation_fraction
-        self._S[_SAT] = self._sat_level
+        self._S[_SAT] = self._range * self._saturation_fraction
 
     @property
     def is_tared(self) -> bool:
@@ -454,7 +446,7 @@ class SimulatedForceSensor(ForceSensor):
     @property
     def bias(self) -> NDArray[np.float64]:
         """The current true bias (6,) [N, N*m] (simulation truth, a copy)."""
-        return self._bias.copy()
+        return self._S[_BIAS].copy()
 
     @property
     def tare_offset(self) -> NDArray[np.float64]:
@@ -491,9 +483,9 @@ class SimulatedForceSensor(ForceSensor):
             type(wrench) is np.ndarray
             and wrench.shape == (6,)
             and wrench.dtype == np.float64
-            and _copy_if_finite(wrench, self._truth)
+            and _copy_if_finite(wrench, self._S[_TRUTH])
         ):
-            self._truth[:] = as_finite_vector(f"{self._name}.truth", wrench, 6)
+            self._S[_TRUTH] = as_finite_vector(f"{self._name}.truth", wrench, 6)
         self._truth_t = tt
         while self._next_t <= tt + _EPS_T:
             self._measure(self._next_t)
@@ -526,7 +518,7 @@ class SimulatedForceSensor(ForceSensor):
         hist = self._S[_HIST:]
         rows = np.arange(nxt - filled, nxt) % hist.shape[0]  # oldest first
         raw = np.mean(hist[rows], axis=0)
-        if np.any(np.abs(raw) >= self._sat_level):
+        if np.any(np.abs(raw) >= self._S[_SAT]):
             raise SensorFault(self._name, "cannot tare while the load saturates the sensor", STATUS_SATURATED)
         self._S[_TARE] = raw
         self._tared = True
@@ -559,7 +551,7 @@ class SimulatedForceSensor(ForceSensor):
             status = STATUS_OK
         else:
             zi = sensor_measure_raw(self._S, z, zi, dt)
-            status, stuck, lost, nonfinite = self._apply_faults(active, tk, self._w, lost)
+            status, stuck, lost, nonfinite = self._apply_faults(active, tk, self._S[_RAW], lost)
             sat = sensor_measure_finish(self._S, out)
             for element, value in nonfinite:
                 if element is None:

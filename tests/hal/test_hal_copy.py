@@ -1,8 +1,8 @@
-"""Pickle and deepcopy of the HAL classes that keep NumPy views into a state array.
+"""Pickle and deepcopy of the HAL classes whose kernels write a state array.
 
-A copy must rebuild those views (a plain copy turns them into detached arrays);
-after a copy the original and the copy run independently and each gives what an
-uncopied object driven the same way gives.
+The default copy (no ``__setstate__``): after a copy the original and the copy
+run independently, each gives what an uncopied object driven the same way gives,
+and what they hand out stays read-only.
 """
 
 import copy
@@ -43,8 +43,9 @@ def test_robot_copy_keeps_working_independently(how):
     _drive_robot(a, 0, 100)
     assert a.true_state.seq == -1  # a cached snapshot exists when copying
     b = COPIES[how](a)
-    assert not b.true_q.flags.writeable
+    assert not b.true_q.flags.writeable and not b.true_state.q.flags.writeable
     np.testing.assert_array_equal(b.true_q, a.true_q)
+    np.testing.assert_array_equal(b.true_state.dq, a.true_state.dq)
     r_ref = _drive_robot(ref, 100, 700)  # past the end of the 256-row ring blocks
     r_b = _drive_robot(b, 100, 700)  # the copy first, then the original: they share nothing
     r_a = _drive_robot(a, 100, 700)
@@ -73,6 +74,8 @@ def test_sensor_copy_keeps_working_independently(how, cls):
     _drive_sensor(a, 0, 50)
     b = COPIES[how](a)
     assert not b.noise_std.flags.writeable and not b.bias_drift.flags.writeable
+    assert not b.resolution.flags.writeable and not b.calibrated_range.flags.writeable
+    np.testing.assert_array_equal(b.calibrated_range, a.calibrated_range)
     np.testing.assert_array_equal(b.bias, a.bias)
     r_ref = _drive_sensor(ref, 50, 400)
     r_b = _drive_sensor(b, 50, 400)
