@@ -224,7 +224,7 @@ def test_interpreted_kernel_gives_the_same_results():
 
 @pytest.mark.parametrize("how", ["pickle", "deepcopy"])
 def test_a_copied_world_steps_like_the_original(how):
-    """The state views are rebuilt on the copy's own buffer: the copy and the original evolve alike, apart."""
+    """The default copy: the state views are made anew on the copy's own buffer; both evolve alike, apart."""
     import copy
     import pickle
 
@@ -238,6 +238,8 @@ def test_a_copied_world_steps_like_the_original(how):
         c1 = w.step_unchecked((k + 1) * 1e-3, 1e-3, pts[k], True)
         c2 = w2.step_unchecked((k + 1) * 1e-3, 1e-3, pts[k], True)
         assert c1 is not c2 and c1.normal_force == c2.normal_force and np.array_equal(c1.force, c2.force)
+    assert w2.step_unchecked(1.001, 1e-3, pts[999], True) is c2  # the copy's views were made once, on first use
+    assert w.step_unchecked(1.001, 1e-3, pts[999], True) is c1
     assert w.state() == w2.state() and w.state().injury_voxels["facial_nerve"] > 0
     assert np.array_equal(w.remaining_fraction(), w2.remaining_fraction())
     assert np.array_equal(w.injury_counts, w2.injury_counts) and np.array_equal(
