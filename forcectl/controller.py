@@ -7,7 +7,7 @@ Per tick (the only place that knows this order)::
                   status words, hard force limit)
     twin.update(tip, |F_T|, t) or distances      -> operating structure, U
     GainSchedule.update(|F_T|, U, t)             -> sigma (held at 1.0 when assist=False)
-    fixtures.rows(twin state, J)                 -> virtual-fixture rows A dq >= b (twin only)
+    fixtures.rows(twin state, J, F_T)            -> virtual-fixture rows A dq >= b (twin only)
     AdmittanceSolver.solve(q, F_H, sigma, dt,    -> dq within the joint bounds and the safety
         dq_lower, dq_upper = safety window,          layer's acceleration / braking window and
         A_ineq, b_ineq = fixture rows)               the fixtures' approach-velocity bounds
@@ -496,7 +496,7 @@ class SituationalAwareController:
             # safety: the QP gets the acceleration / braking window as extra joint bounds
             A_f, b_f = (None, None)
             if self.fixtures is not None and twin_state is not None:
-                A_f, b_f = self.fixtures.rows(twin_state, J) or (None, None)
+                A_f, b_f = self.fixtures.rows(twin_state, J, chk.F_T) or (None, None)
             solver = self.solver
             if type(solver) is self._solver_type:  # the validated hot path (a replaced solver gets solve())
                 dq_des = solver.solve_unchecked(qv, fh, sigma, self.dt, chk.dq_lower, chk.dq_upper, J, A_f, b_f)

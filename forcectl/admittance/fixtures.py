@@ -30,10 +30,35 @@ this cannot happen inside the activation distance away from such cells.
 
 Bone is not fixtured: removing bone opens the way, the critical structure's
 fixture stays (critical fields are never drilled).
+
+The feed row. Near a critical structure the forces above its safety limit do
+not come from approaching it: they come from cutting the bone over it, along
+its surface (the burr's feed into that bone), which the distance row leaves
+free. So while a structure with a fixture is the operating structure (the
+classifier's: within its margin, in contact) a second kind of row bounds the
+feed along the measured tool-tissue force ``F_T`` (the force of the tissue on
+the tool points out of the material)::
+
+    f^T J_p dq >= -g_n max(L_n - |F_T|, 0),      f = F_T / |F_T|
+
+with ``L_n`` the structure's safety limit (lambda_n + the table's safety margin)
+[N] and ``g_n`` [m/(s*N)] its feed gain (``Structure.fixture_feed_gain``). The feed
+into the material shrinks as the force approaches the limit and stops at it;
+moving back out, and along the cut, is free. Above the limit the row asks for
+no retreat (the bone being removed lowers the force; a demanded retreat lost
+the contact and came back at the hand's speed, measured worse), so ``dq = 0``
+always satisfies it and it never needs the solver's relaxation. In steady
+drilling, where the force is the feed times the bone's hardness over the removal
+coefficient (``F = v H / k``), the bound holds the force at
+``L_n a / (1 + a)`` with ``a = g_n H / k``: below the limit for every bone. What
+it does not bound: a contact made at free-motion speed overshoots until the
+sensor reports it (one sensor period or two), and the row is absent without
+contact (``|F_T| <= C``: no direction to bound).
 """
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -45,7 +70,7 @@ from ..errors import ConfigError
 if TYPE_CHECKING:
     from ..twin import DigitalTwin, TwinState
 
-__all__ = ["VirtualFixtures", "fixture_rows", "fixtures_for"]
+__all__ = ["VirtualFixtures", "feed_row", "fixture_rows", "fixtures_for"]
 
 
 def fixture_rows(
@@ -69,6 +94,22 @@ def fixture_rows(
     return A, b
 
 
+def feed_row(
+    F_T: NDArray[np.float64], J: NDArray[np.float64], gain: float, limit: float, force_norm: float
+) -> tuple[NDArray[np.float64], float]:
+    """The feed row ``a dq >= b``: ``a = f^T J_p`` (nv,), ``b = -gain max(limit - force_norm, 0)``.
+
+    Args:
+        F_T: The direction of the tool-tissue force on the tool (3,), base axes (normalised here).
+        J: Tool-tip Jacobian (6, nv), linear rows first.
+        gain: g_n [m/(s*N)].
+        limit: L_n [N], the structure's safety limit.
+        force_norm: |F_T| [N] of this tick.
+    """
+    f = F_T / math.sqrt(float(F_T @ F_T))
+    return f @ J[:3], -gain * max(limit - force_norm, 0.0)
+
+
 class VirtualFixtures:
     """The forbidden-region rows of the structures with a fixture, for one digital twin.
 
@@ -83,13 +124,15 @@ class VirtualFixtures:
 
     Attributes:
         names: Structures with a fixture, table order.
-        active: Structures whose row was in the last :meth:`rows` result.
+        active: Structures whose distance row was in the last :meth:`rows` result.
+        feed: The structure whose feed row was in the last :meth:`rows` result, or None.
     """
 
     def __init__(self, table: StructureTable, twin: DigitalTwin):
         if table.names != twin.names:
             raise ConfigError("table", table.names, f"must name the twin's structures in order {twin.names}")
         self.twin = twin
+        self._names = table.names
         idx = np.flatnonzero(table.fixture_mask)
         self._idx = [int(i) for i in idx]
         self.names: tuple[str, ...] = tuple(table.names[i] for i in self._idx)
@@ -97,6 +140,10 @@ class VirtualFixtures:
         self._act = np.array([x.fixture_activation_distance for x in s])
         self._safe = np.array([x.fixture_safety_distance for x in s])
         self._gain = np.array([x.fixture_gain for x in s])
+        # the feed row: per table index, its gain and safety limit (structures with a fixture only)
+        limits = table.safety_limits
+        self._feed = {i: (x.fixture_feed_gain, float(limits[i])) for i, x in zip(self._idx, s, strict=True)}
+        self.feed: str | None = None
         bands = twin.fields.bands
         for k, i in enumerate(self._idx):
             reach = self._act[k] + twin.burr_radius
@@ -112,12 +159,17 @@ class VirtualFixtures:
     def __repr__(self) -> str:
         return f"VirtualFixtures({list(self.names)})"
 
-    def rows(self, state: TwinState, J: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+    def rows(
+        self, state: TwinState, J: NDArray[np.float64], F_T: NDArray[np.float64] | None = None
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
         """The rows ``A dq >= b`` of this tick, or None when no fixture is active.
 
         Args:
-            state: The twin's state of this tick (distances, tip in the patient frame).
+            state: The twin's state of this tick (distances, tip in the patient
+                frame, the classification that names the operating structure).
             J: Tool-tip Jacobian (6, nv) at the measured q.
+            F_T: The tool-tissue force on the tool (3,) [N], base axes, finite;
+                None: no feed row (the distance rows only).
         """
         d = state.distances
         hits: list[int] = []
@@ -130,12 +182,33 @@ class VirtualFixtures:
                 continue
             hits.append(k)
             normals.append(sn[1])
-        if not hits:
-            self.active = ()
-            return None
         self.active = tuple(self.names[k] for k in hits)
+        feed = self._feed_row(state, J, F_T) if F_T is not None else None
+        if not hits:
+            if feed is None:
+                return None
+            return feed[0][None, :], np.array([feed[1]])
         dist = np.array([d[self._idx[k]] for k in hits])
-        return fixture_rows(dist, np.array(normals), J, self._gain[hits], self._safe[hits])
+        A, b = fixture_rows(dist, np.array(normals), J, self._gain[hits], self._safe[hits])
+        if feed is None:
+            return A, b
+        return np.vstack([A, feed[0]]), np.append(b, feed[1])
+
+    def _feed_row(
+        self, state: TwinState, J: NDArray[np.float64], F_T: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], float] | None:
+        """The feed row of the operating structure when it has one and there is contact, else None; sets :attr:`feed`."""
+        cls = state.classification
+        i = cls.operating_index
+        fn = math.sqrt(float(F_T @ F_T))
+        self.feed = None
+        if i is None or i not in self._feed or not cls.in_contact or not fn > 0.0:
+            return None
+        gain, limit = self._feed[i]
+        if gain == 0.0:
+            return None
+        self.feed = self._names[i]
+        return feed_row(F_T, J, gain, limit, fn)
 
 
 def fixtures_for(table: StructureTable, twin: DigitalTwin | None, enabled: bool | None) -> VirtualFixtures | None:
