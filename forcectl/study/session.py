@@ -55,6 +55,9 @@ class SessionOutcome:
             function reported it (the world's truth), empty when it did not;
             a reused recording gets it from its sidecar (:func:`volume_sidecar`)
             when the run that made it wrote one.
+        removed_near_mm3: Bone removed within each critical structure's margin [mm^3]
+            (the world's truth, :func:`forcectl.sim.coverage.removed_near`), empty
+            when the session function did not report it or the recording was reused.
     """
 
     spec: SessionSpec
@@ -68,6 +71,7 @@ class SessionOutcome:
     min_distance_m: dict[str, float] = field(default_factory=dict)
     margin_penetration_m: dict[str, float] = field(default_factory=dict)
     removed_volume_mm3: dict[str, float] = field(default_factory=dict)
+    removed_near_mm3: dict[str, float] = field(default_factory=dict)
 
 
 def fault_counts(ticks: Any) -> tuple[int, int]:
@@ -237,6 +241,7 @@ def run_session_spec(
         path = folder / f"{spec.key}.mcap"
         rec = _reusable(path, spec, anatomy) if reuse and out_dir is not None else None
         removed: dict[str, float] = {}
+        near: dict[str, float] = {}
         if rec is None:
             with atomic_output(path) as tmp:
                 res = fn(
@@ -248,6 +253,7 @@ def run_session_spec(
                     **_session_kwargs(fn, spec, table),
                 )
             removed = {str(k): float(v) for k, v in dict(getattr(res, "removed_volume_mm3", None) or {}).items()}
+            near = {str(k): float(v) for k, v in dict(getattr(res, "removed_near_mm3", None) or {}).items()}
             rec = read_recording(path)
             if out_dir is not None:
                 _write_volume(path, spec, removed)
@@ -282,6 +288,7 @@ def run_session_spec(
         min_distance_m=closest,
         margin_penetration_m=penetration,
         removed_volume_mm3=removed,
+        removed_near_mm3=near,
     )
 
 
