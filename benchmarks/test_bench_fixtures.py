@@ -13,6 +13,13 @@ fixture rows ``n^T J_p dq >= -k (d - d_safe)`` (random unit normals, d in
 Before timing, each variant's dq is checked on all 64 ticks against the
 boxqp result (1e-9 for DAQP, 1e-6 for OSQP) and its KKT residual (NNLS
 multipliers on the active set) recorded in ``extra_info``.
+
+The fixtures' cost in the controller tick (group ``controller tick with the
+twin, fixtures``): ``SituationalAwareController.step`` on the phantom's twin with
+the burr 0.8 mm from the tegmen, the hand pushing towards it and |F_T| = 0.9 N,
+so the tegmen's distance row and its feed row are both in the QP (``on``),
+against the same tick with ``fixtures=False`` (``off``).
+
 Run: ``python -m pytest benchmarks/test_bench_fixtures.py --benchmark-enable -q``.
 """
 
@@ -25,6 +32,10 @@ import pytest
 from scipy.optimize import nnls
 
 from forcectl.admittance import AdmittanceSolver, RobotModel
+from forcectl.controller import SituationalAwareController
+from forcectl.sim.plan import DrillingPlan
+from forcectl.twin import DigitalTwin
+from forcectl.twin.phantom import temporal_bone_phantom
 
 DT = 0.002
 SIGMA = 1.7
@@ -101,3 +112,46 @@ def test_bench_fixture_solve(benchmark, rems, variant):
             return solver.solve_unchecked(q, F, SIGMA, DT, None, None, J)
 
     benchmark(tick)
+
+
+@pytest.fixture(scope="module")
+def near_tegmen(rems):
+    """The phantom, a registration putting the REMS neutral tip 0.8 mm from the tegmen, and the tegmen's normal."""
+    ph = temporal_bone_phantom(seed=0)
+    plan = DrillingPlan.from_anatomy(ph, burr_radius=1e-3)
+    probe = DigitalTwin(ph, burr_radius=1e-3)
+    i = ph.structures.names.index("tegmen")
+    region = next(r for r in plan.regions if r.structure == "tegmen")
+    d = np.array([probe.fields.distances(w)[i] - 1e-3 for w in region.waypoints])
+    target = region.waypoints[int(np.argmin(np.abs(d - 0.8e-3)))]
+    p0 = rems.tool_pose(np.array(rems.q_neutral))[0]
+    T = np.eye(4)
+    T[:3, 3] = target - p0
+    _d, n = DigitalTwin(ph, registration=T, burr_radius=1e-3).surface_normal(i, target)
+    return ph, T, n
+
+
+@pytest.mark.parametrize("fixtures", ["off", "on"])
+def test_bench_tick_with_fixtures(benchmark, rems, near_tegmen, fixtures):
+    ph, T, n = near_tegmen
+    twin = DigitalTwin(ph, registration=T, burr_radius=1e-3)
+    ctl = SituationalAwareController(rems, twin=twin, dt=DT, fixtures=fixtures == "on")
+    q = np.array(rems.q_neutral, dtype=np.float64)
+    ctl.engage(0.0, q)
+    F_H = np.concatenate([-2.0 * n, np.zeros(3)])  # towards the tegmen
+    F_T = 0.9 * np.array([0.6, 0.0, 0.8])  # in contact: the tegmen is the operating structure
+    t = [0.0]
+
+    def tick():
+        t[0] += DT
+        return ctl.step(t[0], q, F_H, F_T)
+
+    for _ in range(200):  # load every compiled kernel first
+        tick()
+    benchmark.group = "controller tick with the twin, fixtures"
+    res = benchmark(tick)
+    assert res.fault is None and res.operating == "tegmen"
+    if fixtures == "on":
+        assert ctl.fixtures is not None and ctl.fixtures.active == ("tegmen",) and ctl.fixtures.feed == "tegmen"
+    else:
+        assert ctl.fixtures is None
