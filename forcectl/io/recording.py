@@ -195,7 +195,7 @@ class SessionRecorder:
             the metadata gets its name as ``"robot"`` (see :func:`robot_name`).
         bone: The drilled bone's surface for the scene (``"foxglove"`` only): an object with
             ``names``, ``meshes()``, ``submit(tips, force_norm, drill_on)``, ``request(t)``,
-            ``set_encoder(fn)``, ``encoded()`` and ``finish(t)``, as
+            ``set_encoder(fn)``, ``encoded()``, ``finish(t)`` and ``close()``, as
             :class:`forcectl.view.drilled.DrilledBone`; its surface is re-published at
             ``bone_rate_hz`` of recorded time on ``/forcectl/scene/anatomy`` while it is drilled.
         bone_rate_hz: Most bone surface updates per second of recorded time [Hz].
@@ -605,6 +605,7 @@ class SessionRecorder:
             self._emit_batch()
             if self._bone is not None and self._scene is not None:  # the bone as it was left
                 self._bone.finish(max(self._last_t, 0.0))
+                self._bone.close()
                 last = self._bone.encoded()
                 if last:
                     self._writer.write_chunk(self._bone_updates(last))

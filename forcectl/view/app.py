@@ -388,9 +388,11 @@ class SessionView:
         self.render()
 
     def close(self) -> None:
-        """Stop the render thread and the server."""
+        """Stop the render thread, the bone's thread and the server."""
         self._stop.set()
         self._thread.join(timeout=2.0)
+        if self.carver is not None:
+            self.carver.close()
         self.server.stop()
 
 

@@ -233,6 +233,8 @@ class DrilledBone:
     def _work(self) -> None:
         while True:
             kind, arg = self._jobs.get()
+            if kind == "stop":
+                return
             try:
                 if kind == "carve":
                     self.carve(*arg)
@@ -274,6 +276,13 @@ class DrilledBone:
         with self._lock:
             out, self._encoded, self._results = self._encoded, [], []
         return out
+
+    def close(self) -> None:
+        """End the bone's thread (after the jobs handed over before); carving and meshing go on in the caller's."""
+        if self._thread is not None:
+            self._jobs.put(("stop", None))
+            self._thread.join()
+            self._thread = None
 
     def finish(self, t: float) -> list[tuple[float, list[StructureMesh]]]:
         """Carve and re-mesh everything handed over (what is left stamped ``t`` [s]); every pending update."""

@@ -55,6 +55,9 @@ def test_carving_matches_the_views_carver_and_remeshes_only_touched_tiles(phanto
         chunked.submit(tips[a : a + 7], force[a : a + 7], drill[a : a + 7])
     chunked.finish(0.0)
     assert np.array_equal(chunked.removed, carver.removed)
+    thread = chunked._thread  # noqa: SLF001 - the bone's thread ends on close
+    chunked.close()
+    assert thread is not None and not thread.is_alive()
     assert bone.request(1.5)
     (t, meshes), *rest = bone.finish(2.0)
     assert t == 1.5 and not rest
