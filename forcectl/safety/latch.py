@@ -5,20 +5,56 @@ the *first* fault (later ones while latched are counted, not reported over
 it), with a copy of the last ``history_length`` tick records (oldest first)
 attached as ``SafetyFault.history``. Only :meth:`FaultLatch.clear` leaves the
 state; the supervisor calls it from an explicit reset once the cause is gone.
+
+The ring is one array of :func:`ring_dtype` records (named fields, units
+below), written in place by :meth:`FaultLatch.record` and by the supervisor's
+finish kernel (:func:`forcectl.safety.command.finish_tick`, at
+:attr:`FaultLatch.head`, followed by :meth:`FaultLatch.advance`).
 """
 
 from __future__ import annotations
 
+import functools
+from enum import IntEnum
 from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
-from ..errors import ConfigError, SafetyFault
-from . import _kernels as K
+from ..errors import SafetyFault
 from .limiter import DESCRIPTIONS
 
-__all__ = ["FaultLatch", "TickRecord"]
+__all__ = ["FaultLatch", "RowFlag", "TickRecord", "ring_dtype"]
+
+
+class RowFlag(IntEnum):
+    """What a ring row holds (bits of its ``flags`` field)."""
+
+    Q = 1  # q is recorded
+    F_H = 2  # F_H is recorded
+    F_T = 4  # F_T is recorded
+    DQ_DES = 8  # the admittance command is recorded
+    STOPPED = 16  # the tick commanded a stop
+    EVENT = 32  # the row's event is a text of its own (else: the description of its limit flags)
+
+
+@functools.cache
+def ring_dtype(nv: int) -> np.dtype[Any]:
+    """One ring row for ``nv`` joints (the same dtype object for the same nv)."""
+    return np.dtype(
+        [
+            ("t", np.float64),  # tick time [s]
+            ("q", np.float64, (nv,)),  # measured joint positions [unit]
+            ("F_H", np.float64, (6,)),  # hand wrench [N, N*m]
+            ("F_T", np.float64, (3,)),  # tool-tissue force [N]
+            ("dq_des", np.float64, (nv,)),  # the admittance command before limiting [unit/s]
+            ("dq", np.float64, (nv,)),  # the command sent [unit/s]
+            ("sigma", np.float64),  # the gain used (nan: not computed)
+            ("flags", np.int64),  # RowFlag bits
+            ("limit_flags", np.int64),  # the limiter's LimitFlag bits of the tick
+        ],
+        align=True,
+    )
 
 
 class TickRecord(NamedTuple):
@@ -50,43 +86,30 @@ class TickRecord(NamedTuple):
 class FaultLatch:
     """Holds at most one latched :class:`SafetyFault` and the recent tick history.
 
-    The ring buffer is a preallocated array, one row per tick (layout in
-    :mod:`forcectl.safety._kernels`); :class:`TickRecord` s are built from it
-    only when asked for (:attr:`history`, a trip). It has one row more than
-    ``history_length``: the row at :attr:`head` is the tick being written (the
-    supervisor's tick kernels fill it in place and move the ring on, or
-    :meth:`commit` closes it), never part of the history.
+    The ring buffer (:attr:`ring`) is a preallocated array of
+    :func:`ring_dtype` records, one per tick; :class:`TickRecord` s are built
+    from it only when asked for (:attr:`history`, a trip). It has one row more
+    than ``history_length``: the row at :attr:`head` is the tick being written
+    (the supervisor's finish kernel fills it in place and calls :meth:`advance`,
+    or :meth:`record` writes it), never part of the history.
 
     Args:
         history_length: Ticks kept in the ring buffer (default 50).
         nv: Joints per record (None: taken from the first record).
-        rows: Optional float64 array (history_length + 1, ``ring_width(nv)``)
-            to keep the ring in, and ``counters`` (2,): head and count; the
-            supervisor passes views of its state buffer.
     """
 
-    def __init__(
-        self,
-        history_length: int = 50,
-        nv: int | None = None,
-        *,
-        rows: NDArray[np.float64] | None = None,
-        counters: NDArray[np.float64] | None = None,
-    ):
+    def __init__(self, history_length: int = 50, nv: int | None = None):
         self._n = int(history_length)
         self._slots = self._n + 1
         self._nv = 0
-        self.rows = np.zeros((self._slots, 0))
+        #: The ring rows (a :func:`ring_dtype` array of history_length + 1 rows; empty before nv is known).
+        self.ring = np.zeros(0, dtype=ring_dtype(0))
         if nv is not None:
             self._allocate(int(nv))
-            if rows is not None:
-                if rows.shape != self.rows.shape or rows.dtype != np.float64:
-                    raise ConfigError("rows", rows.shape, f"expected a float64 array of shape {self.rows.shape}")
-                self.rows = rows
-        self._ctr = np.zeros(2) if counters is None else counters
-        if self._ctr.shape != (2,) or self._ctr.dtype != np.float64:
-            raise ConfigError("counters", self._ctr.shape, "expected a float64 array of 2 elements")
-        self._ctr[:] = 0.0
+        #: Index of the ring row being written.
+        self.head = 0
+        #: Rows of history in the ring (at most history_length).
+        self.count = 0
         self._events = [""] * self._slots
         self._fault: SafetyFault | None = None
         self._pending = False
@@ -94,12 +117,7 @@ class FaultLatch:
 
     def _allocate(self, nv: int) -> None:
         self._nv = nv
-        self.rows = np.zeros((self._slots, K.ring_width(nv)))
-
-    @property
-    def head(self) -> int:
-        """Index of the ring row being written."""
-        return int(self._ctr[0])
+        self.ring = np.zeros(self._slots, dtype=ring_dtype(nv))
 
     @property
     def fault(self) -> SafetyFault | None:
@@ -118,33 +136,32 @@ class FaultLatch:
         the fault's history too, so the history ends with the faulting tick.
         """
         dq = np.asarray(rec.dq, dtype=np.float64).reshape(-1)
-        if self.rows.shape[1] == 0:
+        if self._nv == 0:
             self._allocate(dq.size)
-        nv = self._nv
-        row = self.rows[self.head]
-        row[0] = rec.t
-        flags = K.R_STOPPED if rec.stopped else 0
-        for col, x, n, bit in (
-            (1, rec.q, nv, K.R_Q),
-            (1 + nv, rec.F_H, 6, K.R_FH),
-            (7 + nv, rec.F_T, 3, K.R_FT),
-            (10 + nv, rec.dq_des, nv, K.R_DQDES),
+        row = self.ring[self.head]
+        row["t"] = rec.t
+        flags = RowFlag.STOPPED if rec.stopped else 0
+        for name, x, bit in (
+            ("q", rec.q, RowFlag.Q),
+            ("F_H", rec.F_H, RowFlag.F_H),
+            ("F_T", rec.F_T, RowFlag.F_T),
+            ("dq_des", rec.dq_des, RowFlag.DQ_DES),
         ):
             if x is not None:
-                row[col : col + n] = x
+                row[name] = x
                 flags |= bit
-        row[10 + 2 * nv : 10 + 3 * nv] = dq
-        row[10 + 3 * nv] = rec.sigma
-        row[-1] = flags
-        self.commit(rec.event)
+        row["dq"] = dq
+        row["sigma"] = rec.sigma
+        row["flags"] = flags | RowFlag.EVENT
+        row["limit_flags"] = 0
+        self._events[self.head] = rec.event
+        self.advance()
 
-    def commit(self, event: str) -> None:
-        """Close the row at :attr:`head` (written in place) with its event text; the ring moves on."""
-        h = self.head
-        self._events[h] = event
-        row = self.rows[h]
-        row[-1] = int(row[-1]) | K.R_EVENT
-        K.advance(self._ctr, self._slots)
+    def advance(self) -> None:
+        """Close the row at :attr:`head` (written in place): the ring moves on."""
+        self.head = (self.head + 1) % self._slots
+        if self.count < self._n:
+            self.count += 1
         if self._pending:
             if self._fault is not None:
                 self._fault.history = self.history
@@ -153,27 +170,24 @@ class FaultLatch:
     @property
     def history(self) -> tuple[TickRecord, ...]:
         """The ring buffer, oldest first."""
-        nv = self._nv
         out = []
-        count = int(self._ctr[1])
-        head = self.head
-        for k in range(count):
-            i = (head - count + k) % self._slots
-            row = self.rows[i]
-            flags = int(row[-1])
-            dq = row[10 + 2 * nv : 10 + 3 * nv].copy()
+        for k in range(self.count):
+            i = (self.head - self.count + k) % self._slots
+            row = self.ring[i]
+            flags = int(row["flags"])
+            dq = row["dq"].copy()
             dq.flags.writeable = False
-            event = self._events[i] if flags & K.R_EVENT else DESCRIPTIONS[(flags >> K.R_LIM_SHIFT) & 15]
+            event = self._events[i] if flags & RowFlag.EVENT else DESCRIPTIONS[int(row["limit_flags"])]
             out.append(
                 TickRecord(
-                    float(row[0]),
-                    row[1 : 1 + nv].copy() if flags & K.R_Q else None,
-                    row[1 + nv : 7 + nv].copy() if flags & K.R_FH else None,
-                    row[7 + nv : 10 + nv].copy() if flags & K.R_FT else None,
-                    row[10 + nv : 10 + 2 * nv].copy() if flags & K.R_DQDES else None,
+                    float(row["t"]),
+                    row["q"].copy() if flags & RowFlag.Q else None,
+                    row["F_H"].copy() if flags & RowFlag.F_H else None,
+                    row["F_T"].copy() if flags & RowFlag.F_T else None,
+                    row["dq_des"].copy() if flags & RowFlag.DQ_DES else None,
                     dq,
-                    float(row[10 + 3 * nv]),
-                    bool(flags & K.R_STOPPED),
+                    float(row["sigma"]),
+                    bool(flags & RowFlag.STOPPED),
                     event,
                 )
             )

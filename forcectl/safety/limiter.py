@@ -27,22 +27,318 @@ segment from the anchor p = clip(0, W) (the smallest command in W) to x where
 tick is flagged ``acceleration_relaxed``).
 
 A command inside every limit comes out unchanged (bit for bit).
+
+State: the limits of one robot as one :func:`limits_dtype` record (per-joint
+fields of shape (nv,), the tool-tip cap and 1/dt), built once by
+:class:`CommandLimiter` (:attr:`CommandLimiter.record`) and never changed; the
+supervisor copies it into its tick record. The compiled kernels
+(:func:`hard_window`, :func:`window`, :func:`limit`, :func:`stop`) take that
+record and report what they changed as :class:`LimitFlag` / :class:`WindowFlag` bits.
 """
 
 from __future__ import annotations
 
+import functools
+import math
 from dataclasses import dataclass
+from enum import IntEnum
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from . import _kernels as K
+from .._jit import njit
+from ._numeric import mn, mx
 from .params import SafetyLimits
 
-__all__ = ["CommandLimiter", "LimitReport"]
+__all__ = [
+    "CAP_SHRINK",
+    "DESCRIPTIONS",
+    "REPORTS",
+    "CommandLimiter",
+    "LimitFlag",
+    "LimitReport",
+    "WindowFlag",
+    "hard_window",
+    "limit",
+    "limits_dtype",
+    "stop",
+    "window",
+]
 
-# Scale applied to a Cartesian-capped command so rounding never leaves it above the cap.
-_CAP_SHRINK = K.CAP_SHRINK
+#: Scale applied to a Cartesian-capped command so rounding never leaves it above the cap.
+CAP_SHRINK = 1.0 - 1e-12
+
+
+class LimitFlag(IntEnum):
+    """What :func:`limit` changed (bits; the fields of :class:`LimitReport`)."""
+
+    CLIPPED = 1  # some joint moved to the edge of its window
+    CARTESIAN = 2  # the tool-tip speed cap was active
+    RELAXED = 4  # the acceleration window was left for the hard limits
+    BRAKING = 8  # some joint's window was narrowed by braking
+
+
+class WindowFlag(IntEnum):
+    """What :func:`window` found (bits)."""
+
+    DISJOINT = 1  # hard and acceleration windows disjoint for some joint
+    BRAKING = 2  # braking narrowed some joint's hard window
+
+
+@functools.cache
+def limits_dtype(nv: int) -> np.dtype[Any]:
+    """The limits record of a robot with ``nv`` joints (the same dtype object for the same nv)."""
+    return np.dtype(
+        [
+            ("v", np.float64, (nv,)),  # velocity cap per joint [unit/s]
+            ("a_dt", np.float64, (nv,)),  # acceleration limit * dt: the largest change per tick [unit/s]
+            ("two_b", np.float64, (nv,)),  # 2 * braking deceleration [unit/s^2]
+            ("stop_dv", np.float64, (nv,)),  # stop deceleration * dt [unit/s] (inf: immediate stop)
+            ("q_lower", np.float64, (nv,)),  # position limits [unit]
+            ("q_upper", np.float64, (nv,)),
+            ("free_lo", np.float64, (nv,)),  # the braking-free zone [free_lo, free_hi]: there H = [-v, v] [unit]
+            ("free_hi", np.float64, (nv,)),
+            ("inv_dt", np.float64),  # 1 / dt [1/s]
+            ("tip_c2", np.float64),  # tool-tip speed cap squared [m^2/s^2]
+            ("tip_c", np.float64),  # tool-tip speed cap [m/s]
+        ],
+        align=True,
+    )
+
+
+@njit
+def hard_window(L: Any, q: NDArray[np.float64], lo: NDArray[np.float64], hi: NDArray[np.float64]) -> bool:
+    """Velocity caps with braking before the position limits into (lo, hi); True outside the braking zone.
+
+    ``L`` is the :func:`limits_dtype` record, ``q`` the measured positions [unit].
+    """
+    nv = q.shape[0]
+    vv, free_lo, free_hi = L["v"], L["free_lo"], L["free_hi"]
+    q_lo, q_hi, two_b, inv_dt = L["q_lower"], L["q_upper"], L["two_b"], L["inv_dt"]
+    free = True
+    for i in range(nv):
+        v = q[i]
+        if not (free_lo[i] <= v <= free_hi[i]):
+            free = False
+            break
+    if free:
+        for i in range(nv):
+            lo[i] = -vv[i]
+            hi[i] = vv[i]
+        return True
+    for i in range(nv):
+        v = vv[i]
+        d_up = q_hi[i] - q[i]
+        if d_up < 0.0:
+            d_up = 0.0
+        d_lo = q[i] - q_lo[i]
+        if d_lo < 0.0:
+            d_lo = 0.0
+        up = mn(v, mn(math.sqrt(two_b[i] * d_up), d_up * inv_dt))
+        dn = mn(v, mn(math.sqrt(two_b[i] * d_lo), d_lo * inv_dt))
+        lo[i] = -dn
+        hi[i] = up
+    return False
+
+
+@njit
+def window(
+    L: Any, q: NDArray[np.float64], dq_prev: NDArray[np.float64], lo: NDArray[np.float64], hi: NDArray[np.float64]
+) -> int:
+    """The command window W = H intersect A into (lo, hi) (H wins when disjoint); :class:`WindowFlag` bits."""
+    free = hard_window(L, q, lo, hi)
+    vv, a_dt = L["v"], L["a_dt"]
+    disjoint = False
+    braking = False
+    for i in range(q.shape[0]):
+        lo_h = lo[i]
+        hi_h = hi[i]
+        v = vv[i]
+        lo_a = dq_prev[i] - a_dt[i]
+        hi_a = dq_prev[i] + a_dt[i]
+        lo[i] = mx(lo_h, mn(lo_a, hi_h))
+        hi[i] = mn(hi_h, mx(hi_a, lo_h))
+        if not free:
+            if hi_h < lo_a or lo_h > hi_a:
+                disjoint = True
+            if hi_h < v or lo_h > -v:
+                braking = True
+    return (WindowFlag.DISJOINT if disjoint else 0) | (WindowFlag.BRAKING if braking else 0)
+
+
+@njit
+def _jv(J: NDArray[np.float64], x: NDArray[np.float64]) -> tuple[float, float, float]:
+    v0 = 0.0
+    v1 = 0.0
+    v2 = 0.0
+    for j in range(x.shape[0]):
+        v0 += J[0, j] * x[j]
+        v1 += J[1, j] * x[j]
+        v2 += J[2, j] * x[j]
+    return v0, v1, v2
+
+
+@njit
+def limit(
+    L: Any,
+    dq_des: NDArray[np.float64],
+    lo: NDArray[np.float64],
+    hi: NDArray[np.float64],
+    J: NDArray[np.float64],
+    wflags: int,
+    out: NDArray[np.float64],
+) -> int:
+    """Limit dq_des to the window (lo, hi) and the tool-tip cap of ``L`` into ``out``; :class:`LimitFlag` bits.
+
+    ``J`` is the Jacobian (its first three rows, the linear part, are used);
+    ``wflags`` the :class:`WindowFlag` bits of the window. A command inside
+    every limit comes out bit for bit (flags 0).
+    """
+    c2, c = L["tip_c2"], L["tip_c"]
+    nv = dq_des.shape[0]
+    clipped = False
+    for i in range(nv):
+        x = dq_des[i]
+        if x < lo[i]:
+            x = lo[i]
+        if x > hi[i]:
+            x = hi[i]
+        out[i] = x
+        if x != dq_des[i]:
+            clipped = True
+    disjoint = (wflags & WindowFlag.DISJOINT) != 0
+    brk = LimitFlag.BRAKING if (wflags & WindowFlag.BRAKING) != 0 else 0
+    base = (LimitFlag.CLIPPED if clipped else 0) | (LimitFlag.RELAXED if disjoint else 0)
+    v0, v1, v2 = _jv(J, out)
+    if v0 * v0 + v1 * v1 + v2 * v2 <= c2:
+        return base | brk if base != 0 else 0
+    a0 = 0.0
+    a1 = 0.0
+    a2_ = 0.0
+    for j in range(nv):  # the anchor: the smallest command in the window, clip(0, lo, hi)
+        a = 0.0
+        if a < lo[j]:
+            a = lo[j]
+        if a > hi[j]:
+            a = hi[j]
+        a0 += J[0, j] * a
+        a1 += J[1, j] * a
+        a2_ += J[2, j] * a
+    ca = a0 * a0 + a1 * a1 + a2_ * a2_
+    if ca <= c2:
+        w0 = v0 - a0
+        w1 = v1 - a1
+        w2 = v2 - a2_
+        aa = w0 * w0 + w1 * w1 + w2 * w2
+        b = a0 * w0 + a1 * w1 + a2_ * w2
+        cc = ca - c2
+        s = (-b + math.sqrt(max(b * b - aa * cc, 0.0))) / aa if aa > 0 else 0.0
+        s = min(max(s, 0.0), 1.0) * CAP_SHRINK
+        for j in range(nv):
+            a = 0.0
+            if a < lo[j]:
+                a = lo[j]
+            if a > hi[j]:
+                a = hi[j]
+            out[j] = a + s * (out[j] - a)
+        return base | LimitFlag.CARTESIAN | brk
+    f = c / math.sqrt(ca) * CAP_SHRINK
+    for j in range(nv):
+        a = 0.0
+        if a < lo[j]:
+            a = lo[j]
+        if a > hi[j]:
+            a = hi[j]
+        out[j] = a * f
+    return base | LimitFlag.CARTESIAN | LimitFlag.RELAXED | brk
+
+
+@njit
+def stop(
+    L: Any,
+    dq_prev: NDArray[np.float64],
+    q: NDArray[np.float64],
+    has_q: bool,
+    J: NDArray[np.float64],
+    has_J: bool,
+    lo: NDArray[np.float64],
+    hi: NDArray[np.float64],
+    out: NDArray[np.float64],
+) -> None:
+    """The command of a stopping tick into ``out`` (see :meth:`CommandLimiter.stop`); lo, hi are scratch."""
+    stop_dv = L["stop_dv"]
+    nv = dq_prev.shape[0]
+    s = 0.0
+    moving = False
+    for i in range(nv):
+        m = abs(dq_prev[i])
+        if m > 0:
+            moving = True
+            r = 1.0 - stop_dv[i] / m  # an infinite deceleration gives 0
+            if r < 0.0:
+                r = 0.0
+            if r > s:
+                s = r
+    if not has_q or not moving or s <= 0.0:
+        for i in range(nv):
+            out[i] = 0.0
+        return
+    hard_window(L, q, lo, hi)
+    for i in range(nv):
+        x = dq_prev[i] * s
+        if x < lo[i]:
+            x = lo[i]
+        if x > hi[i]:
+            x = hi[i]
+        out[i] = x
+    if has_J:
+        v0, v1, v2 = _jv(J, out)
+        s2 = v0 * v0 + v1 * v1 + v2 * v2
+        if s2 > L["tip_c2"]:
+            f = L["tip_c"] / math.sqrt(s2) * CAP_SHRINK
+            for i in range(nv):
+                out[i] = out[i] * f
+
+
+@njit
+def _hard_window_row(LR: Any, q: NDArray[np.float64], lo: NDArray[np.float64], hi: NDArray[np.float64]) -> bool:
+    return hard_window(LR[0], q, lo, hi)
+
+
+@njit
+def _window_row(
+    LR: Any, q: NDArray[np.float64], dq_prev: NDArray[np.float64], lo: NDArray[np.float64], hi: NDArray[np.float64]
+) -> int:
+    return window(LR[0], q, dq_prev, lo, hi)
+
+
+@njit
+def _limit_row(
+    LR: Any,
+    dq_des: NDArray[np.float64],
+    lo: NDArray[np.float64],
+    hi: NDArray[np.float64],
+    J: NDArray[np.float64],
+    wflags: int,
+    out: NDArray[np.float64],
+) -> int:
+    return limit(LR[0], dq_des, lo, hi, J, wflags, out)
+
+
+@njit
+def _stop_row(
+    LR: Any,
+    dq_prev: NDArray[np.float64],
+    q: NDArray[np.float64],
+    has_q: bool,
+    J: NDArray[np.float64],
+    has_J: bool,
+    lo: NDArray[np.float64],
+    hi: NDArray[np.float64],
+    out: NDArray[np.float64],
+) -> None:
+    stop(LR[0], dq_prev, q, has_q, J, has_J, lo, hi, out)
 
 
 @dataclass(frozen=True)
@@ -70,13 +366,13 @@ class LimitReport:
         return not (self.clipped or self.cartesian_scaled or self.acceleration_relaxed)
 
 
-#: The report of each combination of the kernel's ``LIM_*`` flags (made once, shared).
+#: The report of each combination of the :class:`LimitFlag` bits (made once, shared).
 REPORTS: tuple[LimitReport, ...] = tuple(
     LimitReport(
-        clipped=bool(f & K.LIM_CLIPPED),
-        cartesian_scaled=bool(f & K.LIM_CARTESIAN),
-        acceleration_relaxed=bool(f & K.LIM_RELAXED),
-        braking=bool(f & K.LIM_BRAKING),
+        clipped=bool(f & LimitFlag.CLIPPED),
+        cartesian_scaled=bool(f & LimitFlag.CARTESIAN),
+        acceleration_relaxed=bool(f & LimitFlag.RELAXED),
+        braking=bool(f & LimitFlag.BRAKING),
     )
     for f in range(16)
 )
@@ -105,9 +401,8 @@ def _f64(x: NDArray[np.float64]) -> NDArray[np.float64]:
 class CommandLimiter:
     """Enforces velocity, acceleration, braking and tool-tip speed limits on joint commands.
 
-    The arithmetic is in compiled kernels (:mod:`forcectl.safety._kernels`:
-    ``hard_window``, ``window``, ``limit``, ``stop``) on the constants prepared
-    here (``C``, ``K``); the supervisor's tick calls the same kernels.
+    The arithmetic is in the compiled kernels of this module on the limits
+    record built here (:attr:`record`); the supervisor's tick calls the same kernels.
 
     Args:
         limits: The resolved limits (see :meth:`SafetyParams.resolve`).
@@ -123,29 +418,30 @@ class CommandLimiter:
         hi_q = np.asarray(limits.q_upper)
         # outside the braking zone the hard window is just +-v: the zone where sqrt(2 b d) >= v and d / dt >= v
         zone = np.maximum(self._v**2 / np.where(two_b > 0, two_b, np.inf), self._v * limits.dt)
-        C = np.empty((8, limits.nv))
-        C[K.C_V] = self._v
-        C[K.C_ADT] = self._a_dt
-        C[K.C_TWO_B] = two_b
-        C[K.C_DDT] = np.asarray(limits.stop_deceleration) * limits.dt
-        C[K.C_LO_Q] = lo_q
-        C[K.C_HI_Q] = hi_q
-        C[K.C_FREE_LO] = lo_q + zone
-        C[K.C_FREE_HI] = hi_q - zone
-        C.flags.writeable = False
-        self.C = C
-        self.K = np.array([1.0 / limits.dt, self._c**2, self._c])
-        self.K.flags.writeable = False
-        self._lo = np.empty(limits.nv)  # scratch
-        self._hi = np.empty(limits.nv)
+        #: The kernels' record: a 1-element :func:`limits_dtype` array (read-only; the limits never change).
+        self.record = np.zeros(1, dtype=limits_dtype(limits.nv))
+        L = self.record[0]
+        L["v"] = self._v
+        L["a_dt"] = self._a_dt
+        L["two_b"] = two_b
+        L["stop_dv"] = np.asarray(limits.stop_deceleration) * limits.dt
+        L["q_lower"] = lo_q
+        L["q_upper"] = hi_q
+        L["free_lo"] = lo_q + zone
+        L["free_hi"] = hi_q - zone
+        L["inv_dt"] = 1.0 / limits.dt
+        L["tip_c2"] = self._c**2
+        L["tip_c"] = self._c
+        self.record.flags.writeable = False
         self._zero3 = np.zeros((3, limits.nv))
+        self._zero3.flags.writeable = False
 
     # -- windows ------------------------------------------------------------------
     def hard_window(self, q: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Velocity caps with braking before the position limits: (lower, upper) [unit/s]."""
         lo = np.empty(self.limits.nv)
         hi = np.empty(self.limits.nv)
-        K.hard_window(_f64(q), self.C, float(self.K[K.K_INV_DT]), lo, hi)
+        _hard_window_row(self.record, _f64(q), lo, hi)
         return lo, hi
 
     def window(
@@ -165,8 +461,8 @@ class CommandLimiter:
         """:meth:`window` and whether H and A were disjoint for some joint (acceleration relaxed)."""
         lo = np.empty(self.limits.nv)
         hi = np.empty(self.limits.nv)
-        w = K.window(_f64(q), _f64(dq_prev), self.C, float(self.K[K.K_INV_DT]), lo, hi)
-        return lo, hi, bool(w & K.WIN_DISJOINT)
+        w = _window_row(self.record, _f64(q), _f64(dq_prev), lo, hi)
+        return lo, hi, bool(w & WindowFlag.DISJOINT)
 
     # -- limiting -------------------------------------------------------------
     def limit(
@@ -196,15 +492,15 @@ class CommandLimiter:
             every call, and the acceleration window unless
             ``report.acceleration_relaxed``.
         """
-        w = K.window(_f64(q), _f64(dq_prev), self.C, float(self.K[K.K_INV_DT]), self._lo, self._hi)
-        if window is None:
-            lo, hi = self._lo, self._hi
-        else:
+        nv = self.limits.nv
+        lo, hi = np.empty(nv), np.empty(nv)
+        w = _window_row(self.record, _f64(q), _f64(dq_prev), lo, hi)
+        if window is not None:
             lo, hi = _f64(window[0]), _f64(window[1])
             if disjoint is not None:
-                w = (w & K.WIN_BRAKING) | (K.WIN_DISJOINT if disjoint else 0)
-        out = np.empty(self.limits.nv)
-        f = K.limit(_f64(dq_des), lo, hi, _f64(J_lin), float(self.K[K.K_C2]), self._c, w, out)
+                w = (w & WindowFlag.BRAKING) | (WindowFlag.DISJOINT if disjoint else 0)
+        out = np.empty(nv)
+        f = _limit_row(self.record, _f64(dq_des), lo, hi, _f64(J_lin), w, out)
         return out, REPORTS[f]
 
     def stop(
@@ -227,17 +523,18 @@ class CommandLimiter:
         scaled under the tool-tip cap (when J_lin is known). Without q the
         command is zero.
         """
-        out = np.empty(self.limits.nv)
-        K.stop(
+        nv = self.limits.nv
+        out = np.empty(nv)
+        lo, hi = np.empty(nv), np.empty(nv)
+        _stop_row(
+            self.record,
             _f64(dq_prev),
-            self._lo if q is None else _f64(q),
+            lo if q is None else _f64(q),
             q is not None,
             self._zero3 if J_lin is None else _f64(J_lin),
             J_lin is not None,
-            self.C,
-            self.K,
-            self._lo,
-            self._hi,
+            lo,
+            hi,
             out,
         )
         return out

@@ -2,8 +2,8 @@
 
 The behaviour of the classes is covered by the other safety tests (they run the
 same kernels); here: the arithmetic against independent references, the
-supervisor's fast path (float64 arrays, a samples dict) against its general
-path (lists, a list of samples), the ring buffer, and the uncompiled run.
+supervisor fed float64 arrays and a samples dict against lists and a list of
+samples, the ring buffer, copies and pickles, and the uncompiled run.
 """
 
 import json
@@ -18,7 +18,7 @@ import pytest
 
 from forcectl.hal import STATUS_GAUGE_ERROR, WrenchSample
 from forcectl.safety import CommandLimiter, SafetyParams, SafetySupervisor
-from forcectl.safety import _kernels as K
+from forcectl.safety._numeric import hypot3
 
 DT = 0.002
 V = np.array([0.02, 0.02, 0.02, 0.25, 0.25])
@@ -41,9 +41,9 @@ def test_hypot3_is_math_hypot_bit_for_bit():
     rng = np.random.default_rng(0)
     for scale in (1e-3, 1.0, 50.0, 1e-200, 1e200, 1e-310):
         for a, b, c in (rng.normal(0, 1, (3000, 3)) * scale * rng.uniform(0, 2, (3000, 3)) ** 3).tolist():
-            assert K.hypot3(a, b, c) == math.hypot(a, b, c)
+            assert hypot3(a, b, c) == math.hypot(a, b, c)
     for a, b, c in [(0.0, 0.0, 0.0), (-0.0, 3.0, -4.0), (math.inf, 1.0, math.nan), (math.nan, 1.0, 2.0)]:
-        h, ref = K.hypot3(a, b, c), math.hypot(a, b, c)
+        h, ref = hypot3(a, b, c), math.hypot(a, b, c)
         assert h == ref or (math.isnan(h) and math.isnan(ref))
 
 
@@ -128,7 +128,7 @@ def test_limit_matches_the_numpy_reference():
 
 
 def test_one_kernel_call_windows_agree_with_the_public_limiter():
-    """finish_tick limits with the window check_tick left in the state buffer: same as CommandLimiter.limit."""
+    """finish_tick limits with the window check_tick left in the tick record: same as CommandLimiter.limit."""
     p = SafetyParams()
     sup = SafetySupervisor(p.resolve(V, LO, HI, DT), p, n_structures=None)
     lim = CommandLimiter(p.resolve(V, LO, HI, DT))
@@ -227,7 +227,7 @@ def _supervisor(history_length=50):
     )
 
 
-def test_fast_path_and_general_path_agree():
+def test_arrays_and_a_samples_dict_agree_with_lists_and_a_list_of_samples():
     fast = _drive(_supervisor(), True, 6)
     general = _drive(_supervisor(), False, 6)
     assert fast == general
