@@ -83,9 +83,9 @@ def _run(code, env_extra, cwd):
 
 
 def test_a_library_kernel_caches_in_its_digest_folder():
-    from forcectl.classifier import _best_k
+    from forcectl.classifier import RULE_DTYPE, _best_k
 
-    _best_k(np.array([0.5e-3, 2e-3]), np.zeros((4, 2)), 1.0)
+    _best_k(np.array([0.5e-3, 2e-3]), np.zeros(2, dtype=RULE_DTYPE), True)
     folder = Path(_best_k.stats.cache_path)
     expected = _jit.kernel_folder(_jit.package_root(_jit.__file__))
     assert folder.parent == expected and expected.parent.name == "forcectl-numba"

@@ -223,3 +223,57 @@ def test_only_ticks_that_refresh_the_fields_leave_the_fused_kernel(phantom, monk
     late = [twin.update([0.0, 0.0, 1.5e-3], 0.5, 2.0 + k * 0.002).fields_refreshed for k in range(100)]
     assert late == [True] + [False] * 99
     assert calls["classify"] == n_refreshed + 1 == twin._unfused_ticks
+
+
+def test_interpreted_twin_agrees_with_the_compiled_one():
+    """NUMBA_DISABLE_JIT=1 runs the record kernels as NumPy code: the same distances, contacts, removal, refreshes."""
+    import os
+    import subprocess
+    import sys
+    import textwrap
+    from pathlib import Path
+
+    code = textwrap.dedent(
+        """
+        import sys
+        import numpy as np
+        from forcectl.config import StructureTable
+        from forcectl.twin.anatomy import Anatomy
+        from forcectl.twin.twin import DigitalTwin
+        H = 0.25e-3  # a small block (bone below z = 4 mm, a nerve rod inside): the fields build in Python too
+        names = ("facial_nerve", "tegmen", "sigmoid_sinus", "cortical_bone", "trabecular_bone")
+        labels = {name: i + 1 for i, name in enumerate(names)}
+        x, y, z = np.indices((28, 24, 24)).transpose(1, 2, 3, 0).T * H
+        x, y, z = x.T, y.T, z.T
+        lab = np.zeros((28, 24, 24), dtype=np.int16)
+        lab[z <= 4e-3] = labels["trabecular_bone"]
+        lab[(z <= 4e-3) & (z > 3e-3)] = labels["cortical_bone"]
+        lab[np.hypot(x - 3.5e-3, z - 2e-3) < 0.5e-3] = labels["facial_nerve"]
+        lab[(z < 1.2e-3) & (x > 5e-3)] = labels["tegmen"]
+        lab[np.hypot(y - 4e-3, z - 1.5e-3) < 0.4e-3] = labels["sigmoid_sinus"]
+        anatomy = Anatomy.from_spacing(lab, (H, H, H), StructureTable.default(), labels)
+        twin = DigitalTwin(anatomy, refresh_rate_hz=25.0, burr_radius=0.6e-3)
+        rows = []
+        for k in range(60):
+            p = np.array([2e-3 + 4e-5 * k, 2.5e-3 + 1e-5 * k, 4.5e-3 - 3e-5 * k])
+            s = twin.update(p, 0.1 if k % 9 == 4 else 0.6, k * 0.01, drill_on=k % 5 != 2)
+            rows.append(np.concatenate([s.distances, s.normal, s.tip_patient,
+                [s.removed_voxels, s.fields_refreshed, len(s.contacts), s.classification.closest_index,
+                 -1 if s.classification.operating_index is None else s.classification.operating_index]]))
+        q = twin.query([3e-3, 3e-3, 3.8e-3], 0.5)
+        rows.append(np.concatenate([q.distances, q.normal, q.tip_patient, [0, 0, len(q.contacts), 0, 0]]))
+        rows.append(np.concatenate([twin.burr.removed_voxels, twin.burr.injury_counts,
+                                    np.zeros(len(rows[0]) - 2 * len(twin.names))]))
+        np.save(sys.argv[1], np.array(rows))
+        """
+    )
+    root = Path(__file__).resolve().parents[2]
+    out = {}
+    for mode in ("0", "1"):
+        path = Path(os.environ.get("TMPDIR", "/tmp")) / f"twin_interp_{os.getpid()}_{mode}.npy"
+        env = dict(os.environ, NUMBA_DISABLE_JIT=mode, PYTHONPATH=str(root))
+        subprocess.run([sys.executable, "-c", code, str(path)], check=True, env=env, cwd=root, timeout=600)
+        out[mode] = np.load(path)
+        path.unlink()
+    assert out["0"][:, -5].sum() > 0 and out["0"][:, -4].sum() >= 2  # it drilled and refreshed
+    np.testing.assert_allclose(out["0"], out["1"], rtol=1e-9, atol=1e-12)
