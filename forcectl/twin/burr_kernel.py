@@ -139,6 +139,112 @@ def _grow_dirty(rec: NDArray[np.void], lo0: int, lo1: int, lo2: int, hi0: int, h
 
 
 @njit
+def _centre_voxel(g: NDArray[np.void], x: float, y: float, z: float) -> tuple[int, int, int, float, float, float, int]:
+    """Voxel ``b`` nearest patient point (x, y, z), ``e = A (b - u)`` [m] and where the stencil lies.
+
+    ``g``: the BURR_DTYPE record. The last value is 0 (stencil out of the
+    volume), 1 (partly in: clip each voxel) or 2 (wholly in).
+    """
+    vfp = g["voxel_from_patient"]
+    u0 = vfp[0, 0] * x + vfp[0, 1] * y + vfp[0, 2] * z + vfp[0, 3]
+    u1 = vfp[1, 0] * x + vfp[1, 1] * y + vfp[1, 2] * z + vfp[1, 3]
+    u2 = vfp[2, 0] * x + vfp[2, 1] * y + vfp[2, 2] * z + vfp[2, 3]
+    b0 = round(u0)
+    b1 = round(u1)
+    b2 = round(u2)
+    sh = g["shape"]
+    ex = g["reach"]
+    if b0 + ex[0] < 0 or b0 - ex[0] >= sh[0] or b1 + ex[1] < 0 or b1 - ex[1] >= sh[1]:
+        return 0, 0, 0, 0.0, 0.0, 0.0, 0
+    if b2 + ex[2] < 0 or b2 - ex[2] >= sh[2]:
+        return 0, 0, 0, 0.0, 0.0, 0.0, 0
+    a0 = b0 - u0
+    a1 = b1 - u1
+    a2 = b2 - u2
+    A = g["linear"]
+    e0 = A[0, 0] * a0 + A[0, 1] * a1 + A[0, 2] * a2
+    e1 = A[1, 0] * a0 + A[1, 1] * a1 + A[1, 2] * a2
+    e2 = A[2, 0] * a0 + A[2, 1] * a1 + A[2, 2] * a2
+    inside = (
+        b0 - ex[0] >= 0
+        and b0 + ex[0] < sh[0]
+        and b1 - ex[1] >= 0
+        and b1 + ex[1] < sh[1]
+        and b2 - ex[2] >= 0
+        and b2 + ex[2] < sh[2]
+    )
+    return b0, b1, b2, e0, e1, e2, 2 if inside else 1
+
+
+@njit
+def _walk_stencil(
+    g: NDArray[np.void],
+    structures: NDArray[np.void],
+    stencil: NDArray[np.void],
+    sid: NDArray[np.uint8],
+    removed: NDArray[np.bool_],
+    injured: NDArray[np.bool_],
+    b0: int,
+    b1: int,
+    b2: int,
+    e0: float,
+    e1: float,
+    e2: float,
+    clip: bool,
+    drill: bool,
+) -> tuple[int, int, int, int, int, int, int, int]:
+    """The stencil voxels in the footprint around voxel ``b``: counts, removal, injury (flat volumes).
+
+    Returns (removed voxels, new injured voxels, then the removed voxels' box
+    as offsets from ``b``: lo (3), hi (3) inclusive; empty when nothing was removed).
+    """
+    n = structures.shape[0]
+    half = 0.5 * (e0 * e0 + e1 * e1 + e2 * e2)
+    sh = g["shape"]
+    st = g["strides"]
+    base = b0 * st[0] + b1 * st[1] + b2
+    n_removed = 0
+    n_injured = 0
+    r0 = r1 = r2 = np.int64(1 << 40)
+    q0 = q1 = q2 = np.int64(-(1 << 40))
+    for m in range(stencil.shape[0]):
+        s = stencil[m]
+        ao = s["ao"]
+        if ao[0] * e0 + ao[1] * e1 + ao[2] * e2 + half > s["q"]:
+            continue
+        o = s["offset"]
+        if clip:
+            i = b0 + o[0]
+            j = b1 + o[1]
+            k = b2 + o[2]
+            if i < 0 or j < 0 or k < 0 or i >= sh[0] or j >= sh[1] or k >= sh[2]:
+                continue
+        f = base + s["flat"]
+        sv = np.int64(sid[f])
+        if sv >= n:
+            continue  # no (remaining) structure
+        rec = structures[sv]
+        rec["covered"] += 1
+        if not drill:
+            continue
+        if not rec["critical"]:
+            sid[f] = NO_STRUCTURE
+            removed[f] = True
+            n_removed += 1
+            r0 = min(r0, o[0])
+            r1 = min(r1, o[1])
+            r2 = min(r2, o[2])
+            q0 = max(q0, o[0])
+            q1 = max(q1, o[1])
+            q2 = max(q2, o[2])
+        elif not injured[f]:
+            injured[f] = True
+            rec["injured"] += 1
+            n_injured += 1
+    return n_removed, n_injured, r0, r1, r2, q0, q1, q2
+
+
+@njit
 def burr_footprint(
     x: float,
     y: float,
@@ -155,93 +261,39 @@ def burr_footprint(
 
     ``burr_bytes, structures_bytes, stencil_bytes, sid, removed, injured``: the
     drilling model's kernel state (module docstring; the records as stored, as
-    bytes; the volumes C-contiguous). Writes every
-    structure's ``covered`` count; with ``drill`` removes the bone voxels
-    (``sid`` to :data:`NO_STRUCTURE`, ``removed`` set), marks newly covered
-    critical voxels ``injured``, and updates the counts, dirty boxes (grown by
-    the box of the removed voxels) and change counters.
+    bytes; the volumes C-contiguous). Writes every structure's ``covered``
+    count; with ``drill`` removes the bone voxels (``sid`` to
+    :data:`NO_STRUCTURE`, ``removed`` set), marks newly covered critical voxels
+    ``injured``, and updates the counts, dirty boxes (grown by the box of the
+    removed voxels) and change counters.
 
     Returns (structures touched, bone voxels removed, new injured voxels,
     bit mask of the touched structures below 62).
     """
     structures = structures_bytes.view(BURR_STRUCTURE_DTYPE)
-    stencil = stencil_bytes.view(STENCIL_DTYPE)
     n = structures.shape[0]
     for i in range(n):
         structures[i]["covered"] = 0
     g = burr_bytes.view(BURR_DTYPE)[0]
-    vfp = g["voxel_from_patient"]
-    u0 = vfp[0, 0] * x + vfp[0, 1] * y + vfp[0, 2] * z + vfp[0, 3]
-    u1 = vfp[1, 0] * x + vfp[1, 1] * y + vfp[1, 2] * z + vfp[1, 3]
-    u2 = vfp[2, 0] * x + vfp[2, 1] * y + vfp[2, 2] * z + vfp[2, 3]
-    b0 = round(u0)
-    b1 = round(u1)
-    b2 = round(u2)
-    sh = g["shape"]
-    ex = g["reach"]
-    if b0 + ex[0] < 0 or b0 - ex[0] >= sh[0] or b1 + ex[1] < 0 or b1 - ex[1] >= sh[1]:
+    b0, b1, b2, e0, e1, e2, where = _centre_voxel(g, x, y, z)
+    if where == 0:
         return 0, 0, 0, 0
-    if b2 + ex[2] < 0 or b2 - ex[2] >= sh[2]:
-        return 0, 0, 0, 0
-    a0 = b0 - u0
-    a1 = b1 - u1
-    a2 = b2 - u2
-    A = g["linear"]
-    e0 = A[0, 0] * a0 + A[0, 1] * a1 + A[0, 2] * a2
-    e1 = A[1, 0] * a0 + A[1, 1] * a1 + A[1, 2] * a2
-    e2 = A[2, 0] * a0 + A[2, 1] * a1 + A[2, 2] * a2
-    half = 0.5 * (e0 * e0 + e1 * e1 + e2 * e2)
-    clip = not (
-        b0 - ex[0] >= 0
-        and b0 + ex[0] < sh[0]
-        and b1 - ex[1] >= 0
-        and b1 + ex[1] < sh[1]
-        and b2 - ex[2] >= 0
-        and b2 + ex[2] < sh[2]
+    n_removed, n_injured, r0, r1, r2, q0, q1, q2 = _walk_stencil(
+        g,
+        structures,
+        stencil_bytes.view(STENCIL_DTYPE),
+        sid.reshape(-1),
+        removed.reshape(-1),
+        injured.reshape(-1),
+        b0,
+        b1,
+        b2,
+        e0,
+        e1,
+        e2,
+        where == 1,
+        drill,
     )
-    st = g["strides"]
-    base = b0 * st[0] + b1 * st[1] + b2
-    sid_f = sid.reshape(-1)
-    removed_f = removed.reshape(-1)
-    injured_f = injured.reshape(-1)
-    n_removed = 0
-    n_injured = 0
-    # offsets (from the base voxel) of the removed voxels' box
-    r0 = r1 = r2 = np.int64(1 << 40)
-    q0 = q1 = q2 = np.int64(-(1 << 40))
-    for m in range(stencil.shape[0]):
-        s = stencil[m]
-        ao = s["ao"]
-        if ao[0] * e0 + ao[1] * e1 + ao[2] * e2 + half > s["q"]:
-            continue
-        o = s["offset"]
-        if clip:
-            i = b0 + o[0]
-            j = b1 + o[1]
-            k = b2 + o[2]
-            if i < 0 or j < 0 or k < 0 or i >= sh[0] or j >= sh[1] or k >= sh[2]:
-                continue
-        f = base + s["flat"]
-        sv = np.int64(sid_f[f])
-        if sv >= n:
-            continue  # no (remaining) structure
-        rec = structures[sv]
-        rec["covered"] += 1
-        if drill:
-            if not rec["critical"]:
-                sid_f[f] = NO_STRUCTURE
-                removed_f[f] = True
-                n_removed += 1
-                r0 = min(r0, o[0])
-                r1 = min(r1, o[1])
-                r2 = min(r2, o[2])
-                q0 = max(q0, o[0])
-                q1 = max(q1, o[1])
-                q2 = max(q2, o[2])
-            elif not injured_f[f]:
-                injured_f[f] = True
-                rec["injured"] += 1
-                n_injured += 1
     touched = 0
     mask = 0
     for sidx in range(n):

@@ -178,18 +178,44 @@ def region_signed_distance(
     work arrays hold both labels: [0] the distance to ``label`` voxels (used
     by the others), [1] to the other voxels (used by ``label`` voxels).
     """
+    mx = b0 - a0
+    lz = b2 - a2 + 2 * p
+    g = _axis0_pass(occ, label, a0, a1, a2, b0, b1, b2, p)
+    g3 = _rows_pass(g, mx, b1 - a1, lz, p)
+    # signed values through a table of the p^2 + 2 possible squared distances
+    lut = np.empty((2, p * p + 2), dtype=np.float32)
+    for k in range(p * p + 2):
+        lut[0, k] = _phi_iso(float(k), False, h, band)
+        lut[1, k] = _phi_iso(float(k), True, h, band)
+    for x in range(mx):
+        src_in = g3[0, x]
+        src_out = g3[1, x]
+        for y in range(b1 - a1):
+            line = occ[a0 + x, a1 + y]
+            out = dst[d0 + x, d1 + y]
+            base = y * lz
+            for z in range(b2 - a2):
+                if line[a2 + z] == label:
+                    out[d2 + z] = lut[1, int(src_out[base + z])]
+                else:
+                    out[d2 + z] = lut[0, int(src_in[base + z])]
+
+
+@njit
+def _axis0_pass(
+    occ: NDArray[np.uint8], label: int, a0: int, a1: int, a2: int, b0: int, b1: int, b2: int, p: int
+) -> NDArray[np.int16]:
+    """Pass 1 of :func:`region_signed_distance` (axis 0): capped squared 1-D distances to each label.
+
+    On the sub-box's planes grown by ``p`` along axes 1 and 2 (flattened), by a
+    forward and a backward sweep; positions outside ``occ`` are never seeds and
+    keep the value ``p + 1`` (capped). Returns (2, b0 - a0, planes).
+    """
     n0, n1, n2 = occ.shape
     cap = np.int16(p * p + 1)
     zero = np.int16(0)
-    mx = b0 - a0
-    my = b1 - a1
-    mz = b2 - a2
-    ny = my + 2 * p
-    lz = mz + 2 * p
-    plane = ny * lz
-    # pass 1 (axis 0): linear 1-D distance to the nearest voxel of each label, on the sub-box's planes
-    # grown by p along axes 1 and 2 (flattened); positions outside occ are never seeds and keep
-    # the value p + 1 (capped below)
+    lz = b2 - a2 + 2 * p
+    plane = (b1 - a1 + 2 * p) * lz
     x_lo = max(a0 - p, 0)
     x_hi = min(b0 + p, n0)
     y_lo = max(a1 - p, 0)
@@ -197,7 +223,7 @@ def region_signed_distance(
     z_lo = max(a2 - p, 0)
     z_hi = min(b2 + p, n2)
     far = np.int16(p + 1)
-    g = np.empty((2, mx, plane), dtype=np.int16)
+    g = np.empty((2, b0 - a0, plane), dtype=np.int16)
     run_in = np.empty(plane, dtype=np.int16)
     run_out = np.empty(plane, dtype=np.int16)
     for sweep in range(2):
@@ -230,43 +256,27 @@ def region_signed_distance(
                         v = go[j]
                         v = run_out[j] if run_out[j] < v else v
                         go[j] = np.int16(v * v) if v <= p else cap
-    # pass 2 (axis 1): rows of the sub-box, min over the 2p + 1 row offsets
+    return g
+
+
+@njit
+def _rows_pass(g: NDArray[np.int16], mx: int, my: int, lz: int, p: int) -> NDArray[np.int16]:
+    """Passes 2 (axis 1) and 3 (axis 2) of :func:`region_signed_distance`: min over the 2p + 1 offsets."""
+    cap = np.int16(p * p + 1)
     rows = my * lz
     g2 = np.full((2, mx, rows), cap, dtype=np.int16)
     for c in range(2):
         for x in range(mx):
             for d in range(-p, p + 1):
                 _minplus(g2[c, x], g[c, x, (p + d) * lz : (p + d) * lz + rows], np.int16(d * d))
-    # pass 3 (axis 2): shifts within each padded row (the pad columns hold don't-care values)
+    # pass 3: shifts within each padded row (the pad columns hold don't-care values)
     n3 = rows - 2 * p
     g3 = np.full((2, mx, n3), cap, dtype=np.int16)
     for c in range(2):
         for x in range(mx):
             for d in range(-p, p + 1):
                 _minplus(g3[c, x], g2[c, x, p + d : p + d + n3], np.int16(d * d))
-    # signed values through a table of the p^2 + 2 possible squared distances
-    lut = np.empty((2, p * p + 2), dtype=np.float32)
-    for k in range(p * p + 2):
-        lut[0, k] = _phi_iso(float(k), False, h, band)
-        lut[1, k] = _phi_iso(float(k), True, h, band)
-    for x in range(mx):
-        src_in = g3[0, x]
-        src_out = g3[1, x]
-        for y in range(my):
-            line = occ[a0 + x, a1 + y]
-            out = dst[d0 + x, d1 + y]
-            base = y * lz
-            for z in range(mz):
-                if line[a2 + z] == label:
-                    out[d2 + z] = lut[1, int(src_out[base + z])]
-                else:
-                    out[d2 + z] = lut[0, int(src_in[base + z])]
-
-
-# -- compiled kernels: trilinear queries ------------------------------------------------------
-# The fields live in one float32 buffer. ``meta`` (n, 9) int64 holds per field: offset into the
-# buffer, box origin (3, volume voxel indices), largest base index per axis (3; the cell [i, i + 1]
-# must exist) and the strides of axes 0 and 1. ``fp`` float64 holds the volume's inverse affine
+    return g3
 
 
 def window(band: float, h: float) -> int:
