@@ -5,9 +5,9 @@ The state compiled kernels share is declared as NumPy structured dtypes
 owns it). It is *stored* as the records' bytes, a plain ``uint8`` array, and
 every kernel views it as its records first (``raw.view(DTYPE)``, free in
 compiled code and in NumPy): numba types a structured array argument of a
-Python-level call through its slow path (measured here about 0.5 us per
-argument on the loaded machine, against well under 0.1 us for a plain array),
-and the digital twin's tick takes six records. Stored so, a record is one
+Python-level call through its slow path, a plain array through its fast one,
+and the digital twin's tick takes six records (the measured difference is in
+the benchmarks page and ``docs/design/twin-state.md``). Stored so, a record is one
 ordinary array: it copies and pickles by default, and there is no second view
 that a copy could detach. Python code reads it through :func:`records` too.
 """
