@@ -321,6 +321,11 @@ class DigitalTwin:
 
         Returns:
             The new :class:`TwinState`.
+
+        Raises:
+            InputError: the tip is not 3 finite coordinates (text is not a
+                point), the force is not a finite number >= 0, or ``t`` is not
+                finite or went backwards.
         """
         x, y, z = as_point("tip_position_base", tip_position_base)
         F = self._force(force_norm)
