@@ -72,10 +72,10 @@ def as_point(signal: str, p: Any) -> tuple[float, float, float]:
 
     Text is refused (``"123"`` would unpack as the point (1, 2, 3)).
     """
-    if isinstance(p, (str, bytes)):
-        raise InputError(signal, "expected a point of 3 coordinates [m], not text", value=p)
     if type(p) is np.ndarray:
         p = p.tolist()
+    elif isinstance(p, (str, bytes)):
+        raise InputError(signal, "expected a point of 3 coordinates [m], not text", value=p)
     try:
         x, y, z = p
         x = float(x)
