@@ -10,7 +10,9 @@ import pytest
 from filterpy.kalman import KalmanFilter
 
 from forcectl.admittance import RobotModel
-from forcectl.hal import ForceEstimator, SteadyStateKalman, WrenchModel, WrenchSample, kalman_design
+from forcectl.hal import ForceEstimator, WrenchSample
+from forcectl.hal.filters import SteadyStateKalman, kalman_design
+from forcectl.hal.wrench import WrenchModel
 from forcectl.io import SessionRecorder
 
 T = 1 / 200

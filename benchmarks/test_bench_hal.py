@@ -28,7 +28,7 @@ import forcectl.hal.sim_rems as rems_new
 import forcectl.hal.sim_sensors as sens_new
 import forcectl.sim.surgeons as surg_new
 from forcectl.admittance import RobotModel
-from forcectl.hal import WrenchModel
+from forcectl.hal.wrench import WrenchModel
 from forcectl.sim.plan import DrillingPlan
 from forcectl.twin.phantom import temporal_bone_phantom
 

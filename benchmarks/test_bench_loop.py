@@ -2,6 +2,7 @@
 
 python -m pytest benchmarks/test_bench_loop.py --benchmark-enable -q -s
 FORCECTL_BENCH_WALL_S=300 python -m pytest benchmarks/test_bench_loop.py -k wall --benchmark-enable -q -s
+(FORCECTL_BENCH_WALL_BEFORE=1 adds the runs with the simulation on threads of the control process.)
 
 With benchmarks disabled (the suite's default) every test runs once, briefly, as a plain test.
 """
@@ -143,28 +144,36 @@ def test_session_before_and_after(benchmark, phantom, plan, tmp_path):
 
 WALL_CHILD = """
 import sys
-from forcectl.lab import parse_lab_config, run_lab
+from forcectl.lab import Lab, parse_lab_config
 cfg = parse_lab_config({
-    "robot": {"kind": "simulated", "grab_s": 0.2},
+    "robot": {"kind": "simulated", "grab_s": 0.2, "process": sys.argv[4] == "process"},
     "sensors": {"wrist": {"kind": "simulated"}, "drill": {"kind": "simulated"}},
     "recording": sys.argv[1],
     "control": {"engage": "deadman", "duration_s": float(sys.argv[2]), "priority": sys.argv[3]},
 })
-res = run_lab(cfg)
-print(res.priority)
+lab = Lab(cfg)
+try:
+    lab.start()
+    res = lab.run()
+finally:
+    lab.shutdown()
+sim = getattr(lab.backend.drill, "report", None)
+steps = (f"; physics steps p99 {sim['step_p99_s'] * 1e3:.3f} max {sim['step_max_s'] * 1e3:.2f} ms, "
+         f"{sim['steps_over_1ms']} > 1 ms, {sim['behind']} jumps") if sim else ""
+print(res.priority + steps)
 """
 
 
-def _wall_run(tmp_path, name, seconds, priority, busy):
+def _wall_run(tmp_path, name, seconds, priority, busy, sim):
     hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(busy)]
     try:
         path = tmp_path / f"{name}.mcap"
         out = subprocess.run(
-            [sys.executable, "-c", WALL_CHILD, str(path), str(seconds), priority],
+            [sys.executable, "-c", WALL_CHILD, str(path), str(seconds), priority, sim],
             check=True,
             capture_output=True,
             text=True,
-            timeout=seconds + 300,
+            timeout=seconds + 600,
         )
     finally:
         for h in hogs:
@@ -173,11 +182,13 @@ def _wall_run(tmp_path, name, seconds, priority, busy):
     rec = read_recording(path)
     s = deadline_summary(rec, label=name)
     faults = rec.events[rec.events["kind"] == "fault"]
+    resets = int((rec.events["kind"] == "reset").sum())
     print(
         f"\n{name}: {s.ticks} ticks, period p50 {s.period_p50_s * 1e3:.3f} p99 {s.period_p99_s * 1e3:.3f} "
         f"p99.9 {s.period_p999_s * 1e3:.3f} max {s.period_max_s * 1e3:.2f} ms; periods > 4 ms {s.overruns}; "
         f"compute p50 {s.compute_p50_s * 1e3:.3f} p99 {s.compute_p99_s * 1e3:.3f} ms; "
-        f"faults {list(faults['detail'])[:3]}; {out.stdout.strip()}; load {os.getloadavg()[0]:.1f}"
+        f"faults {list(faults['detail'])[:3]} ({len(faults)}, {resets} resets); {out.stdout.strip()}; "
+        f"load {os.getloadavg()[0]:.1f}"
     )
     return s
 
@@ -186,11 +197,17 @@ def _wall_run(tmp_path, name, seconds, priority, busy):
 @pytest.mark.timeout(0)  # two 5-minute runs: longer than the suite's 300 s per test
 @pytest.mark.benchmark(group="loop-wall")
 def test_wall_clock_run_quiet_and_busy(benchmark, tmp_path):
-    """forcectl run with simulated backends at 500 Hz: alone, then with two busy background processes."""
+    """forcectl run with simulated backends at 500 Hz: alone, then with two busy background processes.
+
+    The simulation in its own process (the default); ``FORCECTL_BENCH_WALL_BEFORE=1`` adds the same two
+    runs with the simulation on threads of the control process (``process: false``, the earlier design).
+    """
     seconds = 2.0 if benchmark.disabled else float(os.environ.get("FORCECTL_BENCH_WALL_S", "300"))
     priority = os.environ.get("FORCECTL_BENCH_PRIORITY", "fifo")
-    quiet = _wall_run(tmp_path, "quiet", seconds, priority, 0)
-    busy = _wall_run(tmp_path, "busy", seconds, priority, 2)
-    assert quiet.ticks > 0 and busy.ticks > 0
-    benchmark.extra_info.update({"quiet": quiet.row(), "busy": busy.row()})
+    sims = ["process"] + (["threads"] if os.environ.get("FORCECTL_BENCH_WALL_BEFORE") == "1" else [])
+    for sim in sims:
+        quiet = _wall_run(tmp_path, f"quiet-{sim}", seconds, priority, 0, sim)
+        busy = _wall_run(tmp_path, f"busy-{sim}", seconds, priority, 2, sim)
+        assert quiet.ticks > 0 and busy.ticks > 0
+        benchmark.extra_info.update({f"quiet-{sim}": quiet.row(), f"busy-{sim}": busy.row()})
     benchmark.pedantic(lambda: None, rounds=1, iterations=1)

@@ -112,8 +112,9 @@ def test_estimation_and_controller_tick_with_twin(benchmark, phantom):
     (hand pushing down 1 N, 0.9 N of tissue force); between samples the
     estimator predicts, as in a session.
     """
-    from forcectl.hal import SimulatedDrillSensor, SimulatedWristSensor, WrenchModel
+    from forcectl.hal import SimulatedDrillSensor, SimulatedWristSensor
     from forcectl.hal.estimation import ForceEstimator
+    from forcectl.hal.wrench import WrenchModel
     from forcectl.safety import SafetySupervisor
 
     model = RobotModel.rems()

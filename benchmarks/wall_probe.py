@@ -98,7 +98,7 @@ def _instrument(lab: Lab) -> None:
         lab.backend.drill._step = _timed("physics step (thread)", sim)
 
 
-def _kernels() -> dict[str, int]:
+def _kernels() -> dict[str, tuple[str, ...]]:
     """Compiled signatures of every numba dispatcher in forcectl's modules."""
     from numba.core.registry import CPUDispatcher
 
@@ -108,7 +108,7 @@ def _kernels() -> dict[str, int]:
             continue
         for v in list(vars(mod).values()):
             if isinstance(v, CPUDispatcher):
-                out[f"{v.py_func.__module__}.{v.py_func.__name__}"] = len(v.overloads)
+                out[f"{v.py_func.__module__}.{v.py_func.__name__}"] = tuple(map(str, v.signatures))
     return out
 
 
@@ -170,7 +170,7 @@ def main() -> None:
             t0 = pc()
             res = lab.run()
             after = _kernels()
-            late = sorted(k for k, n in after.items() if n > before.get(k, 0))
+            late = sorted((k, set(n) - set(before.get(k, ()))) for k, n in after.items() if n != before.get(k, ()))
             print(f"kernels first loaded during the run: {late}")
         finally:
             lab.shutdown()

@@ -5,7 +5,8 @@ import math
 import numpy as np
 
 from forcectl.admittance import RobotModel
-from forcectl.hal import ForceEstimator, SimulatedDrillSensor, SimulatedREMS, SimulatedWristSensor, WrenchModel
+from forcectl.hal import ForceEstimator, SimulatedDrillSensor, SimulatedREMS, SimulatedWristSensor
+from forcectl.hal.wrench import WrenchModel
 
 PHYSICS_DT = 1e-3  # s, the simulator's step (1 kHz)
 CONTROL_EVERY = 2  # physics steps per control tick (500 Hz)

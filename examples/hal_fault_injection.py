@@ -5,16 +5,9 @@ import math
 import numpy as np
 
 from forcectl.admittance import RobotModel
-from forcectl.hal import (
-    STATUS_GAUGE_ERROR,
-    Fault,
-    FaultInjection,
-    ForceEstimator,
-    SimulatedDrillSensor,
-    SimulatedWristSensor,
-    WrenchModel,
-    status_names,
-)
+from forcectl.hal import Fault, FaultInjection, ForceEstimator, SimulatedDrillSensor, SimulatedWristSensor
+from forcectl.hal.base import STATUS_GAUGE_ERROR, status_names
+from forcectl.hal.wrench import WrenchModel
 
 PHYSICS_DT = 1e-3  # s
 FAULTS = FaultInjection(

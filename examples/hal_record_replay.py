@@ -15,9 +15,9 @@ from forcectl.hal import (
     SimulatedDrillSensor,
     SimulatedREMS,
     SimulatedWristSensor,
-    WrenchModel,
-    sample_columns,
 )
+from forcectl.hal.replay import sample_columns
+from forcectl.hal.wrench import WrenchModel
 from forcectl.io import SessionRecorder, read_recording
 
 PHYSICS_DT = 1e-3  # s

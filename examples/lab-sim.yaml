@@ -1,15 +1,19 @@
 # forcectl run --config examples/lab-sim.yaml
 #
 # The wall-clock runner with simulated backends: the simulated REMS with a simulated
-# surgeon's hand on the drilling world (physics at 1 kHz on its own thread), simulated
-# wrist and drill sensors (200 Hz, each on its own thread, own timestamps). The simulated
-# surgeon presses the deadman 0.5 s after the start (after the tare): that engages.
+# surgeon's hand on the drilling world and the simulated wrist and drill sensors (200 Hz,
+# own timestamps), all at 1 kHz in a process of their own, as real hardware is a device of
+# its own. The simulated surgeon presses the deadman 0.5 s after the start (after the
+# tare): that engages. After a force fault it pulls the tool back out (the recovery mode
+# admits only that) and resets. Keys (+ Enter): r reset, d disengage, t re-tare, q stop.
 # Ctrl-C (or SIGTERM) stops: zero velocity, drill off, robot stopped, recording closed.
 robot:
   kind: simulated
   surgeon: novice
   seed: 0
   grab_s: 0.5
+  fault_reset_s: 0.5          # the simulated surgeon's wait after a fault before the reset
+  process: true               # false: the simulation on threads of the control process
 sensors:
   wrist: {kind: simulated}
   drill: {kind: simulated}

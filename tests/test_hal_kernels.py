@@ -15,12 +15,12 @@ import pytest
 
 from forcectl.admittance import RobotModel
 from forcectl.errors import ConfigError, InputError
-from forcectl.hal import SimulatedREMS, SimulatedWristSensor, WrenchModel, WrenchSample
+from forcectl.hal import SimulatedREMS, SimulatedWristSensor, WrenchSample
 from forcectl.hal.estimation import ForceEstimator, estimator_measure
 from forcectl.hal.filters import SteadyStateKalman, kalman_step
 from forcectl.hal.sim_rems import rems_advance, rems_command
 from forcectl.hal.sim_sensors import SimulatedForceSensor
-from forcectl.hal.wrench import rotate_wrench, sensor_truth, transport_wrench, wrist_truth_into
+from forcectl.hal.wrench import WrenchModel, rotate_wrench, sensor_truth, transport_wrench, wrist_truth_into
 
 MODEL = RobotModel.rems()
 
@@ -316,7 +316,8 @@ _SCENARIO = r"""
 import json, math, numpy as np
 from forcectl.admittance import RobotModel
 from forcectl.errors import ConfigError, InputError
-from forcectl.hal import SimulatedREMS, SimulatedWristSensor, SimulatedDrillSensor, WrenchModel, Fault
+from forcectl.hal import SimulatedREMS, SimulatedWristSensor, SimulatedDrillSensor, Fault
+from forcectl.hal.wrench import WrenchModel
 from forcectl.hal.estimation import ForceEstimator
 from forcectl.sim.plan import DrillingPlan, PlanRegion
 from forcectl.sim.surgeons import SimulatedSurgeon, surgeon_profile

@@ -61,3 +61,18 @@ def test_version_everywhere_the_same():
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == f"forcectl {forcectl.__version__}"
     assert 'version = { attr = "forcectl.__version__" }' in (ROOT / "pyproject.toml").read_text(encoding="utf-8")
+
+
+def test_hal_exports_the_concepts_and_helpers_stay_in_their_modules():
+    import forcectl.hal as hal
+
+    assert len(hal.__all__) <= 20, f"forcectl.hal.__all__ has {len(hal.__all__)} names: {hal.__all__}"
+    public = {n for n, v in vars(hal).items() if not n.startswith("_") and not isinstance(v, type(sys))}
+    public.discard("annotations")
+    assert public <= set(hal.__all__), f"forcectl.hal names outside __all__: {sorted(public - set(hal.__all__))}"
+    for concept in ("Robot", "ForceSensor", "Clock", "JointState", "WrenchSample", "NetFTSensor", "SimulatedREMS"):
+        assert concept in hal.__all__
+    from forcectl.hal.base import STATUS_OK, status_names  # noqa: F401
+    from forcectl.hal.filters import LowPass  # noqa: F401
+    from forcectl.hal.replay import sample_columns  # noqa: F401
+    from forcectl.hal.wrench import WrenchModel  # noqa: F401

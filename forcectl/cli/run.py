@@ -69,6 +69,11 @@ def run(o: dict[str, Any], ns: argparse.Namespace) -> int:
     con.print(
         f"forcectl run: {cfg.robot.kind} robot, sensors {cfg.wrist.kind}/{cfg.drill.kind}, engage: {cfg.run.engage}"
     )
+    con.print(
+        "keys (+ Enter): "
+        + ("Enter engage, " if cfg.run.engage == "key" else "")
+        + "r reset a fault, d disengage, t re-tare, s reset the sensors, q stop (Ctrl-C too)"
+    )
     live = _live_view(cfg, o) if o.get("view") else None
     on_ready = None
     if live is not None:

@@ -70,7 +70,7 @@ def _line(sensor: Any, t_start: float, t_prev: float, delivered_prev: int) -> st
     The sensor's clock is the wall clock (``time.monotonic``), so arrival times
     and ``t_prev`` compare directly.
     """
-    from ..hal import status_names
+    from ..hal.base import status_names
 
     now = time.monotonic()
     rate = (sensor.counters().delivered - delivered_prev) / max(now - t_prev, 1e-9)

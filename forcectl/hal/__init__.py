@@ -1,89 +1,45 @@
-"""Hardware abstraction: robot and force-sensor interfaces, simulated, replayed and Net F/T backends, force estimation."""
+"""Hardware abstraction: the robot, force-sensor and clock interfaces and the backends a user composes.
+
+The concepts: :class:`Robot`, :class:`ForceSensor` (their samples
+:class:`JointState`, :class:`WrenchSample`), the clocks :class:`Clock`,
+:class:`SimClock`, :class:`WallClock`; the force estimation
+(:class:`ForceEstimator`, :class:`ForceEstimate`); the backends: the ATI Net
+F/T sensor (:class:`NetFTSensor`), the simulated REMS and sensors (with their
+:class:`Fault` / :class:`FaultInjection` schedules) and the replay of a
+recording (:class:`ReplayRobot`, :class:`ReplayForceSensor`).
+
+Helpers stay in their modules: status words and units in :mod:`forcectl.hal.base`
+(``STATUS_*``, ``status_names``, ``joint_units``), the wrench model in
+:mod:`forcectl.hal.wrench`, the filters in :mod:`forcectl.hal.filters`, the Net
+F/T calibration and counters in :mod:`forcectl.hal.netft_protocol` /
+:mod:`forcectl.hal.netft`, the sample columns of a recording in :mod:`forcectl.hal.replay`.
+"""
 
 from __future__ import annotations
 
-from .base import (
-    STATUS_COMMS_ERROR,
-    STATUS_ERROR_MASK,
-    STATUS_GAUGE_ERROR,
-    STATUS_OK,
-    STATUS_OVERTEMPERATURE,
-    STATUS_SATURATED,
-    STATUS_STUCK,
-    STATUS_SUPPLY_ERROR,
-    WRENCH_UNITS,
-    Clock,
-    ForceSensor,
-    JointState,
-    Robot,
-    SimClock,
-    WallClock,
-    WrenchSample,
-    joint_units,
-    status_names,
-)
+from .base import Clock, ForceSensor, JointState, Robot, SimClock, WallClock, WrenchSample
 from .estimation import ForceEstimate, ForceEstimator
-from .filters import FilterKind, LowPass, SteadyStateKalman, kalman_design
-from .netft import NetFTCounters, NetFTSensor
-from .netft_protocol import NetFTCalibration
-from .replay import SENSOR_PREFIXES, ReplayForceSensor, ReplayRobot, sample_columns
+from .netft import NetFTSensor
+from .replay import ReplayForceSensor, ReplayRobot
 from .sim_rems import SimulatedREMS
-from .sim_sensors import (
-    DRILL_DEFAULTS,
-    WRIST_DEFAULTS,
-    Fault,
-    FaultInjection,
-    FaultKind,
-    SimulatedDrillSensor,
-    SimulatedForceSensor,
-    SimulatedWristSensor,
-)
-from .wrench import STANDARD_GRAVITY, ToolLoad, WrenchModel, rotate_wrench, transport_wrench
+from .sim_sensors import Fault, FaultInjection, SimulatedDrillSensor, SimulatedWristSensor
 
 __all__ = [
-    "DRILL_DEFAULTS",
-    "SENSOR_PREFIXES",
-    "STANDARD_GRAVITY",
-    "STATUS_COMMS_ERROR",
-    "STATUS_ERROR_MASK",
-    "STATUS_GAUGE_ERROR",
-    "STATUS_OK",
-    "STATUS_OVERTEMPERATURE",
-    "STATUS_SATURATED",
-    "STATUS_STUCK",
-    "STATUS_SUPPLY_ERROR",
-    "WRENCH_UNITS",
-    "WRIST_DEFAULTS",
     "Clock",
     "Fault",
     "FaultInjection",
-    "FaultKind",
-    "FilterKind",
     "ForceEstimate",
     "ForceEstimator",
     "ForceSensor",
     "JointState",
-    "LowPass",
-    "NetFTCalibration",
-    "NetFTCounters",
     "NetFTSensor",
     "ReplayForceSensor",
     "ReplayRobot",
     "Robot",
     "SimClock",
     "SimulatedDrillSensor",
-    "SimulatedForceSensor",
     "SimulatedREMS",
     "SimulatedWristSensor",
-    "SteadyStateKalman",
-    "ToolLoad",
     "WallClock",
-    "WrenchModel",
     "WrenchSample",
-    "joint_units",
-    "kalman_design",
-    "rotate_wrench",
-    "sample_columns",
-    "status_names",
-    "transport_wrench",
 ]

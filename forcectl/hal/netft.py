@@ -18,10 +18,10 @@ What the receive thread does with each datagram (the counters of
   (``duplicated``): dropped, the newest sample stays;
 * a jump of the RDT sequence by k > 1: ``lost`` += k - 1, the sample is delivered;
 * a non-zero status word: the sample is delivered with forcectl status bits
-  set (never :data:`~forcectl.hal.STATUS_OK`, see ``status_map``), so it is
+  set (never :data:`~forcectl.hal.base.STATUS_OK`, see ``status_map``), so it is
   invalid to every consumer; ``status_errors`` counts them;
 * a channel at or beyond ``saturation_fraction`` x the calibrated range:
-  :data:`~forcectl.hal.STATUS_SATURATED`, latched until :meth:`~NetFTSensor.tare`.
+  :data:`~forcectl.hal.base.STATUS_SATURATED`, latched until :meth:`~NetFTSensor.tare`.
 
 A stall (no valid record for ``stall_timeout_s``, watched by the receive
 thread: a thread that could not run, because another held the interpreter lock,
@@ -73,7 +73,7 @@ NetFTState = Literal["stopped", "starting", "streaming", "stalled", "resetting"]
 
 #: Box status bits -> forcectl status bits. Empty by default: ATI documents the
 #: meaning of the box's bits per firmware, so every non-zero bit not mapped
-#: becomes :data:`~forcectl.hal.STATUS_GAUGE_ERROR` ("the box reports an error");
+#: becomes :data:`~forcectl.hal.base.STATUS_GAUGE_ERROR` ("the box reports an error");
 #: the raw word is kept in :attr:`NetFTCounters.last_box_status`.
 DEFAULT_STATUS_MAP: tuple[tuple[int, int], ...] = ()
 
@@ -154,7 +154,7 @@ def _status_map(value: Iterable[tuple[int, int]] | Mapping[int, int]) -> tuple[t
         if isinstance(mask, bool) or not isinstance(mask, int) or not 0 < mask <= 0xFFFFFFFF:
             raise ConfigError("status_map", mask, "expected a box status mask in 1..0xFFFFFFFF")
         if isinstance(flags, bool) or not isinstance(flags, int) or not flags or flags & ~STATUS_ERROR_MASK:
-            raise ConfigError("status_map", flags, "expected forcectl status bits (hal.STATUS_*), not 0")
+            raise ConfigError("status_map", flags, "expected forcectl status bits (hal.base.STATUS_*), not 0")
         out.append((mask, flags))
     return tuple(out)
 

@@ -644,7 +644,7 @@ class SimulatedWristSensor(SimulatedForceSensor):
     """The wrist sensor between robot flange and drill handle (ATI Mini40-like).
 
     It measures the hand wrench, the drill's weight and the reaction of the
-    tool-tissue force, in its own frame (see :class:`forcectl.hal.WrenchModel`).
+    tool-tissue force, in its own frame (see :class:`forcectl.hal.wrench.WrenchModel`).
     Every keyword of :class:`SimulatedForceSensor` may be overridden; the
     defaults are :data:`WRIST_DEFAULTS` at 200 Hz.
     """

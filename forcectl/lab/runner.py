@@ -11,7 +11,9 @@ Sequence (:class:`Lab`):
    one line), then pace the loop at ``control.rate_hz`` on the wall clock (sleep,
    then spin the last ``control.spin_s``). Nothing moves before the operator
    engages: :meth:`Lab.engage` (API), Enter on the terminal (``engage: key``;
-   ``r`` + Enter resets a fault, ``d`` + Enter disengages) or the backend's
+   ``r`` + Enter resets a fault, ``d`` + Enter disengages, ``t`` + Enter
+   re-tares, ``s`` [role] + Enter resets the sensors: :meth:`Lab.retare`,
+   :meth:`Lab.reset_sensor`, only while disengaged and still) or the backend's
    deadman (``engage: deadman``: pressed engages, released disengages, pressed
    again while faulted resets; a fault reset while it is held re-engages).
 3. :meth:`Lab.request_stop` (SIGINT / SIGTERM in the CLI), ``control.duration_s``
@@ -38,6 +40,7 @@ import numpy as np
 from ..errors import ConfigError, ForceCtlError, InputError, SensorFault
 from ..hal.base import Clock, ForceSensor, WallClock, WrenchSample
 from ..loop import ControlLoop
+from .actions import MaintenanceActions
 from .config import LabConfig
 from .pacing import Pacer, SavedPriority, request_priority
 from .registry import ROBOT_BACKENDS, SENSOR_BACKENDS, RobotBackend, resolve_factory
@@ -72,6 +75,14 @@ class LabResult:
     stopped_by: str
 
 
+def _interactive() -> bool:
+    """True when stdin is a terminal (the keys r, d, t, s, q work in every engage mode then)."""
+    try:
+        return sys.stdin is not None and sys.stdin.isatty()
+    except (AttributeError, ValueError):
+        return False
+
+
 class Stopped(Exception):
     """A stop request arrived during the start-up (nothing was engaged)."""
 
@@ -82,7 +93,8 @@ class Lab:
     Args:
         config: The validated configuration.
         clock: The wall clock (``WallClock`` by default).
-        key_input: Line source for ``engage: key`` (default: stdin, on its own thread).
+        key_input: Line source of the operator's keys (default: stdin, on its own thread,
+            in ``engage: key`` mode or when stdin is a terminal).
     """
 
     def __init__(self, config: LabConfig, *, clock: Clock | None = None, key_input: Any = None):
@@ -92,6 +104,7 @@ class Lab:
         self.backend: RobotBackend | None = None
         self.sensors: list[ForceSensor] = []
         self.recorder: Any = None
+        self.actions: MaintenanceActions | None = None
         self._stop = threading.Event()
         self._stopped_by = ""
         self._engage = threading.Event()
@@ -120,6 +133,19 @@ class Lab:
     def reset(self) -> None:
         """Try a fault reset at the next tick."""
         self._reset.set()
+
+    def retare(self) -> None:
+        """Re-tare both sensors (disengaged, robot still, nobody holding the tool; see :mod:`forcectl.lab.actions`)."""
+        self._actions_or_raise().request_tare()
+
+    def reset_sensor(self, role: str | None = None) -> None:
+        """Reset ``role``'s sensor (None: each that has ``reset()``), then re-tare; same rule as :meth:`retare`."""
+        self._actions_or_raise().request_sensor_reset(role)
+
+    def _actions_or_raise(self) -> MaintenanceActions:
+        if self.actions is None:
+            raise ConfigError("lab", None, "retare() / reset_sensor() before start()")
+        return self.actions
 
     def request_stop(self, why: str = "api") -> None:
         """Stop the run (safe from a signal handler or another thread)."""
@@ -182,6 +208,9 @@ class Lab:
         wrist = self._sensor(c.wrist, "wrist")
         drill = self._sensor(c.drill, "drill")
         self.loop = self._build_loop(anatomy, twin, robot, wrist, drill)
+        self.actions = MaintenanceActions(
+            self.loop, {"wrist": wrist, "drill": drill}, tare_s=c.run.tare_s, timeout_s=c.run.startup_timeout_s
+        )
         self.loop.event("priority", self.priority)
         if backend.start is not None:
             backend.start()
@@ -351,7 +380,9 @@ class Lab:
             self._fault_prev = loop.fault is not None
         if self._engage.is_set():
             self._engage.clear()
-            if not loop.engaged:
+            if self.actions is not None and self.actions.busy:
+                loop.event("engage_refused", "a re-tare or a sensor reset is running")
+            elif not loop.engaged:
                 try:
                     loop.engage()
                 except ForceCtlError as exc:  # refused (fault latched, sensor not tared): said, not raised
@@ -361,12 +392,16 @@ class Lab:
         src = self._key_input if self._key_input is not None else sys.stdin
         for line in src:
             key = line.strip().lower()
-            if key == "":
+            if key == "" and self.config.run.engage == "key":
                 self.engage()
             elif key == "r":
                 self.reset()
             elif key == "d":
                 self.disengage()
+            elif key == "t":
+                self.retare()
+            elif key == "s" or key.startswith("s "):
+                self.reset_sensor(key[2:].strip() or None)
             elif key == "q":
                 self.request_stop("key")
             if self._stop.is_set():
@@ -380,13 +415,14 @@ class Lab:
         c = self.config.run
         switch = sys.getswitchinterval()
         sys.setswitchinterval(_SWITCH_S)  # the sensor threads get the interpreter lock within 0.2 ms
-        if c.engage == "key":
+        if c.engage == "key" or self._key_input is not None or _interactive():
             threading.Thread(target=self._keys, name="forcectl-keys", daemon=True).start()
         gc.collect()
         gc.freeze()  # the set-up's objects out of the collector's sight: a full collection scans only the run's
         pacer = Pacer(c.rate_hz, spin_s=c.spin_s, now=self.clock.now)
         after = self.backend.after_tick if self.backend is not None else None
         kick = self.recorder.kick if self.recorder is not None else None
+        actions = self.actions
         t0 = self.clock.now()
         engaged_s = 0.0
         try:
@@ -399,6 +435,8 @@ class Lab:
                 tick = loop.tick(scheduled=pacer.deadline)
                 if after is not None:
                     after(loop, tick)
+                if actions is not None:
+                    actions.step(tick)
                 if kick is not None:
                     kick()  # the recording's writer works until the next deadline
                 if tick.engaged:

@@ -13,7 +13,9 @@ process but two records in shared memory and a pipe:
   velocity command and its time;
 * the *state* record (written by the simulator after every physics step): the
   measured joint state, the newest delivered sample of each sensor (its own
-  timestamp, sequence number and status) and the simulator's timing counters;
+  timestamp, sequence number and status), the true wrench at each sensor (for a
+  sensor emulated in the control process, e.g. an emulated Net F/T box) and the
+  simulator's timing counters;
 * the pipe carries the rare messages: sensor set-up, start, stop / release,
   drill on / off, the hand's grab and withdrawal, quit, errors and the final
   timing report.
@@ -36,6 +38,7 @@ from __future__ import annotations
 import math
 import multiprocessing as mp
 import os
+import signal
 import threading
 import time
 import traceback
@@ -70,6 +73,7 @@ def _layouts(nq: int, nv: int) -> tuple[np.dtype, np.dtype]:
             ("s_t", "f8", (2,)),
             ("s_w", "f8", (2, 6)),
             ("s_status", "i8", (2,)),
+            ("true_w", "f8", (2, 6)),  # the true wrench at each sensor (for sensors emulated elsewhere)
             ("steps", "i8"),
             ("behind", "i8"),  # times the physics fell 20 steps behind and jumped
             ("step_max_s", "f8"),
@@ -269,6 +273,15 @@ class SimulatorProcess:
         raise ForceCtlError(f"simulator process: no '{kind}' within {timeout:g} s (exit code {code})")
 
     # -- the backend's parts -------------------------------------------------------------------------
+    def truth(self, role: str) -> Any:
+        """The true wrench at the ``role`` sensor, newest physics step (a sensor emulated in this process)."""
+        i = ROLES.index(role)
+
+        def value(t: float) -> NDArray[np.float64]:
+            return np.array(self.state.read()["true_w"][i], dtype=np.float64)
+
+        return value
+
     def sensor(self, role: str, options: Mapping[str, Any]) -> ProcessSensor:
         """Set up the sensor model of ``role`` in the simulator (options: seed, rate_hz, latency_s)."""
         self.send("sensor", role, dict(options))
@@ -419,6 +432,8 @@ class _Child:
         a["js_seq"] = js.seq
         a["q"][0] = js.q
         a["dq"][0] = js.dq
+        a["true_w"][0, 0] = self.lab.W_true
+        a["true_w"][0, 1] = self.lab.D_true
         for i, s in enumerate(self.sensors):
             smp = s.latest() if s is not None else None
             if smp is None:
@@ -487,7 +502,12 @@ class _Child:
 
 
 def _child_main(shm_name: str, conn: Any, anatomy: Any, options: dict[str, Any], nq: int, nv: int) -> None:
-    """The simulator process's entry point (errors go back through the pipe, one line)."""
+    """The simulator process's entry point (errors go back through the pipe, one line).
+
+    Ctrl-C on the terminal reaches the whole process group: the child ignores it and
+    stops when the control process, which handles it, says "quit" (or goes away).
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     shm = SharedMemory(name=shm_name)
     child: _Child | None = None
     try:

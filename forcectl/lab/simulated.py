@@ -92,7 +92,8 @@ class SimulatedLab:
         fault_reset_s: float = 0.5,
     ):
         from ..admittance import RobotModel
-        from ..hal import SimulatedREMS, WrenchModel
+        from ..hal import SimulatedREMS
+        from ..hal.wrench import WrenchModel
         from ..sim.backends import placement
         from ..sim.plan import DrillingPlan
         from ..sim.surgeons import SimulatedSurgeon, surgeon_profile
@@ -301,6 +302,7 @@ def _process_backend(anatomy: Anatomy, options: dict[str, Any], grab_s: float, r
         robot=sp.robot,
         tool_mass=sp.tool_mass,
         tool_com=sp.tool_com,
+        truth={"wrist": sp.truth("wrist"), "drill": sp.truth("drill")},
         registration=sp.T_pb,
         drill=sp,
         deadman=sp.deadman,

@@ -102,6 +102,9 @@ def warm_up_controller(
     if twin is not None:
         if anatomy is not None:
             script.t = _warm_twin(twin, anatomy, script.t)
+        # a twin's distances are writable (their own signature); on the run's classifier (pure), since a deep
+        # copy loses the read-only flag of the classifier's table
+        controller.twin.classifier.classify(np.full(len(controller.table), 0.01), 1.0)
         script.ctl.twin = None  # the copy's own attribute: distances given per tick from here on
         for d in _distance_cases(tuple(script.ctl.table.names)):
             script.sequence(d)

@@ -268,8 +268,9 @@ class SimulatedSetup:
     ):
         from ..admittance import RobotModel
         from ..controller import SituationalAwareController
-        from ..hal import SimulatedDrillSensor, SimulatedREMS, SimulatedWristSensor, WrenchModel
+        from ..hal import SimulatedDrillSensor, SimulatedREMS, SimulatedWristSensor
         from ..hal.estimation import ForceEstimator
+        from ..hal.wrench import WrenchModel
         from ..safety import SafetySupervisor
         from ..safety.recovery import RecoveryMode
         from ..twin import DigitalTwin

@@ -6,7 +6,7 @@ Rates (all on one simulated clock, ``t_k = k / 1000`` s):
   tool-tip pose, the surgeon's hand wrench, :class:`~forcectl.sim.world.DrillingWorld`
   (true contact force, erosion, injury);
 * sensors, 200 Hz: the true wrist wrench (hand + drill weight + tissue reaction,
-  :class:`~forcectl.hal.WrenchModel`) and drill force are fed to the simulated
+  :class:`~forcectl.hal.wrench.WrenchModel`) and drill force are fed to the simulated
   sensors (noise, bias, quantisation, 1 ms latency);
 * control, 500 Hz: the :class:`~forcectl.loop.ControlLoop`'s tick (encoders ->
   :class:`~forcectl.hal.estimation.ForceEstimator` ->

@@ -6,21 +6,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import forcectl.hal as hal
+import forcectl.hal.base as base
 from forcectl.admittance import RobotModel
 from forcectl.errors import ConfigError, InputError
-from forcectl.hal import (
-    STATUS_COMMS_ERROR,
-    STATUS_ERROR_MASK,
-    STATUS_OK,
-    STATUS_SATURATED,
-    Clock,
-    JointState,
-    SimClock,
-    SimulatedREMS,
-    WallClock,
-    WrenchSample,
-    status_names,
-)
+from forcectl.hal import Clock, JointState, SimClock, SimulatedREMS, WallClock, WrenchSample
+from forcectl.hal.base import STATUS_COMMS_ERROR, STATUS_ERROR_MASK, STATUS_OK, STATUS_SATURATED, status_names
 
 MODEL = RobotModel.rems()
 
@@ -31,8 +21,8 @@ def test_all_names_resolve():
 
 
 def test_status_bits_are_distinct_and_named():
-    bits = [hal.STATUS_SATURATED, hal.STATUS_GAUGE_ERROR, hal.STATUS_COMMS_ERROR, hal.STATUS_OVERTEMPERATURE]
-    bits += [hal.STATUS_SUPPLY_ERROR, hal.STATUS_STUCK]
+    bits = [base.STATUS_SATURATED, base.STATUS_GAUGE_ERROR, base.STATUS_COMMS_ERROR, base.STATUS_OVERTEMPERATURE]
+    bits += [base.STATUS_SUPPLY_ERROR, base.STATUS_STUCK]
     assert len(set(bits)) == len(bits) and all(b & (b - 1) == 0 for b in bits)
     assert STATUS_ERROR_MASK == sum(bits)
     assert status_names(STATUS_OK) == ()

@@ -19,8 +19,8 @@ from forcectl.hal import (
     SimulatedREMS,
     SimulatedWristSensor,
     WrenchSample,
-    sample_columns,
 )
+from forcectl.hal.replay import sample_columns
 from forcectl.io import SessionRecorder, read_recording
 
 MODEL = RobotModel.rems()

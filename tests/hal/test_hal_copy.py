@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 
 from forcectl.admittance import RobotModel
-from forcectl.hal import SimulatedDrillSensor, SimulatedREMS, SimulatedWristSensor, WrenchModel, WrenchSample
+from forcectl.hal import SimulatedDrillSensor, SimulatedREMS, SimulatedWristSensor, WrenchSample
 from forcectl.hal.estimation import ForceEstimator
+from forcectl.hal.wrench import WrenchModel
 
 MODEL = RobotModel.rems()
 COPIES = {

@@ -5,16 +5,11 @@ import pytest
 
 from forcectl.admittance import RobotModel
 from forcectl.errors import ConfigError, InputError, SensorFault
-from forcectl.hal import (
-    STATUS_GAUGE_ERROR,
-    SimulatedDrillSensor,
-    SimulatedWristSensor,
-    ToolLoad,
-    WrenchModel,
-    WrenchSample,
-)
+from forcectl.hal import SimulatedDrillSensor, SimulatedWristSensor, WrenchSample
+from forcectl.hal.base import STATUS_GAUGE_ERROR
 from forcectl.hal.estimation import ForceEstimator
 from forcectl.hal.filters import LowPass, SteadyStateKalman, kalman_design
+from forcectl.hal.wrench import ToolLoad, WrenchModel
 
 MODEL = RobotModel.rems()
 T = 1 / 200
@@ -46,7 +41,7 @@ def tared(wm, q0, bias_W=None, bias_D=None, **kw):
 
 def test_wrench_transport_is_consistent_with_work():
     rng = np.random.default_rng(0)
-    from forcectl.hal import transport_wrench
+    from forcectl.hal.wrench import transport_wrench
 
     for _ in range(20):
         w = rng.standard_normal(6)

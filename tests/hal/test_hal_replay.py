@@ -6,7 +6,6 @@ import pytest
 from forcectl.admittance import RobotModel
 from forcectl.errors import RecordingError, SensorFault
 from forcectl.hal import (
-    STATUS_GAUGE_ERROR,
     Fault,
     ForceEstimator,
     ReplayForceSensor,
@@ -15,9 +14,10 @@ from forcectl.hal import (
     SimulatedDrillSensor,
     SimulatedREMS,
     SimulatedWristSensor,
-    WrenchModel,
-    sample_columns,
 )
+from forcectl.hal.base import STATUS_GAUGE_ERROR
+from forcectl.hal.replay import sample_columns
+from forcectl.hal.wrench import WrenchModel
 from forcectl.io import SessionRecorder, read_recording
 
 MODEL = RobotModel.rems()

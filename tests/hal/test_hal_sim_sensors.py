@@ -6,18 +6,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from forcectl.errors import ConfigError, InputError, SensorFault
-from forcectl.hal import (
-    STATUS_COMMS_ERROR,
-    STATUS_GAUGE_ERROR,
-    STATUS_OK,
-    STATUS_SATURATED,
-    Fault,
-    FaultInjection,
-    SimulatedDrillSensor,
-    SimulatedForceSensor,
-    SimulatedWristSensor,
-    status_names,
-)
+from forcectl.hal import Fault, FaultInjection, SimulatedDrillSensor, SimulatedWristSensor
+from forcectl.hal.base import STATUS_COMMS_ERROR, STATUS_GAUGE_ERROR, STATUS_OK, STATUS_SATURATED, status_names
+from forcectl.hal.sim_sensors import SimulatedForceSensor
 
 
 def ideal(**kw):

@@ -9,7 +9,8 @@ import pytest
 from netft_helpers import WAIT_S, Manual, connect, wait_until
 
 from forcectl.errors import ConfigError, SensorFault
-from forcectl.hal import STATUS_GAUGE_ERROR, STATUS_OK, STATUS_SATURATED, WallClock
+from forcectl.hal import WallClock
+from forcectl.hal.base import STATUS_GAUGE_ERROR, STATUS_OK, STATUS_SATURATED
 from forcectl.hal.netft import NetFTSensor
 from forcectl.hal.netft_protocol import NetFTCalibration, pack_record, unpack_request
 from forcectl.hal.testing import NetFTEmulator

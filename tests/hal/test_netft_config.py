@@ -5,7 +5,8 @@ import pytest
 from netft_helpers import wait_until
 
 from forcectl.errors import ConfigError, SensorFault
-from forcectl.hal import STATUS_GAUGE_ERROR, STATUS_SATURATED, STATUS_STUCK, ForceSensor, SimClock, WallClock
+from forcectl.hal import ForceSensor, SimClock, WallClock
+from forcectl.hal.base import STATUS_GAUGE_ERROR, STATUS_SATURATED, STATUS_STUCK
 from forcectl.hal.netft import NetFTSensor, sensor_from_config
 from forcectl.hal.netft_protocol import fetch_calibration
 from forcectl.hal.testing import NetFTEmulator

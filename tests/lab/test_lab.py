@@ -133,6 +133,14 @@ def test_wall_clock_run_with_simulated_backends_starts_engages_and_stops_on_sigi
     for col in ("period_s", "compute_s", "tip_patient_0", "recovery"):
         assert col in rec.ticks.columns
     assert rec.ticks["dq_2"].abs().max() > 0  # the hand moved the robot while engaged
+    op = lab.backend.drill.operator  # the simulated surgeon (in the control process; the physics in its own)
+    assert op.grabbed and lab.backend.drill.report["steps"] > 0
+    ev = rec.events
+    t_stop = float(ev[ev["kind"] == "stop"]["t"].iloc[-1])
+    for t_fault in ev[ev["kind"] == "fault"]["t"]:  # a fault long before the stop was withdrawn from and reset
+        if t_stop - t_fault > op.fault_reset_s + op.withdraw_max_s + 1.0:
+            later = ev[(ev["t"] >= t_fault) & ev["kind"].isin(["reset", "reset_refused"])]
+            assert len(later) > 0
 
 
 @pytest.mark.slow

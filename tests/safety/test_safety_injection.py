@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from forcectl.admittance import RobotModel
-from forcectl.hal import STATUS_COMMS_ERROR, STATUS_OVERTEMPERATURE, Fault
+from forcectl.hal import Fault
+from forcectl.hal.base import STATUS_COMMS_ERROR, STATUS_OVERTEMPERATURE
 from forcectl.safety.injection import Scenario, run_scenario, single_fault_matrix, standard_scenarios
 
 T_ON = 0.05 + 0.0201  # warm-up + onset used for the per-element runs

@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from forcectl.hal import STATUS_GAUGE_ERROR, WrenchSample
+from forcectl.hal import WrenchSample
+from forcectl.hal.base import STATUS_GAUGE_ERROR
 from forcectl.safety import CommandLimiter, SafetyParams, SafetySupervisor
 from forcectl.safety import _kernels as K
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from forcectl.errors import InputError, SafetyFault, SolverError
-from forcectl.hal import STATUS_GAUGE_ERROR, STATUS_SATURATED
+from forcectl.hal.base import STATUS_GAUGE_ERROR, STATUS_SATURATED
 from forcectl.safety import SafetyParams, SafetySupervisor, SensorReading
 
 DT = 0.002
