@@ -144,6 +144,11 @@ class VirtualFixtures:
         limits = table.safety_limits
         self._feed = {i: (x.fixture_feed_gain, float(limits[i])) for i, x in zip(self._idx, s, strict=True)}
         self.feed: str | None = None
+        # per fixture, what a tick reads: table index, name, d_act, d_safe, k (plain floats: no numpy scalars per tick)
+        self._rows_of = [
+            (i, self.names[k], float(self._act[k]), float(self._safe[k]), float(self._gain[k]))
+            for k, i in enumerate(self._idx)
+        ]
         bands = twin.fields.bands
         for k, i in enumerate(self._idx):
             reach = self._act[k] + twin.burr_radius
@@ -172,43 +177,50 @@ class VirtualFixtures:
                 None: no feed row (the distance rows only).
         """
         d = state.distances
-        hits: list[int] = []
+        tip = state.tip_patient
         normals: list[NDArray[np.float64]] = []
-        for k, i in enumerate(self._idx):
-            if not d[i] < self._act[k]:  # also False for NaN: no row
+        rhs: list[float] = []
+        active: list[str] = []
+        for i, name, act, safe, gain in self._rows_of:
+            di = float(d[i])
+            if not di < act:  # also False for NaN: no row
                 continue
-            sn = self.twin.surface_normal(i, state.tip_patient)
+            sn = self.twin.surface_normal(i, tip)
             if sn is None:  # no gradient: inactive, never a NaN row
                 continue
-            hits.append(k)
             normals.append(sn[1])
-        self.active = tuple(self.names[k] for k in hits)
-        feed = self._feed_row(state, J, F_T) if F_T is not None else None
-        if not hits:
-            if feed is None:
-                return None
-            return feed[0][None, :], np.array([feed[1]])
-        dist = np.array([d[self._idx[k]] for k in hits])
-        A, b = fixture_rows(dist, np.array(normals), J, self._gain[hits], self._safe[hits])
-        if feed is None:
-            return A, b
-        return np.vstack([A, feed[0]]), np.append(b, feed[1])
+            rhs.append(-gain * (di - safe))  # the formula of fixture_rows, one row
+            active.append(name)
+        self.active = tuple(active)
+        self.feed = None
+        k = len(normals)
+        feed = None
+        if F_T is not None:
+            fn = math.sqrt(float(F_T @ F_T))
+            feed = self._feed_params(state, fn)
+            if feed is not None:
+                rhs.append(-feed[0] * max(feed[1] - fn, 0.0))  # the formula of feed_row
+        if not rhs:
+            return None
+        A = np.empty((len(rhs), J.shape[1]))
+        Jp = J[:3]
+        if k:
+            A[:k] = np.array(normals) @ Jp
+        if feed is not None:
+            A[k] = (F_T / fn) @ Jp
+        return A, np.array(rhs)
 
-    def _feed_row(
-        self, state: TwinState, J: NDArray[np.float64], F_T: NDArray[np.float64]
-    ) -> tuple[NDArray[np.float64], float] | None:
-        """The feed row of the operating structure when it has one and there is contact, else None; sets :attr:`feed`."""
+    def _feed_params(self, state: TwinState, force_norm: float) -> tuple[float, float] | None:
+        """``(g, L)`` of the operating structure's feed row when it has one and there is contact; sets :attr:`feed`."""
         cls = state.classification
         i = cls.operating_index
-        fn = math.sqrt(float(F_T @ F_T))
-        self.feed = None
-        if i is None or i not in self._feed or not cls.in_contact or not fn > 0.0:
+        if i is None or not cls.in_contact or not force_norm > 0.0:
             return None
-        gain, limit = self._feed[i]
-        if gain == 0.0:
+        params = self._feed.get(i)
+        if params is None or params[0] == 0.0:
             return None
         self.feed = self._names[i]
-        return feed_row(F_T, J, gain, limit, fn)
+        return params
 
 
 def fixtures_for(table: StructureTable, twin: DigitalTwin | None, enabled: bool | None) -> VirtualFixtures | None:
