@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -92,6 +93,23 @@ def test_three_condition_assembly_tables_and_json(tmp_path):
     assert data["conditions"] == list(ALL_CONDITIONS)
     assert "with -> with+fixtures" in data["profiles"]["erratic"]["comparisons"]
     assert data["profiles"]["erratic"]["with+fixtures"]["margin_penetration_mm"]["tegmen"] == pytest.approx(0.35)
+
+
+def test_chatter_table_has_the_removed_volume_change_and_its_test():
+    vol = {"without": 200.0, "with": 190.0, "with+fixtures": 171.0}  # -10 % with the fixtures
+
+    def with_volume(seed, condition):
+        o = outcome(seed, condition)
+        v = vol[condition] + seed
+        return dataclasses.replace(o, removed_volume_mm3={"cortical_bone": v - 50.0, "trabecular_bone": 50.0})
+
+    r = assemble_study([with_volume(s, c) for s in range(6) for c in ALL_CONDITIONS], TABLE)
+    ct = chatter_table(r).set_index("condition")
+    assert ct.loc["with", "removed_volume_mm3"] == pytest.approx(192.5)
+    assert ct.loc["with+fixtures", "removed_change_vs_ref"] == pytest.approx((173.5 - 192.5) / 192.5)
+    assert ct.loc["with", "removed_change_vs_ref"] == pytest.approx((192.5 - 202.5) / 202.5)
+    assert ct.loc["with+fixtures", "p_removed"] == pytest.approx(2 / 2**6)  # every seed lower
+    assert math.isnan(ct.loc["without", "removed_change_vs_ref"]) and math.isnan(ct.loc["without", "p_removed"])
 
 
 def test_missing_fixture_session_is_refused():

@@ -5,7 +5,9 @@ the mean share of drilling time above the safety limit, the maximum force,
 the margin penetration, the injured voxels, and the paired Wilcoxon p-values
 against the reference conditions (``with`` for ``with+fixtures``, ``without``
 for ``with``). :func:`chatter_table` gives the chatter metrics and the bone
-removed per session for each profile and condition.
+removed per session for each profile and condition, with the removed volume's
+change against the reference and its paired test (the fixtures must not stop
+the work: the goal is the attending's volume within 10 % of force control alone).
 """
 
 from __future__ import annotations
@@ -14,6 +16,8 @@ import math
 from typing import TYPE_CHECKING
 
 import pandas as pd
+
+from .statistics import paired_wilcoxon
 
 if TYPE_CHECKING:
     from .result import StudyResult
@@ -66,11 +70,24 @@ def condition_table(result: StudyResult) -> pd.DataFrame:
 
 
 def chatter_table(result: StudyResult) -> pd.DataFrame:
-    """One row per profile and condition: regime switches per second, high-frequency share and RMS, bone removed."""
+    """One row per profile and condition: regime switches per second, high-frequency share and RMS, bone removed.
+
+    Columns: ``profile``, ``condition``, ``switches_per_s``, ``hf_share``,
+    ``hf_rms_mm_s``, ``removed_volume_mm3`` (mean per session), ``removed_change_vs_ref``
+    ((condition - reference) / reference of that mean) and ``p_removed`` (paired
+    Wilcoxon over the seeds of the per-session volume against the reference);
+    NaN where the sessions did not report the volume or there is no reference.
+    """
     rows = []
     for p in result.profiles:
         for c in result.conditions:
             s = result.summary(p, c)
+            ref = _REFERENCE.get(c)
+            change = p_removed = math.nan
+            if ref is not None and ref in result.conditions:
+                r = result.summary(p, ref).removed_volume_mm3
+                change = (s.removed_volume_mm3 - r) / r if r > 0 else math.nan
+                p_removed = paired_wilcoxon("bone", _volumes(result, p, ref), _volumes(result, p, c)).p_value
             rows.append(
                 {
                     "profile": p,
@@ -79,6 +96,17 @@ def chatter_table(result: StudyResult) -> pd.DataFrame:
                     "hf_share": s.chatter.get("hf_share", math.nan),
                     "hf_rms_mm_s": s.chatter.get("hf_rms_mm_s", math.nan),
                     "removed_volume_mm3": s.removed_volume_mm3,
+                    "removed_change_vs_ref": change,
+                    "p_removed": p_removed,
                 }
             )
     return pd.DataFrame(rows)
+
+
+def _volumes(result: StudyResult, profile: str, condition: str) -> list[float]:
+    """Bone removed per session [mm^3] of one profile and condition, in seed order (NaN when not reported)."""
+    out = []
+    for seed in result.seeds:
+        v = result.outcome(profile, condition, seed).removed_volume_mm3
+        out.append(float(sum(v.values())) if v else math.nan)
+    return out
