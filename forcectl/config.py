@@ -148,6 +148,7 @@ FIXTURE_ACTIVATION_DEFAULT = 1.5e-3  # [m] from the burr surface: the critical m
 FIXTURE_SAFETY_DEFAULT = 0.3e-3  # [m]: half the bone a plan leaves over a critical structure (0.6 mm)
 FIXTURE_GAIN_DEFAULT = 10.0  # [1/s]: 12 mm/s approach allowed at activation, 3 mm/s at 0.6 mm
 FIXTURE_FEED_GAIN_DEFAULT = 5e-3  # [m/(s*N)]: feed into the tissue allowed per newton below the safety limit
+FIXTURE_FEED_DISTANCE_DEFAULT = 1.9e-3  # [m]: the margin + 0.4 mm, so the force is bounded before it becomes operating
 
 # YAML key (people's units) -> (Structure field, factor to SI)
 _FIXTURE_KEYS = {
@@ -155,6 +156,7 @@ _FIXTURE_KEYS = {
     "fixture_safety_mm": ("fixture_safety_distance", 1e-3),
     "fixture_gain_per_s": ("fixture_gain", 1.0),
     "fixture_feed_gain_mm_s_per_N": ("fixture_feed_gain", 1e-3),
+    "fixture_feed_mm": ("fixture_feed_distance", 1e-3),
 }
 
 
@@ -177,10 +179,15 @@ class Structure:
             structure is bounded by k_n (d_n - d_safe,n), zero at this distance;
             0 <= d_safe < d_act. Default 0.3 mm.
         fixture_gain: k_n [1/s], > 0. Default 10 /s.
-        fixture_feed_gain: g_n [m/(s*N)], >= 0: while the structure is the
-            operating structure, the feed along the tool-tissue force is bounded
-            by g_n (L_n - |F_T|), L_n its safety limit (the fixture's feed row;
-            0 turns that row off, the distance row stays). Default 5 mm/s per N.
+        fixture_feed_gain: g_n [m/(s*N)], >= 0: in contact within
+            ``fixture_feed_distance`` of the structure, the feed along the
+            tool-tissue force is bounded by g_n (L_n - |F_T|), L_n its safety
+            limit (the fixture's feed row; 0 turns that row off, the distance row
+            stays). Default 5 mm/s per N.
+        fixture_feed_distance: The feed row is in the QP while the burr surface is
+            closer than this to the structure and in contact [m], > 0. Default
+            1.9 mm: the margin plus 0.4 mm, so that a burr entering the margin from
+            the bone work does so below the structure's limit.
     """
 
     name: str
@@ -192,6 +199,7 @@ class Structure:
     fixture_safety_distance: float = FIXTURE_SAFETY_DEFAULT
     fixture_gain: float = FIXTURE_GAIN_DEFAULT
     fixture_feed_gain: float = FIXTURE_FEED_GAIN_DEFAULT
+    fixture_feed_distance: float = FIXTURE_FEED_DISTANCE_DEFAULT
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -217,6 +225,7 @@ class Structure:
         d_safe = check_positive(f"{where}.fixture_safety_distance", self.fixture_safety_distance, allow_zero=True)
         gain = check_positive(f"{where}.fixture_gain", self.fixture_gain)
         feed = check_positive(f"{where}.fixture_feed_gain", self.fixture_feed_gain, allow_zero=True)
+        feed_d = check_positive(f"{where}.fixture_feed_distance", self.fixture_feed_distance)
         if not d_safe < d_act:
             raise ConfigError(
                 f"{where}.fixture_safety_distance",
@@ -227,6 +236,7 @@ class Structure:
         object.__setattr__(self, "fixture_safety_distance", d_safe)
         object.__setattr__(self, "fixture_gain", gain)
         object.__setattr__(self, "fixture_feed_gain", feed)
+        object.__setattr__(self, "fixture_feed_distance", feed_d)
 
     @property
     def is_critical(self) -> bool:
@@ -309,7 +319,8 @@ class StructureTable:
 
         Each structure: ``name``, ``kind``, ``margin_mm``, ``threshold_N`` and optionally
         ``fixture`` (true/false), ``fixture_activation_mm``, ``fixture_safety_mm``,
-        ``fixture_gain_per_s``, ``fixture_feed_gain_mm_s_per_N`` (defaults: :class:`Structure`).
+        ``fixture_gain_per_s``, ``fixture_feed_gain_mm_s_per_N``, ``fixture_feed_mm``
+        (defaults: :class:`Structure`).
         """
         _reject_unknown("structure_table", data, ("structures", "safety_margin_N"), source)
         raw = data.get("structures")
@@ -368,6 +379,7 @@ class StructureTable:
                     "fixture_safety_mm": round(s.fixture_safety_distance * 1e3, 9),
                     "fixture_gain_per_s": s.fixture_gain,
                     "fixture_feed_gain_mm_s_per_N": round(s.fixture_feed_gain * 1e3, 9),
+                    "fixture_feed_mm": round(s.fixture_feed_distance * 1e3, 9),
                 }
                 for s in self.structures
             ],

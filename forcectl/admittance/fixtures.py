@@ -34,10 +34,11 @@ fixture stays (critical fields are never drilled).
 The feed row. Near a critical structure the forces above its safety limit do
 not come from approaching it: they come from cutting the bone over it, along
 its surface (the burr's feed into that bone), which the distance row leaves
-free. So while a structure with a fixture is the operating structure (the
-classifier's: within its margin, in contact) a second kind of row bounds the
-feed along the measured tool-tissue force ``F_T`` (the force of the tissue on
-the tool points out of the material)::
+free. So while the burr is in contact (``|F_T| > C``) closer than its feed
+distance (``Structure.fixture_feed_distance``, default the margin + 0.4 mm) to a
+structure with a fixture, a second kind of row bounds the feed along the
+measured tool-tissue force ``F_T`` (the force of the tissue on the tool points
+out of the material), with the closest such structure's parameters::
 
     f^T J_p dq >= -g_n max(L_n - |F_T|, 0),      f = F_T / |F_T|
 
@@ -47,7 +48,10 @@ into the material shrinks as the force approaches the limit and stops at it;
 moving back out, and along the cut, is free. Above the limit the row asks for
 no retreat (the bone being removed lowers the force; a demanded retreat lost
 the contact and came back at the hand's speed, measured worse), so ``dq = 0``
-always satisfies it and it never needs the solver's relaxation. In steady
+always satisfies it and it never needs the solver's relaxation. It reaches
+0.4 mm beyond the margin so that a burr that enters the margin from the bone
+work, where the bone's higher limit applied, does so below the structure's
+limit (the force falls by removal with a time constant of about 30-60 ms). In steady
 drilling, where the force is the feed times the bone's hardness over the removal
 coefficient (``F = v H / k``), the bound holds the force at
 ``L_n a / (1 + a)`` with ``a = g_n H / k``: below the limit for every bone. What
@@ -140,25 +144,37 @@ class VirtualFixtures:
         self._act = np.array([x.fixture_activation_distance for x in s])
         self._safe = np.array([x.fixture_safety_distance for x in s])
         self._gain = np.array([x.fixture_gain for x in s])
-        # the feed row: per table index, its gain and safety limit (structures with a fixture only)
-        limits = table.safety_limits
-        self._feed = {i: (x.fixture_feed_gain, float(limits[i])) for i, x in zip(self._idx, s, strict=True)}
         self.feed: str | None = None
-        # per fixture, what a tick reads: table index, name, d_act, d_safe, k (plain floats: no numpy scalars per tick)
+        # per fixture, what a tick reads (plain floats: no numpy scalars per tick): table index, name,
+        # d_act, d_safe, k, then the feed row's reach, gain g and the safety limit L
+        limits = table.safety_limits
         self._rows_of = [
-            (i, self.names[k], float(self._act[k]), float(self._safe[k]), float(self._gain[k]))
-            for k, i in enumerate(self._idx)
+            (
+                i,
+                self.names[k],
+                float(self._act[k]),
+                float(self._safe[k]),
+                float(self._gain[k]),
+                x.fixture_feed_distance,
+                x.fixture_feed_gain,
+                float(limits[i]),
+            )
+            for k, (i, x) in enumerate(zip(self._idx, s, strict=True))
         ]
         bands = twin.fields.bands
         for k, i in enumerate(self._idx):
-            reach = self._act[k] + twin.burr_radius
-            if not reach < bands[i]:
-                raise ConfigError(
-                    f"structures[{table.names[i]}].fixture_activation_distance",
-                    float(self._act[k]),
-                    f"activation + burr radius ({reach * 1e3:.3g} mm) must lie inside the twin's field band "
-                    f"({bands[i] * 1e3:.3g} mm) so the field has a gradient there; lower it or widen the band",
-                )
+            for field, dist in (
+                ("fixture_activation_distance", float(self._act[k])),
+                ("fixture_feed_distance", s[k].fixture_feed_distance),
+            ):
+                reach = dist + twin.burr_radius
+                if not reach < bands[i]:
+                    raise ConfigError(
+                        f"structures[{table.names[i]}].{field}",
+                        dist,
+                        f"it + burr radius ({reach * 1e3:.3g} mm) must lie inside the twin's field band "
+                        f"({bands[i] * 1e3:.3g} mm) so the field is exact there; lower it or widen the band",
+                    )
         self.active: tuple[str, ...] = ()
 
     def __repr__(self) -> str:
@@ -171,7 +187,7 @@ class VirtualFixtures:
 
         Args:
             state: The twin's state of this tick (distances, tip in the patient
-                frame, the classification that names the operating structure).
+                frame, the classification's contact).
             J: Tool-tip Jacobian (6, nv) at the measured q.
             F_T: The tool-tissue force on the tool (3,) [N], base axes, finite;
                 None: no feed row (the distance rows only).
@@ -181,8 +197,11 @@ class VirtualFixtures:
         normals: list[NDArray[np.float64]] = []
         rhs: list[float] = []
         active: list[str] = []
-        for i, name, act, safe, gain in self._rows_of:
+        feed = None  # (d, name, g, L) of the closest structure within its feed distance
+        for i, name, act, safe, gain, feed_d, feed_g, limit in self._rows_of:
             di = float(d[i])
+            if di < feed_d and feed_g > 0.0 and (feed is None or di < feed[0]):
+                feed = (di, name, feed_g, limit)
             if not di < act:  # also False for NaN: no row
                 continue
             sn = self.twin.surface_normal(i, tip)
@@ -194,33 +213,19 @@ class VirtualFixtures:
         self.active = tuple(active)
         self.feed = None
         k = len(normals)
-        feed = None
-        if F_T is not None:
-            fn = math.sqrt(float(F_T @ F_T))
-            feed = self._feed_params(state, fn)
-            if feed is not None:
-                rhs.append(-feed[0] * max(feed[1] - fn, 0.0))  # the formula of feed_row
+        fn = math.sqrt(float(F_T @ F_T)) if F_T is not None else 0.0
+        if feed is not None and fn > 0.0 and state.classification.in_contact:
+            self.feed = feed[1]
+            rhs.append(-feed[2] * max(feed[3] - fn, 0.0))  # the formula of feed_row
         if not rhs:
             return None
         A = np.empty((len(rhs), J.shape[1]))
         Jp = J[:3]
         if k:
             A[:k] = np.array(normals) @ Jp
-        if feed is not None:
+        if self.feed is not None and F_T is not None:
             A[k] = (F_T / fn) @ Jp
         return A, np.array(rhs)
-
-    def _feed_params(self, state: TwinState, force_norm: float) -> tuple[float, float] | None:
-        """``(g, L)`` of the operating structure's feed row when it has one and there is contact; sets :attr:`feed`."""
-        cls = state.classification
-        i = cls.operating_index
-        if i is None or not cls.in_contact or not force_norm > 0.0:
-            return None
-        params = self._feed.get(i)
-        if params is None or params[0] == 0.0:
-            return None
-        self.feed = self._names[i]
-        return params
 
 
 def fixtures_for(table: StructureTable, twin: DigitalTwin | None, enabled: bool | None) -> VirtualFixtures | None:

@@ -37,8 +37,17 @@ def test_feed_gain_default_yaml_and_bad_values():
     assert t["tegmen"].fixture_feed_gain == GAIN and t["cortical_bone"].fixture_feed_gain == GAIN
     data = t.to_dict()
     assert data["structures"][1]["fixture_feed_gain_mm_s_per_N"] == 5.0
+    assert data["structures"][1]["fixture_feed_mm"] == 1.9
     data["structures"][1]["fixture_feed_gain_mm_s_per_N"] = 0.0  # off: the distance row only
-    assert StructureTable.from_dict(data)["tegmen"].fixture_feed_gain == 0.0
+    data["structures"][1]["fixture_feed_mm"] = 1.7
+    u = StructureTable.from_dict(data)
+    assert u["tegmen"].fixture_feed_gain == 0.0 and u["tegmen"].fixture_feed_distance == pytest.approx(1.7e-3)
+    for bad in (0.0, -1.0, float("nan")):
+        data["structures"][1]["fixture_feed_mm"] = bad
+        with pytest.raises(ConfigError) as e:
+            StructureTable.from_dict(data, "table.yaml")
+        assert "fixture_feed_mm" in e.value.parameter
+    data["structures"][1]["fixture_feed_mm"] = 1.9
     for bad in (-1.0, float("nan"), float("inf"), "fast"):
         data["structures"][1]["fixture_feed_gain_mm_s_per_N"] = bad
         with pytest.raises(ConfigError) as e:
@@ -90,7 +99,7 @@ def test_feed_row_only_while_the_structure_is_operating(rems):
 
 
 def test_feed_row_without_distance_row(rems):
-    """Beyond the activation distance but within the margin: the feed row alone (a shorter activation distance)."""
+    """Beyond the activation distance but within the feed distance: the feed row alone."""
     table = table_with(fixture_activation_distance=1.0e-3, fixture_safety_distance=0.3e-3)
     twin = placed_twin(rems, 1.2e-3, table)
     fx = VirtualFixtures(table, twin)
@@ -109,11 +118,34 @@ def test_no_contact_or_bone_operating_means_no_feed_row(rems):
     assert fx.feed == "tegmen"
     fx.rows(s_after, J, np.array([0.0, 0.0, 0.1]))
     assert fx.feed is None  # |F_T| below the contact threshold: no operating structure, no direction
-    far = placed_twin(rems, 2.5e-3)  # 2.5 mm above the plate: the bone is operating
+    far = placed_twin(rems, 2.5e-3)  # 2.5 mm above the plate: beyond the 1.9 mm feed distance
     fx_far = VirtualFixtures(far.anatomy.structures, far)
     (s_bone,), J = states(rems, far, [1.2])
     assert s_bone.classification.name == "cortical_bone"
     assert fx_far.rows(s_bone, J, np.array([0.0, 0.0, 1.2])) is None and fx_far.feed is None
+
+
+def test_feed_row_reaches_beyond_the_margin(rems):
+    """1.7 mm from the plate the bone is operating (limit 1.5 N), but the feed is already held below the tegmen's 1 N."""
+    twin = placed_twin(rems, 1.7e-3)
+    fx = VirtualFixtures(twin.anatomy.structures, twin)
+    (s,), J = states(rems, twin, [1.2])
+    assert s.classification.name != "tegmen" and s.distances[1] == pytest.approx(1.7e-3, abs=0.1e-3)
+    A, b = fx.rows(s, J, np.array([0.0, 1.2, 0.0]))
+    assert fx.active == () and fx.feed == "tegmen" and A.shape == (1, rems.nv)
+    np.testing.assert_allclose(A[0], np.array([0.0, 1.0, 0.0]) @ J[:3])
+    assert b[0] == 0.0  # 1.2 N is above the tegmen's limit: no feed into the bone, no retreat asked
+    near = table_with(fixture_feed_distance=1.5e-3)
+    t2 = placed_twin(rems, 1.7e-3, near)
+    (s2,), J = states(rems, t2, [1.2])
+    assert VirtualFixtures(near, t2).rows(s2, J, np.array([0.0, 1.2, 0.0])) is None
+
+
+def test_feed_distance_beyond_the_band_is_refused(rems):
+    table = table_with(fixture_feed_distance=2.5e-3)
+    twin = placed_twin(rems, 1.2e-3, table)  # band 3 mm: 2.5 mm + the 1 mm burr reaches past it
+    with pytest.raises(ConfigError, match=r"structures\[facial_nerve\]\.fixture_feed_distance"):
+        VirtualFixtures(table, twin)
 
 
 # -- closed loop -----------------------------------------------------------------------------------------
