@@ -241,7 +241,7 @@ def _walk_stencil(
             injured[f] = True
             rec["injured"] += 1
             n_injured += 1
-    return n_removed, n_injured, r0, r1, r2, q0, q1, q2
+    return n_removed, n_injured, int(r0), int(r1), int(r2), int(q0), int(q1), int(q2)
 
 
 @njit
