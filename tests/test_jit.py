@@ -126,8 +126,8 @@ def test_another_numba_library_does_not_cache_into_forcectl_folder(tmp_path):
         import numba
         from pathlib import Path
         from forcectl import _jit
-        from forcectl.classifier import _best_k
-        _best_k(np.array([0.5e-3, 2e-3]), np.zeros((4, 2)), 1.0)
+        from forcectl.classifier import RULE_DTYPE, _best_k
+        _best_k(np.array([0.5e-3, 2e-3]), np.zeros(2, dtype=RULE_DTYPE), True)
         from otherlib.mod import twice
         assert twice(2.0) == 4.0
         print(_best_k.stats.cache_path)
