@@ -2,6 +2,7 @@
 
 python -m pytest benchmarks/test_bench_loop.py --benchmark-enable -q -s
 FORCECTL_BENCH_WALL_S=300 python -m pytest benchmarks/test_bench_loop.py -k wall --benchmark-enable -q -s
+(FORCECTL_BENCH_WALL_BEFORE=1 adds the runs with the simulation on threads of the control process.)
 
 With benchmarks disabled (the suite's default) every test runs once, briefly, as a plain test.
 """
@@ -72,47 +73,58 @@ def _drive(s, t, k):
     return tt, k
 
 
-@pytest.mark.benchmark(group="loop-overhead")
-def test_loop_overhead_per_tick(benchmark, phantom, plan):
-    """loop.tick() against the same tick composed inline (estimator + controller + command), same session."""
+def _engaged_loop(phantom, plan):
+    """A session's setup, tared and engaged under a ControlLoop on a SimClock."""
     from forcectl.hal import SimClock
 
+    s, st, w, d = _setup(phantom, plan)
+    clock = SimClock(0.0)
+    loop = ControlLoop(s.controller, s.robot, s.wrist, s.drill, estimator=s.estimator, clock=clock, drill_switch=s)
+    clock.set(s.robot.t)
+    loop.tare(w, d, state=st)
+    loop.engage()
+    return s, clock, loop
+
+
+@pytest.mark.benchmark(group="loop-overhead")
+def test_loop_overhead_per_tick(benchmark, phantom, plan):
+    """loop.tick() against the same tick composed inline (estimator + controller + command).
+
+    Two identical sessions (same seed) run side by side, tick for tick: one
+    ticked by the loop, the other composed inline, so both see the same load.
+    """
     n = 300 if benchmark.disabled else 3000
     times = {"loop": [], "inline": [], "controller": []}
-    for mode in ("inline", "loop"):
-        s, st, w, d = _setup(phantom, plan)
-        clock = SimClock(0.0)
-        loop = ControlLoop(s.controller, s.robot, s.wrist, s.drill, estimator=s.estimator, clock=clock, drill_switch=s)
-        t0 = s.robot.t
-        clock.set(t0)
-        loop.tare(w, d, state=st)
-        loop.engage()
-        pc = time.perf_counter
-        k = 0
-        names = (s.wrist.name, s.drill.name)
-        for i in range(n):
-            tt, k = _drive(s, t0, k)
-            clock.set(tt)
-            if mode == "loop":
-                c0 = pc()
-                loop.tick()
-                times["loop"].append(pc() - c0)
-            else:
-                c0 = pc()
-                js = s.robot.read_state()
-                ws, ds = s.wrist.latest(), s.drill.latest()
-                est = s.estimator.update(tt, js.q, ws, ds)
-                res = s.controller.step(tt, js.q, est.F_H, est.F_T, samples={names[0]: ws, names[1]: ds})
-                s.robot.command_velocity(res.dq, tt)
-                times["inline"].append(pc() - c0)
-                times["controller"].append(res.timings.get("total", np.nan))
-            if i == 100:  # the first ticks load kernels: not counted
-                for key in ("loop",) if mode == "loop" else ("inline", "controller"):
-                    times[key].clear()
+    s_in, clock_in, _ = _engaged_loop(phantom, plan)
+    s_lp, clock_lp, loop = _engaged_loop(phantom, plan)
+    t0 = s_in.robot.t
+    pc = time.perf_counter
+    k_in = k_lp = 0
+    names = (s_in.wrist.name, s_in.drill.name)
+    for i in range(n):
+        tt, k_lp = _drive(s_lp, t0, k_lp)
+        clock_lp.set(tt)
+        c0 = pc()
+        loop.tick()
+        times["loop"].append(pc() - c0)
+        tt, k_in = _drive(s_in, t0, k_in)
+        clock_in.set(tt)
+        c0 = pc()
+        js = s_in.robot.read_state()
+        ws, ds = s_in.wrist.latest(), s_in.drill.latest()
+        est = s_in.estimator.update(tt, js.q, ws, ds)
+        res = s_in.controller.step(tt, js.q, est.F_H, est.F_T, samples={names[0]: ws, names[1]: ds})
+        s_in.robot.command_velocity(res.dq, tt)
+        times["inline"].append(pc() - c0)
+        times["controller"].append(res.timings.get("total", np.nan))
+        if i == 100:  # the first ticks load kernels: not counted
+            for v in times.values():
+                v.clear()
     med = {key: float(np.nanmedian(v)) * 1e6 for key, v in times.items()}
     print(
         f"\nper tick (median of {n - 101}): loop {med['loop']:.1f} us, inline composition {med['inline']:.1f} us, "
-        f"controller.step {med['controller']:.1f} us; loop overhead {med['loop'] - med['inline']:.1f} us"
+        f"controller.step {med['controller']:.1f} us; loop overhead {med['loop'] - med['inline']:.1f} us; "
+        f"load {os.getloadavg()[0]:.1f}"
     )
     benchmark.extra_info.update(med)
     benchmark.pedantic(lambda: None, rounds=1, iterations=1)
@@ -143,28 +155,36 @@ def test_session_before_and_after(benchmark, phantom, plan, tmp_path):
 
 WALL_CHILD = """
 import sys
-from forcectl.lab import parse_lab_config, run_lab
+from forcectl.lab import Lab, parse_lab_config
 cfg = parse_lab_config({
-    "robot": {"kind": "simulated", "grab_s": 0.2},
+    "robot": {"kind": "simulated", "grab_s": 0.2, "process": sys.argv[4] == "process"},
     "sensors": {"wrist": {"kind": "simulated"}, "drill": {"kind": "simulated"}},
     "recording": sys.argv[1],
     "control": {"engage": "deadman", "duration_s": float(sys.argv[2]), "priority": sys.argv[3]},
 })
-res = run_lab(cfg)
-print(res.priority)
+lab = Lab(cfg)
+try:
+    lab.start()
+    res = lab.run()
+finally:
+    lab.shutdown()
+sim = getattr(lab.backend.drill, "report", None)
+steps = (f"; physics steps p99 {sim['step_p99_s'] * 1e3:.3f} max {sim['step_max_s'] * 1e3:.2f} ms, "
+         f"{sim['steps_over_1ms']} > 1 ms, {sim['behind']} jumps") if sim else ""
+print(res.priority + steps)
 """
 
 
-def _wall_run(tmp_path, name, seconds, priority, busy):
+def _wall_run(tmp_path, name, seconds, priority, busy, sim):
     hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(busy)]
     try:
         path = tmp_path / f"{name}.mcap"
         out = subprocess.run(
-            [sys.executable, "-c", WALL_CHILD, str(path), str(seconds), priority],
+            [sys.executable, "-c", WALL_CHILD, str(path), str(seconds), priority, sim],
             check=True,
             capture_output=True,
             text=True,
-            timeout=seconds + 300,
+            timeout=seconds + 600,
         )
     finally:
         for h in hogs:
@@ -173,11 +193,13 @@ def _wall_run(tmp_path, name, seconds, priority, busy):
     rec = read_recording(path)
     s = deadline_summary(rec, label=name)
     faults = rec.events[rec.events["kind"] == "fault"]
+    resets = int((rec.events["kind"] == "reset").sum())
     print(
         f"\n{name}: {s.ticks} ticks, period p50 {s.period_p50_s * 1e3:.3f} p99 {s.period_p99_s * 1e3:.3f} "
         f"p99.9 {s.period_p999_s * 1e3:.3f} max {s.period_max_s * 1e3:.2f} ms; periods > 4 ms {s.overruns}; "
         f"compute p50 {s.compute_p50_s * 1e3:.3f} p99 {s.compute_p99_s * 1e3:.3f} ms; "
-        f"faults {list(faults['detail'])[:3]}; {out.stdout.strip()}; load {os.getloadavg()[0]:.1f}"
+        f"faults {list(faults['detail'])[:3]} ({len(faults)}, {resets} resets); {out.stdout.strip()}; "
+        f"load {os.getloadavg()[0]:.1f}"
     )
     return s
 
@@ -186,11 +208,17 @@ def _wall_run(tmp_path, name, seconds, priority, busy):
 @pytest.mark.timeout(0)  # two 5-minute runs: longer than the suite's 300 s per test
 @pytest.mark.benchmark(group="loop-wall")
 def test_wall_clock_run_quiet_and_busy(benchmark, tmp_path):
-    """forcectl run with simulated backends at 500 Hz: alone, then with two busy background processes."""
+    """forcectl run with simulated backends at 500 Hz: alone, then with two busy background processes.
+
+    The simulation in its own process (the default); ``FORCECTL_BENCH_WALL_BEFORE=1`` adds the same two
+    runs with the simulation on threads of the control process (``process: false``, the earlier design).
+    """
     seconds = 2.0 if benchmark.disabled else float(os.environ.get("FORCECTL_BENCH_WALL_S", "300"))
     priority = os.environ.get("FORCECTL_BENCH_PRIORITY", "fifo")
-    quiet = _wall_run(tmp_path, "quiet", seconds, priority, 0)
-    busy = _wall_run(tmp_path, "busy", seconds, priority, 2)
-    assert quiet.ticks > 0 and busy.ticks > 0
-    benchmark.extra_info.update({"quiet": quiet.row(), "busy": busy.row()})
+    sims = ["process"] + (["threads"] if os.environ.get("FORCECTL_BENCH_WALL_BEFORE") == "1" else [])
+    for sim in sims:
+        quiet = _wall_run(tmp_path, f"quiet-{sim}", seconds, priority, 0, sim)
+        busy = _wall_run(tmp_path, f"busy-{sim}", seconds, priority, 2, sim)
+        assert quiet.ticks > 0 and busy.ticks > 0
+        benchmark.extra_info.update({f"quiet-{sim}": quiet.row(), f"busy-{sim}": busy.row()})
     benchmark.pedantic(lambda: None, rounds=1, iterations=1)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -94,6 +95,23 @@ def test_three_condition_assembly_tables_and_json(tmp_path):
     assert data["profiles"]["erratic"]["with+fixtures"]["margin_penetration_mm"]["tegmen"] == pytest.approx(0.35)
 
 
+def test_chatter_table_has_the_removed_volume_change_and_its_test():
+    vol = {"without": 200.0, "with": 190.0, "with+fixtures": 171.0}  # -10 % with the fixtures
+
+    def with_volume(seed, condition):
+        o = outcome(seed, condition)
+        v = vol[condition] + seed
+        return dataclasses.replace(o, removed_volume_mm3={"cortical_bone": v - 50.0, "trabecular_bone": 50.0})
+
+    r = assemble_study([with_volume(s, c) for s in range(6) for c in ALL_CONDITIONS], TABLE)
+    ct = chatter_table(r).set_index("condition")
+    assert ct.loc["with", "removed_volume_mm3"] == pytest.approx(192.5)
+    assert ct.loc["with+fixtures", "removed_change_vs_ref"] == pytest.approx((173.5 - 192.5) / 192.5)
+    assert ct.loc["with", "removed_change_vs_ref"] == pytest.approx((192.5 - 202.5) / 202.5)
+    assert ct.loc["with+fixtures", "p_removed"] == pytest.approx(2 / 2**6)  # every seed lower
+    assert math.isnan(ct.loc["without", "removed_change_vs_ref"]) and math.isnan(ct.loc["without", "p_removed"])
+
+
 def test_missing_fixture_session_is_refused():
     outs = [outcome(s, c) for s in range(3) for c in ALL_CONDITIONS][:-1]
     with pytest.raises(ConfigError, match="every condition"):
@@ -124,3 +142,36 @@ def test_cli_refuses_unknown_conditions_in_one_line(capsys):
     assert main(["study", "--conditions", "without,magic", "--seeds", "1", "--duration", "1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--conditions" in err[0] and "magic" in err[0]
+
+
+def test_a_resumed_study_keeps_the_removed_volume(tmp_path):
+    """The removed volume is not in the recording: its sidecar gives it back to a reused session, for that spec only."""
+    from types import SimpleNamespace
+
+    from forcectl.io.recording import SessionRecorder
+    from forcectl.study.session import run_session_spec, volume_sidecar
+
+    calls = []
+
+    def fn(*, anatomy, surgeon, assist, seed, duration, recording, metadata=None, fixtures=None):
+        calls.append(seed)
+        with SessionRecorder(recording, {"surgeon": surgeon, **(metadata or {})}) as rec:
+            for row in ticks(seed, "with").to_dict("records"):
+                rec.write_tick(row)
+        return SimpleNamespace(removed_volume_mm3={"cortical_bone": 10.0 + seed, "trabecular_bone": 2.5})
+
+    spec = SessionSpec("attending", True, 3, 1.2)
+    first = run_session_spec(spec, out_dir=str(tmp_path), session_fn=fn)
+    assert first.removed_volume_mm3 == {"cortical_bone": 13.0, "trabecular_bone": 2.5}
+    assert volume_sidecar(tmp_path / f"{spec.key}.mcap").is_file()
+    again = run_session_spec(spec, out_dir=str(tmp_path), session_fn=fn, reuse=True)
+    assert calls == [3] and again.removed_volume_mm3 == first.removed_volume_mm3
+    # a sidecar of another spec (or a damaged one) gives nothing rather than a wrong volume
+    side = volume_sidecar(tmp_path / f"{spec.key}.mcap")
+    data = json.loads(side.read_text())
+    data["study_spec"]["seed"] = 4
+    side.write_text(json.dumps(data))
+    assert run_session_spec(spec, out_dir=str(tmp_path), session_fn=fn, reuse=True).removed_volume_mm3 == {}
+    side.write_text("{not json")
+    assert run_session_spec(spec, out_dir=str(tmp_path), session_fn=fn, reuse=True).removed_volume_mm3 == {}
+    assert calls == [3]

@@ -30,10 +30,39 @@ this cannot happen inside the activation distance away from such cells.
 
 Bone is not fixtured: removing bone opens the way, the critical structure's
 fixture stays (critical fields are never drilled).
+
+The feed row. Near a critical structure the forces above its safety limit do
+not come from approaching it: they come from cutting the bone over it, along
+its surface (the burr's feed into that bone), which the distance row leaves
+free. So while the burr is in contact (``|F_T| > C``) closer than its feed
+distance (``Structure.fixture_feed_distance``, default the margin + 0.4 mm) to a
+structure with a fixture, a second kind of row bounds the feed along the
+measured tool-tissue force ``F_T`` (the force of the tissue on the tool points
+out of the material), with the closest such structure's parameters::
+
+    f^T J_p dq >= -g_n max(L_n - |F_T|, 0),      f = F_T / |F_T|
+
+with ``L_n`` the structure's safety limit (lambda_n + the table's safety margin)
+[N] and ``g_n`` [m/(s*N)] its feed gain (``Structure.fixture_feed_gain``). The feed
+into the material shrinks as the force approaches the limit and stops at it;
+moving back out, and along the cut, is free. Above the limit the row asks for
+no retreat (the bone being removed lowers the force; a demanded retreat lost
+the contact and came back at the hand's speed, measured worse), so ``dq = 0``
+always satisfies it and it never needs the solver's relaxation. It reaches
+0.4 mm beyond the margin so that a burr that enters the margin from the bone
+work, where the bone's higher limit applied, does so below the structure's
+limit (the force falls by removal with a time constant of about 30-60 ms). In steady
+drilling, where the force is the feed times the bone's hardness over the removal
+coefficient (``F = v H / k``), the bound holds the force at
+``L_n a / (1 + a)`` with ``a = g_n H / k``: below the limit for every bone. What
+it does not bound: a contact made at free-motion speed overshoots until the
+sensor reports it (one sensor period or two), and the row is absent without
+contact (``|F_T| <= C``: no direction to bound).
 """
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -45,7 +74,7 @@ from ..errors import ConfigError
 if TYPE_CHECKING:
     from ..twin import DigitalTwin, TwinState
 
-__all__ = ["VirtualFixtures", "fixture_rows", "fixtures_for"]
+__all__ = ["VirtualFixtures", "feed_row", "fixture_rows", "fixtures_for"]
 
 
 def fixture_rows(
@@ -69,6 +98,22 @@ def fixture_rows(
     return A, b
 
 
+def feed_row(
+    F_T: NDArray[np.float64], J: NDArray[np.float64], gain: float, limit: float, force_norm: float
+) -> tuple[NDArray[np.float64], float]:
+    """The feed row ``a dq >= b``: ``a = f^T J_p`` (nv,), ``b = -gain max(limit - force_norm, 0)``.
+
+    Args:
+        F_T: The direction of the tool-tissue force on the tool (3,), base axes (normalised here).
+        J: Tool-tip Jacobian (6, nv), linear rows first.
+        gain: g_n [m/(s*N)].
+        limit: L_n [N], the structure's safety limit.
+        force_norm: |F_T| [N] of this tick.
+    """
+    f = F_T / math.sqrt(float(F_T @ F_T))
+    return f @ J[:3], -gain * max(limit - force_norm, 0.0)
+
+
 class VirtualFixtures:
     """The forbidden-region rows of the structures with a fixture, for one digital twin.
 
@@ -83,13 +128,15 @@ class VirtualFixtures:
 
     Attributes:
         names: Structures with a fixture, table order.
-        active: Structures whose row was in the last :meth:`rows` result.
+        active: Structures whose distance row was in the last :meth:`rows` result.
+        feed: The structure whose feed row was in the last :meth:`rows` result, or None.
     """
 
     def __init__(self, table: StructureTable, twin: DigitalTwin):
         if table.names != twin.names:
             raise ConfigError("table", table.names, f"must name the twin's structures in order {twin.names}")
         self.twin = twin
+        self._names = table.names
         idx = np.flatnonzero(table.fixture_mask)
         self._idx = [int(i) for i in idx]
         self.names: tuple[str, ...] = tuple(table.names[i] for i in self._idx)
@@ -97,45 +144,88 @@ class VirtualFixtures:
         self._act = np.array([x.fixture_activation_distance for x in s])
         self._safe = np.array([x.fixture_safety_distance for x in s])
         self._gain = np.array([x.fixture_gain for x in s])
+        self.feed: str | None = None
+        # per fixture, what a tick reads (plain floats: no numpy scalars per tick): table index, name,
+        # d_act, d_safe, k, then the feed row's reach, gain g and the safety limit L
+        limits = table.safety_limits
+        self._rows_of = [
+            (
+                i,
+                self.names[k],
+                float(self._act[k]),
+                float(self._safe[k]),
+                float(self._gain[k]),
+                x.fixture_feed_distance,
+                x.fixture_feed_gain,
+                float(limits[i]),
+            )
+            for k, (i, x) in enumerate(zip(self._idx, s, strict=True))
+        ]
         bands = twin.fields.bands
         for k, i in enumerate(self._idx):
-            reach = self._act[k] + twin.burr_radius
-            if not reach < bands[i]:
-                raise ConfigError(
-                    f"structures[{table.names[i]}].fixture_activation_distance",
-                    float(self._act[k]),
-                    f"activation + burr radius ({reach * 1e3:.3g} mm) must lie inside the twin's field band "
-                    f"({bands[i] * 1e3:.3g} mm) so the field has a gradient there; lower it or widen the band",
-                )
+            for field, dist in (
+                ("fixture_activation_distance", float(self._act[k])),
+                ("fixture_feed_distance", s[k].fixture_feed_distance),
+            ):
+                reach = dist + twin.burr_radius
+                if not reach < bands[i]:
+                    raise ConfigError(
+                        f"structures[{table.names[i]}].{field}",
+                        dist,
+                        f"it + burr radius ({reach * 1e3:.3g} mm) must lie inside the twin's field band "
+                        f"({bands[i] * 1e3:.3g} mm) so the field is exact there; lower it or widen the band",
+                    )
         self.active: tuple[str, ...] = ()
 
     def __repr__(self) -> str:
         return f"VirtualFixtures({list(self.names)})"
 
-    def rows(self, state: TwinState, J: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+    def rows(
+        self, state: TwinState, J: NDArray[np.float64], F_T: NDArray[np.float64] | None = None
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
         """The rows ``A dq >= b`` of this tick, or None when no fixture is active.
 
         Args:
-            state: The twin's state of this tick (distances, tip in the patient frame).
+            state: The twin's state of this tick (distances, tip in the patient
+                frame, the classification's contact).
             J: Tool-tip Jacobian (6, nv) at the measured q.
+            F_T: The tool-tissue force on the tool (3,) [N], base axes, finite;
+                None: no feed row (the distance rows only).
         """
         d = state.distances
-        hits: list[int] = []
+        tip = state.tip_patient
         normals: list[NDArray[np.float64]] = []
-        for k, i in enumerate(self._idx):
-            if not d[i] < self._act[k]:  # also False for NaN: no row
+        rhs: list[float] = []
+        active: list[str] = []
+        feed = None  # (d, name, g, L) of the closest structure within its feed distance
+        for i, name, act, safe, gain, feed_d, feed_g, limit in self._rows_of:
+            di = float(d[i])
+            if di < feed_d and feed_g > 0.0 and (feed is None or di < feed[0]):
+                feed = (di, name, feed_g, limit)
+            if not di < act:  # also False for NaN: no row
                 continue
-            sn = self.twin.surface_normal(i, state.tip_patient)
+            sn = self.twin.surface_normal(i, tip)
             if sn is None:  # no gradient: inactive, never a NaN row
                 continue
-            hits.append(k)
             normals.append(sn[1])
-        if not hits:
-            self.active = ()
+            rhs.append(-gain * (di - safe))  # the formula of fixture_rows, one row
+            active.append(name)
+        self.active = tuple(active)
+        self.feed = None
+        k = len(normals)
+        fn = math.sqrt(float(F_T @ F_T)) if F_T is not None else 0.0
+        if feed is not None and fn > 0.0 and state.classification.in_contact:
+            self.feed = feed[1]
+            rhs.append(-feed[2] * max(feed[3] - fn, 0.0))  # the formula of feed_row
+        if not rhs:
             return None
-        self.active = tuple(self.names[k] for k in hits)
-        dist = np.array([d[self._idx[k]] for k in hits])
-        return fixture_rows(dist, np.array(normals), J, self._gain[hits], self._safe[hits])
+        A = np.empty((len(rhs), J.shape[1]))
+        Jp = J[:3]
+        if k:
+            A[:k] = np.array(normals) @ Jp
+        if self.feed is not None and F_T is not None:
+            A[k] = (F_T / fn) @ Jp
+        return A, np.array(rhs)
 
 
 def fixtures_for(table: StructureTable, twin: DigitalTwin | None, enabled: bool | None) -> VirtualFixtures | None:
