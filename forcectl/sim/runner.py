@@ -43,7 +43,7 @@ import math
 import os
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -579,6 +579,7 @@ def _drive(
     setup.tip_step()
     tm_sensors = tm_loop = 0.0
     ctl_timing = st.controller_timings
+    tick_timings: list[Mapping[str, float]] = []
     wall0 = pc()
     try:
         for k in range(1, n_steps + 1):
@@ -600,13 +601,11 @@ def _drive(
             drill.sample(t)
             tick = loop.tick()
             tm_loop += pc() - c3
-            res = loop.last_result
-            if res is not None:
-                for key, val in res.timings.items():
-                    ctl_timing[key] = ctl_timing.get(key, 0.0) + val
+            res = tick.result
+            tick_timings.append(res.timings)  # summed once at the end (SessionResult.controller_timings_s)
             st.n_ticks += 1
-            st.sigma_sum += tick.sigma
-            if tick.fault is not None or op.since is not None:  # a fault, or the tick after one
+            st.sigma_sum += res.sigma
+            if res.fault is not None or op.since is not None:  # a fault, or the tick after one
                 op.after_tick(t, tick)
             if bar is not None and st.n_ticks % 500 == 0:
                 bar.advance(k - bar.done)
@@ -614,6 +613,9 @@ def _drive(
         if bar is not None:
             bar.__exit__()
     st.wall_s = pc() - wall0
+    for timings in tick_timings:
+        for key, val in timings.items():
+            ctl_timing[key] = ctl_timing.get(key, 0.0) + val
     robot_s, surgeon_s, world_s = setup.timings
     st.timings = {"robot": robot_s, "surgeon": surgeon_s, "world": world_s, "sensors": tm_sensors, "loop": tm_loop}
     return st
