@@ -15,6 +15,7 @@ import time
 import numpy as np
 import pytest
 
+from forcectl.admittance import RobotModel
 from forcectl.deadlines import deadline_summary
 from forcectl.io.recording import read_recording
 from forcectl.loop import ControlLoop
@@ -194,11 +195,20 @@ def _wall_run(tmp_path, name, seconds, priority, busy, sim):
     s = deadline_summary(rec, label=name)
     faults = rec.events[rec.events["kind"] == "fault"]
     resets = int((rec.events["kind"] == "reset").sum())
+    limits = np.asarray(RobotModel.rems().velocity_limits)
+    dq = rec.ticks[[f"dq_{i}" for i in range(limits.size)]].to_numpy()
+    speed = float(np.nanmax(np.abs(dq) / limits))  # <= 1: no joint velocity limit violated
+    stale = [
+        f"{float(v) * 1e3:.1f}/{float(lim) * 1e3:.0f} ms"  # the sample's age when the fault tripped / its deadline
+        for d, v, lim in zip(faults["detail"], faults.get("value", []), faults.get("limit", []), strict=False)
+        if "no new sample" in str(d) and v == v and lim == lim
+    ]
     print(
         f"\n{name}: {s.ticks} ticks, period p50 {s.period_p50_s * 1e3:.3f} p99 {s.period_p99_s * 1e3:.3f} "
         f"p99.9 {s.period_p999_s * 1e3:.3f} max {s.period_max_s * 1e3:.2f} ms; periods > 4 ms {s.overruns}; "
         f"compute p50 {s.compute_p50_s * 1e3:.3f} p99 {s.compute_p99_s * 1e3:.3f} ms; "
-        f"faults {list(faults['detail'])[:3]} ({len(faults)}, {resets} resets); {out.stdout.strip()}; "
+        f"faults {list(faults['detail'])[:3]} ({len(faults)}, {resets} resets); stale trips at {stale[:5]}; "
+        f"max |dq| / limit {speed:.2f}; {out.stdout.strip()}; "
         f"load {os.getloadavg()[0]:.1f}"
     )
     return s

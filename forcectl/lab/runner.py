@@ -222,7 +222,8 @@ class Lab:
         """Load every kernel before the first paced tick (the robot is never commanded to move).
 
         A solve, the engaged paths on a copy of the controller
-        (:func:`~forcectl.lab.warmup.warm_up_controller`), two disengaged ticks (zero command).
+        (:func:`~forcectl.lab.warmup.warm_up_controller`), the force estimation on
+        the newest samples. No tick is run (the first recorded tick is the first paced one).
         """
         loop = self.loop
         assert loop is not None
@@ -230,7 +231,7 @@ class Lab:
         loop.controller.solver.solve(q, np.zeros(6), 1.0, loop.dt)
         warm_up_controller(loop.controller, q, (loop.wrist, loop.drill), self.clock.now(), self._anatomy_obj)
         for _ in range(2):
-            loop.tick()
+            loop.estimator.update(self.clock.now(), q, loop.wrist.latest(), loop.drill.latest())
 
     def _first_samples(self, wrist: ForceSensor, drill: ForceSensor) -> None:
         timeout = self.config.run.startup_timeout_s

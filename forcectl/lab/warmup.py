@@ -10,7 +10,8 @@ controller (its own twin, gains and safety state; the kernels are shared,
 the run's controller is untouched and the robot never commanded): engage, free
 motion with a hand push, contact, the decay regime, a sustained force above the
 hard limit (the fault and the recovery's withdrawal), the force released, a
-reset and free motion again. The samples it passes are synthetic (zero wrenches with fresh time stamps).
+reset and free motion again; the twin near and inside every structure; the QP
+with a virtual fixture's rows. The samples it passes are synthetic (zero wrenches with fresh time stamps).
 """
 
 from __future__ import annotations
@@ -96,7 +97,7 @@ def warm_up_controller(
         t0: The time of the first warm-up tick [s] (the copy's own time line).
         anatomy: The twin's anatomy (its structures' voxels), or None.
     """
-    script = _Script(copy.deepcopy(controller), np.asarray(q, dtype=np.float64), sensors, float(t0))
+    script = _Script(_copy(controller), np.asarray(q, dtype=np.float64), sensors, float(t0))
     script.sequence(None)
     twin = script.ctl.twin
     if twin is not None:
@@ -108,7 +109,39 @@ def warm_up_controller(
         script.ctl.twin = None  # the copy's own attribute: distances given per tick from here on
         for d in _distance_cases(tuple(script.ctl.table.names)):
             script.sequence(d)
+    _warm_rows(script.ctl, script.q)
     return script.ticks
+
+
+def _copy(controller: Any) -> Any:
+    """A deep copy whose arrays keep the originals' read-only flags (a read-only array is its own kernel signature)."""
+    memo: dict[int, Any] = {}
+    twin = copy.deepcopy(controller, memo)
+    for orig in memo.get(id(memo), []):  # deepcopy keeps every copied original alive in this list
+        if isinstance(orig, np.ndarray) and not orig.flags.writeable:
+            dup = memo.get(id(orig))
+            if isinstance(dup, np.ndarray):
+                dup.setflags(write=False)
+    return twin
+
+
+def _warm_rows(ctl: Any, q: NDArray[np.float64]) -> None:
+    """The admittance QP with inequality rows (a virtual fixture's), binding and contradictory, on the copy's solver.
+
+    The fixtures add rows only with a twin and the tool near a structure; the
+    scripted ticks keep the tool where it is, so the row kernels are loaded here.
+    """
+    nv = int(ctl.model.nv)
+    F_H = np.zeros(6)
+    F_H[0] = -5.0  # a push the first row resists
+    one = np.zeros((1, nv))
+    one[0, 0] = 1.0
+    both = np.vstack([one, -one])
+    for A, b in ((one, np.array([1e-3])), (both, np.array([1.0, 1.0]))):  # binding; contradictory (relaxed)
+        try:
+            ctl.solver.solve(q, F_H, 1.0, float(ctl.dt), A_ineq=A, b_ineq=b)
+        except ForceCtlError:
+            pass
 
 
 class _Script:
