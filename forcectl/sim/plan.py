@@ -32,6 +32,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import edt
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -39,11 +40,15 @@ from .._checks import as_finite_vector, check_positive
 from ..errors import AnatomyError, ConfigError
 from ..twin.anatomy import Anatomy
 
-__all__ = ["DEFAULT_CROP_PAD", "DrillingPlan", "PlanRegion", "crop_to_plan"]
+__all__ = ["DEFAULT_AIR_PAD", "DEFAULT_CROP_PAD", "DrillingPlan", "PlanRegion", "crop_to_plan"]
 
 #: Air and bone kept around the plan's path when a session crops its anatomy [m]: the surgeon's
 #: lead (force bound / stiffness), erratic overshoot and the fields' bands all stay well inside it.
 DEFAULT_CROP_PAD = 8e-3
+
+#: Air kept around the material when a session crops its anatomy [m]: more than the twin's field band
+#: (largest margin + burr radius + 0.5 mm = 3 mm with the defaults) and the plan's entries (3 mm above the bone).
+DEFAULT_AIR_PAD = 4e-3
 
 #: How far [m] a region over a critical structure follows the structure down below the level over its top.
 CONTOUR_DEPTH = 2e-3
@@ -209,6 +214,9 @@ class _Relief:
         self._margin = _DomeFloor(lat[self.crit_pts], self.h[self.crit_pts], r + margin + 0.2e-3, fine)
         self.centre = lat.mean(axis=0)
         self.span = float(np.ptp(lat, axis=0).max()) or 1.0
+        # lateral distance [m] of each bin from the edge of the bone's top face (bins within 3 mm of the top)
+        top_face = (self.surf >= self.surf.max() - 3e-3).reshape(int(self.nb[0]), int(self.nb[1]))
+        self.inner = edt.edt(np.pad(top_face, 1), black_border=True)[1:-1, 1:-1].ravel() * self.cell
 
     def _bin(self, p: NDArray[np.float64]) -> NDArray[np.int64]:
         b = np.floor((np.array([p @ self.u, p @ self.v]) - self.lo) / self.cell).astype(np.int64)
@@ -223,6 +231,15 @@ class _Relief:
         """Bone surface height [m] at the lateral position of ``p`` (-inf over air)."""
         b = self._bin(p)
         return float(self.surf[b[0] * self.nb[1] + b[1]])
+
+    def inner_at(self, pts: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Lateral distance [m] of ``pts`` (m, 3) from the edge of the bone's top face (0 outside it)."""
+        p = np.atleast_2d(pts)
+        b = np.floor((np.stack([p @ self.u, p @ self.v], axis=1) - self.lo) / self.cell).astype(np.int64)
+        inside = np.all((b >= 0) & (b < self.nb), axis=1)
+        out = np.zeros(p.shape[0])
+        out[inside] = self.inner[b[inside, 0] * self.nb[1] + b[inside, 1]]
+        return out
 
     def margin_floor(self, pts: NDArray[np.float64]) -> NDArray[np.float64]:
         """Lowest burr-centre heights [m] out of every critical margin at the lateral positions of ``pts`` (m, 3)."""
@@ -307,9 +324,9 @@ def _bone_site(
     Bone is drilled out of every critical structure's margin, so the surgeon and the
     metrics see bone there: the region's waypoints keep above the margin floor. The
     wanted depth is ``bone_depth`` (trabecular bone: 1.5 mm more, and at least into
-    the structure, which lies under the cortical shell); among the surface bins away
-    from the block's edges, the one whose footprint allows most of it on average
-    wins, nearer the centre on a tie. ``m``: the structure's material points.
+    the structure, which lies under the cortical shell); among the surface bins whose
+    footprint stays a burr radius and 2 mm (1 mm bins: 1-2 mm) inside the bone's top face, the one whose
+    footprint allows most of it on average wins, nearer the centre on a tie. ``m``: the structure's material points.
     """
     rl = relief
     nb1 = int(rl.nb[1])
@@ -328,8 +345,10 @@ def _bone_site(
     allowed = np.minimum(surface[:, None] - floor, want[:, None])  # per footprint point
     with np.errstate(invalid="ignore"):  # inf / inf where the structure is absent from a bin: scored 0
         share = np.where(np.isfinite(want), np.clip(allowed, 0.0, None).mean(axis=1) / want, 0.0)
+    # the footprint stays a burr radius and 1-2 mm (bins) inside the top face: no sweep into the block's side
+    edge = rl.inner_at(lateral.reshape(-1, 3)).reshape(lateral.shape[:2]).min(axis=1)
     dcen = np.linalg.norm(bxy - rl.centre, axis=1)
-    score = share - 0.1 * dcen / rl.span + np.where(dcen < 0.35 * rl.span, 0.0, -1.0)
+    score = share - 0.5 * dcen / rl.span + np.where(edge >= cfg.r + 2e-3, 0.0, -1.0)
     best = int(np.argmax(score))
     depth = float(want[best]) if np.isfinite(want[best]) else cfg.bone_depth
     xy = bxy[best]
@@ -356,13 +375,13 @@ def _sweeps(
     floor: Callable[[NDArray[np.float64]], float],
     points: int = 2,
 ) -> tuple[list[NDArray[np.float64]], int]:
-    """Sweep lines along ``along`` at each level, then ``widen`` parallel lines each side at the deepest level.
+    """Sweep lines along ``along`` at each level, then ``widen`` parallel lines each side, each level by level.
 
     A line has ``points`` waypoints (its ends, and evenly spaced ones between them),
     each at its level or, where the level would be lower, at the floor: over a
     critical structure that curves away, the deeper levels follow its contour at
     ``residual`` from it. Returns the waypoints and the number of trailing ones
-    (the deepest level's lines) the surgeon cycles through.
+    (the deepest level's lines, centre and parallel) the surgeon cycles through.
     """
     a = relief.a
     across = np.cross(a, along)
@@ -375,13 +394,19 @@ def _sweeps(
     wps: list[NDArray[np.float64]] = []
     for k, lev in enumerate(levels):
         wps += line(base, 1.0 if k % 2 == 0 else -1.0, lev)
-    n_final = len(ts)
-    for j in range(1, cfg.widen + 1):
-        for side in (1.0, -1.0):
-            off = base + side * j * cfg.widen_step * across
+    # each parallel line is taken down level by level from the top, as the centre line was: the exposure
+    # widens without undercutting (a line drilled only at the deepest level leaves bone over it, which
+    # traps the burr when the surgeon retracts); then the deepest lines are the cycle
+    offsets = [base + side * j * cfg.widen_step * across for j in range(1, cfg.widen + 1) for side in (1.0, -1.0)]
+    for off in offsets:
+        for lev in levels[:-1]:
+            wps += line(off, 1.0 if (len(wps) // len(ts)) % 2 == 0 else -1.0, lev)
+        if len(levels) > 1:
             wps += line(off, 1.0 if (len(wps) // len(ts)) % 2 == 0 else -1.0, levels[-1])
-            n_final += len(ts)
-    return wps, n_final
+    cycle: list[NDArray[np.float64]] = []
+    for off in [base, *offsets]:
+        cycle += line(off, 1.0 if (len(cycle) // len(ts)) % 2 == 0 else -1.0, levels[-1])
+    return wps + cycle, len(cycle)
 
 
 def _lift_moves(
@@ -536,7 +561,8 @@ class DrillingPlan:
             level_step: Depth between sweep levels [m].
             bone_depth: Depth of the burr centre below the surface at the end of a
                 bone region [m] (clipped to stay clear of critical structures).
-            widen: Parallel sweep lines added on each side at the final depth (widening the exposure).
+            widen: Parallel sweep lines added on each side, each taken down level by level (widening the
+                exposure without undercutting); their deepest level is in the final cycle.
             widen_step: Spacing of those lines [m].
             order: Structure names in drilling order; default: the first bone
                 structure, then the critical structures interleaved with the
@@ -558,22 +584,51 @@ class DrillingPlan:
         return cls(tuple(regions[n] for n in names), relief.a)
 
 
-def crop_to_plan(anatomy: Anatomy, plan: DrillingPlan, pad: float = DEFAULT_CROP_PAD) -> Anatomy:
-    """The part of ``anatomy`` within ``pad`` of the plan's path (entries and waypoints), same patient frame.
+def _material_box(anatomy: Anatomy) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Voxel index box ``[lo, hi)`` of every voxel of a table structure."""
+    values = np.concatenate([np.asarray(v, dtype=np.int64) for v in anatomy.label_values.values()])
+    mat = np.isin(anatomy.labels, values)
+    lo, hi = np.zeros(3, dtype=np.int64), np.zeros(3, dtype=np.int64)
+    for ax in range(3):
+        occupied = np.flatnonzero(mat.any(axis=tuple(a for a in range(3) if a != ax)))
+        if occupied.size == 0:
+            raise AnatomyError(anatomy.source, "labels", "no material to crop to")
+        lo[ax], hi[ax] = occupied[0], occupied[-1] + 1
+    return lo, hi
 
-    A session only ever touches and senses the anatomy near the burr, so on a large
-    volume (a real 256^3 or 512^3 scan) its fields and drilling state need only this
-    box: the session's cost then no longer grows with the volume. The anatomy itself
-    is returned when the box would not make it smaller.
+
+def crop_to_plan(
+    anatomy: Anatomy, plan: DrillingPlan, pad: float = DEFAULT_CROP_PAD, air_pad: float = DEFAULT_AIR_PAD
+) -> Anatomy:
+    """The part of ``anatomy`` near the plan's path and its material, same patient frame.
+
+    The box holds what is within ``pad`` of the plan's path (entries and waypoints)
+    and within ``air_pad`` of the material (the voxels of the table's structures). A
+    session only ever touches and senses the anatomy near the burr, and its fields
+    need the air only within their band of the material (beyond it, and outside the
+    volume, a field reads its band), so on a large volume (a real 256^3 or 512^3 scan)
+    its fields and drilling state need only this box: the session's cost then no
+    longer grows with the field of view. The anatomy itself is returned when the box
+    would not make it smaller.
+
+    Args:
+        anatomy: The anatomy.
+        plan: The drilling plan.
+        pad: Margin around the plan's path [m].
+        air_pad: Margin around the material [m]; at least the twin's field band
+            (largest margin + burr radius + 0.5 mm) for the fields to be exact.
     """
     pad = check_positive("pad", pad)
+    air_pad = check_positive("air_pad", air_pad)
     pts = np.concatenate([np.vstack([r.entry[None, :], r.waypoints]) for r in plan.regions])
     ijk = anatomy.world_to_voxel(pts)
     n_pad = pad / anatomy.spacing
     lo = np.floor(ijk.min(axis=0) - n_pad).astype(int)
     hi = np.ceil(ijk.max(axis=0) + n_pad).astype(int) + 1
-    lo = np.maximum(lo, 0)
-    hi = np.minimum(hi, np.array(anatomy.shape))
+    m_lo, m_hi = _material_box(anatomy)
+    n_air = np.ceil(air_pad / anatomy.spacing).astype(int)
+    lo = np.maximum(np.maximum(lo, m_lo - n_air), 0)
+    hi = np.minimum(np.minimum(hi, m_hi + n_air), np.array(anatomy.shape))
     if np.all(lo == 0) and np.all(hi == np.array(anatomy.shape)):
         return anatomy
     return anatomy.cropped(lo, hi)

@@ -102,7 +102,16 @@ def test_crop_to_plan_keeps_the_patient_frame_and_every_structure(anatomies):
     # every planned point keeps at least the pad of anatomy around it
     ijk = small.world_to_voxel(np.concatenate([r.waypoints for r in plan.regions]))
     assert ijk.min() >= 0 and np.all(ijk.max(axis=0) <= np.array(small.shape) - 1)
-    assert crop_to_plan(small, DrillingPlan.from_anatomy(small), pad=1.0) is small  # nothing to crop
+    assert crop_to_plan(small, DrillingPlan.from_anatomy(small), pad=1.0, air_pad=1.0) is small  # nothing to crop
+    # the air beyond the fields' band of the material goes: with the whole path kept (pad 1 m) the box is
+    # the material's grown by air_pad, every material voxel kept
+    tight = crop_to_plan(big, plan, pad=1.0, air_pad=2e-3)
+    m = np.argwhere(big.labels > 0)
+    n_air = int(np.ceil(2e-3 / big.spacing[0]))
+    lo_m, hi_m = np.maximum(m.min(axis=0) - n_air, 0), np.minimum(m.max(axis=0) + 1 + n_air, big.shape)
+    assert tight.shape == tuple(int(v) for v in hi_m - lo_m)
+    assert (tight.labels > 0).sum() == (big.labels > 0).sum()
+    assert np.prod(crop_to_plan(big, plan, air_pad=2e-3).shape) <= np.prod(small.shape)
 
 
 def test_bands_and_bone_removed_near_each_structure(anatomies):
