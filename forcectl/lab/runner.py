@@ -11,9 +11,11 @@ Sequence (:class:`Lab`):
    one line), then pace the loop at ``control.rate_hz`` on the wall clock (sleep,
    then spin the last ``control.spin_s``). Nothing moves before the operator
    engages: :meth:`Lab.engage` (API), Enter on the terminal (``engage: key``;
-   ``r`` + Enter resets a fault, ``d`` + Enter disengages) or the backend's
+   ``r`` + Enter resets a fault, ``d`` + Enter disengages, ``t`` + Enter
+   re-tares, ``s`` [role] + Enter resets the sensors: :meth:`Lab.retare`,
+   :meth:`Lab.reset_sensor`, only while disengaged and still) or the backend's
    deadman (``engage: deadman``: pressed engages, released disengages, pressed
-   again while faulted resets).
+   again while faulted resets; a fault reset while it is held re-engages).
 3. :meth:`Lab.request_stop` (SIGINT / SIGTERM in the CLI), ``control.duration_s``
    or an error: zero velocity, drill off, robot stopped, recording closed,
    backends closed (:meth:`Lab.shutdown`, also after an error).
@@ -25,6 +27,7 @@ never engaged then.
 
 from __future__ import annotations
 
+import gc
 import sys
 import threading
 import time
@@ -37,9 +40,12 @@ import numpy as np
 from ..errors import ConfigError, ForceCtlError, InputError, SensorFault
 from ..hal.base import Clock, ForceSensor, WallClock, WrenchSample
 from ..loop import ControlLoop
+from .actions import MaintenanceActions
 from .config import LabConfig
 from .pacing import Pacer, SavedPriority, request_priority
 from .registry import ROBOT_BACKENDS, SENSOR_BACKENDS, RobotBackend, resolve_factory
+from .warmup import warm_up_controller
+from .writer import BackgroundRecorder
 
 __all__ = ["Lab", "LabResult", "Stopped"]
 
@@ -69,6 +75,14 @@ class LabResult:
     stopped_by: str
 
 
+def _interactive() -> bool:
+    """True when stdin is a terminal (the keys r, d, t, s, q work in every engage mode then)."""
+    try:
+        return sys.stdin is not None and sys.stdin.isatty()
+    except (AttributeError, ValueError):
+        return False
+
+
 class Stopped(Exception):
     """A stop request arrived during the start-up (nothing was engaged)."""
 
@@ -79,7 +93,8 @@ class Lab:
     Args:
         config: The validated configuration.
         clock: The wall clock (``WallClock`` by default).
-        key_input: Line source for ``engage: key`` (default: stdin, on its own thread).
+        key_input: Line source of the operator's keys (default: stdin, on its own thread,
+            in ``engage: key`` mode or when stdin is a terminal).
     """
 
     def __init__(self, config: LabConfig, *, clock: Clock | None = None, key_input: Any = None):
@@ -89,6 +104,7 @@ class Lab:
         self.backend: RobotBackend | None = None
         self.sensors: list[ForceSensor] = []
         self.recorder: Any = None
+        self.actions: MaintenanceActions | None = None
         self._stop = threading.Event()
         self._stopped_by = ""
         self._engage = threading.Event()
@@ -96,10 +112,12 @@ class Lab:
         self._disengage = threading.Event()
         self._key_input = key_input
         self._deadman_prev = False
+        self._fault_prev = False
         self._faults = 0
         self._closed = False
         self._saved: SavedPriority | None = None
         self._T = np.eye(4)
+        self._anatomy_obj: Any = None
         #: What the priority request got (one line; "" before :meth:`start`).
         self.priority = ""
 
@@ -115,6 +133,19 @@ class Lab:
     def reset(self) -> None:
         """Try a fault reset at the next tick."""
         self._reset.set()
+
+    def retare(self) -> None:
+        """Re-tare both sensors (disengaged, robot still, nobody holding the tool; see :mod:`forcectl.lab.actions`)."""
+        self._actions_or_raise().request_tare()
+
+    def reset_sensor(self, role: str | None = None) -> None:
+        """Reset ``role``'s sensor (None: each that has ``reset()``), then re-tare; same rule as :meth:`retare`."""
+        self._actions_or_raise().request_sensor_reset(role)
+
+    def _actions_or_raise(self) -> MaintenanceActions:
+        if self.actions is None:
+            raise ConfigError("lab", None, "retare() / reset_sensor() before start()")
+        return self.actions
 
     def request_stop(self, why: str = "api") -> None:
         """Stop the run (safe from a signal handler or another thread)."""
@@ -133,9 +164,14 @@ class Lab:
         return AnatomySource.parse(c.anatomy, c.anatomy_seed, table, mapping).load()
 
     def _sensor(self, cfg: Any, role: str) -> ForceSensor:
-        factory = resolve_factory(cfg.kind, SENSOR_BACKENDS, cfg.where, self.config.source)
-        assert self.backend is not None
-        sensor = factory(cfg.options, name=role, where=cfg.where, clock=self.clock, truth=self.backend.truth.get(role))
+        backend = self.backend
+        assert backend is not None
+        own = backend.sensors.get(role) if cfg.kind == "simulated" else None
+        if own is not None:  # a simulator that samples its sensors itself
+            sensor = own(cfg.options, cfg.where)
+        else:
+            factory = resolve_factory(cfg.kind, SENSOR_BACKENDS, cfg.where, self.config.source)
+            sensor = factory(cfg.options, name=role, where=cfg.where, clock=self.clock, truth=backend.truth.get(role))
         if not isinstance(sensor, ForceSensor):
             raise ConfigError(f"{cfg.where}.kind", cfg.kind, "the backend did not return a forcectl.hal.ForceSensor")
         self.sensors.append(sensor)
@@ -164,6 +200,7 @@ class Lab:
             raise InputError(
                 "robot.q", "non-finite joint state at start; not engaging", element=i, value=float(st.q[i])
             )
+        self._anatomy_obj = anatomy
         twin = self._twin(anatomy)  # the slow part (the twin's fields) before any real-time thread
         # the priority before the threads start: the sensor and simulator threads inherit it
         self._saved = SavedPriority()
@@ -171,6 +208,9 @@ class Lab:
         wrist = self._sensor(c.wrist, "wrist")
         drill = self._sensor(c.drill, "drill")
         self.loop = self._build_loop(anatomy, twin, robot, wrist, drill)
+        self.actions = MaintenanceActions(
+            self.loop, {"wrist": wrist, "drill": drill}, tare_s=c.run.tare_s, timeout_s=c.run.startup_timeout_s
+        )
         self.loop.event("priority", self.priority)
         if backend.start is not None:
             backend.start()
@@ -179,11 +219,16 @@ class Lab:
         self._warm_up()
 
     def _warm_up(self) -> None:
-        """Load every kernel before the first paced tick: a solve, and two disengaged ticks (zero command)."""
+        """Load every kernel before the first paced tick (the robot is never commanded to move).
+
+        A solve, the engaged paths on a copy of the controller
+        (:func:`~forcectl.lab.warmup.warm_up_controller`), two disengaged ticks (zero command).
+        """
         loop = self.loop
         assert loop is not None
         q = np.asarray(loop.robot.read_state().q, dtype=np.float64)
         loop.controller.solver.solve(q, np.zeros(6), 1.0, loop.dt)
+        warm_up_controller(loop.controller, q, (loop.wrist, loop.drill), self.clock.now(), self._anatomy_obj)
         for _ in range(2):
             loop.tick()
 
@@ -260,7 +305,7 @@ class Lab:
                 "recovery": c.run.recovery,
                 "clock": "wall",
             }
-            self.recorder = SessionRecorder(c.recording, meta)
+            self.recorder = BackgroundRecorder(SessionRecorder(c.recording, meta))
         return ControlLoop(
             ctl,
             robot,
@@ -323,17 +368,21 @@ class Lab:
         deadman = self.backend.deadman if self.backend is not None else None
         pressed = bool(deadman()) if deadman is not None else False  # read every tick, used in deadman mode
         if self.config.run.engage == "deadman" and deadman is not None:
-            if pressed and not self._deadman_prev:
-                if loop.fault is not None:
-                    loop.reset()
-                if loop.fault is None and not loop.engaged:  # pressing also engages once nothing is latched
-                    self._engage.set()
+            edge = pressed and not self._deadman_prev
+            if edge and loop.fault is not None:
+                loop.reset()
+            cleared = pressed and self._fault_prev and loop.fault is None  # a reset (hand, key, API) while held
+            if (edge or cleared) and loop.fault is None and not loop.engaged:  # held and nothing latched: engage
+                self._engage.set()
             elif not pressed and self._deadman_prev and loop.engaged:
                 loop.disengage("deadman released")
             self._deadman_prev = pressed
+            self._fault_prev = loop.fault is not None
         if self._engage.is_set():
             self._engage.clear()
-            if not loop.engaged:
+            if self.actions is not None and self.actions.busy:
+                loop.event("engage_refused", "a re-tare or a sensor reset is running")
+            elif not loop.engaged:
                 try:
                     loop.engage()
                 except ForceCtlError as exc:  # refused (fault latched, sensor not tared): said, not raised
@@ -343,12 +392,16 @@ class Lab:
         src = self._key_input if self._key_input is not None else sys.stdin
         for line in src:
             key = line.strip().lower()
-            if key == "":
+            if key == "" and self.config.run.engage == "key":
                 self.engage()
             elif key == "r":
                 self.reset()
             elif key == "d":
                 self.disengage()
+            elif key == "t":
+                self.retare()
+            elif key == "s" or key.startswith("s "):
+                self.reset_sensor(key[2:].strip() or None)
             elif key == "q":
                 self.request_stop("key")
             if self._stop.is_set():
@@ -362,9 +415,14 @@ class Lab:
         c = self.config.run
         switch = sys.getswitchinterval()
         sys.setswitchinterval(_SWITCH_S)  # the sensor threads get the interpreter lock within 0.2 ms
-        if c.engage == "key":
+        if c.engage == "key" or self._key_input is not None or _interactive():
             threading.Thread(target=self._keys, name="forcectl-keys", daemon=True).start()
+        gc.collect()
+        gc.freeze()  # the set-up's objects out of the collector's sight: a full collection scans only the run's
         pacer = Pacer(c.rate_hz, spin_s=c.spin_s, now=self.clock.now)
+        after = self.backend.after_tick if self.backend is not None else None
+        kick = self.recorder.kick if self.recorder is not None else None
+        actions = self.actions
         t0 = self.clock.now()
         engaged_s = 0.0
         try:
@@ -375,6 +433,12 @@ class Lab:
                     break
                 self._operator(loop)
                 tick = loop.tick(scheduled=pacer.deadline)
+                if after is not None:
+                    after(loop, tick)
+                if actions is not None:
+                    actions.step(tick)
+                if kick is not None:
+                    kick()  # the recording's writer works until the next deadline
                 if tick.engaged:
                     engaged_s += loop.dt
                 if on_tick is not None:
@@ -384,6 +448,7 @@ class Lab:
             raise
         finally:
             sys.setswitchinterval(switch)
+            gc.unfreeze()
             self.shutdown()
         return LabResult(
             loop.n_ticks,

@@ -6,7 +6,7 @@ Rates (all on one simulated clock, ``t_k = k / 1000`` s):
   tool-tip pose, the surgeon's hand wrench, :class:`~forcectl.sim.world.DrillingWorld`
   (true contact force, erosion, injury);
 * sensors, 200 Hz: the true wrist wrench (hand + drill weight + tissue reaction,
-  :class:`~forcectl.hal.WrenchModel`) and drill force are fed to the simulated
+  :class:`~forcectl.hal.wrench.WrenchModel`) and drill force are fed to the simulated
   sensors (noise, bias, quantisation, 1 ms latency);
 * control, 500 Hz: the :class:`~forcectl.loop.ControlLoop`'s tick (encoders ->
   :class:`~forcectl.hal.estimation.ForceEstimator` ->
@@ -380,12 +380,12 @@ def run_session(
             "recovery": bool(recovery),
         }
         meta.update(metadata or {})
-        meshes = None
-        if scene:  # the anatomy surfaces for Foxglove's 3D panel (needs scikit-image: the view extra)
-            from ..view.meshes import structure_meshes
+        options: dict[str, Any] = {}
+        if scene:  # the anatomy, the drilled bone and the tool for Foxglove's 3D panel (needs the view extra)
+            from ..view.drilled import scene_options
 
-            meshes = structure_meshes(anatomy)
-        recorder = SessionRecorder(recording, meta, meshes=meshes)
+            options = scene_options(anatomy, burr_radius, robot=setup.model)
+        recorder = SessionRecorder(recording, meta, **options)
     sim_clock = _SessionClock()
     rt_clock = (clock if clock is not None else WallClock()) if realtime else None
     loop = ControlLoop(
