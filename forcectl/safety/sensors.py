@@ -304,8 +304,7 @@ class SensorTable:
         for name, smp in items:
             if type(name) is not str:
                 name = str(name)
-            known = info.get(name)
-            slot = (known or self.add(name)).slot
+            slot = (info.get(name) or self.add(name)).slot
             try:
                 seq, ts, status, wrench = smp.seq, smp.t, smp.status, smp.wrench
             except AttributeError:
@@ -316,17 +315,18 @@ class SensorTable:
             if seq is None:
                 out.append(((slot, _NONE_KIND, 0, False, math.nan, 0), _NO_WRENCH, None))
                 continue
-            has_ts = ts is not None
-            args = (slot, _NO_WRENCH_KIND, int(seq), has_ts, float(ts) if has_ts else math.nan, int(status or 0))
-            if wrench is None:
-                out.append((args, _NO_WRENCH, None))
-                continue
-            arr = np.asarray(wrench, dtype=np.float64)
-            if arr.shape == _SHAPE6:
-                out.append(((slot, _WRENCH_KIND, *args[2:]), arr, None))
+            kind, arr, why = _NO_WRENCH_KIND, _NO_WRENCH, None
+            if wrench is not None:
+                arr = np.asarray(wrench, dtype=np.float64)
+                if arr.shape == _SHAPE6:
+                    kind = _WRENCH_KIND
+                else:
+                    refused = True
+                    kind, arr, why = _NO_WRENCH_KIND, _NO_WRENCH, ("expected a (6,) wrench", arr.shape)
+            if ts is None:
+                out.append(((slot, kind, int(seq), False, math.nan, int(status or 0)), arr, why))
             else:
-                refused = True
-                out.append((args, _NO_WRENCH, ("expected a (6,) wrench", arr.shape)))
+                out.append(((slot, kind, int(seq), True, float(ts), int(status or 0)), arr, why))
         return out, True, refused
 
     @staticmethod

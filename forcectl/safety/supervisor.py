@@ -114,6 +114,8 @@ def _input(x: Any, n: int) -> tuple[NDArray[np.float64] | None, tuple[str, Any] 
     return arr, None
 
 
+_SHAPE6 = (6,)
+_SHAPE3 = (3,)
 #: findings that take the reporting path of check()
 _RARE = REPORTED | CheckFlag.SAMPLE | CheckFlag.NOT_FRESH
 
@@ -280,13 +282,7 @@ class SafetySupervisor(Engagement):
         table = self._sensors
         given, freshness, refused = table.inputs(samples, faults)
         nv = self._nv
-        qa, q_err = _input(q, nv)
-        fa, fh_err = _input(F_H, 6)
-        ta, ft_err = _input(F_T, 3)
-        valid = ALL_INPUTS
-        if qa is None or fa is None or ta is None:
-            valid = (0 if qa is None else InputBit.Q) | (0 if fa is None else InputBit.F_H)
-            valid |= 0 if ta is None else InputBit.F_T
+        qa, fa, ta, valid, errors = self._inputs(q, F_H, F_T)
         n, seen, extra = len(given), 0, []
         if n > 2:  # the tick kernel takes two samples: the others are checked first, one call each
             extra = [table.check_extra(t_f, smp) for smp in given[2:]]
@@ -314,7 +310,7 @@ class SafetySupervisor(Engagement):
             seen,
         )
         if code & _RARE or refused or extra or valid != ALL_INPUTS:
-            inputs = ((qa, q_err), (fa, fh_err), (ta, ft_err))
+            inputs = ((qa, errors[0]), (fa, errors[1]), (ta, errors[2]))
             chk = self._report_check(t_f, code, force_norm, given, extra, inputs, out, distances)
         else:
             dist = None if distances is None else self._distances(distances)
@@ -324,6 +320,25 @@ class SafetySupervisor(Engagement):
                 chk = self._decide(t_f, code, list(out[:3]), dist, force_norm, "", out)
         self._chk = chk
         return chk
+
+    def _inputs(self, q: Any, F_H: Any, F_T: Any) -> tuple[Any, Any, Any, int, tuple[Any, Any, Any]]:
+        """q, F_H, F_T as float64 arrays of their shapes (no copy when they are): arrays or None, InputBit bits, errors.
+
+        One validation for arrays, lists and read-only arrays; the errors
+        ((reason, value) or None per input) are worked out only when one is bad.
+        """
+        try:
+            qa = np.asarray(q, dtype=np.float64)
+            fa = np.asarray(F_H, dtype=np.float64)
+            ta = np.asarray(F_T, dtype=np.float64)
+            if qa.shape == self._shape_q and fa.shape == _SHAPE6 and ta.shape == _SHAPE3:
+                return qa, fa, ta, ALL_INPUTS, (None, None, None)
+        except (TypeError, ValueError):
+            pass
+        (qo, q_err), (fo, fh_err), (to, ft_err) = _input(q, self._nv), _input(F_H, 6), _input(F_T, 3)
+        valid = (0 if qo is None else InputBit.Q) | (0 if fo is None else InputBit.F_H)
+        valid |= 0 if to is None else InputBit.F_T
+        return qo, fo, to, valid, (q_err, fh_err, ft_err)
 
     def _report_check(
         self,
