@@ -205,8 +205,8 @@ def _walk_stencil(
     base = b0 * st[0] + b1 * st[1] + b2
     n_removed = 0
     n_injured = 0
-    r0 = r1 = r2 = np.int64(1 << 40)
-    q0 = q1 = q2 = np.int64(-(1 << 40))
+    r0 = r1 = r2 = 1 << 40
+    q0 = q1 = q2 = -(1 << 40)
     for m in range(stencil.shape[0]):
         s = stencil[m]
         ao = s["ao"]
