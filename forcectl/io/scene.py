@@ -127,9 +127,13 @@ class SceneWriter:
 
         self._pb = (FrameTransform_pb2, SceneUpdate_pb2, Log_pb2)
         self._deletion = SceneEntityDeletion_pb2.SceneEntityDeletion
+        self._points_field = (
+            SceneUpdate_pb2.SceneUpdate().entities.add().triangles.add().DESCRIPTOR.fields_by_name["points"].number
+        )
         T = np.asarray(metadata.get("T_base_from_patient", np.eye(4)), dtype=np.float64)
         self.T_base_from_patient = T if T.shape == (4, 4) and np.all(np.isfinite(T)) else np.eye(4)
         self.R_patient_from_base = self.T_base_from_patient[:3, :3].T
+        self._q_base = _quat_from_matrix(self.R_patient_from_base)
         self.tool_rotation = tool_rotation
         self.shaft_length_m = float(shaft_length_m)
         self.shaft_diameter_m = float(shaft_diameter_m)
@@ -185,9 +189,7 @@ class SceneWriter:
             ent.metadata.add(key="structure", value=m.name.split("/")[0])
             tri = ent.triangles.add()
             tri.pose.orientation.w = 1.0
-            points = tri.points
-            for x, y, z in m.vertices.tolist():
-                points.add(x=x, y=y, z=z)
+            tri.MergeFromString(_points_wire(self._points_field, m.vertices))  # parsed in C, not a Point3 per vertex
             tri.indices.extend(m.faces.ravel().tolist())
             tri.color.r, tri.color.g, tri.color.b, tri.color.a = m.rgba
         return su.SerializeToString()
@@ -272,13 +274,17 @@ class SceneWriter:
             self._next_t = t + self.period_s
             ns = int(t * 1e9) if t > 0 else 0
             R_bt = self._tool_axes(row)
+            if R_bt is _EYE3:  # no robot model: the tool frame has the base's axes, the same every time
+                quat, R_tb = self._q_base, _EYE3_LIST
+            else:
+                quat, R_tb = _quat_from_matrix(self.R_patient_from_base @ R_bt), R_bt.T.tolist()
             tf = self._tf
             tf.timestamp.seconds, tf.timestamp.nanos = divmod(ns, 1_000_000_000)
             tf.translation.x, tf.translation.y, tf.translation.z = tip
             o = tf.rotation
-            o.x, o.y, o.z, o.w = _quat_from_matrix(self.R_patient_from_base @ R_bt)
+            o.x, o.y, o.z, o.w = quat
             recs[TF_TOPIC].append((ns, tf.SerializeToString()))
-            recs[TOOL_TOPIC].append((ns, self._tool(ns, row, R_bt.T.tolist())))
+            recs[TOOL_TOPIC].append((ns, self._tool(ns, row, R_tb)))
         blocks = []
         for topic, items in recs.items():
             if not items:
@@ -329,6 +335,24 @@ class SceneWriter:
 
 
 _EYE3 = np.eye(3)
+_EYE3_LIST = _EYE3.tolist()
+#: A ``foxglove.Point3`` as a length-delimited repeated field: tag, length 27, then x, y, z (fields 1-3, doubles).
+_POINT_WIRE = np.dtype(
+    [("tag", "u1"), ("len", "u1"), ("tx", "u1"), ("x", "<f8"), ("ty", "u1"), ("y", "<f8"), ("tz", "u1"), ("z", "<f8")]
+)
+
+
+def _points_wire(field_number: int, vertices: NDArray[np.float64]) -> bytes:
+    """The wire bytes of ``vertices`` as the repeated ``Point3`` field ``field_number`` of a message."""
+    if field_number >= 16:
+        raise ValueError(f"points field number {field_number} needs a longer tag")
+    out = np.empty(len(vertices), dtype=_POINT_WIRE)
+    out["tag"], out["len"], out["tx"], out["ty"], out["tz"] = (field_number << 3) | 2, 27, 0x09, 0x11, 0x19
+    v = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+    out["x"], out["y"], out["z"] = v[:, 0], v[:, 1], v[:, 2]
+    return out.tobytes()
+
+
 _ARROW_RGBA = {"F_T": (0.9, 0.1, 0.1, 1.0), "F_H": (0.1, 0.3, 0.9, 1.0)}
 
 
