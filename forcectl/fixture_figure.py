@@ -1,8 +1,9 @@
 """The figure of one excursion towards a critical structure, with and without the virtual fixtures.
 
 Two recordings of the same seed, surgeon and anatomy (the study's ``with`` and
-``with+fixtures`` sessions) are cut around the moment the session without
-fixtures came closest to a critical structure, and drawn one above the other:
+``with+fixtures`` sessions) are cut around a moment of the session without
+fixtures (its closest approach to a critical structure, or its largest force
+above a critical structure's safety limit), and drawn one above the other:
 the twin's distance from the burr surface to that structure [mm] (with the
 fixture's safety and activation distances), and the tool-tissue force |F_T| [N]
 with the structure's safety limit.
@@ -17,10 +18,10 @@ from typing import Any
 import numpy as np
 
 from .config import StructureTable
-from .errors import RecordingError
+from .errors import ConfigError, RecordingError
 from .io.atomic import atomic_output
 
-__all__ = ["closest_approach", "plot_fixture_excursion"]
+__all__ = ["closest_approach", "peak_excess_force", "plot_fixture_excursion"]
 
 
 def closest_approach(ticks: Any, table: StructureTable) -> tuple[str, int]:
@@ -40,6 +41,27 @@ def closest_approach(ticks: Any, table: StructureTable) -> tuple[str, int]:
     return best[1], best[2]
 
 
+def peak_excess_force(ticks: Any, table: StructureTable) -> tuple[str, int]:
+    """The critical structure and tick where the force exceeded that structure's safety limit the most.
+
+    Only ticks with a critical structure as the operating structure (the
+    ``operating`` column) count: the excursion above the limit near a structure.
+    """
+    if "operating" not in ticks.columns or "force_norm" not in ticks.columns:
+        raise RecordingError("<recording>", "no operating or force_norm column")
+    op = ticks["operating"].astype(str).to_numpy()
+    force = ticks["force_norm"].to_numpy(dtype=np.float64)
+    excess = np.full(force.shape, -np.inf)
+    for s in table:
+        if s.is_critical:
+            m = op == s.name
+            excess[m] = force[m] - table.safety_limit(s.name)
+    if not np.isfinite(excess).any():
+        raise RecordingError("<recording>", "no tick with a critical structure as the operating structure")
+    i = int(np.argmax(excess))
+    return str(op[i]), i
+
+
 def plot_fixture_excursion(
     without_fixtures: Any,
     with_fixtures: Any,
@@ -48,6 +70,7 @@ def plot_fixture_excursion(
     table: StructureTable | None = None,
     window_s: float = 1.5,
     title: str = "",
+    moment: str = "closest",
 ) -> list[Path]:
     """Draw the excursion (PNG and SVG at ``out_stem``); returns the paths.
 
@@ -61,8 +84,11 @@ def plot_fixture_excursion(
         with_fixtures: Recording of the same session with them.
         out_stem: Output path without suffix.
         table: Structure table (fixture distances, safety limits); default the paper's.
-        window_s: Half-width of the time window around the closest approach [s].
+        window_s: Half-width of the time window around the moment [s].
         title: Figure title.
+        moment: ``"closest"``: the session without fixtures' closest approach to a
+            critical structure (:func:`closest_approach`); ``"force"``: its largest
+            force above a critical structure's safety limit (:func:`peak_excess_force`).
     """
     import matplotlib
 
@@ -71,7 +97,10 @@ def plot_fixture_excursion(
 
     table = table if table is not None else StructureTable.default()
     a, b = without_fixtures.ticks, with_fixtures.ticks
-    name, i = closest_approach(a, table)
+    moments = {"closest": closest_approach, "force": peak_excess_force}
+    if moment not in moments:
+        raise ConfigError("moment", moment, f"expected one of {sorted(moments)}")
+    name, i = moments[moment](a, table)
     st = table[name]
     t0 = float(a["t"].iloc[i])
     fig, (ax_d, ax_f) = plt.subplots(2, 1, figsize=(7.5, 5.2), sharex=True)
@@ -86,7 +115,8 @@ def plot_fixture_excursion(
     ax_d.legend(fontsize=8, loc="upper right")
     ax_f.axhline(table.safety_limit(name), color="r", ls="--", lw=0.8, label="safety limit")
     ax_f.set_ylabel("|F_T| [N]")
-    ax_f.set_xlabel(f"time from the closest approach without fixtures (t = {t0:.2f} s) [s]")
+    what = "closest approach" if moment == "closest" else "largest force above the limit"
+    ax_f.set_xlabel(f"time from the {what} without fixtures (t = {t0:.2f} s) [s]")
     ax_f.legend(fontsize=8, loc="upper right")
     if title:
         fig.suptitle(title, fontsize=10)

@@ -9,8 +9,8 @@ import pandas as pd
 import pytest
 
 from forcectl.config import StructureTable
-from forcectl.errors import RecordingError
-from forcectl.fixture_figure import closest_approach, plot_fixture_excursion
+from forcectl.errors import ConfigError, RecordingError
+from forcectl.fixture_figure import closest_approach, peak_excess_force, plot_fixture_excursion
 
 TABLE = StructureTable.default()
 
@@ -54,3 +54,22 @@ def test_failed_save_leaves_the_previous_figures(tmp_path, monkeypatch):
         plot_fixture_excursion(rec(0.5), b, tmp_path / "fig", title="new")
     assert {p: p.read_bytes() for p in paths} == before
     assert sorted(q.name for q in tmp_path.iterdir()) == ["fig.png", "fig.svg"]
+
+
+def test_peak_excess_force_counts_critical_operating_ticks_only(tmp_path):
+    a = rec(0.1)
+    t = a.ticks
+    op = np.where(t.t < 1.0, "cortical_bone", np.where(t.t < 3.0, "tegmen", "facial_nerve"))
+    force = np.where(t.t < 1.0, 5.0, 0.5)  # the largest force is on bone: not an excursion near a structure
+    force[(t.t > 2.5).to_numpy() & (t.t < 2.51).to_numpy()] = 1.4  # tegmen: 0.4 N above its 1 N limit
+    force[(t.t > 3.5).to_numpy() & (t.t < 3.51).to_numpy()] = 1.3
+    t = t.assign(operating=op, force_norm=force)
+    name, i = peak_excess_force(t, TABLE)
+    assert name == "tegmen" and 2.5 < t.t.iloc[i] < 2.51
+    paths = plot_fixture_excursion(SimpleNamespace(ticks=t), rec(0.3), tmp_path / "f", moment="force")
+    assert all(p.stat().st_size > 1000 for p in paths)
+    with pytest.raises(ConfigError, match="moment"):
+        plot_fixture_excursion(SimpleNamespace(ticks=t), rec(0.3), tmp_path / "g", moment="nearest")
+    assert not list(tmp_path.glob("g*"))
+    with pytest.raises(RecordingError):
+        peak_excess_force(t.assign(operating="cortical_bone"), TABLE)
