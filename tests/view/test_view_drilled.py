@@ -50,6 +50,11 @@ def test_carving_matches_the_views_carver_and_remeshes_only_touched_tiles(phanto
     carver.carve_all(tips, force, drill)
     assert bone.removed.any() and np.array_equal(bone.removed, carver.removed)
     assert not bone.carve(tips, force, drill)  # nothing left there to remove
+    chunked = DrilledBone(phantom, 1e-3)  # chunk by chunk (burr centres met before are skipped): the same voxels
+    for a in range(0, 40, 7):
+        chunked.submit(tips[a : a + 7], force[a : a + 7], drill[a : a + 7])
+    chunked.finish(0.0)
+    assert np.array_equal(chunked.removed, carver.removed)
     assert bone.request(1.5)
     (t, meshes), *rest = bone.finish(2.0)
     assert t == 1.5 and not rest
@@ -134,5 +139,30 @@ def test_view_shaft_follows_the_tool_axis(phantom):
         np.testing.assert_allclose(axis, [np.sin(np.pi / 6), 0, np.cos(np.pi / 6)], atol=1e-9)
         centre = np.asarray(view._shaft.position)  # noqa: SLF001
         np.testing.assert_allclose(centre / np.linalg.norm(centre), axis, atol=1e-9)  # above the burr, on the axis
+    finally:
+        view.close()
+
+
+def test_view_redraws_the_drilled_bone_from_its_tiles(tmp_path, phantom):
+    pytest.importorskip("viser")
+    from view_helpers import free_port
+
+    from forcectl.io import read_recording
+    from forcectl.view.app import SessionView
+    from forcectl.view.records import Timeline
+
+    tl = Timeline(read_recording(write_session(tmp_path / "s.mcap", phantom, n=600)).ticks)
+    view = SessionView(phantom, {"burr_radius_m": 1e-3}, port=free_port(), mesh_period_s=1e9)
+    try:
+        for i in range(len(tl)):
+            view.feed(tl.record(i))
+        view.settle()
+        removed = view.carver.removed
+        assert removed.any()
+        drilled = {m.name: m for m in structure_meshes(phantom, removed=removed, names=view.carver.names, step=1)}
+        shown = {m.name: m for m in view.carver.merged()}
+        for name, m in drilled.items():
+            assert _area(shown[name].vertices, shown[name].faces) == pytest.approx(_area(m.vertices, m.faces), rel=1e-9)
+        assert len(view._meshes["cortical_bone"].vertices) == len(shown["cortical_bone"].vertices)  # noqa: SLF001
     finally:
         view.close()
