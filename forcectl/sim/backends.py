@@ -248,6 +248,8 @@ class SimulatedSetup:
         twin_refresh_hz: Bone-field refresh rate of the twin [Hz].
         recovery: Enable the fault-recovery mode (withdrawal after a force fault).
         fixtures: Virtual fixtures of the controller (None: its default, on with the twin; False off).
+        deep_share: Share of a critical region's time the surgeon keeps for its deepest level
+            (:class:`~forcectl.sim.surgeons.SimulatedSurgeon`; 0: the plan's order).
     """
 
     def __init__(
@@ -268,6 +270,7 @@ class SimulatedSetup:
         twin_refresh_hz: float,
         recovery: bool = True,
         fixtures: bool | None = None,
+        deep_share: float = 0.0,
     ):
         from ..admittance import RobotModel
         from ..controller import SituationalAwareController
@@ -311,7 +314,9 @@ class SimulatedSetup:
             seed=int(s_world.generate_state(1)[0]),
             removal_coefficient=removal_coefficient,
         )
-        self.hand = SimulatedSurgeon(profile, plan, np.random.default_rng(s_surgeon), region_time=region_time)
+        self.hand = SimulatedSurgeon(
+            profile, plan, np.random.default_rng(s_surgeon), region_time=region_time, deep_share=deep_share
+        )
         self.wrist = SimulatedWristSensor(seed=int(s_wrist.generate_state(1)[0]))
         self.drill = SimulatedDrillSensor(seed=int(s_drill.generate_state(1)[0]))
         wmodel = WrenchModel(model)

@@ -66,6 +66,13 @@ class PlanRegion:
         final: Number of trailing waypoints (the deepest level's sweep) the
             surgeon cycles through once reached.
         target_depth: Depth of the deepest level below the bone surface [m].
+        deepest: Index of the first waypoint at the deepest level (the centre line's,
+            before the widening); -1 (default): the start of the ``final`` cycle. A
+            surgeon short of time in a critical region skips to that level
+            (:class:`~forcectl.sim.surgeons.SimulatedSurgeon`, ``deep_share``).
+        deep_line: Number of waypoints at the start of the ``final`` cycle forming the
+            centre line at the deepest level, which such a surgeon sweeps to and fro;
+            0 (default): the whole cycle.
     """
 
     structure: str
@@ -74,6 +81,8 @@ class PlanRegion:
     waypoints: NDArray[np.float64]
     final: int
     target_depth: float
+    deepest: int = -1
+    deep_line: int = 0
 
 
 @dataclass(frozen=True)
@@ -231,6 +240,11 @@ def _sweeps(
     return wps + cycle, len(cycle)
 
 
+def _deepest_index(levels: list[float], points: int) -> int:
+    """Index of the first waypoint at the deepest level in :func:`_sweeps`' list (its centre line comes first)."""
+    return (len(levels) - 1) * max(2, int(points))
+
+
 def _lift_moves(
     path: NDArray[np.float64], final: int, relief: Relief, floor: Callable[[NDArray[np.float64]], float]
 ) -> NDArray[np.float64]:
@@ -268,9 +282,12 @@ def _region(
     base = anchor - (anchor @ a) * a  # lateral position
     entry = base + (surface_h + cfg.r + 2e-3) * a
     floor = relief.floor if critical else relief.bone_floor
-    wps, n_final = _sweeps(base, along, _levels(surface_h, final_h, cfg), relief, cfg, floor, points)
+    levels = _levels(surface_h, final_h, cfg)
+    wps, n_final = _sweeps(base, along, levels, relief, cfg, floor, points)
     path = _lift_moves(np.vstack([entry[None, :], *wps]), n_final, relief, floor)
-    return PlanRegion(name, critical, path[0], path[1:], n_final, float(surface_h + cfg.r - final_h))
+    depth = float(surface_h + cfg.r - final_h)
+    line = max(2, int(points))
+    return PlanRegion(name, critical, path[0], path[1:], n_final, depth, _deepest_index(levels, points), line)
 
 
 def _skeletonise(relief: Relief, m: NDArray[np.bool_], name: str, cfg: _Settings) -> PlanRegion:

@@ -249,6 +249,7 @@ def run_session(
     force_bound_scale: float = 1.0,
     plan: DrillingPlan | None = None,
     region_time: float = 12.0,
+    deep_share: float = 0.0,
     backend: str | None = None,
     twin_refresh_hz: float = 10.0,
     realtime: bool = False,
@@ -279,6 +280,10 @@ def run_session(
         force_bound_scale: Multiplies the surgeon's hand-force bound (sensitivity studies).
         plan: Drilling plan (default :meth:`DrillingPlan.from_anatomy`).
         region_time: Time the surgeon spends on each plan region [s].
+        deep_share: Share of a critical region's time the surgeon keeps for its deepest level
+            (skeletonising; :class:`~forcectl.sim.surgeons.SimulatedSurgeon`). Default 0: the
+            plan's order whatever the time; the study over anatomies uses
+            :data:`~forcectl.study.anatomies.DEEP_SHARE`.
         backend: QP backend of the admittance solver (None: its default).
         twin_refresh_hz: Bone-field refresh rate of the controller's digital twin [Hz].
             Default 10 (the DigitalTwin's own default is 50; the published JHU twin
@@ -344,6 +349,7 @@ def run_session(
         removal_coefficient=removal_coefficient,
         hardness_scale=hardness_scale,
         region_time=region_time,
+        deep_share=deep_share,
         backend=backend,
         twin_refresh_hz=twin_refresh_hz,
         recovery=recovery,
@@ -375,6 +381,7 @@ def run_session(
             "force_bound_scale": force_bound_scale,
             "plan": list(plan.names),
             "region_time_s": region_time,
+            "deep_share": deep_share,
             "twin_refresh_hz": twin_refresh_hz,
             "fault_reset_s": fault_reset_s,
             "recovery": bool(recovery),

@@ -28,6 +28,12 @@ region the waypoints are followed in order (a waypoint is reached within
 ``reach_tolerance``, or given up after ``waypoint_timeout``), and the deepest
 level's sweep repeats until the region's time is over; the surgeon then
 retracts to the region's entry point and moves to the next region (cycling).
+With ``deep_share`` > 0 the last ``deep_share`` of a critical region's time
+belongs to the deepest level (skeletonising): a surgeon still on the upper levels
+(or widening) then, at the next waypoint, goes straight down to the nearer end of
+the deepest level's centre line (``PlanRegion.deepest`` and ``deep_line``) and
+sweeps it to and fro until the region's time is over, leaving the rest of the
+widening undone (0, the default, keeps the plan's order whatever the time).
 
 Torques are zero: the surgeon holds the drill's orientation.
 
@@ -51,7 +57,7 @@ from numpy.typing import ArrayLike, NDArray
 from .._checks import as_finite_vector, check_positive, finite_float
 from .._jit import njit
 from ..errors import ConfigError
-from .plan import DrillingPlan
+from .plan import DrillingPlan, PlanRegion
 
 __all__ = ["PROFILES", "WITHDRAWAL_FORCE_N", "SimulatedSurgeon", "SurgeonProfile", "surgeon_profile", "surgeon_step"]
 
@@ -64,10 +70,11 @@ _NOISE_ROWS = 1024  # drift-noise draws per block (3 each)
 (_XR, _TGT, _FELT, _REG_START, _WP_START, _DRIFT) = (0, 3, 6, 7, 8, 9)
 (_FEED, _FREE, _CRIT_FACTOR, _BOUND, _K, _D, _COMFORT, _COMFORT_CRIT, _BACKOFF, _REACTION) = range(12, 22)
 (_TREMOR_AMP, _DRIFT_AMP, _DRIFT_TC, _ERRATIC_SPEED, _CONTACT, _TREMOR_GAIN, _LEAD_MAX) = range(22, 29)
-(_REGION_TIME, _REACH, _WP_TIMEOUT, _TREMOR_W, _TREMOR_PH, _S_SIZE) = (29, 30, 31, 32, 41, 50)
-# the surgeon's int vector I: state (region, waypoint or -1 for the entry, retracting), then per region
-# [waypoint offset, waypoint count, final, critical] from index _I_PLAN on
-(_REGION, _WP, _RETRACT, _NREG, _I_PLAN) = (0, 1, 2, 3, 4)
+(_REGION_TIME, _REACH, _WP_TIMEOUT, _TREMOR_W, _TREMOR_PH, _DEEP_SHARE, _S_SIZE) = (29, 30, 31, 32, 41, 50, 51)
+# the surgeon's int vector I: state (region, waypoint or -1 for the entry, retracting, deep sweep direction
+# or 0), then per region [waypoint offset, waypoint count, final, critical, deepest line's first waypoint,
+# its waypoints] from index _I_PLAN on, _I_STRIDE each
+(_REGION, _WP, _RETRACT, _NREG, _DEEP, _I_PLAN, _I_STRIDE) = (0, 1, 2, 3, 4, 5, 6)
 
 
 @njit
@@ -75,7 +82,7 @@ def _set_target(S: NDArray[np.float64], I: NDArray[np.int64], P: NDArray[np.floa
     """Target = the region's entry (waypoint -1) or its current waypoint; ``P`` rows: entries, then waypoints."""
     reg = I[_REGION]
     wp = I[_WP]
-    row = reg if wp < 0 else I[_NREG] + I[_I_PLAN + 4 * reg] + wp
+    row = reg if wp < 0 else I[_NREG] + I[_I_PLAN + _I_STRIDE * reg] + wp
     S[_TGT] = P[row, 0]
     S[_TGT + 1] = P[row, 1]
     S[_TGT + 2] = P[row, 2]
@@ -91,6 +98,7 @@ def _advance_plan(
     if I[_RETRACT]:
         if dist < 4 * tol0 or t - S[_WP_START] > S[_WP_TIMEOUT]:
             I[_RETRACT] = 0
+            I[_DEEP] = 0
             I[_REGION] = (I[_REGION] + 1) % I[_NREG]
             S[_REG_START] = t
             I[_WP] = -1
@@ -105,14 +113,56 @@ def _advance_plan(
         return
     tol = 4 * tol0 if I[_WP] < 0 else tol0
     if dist < tol or t - S[_WP_START] > S[_WP_TIMEOUT]:
-        base = _I_PLAN + 4 * I[_REGION]
+        base = _I_PLAN + _I_STRIDE * I[_REGION]
         n = I[base + 1]
-        nxt = I[_WP] + 1
-        if nxt >= n:
-            nxt = n - I[base + 2]
-        I[_WP] = nxt
+        if I[_DEEP] == 0 and _deep_due(S, I, base, t):
+            _enter_deep(S, I, P, base, tx, ty, tz)
+        elif I[_DEEP] != 0:
+            _step_deep(I, base)
+        else:
+            nxt = I[_WP] + 1
+            if nxt >= n:
+                nxt = n - I[base + 2]
+            I[_WP] = nxt
         S[_WP_START] = t
         _set_target(S, I, P)
+
+
+@njit
+def _deep_due(S: NDArray[np.float64], I: NDArray[np.int64], base: int, t: float) -> bool:
+    """A critical region's deepest-level share of its time has begun and the surgeon is not in the final cycle."""
+    share = S[_DEEP_SHARE]
+    if share <= 0.0 or I[base + 3] == 0 or I[_WP] >= I[base + 1] - I[base + 2]:
+        return False
+    return t - S[_REG_START] >= (1.0 - share) * S[_REGION_TIME]
+
+
+@njit
+def _enter_deep(
+    S: NDArray[np.float64], I: NDArray[np.int64], P: NDArray[np.float64], base: int, tx: float, ty: float, tz: float
+) -> None:
+    """Go to the end of the deepest centre line nearer the waypoint just left, to sweep it from there."""
+    first, count = I[base + 4], I[base + 5]
+    last = first + count - 1
+    row0 = I[_NREG] + I[base]
+    a, b = P[row0 + first], P[row0 + last]
+    da = (a[0] - tx) ** 2 + (a[1] - ty) ** 2 + (a[2] - tz) ** 2
+    db = (b[0] - tx) ** 2 + (b[1] - ty) ** 2 + (b[2] - tz) ** 2
+    if da <= db:
+        I[_WP], I[_DEEP] = first, 1
+    else:
+        I[_WP], I[_DEEP] = last, -1
+
+
+@njit
+def _step_deep(I: NDArray[np.int64], base: int) -> None:
+    """The next waypoint of the to-and-fro sweep along the deepest centre line."""
+    first, count = I[base + 4], I[base + 5]
+    nxt = I[_WP] + I[_DEEP]
+    if nxt < first or nxt >= first + count:
+        I[_DEEP] = -I[_DEEP]
+        nxt = min(max(I[_WP] + I[_DEEP], first), first + count - 1)
+    I[_WP] = nxt
 
 
 @njit
@@ -145,7 +195,7 @@ def surgeon_step(
     if dt > 0.0:
         S[_FELT] += (felt - S[_FELT]) * min(1.0, dt / S[_REACTION])
     _advance_plan(S, I, P, t, px, py, pz)
-    base = _I_PLAN + 4 * I[_REGION]
+    base = _I_PLAN + _I_STRIDE * I[_REGION]
     critical = I[base + 3] != 0
     tx, ty, tz = S[_TGT], S[_TGT + 1], S[_TGT + 2]
     # intended speed
@@ -366,6 +416,21 @@ def surgeon_profile(surgeon: str | SurgeonProfile) -> SurgeonProfile:
     )
 
 
+def _check_share(value: float) -> float:
+    v = finite_float("deep_share", value)
+    if not 0.0 <= v < 1.0:
+        raise ConfigError("deep_share", value, "must be in [0, 1)")
+    return v
+
+
+def _deep_line(region: PlanRegion) -> tuple[int, int]:
+    """First waypoint and waypoint count of a region's deepest centre line (default: the final cycle)."""
+    n, final = int(region.waypoints.shape[0]), int(region.final)
+    first = int(region.deepest) if 0 <= region.deepest < n else n - final
+    count = int(region.deep_line) if region.deep_line > 0 else final
+    return first, max(1, min(count, n - first))
+
+
 class SimulatedSurgeon:
     """A surgeon's hand: hand wrench from the plan, the tool's motion and the felt force.
 
@@ -376,6 +441,8 @@ class SimulatedSurgeon:
         region_time: Time spent on each region of the plan [s]. Default 12.
         reach_tolerance: Distance at which a waypoint counts as reached [m]. Default 0.3 mm.
         waypoint_timeout: Time after which an unreached waypoint is given up [s]. Default 4.
+        deep_share: Share of a critical region's time kept for its deepest level, in [0, 1)
+            (module docstring). Default 0: the plan's order whatever the time.
     """
 
     def __init__(
@@ -387,6 +454,7 @@ class SimulatedSurgeon:
         region_time: float = 12.0,
         reach_tolerance: float = 0.3e-3,
         waypoint_timeout: float = 4.0,
+        deep_share: float = 0.0,
     ):
         if not isinstance(profile, SurgeonProfile):
             raise ConfigError("profile", profile, "expected a SurgeonProfile")
@@ -430,15 +498,17 @@ class SimulatedSurgeon:
             lead_max,
         )
         S[_REGION_TIME], S[_REACH], S[_WP_TIMEOUT] = times
+        S[_DEEP_SHARE] = _check_share(deep_share)
         S[_TREMOR_W : _TREMOR_W + 9] = tremor_w.ravel()
         S[_TREMOR_PH : _TREMOR_PH + 9] = tremor_phase.ravel()
-        I = np.zeros(_I_PLAN + 4 * len(regions), dtype=np.int64)
+        I = np.zeros(_I_PLAN + _I_STRIDE * len(regions), dtype=np.int64)
         I[_WP] = -1  # -1: going to the region's entry; >= 0: waypoint index
         I[_NREG] = len(regions)
         off = 0
         for i, reg in enumerate(regions):
             n = int(reg.waypoints.shape[0])
-            I[_I_PLAN + 4 * i : _I_PLAN + 4 * i + 4] = (off, n, int(reg.final), int(bool(reg.critical)))
+            k = _I_PLAN + _I_STRIDE * i
+            I[k : k + _I_STRIDE] = (off, n, int(reg.final), int(bool(reg.critical)), *_deep_line(reg))
             off += n
         self._S, self._I = S, I
         self._P = np.ascontiguousarray(
@@ -461,6 +531,15 @@ class SimulatedSurgeon:
     @region_time.setter
     def region_time(self, value: float) -> None:
         self._S[_REGION_TIME] = check_positive("region_time", value)
+
+    @property
+    def deep_share(self) -> float:
+        """Share of a critical region's time kept for its deepest level (assignable; module docstring)."""
+        return float(self._S[_DEEP_SHARE])
+
+    @deep_share.setter
+    def deep_share(self, value: float) -> None:
+        self._S[_DEEP_SHARE] = _check_share(value)
 
     @property
     def reach_tolerance(self) -> float:

@@ -11,6 +11,15 @@ per profile and structure, and the plan coverage of every kept recording
 (:func:`forcectl.sim.coverage.session_coverage`, with the bone removed per bone type and
 near each critical structure) is kept per anatomy. The JSON's ``report``
 (:mod:`forcectl.study.anatomy_report`) holds the tables and goals made from it.
+
+The surgeons of this study keep :data:`DEEP_SHARE` of each critical region's time
+for its deepest level (``deep_share`` of :func:`~forcectl.sim.runner.run_session`):
+a mastoidectomy plan has far more bone to take off above a deep structure than a
+region's ``region_time`` lets a surgeon drill, and without that share the time
+near the structure on a drawn anatomy is the little left after the upper levels
+(0-8 s of 60 s), so the per-structure tests could be empty. The single-phantom
+study keeps the calibrated surgeon (share 0) so its published figures stay
+reproducible; ``session_options={"deep_share": ...}`` overrides the share here.
 """
 
 from __future__ import annotations
@@ -30,12 +39,16 @@ from .source import AnatomySource
 
 __all__ = [
     "ANATOMY_SEED_STRIDE",
+    "DEEP_SHARE",
     "MultiAnatomyResult",
     "anatomy_sources",
     "count_reductions",
     "pool",
     "run_anatomy_study",
 ]
+
+#: Share of a critical region's time the surgeons of this study keep for its deepest level (module docstring).
+DEEP_SHARE = 0.5
 
 #: Pooled seed of (anatomy index i, seed s): ``i * ANATOMY_SEED_STRIDE + s`` (seeds must stay below it).
 ANATOMY_SEED_STRIDE = 100_000
@@ -200,9 +213,13 @@ def run_anatomy_study(
         **study: Keyword arguments of :func:`~forcectl.study.run_study` (profiles, seeds, duration, ...).
     """
     from .execution import run_study
+    from .session import _accepted, _default_session_fn
 
     if "anatomy" in study:
         raise ConfigError("anatomy", study["anatomy"], "give the anatomies through 'anatomies'")
+    accepted = _accepted(study.get("session_fn") or _default_session_fn())
+    if accepted is None or "deep_share" in accepted:
+        study["session_options"] = {"deep_share": DEEP_SHARE, **(study.get("session_options") or {})}
     sources = anatomy_sources(anatomies, structures=study.get("table"))
     results = []
     for k, src in enumerate(sources):
