@@ -66,13 +66,10 @@ class PlanRegion:
         final: Number of trailing waypoints (the deepest level's sweep) the
             surgeon cycles through once reached.
         target_depth: Depth of the deepest level below the bone surface [m].
-        deepest: Index of the first waypoint at the deepest level (the centre line's,
-            before the widening); -1 (default): the start of the ``final`` cycle. A
-            surgeon short of time in a critical region skips to that level
-            (:class:`~forcectl.sim.surgeons.SimulatedSurgeon`, ``deep_share``).
-        deep_line: Number of waypoints at the start of the ``final`` cycle forming the
-            centre line at the deepest level, which such a surgeon sweeps to and fro;
-            0 (default): the whole cycle.
+        deep_path: (k, 3) burr-centre targets of the skeletonising line at the deepest
+            level, which a surgeon short of time in a critical region sweeps to and fro
+            (:class:`~forcectl.sim.surgeons.SimulatedSurgeon`, ``deep_share``); None
+            (default): the ``final`` cycle.
     """
 
     structure: str
@@ -81,8 +78,7 @@ class PlanRegion:
     waypoints: NDArray[np.float64]
     final: int
     target_depth: float
-    deepest: int = -1
-    deep_line: int = 0
+    deep_path: NDArray[np.float64] | None = None
 
 
 @dataclass(frozen=True)
@@ -240,9 +236,28 @@ def _sweeps(
     return wps + cycle, len(cycle)
 
 
-def _deepest_index(levels: list[float], points: int) -> int:
-    """Index of the first waypoint at the deepest level in :func:`_sweeps`' list (its centre line comes first)."""
-    return (len(levels) - 1) * max(2, int(points))
+def _deep_path(
+    base: NDArray[np.float64],
+    along: NDArray[np.float64],
+    level: float,
+    relief: Relief,
+    cfg: _Settings,
+    points: int,
+) -> NDArray[np.float64]:
+    """The deepest centre line through ``base``: each point at ``level`` or the floor, its moves lifted over the floor."""
+    a = relief.a
+    out = np.array(
+        [
+            p + max(level, relief.floor(p)) * a
+            for p in (base + t * cfg.sweep * along for t in np.linspace(1, -1, points))
+        ]
+    )
+    for i in range(out.shape[0] - 1):
+        lift = relief.deficit(out[i], out[i + 1], relief.floor)
+        if lift > 0.0:
+            out[i] += lift * a
+            out[i + 1] += lift * a
+    return out
 
 
 def _lift_moves(
@@ -276,18 +291,23 @@ def _region(
     relief: Relief,
     cfg: _Settings,
     points: int = 2,
+    deep_anchor: NDArray[np.float64] | None = None,
 ) -> PlanRegion:
-    """One region: entry above the anchor, sweep levels down to ``final_h``, every move above the floor."""
+    """One region: entry above the anchor, sweep levels down to ``final_h``, every move above the floor.
+
+    With ``deep_anchor`` (critical regions) the region's ``deep_path`` is the deepest
+    centre line through it (:func:`_deep_path`).
+    """
     a = relief.a
     base = anchor - (anchor @ a) * a  # lateral position
     entry = base + (surface_h + cfg.r + 2e-3) * a
     floor = relief.floor if critical else relief.bone_floor
-    levels = _levels(surface_h, final_h, cfg)
-    wps, n_final = _sweeps(base, along, levels, relief, cfg, floor, points)
+    wps, n_final = _sweeps(base, along, _levels(surface_h, final_h, cfg), relief, cfg, floor, points)
     path = _lift_moves(np.vstack([entry[None, :], *wps]), n_final, relief, floor)
-    depth = float(surface_h + cfg.r - final_h)
-    line = max(2, int(points))
-    return PlanRegion(name, critical, path[0], path[1:], n_final, depth, _deepest_index(levels, points), line)
+    deep = None
+    if deep_anchor is not None:
+        deep = _deep_path(deep_anchor - (deep_anchor @ a) * a, along, final_h, relief, cfg, max(2, int(points)))
+    return PlanRegion(name, critical, path[0], path[1:], n_final, float(surface_h + cfg.r - final_h), deep)
 
 
 def _skeletonise(relief: Relief, m: NDArray[np.bool_], name: str, cfg: _Settings) -> PlanRegion:
@@ -304,7 +324,34 @@ def _skeletonise(relief: Relief, m: NDArray[np.bool_], name: str, cfg: _Settings
     base = top - (top @ relief.a) * relief.a
     floors = [relief.floor(p) for p in _footprint(base, along, np.cross(relief.a, along), cfg)]
     deepest = max(min(min(floors), final_h), final_h - CONTOUR_DEPTH)
-    return _region(name, True, top, along, relief.surface_at(top), deepest, relief, cfg, points=3)
+    exposed = _along_exposed(relief, top, along, final_h, cfg)
+    return _region(name, True, top, along, relief.surface_at(top), deepest, relief, cfg, 3, exposed)
+
+
+def _along_exposed(
+    relief: Relief, top: NDArray[np.float64], along: NDArray[np.float64], final_h: float, cfg: _Settings
+) -> NDArray[np.float64]:
+    """The anchor of the deep path: shifted along the sweep so that it lies where the structure is skeletonised.
+
+    A point of the deepest centre line is *exposed* when the floor there lies between
+    :data:`CONTOUR_DEPTH` below and one ``level_step`` above the deepest level over the
+    structure's top (nothing shallower covers it, and a structure is there). When the
+    line through the anchor is not exposed everywhere (it runs under another critical
+    structure, e.g. a nerve passing under the tegmen, and the moves over it are lifted),
+    the anchor moves along the line, by at most ``sweep`` so that the top stays on it, to
+    where most of the line is exposed (the smallest shift on a tie); otherwise it stays.
+    """
+
+    def exposed(shift: float) -> int:
+        ts = np.linspace(-1.0, 1.0, 11)
+        fl = np.array([relief.floor(top + (shift + t * cfg.sweep) * along) for t in ts])
+        return int(np.sum((fl <= final_h + cfg.level_step + 1e-12) & (fl >= final_h - CONTOUR_DEPTH - 1e-12)))
+
+    if exposed(0.0) == 11:
+        return top
+    shifts = sorted(np.linspace(-cfg.sweep, cfg.sweep, 11), key=abs)
+    best = max(shifts, key=exposed)  # max keeps the first (smallest shift) of equal scores
+    return top + best * along
 
 
 def _remove_bone(relief: Relief, m: NDArray[np.bool_], name: str, cfg: _Settings) -> PlanRegion:

@@ -31,7 +31,7 @@ retracts to the region's entry point and moves to the next region (cycling).
 With ``deep_share`` > 0 the last ``deep_share`` of a critical region's time
 belongs to the deepest level (skeletonising): a surgeon still on the upper levels
 (or widening) then, at the next waypoint, goes straight down to the nearer end of
-the deepest level's centre line (``PlanRegion.deepest`` and ``deep_line``) and
+the region's skeletonising line at the deepest level (``PlanRegion.deep_path``) and
 sweeps it to and fro until the region's time is over, leaving the rest of the
 widening undone (0, the default, keeps the plan's order whatever the time).
 
@@ -423,12 +423,26 @@ def _check_share(value: float) -> float:
     return v
 
 
-def _deep_line(region: PlanRegion) -> tuple[int, int]:
-    """First waypoint and waypoint count of a region's deepest centre line (default: the final cycle)."""
-    n, final = int(region.waypoints.shape[0]), int(region.final)
-    first = int(region.deepest) if 0 <= region.deepest < n else n - final
-    count = int(region.deep_line) if region.deep_line > 0 else final
-    return first, max(1, min(count, n - first))
+def _deep_rows(regions: tuple[PlanRegion, ...]) -> tuple[list[tuple[int, int]], list[NDArray[np.float64]]]:
+    """Per region the deep sweep's first waypoint index (relative to the region's) and count, and the extra rows.
+
+    A region's ``deep_path`` goes after every region's waypoints in the kernel's
+    ``P``; without one the sweep is the region's ``final`` cycle.
+    """
+    offsets = np.cumsum([0] + [int(r.waypoints.shape[0]) for r in regions])
+    extra: list[NDArray[np.float64]] = []
+    row = int(offsets[-1])
+    out = []
+    for i, r in enumerate(regions):
+        n = int(r.waypoints.shape[0])
+        if r.deep_path is None or np.asarray(r.deep_path).shape[0] == 0:
+            out.append((n - int(r.final), int(r.final)))
+            continue
+        path = np.asarray(r.deep_path, dtype=np.float64).reshape(-1, 3)
+        out.append((row - int(offsets[i]), path.shape[0]))
+        extra.append(path)
+        row += path.shape[0]
+    return out, extra
 
 
 class SimulatedSurgeon:
@@ -505,15 +519,18 @@ class SimulatedSurgeon:
         I[_WP] = -1  # -1: going to the region's entry; >= 0: waypoint index
         I[_NREG] = len(regions)
         off = 0
+        deep, extra = _deep_rows(regions)
         for i, reg in enumerate(regions):
             n = int(reg.waypoints.shape[0])
             k = _I_PLAN + _I_STRIDE * i
-            I[k : k + _I_STRIDE] = (off, n, int(reg.final), int(bool(reg.critical)), *_deep_line(reg))
+            I[k : k + _I_STRIDE] = (off, n, int(reg.final), int(bool(reg.critical)), *deep[i])
             off += n
         self._S, self._I = S, I
         self._P = np.ascontiguousarray(
             np.vstack(
-                [np.asarray(r.entry, dtype=np.float64).reshape(1, 3) for r in regions] + [r.waypoints for r in regions]
+                [np.asarray(r.entry, dtype=np.float64).reshape(1, 3) for r in regions]
+                + [r.waypoints for r in regions]
+                + extra
             ),
             dtype=np.float64,
         )
@@ -565,11 +582,10 @@ class SimulatedSurgeon:
         return t + float(self._rng.exponential(1.0 / rate)) if rate > 0 else math.inf
 
     def _target(self) -> NDArray[np.float64]:
-        reg = self.plan.regions[int(self._I[_REGION])]
+        reg = int(self._I[_REGION])
         wp = int(self._I[_WP])
-        if wp < 0:
-            return reg.entry
-        return reg.waypoints[wp]
+        row = reg if wp < 0 else int(self._I[_NREG] + self._I[_I_PLAN + _I_STRIDE * reg]) + wp
+        return np.asarray(self._P[row])
 
     @property
     def region(self) -> str:

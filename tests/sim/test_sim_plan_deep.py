@@ -22,7 +22,7 @@ def layered_region(critical=True):
     wps = []
     for k in range(6):
         wps += _line(-0.5e-3 * k, 0.0, 1.0 if k % 2 == 0 else -1.0)
-    deepest = 5 * 3
+    deep = np.array(_line(-2.5e-3, 0.2e-3, 1.0))  # the skeletonising line, beside the centre line
     for y in (0.7e-3, -0.7e-3):
         for k in range(6):
             wps += _line(-0.5e-3 * k, y, 1.0 if k % 2 == 0 else -1.0)
@@ -34,8 +34,7 @@ def layered_region(critical=True):
         np.array(wps + cycle),
         len(cycle),
         2.5e-3,
-        deepest,
-        3,
+        deep,
     )
     return region
 
@@ -76,7 +75,7 @@ def test_the_deepest_level_gets_its_share_of_a_critical_region():
     assert reference[-1][1][2] > -2.5e-3  # without the share the deepest level is never reached in 10 s
     late = [tgt for t, tgt in changes if t >= 5.0]
     assert len(late) >= 3
-    line = region.waypoints[region.deepest : region.deepest + 3]
+    line = region.deep_path
     # from the first waypoint after the share began: only the deepest centre line, swept to and fro
     first = next(i for i, tgt in enumerate(late) if any(np.array_equal(tgt, w) for w in line))
     assert first <= 1
@@ -97,7 +96,7 @@ def test_bone_regions_and_a_zero_share_keep_the_plan_order():
 def test_hand_made_regions_default_to_the_final_cycle():
     wps = np.array([[0.0, 0.0, -1e-3], [1e-3, 0.0, -1e-3], [2e-3, 0.0, -1e-3]])
     region = PlanRegion("tegmen", True, np.zeros(3), wps, 2, 1e-3)
-    assert region.deepest == -1 and region.deep_line == 0
+    assert region.deep_path is None
     plan = DrillingPlan((region,), np.array([0.0, 0.0, 1.0]))
     s = SimulatedSurgeon(quiet_novice(), plan, np.random.default_rng(0), region_time=1.0, deep_share=0.9)
     changes = drive(s, 1.0, sigma=1.7)
@@ -114,16 +113,25 @@ def test_deep_share_is_validated(bad):
         s.deep_share = bad
 
 
-def test_plans_from_an_anatomy_name_their_deepest_centre_line():
+def test_plans_from_an_anatomy_skeletonise_along_the_exposed_structure():
+    from scipy.spatial import cKDTree
+
     from forcectl.twin import drawn_anatomy
 
-    a = drawn_anatomy(0, voxel_size=0.4e-3)
-    plan = DrillingPlan.from_anatomy(a)
-    for r in plan.regions:
-        n = r.waypoints.shape[0]
-        assert 0 <= r.deepest < n - r.final and r.deep_line == (3 if r.critical else 2)
-        # the centre line's deepest level is the final cycle's first line (laterally, either direction; the
-        # lifts may differ)
-        lat = r.waypoints - np.outer(r.waypoints @ plan.approach, plan.approach)
-        line, cyc = lat[r.deepest : r.deepest + r.deep_line], lat[n - r.final : n - r.final + r.deep_line]
-        assert np.allclose(line, cyc) or np.allclose(line, cyc[::-1])
+    for seed in (0, 1):
+        a = drawn_anatomy(seed, voxel_size=0.3e-3)
+        plan = DrillingPlan.from_anatomy(a)
+        for r in plan.regions:
+            if not r.critical:
+                assert r.deep_path is None
+                continue
+            assert r.deep_path.shape == (3, 3)
+            # along the whole deep path (its moves sampled) the burr is within the margin, never inside
+            path = r.deep_path
+            pts = np.concatenate(
+                [p + (q - p) * np.linspace(0, 1, 11)[:, None] for p, q in zip(path[:-1], path[1:], strict=True)]
+            )
+            vox = a.voxel_to_world(np.argwhere(a.mask(r.structure)).astype(float))
+            d = cKDTree(vox).query(pts)[0] - 1e-3
+            margin = a.structures[a.structures.index(r.structure)].margin
+            assert np.all(d <= margin) and np.all(d > 0.3e-3), (seed, r.structure, d)
