@@ -161,7 +161,8 @@ def run_study(
             phantom seed or a file, loaded on each worker), an in-memory
             :class:`forcectl.twin.Anatomy` (must be picklable for Dask), a
             path or "phantom" (parsed into an AnatomySource), or None for the
-            session function's default phantom.
+            default phantom (the default session function; a custom
+            ``session_fn`` then gets None).
         scheduler: Address of an existing Dask scheduler; None starts a local
             cluster in-process.
         workers: Local cluster size; default one worker per core.
@@ -214,6 +215,9 @@ def run_study(
     fn = session_fn if session_fn is not None else _default_session_fn()
     if isinstance(anatomy, (str, Path)):
         anatomy = AnatomySource.parse(anatomy, structures=table)
+    if anatomy is None and session_fn is None:
+        # the default session's phantom, as a source: built once per process and its plan and fields shared
+        anatomy = AnatomySource()
     if table is None:
         if isinstance(anatomy, AnatomySource):
             table = anatomy.structures
