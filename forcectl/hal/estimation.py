@@ -28,15 +28,12 @@ or ``"none"``. A lost sample (a gap of k periods in the timestamps) is bridged
 by k predictions; a gap longer than ``max_gap_s`` restarts the filter.
 
 Kernel state: what the compiled kernels share is one record of
-:data:`ESTIMATOR_STATE` (a NumPy structured dtype with named fields: the
-biases, the sensor-to-tip map ``M``, the tool weight and centre of mass, the
-newest raw estimates, the Kalman gains and the sample period), owned by the
-:class:`ForceEstimator` that built it. :func:`estimator_measure` (the wrench
-algebra) and :func:`estimator_step` (algebra, Kalman step and extrapolation in
-one call, the estimator's hot path with the default filter) take it as a
-1-element array; other compiled code may call them on an estimator's
-:attr:`ForceEstimator.state`. Without ``R_T`` the tool rotation comes from the
-model's compiled kinematics (``RobotModel.kernel_tables``).
+:data:`~forcectl.hal.estimator_kernels.ESTIMATOR_STATE`, owned by the
+:class:`ForceEstimator` that built it; the record and the kernels on it
+(:func:`estimator_measure`, :func:`estimator_step`) live in
+:mod:`forcectl.hal.estimator_kernels` and are re-exported here. Without ``R_T``
+the tool rotation comes from the model's compiled kinematics
+(``RobotModel.kernel_tables``).
 
 The controller calls :meth:`ForceEstimator.update` at 500 Hz; between samples
 the Kalman output is extrapolated with its velocity estimate to the call time
@@ -66,11 +63,18 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._checks import as_finite_vector, check_positive
-from .._jit import njit
 from ..admittance._chain import frame_pose_kernel
 from ..errors import InputError, ModelError, SensorFault
 from .base import STATUS_OK, WrenchSample
-from .filters import Filter, FilterKind, SteadyStateKalman, kalman_step, make_filter
+from .estimator_kernels import (
+    ESTIMATOR_STATE,
+    NO_SAMPLE,
+    all_finite,
+    all_finite_3x3,
+    estimator_measure,
+    estimator_step,
+)
+from .filters import Filter, FilterKind, SteadyStateKalman, make_filter
 from .sim_sensors import DRILL_DEFAULTS, WRIST_DEFAULTS
 from .wrench import STANDARD_GRAVITY, ToolLoad
 
@@ -82,131 +86,6 @@ __all__ = [
     "estimator_measure",
     "estimator_step",
 ]
-
-#: The record the estimator's kernels share (one per :class:`ForceEstimator`, a 1-element array).
-ESTIMATOR_STATE = np.dtype(
-    [
-        ("drill_bias", np.float64, (6,)),  # b_D, drill frame (tool axes) [N, N*m]
-        ("wrist_bias", np.float64, (6,)),  # b_W, wrist-sensor frame [N, N*m]
-        ("M", np.float64, (6, 6)),  # sensor-frame wrench about the sensor -> tool-frame wrench about the tip
-        ("tool_weight_N", np.float64, (3,)),  # m g, world axes [N]
-        ("com_tip_m", np.float64, (3,)),  # c_T: the tool's centre of mass relative to the tip, tool axes [m]
-        ("F_T_raw_N", np.float64, (3,)),  # newest unfiltered tissue force, world axes [N]
-        ("F_H_raw", np.float64, (6,)),  # newest unfiltered hand wrench at the tip, world axes [N, N*m]
-        ("gain_T", np.float64, (6,)),  # Kalman gains of F_T, kalman_step's layout [k0 x3, k1 x3 (1/s)]
-        ("gain_H", np.float64, (12,)),  # Kalman gains of F_H [k0 x6, k1 x6 (1/s)]
-        ("period_s", np.float64),  # sensor sample period [s]
-    ]
-)
-
-_NO_SAMPLE = np.zeros(6)
-_NO_SAMPLE.setflags(write=False)  # stands in for a missing sample (samples are read-only: one kernel signature)
-
-
-@njit
-def _all_finite(x: NDArray[np.float64]) -> bool:
-    for i in range(x.shape[0]):
-        if not math.isfinite(x[i]):
-            return False
-    return True
-
-
-@njit
-def _all_finite_3x3(R: NDArray[np.float64]) -> bool:
-    """True when every element of the (3, 3) ``R`` is finite (the check of a caller-supplied ``R_T``)."""
-    for i in range(3):
-        for j in range(3):
-            if not math.isfinite(R[i, j]):
-                return False
-    return True
-
-
-@njit
-def _m_row(M: NDArray[np.float64], r: int, w: tuple[float, float, float, float, float, float]) -> float:
-    """Row ``r`` of ``M w``."""
-    acc = 0.0
-    for c in range(6):
-        acc += M[r, c] * w[c]
-    return acc
-
-
-@njit
-def estimator_measure(
-    S: NDArray[Any],
-    R_T: NDArray[np.float64],
-    D: NDArray[np.float64],
-    W: NDArray[np.float64],
-    drill: bool,
-    wrist: bool,
-) -> None:
-    """Raw estimates from the samples (the model of the module docstring), into the record ``S[0]``.
-
-    ``drill``: ``F_T = R_T (D - b_D)[:3]`` into ``F_T_raw_N``; ``wrist``:
-    ``F_H = blockdiag(R_T, R_T) M (W - b_W) - [m g + F_T, (R_T c_T) x m g]``
-    with the newest ``F_T`` into ``F_H_raw``. ``S`` is a 1-element
-    :data:`ESTIMATOR_STATE` array; ``R_T`` the tool rotation (3, 3); ``D`` and
-    ``W`` the drill and wrist readings (6,).
-    """
-    s = S[0]
-    b_D, F_T = s["drill_bias"], s["F_T_raw_N"]
-    if drill:
-        d0, d1, d2 = D[0] - b_D[0], D[1] - b_D[1], D[2] - b_D[2]
-        for r in range(3):
-            F_T[r] = R_T[r, 0] * d0 + R_T[r, 1] * d1 + R_T[r, 2] * d2
-    if not wrist:
-        return
-    b_W, M, c, mg, F_H = s["wrist_bias"], s["M"], s["com_tip_m"], s["tool_weight_N"], s["F_H_raw"]
-    w = (W[0] - b_W[0], W[1] - b_W[1], W[2] - b_W[2], W[3] - b_W[3], W[4] - b_W[4], W[5] - b_W[5])
-    v0 = _m_row(M, 0, w)  # v = M w, row by row
-    v1 = _m_row(M, 1, w)
-    v2 = _m_row(M, 2, w)
-    v3 = _m_row(M, 3, w)
-    v4 = _m_row(M, 4, w)
-    v5 = _m_row(M, 5, w)
-    # gravity moment about the tip: (R_T c_T) x m g
-    c0 = R_T[0, 0] * c[0] + R_T[0, 1] * c[1] + R_T[0, 2] * c[2]
-    c1 = R_T[1, 0] * c[0] + R_T[1, 1] * c[1] + R_T[1, 2] * c[2]
-    c2 = R_T[2, 0] * c[0] + R_T[2, 1] * c[1] + R_T[2, 2] * c[2]
-    gm = (c1 * mg[2] - c2 * mg[1], c2 * mg[0] - c0 * mg[2], c0 * mg[1] - c1 * mg[0])
-    for r in range(3):
-        f = R_T[r, 0] * v0 + R_T[r, 1] * v1 + R_T[r, 2] * v2
-        tq = R_T[r, 0] * v3 + R_T[r, 1] * v4 + R_T[r, 2] * v5
-        F_H[r] = f - (mg[r] + F_T[r])
-        F_H[3 + r] = tq - gm[r]
-
-
-@njit
-def estimator_step(
-    S: NDArray[Any],
-    XT: NDArray[np.float64],
-    XH: NDArray[np.float64],
-    R_T: NDArray[np.float64],
-    D: NDArray[np.float64],
-    W: NDArray[np.float64],
-    steps_d: int,
-    steps_w: int,
-    tau_t: float,
-    tau_h: float,
-    F_H: NDArray[np.float64],
-    F_T: NDArray[np.float64],
-) -> None:
-    """A whole Kalman-filtered estimate: :func:`estimator_measure`, :func:`~forcectl.hal.filters.kalman_step`, extrapolation.
-
-    ``steps_d`` / ``steps_w``: 0 no new drill / wrist sample, k >= 1 a new one k
-    periods after the previous, -1 a new one that restarts its filter. ``XT``
-    (6,) and ``XH`` (12,) are the filter states. Outputs ``F_T = x + tau_t x'``
-    and ``F_H = x + tau_h x'`` (zeros for a negative tau: filter not started).
-    """
-    estimator_measure(S, R_T, D, W, steps_d != 0, steps_w != 0)
-    s = S[0]
-    if steps_d != 0:
-        kalman_step(XT, s["gain_T"], s["period_s"], s["F_T_raw_N"], steps_d)
-    if steps_w != 0:
-        kalman_step(XH, s["gain_H"], s["period_s"], s["F_H_raw"], steps_w)
-    for i in range(3):
-        F_T[i] = XT[i] + tau_t * XT[3 + i] if tau_t >= 0.0 else 0.0
-    for i in range(6):
-        F_H[i] = XH[i] + tau_h * XH[6 + i] if tau_h >= 0.0 else 0.0
 
 
 class ForceEstimate(NamedTuple):
@@ -276,7 +155,7 @@ class _Track:
         self.status = int(s.status)
         if self.seq is not None and s.seq <= self.seq:
             return 0  # repeated (stuck) or out-of-order: not fresh data
-        if s.status != STATUS_OK or not _all_finite(s.wrench):
+        if s.status != STATUS_OK or not all_finite(s.wrench):
             self.n_rejected += 1
             return 0
         if self.seq is None:
@@ -297,7 +176,7 @@ def _checked_rotation(R_T: Any) -> NDArray[np.float64]:
         raise InputError("R_T", "expected a finite (3, 3) tool rotation", value=type(R_T).__name__) from None
     if R.shape != (3, 3):
         raise InputError("R_T", "expected a finite (3, 3) tool rotation", value=R.shape)
-    if not _all_finite_3x3(R):
+    if not all_finite_3x3(R):
         i = int(np.flatnonzero(~np.isfinite(R.ravel()))[0])
         raise InputError("R_T", "tool rotation must be finite", element=i, value=float(R.ravel()[i]))
     return R
@@ -527,8 +406,8 @@ class ForceEstimator:
                 fT.X,
                 fH.X,
                 R,
-                drill.wrench if kd and drill is not None else _NO_SAMPLE,
-                wrist.wrench if kw and wrist is not None else _NO_SAMPLE,
+                drill.wrench if kd and drill is not None else NO_SAMPLE,
+                wrist.wrench if kw and wrist is not None else NO_SAMPLE,
                 sd,
                 sw,
                 ((age_d if age_d < xmax else xmax) if age_d > 0.0 else 0.0) if fT.initialised else -1.0,
@@ -568,10 +447,10 @@ class ForceEstimator:
     ) -> None:
         """Raw estimates of the new samples (:func:`estimator_measure`) into the filters, one at a time."""
         if kd and drill is not None:
-            estimator_measure(self._state, R_T, drill.wrench, _NO_SAMPLE, True, False)
+            estimator_measure(self._state, R_T, drill.wrench, NO_SAMPLE, True, False)
             self._feed(self._fT, self._state["F_T_raw_N"][0], kd)
         if kw and wrist is not None:
-            estimator_measure(self._state, R_T, _NO_SAMPLE, wrist.wrench, False, True)
+            estimator_measure(self._state, R_T, NO_SAMPLE, wrist.wrench, False, True)
             self._feed(self._fH, self._state["F_H_raw"][0], kw)
 
     def _feed(self, filt: Filter, z: NDArray[np.float64], steps: int) -> None:

@@ -20,7 +20,8 @@ Every measurement consumes a sequence number, also when it is lost
 
 Faults are injected from a :class:`FaultInjection` schedule of :class:`Fault`
 entries (kinds ``nan``, ``inf``, ``stuck``, ``status``, ``spike``, ``offset``,
-``drift``, ``dropout``); the safety tests use them. All randomness comes from
+``drift``, ``dropout``; defined in :mod:`forcectl.hal.sensor_faults` and
+re-exported here); the safety tests use them. All randomness comes from
 ``numpy.random.default_rng(seed)``.
 
 Defaults (documented in the README, "Hardware abstraction"):
@@ -44,9 +45,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
-from typing import Literal
+from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -54,7 +53,8 @@ from numpy.typing import ArrayLike, NDArray
 from .._checks import as_finite_vector, check_positive, finite_float
 from .._jit import njit
 from ..errors import ConfigError, InputError, SensorFault
-from .base import STATUS_GAUGE_ERROR, STATUS_OK, STATUS_SATURATED, ForceSensor, WrenchSample
+from .base import STATUS_OK, STATUS_SATURATED, ForceSensor, WrenchSample
+from .sensor_faults import EPS_T, Fault, FaultInjection, FaultKind
 
 __all__ = [
     "DRILL_DEFAULTS",
@@ -70,9 +70,6 @@ __all__ = [
     "sensor_measure_raw",
 ]
 
-FaultKind = Literal["nan", "inf", "stuck", "status", "spike", "offset", "drift", "dropout"]
-_KINDS: tuple[str, ...] = ("nan", "inf", "stuck", "status", "spike", "offset", "drift", "dropout")
-_EPS_T = 1e-9  # tolerance when comparing times on the sample grid [s]
 _NOISE_BLOCK = 512  # measurements per block of Gaussian draws
 _wrench_sample = WrenchSample.unchecked
 
@@ -158,128 +155,6 @@ def _copy_if_finite(src: NDArray[np.float64], dst: NDArray[np.float64]) -> bool:
             return False
     dst[:] = src
     return True
-
-
-@dataclass(frozen=True)
-class Fault:
-    """One scheduled fault on a simulated sensor.
-
-    A fault is active for measurements with ``start_s <= t_k < start_s + duration_s``;
-    ``duration_s = 0`` means exactly one sample (the first measured at or after
-    ``start_s``). Use ``math.inf`` for a fault that never ends.
-
-    Kinds:
-        ``nan`` / ``inf``: the ``element`` (or every channel when None) is NaN,
-            or ``+inf`` (``-inf`` if ``magnitude < 0``).
-        ``stuck``: the last sample delivered before the fault is repeated,
-            including its sequence number and timestamp.
-        ``status``: ``status`` bits are set in the status word.
-        ``spike``: ``magnitude`` [N or N*m] is added to ``element`` (all when None).
-        ``offset``: a constant ``magnitude`` is added while active.
-        ``drift``: an offset ramping from 0 at ``start_s`` to ``magnitude`` at
-            ``start_s + duration_s`` and held afterwards (``duration_s`` > 0).
-        ``dropout``: samples are lost (their sequence numbers are skipped).
-
-    Attributes:
-        kind: One of the kinds above.
-        start_s: Start time [s].
-        duration_s: Duration [s] (>= 0).
-        element: Channel 0..5, or None for all channels.
-        magnitude: Amplitude for spike/offset/drift [N or N*m]; sign for inf.
-        status: Status bits for ``status`` faults.
-    """
-
-    kind: FaultKind
-    start_s: float
-    duration_s: float = 0.0
-    element: int | None = None
-    magnitude: float = 0.0
-    status: int = STATUS_GAUGE_ERROR
-
-    def __post_init__(self) -> None:
-        if self.kind not in _KINDS:
-            raise ConfigError("fault.kind", self.kind, f"expected one of {_KINDS}")
-        finite_float("fault.start_s", self.start_s)
-        d = float(self.duration_s)
-        if math.isnan(d) or d < 0:
-            raise ConfigError("fault.duration_s", self.duration_s, "must be >= 0 (math.inf for never ending)")
-        if self.kind == "drift" and not (0 < d < math.inf):
-            raise ConfigError("fault.duration_s", self.duration_s, "a drift fault needs a finite ramp duration > 0")
-        if self.element is not None and not (0 <= int(self.element) <= 5):
-            raise ConfigError("fault.element", self.element, "expected a channel 0..5 or None")
-        finite_float("fault.magnitude", self.magnitude)
-        if self.kind == "status" and int(self.status) == STATUS_OK:
-            raise ConfigError("fault.status", self.status, "a status fault needs at least one bit set")
-
-    @property
-    def end_s(self) -> float:
-        """End of the active window [s] (``start_s`` for one-shot faults)."""
-        return self.start_s + self.duration_s
-
-
-class FaultInjection:
-    """A schedule of :class:`Fault` entries for one sensor (mutable: :meth:`add`).
-
-    Args:
-        faults: Initial faults.
-    """
-
-    def __init__(self, faults: Iterable[Fault] = ()):
-        self._faults: list[Fault] = []
-        self._fired: list[bool] = []
-        for f in faults:
-            self.add(f)
-
-    def add(self, fault: Fault) -> None:
-        """Schedule ``fault``."""
-        if not isinstance(fault, Fault):
-            raise ConfigError("fault", fault, "expected a forcectl.hal.Fault")
-        self._faults.append(fault)
-        self._fired.append(False)
-
-    @property
-    def faults(self) -> tuple[Fault, ...]:
-        """The scheduled faults, in insertion order."""
-        return tuple(self._faults)
-
-    def __len__(self) -> int:
-        return len(self._faults)
-
-    def active(self, t: float) -> list[Fault]:
-        """Faults active for a measurement at time ``t`` [s] (marks one-shot faults fired)."""
-        out: list[Fault] = []
-        for i, f in enumerate(self._faults):
-            if t + _EPS_T < f.start_s:
-                continue
-            if f.duration_s == 0.0:
-                if not self._fired[i]:
-                    self._fired[i] = True
-                    out.append(f)
-            elif t < f.end_s - _EPS_T or f.kind == "drift":
-                out.append(f)
-        return out
-
-    @classmethod
-    def random_dropouts(
-        cls, *, rate: float, burst_s: float, duration_s: float, seed: int = 0, start_s: float = 0.0
-    ) -> FaultInjection:
-        """Dropout bursts of ``burst_s`` starting as a Poisson process.
-
-        Bursts start at rate ``rate / burst_s`` per second, so that about a
-        fraction ``rate`` of ``[start_s, start_s + duration_s)`` is lost.
-        """
-        frac = check_positive("rate", rate)
-        burst = check_positive("burst_s", burst_s)
-        span = check_positive("duration_s", duration_s)
-        rng = np.random.default_rng(seed)
-        t = start_s
-        out = cls()
-        while True:
-            t += rng.exponential(burst / frac)
-            if t >= start_s + span:
-                return out
-            out.add(Fault("dropout", t, burst))
-            t += burst
 
 
 def _readonly(a: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -487,7 +362,7 @@ class SimulatedForceSensor(ForceSensor):
         ):
             self._S[_TRUTH] = as_finite_vector(f"{self._name}.truth", wrench, 6)
         self._truth_t = tt
-        while self._next_t <= tt + _EPS_T:
+        while self._next_t <= tt + EPS_T:
             self._measure(self._next_t)
             self._k += 1
             self._next_t = self._t0 + self._k * self._period
@@ -496,7 +371,7 @@ class SimulatedForceSensor(ForceSensor):
     def sample(self, t: float) -> WrenchSample | None:
         """Deliver the samples due by time ``t`` [s] (measured + latency) and return the newest."""
         q = self._queue
-        while q and q[0][0] <= t + _EPS_T:
+        while q and q[0][0] <= t + EPS_T:
             self._latest = q.popleft()[1]
         return self._latest
 
