@@ -76,3 +76,54 @@ def test_hal_exports_the_concepts_and_helpers_stay_in_their_modules():
     from forcectl.hal.filters import LowPass  # noqa: F401
     from forcectl.hal.replay import sample_columns  # noqa: F401
     from forcectl.hal.wrench import WrenchModel  # noqa: F401
+
+
+_IMPORT_EVERYTHING = """
+import importlib, json, os, pkgutil, sys
+import numba
+before = {k: repr(v) for k, v in vars(numba.config).items() if k.isupper()}
+import forcectl
+names = sorted(m.name for m in pkgutil.walk_packages(forcectl.__path__, "forcectl.") if not m.name.endswith("__main__"))
+for name in names:
+    importlib.import_module(name)
+after = {k: repr(v) for k, v in vars(numba.config).items() if k.isupper()}
+from forcectl import _jit
+print(json.dumps({
+    "modules": len(names),
+    "config_changed": sorted(k for k in before.keys() | after.keys() if before.get(k) != after.get(k)),
+    "cache_decided": _jit.kernel_folder.cache_info().currsize,
+}))
+"""
+
+
+def _tree(folder: Path) -> set[str]:
+    return {str(p.relative_to(folder)) for p in folder.rglob("*")}
+
+
+def test_importing_every_module_only_loads_code(tmp_path):
+    """In a fresh process, importing every module of forcectl writes no file and leaves numba's configuration alone.
+
+    Home, cache and temporary folders point into ``tmp_path`` (as does the
+    working folder), so a file created or pruned anywhere a library would put
+    one shows up; the kernel cache folder must not even be decided.
+    """
+    import json
+    import os
+
+    home, cwd, tmp = tmp_path / "home", tmp_path / "cwd", tmp_path / "tmp"
+    for folder in (home, cwd, tmp):
+        folder.mkdir()
+    (tmp / "forcectl-numba" / "0123456789abcdef").mkdir(parents=True)  # an old digest folder: not pruned at import
+    env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_") and k != "XDG_CACHE_HOME"}
+    env.update(HOME=str(home), TMPDIR=str(tmp), PYTHONPATH=str(ROOT), PYTHONDONTWRITEBYTECODE="1")
+    before = {f: _tree(f) for f in (home, cwd, tmp)}
+    proc = subprocess.run(
+        [sys.executable, "-c", _IMPORT_EVERYTHING], cwd=cwd, env=env, capture_output=True, text=True, timeout=240
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out["modules"] > 50, out
+    assert out["config_changed"] == [], f"importing forcectl changed numba.config: {out['config_changed']}"
+    assert out["cache_decided"] == 0, "a kernel cache folder was decided at import"
+    for folder, files in before.items():
+        assert _tree(folder) == files, f"importing forcectl changed {folder.name}/: {_tree(folder) ^ files}"

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -131,23 +131,10 @@ def assemble_study(
     durations = {o.spec.duration for o in outcomes}
     if len(variants) != 1 or len(durations) != 1:
         raise ConfigError("outcomes", sorted(variants), "mix parameter variants or durations")
-    by: dict[tuple[str, str, int], SessionOutcome] = {}
-    for o in outcomes:
-        k = (o.spec.profile, o.spec.condition, o.spec.seed)
-        if k in by:
-            raise ConfigError("outcomes", o.spec.key, "duplicated session")
-        if o.metrics.names != table.names:
-            raise ConfigError(
-                "outcomes", o.spec.key, f"metrics structures {list(o.metrics.names)} differ from the table"
-            )
-        by[k] = o
+    by = _by_session(outcomes, table)
     present = {o.spec.condition for o in outcomes}
     conditions: tuple[str, ...] = tuple(c for c in ALL_CONDITIONS if c in present or c in CONDITIONS)
-    for p in profiles:
-        for c in conditions:
-            for s in seeds:
-                if (p, c, s) not in by:
-                    raise ConfigError("outcomes", (p, c, s), "missing session: every seed needs every condition")
+    _check_complete(by, profiles, conditions, seeds)
     summaries: dict[tuple[str, str], ConditionSummary] = {}
     tests: dict[str, dict[str, PairedTest]] = {}
     for p in profiles:
@@ -192,6 +179,37 @@ def assemble_study(
         conditions=conditions,
         comparisons=comparisons,
     )
+
+
+def _by_session(
+    outcomes: Sequence[SessionOutcome], table: StructureTable
+) -> dict[tuple[str, str, int], SessionOutcome]:
+    """The outcomes by (profile, condition, seed); ConfigError for a duplicate or another table's metrics."""
+    by: dict[tuple[str, str, int], SessionOutcome] = {}
+    for o in outcomes:
+        k = (o.spec.profile, o.spec.condition, o.spec.seed)
+        if k in by:
+            raise ConfigError("outcomes", o.spec.key, "duplicated session")
+        if o.metrics.names != table.names:
+            raise ConfigError(
+                "outcomes", o.spec.key, f"metrics structures {list(o.metrics.names)} differ from the table"
+            )
+        by[k] = o
+    return by
+
+
+def _check_complete(
+    by: Mapping[tuple[str, str, int], SessionOutcome],
+    profiles: Sequence[str],
+    conditions: Sequence[str],
+    seeds: Sequence[int],
+) -> None:
+    """ConfigError naming the first (profile, condition, seed) without a session."""
+    for p in profiles:
+        for c in conditions:
+            for s in seeds:
+                if (p, c, s) not in by:
+                    raise ConfigError("outcomes", (p, c, s), "missing session: every seed needs every condition")
 
 
 def _paired(
