@@ -29,6 +29,45 @@ def test_docs_site_builds_strict(tmp_path):
     assert "forcectl study" in cli and "--seeds" in cli, "the generated CLI reference is missing"
     api = (site / "api/study/execution/index.html").read_text(encoding="utf-8")
     assert "run_study" in api, "the API reference did not render the docstrings"
+    _every_export_is_documented(site)
+
+
+PACKAGES = [
+    "forcectl",
+    "forcectl.admittance",
+    "forcectl.hal",
+    "forcectl.io",
+    "forcectl.lab",
+    "forcectl.metrics",
+    "forcectl.safety",
+    "forcectl.sim",
+    "forcectl.study",
+    "forcectl.twin",
+]
+# Exported names without a docstring of their own, in modules other engineers own this session
+# (constants and type aliases need a string literal after the assignment to be rendered).
+_NOT_YET_DOCUMENTED = {
+    "forcectl.io": {"EVENT_TOPIC", "META_TOPIC", "TICK_TOPIC"},
+    "forcectl.lab": {"ROBOT_BACKENDS", "SENSOR_BACKENDS"},
+    "forcectl.safety": {"DEFAULT_ERROR_MASK", "DEFAULT_SATURATION_MASK", "FreshnessState", "SafetyState"},
+    "forcectl.sim": {"PROFILES"},
+}
+
+
+def _every_export_is_documented(site: Path) -> None:
+    """Each name a package exports (``__all__``) has an entry in the generated API reference."""
+    import importlib
+
+    ids: set[str] = set()
+    for page in (site / "api").rglob("*.html"):
+        ids |= {i.rsplit(".", 1)[-1] for i in re.findall(r'id="(forcectl[\w.]*)"', page.read_text(encoding="utf-8"))}
+    missing = {}
+    for name in PACKAGES:
+        exported = {a for a in importlib.import_module(name).__all__ if not a.startswith("__")}
+        gone = exported - ids - _NOT_YET_DOCUMENTED.get(name, set())
+        if gone:
+            missing[name] = sorted(gone)
+    assert not missing, f"exported names without an API reference entry: {missing}"
 
 
 def test_every_docs_page_is_in_the_nav():
@@ -82,3 +121,28 @@ def test_docstrings_carry_no_timings_or_history():
                 for m in pattern.finditer(doc):
                     offenders.append(f"{path.relative_to(ROOT)}:{getattr(node, 'name', '<module>')}: {m.group(0)!r}")
     assert not offenders, "timing figures or history in docstrings:\n" + "\n".join(offenders)
+
+
+def test_the_tick_page_names_modules_and_names_that_exist():
+    """docs/design/the-tick.md (the stages of a tick and their owners) names only modules and API that exist."""
+    import importlib
+
+    page = (ROOT / "docs" / "design" / "the-tick.md").read_text(encoding="utf-8")
+    paths = set(re.findall(r"`([a-z_/]+\.py)`", page))
+    assert len(paths) >= 20, f"the page names only {sorted(paths)}"
+    missing = sorted(p for p in paths if not (ROOT / "forcectl" / p).is_file() and not (ROOT / p).is_file())
+    assert not missing, f"the-tick.md names modules that do not exist: {missing}"
+    for dotted in set(re.findall(r"`(forcectl(?:\.[A-Za-z_]+)+)", page)):
+        parts = dotted.split(".")
+        for cut in range(len(parts), 0, -1):  # the longest importable prefix, then attributes
+            try:
+                obj = importlib.import_module(".".join(parts[:cut]))
+            except ImportError:
+                continue
+            for attr in parts[cut:]:
+                assert hasattr(obj, attr), f"the-tick.md names {dotted}, but {attr!r} is missing"
+                obj = getattr(obj, attr)
+            break
+    for name in ("GainSchedule", "StructureClassifier", "ForceEstimator", "SafetySupervisor", "AdmittanceSolver"):
+        assert name in page, f"the-tick.md does not name {name}"
+    assert "design/the-tick.md" in (ROOT / "docs" / "index.md").read_text(encoding="utf-8")

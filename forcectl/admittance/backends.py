@@ -72,6 +72,7 @@ __all__ = [
 ]
 
 DEFAULT_BACKEND = "boxqp"
+"""The QP backend of a solver built without ``backend=``: the exact bounded-variable active-set method."""
 _QPSOLVERS_PREFIX = "qpsolvers/"
 _PERSISTENT = ("daqp", "osqp", "boxqp")
 _BIG = 1e20  # finite stand-in for an infinite bound (solvers differ in how they take inf)

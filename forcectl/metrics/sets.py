@@ -23,7 +23,9 @@ from ..errors import ConfigError
 __all__ = ["SET_NAMES", "SessionMetrics", "SetMetrics", "SetName", "StructureMetrics"]
 
 SetName = Literal["contact", "high", "undesired"]
+"""The name of a force set."""
 SET_NAMES: tuple[SetName, ...] = ("contact", "high", "undesired")
+"""The three nested force sets, from the widest (contact) to the narrowest (undesired)."""
 
 
 @dataclass(frozen=True)

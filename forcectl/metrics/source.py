@@ -25,6 +25,7 @@ from ..errors import ConfigError, RecordingError
 __all__ = ["MetricsSource", "OperatingColumn", "tick_durations"]
 
 OperatingColumn = Literal["operating", "operating_true"]
+"""The column that defines the operating structure: what the controller believed, or the simulator's truth."""
 
 _DATAFRAME_SOURCE = "<DataFrame>"
 

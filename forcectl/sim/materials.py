@@ -48,12 +48,12 @@ class Material:
             raise ConfigError("material.porosity", self.porosity, "must be in [0, 1)")
 
 
-#: Cortical bone: stiff and hard (1.3 N at 0.11 mm equivalent depth).
 CORTICAL = Material(stiffness=12000.0, damping=5.0, hardness=1.0, drillable=True)
-#: Trabecular bone: softer, 40 % of the cortical hardness, porous (30 %).
+"""Cortical bone: stiff and hard (1.3 N at 0.11 mm equivalent depth)."""
 TRABECULAR = Material(stiffness=9000.0, damping=3.0, hardness=0.4, drillable=True, porosity=0.3)
-#: Critical structure (nerve, sinus wall, dura): a stiff surface that is never drilled.
+"""Trabecular bone: softer, 40 % of the cortical hardness, porous (30 %)."""
 CRITICAL = Material(stiffness=50000.0, damping=10.0, hardness=1.0, drillable=False)
+"""Critical structure (nerve, sinus wall, dura): a stiff surface that is never drilled."""
 
 
 def default_materials(table: StructureTable | None = None, *, hardness_scale: float = 1.0) -> dict[str, Material]:

@@ -28,8 +28,11 @@ __all__ = [
 ]
 
 Condition = Literal["without", "with", "with+fixtures"]
+"""A study condition: without assistance, with it, with it and the virtual fixtures."""
 CONDITIONS: tuple[Condition, ...] = ("without", "with")
+"""The paper's two conditions, the default of a study."""
 ALL_CONDITIONS: tuple[Condition, ...] = ("without", "with", "with+fixtures")
+"""Every condition a study can run, in the canonical order of its tables."""
 _SETTINGS: dict[str, tuple[bool, bool]] = {  # condition -> (assist, fixtures)
     "without": (False, False),
     "with": (True, False),
@@ -55,9 +58,12 @@ def check_conditions(conditions: Sequence[str]) -> tuple[Condition, ...]:
 
 
 DEFAULT_PROFILES: tuple[str, ...] = ("novice", "attending", "erratic")
-#: The parameter variant of the published parameters (the sensitivity variants scale them). Both
-#: conditions, without and with assistance, run in every variant; "nominal" is not the unassisted one.
+"""The simulated surgeon profiles of a default study."""
 NOMINAL_VARIANT = "nominal"
+"""The parameter variant of the published parameters (the sensitivity variants scale them).
+
+Both conditions, without and with assistance, run in every variant; "nominal" is not the unassisted one.
+"""
 
 SENSITIVITY_PARAMETERS: dict[str, str] = {
     "force_bound": "force_bound_scale",

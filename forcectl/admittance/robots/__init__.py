@@ -75,6 +75,7 @@ EXAMPLE_ROBOTS: dict[str, ExampleRobot] = {
         (0.0, -1.570796, 1.570796, -1.570796, -1.570796, 0.0),
     ),
 }
+"""The example robots of ``example-robot-data`` a :class:`~forcectl.admittance.RobotModel` can load by name."""
 
 
 @contextmanager
