@@ -115,11 +115,12 @@ class McapFileWriter:
     Args:
         stream: Binary file opened for writing.
         compression: ``"zstd"``, ``"lz4"`` or ``""`` (none).
-        zstd_level: zstd compression level (1: fastest of the positive levels).
+        zstd_level: zstd compression level (default -1, zstd's fast mode: about half the CPU of
+            level 1 for chunks a few percent larger; every zstd decoder reads any level).
         fsync: Also ``os.fsync`` the file after every chunk.
     """
 
-    def __init__(self, stream: BinaryIO, compression: str = "zstd", zstd_level: int = 1, *, fsync: bool = False):
+    def __init__(self, stream: BinaryIO, compression: str = "zstd", zstd_level: int = -1, *, fsync: bool = False):
         self._stream = stream
         self._fsync = fsync
         self._thread: threading.Thread | None = None

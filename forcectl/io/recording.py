@@ -88,6 +88,9 @@ _BATCH_SCHEMA = {
 }
 
 
+_INF = math.inf
+
+
 def _ns(t: float) -> int:
     return int(t * 1e9) if t > 0 else 0
 
@@ -253,6 +256,7 @@ class SessionRecorder:
         self._encoder: TickEncoder | None = None
         self._keys: tuple[str, ...] = ()
         self._cols: tuple[str, ...] = ()
+        self._n_cols = 0
         self._t_index = 0
         self._types: tuple[str, ...] = ()
         self._rows: list[list[Any]] = []
@@ -363,6 +367,7 @@ class SessionRecorder:
                 self._encoder = None
             self._keys = tuple(mapping)
             self._cols = cols
+            self._n_cols = len(cols)
             self._t_index = cols.index("t")
             self._types = types
             row = list(flat.values())
@@ -382,21 +387,40 @@ class SessionRecorder:
             RecordingError: No tick was written yet, the row length is not
                 ``len(columns)``, or ``t`` is missing, not finite or decreasing.
         """
+        if self._closed or not self._cols or len(row) != self._n_cols:
+            self._flat_error(row)
+        t = row[self._t_index]
+        if type(t) is not float:
+            if not isinstance(t, numbers.Real) or isinstance(t, bool):
+                raise RecordingError(
+                    str(self.path), f"tick field 't' must be a finite non-decreasing time [s], got {t!r}"
+                )
+            t = float(t)
+        if not (self._last_t <= t < _INF):  # NaN fails; so do -inf (after the first tick) and +inf
+            raise RecordingError(str(self.path), f"tick field 't' must be a finite non-decreasing time [s], got {t!r}")
+        if self._in_flight:  # the chunk handed to the writer at the previous tick must be on the OS by now
+            self._in_flight = False
+            self._wait()
+        self._last_t = t
+        rows = self._rows
+        if not rows:
+            self._batch_t0 = t
+        rows.append(row)
+        self.n_ticks += 1
+        if t - self._batch_t0 >= self.chunk_duration_s:
+            self._emit_batch()
+            self._in_flight = True
+            self._flush()
+
+    def _flat_error(self, row: list[Any]) -> None:
+        """The RecordingError of a write_flat call that cannot be taken (closed, no columns, wrong length)."""
         if self._closed:
             raise RecordingError(str(self.path), "write_flat after close()")
         if not self._cols:
             raise RecordingError(str(self.path), "write_flat before the first write_tick (no columns yet)")
-        if len(row) != len(self._cols):
-            raise RecordingError(
-                str(self.path), f"write_flat row has {len(row)} values, expected {len(self._cols)} columns"
-            )
-        t = row[self._t_index]
-        if not (type(t) is float or (isinstance(t, numbers.Real) and not isinstance(t, bool))):
-            raise RecordingError(str(self.path), f"tick field 't' must be a finite non-decreasing time [s], got {t!r}")
-        tf = float(t)
-        if not (math.isfinite(tf) and tf >= self._last_t):
-            raise RecordingError(str(self.path), f"tick field 't' must be a finite non-decreasing time [s], got {t!r}")
-        self._append(row, tf)
+        raise RecordingError(
+            str(self.path), f"write_flat row has {len(row)} values, expected {len(self._cols)} columns"
+        )
 
     def _append(self, row: list[Any], t: float) -> None:
         if self._in_flight:  # the chunk handed to the writer at the previous tick must be on the OS by now

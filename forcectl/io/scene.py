@@ -87,7 +87,8 @@ def descriptor_set(message_cls: Any) -> bytes:
 
 def quaternion_from_x(direction: Sequence[float]) -> tuple[float, float, float, float]:
     """Unit quaternion (x, y, z, w) rotating the +x axis onto ``direction`` (any length > 0)."""
-    dx, dy, dz = (float(v) for v in direction)
+    dx, dy, dz = direction
+    dx, dy, dz = float(dx), float(dy), float(dz)
     n = math.sqrt(dx * dx + dy * dy + dz * dz)
     c = dx / n
     if c < -1 + 1e-12:
@@ -228,6 +229,7 @@ class SceneWriter:
         ft_mod, su_mod, _ = self._pb
         self._tf = ft_mod.FrameTransform(parent_frame_id="patient", child_frame_id="tool_tip")
         self._tf.rotation.w = 1.0
+        self._tf_stamp, self._tf_trans, self._tf_rot = self._tf.timestamp, self._tf.translation, self._tf.rotation
         su = self._su = su_mod.SceneUpdate()
         ent = self._ent = su.entities.add(frame_id="tool_tip", id="tool", frame_locked=True)
         sph = ent.spheres.add()
@@ -249,6 +251,11 @@ class SceneWriter:
             arrow.head_diameter = 0.4 * d
             arrow.color.r, arrow.color.g, arrow.color.b, arrow.color.a = _ARROW_RGBA[name]
             self._arrows[name] = arrow
+        self._ent_stamp = ent.timestamp
+        # each arrow with its orientation sub-message and its force columns, looked up once
+        self._arrow_parts = [
+            (self._arrows[name], self._arrows[name].pose.orientation, cols) for name, cols in self._force_cols
+        ]
         self._text = None
         if self._label_cols:
             self._text = ent.texts.add(billboard=True, font_size=14, scale_invariant=True)
@@ -262,31 +269,34 @@ class SceneWriter:
         """Tool and tip-transform messages for the ticks in ``rows`` due at ``scene_rate_hz``."""
         if self._tip_cols is None:
             return []
-        recs: dict[str, list[tuple[int, bytes]]] = {TF_TOPIC: [], TOOL_TOPIC: []}
+        tf_recs: list[tuple[int, bytes]] = []
+        tool_recs: list[tuple[int, bytes]] = []
         ix, iy, iz = self._tip_cols
+        tf, stamp, trans, rot = self._tf, self._tf_stamp, self._tf_trans, self._tf_rot
+        isfinite = math.isfinite
+        next_t, period = self._next_t, self.period_s
         for row in rows:
-            t = float(row[t_index])
-            if t < self._next_t:
+            t = row[t_index]
+            if t < next_t:
                 continue
-            tip = (row[ix], row[iy], row[iz])
-            if not all(map(math.isfinite, tip)):
+            x, y, z = row[ix], row[iy], row[iz]
+            if not (isfinite(x) and isfinite(y) and isfinite(z)):
                 continue
-            self._next_t = t + self.period_s
+            next_t = t + period
             ns = int(t * 1e9) if t > 0 else 0
             R_bt = self._tool_axes(row)
             if R_bt is _EYE3:  # no robot model: the tool frame has the base's axes, the same every time
                 quat, R_tb = self._q_base, _EYE3_LIST
             else:
                 quat, R_tb = _quat_from_matrix(self.R_patient_from_base @ R_bt), R_bt.T.tolist()
-            tf = self._tf
-            tf.timestamp.seconds, tf.timestamp.nanos = divmod(ns, 1_000_000_000)
-            tf.translation.x, tf.translation.y, tf.translation.z = tip
-            o = tf.rotation
-            o.x, o.y, o.z, o.w = quat
-            recs[TF_TOPIC].append((ns, tf.SerializeToString()))
-            recs[TOOL_TOPIC].append((ns, self._tool(ns, row, R_tb)))
+            stamp.seconds, stamp.nanos = divmod(ns, 1_000_000_000)
+            trans.x, trans.y, trans.z = x, y, z
+            rot.x, rot.y, rot.z, rot.w = quat
+            tf_recs.append((ns, tf.SerializeToString()))
+            tool_recs.append((ns, self._tool(ns, row, R_tb)))
+        self._next_t = next_t
         blocks = []
-        for topic, items in recs.items():
+        for topic, items in ((TF_TOPIC, tf_recs), (TOOL_TOPIC, tool_recs)):
             if not items:
                 continue
             cid = channels[topic]
@@ -312,17 +322,17 @@ class SceneWriter:
 
     def _tool(self, ns: int, row: Sequence[Any], R: list[list[float]]) -> bytes:
         """The tool SceneUpdate; ``R`` rotates the base-axes forces into the tool frame (R_tool_from_base)."""
-        self._ent.timestamp.seconds, self._ent.timestamp.nanos = divmod(ns, 1_000_000_000)
-        for name, (i, j, k) in self._force_cols:
-            arrow = self._arrows[name]
-            v = (row[i], row[j], row[k])
-            p = (R[0][0] * v[0] + R[0][1] * v[1] + R[0][2] * v[2],
-                 R[1][0] * v[0] + R[1][1] * v[1] + R[1][2] * v[2],
-                 R[2][0] * v[0] + R[2][1] * v[1] + R[2][2] * v[2])  # fmt: skip
-            n = math.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2])
-            length = n * self.arrow_m_per_N if math.isfinite(n) else 0.0
-            o = arrow.pose.orientation
-            o.x, o.y, o.z, o.w = quaternion_from_x(p) if length > 0 else (0.0, 0.0, 0.0, 1.0)
+        self._ent_stamp.seconds, self._ent_stamp.nanos = divmod(ns, 1_000_000_000)
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
+        scale = self.arrow_m_per_N
+        for arrow, o, (i, j, k) in self._arrow_parts:
+            v0, v1, v2 = row[i], row[j], row[k]
+            p0 = r00 * v0 + r01 * v1 + r02 * v2
+            p1 = r10 * v0 + r11 * v1 + r12 * v2
+            p2 = r20 * v0 + r21 * v1 + r22 * v2
+            n = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
+            length = n * scale if math.isfinite(n) else 0.0
+            o.x, o.y, o.z, o.w = quaternion_from_x((p0, p1, p2)) if length > 0 else (0.0, 0.0, 0.0, 1.0)
             arrow.shaft_length = 0.7 * length
             arrow.head_length = 0.3 * length
         if self._text is not None:

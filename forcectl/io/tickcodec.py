@@ -9,17 +9,17 @@ column order (numbers from 16, see :data:`FIRST_FIELD`). Column names that are n
 written with ``_`` for the offending characters; the original names go to the
 channel metadata ``forcectl.columns`` (a JSON list).
 
-Encoding cost. Every numeric field of the message has a fixed size (its tag
-and 8 bytes, 1 byte for a bool), so the numeric part of a whole chunk of ticks
-is one numpy record array (every numeric field is a 2-byte tag and its value,
-a uniform stride) filled column group by column group; only the string
-fields are appended per tick, from a cache keyed by the tick's string values
-(they rarely change from one tick to the next). The message records of the
-chunk, MCAP headers included, are built in the same array. Protobuf allows the
-fields in any order and default values written explicitly, so any protobuf
+Encoding cost. Every numeric field of the message has a fixed size (its 2-byte
+tag and 8 bytes, 1 byte for a bool) and is written even when zero, so the
+numeric part of a message has the same byte layout for every tick: one
+``struct`` call per tick packs it, and the records of a whole chunk (MCAP
+message headers included) are assembled from those bytes by a few numpy
+operations on the block. Only the string fields are appended per run of ticks
+with the same strings, from a cache (they rarely change from one tick to the
+next). Protobuf allows default values written explicitly, so any protobuf
 reader decodes these messages; :func:`decode_ticks` takes the same fast path
-back and falls back to the protobuf library for messages another writer laid
-out differently.
+back (also for the grouped field order of earlier recordings) and falls back
+to the protobuf library for messages another writer laid out differently.
 """
 
 from __future__ import annotations
@@ -95,49 +95,58 @@ def tick_schema(columns: Sequence[str], types: Sequence[str]) -> bytes:
 FIRST_FIELD = 16
 MAX_COLUMNS = 2047 - FIRST_FIELD
 _GROUPS = (("number", "<f8"), ("integer", "<i8"), ("boolean", "u1"))
-_CODES = (("number", "d"), ("integer", "q"), ("boolean", "?"))
-
-
-def _getter(indices: Sequence[int]) -> Any:
-    """``operator.itemgetter`` that always returns a tuple (also for one index)."""
-    if len(indices) == 1:
-        i = indices[0]
-        return lambda r: (r[i],)
-    return operator.itemgetter(*indices)
 
 
 class _Layout:
     """Field numbers and byte layout of a ``forcectl.Tick`` message.
 
-    The message is written as the numeric fields (doubles, then sfixed64, then
-    bools; each a 2-byte tag and its value) followed by the non-empty strings.
-    Field numbers are ``FIRST_FIELD + column index``; the descriptor declares
-    the fields in column order.
+    forcectl writes the numeric fields in column order (each a 2-byte tag and its
+    value: 8 bytes for doubles and sfixed64, 1 for bools), then the non-empty
+    strings. Recordings of earlier versions grouped the numeric fields by type
+    (doubles, then sfixed64, then bools): ``grouped=True`` describes that layout
+    (read only). Field numbers are ``FIRST_FIELD + column index``; the descriptor
+    declares the fields in column order.
+
+    Attributes:
+        cols: Column indices of each numeric type, in layout order.
+        order: The numeric columns in layout order.
+        offsets: Byte offset of each numeric column's value in the fixed part (by column index).
+        size: Bytes of the fixed (numeric) part.
+        template: The fixed part with every tag set and every value zero.
+        strings: ``(column, tag bytes)`` of every string column.
     """
 
-    def __init__(self, types: Sequence[str]):
+    def __init__(self, types: Sequence[str], *, grouped: bool = False):
         if len(types) > MAX_COLUMNS:
             raise RecordingError("<tick>", f"{len(types)} tick columns; at most {MAX_COLUMNS} are supported")
         self.numbers = [FIRST_FIELD + i for i in range(len(types))]
         self.cols = {kind: [i for i, k in enumerate(types) if k == kind] for kind, _ in _GROUPS}
-        fields: list[tuple[str, Any, tuple[int]]] = []
-        for kind, fmt in _GROUPS:
-            n = len(self.cols[kind])
-            if n:
-                fields.append((kind, np.dtype([("tag", "u1", (2,)), ("v", fmt)]), (n,)))
-        self.dtype = np.dtype(fields) if fields else np.dtype([])
-        template = np.zeros(1, dtype=self.dtype)
-        for kind, _ in _GROUPS:
-            if self.cols[kind]:
-                tags = [_varint((self.numbers[i] << 3) | _WIRE[kind]) for i in self.cols[kind]]
-                template[kind]["tag"][0] = np.frombuffer(b"".join(tags), np.uint8).reshape(-1, 2)
-        self.template = template.tobytes()
-        self.size = self.dtype.itemsize
+        numeric = [i for i, k in enumerate(types) if k in _SIZE]
+        self.order = [i for kind, _ in _GROUPS for i in self.cols[kind]] if grouped else numeric
+        self.offsets: dict[int, int] = {}
+        template = bytearray()
+        for i in self.order:
+            template += _varint((self.numbers[i] << 3) | _WIRE[types[i]])
+            self.offsets[i] = len(template)
+            template += bytes(_SIZE[types[i]])
+        self.template = bytes(template)
+        self.size = len(template)
         self.strings = [(i, _varint((self.numbers[i] << 3) | 2)) for i, k in enumerate(types) if k == "string"]
+
+
+_HEAD = MESSAGE_HEADER_DTYPE.itemsize
 
 
 class TickEncoder:
     """Encode chunks of flattened ticks as MCAP message records of ``forcectl.Tick``.
+
+    Each row is packed by one ``struct`` call in column order (a zero tag slot
+    before every numeric value, one placeholder byte per string column); the
+    chunk's records are then assembled with a few numpy operations on the whole
+    block: the runs of numeric columns between string columns copied into the
+    message bodies, the tags OR-ed in, the MCAP message headers (length,
+    sequence, log and publish time) written as columns, and the string fields
+    appended per run of ticks with the same strings.
 
     Args:
         columns: Flattened column names (fixed by the first tick).
@@ -150,22 +159,28 @@ class TickEncoder:
         self.types = tuple(types)
         self.channel_id = channel_id
         self._layout = lay = _Layout(types)
-        self._t_index = self.columns.index("t")
-        self._row = (
-            np.dtype([("head", MESSAGE_HEADER_DTYPE), ("body", lay.dtype)]) if lay.size else MESSAGE_HEADER_DTYPE
-        )
-        template = np.zeros(1, dtype=self._row)
-        head = template["head"] if lay.size else template
+        codes = {"number": "xxd", "integer": "xxq", "boolean": "xx?", "string": "?"}
+        self._pack = struct.Struct("<" + "".join(codes[k] for k in types))
+        # byte runs of the packed row that are the message's fixed part (string placeholders left out)
+        runs: list[tuple[int, int]] = []
+        pos = 0
+        for k in types:
+            size = struct.calcsize("<" + codes[k])
+            if k != "string":
+                if runs and runs[-1][1] == pos:
+                    runs[-1] = (runs[-1][0], pos + size)
+                else:
+                    runs.append((pos, pos + size))
+            pos += size
+        self._runs = runs
+        self._tags = np.frombuffer(lay.template, dtype=np.uint8)
+        head = np.zeros(1, dtype=MESSAGE_HEADER_DTYPE)
         head["op"], head["channel"] = 5, channel_id
-        if lay.size:
-            template["body"] = np.frombuffer(lay.template, dtype=lay.dtype)
-        self._template = template
-        # the numeric values of a row, in group order, packed in one struct call per row
-        order = [i for kind, _ in _GROUPS for i in lay.cols[kind]]
-        self._kinds = [kind for kind, _ in _GROUPS if lay.cols[kind]]
-        self._pack = struct.Struct("<" + "".join(code * len(lay.cols[kind]) for kind, code in _CODES))
-        self._pick = _getter(order)
-        self._values_dtype = np.dtype([(kind, fmt, (len(lay.cols[kind]),)) for kind, fmt in _GROUPS if lay.cols[kind]])
+        self._head = np.frombuffer(head.tobytes(), dtype=np.uint8)
+        ti = self.columns.index("t")
+        t_kind = self.types[ti]
+        self._t_dtype = "<f8" if t_kind == "number" else "<i8"
+        self._t_offset = struct.calcsize("<" + "".join(codes[k] for k in types[:ti])) + 2
         idx = [i for i, _ in lay.strings]
         self._pick_str = operator.itemgetter(*idx) if idx else None
         self._single_str = len(idx) == 1
@@ -181,78 +196,100 @@ class TickEncoder:
                 out += tag + _varint(len(raw)) + raw
         return bytes(out)
 
-    def _values(self, rows: list[list[Any]]) -> np.ndarray:
-        """The numeric values of ``rows`` as a record array with one (k,) field per column group."""
+    def _packed(self, rows: list[list[Any]]) -> bytes:
+        """Every row packed by one struct call (RecordingError naming the column of a bad value)."""
         try:
-            raw = b"".join(starmap(self._pack.pack, map(self._pick, rows)))
+            return b"".join(starmap(self._pack.pack, rows))
         except struct.error as exc:
-            lay = self._layout
-            for kind, code in _CODES:
-                one = struct.Struct("<" + code)
-                for c in lay.cols[kind]:
-                    for r in rows:
-                        try:
-                            one.pack(r[c])
-                        except struct.error:
-                            raise RecordingError("<tick>", f"{kind} column {self.columns[c]!r} got {r[c]!r}") from None
+            codes = {"number": "d", "integer": "q", "boolean": "?", "string": "?"}
+            for c, kind in enumerate(self.types):
+                one = struct.Struct("<" + codes[kind])
+                for r in rows:
+                    try:
+                        one.pack(r[c])
+                    except struct.error:
+                        raise RecordingError("<tick>", f"{kind} column {self.columns[c]!r} got {r[c]!r}") from None
             raise RecordingError("<tick>", f"cannot encode the numeric columns ({exc})") from None
-        return np.frombuffer(raw, dtype=self._values_dtype)
+        except TypeError as exc:  # a row of the wrong length
+            raise RecordingError("<tick>", f"cannot encode a tick row ({exc})") from None
+
+    def _fill(self, out: np.ndarray, packed: np.ndarray, ns: np.ndarray, sequence0: int, record_len: int) -> None:
+        """The header and fixed part of every record (``out``: (n, >= header + fixed) bytes)."""
+        n = len(out)
+        out[:, :_HEAD] = self._head
+        F = self._layout.size
+        body = out[:, _HEAD : _HEAD + F]
+        dst = 0
+        for a, b in self._runs:
+            body[:, dst : dst + b - a] = packed[:, a:b]
+            dst += b - a
+        np.bitwise_or(body, self._tags, out=body)
+        hv = _header_view(out)
+        hv["length"] = record_len - 9
+        hv["sequence"] = (np.arange(sequence0, sequence0 + n) & 0xFFFFFFFF).astype(np.uint32)
+        hv["log_time"] = ns
+        hv["publish_time"] = ns
 
     def encode(self, rows: list[list[Any]], sequence0: int) -> MessageBlock:
-        """The message records of ``rows`` (sequence numbers from ``sequence0``)."""
-        n = len(rows)
-        block = np.repeat(self._template, n)
-        head = block["head"] if self._layout.size else block
-        if self._kinds:
-            vals = self._values(rows)
-            body = block["body"]
-            for kind in self._kinds:
-                body[kind]["v"] = vals[kind]
-        t = np.fromiter(map(operator.itemgetter(self._t_index), rows), dtype=np.float64, count=n)
-        ns = np.where(t > 0, t * 1e9, 0.0).astype(np.uint64)
-        head["log_time"] = ns
-        head["publish_time"] = ns
-        head["sequence"] = np.arange(sequence0, sequence0 + n) & 0xFFFFFFFF
-        L = self._row.itemsize
-        if self._pick_str is None:
-            head["length"] = L - 9
-            return MessageBlock(self.channel_id, block.tobytes(), ns, np.arange(n, dtype=np.uint64) * np.uint64(L))
-        return self._with_strings(rows, block, head, ns)
+        """The message records of ``rows`` (sequence numbers from ``sequence0``).
 
-    def _with_strings(self, rows: list[list[Any]], block: np.ndarray, head: np.ndarray, ns: np.ndarray) -> MessageBlock:
-        """Append each row's string fields: rows with the same strings (runs; they change rarely) in one copy."""
-        n, L = len(rows), self._row.itemsize
-        pick, single = self._pick_str, self._single_str
-        assert pick is not None
-        keys = list(map(pick, rows))
+        Raises:
+            RecordingError: A value does not fit its column's type.
+        """
+        n = len(rows)
+        raw = self._packed(rows)
+        P = self._pack.size
+        packed = np.frombuffer(raw, dtype=np.uint8).reshape(n, P)
+        t = np.ndarray((n,), dtype=self._t_dtype, buffer=raw, offset=self._t_offset, strides=(P,))
+        ns = (np.maximum(t, 0.0) * 1e9).astype(np.uint64)
+        C = _HEAD + self._layout.size
+        pick = self._pick_str
+        keys = list(map(pick, rows)) if pick is not None else None
+        if keys is None or keys.count(keys[0]) == n:  # one string tail for the whole chunk (the usual case)
+            tail = self._tail(keys[0]) if keys is not None else b""
+            R = C + len(tail)
+            out = np.empty((n, R), dtype=np.uint8)
+            self._fill(out, packed, ns, sequence0, R)
+            if tail:
+                out[:, C:] = np.frombuffer(tail, dtype=np.uint8)
+            return MessageBlock(self.channel_id, out.tobytes(), ns, np.arange(n, dtype=np.uint64) * np.uint64(R))
+        return self._with_strings(keys, packed, ns, sequence0)
+
+    def _with_strings(self, keys: list[Any], packed: np.ndarray, ns: np.ndarray, sequence0: int) -> MessageBlock:
+        """Records whose string fields change within the chunk: each run of equal strings in one copy."""
+        n, C = len(keys), _HEAD + self._layout.size
         starts = [0]
         starts += [i for i in range(1, n) if keys[i] != keys[i - 1]]
-        tails = [self._tail(keys[i], single) for i in starts]
+        tails = [self._tail(keys[i]) for i in starts]
         starts.append(n)
         extra = np.empty(n, dtype=np.uint64)
         for a, b, tail in zip(starts, starts[1:], tails, strict=False):
             extra[a:b] = len(tail)
-        head["length"] = extra + np.uint64(L - 9)
         offsets = np.zeros(n, dtype=np.uint64)
-        np.cumsum((extra + np.uint64(L))[:-1], out=offsets[1:])
-        records = block.view(np.uint8).reshape(n, L)
-        out = np.empty(int(offsets[-1]) + L + len(tails[-1]), dtype=np.uint8)
+        np.cumsum((extra + np.uint64(C))[:-1], out=offsets[1:])
+        out = np.empty(int(offsets[-1]) + C + len(tails[-1]), dtype=np.uint8)
         for a, b, tail in zip(starts, starts[1:], tails, strict=False):
-            seg = out[int(offsets[a]) : int(offsets[a]) + (b - a) * (L + len(tail))].reshape(b - a, L + len(tail))
-            seg[:, :L] = records[a:b]
+            R = C + len(tail)
+            seg = out[int(offsets[a]) : int(offsets[a]) + (b - a) * R].reshape(b - a, R)
+            self._fill(seg, packed[a:b], ns[a:b], sequence0 + a, R)
             if tail:
-                seg[:, L:] = np.frombuffer(tail, dtype=np.uint8)
+                seg[:, C:] = np.frombuffer(tail, dtype=np.uint8)
         return MessageBlock(self.channel_id, out.tobytes(), ns, offsets)
 
-    def _tail(self, key: Any, single: bool) -> bytes:
+    def _tail(self, key: Any) -> bytes:
         """The encoded string fields of one row's strings (cached: a session has few distinct ones)."""
         cache = self._str_cache
         tail = cache.get(key)
         if tail is None:
-            tail = self._strings((key,) if single else key)
+            tail = self._strings((key,) if self._single_str else key)
             if len(cache) < 4096:
                 cache[key] = tail
         return tail
+
+
+def _header_view(out: np.ndarray) -> np.ndarray:
+    """The MCAP message headers at the start of each row of ``out`` ((n, >= 31) bytes, rows contiguous)."""
+    return np.ndarray((len(out),), dtype=MESSAGE_HEADER_DTYPE, buffer=out, strides=(out.strides[0],))
 
 
 # ---------------------------------------------------------------------- decoding
@@ -327,23 +364,36 @@ def decode_ticks(path: str, schema: bytes, columns_json: str | None, messages: l
 
 
 def _decode_fast(types: list[str], messages: list[bytes]) -> list[Any]:
-    lay = _Layout(types)
+    """Decode forcectl's own layouts (column order, or the earlier grouped one), else ValueError."""
+    column = _Layout(types)
+    grouped = _Layout(types, grouped=True)
+    try:
+        return _decode_layout(column, types, messages)
+    except ValueError:
+        if grouped.order == column.order:
+            raise
+    return _decode_layout(grouped, types, messages)
+
+
+def _decode_layout(lay: _Layout, types: list[str], messages: list[bytes]) -> list[Any]:
     F = lay.size
     if any(len(m) < F for m in messages):
         raise ValueError("short message")
-    n = len(messages)
     out: list[Any] = [None] * len(types)
     if F:
-        fixed = np.frombuffer(b"".join(m[:F] for m in messages), dtype=lay.dtype)
-        template = np.frombuffer(lay.template, dtype=lay.dtype)
-        for kind, cols in lay.cols.items():
-            if not cols:
-                continue
-            if not (fixed[kind]["tag"] == template[kind]["tag"]).all():
-                raise ValueError("not forcectl's field layout")
-            vals = fixed[kind]["v"]
-            for j, c in enumerate(cols):
-                out[c] = vals[:, j].astype(bool) if kind == "boolean" else vals[:, j].copy()
+        fixed = np.frombuffer(b"".join(m[:F] for m in messages), dtype=np.uint8).reshape(len(messages), F)
+        template = np.frombuffer(lay.template, dtype=np.uint8)
+        is_tag = np.ones(F, dtype=bool)
+        for i in lay.order:
+            is_tag[lay.offsets[i] : lay.offsets[i] + _SIZE[types[i]]] = False
+        if not (fixed[:, is_tag] == template[is_tag]).all():
+            raise ValueError("not forcectl's field layout")
+        dtypes = {"number": "<f8", "integer": "<i8", "boolean": "u1"}
+        for i in lay.order:
+            vals = np.ndarray(
+                (len(messages),), dtype=dtypes[types[i]], buffer=fixed, offset=lay.offsets[i], strides=(F,)
+            )
+            out[i] = vals.astype(bool) if types[i] == "boolean" else vals.copy()
     if lay.strings:
         strings = {i for i, _ in lay.strings}
         cache: dict[bytes, dict[int, str]] = {}
@@ -359,7 +409,6 @@ def _decode_fast(types: list[str], messages: list[bytes]) -> list[Any]:
             out[i] = lst
     elif any(len(m) != F for m in messages):
         raise ValueError("unexpected bytes after the numeric fields")
-    del n
     return out
 
 
