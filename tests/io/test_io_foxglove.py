@@ -172,3 +172,73 @@ def test_non_canonical_protobuf_layout_reads_through_the_generic_path(tmp_path):
     df = read_recording(path).ticks
     assert df["sigma"].tolist() == [0.0, 0.7, 0.7, 0.7, 0.7] and df["regime"].iloc[2] == "contact"
     assert df["t"].iloc[4] == pytest.approx(0.008)
+
+
+def test_earlier_grouped_field_order_reads_on_the_fast_path(tmp_path, monkeypatch):
+    """Recordings of earlier versions grouped the numeric fields by type: still read, without the protobuf fallback."""
+    import struct
+
+    from mcap.writer import Writer
+
+    from forcectl.io import tickcodec
+    from forcectl.io.tickcodec import COLUMNS_KEY, FIRST_FIELD, tick_schema
+
+    cols = ["t", "flag", "n", "sigma", "regime"]
+    types = ["number", "boolean", "integer", "number", "string"]
+    schema = tick_schema(cols, types)
+    Tick = _classes(schema, "forcectl.Tick")
+
+    def tag(i, wire):
+        return bytes([(((FIRST_FIELD + i) << 3) | wire) & 0x7F | 0x80, ((FIRST_FIELD + i) << 3) >> 7])
+
+    path = tmp_path / "grouped.mcap"
+    with open(path, "wb") as fh:
+        w = Writer(fh)
+        w.start()
+        w.add_metadata("forcectl", {"json": json.dumps({"old": True})})
+        sid = w.register_schema("forcectl.Tick", "protobuf", schema)
+        cid = w.register_channel(TICK_TOPIC, "protobuf", sid, {COLUMNS_KEY: json.dumps(cols)})
+        for k in range(4):
+            t, sigma, n, flag = 0.002 * k, 0.5 + k, 3 - k, k % 2 == 1
+            # doubles (t, sigma), then sfixed64 (n), then bools (flag), then the string: the earlier layout
+            data = tag(0, 1) + struct.pack("<d", t) + tag(3, 1) + struct.pack("<d", sigma)
+            data += tag(2, 1) + struct.pack("<q", n) + tag(1, 0) + bytes([flag]) + tag(4, 2) + b"\x07contact"
+            m = Tick.FromString(data)
+            assert (m.t, m.sigma, m.n, m.flag, m.regime) == (t, sigma, n, flag, "contact")  # valid protobuf
+            w.add_message(cid, log_time=k, data=data, publish_time=k)
+        w.finish()
+
+    def no_fallback(*args):
+        raise AssertionError("the grouped layout went to the protobuf fallback")
+
+    monkeypatch.setattr(tickcodec, "_decode_generic", no_fallback)
+    df = read_recording(path).ticks
+    assert df["sigma"].tolist() == [0.5, 1.5, 2.5, 3.5] and df["n"].tolist() == [3, 2, 1, 0]
+    assert df["flag"].tolist() == [False, True, False, True] and set(df["regime"]) == {"contact"}
+
+
+def test_tick_messages_are_fixed_width_in_column_order(recording):
+    """Every numeric field is written (zeros too) in column order: one byte layout for every tick."""
+    from mcap.reader import make_reader
+
+    from forcectl.io.tickcodec import FIRST_FIELD
+
+    path, ticks = recording
+    with open(path, "rb") as fh:
+        msgs = list(make_reader(fh).iter_messages(topics=[TICK_TOPIC]))
+    Tick = _classes(msgs[0][0].data, "forcectl.Tick")
+    numeric = [f for f in Tick.DESCRIPTOR.fields if f.type != 9]  # all but strings
+    first = msgs[0][2].data
+    pos, seen, tags = 0, [], []
+    for f in numeric:
+        key = int.from_bytes(first[pos : pos + 2], "little")
+        seen.append(((key & 0x7F) | ((key >> 8) << 7)) >> 3)
+        tags.append(pos)
+        pos += 2 + (1 if f.type == 8 else 8)
+    assert seen == [f.number for f in numeric] and seen == sorted(seen) and seen[0] == FIRST_FIELD
+    assert any(t["injury_tegmen"] == 0 for t in ticks)  # zero values are in the fixed part too
+    for _, _, m in msgs:
+        assert all(m.data[p : p + 2] == first[p : p + 2] for p in tags)
+        assert Tick.FromString(m.data[pos:]).ListFields() == [
+            (f, v) for f, v in Tick.FromString(m.data).ListFields() if f.type == 9
+        ]  # after the fixed part: the non-empty strings only
