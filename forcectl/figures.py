@@ -90,8 +90,23 @@ def _title(base: str, subject: str | None, title: str | None) -> str:
     return f"{base}: {subject}" if subject else base
 
 
+_CAPTION_PT = 7.5  # caption font size [pt]
+_CHAR_EM = 0.56  # mean character width of the style's sans-serif font [em], a little above DejaVu Sans' own
+
+
 def _caption(fig: Any, text: str) -> None:
-    fig.text(0.01, 0.005, text, ha="left", va="bottom", fontsize=7.5, wrap=True, color="#333333")
+    """The caption along the figure's bottom, wrapped to the figure's width.
+
+    Wrapped here by character count (paragraph by paragraph) rather than by
+    matplotlib's ``wrap=True``, which lays the text out again for every word
+    on every save and made a figure's captions cost more than its plots.
+    """
+    import textwrap
+
+    width_pt = 0.98 * float(fig.get_figwidth()) * 72.0
+    columns = max(20, int(width_pt / (_CAPTION_PT * _CHAR_EM)))
+    wrapped = "\n".join(textwrap.fill(par, columns) if par else "" for par in text.split("\n"))
+    fig.text(0.01, 0.005, wrapped, ha="left", va="bottom", fontsize=_CAPTION_PT, color="#333333")
 
 
 #: The formats of every figure, with the extra ``savefig`` arguments of each.
