@@ -141,22 +141,7 @@ def box_qp_kernel(H: Any, f: Any, lo: Any, hi: Any, x: Any, state: Any) -> tuple
     """
     n = f.shape[0]
     act = np.empty(n)
-    for i in range(n):
-        a = state[0, i]
-        if a < 0.0 and lo[i] > -_INF:
-            x[i] = lo[i]
-            act[i] = -1.0
-        elif a > 0.0 and hi[i] < _INF:
-            x[i] = hi[i]
-            act[i] = 1.0
-        else:
-            xi = state[1, i]
-            if xi < lo[i]:
-                xi = lo[i]
-            if xi > hi[i]:
-                xi = hi[i]
-            x[i] = xi
-            act[i] = 0.0
+    _warm_start(state, lo, hi, x, act)
     idx = np.empty(n, dtype=np.int64)
     rhs = np.empty(n)
     xs = np.empty(n)
@@ -165,40 +150,13 @@ def box_qp_kernel(H: Any, f: Any, lo: Any, hi: Any, x: Any, state: Any) -> tuple
     released = -1  # the bound released last
     skip = -1  # a bound not to release again before the next proper step
     for _it in range(max_iter):
-        nf = 0
-        for i in range(n):
-            if act[i] == 0.0:
-                idx[nf] = i
-                nf += 1
+        nf = _free_solution(H, f, x, act, idx, rhs, L, xs)
+        if nf < 0:
+            state[0, :] = 0.0
+            state[1, :] = 0.0
+            return QP_NOT_CONVEX, math.nan
         if nf > 0:
-            for a in range(nf):
-                i = idx[a]
-                s = -f[i]
-                for j in range(n):
-                    if act[j] != 0.0:
-                        s -= H[i, j] * x[j]
-                rhs[a] = s
-            if not _cholesky_solve(H, idx, nf, rhs, L, xs):
-                state[0, :] = 0.0
-                state[1, :] = 0.0
-                return QP_NOT_CONVEX, math.nan
-            alpha = 1.0
-            block = -1
-            side = 0.0
-            for a in range(nf):
-                i = idx[a]
-                if xs[a] > hi[i]:
-                    t = (hi[i] - x[i]) / (xs[a] - x[i])
-                    if t < alpha:
-                        alpha, block, side = t, i, 1.0
-                    elif block < 0:
-                        block, side = i, 1.0
-                elif xs[a] < lo[i]:
-                    t = (lo[i] - x[i]) / (xs[a] - x[i])
-                    if t < alpha:
-                        alpha, block, side = t, i, -1.0
-                    elif block < 0:
-                        block, side = i, -1.0
+            alpha, block, side = _ratio_test(x, xs, idx, nf, lo, hi)
             if block >= 0:
                 if alpha <= 0.0:
                     alpha = 0.0
@@ -220,37 +178,124 @@ def box_qp_kernel(H: Any, f: Any, lo: Any, hi: Any, x: Any, state: Any) -> tuple
                 continue
             for a in range(nf):
                 x[idx[a]] = xs[a]
-        # KKT: the gradient at an active bound must point outwards
-        worst = -1
-        worst_v = 0.0
-        gscale = 0.0
-        for i in range(n):
-            g = f[i]
-            sc = abs(f[i])
-            for j in range(n):
-                g += H[i, j] * x[j]
-                sc += abs(H[i, j] * x[j])
-            if sc > gscale:
-                gscale = sc
-            v = g * act[i]  # > 0: the objective decreases when x leaves this bound into the box
-            if act[i] != 0.0 and i != skip and v > worst_v:
-                worst_v = v
-                worst = i
-        if worst < 0 or worst_v <= 1e-13 * gscale:
-            fval = 0.0
-            for i in range(n):
-                s = 0.0
-                for j in range(n):
-                    s += H[i, j] * x[j]
-                fval += x[i] * (0.5 * s + f[i])
-                state[0, i] = act[i]
-                state[1, i] = x[i]
-            return 0, fval
+        worst = _bound_to_release(H, f, x, act, skip)
+        if worst < 0:
+            return 0, _keep_solution(H, f, x, act, state)
         act[worst] = 0.0
         released = worst
     state[0, :] = 0.0
     state[1, :] = 0.0
     return QP_ITERATION_LIMIT, math.nan
+
+
+@njit
+def _warm_start(state: Any, lo: Any, hi: Any, x: Any, act: Any) -> None:
+    """The start of :func:`box_qp_kernel`: the last solution clipped into the box, its active set where still finite."""
+    for i in range(x.shape[0]):
+        a = state[0, i]
+        if a < 0.0 and lo[i] > -_INF:
+            x[i] = lo[i]
+            act[i] = -1.0
+        elif a > 0.0 and hi[i] < _INF:
+            x[i] = hi[i]
+            act[i] = 1.0
+        else:
+            xi = state[1, i]
+            if xi < lo[i]:
+                xi = lo[i]
+            if xi > hi[i]:
+                xi = hi[i]
+            x[i] = xi
+            act[i] = 0.0
+
+
+@njit
+def _free_solution(H: Any, f: Any, x: Any, act: Any, idx: Any, rhs: Any, L: Any, xs: Any) -> int:
+    """The free variables' exact solution with the active ones at their bounds, into ``xs``.
+
+    Returns the number nf of free variables (their indices in ``idx[:nf]``), or
+    -1 when H restricted to them is not positive definite.
+    """
+    n = f.shape[0]
+    nf = 0
+    for i in range(n):
+        if act[i] == 0.0:
+            idx[nf] = i
+            nf += 1
+    if nf == 0:
+        return 0
+    for a in range(nf):
+        i = idx[a]
+        s = -f[i]
+        for j in range(n):
+            if act[j] != 0.0:
+                s -= H[i, j] * x[j]
+        rhs[a] = s
+    if not _cholesky_solve(H, idx, nf, rhs, L, xs):
+        return -1
+    return nf
+
+
+@njit
+def _ratio_test(x: Any, xs: Any, idx: Any, nf: int, lo: Any, hi: Any) -> tuple[float, int, float]:
+    """``(alpha, block, side)``: the step towards ``xs`` up to the first bound crossed (block -1: none is)."""
+    alpha = 1.0
+    block = -1
+    side = 0.0
+    for a in range(nf):
+        i = idx[a]
+        if xs[a] > hi[i]:
+            t = (hi[i] - x[i]) / (xs[a] - x[i])
+            if t < alpha:
+                alpha, block, side = t, i, 1.0
+            elif block < 0:
+                block, side = i, 1.0
+        elif xs[a] < lo[i]:
+            t = (lo[i] - x[i]) / (xs[a] - x[i])
+            if t < alpha:
+                alpha, block, side = t, i, -1.0
+            elif block < 0:
+                block, side = i, -1.0
+    return alpha, block, side
+
+
+@njit
+def _bound_to_release(H: Any, f: Any, x: Any, act: Any, skip: int) -> int:
+    """The KKT check: the active bound whose gradient points inwards the most, or -1 when the KKT conditions hold."""
+    n = f.shape[0]
+    worst = -1
+    worst_v = 0.0
+    gscale = 0.0
+    for i in range(n):
+        g = f[i]
+        sc = abs(f[i])
+        for j in range(n):
+            g += H[i, j] * x[j]
+            sc += abs(H[i, j] * x[j])
+        if sc > gscale:
+            gscale = sc
+        v = g * act[i]  # > 0: the objective decreases when x leaves this bound into the box
+        if act[i] != 0.0 and i != skip and v > worst_v:
+            worst_v = v
+            worst = i
+    if worst < 0 or worst_v <= 1e-13 * gscale:
+        return -1
+    return worst
+
+
+@njit
+def _keep_solution(H: Any, f: Any, x: Any, act: Any, state: Any) -> float:
+    """``0.5 x'Hx + f'x`` of the solution, which becomes the next warm start."""
+    n = f.shape[0]
+    fval = 0.0
+    for i in range(n):
+        s = 0.0
+        for j in range(n):
+            s += H[i, j] * x[j]
+        fval += x[i] * (0.5 * s + f[i])
+        state[0, i] = act[i]
+        state[1, i] = x[i]
+    return fval
 
 
 @njit

@@ -187,68 +187,25 @@ def _dual_from(H: Any, C: Any, d: Any, live: Any, x: Any, W: Any, lam: Any, k0: 
     size = 2 * n
     K = np.empty((size, size))
     y = np.empty(size)
-    cnorm = np.empty(nc)
+    cnorm = _row_norms(C)
     htr = 0.0
     for i in range(n):
         htr += abs(H[i, i])
-    for j in range(nc):
-        s = 0.0
-        for i in range(n):
-            s += C[j, i] * C[j, i]
-        cnorm[j] = math.sqrt(s)
     max_iter = 20 * (n + nc) + 50
     it = 0
     while it < max_iter:
-        # the most violated constraint (violation relative to the row's norm)
-        xs = 0.0
-        for i in range(n):
-            if abs(x[i]) > xs:
-                xs = abs(x[i])
-        p = -1
-        worst = 0.0
-        for j in range(nc):
-            if not live[j] or in_w[j] or cnorm[j] == 0.0:
-                continue
-            s = -d[j]
-            for i in range(n):
-                s += C[j, i] * x[i]
-            tol = 1e-13 * (abs(d[j]) + cnorm[j] * xs) + 1e-300
-            v = -s / cnorm[j]
-            if s < -tol and v > worst:
-                worst = v
-                p = j
+        p = _most_violated(C, d, live, in_w, cnorm, x)
         if p < 0:
             return ROWS_OK
         lam_p = 0.0
         while it < max_iter:
             it += 1
-            # KKT of the working set: [H C_W'; C_W 0] [z; r] = [c_p; 0]
-            sz = n + k
-            for i in range(n):
-                for j in range(n):
-                    K[i, j] = H[i, j]
-                for a in range(k):
-                    K[i, n + a] = C[W[a], i]
-                    K[n + a, i] = C[W[a], i]
-                y[i] = C[p, i]
-            for a in range(k):
-                for c in range(k):
-                    K[n + a, n + c] = 0.0
-                y[n + a] = 0.0
-            if not _lu_solve(K, y, sz):
+            if not _working_set_step(H, C, W, k, p, K, y):
                 return ROWS_NOT_CONVEX
             ct = 0.0
-            zn = 0.0
             for i in range(n):
                 ct += C[p, i] * y[i]
-                zn += y[i] * y[i]
-            t2 = _INF
-            drop = -1
-            for a in range(k):
-                r = y[n + a]
-                if r > 0.0 and lam[a] / r < t2:
-                    t2 = lam[a] / r
-                    drop = a
+            t2, drop = _largest_dual_step(lam, y, n, k)
             dependent = ct <= 1e-12 * cnorm[p] * cnorm[p] / (htr + 1e-300)
             if dependent:
                 if drop < 0:
@@ -284,6 +241,74 @@ def _dual_from(H: Any, C: Any, d: Any, live: Any, x: Any, W: Any, lam: Any, k0: 
                 lam[a] = lam[a + 1]
             k -= 1
     return ROWS_ITERATION_LIMIT
+
+
+@njit
+def _row_norms(C: Any) -> Any:
+    """The Euclidean norm of each row of ``C``."""
+    nc, n = C.shape
+    cnorm = np.empty(nc)
+    for j in range(nc):
+        s = 0.0
+        for i in range(n):
+            s += C[j, i] * C[j, i]
+        cnorm[j] = math.sqrt(s)
+    return cnorm
+
+
+@njit
+def _most_violated(C: Any, d: Any, live: Any, in_w: Any, cnorm: Any, x: Any) -> int:
+    """The live row outside the working set most violated at ``x`` (violation over the row's norm), or -1."""
+    n = x.shape[0]
+    xs = 0.0
+    for i in range(n):
+        if abs(x[i]) > xs:
+            xs = abs(x[i])
+    p = -1
+    worst = 0.0
+    for j in range(d.shape[0]):
+        if not live[j] or in_w[j] or cnorm[j] == 0.0:
+            continue
+        s = -d[j]
+        for i in range(n):
+            s += C[j, i] * x[i]
+        tol = 1e-13 * (abs(d[j]) + cnorm[j] * xs) + 1e-300
+        v = -s / cnorm[j]
+        if s < -tol and v > worst:
+            worst = v
+            p = j
+    return p
+
+
+@njit
+def _working_set_step(H: Any, C: Any, W: Any, k: int, p: int, K: Any, y: Any) -> bool:
+    """Solve the working set's KKT system ``[H C_W'; C_W 0] [z; r] = [c_p; 0]`` into ``y``; False when singular."""
+    n = H.shape[0]
+    for i in range(n):
+        for j in range(n):
+            K[i, j] = H[i, j]
+        for a in range(k):
+            K[i, n + a] = C[W[a], i]
+            K[n + a, i] = C[W[a], i]
+        y[i] = C[p, i]
+    for a in range(k):
+        for c in range(k):
+            K[n + a, n + c] = 0.0
+        y[n + a] = 0.0
+    return _lu_solve(K, y, n + k)
+
+
+@njit
+def _largest_dual_step(lam: Any, y: Any, n: int, k: int) -> tuple[float, int]:
+    """``(t2, drop)``: the longest step before a working-set multiplier reaches zero, and that row (-1: none)."""
+    t2 = _INF
+    drop = -1
+    for a in range(k):
+        r = y[n + a]
+        if r > 0.0 and lam[a] / r < t2:
+            t2 = lam[a] / r
+            drop = a
+    return t2, drop
 
 
 @njit
