@@ -223,3 +223,85 @@ def test_per_call_ratios(versions, plan, request):
     tb, tn, tf = (sum(np.sum(v) for v in x.values()) / 1e6 / (steps / 1000) for x in (base, new, fused))
     print(f"  total [ms per simulated second]: {tb:.1f} | {tn:.1f} ({tb / tn:.1f}x) | {tf:.1f} ({tb / tf:.1f}x)")
     assert set(base) == set(new) == set(fused)
+
+
+PACKED_SENSORS = "5e5d02e"  # the last commit with the sensors' packed state array (rows addressed by offsets)
+
+
+def _packed_sensor_module():
+    """``forcectl.hal.sim_sensors`` at :data:`PACKED_SENSORS`, loaded from git into this process."""
+    name = "forcectl.hal._packed_sim_sensors"
+    if name in sys.modules:
+        return sys.modules[name]
+    try:
+        src = subprocess.run(
+            ["git", "show", f"{PACKED_SENSORS}:forcectl/hal/sim_sensors.py"],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout
+    except (OSError, subprocess.CalledProcessError) as exc:
+        pytest.skip(f"baseline {PACKED_SENSORS} not available ({exc})")
+    mod = types.ModuleType(name)
+    mod.__package__ = "forcectl.hal"
+    sys.modules[name] = mod
+    exec(compile(src, f"{PACKED_SENSORS}:forcectl/hal/sim_sensors.py", "exec"), mod.__dict__)
+    return mod
+
+
+def _sensor_feed(mod, n, **kw):
+    """A wrist sensor of module ``mod`` (defaults: noise, bias drift) and ``n`` 1 kHz truth feeds."""
+    sensor = mod.SimulatedWristSensor(seed=3, **kw)
+    rng = np.random.default_rng(11)
+    truths = [np.ascontiguousarray(w) for w in rng.normal(0.0, 5.0, (n, 6))]
+    return sensor, [(1e-3 * k, truths[k]) for k in range(n)]
+
+
+def _samples(sensor, feed):
+    out = []
+    for t, w in feed:
+        s = sensor.set_truth(t, w)
+        if s is not None and (not out or s is not out[-1]):
+            out.append(s)
+    return out
+
+
+@pytest.mark.parametrize("version", ["packed", "named"])
+@pytest.mark.benchmark(group="sensor-state")
+def test_sensor_set_truth_packed_vs_named_state(benchmark, version):
+    """1 kHz ``set_truth`` calls (a 200 Hz measurement on every fifth) with the packed and the named record.
+
+    Both first give the same samples, bit for bit, over 2 s with faults (spike,
+    NaN, stuck, dropout) and with random drops, and the same tare.
+    """
+    old = _packed_sensor_module()
+    faults = lambda mod: [  # noqa: E731
+        mod.Fault("spike", 0.2, 0.05, element=2, magnitude=3.0),
+        mod.Fault("nan", 0.5, 0.0, element=1),
+        mod.Fault("stuck", 0.9, 0.03),
+        mod.Fault("dropout", 1.3, 0.02),
+    ]
+    for kw in ({}, {"drop_rate": 0.1}):
+        a_s, feed = _sensor_feed(old, 2000, faults=faults(old), **kw)
+        b_s, _ = _sensor_feed(sens_new, 2000, faults=faults(sens_new), **kw)
+        a, b = _samples(a_s, feed), _samples(b_s, feed)
+        assert len(a) == len(b) > 300
+        for x, y in zip(a, b, strict=True):
+            assert (x.t, x.seq, x.status) == (y.t, y.seq, y.status)
+            np.testing.assert_array_equal(x.wrench, y.wrench)
+        a_s.tare()
+        b_s.tare()
+        np.testing.assert_array_equal(a_s.tare_offset, b_s.tare_offset)
+    n = 20_500 if benchmark.enabled else 600
+    sensor, feed = _sensor_feed(old if version == "packed" else sens_new, n)
+    _samples(sensor, feed[:400])  # warm-up: kernels compiled or loaded
+    it = iter(feed[400:])
+
+    def call():
+        t, w = next(it)
+        return sensor.set_truth(t, w)
+
+    rounds = n - 450
+    benchmark.pedantic(call, rounds=rounds, iterations=1, warmup_rounds=0)
+    assert sensor.n_measured > rounds // 6

@@ -31,14 +31,19 @@ Defaults (documented in the README, "Hardware abstraction"):
 * drill (force-sensing drill, JHU-like): range +-10 N, +-0.5 N*m; noise 5 mN,
   0.1 mN*m; resolution 1 mN, 0.01 mN*m; bias drift 0.5 mN/sqrt(s); latency 1 ms.
 
-Speed: a measurement is one compiled kernel (:func:`sensor_measure`: bias walk,
-noise, saturation, quantisation, tare offset, tare history) on arrays
-preallocated in ``__init__``, unless a fault is active (then the fault effects
-are applied between its two halves, :func:`sensor_measure_raw` and
-:func:`sensor_measure_finish`). Without random drops the Gaussian draws come
-from the sensor's generator in blocks, which gives the same values in the same
-order as one draw per measurement (with ``drop_rate > 0`` the uniform draws
-interleave, so each measurement draws its own).
+Kernel state: what the compiled kernels share is one record of
+:data:`SENSOR_STATE` (a NumPy structured dtype with named fields: the truth,
+the bias, the measurement being built, the noise, drift, saturation,
+resolution and tare parameters and the tare history's book-keeping), owned by
+the sensor that built it, plus the tare history itself (an (n, 6) ring). The
+properties' setters write the parameters into the record. A measurement is
+one compiled kernel (:func:`sensor_measure`: bias walk, noise, saturation,
+quantisation, tare offset, tare history) unless a fault is active (then the
+fault effects are applied between its two halves, :func:`sensor_measure_raw`
+and :func:`sensor_measure_finish`). Without random drops the Gaussian draws
+come from the sensor's generator in blocks, which gives the same values in
+the same order as one draw per measurement (with ``drop_rate > 0`` the
+uniform draws interleave, so each measurement draws its own).
 """
 
 from __future__ import annotations
@@ -46,6 +51,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -65,95 +71,127 @@ __all__ = [
     "SimulatedDrillSensor",
     "SimulatedForceSensor",
     "SimulatedWristSensor",
+    "SENSOR_STATE",
     "sensor_measure",
     "sensor_measure_finish",
     "sensor_measure_raw",
+    "sensor_set_truth",
 ]
 
 _NOISE_BLOCK = 512  # measurements per block of Gaussian draws
 _wrench_sample = WrenchSample.unchecked
 
-# rows of a sensor's state array S (6 columns): truth, bias, raw scratch, then the parameters
-# (noise std, drift intensity, saturation level, resolution, tare offset), a book-keeping row
-# [next history row, rows filled, any drift > 0, any noise > 0, 0, 0] and the tare history
-_TRUTH, _BIAS, _RAW, _NOISE, _DRIFT, _SAT, _RES, _TARE, _META, _HIST = range(10)
+#: The record a simulated sensor's kernels share (one per sensor, a 1-element array; SI units, sensor frame).
+SENSOR_STATE = np.dtype(
+    [
+        ("truth", np.float64, (6,)),  # the true wrench at the newest truth time [N, N*m]
+        ("bias", np.float64, (6,)),  # the current bias (a random walk) [N, N*m]
+        ("raw", np.float64, (6,)),  # the measurement being built (faults are applied to it) [N, N*m]
+        ("noise_std", np.float64, (6,)),  # white noise standard deviation [N, N*m]
+        ("bias_drift", np.float64, (6,)),  # random-walk intensity of the bias [unit/sqrt(s)]
+        ("saturation", np.float64, (6,)),  # saturation level: saturation_fraction * calibrated range [N, N*m]
+        ("resolution", np.float64, (6,)),  # quantisation step (0: none) [N, N*m]
+        ("tare_offset", np.float64, (6,)),  # subtracted from every output since the last tare [N, N*m]
+        ("history_next", np.int64),  # the row of the tare history written next
+        ("history_filled", np.int64),  # rows of the tare history filled so far
+        ("drifts", np.bool_),  # some bias_drift > 0: the bias walk draws 6 normals
+        ("noisy", np.bool_),  # some noise_std > 0: the noise draws 6 normals
+    ]
+)
 
 
 @njit
-def sensor_measure_raw(S: NDArray[np.float64], z: NDArray[np.float64], zi: int, dt: float) -> int:
-    """Unclipped measurement ``S[raw] = truth + b + n``; the bias ``b`` walks over ``dt`` first, in place.
+def sensor_measure_raw(S: NDArray[Any], z: NDArray[np.float64], zi: int, dt: float) -> int:
+    """Unclipped measurement ``raw = truth + b + n``; the bias ``b`` walks over ``dt`` first, in the record ``S[0]``.
 
-    ``S`` is the sensor's state array (rows: truth, bias, raw, noise std, drift
-    intensity, saturation level, resolution, tare offset, book-keeping, tare
-    history). ``z[zi:]`` are the next standard normal draws: 6 for the bias
-    walk (when ``dt > 0`` and a drift intensity is > 0), then 6 for the noise
-    (when a noise std is > 0). Returns the index after the draws used.
+    ``S`` is the sensor's 1-element :data:`SENSOR_STATE` array. ``z[zi:]`` are
+    the next standard normal draws: 6 for the bias walk (when ``dt > 0`` and
+    the sensor ``drifts``), then 6 for the noise (when it is ``noisy``).
+    Returns the index after the draws used.
     """
-    if dt > 0.0 and S[_META, 2] != 0.0:
+    s = S[0]
+    bias, raw = s["bias"], s["raw"]
+    if dt > 0.0 and s["drifts"]:
         sq = math.sqrt(dt)
+        drift = s["bias_drift"]
         for i in range(6):
-            S[_BIAS, i] += S[_DRIFT, i] * sq * z[zi + i]
+            bias[i] += drift[i] * sq * z[zi + i]
         zi += 6
+    truth = s["truth"]
     for i in range(6):
-        S[_RAW, i] = S[_TRUTH, i] + S[_BIAS, i]
-    if S[_META, 3] != 0.0:
+        raw[i] = truth[i] + bias[i]
+    if s["noisy"]:
+        noise = s["noise_std"]
         for i in range(6):
-            S[_RAW, i] = S[_RAW, i] + S[_NOISE, i] * z[zi + i]
+            raw[i] = raw[i] + noise[i] * z[zi + i]
         zi += 6
     return zi
 
 
 @njit
-def sensor_measure_finish(S: NDArray[np.float64], out: NDArray[np.float64]) -> bool:
+def sensor_measure_finish(S: NDArray[Any], history: NDArray[np.float64], out: NDArray[np.float64]) -> bool:
     """Saturate, quantise, store in the tare history, subtract the tare offset.
 
-    The raw row of ``S`` is clipped to +- the saturation level and rounded to
+    The record's ``raw`` is clipped to +- the saturation level and rounded to
     multiples of the resolution (half to even, where > 0), in place; it is
-    stored in the tare history (a ring); ``out = raw - tare offset``. Returns
-    True when a channel exceeded the saturation level.
+    stored in ``history`` (the tare history, a ring of (n, 6) rows);
+    ``out = raw - tare_offset``. Returns True when a channel exceeded the
+    saturation level.
     """
+    s = S[0]
+    raw, sat, res = s["raw"], s["saturation"], s["resolution"]
     saturated = False
     for i in range(6):
-        if abs(S[_RAW, i]) > S[_SAT, i]:
+        if abs(raw[i]) > sat[i]:
             saturated = True
     if saturated:
         for i in range(6):
-            lim = S[_SAT, i]
-            x = S[_RAW, i]
-            S[_RAW, i] = -lim if x < -lim else (lim if x > lim else x)
+            lim = sat[i]
+            x = raw[i]
+            raw[i] = -lim if x < -lim else (lim if x > lim else x)
     for i in range(6):
-        r = S[_RES, i]
+        r = res[i]
         if r > 0.0:
-            S[_RAW, i] = np.rint(S[_RAW, i] / r) * r
-    cap = S.shape[0] - _HIST
-    k = int(S[_META, 0])
-    S[_HIST + k, :] = S[_RAW, :]
-    S[_META, 0] = (k + 1) % cap
-    if S[_META, 1] < cap:
-        S[_META, 1] += 1.0
+            raw[i] = np.rint(raw[i] / r) * r
+    cap = history.shape[0]
+    k = s["history_next"]
     for i in range(6):
-        out[i] = S[_RAW, i] - S[_TARE, i]
+        history[k, i] = raw[i]
+    s["history_next"] = (k + 1) % cap
+    if s["history_filled"] < cap:
+        s["history_filled"] += 1
+    tare = s["tare_offset"]
+    for i in range(6):
+        out[i] = raw[i] - tare[i]
     return saturated
 
 
 @njit
 def sensor_measure(
-    S: NDArray[np.float64], z: NDArray[np.float64], zi: int, dt: float, out: NDArray[np.float64]
+    S: NDArray[Any],
+    history: NDArray[np.float64],
+    z: NDArray[np.float64],
+    zi: int,
+    dt: float,
+    out: NDArray[np.float64],
 ) -> tuple[int, bool]:
     """A whole measurement without faults: :func:`sensor_measure_raw` then :func:`sensor_measure_finish`.
 
     Returns ``(index after the draws used, saturated)``.
     """
     zi = sensor_measure_raw(S, z, zi, dt)
-    return zi, sensor_measure_finish(S, out)
+    return zi, sensor_measure_finish(S, history, out)
 
 
 @njit
-def _copy_if_finite(src: NDArray[np.float64], dst: NDArray[np.float64]) -> bool:
-    for i in range(src.shape[0]):
-        if not math.isfinite(src[i]):
+def sensor_set_truth(S: NDArray[Any], wrench: NDArray[np.float64]) -> bool:
+    """Copy a finite (6,) ``wrench`` into the record's ``truth``; False (nothing written) when a value is not finite."""
+    for i in range(6):
+        if not math.isfinite(wrench[i]):
             return False
-    dst[:] = src
+    truth = S[0]["truth"]
+    for i in range(6):
+        truth[i] = wrench[i]
     return True
 
 
@@ -234,11 +272,12 @@ class SimulatedForceSensor(ForceSensor):
         if int(tare_samples) < 1:
             raise ConfigError("tare_samples", tare_samples, "must be >= 1")
         self._rng = np.random.default_rng(seed)
-        self._S = S = np.zeros((_HIST + int(tare_samples), 6))
+        self._state = np.zeros(1, dtype=SENSOR_STATE)
+        self._history = np.zeros((int(tare_samples), 6))  # the tare history, a ring (SENSOR_STATE's history_*)
         if bias is None:
-            S[_BIAS] = self._rng.standard_normal(6) * _channels("bias_std", bias_std)
+            self._state["bias"][0] = self._rng.standard_normal(6) * _channels("bias_std", bias_std)
         else:
-            S[_BIAS] = as_finite_vector("bias", bias, 6)
+            self._state["bias"][0] = as_finite_vector("bias", bias, 6)
         # the kernel reads these from S: the properties' setters keep it up to date
         self.noise_std = noise
         self.resolution = res
@@ -270,33 +309,33 @@ class SimulatedForceSensor(ForceSensor):
     @property
     def noise_std(self) -> NDArray[np.float64]:
         """White noise standard deviation per channel [N, N*m] (read-only (6,); assignable)."""
-        return _readonly(self._S[_NOISE])
+        return _readonly(self._state["noise_std"][0])
 
     @noise_std.setter
     def noise_std(self, value: ArrayLike) -> None:
         noise = _channels("noise_std", value)
-        self._S[_NOISE] = noise
-        self._S[_META, 3] = float(np.any(noise > 0))  # any noise: the kernel draws 6 normals
+        self._state["noise_std"][0] = noise
+        self._state["noisy"][0] = bool(np.any(noise > 0))
 
     @property
     def resolution(self) -> NDArray[np.float64]:
         """Quantisation step per channel [N, N*m] (read-only (6,); assignable)."""
-        return _readonly(self._S[_RES])
+        return _readonly(self._state["resolution"][0])
 
     @resolution.setter
     def resolution(self, value: ArrayLike) -> None:
-        self._S[_RES] = _channels("resolution", value)
+        self._state["resolution"][0] = _channels("resolution", value)
 
     @property
     def bias_drift(self) -> NDArray[np.float64]:
         """Random-walk intensity of the bias per channel [unit/sqrt(s)] (read-only (6,); assignable)."""
-        return _readonly(self._S[_DRIFT])
+        return _readonly(self._state["bias_drift"][0])
 
     @bias_drift.setter
     def bias_drift(self, value: ArrayLike) -> None:
         drift = _channels("bias_drift", value)
-        self._S[_DRIFT] = drift
-        self._S[_META, 2] = float(np.any(drift > 0))  # any drift: the bias walk draws 6 normals
+        self._state["bias_drift"][0] = drift
+        self._state["drifts"][0] = bool(np.any(drift > 0))
 
     @property
     def saturation_fraction(self) -> float:
@@ -306,7 +345,7 @@ class SimulatedForceSensor(ForceSensor):
     @saturation_fraction.setter
     def saturation_fraction(self, value: float) -> None:
         self._saturation_fraction = check_positive("saturation_fraction", value)
-        self._S[_SAT] = self._range * self._saturation_fraction
+        self._state["saturation"][0] = self._range * self._saturation_fraction
 
     @property
     def is_tared(self) -> bool:
@@ -321,12 +360,12 @@ class SimulatedForceSensor(ForceSensor):
     @property
     def bias(self) -> NDArray[np.float64]:
         """The current true bias (6,) [N, N*m] (simulation truth, a copy)."""
-        return self._S[_BIAS].copy()
+        return self._state["bias"][0].copy()
 
     @property
     def tare_offset(self) -> NDArray[np.float64]:
         """Offset subtracted since the last tare (6,) (a copy)."""
-        return self._S[_TARE].copy()
+        return self._state["tare_offset"][0].copy()
 
     @property
     def next_measurement_time(self) -> float:
@@ -358,9 +397,9 @@ class SimulatedForceSensor(ForceSensor):
             type(wrench) is np.ndarray
             and wrench.shape == (6,)
             and wrench.dtype == np.float64
-            and _copy_if_finite(wrench, self._S[_TRUTH])
+            and sensor_set_truth(self._state, wrench)
         ):
-            self._S[_TRUTH] = as_finite_vector(f"{self._name}.truth", wrench, 6)
+            self._state["truth"][0] = as_finite_vector(f"{self._name}.truth", wrench, 6)
         self._truth_t = tt
         while self._next_t <= tt + EPS_T:
             self._measure(self._next_t)
@@ -387,15 +426,16 @@ class SimulatedForceSensor(ForceSensor):
         Raises:
             SensorFault: No measurement yet, or the current load saturates the sensor.
         """
-        nxt, filled = int(self._S[_META, 0]), int(self._S[_META, 1])
+        s = self._state[0]
+        nxt, filled = int(s["history_next"]), int(s["history_filled"])
         if not filled:
             raise SensorFault(self._name, "cannot tare before the first measurement")
-        hist = self._S[_HIST:]
+        hist = self._history
         rows = np.arange(nxt - filled, nxt) % hist.shape[0]  # oldest first
         raw = np.mean(hist[rows], axis=0)
-        if np.any(np.abs(raw) >= self._S[_SAT]):
+        if np.any(np.abs(raw) >= s["saturation"]):
             raise SensorFault(self._name, "cannot tare while the load saturates the sensor", STATUS_SATURATED)
-        self._S[_TARE] = raw
+        s["tare_offset"] = raw
         self._tared = True
         self._saturated = False
 
@@ -405,8 +445,8 @@ class SimulatedForceSensor(ForceSensor):
         dt = tk - self._bias_t
         self._bias_t = tk
         rng = self._rng
-        meta = self._S[_META]
-        need = (6 if dt > 0 and meta[2] else 0) + (6 if meta[3] else 0)
+        s = self._state[0]
+        need = (6 if dt > 0 and s["drifts"] else 0) + (6 if s["noisy"] else 0)
         if self.drop_rate > 0:  # uniform draws interleave with the Gaussian ones: this measurement's own
             z = rng.standard_normal(need) if need else self._z
             zi = 0
@@ -422,12 +462,12 @@ class SimulatedForceSensor(ForceSensor):
         active = self.faults.active(tk) if self.faults._faults else None
         out = np.empty(6)
         if not active:
-            zi, sat = sensor_measure(self._S, z, zi, dt, out)
+            zi, sat = sensor_measure(self._state, self._history, z, zi, dt, out)
             status = STATUS_OK
         else:
-            zi = sensor_measure_raw(self._S, z, zi, dt)
-            status, stuck, lost, nonfinite = self._apply_faults(active, tk, self._S[_RAW], lost)
-            sat = sensor_measure_finish(self._S, out)
+            zi = sensor_measure_raw(self._state, z, zi, dt)
+            status, stuck, lost, nonfinite = self._apply_faults(active, tk, self._state["raw"][0], lost)
+            sat = sensor_measure_finish(self._state, self._history, out)
             for element, value in nonfinite:
                 if element is None:
                     out[:] = value
