@@ -115,12 +115,13 @@ class McapFileWriter:
     Args:
         stream: Binary file opened for writing.
         compression: ``"zstd"``, ``"lz4"`` or ``""`` (none).
-        zstd_level: zstd compression level (default -1, zstd's fast mode: about half the CPU of
-            level 1 for chunks a few percent larger; every zstd decoder reads any level).
+        zstd_level: zstd compression level (default -3, zstd's fast mode: much less CPU than
+            level 1 for slightly larger files, see docs/benchmarks.md; every zstd decoder reads
+            any level).
         fsync: Also ``os.fsync`` the file after every chunk.
     """
 
-    def __init__(self, stream: BinaryIO, compression: str = "zstd", zstd_level: int = -1, *, fsync: bool = False):
+    def __init__(self, stream: BinaryIO, compression: str = "zstd", zstd_level: int = -3, *, fsync: bool = False):
         self._stream = stream
         self._fsync = fsync
         self._thread: threading.Thread | None = None
@@ -203,30 +204,25 @@ class McapFileWriter:
             if wait:
                 self.wait()
             return
-        index: dict[int, list[tuple[np.ndarray, np.ndarray]]] = defaultdict(list)
+        by_channel: dict[int, list[MessageBlock]] = {}
+        starts: list[int] = []
         base = 0
         t_lo, t_hi = 1 << 64, 0
+        counts = self._counts
         for b in blocks:  # each block's log times are non-decreasing: its first and last are its span
-            n = len(b.offsets)
-            index[b.channel_id].append((b.log_times_ns, b.offsets + np.uint64(base) if base else b.offsets))
+            by_channel.setdefault(b.channel_id, []).append(b)
+            starts.append(base)
             base += len(b.data)
-            t_lo = min(t_lo, int(b.log_times_ns[0]))
-            t_hi = max(t_hi, int(b.log_times_ns[-1]))
-            self._counts[b.channel_id] += n
+            lo, hi = int(b.log_times_ns[0]), int(b.log_times_ns[-1])
+            t_lo = lo if lo < t_lo else t_lo
+            t_hi = hi if hi > t_hi else t_hi
+            n = len(b.offsets)
+            counts[b.channel_id] += n
             self._n_messages += n
         self._t_min = t_lo if self._t_min is None else min(self._t_min, t_lo)
         self._t_max = max(self._t_max, t_hi)
-        parts = []
-        for cid, recs in index.items():
-            times = recs[0][0] if len(recs) == 1 else np.concatenate([r[0] for r in recs])
-            offs = recs[0][1] if len(recs) == 1 else np.concatenate([r[1] for r in recs])
-            entries = np.empty((len(times), 2), dtype="<u8")
-            entries[:, 0] = times
-            entries[:, 1] = offs
-            if len(recs) > 1 and not bool(np.all(times[1:] >= times[:-1])):
-                entries = entries[np.argsort(times, kind="stable")]
-            body = entries.tobytes()
-            parts.append((cid, struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 2 + 4 + len(body), cid, len(body)) + body))
+        start_of = {id(b): s for b, s in zip(blocks, starts, strict=True)}
+        parts = [(cid, _message_index(cid, recs, start_of)) for cid, recs in by_channel.items()]
         raw = blocks[0].data if len(blocks) == 1 else b"".join(b.data for b in blocks)
         self._submit(_ChunkJob(raw, t_lo, t_hi, parts))
         if wait:
@@ -385,6 +381,28 @@ class McapFileWriter:
         )
         self._write()
         self._stream.write(MAGIC)
+
+
+def _message_index(channel_id: int, blocks: list[MessageBlock], start_of: dict[int, int]) -> bytes:
+    """The message index record of one channel's blocks in a chunk (entries in log-time order)."""
+    if len(blocks) == 1:
+        b = blocks[0]
+        entries = np.empty((len(b.offsets), 2), dtype="<u8")
+        entries[:, 0] = b.log_times_ns
+        entries[:, 1] = b.offsets
+        start = start_of[id(b)]
+        if start:
+            entries[:, 1] += np.uint64(start)
+    else:
+        times = np.concatenate([b.log_times_ns for b in blocks])
+        offs = np.concatenate([b.offsets + np.uint64(start_of[id(b)]) for b in blocks])
+        entries = np.empty((len(times), 2), dtype="<u8")
+        entries[:, 0] = times
+        entries[:, 1] = offs
+        if not bool(np.all(times[1:] >= times[:-1])):
+            entries = entries[np.argsort(times, kind="stable")]
+    body = entries.tobytes()
+    return struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 2 + 4 + len(body), channel_id, len(body)) + body
 
 
 def _compressor(compression: str, zstd_level: int) -> Callable[[bytes], bytes]:

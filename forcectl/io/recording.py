@@ -33,7 +33,6 @@ survive a power loss too, at a cost per chunk.)
 
 from __future__ import annotations
 
-import base64
 import contextlib
 import json
 import math
@@ -48,9 +47,11 @@ import numpy as np
 from .._checks import check_positive
 from ..errors import RecordingError
 from ._mcap import McapFileWriter, MessageBlock, single_block
+from .chunked import batch_block, json_schema, json_tick_blocks
 from .reader import EVENT_TOPIC, META_TOPIC, TICK_TOPIC, Recording, read_recording
 from .scene import ANATOMY_TOPIC, LOG_TOPIC, TF_TOPIC, SceneWriter, StructureMesh
 from .tickcodec import COLUMNS_KEY, SCHEMA_NAME, TickEncoder, tick_schema
+from .values import flatten_tick, ns, robot_name, schema_type, to_jsonable
 
 __all__ = [
     "EVENT_TOPIC",
@@ -73,105 +74,7 @@ _EVENT_SCHEMA = {
     "properties": {"t": {"type": "number"}, "kind": {"type": "string"}, "detail": {"type": "string"}},
     "required": ["t", "kind"],
 }
-_BATCH_SCHEMA = {
-    "type": "object",
-    "title": "forcectl.TickBatch",
-    "description": "Control ticks of one chunk, column-wise (see forcectl.io.recording).",
-    "properties": {
-        "t0": {"type": "number"},
-        "n": {"type": "integer"},
-        "format": {"type": "string", "enum": ["json", "b64f8"]},
-        "types": {"type": "object"},
-        "columns": {"type": "object"},
-    },
-    "required": ["t0", "n", "format", "columns"],
-}
-
-
 _INF = math.inf
-
-
-def _ns(t: float) -> int:
-    return int(t * 1e9) if t > 0 else 0
-
-
-def _json_value(key: str, value: Any, out: dict[str, Any]) -> None:
-    """Flatten ``value`` under ``key`` into ``out`` (arrays -> key_0..key_k)."""
-    if isinstance(value, float | int | str | bool) or value is None:
-        out[key] = "" if value is None else value
-    elif isinstance(value, np.ndarray):
-        if value.ndim == 0:
-            out[key] = value.item()
-        else:
-            for i, v in enumerate(value.ravel().tolist()):
-                out[f"{key}_{i}"] = v
-    elif isinstance(value, np.generic):
-        out[key] = value.item()
-    elif isinstance(value, list | tuple):
-        for i, v in enumerate(np.asarray(value).ravel().tolist()):
-            out[f"{key}_{i}"] = v
-    else:
-        raise RecordingError("<tick>", f"field {key!r} has unsupported type {type(value).__name__}")
-
-
-def flatten_tick(mapping: Mapping[str, Any]) -> dict[str, Any]:
-    """Flatten a tick mapping to JSON-ready scalars (numpy arrays to ``name_0..name_k``).
-
-    ``None`` becomes ``""`` (the recording convention for "no operating
-    structure" / "no fault"); numpy scalars become Python scalars.
-    """
-    out: dict[str, Any] = {}
-    for key, value in mapping.items():
-        _json_value(str(key), value, out)
-    return out
-
-
-def robot_name(robot: Any) -> str:
-    """The name a recording keeps of a robot model: its ``name``, else its URDF's stem (``"rems"``)."""
-    name = getattr(robot, "name", None)
-    if isinstance(name, str) and name:
-        return name
-    return Path(str(getattr(robot, "source", "robot"))).stem or "robot"
-
-
-def _scalar(v: Any) -> Any:
-    """Plain Python value for numpy scalars; other values unchanged."""
-    return v.item() if isinstance(v, np.generic) else v
-
-
-def _json_default(v: Any) -> Any:
-    """``json.dumps`` fallback: numpy scalars and arrays, else TypeError."""
-    if isinstance(v, np.generic):
-        return v.item()
-    if isinstance(v, np.ndarray):
-        return v.tolist()
-    raise TypeError(f"unsupported value of type {type(v).__name__}")
-
-
-def _schema_type(v: Any) -> str:
-    if isinstance(v, bool):
-        return "boolean"
-    if isinstance(v, int):
-        return "integer"
-    if isinstance(v, float):
-        return "number"
-    return "string"
-
-
-def _to_jsonable(obj: Any) -> Any:
-    if isinstance(obj, Mapping):
-        return {str(k): _to_jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_to_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, Path):
-        return str(obj)
-    if isinstance(obj, float | int | str | bool) or obj is None:
-        return obj
-    return repr(obj)
 
 
 class SessionRecorder:
@@ -237,7 +140,7 @@ class SessionRecorder:
             )
         if tick_format not in TICK_FORMATS:
             raise RecordingError(str(self.path), f"unknown tick_format {tick_format!r}; expected one of {TICK_FORMATS}")
-        self.metadata: dict[str, Any] = _to_jsonable(dict(metadata or {}))
+        self.metadata: dict[str, Any] = to_jsonable(dict(metadata or {}))
         self.tick_format = tick_format
         self._fsync = bool(fsync)
         try:
@@ -357,7 +260,7 @@ class SessionRecorder:
         if row is None:
             flat = flatten_tick(mapping)
             cols = tuple(flat)
-            types = tuple(_schema_type(v) for v in flat.values())
+            types = tuple(schema_type(v) for v in flat.values())
             if self._rows and (cols != self._cols or types != self._types):
                 self._emit_batch()
                 self._in_flight = True
@@ -460,9 +363,13 @@ class SessionRecorder:
             if self.tick_format == "foxglove":
                 blocks = self._foxglove_blocks(rows)
             elif self.tick_format == "per_tick":
-                blocks = self._json_rows(rows)
+                cid = self._legacy_channel("forcectl.Tick")
+                blocks = json_tick_blocks(rows, self._cols, self._t_index, cid, self._seq + 1)
+                self._seq += len(rows)
             else:
-                blocks = [self._batch_block(rows)]
+                cid = self._legacy_channel("forcectl.TickBatch")
+                binary = self.tick_format == "binary"
+                blocks = [batch_block(rows, self._cols, self._types, binary, self._batch_t0, cid, self._next_seq())]
         except (TypeError, ValueError) as exc:
             raise RecordingError(str(self.path), f"cannot encode tick fields ({exc})") from None
         except RecordingError as exc:
@@ -523,57 +430,13 @@ class SessionRecorder:
     def _bone_updates(self, updates: list[tuple[float, bytes]]) -> list[MessageBlock]:
         """Blocks of the anatomy updates the bone's thread meshed and encoded."""
         cid = self._scene_channels[ANATOMY_TOPIC]
-        return [single_block(cid, self._next_seq(), _ns(t), data) for t, data in updates]
-
-    def _batch_block(self, rows: list[list[Any]]) -> MessageBlock:
-        """The chunked ``forcectl.TickBatch`` message of ``rows`` (``"json"`` and ``"binary"``)."""
-        cols = self._cols
-        columns: dict[str, Any] = {}
-        if self.tick_format == "binary":
-            # column-wise in one transpose; numeric columns as one (n_numeric, n_rows) float64 block
-            by_col = list(zip(*rows, strict=True))
-            numeric = [i for i, k in enumerate(self._types) if k in ("number", "integer")]
-            packed: dict[int, str] = {}
-            if numeric:
-                arr = np.array([by_col[i] for i in numeric], dtype="<f8")
-                for j, i in enumerate(numeric):
-                    packed[i] = base64.b64encode(arr[j].tobytes()).decode()
-            for i, name in enumerate(cols):
-                columns[name] = packed[i] if i in packed else list(by_col[i])
-        else:
-            columns = dict(zip(cols, map(list, zip(*rows, strict=True)), strict=True))
-        msg = {
-            "t0": self._batch_t0,
-            "n": len(rows),
-            "format": "b64f8" if self.tick_format == "binary" else "json",
-            "types": dict(zip(cols, self._types, strict=True)),
-            "columns": columns,
-        }
-        data = json.dumps(msg, default=_json_default).encode()
-        return single_block(self._legacy_channel("forcectl.TickBatch"), self._next_seq(), _ns(self._batch_t0), data)
-
-    def _json_rows(self, rows: list[list[Any]]) -> list[MessageBlock]:
-        """One JSON object per tick (``tick_format="per_tick"``)."""
-        cid = self._legacy_channel("forcectl.Tick")
-        it = self._t_index
-        return [
-            single_block(
-                cid,
-                self._next_seq(),
-                _ns(float(r[it])),
-                json.dumps(dict(zip(self._cols, r, strict=True)), default=_json_default).encode(),
-            )
-            for r in rows
-        ]
+        return [single_block(cid, self._next_seq(), ns(t), data) for t, data in updates]
 
     def _legacy_channel(self, name: str) -> int:
+        """The JSON tick channel of the earlier formats (registered with the first chunk)."""
         if self._tick_channel is None:
-            if name == "forcectl.Tick":
-                props = {k: {"type": v} for k, v in zip(self._cols, self._types, strict=True)}
-                schema: dict[str, Any] = {"type": "object", "title": name, "properties": props, "required": ["t"]}
-            else:
-                schema = _BATCH_SCHEMA
-            sid = self._writer.register_schema(name, "jsonschema", json.dumps(schema).encode())
+            schema = json_schema(name, self._cols, self._types)
+            sid = self._writer.register_schema(name, "jsonschema", schema)
             self._tick_channel = self._writer.register_channel(TICK_TOPIC, "json", sid)
         return self._tick_channel
 
@@ -603,11 +466,11 @@ class SessionRecorder:
         self._emit_batch()
         blocks = []
         for tt, kind, detail, fields in checked:
-            msg = {"t": tt, "kind": kind, "detail": detail, **_to_jsonable(fields)}
-            blocks.append(single_block(self._event_channel, self._next_seq(), _ns(tt), json.dumps(msg).encode()))
+            msg = {"t": tt, "kind": kind, "detail": detail, **to_jsonable(fields)}
+            blocks.append(single_block(self._event_channel, self._next_seq(), ns(tt), json.dumps(msg).encode()))
             if self._scene is not None:
                 log = self._scene.log(tt, kind, detail)
-                blocks.append(single_block(self._scene_channels[LOG_TOPIC], self._next_seq(), _ns(tt), log))
+                blocks.append(single_block(self._scene_channels[LOG_TOPIC], self._next_seq(), ns(tt), log))
         self._writer.write_chunk(blocks)
         self._in_flight = False
         self._wait()
