@@ -79,6 +79,10 @@ def run(o: dict[str, Any], ns: argparse.Namespace) -> int:
     if live is not None:
 
         def on_ready(lab: Any) -> None:
+            model = getattr(lab.loop.robot, "model", None)
+            if callable(getattr(model, "tool_pose", None)):
+                live[0].robot = model  # the shaft follows the joints, as in simulate --view
+            live[1].on_metadata(lab.scene_metadata())
             lab.loop.subscribe(live[1], queue_size=1024)
 
     try:

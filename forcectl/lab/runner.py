@@ -118,6 +118,7 @@ class Lab:
         self._saved: SavedPriority | None = None
         self._T = np.eye(4)
         self._anatomy_obj: Any = None
+        self._twin_obj: Any = None
         #: What the priority request got (one line; "" before :meth:`start`).
         self.priority = ""
 
@@ -244,6 +245,24 @@ class Lab:
                     )
                 self._wait(0.005)
 
+    def scene_metadata(self) -> dict[str, Any]:
+        """What a 3D scene of the run needs (after :meth:`start`): ``T_base_from_patient``, ``burr_radius_m``, ``robot_model``.
+
+        The recording's metadata carries it; ``forcectl run --view`` hands it to the live view.
+        """
+        from ..io.recording import robot_name
+
+        if self._twin_obj is None or self.backend is None:
+            raise RuntimeError("Lab.scene_metadata() needs the twin: call start() first")
+        model = getattr(self.backend.robot, "model", None)
+        out: dict[str, Any] = {
+            "T_base_from_patient": np.linalg.inv(self._T).tolist(),
+            "burr_radius_m": float(self._twin_obj.burr_radius),
+        }
+        if model is not None:
+            out["robot_model"] = robot_name(model)
+        return out
+
     def _twin(self, anatomy: Any) -> Any:
         from ..twin import DigitalTwin
 
@@ -254,7 +273,8 @@ class Lab:
                 "registration", "from_robot", "this robot backend knows no registration: give a 4 x 4 matrix"
             )
         self._T = np.asarray(T, dtype=np.float64)
-        return DigitalTwin(anatomy, registration=self._T)
+        self._twin_obj = DigitalTwin(anatomy, registration=self._T)
+        return self._twin_obj
 
     def _build_loop(self, anatomy: Any, twin: Any, robot: Any, wrist: ForceSensor, drill: ForceSensor) -> ControlLoop:
         from ..controller import SituationalAwareController
@@ -305,8 +325,10 @@ class Lab:
                 "assist": c.run.assist,
                 "recovery": c.run.recovery,
                 "clock": "wall",
+                **self.scene_metadata(),
             }
-            self.recorder = BackgroundRecorder(SessionRecorder(c.recording, meta))
+            scene = _scene_options(anatomy, twin.burr_radius, model)  # recorded like simulate's
+            self.recorder = BackgroundRecorder(SessionRecorder(c.recording, meta, **scene))
         return ControlLoop(
             ctl,
             robot,
@@ -488,3 +510,17 @@ class Lab:
                 self.backend.close()
             if self._saved is not None:
                 self._saved.restore()
+
+
+def _scene_options(anatomy: Any, burr_radius_m: float, model: Any) -> dict[str, Any]:
+    """The recorder's scene: the anatomy, the drilled bone and the tool following the robot model's joints.
+
+    Without the view extra (scikit-image) only the robot model: the tool frame still follows the joints.
+    """
+    robot = model if callable(getattr(model, "tool_pose", None)) else None
+    try:
+        from ..view.drilled import scene_options
+
+        return scene_options(anatomy, burr_radius_m, robot=robot)
+    except ImportError:
+        return {"robot": robot}

@@ -38,8 +38,12 @@ def anatomy_of(metadata: dict[str, Any]) -> Any:
 
 
 def robot_of(metadata: dict[str, Any]) -> Any:
-    """The robot model a recording names in its ``"robot"`` metadata, when it is the bundled REMS (else None)."""
-    if str(metadata.get("robot", "")) != "rems":
+    """The robot model a recording names, when it is the bundled REMS (else None).
+
+    The name is the metadata's ``"robot_model"`` (a lab run's, whose ``"robot"`` is the backend
+    kind), else its ``"robot"`` (a simulated session's).
+    """
+    if str(metadata.get("robot_model", metadata.get("robot", ""))) != "rems":
         return None
     try:
         from ..admittance.kinematics import RobotModel

@@ -44,3 +44,41 @@ def test_simulate_view_port_in_use_fails_before_work(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and f"port {port}" in err[0]
     assert not out.exists()
+
+
+@pytest.mark.slow
+def test_run_view_feeds_the_view_and_records_the_scene(tmp_path, monkeypatch):
+    """``forcectl run --view`` on the simulated lab: the view gets the robot model and the registration,
+    every tick is offered to it, and the recording carries the tool and the drilled bone like simulate's."""
+    from pathlib import Path
+
+    import forcectl.view.live as live_mod
+    from forcectl.io.scene import ANATOMY_TOPIC, TOOL_TOPIC
+    from forcectl.view.replay import robot_of
+
+    started = {}
+    real_start = live_mod.start_live_view
+
+    def spy(*args, **kwargs):
+        started["live"] = real_start(*args, **kwargs)
+        return started["live"]
+
+    monkeypatch.setattr(live_mod, "start_live_view", spy)
+    out = tmp_path / "lab.mcap"
+    config = Path(__file__).resolve().parents[2] / "examples" / "lab-sim.yaml"
+    port = free_port()
+    args = ["run", "--config", str(config), "--recording", str(out), "--duration", "1.5", "--engage", "api"]
+    assert main([*args, "--view", "--view-port", str(port)]) == 0
+    view, _ = started["live"]
+    rec = read_recording(out)
+    assert view.n_fed > 0.9 * len(rec.ticks) > 0  # fed through the loop's queue (a few may be dropped)
+    assert view.robot is not None and robot_of(rec.metadata) is not None  # the shaft follows the joints
+    T = np.asarray(rec.metadata["T_base_from_patient"])
+    np.testing.assert_allclose(view._R_pb, T[:3, :3].T)  # the lab's registration reached the view
+    from mcap.reader import make_reader
+
+    with open(out, "rb") as fh:
+        counts = {}
+        for _, channel, _ in make_reader(fh).iter_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+    assert counts[TOOL_TOPIC] >= 20 and counts[ANATOMY_TOPIC] >= 1  # the tool at 30 Hz, the bone's tiles
