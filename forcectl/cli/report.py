@@ -47,7 +47,6 @@ def _faults(rec: Any) -> dict[str, int]:
 
 def run(o: Options, ns: argparse.Namespace) -> int:
     """Run the command with the resolved options (the JSON file is written atomically, never over an input)."""
-    paths: Sequence[str] = ns.recordings
     from ..metrics import compute_metrics, pool_metrics
     from ..report import render, session_table
 
@@ -55,12 +54,8 @@ def run(o: Options, ns: argparse.Namespace) -> int:
     refuse_output(o, "json", input_files(o, ns, "table"))
     check_out_dir(o)
     table = load_table(o["table"]) or StructureTable.default()
-    keep = list(table.names)
-    if o["structures"] is not None:
-        for n in o["structures"]:
-            table.index(n)  # ConfigError naming the unknown structure and the valid ones
-        keep = list(o["structures"])
-    recs = read_all(paths)
+    keep = _kept_structures(table, o["structures"])
+    recs = read_all(ns.recordings)
     chosen = _chosen_sessions(recs, o["session"])  # before any work: a typo is one line, no tables
     metrics = [
         compute_metrics(r, table, operating_column=o["operating_column"], label=Path(str(r.path)).stem) for r in recs
@@ -68,6 +63,43 @@ def run(o: Options, ns: argparse.Namespace) -> int:
     con = console(json_to_stdout=to_stdout)
     st = session_table(metrics)
     render(st[st.structure.isin(keep)], "Per session: share of drilling time above the safety limit, forces [N]", con)
+    groups, participants = _grouped(recs, metrics)
+    pooled = {c: pool_metrics(ms, label=c) for c, ms in groups.items()}
+    _render_pooled(keep, groups, participants, pooled, con)
+    _render_deadlines(recs, con)
+    if o["json"] is not None:
+        data = {
+            "sessions": {m.label: {**m.to_dict(), **_faults(r)} for r, m in zip(recs, metrics, strict=True)},
+            "participants": {
+                f"{who}/{cond}": pool_metrics(ms, label=f"{who}-{cond}").to_dict()
+                for (who, cond), ms in participants.items()
+            },
+            "pooled": {c: pm.to_dict() for c, pm in pooled.items()},
+        }
+        where = write_json(o["json"], data)
+        if not to_stdout:
+            con.print(f"wrote {where}")
+    if not o["no_figures"]:
+        _figures(Path(o["out_dir"]), recs, chosen, groups, table, con)
+    return 0
+
+
+def _kept_structures(table: StructureTable, wanted: Sequence[str] | None) -> list[str]:
+    """The structures of the tables: ``--structures`` (each checked against the table) or all."""
+    if wanted is None:
+        return list(table.names)
+    for n in wanted:
+        table.index(n)  # ConfigError naming the unknown structure and the valid ones
+    return list(wanted)
+
+
+_ORDER = {"without": 0, "with": 1, "recorded": 2}
+
+
+def _grouped(
+    recs: Sequence[Any], metrics: Sequence[Any]
+) -> tuple[dict[str, list[Any]], dict[tuple[str, str], list[Any]]]:
+    """The sessions' metrics by condition (without / with assistance / recorded) and by (participant, condition)."""
     groups: dict[str, list[Any]] = {}
     participants: dict[tuple[str, str], list[Any]] = {}
     for r, m in zip(recs, metrics, strict=True):
@@ -76,11 +108,23 @@ def run(o: Options, ns: argparse.Namespace) -> int:
         groups.setdefault(cond, []).append(m)
         who = str(r.metadata.get("participant") or r.metadata.get("surgeon") or "unknown")
         participants.setdefault((who, cond), []).append(m)
-    order = {"without": 0, "with": 1, "recorded": 2}
-    groups = dict(sorted(groups.items(), key=lambda kv: order[kv[0]]))
-    participants = dict(sorted(participants.items(), key=lambda kv: (kv[0][0], order[kv[0][1]])))
-    pooled = {c: pool_metrics(ms, label=c) for c, ms in groups.items()}
+    groups = dict(sorted(groups.items(), key=lambda kv: _ORDER[kv[0]]))
+    participants = dict(sorted(participants.items(), key=lambda kv: (kv[0][0], _ORDER[kv[0][1]])))
+    return groups, participants
+
+
+def _render_pooled(
+    keep: Sequence[str],
+    groups: dict[str, list[Any]],
+    participants: dict[tuple[str, str], list[Any]],
+    pooled: dict[str, Any],
+    con: Any,
+) -> None:
+    """The per-participant table and the pooled share of drilling time above the limit."""
     import pandas as pd
+
+    from ..metrics import pool_metrics
+    from ..report import render
 
     rows = []
     for (who, cond), ms in participants.items():
@@ -106,26 +150,18 @@ def run(o: Options, ns: argparse.Namespace) -> int:
             row[f"{c} ({len(groups[c])})"] = pm[n].time_above_limit
         rows.append(row)
     render(pd.DataFrame(rows), "Pooled share of drilling time above the safety limit", con)
-    from ..deadlines import deadline_summary  # tick periods, compute times and overruns (loop recordings)
+
+
+def _render_deadlines(recs: Sequence[Any], con: Any) -> None:
+    """Tick periods, compute times and overruns of the recordings that have them (loop recordings)."""
+    import pandas as pd
+
+    from ..deadlines import deadline_summary
+    from ..report import render
 
     timing = [s.row() for r in recs if (s := deadline_summary(r, label=Path(str(r.path)).stem)) is not None]
     if timing:
         render(pd.DataFrame(timing), "Deadlines: tick period, compute time, overruns and their times", con)
-    if o["json"] is not None:
-        data = {
-            "sessions": {m.label: {**m.to_dict(), **_faults(r)} for r, m in zip(recs, metrics, strict=True)},
-            "participants": {
-                f"{who}/{cond}": pool_metrics(ms, label=f"{who}-{cond}").to_dict()
-                for (who, cond), ms in participants.items()
-            },
-            "pooled": {c: pm.to_dict() for c, pm in pooled.items()},
-        }
-        where = write_json(o["json"], data)
-        if not to_stdout:
-            con.print(f"wrote {where}")
-    if not o["no_figures"]:
-        _figures(Path(o["out_dir"]), recs, chosen, groups, table, con)
-    return 0
 
 
 def _chosen_sessions(recs: Sequence[Any], wanted: Sequence[str] | None) -> list[Any]:
