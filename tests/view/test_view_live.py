@@ -82,3 +82,25 @@ def test_run_view_feeds_the_view_and_records_the_scene(tmp_path, monkeypatch):
         for _, channel, _ in make_reader(fh).iter_messages():
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
     assert counts[TOOL_TOPIC] >= 20 and counts[ANATOMY_TOPIC] >= 1  # the tool at 30 Hz, the bone's tiles
+
+
+def test_run_view_port_in_use_fails_before_the_robot_starts(tmp_path, capsys, monkeypatch):
+    from pathlib import Path
+
+    import forcectl.lab as lab_pkg
+
+    def no_lab(*args, **kwargs):
+        raise AssertionError("the lab was started although the view's port is taken")
+
+    monkeypatch.setattr(lab_pkg, "run_lab", no_lab)
+    config = Path(__file__).resolve().parents[2] / "examples" / "lab-sim.yaml"
+    out = tmp_path / "lab.mcap"
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        args = ["run", "--config", str(config), "--recording", str(out), "--view", "--view-port", str(port)]
+        assert main(args) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"port {port}" in err[0]
+    assert not out.exists()
