@@ -1,7 +1,7 @@
 """The sensor samples of a tick: status word, timestamp, NaN/Inf, saturation and freshness per sensor.
 
-The supervisor keeps one :data:`SENSOR` record per sensor in a table (a
-NumPy structured array, one row per sensor, in :class:`SensorTable`): the
+The supervisor keeps one :data:`SENSOR` record per sensor in a table (one
+row per sensor, stored as the records' bytes, in :class:`SensorTable`): the
 sensor's saturation levels and its freshness watchdog (a
 :data:`~forcectl.safety.freshness.WATCHDOG` record). The compiled
 :func:`tick_sample` checks one sample against its row and returns a sample
@@ -28,6 +28,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._jit import njit
+from .._records import record_bytes, records
 from ..errors import ConfigError, InputError
 from ._numeric import first_nonfinite
 from .freshness import WATCHDOG, StreamState, observe, reset_watchdog, start_watchdog, stream_state
@@ -159,12 +160,13 @@ def _tick_sample_at(
     error_mask: int,
     saturation_mask: int,
 ) -> int:
-    return tick_sample(table[slot], kind, wrench, t, seq, has_ts, ts, status, error_mask, saturation_mask)
+    row = table.view(SENSOR)[slot]
+    return tick_sample(row, kind, wrench, t, seq, has_ts, ts, status, error_mask, saturation_mask)
 
 
 @njit
 def observe_unseen(table: Any, t: float, seen: int) -> tuple[bool, bool]:
-    """Age every row of ``table`` whose bit is not set in ``seen``; (all fresh, any stale) over all rows."""
+    """Age every :data:`SENSOR` row of ``table`` whose bit is not set in ``seen``; (all fresh, any stale) over all rows."""
     fresh = True
     stale = False
     for r in range(table.shape[0]):
@@ -231,8 +233,9 @@ class SensorTable:
         self._stale, self._fault, self._fraction = stale_after_s, fault_after_s, saturation_fraction
         #: (error mask, saturation mask) of the status words.
         self.masks = masks
-        #: The kernels' table: one :data:`SENSOR` row per sensor (replaced by a longer one when a sensor is added).
-        self.table = np.zeros(0, dtype=SENSOR)
+        #: The kernels' table: the bytes of one :data:`SENSOR` row per sensor (``forcectl._records``:
+        #: a plain array types fast at a kernel call; replaced by a longer one when a sensor is added).
+        self.table = record_bytes(SENSOR, 0)
         #: The sensors by name, in table order.
         self.info: dict[str, SensorInfo] = {}
         self._by_slot: list[SensorInfo] = []
@@ -245,10 +248,11 @@ class SensorTable:
             if rng.size != 6 or not np.all(np.isfinite(rng)) or np.any(rng <= 0):
                 raise ConfigError(f"sensors.{name}.calibrated_range", calibrated_range, "expected 6 finite values > 0")
         levels = None if rng is None else (rng * self._fraction).tolist()
-        row = np.zeros(1, dtype=SENSOR)
-        row[0]["saturation"] = np.inf if levels is None else levels
-        reset_watchdog(row[0]["watchdog"], self._stale, self._fault)
-        self.table = np.concatenate([self.table, row])
+        raw = record_bytes(SENSOR, 1)
+        row = records(raw, SENSOR)[0]
+        row["saturation"] = np.inf if levels is None else levels
+        reset_watchdog(row["watchdog"], self._stale, self._fault)
+        self.table = np.concatenate([self.table, raw])
         info = SensorInfo(name, len(self.info), rng, levels)
         self.info[name] = info
         self._by_slot.append(info)
@@ -265,6 +269,10 @@ class SensorTable:
         except KeyError:
             raise ConfigError("sensor", name, f"unknown sensor; tracked: {list(self.info)}") from None
 
+    def rows(self) -> NDArray[np.void]:
+        """The table's :data:`SENSOR` rows (a view of :attr:`table`: writing it writes the state)."""
+        return records(self.table, SENSOR)
+
     def check_extra(self, t: float, smp: SampleInput) -> int:
         """A sample beyond the two the tick kernel takes: :func:`tick_sample` on its row; its code."""
         (slot, kind, seq, has_ts, ts, status), wrench, _refusal = smp
@@ -273,12 +281,12 @@ class SensorTable:
 
     def watchdog(self, name: str) -> Any:
         """The :data:`~forcectl.safety.freshness.WATCHDOG` record of a known sensor (a view of its row)."""
-        return self.table[self.info[name].slot]["watchdog"]
+        return self.rows()[self.info[name].slot]["watchdog"]
 
     def start(self, t: float) -> None:
         """Start every sensor's age clock at ``t`` [s] (engage)."""
         for info in self.info.values():
-            start_watchdog(self.table[info.slot]["watchdog"], t)
+            start_watchdog(self.rows()[info.slot]["watchdog"], t)
 
     # -- the tick's samples ----------------------------------------------------
     def inputs(self, samples: Any, faults: TickFaults) -> tuple[list[SampleInput], bool, bool]:
@@ -378,7 +386,7 @@ class SensorTable:
         """Stale streams as causes, lost ones as faults; returns the first stale one's reason ("" if none)."""
         hold = ""
         for name, info in self.info.items():
-            w = self.table[info.slot]["watchdog"]
+            w = self.rows()[info.slot]["watchdog"]
             st = stream_state(w)
             if st == StreamState.STALE:
                 why = f"{name} stale: no new sample for {float(w['age_s']) * 1e3:.3g} ms"

@@ -188,6 +188,8 @@ class SafetySupervisor(Engagement):
                 self._sensors.add(str(name), rng)
         self._spare = (np.zeros(nv), np.zeros(6), np.zeros(3))  # stand-ins for invalid inputs (never read)
         self._no_sample: SampleInput = (NO_SAMPLE, self._spare[1], None)
+        #: the command window of the checked tick (lower, upper) [unit/s], handed out by check()
+        self._window = (np.zeros(nv), np.zeros(nv))
         self._shape_q = (nv,)
         self._shapes_J = ((6, nv), (3, nv))
         self._state: SafetyState = "disengaged"
@@ -291,33 +293,27 @@ class SafetySupervisor(Engagement):
         s0 = given[0] if n else self._no_sample
         s1 = given[1] if n > 1 else self._no_sample
         spare = self._spare
-        out = (np.empty(nv), np.empty(6), np.empty(3), np.empty(nv), np.empty(nv))
+        latched = self.latch.latched
+        want_window = self._state == "engaged" and not latched
+        inputs = (spare[0] if qa is None else qa, spare[1] if fa is None else fa, spare[2] if ta is None else ta)
+        window = self._window
         code, force_norm = check_tick(
             t_f,
-            spare[0] if qa is None else qa,
-            spare[1] if fa is None else fa,
-            spare[2] if ta is None else ta,
-            valid,
-            *out,
-            self._state == "engaged" and not self.latch.latched,
+            (*inputs, valid, want_window),
+            (s0[0], s0[1], s1[0], s1[1], seen, freshness),
             self._S,
             table.table,
-            freshness,
-            s0[0],
-            s0[1],
-            s1[0],
-            s1[1],
-            seen,
+            window,
         )
         if code & _RARE or refused or extra or valid != ALL_INPUTS:
-            inputs = ((qa, errors[0]), (fa, errors[1]), (ta, errors[2]))
-            chk = self._report_check(t_f, code, force_norm, given, extra, inputs, out, distances)
+            checked = ((qa, errors[0]), (fa, errors[1]), (ta, errors[2]))
+            chk = self._report_check(t_f, code, force_norm, given, extra, checked, distances)
         else:
             dist = None if distances is None else self._distances(distances)
-            if code & CheckFlag.WINDOW and not self.latch.latched:  # engaged, nothing found: proceed
-                chk = TickCheck(t_f, True, out[0], out[1], out[2], dist, force_norm, out[3], out[4], False, None, "")
+            if code & CheckFlag.WINDOW and not self.latch.latched:  # engaged, nothing found (distances may trip)
+                chk = TickCheck(t_f, True, qa, fa, ta, dist, force_norm, window[0], window[1], False, None, "")
             else:
-                chk = self._decide(t_f, code, list(out[:3]), dist, force_norm, "", out)
+                chk = self._decide(t_f, code, [qa, fa, ta], dist, force_norm, "")
         self._chk = chk
         return chk
 
@@ -348,7 +344,6 @@ class SafetySupervisor(Engagement):
         given: list[SampleInput],
         extra: list[int],
         inputs: tuple[tuple[NDArray[np.float64] | None, tuple[str, Any] | None], ...],
-        out: tuple[NDArray[np.float64], ...],
         distances: Any,
     ) -> TickCheck:
         """The rare path of :meth:`check`: report what was found, in the order of the checks; the decision."""
@@ -356,11 +351,11 @@ class SafetySupervisor(Engagement):
         if given and (code & CheckFlag.SAMPLE or extra or any(smp[2] is not None for smp in given)):
             self._report_samples(given, extra)
         hold_reason = self._sensors.report_freshness(faults) if code & CheckFlag.NOT_FRESH else ""
-        vals = self._report_inputs(code, inputs, out)
+        vals = self._report_inputs(code, inputs)
         dist = None if distances is None else self._distances(distances)
         if code & REPORTED:
-            report_findings(code, force_norm, self._S[0]["checks"], out[0], self.limits, self.params, faults)
-        return self._decide(t, code, vals, dist, force_norm, hold_reason, out)
+            report_findings(code, force_norm, self._S[0]["checks"], vals[0], self.limits, self.params, faults)
+        return self._decide(t, code, vals, dist, force_norm, hold_reason)
 
     def _report_samples(self, given: list[SampleInput], extra: list[int]) -> None:
         """Report what the sample checks found, in the order of the samples."""
@@ -372,9 +367,8 @@ class SafetySupervisor(Engagement):
         self,
         code: int,
         inputs: tuple[tuple[NDArray[np.float64] | None, tuple[str, Any] | None], ...],
-        out: tuple[NDArray[np.float64], ...],
     ) -> list[NDArray[np.float64] | None]:
-        """q, F_H, F_T: the tick's copies, or None when reported (wrong shape, NaN / Inf)."""
+        """q, F_H, F_T as checked, or None when reported (wrong shape, NaN / Inf)."""
         vals: list[NDArray[np.float64] | None] = [None, None, None]
         bad = (CheckFlag.Q_BAD, CheckFlag.F_H_BAD, CheckFlag.F_T_BAD)
         for k, signal in enumerate(("q", "F_H", "F_T")):
@@ -385,7 +379,7 @@ class SafetySupervisor(Engagement):
                 i = int(self._S[0]["checks"][f"{signal}_bad"])
                 self._faults.bad(signal, "non-finite element", i, float(x[i]))
             else:
-                vals[k] = out[k]
+                vals[k] = x
         return vals
 
     def _distances(self, distances: Any) -> NDArray[np.float64] | None:
@@ -413,7 +407,6 @@ class SafetySupervisor(Engagement):
         dist: NDArray[np.float64] | None,
         force_norm: float,
         hold_reason: str,
-        out: tuple[NDArray[np.float64], ...],
     ) -> TickCheck:
         """The tick's :class:`TickCheck`: proceed, or why not."""
         qv, fh, ft = vals
@@ -428,7 +421,8 @@ class SafetySupervisor(Engagement):
             return TickCheck(t, False, qv, fh, ft, dist, force_norm, None, None, True, None, hold_reason)
         if qv is None or not code & CheckFlag.WINDOW:  # unreachable: an invalid q latches a fault
             return TickCheck(t, False, qv, fh, ft, dist, force_norm, None, None, hold, None, "q invalid")
-        return TickCheck(t, True, qv, fh, ft, dist, force_norm, out[3], out[4], False, None, "")
+        window = self._window
+        return TickCheck(t, True, qv, fh, ft, dist, force_norm, window[0], window[1], False, None, "")
 
     def finish(
         self,

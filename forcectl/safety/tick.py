@@ -41,16 +41,19 @@ from ..errors import SafetyFault
 from ._numeric import first_nonfinite, hypot3
 from .command import command_dtype
 from .force_monitor import FORCE_MONITOR, force_update
-from .limiter import limits_dtype, window
+from .limiter import limits_dtype
+from .limiter import window as window_of
 from .params import SafetyLimits, SafetyParams
 from .reports import TickFaults
-from .sensors import PROBLEM_BITS, observe_unseen, tick_sample
+from .sensors import PROBLEM_BITS, SENSOR, SampleArgs, observe_unseen, tick_sample
 
 __all__ = [
     "TICK_CHECKS",
     "CheckFlag",
     "InputBit",
     "TickCheck",
+    "TickInputs",
+    "TickSamples",
     "check_tick",
     "report_findings",
     "tick_state_dtype",
@@ -127,6 +130,13 @@ class InputBit(IntEnum):
 
 
 ALL_INPUTS = InputBit.Q | InputBit.F_H | InputBit.F_T
+
+#: What :func:`check_tick` takes as the tick's inputs: (q (nv,) [unit], F_H (6,) [N, N*m],
+#: F_T (3,) [N], the :class:`InputBit` bits of the valid ones, the tick may proceed).
+TickInputs = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], int, bool]
+#: ... and as its samples: (sample0, wrench0, sample1, wrench1, rows seen, check freshness);
+#: each sample a :data:`~forcectl.safety.sensors.SampleArgs`.
+TickSamples = tuple[SampleArgs, NDArray[np.float64], SampleArgs, NDArray[np.float64], int, bool]
 #: findings that latch a fault: the window is not computed on such a tick
 _FAULTS = (
     CheckFlag.Q_BAD
@@ -149,10 +159,14 @@ class TickCheck(NamedTuple):
     Attributes:
         t: Tick time [s].
         proceed: Inputs valid, engaged, not faulted, data fresh: compute the admittance.
-        q, F_H, F_T, distances: The validated inputs (None when invalid or not given).
+        q, F_H, F_T: The validated inputs (None when invalid): float64 arrays of
+            their shapes as checked (the caller's own arrays when they were
+            such; the supervisor keeps its own copy for the command).
+        distances: The validated distances, a private copy (None when invalid or not given).
         force_norm: |F_T| [N] (nan when F_T is invalid).
-        dq_lower, dq_upper: The per-joint command window for the QP (None unless proceeding),
-            this tick's own arrays (the supervisor limits with its own copy).
+        dq_lower, dq_upper: The per-joint command window for the QP (None unless
+            proceeding): the supervisor's window arrays, overwritten by the next
+            check (copy them to keep them; the supervisor limits with its own copy).
         hold: A sensor is stale: zero admittance velocity this tick (not latched).
         fault: The latched fault, if any.
         reason: Why not proceeding ("" when proceeding).
@@ -200,9 +214,8 @@ def _debounce(count: int, ticks: int, over: bool, over_bit: int, trip_bit: int) 
 
 
 @njit
-def _copy(src: NDArray[np.float64], out: NDArray[np.float64], keep: NDArray[np.float64]) -> None:
+def _keep(src: NDArray[np.float64], keep: NDArray[np.float64]) -> None:
     for i in range(src.shape[0]):
-        out[i] = src[i]
         keep[i] = src[i]
 
 
@@ -217,18 +230,9 @@ def _one_sample(
 
 
 @njit
-def _samples(
-    ck: Any,
-    sensors: Any,
-    t: float,
-    freshness: bool,
-    sample0: tuple[int, int, int, bool, float, int],
-    wrench0: NDArray[np.float64],
-    sample1: tuple[int, int, int, bool, float, int],
-    wrench1: NDArray[np.float64],
-    seen: int,
-) -> int:
+def _samples(ck: Any, sensors: Any, t: float, samples: Any) -> int:
     """Step 1 of :func:`check_tick`: the two samples, then the freshness of every sensor."""
+    sample0, wrench0, sample1, wrench1, seen, freshness = samples
     code = 0
     if sample0[0] >= 0:
         c = _one_sample(ck, sensors, t, 0, sample0, wrench0)
@@ -297,57 +301,38 @@ def _ranges(s: Any, t: float, valid: int, code: int) -> tuple[int, float]:
 
 
 @njit
-def check_tick(
-    t: float,
-    q: NDArray[np.float64],
-    F_H: NDArray[np.float64],
-    F_T: NDArray[np.float64],
-    valid: int,
-    out_q: NDArray[np.float64],
-    out_F_H: NDArray[np.float64],
-    out_F_T: NDArray[np.float64],
-    out_lo: NDArray[np.float64],
-    out_hi: NDArray[np.float64],
-    want_window: bool,
-    S: Any,
-    sensors: Any,
-    freshness: bool,
-    sample0: tuple[int, int, int, bool, float, int],
-    wrench0: NDArray[np.float64],
-    sample1: tuple[int, int, int, bool, float, int],
-    wrench1: NDArray[np.float64],
-    seen: int,
-) -> tuple[int, float]:
+def check_tick(t: float, inputs: Any, samples: Any, S: Any, sensors: Any, window: Any) -> tuple[int, float]:
     """The numeric part of ``SafetySupervisor.check`` (see the module docstring).
 
     Args:
         t: Tick time [s] (finite).
-        q: Joint positions, float64 (nv,) [unit] (read when ``valid`` has :attr:`InputBit.Q`).
-        F_H: Hand wrench, float64 (6,) [N, N*m] (with :attr:`InputBit.F_H`).
-        F_T: Tissue force, float64 (3,) [N] (with :attr:`InputBit.F_T`).
-        valid: :class:`InputBit` bits of the inputs of the right shape.
-        out_q: Receives q when finite (the tick's own copy).
-        out_F_H: Receives F_H when finite.
-        out_F_T: Receives F_T when finite.
-        out_lo: Receives the command window's lower bounds [unit/s] when it is computed.
-        out_hi: ... its upper bounds [unit/s].
-        want_window: The tick may proceed as far as the caller knows (engaged, no fault latched).
-        S: The supervisor's tick record (1-element :func:`tick_state_dtype` array).
-        sensors: The sensor table (:data:`~forcectl.safety.sensors.SENSOR` rows).
-        freshness: Check every sensor's freshness (the tick has sensor information).
-        sample0: (row, :class:`~forcectl.safety.sensors.SampleKind`, seq, has
-            timestamp, timestamp [s], status) of the first sample (row -1: none).
-        wrench0: Its (6,) reading [N, N*m].
-        sample1: The second sample, as ``sample0``.
-        wrench1: Its (6,) reading.
-        seen: Bits of the rows whose samples the caller checked already (more than two samples).
+        inputs: The tick's inputs, a :data:`TickInputs` tuple ``(q, F_H, F_T,
+            valid, want_window)``: joint positions float64 (nv,) [unit], hand
+            wrench (6,) [N, N*m], tissue force (3,) [N] (each read only when
+            ``valid``, the :class:`InputBit` bits of the inputs of the right
+            shape, has its bit), and whether the tick may proceed as far as the
+            caller knows (engaged, no fault latched).
+        samples: The tick's sensor samples, a :data:`TickSamples` tuple
+            ``(sample0, wrench0, sample1, wrench1, seen, freshness)``: each
+            sample a :data:`~forcectl.safety.sensors.SampleArgs` (row -1:
+            none) with its (6,) reading [N, N*m]; ``seen`` the bits of the rows
+            whose samples the caller checked already (more than two samples);
+            ``freshness``: check every sensor's freshness (the tick has sensor
+            information).
+        S: The supervisor's tick record (1-element :func:`tick_state_dtype` array);
+            the finite inputs are kept in its ``command`` record.
+        sensors: The sensor table: the bytes of its :data:`~forcectl.safety.sensors.SENSOR`
+            rows (:attr:`~forcectl.safety.sensors.SensorTable.table`).
+        window: ``(lower, upper)`` float64 (nv,) arrays that receive the command
+            window [unit/s] when it is computed.
 
     Returns:
         (:class:`CheckFlag` bits, |F_T| [N] or nan).
     """
+    q, F_H, F_T, valid, want_window = inputs
     s = S[0]
     ck, cmd = s["checks"], s["command"]
-    code = _samples(ck, sensors, t, freshness, sample0, wrench0, sample1, wrench1, seen)
+    code = _samples(ck, sensors.view(SENSOR), t, samples)
     cmd["t"] = t
     ok = 0
     if valid & InputBit.Q:
@@ -357,7 +342,7 @@ def check_tick(
             ck["q_bad"] = i
         else:
             ok |= InputBit.Q
-            _copy(q, out_q, cmd["q"])
+            _keep(q, cmd["q"])
     if valid & InputBit.F_H:
         i = first_nonfinite(F_H)
         if i >= 0:
@@ -365,7 +350,7 @@ def check_tick(
             ck["F_H_bad"] = i
         else:
             ok |= InputBit.F_H
-            _copy(F_H, out_F_H, cmd["F_H"])
+            _keep(F_H, cmd["F_H"])
     if valid & InputBit.F_T:
         i = first_nonfinite(F_T)
         if i >= 0:
@@ -373,12 +358,13 @@ def check_tick(
             ck["F_T_bad"] = i
         else:
             ok |= InputBit.F_T
-            _copy(F_T, out_F_T, cmd["F_T"])
+            _keep(F_T, cmd["F_T"])
     code, force_norm = _ranges(s, t, ok, code)
     if want_window and ok & InputBit.Q and not code & (_FAULTS | CheckFlag.HOLD):
-        cmd["window_flags"] = window(s["limits"], cmd["q"], cmd["dq_prev"], cmd["lo"], cmd["hi"])
+        cmd["window_flags"] = window_of(s["limits"], cmd["q"], cmd["dq_prev"], cmd["lo"], cmd["hi"])
         code |= CheckFlag.WINDOW
         lo, hi = cmd["lo"], cmd["hi"]
+        out_lo, out_hi = window
         for j in range(lo.shape[0]):
             out_lo[j] = lo[j]
             out_hi[j] = hi[j]
