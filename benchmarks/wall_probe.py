@@ -142,6 +142,25 @@ def _late_ticks(t0: float) -> None:
         print(f"  t={a - t0:8.3f} s period {per[i] * 1e3:6.2f} ms: " + "; ".join(over))
 
 
+def _slow_ticks() -> None:
+    """How many ticks over 1 ms overlapped each other phase (the writer thread's, the GC's)."""
+    ticks = np.array(_SPANS["tick (whole)"])
+    if ticks.size == 0:
+        return
+    slow = ticks[(ticks[:, 1] - ticks[:, 0]) > 1e-3]
+    print(f"\nticks > 1 ms: {len(slow)} of {len(ticks)}; of them overlapping:")
+    for k, v in sorted(_SPANS.items()):
+        if (
+            k in ("tick (whole)", "controller.step", "tick events", "robot.read_state", "robot.command", "operator")
+            or k.startswith("pacer")
+            or not v
+        ):
+            continue
+        arr = np.array(v)
+        n = sum(bool(((arr[:, 1] > a) & (arr[:, 0] < b)).any()) for a, b in slow)
+        print(f"  {k:34s} {n:6d}")
+
+
 def main() -> None:
     seconds = float(sys.argv[1]) if len(sys.argv) > 1 else 30.0
     priority = sys.argv[2] if len(sys.argv) > 2 else "fifo"
@@ -157,7 +176,12 @@ def main() -> None:
                 "robot": robot,
                 "sensors": {"wrist": {"kind": "simulated"}, "drill": {"kind": "simulated"}},
                 "recording": str(Path(tmp) / "probe.mcap"),
-                "control": {"engage": "deadman", "duration_s": seconds, "priority": priority},
+                "control": {
+                    "engage": "deadman",
+                    "duration_s": seconds,
+                    "priority": priority,
+                    "startup_timeout_s": 30.0,
+                },
             }
         )
         hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(busy)]
@@ -179,6 +203,7 @@ def main() -> None:
                 h.wait()
         print(f"{res}; load {os.getloadavg()[0]:.2f}; gc thresholds {gc.get_threshold()}")
         _table(t0)
+        _slow_ticks()
         _late_ticks(t0)
 
 

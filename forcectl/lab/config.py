@@ -21,6 +21,8 @@
       cpu: null                                  # pin the control thread to this CPU
       assist: true
       recovery: true
+      pacing: sleep                              # sleep | spin | guard (see forcectl.lab.pacing)
+      spin_s: 0.0003                             # pacing sleep / guard: spin this long before each deadline
 
 Every error is a :class:`~forcectl.errors.ConfigError` naming the field and the file.
 """
@@ -54,6 +56,7 @@ _TOP = {
 }
 _ENGAGE = ("api", "key", "deadman")
 _PRIORITY = ("fifo", "nice", "none")
+_PACING = ("sleep", "spin", "guard")
 
 
 @dataclass(frozen=True)
@@ -78,6 +81,7 @@ class RunOptions:
     cpu: int | None = None
     assist: bool = True
     recovery: bool = True
+    pacing: str = "sleep"
     spin_s: float = 0.3e-3
 
 
@@ -143,16 +147,27 @@ def _run_options(data: Any, src: str) -> RunOptions:
     cpu = data.get("cpu")
     if cpu is not None and (isinstance(cpu, bool) or not isinstance(cpu, int) or cpu < 0):
         raise ConfigError("control.cpu", cpu, "expected a CPU index >= 0 or null", src)
+    priority = _choice(data, "priority", "fifo", _PRIORITY, src)
+    pacing = _choice(data, "pacing", "sleep", _PACING, src)
+    if pacing == "spin" and priority == "fifo":
+        raise ConfigError(
+            "control.pacing",
+            pacing,
+            "a whole-period spin at SCHED_FIFO meets the kernel's real-time throttling (the thread is stopped "
+            "for about 50 ms every second); use priority: nice or none with spin, or pacing: guard",
+            src,
+        )
     return RunOptions(
         rate_hz=_positive(data, "rate_hz", 500.0, src),
         engage=_choice(data, "engage", "deadman", _ENGAGE, src),
         duration_s=_positive(data, "duration_s", None, src, allow_none=True),  # type: ignore[arg-type]
         tare_s=_positive(data, "tare_s", 0.1, src),
         startup_timeout_s=_positive(data, "startup_timeout_s", 2.0, src),
-        priority=_choice(data, "priority", "fifo", _PRIORITY, src),
+        priority=priority,
         cpu=cpu,
         assist=_flag(data, "assist", True, src),
         recovery=_flag(data, "recovery", True, src),
+        pacing=pacing,
         spin_s=_positive(data, "spin_s", 0.3e-3, src),
     )
 

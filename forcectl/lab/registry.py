@@ -63,6 +63,8 @@ class RobotBackend:
         close: Called at shutdown after the robot is stopped, or None.
         after_tick: Called after every tick with the loop and its LoopTick (a simulated
             operator's hands: withdrawal and reset after a fault), or None.
+        before_tick: Called before every paced tick with the loop (a robot-side watchdog's
+            trip latched as the loop's fault before the tick computes), or None.
         sensors: Per sensor role, a factory ``(options, where) -> ForceSensor`` of the sensors
             a simulator samples itself; the runner uses it for ``kind: simulated``.
     """
@@ -77,6 +79,7 @@ class RobotBackend:
     start: Callable[[], None] | None = None
     close: Callable[[], None] | None = None
     after_tick: Callable[[Any, Any], None] | None = None
+    before_tick: Callable[[Any], None] | None = None
     sensors: Mapping[str, Callable[[Mapping[str, Any], str], Any]] = field(default_factory=dict)
 
 

@@ -8,8 +8,9 @@ Sequence (:class:`Lab`):
    with the robot commanded still (``control.tare_s`` of samples), the twin, the
    controller (with the fault-recovery mode) and the :class:`~forcectl.loop.ControlLoop`.
 2. :meth:`Lab.run`: ask for real-time priority / a CPU (granted or not, said in
-   one line), then pace the loop at ``control.rate_hz`` on the wall clock (sleep,
-   then spin the last ``control.spin_s``). Nothing moves before the operator
+   one line), then pace the loop at ``control.rate_hz`` on the wall clock
+   (``control.pacing``, see :mod:`forcectl.lab.pacing`: sleep, then spin the last
+   ``control.spin_s``; spin the whole period; or sleep with every CPU kept awake). Nothing moves before the operator
    engages: :meth:`Lab.engage` (API), Enter on the terminal (``engage: key``;
    ``r`` + Enter resets a fault, ``d`` + Enter disengages, ``t`` + Enter
    re-tares, ``s`` [role] + Enter resets the sensors: :meth:`Lab.retare`,
@@ -42,7 +43,7 @@ from ..hal.base import Clock, ForceSensor, WallClock, WrenchSample
 from ..loop import ControlLoop
 from .actions import MaintenanceActions
 from .config import LabConfig
-from .pacing import Pacer, SavedPriority, request_priority
+from .pacing import KeepAwake, Pacer, SavedPriority, helper_thread_policy, request_priority
 from .registry import ROBOT_BACKENDS, SENSOR_BACKENDS, RobotBackend, resolve_factory
 from .warmup import warm_up_controller
 from .writer import BackgroundRecorder
@@ -64,6 +65,7 @@ class LabResult:
         priority: What the priority request got (one line).
         recording: The recording's path, or None.
         stopped_by: "signal", "duration", "api" or the error's text.
+        pacing: The pacing mode and, for ``guard``, what the keep-awake processes got (one line).
     """
 
     ticks: int
@@ -73,6 +75,7 @@ class LabResult:
     priority: str
     recording: str | None
     stopped_by: str
+    pacing: str = ""
 
 
 def _interactive() -> bool:
@@ -120,6 +123,9 @@ class Lab:
         self._anatomy_obj: Any = None
         #: What the priority request got (one line; "" before :meth:`start`).
         self.priority = ""
+        self._guard: KeepAwake | None = None
+        #: The pacing mode, and what its keep-awake processes got (one line; "" before :meth:`start`).
+        self.pacing = ""
 
     # -- operator actions (thread-safe) ------------------------------------------------------
     def engage(self) -> None:
@@ -202,8 +208,9 @@ class Lab:
             )
         self._anatomy_obj = anatomy
         twin = self._twin(anatomy)  # the slow part (the twin's fields) before any real-time thread
-        # the priority before the threads start: the sensor and simulator threads inherit it
         self._saved = SavedPriority()
+        self.pacing = self._start_pacing()  # before the priority: the processes it starts never run real-time
+        # the priority before the threads start: the sensor and simulator threads inherit it
         self.priority = request_priority(c.run.priority, c.run.cpu)
         wrist = self._sensor(c.wrist, "wrist")
         drill = self._sensor(c.drill, "drill")
@@ -212,11 +219,23 @@ class Lab:
             self.loop, {"wrist": wrist, "drill": drill}, tare_s=c.run.tare_s, timeout_s=c.run.startup_timeout_s
         )
         self.loop.event("priority", self.priority)
+        self.loop.event("pacing", self.pacing)
         if backend.start is not None:
             backend.start()
         self._first_samples(wrist, drill)
         self._tare(wrist, drill)
         self._warm_up()
+
+    def _start_pacing(self) -> str:
+        """``control.pacing`` in one line; for ``guard`` the keep-awake processes are started here."""
+        mode = self.config.run.pacing
+        if mode == "spin":
+            return "spin: the control thread busy-waits the whole period (one core at 100 %)"
+        if mode == "sleep":
+            return f"sleep: sleep, then spin the last {self.config.run.spin_s * 1e3:g} ms of each period"
+        cpus = self._saved.cpus if self._saved is not None and self._saved.policy >= 0 else None
+        self._guard = KeepAwake(set(cpus) if cpus is not None else None)
+        return f"guard: sleep + spin {self.config.run.spin_s * 1e3:g} ms; {self._guard.start()}"
 
     def _warm_up(self) -> None:
         """Load every kernel before the first paced tick (the robot is never commanded to move).
@@ -390,6 +409,7 @@ class Lab:
                     loop.event("engage_refused", str(exc))
 
     def _keys(self) -> None:
+        helper_thread_policy()
         src = self._key_input if self._key_input is not None else sys.stdin
         for line in src:
             key = line.strip().lower()
@@ -420,7 +440,8 @@ class Lab:
             threading.Thread(target=self._keys, name="forcectl-keys", daemon=True).start()
         gc.collect()
         gc.freeze()  # the set-up's objects out of the collector's sight: a full collection scans only the run's
-        pacer = Pacer(c.rate_hz, spin_s=c.spin_s, now=self.clock.now)
+        pacer = Pacer(c.rate_hz, spin_s=c.spin_s, now=self.clock.now, spin_whole=c.pacing == "spin")
+        before = self.backend.before_tick if self.backend is not None else None
         after = self.backend.after_tick if self.backend is not None else None
         kick = self.recorder.kick if self.recorder is not None else None
         actions = self.actions
@@ -433,6 +454,8 @@ class Lab:
                     self.request_stop("duration")
                     break
                 self._operator(loop)
+                if before is not None:
+                    before(loop)
                 tick = loop.tick(scheduled=pacer.deadline)
                 if after is not None:
                     after(loop, tick)
@@ -459,6 +482,7 @@ class Lab:
             self.priority,
             self.config.recording,
             self._stopped_by,
+            self.pacing,
         )
 
     def shutdown(self) -> None:
@@ -486,5 +510,7 @@ class Lab:
                     close()
             if self.backend is not None and self.backend.close is not None:
                 self.backend.close()
+            if self._guard is not None:
+                self._guard.stop()
             if self._saved is not None:
                 self._saved.restore()

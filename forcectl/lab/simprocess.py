@@ -10,7 +10,8 @@ at 1 kHz on the wall clock in one thread; it shares nothing with the control
 process but two records in shared memory and a pipe:
 
 * the *command* record (written by the control process): the newest joint
-  velocity command and its time;
+  velocity command, its time and the timestamp of the oldest of the two sensor
+  samples it was computed from (``data_t``: see the watchdog below);
 * the *state* record (written by the simulator after every physics step): the
   measured joint state, the newest delivered sample of each sensor (its own
   timestamp, sequence number and status), the true wrench at each sensor (for a
@@ -28,6 +29,16 @@ sequence lock relies on the stores of one process becoming visible to the other
 in program order (x86-64's memory model; on weaker memory models a torn record
 is possible, caught by the retry only when the sequence number itself is seen late).
 
+The robot side's watchdog (:class:`CommandWatchdog`, in the simulator process):
+a moving command computed from a sample older than the safety layer's stale-data
+deadline (``fault_after_s``, 20 ms) is not executed: at the physics step where the
+command's data passes the deadline the simulated robot gets zero velocity and the
+drill goes off, whether or not the control loop ticks on time. The trip (its
+time, the data's age, the sensor) goes into the state record; the control
+process latches it as the stale-data fault before its next tick
+(:meth:`SimulatorProcess.before_tick`). A real robot's controller has the same
+rule when it stops on a command that is not renewed in time.
+
 The simulated surgeon's deadman and fault handling
 (:class:`~forcectl.lab.hand.SimulatedOperator`) run in the control process
 after every tick and send the hand's grab / withdrawal to the simulator.
@@ -35,6 +46,7 @@ after every tick and send the hand's grab / withdrawal to the simulator.
 
 from __future__ import annotations
 
+import gc
 import math
 import multiprocessing as mp
 import os
@@ -53,7 +65,7 @@ from ..errors import ForceCtlError
 from ..hal.base import ForceSensor, JointState, Robot, WallClock, WrenchSample
 from .hand import SimulatedOperator
 
-__all__ = ["ProcessRobot", "ProcessSensor", "SimulatorProcess"]
+__all__ = ["CommandWatchdog", "ProcessRobot", "ProcessSensor", "SimulatorProcess"]
 
 ROLES = ("wrist", "drill")
 _PHYSICS_DT = 1e-3
@@ -77,9 +89,13 @@ def _layouts(nq: int, nv: int) -> tuple[np.dtype, np.dtype]:
             ("steps", "i8"),
             ("behind", "i8"),  # times the physics fell 20 steps behind and jumped
             ("step_max_s", "f8"),
+            ("wd_trips", "i8"),  # the robot-side watchdog's trips so far
+            ("wd_t", "f8"),  # the newest trip's time [s]
+            ("wd_age_s", "f8"),  # the command's data age at that trip [s]
+            ("wd_role", "i8"),  # the sensor (ROLES index) whose sample was the oldest
         ]
     )
-    cmd = np.dtype([("seq", "i8"), ("t", "f8"), ("dq", "f8", (nv,))])
+    cmd = np.dtype([("seq", "i8"), ("t", "f8"), ("dq", "f8", (nv,)), ("data_t", "f8"), ("data_role", "i8")])
     return state, cmd
 
 
@@ -112,6 +128,38 @@ class _SeqRecord:
         return self._last
 
 
+class CommandWatchdog:
+    """The robot side's stale-data rule: no motion on a command computed from data older than ``limit_s``.
+
+    Args:
+        limit_s: The deadline [s] (the safety layer's ``fault_after_s``; inf: off until set).
+    """
+
+    def __init__(self, limit_s: float = math.inf):
+        self.limit_s = float(limit_s)
+        #: Trips so far.
+        self.trips = 0
+        self._held = -1
+
+    def check(self, t: float, seq: int, data_t: float, dq: NDArray[np.float64]) -> float | None:
+        """The data's age [s] if command ``seq`` must stop now (once per command), else None.
+
+        Args:
+            t: The physics step's time [s].
+            seq: The command's sequence number.
+            data_t: Timestamp of the oldest sample the command was computed from [s] (nan: unknown).
+            dq: The command [rad/s or m/s] (a zero command never trips).
+        """
+        if seq == self._held or not math.isfinite(data_t) or not np.any(dq):
+            return None
+        age = t - data_t
+        if age > self.limit_s + 1e-9:
+            self._held = seq
+            self.trips += 1
+            return age
+        return None
+
+
 class ProcessRobot(Robot):
     """The simulated REMS seen from the control process: commands into shared memory, states out of it."""
 
@@ -132,11 +180,14 @@ class ProcessRobot(Robot):
         return self._js
 
     def _apply_velocity(self, dq: NDArray[np.float64], t: float) -> None:
+        data_t, role = self._sim.data_time()
         c = self._sim.cmd
         c.begin()
         a = c.a
         a["t"] = t
         a["dq"][0] = dq
+        a["data_t"] = data_t
+        a["data_role"] = role
         c.end()
 
     def _halt(self) -> None:
@@ -162,6 +213,11 @@ class ProcessSensor(ForceSensor):
         self._latest: WrenchSample | None = None
         self._seq = -1
         self._tared = False
+
+    @property
+    def sample_t(self) -> float:
+        """Timestamp of the newest sample :meth:`latest` returned [s] (nan before the first)."""
+        return math.nan if self._latest is None else self._latest.t
 
     def latest(self) -> WrenchSample | None:
         """The newest delivered sample (own timestamp), or None before the first."""
@@ -219,6 +275,9 @@ class SimulatorProcess:
         self._lock = threading.Lock()
         self._closed = False
         self._hand = (False, False)
+        self._sensors: dict[int, ProcessSensor] = {}
+        self._wd_trips = 0
+        self._wd_armed = False
         #: The child's timing report after :meth:`close` (physics step percentiles, counters), or {}.
         self.report: dict[str, Any] = {}
         #: The child's error text, if it failed.
@@ -285,7 +344,42 @@ class SimulatorProcess:
     def sensor(self, role: str, options: Mapping[str, Any]) -> ProcessSensor:
         """Set up the sensor model of ``role`` in the simulator (options: seed, rate_hz, latency_s)."""
         self.send("sensor", role, dict(options))
-        return ProcessSensor(self, role, self._expect("sensor", 60.0))
+        sensor = ProcessSensor(self, role, self._expect("sensor", 60.0))
+        self._sensors[ROLES.index(role)] = sensor
+        return sensor
+
+    def data_time(self) -> tuple[float, int]:
+        """The oldest of the sensors' newest samples as the control loop last read them: (timestamp [s], role index).
+
+        (nan, -1) while a sensor has delivered nothing.
+        """
+        times = [(s.sample_t, i) for i, s in self._sensors.items()]
+        if not times or any(not math.isfinite(t) for t, _ in times):
+            return math.nan, -1
+        return min(times)
+
+    def before_tick(self, loop: Any) -> None:
+        """The robot-side watchdog: its deadline set from the loop's safety layer; a new trip latched as the fault."""
+        if not self._wd_armed:
+            self._wd_armed = True
+            self.send("watchdog", float(loop.safety.params.fault_after_s))
+        a = self.state.a
+        if int(a["wd_trips"][0]) == self._wd_trips:  # one aligned 8-byte read: no lock needed
+            return
+        r = self.state.read()
+        self._wd_trips = int(r["wd_trips"])
+        role = int(r["wd_role"])
+        sensor = self._sensors.get(role)
+        name = sensor.name if sensor is not None else ROLES[role] if 0 <= role < len(ROLES) else "sensors"
+        age = float(r["wd_age_s"])
+        loop.safety.trip(
+            name,
+            f"no new sample within the fault deadline: the robot's watchdog stopped it at a data age of "
+            f"{age * 1e3:.3g} ms (the control loop's next command was late)",
+            value=age,
+            limit=float(loop.safety.params.fault_after_s),
+            t=float(r["wd_t"]),
+        )
 
     def start(self) -> None:
         """Start the physics (1 kHz) at the calling thread's real-time policy, off its CPU when it is pinned to one.
@@ -366,6 +460,7 @@ class _Child:
         self.lab = SimulatedLab(anatomy, self.clock, **options)
         self.sensors: list[Any] = [None, None]
         self.cmd_seq = 0
+        self.watchdog = CommandWatchdog()
         self.started = False
         self.quit = False
         self.durations = np.zeros(_N_DURATIONS)
@@ -395,6 +490,8 @@ class _Child:
             self.add_sensor(str(args[0]), args[1])
         elif kind == "start":
             self.start(str(args[0]), args[1])
+        elif kind == "watchdog":
+            self.watchdog.limit_s = float(args[0])
         elif kind == "quit":
             self.quit = True
 
@@ -418,6 +515,8 @@ class _Child:
                 got += f"; off CPU {avoid_cpu}"
             except (AttributeError, OSError):
                 pass
+        gc.collect()
+        gc.freeze()  # the set-up's objects out of the collector's sight: a full collection scans only the run's
         self.t = self.clock.now()
         self.started = True
         self.conn.send(("started", got))
@@ -448,9 +547,19 @@ class _Child:
     def step(self, t: float) -> None:
         lab = self.lab
         c = self.cmd.read()
-        if int(c["seq"]) != self.cmd_seq:
-            self.cmd_seq = int(c["seq"])
+        seq = int(c["seq"])
+        if seq != self.cmd_seq:
+            self.cmd_seq = seq
             lab.sim.command_velocity(c["dq"].copy(), float(c["t"]))
+        age = self.watchdog.check(t, seq, float(c["data_t"]), c["dq"])
+        if age is not None:  # the command's data passed the deadline: stop, drill off, said to the loop
+            lab.sim.command_velocity(np.zeros(lab.sim.nv), t)
+            lab.set_enabled(False)
+            a = self.state.a  # the count last: the control process reads it first (stores stay in order on x86-64)
+            a["wd_t"] = t
+            a["wd_age_s"] = age
+            a["wd_role"] = int(c["data_role"])
+            a["wd_trips"] = self.watchdog.trips  # last: the control process reads the count first
         lab.step(t)
         for s, truth in zip(self.sensors, (lab.W_true, lab.D_true), strict=True):
             if s is not None:
@@ -498,6 +607,9 @@ class _Child:
             "step_p999_s": float(p[2]),
             "step_max_s": float(a["step_max_s"][0]),
             "steps_over_1ms": int((d > 1e-3).sum()),
+            "long_steps_s": [  # (physics time since the start [s], duration [s]) of the first 20 steps over 1 ms
+                (round(float(i) * _PHYSICS_DT, 3), float(d[i])) for i in np.flatnonzero(d > 1e-3)[:20]
+            ],
         }
 
 

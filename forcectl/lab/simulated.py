@@ -309,6 +309,7 @@ def _process_backend(anatomy: Anatomy, options: dict[str, Any], grab_s: float, r
         start=sp.start,
         close=sp.close,
         after_tick=sp.after_tick,
+        before_tick=sp.before_tick,
         sensors={"wrist": sensor("wrist"), "drill": sensor("drill")},
     )
 

@@ -13,7 +13,9 @@ control thread; :meth:`close` writes everything still queued, then closes the fi
 The runner calls :meth:`kick` right after each tick, so the writer works while
 the control thread sleeps towards its next deadline (the two share the
 interpreter lock; a chunk encoded across a tick at worst lengthens that tick by
-the switch interval's share).
+the switch interval's share). The writer thread runs one real-time priority below the control thread when
+that one has SCHED_FIFO (:func:`~forcectl.lab.pacing.helper_thread_policy`), so
+the control thread preempts it and no normal process does.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from typing import Any
 
 from .._checks import check_positive
 from ..errors import RecordingError
+from .pacing import helper_thread_policy
 
 __all__ = ["BackgroundRecorder"]
 
@@ -114,6 +117,7 @@ class BackgroundRecorder:
                 rec.write_event(item[1], item[2], item[3], **item[4])
 
     def _run(self) -> None:
+        helper_thread_policy()
         while True:
             stop = self._stop
             try:
