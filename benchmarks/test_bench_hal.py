@@ -5,7 +5,7 @@ python -m pytest benchmarks/test_bench_hal.py --benchmark-enable -q -s
 The baseline is the same classes at commit ``BASELINE`` (before the compiled
 kernels), loaded from git into this process, so both run on the same machine
 state. ``hal-second`` times one simulated second of the runner's calls into
-this part (1000 physics steps: ``advance``, ``true_state``, ``hand_wrench_unchecked``;
+this part (1000 physics steps: ``advance``, ``true_state``, ``hand_wrench``;
 200 sensor feeds: true wrist/drill wrench + ``set_truth`` x 2; 500 control
 ticks: ``read_state``, ``sample`` x 2, ``ForceEstimator.update``,
 ``command_velocity``). ``test_per_call_ratios`` prints the median of every call,
@@ -164,13 +164,13 @@ class Rig:
             v = (p - self.p_prev) * 1000.0
             self.p_prev = p
             d = pc()
-            F_H = hand.hand_wrench_unchecked(t, p, v, self.felt)
+            F_H = hand.hand_wrench(t, p, v, self.felt)
             e = pc()
             F_T = np.array([0.0, 0.0, 0.5 + 0.5 * math.sin(7 * t)])
             self.felt = float(F_T[2])
             if timed:
                 self._time("advance + true_state + tool_pose", b - a)
-                self._time("hand_wrench_unchecked", e - d)
+                self._time("hand_wrench", e - d)
             if self.k % 5 == 0:
                 self.sense(q, F_H, F_T, timed)
             if self.k % 2:

@@ -17,6 +17,7 @@ from forcectl.twin.phantom import temporal_bone_phantom
 
 FULL_S = 60.0  # simulated seconds of the benchmarked session
 SHORT_S = 0.5  # simulated seconds when benchmarks are disabled
+ZERO = np.zeros(3)  # tip velocity (checked, not used by the contact model)
 
 
 @pytest.fixture(scope="module")
@@ -189,7 +190,7 @@ def test_world_step_in_contact(benchmark, phantom):
     def step():
         t[0] += 1e-3
         p[0] += 2e-6  # 2 mm/s along x: always new bone ahead
-        c = world.step_unchecked(t[0], 1e-3, p, True)
+        c = world.step(t[0], 1e-3, p, ZERO, True)
         contacts.append(c.in_contact)
         return c
 
@@ -202,5 +203,5 @@ def test_world_step_free_space_baseline(benchmark, phantom):
     """Baseline: the same step in air above the bone (the coarse occupancy check only)."""
     world = DrillingWorld(phantom)
     p = np.array([7.4e-3, 1.6e-3, 5e-3])
-    c = benchmark(world.step_unchecked, 0.0, 1e-3, p, True)
+    c = benchmark(world.step, 0.0, 1e-3, p, ZERO, True)
     assert not c.in_contact

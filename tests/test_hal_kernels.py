@@ -341,7 +341,7 @@ for k in range(1, 800):
     p_T, R_T = m.tool_pose(q)
     p_S, R_S = m.frame_pose(q, wm.sensor_frame)
     p = np.asarray(p_T) - np.asarray(m.tool_pose(m.q_neutral)[0])
-    F_H = hand.hand_wrench_unchecked(t, p, (p - p_prev) * 1e3, 0.4 + 0.3 * math.sin(9 * t))
+    F_H = hand.hand_wrench(t, p, (p - p_prev) * 1e3, 0.4 + 0.3 * math.sin(9 * t))
     p_prev = p
     F_T = np.array([0.1, 0.0, 0.4 + 0.3 * math.sin(9 * t)])
     if k % 5 == 0:

@@ -164,9 +164,13 @@ def _readonly(x: ArrayLike) -> NDArray[np.float64]:
     return arr
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True, slots=True, init=False)
 class JointState:
     """A joint state reading.
+
+    The constructor copies ``q`` and ``dq`` into private read-only float64
+    arrays (it is called once per control tick, so it sets its slots directly
+    instead of through the frozen dataclass's generated ``__init__``).
 
     Attributes:
         t: Time of the reading [s].
@@ -180,35 +184,26 @@ class JointState:
     q: NDArray[np.float64]
     dq: NDArray[np.float64]
 
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "q", _readonly(self.q))
-        object.__setattr__(self, "dq", _readonly(self.dq))
-
-    @classmethod
-    def unchecked(cls, t: float, seq: int, q: NDArray[np.float64], dq: NDArray[np.float64]) -> JointState:
-        """A state wrapping ``q`` and ``dq`` without copying or checking them (the simulated robot's hot path).
-
-        The caller hands over read-only float64 views of data nobody writes to
-        any more (no copies, unlike the checked constructor).
-        """
-        js = object.__new__(cls)
-        _JS_T(js, t)
-        _JS_SEQ(js, seq)
-        _JS_Q(js, q)
-        _JS_DQ(js, dq)
-        return js
+    def __init__(self, t: float, seq: int, q: ArrayLike, dq: ArrayLike) -> None:
+        _JS_T(self, t)
+        _JS_SEQ(self, seq)
+        _JS_Q(self, _readonly(q))
+        _JS_DQ(self, _readonly(dq))
 
 
 # the slots' own setters (a frozen dataclass refuses plain assignment)
 _JS_T, _JS_SEQ, _JS_Q, _JS_DQ = (JointState.__dict__[name].__set__ for name in ("t", "seq", "q", "dq"))
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True, slots=True, init=False)
 class WrenchSample:
     """One force/torque sample as delivered by a sensor.
 
     The wrench is *not* validated here: a sensor may deliver NaN, saturated or
     flagged data, and the consumer (estimator, safety layer) must check it.
+    The constructor copies it into a private read-only float64 array and
+    checks its shape (it sets its slots directly instead of through the frozen
+    dataclass's generated ``__init__``: sensors build one per sample).
 
     Attributes:
         sensor: Name of the sensor that produced it ("wrist", "drill").
@@ -219,6 +214,9 @@ class WrenchSample:
             ``frame`` and in its axes, read-only (6,).
         frame: Name of the frame the wrench is expressed in.
         status: Status word (bit flags ``STATUS_*``); 0 means valid.
+
+    Raises:
+        InputError: ``wrench`` is not of shape (6,).
     """
 
     sensor: str
@@ -228,30 +226,16 @@ class WrenchSample:
     frame: str
     status: int = STATUS_OK
 
-    def __post_init__(self) -> None:
-        w = _readonly(self.wrench)
+    def __init__(self, sensor: str, t: float, seq: int, wrench: ArrayLike, frame: str, status: int = STATUS_OK) -> None:
+        w = _readonly(wrench)
         if w.shape != (6,):
-            raise InputError(f"{self.sensor}.wrench", "expected shape (6,)", value=w.shape)
-        object.__setattr__(self, "wrench", w)
-
-    @classmethod
-    def unchecked(
-        cls, sensor: str, t: float, seq: int, wrench: NDArray[np.float64], frame: str, status: int = STATUS_OK
-    ) -> WrenchSample:
-        """A sample wrapping ``wrench`` without copying or checking it (the simulated sensors' hot path).
-
-        ``wrench`` must be a private float64 array of shape (6,) that nobody else
-        writes to; it is made read-only here.
-        """
-        wrench.setflags(write=False)
-        s = object.__new__(cls)
-        _WS_SENSOR(s, sensor)
-        _WS_T(s, t)
-        _WS_SEQ(s, seq)
-        _WS_WRENCH(s, wrench)
-        _WS_FRAME(s, frame)
-        _WS_STATUS(s, status)
-        return s
+            raise InputError(f"{sensor}.wrench", "expected shape (6,)", value=w.shape)
+        _WS_SENSOR(self, sensor)
+        _WS_T(self, t)
+        _WS_SEQ(self, seq)
+        _WS_WRENCH(self, w)
+        _WS_FRAME(self, frame)
+        _WS_STATUS(self, status)
 
     @property
     def ok(self) -> bool:

@@ -84,7 +84,6 @@ _RETRY_S = 0.1  # the start request is resent this often while waiting for the f
 # start request took effect after records of the old stream were accepted), not a reordered datagram.
 _RESTART_WINDOW = 256  # records after a start during which that can happen
 _REORDER_DEPTH = 16  # a reordered datagram is never this far behind
-_wrench_sample = WrenchSample.unchecked
 
 
 @dataclass(frozen=True)
@@ -558,7 +557,7 @@ class NetFTSensor(ForceSensor):
             self._idle_polls = 0
             self._arrivals[c[_C_DELIVERED] % _ARRIVALS] = t  # a list: cheaper to write than an array
             c[_C_DELIVERED] += 1
-            self._latest = _wrench_sample(self._name, t, seq, w, self._frame, flags)
+            self._latest = WrenchSample(self._name, t, seq, w, self._frame, flags)
             if self._state == "starting":
                 self._state = "streaming"
                 self._first.set()

@@ -51,7 +51,6 @@ __all__ = ["SimulatedREMS", "rems_advance", "rems_advance_pose", "rems_command",
 
 _NOISE_BLOCK = 1024  # encoder readings per block of noise draws
 _ROWS = 256  # states per block of the state and reading rings
-_joint_state = JointState.unchecked
 
 
 class _Ring:
@@ -325,9 +324,9 @@ class SimulatedREMS(Robot):
         A snapshot: the same object until the next :meth:`advance`.
         """
         js = self._true
-        X = self._X
-        if js is None or js.q.base is not X.w:  # a new step, or a copy's (its arrays are not its ring's)
-            js = self._true = _joint_state(self._t, -1, X.r[X.k, 0], X.r[X.k, 1])
+        if js is None:  # a new step (a copy's snapshot holds its own arrays: it stays valid)
+            X = self._X
+            js = self._true = JointState(self._t, -1, X.r[X.k, 0], X.r[X.k, 1])
         return js
 
     @property
@@ -416,7 +415,7 @@ class SimulatedREMS(Robot):
         self._zi = rems_read(X.w, X.k, self._z, self._zi, self._enc, self._vel, out.w, k)
         out.k = k
         r = out.r
-        return _joint_state(self._t, self._seq, r[k, 0], r[k, 1])
+        return JointState(self._t, self._seq, r[k, 0], r[k, 1])
 
     def command_velocity(self, dq: ArrayLike, t: float) -> None:
         """Command joint velocities ``dq`` at time ``t`` (see :meth:`Robot.command_velocity`).

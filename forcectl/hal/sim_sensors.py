@@ -74,7 +74,6 @@ FaultKind = Literal["nan", "inf", "stuck", "status", "spike", "offset", "drift",
 _KINDS: tuple[str, ...] = ("nan", "inf", "stuck", "status", "spike", "offset", "drift", "dropout")
 _EPS_T = 1e-9  # tolerance when comparing times on the sample grid [s]
 _NOISE_BLOCK = 512  # measurements per block of Gaussian draws
-_wrench_sample = WrenchSample.unchecked
 
 # rows of a sensor's state array S (6 columns): truth, bias, raw scratch, then the parameters
 # (noise std, drift intensity, saturation level, resolution, tare offset), a book-keeping row
@@ -574,7 +573,7 @@ class SimulatedForceSensor(ForceSensor):
             if prev is not None:
                 self._queue.append((tk + self.latency_s, prev))
                 return
-        sample = _wrench_sample(self._name, tk, seq, out, self._frame, status)
+        sample = WrenchSample(self._name, tk, seq, out, self._frame, status)
         self._queue.append((tk + self.latency_s, sample))
 
     def _apply_faults(

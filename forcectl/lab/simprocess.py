@@ -128,7 +128,7 @@ class ProcessRobot(Robot):
         seq = int(r["js_seq"])
         if seq != self._js_seq or self._js is None:
             self._js_seq = seq
-            self._js = JointState.unchecked(float(r["t"]), seq, r["q"].copy(), r["dq"].copy())
+            self._js = JointState(float(r["t"]), seq, r["q"], r["dq"])
         return self._js
 
     def _apply_velocity(self, dq: NDArray[np.float64], t: float) -> None:
@@ -170,8 +170,8 @@ class ProcessSensor(ForceSensor):
         seq = int(r["s_seq"][i])
         if seq != self._seq and seq >= 0:
             self._seq = seq
-            self._latest = WrenchSample.unchecked(
-                self._name, float(r["s_t"][i]), seq, r["s_w"][i].copy(), self._frame, int(r["s_status"][i])
+            self._latest = WrenchSample(
+                self._name, float(r["s_t"][i]), seq, r["s_w"][i], self._frame, int(r["s_status"][i])
             )
         return self._latest
 

@@ -221,13 +221,13 @@ class SimulatedLab:
         ):
             raise InputError("robot.true_q", "non-finite true joint state of the simulated robot", value=q.tolist())
         hand = self.hand
-        F_H_p = hand.hand_wrench_unchecked(t, self.p_pat, self.v_pat, self.felt)
+        F_H_p = hand.hand_wrench(t, self.p_pat, self.v_pat, self.felt)
         op = self.operator
         if not op.grabbed:
             F_H_p = np.zeros(6)  # nobody holds the tool yet (tare)
         elif op.withdrawing:
             F_H_p = hand.withdrawal_wrench()  # after a force fault: pulling the tool back out
-        contact = self.world.step_unchecked(t, _PHYSICS_DT, self.p_pat, self.drill_enabled and hand.drill_on)
+        contact = self.world.step(t, _PHYSICS_DT, self.p_pat, self.v_pat, self.drill_enabled and hand.drill_on)
         self.felt = contact.normal_force
         _to_base(self.R_bp, self.aligned, contact.force, F_H_p, self.F_T_b, self.F_H_b)
         sensor_truth_q(

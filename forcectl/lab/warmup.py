@@ -175,8 +175,6 @@ class _Script:
             for _ in range(ticks):
                 self.t += dt
                 self.seq += 1
-                samples = {
-                    s.name: WrenchSample.unchecked(s.name, self.t, self.seq, np.zeros(6), s.frame) for s in self.sensors
-                }
+                samples = {s.name: WrenchSample(s.name, self.t, self.seq, np.zeros(6), s.frame) for s in self.sensors}
                 ctl.step(self.t, self.q, self.F_H, F_T, distances, samples=samples, drill_on=True)
                 self.ticks += 1

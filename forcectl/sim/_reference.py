@@ -31,22 +31,9 @@ def _vec(name: str, n: int) -> list[str]:
     return [f"{name}_{i}" for i in range(n)]
 
 
-def reference_session(
-    anatomy: Anatomy,
-    surgeon: str,
-    plan: DrillingPlan,
-    *,
-    seed: int = 0,
-    duration: float = 1.0,
-    recording: str | os.PathLike[str] | None = None,
-    fault_reset_s: float | None = 0.5,
-) -> tuple[int, float]:
-    """Run the pre-loop composition of a session (defaults of ``run_session``); returns (ticks, wall seconds)."""
-    from ..io.recording import SessionRecorder
-    from .runner import session_anatomy
-
-    anatomy = session_anatomy(anatomy, plan)  # the same cropped anatomy as run_session
-    s = SimulatedSetup(
+def _reference_setup(anatomy: Anatomy, surgeon: str, plan: DrillingPlan, seed: int) -> SimulatedSetup:
+    """The simulated backends with ``run_session``'s defaults (no recovery)."""
+    return SimulatedSetup(
         anatomy,
         surgeon_profile(surgeon),
         plan,
@@ -62,20 +49,18 @@ def reference_session(
         twin_refresh_hz=10.0,
         recovery=False,
     )
-    robot, wrist, drill, hand, world = s.robot, s.wrist, s.drill, s.hand, s.world
-    controller, estimator, supervisor, truth = s.controller, s.estimator, s.supervisor, s.truth
-    names = anatomy.structures.names
-    C = controller.gain_params.contact_threshold
-    model = s.model
-    recorder = SessionRecorder(recording, {"reference": True}) if recording else None
+
+
+def _tare(s: SimulatedSetup) -> tuple[float, float]:
+    """The 0.1 s tare (robot still, sensors sampled), then the engage; returns (start time, next sensor time) [s]."""
+    robot, wrist, drill = s.robot, s.wrist, s.drill
     dt = 1.0 / PHYSICS_RATE_HZ
-    per_control = int(round(PHYSICS_RATE_HZ / CONTROL_RATE_HZ))
     sensor_period = 1.0 / SENSOR_RATE_HZ
     t = 0.0
     next_sensor = 0.0
     wrist_samples: list[Any] = []
     drill_samples: list[Any] = []
-    for _ in range(100):  # the 0.1 s tare
+    for _ in range(100):
         t += dt
         robot.advance(dt)
         if t >= next_sensor - 1e-9:
@@ -88,18 +73,67 @@ def reference_session(
             if ds is not None and (not drill_samples or ds is not drill_samples[-1]):
                 drill_samples.append(ds)
     st = robot.true_state
-    estimator.tare(st.q, wrist_samples[-8:], drill_samples[-8:], dq=st.dq)
-    supervisor.mark_tared(wrist.name, st.dq)
-    supervisor.mark_tared(drill.name, st.dq)
-    t_start = t
-    controller.engage(t_start, robot.read_state().q)
+    s.estimator.tare(st.q, wrist_samples[-8:], drill_samples[-8:], dq=st.dq)
+    s.supervisor.mark_tared(wrist.name, st.dq)
+    s.supervisor.mark_tared(drill.name, st.dq)
+    s.controller.engage(t, robot.read_state().q)
     s.tip_step()
-    cols = (
-        ["t", *_vec("q", model.nq), *_vec("dq", model.nq), *_vec("F_W", 6), *_vec("F_D", 6), *_vec("F_H", 6)]
+    return t, next_sensor
+
+
+def _columns(nq: int, names: tuple[str, ...]) -> list[str]:
+    """The recorded columns of the pre-loop session."""
+    return (
+        ["t", *_vec("q", nq), *_vec("dq", nq), *_vec("F_W", 6), *_vec("F_D", 6), *_vec("F_H", 6)]
         + [*_vec("F_T", 3), "force_norm", "sigma", "regime", "operating", "U", *(f"d_{n}" for n in names)]
         + ["contact", "drill_on", *(f"injury_{n}" for n in names), "fault", "operating_true", *_vec("F_T_true", 3)]
         + ["region"]
     )
+
+
+def _operator(
+    controller: Any, tick: Any, t: float, fault_since: float | None, fault_reset_s: float | None
+) -> float | None:
+    """The operator's reset ``fault_reset_s`` after a fault (retried while refused); returns the fault's start [s]."""
+    if tick.fault is None:
+        return None
+    if fault_since is None:
+        return t
+    if fault_reset_s is not None and t - fault_since >= fault_reset_s - 1e-9:
+        try:
+            controller.reset()
+            return None
+        except SafetyFault:
+            pass
+    return fault_since
+
+
+def reference_session(
+    anatomy: Anatomy,
+    surgeon: str,
+    plan: DrillingPlan,
+    *,
+    seed: int = 0,
+    duration: float = 1.0,
+    recording: str | os.PathLike[str] | None = None,
+    fault_reset_s: float | None = 0.5,
+) -> tuple[int, float]:
+    """Run the pre-loop composition of a session (defaults of ``run_session``); returns (ticks, wall seconds)."""
+    from ..io.recording import SessionRecorder
+    from .runner import session_anatomy
+
+    anatomy = session_anatomy(anatomy, plan)  # the same cropped anatomy as run_session
+    s = _reference_setup(anatomy, surgeon, plan, seed)
+    robot, wrist, drill, hand, world = s.robot, s.wrist, s.drill, s.hand, s.world
+    controller, estimator, truth = s.controller, s.estimator, s.truth
+    names = anatomy.structures.names
+    C = controller.gain_params.contact_threshold
+    recorder = SessionRecorder(recording, {"reference": True}) if recording else None
+    dt = 1.0 / PHYSICS_RATE_HZ
+    per_control = int(round(PHYSICS_RATE_HZ / CONTROL_RATE_HZ))
+    sensor_period = 1.0 / SENSOR_RATE_HZ
+    t_start, next_sensor = _tare(s)
+    cols = _columns(s.model.nq, names)
     zeros6 = [0.0] * 6
     fault_since: float | None = None
     n_ticks = 0
@@ -121,17 +155,7 @@ def reference_session(
             robot.command_velocity(tick.dq, t)
             op_true = truth.operating(s.p_pat, tick.force_norm, s.contact)
             n_ticks += 1
-            if tick.fault is not None:
-                if fault_since is None:
-                    fault_since = t
-                elif fault_reset_s is not None and t - fault_since >= fault_reset_s - 1e-9:
-                    try:
-                        controller.reset()
-                        fault_since = None
-                    except SafetyFault:
-                        pass
-            else:
-                fault_since = None
+            fault_since = _operator(controller, tick, t, fault_since, fault_reset_s)
             if recorder is None:
                 continue
             row: list[Any] = [t, *js.q.tolist(), *tick.dq.tolist()]

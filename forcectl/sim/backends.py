@@ -270,38 +270,17 @@ class SimulatedSetup:
         fixtures: bool | None = None,
     ):
         from ..admittance import RobotModel
-        from ..controller import SituationalAwareController
         from ..hal import SimulatedDrillSensor, SimulatedREMS, SimulatedWristSensor
         from ..hal.estimation import ForceEstimator
         from ..hal.wrench import WrenchModel
-        from ..safety import SafetySupervisor
-        from ..safety.recovery import RecoveryMode
         from ..twin import DigitalTwin
-        from ..twin.registration import perturbed_registration
 
         ss = np.random.SeedSequence(int(seed))
         s_surgeon, s_reg, s_world, s_wrist, s_drill, s_robot = ss.spawn(6)
         self.plan = plan
         self.model = model = RobotModel.rems()
         self.robot = SimulatedREMS(model, seed=int(s_robot.generate_state(1)[0]))
-        q0 = np.array(model.q_neutral, dtype=np.float64)
-        tip0, _ = model.tool_pose(q0)
-        self.T_bp = T_bp = placement(plan, np.asarray(tip0))
-        self.R_bp = T_bp[:3, :3].copy()
-        t_bp = T_bp[:3, 3].copy()
-        self.R_pb = self.R_bp.T.copy()
-        self.t_pb = -self.R_pb @ t_bp
-        T_pb = np.eye(4)
-        T_pb[:3, :3] = self.R_pb
-        T_pb[:3, 3] = self.t_pb
-        self.aligned = bool(np.allclose(self.R_bp, np.eye(3), atol=0.0, rtol=0.0))
-        reg_centre = np.mean([r.waypoints.mean(axis=0) for r in plan.regions], axis=0)
-        if registration_error_rms > 0:
-            self.T_twin = perturbed_registration(
-                np.random.default_rng(s_reg), registration_error_rms, base=T_pb, centre=reg_centre, radius=10e-3
-            )
-        else:
-            self.T_twin = T_pb.copy()
+        self._place(plan, registration_error_rms, s_reg)
         if materials is None and hardness_scale != 1.0:
             materials = default_materials(anatomy.structures, hardness_scale=hardness_scale)
         self.world = DrillingWorld(
@@ -319,29 +298,7 @@ class SimulatedSetup:
         self.twin = DigitalTwin(
             anatomy, registration=self.T_twin, burr_radius=burr_radius, refresh_rate_hz=twin_refresh_hz
         )
-        kwargs: dict[str, Any] = {} if backend is None else {"backend": backend}
-        # the safety layer watches both sensors (freshness by sequence number, status words, saturation)
-        self.supervisor = SafetySupervisor.for_model(
-            model,
-            None,
-            1.0 / CONTROL_RATE_HZ,
-            sensors=(self.wrist.name, self.drill.name),
-            calibrated_ranges={
-                self.wrist.name: self.wrist.calibrated_range,
-                self.drill.name: self.drill.calibrated_range,
-            },
-            n_structures=len(anatomy.structures),
-        )
-        self.controller = SituationalAwareController(
-            model,
-            twin=self.twin,
-            dt=1.0 / CONTROL_RATE_HZ,
-            assist=assist,
-            safety=self.supervisor,
-            recovery=RecoveryMode() if recovery else None,
-            fixtures=fixtures,
-            **kwargs,
-        )
+        self._control(len(anatomy.structures), assist, backend, recovery, fixtures)
         # ground truth for `operating_true`: static fields of the true anatomy (exact for the critical
         # structures, which are never drilled) and the world's contact for the bone structures
         self.truth = _TrueOperating(anatomy, self.world, burr_radius, self.controller.gain_params.contact_threshold)
@@ -361,6 +318,62 @@ class SimulatedSetup:
         self.contact: Any = None
         self.next_sensor = 0.0  # the next sensor-truth time after the tare [s]
         self.timings = [0.0, 0.0, 0.0]  # wall seconds in physics_step: robot, surgeon, world
+
+    def _place(self, plan: DrillingPlan, registration_error_rms: float, seed: np.random.SeedSequence) -> None:
+        """The anatomy under the neutral tool tip (:func:`placement`), both directions, and the twin's registration."""
+        from ..twin.registration import perturbed_registration
+
+        model = self.model
+        q0 = np.array(model.q_neutral, dtype=np.float64)
+        tip0, _ = model.tool_pose(q0)
+        self.T_bp = T_bp = placement(plan, np.asarray(tip0))
+        self.R_bp = T_bp[:3, :3].copy()
+        t_bp = T_bp[:3, 3].copy()
+        self.R_pb = self.R_bp.T.copy()
+        self.t_pb = -self.R_pb @ t_bp
+        T_pb = np.eye(4)
+        T_pb[:3, :3] = self.R_pb
+        T_pb[:3, 3] = self.t_pb
+        self.aligned = bool(np.allclose(self.R_bp, np.eye(3), atol=0.0, rtol=0.0))
+        reg_centre = np.mean([r.waypoints.mean(axis=0) for r in plan.regions], axis=0)
+        if registration_error_rms > 0:
+            self.T_twin = perturbed_registration(
+                np.random.default_rng(seed), registration_error_rms, base=T_pb, centre=reg_centre, radius=10e-3
+            )
+        else:
+            self.T_twin = T_pb.copy()
+
+    def _control(
+        self, n_structures: int, assist: bool, backend: str | None, recovery: bool, fixtures: bool | None
+    ) -> None:
+        """The safety supervisor (watching both sensors) and the controller with the twin."""
+        from ..controller import SituationalAwareController
+        from ..safety import SafetySupervisor
+        from ..safety.recovery import RecoveryMode
+
+        kwargs: dict[str, Any] = {} if backend is None else {"backend": backend}
+        # the safety layer watches both sensors (freshness by sequence number, status words, saturation)
+        self.supervisor = SafetySupervisor.for_model(
+            self.model,
+            None,
+            1.0 / CONTROL_RATE_HZ,
+            sensors=(self.wrist.name, self.drill.name),
+            calibrated_ranges={
+                self.wrist.name: self.wrist.calibrated_range,
+                self.drill.name: self.drill.calibrated_range,
+            },
+            n_structures=n_structures,
+        )
+        self.controller = SituationalAwareController(
+            self.model,
+            twin=self.twin,
+            dt=1.0 / CONTROL_RATE_HZ,
+            assist=assist,
+            safety=self.supervisor,
+            recovery=RecoveryMode() if recovery else None,
+            fixtures=fixtures,
+            **kwargs,
+        )
 
     def _kinematics(self, wmodel: Any) -> None:
         """The compiled kinematics of the tool tip and the wrist sensor (the REMS model is a serial chain)."""
@@ -446,11 +459,11 @@ class SimulatedSetup:
         c1 = pc()
         hand = self.hand
         p_pat = self.p_pat
-        F_H_p = hand.hand_wrench_unchecked(t, p_pat, self.v_pat, self.felt)
+        F_H_p = hand.hand_wrench(t, p_pat, self.v_pat, self.felt)
         if self.withdrawing:
             F_H_p = hand.withdrawal_wrench()
         c2 = pc()
-        contact = self.world.step_unchecked(t, dt, p_pat, self.drill_enabled and hand.drill_on)
+        contact = self.world.step(t, dt, p_pat, self.v_pat, self.drill_enabled and hand.drill_on)
         self.contact = contact
         self.felt = contact.normal_force
         _to_base(self.R_bp, self.aligned, contact.force, F_H_p, self.F_T_b, self.F_H_b)

@@ -43,7 +43,7 @@ import math
 import os
 import sys
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -64,6 +64,7 @@ from .backends import (
     placement,
 )
 from .coverage import removed_near, structure_bands
+from .pacing import RateLimiter, TickStats
 from .plan import DrillingPlan, crop_to_plan
 from .surgeons import SurgeonProfile, surgeon_profile
 from .world import Material
@@ -76,91 +77,6 @@ __all__ = ["RateLimiter", "SessionResult", "TickStats", "placement", "run_sessio
 TARE_TIME_S = 0.1  # robot still, nobody holding the tool: sensor biases are taken
 #: Longest withdrawal before the simulated operator tries the reset anyway [s].
 WITHDRAW_MAX_S = 2.0
-
-
-# -- real-time mode --------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class TickStats:
-    """Tick-time statistics of a :class:`RateLimiter`.
-
-    Attributes:
-        n: Ticks taken.
-        overruns: Ticks that started after their deadline (missed deadlines are skipped).
-        mean_period_s: Mean time between tick starts [s].
-        max_period_s: Longest time between tick starts [s].
-        max_lateness_s: Largest delay of a tick start after its deadline [s].
-        rate_hz: Achieved rate 1 / mean_period_s [Hz].
-    """
-
-    n: int
-    overruns: int
-    mean_period_s: float
-    max_period_s: float
-    max_lateness_s: float
-    rate_hz: float
-
-
-class RateLimiter:
-    """Keep a loop at ``rate_hz`` on ``clock``, scheduling each tick from the previous deadline.
-
-    ``deadline_{k+1} = deadline_k + T`` (never ``now + T``, which drifts by the
-    loop's own overhead). A tick that starts after its deadline counts as an
-    overrun and the deadlines it missed are skipped (no burst of catch-up ticks).
-
-    Args:
-        rate_hz: Target rate [Hz].
-        clock: Time source with ``now()`` [s] (``forcectl.hal.WallClock`` for hardware).
-        sleep: Function sleeping a duration [s]; default ``time.sleep``. Tests
-            inject one that advances a fake clock.
-    """
-
-    def __init__(self, rate_hz: float, clock: Clock, *, sleep: Callable[[float], None] | None = None):
-        self.rate_hz = check_positive("rate_hz", rate_hz)
-        self.period_s = 1.0 / self.rate_hz
-        self.clock = clock
-        self._sleep = sleep if sleep is not None else time.sleep
-        self._deadline: float | None = None
-        self._last_start: float | None = None
-        self._n = 0
-        self._overruns = 0
-        self._sum_period = 0.0
-        self._max_period = 0.0
-        self._max_late = 0.0
-
-    def wait(self) -> float:
-        """Block until the next deadline; return the tick's start time [s] on the clock."""
-        now = self.clock.now()
-        if self._deadline is None:
-            self._deadline = now
-        else:
-            self._deadline += self.period_s
-            if now > self._deadline:
-                self._overruns += 1
-                late = now - self._deadline
-                self._max_late = max(self._max_late, late)
-                missed = math.floor(late / self.period_s)
-                self._deadline += missed * self.period_s
-            else:
-                self._sleep(self._deadline - now)
-                now = self.clock.now()
-                self._max_late = max(self._max_late, now - self._deadline)
-        if self._last_start is not None:
-            dt = now - self._last_start
-            self._sum_period += dt
-            self._max_period = max(self._max_period, dt)
-        self._last_start = now
-        self._n += 1
-        return now
-
-    def stats(self) -> TickStats:
-        """Statistics over the ticks so far."""
-        intervals = max(self._n - 1, 0)
-        mean = self._sum_period / intervals if intervals else math.nan
-        return TickStats(
-            self._n, self._overruns, mean, self._max_period, self._max_late, 1.0 / mean if intervals else math.nan
-        )
 
 
 @dataclass(frozen=True)
@@ -352,40 +268,22 @@ def run_session(
     initial_fraction = setup.world.remaining_fraction()  # for the bone removed near each structure
     recorder = None
     if recording is not None:
-        from ..io.recording import SessionRecorder
-
-        meta = {
-            "surgeon": profile.name,
-            "surgeon_profile": {k: getattr(profile, k) for k in profile.__dataclass_fields__},
-            "assist": bool(assist),
-            "condition": ("with" if assist else "without")
-            + ("+fixtures" if setup.controller.fixtures is not None else ""),
-            "fixtures": setup.controller.fixtures is not None,
-            "seed": int(seed),
-            "duration_s": duration,
-            "anatomy": anatomy.source,
-            "structures": list(anatomy.structures.names),
-            "registration_error_rms_m": registration_error_rms,
-            "T_base_from_patient": setup.T_bp.tolist(),
-            "T_patient_from_base_twin": np.asarray(setup.T_twin).tolist(),
-            "rates_hz": {"physics": PHYSICS_RATE_HZ, "control": CONTROL_RATE_HZ, "sensors": SENSOR_RATE_HZ},
-            "burr_radius_m": burr_radius,
-            "removal_coefficient": removal_coefficient,
-            "hardness_scale": hardness_scale,
-            "force_bound_scale": force_bound_scale,
-            "plan": list(plan.names),
-            "region_time_s": region_time,
-            "twin_refresh_hz": twin_refresh_hz,
-            "fault_reset_s": fault_reset_s,
-            "recovery": bool(recovery),
-        }
-        meta.update(metadata or {})
-        options: dict[str, Any] = {}
-        if scene:  # the anatomy, the drilled bone and the tool for Foxglove's 3D panel (needs the view extra)
-            from ..view.drilled import scene_options
-
-            options = scene_options(anatomy, burr_radius, robot=setup.model)
-        recorder = SessionRecorder(recording, meta, **options)
+        settings = dict(
+            assist=bool(assist),
+            seed=int(seed),
+            duration_s=duration,
+            registration_error_rms_m=registration_error_rms,
+            burr_radius_m=burr_radius,
+            removal_coefficient=removal_coefficient,
+            hardness_scale=hardness_scale,
+            force_bound_scale=force_bound_scale,
+            region_time_s=region_time,
+            twin_refresh_hz=twin_refresh_hz,
+            fault_reset_s=fault_reset_s,
+            recovery=bool(recovery),
+        )
+        meta = _session_metadata(setup, anatomy, plan, profile, settings) | (metadata or {})
+        recorder = _session_recorder(recording, meta, setup, anatomy, burr_radius, scene)
     sim_clock = _SessionClock()
     rt_clock = (clock if clock is not None else WallClock()) if realtime else None
     loop = ControlLoop(
@@ -415,6 +313,75 @@ def run_session(
         loop.close()
         if recorder is not None:
             recorder.close()
+    return _result(
+        setup, anatomy, profile, stats, initial_fraction, recording, registration_error_rms, assist, seed, duration
+    )
+
+
+def _session_recorder(
+    recording: str | os.PathLike[str],
+    meta: dict[str, Any],
+    setup: SimulatedSetup,
+    anatomy: Anatomy,
+    burr_radius: float,
+    scene: bool,
+) -> Any:
+    """The session's :class:`~forcectl.io.recording.SessionRecorder` (with the Foxglove scene when ``scene``)."""
+    from ..io.recording import SessionRecorder
+
+    options: dict[str, Any] = {}
+    if scene:  # the anatomy, the drilled bone and the tool for Foxglove's 3D panel (needs the view extra)
+        from ..view.drilled import scene_options
+
+        options = scene_options(anatomy, burr_radius, robot=setup.model)
+    return SessionRecorder(recording, meta, **options)
+
+
+def _session_metadata(
+    setup: SimulatedSetup, anatomy: Anatomy, plan: DrillingPlan, profile: SurgeonProfile, options: dict[str, Any]
+) -> dict[str, Any]:
+    """The recording's metadata of a session (``options``: the run's own settings, by metadata key)."""
+    meta: dict[str, Any] = {
+        "surgeon": profile.name,
+        "surgeon_profile": {k: getattr(profile, k) for k in profile.__dataclass_fields__},
+        "assist": options["assist"],
+        "condition": ("with" if options["assist"] else "without")
+        + ("+fixtures" if setup.controller.fixtures is not None else ""),
+        "fixtures": setup.controller.fixtures is not None,
+        "seed": options["seed"],
+        "duration_s": options["duration_s"],
+        "anatomy": anatomy.source,
+        "structures": list(anatomy.structures.names),
+        "registration_error_rms_m": options["registration_error_rms_m"],
+        "T_base_from_patient": setup.T_bp.tolist(),
+        "T_patient_from_base_twin": np.asarray(setup.T_twin).tolist(),
+        "rates_hz": {"physics": PHYSICS_RATE_HZ, "control": CONTROL_RATE_HZ, "sensors": SENSOR_RATE_HZ},
+        "burr_radius_m": options["burr_radius_m"],
+        "removal_coefficient": options["removal_coefficient"],
+        "hardness_scale": options["hardness_scale"],
+        "force_bound_scale": options["force_bound_scale"],
+        "plan": list(plan.names),
+        "region_time_s": options["region_time_s"],
+        "twin_refresh_hz": options["twin_refresh_hz"],
+        "fault_reset_s": options["fault_reset_s"],
+        "recovery": options["recovery"],
+    }
+    return meta
+
+
+def _result(
+    setup: SimulatedSetup,
+    anatomy: Anatomy,
+    profile: SurgeonProfile,
+    stats: _DriveStats,
+    initial_fraction: NDArray[np.float64],
+    recording: str | os.PathLike[str] | None,
+    registration_error_rms: float,
+    assist: bool,
+    seed: int,
+    duration: float,
+) -> SessionResult:
+    """The :class:`SessionResult` of a finished session."""
     ws_state = setup.world.state()
     bands = _derived(anatomy, ("bands",), lambda: structure_bands(anatomy))
     near = removed_near(

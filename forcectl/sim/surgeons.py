@@ -31,11 +31,14 @@ retracts to the region's entry point and moves to the next region (cycling).
 
 Torques are zero: the surgeon holds the drill's orientation.
 
-Speed: a step of the hand (plan progress, intended speed, reference point,
-spring-damper, tremor, drift) is one compiled kernel, :func:`surgeon_step`, on
-state arrays preallocated in ``__init__``. The random draws stay in Python, on the same generator and in
-the same order: the drift noise in blocks of 1024 x 3 as before, and the
-exponential draw of the next erratic move before the step that starts one.
+State and speed: the hand's state and constants are one :data:`SURGEON_DTYPE`
+record and the plan one :data:`REGION_DTYPE` record per region plus the
+waypoints (records stored as bytes, :mod:`forcectl._records`); a step of the hand
+(plan progress, intended speed, reference point, spring-damper, tremor, drift)
+is one compiled kernel, :func:`surgeon_step`, on them. The random draws stay in
+Python, on the same generator and in the same order: the drift noise in blocks
+of 1024 x 3, and the exponential draw of the next erratic move before the step
+that starts one.
 """
 
 from __future__ import annotations
@@ -44,82 +47,255 @@ import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._checks import as_finite_vector, check_positive, finite_float
 from .._jit import njit
+from .._records import record_bytes, records
 from ..errors import ConfigError
+from ._inputs import finite_vector3
 from .plan import DrillingPlan
 
-__all__ = ["PROFILES", "WITHDRAWAL_FORCE_N", "SimulatedSurgeon", "SurgeonProfile", "surgeon_profile", "surgeon_step"]
+__all__ = [
+    "PROFILES",
+    "REGION_DTYPE",
+    "SURGEON_DTYPE",
+    "WITHDRAWAL_FORCE_N",
+    "SimulatedSurgeon",
+    "SurgeonProfile",
+    "surgeon_profile",
+    "surgeon_step",
+]
 
 TREMOR_BAND_HZ = (8.0, 12.0)
 #: The surgeon's pull on the tool while withdrawing it after a force fault [N] (along the plan's approach).
 WITHDRAWAL_FORCE_N = 2.0
 _NOISE_ROWS = 1024  # drift-noise draws per block (3 each)
 
-# the surgeon's float vector S: state, then constants
-(_XR, _TGT, _FELT, _REG_START, _WP_START, _DRIFT) = (0, 3, 6, 7, 8, 9)
-(_FEED, _FREE, _CRIT_FACTOR, _BOUND, _K, _D, _COMFORT, _COMFORT_CRIT, _BACKOFF, _REACTION) = range(12, 22)
-(_TREMOR_AMP, _DRIFT_AMP, _DRIFT_TC, _ERRATIC_SPEED, _CONTACT, _TREMOR_GAIN, _LEAD_MAX) = range(22, 29)
-(_REGION_TIME, _REACH, _WP_TIMEOUT, _TREMOR_W, _TREMOR_PH, _S_SIZE) = (29, 30, 31, 32, 41, 50)
-# the surgeon's int vector I: state (region, waypoint or -1 for the entry, retracting), then per region
-# [waypoint offset, waypoint count, final, critical] from index _I_PLAN on
-(_REGION, _WP, _RETRACT, _NREG, _I_PLAN) = (0, 1, 2, 3, 4)
+#: The hand's state and its constants (one record).
+#:
+#: State: ``reference`` (3, x_ref, patient frame) [m], ``target`` (3, the current
+#: waypoint or region entry) [m], ``felt`` (the perceived tool-tissue force) [N],
+#: ``drift`` (3, the drift force) [N], ``region_start`` and ``waypoint_start`` [s],
+#: ``region`` (index), ``waypoint`` (index in the region, -1 while going to its
+#: entry), ``retracting`` (0 / 1) and ``started`` (0 before the first step).
+#: Constants, from the :class:`SurgeonProfile` (same names and units):
+#: ``feed_speed``, ``free_speed``, ``critical_speed_factor``, ``force_bound``,
+#: ``stiffness``, ``damping``, ``comfort_force``, ``comfort_force_critical``,
+#: ``backoff``, ``reaction_time``, ``tremor_amplitude``, ``drift_amplitude``,
+#: ``drift_time_constant``, ``erratic_speed``, ``contact_force``; and
+#: ``tremor_gain`` (per sinusoid) [N], ``lead_max`` (largest lead of the
+#: reference point, force_bound / stiffness) [m], ``tremor_w`` (3 x 3, axis x
+#: sinusoid) [rad/s], ``tremor_phase`` (3 x 3) [rad], ``region_time`` [s],
+#: ``reach_tolerance`` [m], ``waypoint_timeout`` [s], ``n_regions``.
+SURGEON_DTYPE = np.dtype(
+    [
+        ("reference", np.float64, (3,)),
+        ("target", np.float64, (3,)),
+        ("felt", np.float64),
+        ("drift", np.float64, (3,)),
+        ("region_start", np.float64),
+        ("waypoint_start", np.float64),
+        ("region", np.int64),
+        ("waypoint", np.int64),
+        ("retracting", np.int64),
+        ("started", np.int64),
+        ("feed_speed", np.float64),
+        ("free_speed", np.float64),
+        ("critical_speed_factor", np.float64),
+        ("force_bound", np.float64),
+        ("stiffness", np.float64),
+        ("damping", np.float64),
+        ("comfort_force", np.float64),
+        ("comfort_force_critical", np.float64),
+        ("backoff", np.float64),
+        ("reaction_time", np.float64),
+        ("tremor_amplitude", np.float64),
+        ("drift_amplitude", np.float64),
+        ("drift_time_constant", np.float64),
+        ("erratic_speed", np.float64),
+        ("contact_force", np.float64),
+        ("tremor_gain", np.float64),
+        ("lead_max", np.float64),
+        ("tremor_w", np.float64, (3, 3)),
+        ("tremor_phase", np.float64, (3, 3)),
+        ("region_time", np.float64),
+        ("reach_tolerance", np.float64),
+        ("waypoint_timeout", np.float64),
+        ("n_regions", np.int64),
+    ],
+    align=True,
+)
+
+#: One region of the plan: its ``entry`` (3) [m, patient frame], its waypoints
+#: (``first``, the row of its first waypoint in the waypoint array, and
+#: ``count``), ``final`` (the waypoints of the deepest level's sweep, repeated
+#: until the region's time is over) and ``critical`` (1 over a critical structure).
+REGION_DTYPE = np.dtype(
+    [
+        ("entry", np.float64, (3,)),
+        ("first", np.int64),
+        ("count", np.int64),
+        ("final", np.int64),
+        ("critical", np.int64),
+    ],
+    align=True,
+)
 
 
 @njit
-def _set_target(S: NDArray[np.float64], I: NDArray[np.int64], P: NDArray[np.float64]) -> None:
-    """Target = the region's entry (waypoint -1) or its current waypoint; ``P`` rows: entries, then waypoints."""
-    reg = I[_REGION]
-    wp = I[_WP]
-    row = reg if wp < 0 else I[_NREG] + I[_I_PLAN + 4 * reg] + wp
-    S[_TGT] = P[row, 0]
-    S[_TGT + 1] = P[row, 1]
-    S[_TGT + 2] = P[row, 2]
+def _set_target(h: Any, regions: Any, waypoints: NDArray[np.float64]) -> None:
+    """Target = the region's entry (waypoint -1) or its current waypoint."""
+    reg = regions[h["region"]]
+    wp = h["waypoint"]
+    tgt = h["target"]
+    if wp < 0:
+        e = reg["entry"]
+        tgt[0], tgt[1], tgt[2] = e[0], e[1], e[2]
+    else:
+        row = reg["first"] + wp
+        tgt[0], tgt[1], tgt[2] = waypoints[row, 0], waypoints[row, 1], waypoints[row, 2]
 
 
 @njit
-def _advance_plan(
-    S: NDArray[np.float64], I: NDArray[np.int64], P: NDArray[np.float64], t: float, px: float, py: float, pz: float
+def advance_plan(
+    h: Any, regions: Any, waypoints: NDArray[np.float64], t: float, px: float, py: float, pz: float
 ) -> None:
-    tx, ty, tz = S[_TGT], S[_TGT + 1], S[_TGT + 2]
-    dist = math.sqrt((px - tx) ** 2 + (py - ty) ** 2 + (pz - tz) ** 2)
-    tol0 = S[_REACH]
-    if I[_RETRACT]:
-        if dist < 4 * tol0 or t - S[_WP_START] > S[_WP_TIMEOUT]:
-            I[_RETRACT] = 0
-            I[_REGION] = (I[_REGION] + 1) % I[_NREG]
-            S[_REG_START] = t
-            I[_WP] = -1
-            S[_WP_START] = t
-            _set_target(S, I, P)
+    """Stage 1: plan progress (waypoint reached or given up, the region's time over, retraction done)."""
+    tgt = h["target"]
+    dist = math.sqrt((px - tgt[0]) ** 2 + (py - tgt[1]) ** 2 + (pz - tgt[2]) ** 2)
+    tol0 = h["reach_tolerance"]
+    if h["retracting"]:
+        if dist < 4 * tol0 or t - h["waypoint_start"] > h["waypoint_timeout"]:
+            h["retracting"] = 0
+            h["region"] = (h["region"] + 1) % h["n_regions"]
+            h["region_start"] = t
+            h["waypoint"] = -1
+            h["waypoint_start"] = t
+            _set_target(h, regions, waypoints)
         return
-    if t - S[_REG_START] >= S[_REGION_TIME] and I[_NREG] > 1:
-        I[_RETRACT] = 1
-        I[_WP] = -1
-        S[_WP_START] = t
-        _set_target(S, I, P)
+    if t - h["region_start"] >= h["region_time"] and h["n_regions"] > 1:
+        h["retracting"] = 1
+        h["waypoint"] = -1
+        h["waypoint_start"] = t
+        _set_target(h, regions, waypoints)
         return
-    tol = 4 * tol0 if I[_WP] < 0 else tol0
-    if dist < tol or t - S[_WP_START] > S[_WP_TIMEOUT]:
-        base = _I_PLAN + 4 * I[_REGION]
-        n = I[base + 1]
-        nxt = I[_WP] + 1
-        if nxt >= n:
-            nxt = n - I[base + 2]
-        I[_WP] = nxt
-        S[_WP_START] = t
-        _set_target(S, I, P)
+    tol = 4 * tol0 if h["waypoint"] < 0 else tol0
+    if dist < tol or t - h["waypoint_start"] > h["waypoint_timeout"]:
+        reg = regions[h["region"]]
+        nxt = h["waypoint"] + 1
+        if nxt >= reg["count"]:
+            nxt = reg["count"] - reg["final"]
+        h["waypoint"] = nxt
+        h["waypoint_start"] = t
+        _set_target(h, regions, waypoints)
+
+
+@njit
+def intended_speed(h: Any, critical: bool, erratic: bool) -> float:
+    """Stage 2: the intended speed [m/s]: free in air, the feed in contact slowed by the back-off, erratic moves."""
+    felt_now = h["felt"]
+    if erratic:
+        return h["erratic_speed"]
+    if felt_now < h["contact_force"] or h["waypoint"] < 0 or h["retracting"] != 0:
+        return h["free_speed"]
+    speed = h["feed_speed"] * (h["critical_speed_factor"] if critical else 1.0)
+    excess = felt_now - (h["comfort_force_critical"] if critical else h["comfort_force"])
+    if excess > 0.0:
+        speed /= 1.0 + h["backoff"] * excess
+    return speed
+
+
+@njit
+def spring_force(
+    h: Any, speed: float, dt: float, erratic: bool, p: NDArray[np.float64], v: NDArray[np.float64]
+) -> tuple[float, float, float]:
+    """Stage 3: the reference point moves towards the target (within its lead bound); the spring-damper force [N]."""
+    px, py, pz = p[0], p[1], p[2]
+    xr = h["reference"]
+    tgt = h["target"]
+    tx, ty, tz = tgt[0], tgt[1], tgt[2]
+    ox, oy, oz = tx - xr[0], ty - xr[1], tz - xr[2]
+    dist = math.sqrt(ox * ox + oy * oy + oz * oz)
+    step = speed * dt
+    if dist <= step or dist < 1e-12:
+        xr[0], xr[1], xr[2] = tx, ty, tz
+        ux = uy = uz = 0.0
+    else:
+        k = step / dist
+        xr[0] += k * ox
+        xr[1] += k * oy
+        xr[2] += k * oz
+        k = speed / dist
+        ux, uy, uz = k * ox, k * oy, k * oz
+    lx, ly, lz = xr[0] - px, xr[1] - py, xr[2] - pz
+    ln = math.sqrt(lx * lx + ly * ly + lz * lz)
+    lead_max = h["lead_max"] if not erratic else 2.0 * h["lead_max"]
+    if ln > lead_max:
+        k = lead_max / ln
+        lx, ly, lz = lx * k, ly * k, lz * k
+        xr[0], xr[1], xr[2] = px + lx, py + ly, pz + lz
+    K, D = h["stiffness"], h["damping"]
+    fx = K * lx + D * (ux - v[0])
+    fy = K * ly + D * (uy - v[1])
+    fz = K * lz + D * (uz - v[2])
+    return _bounded(fx, fy, fz, h["force_bound"])
+
+
+@njit
+def _bounded(fx: float, fy: float, fz: float, bound: float) -> tuple[float, float, float]:
+    """The force (fx, fy, fz) [N] clipped to the magnitude ``bound``."""
+    fn = math.sqrt(fx * fx + fy * fy + fz * fz)
+    if fn > bound:
+        k = bound / fn
+        return fx * k, fy * k, fz * k
+    return fx, fy, fz
+
+
+@njit
+def tremor_and_drift(
+    h: Any, t: float, dt: float, noise: NDArray[np.float64], ni: int, fx: float, fy: float, fz: float
+) -> tuple[float, float, float, int]:
+    """Stage 4: add the tremor (three sinusoids per axis in 8-12 Hz) and the drift (Ornstein-Uhlenbeck).
+
+    Returns:
+        The force [N] and the index of the next unused noise triple.
+    """
+    if h["tremor_amplitude"] > 0.0:
+        g = h["tremor_gain"]
+        w = h["tremor_w"]
+        ph = h["tremor_phase"]
+        fx += g * (
+            math.sin(w[0, 0] * t + ph[0, 0]) + math.sin(w[0, 1] * t + ph[0, 1]) + math.sin(w[0, 2] * t + ph[0, 2])
+        )
+        fy += g * (
+            math.sin(w[1, 0] * t + ph[1, 0]) + math.sin(w[1, 1] * t + ph[1, 1]) + math.sin(w[1, 2] * t + ph[1, 2])
+        )
+        fz += g * (
+            math.sin(w[2, 0] * t + ph[2, 0]) + math.sin(w[2, 1] * t + ph[2, 1]) + math.sin(w[2, 2] * t + ph[2, 2])
+        )
+    if h["drift_amplitude"] > 0.0 and dt > 0.0:
+        a = math.exp(-dt / h["drift_time_constant"])
+        b = h["drift_amplitude"] * math.sqrt(1.0 - a * a)
+        d = h["drift"]
+        d[0] = a * d[0] + b * noise[ni, 0]
+        d[1] = a * d[1] + b * noise[ni, 1]
+        d[2] = a * d[2] + b * noise[ni, 2]
+        ni += 1
+        fx += d[0]
+        fy += d[1]
+        fz += d[2]
+    return fx, fy, fz, ni
 
 
 @njit
 def surgeon_step(
-    S: NDArray[np.float64],
-    I: NDArray[np.int64],
-    P: NDArray[np.float64],
+    surgeon: NDArray[np.uint8],
+    regions_bytes: NDArray[np.uint8],
+    waypoints: NDArray[np.float64],
     noise: NDArray[np.float64],
     ni: int,
     t: float,
@@ -132,88 +308,44 @@ def surgeon_step(
 ) -> int:
     """One step of the hand model (module docstring): hand wrench into ``out`` (6,), patient axes.
 
-    ``S`` (float state and profile constants), ``I`` (int state and plan
-    layout) and ``P`` (region entries, then all waypoints) are the surgeon's
-    arrays; ``dt`` the time since the previous step (0 on the first);
-    ``erratic`` whether an erratic move is under way. ``noise[ni]`` is the next
-    standard normal triple for the drift (used when the drift amplitude and
-    ``dt`` are > 0). Returns the index of the next unused triple.
+    The one entry point of the hand model; :meth:`SimulatedSurgeon.hand_wrench`
+    validates the values and calls it.
+
+    Args:
+        surgeon: The hand's :data:`SURGEON_DTYPE` record (bytes).
+        regions_bytes: The plan's :data:`REGION_DTYPE` records (bytes).
+        waypoints: Every region's waypoints (k, 3) [m], region after region.
+        noise: Standard normal triples for the drift; ``noise[ni]`` is the next
+            (used when the drift amplitude and ``dt`` are > 0).
+        ni: Index of the next unused triple.
+        t: Time [s].
+        dt: Time since the previous step [s] (0 on the first).
+        erratic: Whether an erratic move is under way.
+        p: Tip position (3,) [m], patient frame.
+        v: Tip velocity (3,) [m/s], patient frame.
+        felt: Magnitude of the felt tool-tissue force [N].
+        out: The hand wrench (6,) [N, N*m].
+
+    Returns:
+        The index of the next unused noise triple.
     """
-    px, py, pz = p[0], p[1], p[2]
-    vx, vy, vz = v[0], v[1], v[2]
-    # perception of the tool-tissue force (first-order lag)
-    if dt > 0.0:
-        S[_FELT] += (felt - S[_FELT]) * min(1.0, dt / S[_REACTION])
-    _advance_plan(S, I, P, t, px, py, pz)
-    base = _I_PLAN + 4 * I[_REGION]
-    critical = I[base + 3] != 0
-    tx, ty, tz = S[_TGT], S[_TGT + 1], S[_TGT + 2]
-    # intended speed
-    felt_now = S[_FELT]
-    if erratic:
-        speed = S[_ERRATIC_SPEED]
-    elif felt_now < S[_CONTACT] or I[_WP] < 0 or I[_RETRACT] != 0:
-        speed = S[_FREE]
-    else:
-        speed = S[_FEED] * (S[_CRIT_FACTOR] if critical else 1.0)
-        excess = felt_now - (S[_COMFORT_CRIT] if critical else S[_COMFORT])
-        if excess > 0.0:
-            speed /= 1.0 + S[_BACKOFF] * excess
-    # reference point: towards the target at the intended speed, within the lead bound
-    ox, oy, oz = tx - S[_XR], ty - S[_XR + 1], tz - S[_XR + 2]
-    dist = math.sqrt(ox * ox + oy * oy + oz * oz)
-    step = speed * dt
-    if dist <= step or dist < 1e-12:
-        S[_XR], S[_XR + 1], S[_XR + 2] = tx, ty, tz
-        ux = uy = uz = 0.0
-    else:
-        k = step / dist
-        S[_XR] += k * ox
-        S[_XR + 1] += k * oy
-        S[_XR + 2] += k * oz
-        k = speed / dist
-        ux, uy, uz = k * ox, k * oy, k * oz
-    lx, ly, lz = S[_XR] - px, S[_XR + 1] - py, S[_XR + 2] - pz
-    ln = math.sqrt(lx * lx + ly * ly + lz * lz)
-    lead_max = S[_LEAD_MAX] if not erratic else 2.0 * S[_LEAD_MAX]
-    if ln > lead_max:
-        k = lead_max / ln
-        lx, ly, lz = lx * k, ly * k, lz * k
-        S[_XR], S[_XR + 1], S[_XR + 2] = px + lx, py + ly, pz + lz
-    K, D, bound = S[_K], S[_D], S[_BOUND]
-    fx = K * lx + D * (ux - vx)
-    fy = K * ly + D * (uy - vy)
-    fz = K * lz + D * (uz - vz)
-    fn = math.sqrt(fx * fx + fy * fy + fz * fz)
-    if fn > bound:
-        k = bound / fn
-        fx, fy, fz = fx * k, fy * k, fz * k
-    # tremor (three sinusoids per axis in 8-12 Hz) and drift (Ornstein-Uhlenbeck)
-    if S[_TREMOR_AMP] > 0.0:
-        g = S[_TREMOR_GAIN]
-        w = _TREMOR_W
-        ph = _TREMOR_PH
-        fx += g * (math.sin(S[w] * t + S[ph]) + math.sin(S[w + 1] * t + S[ph + 1]) + math.sin(S[w + 2] * t + S[ph + 2]))
-        fy += g * (
-            math.sin(S[w + 3] * t + S[ph + 3]) + math.sin(S[w + 4] * t + S[ph + 4]) + math.sin(S[w + 5] * t + S[ph + 5])
-        )
-        fz += g * (
-            math.sin(S[w + 6] * t + S[ph + 6]) + math.sin(S[w + 7] * t + S[ph + 7]) + math.sin(S[w + 8] * t + S[ph + 8])
-        )
-    if S[_DRIFT_AMP] > 0.0 and dt > 0.0:
-        a = math.exp(-dt / S[_DRIFT_TC])
-        b = S[_DRIFT_AMP] * math.sqrt(1.0 - a * a)
-        S[_DRIFT] = a * S[_DRIFT] + b * noise[ni, 0]
-        S[_DRIFT + 1] = a * S[_DRIFT + 1] + b * noise[ni, 1]
-        S[_DRIFT + 2] = a * S[_DRIFT + 2] + b * noise[ni, 2]
-        ni += 1
-        fx += S[_DRIFT]
-        fy += S[_DRIFT + 1]
-        fz += S[_DRIFT + 2]
-    fn = math.sqrt(fx * fx + fy * fy + fz * fz)
-    if fn > bound:
-        k = bound / fn
-        fx, fy, fz = fx * k, fy * k, fz * k
+    h = surgeon.view(SURGEON_DTYPE)[0]
+    regions = regions_bytes.view(REGION_DTYPE)
+    if h["started"] == 0:  # the first step: the reference point at the tool, the clocks start
+        h["started"] = 1
+        xr = h["reference"]
+        xr[0], xr[1], xr[2] = p[0], p[1], p[2]
+        h["region_start"] = t
+        h["waypoint_start"] = t
+        _set_target(h, regions, waypoints)
+    if dt > 0.0:  # perception of the tool-tissue force (first-order lag)
+        h["felt"] += (felt - h["felt"]) * min(1.0, dt / h["reaction_time"])
+    advance_plan(h, regions, waypoints, t, p[0], p[1], p[2])
+    critical = regions[h["region"]]["critical"] != 0
+    speed = intended_speed(h, critical, erratic)
+    fx, fy, fz = spring_force(h, speed, dt, erratic, p, v)
+    fx, fy, fz, ni = tremor_and_drift(h, t, dt, noise, ni, fx, fy, fz)
+    fx, fy, fz = _bounded(fx, fy, fz, h["force_bound"])
     out[0] = fx
     out[1] = fy
     out[2] = fz
@@ -400,85 +532,44 @@ class SimulatedSurgeon:
             check_positive("waypoint_timeout", waypoint_timeout),
         )
         self._rng = rng
-        lo, hi = TREMOR_BAND_HZ
-        # kept in S only (the kernel's state): tremor frequencies and phases, gain, largest lead
-        tremor_w = 2.0 * math.pi * rng.uniform(lo, hi, size=(3, 3))
-        tremor_phase = rng.uniform(0.0, 2.0 * math.pi, size=(3, 3))
-        # three unit-amplitude sinusoids per axis have RMS sqrt(3/2): scale to the profile's RMS
-        tremor_gain = profile.tremor_amplitude / math.sqrt(1.5)
-        lead_max = profile.force_bound / profile.stiffness
-        regions = plan.regions
-        S = np.zeros(_S_SIZE)
-        pr = profile
-        S[_FEED : _LEAD_MAX + 1] = (
-            pr.feed_speed,
-            pr.free_speed,
-            pr.critical_speed_factor,
-            pr.force_bound,
-            pr.stiffness,
-            pr.damping,
-            pr.comfort_force,
-            pr.comfort_force_critical,
-            pr.backoff,
-            pr.reaction_time,
-            pr.tremor_amplitude,
-            pr.drift_amplitude,
-            pr.drift_time_constant,
-            pr.erratic_speed,
-            pr.contact_force,
-            tremor_gain,
-            lead_max,
-        )
-        S[_REGION_TIME], S[_REACH], S[_WP_TIMEOUT] = times
-        S[_TREMOR_W : _TREMOR_W + 9] = tremor_w.ravel()
-        S[_TREMOR_PH : _TREMOR_PH + 9] = tremor_phase.ravel()
-        I = np.zeros(_I_PLAN + 4 * len(regions), dtype=np.int64)
-        I[_WP] = -1  # -1: going to the region's entry; >= 0: waypoint index
-        I[_NREG] = len(regions)
-        off = 0
-        for i, reg in enumerate(regions):
-            n = int(reg.waypoints.shape[0])
-            I[_I_PLAN + 4 * i : _I_PLAN + 4 * i + 4] = (off, n, int(reg.final), int(bool(reg.critical)))
-            off += n
-        self._S, self._I = S, I
-        self._P = np.ascontiguousarray(
-            np.vstack(
-                [np.asarray(r.entry, dtype=np.float64).reshape(1, 3) for r in regions] + [r.waypoints for r in regions]
-            ),
-            dtype=np.float64,
-        )
+        self._surgeon = _surgeon_record(profile, rng, times, len(plan.regions))
+        self._regions, self._waypoints = _plan_records(plan)
         self._noise = np.empty((0, 3))
         self._noise_i = 0
         self._t: float | None = None
         self._erratic_until = -1.0
         self._next_erratic = self._draw_erratic(0.0)
 
+    def _record(self) -> np.void:
+        """The hand's :data:`SURGEON_DTYPE` record (a view: writing it writes the state)."""
+        return records(self._surgeon, SURGEON_DTYPE)[0]
+
     @property
     def region_time(self) -> float:
         """Time spent on each region of the plan [s] (assignable)."""
-        return float(self._S[_REGION_TIME])
+        return float(self._record()["region_time"])
 
     @region_time.setter
     def region_time(self, value: float) -> None:
-        self._S[_REGION_TIME] = check_positive("region_time", value)
+        self._record()["region_time"] = check_positive("region_time", value)
 
     @property
     def reach_tolerance(self) -> float:
         """Distance at which a waypoint counts as reached [m] (assignable)."""
-        return float(self._S[_REACH])
+        return float(self._record()["reach_tolerance"])
 
     @reach_tolerance.setter
     def reach_tolerance(self, value: float) -> None:
-        self._S[_REACH] = check_positive("reach_tolerance", value)
+        self._record()["reach_tolerance"] = check_positive("reach_tolerance", value)
 
     @property
     def waypoint_timeout(self) -> float:
         """Time after which an unreached waypoint is given up [s] (assignable)."""
-        return float(self._S[_WP_TIMEOUT])
+        return float(self._record()["waypoint_timeout"])
 
     @waypoint_timeout.setter
     def waypoint_timeout(self, value: float) -> None:
-        self._S[_WP_TIMEOUT] = check_positive("waypoint_timeout", value)
+        self._record()["waypoint_timeout"] = check_positive("waypoint_timeout", value)
 
     # -- plan progress -------------------------------------------------------
     def _draw_erratic(self, t: float) -> float:
@@ -486,8 +577,9 @@ class SimulatedSurgeon:
         return t + float(self._rng.exponential(1.0 / rate)) if rate > 0 else math.inf
 
     def _target(self) -> NDArray[np.float64]:
-        reg = self.plan.regions[int(self._I[_REGION])]
-        wp = int(self._I[_WP])
+        h = self._record()
+        reg = self.plan.regions[int(h["region"])]
+        wp = int(h["waypoint"])
         if wp < 0:
             return reg.entry
         return reg.waypoints[wp]
@@ -495,7 +587,7 @@ class SimulatedSurgeon:
     @property
     def region(self) -> str:
         """Structure of the region being worked on."""
-        return self.plan.regions[int(self._I[_REGION])].structure
+        return self.plan.regions[int(self._record()["region"])].structure
 
     @property
     def target(self) -> NDArray[np.float64]:
@@ -515,7 +607,7 @@ class SimulatedSurgeon:
         (:mod:`forcectl.safety.recovery`): the surgeon pulls with
         :data:`WITHDRAWAL_FORCE_N` along the plan's approach direction (from the
         bone towards the surgeon), no torque. The caller keeps calling
-        :meth:`hand_wrench_unchecked` meanwhile so the hand's state (reference
+        :meth:`hand_wrench` meanwhile so the hand's state (reference
         point, tremor, drift) moves on with time.
         """
         out = np.zeros(6)
@@ -533,47 +625,79 @@ class SimulatedSurgeon:
             tip_velocity: Burr velocity (3,) [m/s], patient frame.
             felt_force: Tool-tissue force the surgeon feels: its magnitude [N] or the (3,) vector.
         """
-        p = as_finite_vector("tip_position", tip_position, 3)
-        v = as_finite_vector("tip_velocity", tip_velocity, 3)
-        ff = np.asarray(felt_force, dtype=np.float64)
-        if ff.ndim == 0:
-            f = finite_float("felt_force", float(ff))
-        else:
-            f = float(np.linalg.norm(as_finite_vector("felt_force", ff, 3)))
-        tt = finite_float("t", t)
-        if self._t is not None and tt < self._t:
-            raise ConfigError("t", tt, f"time went backwards (last call at {self._t})")
-        return self.hand_wrench_unchecked(tt, p, v, abs(f))
-
-    def hand_wrench_unchecked(
-        self, t: float, p: NDArray[np.float64], v: NDArray[np.float64], felt: float
-    ) -> NDArray[np.float64]:
-        """:meth:`hand_wrench` without input validation (the runner's hot path; kernel :func:`surgeon_step`).
-
-        ``p`` and ``v`` are float64 (3,) arrays; returns a new (6,) array.
-        """
+        p = finite_vector3("tip_position", tip_position)
+        v = finite_vector3("tip_velocity", tip_velocity)
+        felt = _felt_magnitude(felt_force)
+        tt = _number("t", t)
         last = self._t
-        if last is None:
-            dt = 0.0
-            S = self._S
-            S[_XR : _XR + 3] = p
-            S[_REG_START] = t
-            S[_WP_START] = t
-            S[_TGT : _TGT + 3] = self._target()
-        else:
-            dt = t - last
-        self._t = t
+        if last is not None and tt < last:
+            raise ConfigError("t", tt, f"time went backwards (last call at {last})")
+        dt = 0.0 if last is None else tt - last
+        self._t = tt
         # an erratic move starts: its exponential draw comes before this step's drift draw (the stream order)
-        erratic = t < self._erratic_until
-        if not erratic and t >= self._next_erratic:
-            self._erratic_until = t + self.profile.erratic_duration
-            self._next_erratic = self._draw_erratic(t)
+        erratic = tt < self._erratic_until
+        if not erratic and tt >= self._next_erratic:
+            self._erratic_until = tt + self.profile.erratic_duration
+            self._next_erratic = self._draw_erratic(tt)
             erratic = True
         if self._noise_i >= self._noise.shape[0] and dt > 0.0 and self.profile.drift_amplitude > 0.0:
             self._noise = self._rng.standard_normal((_NOISE_ROWS, 3))
             self._noise_i = 0
         out = np.empty(6)
         self._noise_i = surgeon_step(
-            self._S, self._I, self._P, self._noise, self._noise_i, t, dt, erratic, p, v, felt, out
+            self._surgeon, self._regions, self._waypoints, self._noise, self._noise_i, tt, dt, erratic, p, v, felt, out
         )
         return out
+
+
+def _number(name: str, value: float) -> float:
+    """``value`` as a finite float, else the config error naming ``name`` (strings, bools and None refused)."""
+    try:
+        out = float(value)
+    except (TypeError, ValueError):
+        out = math.nan
+    if isinstance(value, (str, bytes, bytearray, bool)) or not math.isfinite(out):
+        return finite_float(name, value)  # raises
+    return out
+
+
+def _felt_magnitude(felt_force: float | ArrayLike) -> float:
+    """The magnitude [N] of the felt force: a finite number or a finite (3,) vector; the input error otherwise."""
+    if np.ndim(felt_force) == 0:
+        return abs(_number("felt_force", felt_force))  # type: ignore[arg-type]
+    return float(np.linalg.norm(as_finite_vector("felt_force", felt_force, 3)))
+
+
+def _surgeon_record(
+    profile: SurgeonProfile, rng: np.random.Generator, times: tuple[float, ...], n_regions: int
+) -> NDArray[np.uint8]:
+    """The hand's :data:`SURGEON_DTYPE` record (bytes): the profile's constants, the tremor drawn from ``rng``."""
+    raw = record_bytes(SURGEON_DTYPE, 1)
+    h = records(raw, SURGEON_DTYPE)[0]
+    lo, hi = TREMOR_BAND_HZ
+    h["tremor_w"] = 2.0 * math.pi * rng.uniform(lo, hi, size=(3, 3))
+    h["tremor_phase"] = rng.uniform(0.0, 2.0 * math.pi, size=(3, 3))
+    for f in dataclasses.fields(profile):
+        if f.name in (SURGEON_DTYPE.names or ()):
+            h[f.name] = getattr(profile, f.name)
+    # three unit-amplitude sinusoids per axis have RMS sqrt(3/2): scale to the profile's RMS
+    h["tremor_gain"] = profile.tremor_amplitude / math.sqrt(1.5)
+    h["lead_max"] = profile.force_bound / profile.stiffness
+    h["region_time"], h["reach_tolerance"], h["waypoint_timeout"] = times
+    h["waypoint"] = -1  # -1: going to the region's entry; >= 0: waypoint index
+    h["n_regions"] = n_regions
+    return raw
+
+
+def _plan_records(plan: DrillingPlan) -> tuple[NDArray[np.uint8], NDArray[np.float64]]:
+    """The plan's :data:`REGION_DTYPE` records (bytes) and every region's waypoints (k, 3) [m]."""
+    regions = plan.regions
+    raw = record_bytes(REGION_DTYPE, len(regions))
+    recs = records(raw, REGION_DTYPE)
+    first = 0
+    for i, reg in enumerate(regions):
+        n = int(reg.waypoints.shape[0])
+        recs[i] = (np.asarray(reg.entry, dtype=np.float64), first, n, int(reg.final), int(bool(reg.critical)))
+        first += n
+    waypoints = np.ascontiguousarray(np.vstack([r.waypoints for r in regions]), dtype=np.float64)
+    return raw, waypoints

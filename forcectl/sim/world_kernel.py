@@ -1,25 +1,249 @@
-"""The compiled step of the drilling world: its state layout and kernels (the physics: :mod:`forcectl.sim.world`).
+"""The compiled step of the drilling world: its named state and its kernel (the physics: :mod:`forcectl.sim.world`).
 
-:class:`~forcectl.sim.world.DrillingWorld` builds one float64 buffer ``W`` per
-world and every step is one call of :func:`world_step` on it. ``W`` holds three
-parts, split by :func:`split_state`: ``I`` (int64 words: sizes, offsets, counters),
-``F`` (float64 words: constants, the step's outputs, per-structure and per-voxel
-arrays) and ``B`` (int8: structure index and flags per voxel, the occupancy
-grid); the ``F_*`` and ``I_*`` constants below name each word or the offset of
-each array. The contact model and the removal law are described in
-:mod:`forcectl.sim.world`.
+:class:`~forcectl.sim.world.DrillingWorld` keeps its whole mutable state in one
+``uint8`` array, the bytes of nine named *sections* laid end to end (each
+starting on an 8-byte boundary). :func:`world_sections` views them; every
+kernel starts with it and Python code uses the same function, so the layout is
+defined once:
+
+====================  ==========================  ==========================================
+section               records / dtype             what
+====================  ==========================  ==========================================
+``world``             1 :data:`WORLD_DTYPE`       constants, grid sizes, the step's history
+``structures``        n :data:`STRUCTURE_DTYPE`   material and cumulative removal / injury
+``stencil``           S :data:`STENCIL_DTYPE`     the voxel offsets around the burr
+``cache``             S :data:`CACHE_DTYPE`       the material voxels near the cache centre
+``active``            S :data:`ACTIVE_DTYPE`      the cached voxels the burr overlaps now
+``fraction``          V float64                   remaining material per padded voxel
+``labels``            V int8                      structure per padded voxel (-1 none)
+``injured``           V int8                      1 once a critical voxel was overlapped
+``occupancy``         O int8                      dilated coarse occupancy of the initial material
+====================  ==========================  ==========================================
+
+n structures, S stencil offsets (the cache capacity), V padded voxels and O
+occupancy blocks are the counts in the ``world`` record. The state travels as
+one plain array (numba types a plain array argument on its fast path, see
+:mod:`forcectl._records`), so a step is one kernel call with one state argument
+and a copy or a pickle of a world carries its whole state.
+
+The one entry point of a step is :func:`world_step`; it is built from named
+stages (:func:`locate_cache`, :func:`overlap`, :func:`contact_force`,
+:func:`contact_normal`, :func:`erode`, :func:`write_contact`). The contact model
+and the removal law are described in :mod:`forcectl.sim.world`.
 """
 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from .._jit import njit
 
-__all__ = ["cap_depth", "cap_volume", "split_state", "world_step"]
+__all__ = [
+    "ACTIVE_DTYPE",
+    "BAD_DT",
+    "BAD_TIP",
+    "BAD_VELOCITY",
+    "CACHE_DTYPE",
+    "CONTACT_OUT",
+    "STENCIL_DTYPE",
+    "STEP_OK",
+    "STRUCTURE_DTYPE",
+    "WORLD_DTYPE",
+    "cap_depth",
+    "cap_volume",
+    "state_size",
+    "world_sections",
+    "world_step",
+]
+
+#: The world's constants, grid and step history (one record).
+#:
+#: Constants: ``burr_radius`` r [m], ``voxel_edge`` h [m], ``voxel_volume`` [m^3],
+#: ``reach`` (r + h/2: closer voxels overlap the burr) [m], ``cache_margin`` [m],
+#: ``removal_coefficient`` k [m/(N*s)], ``removal_threshold`` (fraction),
+#: ``minus_inv_edge`` (-1/h) [1/m], ``overlap_offset`` ((reach - h)/h),
+#: ``skip_distance2`` [m^2] (beyond it a voxel certainly has no overlap),
+#: ``index_from_patient`` (3 x 3) and ``index_origin`` (3): the patient -> voxel
+#: index map, ``patient_from_index`` (3 x 3) [m/voxel], ``min_area`` (pi h^2, the
+#: smallest projected contact area) [m^2].
+#: Grid: ``n_structures``, ``n_stencil``, ``n_voxels`` (padded), ``n_occupancy``
+#: (blocks), ``pad`` [voxels], ``shape`` (3, padded), ``strides`` (flat strides of
+#: axes 0 and 1; axis 2 has stride 1), ``block`` (edge of an occupancy block
+#: [voxels]), ``occupancy_shape`` (3), ``area_every`` (eroding steps between
+#: refreshes of the projected area).
+#: History: ``t`` (time of the last step) [s], ``depth_prev`` (the previous step's
+#: equivalent depth) [m], ``area`` (projected contact area) [m^2], ``area_age``
+#: (eroding steps until the next refresh), ``eroding_steps`` (the removal check
+#: runs on every 4th), ``cache_centre`` (3, patient frame) [m], ``cache_count``
+#: (cached voxels, -1 without a cache), ``cache_single`` (the one structure in the
+#: cache, -1 when several), ``cache_any_critical`` and ``cache_any_bone`` (0 / 1).
+WORLD_DTYPE = np.dtype(
+    [
+        ("burr_radius", np.float64),
+        ("voxel_edge", np.float64),
+        ("voxel_volume", np.float64),
+        ("reach", np.float64),
+        ("cache_margin", np.float64),
+        ("removal_coefficient", np.float64),
+        ("removal_threshold", np.float64),
+        ("minus_inv_edge", np.float64),
+        ("overlap_offset", np.float64),
+        ("skip_distance2", np.float64),
+        ("index_from_patient", np.float64, (3, 3)),
+        ("index_origin", np.float64, (3,)),
+        ("patient_from_index", np.float64, (3, 3)),
+        ("min_area", np.float64),
+        ("n_structures", np.int64),
+        ("n_stencil", np.int64),
+        ("n_voxels", np.int64),
+        ("n_occupancy", np.int64),
+        ("pad", np.int64),
+        ("shape", np.int64, (3,)),
+        ("strides", np.int64, (2,)),
+        ("block", np.int64),
+        ("occupancy_shape", np.int64, (3,)),
+        ("area_every", np.int64),
+        ("t", np.float64),
+        ("depth_prev", np.float64),
+        ("area", np.float64),
+        ("area_age", np.int64),
+        ("eroding_steps", np.int64),
+        ("cache_centre", np.float64, (3,)),
+        ("cache_count", np.int64),
+        ("cache_single", np.int64),
+        ("cache_any_critical", np.int64),
+        ("cache_any_bone", np.int64),
+    ],
+    align=True,
+)
+
+#: One structure of the world (table order): its material (``stiffness`` K [N/m],
+#: ``damping`` D [N*s/m], ``hardness`` H, ``drillable`` 1 for bone, 0 for a critical
+#: structure), the cumulative ``removed_m3`` [m^3], ``injury_voxels`` (unique
+#: critical voxels overlapped) and ``removed_voxels`` (fully removed), and two
+#: per-step scratch sums: ``overlap`` (overlapped material, voxel units) and
+#: ``rest`` (fractions of the voxels removed this step).
+STRUCTURE_DTYPE = np.dtype(
+    [
+        ("stiffness", np.float64),
+        ("damping", np.float64),
+        ("hardness", np.float64),
+        ("drillable", np.int64),
+        ("removed_m3", np.float64),
+        ("injury_voxels", np.int64),
+        ("removed_voxels", np.int64),
+        ("overlap", np.float64),
+        ("rest", np.float64),
+    ],
+    align=True,
+)
+
+#: One voxel offset around the burr: ``x``, ``y``, ``z`` [m] (patient axes) and
+#: ``flat``, the offset in the flat padded volume.
+STENCIL_DTYPE = np.dtype([("x", np.float64), ("y", np.float64), ("z", np.float64), ("flat", np.int64)], align=True)
+
+#: One cached material voxel: its position ``x``, ``y``, ``z`` relative to the
+#: cache centre [m], its flat ``voxel`` index, its ``structure`` and ``critical``
+#: (1 for a critical structure's voxel).
+CACHE_DTYPE = np.dtype(
+    [
+        ("x", np.float64),
+        ("y", np.float64),
+        ("z", np.float64),
+        ("voxel", np.int64),
+        ("structure", np.int64),
+        ("critical", np.int64),
+    ],
+    align=True,
+)
+
+#: One cached voxel the burr overlaps this step: its cache ``slot``, its
+#: ``overlap`` o (voxel units), its ``distance`` d from the burr centre [m] and
+#: ``distance2`` d^2 [m^2].
+ACTIVE_DTYPE = np.dtype(
+    [("slot", np.int64), ("overlap", np.float64), ("distance", np.float64), ("distance2", np.float64)], align=True
+)
+
+#: :func:`world_step`'s array output, ``out`` (6 + n float64): the force of the
+#: tissue on the tool (3) [N], the unit contact normal (3) and each structure's
+#: share of F_n (n) [N]; these are the names of its parts.
+CONTACT_OUT = {"force": slice(0, 3), "normal": slice(3, 6), "structure_forces": slice(6, None)}
+
+#: :func:`world_step`'s status: the step was taken.
+STEP_OK = 0
+#: :func:`world_step`'s status: a non-finite burr centre (the state is untouched).
+BAD_TIP = 1
+#: :func:`world_step`'s status: a non-finite burr velocity (the state is untouched).
+BAD_VELOCITY = 2
+#: :func:`world_step`'s status: a step length that is not a finite positive number (the state is untouched).
+BAD_DT = 3
+
+_WORLD_SIZE = WORLD_DTYPE.itemsize
+_STRUCTURE_SIZE = STRUCTURE_DTYPE.itemsize
+_STENCIL_SIZE = STENCIL_DTYPE.itemsize
+_CACHE_SIZE = CACHE_DTYPE.itemsize
+_ACTIVE_SIZE = ACTIVE_DTYPE.itemsize
+
+
+@njit
+def _up8(nbytes: int) -> int:
+    """``nbytes`` rounded up to a multiple of 8 (every section starts on an 8-byte boundary)."""
+    return (nbytes + 7) // 8 * 8
+
+
+@njit
+def state_size(n: int, S: int, V: int, O: int) -> int:  # noqa: E741
+    """Bytes of a world's state with ``n`` structures, ``S`` stencil offsets, ``V`` padded voxels, ``O`` blocks."""
+    return (
+        _up8(_WORLD_SIZE)
+        + _up8(n * _STRUCTURE_SIZE)
+        + _up8(S * _STENCIL_SIZE)
+        + _up8(S * _CACHE_SIZE)
+        + _up8(S * _ACTIVE_SIZE)
+        + 8 * V
+        + _up8(V)
+        + _up8(V)
+        + _up8(O)
+    )
+
+
+@njit
+def world_sections(state: NDArray[np.uint8]) -> tuple[Any, ...]:
+    """The nine named sections of a world's state bytes (views; see the module docstring for their order).
+
+    Returns:
+        ``(world, structures, stencil, cache, active, fraction, labels, injured,
+        occupancy)``: ``world`` is a one-record array (its record is ``world[0]``).
+    """
+    world = state[:_WORLD_SIZE].view(WORLD_DTYPE)
+    w = world[0]
+    n, S, V, O = w["n_structures"], w["n_stencil"], w["n_voxels"], w["n_occupancy"]  # noqa: E741
+    a = _up8(_WORLD_SIZE)
+    b = a + n * _STRUCTURE_SIZE
+    structures = state[a:b].view(STRUCTURE_DTYPE)
+    a = _up8(b)
+    b = a + S * _STENCIL_SIZE
+    stencil = state[a:b].view(STENCIL_DTYPE)
+    a = _up8(b)
+    b = a + S * _CACHE_SIZE
+    cache = state[a:b].view(CACHE_DTYPE)
+    a = _up8(b)
+    b = a + S * _ACTIVE_SIZE
+    active = state[a:b].view(ACTIVE_DTYPE)
+    a = _up8(b)
+    b = a + 8 * V
+    fraction = state[a:b].view(np.float64)
+    a = _up8(b)
+    labels = state[a : a + V].view(np.int8)
+    a = _up8(a + V)
+    injured = state[a : a + V].view(np.int8)
+    a = _up8(a + V)
+    occupancy = state[a : a + O].view(np.int8)
+    return world, structures, stencil, cache, active, fraction, labels, injured, occupancy
 
 
 @njit
@@ -44,276 +268,175 @@ def cap_depth(volume: float, radius: float) -> float:
     return radius * (1.0 + 2.0 * math.cos((2.0 * math.pi - math.acos(1.0 - 0.5 * s)) / 3.0))
 
 
-# -- state layout ---------------------------------------------------------------------------------------
-# The whole mutable state of a world lives in three flat arrays (so one kernel call per step passes four
-# arrays): F (float64), I (int64), B (int8). Fixed header slots are the constants below; the sections that
-# depend on the sizes (n structures, S stencil offsets = cache capacity, V padded voxels) start at offsets
-# that __init__ stores in I's header.
-F_T = 0  # time of the last step [s]
-F_DELTA_PREV = 1  # equivalent depth of the previous step [m]
-F_AREA = 2  # projected contact area [m^2] (refreshed every I_AREA_EVERY eroding steps)
-F_CENTRE = 3  # 3: the cache centre (patient frame) [m]
-F_R = 6  # burr radius [m]
-F_H = 7  # voxel edge [m]
-F_VVOX = 8  # voxel volume [m^3]
-F_REACH = 9  # r + h/2 [m]
-F_MARGIN = 10  # cache margin [m]
-F_KREM = 11  # removal coefficient k [m/(N*s)]
-F_THR = 12  # removal threshold
-F_MINUS_INV_H = 13  # -1/h
-F_RMH = 14  # (reach - h)/h
-F_SKIP2 = 15  # squared distance beyond which a voxel certainly has no overlap [m^2]
-F_INV_LIN = 16  # 9: patient -> index map, row-major
-F_INV_ORG = 25  # 3
-F_LIN = 28  # 9: index -> patient map, row-major
-F_AREA_MIN = 37  # pi h^2: the smallest projected area [m^2]
-F_OUT = 38  # the step's output: t, F_n, depth, rate, force (3), normal (3), removed volume
-F_HEADER = F_OUT + 11
-# offsets of F's sections (in I's header)
-I_F_MAT = 0  # 4 n: stiffness, damping, hardness, drillable (1.0 / 0.0) per structure
-I_F_REMOVED = 1  # n: removed volume per structure [m^3]
-I_F_SFORCE = 2  # n: output share of F_n per structure [N]
-I_F_VS = 3  # n: scratch, overlapped material per structure
-I_F_REST = 4  # n: scratch, volume of removed voxels per structure
-I_F_SPHYS = 5  # 3 S: stencil offsets in metres, row-major
-I_F_CP = 6  # 3 S: cached voxel positions relative to the cache centre, x block, y block, z block
-I_F_ACT = 7  # 3 S: overlap o, distance d and d^2 of the active (overlapping) cached voxels
-I_F_FRAC = 8  # V: remaining fraction per padded voxel
-# int scalars
-I_AREA_AGE = 9
-I_AREA_EVERY = 10
-I_STEP_COUNT = 11  # eroding steps (the removal check runs on every 4th)
-I_CACHE_N = 12  # cached voxels, -1 without a cache
-I_SINGLE = 13  # the one structure in the cache, -1 when several
-I_ANY_CRIT = 14
-I_ANY_BONE = 15
-I_OUT_NEW_INJ = 16  # output: critical voxels newly overlapped this step
-I_OUT_MATERIAL = 17  # output: structure with the largest overlap, -1 in free space
-I_N = 18
-I_S = 19
-I_V = 20
-I_PAD = 21
-I_SHAPE = 22  # 3: padded volume shape
-I_STRIDE = 25  # 2: flat strides of axes 0 and 1 (axis 2 has stride 1)
-I_BLOCK = 27  # edge of an occupancy block [voxels]
-I_OCC_SHAPE = 28  # 3
-I_I_INJURY = 31  # offset: n injured voxels per structure
-I_I_RVOX = 32  # offset: n fully removed voxels per structure
-I_I_SFLAT = 33  # offset: S stencil offsets in the flat padded volume
-I_I_CIDX = 34  # offset: S flat volume index of each cached voxel
-I_I_CS = 35  # offset: S structure of each cached voxel
-I_I_ACT = 36  # offset: S cache slot of each active voxel
-I_B_INJURED = 37  # offset in B: V, 1 once a critical voxel was overlapped
-I_B_CCRIT = 38  # offset in B: S, 1 for a cached critical voxel
-I_B_OCC = 39  # offset in B: dilated coarse occupancy of the initial material (C order)
-I_SIZE = 40  # length of I (words)
-I_F_SIZE = 41  # length of F (words)
-I_HEADER = 42
-# B starts with the structure index per padded voxel (V, -1 none).
-# The three live in one float64 buffer W = [I | F | B] (I and B as int64 and int8 views of their words):
-# numba's dispatch costs about 0.1 us per array argument, so the step kernel takes W alone.
+# -- stage 1: the cache of material voxels near the burr --------------------------------------------------
 
 
 @njit
-def split_state(W: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.int8]]:
-    """The float, int and byte views (F, I, B) of the state buffer ``W``."""
-    ni = W[:I_HEADER].view(np.int64)[I_SIZE]
-    nf = W[:I_HEADER].view(np.int64)[I_F_SIZE]
-    return W[ni : ni + nf], W[:ni].view(np.int64), W[ni + nf :].view(np.int8)
-
-
-@njit
-def _in_free_space(I: NDArray[np.int64], B: NDArray[np.int8], i: float, j: float, k: float) -> bool:
+def _in_free_space(w: Any, occupancy: NDArray[np.int8], i: float, j: float, k: float) -> bool:
     """True when the rounded voxel index (i, j, k) lies outside the dilated occupancy of the initial material."""
-    pad = I[I_PAD]
-    if not (pad <= i < I[I_SHAPE] - pad and pad <= j < I[I_SHAPE + 1] - pad and pad <= k < I[I_SHAPE + 2] - pad):
+    pad = w["pad"]
+    shape = w["shape"]
+    if not (pad <= i < shape[0] - pad and pad <= j < shape[1] - pad and pad <= k < shape[2] - pad):
         return True
-    b = I[I_BLOCK]
-    ob = (int(i) // b * I[I_OCC_SHAPE + 1] + int(j) // b) * I[I_OCC_SHAPE + 2] + int(k) // b
-    return B[I[I_B_OCC] + ob] == 0
+    b = w["block"]
+    oshape = w["occupancy_shape"]
+    ob = (int(i) // b * oshape[1] + int(j) // b) * oshape[2] + int(k) // b
+    return occupancy[ob] == 0
 
 
 @njit
-def _refresh_cache(F: NDArray[np.float64], I: NDArray[np.int64], B: NDArray[np.int8], c: NDArray[np.float64]) -> int:
+def _refresh_cache(
+    w: Any,
+    structures: Any,
+    stencil: Any,
+    cache: Any,
+    fraction: NDArray[np.float64],
+    labels: NDArray[np.int8],
+    occupancy: NDArray[np.int8],
+    c0: float,
+    c1: float,
+    c2: float,
+) -> int:
     """Gather the material voxels near ``c`` into the cache (centre ``c``); return their count, -1 in free space.
 
     A voxel can overlap the burr (o > 0) only while its distance is below r + h/2 - (1 - f) h and f only
     decreases: the cache keeps the voxels within the cache margin of that reach.
     """
-    c0, c1, c2 = c[0], c[1], c[2]
-    L = F_INV_LIN
-    f0 = (F[L] * c0 + F[L + 1] * c1 + F[L + 2] * c2) + F[F_INV_ORG]
-    f1 = (F[L + 3] * c0 + F[L + 4] * c1 + F[L + 5] * c2) + F[F_INV_ORG + 1]
-    f2 = (F[L + 6] * c0 + F[L + 7] * c1 + F[L + 8] * c2) + F[F_INV_ORG + 2]
+    L = w["index_from_patient"]
+    org = w["index_origin"]
+    f0 = (L[0, 0] * c0 + L[0, 1] * c1 + L[0, 2] * c2) + org[0]
+    f1 = (L[1, 0] * c0 + L[1, 1] * c1 + L[1, 2] * c2) + org[1]
+    f2 = (L[2, 0] * c0 + L[2, 1] * c1 + L[2, 2] * c2) + org[2]
     r0, r1, r2 = np.rint(f0), np.rint(f1), np.rint(f2)
-    pad = I[I_PAD]
-    if _in_free_space(I, B, r0 + pad, r1 + pad, r2 + pad):
-        I[I_CACHE_N] = -1
+    pad = w["pad"]
+    if _in_free_space(w, occupancy, r0 + pad, r1 + pad, r2 + pad):
+        w["cache_count"] = -1
         return -1
-    base = (int(r0) + pad) * I[I_STRIDE] + (int(r1) + pad) * I[I_STRIDE + 1] + int(r2) + pad
+    strides = w["strides"]
+    base = (int(r0) + pad) * strides[0] + (int(r1) + pad) * strides[1] + int(r2) + pad
     # position of each voxel relative to c: stencil offset + (rounded - continuous) index
     e0, e1, e2 = r0 - f0, r1 - f1, r2 - f2
-    sx = F[F_LIN] * e0 + F[F_LIN + 1] * e1 + F[F_LIN + 2] * e2
-    sy = F[F_LIN + 3] * e0 + F[F_LIN + 4] * e1 + F[F_LIN + 5] * e2
-    sz = F[F_LIN + 6] * e0 + F[F_LIN + 7] * e1 + F[F_LIN + 8] * e2
-    S = I[I_S]
-    n = I[I_N]
-    sflat = I[I[I_I_SFLAT] : I[I_I_SFLAT] + S]
-    cidx = I[I[I_I_CIDX] : I[I_I_CIDX] + S]
-    cs = I[I[I_I_CS] : I[I_I_CS] + S]
-    sphys = F[I[I_F_SPHYS] : I[I_F_SPHYS] + 3 * S]
-    cp = F[I[I_F_CP] : I[I_F_CP] + 3 * S]
-    frac = F[I[I_F_FRAC] : I[I_F_FRAC] + I[I_V]]
-    ccrit = B[I[I_B_CCRIT] : I[I_B_CCRIT] + S]
-    mat = F[I[I_F_MAT] : I[I_F_MAT] + 4 * n]
-    h = F[F_H]
-    rm = F[F_REACH] + F[F_MARGIN]
+    P = w["patient_from_index"]
+    sx = P[0, 0] * e0 + P[0, 1] * e1 + P[0, 2] * e2
+    sy = P[1, 0] * e0 + P[1, 1] * e1 + P[1, 2] * e2
+    sz = P[2, 0] * e0 + P[2, 1] * e1 + P[2, 2] * e2
+    h = w["voxel_edge"]
+    rm = w["reach"] + w["cache_margin"]
     m = 0
     single = -2
     any_crit = 0
     any_bone = 0
-    for q in range(S):
-        v = base + sflat[q]
-        s = B[v]
+    for q in range(w["n_stencil"]):
+        st = stencil[q]
+        v = base + st["flat"]
+        s = labels[v]
         if s < 0:
             continue
-        f = frac[v]
+        f = fraction[v]
         if f <= 0.0:
             continue
-        px = sphys[3 * q] + sx
-        py = sphys[3 * q + 1] + sy
-        pz = sphys[3 * q + 2] + sz
+        px = st["x"] + sx
+        py = st["y"] + sy
+        pz = st["z"] + sz
         rv = rm - (1.0 - f) * h
         if px * px + py * py + pz * pz > rv * rv:
             continue
-        cidx[m] = v
-        cs[m] = s
-        cp[m] = px
-        cp[S + m] = py
-        cp[2 * S + m] = pz
-        if mat[4 * s + 3] > 0.0:
-            ccrit[m] = 0
+        cv = cache[m]
+        cv["voxel"] = v
+        cv["structure"] = s
+        cv["x"] = px
+        cv["y"] = py
+        cv["z"] = pz
+        if structures[s]["drillable"] != 0:
+            cv["critical"] = 0
             any_bone = 1
         else:
-            ccrit[m] = 1
+            cv["critical"] = 1
             any_crit = 1
         if single == -2:
             single = s
         elif single != s:
             single = -1
         m += 1
-    F[F_CENTRE] = c0
-    F[F_CENTRE + 1] = c1
-    F[F_CENTRE + 2] = c2
-    I[I_CACHE_N] = m
-    I[I_SINGLE] = single if single >= 0 else -1
-    I[I_ANY_CRIT] = any_crit
-    I[I_ANY_BONE] = any_bone
+    centre = w["cache_centre"]
+    centre[0] = c0
+    centre[1] = c1
+    centre[2] = c2
+    w["cache_count"] = m
+    w["cache_single"] = single if single >= 0 else -1
+    w["cache_any_critical"] = any_crit
+    w["cache_any_bone"] = any_bone
     return m
 
 
 @njit
-def _free_output(F: NDArray[np.float64], I: NDArray[np.int64], t: float) -> float:
-    """Write the free-space output of a step (no contact) and reset the depth history."""
-    F[F_DELTA_PREV] = 0.0
-    I[I_AREA_AGE] = 0
-    F[F_OUT] = t
-    for a in range(1, 11):
-        F[F_OUT + a] = 0.0
-    sf = I[I_F_SFORCE]
-    for i in range(I[I_N]):
-        F[sf + i] = 0.0
-    I[I_OUT_NEW_INJ] = 0
-    I[I_OUT_MATERIAL] = -1
-    return 0.0
+def locate_cache(
+    w: Any,
+    structures: Any,
+    stencil: Any,
+    cache: Any,
+    fraction: NDArray[np.float64],
+    labels: NDArray[np.int8],
+    occupancy: NDArray[np.int8],
+    c: NDArray[np.float64],
+) -> tuple[int, float, float, float]:
+    """Stage 1: the cached voxels for the burr at ``c`` (rebuilt once the burr left the margin).
+
+    Returns:
+        ``(m, dx, dy, dz)``: the number of cached voxels (-1 in free space) and
+        the burr centre relative to the cache centre [m].
+    """
+    m = w["cache_count"]
+    centre = w["cache_centre"]
+    dx = c[0] - centre[0]
+    dy = c[1] - centre[1]
+    dz = c[2] - centre[2]
+    margin = w["cache_margin"]
+    if m < 0 or dx * dx + dy * dy + dz * dz > margin * margin:
+        m = _refresh_cache(w, structures, stencil, cache, fraction, labels, occupancy, c[0], c[1], c[2])
+        dx = dy = dz = 0.0
+    return m, dx, dy, dz
+
+
+# -- stage 2: the overlapped material ---------------------------------------------------------------------
 
 
 @njit
-def _projected_area(
-    F: NDArray[np.float64],
-    I: NDArray[np.int64],
-    na: int,
+def overlap(
+    w: Any,
+    structures: Any,
+    cache: Any,
+    active: Any,
+    fraction: NDArray[np.float64],
+    injured: NDArray[np.int8],
+    m: int,
     dx: float,
     dy: float,
     dz: float,
-    nx: float,
-    ny: float,
-    nz: float,
-) -> float:
-    """Area [m^2] of the overlapped material projected on the plane normal to the contact normal.
+) -> tuple[int, float, float, float, float, int]:
+    """Stage 2: the overlap of each cached voxel with the burr at (dx, dy, dz) from the cache centre.
 
-    A = 2 pi <rho^2>, the mean squared lateral distance rho of the overlapped
-    voxels from the contact axis, each weighted by cos(theta) = -(p . n) / |p|
-    (p from the burr centre to the voxel): exact for a flat disc (a cap on a
-    flat surface) and for a hemispherical shell (the bottom of a drilled hole).
+    o = max(0, min(w, 1) + f - 1), w = (r + h/2 - d) / h: the partial-volume
+    weight of the voxel, its remaining material taken to sit on the side away
+    from the burr (eroded from the burr side); d^2 + 1e-18 m^2 as in the product
+    form |P|^2 - 2 P.dc + |dc|^2 it replaces (rounding kept >= 0). Writes the
+    overlapping voxels to ``active``, each structure's overlapped material to
+    its ``overlap`` and counts every critical voxel inside the burr once as
+    injury.
+
+    Returns:
+        ``(na, msum, mx, my, mz, new_injury)``: the overlapping voxels, their
+        total overlap (voxel units), its first moment (about the cache centre)
+        [m] and the critical voxels newly injured.
     """
-    S = I[I_S]
-    cp = I[I_F_CP]
-    act_f = I[I_F_ACT]
-    act = I[I_I_ACT]
-    dn = dx * nx + dy * ny + dz * nz
-    wsum = 0.0
-    wd2 = 0.0
-    wpn2 = 0.0
-    for a in range(na):
-        j = I[act + a]
-        pn = (F[cp + j] * nx + F[cp + S + j] * ny + F[cp + 2 * S + j] * nz) - dn
-        d = F[act_f + S + a]
-        cosw = -pn / max(d, 1e-12)
-        if cosw > 0.0:
-            wsum += cosw
-            wd2 += cosw * F[act_f + 2 * S + a]
-            wpn2 += cosw * (pn * pn)
-    amin = F[F_AREA_MIN]
-    if wsum <= 0.0:
-        return amin
-    return max(2.0 * math.pi * (wd2 - wpn2) / wsum, amin)
-
-
-@njit
-def world_step(W: NDArray[np.float64], c: NDArray[np.float64], t: float, dt: float, drill_on: bool) -> float:
-    """One physics step of the world (state buffer ``W``) with the burr centre at ``c``; returns F_n [N].
-
-    The full output (force, depth, normal, shares, removal, injury) is written to the output slots of
-    F and I (see :func:`split_state`). See the module docstring for the model.
-    """
-    F, I, B = split_state(W)
-    F[F_T] = t
-    m = I[I_CACHE_N]
-    dx = c[0] - F[F_CENTRE]
-    dy = c[1] - F[F_CENTRE + 1]
-    dz = c[2] - F[F_CENTRE + 2]
-    if m < 0 or dx * dx + dy * dy + dz * dz > F[F_MARGIN] * F[F_MARGIN]:
-        m = _refresh_cache(F, I, B, c)
-        if m < 0:
-            return _free_output(F, I, t)
-        dx = dy = dz = 0.0
-    if m == 0:
-        return _free_output(F, I, t)
-    n = I[I_N]
-    S = I[I_S]
-    single = I[I_SINGLE]
-    any_crit = I[I_ANY_CRIT] != 0
-    r = F[F_R]
-    minus_inv_h = F[F_MINUS_INV_H]
-    rmh = F[F_RMH]
-    skip2 = F[F_SKIP2]
-    frac = F[I[I_F_FRAC] : I[I_F_FRAC] + I[I_V]]
-    cp = F[I[I_F_CP] : I[I_F_CP] + 3 * S]
-    act_f = F[I[I_F_ACT] : I[I_F_ACT] + 3 * S]
-    vs = F[I[I_F_VS] : I[I_F_VS] + n]
-    mat = F[I[I_F_MAT] : I[I_F_MAT] + 4 * n]
-    cidx = I[I[I_I_CIDX] : I[I_I_CIDX] + S]
-    cs = I[I[I_I_CS] : I[I_I_CS] + S]
-    act = I[I[I_I_ACT] : I[I_I_ACT] + S]
-    injury = I[I[I_I_INJURY] : I[I_I_INJURY] + n]
-    ccrit = B[I[I_B_CCRIT] : I[I_B_CCRIT] + S]
-    injured_off = I[I_B_INJURED]
-    # overlap o = max(0, min(w, 1) + f - 1), w = (r + h/2 - d) / h: the partial-volume weight of the voxel,
-    # its remaining material taken to sit on the side away from the burr (eroded from the burr side);
-    # d^2 + 1e-18 m^2 as in the product form |P|^2 - 2 P.dc + |dc|^2 it replaces (rounding kept >= 0)
+    n = w["n_structures"]
+    r = w["burr_radius"]
+    minus_inv_h = w["minus_inv_edge"]
+    rmh = w["overlap_offset"]
+    skip2 = w["skip_distance2"]
+    any_crit = w["cache_any_critical"] != 0
     for i in range(n):
-        vs[i] = 0.0
+        structures[i]["overlap"] = 0.0
     msum = 0.0
     mx = 0.0
     my = 0.0
@@ -321,9 +444,10 @@ def world_step(W: NDArray[np.float64], c: NDArray[np.float64], t: float, dt: flo
     na = 0
     new_inj = 0
     for j in range(m):
-        px = cp[j]
-        py = cp[S + j]
-        pz = cp[2 * S + j]
+        cv = cache[j]
+        px = cv["x"]
+        py = cv["y"]
+        pz = cv["z"]
         ex = px - dx
         ey = py - dy
         ez = pz - dz
@@ -334,148 +458,305 @@ def world_step(W: NDArray[np.float64], c: NDArray[np.float64], t: float, dt: flo
         o = d * minus_inv_h + rmh
         if o > 0.0:
             o = 0.0
-        o += frac[cidx[j]]
+        v = cv["voxel"]
+        o += fraction[v]
         if o <= 0.0:
             continue
         msum += o
         mx += o * px
         my += o * py
         mz += o * pz
-        vs[cs[j]] += o
-        act[na] = j
-        act_f[na] = o
-        act_f[S + na] = d
-        act_f[2 * S + na] = d2
+        s = cv["structure"]
+        structures[s]["overlap"] += o
+        a = active[na]
+        a["slot"] = j
+        a["overlap"] = o
+        a["distance"] = d
+        a["distance2"] = d2
         na += 1
-        if any_crit and ccrit[j] != 0 and d < r:  # every critical voxel inside the burr counts once
-            v = injured_off + cidx[j]
-            if B[v] == 0:
-                B[v] = 1
+        if any_crit and cv["critical"] != 0 and d < r:  # every critical voxel inside the burr counts once
+            if injured[v] == 0:
+                injured[v] = 1
                 new_inj += 1
-                injury[cs[j]] += 1
-    if msum <= 0.0:
-        return _free_output(F, I, t)
-    inv = 1.0 / msum
+                structures[s]["injury_voxels"] += 1
+    return na, msum, mx, my, mz, new_inj
+
+
+# -- stage 3: the contact force and normal ----------------------------------------------------------------
+
+
+@njit
+def contact_force(w: Any, structures: Any, msum: float, inv: float, dt: float) -> tuple[float, float, float]:
+    """Stage 3: F_n = max(0, K delta + D d(delta)/dt) with the overlap-weighted K and D; updates the depth history.
+
+    Returns:
+        ``(Fn, delta, rate)``: the normal force [N], the equivalent cap depth [m] and its rate [m/s].
+    """
+    single = w["cache_single"]
     if single >= 0:
-        K = mat[4 * single]
-        D = mat[4 * single + 1]
+        K = structures[single]["stiffness"]
+        D = structures[single]["damping"]
     else:
         K = 0.0
         D = 0.0
-        for i in range(n):
-            share = vs[i] * inv
-            K += share * mat[4 * i]
-            D += share * mat[4 * i + 1]
-    delta = cap_depth(msum * F[F_VVOX], r)
-    rate = (delta - F[F_DELTA_PREV]) / dt
-    F[F_DELTA_PREV] = delta
+        for i in range(w["n_structures"]):
+            s = structures[i]
+            share = s["overlap"] * inv
+            K += share * s["stiffness"]
+            D += share * s["damping"]
+    delta = cap_depth(msum * w["voxel_volume"], w["burr_radius"])
+    rate = (delta - w["depth_prev"]) / dt
+    w["depth_prev"] = delta
     Fn = K * delta + D * rate
     if Fn < 0.0:
         Fn = 0.0
-    # normal: from the overlapped material's centroid towards the burr centre
+    return Fn, delta, rate
+
+
+@njit
+def contact_normal(
+    dx: float, dy: float, dz: float, mx: float, my: float, mz: float, inv: float
+) -> tuple[float, float, float]:
+    """Stage 3: the unit normal from the overlapped material's centroid towards the burr centre (+z if undefined)."""
     nx = dx - mx * inv
     ny = dy - my * inv
     nz = dz - mz * inv
     nn = math.sqrt(nx * nx + ny * ny + nz * nz)
     if nn > 1e-12:
-        nx, ny, nz = nx / nn, ny / nn, nz / nn
-    else:  # degenerate (burr centred on its overlap): the normal is undefined, push along +z
-        nx, ny, nz = 0.0, 0.0, 1.0
-    removed = 0.0
-    if drill_on and I[I_ANY_BONE] != 0 and Fn > 0.0:
-        vvox = F[F_VVOX]
-        rem = I[I_F_REMOVED]
-        if single >= 0:
-            ob_sum = msum  # a single structure present: it is bone, as any_bone holds
-            H = mat[4 * single + 2]
-        else:
-            ob_sum = 0.0
-            hs = 0.0
-            for i in range(n):
-                vb = vs[i] * mat[4 * i + 3]
-                ob_sum += vb
-                hs += vb * mat[4 * i + 2]
-            H = hs / ob_sum if ob_sum > 0.0 else 1.0
-        if ob_sum > 0.0:
-            if I[I_AREA_AGE] <= 0:
-                F[F_AREA] = _projected_area(F, I, na, dx, dy, dz, nx, ny, nz)
-                I[I_AREA_AGE] = I[I_AREA_EVERY]
-            I[I_AREA_AGE] -= 1
-            u = F[F_KREM] * Fn * (ob_sum * inv) / H  # surface recession speed [m/s]
-            dV = u * F[F_AREA] * dt  # removed volume this step [m^3]
-            ratio = min(dV / (ob_sum * vvox), 1.0)
-            for a in range(na):
-                j = act[a]
-                if single >= 0 or ccrit[j] == 0:
-                    frac[cidx[j]] -= act_f[a] * ratio
-            if single >= 0:
-                F[rem + single] += ratio * ob_sum * vvox
-            else:
-                for i in range(n):
-                    F[rem + i] += vs[i] * mat[4 * i + 3] * (ratio * vvox)
-            removed = ratio * ob_sum * vvox
-            # a voxel below the removal threshold is gone (critical voxels stay at 1); checked on every 4th
-            # eroding step (a removal is late by at most 3 ms, for < 2 % of a voxel)
-            I[I_STEP_COUNT] += 1
-            if I[I_STEP_COUNT] & 3 == 0:
-                removed += _remove_low(F, I, m)
-    F[F_OUT] = t
-    F[F_OUT + 1] = Fn
-    F[F_OUT + 2] = delta
-    F[F_OUT + 3] = rate
-    F[F_OUT + 4] = Fn * nx
-    F[F_OUT + 5] = Fn * ny
-    F[F_OUT + 6] = Fn * nz
-    F[F_OUT + 7] = nx
-    F[F_OUT + 8] = ny
-    F[F_OUT + 9] = nz
-    F[F_OUT + 10] = removed
-    sf = I[I_F_SFORCE]
-    if single >= 0:
-        for i in range(n):
-            F[sf + i] = 0.0
-        F[sf + single] = Fn
-        I[I_OUT_MATERIAL] = single
-    else:
-        best = 0
-        for i in range(n):
-            F[sf + i] = vs[i] * (Fn * inv)
-            if vs[i] > vs[best]:
-                best = i
-        I[I_OUT_MATERIAL] = best
-    I[I_OUT_NEW_INJ] = new_inj
-    return Fn
+        return nx / nn, ny / nn, nz / nn
+    return 0.0, 0.0, 1.0  # degenerate (burr centred on its overlap): push along +z
+
+
+# -- stage 4: erosion ---------------------------------------------------------------------------------------
 
 
 @njit
-def _remove_low(F: NDArray[np.float64], I: NDArray[np.int64], m: int) -> float:
+def _projected_area(
+    w: Any, cache: Any, active: Any, na: int, dx: float, dy: float, dz: float, nx: float, ny: float, nz: float
+) -> float:
+    """Area [m^2] of the overlapped material projected on the plane normal to the contact normal.
+
+    A = 2 pi <rho^2>, the mean squared lateral distance rho of the overlapped
+    voxels from the contact axis, each weighted by cos(theta) = -(p . n) / |p|
+    (p from the burr centre to the voxel): exact for a flat disc (a cap on a
+    flat surface) and for a hemispherical shell (the bottom of a drilled hole).
+    """
+    dn = dx * nx + dy * ny + dz * nz
+    wsum = 0.0
+    wd2 = 0.0
+    wpn2 = 0.0
+    for a in range(na):
+        act = active[a]
+        cv = cache[act["slot"]]
+        pn = (cv["x"] * nx + cv["y"] * ny + cv["z"] * nz) - dn
+        d = act["distance"]
+        cosw = -pn / max(d, 1e-12)
+        if cosw > 0.0:
+            wsum += cosw
+            wd2 += cosw * act["distance2"]
+            wpn2 += cosw * (pn * pn)
+    amin = w["min_area"]
+    if wsum <= 0.0:
+        return amin
+    return max(2.0 * math.pi * (wd2 - wpn2) / wsum, amin)
+
+
+@njit
+def _remove_low(w: Any, structures: Any, cache: Any, fraction: NDArray[np.float64], m: int) -> float:
     """Remove the cached voxels whose fraction fell below the threshold; return their volume [m^3]."""
-    n = I[I_N]
-    frac_off = I[I_F_FRAC]
-    cidx = I[I_I_CIDX]
-    cs = I[I_I_CS]
-    rest = I[I_F_REST]
-    rvox = I[I_I_RVOX]
-    rem = I[I_F_REMOVED]
-    thr = F[F_THR]
+    n = w["n_structures"]
+    thr = w["removal_threshold"]
     for i in range(n):
-        F[rest + i] = 0.0
+        structures[i]["rest"] = 0.0
     hit = False
     for j in range(m):
-        v = frac_off + I[cidx + j]
-        f = F[v]
+        cv = cache[j]
+        v = cv["voxel"]
+        f = fraction[v]
         if f < thr and f > 0.0:
-            s = I[cs + j]
-            F[rest + s] += f
-            I[rvox + s] += 1
-            F[v] = 0.0
+            s = structures[cv["structure"]]
+            s["rest"] += f
+            s["removed_voxels"] += 1
+            fraction[v] = 0.0
             hit = True
     if not hit:
         return 0.0
     total = 0.0
-    vvox = F[F_VVOX]
+    vvox = w["voxel_volume"]
     for i in range(n):
-        vol = F[rest + i] * vvox
-        F[rem + i] += vol
+        s = structures[i]
+        vol = s["rest"] * vvox
+        s["removed_m3"] += vol
         total += vol
     return total
+
+
+@njit
+def erode(
+    w: Any,
+    structures: Any,
+    cache: Any,
+    active: Any,
+    fraction: NDArray[np.float64],
+    m: int,
+    na: int,
+    msum: float,
+    inv: float,
+    Fn: float,
+    dt: float,
+    normal: tuple[float, float, float, float, float, float],
+) -> float:
+    """Stage 4: remove bone (Preston: the surface recedes at u = k F_n (bone share) / H); return the volume [m^3].
+
+    ``normal`` is ``(dx, dy, dz, nx, ny, nz)``: the burr centre from the cache
+    centre [m] and the contact normal. The volume u A dt is taken from the
+    overlapped bone voxels in proportion to their overlap; a voxel below the
+    removal threshold is gone (critical voxels stay at 1), checked on every 4th
+    eroding step (a removal is late by at most 3 ms, for < 2 % of a voxel).
+    """
+    n = w["n_structures"]
+    single = w["cache_single"]
+    vvox = w["voxel_volume"]
+    if single >= 0:
+        ob_sum = msum  # a single structure present: it is bone, as cache_any_bone holds
+        H = structures[single]["hardness"]
+    else:
+        ob_sum = 0.0
+        hs = 0.0
+        for i in range(n):
+            s = structures[i]
+            vb = s["overlap"] * s["drillable"]
+            ob_sum += vb
+            hs += vb * s["hardness"]
+        H = hs / ob_sum if ob_sum > 0.0 else 1.0
+    if ob_sum <= 0.0:
+        return 0.0
+    if w["area_age"] <= 0:
+        dx, dy, dz, nx, ny, nz = normal
+        w["area"] = _projected_area(w, cache, active, na, dx, dy, dz, nx, ny, nz)
+        w["area_age"] = w["area_every"]
+    w["area_age"] -= 1
+    u = w["removal_coefficient"] * Fn * (ob_sum * inv) / H  # surface recession speed [m/s]
+    dV = u * w["area"] * dt  # removed volume this step [m^3]
+    ratio = min(dV / (ob_sum * vvox), 1.0)
+    for a in range(na):
+        act = active[a]
+        cv = cache[act["slot"]]
+        if single >= 0 or cv["critical"] == 0:
+            fraction[cv["voxel"]] -= act["overlap"] * ratio
+    if single >= 0:
+        structures[single]["removed_m3"] += ratio * ob_sum * vvox
+    else:
+        for i in range(n):
+            s = structures[i]
+            s["removed_m3"] += s["overlap"] * s["drillable"] * (ratio * vvox)
+    removed = ratio * ob_sum * vvox
+    w["eroding_steps"] += 1
+    if w["eroding_steps"] & 3 == 0:
+        removed += _remove_low(w, structures, cache, fraction, m)
+    return removed
+
+
+# -- stage 5: the output ------------------------------------------------------------------------------------
+
+
+@njit
+def write_contact(
+    w: Any, structures: Any, out: NDArray[np.float64], Fn: float, inv: float, nx: float, ny: float, nz: float
+) -> int:
+    """Stage 5: force, normal and the structures' shares of F_n into ``out`` (:data:`CONTACT_OUT`).
+
+    Returns:
+        The structure with the largest overlap.
+    """
+    n = w["n_structures"]
+    single = w["cache_single"]
+    out[0] = Fn * nx
+    out[1] = Fn * ny
+    out[2] = Fn * nz
+    out[3] = nx
+    out[4] = ny
+    out[5] = nz
+    if single >= 0:
+        for i in range(n):
+            out[6 + i] = 0.0
+        out[6 + single] = Fn
+        return int(single)
+    best = 0
+    for i in range(n):
+        ov = structures[i]["overlap"]
+        out[6 + i] = ov * (Fn * inv)
+        if ov > structures[best]["overlap"]:
+            best = i
+    return best
+
+
+@njit
+def _free_space(w: Any, out: NDArray[np.float64]) -> tuple[int, float, float, float, float, int, int]:
+    """The result of a step without contact (zero output); resets the depth history."""
+    w["depth_prev"] = 0.0
+    w["area_age"] = 0
+    for i in range(out.size):
+        out[i] = 0.0
+    return STEP_OK, 0.0, 0.0, 0.0, 0.0, 0, -1
+
+
+@njit
+def _finite3(v: NDArray[np.float64]) -> bool:
+    return math.isfinite(v[0]) and math.isfinite(v[1]) and math.isfinite(v[2])
+
+
+@njit
+def world_step(
+    state: NDArray[np.uint8],
+    c: NDArray[np.float64],
+    v: NDArray[np.float64],
+    t: float,
+    dt: float,
+    drill_on: bool,
+    out: NDArray[np.float64],
+) -> tuple[int, float, float, float, float, int, int]:
+    """One physics step of the world (its state bytes ``state``) with the burr centre at ``c`` [m].
+
+    The one entry point of the world's physics; :meth:`DrillingWorld.step` calls it.
+
+    Args:
+        state: The world's state bytes (see the module docstring).
+        c: Burr centre (3,) [m], patient frame.
+        v: Burr velocity (3,) [m/s], patient frame (checked only: the depth
+            rate comes from the depth history, which also contains erosion).
+        t: Time at the end of the step [s].
+        dt: Step length [s].
+        drill_on: True while the burr spins (bone is removed only then).
+        out: (6 + n,) output: force (3) [N], normal (3), structure shares (n) [N]
+            (:data:`CONTACT_OUT`).
+
+    Returns:
+        ``(status, F_n [N], depth [m], depth rate [m/s], removed volume [m^3],
+        new injury voxels, material)``: ``status`` is :data:`STEP_OK`, else
+        :data:`BAD_TIP`, :data:`BAD_VELOCITY` or :data:`BAD_DT` with the state
+        untouched; ``material`` the structure with the largest overlap, -1 in free space.
+    """
+    if not _finite3(c):
+        return BAD_TIP, 0.0, 0.0, 0.0, 0.0, 0, -1
+    if not _finite3(v):
+        return BAD_VELOCITY, 0.0, 0.0, 0.0, 0.0, 0, -1
+    if not (dt > 0.0 and math.isfinite(dt)):
+        return BAD_DT, 0.0, 0.0, 0.0, 0.0, 0, -1
+    world, structures, stencil, cache, active, fraction, labels, injured, occupancy = world_sections(state)
+    w = world[0]
+    w["t"] = t
+    m, dx, dy, dz = locate_cache(w, structures, stencil, cache, fraction, labels, occupancy, c)
+    if m <= 0:
+        return _free_space(w, out)
+    na, msum, mx, my, mz, new_inj = overlap(w, structures, cache, active, fraction, injured, m, dx, dy, dz)
+    if msum <= 0.0:
+        return _free_space(w, out)
+    inv = 1.0 / msum
+    Fn, delta, rate = contact_force(w, structures, msum, inv, dt)
+    nx, ny, nz = contact_normal(dx, dy, dz, mx, my, mz, inv)
+    removed = 0.0
+    if drill_on and w["cache_any_bone"] != 0 and Fn > 0.0:
+        removed = erode(w, structures, cache, active, fraction, m, na, msum, inv, Fn, dt, (dx, dy, dz, nx, ny, nz))
+    material = write_contact(w, structures, out, Fn, inv, nx, ny, nz)
+    return STEP_OK, Fn, delta, rate, removed, new_inj, material

@@ -112,7 +112,7 @@ def test_steady_state_force_scales_with_sigma(material):
         F = []
         for n in range(steps):
             p[2] -= v * 1e-3
-            F.append(w.step_unchecked((n + 1) * 1e-3, 1e-3, p, True).normal_force)
+            F.append(w.step((n + 1) * 1e-3, 1e-3, p, np.zeros(3), True).normal_force)
         F_T = float(np.mean(F[-steps // 3 :]))
         assert F_T == pytest.approx(v * hardness / k, rel=0.06)
         ratios.append(F_T / sigma)

@@ -1,4 +1,4 @@
-"""The compiled world step against a brute-force NumPy reference of the same model, and its hot-path API.
+"""The compiled world step against a brute-force NumPy reference of the same model, and its one validated path.
 
 The reference evaluates every material voxel of the volume at every step (no cache,
 no skipping), in absolute patient coordinates, following the model as the module
@@ -17,12 +17,14 @@ import numpy as np
 import pytest
 
 from forcectl.config import StructureTable
-from forcectl.sim.world import Contact, DrillingWorld, LiveContact, cap_depth, default_materials
+from forcectl.errors import ConfigError, InputError
+from forcectl.sim.world import Contact, DrillingWorld, cap_depth, default_materials
 from forcectl.twin.anatomy import Anatomy
 
 H = 0.2e-3
 LABELS = {"facial_nerve": 1, "tegmen": 2, "sigmoid_sinus": 3, "cortical_bone": 4, "trabecular_bone": 5}
 ROOT = Path(__file__).resolve().parents[2]
+ZERO = np.zeros(3)
 
 
 def mixed_anatomy():
@@ -142,7 +144,7 @@ def test_kernel_matches_the_brute_force_reference():
     pts, drill = trajectory()
     saw = {"contact": 0, "free": 0, "removed": 0.0, "injury": 0}
     for k, (p, on) in enumerate(zip(pts, drill, strict=True)):
-        c = world.step_unchecked((k + 1) * 1e-3, 1e-3, p, bool(on))
+        c = world.step((k + 1) * 1e-3, 1e-3, p, ZERO, bool(on))
         Fn, force, sforces, removed = ref.step(1e-3, p, on)
         assert c.normal_force == pytest.approx(Fn, rel=1e-9, abs=1e-12), k
         assert np.allclose(c.force, force, rtol=1e-9, atol=1e-12), k
@@ -161,33 +163,53 @@ def test_kernel_matches_the_brute_force_reference():
     assert saw["removed"] > 0 and ref.removed_voxels.sum() > 0 and ref.injury[0] > 0 == ref.injury[3]
 
 
-def test_step_unchecked_returns_one_live_object_and_step_a_snapshot():
+def test_every_step_returns_its_own_contact():
     a = mixed_anatomy()
     world = DrillingWorld(a)
     p = np.array([9 * H, 15 * H, 15.5 * H + 0.9e-3])
-    live = world.step_unchecked(1e-3, 1e-3, p, True)
-    assert isinstance(live, LiveContact) and live.in_contact and live.material == "cortical_bone"
-    first = live.snapshot()
-    assert isinstance(first, Contact) and first.normal_force == live.normal_force > 0
-    assert world.step_unchecked(2e-3, 1e-3, p + [0, 0, 2e-3], True) is live  # free space: same object
-    assert live.normal_force == 0.0 and not live.in_contact and live.material is None and live.t == 2e-3
-    assert np.all(live.force == 0.0) and np.all(live.structure_forces == 0.0)
+    first = world.step(1e-3, 1e-3, p, ZERO, True)
+    assert type(first) is Contact and first.in_contact and first.material == "cortical_bone"
     assert first.normal_force > 0 and np.linalg.norm(first.force) == pytest.approx(first.normal_force)
-    with pytest.raises(ValueError):
-        live.force[0] = 1.0  # read-only views of the world's output
-    # step() returns independent snapshots with the same values as the live object
-    w2 = DrillingWorld(a)
+    free = world.step(2e-3, 1e-3, p + [0, 0, 2e-3], ZERO, True)
+    assert free.normal_force == 0.0 and not free.in_contact and free.material is None and free.t == 2e-3
+    assert np.all(free.force == 0.0) and np.all(free.structure_forces == 0.0) and np.all(free.normal == 0.0)
+    assert first.normal_force > 0 and np.linalg.norm(first.force) == pytest.approx(first.normal_force)  # kept
+    # successive steps: independent results, the same values as a second world fed alike
+    w2, w3 = DrillingWorld(a), DrillingWorld(a)
     snaps = [w2.step(k * 1e-3, 1e-3, p + [0, 0, -k * 1e-5], [0, 0, 0], True) for k in range(1, 4)]
     assert len({s.normal_force for s in snaps}) == 3 and all(type(s) is Contact for s in snaps)
     assert snaps[0].force is not snaps[1].force and snaps[0].structure_forces is not snaps[1].structure_forces
-    w3 = DrillingWorld(a)
     for k in range(1, 4):
-        lc = w3.step_unchecked(k * 1e-3, 1e-3, p + [0, 0, -k * 1e-5], True)
+        lc = w3.step(k * 1e-3, 1e-3, p + [0, 0, -k * 1e-5], ZERO, True)
         s = snaps[k - 1]
         assert lc.normal_force == s.normal_force and np.array_equal(lc.force, s.force)
         assert lc.depth == s.depth and lc.depth_rate == s.depth_rate and lc.material == s.material
         assert np.array_equal(lc.normal, s.normal) and np.array_equal(lc.structure_forces, s.structure_forces)
         assert lc.removed_volume_m3 == s.removed_volume_m3 and lc.new_injury_voxels == s.new_injury_voxels
+    snaps[0].force[0] = 99.0  # a result is the caller's: writing it changes nothing else
+    assert snaps[1].force[0] != 99.0 and w2.step(4e-3, 1e-3, p, ZERO, True).force[0] != 99.0
+
+
+def test_a_refused_step_leaves_the_world_untouched():
+    """The kernel checks the values before it touches the state: a refused step is no step."""
+    a = mixed_anatomy()
+    w, ref = DrillingWorld(a), DrillingWorld(a)
+    p = np.array([9 * H, 15 * H, 15.5 * H + 0.9e-3])
+    for bad, error, name in (
+        (dict(tip_position=[p[0], np.inf, p[2]]), InputError, "tip_position"),
+        (dict(tip_velocity=[0.0, np.nan, 0.0]), InputError, "tip_velocity"),
+        (dict(dt=np.nan), ConfigError, "dt"),
+        (dict(dt=-1e-3), ConfigError, "dt"),
+        (dict(tip_position=p[:2]), InputError, "tip_position"),
+        (dict(tip_position="abc"), InputError, "tip_position"),
+        (dict(dt="abc"), ConfigError, "dt"),
+    ):
+        args = dict(t=1e-3, dt=1e-3, tip_position=p, tip_velocity=ZERO, drill_on=True) | bad
+        with pytest.raises(error, match=name):
+            w.step(**args)
+    assert w.state() == ref.state()
+    c1, c2 = w.step(1e-3, 1e-3, p, ZERO, True), ref.step(1e-3, 1e-3, p, ZERO, True)
+    assert c1.normal_force == c2.normal_force > 0 and c1.depth_rate == c2.depth_rate
 
 
 def test_far_away_and_huge_positions_are_free_space():
@@ -207,7 +229,7 @@ def test_interpreted_kernel_gives_the_same_results():
         here = runpy.run_path(%r)
         w = DrillingWorld(here["mixed_anatomy"](), seed=3)
         pts, drill = here["trajectory"]()
-        F = [w.step_unchecked((k + 1) * 1e-3, 1e-3, p, bool(on)).normal_force
+        F = [w.step((k + 1) * 1e-3, 1e-3, p, np.zeros(3), bool(on)).normal_force
              for k, (p, on) in enumerate(zip(pts[::3], drill[::3]))]
         np.save(sys.argv[1], np.concatenate((F, w.removed_volume_m3, w.injury_counts)))
         """
@@ -224,7 +246,7 @@ def test_interpreted_kernel_gives_the_same_results():
 
 @pytest.mark.parametrize("how", ["pickle", "deepcopy"])
 def test_a_copied_world_steps_like_the_original(how):
-    """The default copy: the state views are made anew on the copy's own buffer; both evolve alike, apart."""
+    """The default copy: the state is one array of records, copied whole; both evolve alike, apart."""
     import copy
     import pickle
 
@@ -232,18 +254,17 @@ def test_a_copied_world_steps_like_the_original(how):
     pts, drill = trajectory()
     w = DrillingWorld(a, seed=5)
     for k in range(300):
-        w.step_unchecked((k + 1) * 1e-3, 1e-3, pts[k], True)
+        w.step((k + 1) * 1e-3, 1e-3, pts[k], ZERO, True)
     w2 = pickle.loads(pickle.dumps(w)) if how == "pickle" else copy.deepcopy(w)
     for k in range(300, 1000):
-        c1 = w.step_unchecked((k + 1) * 1e-3, 1e-3, pts[k], True)
-        c2 = w2.step_unchecked((k + 1) * 1e-3, 1e-3, pts[k], True)
+        c1 = w.step((k + 1) * 1e-3, 1e-3, pts[k], ZERO, True)
+        c2 = w2.step((k + 1) * 1e-3, 1e-3, pts[k], ZERO, True)
         assert c1 is not c2 and c1.normal_force == c2.normal_force and np.array_equal(c1.force, c2.force)
-    assert w2.step_unchecked(1.001, 1e-3, pts[999], True) is c2  # the copy's views were made once, on first use
-    assert w.step_unchecked(1.001, 1e-3, pts[999], True) is c1
+    assert not hasattr(DrillingWorld, "__setstate__")  # nothing to re-point: the state has no views
     assert w.state() == w2.state() and w.state().injury_voxels["facial_nerve"] > 0
     assert np.array_equal(w.remaining_fraction(), w2.remaining_fraction())
     assert np.array_equal(w.injury_counts, w2.injury_counts) and np.array_equal(
         w.removed_volume_m3, w2.removed_volume_m3
     )
-    w2.step_unchecked(2.0, 1e-3, pts[500], True)  # stepping the copy leaves the original alone
+    w2.step(2.0, 1e-3, pts[500], ZERO, True)  # stepping the copy leaves the original alone
     assert w.state().t != w2.state().t

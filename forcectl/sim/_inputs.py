@@ -1,0 +1,42 @@
+"""Input checks of the simulator's per-step methods: the same errors as :mod:`forcectl._checks`, cheap when valid.
+
+A physics step takes two or three 3-vectors; the general checks
+(:func:`~forcectl._checks.as_finite_vector`) cost more than the step's own
+kernel. These take the same values and raise the same errors (they call the
+general check whenever a value is not plainly valid), with a cheaper test for
+the valid case.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .._checks import as_finite_vector
+
+__all__ = ["finite_vector3", "vector3"]
+
+
+def vector3(signal: str, value: ArrayLike) -> NDArray[np.float64]:
+    """``value`` as a float64 (3,) array (finiteness not checked: the caller's kernel does); else the InputError."""
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        arr = None
+    if arr is None or arr.shape != (3,) or isinstance(value, (str, bytes)):
+        return as_finite_vector(signal, value, 3)  # raises the error naming the signal and the value
+    return arr
+
+
+def finite_vector3(signal: str, value: ArrayLike) -> NDArray[np.float64]:
+    """``value`` as a finite float64 (3,) array, else the InputError of :func:`~forcectl._checks.as_finite_vector`.
+
+    The sum of three floats is finite when all three are (an overflowing sum of
+    finite values goes to the full check, which accepts them).
+    """
+    arr = vector3(signal, value)
+    if not math.isfinite(sum(arr.tolist())):
+        return as_finite_vector(signal, arr, 3)
+    return arr
