@@ -157,3 +157,25 @@ def test_a_session_reports_the_bone_removed_near_each_structure(anatomies):
     # the bone removed in each band is part of the bone removed
     bone = res.removed_volume_mm3["cortical_bone"] + res.removed_volume_mm3["trabecular_bone"]
     assert bone > 0.0 and max(res.removed_near_mm3.values()) <= bone * (1 + 1e-9)
+
+
+#: Time [s] every critical structure gets within its margin in a 60 s session on a drawn anatomy with the
+#: study's deep share (the second half of each critical region's 12 s sweeps its deep path).
+NEAR_S = 2.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("seed", "profile"), [(0, "novice"), (3, "novice")])
+def test_surgeons_spend_time_near_every_critical_structure_of_drawn_anatomies(seed, profile, tmp_path):
+    from forcectl.io.recording import read_recording
+    from forcectl.sim.runner import run_session
+    from forcectl.study.anatomies import DEEP_SHARE
+
+    a = drawn_anatomy(seed)
+    rec_path = tmp_path / "s.mcap"
+    run_session(a, profile, seed=0, duration=60.0, recording=rec_path, deep_share=DEEP_SHARE, progress=False)
+    cov = session_coverage(read_recording(rec_path), a.structures)
+    assert cov.not_approached == {}, cov.not_approached
+    for name in CRITICAL:
+        assert cov.near_time_s[name] >= NEAR_S, (seed, profile, name, cov.near_time_s)
+        assert cov.injury_voxels[name] == 0, (seed, profile, name, cov.injury_voxels)
