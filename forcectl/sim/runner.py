@@ -165,6 +165,7 @@ def run_session(
     force_bound_scale: float = 1.0,
     plan: DrillingPlan | None = None,
     region_time: float = 12.0,
+    deep_share: float = 0.0,
     backend: str | None = None,
     twin_refresh_hz: float = 10.0,
     realtime: bool = False,
@@ -195,6 +196,10 @@ def run_session(
         force_bound_scale: Multiplies the surgeon's hand-force bound (sensitivity studies).
         plan: Drilling plan (default :meth:`DrillingPlan.from_anatomy`).
         region_time: Time the surgeon spends on each plan region [s].
+        deep_share: Share of a critical region's time the surgeon keeps for its deepest level
+            (skeletonising; :class:`~forcectl.sim.surgeons.SimulatedSurgeon`). Default 0: the
+            plan's order whatever the time; the study over anatomies uses
+            :data:`~forcectl.study.anatomies.DEEP_SHARE`.
         backend: QP backend of the admittance solver (None: its default).
         twin_refresh_hz: Bone-field refresh rate of the controller's digital twin [Hz].
             Default 10 (the DigitalTwin's own default is 50; the published JHU twin
@@ -260,6 +265,7 @@ def run_session(
         removal_coefficient=removal_coefficient,
         hardness_scale=hardness_scale,
         region_time=region_time,
+        deep_share=deep_share,
         backend=backend,
         twin_refresh_hz=twin_refresh_hz,
         recovery=recovery,
@@ -278,6 +284,7 @@ def run_session(
             hardness_scale=hardness_scale,
             force_bound_scale=force_bound_scale,
             region_time_s=region_time,
+            deep_share=deep_share,
             twin_refresh_hz=twin_refresh_hz,
             fault_reset_s=fault_reset_s,
             recovery=bool(recovery),
@@ -362,6 +369,7 @@ def _session_metadata(
         "force_bound_scale": options["force_bound_scale"],
         "plan": list(plan.names),
         "region_time_s": options["region_time_s"],
+        "deep_share": options["deep_share"],
         "twin_refresh_hz": options["twin_refresh_hz"],
         "fault_reset_s": options["fault_reset_s"],
         "recovery": options["recovery"],

@@ -28,6 +28,12 @@ region the waypoints are followed in order (a waypoint is reached within
 ``reach_tolerance``, or given up after ``waypoint_timeout``), and the deepest
 level's sweep repeats until the region's time is over; the surgeon then
 retracts to the region's entry point and moves to the next region (cycling).
+With ``deep_share`` > 0 the last ``deep_share`` of a critical region's time
+belongs to the deepest level (skeletonising): a surgeon still on the upper levels
+(or widening) then, at the next waypoint, goes straight down to the nearer end of
+the deepest level's centre line (``PlanRegion.deepest`` and ``deep_line``) and
+sweeps it to and fro until the region's time is over, leaving the rest of the
+widening undone (0, the default, keeps the plan's order whatever the time).
 
 Torques are zero: the surgeon holds the drill's orientation.
 
@@ -57,7 +63,7 @@ from .._jit import njit
 from .._records import record_bytes, records
 from ..errors import ConfigError
 from ._inputs import finite_vector3
-from .plan import DrillingPlan
+from .plan import DrillingPlan, PlanRegion
 
 __all__ = [
     "PROFILES",
@@ -81,7 +87,9 @@ _NOISE_ROWS = 1024  # drift-noise draws per block (3 each)
 #: waypoint or region entry) [m], ``felt`` (the perceived tool-tissue force) [N],
 #: ``drift`` (3, the drift force) [N], ``region_start`` and ``waypoint_start`` [s],
 #: ``region`` (index), ``waypoint`` (index in the region, -1 while going to its
-#: entry), ``retracting`` (0 / 1) and ``started`` (0 before the first step).
+#: entry), ``retracting`` (0 / 1), ``started`` (0 before the first step) and
+#: ``deep`` (the direction of the deepest level's to-and-fro sweep, +1 / -1, 0 when
+#: not sweeping it).
 #: Constants, from the :class:`SurgeonProfile` (same names and units):
 #: ``feed_speed``, ``free_speed``, ``critical_speed_factor``, ``force_bound``,
 #: ``stiffness``, ``damping``, ``comfort_force``, ``comfort_force_critical``,
@@ -90,7 +98,8 @@ _NOISE_ROWS = 1024  # drift-noise draws per block (3 each)
 #: ``tremor_gain`` (per sinusoid) [N], ``lead_max`` (largest lead of the
 #: reference point, force_bound / stiffness) [m], ``tremor_w`` (3 x 3, axis x
 #: sinusoid) [rad/s], ``tremor_phase`` (3 x 3) [rad], ``region_time`` [s],
-#: ``reach_tolerance`` [m], ``waypoint_timeout`` [s], ``n_regions``.
+#: ``reach_tolerance`` [m], ``waypoint_timeout`` [s], ``n_regions``,
+#: ``deep_share`` (the share of a critical region's time kept for its deepest level).
 SURGEON_DTYPE = np.dtype(
     [
         ("reference", np.float64, (3,)),
@@ -103,6 +112,7 @@ SURGEON_DTYPE = np.dtype(
         ("waypoint", np.int64),
         ("retracting", np.int64),
         ("started", np.int64),
+        ("deep", np.int64),
         ("feed_speed", np.float64),
         ("free_speed", np.float64),
         ("critical_speed_factor", np.float64),
@@ -126,6 +136,7 @@ SURGEON_DTYPE = np.dtype(
         ("reach_tolerance", np.float64),
         ("waypoint_timeout", np.float64),
         ("n_regions", np.int64),
+        ("deep_share", np.float64),
     ],
     align=True,
 )
@@ -133,7 +144,9 @@ SURGEON_DTYPE = np.dtype(
 #: One region of the plan: its ``entry`` (3) [m, patient frame], its waypoints
 #: (``first``, the row of its first waypoint in the waypoint array, and
 #: ``count``), ``final`` (the waypoints of the deepest level's sweep, repeated
-#: until the region's time is over) and ``critical`` (1 over a critical structure).
+#: until the region's time is over), ``critical`` (1 over a critical structure) and
+#: the deepest level's centre line (``deep_first``, its first waypoint in the
+#: region, and ``deep_count``).
 REGION_DTYPE = np.dtype(
     [
         ("entry", np.float64, (3,)),
@@ -141,6 +154,8 @@ REGION_DTYPE = np.dtype(
         ("count", np.int64),
         ("final", np.int64),
         ("critical", np.int64),
+        ("deep_first", np.int64),
+        ("deep_count", np.int64),
     ],
     align=True,
 )
@@ -171,6 +186,7 @@ def advance_plan(
     if h["retracting"]:
         if dist < 4 * tol0 or t - h["waypoint_start"] > h["waypoint_timeout"]:
             h["retracting"] = 0
+            h["deep"] = 0
             h["region"] = (h["region"] + 1) % h["n_regions"]
             h["region_start"] = t
             h["waypoint"] = -1
@@ -186,12 +202,53 @@ def advance_plan(
     tol = 4 * tol0 if h["waypoint"] < 0 else tol0
     if dist < tol or t - h["waypoint_start"] > h["waypoint_timeout"]:
         reg = regions[h["region"]]
-        nxt = h["waypoint"] + 1
-        if nxt >= reg["count"]:
-            nxt = reg["count"] - reg["final"]
-        h["waypoint"] = nxt
+        if h["deep"] == 0 and _deep_due(h, reg, t):
+            _enter_deep(h, reg, waypoints)
+        elif h["deep"] != 0:
+            _step_deep(h, reg)
+        else:
+            nxt = h["waypoint"] + 1
+            if nxt >= reg["count"]:
+                nxt = reg["count"] - reg["final"]
+            h["waypoint"] = nxt
         h["waypoint_start"] = t
         _set_target(h, regions, waypoints)
+
+
+@njit
+def _deep_due(h: Any, reg: Any, t: float) -> bool:
+    """A critical region's deepest-level share of its time has begun and the surgeon is not in the final cycle."""
+    share = h["deep_share"]
+    if share <= 0.0 or reg["critical"] == 0 or h["waypoint"] >= reg["count"] - reg["final"]:
+        return False
+    return t - h["region_start"] >= (1.0 - share) * h["region_time"]
+
+
+@njit
+def _enter_deep(h: Any, reg: Any, waypoints: NDArray[np.float64]) -> None:
+    """Go to the end of the deepest centre line nearer the waypoint just left, to sweep it from there."""
+    tgt = h["target"]
+    first = reg["deep_first"]
+    last = first + reg["deep_count"] - 1
+    a = waypoints[reg["first"] + first]
+    b = waypoints[reg["first"] + last]
+    da = (a[0] - tgt[0]) ** 2 + (a[1] - tgt[1]) ** 2 + (a[2] - tgt[2]) ** 2
+    db = (b[0] - tgt[0]) ** 2 + (b[1] - tgt[1]) ** 2 + (b[2] - tgt[2]) ** 2
+    if da <= db:
+        h["waypoint"], h["deep"] = first, 1
+    else:
+        h["waypoint"], h["deep"] = last, -1
+
+
+@njit
+def _step_deep(h: Any, reg: Any) -> None:
+    """The next waypoint of the to-and-fro sweep along the deepest centre line."""
+    first, count = reg["deep_first"], reg["deep_count"]
+    nxt = h["waypoint"] + h["deep"]
+    if nxt < first or nxt >= first + count:
+        h["deep"] = -h["deep"]
+        nxt = min(max(h["waypoint"] + h["deep"], first), first + count - 1)
+    h["waypoint"] = nxt
 
 
 @njit
@@ -508,6 +565,8 @@ class SimulatedSurgeon:
         region_time: Time spent on each region of the plan [s]. Default 12.
         reach_tolerance: Distance at which a waypoint counts as reached [m]. Default 0.3 mm.
         waypoint_timeout: Time after which an unreached waypoint is given up [s]. Default 4.
+        deep_share: Share of a critical region's time kept for its deepest level, in [0, 1)
+            (module docstring). Default 0: the plan's order whatever the time.
     """
 
     def __init__(
@@ -519,6 +578,7 @@ class SimulatedSurgeon:
         region_time: float = 12.0,
         reach_tolerance: float = 0.3e-3,
         waypoint_timeout: float = 4.0,
+        deep_share: float = 0.0,
     ):
         if not isinstance(profile, SurgeonProfile):
             raise ConfigError("profile", profile, "expected a SurgeonProfile")
@@ -533,6 +593,7 @@ class SimulatedSurgeon:
         )
         self._rng = rng
         self._surgeon = _surgeon_record(profile, rng, times, len(plan.regions))
+        self._record()["deep_share"] = _check_share(deep_share)
         self._regions, self._waypoints = _plan_records(plan)
         self._noise = np.empty((0, 3))
         self._noise_i = 0
@@ -552,6 +613,15 @@ class SimulatedSurgeon:
     @region_time.setter
     def region_time(self, value: float) -> None:
         self._record()["region_time"] = check_positive("region_time", value)
+
+    @property
+    def deep_share(self) -> float:
+        """Share of a critical region's time kept for its deepest level (assignable; module docstring)."""
+        return float(self._record()["deep_share"])
+
+    @deep_share.setter
+    def deep_share(self, value: float) -> None:
+        self._record()["deep_share"] = _check_share(value)
 
     @property
     def reach_tolerance(self) -> float:
@@ -689,6 +759,21 @@ def _surgeon_record(
     return raw
 
 
+def _check_share(value: float) -> float:
+    v = finite_float("deep_share", value)
+    if not 0.0 <= v < 1.0:
+        raise ConfigError("deep_share", value, "must be in [0, 1)")
+    return v
+
+
+def _deep_line(region: PlanRegion) -> tuple[int, int]:
+    """First waypoint and waypoint count of a region's deepest centre line (default: the final cycle)."""
+    n, final = int(region.waypoints.shape[0]), int(region.final)
+    first = int(region.deepest) if 0 <= region.deepest < n else n - final
+    count = int(region.deep_line) if region.deep_line > 0 else final
+    return first, max(1, min(count, n - first))
+
+
 def _plan_records(plan: DrillingPlan) -> tuple[NDArray[np.uint8], NDArray[np.float64]]:
     """The plan's :data:`REGION_DTYPE` records (bytes) and every region's waypoints (k, 3) [m]."""
     regions = plan.regions
@@ -697,7 +782,14 @@ def _plan_records(plan: DrillingPlan) -> tuple[NDArray[np.uint8], NDArray[np.flo
     first = 0
     for i, reg in enumerate(regions):
         n = int(reg.waypoints.shape[0])
-        recs[i] = (np.asarray(reg.entry, dtype=np.float64), first, n, int(reg.final), int(bool(reg.critical)))
+        recs[i] = (
+            np.asarray(reg.entry, dtype=np.float64),
+            first,
+            n,
+            int(reg.final),
+            int(bool(reg.critical)),
+            *_deep_line(reg),
+        )
         first += n
     waypoints = np.ascontiguousarray(np.vstack([r.waypoints for r in regions]), dtype=np.float64)
     return raw, waypoints
