@@ -29,11 +29,11 @@ region the waypoints are followed in order (a waypoint is reached within
 level's sweep repeats until the region's time is over; the surgeon then
 retracts to the region's entry point and moves to the next region (cycling).
 With ``deep_share`` > 0 the last ``deep_share`` of a critical region's time
-belongs to the deepest level (skeletonising): a surgeon still on the upper levels
-(or widening) then, at the next waypoint, goes straight down to the nearer end of
-the deepest level's centre line (``PlanRegion.deepest`` and ``deep_line``) and
-sweeps it to and fro until the region's time is over, leaving the rest of the
-widening undone (0, the default, keeps the plan's order whatever the time).
+belongs to its deepest level (skeletonising): a surgeon still on the upper levels
+(or widening) then, at the next waypoint, goes straight to the nearer end of the
+region's skeletonising line (``PlanRegion.deep_path``; without one, the final
+cycle) and sweeps it to and fro until the region's time is over, leaving the
+rest of the widening undone (0, the default, keeps the plan's order).
 
 Torques are zero: the surgeon holds the drill's orientation.
 
@@ -63,7 +63,7 @@ from .._jit import njit
 from .._records import record_bytes, records
 from ..errors import ConfigError
 from ._inputs import finite_vector3
-from .plan import DrillingPlan, PlanRegion
+from .plan import DrillingPlan
 
 __all__ = [
     "PROFILES",
@@ -87,9 +87,7 @@ _NOISE_ROWS = 1024  # drift-noise draws per block (3 each)
 #: waypoint or region entry) [m], ``felt`` (the perceived tool-tissue force) [N],
 #: ``drift`` (3, the drift force) [N], ``region_start`` and ``waypoint_start`` [s],
 #: ``region`` (index), ``waypoint`` (index in the region, -1 while going to its
-#: entry), ``retracting`` (0 / 1), ``started`` (0 before the first step) and
-#: ``deep`` (the direction of the deepest level's to-and-fro sweep, +1 / -1, 0 when
-#: not sweeping it).
+#: entry), ``retracting`` (0 / 1) and ``started`` (0 before the first step).
 #: Constants, from the :class:`SurgeonProfile` (same names and units):
 #: ``feed_speed``, ``free_speed``, ``critical_speed_factor``, ``force_bound``,
 #: ``stiffness``, ``damping``, ``comfort_force``, ``comfort_force_critical``,
@@ -98,8 +96,9 @@ _NOISE_ROWS = 1024  # drift-noise draws per block (3 each)
 #: ``tremor_gain`` (per sinusoid) [N], ``lead_max`` (largest lead of the
 #: reference point, force_bound / stiffness) [m], ``tremor_w`` (3 x 3, axis x
 #: sinusoid) [rad/s], ``tremor_phase`` (3 x 3) [rad], ``region_time`` [s],
-#: ``reach_tolerance`` [m], ``waypoint_timeout`` [s], ``n_regions``,
-#: ``deep_share`` (the share of a critical region's time kept for its deepest level).
+#: ``reach_tolerance`` [m], ``waypoint_timeout`` [s], ``n_regions``, ``deep_share``
+#: (share of a critical region's time kept for its deepest level) and ``deep``
+#: (state: the direction of the deep sweep, +1 / -1, or 0 outside it).
 SURGEON_DTYPE = np.dtype(
     [
         ("reference", np.float64, (3,)),
@@ -112,7 +111,6 @@ SURGEON_DTYPE = np.dtype(
         ("waypoint", np.int64),
         ("retracting", np.int64),
         ("started", np.int64),
-        ("deep", np.int64),
         ("feed_speed", np.float64),
         ("free_speed", np.float64),
         ("critical_speed_factor", np.float64),
@@ -137,6 +135,7 @@ SURGEON_DTYPE = np.dtype(
         ("waypoint_timeout", np.float64),
         ("n_regions", np.int64),
         ("deep_share", np.float64),
+        ("deep", np.int64),
     ],
     align=True,
 )
@@ -144,9 +143,10 @@ SURGEON_DTYPE = np.dtype(
 #: One region of the plan: its ``entry`` (3) [m, patient frame], its waypoints
 #: (``first``, the row of its first waypoint in the waypoint array, and
 #: ``count``), ``final`` (the waypoints of the deepest level's sweep, repeated
-#: until the region's time is over), ``critical`` (1 over a critical structure) and
-#: the deepest level's centre line (``deep_first``, its first waypoint in the
-#: region, and ``deep_count``).
+#: until the region's time is over), ``critical`` (1 over a critical structure), and
+#: the deep sweep's waypoints (``deep_first``, as a waypoint index of the region, and
+#: ``deep_count``: the region's ``deep_path`` stored after every region's waypoints,
+#: or its final cycle).
 REGION_DTYPE = np.dtype(
     [
         ("entry", np.float64, (3,)),
@@ -203,7 +203,7 @@ def advance_plan(
     if dist < tol or t - h["waypoint_start"] > h["waypoint_timeout"]:
         reg = regions[h["region"]]
         if h["deep"] == 0 and _deep_due(h, reg, t):
-            _enter_deep(h, reg, waypoints)
+            _enter_deep(h, reg, waypoints, tgt)
         elif h["deep"] != 0:
             _step_deep(h, reg)
         else:
@@ -225,13 +225,11 @@ def _deep_due(h: Any, reg: Any, t: float) -> bool:
 
 
 @njit
-def _enter_deep(h: Any, reg: Any, waypoints: NDArray[np.float64]) -> None:
-    """Go to the end of the deepest centre line nearer the waypoint just left, to sweep it from there."""
-    tgt = h["target"]
+def _enter_deep(h: Any, reg: Any, waypoints: NDArray[np.float64], tgt: NDArray[np.float64]) -> None:
+    """Go to the end of the deep sweep nearer the waypoint just left (``tgt``), to sweep it from there."""
     first = reg["deep_first"]
     last = first + reg["deep_count"] - 1
-    a = waypoints[reg["first"] + first]
-    b = waypoints[reg["first"] + last]
+    a, b = waypoints[reg["first"] + first], waypoints[reg["first"] + last]
     da = (a[0] - tgt[0]) ** 2 + (a[1] - tgt[1]) ** 2 + (a[2] - tgt[2]) ** 2
     db = (b[0] - tgt[0]) ** 2 + (b[1] - tgt[1]) ** 2 + (b[2] - tgt[2]) ** 2
     if da <= db:
@@ -242,7 +240,7 @@ def _enter_deep(h: Any, reg: Any, waypoints: NDArray[np.float64]) -> None:
 
 @njit
 def _step_deep(h: Any, reg: Any) -> None:
-    """The next waypoint of the to-and-fro sweep along the deepest centre line."""
+    """The next waypoint of the to-and-fro deep sweep."""
     first, count = reg["deep_first"], reg["deep_count"]
     nxt = h["waypoint"] + h["deep"]
     if nxt < first or nxt >= first + count:
@@ -648,11 +646,11 @@ class SimulatedSurgeon:
 
     def _target(self) -> NDArray[np.float64]:
         h = self._record()
-        reg = self.plan.regions[int(h["region"])]
+        reg = records(self._regions, REGION_DTYPE)[int(h["region"])]
         wp = int(h["waypoint"])
         if wp < 0:
-            return reg.entry
-        return reg.waypoints[wp]
+            return np.asarray(reg["entry"])
+        return np.asarray(self._waypoints[int(reg["first"]) + wp])
 
     @property
     def region(self) -> str:
@@ -766,30 +764,29 @@ def _check_share(value: float) -> float:
     return v
 
 
-def _deep_line(region: PlanRegion) -> tuple[int, int]:
-    """First waypoint and waypoint count of a region's deepest centre line (default: the final cycle)."""
-    n, final = int(region.waypoints.shape[0]), int(region.final)
-    first = int(region.deepest) if 0 <= region.deepest < n else n - final
-    count = int(region.deep_line) if region.deep_line > 0 else final
-    return first, max(1, min(count, n - first))
-
-
 def _plan_records(plan: DrillingPlan) -> tuple[NDArray[np.uint8], NDArray[np.float64]]:
-    """The plan's :data:`REGION_DTYPE` records (bytes) and every region's waypoints (k, 3) [m]."""
+    """The plan's :data:`REGION_DTYPE` records (bytes) and the waypoints (k, 3) [m].
+
+    The waypoints are every region's, region after region, then the regions' deep
+    paths (``PlanRegion.deep_path``); a region without one sweeps its final cycle.
+    """
     regions = plan.regions
     raw = record_bytes(REGION_DTYPE, len(regions))
     recs = records(raw, REGION_DTYPE)
     first = 0
+    extra = int(sum(r.waypoints.shape[0] for r in regions))
+    deep_paths = []
     for i, reg in enumerate(regions):
         n = int(reg.waypoints.shape[0])
-        recs[i] = (
-            np.asarray(reg.entry, dtype=np.float64),
-            first,
-            n,
-            int(reg.final),
-            int(bool(reg.critical)),
-            *_deep_line(reg),
-        )
+        deep = None if reg.deep_path is None else np.asarray(reg.deep_path, dtype=np.float64).reshape(-1, 3)
+        if deep is None or deep.shape[0] == 0:
+            deep_first, deep_count = n - int(reg.final), int(reg.final)
+        else:
+            deep_first, deep_count = extra - first, deep.shape[0]
+            deep_paths.append(deep)
+            extra += deep.shape[0]
+        entry = np.asarray(reg.entry, dtype=np.float64)
+        recs[i] = (entry, first, n, int(reg.final), int(bool(reg.critical)), deep_first, deep_count)
         first += n
-    waypoints = np.ascontiguousarray(np.vstack([r.waypoints for r in regions]), dtype=np.float64)
+    waypoints = np.ascontiguousarray(np.vstack([r.waypoints for r in regions] + deep_paths), dtype=np.float64)
     return raw, waypoints
