@@ -115,3 +115,30 @@ def test_rows_qp_split_vs_single_body(benchmark, version):
     codes = [code for code, _, _ in _rows_qp(kernel, problems)]
     assert codes.count(_rows.ROWS_OK) >= N_PROBLEMS // 2, codes
     benchmark.pedantic(_rows_qp, args=(kernel, problems), rounds=30 if benchmark.enabled else 1, warmup_rounds=1)
+
+
+def test_alternated_per_solve_times(request):
+    """Both versions alternated round by round (so both see the same machine load); prints us per solve."""
+    import time
+
+    enabled = request.config.getoption("benchmark_enable", False)
+    box_base, rows_base = _baseline("_qp").box_qp_kernel, _baseline("_rows").rows_qp_kernel
+    p0, p2 = _problems(0), _problems(2)
+    cases = {
+        "box single-body": (_box, box_base, p0),
+        "box split": (_box, _qp.box_qp_kernel, p0),
+        "rows single-body": (_rows_qp, rows_base, p2),
+        "rows split": (_rows_qp, _rows.rows_qp_kernel, p2),
+    }
+    times: dict[str, list[float]] = {k: [] for k in cases}
+    for fn, kernel, problems in cases.values():
+        fn(kernel, problems)  # compiled or loaded
+    for _ in range(60 if enabled else 2):
+        for name, (fn, kernel, problems) in cases.items():
+            t0 = time.perf_counter()
+            fn(kernel, problems)
+            times[name].append((time.perf_counter() - t0) / len(problems) * 1e6)
+    print("\nper solve, alternated rounds [us]: min | median")
+    for name, v in times.items():
+        print(f"  {name:18s} {min(v):6.2f} | {float(np.median(v)):6.2f}")
+    assert all(np.isfinite(v).all() for v in times.values())
