@@ -79,7 +79,6 @@ __all__ = [
 ]
 
 _NOISE_BLOCK = 512  # measurements per block of Gaussian draws
-_wrench_sample = WrenchSample.unchecked
 
 #: The record a simulated sensor's kernels share (one per sensor, a 1-element array; SI units, sensor frame).
 SENSOR_STATE = np.dtype(
@@ -489,7 +488,7 @@ class SimulatedForceSensor(ForceSensor):
             if prev is not None:
                 self._queue.append((tk + self.latency_s, prev))
                 return
-        sample = _wrench_sample(self._name, tk, seq, out, self._frame, status)
+        sample = WrenchSample(self._name, tk, seq, out, self._frame, status)
         self._queue.append((tk + self.latency_s, sample))
 
     def _apply_faults(
