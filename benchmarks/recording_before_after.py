@@ -36,19 +36,8 @@ from forcectl.io.recording import SessionRecorder, flatten_tick
 
 SECONDS = float(sys.argv[1])
 TICKS = int(500 * SECONDS)
-STRUCTS = ("facial_nerve", "tegmen", "sigmoid_sinus", "cortical_bone", "trabecular_bone")
-
-def first_tick(rng):
-    tick = {"t": 0.0}
-    for name, n in (("q", 5), ("dq", 5), ("F_W", 6), ("F_D", 6), ("F_H", 6), ("F_T", 3)):
-        tick[name] = rng.standard_normal(n)
-    tick.update(force_norm=0.4, sigma=0.7, regime="contact", operating="tegmen", U=0.8)
-    tick.update({f"d_{n}": 1e-3 for n in STRUCTS})
-    tick.update(contact=True, drill_on=True)
-    tick.update({f"injury_{n}": 0 for n in STRUCTS})
-    tick.update(fault="", operating_true="tegmen", F_T_true=rng.standard_normal(3), region="antrum")
-    tick["tip_patient"] = np.array([0.01, 0.02, 0.03])
-    return tick
+sys.path.insert(0, sys.argv[2])  # this tree's benchmarks: the same first tick as test_bench_recording.py
+from test_bench_recording import _first_tick as first_tick
 
 def rows_like(first, rng, sweep=None):
     proto = list(flatten_tick(first).values())
@@ -136,7 +125,12 @@ def _tree(spec: str, repo: Path, tmp: Path) -> Path:
 def _child(tree: Path, seconds: float) -> dict[str, dict[str, float]]:
     env = dict(os.environ, PYTHONPATH=str(tree))
     out = subprocess.run(  # run in the tree: a "-c" child has its working folder first on the path
-        [sys.executable, "-c", _CHILD, str(seconds)], env=env, cwd=tree, check=True, capture_output=True, text=True
+        [sys.executable, "-c", _CHILD, str(seconds), str(Path(__file__).resolve().parent)],
+        env=env,
+        cwd=tree,
+        check=True,
+        capture_output=True,
+        text=True,
     )
     print(out.stderr.strip(), file=sys.stderr)
     return json.loads(out.stdout.strip().splitlines()[-1])

@@ -6,7 +6,9 @@ before the round (in ``setup``), so only the recorder is timed. Compare the grou
 the per-tick cost is the mean divided by 500 (back to back: the writer's thread has no time between
 ticks, so the calls wait for it as in a simulation faster than real time). The calling thread's CPU
 time per tick (printed, and in ``extra_info``) is what a real-time loop feels: at 500 Hz the writer's
-thread finishes a chunk long before the next tick.
+thread finishes a chunk long before the next tick; the CPU time of all threads (the writer's included)
+is what the recording costs on the machine's cores. Before/after against another revision:
+``benchmarks/recording_before_after.py``.
 """
 
 import time
@@ -65,17 +67,22 @@ def test_write_flat_one_second(benchmark, tmp_path, fmt):
 
     def second():
         write = rec.write_flat
-        c0 = time.thread_time()
+        c0, p0 = time.thread_time(), time.process_time()
         for row in state["batch"]:
             write(row)
         state["cpu_s"].append(time.thread_time() - c0)
+        state.setdefault("all_s", []).append(time.process_time() - p0)
 
     benchmark.pedantic(second, setup=setup, rounds=15, iterations=1, warmup_rounds=1)
     rec.close()
-    cpu = sorted(state["cpu_s"])
+    cpu, every = sorted(state["cpu_s"]), sorted(state["all_s"])
     benchmark.extra_info["calling_thread_cpu_us_per_tick_median"] = 1e6 * cpu[len(cpu) // 2] / TICKS
     benchmark.extra_info["calling_thread_cpu_us_per_tick_min"] = 1e6 * cpu[0] / TICKS
-    print(f"{fmt}: calling thread CPU per tick median {1e6 * cpu[len(cpu) // 2] / TICKS:.2f} us")
+    benchmark.extra_info["all_threads_cpu_us_per_tick_median"] = 1e6 * every[len(every) // 2] / TICKS
+    print(
+        f"{fmt}: CPU per tick median: calling thread {1e6 * cpu[len(cpu) // 2] / TICKS:.2f} us, "
+        f"all threads {1e6 * every[len(every) // 2] / TICKS:.2f} us"
+    )
     assert rec.n_ticks > TICKS
 
 

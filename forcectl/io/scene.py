@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ._mcap import MessageBlock, message_record
+from ._mcap import MESSAGE_HEADER, MessageBlock
 
 TF_TOPIC = "/forcectl/tf"
 ANATOMY_TOPIC = "/forcectl/scene/anatomy"
@@ -269,12 +269,16 @@ class SceneWriter:
         """Tool and tip-transform messages for the ticks in ``rows`` due at ``scene_rate_hz``."""
         if self._tip_cols is None:
             return []
-        tf_recs: list[tuple[int, bytes]] = []
-        tool_recs: list[tuple[int, bytes]] = []
         ix, iy, iz = self._tip_cols
         tf, stamp, trans, rot = self._tf, self._tf_stamp, self._tf_trans, self._tf_rot
         isfinite = math.isfinite
         next_t, period = self._next_t, self.period_s
+        fixed_axes = self.tool_rotation is None or not self._q_cols
+        tf_cid, tool_cid = channels[TF_TOPIC], channels[TOOL_TOPIC]
+        pack = MESSAGE_HEADER.pack
+        tf_recs: list[bytes] = []
+        tool_recs: list[bytes] = []
+        times: list[int] = []
         for row in rows:
             t = row[t_index]
             if t < next_t:
@@ -284,7 +288,7 @@ class SceneWriter:
                 continue
             next_t = t + period
             ns = int(t * 1e9) if t > 0 else 0
-            R_bt = self._tool_axes(row)
+            R_bt = _EYE3 if fixed_axes else self._tool_axes(row)
             if R_bt is _EYE3:  # no robot model: the tool frame has the base's axes, the same every time
                 quat, R_tb = self._q_base, _EYE3_LIST
             else:
@@ -292,24 +296,17 @@ class SceneWriter:
             stamp.seconds, stamp.nanos = divmod(ns, 1_000_000_000)
             trans.x, trans.y, trans.z = x, y, z
             rot.x, rot.y, rot.z, rot.w = quat
-            tf_recs.append((ns, tf.SerializeToString()))
-            tool_recs.append((ns, self._tool(ns, row, R_tb)))
+            data = tf.SerializeToString()
+            tf_recs.append(pack(5, 22 + len(data), tf_cid, seq, ns, ns) + data)
+            data = self._tool(ns, row, R_tb)
+            tool_recs.append(pack(5, 22 + len(data), tool_cid, seq + 1, ns, ns) + data)
+            seq += 2
+            times.append(ns)
         self._next_t = next_t
-        blocks = []
-        for topic, items in ((TF_TOPIC, tf_recs), (TOOL_TOPIC, tool_recs)):
-            if not items:
-                continue
-            cid = channels[topic]
-            parts, times, offs, pos = [], [], [], 0
-            for ns, data in items:
-                rec = message_record(cid, seq, ns, data)
-                seq += 1
-                parts.append(rec)
-                times.append(ns)
-                offs.append(pos)
-                pos += len(rec)
-            blocks.append(MessageBlock(cid, b"".join(parts), np.array(times, np.uint64), np.array(offs, np.uint64)))
-        return blocks
+        if not times:
+            return []
+        ns_arr = np.array(times, dtype=np.uint64)
+        return [_block(tf_cid, tf_recs, ns_arr), _block(tool_cid, tool_recs, ns_arr)]
 
     def _tool_axes(self, row: Sequence[Any]) -> NDArray[np.float64]:
         """R_base_from_tool of a row (identity without a robot model or joint columns)."""
@@ -342,6 +339,14 @@ class SceneWriter:
                 parts.append(f"{key} {v:.2f}" if isinstance(v, float) else f"{key} {v or '-'}")
             self._text.text = "  ".join(parts)
         return self._su.SerializeToString()
+
+
+def _block(channel_id: int, records: list[bytes], times_ns: NDArray[np.uint64]) -> MessageBlock:
+    """A :class:`MessageBlock` of serialised message records (one per time)."""
+    offsets = np.zeros(len(records), dtype=np.uint64)
+    if len(records) > 1:
+        np.cumsum([len(r) for r in records[:-1]], out=offsets[1:])
+    return MessageBlock(channel_id, b"".join(records), times_ns, offsets)
 
 
 _EYE3 = np.eye(3)
