@@ -9,14 +9,17 @@ import sys
 from pathlib import Path
 
 
-def run_and_sigkill(script: str, path: Path, progress: Path, timeout_s: float = 60.0) -> float:
-    """Start ``python -c script path progress``, wait for "ready", freeze it, SIGKILL it.
+def run_and_sigkill(
+    script: str, path: Path, progress: Path, timeout_s: float = 60.0, args: tuple[str, ...] = ()
+) -> float:
+    """Start ``python -c script path progress *args``, wait for "ready", freeze it, SIGKILL it.
 
     The child writes the time of its last written tick to ``progress`` as it goes.
     The child is frozen with SIGSTOP until ``progress`` holds a readable value,
     then killed. Returns that last written time [s]; asserts the child died by SIGKILL.
     """
-    proc = subprocess.Popen([sys.executable, "-c", script, str(path), str(progress)], stdout=subprocess.PIPE, text=True)
+    cmd = [sys.executable, "-c", script, str(path), str(progress), *args]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
     try:
         assert proc.stdout is not None and proc.stdout.readline().strip() == "ready"
         os.kill(proc.pid, signal.SIGSTOP)

@@ -119,11 +119,23 @@ class McapFileWriter:
             level 1 for slightly larger files, see docs/benchmarks.md; every zstd decoder reads
             any level).
         fsync: Also ``os.fsync`` the file after every chunk.
+        thread: Compress and write on the writer's thread (default); False: in the calling
+            thread, before :meth:`write_chunk` returns (for a caller that already writes from a
+            thread of its own: one thread hand-over less per chunk).
     """
 
-    def __init__(self, stream: BinaryIO, compression: str = "zstd", zstd_level: int = -3, *, fsync: bool = False):
+    def __init__(
+        self,
+        stream: BinaryIO,
+        compression: str = "zstd",
+        zstd_level: int = -3,
+        *,
+        fsync: bool = False,
+        thread: bool = True,
+    ):
         self._stream = stream
         self._fsync = fsync
+        self._threaded = thread
         self._thread: threading.Thread | None = None
         self._jobs: queue.SimpleQueue[_ChunkJob | None] = queue.SimpleQueue()
         self._done = threading.Lock()  # held from a chunk's hand-over until it is flushed
@@ -230,6 +242,9 @@ class McapFileWriter:
 
     # -- the writer's thread ----------------------------------------------------------------
     def _submit(self, job: _ChunkJob) -> None:
+        if not self._threaded:
+            self._write_job(job)
+            return
         self._done.acquire()  # held while a chunk is in flight: waits for the previous one
         if self._error is not None:
             self._done.release()

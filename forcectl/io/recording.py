@@ -17,7 +17,8 @@ Layout of a recording written with the default ``tick_format="foxglove"``
 ``tick_format="json"`` and ``"binary"`` write the earlier chunked layout
 (schema ``forcectl.TickBatch``: the ticks of one chunk column-wise in one JSON
 message, numbers as JSON arrays or base64 float64); ``"per_tick"`` one JSON
-object per tick (schema ``forcectl.Tick`` as JSON schema). They stay readable and writable.
+object per tick (schema ``forcectl.Tick`` as JSON schema). They stay readable and
+writable (:mod:`forcectl.io.chunked`).
 
 Crash safety: ticks are collected in memory and handed over as one MCAP chunk
 as soon as they span ``chunk_duration_s`` of recorded time (default 0.1 s), and
@@ -92,6 +93,8 @@ class SessionRecorder:
             ``forcectl.TickBatch`` layout, JSON arrays or base64 float64) or
             ``"per_tick"`` (one JSON object per tick; the costliest to write).
         fsync: Also ``os.fsync`` after each chunk (survives power loss; slower).
+        writer_thread: Compress and write each chunk on a writer thread (default); False: in the
+            calling thread (a caller on a thread of its own, as the lab's background recorder).
         meshes: Structure surfaces written once to ``/forcectl/scene/anatomy``
             (``tick_format="foxglove"`` only; see :func:`forcectl.view.meshes.structure_meshes`).
         scene_rate_hz: Rate of the tool and tip-transform scene messages [Hz] (``"foxglove"`` only).
@@ -123,6 +126,7 @@ class SessionRecorder:
         compression: str = "zstd",
         tick_format: str = "foxglove",
         fsync: bool = False,
+        writer_thread: bool = True,
         meshes: Sequence[StructureMesh] | None = None,
         scene_rate_hz: float = 30.0,
         robot: Any = None,
@@ -149,9 +153,11 @@ class SessionRecorder:
         except OSError as exc:
             raise RecordingError(str(self.path), f"cannot create ({exc.strerror})") from None
         try:
-            self._writer = McapFileWriter(self._file, _COMPRESSION[compression], fsync=self._fsync)
+            self._writer = McapFileWriter(
+                self._file, _COMPRESSION[compression], fsync=self._fsync, thread=bool(writer_thread)
+            )
         except ImportError as exc:  # the compression library is missing
-            self._writer = McapFileWriter(self._file, "", fsync=self._fsync)
+            self._writer = McapFileWriter(self._file, "", fsync=self._fsync, thread=bool(writer_thread))
             self.metadata.setdefault("_recording_note", f"compression {compression} unavailable ({exc}); none used")
         self._scene: SceneWriter | None = None
         self._scene_channels: dict[str, int] = {}

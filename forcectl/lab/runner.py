@@ -328,7 +328,9 @@ class Lab:
                 **self.scene_metadata(),
             }
             scene = _scene_options(anatomy, twin.burr_radius, model)  # recorded like simulate's
-            self.recorder = BackgroundRecorder(SessionRecorder(c.recording, meta, **scene))
+            # the background recorder's thread writes the chunks itself: no second writer thread
+            rec = SessionRecorder(c.recording, meta, writer_thread=False, **scene)
+            self.recorder = BackgroundRecorder(rec)
         return ControlLoop(
             ctl,
             robot,

@@ -217,7 +217,7 @@ WRITER = textwrap.dedent(
     """
     import sys, numpy as np
     from forcectl.io import SessionRecorder
-    rec = SessionRecorder(sys.argv[1], {"run": "killed"}, chunk_duration_s=0.1)
+    rec = SessionRecorder(sys.argv[1], {"run": "killed"}, chunk_duration_s=0.1, writer_thread=sys.argv[3] == "1")
     i = 0
     while True:
         t = i * 0.002
@@ -232,9 +232,10 @@ WRITER = textwrap.dedent(
 )
 
 
-def test_sigkill_leaves_readable_file_losing_at_most_100ms(tmp_path):
+@pytest.mark.parametrize("writer_thread", [True, False])
+def test_sigkill_leaves_readable_file_losing_at_most_100ms(tmp_path, writer_thread):
     path = tmp_path / "killed.mcap"
-    last_t = run_and_sigkill(WRITER, path, tmp_path / "progress.txt")
+    last_t = run_and_sigkill(WRITER, path, tmp_path / "progress.txt", args=("1" if writer_thread else "0",))
     r = read_recording(path)
     assert r.truncated and r.metadata == {"run": "killed"}
     t = r.ticks["t"].to_numpy()
@@ -321,3 +322,24 @@ def test_events_and_flush_are_on_the_os_when_they_return(tmp_path):
     assert len(read_recording(path).ticks) == 11
     rec.close()
     assert not read_recording(path).truncated
+
+
+def test_writer_thread_off_writes_the_same_file_without_a_thread(tmp_path):
+    """``writer_thread=False`` (the lab's background recorder): the same records, no writer thread started."""
+    import threading
+
+    rng = np.random.default_rng(11)
+    ticks = [make_tick(i, rng) for i in range(200)]
+    paths = {}
+    for threaded in (True, False):
+        paths[threaded] = tmp_path / f"{threaded}.mcap"
+        with SessionRecorder(paths[threaded], {"k": 1}, writer_thread=threaded) as rec:
+            for tk in ticks:
+                rec.write_tick(tk)
+            rec.write_event(0.1, "note", "x")
+            names = {t.name for t in threading.enumerate()}
+            assert ("forcectl-mcap-writer" in names) == threaded
+    a, b = read_recording(paths[True]), read_recording(paths[False])
+    pd.testing.assert_frame_equal(a.ticks, b.ticks)
+    pd.testing.assert_frame_equal(a.events, b.events)
+    assert paths[True].read_bytes() == paths[False].read_bytes()
