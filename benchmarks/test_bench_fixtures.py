@@ -103,13 +103,13 @@ def test_bench_fixture_solve(benchmark, rems, variant):
 
         def tick() -> np.ndarray:
             q, F, J, A, b = next(cycle)
-            return solver.solve_unchecked(q, F, SIGMA, DT, None, None, J, A, b)
+            return solver.solve(q, F, SIGMA, DT, J=J, A_ineq=A, b_ineq=b)
 
     else:
 
         def tick() -> np.ndarray:
             q, F, J, _A, _b = next(cycle)
-            return solver.solve_unchecked(q, F, SIGMA, DT, None, None, J)
+            return solver.solve(q, F, SIGMA, DT, J=J)
 
     benchmark(tick)
 

@@ -4,8 +4,10 @@ python -m pytest benchmarks/test_bench_safety_state.py --benchmark-enable -q
 
 The baseline is ``forcectl/safety`` as of commit ``BASELINE`` (packed float
 buffers addressed by offsets, type-sniffing fast paths), read from git and
-imported beside the current package as ``forcectl._safety_baseline``; both run
-the same ticks. Groups (compare medians within a group):
+imported beside the current package as ``forcectl._safety_baseline``; the
+first named version (commit ``FIRST_NAMED``: 19 kernel arguments, fresh arrays
+per tick) likewise as ``forcectl._safety_first_named``; all run the same
+ticks. Groups (compare medians within a group):
 
 * ``safety-state-tick``: ``SafetySupervisor.check`` + ``finish`` per tick, two
   sensors, read-only q, F_H, F_T as in a session, no distances;
@@ -32,34 +34,34 @@ from forcectl.twin import DigitalTwin
 from forcectl.twin.phantom import temporal_bone_phantom
 
 BASELINE = "7efab54"
+FIRST_NAMED = "5e5d02e"
 ROOT = Path(__file__).resolve().parents[1]
 DT = 0.002
 MODEL = RobotModel.rems()
 _N = 200000  # samples enough for every round (the sequence number must not wrap)
 
 
-def _baseline_package(tmp: Path):
-    """forcectl/safety at BASELINE as the package ``forcectl._safety_baseline``."""
-    name = "forcectl._safety_baseline"
+def _baseline_package(tmp: Path, commit: str = BASELINE, name: str = "forcectl._safety_baseline"):
+    """forcectl/safety at ``commit`` as the package ``name``."""
     if name in sys.modules:
         return sys.modules[name]
     try:
         files = subprocess.run(
-            ["git", "ls-tree", "--name-only", f"{BASELINE}:forcectl/safety"],
+            ["git", "ls-tree", "--name-only", f"{commit}:forcectl/safety"],
             cwd=ROOT,
             capture_output=True,
             text=True,
             check=True,
         ).stdout.split()
-        folder = tmp / "_safety_baseline"
+        folder = tmp / name.rsplit(".", 1)[1]
         folder.mkdir(parents=True, exist_ok=True)
         for f in files:
             src = subprocess.run(
-                ["git", "show", f"{BASELINE}:forcectl/safety/{f}"], cwd=ROOT, capture_output=True, check=True
+                ["git", "show", f"{commit}:forcectl/safety/{f}"], cwd=ROOT, capture_output=True, check=True
             ).stdout
             (folder / f).write_bytes(src)
     except (OSError, subprocess.CalledProcessError) as exc:
-        pytest.skip(f"baseline {BASELINE} not available ({exc})")
+        pytest.skip(f"baseline {commit} not available ({exc})")
     spec = importlib.util.spec_from_file_location(
         name, folder / "__init__.py", submodule_search_locations=[str(folder)]
     )
@@ -77,7 +79,12 @@ def phantom():
 
 @pytest.fixture(scope="module")
 def versions(tmp_path_factory):
-    return {"baseline": _baseline_package(tmp_path_factory.mktemp("safety")), "named": sys.modules["forcectl.safety"]}
+    tmp = tmp_path_factory.mktemp("safety")
+    return {
+        "baseline": _baseline_package(tmp),
+        "first_named": _baseline_package(tmp, FIRST_NAMED, "forcectl._safety_first_named"),
+        "named": sys.modules["forcectl.safety"],
+    }
 
 
 def _supervisor(pkg, q):
@@ -116,7 +123,7 @@ def _readonly(*xs):
     return out
 
 
-@pytest.mark.parametrize("version", ["baseline", "named"])
+@pytest.mark.parametrize("version", ["baseline", "first_named", "named"])
 def test_check_and_finish(benchmark, versions, version):
     benchmark.group = "safety-state-tick"
     q = np.asarray(MODEL.q_neutral, dtype=float) + np.array([0.01, -0.01, 0.0, 0.05, -0.05])
@@ -139,7 +146,7 @@ def test_check_and_finish(benchmark, versions, version):
     np.testing.assert_allclose(out.dq, dq, atol=1e-15)
 
 
-@pytest.mark.parametrize("version", ["baseline", "named"])
+@pytest.mark.parametrize("version", ["first_named", "named"])
 def test_controller_tick_with_twin(benchmark, versions, version, phantom):
     benchmark.group = "safety-state-controller"
     q = np.array(MODEL.q_neutral, dtype=np.float64)

@@ -137,7 +137,7 @@ def chatter_metrics(
     dq = _column_block(ticks, "dq", m.nv, source)
     v = np.empty((t.size, 3))
     for k in range(t.size):
-        v[k] = m.jacobian_unchecked(np.ascontiguousarray(q[k]))[:3] @ dq[k]
+        v[k] = m.jacobian(np.ascontiguousarray(q[k]))[:3] @ dq[k]
     rate = (t.size - 1) / duration
     share, rms = high_frequency_share(v, rate, cutoff)
     return ChatterMetrics(duration, switches, switches / duration, share, rms, cutoff)

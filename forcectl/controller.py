@@ -168,7 +168,6 @@ class SituationalAwareController:
         self.admittance_params = admittance if admittance is not None else AdmittanceParams()
         kwargs: dict[str, Any] = {} if backend is None else {"backend": backend}
         self.solver: AdmittanceSolver = AdmittanceSolver(model, self.admittance_params, **kwargs)
-        self._solver_type = AdmittanceSolver
         self.dt = check_positive("dt", dt)
         self.assist = bool(assist)
         self._nv = int(model.nv)
@@ -400,79 +399,33 @@ class SituationalAwareController:
         """
         pc = time.perf_counter
         t0 = pc()
-        sup = self.safety
-        ft_in = F_T
-        if not (type(F_T) is np.ndarray and F_T.shape == (3,)):
-            try:
-                ft_arr = np.asarray(F_T, dtype=np.float64)
-                if ft_arr.shape == (6,):
-                    ft_in = ft_arr[:3]
-            except (TypeError, ValueError):
-                pass  # the safety check reports it
-        # safety: every input validated, freshness, status words, ranges, hard force limit
-        chk = sup.check(t, q, F_H, ft_in, distances if self.twin is None else None, samples=samples)
-        tt = chk.t
-        force_norm = chk.force_norm
+        chk = self._check(t, q, F_H, F_T, distances, samples)  # 1. safety: every input validated
         timings: dict[str, float] = {"safety": pc() - t0}
-        qv, fh = chk.q, chk.F_H
-        if not chk.proceed or qv is None or fh is None:  # proceed implies valid q and F_H
+        if not chk.proceed or chk.q is None or chk.F_H is None:  # proceed implies valid q and F_H
             return self._stop_tick(chk, drill_on, timings, pc, t0)
-
-        twin_state = None
-        J = None
-        p = None
-        t1 = pc()
+        situation = self._track(chk, drill_on, timings, pc)  # 2. twin (or distances) and 3. gains
+        if isinstance(situation, TickResult):
+            return situation
+        p, J, twin_state, cls, d, sigma = situation
+        t3 = pc()
         try:
-            p, J, twin_state, cls, d = self._situation(qv, force_norm, tt, chk.distances, drill_on)
-            t2 = pc()
-            timings["twin"] = t2 - t1
-            sigma_sched = self.schedule.update(force_norm, cls.U, tt)
-            sigma = sigma_sched if self.assist else 1.0
-            t3 = pc()
-            timings["gains"] = t3 - t2
-        except ForceCtlError as exc:
-            signal = getattr(exc, "signal", getattr(exc, "parameter", "controller"))
-            sup.trip(str(signal), str(exc), element=getattr(exc, "element", None), value=getattr(exc, "value", None))
-            return self._stopped(tt, force_norm, sup.finish(None, J), timings=timings, twin_state=twin_state, tip=p)
-
-        try:
-            # safety: the QP gets the acceleration / braking window as extra joint bounds
-            A_f, b_f = (None, None)
-            if self.fixtures is not None and twin_state is not None:
-                A_f, b_f = self.fixtures.rows(twin_state, J, chk.F_T) or (None, None)
-            solver = self.solver
-            if type(solver) is self._solver_type:  # the validated hot path (a replaced solver gets solve())
-                dq_des = solver.solve_unchecked(qv, fh, sigma, self.dt, chk.dq_lower, chk.dq_upper, J, A_f, b_f)
-            else:
-                rows = {} if A_f is None else {"A_ineq": A_f, "b_ineq": b_f}
-                dq_des = solver.solve(qv, fh, sigma, self.dt, dq_lower=chk.dq_lower, dq_upper=chk.dq_upper, J=J, **rows)
+            dq_des = self._admittance(chk, J, twin_state, sigma)  # 4. fixtures and the QP
         except SolverError as exc:
             timings["solver"] = pc() - t3
-            out = sup.solver_failed(exc, J, sigma=sigma)
+            out = self.safety.solver_failed(exc, J, sigma=sigma)
             return self._stopped(
-                tt,
-                force_norm,
-                out,
-                solver_error=exc,
-                timings=timings,
-                cls=cls,
-                distances=d,
-                twin_state=twin_state,
-                tip=p,
+                chk.t, chk.force_norm, out, exc, timings, cls=cls, distances=d, twin_state=twin_state, tip=p
             )
         t4 = pc()
         timings["solver"] = t4 - t3
-        # safety: final limits (velocity, tool-tip speed, acceleration, braking), always enforced
-        out = sup.finish(dq_des, J, sigma=sigma)
+        out = self.safety.finish(dq_des, J, sigma=sigma)  # 5. safety: the final limits, always enforced
         if out.stopped:
-            return self._stopped(
-                tt, force_norm, out, timings=timings, cls=cls, distances=d, twin_state=twin_state, tip=p
-            )
+            return self._stopped(chk.t, chk.force_norm, out, None, timings, cls, d, twin_state, p)
         t5 = pc()
         timings["safety"] += t5 - t4
         timings["total"] = t5 - t0
         res = TickResult(
-            t=tt,
+            t=chk.t,
             dq=out.dq,
             sigma=sigma,
             regime=self.schedule.regime,
@@ -480,7 +433,7 @@ class SituationalAwareController:
             U=cls.U,
             safety_limit=cls.safety_limit,
             fallback=cls.fallback,
-            force_norm=force_norm,
+            force_norm=chk.force_norm,
             distances=d,
             twin=twin_state,
             drill_enabled=out.drill_enabled,
@@ -490,3 +443,61 @@ class SituationalAwareController:
         )
         self._history.append(res)
         return res
+
+    def _check(
+        self, t: float, q: ArrayLike, F_H: ArrayLike, F_T: ArrayLike, distances: ArrayLike | None, samples: Any
+    ) -> TickCheck:
+        """Stage 1: the safety check (finite, shapes, ranges, freshness, status words, hard force limit).
+
+        A 6-vector F_T gives its force part; the distances go to the check only without a twin.
+        """
+        ft_in = F_T
+        if not (type(F_T) is np.ndarray and F_T.shape == (3,)):
+            try:
+                ft_arr = np.asarray(F_T, dtype=np.float64)
+                if ft_arr.shape == (6,):
+                    ft_in = ft_arr[:3]
+            except (TypeError, ValueError):
+                pass  # the safety check reports it
+        return self.safety.check(t, q, F_H, ft_in, distances if self.twin is None else None, samples=samples)
+
+    def _track(
+        self, chk: TickCheck, drill_on: bool, timings: dict[str, float], pc: Any
+    ) -> TickResult | tuple[Any, Any, Any, Any, Any, float]:
+        """Stages 2 and 3 of a proceeding tick: the situation (twin or distances), then the gain.
+
+        Returns:
+            (tip, J, twin state, classification, distances, sigma), or the stopping
+            :class:`TickResult` when the twin or the classifier failed (a latched fault).
+        """
+        twin_state, J, p = None, None, None
+        qv = chk.q
+        assert qv is not None  # a proceeding tick has a valid q
+        t1 = pc()
+        try:
+            p, J, twin_state, cls, d = self._situation(qv, chk.force_norm, chk.t, chk.distances, drill_on)
+            t2 = pc()
+            timings["twin"] = t2 - t1
+            sigma_sched = self.schedule.update(chk.force_norm, cls.U, chk.t)
+            sigma = sigma_sched if self.assist else 1.0
+            timings["gains"] = pc() - t2
+        except ForceCtlError as exc:
+            sup = self.safety
+            signal = getattr(exc, "signal", getattr(exc, "parameter", "controller"))
+            sup.trip(str(signal), str(exc), element=getattr(exc, "element", None), value=getattr(exc, "value", None))
+            out = sup.finish(None, J)
+            return self._stopped(chk.t, chk.force_norm, out, timings=timings, twin_state=twin_state, tip=p)
+        return p, J, twin_state, cls, d, sigma
+
+    def _admittance(
+        self, chk: TickCheck, J: NDArray[np.float64], twin_state: TwinState | None, sigma: float
+    ) -> NDArray[np.float64]:
+        """Stage 4: the fixtures' rows and the admittance QP within the safety window (raises SolverError)."""
+        rows: dict[str, Any] = {}
+        if self.fixtures is not None and twin_state is not None:
+            found = self.fixtures.rows(twin_state, J, chk.F_T)
+            if found is not None:
+                rows = {"A_ineq": found[0], "b_ineq": found[1]}
+        q, F_H = chk.q, chk.F_H
+        assert q is not None and F_H is not None  # a proceeding tick has them
+        return self.solver.solve(q, F_H, sigma, self.dt, dq_lower=chk.dq_lower, dq_upper=chk.dq_upper, J=J, **rows)

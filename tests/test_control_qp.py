@@ -223,7 +223,7 @@ def test_interpreted_kernels_give_the_same_dq():
     np.testing.assert_allclose(interpreted, np.array(json.loads(compiled_run.stdout)), atol=1e-15, rtol=0)
 
 
-def test_solve_unchecked_equals_solve_and_still_checks_values():
+def test_solve_of_the_kernel_shapes_equals_solve_of_converted_inputs_and_still_checks_values():
     model = RobotModel.rems()
     fast = AdmittanceSolver(model)
     ref = AdmittanceSolver(model)
@@ -235,18 +235,21 @@ def test_solve_unchecked_equals_solve_and_still_checks_values():
         lo = hi = None
         if k % 2:
             lo, hi = np.full(5, -0.01), np.full(5, 0.012)
-        a = fast.solve_unchecked(q, F, 1.7, DT, lo, hi, J)
-        b = ref.solve(q, F, 1.7, DT, dq_lower=lo, dq_upper=hi, J=J)
+        a = fast.solve(q, F, 1.7, DT, dq_lower=lo, dq_upper=hi, J=J)
+        as_list = None if lo is None else lo.tolist()
+        b = ref.solve(
+            q.tolist(), F.tolist(), 1.7, DT, dq_lower=as_list, dq_upper=None if hi is None else hi, J=J.tolist()
+        )
         np.testing.assert_array_equal(a, b)
         q = q + a * DT
     bad = np.array([0.0, np.nan, 0, 0, 0, 0])
     with pytest.raises(InputError, match="F_H"):
-        fast.solve_unchecked(q, bad, 1.0, DT, None, None, model.jacobian(q))
+        fast.solve(q, bad, 1.0, DT, J=model.jacobian(q))
     with pytest.raises(SolverError, match="infeasible"):
-        fast.solve_unchecked(q, np.zeros(6), 1.0, DT, np.full(5, 1.0), None, model.jacobian(q))
+        fast.solve(q, np.zeros(6), 1.0, DT, dq_lower=np.full(5, 1.0), J=model.jacobian(q))
     daqp = AdmittanceSolver(model, backend="daqp")  # other backends: the same call through solve()
     np.testing.assert_allclose(
-        daqp.solve_unchecked(q, np.ones(6), 1.0, DT, None, None, model.jacobian(q)),
+        daqp.solve(q, np.ones(6), 1.0, DT, J=model.jacobian(q)),
         fast.solve(q, np.ones(6), 1.0, DT),
         atol=1e-12,
     )
@@ -255,13 +258,13 @@ def test_solve_unchecked_equals_solve_and_still_checks_values():
 @pytest.mark.parametrize(
     "sigma, dt", [(math.nan, DT), (math.inf, DT), (-1.0, DT), (1.0, 0.0), (1.0, math.nan), (1.0, -DT)]
 )
-def test_solve_unchecked_refuses_bad_sigma_and_dt_like_solve(sigma, dt):
+def test_solve_refuses_bad_sigma_and_dt_with_or_without_J(sigma, dt):
     model = RobotModel.rems()
     s = AdmittanceSolver(model)
     q = np.array(model.q_neutral)
     J = model.jacobian(q)
     with pytest.raises(ConfigError) as fast:
-        s.solve_unchecked(q, np.ones(6), sigma, dt, None, None, J)
+        s.solve(q, np.ones(6), sigma, dt, J=J)
     with pytest.raises(ConfigError) as ref:
         s.solve(q, np.ones(6), sigma, dt)
     assert str(fast.value) == str(ref.value) and ("sigma" in str(ref.value) or "dt" in str(ref.value))
@@ -291,11 +294,15 @@ def test_solver_survives_pickle_and_deepcopy(backend):
         assert c.solve_result(q, F2, 0.7, DT).objective == pytest.approx(s.objective(q, F2, 0.7, ref_dq), abs=1e-15)
 
 
-def test_jacobian_of_a_non_finite_q_is_nan_not_garbage():
+def test_jacobian_of_a_non_finite_q_raises_naming_q_not_garbage():
     model = RobotModel.rems()
     q = np.array(model.q_neutral)
     q[1] = math.nan
-    assert np.isnan(model.jacobian_unchecked(q)).all()
+    with pytest.raises(InputError) as e:
+        model.jacobian(q)
+    assert e.value.signal == "q"
+    with pytest.raises(InputError):
+        model.tip_and_jacobian(q)
 
 
 @pytest.mark.parametrize("backend", ["boxqp", "daqp", "osqp"])

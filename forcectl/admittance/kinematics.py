@@ -378,9 +378,9 @@ class RobotModel:
         if ch is not None:
             p = np.empty(3)
             R = np.empty((3, 3))
-            if type(q) is np.ndarray and q.dtype == _F64 and q.shape == self._qshape:
-                if frame_pose_kernel(q, ch.tab, ch.G, self._row0 + fid, p, R):
-                    return p, R
+            qa = self._q_array(q)
+            if qa is not None and frame_pose_kernel(qa, ch.tab, ch.G, self._row0 + fid, p, R):
+                return p, R
             frame_pose_kernel(self.check_q(q), ch.tab, ch.G, self._row0 + fid, p, R)
             return p, R
         qv = self.check_q(q)
@@ -408,19 +408,30 @@ class RobotModel:
             fid = self._frame_id(frame)
         return self._pose(q, fid)
 
-    def jacobian(self, q: ArrayLike) -> NDArray[np.float64]:
-        """Tool tip frame Jacobian (6, nv), LOCAL_WORLD_ALIGNED, linear rows first (a new array)."""
-        return self.jacobian_unchecked(self.check_q(q))
+    def _q_array(self, q: ArrayLike) -> NDArray[np.float64] | None:
+        """The joint positions as a float64 (nq,) array when they convert to one (its values are checked by the kernels), else None."""
+        try:
+            qa = np.asarray(q, dtype=np.float64)
+        except (TypeError, ValueError):
+            return None
+        return qa if qa.shape == self._qshape else None
 
-    def jacobian_unchecked(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
-        """:meth:`jacobian` for an already validated float64 (nq,) array (hot path)."""
+    def jacobian(self, q: ArrayLike) -> NDArray[np.float64]:
+        """Tool tip frame Jacobian (6, nv), LOCAL_WORLD_ALIGNED, linear rows first (a new array).
+
+        Raises:
+            InputError: q malformed or non-finite.
+        """
         ch = self._chain
         if ch is not None:
             J = np.empty(self._jshape)
-            if not frame_jacobian_kernel(q, ch.tab, ch.G, self._tool_row, self._p_scratch, self._R_scratch, J):
-                J.fill(math.nan)  # non-finite q: NaN like Pinocchio, never uninitialised memory
-            return J
-        return pin.computeFrameJacobian(self._model, self._data, q, self._tool_id, _LWA)
+            qa = self._q_array(q)
+            if qa is not None and frame_jacobian_kernel(
+                qa, ch.tab, ch.G, self._tool_row, self._p_scratch, self._R_scratch, J
+            ):
+                return J
+            self.check_q(q)  # raises naming q (the kernel refuses only a non-finite q)
+        return pin.computeFrameJacobian(self._model, self._data, self.check_q(q), self._tool_id, _LWA)
 
     def tip_and_jacobian(self, q: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """Tip position p [m], rotation R and Jacobian J from one kinematics pass (new arrays).
@@ -433,9 +444,9 @@ class RobotModel:
             p = np.empty(3)
             R = np.empty((3, 3))
             J = np.empty(self._jshape)
-            if type(q) is np.ndarray and q.dtype == _F64 and q.shape == self._qshape:
-                if frame_jacobian_kernel(q, ch.tab, ch.G, self._tool_row, p, R, J):
-                    return p, R, J
+            qa = self._q_array(q)
+            if qa is not None and frame_jacobian_kernel(qa, ch.tab, ch.G, self._tool_row, p, R, J):
+                return p, R, J
             frame_jacobian_kernel(self.check_q(q), ch.tab, ch.G, self._tool_row, p, R, J)
             return p, R, J
         # computeFrameJacobian runs the forward kinematics and updates the tool frame placement

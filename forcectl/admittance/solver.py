@@ -72,7 +72,7 @@ from .backends import DEFAULT_BACKEND, BoxQPBackend, QPBackend, make_backend
 from .kinematics import RobotModel, _fast_matrix, _fast_vector
 from .limits import check_extra_bound
 
-_F64 = np.dtype(np.float64)
+_SHAPE6 = (6,)
 _BOX = "joint bounds (velocity, position over dt, extra)"
 _ROWS = "joint bounds and inequality rows"
 
@@ -251,7 +251,7 @@ class AdmittanceSolver:
         the backend's warm start is not touched.
         """
         q0 = np.array(self.model.q_neutral, dtype=np.float64)
-        J0 = self.model.jacobian_unchecked(q0)
+        J0 = self.model.jacobian(q0)
         lo = np.full(self._nv, -math.inf)
         hi = np.full(self._nv, math.inf)
         lo_ro, hi_ro = lo.copy(), hi.copy()
@@ -305,10 +305,10 @@ class AdmittanceSolver:
         nv = self._nv
         xl = None if dq_lower is None else check_extra_bound("dq_lower", dq_lower, nv, math.inf)
         xu = None if dq_upper is None else check_extra_bound("dq_upper", dq_upper, nv, -math.inf)
-        Jm = self.model.jacobian_unchecked(qv) if J is None else _fast_matrix("J", J, (6, nv))
+        Jm = self.model.jacobian(qv) if J is None else _fast_matrix("J", J, (6, nv))
         return qv, Jm, F, s, dt_s, xl, xu
 
-    def _fast_args(
+    def _kernel_inputs(
         self,
         q: Any,
         F_H: Any,
@@ -317,29 +317,45 @@ class AdmittanceSolver:
         dq_lower: Any,
         dq_upper: Any,
         J: Any,
-    ) -> bool:
-        """True when every input has the type, dtype and shape the kernel takes (values checked there)."""
-        return (
-            type(q) is np.ndarray
-            and q.dtype == _F64
-            and q.shape == self._qshape
-            and type(F_H) is np.ndarray
-            and F_H.dtype == _F64
-            and F_H.shape == (6,)
-            and type(sigma) is float
+        A_ineq: Any = None,
+        b_ineq: Any = None,
+    ) -> tuple[Any, ...] | None:
+        """The inputs as :func:`admittance_kernel` takes them, or None when a shape or scalar is not its own.
+
+        ``(q, J, F_H, sigma, dt, dq_lower, dq_upper, A, b)`` as float64 arrays of
+        the kernel's shapes (J computed when None); the values (finite, the
+        bounds' infinities) are checked in the kernel. None sends the caller to
+        the full validation, which names the bad signal or parameter.
+        """
+        try:
+            qa = np.asarray(q, dtype=np.float64)
+            Fa = np.asarray(F_H, dtype=np.float64)
+            xl = None if dq_lower is None else np.asarray(dq_lower, dtype=np.float64)
+            xu = None if dq_upper is None else np.asarray(dq_upper, dtype=np.float64)
+            Ja = None if J is None else np.asarray(J, dtype=np.float64)
+            A = None if A_ineq is None else np.asarray(A_ineq, dtype=np.float64)
+            b = None if b_ineq is None else np.asarray(b_ineq, dtype=np.float64)
+        except (TypeError, ValueError):
+            return None
+        vs = self._vshape
+        if not (
+            qa.shape == self._qshape
+            and Fa.shape == _SHAPE6
+            and (xl is None or xl.shape == vs)
+            and (xu is None or xu.shape == vs)
+            and (Ja is None or Ja.shape == self._jshape)
+            and isinstance(sigma, float)
             and 0.0 <= sigma < math.inf
-            and type(dt) is float
+            and isinstance(dt, float)
             and 0.0 < dt < math.inf
-            and (
-                dq_lower is None
-                or (type(dq_lower) is np.ndarray and dq_lower.dtype == _F64 and dq_lower.shape == self._vshape)
-            )
-            and (
-                dq_upper is None
-                or (type(dq_upper) is np.ndarray and dq_upper.dtype == _F64 and dq_upper.shape == self._vshape)
-            )
-            and (J is None or (type(J) is np.ndarray and J.dtype == _F64 and J.shape == self._jshape))
-        )
+        ):
+            return None
+        if A is not None or b is not None:  # rows: (m, nv) and (m,), m > 0 (else the full validation)
+            if A is None or b is None or b.ndim != 1 or b.size == 0 or A.shape != (b.size, self._nv):
+                return None
+        if Ja is None:
+            Ja = self.model.jacobian(qa)
+        return qa, Ja, Fa, sigma, dt, xl, xu, A, b
 
     def _kernel(
         self,
@@ -361,10 +377,11 @@ class AdmittanceSolver:
         solve = x is not None
         out = x if x is not None else self._x_scratch
         A, b = (None, None) if rows is None else rows
-        if self._fast_args(q, F_H, sigma, dt, dq_lower, dq_upper, J):
-            Jm = self.model.jacobian_unchecked(q) if J is None else J  # type: ignore[arg-type]
+        args = self._kernel_inputs(q, F_H, sigma, dt, dq_lower, dq_upper, J)
+        if args is not None:
+            qa, Ja, Fa, s, dt_s, xl, xu = args[:7]
             code, fval = admittance_kernel(
-                q, Jm, F_H, sigma, dt, dq_lower, dq_upper, self._cfg, self._wsp, self._state, out, solve, A, b
+                qa, Ja, Fa, s, dt_s, xl, xu, self._cfg, self._wsp, self._state, out, solve, A, b
             )
             if code == 0:
                 return fval
@@ -417,9 +434,22 @@ class AdmittanceSolver:
         A_ineq: ArrayLike | None = None,
         b_ineq: ArrayLike | None = None,
     ) -> tuple[NDArray[np.float64], float]:
-        rows = check_rows(A_ineq, b_ineq, self._nv)
-        self._status, self._relaxation, self._rows_used = STATUS_SOLVED, 0.0, rows
+        self._status, self._relaxation = STATUS_SOLVED, 0.0
         if self._fused:  # boxqp: build and solve in one compiled call (box, then rows from the box solution)
+            args = self._kernel_inputs(q, F_H, sigma, dt, dq_lower, dq_upper, J, A_ineq, b_ineq)
+            if args is not None:  # the kernel's shapes: its values are checked there
+                qa, Ja, Fa, s, dt_s, xl, xu, A, b = args
+                x = np.empty(self._nv)
+                code, f0 = admittance_kernel(
+                    qa, Ja, Fa, s, dt_s, xl, xu, self._cfg, self._wsp, self._state, x, True, A, b
+                )
+                if code == 0:
+                    self._rows_used = None if A is None else (A, b)
+                    return x, f0
+        # anything else (a bad value, a failure, rows that cannot all hold): validated in full, in order
+        rows = check_rows(A_ineq, b_ineq, self._nv)
+        self._rows_used = rows
+        if self._fused:
             x = np.empty(self._nv)
             fval = self._kernel(q, F_H, sigma, dt, dq_lower, dq_upper, J, x, rows)
             if fval is not None:
@@ -496,47 +526,6 @@ class AdmittanceSolver:
         """
         return self._solve(q, F_H, sigma, dt, dq_lower, dq_upper, J, A_ineq, b_ineq)[0]  # boxqp: one compiled call
 
-    def solve_unchecked(
-        self,
-        q: NDArray[np.float64],
-        F_H: NDArray[np.float64],
-        sigma: float,
-        dt: float,
-        dq_lower: NDArray[np.float64] | None,
-        dq_upper: NDArray[np.float64] | None,
-        J: NDArray[np.float64],
-        A_ineq: NDArray[np.float64] | None = None,
-        b_ineq: NDArray[np.float64] | None = None,
-    ) -> NDArray[np.float64]:
-        """:meth:`solve` for inputs whose types and shapes are already validated (the controller's hot path).
-
-        Requires float64 ndarrays ``q`` (nq,), ``F_H`` (6,), ``J`` (6, nv) and
-        ``dq_lower``/``dq_upper`` (nv,) or None, and floats ``sigma`` >= 0, ``dt`` > 0
-        (the safety layer's ``check`` and :meth:`RobotModel.tip_and_jacobian`
-        produce exactly these). The values are still checked in the kernel: a
-        non-finite one goes through the full validation and raises as in
-        :meth:`solve`. Returns a new dq (nv,); same result as :meth:`solve`.
-        Rows ``A_ineq`` (m, nv) / ``b_ineq`` (m,) float64 arrays take the same one
-        compiled call (values checked there); rows of other types go through :meth:`solve`.
-        """
-        rows_fast = (A_ineq is None and b_ineq is None) or (
-            type(A_ineq) is np.ndarray
-            and type(b_ineq) is np.ndarray
-            and A_ineq.dtype == _F64
-            and b_ineq.dtype == _F64
-            and b_ineq.ndim == 1
-            and b_ineq.size > 0
-            and A_ineq.shape == (b_ineq.size, self._nv)
-        )
-        if self._fused and rows_fast and 0.0 <= sigma < math.inf and 0.0 < dt < math.inf:
-            x = np.empty(self._nv)  # else (or on any failure code): solve() names the parameter or relaxes
-            code, _ = admittance_kernel(
-                q, J, F_H, sigma, dt, dq_lower, dq_upper, self._cfg, self._wsp, self._state, x, True, A_ineq, b_ineq
-            )
-            if code == 0:
-                return x
-        return self.solve(q, F_H, sigma, dt, dq_lower=dq_lower, dq_upper=dq_upper, J=J, A_ineq=A_ineq, b_ineq=b_ineq)
-
     def solve_result(
         self,
         q: ArrayLike,
@@ -590,6 +579,6 @@ class AdmittanceSolver:
         F = _fast_vector("F_H", F_H, 6)
         s = _scalar("sigma", sigma, allow_zero=True)
         d = _fast_vector("dq", dq, self.model.nv)
-        J = self.model.jacobian_unchecked(qv)
+        J = self.model.jacobian(qv)
         r = np.sqrt(self._w2) * (J @ d + self._neg_g * s * F)
         return float(r @ r + self._damping * d @ d)

@@ -106,20 +106,19 @@ class DeadlineMonitor:
         idle = 0.0 if self._prev_end is None else t_begin - self._prev_end
         self._prev_begin = t_begin
         self._prev_end = t_end
-        missed = duration > self.limit_s or idle > self.limit_s
-        self._consecutive = self._consecutive + 1 if missed else 0
+        limit = self.limit_s
+        missed = duration > limit or idle > limit
         self.ticks += 1
-        self.misses += int(missed)
-        self.max_duration_s = max(self.max_duration_s, duration)
-        status = DeadlineStatus(
-            t=t_begin,
-            duration_s=duration,
-            interval_s=interval,
-            missed=missed,
-            consecutive=self._consecutive,
-            tripped=self._consecutive >= self.max_consecutive,
-            limit_s=self.limit_s,
-        )
+        if missed:
+            self._consecutive += 1
+            self.misses += 1
+        else:
+            self._consecutive = 0
+        if duration > self.max_duration_s:
+            self.max_duration_s = duration
+        n = self._consecutive
+        # t, duration_s, interval_s, missed, consecutive, tripped, limit_s
+        status = DeadlineStatus(t_begin, duration, interval, missed, n, n >= self.max_consecutive, limit)
         self.last = status
         return status
 

@@ -293,6 +293,90 @@ class _Checks:
             self.stopped_after = True
 
 
+class _Physics:
+    """The simulated robot and the two sensors' true wrenches, stepped at 1 kHz up to a tick.
+
+    The hand pushes with ``_HAND`` plus a 10 Hz tremor of 0.3 N, the drill touches bone with
+    0.5 N (plus the scenario's offset from ``onset`` on); both are zero until :attr:`engaged`.
+    """
+
+    def __init__(
+        self,
+        robot: SimulatedREMS,
+        wrist: SimulatedWristSensor,
+        drill: SimulatedDrillSensor,
+        onset: float,
+        drill_offset: tuple[float, float, float] | None,
+    ):
+        self.robot, self.wrist, self.drill, self.onset = robot, wrist, drill, onset
+        self.offset = np.zeros(6) if drill_offset is None else np.r_[np.asarray(drill_offset), 0, 0, 0]
+        self.engaged = False
+        self.t = 0.0
+
+    def hand(self, t: float) -> NDArray[np.float64]:
+        """The true hand wrench at ``t`` [s] (6,) [N, N*m]."""
+        if not self.engaged:
+            return np.zeros(6)
+        f = _HAND + 0.3 * math.sin(2 * math.pi * 10.0 * t) * np.array([1.0, 0.0, 0.0])
+        return np.r_[f, 0.0, 0.0, 0.0]
+
+    def tissue(self, t: float) -> NDArray[np.float64]:
+        """The true drill wrench at ``t`` [s] (6,) [N, N*m]."""
+        if not self.engaged:
+            return np.zeros(6)
+        w = np.array([0.0, 0.0, 0.5, 0.0, 0.0, 0.0])
+        return w + self.offset if t >= self.onset else w
+
+    def to(self, t: float) -> None:
+        """Step the robot and the sensors' truth in 1 ms steps up to ``t`` [s]."""
+        while self.t < t - 1e-12:
+            self.t = min(self.t + _H, t)
+            self.robot.advance(_H)
+            self.wrist.set_truth(self.t, self.hand(self.t))
+            self.drill.set_truth(self.t, self.tissue(self.t))
+
+
+class _Rig(NamedTuple):
+    """One scenario's closed loop: the parts :func:`run_scenario` drives."""
+
+    loop: Any  # forcectl.loop.ControlLoop
+    ctl: Any  # forcectl.controller.SituationalAwareController
+    sup: SafetySupervisor
+    failing: _FailingSolver
+    robot: _InjectedRobot
+    clock: SimClock
+    physics: _Physics
+
+
+def _rig(sc: Scenario, seed: int, p: SafetyParams, model: Any, onset: float) -> _Rig:
+    """Sensors, robot, supervisor, controller and loop of one scenario (in the order their generators are seeded)."""
+    from ..controller import SituationalAwareController
+    from ..loop import ControlLoop
+
+    lat: dict[str, Any] = {} if sc.latency_s is None else {"latency_s": sc.latency_s}
+    wrist = SimulatedWristSensor(seed=seed, drop_rate=sc.wrist_drop_rate, faults=list(sc.wrist_faults), **lat)
+    drill = SimulatedDrillSensor(seed=seed + 1, drop_rate=sc.drill_drop_rate, faults=list(sc.drill_faults), **lat)
+    sim_robot = SimulatedREMS(model, seed=seed)
+    sup = SafetySupervisor.for_model(
+        model,
+        p,
+        _DT,
+        sensors=("wrist", "drill"),
+        calibrated_ranges={"wrist": wrist.calibrated_range, "drill": drill.calibrated_range},
+        n_structures=len(_DISTANCES),
+    )
+    ctl = SituationalAwareController(model, safety=sup, dt=_DT)
+    failing = _FailingSolver(ctl.solver)
+    ctl.solver = failing  # type: ignore[assignment]
+    clock = SimClock(0.0)
+    robot = _InjectedRobot(sim_robot, clock)
+    loop = ControlLoop(
+        ctl, robot, wrist, drill, estimator=_SampleForces(wrist, drill), clock=clock, distances=_DISTANCES
+    )
+    physics = _Physics(sim_robot, wrist, drill, onset, sc.drill_truth_offset)
+    return _Rig(loop, ctl, sup, failing, robot, clock, physics)
+
+
 def run_scenario(
     scenario: Scenario,
     *,
@@ -315,87 +399,42 @@ def run_scenario(
         on_tick: Called with every TickResult (for tests and plots).
     """
     from ..admittance import RobotModel
-    from ..controller import SituationalAwareController
-    from ..loop import ControlLoop
 
     sc = scenario
     model = model if model is not None else RobotModel.rems()
     p = params if params is not None else SafetyParams()
-    lat: dict[str, Any] = {} if sc.latency_s is None else {"latency_s": sc.latency_s}
-    wrist = SimulatedWristSensor(seed=seed, drop_rate=sc.wrist_drop_rate, faults=list(sc.wrist_faults), **lat)
-    drill = SimulatedDrillSensor(seed=seed + 1, drop_rate=sc.drill_drop_rate, faults=list(sc.drill_faults), **lat)
-    sim_robot = SimulatedREMS(model, seed=seed)
-    sup = SafetySupervisor.for_model(
-        model,
-        p,
-        _DT,
-        sensors=("wrist", "drill"),
-        calibrated_ranges={"wrist": wrist.calibrated_range, "drill": drill.calibrated_range},
-        n_structures=len(_DISTANCES),
-    )
-    ctl = SituationalAwareController(model, safety=sup, dt=_DT)
-    failing = _FailingSolver(ctl.solver)
-    ctl.solver = failing  # type: ignore[assignment]
-    clock = SimClock(0.0)
-    robot = _InjectedRobot(sim_robot, clock)
-    loop = ControlLoop(
-        ctl, robot, wrist, drill, estimator=_SampleForces(wrist, drill), clock=clock, distances=_DISTANCES
-    )
     onset = _WARMUP + sc.onset_s
-    offset = np.zeros(6) if sc.drill_truth_offset is None else np.r_[np.asarray(sc.drill_truth_offset), 0, 0, 0]
-    engaged = {"on": False}
-
-    def truth_hand(t: float) -> NDArray[np.float64]:
-        if not engaged["on"]:
-            return np.zeros(6)
-        f = _HAND + 0.3 * math.sin(2 * math.pi * 10.0 * t) * np.array([1.0, 0.0, 0.0])
-        return np.r_[f, 0.0, 0.0, 0.0]
-
-    def truth_drill(t: float) -> NDArray[np.float64]:
-        if not engaged["on"]:
-            return np.zeros(6)
-        w = np.array([0.0, 0.0, 0.5, 0.0, 0.0, 0.0])
-        return w + offset if t >= onset else w
-
-    t_phys = 0.0
-
-    def physics_to(t: float) -> None:
-        nonlocal t_phys
-        while t_phys < t - 1e-12:
-            t_phys = min(t_phys + _H, t)
-            sim_robot.advance(_H)
-            wrist.set_truth(t_phys, truth_hand(t_phys))
-            drill.set_truth(t_phys, truth_drill(t_phys))
-
-    physics_to(_WARMUP)
+    rig = _rig(sc, seed, p, model, onset)
+    physics, clock, loop = rig.physics, rig.clock, rig.loop
+    physics.to(_WARMUP)
     t = _WARMUP
     clock.set(t)
-    loop.tare([], [], state=sim_robot.true_state)
+    loop.tare([], [], state=physics.robot.true_state)
     loop.engage()
-    engaged["on"] = True
-    checks = _Checks(sc, sup, model, onset, p)
+    physics.engaged = True
+    checks = _Checks(sc, rig.sup, model, onset, p)
     overrun_left = sc.overrun[0] if sc.overrun else 0
     q_fault_done = False
     t_end = _WARMUP + sc.duration_s
     while t < t_end - 1e-12:
-        physics_to(t)
+        physics.to(t)
         clock.set(t)
         if sc.q_fault is not None and t >= onset and not q_fault_done:
-            robot.q_fault = sc.q_fault
+            rig.robot.q_fault = sc.q_fault  # armed once: the robot corrupts its next reading
             q_fault_done = True
-        checks.samples({"wrist": wrist.latest(), "drill": drill.latest()})
-        failing.failing = t >= onset and sc.solver_failures > 0 and t < onset + sc.solver_failures * _DT - 1e-12
+        checks.samples({"wrist": physics.wrist.latest(), "drill": physics.drill.latest()})
+        rig.failing.failing = t >= onset and sc.solver_failures > 0 and t < onset + sc.solver_failures * _DT - 1e-12
         duration = 2e-4
         if overrun_left and t >= onset - 1e-12 and sc.overrun is not None:
             duration = sc.overrun[1]
             overrun_left -= 1
-        robot.tick_s = duration
+        rig.robot.tick_s = duration
         tick = loop.tick()
         if on_tick is not None:
             on_tick(loop.last_result)
         checks.tick(t, np.asarray(tick.q), tick)
         t = t + max(_DT, duration)
-    return _result(sc, checks, sup, ctl.fault)
+    return _result(sc, checks, rig.sup, rig.ctl.fault)
 
 
 def _result(sc: Scenario, checks: _Checks, sup: SafetySupervisor, fault: SafetyFault | None) -> ScenarioResult:
@@ -441,7 +480,12 @@ def standard_scenarios() -> list[Scenario]:
     """
     on = 0.2001  # 0.1 ms after a sample and a control tick
     t0 = _WARMUP + on
-    rows = [
+    return _content_scenarios(t0) + _load_scenarios(t0) + _dropout_scenarios(t0) + _loop_scenarios()
+
+
+def _content_scenarios(t0: float) -> list[Scenario]:
+    """Bad sample content from ``t0`` [s]: NaN, Inf, a bad joint reading, status errors, saturation."""
+    return [
         Scenario("wrist NaN F_x", "fault", 0.008, signal="wrist", wrist_faults=(Fault("nan", t0, 0.0, element=0),)),
         Scenario("wrist +Inf T_z", "fault", 0.008, signal="wrist", wrist_faults=(Fault("inf", t0, 0.0, element=5),)),
         Scenario(
@@ -467,6 +511,12 @@ def standard_scenarios() -> list[Scenario]:
             signal="drill",
             drill_faults=(Fault("spike", t0, 0.0, element=2, magnitude=100.0),),
         ),
+    ]
+
+
+def _load_scenarios(t0: float) -> list[Scenario]:
+    """Wrong but plausible readings from ``t0`` [s]: spikes in range, offsets, a drift, a stuck sensor."""
+    return [
         Scenario(
             "wrist 100 N spike F_z (in range)",
             "ride",
@@ -494,6 +544,11 @@ def standard_scenarios() -> list[Scenario]:
         Scenario("wrist stuck (same value, seq)", "hold", 0.012, wrist_faults=(Fault("stuck", t0, math.inf),)),
         Scenario("wrist stuck -> fault", "fault", 0.022, signal="wrist", wrist_faults=(Fault("stuck", t0, math.inf),)),
     ]
+
+
+def _dropout_scenarios(t0: float) -> list[Scenario]:
+    """Drill dropout bursts from ``t0`` [s]: ridden below the stale age, held, then a fault."""
+    rows = []
     for burst_ms, expect, deadline in (
         (5, "ride", math.nan),
         (9, "ride", math.nan),
@@ -512,13 +567,17 @@ def standard_scenarios() -> list[Scenario]:
                 drill_faults=(Fault("dropout", t0, burst_ms * 1e-3),),
             )
         )
-    rows += [
+    return rows
+
+
+def _loop_scenarios() -> list[Scenario]:
+    """Faults of the loop itself: deadline overruns and failing QPs."""
+    return [
         Scenario("5 deadline overruns of 5 ms", "fault", 0.027, signal="deadline", overrun=(5, 0.005)),
         Scenario("4 deadline overruns of 5 ms", "ride", overrun=(4, 0.005)),
         Scenario("one QP failure", "hold", 0.002, solver_failures=1),
         Scenario("5 QP failures in a row", "fault", 0.010, signal="solver", solver_failures=5),
     ]
-    return rows
 
 
 def single_fault_matrix(seed: int = 0, params: SafetyParams | None = None) -> list[ScenarioResult]:

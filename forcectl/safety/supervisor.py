@@ -283,7 +283,6 @@ class SafetySupervisor(Engagement):
         t_f = self._tick_time(t)
         table = self._sensors
         given, freshness, refused = table.inputs(samples, faults)
-        nv = self._nv
         qa, fa, ta, valid, errors = self._inputs(q, F_H, F_T)
         n, seen, extra = len(given), 0, []
         if n > 2:  # the tick kernel takes two samples: the others are checked first, one call each
@@ -353,8 +352,9 @@ class SafetySupervisor(Engagement):
         hold_reason = self._sensors.report_freshness(faults) if code & CheckFlag.NOT_FRESH else ""
         vals = self._report_inputs(code, inputs)
         dist = None if distances is None else self._distances(distances)
-        if code & REPORTED:
-            report_findings(code, force_norm, self._S[0]["checks"], vals[0], self.limits, self.params, faults)
+        if code & REPORTED:  # a range finding needs a finite q (q_range) or none
+            q_checked = vals[0] if vals[0] is not None else self._spare[0]
+            report_findings(code, force_norm, self._S[0]["checks"], q_checked, self.limits, self.params, faults)
         return self._decide(t, code, vals, dist, force_norm, hold_reason)
 
     def _report_samples(self, given: list[SampleInput], extra: list[int]) -> None:

@@ -275,10 +275,11 @@ def test_bad_rows_name_the_signal(kwargs, name):
     assert e.value.signal == name
 
 
-def test_solve_unchecked_with_rows_equals_solve():
+def test_solve_with_rows_and_J_given_equals_solve():
     p = _problem("three_fixtures")
     q, F, sigma, dt, extra = p.args()
     s = AdmittanceSolver(model("rems"))
     J = model("rems").jacobian(q)
-    a = s.solve_unchecked(q, F, float(sigma), dt, None, None, J, extra["A_ineq"], extra["b_ineq"])
+    rows = {k: np.asarray(v, dtype=np.float64) for k, v in extra.items()}
+    a = s.solve(q, F, float(sigma), dt, J=J, **rows)
     np.testing.assert_array_equal(a, s.solve(q, F, sigma, dt, **extra))
