@@ -1,8 +1,11 @@
 """The ControlLoop: its per-tick overhead, the 60 s session before/after, and a wall-clock run.
 
 python -m pytest benchmarks/test_bench_loop.py --benchmark-enable -q -s
-FORCECTL_BENCH_WALL_S=300 python -m pytest benchmarks/test_bench_loop.py -k wall --benchmark-enable -q -s
-(FORCECTL_BENCH_WALL_BEFORE=1 adds the runs with the simulation on threads of the control process.)
+python -m pytest benchmarks/test_bench_loop.py -k wall_clock_quiet --benchmark-enable -q -s   (5 min per pacing mode)
+python -m pytest benchmarks/test_bench_loop.py -k wall_clock_busy --benchmark-enable -q -s    (two busy processes beside)
+FORCECTL_BENCH_WALL_S sets the run length (default 300 s), FORCECTL_BENCH_PACING the pacing modes
+(default "sleep,guard", alternated), FORCECTL_BENCH_WALL_BEFORE=1 adds the runs with the simulation
+on threads of the control process.
 
 With benchmarks disabled (the suite's default) every test runs once, briefly, as a plain test.
 """
@@ -155,33 +158,50 @@ def test_session_before_and_after(benchmark, phantom, plan, tmp_path):
 
 
 WALL_CHILD = """
-import sys
+import resource, sys, time
 from forcectl.lab import Lab, parse_lab_config
 cfg = parse_lab_config({
     "robot": {"kind": "simulated", "grab_s": 0.2, "process": sys.argv[4] == "process"},
     "sensors": {"wrist": {"kind": "simulated"}, "drill": {"kind": "simulated"}},
     "recording": sys.argv[1],
-    "control": {"engage": "deadman", "duration_s": float(sys.argv[2]), "priority": sys.argv[3]},
+    "control": {"engage": "deadman", "duration_s": float(sys.argv[2]), "priority": sys.argv[3],
+                "pacing": sys.argv[5], "startup_timeout_s": 30.0},
 })
 lab = Lab(cfg)
 try:
     lab.start()
+    c0, w0 = resource.getrusage(resource.RUSAGE_SELF), time.monotonic()
     res = lab.run()
+    c1, w1 = resource.getrusage(resource.RUSAGE_SELF), time.monotonic()
 finally:
     lab.shutdown()
+cpu = (c1.ru_utime + c1.ru_stime - c0.ru_utime - c0.ru_stime) / (w1 - w0)
 sim = getattr(lab.backend.drill, "report", None)
 steps = (f"; physics steps p99 {sim['step_p99_s'] * 1e3:.3f} max {sim['step_max_s'] * 1e3:.2f} ms, "
          f"{sim['steps_over_1ms']} > 1 ms, {sim['behind']} jumps") if sim else ""
-print(res.priority + steps)
+print(f"{res.priority}; {res.pacing}; control process CPU {cpu:.2f} cores{steps}")
 """
 
+#: Pacing modes of the wall-clock runs, alternated in one run (``FORCECTL_BENCH_PACING``, comma-separated).
+PACINGS = tuple(os.environ.get("FORCECTL_BENCH_PACING", "sleep,guard").split(","))
 
-def _wall_run(tmp_path, name, seconds, priority, busy, sim):
+
+def _stale_trips(faults):
+    """The stale-data faults as "age/deadline ms (who)": the loop's own check or the robot's watchdog."""
+    out = []
+    for d, v, lim in zip(faults["detail"], faults.get("value", []), faults.get("limit", []), strict=False):
+        if "no new sample" in str(d) and v == v and lim == lim:
+            who = "robot" if "robot's watchdog" in str(d) else "loop"
+            out.append(f"{float(v) * 1e3:.1f}/{float(lim) * 1e3:.0f} ms ({who})")
+    return out
+
+
+def _wall_run(tmp_path, name, seconds, priority, busy, sim, pacing):
     hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(busy)]
     try:
         path = tmp_path / f"{name}.mcap"
         out = subprocess.run(
-            [sys.executable, "-c", WALL_CHILD, str(path), str(seconds), priority, sim],
+            [sys.executable, "-c", WALL_CHILD, str(path), str(seconds), priority, sim, pacing],
             check=True,
             capture_output=True,
             text=True,
@@ -193,42 +213,56 @@ def _wall_run(tmp_path, name, seconds, priority, busy, sim):
             h.wait()
     rec = read_recording(path)
     s = deadline_summary(rec, label=name)
-    faults = rec.events[rec.events["kind"] == "fault"]
-    resets = int((rec.events["kind"] == "reset").sum())
+    ev = rec.events
+    faults = ev[ev["kind"] == "fault"]
+    resets = int((ev["kind"] == "reset").sum())
+    n_overrun_events = int((ev["kind"] == "overrun").sum())
     limits = np.asarray(RobotModel.rems().velocity_limits)
     dq = rec.ticks[[f"dq_{i}" for i in range(limits.size)]].to_numpy()
     speed = float(np.nanmax(np.abs(dq) / limits))  # <= 1: no joint velocity limit violated
-    stale = [
-        f"{float(v) * 1e3:.1f}/{float(lim) * 1e3:.0f} ms"  # the sample's age when the fault tripped / its deadline
-        for d, v, lim in zip(faults["detail"], faults.get("value", []), faults.get("limit", []), strict=False)
-        if "no new sample" in str(d) and v == v and lim == lim
-    ]
+    stale = _stale_trips(faults)
     print(
         f"\n{name}: {s.ticks} ticks, period p50 {s.period_p50_s * 1e3:.3f} p99 {s.period_p99_s * 1e3:.3f} "
-        f"p99.9 {s.period_p999_s * 1e3:.3f} max {s.period_max_s * 1e3:.2f} ms; periods > 4 ms {s.overruns}; "
+        f"p99.9 {s.period_p999_s * 1e3:.3f} max {s.period_max_s * 1e3:.2f} ms; periods > 4 ms {s.overruns} "
+        f"({n_overrun_events} overrun events); "
         f"compute p50 {s.compute_p50_s * 1e3:.3f} p99 {s.compute_p99_s * 1e3:.3f} ms; "
-        f"faults {list(faults['detail'])[:3]} ({len(faults)}, {resets} resets); stale trips at {stale[:5]}; "
+        f"faults {list(faults['detail'])[:3]} ({len(faults)}, {resets} resets); stale trips at {stale[:8]}; "
         f"max |dq| / limit {speed:.2f}; {out.stdout.strip()}; "
         f"load {os.getloadavg()[0]:.1f}"
     )
     return s
 
 
-@pytest.mark.slow
-@pytest.mark.timeout(0)  # two 5-minute runs: longer than the suite's 300 s per test
-@pytest.mark.benchmark(group="loop-wall")
-def test_wall_clock_run_quiet_and_busy(benchmark, tmp_path):
-    """forcectl run with simulated backends at 500 Hz: alone, then with two busy background processes.
-
-    The simulation in its own process (the default); ``FORCECTL_BENCH_WALL_BEFORE=1`` adds the same two
-    runs with the simulation on threads of the control process (``process: false``, the earlier design).
-    """
+def _wall_runs(benchmark, tmp_path, busy):
+    """The wall-clock runs of every pacing mode (and, on request, the threads' design), alternated."""
     seconds = 2.0 if benchmark.disabled else float(os.environ.get("FORCECTL_BENCH_WALL_S", "300"))
     priority = os.environ.get("FORCECTL_BENCH_PRIORITY", "fifo")
     sims = ["process"] + (["threads"] if os.environ.get("FORCECTL_BENCH_WALL_BEFORE") == "1" else [])
+    label = "busy" if busy else "quiet"
     for sim in sims:
-        quiet = _wall_run(tmp_path, f"quiet-{sim}", seconds, priority, 0, sim)
-        busy = _wall_run(tmp_path, f"busy-{sim}", seconds, priority, 2, sim)
-        assert quiet.ticks > 0 and busy.ticks > 0
-        benchmark.extra_info.update({f"quiet-{sim}": quiet.row(), f"busy-{sim}": busy.row()})
+        for pacing in PACINGS:
+            name = f"{label}-{sim}-{pacing}"
+            s = _wall_run(tmp_path, name, seconds, priority, busy, sim, pacing)
+            assert s.ticks > 0
+            benchmark.extra_info[name] = s.row()
     benchmark.pedantic(lambda: None, rounds=1, iterations=1)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(0)  # 5-minute runs: longer than the suite's 300 s per test
+@pytest.mark.benchmark(group="loop-wall")
+def test_wall_clock_quiet(benchmark, tmp_path):
+    """forcectl run with simulated backends at 500 Hz, nothing else of ours running: each pacing mode in turn.
+
+    The simulation in its own process (the default); ``FORCECTL_BENCH_WALL_BEFORE=1`` adds the same runs
+    with the simulation on threads of the control process (``process: false``, the earlier design).
+    """
+    _wall_runs(benchmark, tmp_path, busy=0)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(0)
+@pytest.mark.benchmark(group="loop-wall")
+def test_wall_clock_busy(benchmark, tmp_path):
+    """The same with two busy background processes (``while True: pass``) beside the run."""
+    _wall_runs(benchmark, tmp_path, busy=2)

@@ -28,3 +28,4 @@ control:
   tare_s: 0.1
   startup_timeout_s: 2.0
   priority: none              # fifo | nice | none (fifo needs CAP_SYS_NICE; refused and said otherwise)
+  pacing: sleep               # sleep | spin | guard (guard: keep every CPU awake; for a VM, with fifo)
