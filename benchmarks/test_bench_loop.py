@@ -266,3 +266,55 @@ def test_wall_clock_quiet(benchmark, tmp_path):
 def test_wall_clock_busy(benchmark, tmp_path):
     """The same with two busy background processes (``while True: pass``) beside the run."""
     _wall_runs(benchmark, tmp_path, busy=2)
+
+
+def _record_read_times(buf, sdt, n):
+    """Best of 5 per read [s]: the structured copy and SeqRecord.read, alternated."""
+    from forcectl.lab.simchild import SeqRecord
+
+    rec = SeqRecord(buf, sdt, 0)
+    arr = np.ndarray((1,), dtype=sdt, buffer=buf, offset=0)
+
+    def structured():
+        r = arr.copy()[0]
+        return int(r["js_seq"]), float(r["t"]), r["q"].copy(), r["dq"].copy()
+
+    def views():
+        r = rec.read()
+        return int(r["js_seq"]), float(r["t"]), r["q"].copy(), r["dq"].copy()
+
+    best = {"structured": [], "views": []}
+    pc = time.perf_counter
+    for _ in range(5):
+        for name, fn in (("structured", structured), ("views", views)):
+            t0 = pc()
+            for _ in range(n):
+                fn()
+            best[name].append((pc() - t0) / n)
+    return min(best["structured"]), min(best["views"])
+
+
+@pytest.mark.benchmark(group="loop-wall")
+def test_simulator_record_read(benchmark):
+    """One read of the simulator's state record as ``read_state`` uses it: a structured copy vs bytes + views.
+
+    The structured copy is how the records were read before (``record.copy()[0]`` and field access on the
+    ``np.void``); ``SeqRecord.read`` copies the bytes and returns field views made once. Alternated in one run.
+    """
+    from multiprocessing.shared_memory import SharedMemory
+
+    from forcectl.lab.simchild import layouts
+
+    sdt, cdt = layouts(6, 6)
+    shm = SharedMemory(create=True, size=sdt.itemsize + cdt.itemsize)
+    try:
+        a, b = _record_read_times(shm.buf, sdt, 200 if benchmark.disabled else 5000)
+    finally:
+        shm.close()
+        shm.unlink()
+    print(
+        f"\nstate record read + fields: structured copy {a * 1e6:.1f} us, bytes + views {b * 1e6:.1f} us "
+        f"({a / b:.1f}x); load {os.getloadavg()[0]:.1f}"
+    )
+    benchmark.extra_info.update({"structured_us": a * 1e6, "views_us": b * 1e6})
+    benchmark.pedantic(lambda: None, rounds=1, iterations=1)

@@ -57,7 +57,9 @@ def layouts(nq: int, nv: int) -> tuple[np.dtype, np.dtype]:
             ("wd_role", "i8"),  # the sensor (ROLES index) whose sample was the oldest
         ]
     )
-    cmd = np.dtype([("seq", "i8"), ("t", "f8"), ("dq", "f8", (nv,)), ("data_t", "f8"), ("data_role", "i8")])
+    cmd = np.dtype(
+        [("seq", "i8"), ("t", "f8"), ("dq", "f8", (nv,)), ("data_t", "f8"), ("data_role", "i8"), ("engaged", "i8")]
+    )
     return state, cmd
 
 
@@ -134,16 +136,19 @@ class CommandWatchdog:
         self.trips = 0
         self._held = -1
 
-    def check(self, t: float, seq: int, data_t: float, dq: NDArray[np.float64]) -> float | None:
+    def check(self, t: float, seq: int, data_t: float, dq: NDArray[np.float64], engaged: bool = False) -> float | None:
         """The data's age [s] if command ``seq`` must stop now (once per command), else None.
 
         Args:
             t: The physics step's time [s].
             seq: The command's sequence number.
             data_t: Timestamp of the oldest sample the command was computed from [s] (nan: unknown).
-            dq: The command [rad/s or m/s] (a zero command never trips).
+            dq: The command [rad/s or m/s].
+            engaged: The loop was engaged when it sent the command. A zero command of a
+                disengaged loop never trips (nothing moves, nobody is assisted); an engaged
+                loop holding zero on stale data does.
         """
-        if seq == self._held or not math.isfinite(data_t) or not np.any(dq):
+        if seq == self._held or not math.isfinite(data_t) or not (engaged or np.any(dq)):
             return None
         age = t - data_t
         if age > self.limit_s + 1e-9:
@@ -258,7 +263,7 @@ class _Child:
         if seq != self.cmd_seq:
             self.cmd_seq = seq
             lab.sim.command_velocity(c["dq"].copy(), float(c["t"]))
-        age = self.watchdog.check(t, seq, float(c["data_t"]), c["dq"])
+        age = self.watchdog.check(t, seq, float(c["data_t"]), c["dq"], bool(c["engaged"]))
         if age is not None:  # the command's data passed the deadline: stop, drill off, said to the loop
             lab.sim.command_velocity(np.zeros(lab.sim.nv), t)
             lab.set_enabled(False)

@@ -30,10 +30,11 @@ in program order (x86-64's memory model; on weaker memory models a torn record
 is possible, caught by the retry only when the sequence number itself is seen late).
 
 The robot side's watchdog (:class:`CommandWatchdog`, in the simulator process):
-a moving command computed from a sample older than the safety layer's stale-data
-deadline (``fault_after_s``, 20 ms) is not executed: at the physics step where the
-command's data passes the deadline the simulated robot gets zero velocity and the
-drill goes off, whether or not the control loop ticks on time. The trip (its
+a command of an engaged loop (or any moving command) computed from a sample older
+than the safety layer's stale-data deadline (``fault_after_s``, 20 ms) is not
+executed: at the physics step where the command's data passes the deadline the
+simulated robot gets zero velocity and the drill goes off, whether or not the
+control loop ticks on time. The trip (its
 time, the data's age, the sensor) goes into the state record; the control
 process latches it as the stale-data fault before its next tick
 (:meth:`SimulatorProcess.before_tick`). A real robot's controller has the same
@@ -96,6 +97,7 @@ class ProcessRobot(Robot):
         a["dq"][:] = dq
         a["data_t"][()] = data_t
         a["data_role"][()] = role
+        a["engaged"][()] = self._sim.engaged
         c.end()
 
     def _halt(self) -> None:
@@ -186,6 +188,8 @@ class SimulatorProcess:
         self._sensors: dict[int, ProcessSensor] = {}
         self._wd_trips = 0
         self._wd_armed = False
+        #: The control loop was engaged at its last :meth:`before_tick` (travels with each command).
+        self.engaged = False
         #: The child's timing report after :meth:`close` (physics step percentiles, counters), or {}.
         self.report: dict[str, Any] = {}
         #: The child's error text, if it failed.
@@ -271,6 +275,7 @@ class SimulatorProcess:
         if not self._wd_armed:
             self._wd_armed = True
             self.send("watchdog", float(loop.safety.params.fault_after_s))
+        self.engaged = bool(loop.engaged)
         if int(self.state.live["wd_trips"]) == self._wd_trips:  # one aligned 8-byte read: no lock needed
             return
         r = self.state.read()

@@ -110,7 +110,7 @@ def test_the_watchdog_trips_once_per_moving_command_whose_data_passed_the_deadli
     wd = CommandWatchdog(0.020)
     move = np.array([0.0, 0.01, 0.0])
     assert wd.check(1.000, 1, 0.990, move) is None  # 10 ms old data: fine
-    assert wd.check(1.030, 1, 0.990, np.zeros(3)) is None  # a zero command never trips
+    assert wd.check(1.030, 1, 0.990, np.zeros(3)) is None  # a zero command of a disengaged loop never trips
     assert wd.check(1.030, 1, float("nan"), move) is None  # no sample yet: not judged
     age = wd.check(1.011, 1, 0.990, move)
     assert age == pytest.approx(0.021) and wd.trips == 1
@@ -118,6 +118,9 @@ def test_the_watchdog_trips_once_per_moving_command_whose_data_passed_the_deadli
     assert wd.check(1.013, 2, 1.010, move) is None  # a new command on fresh data moves again
     assert wd.check(1.040, 3, 1.015, move) == pytest.approx(0.025) and wd.trips == 2
     assert CommandWatchdog().check(9.0, 1, 0.0, move) is None  # no deadline set: off
+    held = CommandWatchdog(0.020)  # an engaged loop holding zero on stale data trips; a disengaged one does not
+    assert held.check(1.030, 1, 1.000, np.zeros(3), engaged=False) is None
+    assert held.check(1.030, 1, 1.000, np.zeros(3), engaged=True) == pytest.approx(0.030)
 
 
 def _run(tmp_path, name, on_tick=None, box=None, **control):
