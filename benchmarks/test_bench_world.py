@@ -229,7 +229,7 @@ def test_world_inside_a_session(benchmark, phantom, baseline, packed, monkeypatc
     import forcectl.sim.backends as runner_mod  # the session builds its world there
 
     duration = 1.0 if benchmark.disabled else 10.0
-    rounds = 1 if benchmark.disabled else 3
+    rounds = 1 if benchmark.disabled else 2
     classes = {
         "new": DrillingWorld,
         "packed": stepping_unchecked(packed.DrillingWorld),

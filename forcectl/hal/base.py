@@ -190,6 +190,10 @@ class JointState:
         _JS_Q(self, _readonly(q))
         _JS_DQ(self, _readonly(dq))
 
+    def __reduce__(self) -> tuple[Any, ...]:
+        """Copies and pickles are made by the constructor (so their arrays are read-only too)."""
+        return (JointState, (self.t, self.seq, self.q, self.dq))
+
 
 # the slots' own setters (a frozen dataclass refuses plain assignment)
 _JS_T, _JS_SEQ, _JS_Q, _JS_DQ = (JointState.__dict__[name].__set__ for name in ("t", "seq", "q", "dq"))
@@ -236,6 +240,10 @@ class WrenchSample:
         _WS_WRENCH(self, w)
         _WS_FRAME(self, frame)
         _WS_STATUS(self, status)
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        """Copies and pickles are made by the constructor (so the wrench is read-only too)."""
+        return (WrenchSample, (self.sensor, self.t, self.seq, self.wrench, self.frame, self.status))
 
     @property
     def ok(self) -> bool:

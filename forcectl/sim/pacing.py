@@ -1,4 +1,4 @@
-"""Pacing a loop in real time: :class:`RateLimiter` and its :class:`TickStats` (the runner's real-time mode)."""
+"""The session loop's time: its simulated clock (:class:`SessionClock`) and real-time pacing (:class:`RateLimiter`, :class:`TickStats`)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from dataclasses import dataclass
 from .._checks import check_positive
 from ..hal.base import Clock
 
-__all__ = ["RateLimiter", "TickStats"]
+__all__ = ["RateLimiter", "SessionClock", "TickStats"]
 
 
 @dataclass(frozen=True)
@@ -93,3 +93,20 @@ class RateLimiter:
         return TickStats(
             self._n, self._overruns, mean, self._max_period, self._max_late, 1.0 / mean if intervals else math.nan
         )
+
+
+class SessionClock:
+    """The session's simulated time, set by the runner on its own grid (a SimClock without per-call checks)."""
+
+    __slots__ = ("t",)
+
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def now(self) -> float:
+        """The simulated time [s]."""
+        return self.t
+
+    def set(self, t: float) -> None:
+        """Move to ``t`` [s] (the runner's grid: finite, increasing)."""
+        self.t = t

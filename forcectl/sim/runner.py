@@ -64,7 +64,7 @@ from .backends import (
     placement,
 )
 from .coverage import removed_near, structure_bands
-from .pacing import RateLimiter, TickStats
+from .pacing import RateLimiter, SessionClock, TickStats
 from .plan import DrillingPlan, crop_to_plan
 from .surgeons import SurgeonProfile, surgeon_profile
 from .world import Material
@@ -228,7 +228,6 @@ def run_session(
             ``on_metadata(dict)`` method gets the session metadata (registration, burr) first.
     """
     from ..hal import WallClock
-    from ..loop import ControlLoop
 
     duration = check_positive("duration", duration)
     if fault_reset_s is not None:
@@ -284,26 +283,9 @@ def run_session(
         )
         meta = _session_metadata(setup, anatomy, plan, profile, settings) | (metadata or {})
         recorder = _session_recorder(recording, meta, setup, anatomy, burr_radius, scene)
-    sim_clock = _SessionClock()
+    sim_clock = SessionClock()
     rt_clock = (clock if clock is not None else WallClock()) if realtime else None
-    loop = ControlLoop(
-        setup.controller,
-        setup.robot,
-        setup.wrist,
-        setup.drill,
-        estimator=setup.estimator,
-        clock=sim_clock,
-        timer=rt_clock,
-        recorder=recorder,
-        extras=setup,
-        drill_switch=setup,
-        time_ticks=realtime,  # on the SimClock alone a tick takes no time: nothing to time
-    )
-    for sub in subscribers:
-        on_metadata = getattr(sub, "on_metadata", None)
-        if on_metadata is not None:
-            on_metadata({"T_base_from_patient": setup.T_bp.tolist(), "burr_radius_m": burr_radius})
-        loop.subscribe(sub, queue_size=1024)
+    loop = _session_loop(setup, sim_clock, rt_clock, recorder, subscribers, burr_radius)
     try:
         t_start = _tare_and_engage(setup, loop, sim_clock)
         stats = _drive(
@@ -316,6 +298,38 @@ def run_session(
     return _result(
         setup, anatomy, profile, stats, initial_fraction, recording, registration_error_rms, assist, seed, duration
     )
+
+
+def _session_loop(
+    setup: SimulatedSetup,
+    sim_clock: SessionClock,
+    rt_clock: Clock | None,
+    recorder: Any,
+    subscribers: Sequence[Any],
+    burr_radius: float,
+) -> ControlLoop:
+    """The session's :class:`~forcectl.loop.ControlLoop` around the simulated backends, its subscribers attached."""
+    from ..loop import ControlLoop
+
+    loop = ControlLoop(
+        setup.controller,
+        setup.robot,
+        setup.wrist,
+        setup.drill,
+        estimator=setup.estimator,
+        clock=sim_clock,
+        timer=rt_clock,
+        recorder=recorder,
+        extras=setup,
+        drill_switch=setup,
+        time_ticks=rt_clock is not None,  # on the SimClock alone a tick takes no time: nothing to time
+    )
+    for sub in subscribers:
+        on_metadata = getattr(sub, "on_metadata", None)
+        if on_metadata is not None:
+            on_metadata({"T_base_from_patient": setup.T_bp.tolist(), "burr_radius_m": burr_radius})
+        loop.subscribe(sub, queue_size=1024)
+    return loop
 
 
 def _session_recorder(
@@ -341,7 +355,7 @@ def _session_metadata(
     setup: SimulatedSetup, anatomy: Anatomy, plan: DrillingPlan, profile: SurgeonProfile, options: dict[str, Any]
 ) -> dict[str, Any]:
     """The recording's metadata of a session (``options``: the run's own settings, by metadata key)."""
-    meta: dict[str, Any] = {
+    return {
         "surgeon": profile.name,
         "surgeon_profile": {k: getattr(profile, k) for k in profile.__dataclass_fields__},
         "assist": options["assist"],
@@ -366,7 +380,6 @@ def _session_metadata(
         "fault_reset_s": options["fault_reset_s"],
         "recovery": options["recovery"],
     }
-    return meta
 
 
 def _result(
@@ -413,24 +426,7 @@ def _result(
     )
 
 
-class _SessionClock:
-    """The session's simulated time, set by the runner on its own grid (a SimClock without per-call checks)."""
-
-    __slots__ = ("t",)
-
-    def __init__(self) -> None:
-        self.t = 0.0
-
-    def now(self) -> float:
-        """The simulated time [s]."""
-        return self.t
-
-    def set(self, t: float) -> None:
-        """Move to ``t`` [s] (the runner's grid: finite, increasing)."""
-        self.t = t
-
-
-def _tare_and_engage(setup: SimulatedSetup, loop: ControlLoop, sim_clock: _SessionClock) -> float:
+def _tare_and_engage(setup: SimulatedSetup, loop: ControlLoop, sim_clock: SessionClock) -> float:
     """The tare (robot still, tool in air, nobody holding it), then engage; returns the start time [s]."""
     dt = 1.0 / PHYSICS_RATE_HZ
     sensor_period = 1.0 / SENSOR_RATE_HZ
@@ -516,7 +512,7 @@ class _Operator:
 def _drive(
     setup: SimulatedSetup,
     loop: ControlLoop,
-    sim_clock: _SessionClock,
+    sim_clock: SessionClock,
     rt_clock: Clock | None,
     t_start: float,
     duration: float,

@@ -60,18 +60,17 @@ from ..errors import ConfigError, InputError
 from ..twin.anatomy import Anatomy
 from ._inputs import vector3
 from .materials import CORTICAL, CRITICAL, TRABECULAR, Material, default_materials
-from .world_kernel import (
+from .world_kernel import cap_depth, cap_volume, world_step
+from .world_state import (
     BAD_DT,
     BAD_TIP,
     BAD_VELOCITY,
     CONTACT_OUT,
     STEP_OK,
     WORLD_DTYPE,
-    cap_depth,
-    cap_volume,
     state_size,
+    structure_totals,
     world_sections,
-    world_step,
 )
 
 __all__ = [
@@ -401,23 +400,24 @@ class DrillingWorld:
     # -- queries ----------------------------------------------------------
     @property
     def injury_counts(self) -> NDArray[np.int64]:
-        """Unique injured voxels per structure, table order (a new array)."""
-        return np.array(_sections(self._state)[1]["injury_voxels"])
+        """Unique injured voxels per structure, table order (a new array; one kernel call)."""
+        return structure_totals(self._state)[0]
 
     @property
     def removed_volume_m3(self) -> NDArray[np.float64]:
-        """Removed volume per structure [m^3], table order (a new array)."""
-        return np.array(_sections(self._state)[1]["removed_m3"])
+        """Removed volume per structure [m^3], table order (a new array; one kernel call)."""
+        return structure_totals(self._state)[1]
 
     def state(self) -> WorldState:
         """Cumulative injury and removal (a snapshot)."""
-        world, structures = _sections(self._state)[:2]
+        world = _sections(self._state)[0]
+        injury, removed, voxels = structure_totals(self._state)
         names = self._names
         return WorldState(
             float(world[0]["t"]),
-            {n: int(x) for n, x in zip(names, structures["injury_voxels"], strict=True)},
-            {n: float(x * 1e9) for n, x in zip(names, structures["removed_m3"], strict=True)},
-            {n: int(x) for n, x in zip(names, structures["removed_voxels"], strict=True)},
+            {n: int(x) for n, x in zip(names, injury, strict=True)},
+            {n: float(x * 1e9) for n, x in zip(names, removed, strict=True)},
+            {n: int(x) for n, x in zip(names, voxels, strict=True)},
         )
 
     def remaining_fraction(self) -> NDArray[np.float64]:

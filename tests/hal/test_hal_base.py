@@ -69,6 +69,29 @@ def test_samples_are_immutable_copies():
         js.q[0] = 1.0
 
 
+def test_samples_are_built_by_their_constructors_also_when_copied():
+    """One path: the constructor copies into read-only arrays; copies and pickles go through it."""
+    import copy
+    import pickle
+
+    q = np.array([0.1, 0.2])
+    js = JointState(0.5, 7, q, [0.0, 0.0])
+    q[0] = 9.0  # the caller's array is not the state's
+    assert js.q[0] == 0.1 and not hasattr(JointState, "unchecked") and not hasattr(WrenchSample, "unchecked")
+    w = np.arange(6.0)
+    s = WrenchSample("wrist", 0.5, 3, w, "tip", STATUS_SATURATED)
+    w[0] = 9.0
+    assert s.wrench[0] == 0.0
+    for twin in (copy.copy(js), copy.deepcopy(js), pickle.loads(pickle.dumps(js))):
+        assert type(twin) is JointState and (twin.t, twin.seq) == (0.5, 7)
+        np.testing.assert_array_equal(twin.q, js.q)
+        assert not twin.q.flags.writeable and not twin.dq.flags.writeable
+    for twin in (copy.copy(s), copy.deepcopy(s), pickle.loads(pickle.dumps(s))):
+        assert (twin.sensor, twin.t, twin.seq, twin.frame, twin.status) == ("wrist", 0.5, 3, "tip", STATUS_SATURATED)
+        np.testing.assert_array_equal(twin.wrench, s.wrench)
+        assert not twin.wrench.flags.writeable
+
+
 @settings(max_examples=60, deadline=None)
 @given(
     st.lists(

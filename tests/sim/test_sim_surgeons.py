@@ -9,6 +9,7 @@ from forcectl.config import StructureTable
 from forcectl.errors import ConfigError, InputError
 from forcectl.sim.plan import DrillingPlan, PlanRegion
 from forcectl.sim.surgeons import PROFILES, SimulatedSurgeon, SurgeonProfile, surgeon_profile
+from forcectl.twin.phantom import temporal_bone_phantom
 
 G = 0.005  # admittance gain [m/(s*N)]
 
@@ -175,3 +176,33 @@ def test_profile_validation_and_lookup():
         s.hand_wrench(0.5, np.zeros(3), np.zeros(3), 0.0)
     with pytest.raises(InputError, match="tip_position"):
         s.hand_wrench(2.0, [0.0, np.inf, 0.0], np.zeros(3), 0.0)
+
+
+def test_a_refused_hand_step_changes_nothing():
+    """Every value is checked before any random draw or state change: a refused call is no call."""
+    plan = DrillingPlan.from_anatomy(temporal_bone_phantom())
+    a = SimulatedSurgeon(PROFILES["erratic"], plan, np.random.default_rng(3), region_time=0.3)
+    b = SimulatedSurgeon(PROFILES["erratic"], plan, np.random.default_rng(3), region_time=0.3)
+    p, v = np.array([1e-3, 0.0, 2e-3]), np.full(3, 1e-3)
+    bad = (
+        ((p[:2], v, 0.5), InputError, "tip_position"),
+        (("abc", v, 0.5), InputError, "tip_position"),
+        ((p, [0.0, np.nan, 0.0], 0.5), InputError, "tip_velocity"),
+        ((p, v, np.inf), ConfigError, "felt_force"),
+        ((p, v, "0.5"), ConfigError, "felt_force"),
+        ((p, v, [0.0, np.nan, 1.0]), InputError, "felt_force"),
+    )
+    for k in range(1, 2000):
+        t = k * 1e-3
+        if k % 97 == 0:
+            for args, error, name in bad:
+                with pytest.raises(error, match=name):
+                    a.hand_wrench(t, *args)
+            with pytest.raises(ConfigError, match="t"):
+                a.hand_wrench(np.nan, p, v, 0.5)
+        w = a.hand_wrench(t, p, v, [0.0, -0.5, 0.0])  # a felt vector counts by its magnitude
+        assert np.array_equal(w, b.hand_wrench(t, p, v, 0.5))
+        assert a.region == b.region
+        p = p + w[:3] * 1e-6
+    a.region_time = 0.5  # the assignable constants write the record
+    assert a.region_time == 0.5 and b.region_time == 0.3
