@@ -313,8 +313,13 @@ def test_session_before_and_after(benchmark):
     for _ in range(rounds):
         for key, tree in trees.items():
             env = dict(os.environ, PYTHONPATH=str(tree))
-            run = subprocess.run(
-                [sys.executable, "-c", _SESSION, str(duration)], env=env, capture_output=True, text=True, timeout=1800
+            run = subprocess.run(  # in the tree's folder: `python -c` puts the working folder first on sys.path
+                [sys.executable, "-c", _SESSION, str(duration)],
+                env=env,
+                cwd=tree,
+                capture_output=True,
+                text=True,
+                timeout=1800,
             )
             assert run.returncode == 0, run.stderr[-2000:]
             res = json.loads(run.stdout.strip().splitlines()[-1])
