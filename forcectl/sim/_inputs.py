@@ -20,14 +20,18 @@ __all__ = ["finite_vector3", "vector3"]
 
 
 def vector3(signal: str, value: ArrayLike) -> NDArray[np.float64]:
-    """``value`` as a float64 (3,) array (finiteness not checked: the caller's kernel does); else the InputError."""
+    """``value`` as a float64 (3,) array (finiteness not checked: the caller's kernel does); else the InputError.
+
+    Text is refused by the general check: a string converts to a 0-d array or
+    not at all, and a list of strings is not a numeric array.
+    """
     try:
-        arr = np.asarray(value, dtype=np.float64)
+        arr = np.asarray(value)
     except (TypeError, ValueError):
-        arr = None
-    if arr is None or arr.shape != (3,) or isinstance(value, (str, bytes)):
         return as_finite_vector(signal, value, 3)  # raises the error naming the signal and the value
-    return arr
+    if arr.shape != (3,) or arr.dtype.kind not in "biuf":
+        return as_finite_vector(signal, value, 3)  # raises the error naming the signal and the value
+    return arr if arr.dtype == np.float64 else arr.astype(np.float64)
 
 
 def finite_vector3(signal: str, value: ArrayLike) -> NDArray[np.float64]:

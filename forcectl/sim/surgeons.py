@@ -382,8 +382,9 @@ def _number(name: str, value: float) -> float:
 
 
 def _felt_magnitude(felt_force: float | ArrayLike) -> float:
-    """The magnitude [N] of the felt force: a finite number or a finite (3,) vector; the input error otherwise."""
-    if np.ndim(felt_force) == 0:
+    """The magnitude [N] of the felt force: a finite number or a finite (3,) vector; the error otherwise."""
+    nd = getattr(felt_force, "ndim", None)  # arrays and numpy scalars have one; Python numbers and lists do not
+    if nd == 0 or (nd is None and not isinstance(felt_force, (list, tuple))):
         return abs(_number("felt_force", felt_force))  # type: ignore[arg-type]
     return float(np.linalg.norm(as_finite_vector("felt_force", felt_force, 3)))
 
