@@ -42,7 +42,9 @@ __all__ = [
 #: ``tremor_gain`` (per sinusoid) [N], ``lead_max`` (largest lead of the
 #: reference point, force_bound / stiffness) [m], ``tremor_w`` (3 x 3, axis x
 #: sinusoid) [rad/s], ``tremor_phase`` (3 x 3) [rad], ``region_time`` [s],
-#: ``reach_tolerance`` [m], ``waypoint_timeout`` [s], ``n_regions``.
+#: ``reach_tolerance`` [m], ``waypoint_timeout`` [s], ``n_regions``, ``deep_share``
+#: (share of a critical region's time kept for its deepest level) and ``deep``
+#: (state: the direction of the deep sweep, +1 / -1, or 0 outside it).
 SURGEON_DTYPE = np.dtype(
     [
         ("reference", np.float64, (3,)),
@@ -78,6 +80,8 @@ SURGEON_DTYPE = np.dtype(
         ("reach_tolerance", np.float64),
         ("waypoint_timeout", np.float64),
         ("n_regions", np.int64),
+        ("deep_share", np.float64),
+        ("deep", np.int64),
     ],
     align=True,
 )
@@ -85,7 +89,10 @@ SURGEON_DTYPE = np.dtype(
 #: One region of the plan: its ``entry`` (3) [m, patient frame], its waypoints
 #: (``first``, the row of its first waypoint in the waypoint array, and
 #: ``count``), ``final`` (the waypoints of the deepest level's sweep, repeated
-#: until the region's time is over) and ``critical`` (1 over a critical structure).
+#: until the region's time is over), ``critical`` (1 over a critical structure), and
+#: the deep sweep's waypoints (``deep_first``, as a waypoint index of the region, and
+#: ``deep_count``: the region's ``deep_path`` stored after every region's waypoints,
+#: or its final cycle).
 REGION_DTYPE = np.dtype(
     [
         ("entry", np.float64, (3,)),
@@ -93,6 +100,8 @@ REGION_DTYPE = np.dtype(
         ("count", np.int64),
         ("final", np.int64),
         ("critical", np.int64),
+        ("deep_first", np.int64),
+        ("deep_count", np.int64),
     ],
     align=True,
 )
@@ -123,6 +132,7 @@ def advance_plan(
     if h["retracting"]:
         if dist < 4 * tol0 or t - h["waypoint_start"] > h["waypoint_timeout"]:
             h["retracting"] = 0
+            h["deep"] = 0
             h["region"] = (h["region"] + 1) % h["n_regions"]
             h["region_start"] = t
             h["waypoint"] = -1
@@ -138,12 +148,51 @@ def advance_plan(
     tol = 4 * tol0 if h["waypoint"] < 0 else tol0
     if dist < tol or t - h["waypoint_start"] > h["waypoint_timeout"]:
         reg = regions[h["region"]]
-        nxt = h["waypoint"] + 1
-        if nxt >= reg["count"]:
-            nxt = reg["count"] - reg["final"]
-        h["waypoint"] = nxt
+        if h["deep"] == 0 and _deep_due(h, reg, t):
+            _enter_deep(h, reg, waypoints, tgt)
+        elif h["deep"] != 0:
+            _step_deep(h, reg)
+        else:
+            nxt = h["waypoint"] + 1
+            if nxt >= reg["count"]:
+                nxt = reg["count"] - reg["final"]
+            h["waypoint"] = nxt
         h["waypoint_start"] = t
         _set_target(h, regions, waypoints)
+
+
+@njit
+def _deep_due(h: Any, reg: Any, t: float) -> bool:
+    """A critical region's deepest-level share of its time has begun and the surgeon is not in the final cycle."""
+    share = h["deep_share"]
+    if share <= 0.0 or reg["critical"] == 0 or h["waypoint"] >= reg["count"] - reg["final"]:
+        return False
+    return t - h["region_start"] >= (1.0 - share) * h["region_time"]
+
+
+@njit
+def _enter_deep(h: Any, reg: Any, waypoints: NDArray[np.float64], tgt: NDArray[np.float64]) -> None:
+    """Go to the end of the deep sweep nearer the waypoint just left (``tgt``), to sweep it from there."""
+    first = reg["deep_first"]
+    last = first + reg["deep_count"] - 1
+    a, b = waypoints[reg["first"] + first], waypoints[reg["first"] + last]
+    da = (a[0] - tgt[0]) ** 2 + (a[1] - tgt[1]) ** 2 + (a[2] - tgt[2]) ** 2
+    db = (b[0] - tgt[0]) ** 2 + (b[1] - tgt[1]) ** 2 + (b[2] - tgt[2]) ** 2
+    if da <= db:
+        h["waypoint"], h["deep"] = first, 1
+    else:
+        h["waypoint"], h["deep"] = last, -1
+
+
+@njit
+def _step_deep(h: Any, reg: Any) -> None:
+    """The next waypoint of the to-and-fro deep sweep."""
+    first, count = reg["deep_first"], reg["deep_count"]
+    nxt = h["waypoint"] + h["deep"]
+    if nxt < first or nxt >= first + count:
+        h["deep"] = -h["deep"]
+        nxt = min(max(h["waypoint"] + h["deep"], first), first + count - 1)
+    h["waypoint"] = nxt
 
 
 @njit

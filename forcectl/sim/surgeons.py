@@ -28,6 +28,12 @@ region the waypoints are followed in order (a waypoint is reached within
 ``reach_tolerance``, or given up after ``waypoint_timeout``), and the deepest
 level's sweep repeats until the region's time is over; the surgeon then
 retracts to the region's entry point and moves to the next region (cycling).
+With ``deep_share`` > 0 the last ``deep_share`` of a critical region's time
+belongs to its deepest level (skeletonising): a surgeon still on the upper levels
+(or widening) then, at the next waypoint, goes straight to the nearer end of the
+region's skeletonising line (``PlanRegion.deep_path``; without one, the final
+cycle) and sweeps it to and fro until the region's time is over, leaving the
+rest of the widening undone (0, the default, keeps the plan's order).
 
 Torques are zero: the surgeon holds the drill's orientation.
 
@@ -228,6 +234,8 @@ class SimulatedSurgeon:
         region_time: Time spent on each region of the plan [s]. Default 12.
         reach_tolerance: Distance at which a waypoint counts as reached [m]. Default 0.3 mm.
         waypoint_timeout: Time after which an unreached waypoint is given up [s]. Default 4.
+        deep_share: Share of a critical region's time kept for its deepest level, in [0, 1)
+            (module docstring). Default 0: the plan's order whatever the time.
     """
 
     def __init__(
@@ -239,6 +247,7 @@ class SimulatedSurgeon:
         region_time: float = 12.0,
         reach_tolerance: float = 0.3e-3,
         waypoint_timeout: float = 4.0,
+        deep_share: float = 0.0,
     ):
         if not isinstance(profile, SurgeonProfile):
             raise ConfigError("profile", profile, "expected a SurgeonProfile")
@@ -253,6 +262,7 @@ class SimulatedSurgeon:
         )
         self._rng = rng
         self._surgeon = _surgeon_record(profile, rng, times, len(plan.regions))
+        self._record()["deep_share"] = _check_share(deep_share)
         self._regions, self._waypoints = _plan_records(plan)
         self._noise = np.empty((0, 3))
         self._noise_i = 0
@@ -272,6 +282,15 @@ class SimulatedSurgeon:
     @region_time.setter
     def region_time(self, value: float) -> None:
         self._record()["region_time"] = check_positive("region_time", value)
+
+    @property
+    def deep_share(self) -> float:
+        """Share of a critical region's time kept for its deepest level (assignable; module docstring)."""
+        return float(self._record()["deep_share"])
+
+    @deep_share.setter
+    def deep_share(self, value: float) -> None:
+        self._record()["deep_share"] = _check_share(value)
 
     @property
     def reach_tolerance(self) -> float:
@@ -298,11 +317,11 @@ class SimulatedSurgeon:
 
     def _target(self) -> NDArray[np.float64]:
         h = self._record()
-        reg = self.plan.regions[int(h["region"])]
+        reg = records(self._regions, REGION_DTYPE)[int(h["region"])]
         wp = int(h["waypoint"])
         if wp < 0:
-            return reg.entry
-        return reg.waypoints[wp]
+            return np.asarray(reg["entry"])
+        return np.asarray(self._waypoints[int(reg["first"]) + wp])
 
     @property
     def region(self) -> str:
@@ -410,15 +429,36 @@ def _surgeon_record(
     return raw
 
 
+def _check_share(value: float) -> float:
+    v = finite_float("deep_share", value)
+    if not 0.0 <= v < 1.0:
+        raise ConfigError("deep_share", value, "must be in [0, 1)")
+    return v
+
+
 def _plan_records(plan: DrillingPlan) -> tuple[NDArray[np.uint8], NDArray[np.float64]]:
-    """The plan's :data:`REGION_DTYPE` records (bytes) and every region's waypoints (k, 3) [m]."""
+    """The plan's :data:`REGION_DTYPE` records (bytes) and the waypoints (k, 3) [m].
+
+    The waypoints are every region's, region after region, then the regions' deep
+    paths (``PlanRegion.deep_path``); a region without one sweeps its final cycle.
+    """
     regions = plan.regions
     raw = record_bytes(REGION_DTYPE, len(regions))
     recs = records(raw, REGION_DTYPE)
     first = 0
+    extra = int(sum(r.waypoints.shape[0] for r in regions))
+    deep_paths = []
     for i, reg in enumerate(regions):
         n = int(reg.waypoints.shape[0])
-        recs[i] = (np.asarray(reg.entry, dtype=np.float64), first, n, int(reg.final), int(bool(reg.critical)))
+        deep = None if reg.deep_path is None else np.asarray(reg.deep_path, dtype=np.float64).reshape(-1, 3)
+        if deep is None or deep.shape[0] == 0:
+            deep_first, deep_count = n - int(reg.final), int(reg.final)
+        else:
+            deep_first, deep_count = extra - first, deep.shape[0]
+            deep_paths.append(deep)
+            extra += deep.shape[0]
+        entry = np.asarray(reg.entry, dtype=np.float64)
+        recs[i] = (entry, first, n, int(reg.final), int(bool(reg.critical)), deep_first, deep_count)
         first += n
-    waypoints = np.ascontiguousarray(np.vstack([r.waypoints for r in regions]), dtype=np.float64)
+    waypoints = np.ascontiguousarray(np.vstack([r.waypoints for r in regions] + deep_paths), dtype=np.float64)
     return raw, waypoints
