@@ -13,14 +13,9 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
-import pytest
-
 PACKAGE = Path(__file__).resolve().parents[1] / "forcectl"
 MAX_MODULE_LINES = 600
 MAX_BODY_LINES = 80
-
-# Other engineers are still shrinking their modules this session: the lead removes these marks after the merge.
-_SHRINKING = pytest.mark.xfail(strict=False, reason="modules and functions still being split on other branches")
 
 
 def _modules() -> list[Path]:
@@ -79,13 +74,11 @@ def test_the_counters_measure_what_they_say(tmp_path):
     assert lengths == {"f": 4, "g": 0, "h": 1}
 
 
-@_SHRINKING
 def test_library_modules_are_short():
     offenders = long_modules()
     assert not offenders, f"{len(offenders)} library modules exceed {MAX_MODULE_LINES} lines:\n{_listing(offenders)}"
 
 
-@_SHRINKING
 def test_library_functions_are_short():
     offenders = long_functions()
     assert not offenders, (
