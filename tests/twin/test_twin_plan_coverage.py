@@ -165,7 +165,7 @@ NEAR_S = 2.0
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("seed", "profile"), [(0, "novice"), (3, "novice")])
+@pytest.mark.parametrize(("seed", "profile"), [(0, "novice"), (3, "novice"), (1, "attending")])
 def test_surgeons_spend_time_near_every_critical_structure_of_drawn_anatomies(seed, profile, tmp_path):
     from forcectl.io.recording import read_recording
     from forcectl.sim.runner import run_session
