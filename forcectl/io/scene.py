@@ -32,6 +32,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from itertools import accumulate
 from typing import Any
 
 import numpy as np
@@ -416,9 +417,7 @@ class SceneWriter:
 
 def _block(channel_id: int, records: list[bytes], times_ns: NDArray[np.uint64]) -> MessageBlock:
     """A :class:`MessageBlock` of serialised message records (one per time)."""
-    offsets = np.zeros(len(records), dtype=np.uint64)
-    if len(records) > 1:
-        np.cumsum([len(r) for r in records[:-1]], out=offsets[1:])
+    offsets = np.array([0, *accumulate([len(r) for r in records[:-1]])], dtype=np.uint64)
     return MessageBlock(channel_id, b"".join(records), times_ns, offsets)
 
 

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import struct
 from collections.abc import Callable, Sequence
-from math import copysign
 from typing import Any
 
 from forcectl.errors import ConfigError
@@ -27,16 +26,21 @@ _FIXED64 = 1
 LEN = 2  # wire type of length-delimited fields
 
 
-def varint(value: int) -> bytes:
-    """The protobuf base-128 varint of a non-negative integer."""
-    if value < 0x80:
-        return bytes((value,))
+def _varint(value: int) -> bytes:
     out = bytearray()
     while value >= 0x80:
         out.append((value & 0x7F) | 0x80)
         value >>= 7
     out.append(value)
     return bytes(out)
+
+
+_VARINTS = [_varint(n) for n in range(1 << 14)]  # the one- and two-byte varints, looked up
+
+
+def varint(value: int) -> bytes:
+    """The protobuf base-128 varint of a non-negative integer."""
+    return _VARINTS[value] if value < 16384 else _varint(value)
 
 
 def field_tag(field_number: int, wire_type: int) -> bytes:
@@ -46,7 +50,8 @@ def field_tag(field_number: int, wire_type: int) -> bytes:
 
 def length_delimited(tag: bytes, payload: bytes) -> bytes:
     """A length-delimited field (sub-message, string, bytes) with its ``tag`` bytes."""
-    return tag + varint(len(payload)) + payload
+    n = len(payload)
+    return tag + (_VARINTS[n] if n < 16384 else _varint(n)) + payload
 
 
 def timestamp_field(tag: bytes, ns: int) -> bytes:
@@ -57,7 +62,7 @@ def timestamp_field(tag: bytes, ns: int) -> bytes:
     """
     seconds, nanos = divmod(ns, 1_000_000_000)
     body = (b"\x08" + varint(seconds) if seconds else b"") + (b"\x10" + varint(nanos) if nanos else b"")
-    return tag + varint(len(body)) + body
+    return tag + _VARINTS[len(body)] + body
 
 
 class DoubleTemplate:
@@ -84,11 +89,20 @@ class DoubleTemplate:
     def __init__(self, make: Callable[[], tuple[Any, Sequence[tuple[Any, str]]]], max_layouts: int = 64):
         self._make = make
         self.max_layouts = max_layouts
-        self._layouts: dict[tuple[bool, ...], tuple[bytearray, tuple[tuple[int, int], ...]]] = {}
+        self.n_slots = len(make()[1])
+        self._values = struct.Struct(f"<{self.n_slots}d")
+        self._layouts: dict[tuple[bool, ...] | None, tuple[struct.Struct, list[Any], tuple[int, ...]]] = {}
 
-    def layout(self, zero: tuple[bool, ...]) -> tuple[bytearray, tuple[tuple[int, int], ...]]:
-        """The serialised layout with the slots flagged in ``zero`` at +0.0: (bytes, (offset, slot) pairs)."""
+    def layout(self, zero: tuple[bool, ...] | None) -> tuple[struct.Struct, list[Any], tuple[int, ...]]:
+        """The layout with the slots flagged in ``zero`` at +0.0 (None: no slot at +0.0).
+
+        Returns:
+            A ``struct`` of the message (its constant runs as ``Ns`` fields, each written slot as
+            ``d``), its argument list with the constant runs in place (every other item, from the
+            first) and the slots written, in order.
+        """
         message, slots = self._make()
+        zero = (False,) * len(slots) if zero is None else zero
         if len(slots) != len(zero):
             raise ConfigError("zero", zero, f"one flag per slot expected ({len(slots)} slots)")
         sentinels = []
@@ -100,29 +114,36 @@ class DoubleTemplate:
             setattr(sub, name, value)
             if not is_zero:
                 sentinels.append((k, value, (field.number << 3) | _FIXED64))
-        data = message.SerializeToString()
-        offsets = []
+        data = bytes(message.SerializeToString())
+        found = []
         for k, value, tag in sentinels:
             pattern = _DOUBLE.pack(value)
             at = data.find(pattern)
             if at < 1 or data.find(pattern, at + 1) != -1 or data[at - 1] != tag:
                 raise ConfigError("message", message.DESCRIPTOR.full_name, f"sentinel {value!r} not found once")
-            offsets.append((at, k))
-        return bytearray(data), tuple(offsets)
+            found.append((at, k))
+        found.sort()
+        fmt, args, start = "<", [], 0
+        for at, _ in found:
+            fmt += f"{at - start}sd"
+            args += [data[start:at], 0.0]
+            start = at + 8
+        fmt += f"{len(data) - start}s"
+        args.append(data[start:])
+        return struct.Struct(fmt), args, tuple(k for _, k in found)
 
     def render(self, values: Sequence[float]) -> bytes:
         """The message's bytes with ``values`` in the slots (same order as the slots)."""
-        zero = tuple(v == 0.0 and copysign(1.0, v) > 0 for v in values)
+        bits = memoryview(self._values.pack(*values)).cast("Q")
+        zero = tuple([b == 0 for b in bits]) if 0 in bits else None  # +0.0 only: -0.0 is written
         found = self._layouts.get(zero)
         if found is None:
             if len(self._layouts) >= self.max_layouts:
                 self._layouts.clear()
             found = self._layouts[zero] = self.layout(zero)
-        buf, offsets = found
-        pack_into = _DOUBLE.pack_into
-        for at, k in offsets:
-            pack_into(buf, at, values[k])
-        return bytes(buf)
+        packer, args, written = found
+        args[1::2] = values if zero is None else [values[k] for k in written]
+        return bytes(packer.pack(*args))
 
 
 __all__ = ["LEN", "DoubleTemplate", "field_tag", "length_delimited", "timestamp_field", "varint"]
