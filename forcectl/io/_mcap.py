@@ -398,8 +398,19 @@ class McapFileWriter:
         self._stream.write(MAGIC)
 
 
+_SMALL_INDEX = 8  # message index entries of a block below which plain struct beats numpy
+
+
 def _message_index(channel_id: int, blocks: list[MessageBlock], start_of: dict[int, int]) -> bytes:
     """The message index record of one channel's blocks in a chunk (entries in log-time order)."""
+    if len(blocks) == 1 and len(blocks[0].offsets) <= _SMALL_INDEX:  # the scene's few messages: no numpy
+        b = blocks[0]
+        start = start_of[id(b)]
+        flat: list[int] = []
+        for t, o in zip(b.log_times_ns.tolist(), b.offsets.tolist(), strict=True):
+            flat += (t, o + start)
+        body = struct.pack(f"<{len(flat)}Q", *flat)
+        return struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 2 + 4 + len(body), channel_id, len(body)) + body
     if len(blocks) == 1:
         b = blocks[0]
         entries = np.empty((len(b.offsets), 2), dtype="<u8")
