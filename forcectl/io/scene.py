@@ -32,14 +32,12 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from itertools import accumulate
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from ._mcap import MESSAGE_HEADER, MessageBlock
-from .wirepatch import LEN, DoubleTemplate, field_tag, length_delimited, timestamp_field
 
 TF_TOPIC = "/forcectl/tf"
 ANATOMY_TOPIC = "/forcectl/scene/anatomy"
@@ -143,7 +141,6 @@ class SceneWriter:
         self._q_cols: list[int] = []
         self._tip_cols: list[int] | None = None
         self._force_cols: list[tuple[str, list[int]]] = []
-        self._force_idx: list[tuple[int, ...]] = []
         self._label_cols: list[tuple[str, int]] = []
         self.burr_radius_m = float(metadata.get("burr_radius_m", 1e-3) or 1e-3)
         self.meshes = list(meshes or [])
@@ -221,7 +218,6 @@ class SceneWriter:
             for name in ("F_T", "F_H")
             if all(f"{name}_{i}" in c for i in range(3))
         ]
-        self._force_idx = [tuple(cols) for _, cols in self._force_cols]
         self._label_cols = [(key, c[key]) for key in ("sigma", "regime", "operating") if key in c]
         self._q_cols = []
         while f"q_{len(self._q_cols)}" in c:
@@ -229,57 +225,13 @@ class SceneWriter:
         self._build_templates()
 
     def _build_templates(self) -> None:
-        """The tool messages' fixed bytes, built once through protobuf; each emission patches in the numbers."""
-        self._tf, self._su, self._tool_slots, self._text = self._protobuf_tool_messages()
-        su, text = self._su, self._text
-        ent = su.entities[0]
-        fields = ent.DESCRIPTOR.fields_by_name
-        self._tags = {
-            "timestamp": field_tag(fields["timestamp"].number, LEN),
-            "texts": field_tag(fields["texts"].number, LEN),
-            "entities": field_tag(su.DESCRIPTOR.fields_by_name["entities"].number, LEN),
-            "text": field_tag(text.DESCRIPTOR.fields_by_name["text"].number, LEN) if text is not None else b"",
-        }
-        self._text_fixed = b""
-        if text is not None:  # the text primitive's fixed fields; its string is the last field (appended)
-            fixed = type(text)()
-            fixed.CopyFrom(text)
-            fixed.ClearField("text")
-            self._text_fixed = bytes(fixed.SerializeToString())
-        self._tf_template = DoubleTemplate(self._tf_layout)
-        self._ent_template = DoubleTemplate(self._entity_layout)
-        # the patched bytes must be protobuf's own (checked once, with distinct values)
-        ns = 1_234_567_891
-        values = np.random.default_rng(0).standard_normal(7 + len(self._tool_slots)).tolist()
-        label = "sigma 0.50  regime free" if self._text is not None else ""
-        if self._tf_wire(ns, values[:7]) != self._tf_protobuf(ns, values[:7]) or self._tool_wire(
-            ns, values[7:], label
-        ) != self._tool_protobuf(ns, values[7:], label):
-            raise RuntimeError("the scene's message templates differ from protobuf's serialisation")
-
-    def _tf_layout(self) -> tuple[Any, list[tuple[Any, str]]]:
-        """A fresh tip FrameTransform without its timestamp (prepended per message) and its slots."""
-        tf = self._protobuf_tool_messages()[0]
-        tf.ClearField("timestamp")
-        return tf, [(tf.translation, a) for a in "xyz"] + [(tf.rotation, a) for a in "xyzw"]
-
-    def _entity_layout(self) -> tuple[Any, list[tuple[Any, str]]]:
-        """A fresh tool entity without its timestamp (first field) and text (last one), and its slots."""
-        _, su, slots, _ = self._protobuf_tool_messages()
-        ent = su.entities[0]
-        ent.ClearField("timestamp")
-        ent.ClearField("texts")
-        return ent, slots
-
-    def _protobuf_tool_messages(self) -> tuple[Any, Any, list[tuple[Any, str]], Any]:
-        """The tip FrameTransform and tool SceneUpdate as protobuf messages, their changing fields, the text."""
+        """The tool messages, built once; each emission rewrites only the numbers and the label."""
         ft_mod, su_mod, _ = self._pb
-        tf = ft_mod.FrameTransform(parent_frame_id="patient", child_frame_id="tool_tip")
-        tf.rotation.w = 1.0
-        tf.timestamp.seconds = 0
-        su = su_mod.SceneUpdate()
-        ent = su.entities.add(frame_id="tool_tip", id="tool", frame_locked=True)
-        ent.timestamp.seconds = 0
+        self._tf = ft_mod.FrameTransform(parent_frame_id="patient", child_frame_id="tool_tip")
+        self._tf.rotation.w = 1.0
+        self._tf_stamp, self._tf_trans, self._tf_rot = self._tf.timestamp, self._tf.translation, self._tf.rotation
+        su = self._su = su_mod.SceneUpdate()
+        ent = self._ent = su.entities.add(frame_id="tool_tip", id="tool", frame_locked=True)
         sph = ent.spheres.add()
         sph.pose.orientation.w = 1.0
         d = 2 * self.burr_radius_m
@@ -292,53 +244,24 @@ class SceneWriter:
         shaft.size.z = self.shaft_length_m
         shaft.bottom_scale = shaft.top_scale = 1.0
         shaft.color.r, shaft.color.g, shaft.color.b, shaft.color.a = (0.55, 0.55, 0.6, 1.0)
-        slots: list[tuple[Any, str]] = []
+        self._arrows = {}
         for name, _ in self._force_cols:
             arrow = ent.arrows.add()
             arrow.shaft_diameter = 0.15 * d
             arrow.head_diameter = 0.4 * d
             arrow.color.r, arrow.color.g, arrow.color.b, arrow.color.a = _ARROW_RGBA[name]
-            o = arrow.pose.orientation
-            o.w = 1.0
-            slots += [(o, "x"), (o, "y"), (o, "z"), (o, "w"), (arrow, "shaft_length"), (arrow, "head_length")]
-        text = None
+            self._arrows[name] = arrow
+        self._ent_stamp = ent.timestamp
+        # each arrow with its orientation sub-message and its force columns, looked up once
+        self._arrow_parts = [
+            (self._arrows[name], self._arrows[name].pose.orientation, cols) for name, cols in self._force_cols
+        ]
+        self._text = None
         if self._label_cols:
-            text = ent.texts.add(billboard=True, font_size=14, scale_invariant=True)
-            text.pose.position.z = 3 * d
-            text.pose.orientation.w = 1.0
-            text.color.r = text.color.g = text.color.b = text.color.a = 1.0
-        return tf, su, slots, text
-
-    def _tf_wire(self, ns: int, values: Sequence[float]) -> bytes:
-        """The tip FrameTransform at ``ns`` [ns] of (x, y, z [m], qx, qy, qz, qw), from the template."""
-        return timestamp_field(self._tags["timestamp"], ns) + self._tf_template.render(values)
-
-    def _tf_protobuf(self, ns: int, values: Sequence[float]) -> bytes:
-        """The same message as :meth:`_tf_wire`, set field by field through protobuf (the reference)."""
-        tf = self._tf
-        tf.timestamp.seconds, tf.timestamp.nanos = divmod(ns, 1_000_000_000)
-        t, r = tf.translation, tf.rotation
-        t.x, t.y, t.z, r.x, r.y, r.z, r.w = values
-        return bytes(tf.SerializeToString())
-
-    def _tool_wire(self, ns: int, values: Sequence[float], label: str) -> bytes:
-        """The tool SceneUpdate at ``ns`` [ns]: per arrow (qx, qy, qz, qw, shaft, head [m]), the text."""
-        tags = self._tags
-        ent = timestamp_field(tags["timestamp"], ns) + self._ent_template.render(values)
-        if self._text is not None:
-            body = self._text_fixed + (length_delimited(tags["text"], label.encode()) if label else b"")
-            ent += length_delimited(tags["texts"], body)
-        return length_delimited(tags["entities"], ent)
-
-    def _tool_protobuf(self, ns: int, values: Sequence[float], label: str) -> bytes:
-        """The same message as :meth:`_tool_wire`, set field by field through protobuf (the reference)."""
-        stamp = self._su.entities[0].timestamp
-        stamp.seconds, stamp.nanos = divmod(ns, 1_000_000_000)
-        for (sub, name), v in zip(self._tool_slots, values, strict=True):
-            setattr(sub, name, v)
-        if self._text is not None:
-            self._text.text = label
-        return bytes(self._su.SerializeToString())
+            self._text = ent.texts.add(billboard=True, font_size=14, scale_invariant=True)
+            self._text.pose.position.z = 3 * d
+            self._text.pose.orientation.w = 1.0
+            self._text.color.r = self._text.color.g = self._text.color.b = self._text.color.a = 1.0
 
     def tool_blocks(
         self, rows: Sequence[Sequence[Any]], t_index: int, channels: Mapping[str, int], seq: int
@@ -347,12 +270,12 @@ class SceneWriter:
         if self._tip_cols is None:
             return []
         ix, iy, iz = self._tip_cols
+        tf, stamp, trans, rot = self._tf, self._tf_stamp, self._tf_trans, self._tf_rot
         isfinite = math.isfinite
         next_t, period = self._next_t, self.period_s
         fixed_axes = self.tool_rotation is None or not self._q_cols
         tf_cid, tool_cid = channels[TF_TOPIC], channels[TOOL_TOPIC]
         pack = MESSAGE_HEADER.pack
-        tf_wire, tool_wire = self._tf_wire, self._tool_wire
         tf_recs: list[bytes] = []
         tool_recs: list[bytes] = []
         times: list[int] = []
@@ -370,9 +293,12 @@ class SceneWriter:
                 quat, R_tb = self._q_base, _EYE3_LIST
             else:
                 quat, R_tb = _quat_from_matrix(self.R_patient_from_base @ R_bt), R_bt.T.tolist()
-            data = tf_wire(ns, (x, y, z, *quat))
+            stamp.seconds, stamp.nanos = divmod(ns, 1_000_000_000)
+            trans.x, trans.y, trans.z = x, y, z
+            rot.x, rot.y, rot.z, rot.w = quat
+            data = tf.SerializeToString()
             tf_recs.append(pack(5, 22 + len(data), tf_cid, seq, ns, ns) + data)
-            data = tool_wire(ns, *self._tool_numbers(row, R_tb))
+            data = self._tool(ns, row, R_tb)
             tool_recs.append(pack(5, 22 + len(data), tool_cid, seq + 1, ns, ns) + data)
             seq += 2
             times.append(ns)
@@ -386,38 +312,40 @@ class SceneWriter:
         """R_base_from_tool of a row (identity without a robot model or joint columns)."""
         if self.tool_rotation is None or not self._q_cols:
             return _EYE3
-        q = np.array([row[i] for i in self._q_cols], dtype=np.float64)
-        if not np.all(np.isfinite(q)):
+        values = [row[i] for i in self._q_cols]
+        if not all(map(math.isfinite, values)):  # per value in C, not numpy's all() on a new array
             return _EYE3
-        return np.asarray(self.tool_rotation(q), dtype=np.float64).reshape(3, 3)
+        return np.asarray(self.tool_rotation(np.array(values, dtype=np.float64)), dtype=np.float64).reshape(3, 3)
 
-    def _tool_numbers(self, row: Sequence[Any], R: list[list[float]]) -> tuple[list[float], str]:
-        """The tool message's numbers (per arrow: orientation, shaft and head length [m]) and text of a row.
-
-        ``R`` rotates the base-axes forces into the tool frame (R_tool_from_base).
-        """
+    def _tool(self, ns: int, row: Sequence[Any], R: list[list[float]]) -> bytes:
+        """The tool SceneUpdate; ``R`` rotates the base-axes forces into the tool frame (R_tool_from_base)."""
+        self._ent_stamp.seconds, self._ent_stamp.nanos = divmod(ns, 1_000_000_000)
         (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
         scale = self.arrow_m_per_N
-        values: list[float] = []
-        for i, j, k in self._force_idx:
+        for arrow, o, (i, j, k) in self._arrow_parts:
             v0, v1, v2 = row[i], row[j], row[k]
             p0 = r00 * v0 + r01 * v1 + r02 * v2
             p1 = r10 * v0 + r11 * v1 + r12 * v2
             p2 = r20 * v0 + r21 * v1 + r22 * v2
             n = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
             length = n * scale if math.isfinite(n) else 0.0
-            values += quaternion_from_x((p0, p1, p2)) if length > 0 else (0.0, 0.0, 0.0, 1.0)
-            values += (0.7 * length, 0.3 * length)
-        parts = []
-        for key, c in self._label_cols:
-            v = row[c]
-            parts.append(f"{key} {v:.2f}" if isinstance(v, float) else f"{key} {v or '-'}")
-        return values, "  ".join(parts)
+            o.x, o.y, o.z, o.w = quaternion_from_x((p0, p1, p2)) if length > 0 else (0.0, 0.0, 0.0, 1.0)
+            arrow.shaft_length = 0.7 * length
+            arrow.head_length = 0.3 * length
+        if self._text is not None:
+            parts = []
+            for key, c in self._label_cols:
+                v = row[c]
+                parts.append(f"{key} {v:.2f}" if isinstance(v, float) else f"{key} {v or '-'}")
+            self._text.text = "  ".join(parts)
+        return self._su.SerializeToString()
 
 
 def _block(channel_id: int, records: list[bytes], times_ns: NDArray[np.uint64]) -> MessageBlock:
     """A :class:`MessageBlock` of serialised message records (one per time)."""
-    offsets = np.array([0, *accumulate([len(r) for r in records[:-1]])], dtype=np.uint64)
+    offsets = np.zeros(len(records), dtype=np.uint64)
+    if len(records) > 1:
+        np.cumsum([len(r) for r in records[:-1]], out=offsets[1:])
     return MessageBlock(channel_id, b"".join(records), times_ns, offsets)
 
 
@@ -444,20 +372,26 @@ _ARROW_RGBA = {"F_T": (0.9, 0.1, 0.1, 1.0), "F_H": (0.1, 0.3, 0.9, 1.0)}
 
 
 def _quat_from_matrix(R: NDArray[np.float64]) -> tuple[float, float, float, float]:
-    """Unit quaternion (x, y, z, w) of a rotation matrix (Shepperd's method)."""
-    tr = float(np.trace(R))
+    """Unit quaternion (x, y, z, w) of a rotation matrix (Shepperd's method).
+
+    Computed on the matrix as Python floats (one ``tolist``, no numpy scalar per element):
+    the same operations in the same order as on the array, so the same bits.
+    """
+    m = np.asarray(R, dtype=np.float64).tolist()
+    tr = m[0][0] + m[1][1] + m[2][2]
     if tr > 0:
         s = math.sqrt(tr + 1.0) * 2
-        w, x, y, z = 0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s
+        w, x, y, z = 0.25 * s, (m[2][1] - m[1][2]) / s, (m[0][2] - m[2][0]) / s, (m[1][0] - m[0][1]) / s
     else:
-        i = int(np.argmax(np.diag(R)))
+        diag = (m[0][0], m[1][1], m[2][2])
+        i = max(range(3), key=diag.__getitem__)  # the first of equal maxima, as numpy's argmax
         j, k = (i + 1) % 3, (i + 2) % 3
-        s = math.sqrt(1.0 + R[i, i] - R[j, j] - R[k, k]) * 2
+        s = math.sqrt(1.0 + m[i][i] - m[j][j] - m[k][k]) * 2
         q = [0.0, 0.0, 0.0]
         q[i] = 0.25 * s
-        q[j] = (R[j, i] + R[i, j]) / s
-        q[k] = (R[k, i] + R[i, k]) / s
-        w = (R[k, j] - R[j, k]) / s
+        q[j] = (m[j][i] + m[i][j]) / s
+        q[k] = (m[k][i] + m[i][k]) / s
+        w = (m[k][j] - m[j][k]) / s
         x, y, z = q
     n = math.sqrt(w * w + x * x + y * y + z * z)
     return (float(x / n), float(y / n), float(z / n), float(w / n))
