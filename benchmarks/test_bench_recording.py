@@ -12,10 +12,12 @@ is what the recording costs on the machine's cores. Before/after against another
 """
 
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+import forcectl
 from forcectl.io import SessionRecorder
 
 TICKS = 500  # one second at 500 Hz
@@ -133,3 +135,58 @@ def test_write_flat_one_second_drilling_the_scene(benchmark, tmp_path):
     benchmark.extra_info["calling_thread_cpu_us_per_tick_median"] = 1e6 * cpu[len(cpu) // 2] / TICKS
     print(f"foxglove+scene: calling thread CPU per tick median {1e6 * cpu[len(cpu) // 2] / TICKS:.2f} us")
     assert rec.n_ticks > TICKS
+
+
+@pytest.mark.benchmark(group="recording-scene-messages")
+def test_scene_tool_messages_one_second(benchmark):
+    """The 30 Hz tool and tip-transform messages of one second, in base axes and in the REMS's tool axes.
+
+    Times :meth:`SceneWriter.tool_blocks` alone over chunks of 50 rows (the recorder's); the printed
+    figures are the calling thread's CPU per tick [us], medians over the rounds, the two set-ups
+    alternated. The same file run with ``PYTHONPATH`` at another tree compares revisions.
+    """
+    from forcectl.admittance.kinematics import RobotModel
+    from forcectl.io.recording import flatten_tick
+    from forcectl.io.scene import TF_TOPIC, TOOL_TOPIC, SceneWriter
+
+    rng = np.random.default_rng(0)
+    first = flatten_tick(_first_tick(rng))
+    cols = list(first)
+    proto = list(first.values())
+    floats = [i for i, v in enumerate(proto) if type(v) is float]
+    q_cols = [cols.index(f"q_{i}") for i in range(5)]
+    rows = []
+    for k, noise in enumerate(rng.standard_normal((TICKS, len(floats))).tolist()):
+        row = proto.copy()
+        for j, i in enumerate(floats):
+            row[i] = noise[j]
+        for i in q_cols:
+            row[i] = 0.05 * row[i]  # joint positions near the neutral pose
+        row[cols.index("t")] = 0.002 * (k + 1)
+        rows.append(row)
+    robot = RobotModel.rems()
+    channels = {TF_TOPIC: 3, TOOL_TOPIC: 4}
+    writers = {}
+    for axes, rotation in (("base axes", None), ("REMS tool axes", lambda q: robot.tool_pose(q)[1])):
+        writers[axes] = SceneWriter({"bench": True}, tool_rotation=rotation)
+        writers[axes].set_columns(cols)
+
+    def second(w):
+        w._next_t = -np.inf  # noqa: SLF001 - replay the same second
+        c0 = time.thread_time()
+        n = sum(
+            len(b.offsets) for lo in range(0, TICKS, 50) for b in w.tool_blocks(rows[lo : lo + 50], 0, channels, lo)
+        )
+        assert n == 2 * 30  # 30 Hz: a transform and a tool message each
+        return time.thread_time() - c0
+
+    times: dict[str, list[float]] = {axes: [] for axes in writers}
+    for _ in range(40):
+        for axes, w in writers.items():
+            times[axes].append(second(w))
+    benchmark.pedantic(second, args=(writers["REMS tool axes"],), rounds=5, iterations=1)
+    for axes, ts in times.items():
+        med = 1e6 * sorted(ts)[len(ts) // 2] / TICKS
+        benchmark.extra_info[f"{axes}: calling thread us per tick"] = med
+        print(f"\nscene tool messages, {axes}: {med:.3f} us per tick (calling thread, median of {len(ts)})", end="")
+        print(f" [forcectl from {Path(forcectl.__file__).parent}]")
