@@ -312,10 +312,10 @@ class SceneWriter:
         """R_base_from_tool of a row (identity without a robot model or joint columns)."""
         if self.tool_rotation is None or not self._q_cols:
             return _EYE3
-        q = np.array([row[i] for i in self._q_cols], dtype=np.float64)
-        if not np.all(np.isfinite(q)):
+        values = [row[i] for i in self._q_cols]
+        if not all(map(math.isfinite, values)):  # per value in C, not numpy's all() on a new array
             return _EYE3
-        return np.asarray(self.tool_rotation(q), dtype=np.float64).reshape(3, 3)
+        return np.asarray(self.tool_rotation(np.array(values, dtype=np.float64)), dtype=np.float64).reshape(3, 3)
 
     def _tool(self, ns: int, row: Sequence[Any], R: list[list[float]]) -> bytes:
         """The tool SceneUpdate; ``R`` rotates the base-axes forces into the tool frame (R_tool_from_base)."""
@@ -372,20 +372,26 @@ _ARROW_RGBA = {"F_T": (0.9, 0.1, 0.1, 1.0), "F_H": (0.1, 0.3, 0.9, 1.0)}
 
 
 def _quat_from_matrix(R: NDArray[np.float64]) -> tuple[float, float, float, float]:
-    """Unit quaternion (x, y, z, w) of a rotation matrix (Shepperd's method)."""
-    tr = float(np.trace(R))
+    """Unit quaternion (x, y, z, w) of a rotation matrix (Shepperd's method).
+
+    Computed on the matrix as Python floats (one ``tolist``, no numpy scalar per element):
+    the same operations in the same order as on the array, so the same bits.
+    """
+    m = np.asarray(R, dtype=np.float64).tolist()
+    tr = m[0][0] + m[1][1] + m[2][2]
     if tr > 0:
         s = math.sqrt(tr + 1.0) * 2
-        w, x, y, z = 0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s
+        w, x, y, z = 0.25 * s, (m[2][1] - m[1][2]) / s, (m[0][2] - m[2][0]) / s, (m[1][0] - m[0][1]) / s
     else:
-        i = int(np.argmax(np.diag(R)))
+        diag = (m[0][0], m[1][1], m[2][2])
+        i = max(range(3), key=diag.__getitem__)  # the first of equal maxima, as numpy's argmax
         j, k = (i + 1) % 3, (i + 2) % 3
-        s = math.sqrt(1.0 + R[i, i] - R[j, j] - R[k, k]) * 2
+        s = math.sqrt(1.0 + m[i][i] - m[j][j] - m[k][k]) * 2
         q = [0.0, 0.0, 0.0]
         q[i] = 0.25 * s
-        q[j] = (R[j, i] + R[i, j]) / s
-        q[k] = (R[k, i] + R[i, k]) / s
-        w = (R[k, j] - R[j, k]) / s
+        q[j] = (m[j][i] + m[i][j]) / s
+        q[k] = (m[k][i] + m[i][k]) / s
+        w = (m[k][j] - m[j][k]) / s
         x, y, z = q
     n = math.sqrt(w * w + x * x + y * y + z * z)
     return (float(x / n), float(y / n), float(z / n), float(w / n))
