@@ -28,7 +28,7 @@ import forcectl.hal.sim_rems as rems_new
 import forcectl.hal.sim_sensors as sens_new
 import forcectl.sim.surgeons as surg_new
 from forcectl.admittance import RobotModel
-from forcectl.hal.wrench import WrenchModel
+from forcectl.hal.wrench import WrenchModel, sensor_truth, sensor_truth_q
 from forcectl.sim.plan import DrillingPlan
 from forcectl.twin.phantom import temporal_bone_phantom
 
@@ -86,6 +86,11 @@ class Rig:
         self.mg = tuple((self.wm.tool.mass * self.wm.tool.gravity).tolist())
         self.com = tuple(np.asarray(self.wm.tool.com).tolist())
         self.W, self.D = np.zeros(6), np.zeros(6)
+        # the sensor-truth kernels' arguments (the simulator's compiled feed)
+        self.kin = MODEL.kernel_tables(self.wm.sensor_frame)
+        self.mg_a = np.asarray(self.wm.tool.mass * self.wm.tool.gravity, dtype=np.float64)
+        self.com_a = np.ascontiguousarray(self.wm.tool.com, dtype=np.float64)
+        self.pose = np.empty((4, 3))
         self.fused = getattr(v, "fused", False)
         self.p_T, self.R_T = np.empty(3), np.empty((3, 3))
         self.t = 0.0
@@ -111,7 +116,7 @@ class Rig:
         pc = time.perf_counter_ns
         if self.fused:  # the tool pose is at hand (advance_with_pose), the sensor pose comes from q
             a = pc()
-            self.wm.truth_from_q_unchecked(q, self.p_T, self.R_T, F_H, F_T, self.W, self.D)
+            sensor_truth_q(q, *self.kin, self.p_T, self.R_T, F_H, F_T, self.mg_a, self.com_a, self.pose, self.W, self.D)
             W, D = self.W, self.D
             b = pc()
             self._time("frame_pose + sensor truth", b - a)
@@ -129,7 +134,7 @@ class Rig:
         p_T, R_T = MODEL.tool_pose(q)  # the runner has it from the physics step: not timed
         a = pc()
         if self.v.new_truth:
-            self.wm.truth_unchecked(p_S, R_S, p_T, R_T, F_H, F_T, self.W, self.D)
+            sensor_truth(p_S, R_S, p_T, R_T, F_H, F_T, self.mg_a, self.com_a, self.W, self.D)
             W, D = self.W, self.D
         else:
             W = self.v.runner.wrist_truth(p_S, R_S, p_T, F_H, F_T, self.mg, self.com)
@@ -243,6 +248,9 @@ def _packed_sensor_module():
         ).stdout
     except (OSError, subprocess.CalledProcessError) as exc:
         pytest.skip(f"baseline {PACKED_SENSORS} not available ({exc})")
+    # that version built its samples through WrenchSample.unchecked, since removed: the constructor takes
+    # the same arguments in the same order (and costs the same within 2 %), so the baseline uses it
+    src = src.replace("WrenchSample.unchecked", "WrenchSample")
     mod = types.ModuleType(name)
     mod.__package__ = "forcectl.hal"
     sys.modules[name] = mod

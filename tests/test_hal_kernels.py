@@ -345,7 +345,7 @@ for k in range(1, 800):
     p_prev = p
     F_T = np.array([0.1, 0.0, 0.4 + 0.3 * math.sin(9 * t)])
     if k % 5 == 0:
-        wm.truth_unchecked(np.asarray(p_S), np.asarray(R_S), np.asarray(p_T), np.asarray(R_T), F_H, F_T, W, D)
+        W, D = wm.truth(q, F_H, F_T)
         wrist.set_truth(t, W)
         drill.set_truth(t, D)
     if k == 100:
@@ -426,22 +426,30 @@ def test_advance_with_pose_is_advance_then_tool_pose(compiled):
 
 
 @pytest.mark.parametrize("compiled", [True, False])
-def test_truth_from_q_is_the_truth_at_the_sensor_pose(compiled):
+def test_truth_is_the_kernel_truth_at_the_sensor_pose(compiled):
     wm = WrenchModel(MODEL if compiled else _PinocchioOnly(MODEL))
+    mg = np.asarray(wm.tool.mass * wm.tool.gravity, dtype=np.float64)
+    com = np.ascontiguousarray(wm.tool.com, dtype=np.float64)
     rng = np.random.default_rng(8)
-    W, D, W2, D2 = (np.empty(6) for _ in range(4))
+    W, D = np.empty(6), np.empty(6)
     for _ in range(50):
         q = MODEL.q_lower + (MODEL.q_upper - MODEL.q_lower) * rng.random(5)
         p_T, R_T = MODEL.tool_pose(q)
         p_S, R_S = MODEL.frame_pose(q, wm.sensor_frame)
         F_H, F_T = rng.standard_normal(6), rng.standard_normal(3)
-        wm.truth_unchecked(p_S, R_S, p_T, R_T, F_H, F_T, W, D)
-        wm.truth_from_q_unchecked(q, p_T, R_T, F_H, F_T, W2, D2)
+        sensor_truth(p_S, R_S, p_T, R_T, F_H, F_T, mg, com, W, D)
+        W2, D2 = wm.truth(q, F_H, F_T)
         np.testing.assert_array_equal(W2, W)
         np.testing.assert_array_equal(D2, D)
+        np.testing.assert_allclose(W2, wm.wrist(q, F_H, F_T), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(D2, wm.drill(q, F_T), rtol=0, atol=1e-15)
     q[2] = math.nan
     with pytest.raises(InputError, match="q"):
-        wm.truth_from_q_unchecked(q, p_T, R_T, F_H, F_T, W2, D2)
+        wm.truth(q, F_H, F_T)
+    with pytest.raises(InputError, match="F_H"):
+        wm.truth(MODEL.q_neutral, F_H[:5], F_T)
+    with pytest.raises(InputError, match="F_T"):
+        wm.truth(MODEL.q_neutral, F_H, [0.0, math.inf, 0.0])
 
 
 def test_estimator_with_compiled_tool_rotation_equals_the_given_rotation():

@@ -25,8 +25,8 @@ and the drill handle, the drill sensor measures the burr force):
 :class:`WrenchModel` evaluates this model from a robot model and its inverse
 (used by :class:`~forcectl.hal.estimation.ForceEstimator`). The forward model is
 a compiled kernel, :func:`wrist_truth_into`; :func:`sensor_truth` gives both true
-readings at once (the simulator's 200 Hz sensor feed, through
-:meth:`WrenchModel.truth_unchecked`).
+readings at once (the simulator's 200 Hz sensor feed; :meth:`WrenchModel.truth`
+validates and calls it).
 """
 
 from __future__ import annotations
@@ -269,52 +269,36 @@ class WrenchModel:
         wrist_truth_into(_f64(p_S), _f64(R_S), _f64(p_T), _f64(F_H), _f64(F_T), self._mg, self._com, W)
         return W
 
-    def truth_unchecked(
-        self,
-        p_S: NDArray[np.float64],
-        R_S: NDArray[np.float64],
-        p_T: NDArray[np.float64],
-        R_T: NDArray[np.float64],
-        F_H: NDArray[np.float64],
-        F_T: NDArray[np.float64],
-        W: NDArray[np.float64],
-        D: NDArray[np.float64],
-    ) -> None:
-        """True wrist and drill readings into ``W`` and ``D`` (preallocated (6,)), no validation (hot path).
+    def truth(self, q: ArrayLike, F_H: ArrayLike, F_T: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Both true readings ``(W, D)`` (6,) each at the joint positions ``q``: the wrist's and the drill's.
 
-        The simulator's 200 Hz sensor feed in one kernel call (:func:`sensor_truth`):
-        ``W`` as :meth:`wrist_at`, ``D`` as :meth:`drill`, from the wrist-sensor pose
-        ``(p_S, R_S)``, the tool-tip pose ``(p_T, R_T)`` (world axes), the hand wrench
-        ``F_H`` (6,) at the tip and the tissue force ``F_T`` (3,), world axes; all
-        float64 arrays.
+        ``W`` as :meth:`wrist`, ``D`` as :meth:`drill`, in one evaluation of the
+        poses: one compiled call (:func:`sensor_truth_q`) when the model has
+        compiled kinematics, else the model's poses and :func:`sensor_truth`.
+        Compiled callers call those kernels directly.
+
+        Args:
+            q: Joint positions (nq,).
+            F_H: Hand wrench at the tool tip, world axes (6,) [N, N*m].
+            F_T: Tissue force on the tool at the tip, world axes (3,) [N].
+
+        Raises:
+            InputError: ``q``, ``F_H`` or ``F_T`` has the wrong size or a non-finite value.
         """
-        sensor_truth(p_S, R_S, p_T, R_T, F_H, F_T, self._mg, self._com, W, D)
-
-    def truth_from_q_unchecked(
-        self,
-        q: NDArray[np.float64],
-        p_T: NDArray[np.float64],
-        R_T: NDArray[np.float64],
-        F_H: NDArray[np.float64],
-        F_T: NDArray[np.float64],
-        W: NDArray[np.float64],
-        D: NDArray[np.float64],
-    ) -> None:
-        """:meth:`truth_unchecked` with the wrist-sensor pose from the joint positions ``q`` (nq,).
-
-        One compiled call (:func:`sensor_truth_q`) when the model has compiled
-        kinematics, else ``model.frame_pose`` and :meth:`truth_unchecked`. The
-        caller already has the tool pose ``(p_T, R_T)`` at ``q``; ``W`` and ``D``
-        are preallocated float64 (6,). No validation of the arrays; a non-finite
-        ``q`` raises the model's InputError.
-        """
+        fh = as_finite_vector("F_H", F_H, 6)
+        ft = as_finite_vector("F_T", F_T, 3)
+        p_T, R_T = self.model.tool_pose(q)  # validates q
+        qa = _f64(q)
+        p_T, R_T = _f64(p_T), _f64(R_T)
+        W, D = np.empty(6), np.empty(6)
         kin = self._kin_S
         if kin is not None and sensor_truth_q(
-            q, kin[0], kin[1], kin[2], p_T, R_T, F_H, F_T, self._mg, self._com, self._pose_S, W, D
+            qa, kin[0], kin[1], kin[2], p_T, R_T, fh, ft, self._mg, self._com, self._pose_S, W, D
         ):
-            return
-        p_S, R_S = self.model.frame_pose(q, self.sensor_frame)
-        sensor_truth(np.asarray(p_S), np.asarray(R_S), p_T, R_T, F_H, F_T, self._mg, self._com, W, D)
+            return W, D
+        p_S, R_S = self.model.frame_pose(qa, self.sensor_frame)
+        sensor_truth(_f64(p_S), _f64(R_S), p_T, R_T, fh, ft, self._mg, self._com, W, D)
+        return W, D
 
     def drill(self, q: ArrayLike, F_T: ArrayLike) -> NDArray[np.float64]:
         """True drill reading ``[R_T^T F_T, 0, 0, 0]`` (tool axes, about the tip)."""
