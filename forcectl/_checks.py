@@ -15,7 +15,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .errors import ConfigError, InputError
 
-__all__ = ["as_finite_array", "as_finite_vector", "check_positive", "finite_float", "real_number"]
+__all__ = ["as_finite_array", "as_finite_vector", "check_positive", "finite_float", "number_array", "real_number"]
 
 
 def _refuse_text(signal: str, value: Any) -> None:
@@ -24,6 +24,23 @@ def _refuse_text(signal: str, value: Any) -> None:
         isinstance(value, (list, tuple)) and any(isinstance(v, (str, bytes)) for v in value)
     ):
         raise InputError(signal, "expected numbers, not text", value=value)
+
+
+def number_array(value: Any) -> NDArray[np.float64] | None:
+    """``value`` as a float64 array (no copy when it is one) when it holds numbers (float or int), else None.
+
+    The cheap first step of a validated hot path: text (``["0", ...]`` would
+    convert to floats), booleans, objects and ragged sequences give None, and the
+    caller's full validation then names the signal and the problem. Shapes and
+    values (finite) are the caller's to check.
+    """
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError):
+        return None
+    if arr.dtype.kind not in "fiu":
+        return None
+    return arr if arr.dtype == np.float64 else arr.astype(np.float64)
 
 
 def as_finite_vector(signal: str, value: ArrayLike, size: int | None = None) -> NDArray[np.float64]:

@@ -28,7 +28,7 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
-from .._checks import as_finite_array, as_finite_vector, finite_float, real_number
+from .._checks import as_finite_array, as_finite_vector, finite_float, number_array, real_number
 from ..errors import InputError, ModelError
 from ._chain import chain_tables, frame_jacobian_kernel, frame_pose_kernel
 from .limits import JointLimits
@@ -409,12 +409,14 @@ class RobotModel:
         return self._pose(q, fid)
 
     def _q_array(self, q: ArrayLike) -> NDArray[np.float64] | None:
-        """The joint positions as a float64 (nq,) array when they convert to one (its values are checked by the kernels), else None."""
-        try:
-            qa = np.asarray(q, dtype=np.float64)
-        except (TypeError, ValueError):
-            return None
-        return qa if qa.shape == self._qshape else None
+        """The joint positions as a float64 (nq,) array when they are numbers of that shape, else None.
+
+        Numbers only (float, int): text such as ``["0", ...]`` would convert to
+        floats, so it goes to :meth:`check_q`, which refuses it. The values are
+        checked by the kernels.
+        """
+        qa = number_array(q)
+        return qa if qa is not None and qa.shape == self._qshape else None
 
     def jacobian(self, q: ArrayLike) -> NDArray[np.float64]:
         """Tool tip frame Jacobian (6, nv), LOCAL_WORLD_ALIGNED, linear rows first (a new array).

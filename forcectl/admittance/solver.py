@@ -63,7 +63,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .._checks import check_positive
+from .._checks import check_positive, number_array
 from ..config import AdmittanceParams
 from ..errors import ConfigError, SolverError
 from ._qp import BUILD_BAD_INPUT, BUILD_INFEASIBLE, admittance_kernel
@@ -327,15 +327,12 @@ class AdmittanceSolver:
         bounds' infinities) are checked in the kernel. None sends the caller to
         the full validation, which names the bad signal or parameter.
         """
-        try:
-            qa = np.asarray(q, dtype=np.float64)
-            Fa = np.asarray(F_H, dtype=np.float64)
-            xl = None if dq_lower is None else np.asarray(dq_lower, dtype=np.float64)
-            xu = None if dq_upper is None else np.asarray(dq_upper, dtype=np.float64)
-            Ja = None if J is None else np.asarray(J, dtype=np.float64)
-            A = None if A_ineq is None else np.asarray(A_ineq, dtype=np.float64)
-            b = None if b_ineq is None else np.asarray(b_ineq, dtype=np.float64)
-        except (TypeError, ValueError):
+        given = (q, F_H, dq_lower, dq_upper, J, A_ineq, b_ineq)
+        arrays = [None if x is None else number_array(x) for x in given]
+        if any(a is None and x is not None for a, x in zip(arrays, given, strict=True)):
+            return None  # text, objects or ragged input: the full validation names it
+        qa, Fa, xl, xu, Ja, A, b = arrays
+        if qa is None or Fa is None:
             return None
         vs = self._vshape
         if not (

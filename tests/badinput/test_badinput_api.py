@@ -67,6 +67,24 @@ def test_robot_model_from_urdf_tool_frame_and_q(tmp_path):
     for bad in ("00000", ["0", "0", "0", "0", "0"], None):
         with pytest.raises(InputError, match="q"):
             model.tool_pose(bad)  # type: ignore[arg-type]
+        with pytest.raises(InputError, match="q"):
+            model.jacobian(bad)  # type: ignore[arg-type]
+
+
+def test_solver_refuses_text_where_numbers_belong():
+    from forcectl.admittance import AdmittanceSolver
+
+    model = RobotModel.rems()
+    solver = AdmittanceSolver(model)
+    with pytest.raises(InputError, match="signal q.*text"):
+        solver.solve(["0"] * 5, [0.0] * 6, 1.0, 0.002)  # type: ignore[arg-type]
+    with pytest.raises(InputError, match="signal F_H.*text"):
+        solver.solve(model.q_neutral, ["0"] * 6, 1.0, 0.002)  # type: ignore[arg-type]
+    # numbers of any numeric dtype are the same input
+    np.testing.assert_array_equal(
+        solver.solve(list(model.q_neutral), [0, 0, -2, 0, 0, 0], 1.0, 0.002),
+        solver.solve(model.q_neutral, np.array([0.0, 0.0, -2.0, 0.0, 0.0, 0.0]), 1.0, 0.002),
+    )
 
 
 @pytest.fixture(scope="module")
