@@ -145,7 +145,7 @@ def test_cli_refuses_unknown_conditions_in_one_line(capsys):
 
 
 def test_a_resumed_study_keeps_the_removed_volume(tmp_path):
-    """The removed volume is not in the recording: its sidecar gives it back to a reused session, for that spec only."""
+    """The removed volumes are not in the recording: the sidecar gives them back to a reused session, for that spec only."""
     from types import SimpleNamespace
 
     from forcectl.io.recording import SessionRecorder
@@ -158,7 +158,10 @@ def test_a_resumed_study_keeps_the_removed_volume(tmp_path):
         with SessionRecorder(recording, {"surgeon": surgeon, **(metadata or {})}) as rec:
             for row in ticks(seed, "with").to_dict("records"):
                 rec.write_tick(row)
-        return SimpleNamespace(removed_volume_mm3={"cortical_bone": 10.0 + seed, "trabecular_bone": 2.5})
+        return SimpleNamespace(
+            removed_volume_mm3={"cortical_bone": 10.0 + seed, "trabecular_bone": 2.5},
+            removed_near_mm3={"tegmen": 0.5 + seed},
+        )
 
     spec = SessionSpec("attending", True, 3, 1.2)
     first = run_session_spec(spec, out_dir=str(tmp_path), session_fn=fn)
@@ -166,6 +169,7 @@ def test_a_resumed_study_keeps_the_removed_volume(tmp_path):
     assert volume_sidecar(tmp_path / f"{spec.key}.mcap").is_file()
     again = run_session_spec(spec, out_dir=str(tmp_path), session_fn=fn, reuse=True)
     assert calls == [3] and again.removed_volume_mm3 == first.removed_volume_mm3
+    assert first.removed_near_mm3 == {"tegmen": 3.5} and again.removed_near_mm3 == first.removed_near_mm3
     # a sidecar of another spec (or a damaged one) gives nothing rather than a wrong volume
     side = volume_sidecar(tmp_path / f"{spec.key}.mcap")
     data = json.loads(side.read_text())

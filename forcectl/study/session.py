@@ -96,26 +96,34 @@ def volume_sidecar(recording: Path) -> Path:
     The removed volume is the world's truth, which the recording does not hold;
     the sidecar lets a resumed study (``reuse``) report it for the sessions it
     does not simulate again. It is written atomically after the recording and
-    holds ``{"study_spec": ..., "removed_volume_mm3": {structure: mm^3}}``.
+    holds ``{"study_spec": ..., "removed_volume_mm3": {structure: mm^3},
+    "removed_near_mm3": {critical structure: mm^3}}`` (the bone removed per
+    bone type, and within each critical structure's margin).
     """
     return recording.with_suffix(".volume.json")
 
 
-def _write_volume(path: Path, spec: SessionSpec, removed: dict[str, float]) -> None:
-    if removed:
-        text = json.dumps({"study_spec": spec.to_dict(), "removed_volume_mm3": removed}, sort_keys=True)
-        write_text_atomic(volume_sidecar(path), text + "\n")
+def _write_volume(path: Path, spec: SessionSpec, removed: dict[str, float], near: dict[str, float]) -> None:
+    if removed or near:
+        data = {"study_spec": spec.to_dict(), "removed_volume_mm3": removed, "removed_near_mm3": near}
+        write_text_atomic(volume_sidecar(path), json.dumps(data, sort_keys=True) + "\n")
 
 
-def _read_volume(path: Path, spec: SessionSpec) -> dict[str, float]:
-    """The sidecar's removed volume when it belongs to ``spec``; empty when absent, damaged or another spec's."""
+def _read_volume(path: Path, spec: SessionSpec) -> tuple[dict[str, float], dict[str, float]]:
+    """The sidecar's removed volumes (per bone type, near each critical structure) when it belongs to ``spec``.
+
+    Both are empty when the sidecar is absent, damaged or another spec's; the
+    near volumes are empty in a sidecar written before they were kept.
+    """
     try:
         data = json.loads(volume_sidecar(path).read_text())
         if data["study_spec"] != json.loads(json.dumps(spec.to_dict())):
-            return {}
-        return {str(k): float(v) for k, v in data["removed_volume_mm3"].items()}
+            return {}, {}
+        removed = {str(k): float(v) for k, v in data["removed_volume_mm3"].items()}
+        near = {str(k): float(v) for k, v in data.get("removed_near_mm3", {}).items()}
+        return removed, near
     except (OSError, ValueError, KeyError, TypeError, AttributeError):
-        return {}
+        return {}, {}
 
 
 def _default_session_fn() -> SessionFn:
@@ -256,9 +264,9 @@ def run_session_spec(
             near = {str(k): float(v) for k, v in dict(getattr(res, "removed_near_mm3", None) or {}).items()}
             rec = read_recording(path)
             if out_dir is not None:
-                _write_volume(path, spec, removed)
+                _write_volume(path, spec, removed, near)
         else:
-            removed = _read_volume(path, spec)
+            removed, near = _read_volume(path, spec)
         metrics = compute_metrics(rec, table, operating_column=operating_column, label=spec.key)
         ticks = rec.ticks
         injury = {}
