@@ -40,6 +40,7 @@ def scripted_session(*, anatomy, surgeon, assist, seed, duration, recording, for
             )
 
 
+@pytest.mark.serial  # its own 2-worker cluster
 def test_same_results_serial_and_on_two_workers(tmp_path):
     kw = dict(profiles=("novice", "erratic"), seeds=4, duration=1.0, session_fn=scripted_session, progress=False)
     serial = run_study(serial=True, out_dir=tmp_path / "serial", **kw)
@@ -108,6 +109,7 @@ def test_progress_bar_only_on_a_terminal():
     assert ProgressReport("sessions", 3, show=False).mode == "off"
 
 
+@pytest.mark.serial  # its own cluster
 def test_existing_cluster_by_address(tmp_path):
     from distributed import LocalCluster
 

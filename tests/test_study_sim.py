@@ -16,6 +16,9 @@ from forcectl.io.recording import read_recording
 from forcectl.metrics import derive_thresholds
 from forcectl.study import json_safe, run_study
 
+# the module fixture starts its own 2-worker Dask cluster: alone on the machine in a parallel run
+pytestmark = pytest.mark.serial
+
 DURATION = 1.0  # simulated seconds per session
 SEEDS = 2
 

@@ -15,6 +15,9 @@ from forcectl.hal.netft import NetFTSensor
 from forcectl.hal.netft_protocol import NetFTCalibration, pack_record, unpack_request
 from forcectl.hal.testing import NetFTEmulator
 
+# real sockets and stall timeouts of 50-100 ms on the wall clock: alone in a parallel run
+pytestmark = pytest.mark.serial
+
 W = np.array([1.5, -2.0, 3.25, 0.01, -0.02, 0.03])
 
 

@@ -9,6 +9,9 @@ import pytest
 from forcectl.cli import main
 from forcectl.hal.testing import NetFTEmulator
 
+# 500 Hz over loopback judged on the wall clock (lost 0, stalls 0): alone in a parallel run
+pytestmark = pytest.mark.serial
+
 W = np.array([1.0, 2.0, 3.0, 0.1, 0.2, 0.3])
 
 

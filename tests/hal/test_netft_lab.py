@@ -15,6 +15,7 @@ EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "lab-netft-emulated
 
 
 @pytest.mark.slow
+@pytest.mark.serial  # a wall-clock run over real sockets, judged by stalls == 0
 def test_the_whole_loop_runs_over_loopback_sockets(tmp_path):
     data = yaml.safe_load(EXAMPLE.read_text())
     data["recording"] = str(tmp_path / "netft.mcap")

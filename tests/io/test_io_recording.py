@@ -232,6 +232,7 @@ WRITER = textwrap.dedent(
 )
 
 
+@pytest.mark.serial  # SIGKILLs a writer process mid-run
 @pytest.mark.parametrize("writer_thread", [True, False])
 def test_sigkill_leaves_readable_file_losing_at_most_100ms(tmp_path, writer_thread):
     path = tmp_path / "killed.mcap"

@@ -109,6 +109,7 @@ def test_pacer_keeps_the_grid_and_skips_missed_deadlines():
 
 
 @pytest.mark.slow
+@pytest.mark.serial  # a wall-clock run with its physics process
 def test_wall_clock_run_with_simulated_backends_starts_engages_and_stops_on_sigint(tmp_path):
     """Clean start, engage by the simulated deadman, SIGINT -> stopped, drill off, readable recording."""
     data = cfg(recording=str(tmp_path / "lab.mcap"))
@@ -144,6 +145,7 @@ def test_wall_clock_run_with_simulated_backends_starts_engages_and_stops_on_sigi
 
 
 @pytest.mark.slow
+@pytest.mark.serial  # a wall-clock run with its physics process
 def test_key_mode_engages_on_enter_and_stops_on_q(tmp_path):
     """engage: key. Nothing moves before Enter; 'q' stops the run like Ctrl-C (robot stopped, recording closed)."""
     import queue as q_

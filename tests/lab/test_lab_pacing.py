@@ -63,6 +63,7 @@ def test_the_whole_period_spin_never_sleeps_and_keeps_the_grid():
     assert any(dt > 1e-3 for dt in slept)  # the sleep mode sleeps most of the period
 
 
+@pytest.mark.serial  # a spinning process per CPU
 def test_keep_awake_runs_one_lowest_class_process_per_cpu_and_stops():
     guard = KeepAwake({0})
     try:
@@ -76,6 +77,7 @@ def test_keep_awake_runs_one_lowest_class_process_per_cpu_and_stops():
     guard.stop()  # idempotent
 
 
+@pytest.mark.serial  # kills its parent, waits on the wall clock for the orphans
 def test_keep_awake_processes_end_when_their_parent_is_killed():
     code = (
         "import sys, time\n"
@@ -139,6 +141,7 @@ def _run(tmp_path, name, on_tick=None, box=None, **control):
 
 
 @pytest.mark.slow
+@pytest.mark.serial  # wall-clock runs; spin and guard keep CPUs busy
 @pytest.mark.parametrize(("pacing", "priority"), [("spin", "none"), ("guard", "none")])
 def test_each_pacing_mode_starts_engages_stops_and_records(tmp_path, pacing, priority):
     """Clean start, engaged by the simulated deadman, stopped at the duration, a readable recording (no timing)."""
@@ -162,6 +165,7 @@ def test_each_pacing_mode_starts_engages_stops_and_records(tmp_path, pacing, pri
 
 
 @pytest.mark.slow
+@pytest.mark.serial  # a 20 ms watchdog on the wall clock
 def test_a_late_loop_is_stopped_by_the_robot_side_watchdog_and_latched_as_the_stale_data_fault(tmp_path):
     """The loop sleeps 60 ms inside a run while engaged: the sensors stay fresh, so only the robot side sees it."""
     seen = {"n": 0, "stalled": 0}

@@ -3,6 +3,7 @@
 import textwrap
 
 import numpy as np
+import pytest
 from sigkill_helpers import run_and_sigkill
 
 from forcectl.io import read_recording
@@ -36,6 +37,7 @@ CHILD = textwrap.dedent(
 )
 
 
+@pytest.mark.serial  # SIGKILLs a running session process
 def test_sigkill_mid_run_keeps_the_fault_and_loses_at_most_100_ms(tmp_path):
     path = tmp_path / "killed.mcap"
     last_t = run_and_sigkill(CHILD, path, tmp_path / "progress.txt")

@@ -32,6 +32,9 @@ from forcectl.view.app import SessionView  # noqa: E402
 from forcectl.view.records import Timeline  # noqa: E402
 from forcectl.view.replay import Replay  # noqa: E402
 
+# Chromium renders with software WebGL and the test waits fixed times for it: alone in a parallel run
+pytestmark = pytest.mark.serial
+
 FLAGS = [
     "--headless",
     "--no-sandbox",

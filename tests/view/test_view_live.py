@@ -47,6 +47,7 @@ def test_simulate_view_port_in_use_fails_before_work(tmp_path, capsys):
 
 
 @pytest.mark.slow
+@pytest.mark.serial  # a wall-clock lab run judged by how many ticks reached the view
 def test_run_view_feeds_the_view_and_records_the_scene(tmp_path, monkeypatch):
     """``forcectl run --view`` on the simulated lab: the view gets the robot model and the registration,
     every tick is offered to it, and the recording carries the tool and the drilled bone like simulate's."""
