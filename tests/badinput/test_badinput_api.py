@@ -14,7 +14,12 @@ from forcectl.gains import GainSchedule
 NOT_NUMBERS = ["abc", "0.5", b"1", None, True, [0.5, 0.6], np.zeros(3), object()]
 
 
-@pytest.mark.parametrize("bad", NOT_NUMBERS, ids=repr)
+def _id(value: object) -> str:
+    """The test id: the repr, but without the address of a bare object (every xdist worker must collect the same ids)."""
+    return "object()" if type(value) is object else repr(value)
+
+
+@pytest.mark.parametrize("bad", NOT_NUMBERS, ids=_id)
 def test_gain_schedule_update(bad):
     for position, (error, name) in enumerate(((InputError, "force_norm"), (ConfigError, "U"), (InputError, "t"))):
         args: list[object] = [0.5, 0.8, 0.0]
@@ -30,7 +35,7 @@ def test_gain_schedule_params():
     assert GainSchedule(GainParams()).update(np.float64(0.1), 0.8, 0) == pytest.approx(1.7)  # numpy scalars pass
 
 
-@pytest.mark.parametrize("bad", NOT_NUMBERS, ids=repr)
+@pytest.mark.parametrize("bad", NOT_NUMBERS, ids=_id)
 def test_classifier_force(bad):
     with pytest.raises(InputError, match="force_norm"):
         StructureClassifier().classify(np.zeros(5), bad)  # type: ignore[arg-type]
