@@ -1,6 +1,6 @@
 """The recorder's CPU per tick, this tree against another revision of forcectl, alternated in one run.
 
-Run: ``python benchmarks/recording_before_after.py [--before REV] [--rounds 3] [--seconds 10]``
+Run: ``python benchmarks/recording_before_after.py [--before REV] [--rounds 3] [--seconds 10] [--setups ...]``
 
 ``REV`` is a git revision of this repository (default ``5e5d02e``, the end of the
 fourth session) extracted with ``git archive`` into a temporary folder, or the path
@@ -105,8 +105,9 @@ def scene(path, rng):
 import forcectl
 print("forcectl from", forcectl.__file__, file=sys.stderr)
 res = {}
-for name, make in (("binary", binary), ("foxglove", foxglove), ("foxglove + scene", scene)):
-    res[name] = measure(name, make)
+SETUPS = {"binary": binary, "foxglove": foxglove, "scene": scene}
+for key in sys.argv[3].split(","):
+    res["foxglove + scene" if key == "scene" else key] = measure(key, SETUPS[key])
 print(json.dumps(res))
 """
 
@@ -122,10 +123,10 @@ def _tree(spec: str, repo: Path, tmp: Path) -> Path:
     return out
 
 
-def _child(tree: Path, seconds: float) -> dict[str, dict[str, float]]:
+def _child(tree: Path, seconds: float, setups: str) -> dict[str, dict[str, float]]:
     env = dict(os.environ, PYTHONPATH=str(tree))
     out = subprocess.run(  # run in the tree: a "-c" child has its working folder first on the path
-        [sys.executable, "-c", _CHILD, str(seconds), str(Path(__file__).resolve().parent)],
+        [sys.executable, "-c", _CHILD, str(seconds), str(Path(__file__).resolve().parent), setups],
         env=env,
         cwd=tree,
         check=True,
@@ -141,6 +142,11 @@ def main() -> None:
     ap.add_argument("--before", default="5e5d02e", help="git revision or checkout path of the 'before' tree")
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--seconds", type=float, default=10.0, help="recorded seconds per set-up [s]")
+    ap.add_argument(
+        "--setups",
+        default="binary,foxglove,scene",
+        help="comma-separated set-ups: binary, foxglove, scene (the scene's needs the kernels compiled in both trees)",
+    )
     args = ap.parse_args()
     here = Path(__file__).resolve().parents[1]
     with tempfile.TemporaryDirectory() as tmp:
@@ -148,7 +154,7 @@ def main() -> None:
         runs: dict[str, list[dict[str, dict[str, float]]]] = {k: [] for k in trees}
         for r in range(args.rounds):
             for label in ("before", "after") if r % 2 == 0 else ("after", "before"):
-                runs[label].append(_child(trees[label], args.seconds))
+                runs[label].append(_child(trees[label], args.seconds, args.setups))
                 print(f"round {r + 1} {label}: {runs[label][-1]}", file=sys.stderr)
     print(f"load average: {os.getloadavg()[0]:.2f}, {args.rounds} rounds, {args.seconds:g} s at 500 Hz each")
     print("| set-up | before: calling thread / all threads [us/tick] | after | after / before (all threads) |")

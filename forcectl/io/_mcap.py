@@ -6,9 +6,12 @@ the whole per-tick budget of a recording; see docs/benchmarks.md). This writer t
 messages as blocks of already serialised MCAP message records (the tick codec
 builds a whole chunk of tick records in a few numpy operations) and does the
 bookkeeping once per block: message indexes from offset arrays, statistics
-from counts. Compressing a chunk, its CRC, the file write and the flush run on
-a writer thread (all of them C calls that release the GIL), so the thread that
-records never waits for zstd; one chunk is in flight at most. The chunk and
+from counts. Compressing a chunk and writing it (with its message indexes, in one
+system call on the file descriptor) run on a writer thread (C calls that release
+the GIL), so the thread that records never waits for zstd; one chunk is in flight
+at most. Each call that releases the GIL costs the writer's thread a hand-over of
+the GIL back from a busy recording thread, so the writer makes two (the CRC is
+computed on the caller's thread). The chunk and
 message index records are packed here; everything else (header, schemas,
 channels, metadata, chunk indexes, statistics, summary, footer) is written with
 the ``mcap`` package's own record classes, so the file is standard MCAP (spec:
@@ -85,10 +88,11 @@ class MessageBlock:
 class _ChunkJob:
     """One chunk laid out on the caller's thread, to be compressed and written on the writer's."""
 
-    __slots__ = ("indexes", "raw", "t_hi", "t_lo")
+    __slots__ = ("crc", "indexes", "raw", "t_hi", "t_lo")
 
     def __init__(self, raw: bytes, t_lo: int, t_hi: int, indexes: list[tuple[int, bytes]]):
         self.raw = raw
+        self.crc = zlib.crc32(raw)  # on the caller's thread: one GIL hand-over less on the writer's
         self.t_lo = t_lo
         self.t_hi = t_hi
         self.indexes = indexes
@@ -141,6 +145,7 @@ class McapFileWriter:
         self._done = threading.Lock()  # held from a chunk's hand-over until it is flushed
         self._error: OSError | None = None
         self._builder = RecordBuilder()
+        self._fd = _descriptor(stream)
         self._compress = _compressor(compression, zstd_level)
         self.compression = compression
         self._schemas: dict[int, Schema] = {}
@@ -157,6 +162,7 @@ class McapFileWriter:
         self.wait()  # never interleave with a chunk in flight
         data = self._builder.end()
         self._stream.write(data)
+        self._stream.flush()  # nothing stays in the stream's buffer: chunks go to the descriptor directly
         self._offset += len(data)
 
     def start(self, profile: str, library: str) -> None:
@@ -199,9 +205,9 @@ class McapFileWriter:
     def write_chunk(self, blocks: list[MessageBlock], *, wait: bool = False) -> None:
         """Write one chunk with the given message blocks (in order) and its message indexes, then flush.
 
-        The records, their message indexes and the chunk's times are laid out on the
-        calling thread; compression, CRC, the file write and the flush (C calls that
-        release the GIL) run on the writer's thread. One chunk is in flight at most:
+        The records, their message indexes, the chunk's times and its CRC are laid out on the
+        calling thread; compression and the file write (C calls that release the GIL) run on
+        the writer's thread. One chunk is in flight at most:
         the next call (and every other write) waits for it first.
 
         Args:
@@ -287,6 +293,7 @@ class McapFileWriter:
                 self._done.release()
 
     def _write_job(self, job: _ChunkJob) -> None:
+        """Compress the chunk and write it with its message indexes in one system call (two GIL hand-overs)."""
         raw = job.raw
         packed = self._compress(raw)
         comp = self.compression.encode()
@@ -294,12 +301,10 @@ class McapFileWriter:
         # chunk record: opcode, length, start/end time, uncompressed size and CRC, compression, records
         body_len = 8 + 8 + 8 + 4 + 4 + len(comp) + 8 + len(packed)
         head = (
-            _CHUNK_HEAD.pack(Opcode.CHUNK, body_len, job.t_lo, job.t_hi, len(raw), zlib.crc32(raw), len(comp))
+            _CHUNK_HEAD.pack(Opcode.CHUNK, body_len, job.t_lo, job.t_hi, len(raw), job.crc, len(comp))
             + comp
             + struct.pack("<Q", len(packed))
         )
-        self._stream.write(head)
-        self._stream.write(packed)
         chunk_length = len(head) + len(packed)
         pos = chunk_start + chunk_length
         offsets: dict[int, int] = {}
@@ -307,9 +312,8 @@ class McapFileWriter:
             offsets[cid] = pos
             pos += len(part)
         index_bytes = b"".join(part for _, part in job.indexes)
-        self._stream.write(index_bytes)
+        self._write_out(b"".join((head, packed, index_bytes)))
         self._offset = pos
-        self._stream.flush()
         if self._fsync:
             os.fsync(self._stream.fileno())
         self._chunk_indexes.append(
@@ -325,6 +329,17 @@ class McapFileWriter:
                 uncompressed_size=len(raw),
             )
         )
+
+    def _write_out(self, data: bytes) -> None:
+        """``data`` to the operating system: the file descriptor's ``write`` (else the stream's, flushed)."""
+        fd = self._fd
+        if fd is None:
+            self._stream.write(data)
+            self._stream.flush()
+            return
+        view = memoryview(data)
+        while view:
+            view = view[os.write(fd, view) :]
 
     def _stop(self) -> None:
         """Wait for the chunk in flight, then end the writer's thread (its error, if any, is raised after)."""
@@ -429,6 +444,14 @@ def _message_index(channel_id: int, blocks: list[MessageBlock], start_of: dict[i
             entries = entries[np.argsort(times, kind="stable")]
     body = entries.tobytes()
     return struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 2 + 4 + len(body), channel_id, len(body)) + body
+
+
+def _descriptor(stream: BinaryIO) -> int | None:
+    """The file descriptor under ``stream`` (None for an in-memory or wrapped stream)."""
+    try:
+        return stream.fileno()
+    except (AttributeError, OSError, ValueError):  # io.UnsupportedOperation is an OSError and a ValueError
+        return None
 
 
 def _compressor(compression: str, zstd_level: int) -> Callable[[bytes], bytes]:

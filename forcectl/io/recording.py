@@ -165,7 +165,7 @@ class SessionRecorder:
         self._encoder: TickEncoder | None = None
         self._keys: tuple[str, ...] = ()
         self._cols: tuple[str, ...] = ()
-        self._n_cols = 0
+        self._n_cols = -1  # the row length write_flat takes: -1 before the first tick and after close()
         self._t_index = 0
         self._types: tuple[str, ...] = ()
         self._rows: list[list[Any]] = []
@@ -296,7 +296,7 @@ class SessionRecorder:
             RecordingError: No tick was written yet, the row length is not
                 ``len(columns)``, or ``t`` is missing, not finite or decreasing.
         """
-        if self._closed or not self._cols or len(row) != self._n_cols:
+        if len(row) != self._n_cols:  # also closed, or no columns yet (-1)
             self._flat_error(row)
         t = row[self._t_index]
         if type(t) is not float:
@@ -504,6 +504,7 @@ class SessionRecorder:
                     self._writer.write_chunk(self._bone_updates(last))
         finally:
             self._closed = True
+            self._n_cols = -1
             try:
                 self._writer.finish()
                 self._file.flush()

@@ -37,7 +37,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ._mcap import MESSAGE_HEADER, MessageBlock
+from ._mcap import MessageBlock
+from .toolwire import ToolWire
 
 TF_TOPIC = "/forcectl/tf"
 ANATOMY_TOPIC = "/forcectl/scene/anatomy"
@@ -225,59 +226,56 @@ class SceneWriter:
         self._build_templates()
 
     def _build_templates(self) -> None:
-        """The tool messages, built once; each emission rewrites only the numbers and the label."""
-        ft_mod, su_mod, _ = self._pb
-        self._tf = ft_mod.FrameTransform(parent_frame_id="patient", child_frame_id="tool_tip")
-        self._tf.rotation.w = 1.0
-        self._tf_stamp, self._tf_trans, self._tf_rot = self._tf.timestamp, self._tf.translation, self._tf.rotation
-        su = self._su = su_mod.SceneUpdate()
-        ent = self._ent = su.entities.add(frame_id="tool_tip", id="tool", frame_locked=True)
-        sph = ent.spheres.add()
+        """The tool messages' fixed parts, serialised once (:class:`~forcectl.io.toolwire.ToolWire`)."""
+        from foxglove_schemas_protobuf import ArrowPrimitive_pb2, SceneEntity_pb2, TextPrimitive_pb2
+
+        entity = SceneEntity_pb2.SceneEntity
+        fixed = entity(frame_id="tool_tip", id="tool", frame_locked=True).SerializeToString()
+        shapes = entity()
+        sph = shapes.spheres.add()
         sph.pose.orientation.w = 1.0
         d = 2 * self.burr_radius_m
         sph.size.x = sph.size.y = sph.size.z = d
         sph.color.r, sph.color.g, sph.color.b, sph.color.a = (0.75, 0.75, 0.8, 1.0)
-        shaft = ent.cylinders.add()  # along the tool's +z, from the burr's centre towards the handle
+        shaft = shapes.cylinders.add()  # along the tool's +z, from the burr's centre towards the handle
         shaft.pose.position.z = self.shaft_length_m / 2
         shaft.pose.orientation.w = 1.0
         shaft.size.x = shaft.size.y = self.shaft_diameter_m
         shaft.size.z = self.shaft_length_m
         shaft.bottom_scale = shaft.top_scale = 1.0
         shaft.color.r, shaft.color.g, shaft.color.b, shaft.color.a = (0.55, 0.55, 0.6, 1.0)
-        self._arrows = {}
+        arrow = ArrowPrimitive_pb2.ArrowPrimitive
+        arrows = []
         for name, _ in self._force_cols:
-            arrow = ent.arrows.add()
-            arrow.shaft_diameter = 0.15 * d
-            arrow.head_diameter = 0.4 * d
-            arrow.color.r, arrow.color.g, arrow.color.b, arrow.color.a = _ARROW_RGBA[name]
-            self._arrows[name] = arrow
-        self._ent_stamp = ent.timestamp
-        # each arrow with its orientation sub-message and its force columns, looked up once
-        self._arrow_parts = [
-            (self._arrows[name], self._arrows[name].pose.orientation, cols) for name, cols in self._force_cols
-        ]
-        self._text = None
+            rest = arrow(head_diameter=0.4 * d)
+            rest.color.r, rest.color.g, rest.color.b, rest.color.a = _ARROW_RGBA[name]
+            arrows.append((arrow(shaft_diameter=0.15 * d).SerializeToString(), rest.SerializeToString()))
+        style = None
         if self._label_cols:
-            self._text = ent.texts.add(billboard=True, font_size=14, scale_invariant=True)
-            self._text.pose.position.z = 3 * d
-            self._text.pose.orientation.w = 1.0
-            self._text.color.r = self._text.color.g = self._text.color.b = self._text.color.a = 1.0
+            text = TextPrimitive_pb2.TextPrimitive(billboard=True, font_size=14, scale_invariant=True)
+            text.pose.position.z = 3 * d
+            text.pose.orientation.w = 1.0
+            text.color.r = text.color.g = text.color.b = text.color.a = 1.0
+            style = text.SerializeToString()
+        self._wire = ToolWire(fixed, shapes.SerializeToString(), arrows, style, self.arrow_m_per_N)
 
     def tool_blocks(
         self, rows: Sequence[Sequence[Any]], t_index: int, channels: Mapping[str, int], seq: int
     ) -> list[MessageBlock]:
-        """Tool and tip-transform messages for the ticks in ``rows`` due at ``scene_rate_hz``."""
+        """Tool and tip-transform messages for the ticks in ``rows`` due at ``scene_rate_hz``.
+
+        The due ticks are picked here (with their label text and, with a robot model, the tool
+        frame); their messages are written by one kernel call (:class:`~forcectl.io.toolwire.ToolWire`).
+        """
         if self._tip_cols is None:
             return []
         ix, iy, iz = self._tip_cols
-        tf, stamp, trans, rot = self._tf, self._tf_stamp, self._tf_trans, self._tf_rot
         isfinite = math.isfinite
         next_t, period = self._next_t, self.period_s
         fixed_axes = self.tool_rotation is None or not self._q_cols
-        tf_cid, tool_cid = channels[TF_TOPIC], channels[TOOL_TOPIC]
-        pack = MESSAGE_HEADER.pack
-        tf_recs: list[bytes] = []
-        tool_recs: list[bytes] = []
+        force_cols = [c for _, cols in self._force_cols for c in cols]
+        values: list[float] = []
+        texts: list[bytes] = []
         times: list[int] = []
         for row in rows:
             t = row[t_index]
@@ -287,26 +285,22 @@ class SceneWriter:
             if not (isfinite(x) and isfinite(y) and isfinite(z)):
                 continue
             next_t = t + period
-            ns = int(t * 1e9) if t > 0 else 0
+            times.append(int(t * 1e9) if t > 0 else 0)
             R_bt = _EYE3 if fixed_axes else self._tool_axes(row)
             if R_bt is _EYE3:  # no robot model: the tool frame has the base's axes, the same every time
-                quat, R_tb = self._q_base, _EYE3_LIST
+                values += (x, y, z, *self._q_base, *_EYE3_FLAT)
             else:
-                quat, R_tb = _quat_from_matrix(self.R_patient_from_base @ R_bt), R_bt.T.tolist()
-            stamp.seconds, stamp.nanos = divmod(ns, 1_000_000_000)
-            trans.x, trans.y, trans.z = x, y, z
-            rot.x, rot.y, rot.z, rot.w = quat
-            data = tf.SerializeToString()
-            tf_recs.append(pack(5, 22 + len(data), tf_cid, seq, ns, ns) + data)
-            data = self._tool(ns, row, R_tb)
-            tool_recs.append(pack(5, 22 + len(data), tool_cid, seq + 1, ns, ns) + data)
-            seq += 2
-            times.append(ns)
+                values += (x, y, z, *_quat_from_matrix(self.R_patient_from_base @ R_bt), *R_bt.T.ravel().tolist())
+            values += [row[c] for c in force_cols]
+            if self._label_cols:
+                texts.append(self._label(row).encode())
         self._next_t = next_t
         if not times:
             return []
-        ns_arr = np.array(times, dtype=np.uint64)
-        return [_block(tf_cid, tf_recs, ns_arr), _block(tool_cid, tool_recs, ns_arr)]
+        wire = self._wire
+        table = np.array(values, dtype=np.float64).reshape(len(times), wire.width)
+        ns = np.array(times, dtype=np.uint64)
+        return wire.blocks(table, ns, texts, (channels[TF_TOPIC], channels[TOOL_TOPIC]), seq)
 
     def _tool_axes(self, row: Sequence[Any]) -> NDArray[np.float64]:
         """R_base_from_tool of a row (identity without a robot model or joint columns)."""
@@ -317,40 +311,17 @@ class SceneWriter:
             return _EYE3
         return np.asarray(self.tool_rotation(np.array(values, dtype=np.float64)), dtype=np.float64).reshape(3, 3)
 
-    def _tool(self, ns: int, row: Sequence[Any], R: list[list[float]]) -> bytes:
-        """The tool SceneUpdate; ``R`` rotates the base-axes forces into the tool frame (R_tool_from_base)."""
-        self._ent_stamp.seconds, self._ent_stamp.nanos = divmod(ns, 1_000_000_000)
-        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
-        scale = self.arrow_m_per_N
-        for arrow, o, (i, j, k) in self._arrow_parts:
-            v0, v1, v2 = row[i], row[j], row[k]
-            p0 = r00 * v0 + r01 * v1 + r02 * v2
-            p1 = r10 * v0 + r11 * v1 + r12 * v2
-            p2 = r20 * v0 + r21 * v1 + r22 * v2
-            n = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
-            length = n * scale if math.isfinite(n) else 0.0
-            o.x, o.y, o.z, o.w = quaternion_from_x((p0, p1, p2)) if length > 0 else (0.0, 0.0, 0.0, 1.0)
-            arrow.shaft_length = 0.7 * length
-            arrow.head_length = 0.3 * length
-        if self._text is not None:
-            parts = []
-            for key, c in self._label_cols:
-                v = row[c]
-                parts.append(f"{key} {v:.2f}" if isinstance(v, float) else f"{key} {v or '-'}")
-            self._text.text = "  ".join(parts)
-        return self._su.SerializeToString()
-
-
-def _block(channel_id: int, records: list[bytes], times_ns: NDArray[np.uint64]) -> MessageBlock:
-    """A :class:`MessageBlock` of serialised message records (one per time)."""
-    offsets = np.zeros(len(records), dtype=np.uint64)
-    if len(records) > 1:
-        np.cumsum([len(r) for r in records[:-1]], out=offsets[1:])
-    return MessageBlock(channel_id, b"".join(records), times_ns, offsets)
+    def _label(self, row: Sequence[Any]) -> str:
+        """The tool's label: sigma, the regime and the operating structure of a row."""
+        parts = []
+        for key, c in self._label_cols:
+            v = row[c]
+            parts.append(f"{key} {v:.2f}" if isinstance(v, float) else f"{key} {v or '-'}")
+        return "  ".join(parts)
 
 
 _EYE3 = np.eye(3)
-_EYE3_LIST = _EYE3.tolist()
+_EYE3_FLAT = tuple(_EYE3.ravel().tolist())
 #: A ``foxglove.Point3`` as a length-delimited repeated field: tag, length 27, then x, y, z (fields 1-3, doubles).
 _POINT_WIRE = np.dtype(
     [("tag", "u1"), ("len", "u1"), ("tx", "u1"), ("x", "<f8"), ("ty", "u1"), ("y", "<f8"), ("tz", "u1"), ("z", "<f8")]
