@@ -1,7 +1,7 @@
 """How the suite shares the machine's cores: pytest-xdist workers, and the tests marked ``serial`` alone first.
 
-The suite runs on ``-n auto`` workers (``pyproject.toml``). Work goes out one
-test module at a time, so a module's module-scoped fixtures are built once. A
+The suite's command (the README's, ``.ci/run``) runs it on ``-n auto``
+workers: one per core. Work goes out one test module at a time, so a module's module-scoped fixtures are built once. A
 test marked ``@pytest.mark.serial`` is one whose result depends on having the
 machine to itself: it waits on the wall clock (pacing, deadlines, watchdogs,
 timeouts), kills processes, starts its own Dask workers or drives a browser.
@@ -54,6 +54,7 @@ class SerialFirstScheduling(LoadGroupScheduling):
 
     def __init__(self, config: pytest.Config, log: Any = None) -> None:
         super().__init__(config, log)
+        config.option.loadscopereorder = False  # the workers ordered the modules (mark_serial_group): keep it
         self._serial_node: Any = None  # the worker running the serial group
 
     def _split_scope(self, nodeid: str) -> str:

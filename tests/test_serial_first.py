@@ -42,6 +42,7 @@ def _project(root: Path) -> None:
     )
     for k in range(4):
         (root / f"test_m{k}.py").write_text("def test_a():\n    pass\n\ndef test_b():\n    pass\n")
+    (root / "test_z_long.py").write_text("import pytest\n\n@pytest.mark.slow\ndef test_long():\n    pass\n")
 
 
 def test_serial_tests_run_first_alone_then_modules_spread_over_the_workers(tmp_path):
@@ -58,7 +59,7 @@ def test_serial_tests_run_first_alone_then_modules_spread_over_the_workers(tmp_p
     )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     runs = [json.loads(line) for line in log.read_text().splitlines()]
-    assert len(runs) == 12
+    assert len(runs) == 13
     serial = [r for r in runs if r[0].split("::")[1].startswith("test_s")]
     others = [r for r in runs if r not in serial]
     assert len(serial) == 3 and len({r[1] for r in serial}) == 1  # one worker ran them, one after the other
@@ -66,5 +67,7 @@ def test_serial_tests_run_first_alone_then_modules_spread_over_the_workers(tmp_p
     assert min(r[2] for r in serial) < min(r[2] for r in others)  # first
     assert all(r[2] >= serial_end for r in others), "a test ran while the serial tests were running"
     assert len({r[1] for r in others}) == 2  # then both workers
+    after = sorted((r for r in others if r[1] == serial[0][1]), key=lambda r: r[2])
+    assert after[0][0] == "test_z_long.py::test_long"  # the module with a slow test first, though collected last
     for k in range(4):  # a module's tests stay on one worker: its module fixtures are built once
         assert len({r[1] for r in others if r[0].startswith(f"test_m{k}.py")}) == 1
