@@ -4,7 +4,7 @@ The ``mcap`` package's ``Writer.add_message`` is costly per message in Python
 (a record object, a buffer write and index bookkeeping per message: more than
 the whole per-tick budget of a recording; see docs/benchmarks.md). This writer takes a chunk's
 messages as blocks of already serialised MCAP message records (the tick codec
-builds a whole chunk of tick records in a few numpy operations) and does the
+builds a whole chunk of tick records in one compiled kernel call) and does the
 bookkeeping once per block: message indexes from offset arrays, statistics
 from counts. Compressing a chunk and writing it (with its message indexes, in one
 system call on the file descriptor) run on a writer thread (C calls that release

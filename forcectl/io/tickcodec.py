@@ -13,8 +13,8 @@ Encoding cost. Every numeric field of the message has a fixed size (its 2-byte
 tag and 8 bytes, 1 byte for a bool) and is written even when zero, so the
 numeric part of a message has the same byte layout for every tick: one
 ``struct`` call per tick packs it, and the records of a whole chunk (MCAP
-message headers included) are assembled from those bytes by a few numpy
-operations on the block. Only the string fields are appended per run of ticks
+message headers included) are assembled from those bytes by one compiled kernel
+call (:func:`_records`). Only the string fields are appended per run of ticks
 with the same strings, from a cache (they rarely change from one tick to the
 next). Protobuf allows default values written explicitly, so any protobuf
 reader decodes these messages; :func:`decode_ticks` takes the same fast path
@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from .._jit import njit
 from ..errors import RecordingError
 from ._mcap import MESSAGE_HEADER_DTYPE, MessageBlock
 
@@ -142,11 +143,10 @@ class TickEncoder:
 
     Each row is packed by one ``struct`` call in column order (a zero tag slot
     before every numeric value, one placeholder byte per string column); the
-    chunk's records are then assembled with a few numpy operations on the whole
-    block: the runs of numeric columns between string columns copied into the
-    message bodies, the tags OR-ed in, the MCAP message headers (length,
-    sequence, log and publish time) written as columns, and the string fields
-    appended per run of ticks with the same strings.
+    chunk's records are then assembled by one kernel call: the runs of numeric
+    columns between string columns copied into the message bodies, the tags
+    OR-ed in, the MCAP message headers (length, sequence, log and publish time)
+    written; the string fields are appended per run of ticks with the same strings.
 
     Args:
         columns: Flattened column names (fixed by the first tick).
@@ -172,8 +172,8 @@ class TickEncoder:
                 else:
                     runs.append((pos, pos + size))
             pos += size
-        self._runs = runs
-        self._tags = np.frombuffer(lay.template, dtype=np.uint8)
+        self._run_table = np.array(runs, dtype=np.int64).reshape(-1, 2)
+        self._tags = np.frombuffer(lay.template, dtype=np.uint8).copy()
         head = np.zeros(1, dtype=MESSAGE_HEADER_DTYPE)
         head["op"], head["channel"] = 5, channel_id
         self._head = np.frombuffer(head.tobytes(), dtype=np.uint8)
@@ -213,22 +213,9 @@ class TickEncoder:
         except TypeError as exc:  # a row of the wrong length
             raise RecordingError("<tick>", f"cannot encode a tick row ({exc})") from None
 
-    def _fill(self, out: np.ndarray, packed: np.ndarray, ns: np.ndarray, sequence0: int, record_len: int) -> None:
-        """The header and fixed part of every record (``out``: (n, >= header + fixed) bytes)."""
-        n = len(out)
-        out[:, :_HEAD] = self._head
-        F = self._layout.size
-        body = out[:, _HEAD : _HEAD + F]
-        dst = 0
-        for a, b in self._runs:
-            body[:, dst : dst + b - a] = packed[:, a:b]
-            dst += b - a
-        np.bitwise_or(body, self._tags, out=body)
-        hv = _header_view(out)
-        hv["length"] = record_len - 9
-        hv["sequence"] = (np.arange(sequence0, sequence0 + n) & 0xFFFFFFFF).astype(np.uint32)
-        hv["log_time"] = ns
-        hv["publish_time"] = ns
+    def _fill(self, out: np.ndarray, packed: np.ndarray, t: np.ndarray, ns: np.ndarray, sequence0: int) -> None:
+        """The header and fixed part of every record (``out``: (n, >= header + fixed) bytes), one kernel call."""
+        _records(packed, self._run_table, self._tags, t, self._head, sequence0, out, ns)
 
     def encode(self, rows: list[list[Any]], sequence0: int) -> MessageBlock:
         """The message records of ``rows`` (sequence numbers from ``sequence0``).
@@ -241,7 +228,7 @@ class TickEncoder:
         P = self._pack.size
         packed = np.frombuffer(raw, dtype=np.uint8).reshape(n, P)
         t = np.ndarray((n,), dtype=self._t_dtype, buffer=raw, offset=self._t_offset, strides=(P,))
-        ns = (np.maximum(t, 0.0) * 1e9).astype(np.uint64)
+        ns = np.empty(n, dtype=np.uint64)
         C = _HEAD + self._layout.size
         pick = self._pick_str
         keys = list(map(pick, rows)) if pick is not None else None
@@ -249,13 +236,15 @@ class TickEncoder:
             tail = self._tail(keys[0]) if keys is not None else b""
             R = C + len(tail)
             out = np.empty((n, R), dtype=np.uint8)
-            self._fill(out, packed, ns, sequence0, R)
             if tail:
                 out[:, C:] = np.frombuffer(tail, dtype=np.uint8)
+            self._fill(out, packed, t, ns, sequence0)
             return MessageBlock(self.channel_id, out.tobytes(), ns, np.arange(n, dtype=np.uint64) * np.uint64(R))
-        return self._with_strings(keys, packed, ns, sequence0)
+        return self._with_strings(keys, packed, t, ns, sequence0)
 
-    def _with_strings(self, keys: list[Any], packed: np.ndarray, ns: np.ndarray, sequence0: int) -> MessageBlock:
+    def _with_strings(
+        self, keys: list[Any], packed: np.ndarray, t: np.ndarray, ns: np.ndarray, sequence0: int
+    ) -> MessageBlock:
         """Records whose string fields change within the chunk: each run of equal strings in one copy."""
         n, C = len(keys), _HEAD + self._layout.size
         starts = [0]
@@ -271,9 +260,9 @@ class TickEncoder:
         for a, b, tail in zip(starts, starts[1:], tails, strict=False):
             R = C + len(tail)
             seg = out[int(offsets[a]) : int(offsets[a]) + (b - a) * R].reshape(b - a, R)
-            self._fill(seg, packed[a:b], ns[a:b], sequence0 + a, R)
             if tail:
                 seg[:, C:] = np.frombuffer(tail, dtype=np.uint8)
+            self._fill(seg, packed[a:b], t[a:b], ns[a:b], sequence0 + a)
         return MessageBlock(self.channel_id, out.tobytes(), ns, offsets)
 
     def _tail(self, key: Any) -> bytes:
@@ -287,9 +276,47 @@ class TickEncoder:
         return tail
 
 
-def _header_view(out: np.ndarray) -> np.ndarray:
-    """The MCAP message headers at the start of each row of ``out`` ((n, >= 31) bytes, rows contiguous)."""
-    return np.ndarray((len(out),), dtype=MESSAGE_HEADER_DTYPE, buffer=out, strides=(out.strides[0],))
+@njit
+def _records(packed: Any, runs: Any, tags: Any, t: Any, head: Any, sequence0: int, out: Any, ns: Any) -> None:
+    """Each record's MCAP header and fixed part from its packed row (the string tails are already in ``out``).
+
+    Args:
+        packed: (n, P) the rows as packed by the encoder's ``struct`` (zero tag slots, string placeholders).
+        runs: (k, 2) byte ranges of a packed row that are the message's fixed part, in order.
+        tags: The fixed part's template (the tags; values zero), OR-ed onto the copied bytes.
+        t: (n,) the ticks' times [s] (float64 or int64), as log and publish times [ns], 0 for t <= 0.
+        head: A message header with its opcode and channel set.
+        sequence0: Sequence number of the first record (mod 2**32).
+        out: (n, R) the records (written).
+        ns: (n,) their log times [ns] (written).
+    """
+    n = packed.shape[0]
+    R = out.shape[1]
+    H = len(head)
+    for k in range(n):
+        rec = out[k]
+        row = packed[k]
+        for i in range(H):
+            rec[i] = head[i]
+        dst = H
+        for r in range(runs.shape[0]):
+            for i in range(runs[r, 0], runs[r, 1]):
+                rec[dst] = row[i] | tags[dst - H]
+                dst += 1
+        v = float(t[k])
+        stamp = np.int64(v * 1e9) if v > 0.0 else np.int64(0)  # int64: numba mixes uint64 and int64 into floats
+        ns[k] = stamp
+        _put_uint(rec, 1, R - 9, 8)
+        _put_uint(rec, 11, (sequence0 + k) & 0xFFFFFFFF, 4)
+        _put_uint(rec, 15, stamp, 8)
+        _put_uint(rec, 23, stamp, 8)
+
+
+@njit
+def _put_uint(out: Any, pos: int, value: Any, n: int) -> None:
+    """``value`` as ``n`` little-endian bytes at ``pos``."""
+    for i in range(n):
+        out[pos + i] = (value >> (8 * i)) & 0xFF
 
 
 # ---------------------------------------------------------------------- decoding
