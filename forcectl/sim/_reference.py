@@ -125,7 +125,7 @@ def reference_session(
     anatomy = session_anatomy(anatomy, plan)  # the same cropped anatomy as run_session
     s = _reference_setup(anatomy, surgeon, plan, seed)
     robot, wrist, drill, hand, world = s.robot, s.wrist, s.drill, s.hand, s.world
-    controller, estimator, truth = s.controller, s.estimator, s.truth
+    controller, estimator = s.controller, s.estimator
     names = anatomy.structures.names
     C = controller.gain_params.contact_threshold
     recorder = SessionRecorder(recording, {"reference": True}) if recording else None
@@ -153,7 +153,7 @@ def reference_session(
             est = estimator.update(t, js.q, ws, ds)
             tick = controller.step(t, js.q, est.F_H, est.F_T, samples={wrist.name: ws, drill.name: ds})
             robot.command_velocity(tick.dq, t)
-            op_true = truth.operating(s.p_pat, tick.force_norm, s.contact)
+            op_true = s.operating_true(tick.force_norm)
             n_ticks += 1
             fault_since = _operator(controller, tick, t, fault_since, fault_reset_s)
             if recorder is None:

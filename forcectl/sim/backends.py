@@ -29,7 +29,9 @@ from ..twin.anatomy import Anatomy
 from ..twin.field_kernels import query_fields
 from .plan import DrillingPlan
 from .surgeons import SimulatedSurgeon, SurgeonProfile
-from .world import DrillingWorld, Material, default_materials
+from .world import Contact, DrillingWorld, Material, default_materials
+from .world_kernel import world_step
+from .world_state import CONTACT_OUT, STEP_OK
 
 if TYPE_CHECKING:
     from ..controller import TickResult
@@ -125,6 +127,33 @@ def _to_base(
             F_H_b[3 + i] = R_bp[i, 0] * h_pat[3] + R_bp[i, 1] * h_pat[4] + R_bp[i, 2] * h_pat[5]
 
 
+@njit
+def _world_step_base(
+    state: NDArray[np.uint8],
+    p_pat: NDArray[np.float64],
+    v_pat: NDArray[np.float64],
+    t: float,
+    dt: float,
+    drill_on: bool,
+    out: NDArray[np.float64],
+    R_bp: NDArray[np.float64],
+    aligned: bool,
+    h_pat: NDArray[np.float64],
+    F_T_b: NDArray[np.float64],
+    F_H_b: NDArray[np.float64],
+) -> tuple[int, float, float, float, float, int, int]:
+    """The world's physics step (:func:`~forcectl.sim.world_kernel.world_step`), then forces into base axes.
+
+    ``world_step`` on the world's state bytes (its result, ``out`` its array
+    output); when the step was taken, the tissue force ``out[:3]`` and the hand
+    wrench ``h_pat`` into ``F_T_b``, ``F_H_b`` (:func:`_to_base`).
+    """
+    res = world_step(state, p_pat, v_pat, t, dt, drill_on, out)
+    if res[0] == STEP_OK:
+        _to_base(R_bp, aligned, out, h_pat, F_T_b, F_H_b)
+    return res
+
+
 _DERIVED: dict[int, tuple[weakref.ref[Anatomy], dict[Any, Any]]] = {}
 _DERIVED_ANATOMIES = 4  # anatomies whose derived data are kept (the oldest go first)
 
@@ -209,7 +238,10 @@ class _TrueOperating:
         self._d = np.empty(len(table))
         self._g = np.empty(3)
 
-    def operating(self, p_patient: NDArray[np.float64], force_norm: float, contact: Any) -> str:
+    def operating(
+        self, p_patient: NDArray[np.float64], force_norm: float, structure_forces: NDArray[np.float64], depth: float
+    ) -> str:
+        """The true operating structure's name ("" for none) at the tip, from the world's step (shares [N], depth [m])."""
         d = self._d
         fs = self.fields.kernel_state
         x, y, z = float(p_patient[0]), float(p_patient[1]), float(p_patient[2])
@@ -217,8 +249,8 @@ class _TrueOperating:
         op = _true_operating(
             d,
             self.r,
-            contact.structure_forces,
-            float(contact.depth),
+            structure_forces,
+            depth,
             self.is_bone,
             self.half_voxel,
             float(force_norm),
@@ -319,8 +351,7 @@ class SimulatedSetup:
         self._kinematics(wmodel)
         self.drill_enabled = True  # the interlock: the loop switches it off in the fault state
         self.withdrawing = False  # the simulated surgeon pulls the tool back (recovery)
-        self.felt = 0.0
-        self.contact: Any = None
+        self.felt = 0.0  # F_n of the last world step [N]: what the surgeon feels
         self.next_sensor = 0.0  # the next sensor-truth time after the tare [s]
         self.timings = [0.0, 0.0, 0.0]  # wall seconds in physics_step: robot, surgeon, world
 
@@ -414,6 +445,15 @@ class SimulatedSetup:
         )
         self._W_true = np.empty(6)
         self._D_true = np.empty(6)
+        # the world's step: its state bytes, its array output and scalar result (a Contact only on request)
+        self._world_state = self.world.kernel_state
+        self._out = np.zeros(6 + len(self.world.table))
+        self._shares = self._out[CONTACT_OUT["structure_forces"]]
+        self._step: tuple[int, float, float, float, float, int, int] = (STEP_OK, 0.0, 0.0, 0.0, 0.0, 0, -1)
+        self._t_step: float | None = None
+        self._withdrawal = self.hand.withdrawal_wrench()
+        # injured voxels per structure: they change only on a step that reports new injury (read then, once)
+        self._injuries: list[int] | None = None
 
     # -- the drill switch (ControlLoop's DrillSwitch) ---------------------------------------------
     def set_enabled(self, on: bool) -> None:
@@ -466,22 +506,57 @@ class SimulatedSetup:
         p_pat = self.p_pat
         F_H_p = hand.hand_wrench(t, p_pat, self.v_pat, self.felt)
         if self.withdrawing:
-            F_H_p = hand.withdrawal_wrench()
+            F_H_p = self._withdrawal
         c2 = pc()
-        contact = self.world.step(t, dt, p_pat, self.v_pat, self.drill_enabled and hand.drill_on)
-        self.contact = contact
-        self.felt = contact.normal_force
-        _to_base(self.R_bp, self.aligned, contact.force, F_H_p, self.F_T_b, self.F_H_b)
+        on = self.drill_enabled and hand.drill_on
+        res = _world_step_base(
+            self._world_state,
+            p_pat,
+            self.v_pat,
+            t,
+            dt,
+            on,
+            self._out,
+            self.R_bp,
+            self.aligned,
+            F_H_p,
+            self.F_T_b,
+            self.F_H_b,
+        )
+        if res[0] != STEP_OK:  # refused, the state untouched: the world's validated step raises its error
+            self.world.step(t, dt, p_pat, self.v_pat, on)
+        self._step = res
+        self._t_step = t
+        if res[5]:  # new injured voxels: the counts are read again when a row asks for them
+            self._injuries = None
+        self.felt = res[1]
         tm = self.timings
         tm[0] += c1 - c0
         tm[1] += c2 - c1
         tm[2] += pc() - c2
 
+    @property
+    def contact(self) -> Contact | None:
+        """The :class:`~forcectl.sim.world.Contact` of the last physics step (built on request), None before the first."""
+        if self._t_step is None:
+            return None
+        _status, Fn, depth, rate, removed, new_inj, material = self._step
+        out = self._out
+        name = self.world.table.names[material] if material >= 0 else None
+        f, n = out[CONTACT_OUT["force"]].copy(), out[CONTACT_OUT["normal"]].copy()
+        return Contact(self._t_step, f, Fn, depth, rate, n, name, self._shares.copy(), removed, new_inj)
+
+    def operating_true(self, force_norm: float) -> str:
+        """The true operating structure at the tip after the last physics step ("" for none; ``operating_true``)."""
+        return self.truth.operating(self.p_pat, force_norm, self._shares, self._step[2])
+
     # -- TickExtras ------------------------------------------------------------------------------------
     def values(self, tick: TickResult) -> list[Any]:
         """The ground-truth columns of this tick (:attr:`columns` order)."""
-        row: list[Any] = self.world.injury_counts.tolist()
-        row.append(self.truth.operating(self.p_pat, tick.force_norm, self.contact))
+        if self._injuries is None:
+            self._injuries = self.world.injury_counts.tolist()
+        row: list[Any] = list(self._injuries)
+        row.append(self.operating_true(tick.force_norm))
         row.extend(self.F_T_b.tolist())
         row.append(self.hand.region)
         return row

@@ -10,6 +10,7 @@ entry point, built from named stages (:func:`advance_plan`,
 from __future__ import annotations
 
 import math
+from enum import IntEnum
 from typing import Any
 
 import numpy as np
@@ -18,6 +19,7 @@ from numpy.typing import NDArray
 from .._jit import njit
 
 __all__ = [
+    "HandStatus",
     "REGION_DTYPE",
     "SURGEON_DTYPE",
     "advance_plan",
@@ -45,6 +47,10 @@ __all__ = [
 #: ``reach_tolerance`` [m], ``waypoint_timeout`` [s], ``n_regions``, ``deep_share``
 #: (share of a critical region's time kept for its deepest level) and ``deep``
 #: (state: the direction of the deep sweep, +1 / -1, or 0 outside it).
+#: The clock of the steps: ``t_last`` (time of the last step) [s]; the erratic
+#: moves (drawn by the caller, :attr:`HandStatus.DRAW_ERRATIC`): ``erratic_end``
+#: (end of the current or last one; -1 before the first) [s] and ``erratic_next``
+#: (start of the next one; inf without erratic moves) [s].
 SURGEON_DTYPE = np.dtype(
     [
         ("reference", np.float64, (3,)),
@@ -82,9 +88,37 @@ SURGEON_DTYPE = np.dtype(
         ("n_regions", np.int64),
         ("deep_share", np.float64),
         ("deep", np.int64),
+        ("t_last", np.float64),
+        ("erratic_end", np.float64),
+        ("erratic_next", np.float64),
     ],
     align=True,
 )
+
+
+class HandStatus(IntEnum):
+    """What :func:`surgeon_step` did: stepped, refused a value (nothing changed), or needs a draw first."""
+
+    OK = 0  # stepped: the wrench is in ``out``
+    BAD_TIP = 1  # a non-finite tip position
+    BAD_VELOCITY = 2  # a non-finite tip velocity
+    BAD_FELT = 3  # a non-finite felt force
+    BAD_TIME = 4  # a non-finite time
+    BACKWARDS = 5  # time before the last step's
+    DRAW_ERRATIC = 6  # an erratic move starts now: the caller draws its schedule (erratic_*), then calls again
+    DRAW_NOISE = 7  # the drift's noise triples are used up: the caller draws new ones, then calls again
+
+
+# the statuses as plain ints for the kernel (numba returns an IntEnum member as its enum type)
+_OK, _BAD_TIP, _BAD_VELOCITY, _BAD_FELT = (
+    int(HandStatus.OK),
+    int(HandStatus.BAD_TIP),
+    int(HandStatus.BAD_VELOCITY),
+    int(HandStatus.BAD_FELT),
+)
+_BAD_TIME, _BACKWARDS = int(HandStatus.BAD_TIME), int(HandStatus.BACKWARDS)
+_DRAW_ERRATIC, _DRAW_NOISE = int(HandStatus.DRAW_ERRATIC), int(HandStatus.DRAW_NOISE)
+
 
 #: One region of the plan: its ``entry`` (3) [m, patient frame], its waypoints
 #: (``first``, the row of its first waypoint in the waypoint array, and
@@ -293,6 +327,11 @@ def tremor_and_drift(
 
 
 @njit
+def _finite3(x: NDArray[np.float64]) -> bool:
+    return math.isfinite(x[0]) and math.isfinite(x[1]) and math.isfinite(x[2])
+
+
+@njit
 def surgeon_step(
     surgeon: NDArray[np.uint8],
     regions_bytes: NDArray[np.uint8],
@@ -300,37 +339,58 @@ def surgeon_step(
     noise: NDArray[np.float64],
     ni: int,
     t: float,
-    dt: float,
-    erratic: bool,
     p: NDArray[np.float64],
     v: NDArray[np.float64],
     felt: float,
     out: NDArray[np.float64],
-) -> int:
+) -> tuple[int, int, int]:
     """One step of the hand model (module docstring): hand wrench into ``out`` (6,), patient axes.
 
     The one entry point of the hand model; :meth:`SimulatedSurgeon.hand_wrench`
-    validates the values and calls it.
+    converts the values and calls it. Every value is checked before anything
+    changes: a refused step (a :class:`HandStatus` other than ``OK``) leaves
+    the record as it was. The random draws stay with the caller (one stream,
+    in the order of the model): when an erratic move starts or the noise is
+    used up the kernel returns :attr:`HandStatus.DRAW_ERRATIC` /
+    :attr:`HandStatus.DRAW_NOISE` before it changes anything, and the caller
+    draws and calls again.
 
     Args:
         surgeon: The hand's :data:`SURGEON_DTYPE` record (bytes).
         regions_bytes: The plan's :data:`REGION_DTYPE` records (bytes).
         waypoints: Every region's waypoints (k, 3) [m], region after region.
         noise: Standard normal triples for the drift; ``noise[ni]`` is the next
-            (used when the drift amplitude and ``dt`` are > 0).
+            (used when the drift amplitude and the time step are > 0).
         ni: Index of the next unused triple.
-        t: Time [s].
-        dt: Time since the previous step [s] (0 on the first).
-        erratic: Whether an erratic move is under way.
+        t: Time [s], not before the last step's.
         p: Tip position (3,) [m], patient frame.
         v: Tip velocity (3,) [m/s], patient frame.
         felt: Magnitude of the felt tool-tissue force [N].
         out: The hand wrench (6,) [N, N*m].
 
     Returns:
-        The index of the next unused noise triple.
+        ``(status, index of the next unused noise triple, region index)``: the
+        region the hand works on after the step.
     """
     h = surgeon.view(SURGEON_DTYPE)[0]
+    if not _finite3(p):
+        return _BAD_TIP, ni, int(h["region"])
+    if not _finite3(v):
+        return _BAD_VELOCITY, ni, int(h["region"])
+    if not math.isfinite(felt):
+        return _BAD_FELT, ni, int(h["region"])
+    if not math.isfinite(t):
+        return _BAD_TIME, ni, int(h["region"])
+    started = h["started"] != 0
+    if started and t < h["t_last"]:
+        return _BACKWARDS, ni, int(h["region"])
+    dt = t - h["t_last"] if started else 0.0
+    erratic = t < h["erratic_end"]
+    if not erratic and t >= h["erratic_next"]:
+        return _DRAW_ERRATIC, ni, int(h["region"])
+    if ni >= noise.shape[0] and dt > 0.0 and h["drift_amplitude"] > 0.0:
+        return _DRAW_NOISE, ni, int(h["region"])
+    h["t_last"] = t
     regions = regions_bytes.view(REGION_DTYPE)
     if h["started"] == 0:  # the first step: the reference point at the tool, the clocks start
         h["started"] = 1
@@ -353,4 +413,4 @@ def surgeon_step(
     out[3] = 0.0
     out[4] = 0.0
     out[5] = 0.0
-    return ni
+    return _OK, ni, int(h["region"])

@@ -53,16 +53,17 @@ import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any, NoReturn
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._checks import as_finite_vector, check_positive, finite_float
 from .._records import record_bytes, records
-from ..errors import ConfigError
-from ._inputs import finite_vector3
+from ..errors import ConfigError, InputError
+from ._inputs import finite_vector3, vector3
 from .plan import DrillingPlan
-from .surgeon_kernel import REGION_DTYPE, SURGEON_DTYPE, surgeon_step
+from .surgeon_kernel import REGION_DTYPE, SURGEON_DTYPE, HandStatus, surgeon_step
 
 __all__ = [
     "PROFILES",
@@ -266,9 +267,10 @@ class SimulatedSurgeon:
         self._regions, self._waypoints = _plan_records(plan)
         self._noise = np.empty((0, 3))
         self._noise_i = 0
-        self._t: float | None = None
-        self._erratic_until = -1.0
-        self._next_erratic = self._draw_erratic(0.0)
+        self._region = 0  # the record's region after the last step (the kernel returns it)
+        h = self._record()
+        h["erratic_end"] = -1.0
+        h["erratic_next"] = self._draw_erratic(0.0)
 
     def _record(self) -> np.void:
         """The hand's :data:`SURGEON_DTYPE` record (a view: writing it writes the state)."""
@@ -326,7 +328,7 @@ class SimulatedSurgeon:
     @property
     def region(self) -> str:
         """Structure of the region being worked on."""
-        return self.plan.regions[int(self._record()["region"])].structure
+        return self.plan.regions[self._region].structure
 
     @property
     def target(self) -> NDArray[np.float64]:
@@ -364,29 +366,71 @@ class SimulatedSurgeon:
             tip_velocity: Burr velocity (3,) [m/s], patient frame.
             felt_force: Tool-tissue force the surgeon feels: its magnitude [N] or the (3,) vector.
         """
-        p = finite_vector3("tip_position", tip_position)
-        v = finite_vector3("tip_velocity", tip_velocity)
-        felt = _felt_magnitude(felt_force)
-        tt = _number("t", t)
-        last = self._t
-        if last is not None and tt < last:
-            raise ConfigError("t", tt, f"time went backwards (last call at {last})")
-        dt = 0.0 if last is None else tt - last
-        self._t = tt
-        # an erratic move starts: its exponential draw comes before this step's drift draw (the stream order)
-        erratic = tt < self._erratic_until
-        if not erratic and tt >= self._next_erratic:
-            self._erratic_until = tt + self.profile.erratic_duration
-            self._next_erratic = self._draw_erratic(tt)
-            erratic = True
-        if self._noise_i >= self._noise.shape[0] and dt > 0.0 and self.profile.drift_amplitude > 0.0:
-            self._noise = self._rng.standard_normal((_NOISE_ROWS, 3))
-            self._noise_i = 0
+        p = vector3("tip_position", tip_position)
+        v = vector3("tip_velocity", tip_velocity)
+        tt = _float("t", t)
+        felt = _felt_value(felt_force)
         out = np.empty(6)
-        self._noise_i = surgeon_step(
-            self._surgeon, self._regions, self._waypoints, self._noise, self._noise_i, tt, dt, erratic, p, v, felt, out
-        )
-        return out
+        while True:  # the kernel checks every value first; it asks for the random draws in the stream's order
+            status, ni, region = surgeon_step(
+                self._surgeon, self._regions, self._waypoints, self._noise, self._noise_i, tt, p, v, felt, out
+            )
+            if status == HandStatus.OK:
+                self._noise_i = ni
+                self._region = int(region)
+                return out
+            if status == HandStatus.DRAW_ERRATIC:  # its exponential draw comes before this step's drift draw
+                h = self._record()
+                h["erratic_end"] = tt + self.profile.erratic_duration
+                h["erratic_next"] = self._draw_erratic(tt)
+            elif status == HandStatus.DRAW_NOISE:
+                self._noise = self._rng.standard_normal((_NOISE_ROWS, 3))
+                self._noise_i = 0
+            else:
+                self._refuse(status, tt, tip_position, tip_velocity, felt_force)
+
+    def _refuse(self, status: int, t: float, tip_position: Any, tip_velocity: Any, felt_force: Any) -> NoReturn:
+        """Raise the error of a refused step (its :class:`HandStatus`), naming the value."""
+        if status == HandStatus.BAD_TIP:
+            finite_vector3("tip_position", tip_position)
+        elif status == HandStatus.BAD_VELOCITY:
+            finite_vector3("tip_velocity", tip_velocity)
+        elif status == HandStatus.BAD_FELT:
+            _felt_magnitude(felt_force)
+        elif status == HandStatus.BAD_TIME:
+            finite_float("t", t)
+        elif status == HandStatus.BACKWARDS:
+            raise ConfigError("t", t, f"time went backwards (last call at {self.last_step_time})")
+        raise InputError("hand_wrench", "unknown status of a refused step", value=int(status))
+
+    @property
+    def last_step_time(self) -> float | None:
+        """Time of the last step [s], None before the first."""
+        h = self._record()
+        return float(h["t_last"]) if h["started"] else None
+
+    @property
+    def erratic_until(self) -> float:
+        """End of the current (or last) erratic move [s]; -1 before the first."""
+        return float(self._record()["erratic_end"])
+
+
+def _float(name: str, value: float) -> float:
+    """``value`` as a float (finiteness is checked by the kernel); the config error for text, bools, None."""
+    if isinstance(value, (str, bytes, bytearray, bool)):
+        return finite_float(name, value)  # raises
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return finite_float(name, value)  # raises
+
+
+def _felt_value(felt_force: float | ArrayLike) -> float:
+    """The felt force's magnitude [N] for the kernel (which checks that it is finite); the error for bad input."""
+    nd = getattr(felt_force, "ndim", None)  # arrays and numpy scalars have one; Python numbers and lists do not
+    if nd == 0 or (nd is None and not isinstance(felt_force, (list, tuple))):
+        return abs(_float("felt_force", felt_force))  # type: ignore[arg-type]
+    return _felt_magnitude(felt_force)
 
 
 def _number(name: str, value: float) -> float:

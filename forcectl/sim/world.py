@@ -397,6 +397,18 @@ class DrillingWorld:
             new_inj,
         )
 
+    @property
+    def kernel_state(self) -> NDArray[np.uint8]:
+        """The world's state bytes, shared, not copied: the ``state`` of :func:`~forcectl.sim.world_kernel.world_step`.
+
+        For compiled callers that step the world in their own kernel (the
+        simulated backends, :class:`~forcectl.sim.backends.SimulatedSetup`):
+        ``world_step`` is the one entry point of the physics and checks its
+        values itself (a status, the state untouched when refused); they build a
+        :class:`Contact` only where a Python caller needs one. Never resized.
+        """
+        return self._state
+
     # -- queries ----------------------------------------------------------
     @property
     def injury_counts(self) -> NDArray[np.int64]:

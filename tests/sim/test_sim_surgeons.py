@@ -114,7 +114,7 @@ def test_erratic_moves_arrive_at_the_profile_rate():
     was = False
     for k in range(int(200 / dt)):
         s.hand_wrench(k * dt, np.zeros(3), np.zeros(3), 1.0)
-        now = k * dt < s._erratic_until
+        now = k * dt < s.erratic_until
         events += now and not was
         was = now
     expected = prof.erratic_rate * 200
