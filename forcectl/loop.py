@@ -60,9 +60,12 @@ __all__ = [
     "TickExtras",
 ]
 
-#: Frequent event kinds are written to the recording in batches: right after the recorder wrote a
-#: chunk of ticks (so no chunk is split), at the latest this many ticks after the event.
-EVENT_BATCH_TICKS = 100
+#: Frequent event kinds are written to the recording in batches: right after the recorder wrote its
+#: EVENT_BATCH_CHUNKS-th chunk of ticks since the batch's first event (so no chunk of ticks is split,
+#: and a session waits for the recorder's writer once per batch, not once per chunk with an event).
+EVENT_BATCH_CHUNKS = 5
+#: ... and at the latest this many ticks after the batch's first event.
+EVENT_BATCH_TICKS = 500
 _BATCHED = frozenset({"regime", "overrun", "stale", "recovery"})
 _MAX_PENDING = 64
 
@@ -290,14 +293,16 @@ class ControlLoop:
         Faults, resets, engage / disengage and stops are written (and flushed) at
         once; the frequent kinds (regime, overrun, stale, recovery) are written in
         batches after the recorder's next chunk of ticks (at most
-        :data:`EVENT_BATCH_TICKS` ticks late): each write flushes the recording,
-        and one per regime change between chunks would double a session's chunks.
+        :data:`EVENT_BATCH_CHUNKS` chunks, at most :data:`EVENT_BATCH_TICKS` ticks late):
+        each write flushes the recording and waits for its writer, and one per regime
+        change between chunks would double a session's chunks.
         """
         tt = self.clock.now() if t is None else float(t)
         ev = LoopEvent(tt, kind, detail, fields)
         if self.recorder is not None:
             if not self._pending:
                 self._pending_since = self.n_ticks
+                self._chunks_seen = self.recorder.n_chunks
             self._pending.append(ev)
             if kind not in _BATCHED or len(self._pending) >= _MAX_PENDING:
                 self.flush_events()
@@ -306,10 +311,10 @@ class ControlLoop:
         return ev
 
     def _flush_batched(self) -> None:
-        """Write the batched events right after the recorder wrote a chunk of ticks (none split), or when overdue."""
+        """Write the batched events right after the recorder's EVENT_BATCH_CHUNKS-th chunk of ticks since the first (none split), or when overdue."""
         rec = self.recorder
         chunks = rec.n_chunks if rec is not None else 0
-        if chunks != self._chunks_seen or self.n_ticks - self._pending_since >= EVENT_BATCH_TICKS:
+        if chunks - self._chunks_seen >= EVENT_BATCH_CHUNKS or self.n_ticks - self._pending_since >= EVENT_BATCH_TICKS:
             self.flush_events()
 
     def flush_events(self) -> None:
