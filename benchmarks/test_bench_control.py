@@ -14,6 +14,13 @@ process (the machine is shared, so compare within a group, medians):
   ``daqp`` (compiled build, DAQP solve).
 * ``tick``: ``SituationalAwareController.step`` with the distances given (no twin),
   default backend against ``daqp``; the tick's own ``timings`` are printed.
+* ``solve, the call's cost``: ``AdmittanceSolver.solve`` (validation, one kernel call,
+  the result) against the bare kernel called with the solver's ``kernel_state``
+  (what a compiled caller pays), same ticks, same dq.
+* ``tick with the twin``: ``SituationalAwareController.step`` with the twin in bone
+  contact (the tick of a simulated session) against its parts called one after the
+  other through their public methods (safety check, kinematics, twin, gains, fixtures,
+  solve, safety finish): the difference is the controller's own cost.
 """
 
 from __future__ import annotations
@@ -25,6 +32,7 @@ import pinocchio as pin
 import pytest
 
 from forcectl.admittance import AdmittanceSolver, RobotModel
+from forcectl.admittance._qp import admittance_kernel
 from forcectl.controller import SituationalAwareController
 
 DT = 0.002
@@ -145,3 +153,81 @@ def test_bench_tick_given_distances(benchmark, rems, backend):
     mean = {k: v / n[0] * 1e6 for k, v in parts.items()}
     benchmark.extra_info["timings_us_mean"] = mean
     print(f"\n{backend}: tick parts, us mean: " + ", ".join(f"{k} {v:.1f}" for k, v in mean.items()))
+
+
+@pytest.mark.parametrize("variant", ["solve", "bare-kernel"])
+def test_bench_solve_call_cost(benchmark, rems, variant):
+    solver = AdmittanceSolver(rems)
+    rng = np.random.default_rng(2)
+    ticks = []
+    for q in _qs(rems):
+        F = rng.normal(size=6) * np.array([10.0, 10.0, 10.0, 0.3, 0.3, 0.3])
+        c = rng.normal(size=5) * 0.005
+        lo, hi = c - 0.01, c + 0.01
+        lo.setflags(write=False)  # as the safety layer hands its window out
+        hi.setflags(write=False)
+        try:
+            solver.solve(q, F, 1.7, DT, dq_lower=lo, dq_upper=hi)
+        except Exception:  # an empty window: not a timing case
+            continue
+        ticks.append((q, F, lo, hi, rems.jacobian(q)))
+    state = solver.kernel_state
+
+    def bare(q, F, lo, hi, J):
+        x = np.empty(5)
+        code, _ = admittance_kernel(q, J, F, 1.7, DT, lo, hi, state, x, True, None, None)
+        assert code == 0
+        return x
+
+    solver.reset()
+    a = [solver.solve(q, F, 1.7, DT, dq_lower=lo, dq_upper=hi, J=J) for q, F, lo, hi, J in ticks]
+    solver.reset()
+    b = [bare(*tk) for tk in ticks]
+    np.testing.assert_array_equal(a, b)  # the same kernel on the same state: the same dq, bit for bit
+    benchmark.group = "solve, the call's cost"
+    cycle = itertools.cycle(ticks)
+
+    def run_solve():
+        q, F, lo, hi, J = next(cycle)
+        return solver.solve(q, F, 1.7, DT, dq_lower=lo, dq_upper=hi, J=J)
+
+    benchmark(run_solve if variant == "solve" else lambda: bare(*next(cycle)))
+
+
+@pytest.mark.parametrize("variant", ["step", "parts"])
+def test_bench_tick_with_twin(benchmark, rems, variant):
+    from forcectl.twin.phantom import temporal_bone_phantom
+    from forcectl.twin.twin import DigitalTwin
+
+    q = np.array(rems.q_neutral, dtype=np.float64)
+    tip, _ = rems.tool_pose(q)
+    T = np.eye(4)
+    T[:3, 3] = np.array([0.0, 0.0, 1e-3 - 0.2e-3]) - np.asarray(tip)  # the burr 0.2 mm into the phantom's bone
+    ctl = SituationalAwareController(rems, twin=DigitalTwin(temporal_bone_phantom(seed=0), registration=T))
+    ctl.engage(0.0, q)
+    F_H = np.array([0.0, 0.0, -1.0, 0.0, 0.0, 0.0])
+    F_T = np.array([0.0, 0.0, 0.9])
+    t = [0.0]
+    sup, twin, schedule, solver, fixtures = ctl.safety, ctl.twin, ctl.schedule, ctl.solver, ctl.fixtures
+    assert twin is not None
+
+    def step():
+        t[0] += DT
+        return ctl.step(t[0], q, F_H, F_T)
+
+    def parts():
+        t[0] += DT
+        chk = sup.check(t[0], q, F_H, F_T, None)
+        p, _R, J = rems.tip_and_jacobian(q)
+        ts = twin.update(p, chk.force_norm, t[0])
+        sigma = schedule.update(chk.force_norm, ts.classification.U, t[0])
+        rows = fixtures.rows(ts, J, chk.F_T) if fixtures is not None else None
+        kw = {} if rows is None else {"A_ineq": rows[0], "b_ineq": rows[1]}
+        dq = solver.solve(chk.q, chk.F_H, sigma, DT, dq_lower=chk.dq_lower, dq_upper=chk.dq_upper, J=J, **kw)
+        return sup.finish(dq, J, sigma=sigma)
+
+    for _ in range(300):  # load every kernel; the twin settles in contact
+        res = step()
+    assert res.fault is None and res.operating == "cortical_bone" and not res.stopped
+    benchmark.group = "controller tick with the twin"
+    benchmark(step if variant == "step" else parts)

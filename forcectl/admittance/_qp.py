@@ -5,15 +5,11 @@ One implementation each, used by :class:`~forcectl.admittance.JointLimits`
 fused hot path of :meth:`~forcectl.admittance.AdmittanceSolver.solve`) and the
 ``"boxqp"`` backend (:class:`~forcectl.admittance.backends.BoxQPBackend`).
 
-Layouts (float64 throughout, integers stored exactly):
+The admittance kernel reads and writes the solver's state bytes, whose named
+sections (the joint limits, the weights and gains, H, f, the box, the warm
+start) are defined in :mod:`forcectl.admittance.solver_state`.
 
-``cfg`` (4 nv + 13,): ``q_upper``, ``q_lower``, ``velocity``, ``q_index`` (each nv; q_index -1
-for joints without a scalar position), then ``W^2`` (6), ``-G`` (6) and ``damping``.
-
-``wsp`` (nv^2 + 3 nv + 6,): ``H`` (nv x nv, row-major), ``f``, ``lower``, ``upper`` (each nv)
-and ``b = -sigma G F_H`` (6).
-
-``state`` (2, nv): the box solver's warm start, row 0 the active set of the last
+The box solver's warm start ``state`` (2, nv): row 0 the active set of the last
 solution (-1 at the lower bound, +1 at the upper, 0 free) and row 1 the last solution.
 """
 
@@ -26,6 +22,7 @@ import numpy as np
 
 from .._jit import njit
 from ._rows import rows_after_box_kernel
+from .solver_state import solver_sections
 
 __all__ = [
     "BUILD_BAD_INPUT",
@@ -323,31 +320,30 @@ def admittance_kernel(
     dt: float,
     xl: Any,
     xu: Any,
-    cfg: Any,
-    wsp: Any,
     state: Any,
     x: Any,
     solve: bool,
     A_rows: Any,
     b_rows: Any,
 ) -> tuple[int, float]:
-    """Build the admittance QP of one tick into ``wsp`` and, with ``solve``, solve it into ``x``.
+    """Build the admittance QP of one tick into the solver's ``state`` and, with ``solve``, solve it into ``x``.
 
-    Checks q, F_H and J finite and the extra bounds free of NaN and of the
-    excluding infinity (:data:`BUILD_BAD_INPUT` otherwise, nothing else done:
-    the caller's validators then name the signal); the box as in
-    :func:`bounds_kernel` (:data:`BUILD_INFEASIBLE` when empty); then::
+    ``state`` is the solver's state bytes (sections in
+    :mod:`forcectl.admittance.solver_state`). Checks q, F_H and J finite and the
+    extra bounds free of NaN and of the excluding infinity
+    (:data:`BUILD_BAD_INPUT` otherwise, nothing else done: the caller's
+    validators then name the signal); the box as in :func:`bounds_kernel`
+    (:data:`BUILD_INFEASIBLE` when empty); then::
 
-        H = J' W^2 J + damping I,   b = (-G F_H) sigma,   f = (W^2 J)' b
+        H = J' W^2 J + damping I,   target = (-G F_H) sigma,   f = (W^2 J)' target
 
-    and with ``solve`` the box QP by :func:`box_qp_kernel` (warm start ``state``),
+    and with ``solve`` the box QP by :func:`box_qp_kernel` (warm start ``warm_start``),
     then, with rows ``A_rows x >= b_rows`` (``A_rows`` (m, nv) finite, ``b_rows`` without NaN or +inf,
     else :data:`BUILD_BAD_INPUT`; both None without rows), the box + rows QP from
     the box solution (:func:`forcectl.admittance._rows.rows_after_box_kernel`;
     ``ROWS_INFEASIBLE`` when the rows cannot hold). Returns ``(code, fval)``: code 0 (:data:`BUILD_OK`) and fval (nan without
-    ``solve``), or the first failure's code.
+    ``solve``), or the first failure's code. ``x`` (nv,) is written only with ``solve``.
     """
-    nv = x.shape[0]
     if not (_all_finite(q) and _all_finite(F) and _all_finite(J)):
         return BUILD_BAD_INPUT, math.nan
     if xl is not None and not _extra_ok(xl, _INF):
@@ -356,30 +352,27 @@ def admittance_kernel(
         return BUILD_BAD_INPUT, math.nan
     if A_rows is not None and not (_all_finite(A_rows) and _extra_ok(b_rows, _INF)):
         return BUILD_BAD_INPUT, math.nan
-    o_f = nv * nv
-    H = wsp[:o_f].reshape((nv, nv))
-    f = wsp[o_f : o_f + nv]
-    lower = wsp[o_f + nv : o_f + 2 * nv]
-    upper = wsp[o_f + 2 * nv : o_f + 3 * nv]
-    b = wsp[o_f + 3 * nv : o_f + 3 * nv + 6]
-    c = 4 * nv
-    bad = bounds_kernel(
-        q, cfg[:nv], cfg[nv : 2 * nv], cfg[2 * nv : 3 * nv], cfg[3 * nv : c], 1.0 / dt, -1.0 / dt, xl, xu, lower, upper
-    )
+    solver, q_upper, q_lower, velocity, q_index, H, f, lower, upper, warm = solver_sections(state)
+    rec = solver[0]
+    nv = f.shape[0]
+    bad = bounds_kernel(q, q_upper, q_lower, velocity, q_index, 1.0 / dt, -1.0 / dt, xl, xu, lower, upper)
     if bad >= 0:
         return BUILD_INFEASIBLE, math.nan
-    damping = cfg[c + 12]
+    damping = rec["damping"]
+    w2 = rec["w2"]
+    neg_gain = rec["neg_gain"]
+    b = rec["target"]
     for k in range(6):
-        b[k] = (cfg[c + 6 + k] * F[k]) * sigma
+        b[k] = (neg_gain[k] * F[k]) * sigma
     for i in range(nv):
         s = 0.0
         for k in range(6):
-            s += (cfg[c + k] * J[k, i]) * b[k]
+            s += (w2[k] * J[k, i]) * b[k]
         f[i] = s
         for j in range(i, nv):
             s = 0.0
             for k in range(6):
-                s += J[k, i] * (cfg[c + k] * J[k, j])
+                s += J[k, i] * (w2[k] * J[k, j])
             H[i, j] = s
             H[j, i] = s
         H[i, i] += damping
@@ -387,7 +380,7 @@ def admittance_kernel(
         return QP_NOT_FINITE, math.nan
     if not solve:
         return BUILD_OK, math.nan
-    code, fval = box_qp_kernel(H, f, lower, upper, x, state)
+    code, fval = box_qp_kernel(H, f, lower, upper, x, warm)
     if A_rows is None or code != 0:
         return code, fval
-    return rows_after_box_kernel(H, f, lower, upper, A_rows, b_rows, x, state[0])
+    return rows_after_box_kernel(H, f, lower, upper, A_rows, b_rows, x, warm[0])

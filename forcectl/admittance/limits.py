@@ -210,11 +210,21 @@ class JointLimits:
             upper,
         )
         if bad >= 0:
-            self._raise_empty(bad, lower, upper)
+            raise self.empty_box_error(bad, lower, upper)
 
-    def _raise_empty(self, i: int, lower: NDArray[np.float64], upper: NDArray[np.float64]) -> None:
-        raise SolverError(
-            "bounds",
+    def empty_box_error(
+        self, i: int, lower: NDArray[np.float64], upper: NDArray[np.float64], backend: str = "bounds"
+    ) -> SolverError:
+        """The error of a box that the extra bounds make empty at joint ``i`` (naming the joint and the interval).
+
+        Args:
+            i: The joint index (``lower[i] > upper[i]``).
+            lower: The box's lower bounds (nv,) [m/s or rad/s].
+            upper: The box's upper bounds (nv,) [m/s or rad/s].
+            backend: The solver reported in the error (``"bounds"`` for the box alone).
+        """
+        return SolverError(
+            backend,
             "infeasible",
             f"{_BOUNDS_SET} with extra bounds dq_lower/dq_upper: empty at joint {self.names[i]!r} "
             f"(joint box ∩ extra window gives [{lower[i]:.6g}, {upper[i]:.6g}])",

@@ -71,6 +71,7 @@ from ._rows import ROWS_INFEASIBLE, ROWS_OK, STATUS_SOLVED, check_rows, relaxed_
 from .backends import DEFAULT_BACKEND, BoxQPBackend, QPBackend, make_backend
 from .kinematics import RobotModel, _fast_matrix, _fast_vector
 from .limits import check_extra_bound
+from .solver_state import new_solver_state, solver_sections
 
 _SHAPE6 = (6,)
 _BOX = "joint bounds (velocity, position over dt, extra)"
@@ -191,15 +192,11 @@ class AdmittanceSolver:
         self._w2 = w2
         self._neg_g = -params.gain_matrix_diagonal  # -G diagonal [m/(s*N)], [rad/(s*N*m)]
         self._damping = float(params.damping)
-        # the kernel's constants (layout in forcectl.admittance._qp)
-        self._cfg = np.concatenate(
-            [lim.q_upper, lim.q_lower, lim.velocity, lim._q_index_f, w2, self._neg_g, [self._damping]]
+        # everything the kernel reads and writes, in named sections (forcectl.admittance.solver_state)
+        self._state = new_solver_state(
+            lim.q_upper, lim.q_lower, lim.velocity, lim.q_index, w2, self._neg_g, self._damping
         )
-        self._cfg.setflags(write=False)
-        # buffers reused every tick: H, f, lower, upper, b = -(sigma G F_H), views of one array
-        self._wsp = np.zeros(nv * nv + 3 * nv + 6)
         self._nv = nv
-        self._x_scratch = np.empty(nv)
         # what the last solve enforced (for solve_result): status, relaxation, rows
         self._status = STATUS_SOLVED
         self._relaxation = 0.0
@@ -207,49 +204,36 @@ class AdmittanceSolver:
         self._qshape = (model.nq,)
         self._vshape = (nv,)
         self._jshape = (6, nv)
-        # the boxqp backend is solved inside the build kernel (one compiled call per tick)
+        # the boxqp backend is solved inside the build kernel (one compiled call per tick; its
+        # warm start is the state's warm_start section)
         self._fused = isinstance(self._backend, BoxQPBackend)
-        self._state = self._backend.state if isinstance(self._backend, BoxQPBackend) else np.zeros((2, nv))
         self._warm_up()
 
-    # the kernel's workspace, by name (views made on use: nothing to re-point on a copy or pickle)
     @property
-    def _H(self) -> NDArray[np.float64]:
-        """The QP's Hessian (nv, nv), as the last build wrote it."""
-        nv = self._nv
-        return self._wsp[: nv * nv].reshape(nv, nv)
+    def kernel_state(self) -> NDArray[np.uint8]:
+        """The solver's state bytes (shared, not copied): the entry point for compiled callers.
 
-    @property
-    def _f(self) -> NDArray[np.float64]:
-        """The QP's linear term (nv,)."""
-        o = self._nv * self._nv
-        return self._wsp[o : o + self._nv]
+        A compiled caller solves a tick with
+        ``admittance_kernel(q, J, F_H, sigma, dt, dq_lower, dq_upper, solver.kernel_state, dq, True, A, b)``
+        (:mod:`forcectl.admittance._qp`; inputs float64 arrays of their shapes, None for
+        absent bounds or rows); the sections are named in
+        :mod:`forcectl.admittance.solver_state`. Python callers use :meth:`solve`.
+        """
+        return self._state
 
-    @property
-    def _lower(self) -> NDArray[np.float64]:
-        """The box's lower bound (nv,) [rad/s or m/s]."""
-        o = self._nv * self._nv + self._nv
-        return self._wsp[o : o + self._nv]
-
-    @property
-    def _upper(self) -> NDArray[np.float64]:
-        """The box's upper bound (nv,) [rad/s or m/s]."""
-        o = self._nv * self._nv + 2 * self._nv
-        return self._wsp[o : o + self._nv]
-
-    @property
-    def _b(self) -> NDArray[np.float64]:
-        """The target twist ``-(sigma G F_H)`` (6,)."""
-        return self._wsp[self._nv * self._nv + 3 * self._nv :]
+    def _qp_now(self) -> tuple[NDArray[np.float64], ...]:
+        """``(H, f, lower, upper, target)`` as the last build wrote them (views of the state, made on use)."""
+        sections = getattr(solver_sections, "py_func", solver_sections)(self._state)
+        return sections[5], sections[6], sections[7], sections[8], sections[0][0]["target"]
 
     def _warm_up(self) -> None:
         """Load the compiled kernel now (numba's disk cache, a few ms) rather than on the first tick.
 
         Runs the kernel on the neutral configuration without extra bounds and
-        with writable and read-only ones (each is its own compiled variant) into
-        scratch arrays; the buffers are overwritten by every tick and
-        the backend's warm start is not touched.
+        with writable and read-only ones (each is its own compiled variant) on a
+        copy of the state, so the solver's workspaces and warm start are not touched.
         """
+        scratch = self._state.copy()
         q0 = np.array(self.model.q_neutral, dtype=np.float64)
         J0 = self.model.jacobian(q0)
         lo = np.full(self._nv, -math.inf)
@@ -270,9 +254,7 @@ class AdmittanceSolver:
                 1.0,
                 xl,
                 xu,
-                self._cfg,
-                self._wsp,
-                np.zeros((2, self._nv)),
+                scratch,
                 np.empty(self._nv),
                 self._fused,
                 A,
@@ -285,6 +267,7 @@ class AdmittanceSolver:
     def reset(self) -> None:
         """Forget the backend's warm start (e.g. after a fault); the next solve starts cold."""
         self._backend.reset()
+        getattr(solver_sections, "py_func", solver_sections)(self._state)[9][:] = 0.0  # the fused warm start
 
     # -- the QP ------------------------------------------------------------
     def _validated(
@@ -327,13 +310,19 @@ class AdmittanceSolver:
         bounds' infinities) are checked in the kernel. None sends the caller to
         the full validation, which names the bad signal or parameter.
         """
-        given = (q, F_H, dq_lower, dq_upper, J, A_ineq, b_ineq)
-        arrays = [None if x is None else number_array(x) for x in given]
-        if any(a is None and x is not None for a, x in zip(arrays, given, strict=True)):
-            return None  # text, objects or ragged input: the full validation names it
-        qa, Fa, xl, xu, Ja, A, b = arrays
+        qa, Fa = number_array(q), number_array(F_H)
         if qa is None or Fa is None:
-            return None
+            return None  # text, objects, ragged input or None: the full validation names it
+        optional = []
+        for x in (dq_lower, dq_upper, J, A_ineq, b_ineq):
+            if x is None:
+                optional.append(None)
+                continue
+            arr = number_array(x)
+            if arr is None:
+                return None
+            optional.append(arr)
+        xl, xu, Ja, A, b = optional
         vs = self._vshape
         if not (
             qa.shape == self._qshape
@@ -372,14 +361,12 @@ class AdmittanceSolver:
         when the rows cannot hold (the QP is built: the caller relaxes them).
         """
         solve = x is not None
-        out = x if x is not None else self._x_scratch
+        out = x if x is not None else np.empty(self._nv)
         A, b = (None, None) if rows is None else rows
         args = self._kernel_inputs(q, F_H, sigma, dt, dq_lower, dq_upper, J)
         if args is not None:
             qa, Ja, Fa, s, dt_s, xl, xu = args[:7]
-            code, fval = admittance_kernel(
-                qa, Ja, Fa, s, dt_s, xl, xu, self._cfg, self._wsp, self._state, out, solve, A, b
-            )
+            code, fval = admittance_kernel(qa, Ja, Fa, s, dt_s, xl, xu, self._state, out, solve, A, b)
             if code == 0:
                 return fval
             if code == ROWS_INFEASIBLE:
@@ -388,7 +375,7 @@ class AdmittanceSolver:
                 self._fail(code)
         # not the fast types, or a bad value: validate in full (raises naming the signal)
         qv, Jv, F, s, dt_s, xl, xu = self._validated(q, F_H, sigma, dt, dq_lower, dq_upper, J)
-        code, fval = admittance_kernel(qv, Jv, F, s, dt_s, xl, xu, self._cfg, self._wsp, self._state, out, solve, A, b)
+        code, fval = admittance_kernel(qv, Jv, F, s, dt_s, xl, xu, self._state, out, solve, A, b)
         if code == BUILD_BAD_INPUT:  # pragma: no cover - the validators accept only finite values
             raise SolverError(self.backend, "non-finite input", _BOX)
         if code == ROWS_INFEASIBLE:
@@ -400,23 +387,22 @@ class AdmittanceSolver:
     def _fail(self, code: int) -> None:
         """Raise the SolverError of a kernel failure code."""
         if code == BUILD_INFEASIBLE:
-            i = int(np.flatnonzero(self._lower > self._upper)[0])
-            try:
-                self._limits._raise_empty(i, self._lower, self._upper)
-            except SolverError as exc:
-                raise SolverError(self.backend, exc.status, exc.constraint_set) from None
+            _, _, lower, upper, _ = self._qp_now()
+            i = int(np.flatnonzero(lower > upper)[0])
+            raise self._limits.empty_box_error(i, lower, upper, self.backend)
         raise SolverError(self.backend, BoxQPBackend.STATUS.get(code, f"code {code}"), _BOX)
 
     def _run(self) -> tuple[NDArray[np.float64], float]:
-        x, status, fval = self._backend.solve(self._H, self._f, self._lower, self._upper)
+        H, f, lower, upper, _ = self._qp_now()
+        x, status, fval = self._backend.solve(H, f, lower, upper)
         if x is None:
             raise SolverError(self.backend, status, _BOX)
         if not (x.shape == (self.model.nv,) and math.isfinite(x.dot(x))):
             self._backend.reset()
             raise SolverError(self.backend, "non-finite solution", _BOX)
         # project onto the box: a no-op up to the solver's tolerance, so the bounds hold exactly
-        np.minimum(x, self._upper, out=x)
-        np.maximum(x, self._lower, out=x)
+        np.minimum(x, upper, out=x)
+        np.maximum(x, lower, out=x)
         return x, fval
 
     def _solve(
@@ -437,9 +423,7 @@ class AdmittanceSolver:
             if args is not None:  # the kernel's shapes: its values are checked there
                 qa, Ja, Fa, s, dt_s, xl, xu, A, b = args
                 x = np.empty(self._nv)
-                code, f0 = admittance_kernel(
-                    qa, Ja, Fa, s, dt_s, xl, xu, self._cfg, self._wsp, self._state, x, True, A, b
-                )
+                code, f0 = admittance_kernel(qa, Ja, Fa, s, dt_s, xl, xu, self._state, x, True, A, b)
                 if code == 0:
                     self._rows_used = None if A is None else (A, b)
                     return x, f0
@@ -460,7 +444,8 @@ class AdmittanceSolver:
     def _rows_backend(
         self, A: NDArray[np.float64], b: NDArray[np.float64]
     ) -> tuple[NDArray[np.float64] | None, str, float]:
-        x, status, fval = self._backend.solve(self._H, self._f, self._lower, self._upper, A, b)
+        H, f, lower, upper, _ = self._qp_now()
+        x, status, fval = self._backend.solve(H, f, lower, upper, A, b)
         if x is not None and not (x.shape == (self._nv,) and math.isfinite(x.dot(x))):
             self._backend.reset()
             return None, "non-finite solution", math.nan
@@ -468,9 +453,10 @@ class AdmittanceSolver:
 
     def _solve_rows(self, A: NDArray[np.float64], b: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
         """The QP with rows on the built H, f and box: exact, else the defined relaxation (module docstring)."""
+        H, f, lower, upper, _ = self._qp_now()
         x, status, fval = self._rows_backend(A, b)
         if x is None:
-            relaxed = relaxed_rhs(self._lower, self._upper, A, b)
+            relaxed = relaxed_rhs(lower, upper, A, b)
             if relaxed is None:  # the rows were feasible: the backend failed for another reason
                 raise SolverError(self.backend, status, _ROWS)
             b_rel, x1, self._status, self._relaxation = relaxed
@@ -478,12 +464,12 @@ class AdmittanceSolver:
             x, _, fval = self._rows_backend(A, b_rel)
             if x is None:  # the backend refuses a feasible problem: the exact kernel, then the phase-1 point
                 x = np.empty(self._nv)
-                code, fval = rows_qp_kernel(self._H, self._f, self._lower, self._upper, A, b_rel, x)
+                code, fval = rows_qp_kernel(H, f, lower, upper, A, b_rel, x)
                 if code != ROWS_OK:
                     x = x1
-                    fval = float(0.5 * x @ self._H @ x + self._f @ x)
-        np.minimum(x, self._upper, out=x)
-        np.maximum(x, self._lower, out=x)
+                    fval = float(0.5 * x @ H @ x + f @ x)
+        np.minimum(x, upper, out=x)
+        np.maximum(x, lower, out=x)
         return x, fval
 
     def solve(
@@ -540,10 +526,11 @@ class AdmittanceSolver:
         t0 = time.perf_counter()
         x, fval = self._solve(q, F_H, sigma, dt, dq_lower, dq_upper, J, A_ineq, b_ineq)
         elapsed = time.perf_counter() - t0
-        const = float(self._b @ (self._w2 * self._b))  # |W sigma G F_H|^2
+        _, _, lower_now, upper_now, target = self._qp_now()
+        const = float(target @ (self._w2 * target))  # |W sigma G F_H|^2
         objective = max(2.0 * fval + const, 0.0)
-        lower = self._lower.copy()
-        upper = self._upper.copy()
+        lower = lower_now.copy()
+        upper = upper_now.copy()
         rows = self._rows_used
         A = None if rows is None else np.array(rows[0])
         b = None if rows is None else np.array(rows[1])
@@ -568,7 +555,8 @@ class AdmittanceSolver:
         Useful to hand the same problem to another solver or to check optimality.
         """
         self._kernel(q, F_H, sigma, dt, dq_lower, dq_upper, J, None)  # validate and fill H, f, lower, upper
-        return self._H.copy(), self._f.copy(), self._lower.copy(), self._upper.copy()
+        H, f, lower, upper, _ = self._qp_now()
+        return H.copy(), f.copy(), lower.copy(), upper.copy()
 
     def objective(self, q: ArrayLike, F_H: ArrayLike, sigma: float, dq: ArrayLike) -> float:
         """|W (J dq - sigma G F_H)|^2 + damping |dq|^2 evaluated at a given dq."""
