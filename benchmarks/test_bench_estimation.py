@@ -163,7 +163,7 @@ def test_baseline_one_json_message_per_tick(benchmark, tmp_path):
     """Baseline: flatten and json.dumps every tick into its own MCAP message."""
     from mcap.writer import Writer
 
-    from forcectl.io import flatten_tick
+    from forcectl.io.recording import flatten_tick
 
     fh = open(tmp_path / "base.mcap", "wb")
     w = Writer(fh)

@@ -169,7 +169,7 @@ class SafetyFault(ForceCtlError, RuntimeError):
         t: Controller time of the fault [s].
         reason: Short description.
         history: The last ticks before the fault (oldest first), a tuple of
-            per-tick records (see :class:`forcectl.safety.TickRecord`).
+            per-tick records (see :class:`forcectl.safety.latch.TickRecord`).
     """
 
     def __init__(

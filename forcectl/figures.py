@@ -30,7 +30,8 @@ from numpy.typing import NDArray
 
 from .errors import ConfigError, RecordingError
 from .io.atomic import atomic_output
-from .metrics import SET_NAMES, SessionMetrics, pool_metrics
+from .metrics import SessionMetrics, pool_metrics
+from .metrics.sets import SET_NAMES
 
 __all__ = [
     "EMPTY_SET",

@@ -16,8 +16,10 @@ import numpy as np
 import pandas as pd
 
 from .figures import find_excursion, plot_force_sets, plot_gain_decay, plot_tip_trajectory, tip_positions
-from .metrics import SET_NAMES, SessionMetrics
-from .study import CONDITIONS, StudyResult
+from .metrics import SessionMetrics
+from .metrics.sets import SET_NAMES
+from .study import StudyResult
+from .study.spec import CONDITIONS
 
 __all__ = [
     "find_excursion",

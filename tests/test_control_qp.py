@@ -12,8 +12,9 @@ import sys
 import numpy as np
 import pytest
 
-from forcectl.admittance import AdmittanceSolver, RobotModel, available_backends, make_backend
+from forcectl.admittance import AdmittanceSolver, RobotModel
 from forcectl.admittance._qp import QP_NOT_CONVEX, box_qp_kernel
+from forcectl.admittance.backends import available_backends, make_backend
 from forcectl.config import AdmittanceParams
 from forcectl.errors import ConfigError, InputError, SolverError
 

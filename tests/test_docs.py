@@ -43,15 +43,8 @@ PACKAGES = [
     "forcectl.sim",
     "forcectl.study",
     "forcectl.twin",
+    "forcectl.view",
 ]
-# Exported names without a docstring of their own, in modules other engineers own this session
-# (constants and type aliases need a string literal after the assignment to be rendered).
-_NOT_YET_DOCUMENTED = {
-    "forcectl.io": {"EVENT_TOPIC", "META_TOPIC", "TICK_TOPIC"},
-    "forcectl.lab": {"ROBOT_BACKENDS", "SENSOR_BACKENDS"},
-    "forcectl.safety": {"DEFAULT_ERROR_MASK", "DEFAULT_SATURATION_MASK", "FreshnessState", "SafetyState"},
-    "forcectl.sim": {"PROFILES"},
-}
 
 
 def _every_export_is_documented(site: Path) -> None:
@@ -64,7 +57,7 @@ def _every_export_is_documented(site: Path) -> None:
     missing = {}
     for name in PACKAGES:
         exported = {a for a in importlib.import_module(name).__all__ if not a.startswith("__")}
-        gone = exported - ids - _NOT_YET_DOCUMENTED.get(name, set())
+        gone = exported - ids
         if gone:
             missing[name] = sorted(gone)
     assert not missing, f"exported names without an API reference entry: {missing}"

@@ -19,7 +19,8 @@ from forcectl.config import StructureTable
 from forcectl.figures import NOT_DRILLED
 from forcectl.io import read_recording
 from forcectl.metrics import compute_metrics
-from forcectl.study import SessionOutcome, SessionSpec, assemble_study
+from forcectl.study import SessionOutcome, SessionSpec
+from forcectl.study.result import assemble_study
 
 TABLE = StructureTable.default()
 TITLE = re.compile(r"^(Force metrics per structure|Tool-tip position|Gain decay above U( on [a-z ]+)?): \S")

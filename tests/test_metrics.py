@@ -12,12 +12,8 @@ from hypothesis import strategies as st
 
 from forcectl.config import StructureTable
 from forcectl.errors import ConfigError, RecordingError
-from forcectl.metrics import (
-    compute_metrics,
-    derive_thresholds,
-    pool_metrics,
-    tick_durations,
-)
+from forcectl.metrics import compute_metrics, derive_thresholds, pool_metrics
+from forcectl.metrics.source import tick_durations
 
 TABLE = StructureTable.default()
 

@@ -27,7 +27,8 @@ from forcectl.report import (
     time_above_limit_table,
     tip_positions,
 )
-from forcectl.study import SessionOutcome, SessionSpec, assemble_study
+from forcectl.study import SessionOutcome, SessionSpec
+from forcectl.study.result import assemble_study
 
 TABLE = StructureTable.default()
 

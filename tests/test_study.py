@@ -13,13 +13,9 @@ from scipy.stats import wilcoxon
 from forcectl.config import StructureTable
 from forcectl.errors import ConfigError
 from forcectl.metrics import compute_metrics
-from forcectl.study import (
-    SessionOutcome,
-    SessionSpec,
-    assemble_study,
-    paired_wilcoxon,
-    summarise,
-)
+from forcectl.study import SessionOutcome, SessionSpec
+from forcectl.study.result import assemble_study
+from forcectl.study.statistics import paired_wilcoxon, summarise
 
 TABLE = StructureTable.default()
 
@@ -151,9 +147,9 @@ def test_session_spec_key_and_condition():
 
 def test_sensitivity_options_reach_the_session_function():
     from forcectl.sim.runner import run_session
-    from forcectl.study.session import _sensitivity_supported, _session_kwargs
+    from forcectl.study.session import _session_kwargs, sensitivity_supported
 
-    assert _sensitivity_supported(run_session, "force_bound") and _sensitivity_supported(run_session, "hardness")
+    assert sensitivity_supported(run_session, "force_bound") and sensitivity_supported(run_session, "hardness")
     spec = SessionSpec("novice", True, 0, 1.0, (("force_bound_scale", 1.3), ("hardness_scale", 0.7)), "x")
     kw = _session_kwargs(run_session, spec, TABLE)
     assert kw["force_bound_scale"] == 1.3 and kw["hardness_scale"] == 0.7 and kw["surgeon"] == "novice"
@@ -163,7 +159,7 @@ def test_sensitivity_options_reach_the_session_function():
     def other(*, anatomy, surgeon, assist, seed, duration, recording, hardness_scale=1.0):
         del anatomy, surgeon, assist, seed, duration, recording, hardness_scale
 
-    assert _sensitivity_supported(other, "hardness") and not _sensitivity_supported(other, "force_bound")
+    assert sensitivity_supported(other, "hardness") and not sensitivity_supported(other, "force_bound")
     assert _session_kwargs(other, SessionSpec("novice", False, 0, 1.0), TABLE) == {"surgeon": "novice"}
 
 

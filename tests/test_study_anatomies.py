@@ -11,8 +11,8 @@ from test_study import TABLE, full_set
 
 from forcectl.cli import main
 from forcectl.errors import ConfigError
-from forcectl.study import assemble_study
 from forcectl.study.anatomies import ANATOMY_SEED_STRIDE, anatomy_sources, count_reductions, pool
+from forcectl.study.result import assemble_study
 
 
 def test_pool_pairs_over_anatomy_and_seed():

@@ -15,7 +15,8 @@ import pytest
 
 from forcectl.errors import ConfigError
 from forcectl.io.recording import SessionRecorder
-from forcectl.study import json_safe, run_study
+from forcectl.study import run_study
+from forcectl.study.serialise import json_safe
 
 
 def scripted_session(*, anatomy, surgeon, assist, seed, duration, recording, force_scale=1.0):

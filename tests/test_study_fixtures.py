@@ -13,9 +13,10 @@ import pytest
 from forcectl.config import StructureTable
 from forcectl.errors import ConfigError
 from forcectl.metrics import compute_metrics
-from forcectl.study import ALL_CONDITIONS, NOMINAL_VARIANT, SessionOutcome, SessionSpec, assemble_study, run_study
+from forcectl.study import SessionOutcome, SessionSpec, run_study
+from forcectl.study.result import assemble_study
 from forcectl.study.session import _session_kwargs
-from forcectl.study.spec import check_conditions, specs_for
+from forcectl.study.spec import ALL_CONDITIONS, NOMINAL_VARIANT, check_conditions, specs_for
 from forcectl.study.tables import chatter_table, condition_table
 
 TABLE = StructureTable.default()

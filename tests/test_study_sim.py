@@ -14,7 +14,8 @@ import pytest
 from forcectl.config import StructureTable
 from forcectl.io.recording import read_recording
 from forcectl.metrics import derive_thresholds
-from forcectl.study import json_safe, run_study
+from forcectl.study import run_study
+from forcectl.study.serialise import json_safe
 
 DURATION = 1.0  # simulated seconds per session
 SEEDS = 2

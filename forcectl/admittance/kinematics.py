@@ -41,7 +41,7 @@ _UNBOUNDED = 1e10  # |limit| at or beyond this (Pinocchio's "no limit" fill valu
 _F64 = np.dtype(np.float64)
 
 
-def _fast_vector(signal: str, x: ArrayLike, size: int) -> NDArray[np.float64]:
+def finite_vector(signal: str, x: ArrayLike, size: int) -> NDArray[np.float64]:
     """Validated (size,) float64 vector; a cheap check for well-formed arrays, the full one otherwise.
 
     A float64 ndarray of the right shape whose dot product with itself is finite
@@ -53,7 +53,7 @@ def _fast_vector(signal: str, x: ArrayLike, size: int) -> NDArray[np.float64]:
     return as_finite_vector(signal, x, size)
 
 
-def _fast_matrix(signal: str, x: ArrayLike, shape: tuple[int, int]) -> NDArray[np.float64]:
+def finite_matrix(signal: str, x: ArrayLike, shape: tuple[int, int]) -> NDArray[np.float64]:
     """Validated float64 matrix of ``shape``; cheap check first, ``as_finite_array`` otherwise."""
     if type(x) is np.ndarray and x.dtype == np.float64 and x.shape == shape and math.isfinite(x.sum()):
         return x
@@ -345,7 +345,7 @@ class RobotModel:
 
     def check_q(self, q: ArrayLike) -> NDArray[np.float64]:
         """Return q as a finite (nq,) float64 array or raise InputError naming ``q``."""
-        return _fast_vector("q", q, self.nq)
+        return finite_vector("q", q, self.nq)
 
     @property
     def compiled(self) -> bool:
@@ -460,7 +460,7 @@ class RobotModel:
     def integrate(self, q: ArrayLike, dq: ArrayLike, dt: float) -> NDArray[np.float64]:
         """Configuration reached from q moving at velocity dq for dt [s] (q ⊕ dq dt; a new array)."""
         qv = self.check_q(q)
-        dv = _fast_vector("dq", dq, self.nv)
+        dv = finite_vector("dq", dq, self.nv)
         dt_s = finite_float("dt", dt)
         return np.asarray(pin.integrate(self._model, qv, dv * dt_s), dtype=np.float64)
 

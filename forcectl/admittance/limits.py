@@ -81,6 +81,8 @@ class JointLimits:
             coordinate in q, or -1 when the joint has no scalar position
             (then the position bounds are infinite).
         nq: Size of the configuration vector q.
+        q_index_float: ``q_index`` as float64 (read-only), the form the compiled
+            bound kernels take (derived, not an argument).
     """
 
     names: tuple[str, ...]
@@ -91,7 +93,7 @@ class JointLimits:
     nq: int
     _identity: bool = field(init=False, repr=False)
     _gather: NDArray[np.intp] = field(init=False, repr=False)
-    _q_index_f: NDArray[np.float64] = field(init=False, repr=False)
+    q_index_float: NDArray[np.float64] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         nv = len(self.names)
@@ -122,7 +124,7 @@ class JointLimits:
         object.__setattr__(self, "_gather", np.where(idx >= 0, idx, 0))
         q_index_f = idx.astype(np.float64)  # the kernels take one float dtype
         q_index_f.setflags(write=False)
-        object.__setattr__(self, "_q_index_f", q_index_f)
+        object.__setattr__(self, "q_index_float", q_index_f)
 
     @property
     def nv(self) -> int:
@@ -201,7 +203,7 @@ class JointLimits:
             self.q_upper,
             self.q_lower,
             self.velocity,
-            self._q_index_f,
+            self.q_index_float,
             float(scale[0, 0]),
             float(scale[1, 0]),
             dq_lower,
@@ -210,10 +212,21 @@ class JointLimits:
             upper,
         )
         if bad >= 0:
-            self._raise_empty(bad, lower, upper)
+            raise self.empty_window_error(bad, lower, upper)
 
-    def _raise_empty(self, i: int, lower: NDArray[np.float64], upper: NDArray[np.float64]) -> None:
-        raise SolverError(
+    def empty_window_error(self, i: int, lower: NDArray[np.float64], upper: NDArray[np.float64]) -> SolverError:
+        """The error for an empty bound window at joint ``i`` (``lower[i] > upper[i]``, in m/s or rad/s).
+
+        Args:
+            i: Index of the joint (velocity coordinate) whose window is empty.
+            lower: The lower bounds that were computed [m/s or rad/s].
+            upper: The upper bounds that were computed [m/s or rad/s].
+
+        Returns:
+            A SolverError (``status="infeasible"``) naming the joint and its window;
+            the caller raises it.
+        """
+        return SolverError(
             "bounds",
             "infeasible",
             f"{_BOUNDS_SET} with extra bounds dq_lower/dq_upper: empty at joint {self.names[i]!r} "

@@ -69,7 +69,7 @@ from ..errors import ConfigError, SolverError
 from ._qp import BUILD_BAD_INPUT, BUILD_INFEASIBLE, admittance_kernel
 from ._rows import ROWS_INFEASIBLE, ROWS_OK, STATUS_SOLVED, check_rows, relaxed_rhs, rows_qp_kernel
 from .backends import DEFAULT_BACKEND, BoxQPBackend, QPBackend, make_backend
-from .kinematics import RobotModel, _fast_matrix, _fast_vector
+from .kinematics import RobotModel, finite_matrix, finite_vector
 from .limits import check_extra_bound
 
 _SHAPE6 = (6,)
@@ -193,7 +193,7 @@ class AdmittanceSolver:
         self._damping = float(params.damping)
         # the kernel's constants (layout in forcectl.admittance._qp)
         self._cfg = np.concatenate(
-            [lim.q_upper, lim.q_lower, lim.velocity, lim._q_index_f, w2, self._neg_g, [self._damping]]
+            [lim.q_upper, lim.q_lower, lim.velocity, lim.q_index_float, w2, self._neg_g, [self._damping]]
         )
         self._cfg.setflags(write=False)
         # buffers reused every tick: H, f, lower, upper, b = -(sigma G F_H), views of one array
@@ -299,13 +299,13 @@ class AdmittanceSolver:
     ) -> tuple[Any, ...]:
         """The full validation (raises naming the first bad signal or parameter)."""
         qv = self.model.check_q(q)
-        F = _fast_vector("F_H", F_H, 6)
+        F = finite_vector("F_H", F_H, 6)
         s = _scalar("sigma", sigma, allow_zero=True)
         dt_s = _scalar("dt", dt, allow_zero=False)
         nv = self._nv
         xl = None if dq_lower is None else check_extra_bound("dq_lower", dq_lower, nv, math.inf)
         xu = None if dq_upper is None else check_extra_bound("dq_upper", dq_upper, nv, -math.inf)
-        Jm = self.model.jacobian(qv) if J is None else _fast_matrix("J", J, (6, nv))
+        Jm = self.model.jacobian(qv) if J is None else finite_matrix("J", J, (6, nv))
         return qv, Jm, F, s, dt_s, xl, xu
 
     def _kernel_inputs(
@@ -401,10 +401,8 @@ class AdmittanceSolver:
         """Raise the SolverError of a kernel failure code."""
         if code == BUILD_INFEASIBLE:
             i = int(np.flatnonzero(self._lower > self._upper)[0])
-            try:
-                self._limits._raise_empty(i, self._lower, self._upper)
-            except SolverError as exc:
-                raise SolverError(self.backend, exc.status, exc.constraint_set) from None
+            exc = self._limits.empty_window_error(i, self._lower, self._upper)
+            raise SolverError(self.backend, exc.status, exc.constraint_set) from None
         raise SolverError(self.backend, BoxQPBackend.STATUS.get(code, f"code {code}"), _BOX)
 
     def _run(self) -> tuple[NDArray[np.float64], float]:
@@ -573,9 +571,9 @@ class AdmittanceSolver:
     def objective(self, q: ArrayLike, F_H: ArrayLike, sigma: float, dq: ArrayLike) -> float:
         """|W (J dq - sigma G F_H)|^2 + damping |dq|^2 evaluated at a given dq."""
         qv = self.model.check_q(q)
-        F = _fast_vector("F_H", F_H, 6)
+        F = finite_vector("F_H", F_H, 6)
         s = _scalar("sigma", sigma, allow_zero=True)
-        d = _fast_vector("dq", dq, self.model.nv)
+        d = finite_vector("dq", dq, self.model.nv)
         J = self.model.jacobian(qv)
         r = np.sqrt(self._w2) * (J @ d + self._neg_g * s * F)
         return float(r @ r + self._damping * d @ d)

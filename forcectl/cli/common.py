@@ -143,7 +143,7 @@ def write_json(target: str, data: Any) -> str:
     import sys
 
     from ..io.atomic import write_text_atomic
-    from ..study import json_safe
+    from ..study.serialise import json_safe
 
     text = json.dumps(json_safe(data), indent=2, allow_nan=False) + "\n"
     if target == "-":

@@ -4,8 +4,9 @@ The concepts: :class:`Robot`, :class:`ForceSensor` (their samples
 :class:`JointState`, :class:`WrenchSample`), the clocks :class:`Clock`,
 :class:`SimClock`, :class:`WallClock`; the force estimation
 (:class:`ForceEstimator`, :class:`ForceEstimate`); the backends: the ATI Net
-F/T sensor (:class:`NetFTSensor`), the simulated REMS and sensors (with their
-:class:`Fault` / :class:`FaultInjection` schedules) and the replay of a
+F/T sensor (:class:`NetFTSensor`), the simulated REMS (:class:`SimulatedREMS`)
+and sensors (:class:`SimulatedWristSensor`, :class:`SimulatedDrillSensor`, with
+their :class:`Fault` / :class:`FaultInjection` schedules) and the replay of a
 recording (:class:`ReplayRobot`, :class:`ReplayForceSensor`).
 
 Helpers stay in their modules: status words and units in :mod:`forcectl.hal.base`

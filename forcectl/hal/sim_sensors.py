@@ -458,7 +458,7 @@ class SimulatedForceSensor(ForceSensor):
             z = self._z
             zi = self._zi
             lost = False
-        active = self.faults.active(tk) if self.faults._faults else None
+        active = self.faults.active(tk) if len(self.faults) else None
         out = np.empty(6)
         if not active:
             zi, sat = sensor_measure(self._state, self._history, z, zi, dt, out)

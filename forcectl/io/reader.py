@@ -35,8 +35,11 @@ from .tickcodec import COLUMNS_KEY, SCHEMA_NAME, decode_ticks
 __all__ = ["EVENT_TOPIC", "META_TOPIC", "TICK_TOPIC", "Recording", "RecordingWarning", "read_recording"]
 
 META_TOPIC = "/forcectl/meta"
+"""MCAP topic of the session's metadata (one JSON message at the start)."""
 TICK_TOPIC = "/forcectl/tick"
+"""MCAP topic of the control ticks (one message per tick, or per chunk of ticks)."""
 EVENT_TOPIC = "/forcectl/event"
+"""MCAP topic of the session's events (engage, faults, stops: JSON)."""
 #: Largest uncompressed chunk accepted [bytes] (a header declaring more is treated as damage).
 MAX_CHUNK_BYTES = 1 << 30
 _OPCODES = set(range(0x01, 0x10))

@@ -5,9 +5,16 @@ From Python::
     from forcectl.lab import load_lab_config, run_lab
     result = run_lab(load_lab_config("examples/lab-sim.yaml"))
 
-See :mod:`forcectl.lab.config` (the YAML), :mod:`forcectl.lab.registry` (the
-backend interfaces), :mod:`forcectl.lab.runner` (the sequence) and
-:mod:`forcectl.lab.simulated` (the simulated REMS, hand and sensors).
+The concepts: :func:`run_lab` (start, tare, run, stop; a :class:`LabResult`),
+the :class:`Lab` it drives, its :class:`LabConfig` (from YAML:
+:func:`load_lab_config`, from a mapping: :func:`parse_lab_config`) and the
+:class:`RobotBackend` a robot factory of your own returns.
+
+Helpers stay importable from their modules: the configuration's sections
+(``BackendConfig``, ``RunOptions``) in :mod:`forcectl.lab.config`, the built-in
+backends (``ROBOT_BACKENDS``, ``SENSOR_BACKENDS``) and ``resolve_factory`` in
+:mod:`forcectl.lab.registry`; the sequence is :mod:`forcectl.lab.runner`, the
+simulated REMS, hand and sensors :mod:`forcectl.lab.simulated`.
 """
 
 from __future__ import annotations
@@ -18,22 +25,18 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from .config import BackendConfig, LabConfig, RunOptions, load_lab_config, parse_lab_config
-from .registry import ROBOT_BACKENDS, SENSOR_BACKENDS, RobotBackend, resolve_factory
-from .runner import Lab, LabResult, Stopped
+from .config import LabConfig, load_lab_config, parse_lab_config
+from .registry import RobotBackend
+from .runner import Lab, LabResult
+from .runner import Stopped as _Stopped  # raised by a stop during start-up; run_lab handles it
 
 __all__ = [
-    "ROBOT_BACKENDS",
-    "SENSOR_BACKENDS",
-    "BackendConfig",
     "Lab",
     "LabConfig",
     "LabResult",
     "RobotBackend",
-    "RunOptions",
     "load_lab_config",
     "parse_lab_config",
-    "resolve_factory",
     "run_lab",
 ]
 
@@ -69,7 +72,7 @@ def run_lab(
     try:
         try:
             lab.start()
-        except Stopped:
+        except _Stopped:
             lab.shutdown()
             return LabResult(0, 0.0, 0, 0, "", cfg.recording, "signal")
         if on_ready is not None:

@@ -35,15 +35,15 @@ from ..hal.base import Robot
 
 __all__ = ["ROBOT_BACKENDS", "SENSOR_BACKENDS", "RobotBackend", "resolve_factory"]
 
-#: Sensor ``kind:`` -> factory.
 SENSOR_BACKENDS: dict[str, str] = {
     "simulated": "forcectl.lab.simulated:sensor_from_config",
     "netft": "forcectl.hal.netft:sensor_from_config",
 }
-#: Robot ``kind:`` -> factory.
+"""The built-in sensor backends: a lab YAML's ``kind:`` -> ``"module:factory"`` (any other kind is itself ``module:factory``)."""
 ROBOT_BACKENDS: dict[str, str] = {
     "simulated": "forcectl.lab.simulated:robot_from_config",
 }
+"""The built-in robot backends: a lab YAML's ``kind:`` -> ``"module:factory"`` (any other kind is itself ``module:factory``)."""
 
 
 @dataclass

@@ -200,12 +200,12 @@ class SimulatedLab:
 
         The caller owns the state (the physics thread under :attr:`lock`, or the simulator process).
         """
-        from ..sim.backends import _tip_step, _to_base
+        from ..sim.backends import tip_kinematics, to_base
 
         tab, G, row_T, row_S = self._k
         self.sim.advance(_PHYSICS_DT)
         q = self.sim.true_q
-        if not _tip_step(
+        if not tip_kinematics(
             q,
             tab,
             G,
@@ -229,7 +229,7 @@ class SimulatedLab:
             F_H_p = hand.withdrawal_wrench()  # after a force fault: pulling the tool back out
         contact = self.world.step(t, _PHYSICS_DT, self.p_pat, self.v_pat, self.drill_enabled and hand.drill_on)
         self.felt = contact.normal_force
-        _to_base(self.R_bp, self.aligned, contact.force, F_H_p, self.F_T_b, self.F_H_b)
+        to_base(self.R_bp, self.aligned, contact.force, F_H_p, self.F_T_b, self.F_H_b)
         sensor_truth_q(
             q,
             tab,

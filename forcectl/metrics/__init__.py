@@ -35,32 +35,33 @@ total time in the set over total drilling time.
 each structure over a set of sessions (the published thresholds are the mean
 contact forces of two attending surgeons' mastoidectomies).
 
+The concepts exported here: :func:`compute_metrics` (one session: a
+:class:`SessionMetrics` of :class:`StructureMetrics`, one :class:`SetMetrics`
+per set), :func:`pool_metrics` (sessions pooled) and :func:`derive_thresholds`
+(a :class:`ThresholdEstimate` of :class:`StructureThreshold` s).
+
 The package, one concept per module: :mod:`~forcectl.metrics.sets` (the
-force sets and the result types), :mod:`~forcectl.metrics.source` (reading
-and validating the ticks, their durations), :mod:`~forcectl.metrics.compute`
-(one session, a pool of sessions) and :mod:`~forcectl.metrics.thresholds`
-(lambda_n from sessions). Everything public is re-exported here.
+force sets and the result types; the set names ``SET_NAMES`` / ``SetName``),
+:mod:`~forcectl.metrics.source` (reading and validating the ticks: the
+accepted sources ``MetricsSource``, the ``OperatingColumn`` choice and
+``tick_durations``), :mod:`~forcectl.metrics.compute` (one session, a pool of
+sessions) and :mod:`~forcectl.metrics.thresholds` (lambda_n from sessions).
+Helpers stay importable from those modules.
 """
 
 from __future__ import annotations
 
 from .compute import compute_metrics, pool_metrics
-from .sets import SET_NAMES, SessionMetrics, SetMetrics, SetName, StructureMetrics
-from .source import MetricsSource, OperatingColumn, tick_durations
+from .sets import SessionMetrics, SetMetrics, StructureMetrics
 from .thresholds import StructureThreshold, ThresholdEstimate, derive_thresholds
 
 __all__ = [
-    "SET_NAMES",
-    "MetricsSource",
-    "OperatingColumn",
     "SessionMetrics",
     "SetMetrics",
-    "SetName",
     "StructureMetrics",
     "StructureThreshold",
     "ThresholdEstimate",
     "compute_metrics",
     "derive_thresholds",
     "pool_metrics",
-    "tick_durations",
 ]

@@ -19,7 +19,7 @@ from .._checks import check_positive
 from ..config import StructureTable
 from ..errors import ConfigError
 from .sets import SessionMetrics, SetMetrics, SetName, StructureMetrics
-from .source import MetricsSource, OperatingColumn, _prepare, _Prepared
+from .source import MetricsSource, OperatingColumn, PreparedTicks, prepare_ticks
 
 __all__ = ["compute_metrics", "pool_metrics"]
 
@@ -40,9 +40,18 @@ def _set_metrics(
     )
 
 
-def _metrics_of(
-    p: _Prepared, table: StructureTable, c: float, operating_column: str, label: str | None
+def metrics_of(
+    p: PreparedTicks, table: StructureTable, c: float, operating_column: str, label: str | None
 ) -> SessionMetrics:
+    """The per-structure metrics of validated ticks (:func:`compute_metrics` after reading its source).
+
+    Args:
+        p: The validated ticks (:func:`forcectl.metrics.source.prepare_ticks`).
+        table: Structure table (thresholds [N], safety margin [N]).
+        c: Contact threshold C [N], > 0.
+        operating_column: The column the operating structure came from.
+        label: Label of the result (None: the source name).
+    """
     results = []
     for s in table:
         on = (p.ops == s.name) & p.drilling
@@ -113,8 +122,8 @@ def compute_metrics(
     """
     table = table if table is not None else StructureTable.default()
     c = check_positive("contact_threshold", contact_threshold)
-    p = _prepare(source, table, operating_column, drilling_only, nominal_dt)
-    return _metrics_of(p, table, c, operating_column, label)
+    p = prepare_ticks(source, table, operating_column, drilling_only, nominal_dt)
+    return metrics_of(p, table, c, operating_column, label)
 
 
 def _pool_set(sets: Sequence[SetMetrics], drilling_time: float) -> SetMetrics:

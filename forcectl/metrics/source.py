@@ -27,7 +27,8 @@ __all__ = ["MetricsSource", "OperatingColumn", "tick_durations"]
 OperatingColumn = Literal["operating", "operating_true"]
 """The column that defines the operating structure: what the controller believed, or the simulator's truth."""
 
-_DATAFRAME_SOURCE = "<DataFrame>"
+DATAFRAME_SOURCE = "<DataFrame>"
+"""The source name errors and results give a tick table passed as a DataFrame (it has no file name)."""
 
 
 class _RecordingLike(Protocol):
@@ -47,7 +48,7 @@ MetricsSource: TypeAlias = _RecordingLike | pd.DataFrame | str | Path
 def _unpack(source: Any) -> tuple[pd.DataFrame, Mapping[str, Any], str]:
     """Return (ticks, metadata, source name) from a Recording, a DataFrame or a path."""
     if isinstance(source, pd.DataFrame):
-        return source, {}, _DATAFRAME_SOURCE
+        return source, {}, DATAFRAME_SOURCE
     if isinstance(source, (str, Path)):
         from ..io.recording import read_recording  # the recording API; imported lazily (io imports heavy backends)
 
@@ -61,7 +62,7 @@ def _unpack(source: Any) -> tuple[pd.DataFrame, Mapping[str, Any], str]:
     return ticks, dict(meta), name
 
 
-def tick_durations(t: Any, source: str = _DATAFRAME_SOURCE, nominal_dt: float | None = None) -> NDArray[np.float64]:
+def tick_durations(t: Any, source: str = DATAFRAME_SOURCE, nominal_dt: float | None = None) -> NDArray[np.float64]:
     """Per-tick durations [s] of the time column ``t`` (zero-order hold).
 
     ``dt[i] = t[i+1] - t[i]``; the last tick lasts as long as the one before it
@@ -118,8 +119,17 @@ def _operating_names(ticks: pd.DataFrame, column: str, table: StructureTable, so
 
 
 @dataclass(frozen=True)
-class _Prepared:
-    """Validated arrays of one recording (internal)."""
+class PreparedTicks:
+    """Validated arrays of one recording, the input of :func:`forcectl.metrics.compute.metrics_of`.
+
+    Attributes:
+        name: Source name (file name, or :data:`DATAFRAME_SOURCE`).
+        meta: The recording's metadata.
+        dt: Per-tick duration [s] (:func:`tick_durations`).
+        force: |F_T| per tick [N].
+        ops: Operating structure name per tick (object array).
+        drilling: True where the tick counts as drilling.
+    """
 
     name: str
     meta: Mapping[str, Any]
@@ -129,9 +139,23 @@ class _Prepared:
     drilling: NDArray[np.bool_]
 
 
-def _prepare(
+def prepare_ticks(
     source: Any, table: StructureTable, operating_column: str, drilling_only: bool, nominal_dt: float | None
-) -> _Prepared:
+) -> PreparedTicks:
+    """Read and validate the columns the metrics need from ``source``.
+
+    Args:
+        source: A Recording, a tick DataFrame or the path of a recording.
+        table: Structure table naming the operating structures.
+        operating_column: ``"operating"`` or ``"operating_true"``.
+        drilling_only: Count only ticks with ``drill_on`` (when the column exists).
+        nominal_dt: Tick duration [s] for a single-tick source; None takes it
+            from the metadata's ``control_rate_hz`` when present.
+
+    Raises:
+        ConfigError: ``operating_column`` is neither column.
+        RecordingError: a column is missing or malformed (naming the source).
+    """
     if operating_column not in ("operating", "operating_true"):
         raise ConfigError("operating_column", operating_column, "expected 'operating' or 'operating_true'")
     ticks, meta, name = _unpack(source)
@@ -149,4 +173,4 @@ def _prepare(
         drilling = ticks["drill_on"].fillna(False).astype(bool).to_numpy()
     else:
         drilling = np.ones(len(ticks), dtype=bool)
-    return _Prepared(name, meta, dt, force, ops, drilling)
+    return PreparedTicks(name, meta, dt, force, ops, drilling)

@@ -19,8 +19,8 @@ import pandas as pd
 from .._checks import check_positive
 from ..config import StructureTable
 from ..errors import ConfigError
-from .compute import _metrics_of
-from .source import _DATAFRAME_SOURCE, MetricsSource, OperatingColumn, _prepare
+from .compute import metrics_of
+from .source import DATAFRAME_SOURCE, MetricsSource, OperatingColumn, prepare_ticks
 
 __all__ = ["StructureThreshold", "ThresholdEstimate", "derive_thresholds"]
 
@@ -153,8 +153,8 @@ def _session_contact(
     rec: MetricsSource, table: StructureTable, c: float, operating_column: OperatingColumn, drilling_only: bool
 ) -> tuple[str, dict[str, _ContactSums]]:
     """The label of one recording and its contact sums per structure with contact."""
-    p = _prepare(rec, table, operating_column, drilling_only, None)
-    m = _metrics_of(p, table, c, operating_column, None)
+    p = prepare_ticks(rec, table, operating_column, drilling_only, None)
+    m = metrics_of(p, table, c, operating_column, None)
     sums: dict[str, _ContactSums] = {}
     for sm in m.structures:
         if sm.contact.n_ticks == 0:
@@ -162,7 +162,7 @@ def _session_contact(
         sel = (p.ops == sm.structure) & p.drilling & (p.force > c)
         f2t = float((p.force[sel] ** 2 * p.dt[sel]).sum())
         sums[sm.structure] = _ContactSums(sm.contact.time_s, sm.contact.force_time_Ns, f2t, sm.contact.n_ticks)
-    return (m.label if p.name == _DATAFRAME_SOURCE else p.name), sums
+    return (m.label if p.name == DATAFRAME_SOURCE else p.name), sums
 
 
 def _estimate(name: str, previous: float, rows: list[_ContactSums], c: float) -> StructureThreshold:

@@ -7,7 +7,7 @@ time resets the run of misses.
 
 The monitor only watches; pacing the loop (each deadline from the previous
 one, no drift, missed deadlines skipped and counted) is the job of one class,
-:class:`forcectl.sim.RateLimiter`, which the real-time runner uses together
+:class:`forcectl.sim.pacing.RateLimiter`, which the real-time runner uses together
 with this monitor.
 """
 

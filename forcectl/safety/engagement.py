@@ -31,6 +31,7 @@ from .tick import clear_counts
 __all__ = ["Engagement", "SafetyState"]
 
 SafetyState = Literal["disengaged", "engaged", "fault"]
+"""The supervisor's state: disengaged (zero velocity), engaged (commands pass) or fault (latched, zero velocity)."""
 
 
 class Engagement:

@@ -54,6 +54,7 @@ __all__ = [
 ]
 
 FreshnessState = Literal["fresh", "stale", "lost", "waiting"]
+"""A stream's freshness as a word (the names of :class:`StreamState`): waiting for its first sample, fresh, stale or lost."""
 
 
 class StreamState(IntEnum):

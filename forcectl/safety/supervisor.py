@@ -84,10 +84,10 @@ __all__ = [
     "TickOutcome",
 ]
 
-#: Status bit meaning "saturated" (``hal.STATUS_SATURATED``; ATI: load above 105 % of the range).
 DEFAULT_SATURATION_MASK = STATUS_SATURATED
-#: Every status bit makes a sample invalid (``hal``: any status other than STATUS_OK).
+"""Status bits that mean "saturated" (``hal.STATUS_SATURATED``; ATI: load above 105 % of the range)."""
 DEFAULT_ERROR_MASK = 0xFFFFFFFF
+"""Status bits that make a sample invalid: every bit (``hal``: any status other than ``STATUS_OK``)."""
 
 
 class LimitedRobot(Protocol):

@@ -73,7 +73,7 @@ def placement(plan: DrillingPlan, tip_neutral_base: NDArray[np.float64]) -> NDAr
 
 
 @njit
-def _tip_step(
+def tip_kinematics(
     q: NDArray[np.float64],
     tab: NDArray[np.float64],
     G: int,
@@ -105,7 +105,7 @@ def _tip_step(
 
 
 @njit
-def _to_base(
+def to_base(
     R_bp: NDArray[np.float64],
     aligned: bool,
     f_pat: NDArray[np.float64],
@@ -135,7 +135,7 @@ def _forget(aid: int, _ref: object) -> None:
         cache.pop(aid, None)
 
 
-def _derived(anatomy: Anatomy, key: Any, build: Callable[[], Any]) -> Any:
+def derived_data(anatomy: Anatomy, key: Any, build: Callable[[], Any]) -> Any:
     """``build()`` once per (anatomy object, key) in this process: plans and static fields reused across sessions.
 
     Keyed by the anatomy's identity (anatomies are never modified by a session:
@@ -197,7 +197,7 @@ class _TrueOperating:
         table = anatomy.structures
         band = float(table.margins.max()) + burr_radius + 0.5e-3
         # static: the true anatomy's fields, shared by every session on this anatomy (read only)
-        self.fields = _derived(anatomy, ("true_fields", band), lambda: SignedDistanceField.build(anatomy, band))
+        self.fields = derived_data(anatomy, ("true_fields", band), lambda: SignedDistanceField.build(anatomy, band))
         self.classifier = StructureClassifier(table, contact_threshold)
         self.r = float(burr_radius)
         self.is_bone = np.array([not s.is_critical for s in table], dtype=np.bool_)
@@ -423,7 +423,7 @@ class SimulatedSetup:
     # -- physics -------------------------------------------------------------------------------------
     def tip_step(self) -> bool:
         """Tool-tip pose and its patient-frame position and velocity at the true joints (False: non-finite q)."""
-        return bool(_tip_step(self.robot.true_q, *self._tip_args))
+        return bool(tip_kinematics(self.robot.true_q, *self._tip_args))
 
     def sense(self, t: float) -> None:
         """Feed the true wrist and drill wrenches at the true joints to the simulated sensors."""
@@ -459,7 +459,7 @@ class SimulatedSetup:
         robot = self.robot
         robot.advance(dt)
         q = robot.true_q
-        if not _tip_step(q, *self._tip_args):
+        if not tip_kinematics(q, *self._tip_args):
             raise InputError("robot.true_q", "non-finite true joint state of the simulated robot", value=q.tolist())
         c1 = pc()
         hand = self.hand
@@ -471,7 +471,7 @@ class SimulatedSetup:
         contact = self.world.step(t, dt, p_pat, self.v_pat, self.drill_enabled and hand.drill_on)
         self.contact = contact
         self.felt = contact.normal_force
-        _to_base(self.R_bp, self.aligned, contact.force, F_H_p, self.F_T_b, self.F_H_b)
+        to_base(self.R_bp, self.aligned, contact.force, F_H_p, self.F_T_b, self.F_H_b)
         tm = self.timings
         tm[0] += c1 - c0
         tm[1] += c2 - c1

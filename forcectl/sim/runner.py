@@ -60,7 +60,7 @@ from .backends import (
     PHYSICS_RATE_HZ,
     SENSOR_RATE_HZ,
     SimulatedSetup,
-    _derived,
+    derived_data,
     placement,
 )
 from .coverage import removed_near, structure_bands
@@ -136,7 +136,7 @@ class SessionResult:
 def session_anatomy(anatomy: Anatomy, plan: DrillingPlan) -> Anatomy:
     """The anatomy a session runs on: cropped to the plan's path (once per anatomy and plan; see crop_to_plan)."""
     path_key = np.concatenate([r.waypoints for r in plan.regions]).tobytes() + plan.approach.tobytes()
-    cropped: Anatomy = _derived(anatomy, ("crop", path_key), lambda: crop_to_plan(anatomy, plan))
+    cropped: Anatomy = derived_data(anatomy, ("crop", path_key), lambda: crop_to_plan(anatomy, plan))
     return cropped
 
 
@@ -182,7 +182,7 @@ def run_session(
 
     Args:
         anatomy: The true anatomy; None builds ``temporal_bone_phantom()`` (seed 0).
-        surgeon: A profile name of :data:`~forcectl.sim.PROFILES` or a :class:`SurgeonProfile`.
+        surgeon: A profile name of :data:`~forcectl.sim.surgeons.PROFILES` or a :class:`SurgeonProfile`.
         assist: True runs the situational-aware controller; False holds sigma at 1.
         seed: Seed of every random stream of the session.
         duration: Simulated time [s] after the 0.1 s tare.
@@ -250,7 +250,9 @@ def run_session(
         raise ConfigError("anatomy", type(anatomy).__name__, "expected a forcectl.twin.Anatomy or None (phantom)")
     if plan is None:
         anat = anatomy
-        plan = _derived(anat, ("plan", burr_radius), lambda: DrillingPlan.from_anatomy(anat, burr_radius=burr_radius))
+        plan = derived_data(
+            anat, ("plan", burr_radius), lambda: DrillingPlan.from_anatomy(anat, burr_radius=burr_radius)
+        )
     anatomy = session_anatomy(anatomy, plan)
     setup = SimulatedSetup(
         anatomy,
@@ -404,7 +406,7 @@ def _result(
 ) -> SessionResult:
     """The :class:`SessionResult` of a finished session."""
     ws_state = setup.world.state()
-    bands = _derived(anatomy, ("bands",), lambda: structure_bands(anatomy))
+    bands = derived_data(anatomy, ("bands",), lambda: structure_bands(anatomy))
     near = removed_near(
         initial_fraction, setup.world.remaining_fraction(), bands, float(abs(np.linalg.det(anatomy.affine[:3, :3])))
     )

@@ -157,7 +157,6 @@ class SurgeonProfile:
         )
 
 
-#: The calibrated profiles (see the README, "Calibration", for the calibration runs; not retuned afterwards).
 PROFILES: Mapping[str, SurgeonProfile] = {
     "attending": SurgeonProfile(
         name="attending",
@@ -211,6 +210,7 @@ PROFILES: Mapping[str, SurgeonProfile] = {
         erratic_duration=0.3,
     ),
 }
+"""The calibrated surgeon profiles by name (``attending``, ``novice``, ...; see :func:`surgeon_profile`); not retuned after calibration."""
 
 
 def surgeon_profile(surgeon: str | SurgeonProfile) -> SurgeonProfile:

@@ -21,6 +21,19 @@ the structure was drilled in both conditions (zero differences dropped,
 ``zero_method="wilcox"``; p is NaN with a note when fewer than
 ``min_pairs`` non-zero differences remain).
 
+The concepts exported here: :func:`run_study` (its :class:`StudyResult`, with
+a :class:`ConditionSummary` per condition and a :class:`PairedTest` per
+profile and structure), the :class:`AnatomySource` the sessions run on, one
+session's :class:`SessionSpec` and its :class:`SessionOutcome`
+(:func:`run_session_spec` runs one spec again). Helpers stay importable from
+their modules: the conditions and variants (``CONDITIONS``,
+``ALL_CONDITIONS``, ``DEFAULT_PROFILES``, ``NOMINAL_VARIANT``,
+``SENSITIVITY_PARAMETERS``) in :mod:`~forcectl.study.spec`,
+``assemble_study`` in :mod:`~forcectl.study.result`, ``fault_counts`` in
+:mod:`~forcectl.study.session`, ``paired_wilcoxon`` and ``summarise`` in
+:mod:`~forcectl.study.statistics`, ``json_safe`` in
+:mod:`~forcectl.study.serialise`.
+
 The package holds one concept per module: :mod:`~forcectl.study.source` (where
 the anatomy comes from), :mod:`~forcectl.study.spec` (conditions, profiles,
 one session's spec), :mod:`~forcectl.study.session` (run and measure one
@@ -33,30 +46,19 @@ session), :mod:`~forcectl.study.statistics` (paired test, summaries),
 from __future__ import annotations
 
 from .execution import run_study
-from .result import StudyResult, assemble_study
-from .serialise import json_safe
-from .session import SessionOutcome, fault_counts, run_session_spec
+from .result import StudyResult
+from .session import SessionOutcome, run_session_spec
 from .source import AnatomySource
-from .spec import ALL_CONDITIONS, CONDITIONS, DEFAULT_PROFILES, NOMINAL_VARIANT, SENSITIVITY_PARAMETERS, SessionSpec
-from .statistics import ConditionSummary, PairedTest, paired_wilcoxon, summarise
+from .spec import SessionSpec
+from .statistics import ConditionSummary, PairedTest
 
 __all__ = [
-    "ALL_CONDITIONS",
-    "CONDITIONS",
     "AnatomySource",
-    "DEFAULT_PROFILES",
     "ConditionSummary",
-    "NOMINAL_VARIANT",
     "PairedTest",
     "SessionOutcome",
-    "SENSITIVITY_PARAMETERS",
     "SessionSpec",
     "StudyResult",
-    "assemble_study",
-    "fault_counts",
-    "json_safe",
-    "paired_wilcoxon",
     "run_session_spec",
     "run_study",
-    "summarise",
 ]

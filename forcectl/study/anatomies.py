@@ -213,11 +213,11 @@ def run_anatomy_study(
         **study: Keyword arguments of :func:`~forcectl.study.run_study` (profiles, seeds, duration, ...).
     """
     from .execution import run_study
-    from .session import _accepted, _default_session_fn
+    from .session import accepted_keywords, default_session_fn
 
     if "anatomy" in study:
         raise ConfigError("anatomy", study["anatomy"], "give the anatomies through 'anatomies'")
-    accepted = _accepted(study.get("session_fn") or _default_session_fn())
+    accepted = accepted_keywords(study.get("session_fn") or default_session_fn())
     if accepted is None or "deep_share" in accepted:
         study["session_options"] = {"deep_share": DEEP_SHARE, **(study.get("session_options") or {})}
     sources = anatomy_sources(anatomies, structures=study.get("table"))

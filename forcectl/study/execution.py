@@ -24,9 +24,9 @@ from .._checks import check_positive
 from .._progress import ProgressReport
 from ..config import StructureTable
 from ..errors import ConfigError, ForceCtlError
-from ..metrics import OperatingColumn
+from ..metrics.source import OperatingColumn
 from .result import StudyResult, assemble_study
-from .session import SessionFn, SessionOutcome, _default_session_fn, _sensitivity_supported, run_session_spec
+from .session import SessionFn, SessionOutcome, default_session_fn, run_session_spec, sensitivity_supported
 from .source import AnatomySource
 from .spec import (
     CONDITIONS,
@@ -212,7 +212,7 @@ def run_study(
         raise ConfigError("workers", workers, "must be a positive integer")
     if min_pairs < 1:
         raise ConfigError("min_pairs", min_pairs, "must be >= 1")
-    fn = session_fn if session_fn is not None else _default_session_fn()
+    fn = session_fn if session_fn is not None else default_session_fn()
     if isinstance(anatomy, (str, Path)):
         anatomy = AnatomySource.parse(anatomy, structures=table)
     if anatomy is None and session_fn is None:
@@ -237,7 +237,7 @@ def run_study(
     notes: list[str] = []
     if sensitivity:
         for name, kw in SENSITIVITY_PARAMETERS.items():
-            if not _sensitivity_supported(fn, name):
+            if not sensitivity_supported(fn, name):
                 notes.append(f"sensitivity on {name} skipped: the session function has no {kw} parameter")
                 continue
             for scale in sensitivity_scales:

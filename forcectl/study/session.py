@@ -18,7 +18,8 @@ from ..chatter import ChatterMetrics, chatter_metrics
 from ..config import StructureTable
 from ..errors import ConfigError, ForceCtlError
 from ..io.atomic import atomic_output, write_text_atomic
-from ..metrics import OperatingColumn, SessionMetrics, compute_metrics
+from ..metrics import SessionMetrics, compute_metrics
+from ..metrics.source import OperatingColumn
 from .source import AnatomySource
 from .spec import SENSITIVITY_PARAMETERS, SessionSpec
 
@@ -126,14 +127,19 @@ def _read_volume(path: Path, spec: SessionSpec) -> tuple[dict[str, float], dict[
         return {}, {}
 
 
-def _default_session_fn() -> SessionFn:
+def default_session_fn() -> SessionFn:
+    """The session function a study runs when none is given: :func:`forcectl.sim.runner.run_session`."""
     from ..sim.runner import run_session
 
     return run_session
 
 
-def _accepted(fn: SessionFn) -> set[str] | None:
-    """Keyword names ``fn`` accepts, or None when it takes ``**kwargs`` (or cannot be inspected)."""
+def accepted_keywords(fn: SessionFn) -> set[str] | None:
+    """Keyword names ``fn`` accepts, or None when it takes ``**kwargs`` (or cannot be inspected).
+
+    Args:
+        fn: A session function (:data:`SessionFn`).
+    """
     import inspect
 
     try:
@@ -145,16 +151,21 @@ def _accepted(fn: SessionFn) -> set[str] | None:
     return set(params)
 
 
-def _sensitivity_supported(fn: SessionFn, name: str) -> bool:
-    """Does ``fn`` take the scale of sensitivity variant ``name`` (e.g. ``hardness_scale``)?"""
-    accepted = _accepted(fn)
+def sensitivity_supported(fn: SessionFn, name: str) -> bool:
+    """Does ``fn`` take the scale of sensitivity variant ``name`` (e.g. ``hardness_scale``)?
+
+    Args:
+        fn: A session function (:data:`SessionFn`).
+        name: A key of :data:`forcectl.study.spec.SENSITIVITY_PARAMETERS`.
+    """
+    accepted = accepted_keywords(fn)
     return accepted is None or SENSITIVITY_PARAMETERS[name] in accepted
 
 
 def _session_kwargs(fn: SessionFn, spec: SessionSpec, table: StructureTable) -> dict[str, Any]:
     """Keyword arguments for ``fn`` from the spec: surgeon, options, no progress bar, the spec as metadata."""
     del table  # the structure table travels with the anatomy
-    accepted = _accepted(fn)
+    accepted = accepted_keywords(fn)
     out: dict[str, Any] = {"surgeon": spec.profile, **dict(spec.options)}
     if accepted is not None and "progress" in accepted:
         out["progress"] = False  # the study has its own progress bar
@@ -234,7 +245,7 @@ def run_session_spec(
     """
     from ..io.recording import read_recording
 
-    fn = session_fn if session_fn is not None else _default_session_fn()
+    fn = session_fn if session_fn is not None else default_session_fn()
     start = time.perf_counter()
     if isinstance(anatomy, AnatomySource):
         anatomy = anatomy.load()

@@ -11,7 +11,8 @@ from typing import Any
 import numpy as np
 
 from ..errors import ConfigError
-from ..metrics import SET_NAMES, SessionMetrics, pool_metrics
+from ..metrics import SessionMetrics, pool_metrics
+from ..metrics.sets import SET_NAMES
 from .session import SessionOutcome
 from .spec import Condition
 

@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 from admittance_problems import PROBLEMS, Problem, model
 
-from forcectl.admittance import AdmittanceSolver, available_backends
+from forcectl.admittance import AdmittanceSolver
+from forcectl.admittance.backends import available_backends
 
 BACKENDS = available_backends()
 TOL = 1e-6  # agreement required between backends [m/s or rad/s]

@@ -16,7 +16,7 @@ import pytest
 from admittance_problems import ROW_PROBLEMS, RowProblem, model
 from scipy.optimize import linprog, nnls
 
-from forcectl.admittance import AdmittanceSolver, available_backends
+from forcectl.admittance import AdmittanceSolver
 from forcectl.admittance._rows import (
     ROWS_INFEASIBLE,
     ROWS_OK,
@@ -24,6 +24,7 @@ from forcectl.admittance._rows import (
     relaxed_rhs,
     rows_qp_kernel,
 )
+from forcectl.admittance.backends import available_backends
 from forcectl.errors import InputError
 
 BACKENDS = available_backends()

@@ -8,7 +8,8 @@ from admittance_problems import DT, PROBLEMS, model
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from forcectl.admittance import AdmittanceSolver, RobotModel, SolveResult, available_backends
+from forcectl.admittance import AdmittanceSolver, RobotModel, SolveResult
+from forcectl.admittance.backends import available_backends
 from forcectl.config import AdmittanceParams
 from forcectl.errors import ConfigError, InputError, SolverError
 

@@ -9,7 +9,7 @@ import pytest
 
 from forcectl.errors import ConfigError
 from forcectl.io.atomic import atomic_output, refuse_inputs, same_file, write_text_atomic
-from forcectl.study import fault_counts
+from forcectl.study.session import fault_counts
 
 
 def test_complete_or_absent(tmp_path):

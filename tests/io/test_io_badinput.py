@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from forcectl.errors import RecordingError
-from forcectl.io import META_TOPIC, TICK_TOPIC, SessionRecorder, read_recording
+from forcectl.io import SessionRecorder, read_recording
 from forcectl.io.reader import RecordingWarning
+from forcectl.io.recording import META_TOPIC, TICK_TOPIC
 
 
 def _write(path, n=500, fmt="foxglove", **kw):

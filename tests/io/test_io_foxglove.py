@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from test_io_recording import make_tick
 
-from forcectl.io import TICK_TOPIC, SessionRecorder, read_recording
+from forcectl.io import SessionRecorder, read_recording
+from forcectl.io.recording import TICK_TOPIC
 from forcectl.io.scene import ANATOMY_TOPIC, LOG_TOPIC, TF_TOPIC, TOOL_TOPIC, StructureMesh
 
 pytest.importorskip("foxglove_schemas_protobuf")

@@ -9,7 +9,8 @@ import pytest
 from sigkill_helpers import run_and_sigkill
 
 from forcectl.errors import RecordingError
-from forcectl.io import EVENT_TOPIC, META_TOPIC, TICK_TOPIC, SessionRecorder, flatten_tick, read_recording
+from forcectl.io import SessionRecorder, read_recording
+from forcectl.io.recording import EVENT_TOPIC, META_TOPIC, TICK_TOPIC, flatten_tick
 
 STRUCTS = ("facial_nerve", "tegmen", "sigmoid_sinus", "cortical_bone", "trabecular_bone")
 

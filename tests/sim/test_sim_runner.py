@@ -207,11 +207,11 @@ def test_plan_and_true_fields_are_built_once_per_anatomy():
 
     a = temporal_bone_phantom(seed=3)
     calls = []
-    p1 = runner._derived(a, ("k", 1), lambda: calls.append(1) or object())
-    p2 = runner._derived(a, ("k", 1), lambda: calls.append(1) or object())
+    p1 = runner.derived_data(a, ("k", 1), lambda: calls.append(1) or object())
+    p2 = runner.derived_data(a, ("k", 1), lambda: calls.append(1) or object())
     assert p1 is p2 and calls == [1]
     b = a.copy()  # another object with equal content: its own entry
-    assert runner._derived(b, ("k", 1), object) is not p1
+    assert runner.derived_data(b, ("k", 1), object) is not p1
     n = len(runner._DERIVED)
     del b
     gc.collect()
@@ -220,7 +220,7 @@ def test_plan_and_true_fields_are_built_once_per_anatomy():
     refs = []
     for _ in range(runner._DERIVED_ANATOMIES + 3):
         c = a.copy()
-        runner._derived(c, ("holder",), lambda c=c: [c])  # the value holds the anatomy, like a field
+        runner.derived_data(c, ("holder",), lambda c=c: [c])  # the value holds the anatomy, like a field
         refs.append(weakref.ref(c))
         del c
     gc.collect()
@@ -230,7 +230,7 @@ def test_plan_and_true_fields_are_built_once_per_anatomy():
 
 def test_runner_kernels_against_numpy():
     from forcectl.admittance import RobotModel
-    from forcectl.sim.backends import _tip_step, _to_base
+    from forcectl.sim.backends import tip_kinematics, to_base
 
     model = RobotModel.rems()
     tab, G, row = model.kernel_tables()
@@ -244,7 +244,7 @@ def test_runner_kernels_against_numpy():
         prev = p_pat.copy()
         for _ in range(5):
             q = model.q_lower + (model.q_upper - model.q_lower) * rng.random(model.nq)
-            assert _tip_step(q, tab, G, row, R, t_pb, aligned, 1000.0, p_b, R_b, p_pat, v_pat)
+            assert tip_kinematics(q, tab, G, row, R, t_pb, aligned, 1000.0, p_b, R_b, p_pat, v_pat)
             p_ref, R_ref = model.tool_pose(q)
             np.testing.assert_allclose(p_b, p_ref, atol=1e-15)
             np.testing.assert_allclose(R_b, R_ref, atol=1e-15)
@@ -253,11 +253,11 @@ def test_runner_kernels_against_numpy():
             prev = p_pat.copy()
         f, h = rng.standard_normal(3), rng.standard_normal(6)
         F_T, F_H = np.empty(3), np.empty(6)
-        _to_base(R.T, aligned, f, h, F_T, F_H)
+        to_base(R.T, aligned, f, h, F_T, F_H)
         np.testing.assert_allclose(F_T, R.T @ f, atol=1e-15)
         np.testing.assert_allclose(F_H, np.r_[R.T @ h[:3], R.T @ h[3:]], atol=1e-15)
     q_bad = np.full(model.nq, np.nan)
-    assert not _tip_step(q_bad, tab, G, row, R_pb, t_pb, False, 1000.0, p_b, R_b, p_pat, v_pat)
+    assert not tip_kinematics(q_bad, tab, G, row, R_pb, t_pb, False, 1000.0, p_b, R_b, p_pat, v_pat)
 
 
 def _rotation(axis, angle):
