@@ -14,7 +14,8 @@ import pytest
 from forcectl.config import StructureTable
 from forcectl.io.recording import read_recording
 from forcectl.metrics import derive_thresholds
-from forcectl.study import json_safe, run_study
+from forcectl.study import run_study
+from forcectl.study.serialise import json_safe
 
 # the module fixture starts its own 2-worker Dask cluster: alone on the machine in a parallel run
 pytestmark = pytest.mark.serial

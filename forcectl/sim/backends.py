@@ -75,7 +75,7 @@ def placement(plan: DrillingPlan, tip_neutral_base: NDArray[np.float64]) -> NDAr
 
 
 @njit
-def _tip_step(
+def tip_kinematics(
     q: NDArray[np.float64],
     tab: NDArray[np.float64],
     G: int,
@@ -107,7 +107,7 @@ def _tip_step(
 
 
 @njit
-def _to_base(
+def to_base(
     R_bp: NDArray[np.float64],
     aligned: bool,
     f_pat: NDArray[np.float64],
@@ -146,11 +146,11 @@ def _world_step_base(
 
     ``world_step`` on the world's state bytes (its result, ``out`` its array
     output); when the step was taken, the tissue force ``out[:3]`` and the hand
-    wrench ``h_pat`` into ``F_T_b``, ``F_H_b`` (:func:`_to_base`).
+    wrench ``h_pat`` into ``F_T_b``, ``F_H_b`` (:func:`to_base`).
     """
     res = world_step(state, p_pat, v_pat, t, dt, drill_on, out)
     if res[0] == STEP_OK:
-        _to_base(R_bp, aligned, out, h_pat, F_T_b, F_H_b)
+        to_base(R_bp, aligned, out, h_pat, F_T_b, F_H_b)
     return res
 
 
@@ -164,7 +164,7 @@ def _forget(aid: int, _ref: object) -> None:
         cache.pop(aid, None)
 
 
-def _derived(anatomy: Anatomy, key: Any, build: Callable[[], Any]) -> Any:
+def derived_data(anatomy: Anatomy, key: Any, build: Callable[[], Any]) -> Any:
     """``build()`` once per (anatomy object, key) in this process: plans and static fields reused across sessions.
 
     Keyed by the anatomy's identity (anatomies are never modified by a session:
@@ -226,7 +226,7 @@ class _TrueOperating:
         table = anatomy.structures
         band = float(table.margins.max()) + burr_radius + 0.5e-3
         # static: the true anatomy's fields, shared by every session on this anatomy (read only)
-        self.fields = _derived(anatomy, ("true_fields", band), lambda: SignedDistanceField.build(anatomy, band))
+        self.fields = derived_data(anatomy, ("true_fields", band), lambda: SignedDistanceField.build(anatomy, band))
         self.classifier = StructureClassifier(table, contact_threshold)
         self.r = float(burr_radius)
         self.is_bone = np.array([not s.is_critical for s in table], dtype=np.bool_)
@@ -463,7 +463,7 @@ class SimulatedSetup:
     # -- physics -------------------------------------------------------------------------------------
     def tip_step(self) -> bool:
         """Tool-tip pose and its patient-frame position and velocity at the true joints (False: non-finite q)."""
-        return bool(_tip_step(self.robot.true_q, *self._tip_args))
+        return bool(tip_kinematics(self.robot.true_q, *self._tip_args))
 
     def sense(self, t: float) -> None:
         """Feed the true wrist and drill wrenches at the true joints to the simulated sensors."""
@@ -499,7 +499,7 @@ class SimulatedSetup:
         robot = self.robot
         robot.advance(dt)
         q = robot.true_q
-        if not _tip_step(q, *self._tip_args):
+        if not tip_kinematics(q, *self._tip_args):
             raise InputError("robot.true_q", "non-finite true joint state of the simulated robot", value=q.tolist())
         c1 = pc()
         hand = self.hand
