@@ -313,7 +313,7 @@ class AdmittanceSolver:
         qa, Fa = number_array(q), number_array(F_H)
         if qa is None or Fa is None:
             return None  # text, objects, ragged input or None: the full validation names it
-        optional = []
+        optional: list[NDArray[np.float64] | None] = []
         for x in (dq_lower, dq_upper, J, A_ineq, b_ineq):
             if x is None:
                 optional.append(None)
