@@ -9,7 +9,8 @@ import pytest
 from sigkill_helpers import run_and_sigkill
 
 from forcectl.errors import RecordingError
-from forcectl.io import EVENT_TOPIC, META_TOPIC, TICK_TOPIC, SessionRecorder, flatten_tick, read_recording
+from forcectl.io import SessionRecorder, read_recording
+from forcectl.io.recording import EVENT_TOPIC, META_TOPIC, TICK_TOPIC, flatten_tick
 
 STRUCTS = ("facial_nerve", "tegmen", "sigmoid_sinus", "cortical_bone", "trabecular_bone")
 
@@ -232,6 +233,7 @@ WRITER = textwrap.dedent(
 )
 
 
+@pytest.mark.serial  # SIGKILLs a writer process mid-run
 @pytest.mark.parametrize("writer_thread", [True, False])
 def test_sigkill_leaves_readable_file_losing_at_most_100ms(tmp_path, writer_thread):
     path = tmp_path / "killed.mcap"
