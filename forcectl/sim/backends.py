@@ -155,7 +155,7 @@ def _world_step_base(
 
 
 _DERIVED: dict[int, tuple[weakref.ref[Anatomy], dict[Any, Any]]] = {}
-_DERIVED_ANATOMIES = 4  # anatomies whose derived data are kept (the oldest go first)
+_DERIVED_ANATOMIES = 8  # anatomies whose derived data are kept (the oldest go first): 4 and their crops
 
 
 def _forget(aid: int, _ref: object) -> None:
@@ -171,7 +171,10 @@ def derived_data(anatomy: Anatomy, key: Any, build: Callable[[], Any]) -> Any:
     the world and the twin drill their own copies). Derived data may refer to
     their anatomy (a field keeps it), so the cache is bounded: the last
     ``_DERIVED_ANATOMIES`` anatomies are kept, older entries are dropped; an
-    entry also goes when its anatomy is collected.
+    entry also goes when its anatomy is collected. A session's anatomy takes two
+    entries (the anatomy, whose plan and crop are kept, and the crop, whose
+    fields are kept), so the bound keeps four anatomies' data: sessions that
+    alternate between a few anatomies do not rebuild their plans.
     """
     aid = id(anatomy)
     entry = _DERIVED.pop(aid, None)  # re-inserted last: the most recently used

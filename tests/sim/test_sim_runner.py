@@ -300,3 +300,23 @@ def test_session_interpreted_equals_compiled(tmp_path):
             np.testing.assert_allclose(ta[c].to_numpy(), tb[c].to_numpy(), rtol=1e-9, atol=1e-9, err_msg=c)
         else:
             assert ta[c].tolist() == tb[c].tolist(), c
+
+
+def test_sessions_alternating_between_four_anatomies_keep_their_plans():
+    """Each session's anatomy takes two cache entries (itself and its crop): four anatomies in turn rebuild nothing."""
+    from forcectl.sim.backends import derived_data
+    from forcectl.twin.anatomy import Anatomy
+    from forcectl.twin.phantom import temporal_bone_phantom
+
+    base = temporal_bone_phantom()
+
+    def copy():
+        return Anatomy(base.labels, base.affine, base.structures, dict(base.label_values), base.convention, "copy")
+
+    pairs = [(copy(), copy()) for _ in range(4)]  # (anatomy, its crop)
+    builds = []
+    for _ in range(3):
+        for i, (anatomy, crop) in enumerate(pairs):
+            derived_data(anatomy, "plan", lambda i=i: builds.append(("plan", i)))
+            derived_data(crop, "fields", lambda i=i: builds.append(("fields", i)))
+    assert sorted(builds) == sorted([("plan", i) for i in range(4)] + [("fields", i) for i in range(4)])
