@@ -192,19 +192,18 @@ class VirtualFixtures:
             F_T: The tool-tissue force on the tool (3,) [N], base axes, finite;
                 None: no feed row (the distance rows only).
         """
-        d = state.distances
-        tip = state.tip_patient
+        d = state.distances.tolist()  # plain floats: indexed per fixture
         normals: list[NDArray[np.float64]] = []
         rhs: list[float] = []
         active: list[str] = []
         feed = None  # (d, name, g, L) of the closest structure within its feed distance
         for i, name, act, safe, gain, feed_d, feed_g, limit in self._rows_of:
-            di = float(d[i])
+            di = d[i]
             if di < feed_d and feed_g > 0.0 and (feed is None or di < feed[0]):
                 feed = (di, name, feed_g, limit)
             if not di < act:  # also False for NaN: no row
                 continue
-            sn = self.twin.surface_normal(i, tip)
+            sn = self.twin.surface_normal(i, state.tip_patient)
             if sn is None:  # no gradient: inactive, never a NaN row
                 continue
             normals.append(sn[1])
@@ -213,8 +212,10 @@ class VirtualFixtures:
         self.active = tuple(active)
         self.feed = None
         k = len(normals)
-        fn = math.sqrt(float(F_T @ F_T)) if F_T is not None else 0.0
-        if feed is not None and fn > 0.0 and state.classification.in_contact:
+        fn = 0.0  # |F_T|, needed only for a feed row
+        if feed is not None and F_T is not None and state.classification.in_contact:
+            fn = math.sqrt(float(F_T @ F_T))
+        if fn > 0.0 and feed is not None:
             self.feed = feed[1]
             rhs.append(-feed[2] * max(feed[3] - fn, 0.0))  # the formula of feed_row
         if not rhs:

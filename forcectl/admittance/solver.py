@@ -76,6 +76,7 @@ from .solver_state import new_solver_state, solver_sections
 _SHAPE6 = (6,)
 _BOX = "joint bounds (velocity, position over dt, extra)"
 _ROWS = "joint bounds and inequality rows"
+_F64 = np.dtype(np.float64)
 
 __all__ = ["AdmittanceSolver", "SolveResult"]
 
@@ -197,10 +198,8 @@ class AdmittanceSolver:
             lim.q_upper, lim.q_lower, lim.velocity, lim.q_index, w2, self._neg_g, self._damping
         )
         self._nv = nv
-        # what the last solve enforced (for solve_result): status, relaxation, rows
-        self._status = STATUS_SOLVED
-        self._relaxation = 0.0
-        self._rows_used: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+        # what the last solve found and enforced (for solve_result): fval, status, relaxation, rows A, b
+        self._last: tuple[float, str, float, Any, Any] = (0.0, STATUS_SOLVED, 0.0, None, None)
         self._qshape = (model.nq,)
         self._vshape = (nv,)
         self._jshape = (6, nv)
@@ -291,8 +290,10 @@ class AdmittanceSolver:
         Jm = self.model.jacobian(qv) if J is None else finite_matrix("J", J, (6, nv))
         return qv, Jm, F, s, dt_s, xl, xu
 
-    def _kernel_inputs(
+    def _call_kernel(
         self,
+        out: NDArray[np.float64],
+        solve: bool,
         q: Any,
         F_H: Any,
         sigma: Any,
@@ -300,48 +301,45 @@ class AdmittanceSolver:
         dq_lower: Any,
         dq_upper: Any,
         J: Any,
-        A_ineq: Any = None,
-        b_ineq: Any = None,
-    ) -> tuple[Any, ...] | None:
-        """The inputs as :func:`admittance_kernel` takes them, or None when a shape or scalar is not its own.
+        A_ineq: Any,
+        b_ineq: Any,
+    ) -> tuple[int, float] | None:
+        """:func:`admittance_kernel` on the inputs as they are: ``(code, fval)``, or None when they are not its kind.
 
-        ``(q, J, F_H, sigma, dt, dq_lower, dq_upper, A, b)`` as float64 arrays of
-        the kernel's shapes (J computed when None); the values (finite, the
-        bounds' infinities) are checked in the kernel. None sends the caller to
-        the full validation, which names the bad signal or parameter.
+        The kernel takes float64 arrays of its shapes (J computed when None) and
+        checks their values itself (finite, the bounds' infinities). Anything
+        else (text, objects, ragged input, other shapes, a sigma or dt out of
+        range) gives None and sends the caller to the full validation, which
+        names the bad signal or parameter. A float64 array is taken as it is;
+        any other number array goes through :func:`number_array`.
         """
-        qa, Fa = number_array(q), number_array(F_H)
-        if qa is None or Fa is None:
-            return None  # text, objects, ragged input or None: the full validation names it
-        optional: list[NDArray[np.float64] | None] = []
-        for x in (dq_lower, dq_upper, J, A_ineq, b_ineq):
-            if x is None:
-                optional.append(None)
-                continue
-            arr = number_array(x)
-            if arr is None:
-                return None
-            optional.append(arr)
-        xl, xu, Ja, A, b = optional
-        vs = self._vshape
-        if not (
-            qa.shape == self._qshape
-            and Fa.shape == _SHAPE6
-            and (xl is None or xl.shape == vs)
-            and (xu is None or xu.shape == vs)
-            and (Ja is None or Ja.shape == self._jshape)
-            and isinstance(sigma, float)
-            and 0.0 <= sigma < math.inf
-            and isinstance(dt, float)
-            and 0.0 < dt < math.inf
-        ):
+        qa = q if type(q) is np.ndarray and q.dtype is _F64 else number_array(q)
+        Fa = F_H if type(F_H) is np.ndarray and F_H.dtype is _F64 else number_array(F_H)
+        if qa is None or Fa is None or qa.shape != self._qshape or Fa.shape != _SHAPE6:
             return None
-        if A is not None or b is not None:  # rows: (m, nv) and (m,), m > 0 (else the full validation)
+        if not (isinstance(sigma, float) and 0.0 <= sigma < math.inf and isinstance(dt, float) and 0.0 < dt < math.inf):
+            return None
+        xl = xu = A = b = None
+        if dq_lower is not None:
+            xl = dq_lower if type(dq_lower) is np.ndarray and dq_lower.dtype is _F64 else number_array(dq_lower)
+            if xl is None or xl.shape != self._vshape:
+                return None
+        if dq_upper is not None:
+            xu = dq_upper if type(dq_upper) is np.ndarray and dq_upper.dtype is _F64 else number_array(dq_upper)
+            if xu is None or xu.shape != self._vshape:
+                return None
+        Ja: NDArray[np.float64] | None
+        if J is None:
+            Ja = self.model.jacobian(qa)
+        else:
+            Ja = J if type(J) is np.ndarray and J.dtype is _F64 else number_array(J)
+            if Ja is None or Ja.shape != self._jshape:
+                return None
+        if A_ineq is not None or b_ineq is not None:  # rows: (m, nv) and (m,), m > 0 (else the full validation)
+            A, b = number_array(A_ineq), number_array(b_ineq)
             if A is None or b is None or b.ndim != 1 or b.size == 0 or A.shape != (b.size, self._nv):
                 return None
-        if Ja is None:
-            Ja = self.model.jacobian(qa)
-        return qa, Ja, Fa, sigma, dt, xl, xu, A, b
+        return admittance_kernel(qa, Ja, Fa, sigma, dt, xl, xu, self._state, out, solve, A, b)
 
     def _kernel(
         self,
@@ -363,10 +361,9 @@ class AdmittanceSolver:
         solve = x is not None
         out = x if x is not None else np.empty(self._nv)
         A, b = (None, None) if rows is None else rows
-        args = self._kernel_inputs(q, F_H, sigma, dt, dq_lower, dq_upper, J)
-        if args is not None:
-            qa, Ja, Fa, s, dt_s, xl, xu = args[:7]
-            code, fval = admittance_kernel(qa, Ja, Fa, s, dt_s, xl, xu, self._state, out, solve, A, b)
+        fast = self._call_kernel(out, solve, q, F_H, sigma, dt, dq_lower, dq_upper, J, A, b)
+        if fast is not None:
+            code, fval = fast
             if code == 0:
                 return fval
             if code == ROWS_INFEASIBLE:
@@ -405,7 +402,7 @@ class AdmittanceSolver:
         np.maximum(x, lower, out=x)
         return x, fval
 
-    def _solve(
+    def _solve_validated(
         self,
         q: ArrayLike,
         F_H: ArrayLike,
@@ -414,32 +411,29 @@ class AdmittanceSolver:
         dq_lower: ArrayLike | None,
         dq_upper: ArrayLike | None,
         J: ArrayLike | None,
-        A_ineq: ArrayLike | None = None,
-        b_ineq: ArrayLike | None = None,
-    ) -> tuple[NDArray[np.float64], float]:
-        self._status, self._relaxation = STATUS_SOLVED, 0.0
-        if self._fused:  # boxqp: build and solve in one compiled call (box, then rows from the box solution)
-            args = self._kernel_inputs(q, F_H, sigma, dt, dq_lower, dq_upper, J, A_ineq, b_ineq)
-            if args is not None:  # the kernel's shapes: its values are checked there
-                qa, Ja, Fa, s, dt_s, xl, xu, A, b = args
-                x = np.empty(self._nv)
-                code, f0 = admittance_kernel(qa, Ja, Fa, s, dt_s, xl, xu, self._state, x, True, A, b)
-                if code == 0:
-                    self._rows_used = None if A is None else (A, b)
-                    return x, f0
-        # anything else (a bad value, a failure, rows that cannot all hold): validated in full, in order
+        A_ineq: ArrayLike | None,
+        b_ineq: ArrayLike | None,
+    ) -> NDArray[np.float64]:
+        """:meth:`solve` for what one compiled call did not solve: validated in full, in order, then solved.
+
+        A bad value raises naming its signal; a failure raises SolverError; rows
+        that cannot all hold get the defined relaxation. Records ``_last``.
+        """
         rows = check_rows(A_ineq, b_ineq, self._nv)
-        self._rows_used = rows
         if self._fused:
             x = np.empty(self._nv)
             fval = self._kernel(q, F_H, sigma, dt, dq_lower, dq_upper, J, x, rows)
             if fval is not None:
-                return x, fval
+                A, b = (None, None) if rows is None else rows
+                self._last = (fval, STATUS_SOLVED, 0.0, A, b)
+                return x
         else:
             self._kernel(q, F_H, sigma, dt, dq_lower, dq_upper, J, None)
         if rows is not None:  # another backend, or rows that cannot all hold: the defined relaxation
             return self._solve_rows(rows[0], rows[1])
-        return self._run()
+        x, fval = self._run()
+        self._last = (fval, STATUS_SOLVED, 0.0, None, None)
+        return x
 
     def _rows_backend(
         self, A: NDArray[np.float64], b: NDArray[np.float64]
@@ -451,16 +445,20 @@ class AdmittanceSolver:
             return None, "non-finite solution", math.nan
         return x, status, fval
 
-    def _solve_rows(self, A: NDArray[np.float64], b: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
-        """The QP with rows on the built H, f and box: exact, else the defined relaxation (module docstring)."""
+    def _solve_rows(self, A: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The QP with rows on the built H, f and box: exact, else the defined relaxation (module docstring).
+
+        Records ``_last`` (fval, status, relaxation and the rows as enforced).
+        """
         H, f, lower, upper, _ = self._qp_now()
         x, status, fval = self._rows_backend(A, b)
+        b_used, solved, relaxation = b, STATUS_SOLVED, 0.0
         if x is None:
             relaxed = relaxed_rhs(lower, upper, A, b)
             if relaxed is None:  # the rows were feasible: the backend failed for another reason
                 raise SolverError(self.backend, status, _ROWS)
-            b_rel, x1, self._status, self._relaxation = relaxed
-            self._rows_used = (A, b_rel)
+            b_rel, x1, solved, relaxation = relaxed
+            b_used = b_rel
             x, _, fval = self._rows_backend(A, b_rel)
             if x is None:  # the backend refuses a feasible problem: the exact kernel, then the phase-1 point
                 x = np.empty(self._nv)
@@ -470,7 +468,8 @@ class AdmittanceSolver:
                     fval = float(0.5 * x @ H @ x + f @ x)
         np.minimum(x, upper, out=x)
         np.maximum(x, lower, out=x)
-        return x, fval
+        self._last = (fval, solved, relaxation, A, b_used)
+        return x
 
     def solve(
         self,
@@ -507,7 +506,13 @@ class AdmittanceSolver:
             SolverError: the extra bounds make the box empty, or the QP failed;
                 the caller should command zero velocity for this tick.
         """
-        return self._solve(q, F_H, sigma, dt, dq_lower, dq_upper, J, A_ineq, b_ineq)[0]  # boxqp: one compiled call
+        if self._fused:  # boxqp: inputs of the kernel's kinds and shapes are built and solved in one compiled call
+            x = np.empty(self._nv)
+            fast = self._call_kernel(x, True, q, F_H, sigma, dt, dq_lower, dq_upper, J, A_ineq, b_ineq)
+            if fast is not None and fast[0] == 0:  # solved (the kernel checked the values)
+                self._last = (fast[1], STATUS_SOLVED, 0.0, A_ineq, b_ineq)
+                return x
+        return self._solve_validated(q, F_H, sigma, dt, dq_lower, dq_upper, J, A_ineq, b_ineq)
 
     def solve_result(
         self,
@@ -524,20 +529,21 @@ class AdmittanceSolver:
     ) -> SolveResult:
         """Like :meth:`solve`, returning a :class:`SolveResult` with status, timing, objective, box and rows."""
         t0 = time.perf_counter()
-        x, fval = self._solve(q, F_H, sigma, dt, dq_lower, dq_upper, J, A_ineq, b_ineq)
+        x = self.solve(q, F_H, sigma, dt, dq_lower=dq_lower, dq_upper=dq_upper, J=J, A_ineq=A_ineq, b_ineq=b_ineq)
         elapsed = time.perf_counter() - t0
+        fval, status, relaxation, A_used, b_used = self._last
         _, _, lower_now, upper_now, target = self._qp_now()
         const = float(target @ (self._w2 * target))  # |W sigma G F_H|^2
         objective = max(2.0 * fval + const, 0.0)
         lower = lower_now.copy()
         upper = upper_now.copy()
-        rows = self._rows_used
-        A = None if rows is None else np.array(rows[0])
-        b = None if rows is None else np.array(rows[1])
+        # the rows as the kernel or the validation took them (number arrays), copied
+        A = None if A_used is None else np.array(A_used, dtype=np.float64)
+        b = None if b_used is None else np.array(b_used, dtype=np.float64)
         for arr in (x, lower, upper, A, b):
             if arr is not None:
                 arr.setflags(write=False)
-        return SolveResult(x, self.backend, self._status, elapsed, objective, lower, upper, A, b, self._relaxation)
+        return SolveResult(x, self.backend, status, elapsed, objective, lower, upper, A, b, relaxation)
 
     def qp(
         self,
