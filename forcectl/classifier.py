@@ -55,6 +55,7 @@ __all__ = [
 
 ClassifierRule = Literal["critical_first", "closest"]
 _RULES = ("critical_first", "closest")
+_F64 = np.dtype(np.float64)
 
 
 #: One structure's classification rule (one record per structure, table order).
@@ -216,8 +217,8 @@ class StructureClassifier:
             InputError: distances not a finite vector of the table's length,
                 force_norm not a number (None, a string), non-finite or negative.
         """
-        if isinstance(distances, np.ndarray) and distances.dtype == np.float64 and distances.shape == self._shape:
-            d = distances
+        if type(distances) is np.ndarray and distances.dtype is _F64 and distances.shape == self._shape:
+            d = distances  # the kernel's kind: its values are checked there (bad below)
         else:
             if isinstance(distances, (str, bytes)):
                 raise InputError("distances", f"expected {len(self._names)} distances [m], not a string")
@@ -226,7 +227,7 @@ class StructureClassifier:
         op, closest, bad = classify_distances(d, F, self.contact_threshold, self._rules, self._critical_first)
         if bad >= 0:
             raise InputError("distances", "non-finite element", element=bad, value=float(d[bad]))
-        if not math.isfinite(F) or F < 0:
+        if not 0.0 <= F < math.inf:  # also refuses NaN
             raise InputError("force_norm", "must be finite and >= 0", value=force_norm)
         return self.result(op, closest, float(d[closest]), F > self.contact_threshold)
 

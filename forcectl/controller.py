@@ -303,15 +303,15 @@ class SituationalAwareController:
         if self.twin is not None:
             twin_state = self.twin.update(p, F, t, drill_on=drill_on)
             cls = twin_state.classification
-            d = twin_state.distances
+            d = twin_state.distances  # read-only, as every TwinState array
         else:
             if distances is None:
                 raise ConfigError("distances", None, "required when the controller has no digital twin")
             twin_state = None
             d = distances
             cls = self.classifier.classify(d, F)
-        if d.flags.writeable:  # the supervisor's private copy: freeze it rather than copy it again
-            d.setflags(write=False)
+            if d.flags.writeable:  # the supervisor's private copy: freeze it rather than copy it again
+                d.setflags(write=False)
         self._last_d = d
         return p, J, twin_state, cls, d
 
@@ -493,11 +493,13 @@ class SituationalAwareController:
         self, chk: TickCheck, J: NDArray[np.float64], twin_state: TwinState | None, sigma: float
     ) -> NDArray[np.float64]:
         """Stage 4: the fixtures' rows and the admittance QP within the safety window (raises SolverError)."""
-        rows: dict[str, Any] = {}
+        A = b = None
         if self.fixtures is not None and twin_state is not None:
             found = self.fixtures.rows(twin_state, J, chk.F_T)
             if found is not None:
-                rows = {"A_ineq": found[0], "b_ineq": found[1]}
+                A, b = found
         q, F_H = chk.q, chk.F_H
         assert q is not None and F_H is not None  # a proceeding tick has them
-        return self.solver.solve(q, F_H, sigma, self.dt, dq_lower=chk.dq_lower, dq_upper=chk.dq_upper, J=J, **rows)
+        return self.solver.solve(
+            q, F_H, sigma, self.dt, dq_lower=chk.dq_lower, dq_upper=chk.dq_upper, J=J, A_ineq=A, b_ineq=b
+        )

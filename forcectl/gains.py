@@ -34,6 +34,7 @@ from .errors import ConfigError, InputError
 __all__ = ["GainSchedule", "GainState", "Regime"]
 
 Regime = Literal["free", "contact", "decay"]
+_INF = math.inf
 
 
 @dataclass(frozen=True)
@@ -118,24 +119,25 @@ class GainSchedule:
         """
         p = self.params
         F = force_norm if type(force_norm) is float else real_number("force_norm", force_norm, "N")
-        if not math.isfinite(F) or F < 0:
+        if not 0.0 <= F < _INF:  # also refuses NaN
             raise InputError("force_norm", "must be finite and >= 0", value=force_norm)
         t = t if type(t) is float else real_number("t", t, "s")
-        if not math.isfinite(t):
+        if not -_INF < t < _INF:
             raise InputError("t", "must be finite", value=t)
-        if self._t is not None and t < self._t:
-            raise InputError("t", f"time went backwards from {self._t}", value=t)
+        t_last = self._t
+        if t_last is not None and t < t_last:
+            raise InputError("t", f"time went backwards from {t_last}", value=t)
         if type(U) is not float:
             try:
                 U = real_number("U", U, "N")
             except InputError:
                 raise ConfigError("U", U, "expected a number [N]") from None
-        if not math.isfinite(U) or U <= p.contact_threshold:
-            raise ConfigError("U", U, f"must be finite and > contact_threshold C ({p.contact_threshold} N)")
+        C = p.contact_threshold
+        if not C < U < _INF:  # also refuses NaN
+            raise ConfigError("U", U, f"must be finite and > contact_threshold C ({C} N)")
 
         h = p.hysteresis
         prev = self._regime
-        C = p.contact_threshold
         # thresholds for leaving the current regime (hysteresis lowers them)
         in_decay = F >= U or (prev == "decay" and h > 0 and F >= U - h)
         if in_decay:
@@ -154,8 +156,8 @@ class GainSchedule:
             self._t0 = None
             target = p.sigma_contact if regime == "contact" else p.sigma_high
 
-        if p.max_sigma_rate is not None and self._t is not None:
-            step = p.max_sigma_rate * (t - self._t)
+        if p.max_sigma_rate is not None and t_last is not None:
+            step = p.max_sigma_rate * (t - t_last)
             target = min(max(target, self._sigma - step), self._sigma + step)
 
         self._regime = regime

@@ -227,7 +227,7 @@ class DigitalTwin:
     @staticmethod
     def _force(force_norm: float) -> float:
         F = force_norm if type(force_norm) is float else real_number("force_norm", force_norm, "N")
-        if not math.isfinite(F) or F < 0:
+        if not 0.0 <= F < math.inf:  # also refuses NaN
             raise InputError("force_norm", "must be finite and >= 0 [N]", value=force_norm)
         return F
 
@@ -254,16 +254,16 @@ class DigitalTwin:
         """
         n = self._n
         out = np.empty(n + 6)
-        closest, touched, removed, _, mask, op, cc, removals, injuries, dirty = twin_tick(
+        closest, touched, removed, mask, op, cc, d_cc, removals, injuries, dirty = twin_tick(
             x, y, z, mode, F, refresh_due, out, *state
         )
-        refreshed = False
-        if refresh_due and dirty:  # query again on the refreshed fields, then finish and classify
+        refreshed = refresh_due and dirty
+        if refreshed:  # query again on the refreshed fields, then finish and classify
             closest, op, cc = self._refresh_and_classify(out, F, t, touched)
-            refreshed = True
+            d_cc = float(out[cc])
         out.setflags(write=False)  # the views below are read-only too
         cl = self.classifier
-        cls = cl.result(op, cc, float(out[cc]), F > cl.contact_threshold)
+        cls = cl.result(op, cc, d_cc, F > cl.contact_threshold)
         if cc != closest:  # the contact rule made another structure the closest: its normal
             _, nrm = self.fields.distance_and_gradient(out[n : n + 3], cc)
             nrm.setflags(write=False)

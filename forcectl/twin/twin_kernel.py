@@ -81,7 +81,7 @@ def twin_tick(
     C: float,
     rules: NDArray[np.uint8],
     critical_first: bool,
-) -> tuple[int, int, int, int, int, int, int, int, int, bool]:
+) -> tuple[int, int, int, int, int, int, float, int, int, bool]:
     """One twin update without the refresh: transform, field query, footprint, (finish, classification).
 
     ``x, y, z``: the tip in the robot base frame [m]; ``mode``: 0 no footprint,
@@ -89,10 +89,17 @@ def twin_tick(
     ``values, layout, vfp``: the fields' kernel state; ``burr .. injured``: the
     drilling model's; ``C, rules, critical_first``: the classifier's. ``out``
     (n + 6): distances [m], tip in the patient frame [m], unit normal of the
-    closest field. With ``classify`` the distances are finished (burr surface,
-    contact) and classified. Returns (closest field, touched structures,
-    removed voxels, new injury, touched mask, operating index or -1,
-    classifier's closest index or -1 without ``classify``).
+    closest field. ``refresh_due``: the refresh period has passed; when bone
+    is also dirty already, the caller refreshes the fields and classifies
+    itself, so the kernel leaves the distances unfinished and unclassified.
+    Otherwise the distances are finished (burr surface, contact) and
+    classified.
+
+    Returns (closest field, touched structures, removed voxels, touched mask,
+    operating index or -1, classifier's closest index, its distance [m],
+    the drilling model's removal and injury change counters, whether bone is
+    dirty now). Unclassified, the operating and closest indices are -1 and the
+    distance NaN.
     """
     n = out.size - 6
     classify = not (refresh_due and any_dirty(structures))
@@ -104,18 +111,19 @@ def twin_tick(
     closest = query_fields(values, layout, vfp, px, py, pz, d, out[n + 3 : n + 6])
     touched = 0
     n_removed = 0
-    n_injured = 0
     mask = 0
     rec = twin.view(TWIN_DTYPE)[0]
     if mode > 0 and d[closest] <= rec["contact_bound"]:
-        touched, n_removed, n_injured, mask = burr_footprint(
+        touched, n_removed, _, mask = burr_footprint(
             px, py, pz, burr, structures, stencil, sid, removed, injured, mode == 2
         )
     op = -1
     cc = -1
+    d_cc = np.nan
     if classify:
         finish_distances(d, rec["burr_radius"], structures, touched)
         op, cc, _ = classify_distances(d, F, C, rules, critical_first)
+        d_cc = d[cc]
     g = burr.view(BURR_DTYPE)[0]
     dirty = any_dirty(structures)
-    return closest, touched, n_removed, n_injured, mask, op, cc, g["removal_changes"], g["injury_changes"], dirty
+    return closest, touched, n_removed, mask, op, cc, d_cc, g["removal_changes"], g["injury_changes"], dirty
