@@ -415,7 +415,7 @@ class RobotModel:
         floats, so it goes to :meth:`check_q`, which refuses it. The values are
         checked by the kernels.
         """
-        qa = number_array(q)
+        qa = q if type(q) is np.ndarray and q.dtype is _F64 else number_array(q)  # a float64 array as it is
         return qa if qa is not None and qa.shape == self._qshape else None
 
     def jacobian(self, q: ArrayLike) -> NDArray[np.float64]:

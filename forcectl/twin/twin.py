@@ -289,7 +289,7 @@ class DigitalTwin:
             nrm,
             self._injury,
             self._removed,
-            int(removed),
+            removed,
             refreshed,
         )
 

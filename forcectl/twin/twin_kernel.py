@@ -123,7 +123,7 @@ def twin_tick(
     if classify:
         finish_distances(d, rec["burr_radius"], structures, touched)
         op, cc, _ = classify_distances(d, F, C, rules, critical_first)
-        d_cc = d[cc]
+        d_cc = float(d[cc])  # a Python float under NUMBA_DISABLE_JIT too
     g = burr.view(BURR_DTYPE)[0]
     dirty = any_dirty(structures)
     return closest, touched, n_removed, mask, op, cc, d_cc, g["removal_changes"], g["injury_changes"], dirty
