@@ -74,15 +74,26 @@ class MessageBlock:
         data: The records, back to back (each with its MCAP message header).
         log_times_ns: Log time of each record [ns], ``uint64``, non-decreasing.
         offsets: Byte offset of each record within ``data``, ``uint64``.
+        entries: None, or the block's message index entries as one (n, 2) little-endian ``uint64``
+            array of ``(log time, offset)`` rows (``log_times_ns`` and ``offsets`` are its columns),
+            so a block alone in its channel's index needs no layout of its own.
     """
 
-    __slots__ = ("channel_id", "data", "log_times_ns", "offsets")
+    __slots__ = ("channel_id", "data", "entries", "log_times_ns", "offsets")
 
-    def __init__(self, channel_id: int, data: bytes, log_times_ns: np.ndarray, offsets: np.ndarray):
+    def __init__(
+        self,
+        channel_id: int,
+        data: bytes,
+        log_times_ns: np.ndarray,
+        offsets: np.ndarray,
+        entries: np.ndarray | None = None,
+    ):
         self.channel_id = channel_id
         self.data = data
         self.log_times_ns = log_times_ns
         self.offsets = offsets
+        self.entries = entries
 
 
 class _ChunkJob:
@@ -426,7 +437,11 @@ def _message_index(channel_id: int, blocks: list[MessageBlock], start_of: dict[i
             flat += (t, o + start)
         body = struct.pack(f"<{len(flat)}Q", *flat)
         return struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 2 + 4 + len(body), channel_id, len(body)) + body
-    if len(blocks) == 1:
+    if len(blocks) == 1 and blocks[0].entries is not None:  # laid out with the records (the tick block)
+        b = blocks[0]
+        start = start_of[id(b)]
+        entries = b.entries if not start else b.entries + np.array([0, start], dtype="<u8")
+    elif len(blocks) == 1:
         b = blocks[0]
         entries = np.empty((len(b.offsets), 2), dtype="<u8")
         entries[:, 0] = b.log_times_ns

@@ -13,8 +13,10 @@ Encoding cost. Every numeric field of the message has a fixed size (its 2-byte
 tag and 8 bytes, 1 byte for a bool) and is written even when zero, so the
 numeric part of a message has the same byte layout for every tick: one
 ``struct`` call per tick packs it, and the records of a whole chunk (MCAP
-message headers included) are assembled from those bytes by one compiled kernel
-call (:func:`_records`). Only the string fields are appended per run of ticks
+message headers and the message index entries included) are assembled from
+those bytes by one compiled kernel call (:func:`_tick_records`; its copies are
+loops over views from index 0, which compile to block copies: loops over
+offsets into whole arrays cost a bounds wrap per byte). Only the string fields are appended per run of ticks
 with the same strings, from a cache (they rarely change from one tick to the
 next). Protobuf allows default values written explicitly, so any protobuf
 reader decodes these messages; :func:`decode_ticks` takes the same fast path
@@ -136,6 +138,7 @@ class _Layout:
 
 
 _HEAD = MESSAGE_HEADER_DTYPE.itemsize
+_NO_TAIL = np.zeros(0, dtype=np.uint8)
 
 
 class TickEncoder:
@@ -145,8 +148,9 @@ class TickEncoder:
     before every numeric value, one placeholder byte per string column); the
     chunk's records are then assembled by one kernel call: the runs of numeric
     columns between string columns copied into the message bodies, the tags
-    OR-ed in, the MCAP message headers (length, sequence, log and publish time)
-    written; the string fields are appended per run of ticks with the same strings.
+    written into their slots, the MCAP message headers (length, sequence, log and
+    publish time) and the string fields of each run of ticks with the same strings
+    written, and the chunk's message index entries with them (``MessageBlock.entries``).
 
     Args:
         columns: Flattened column names (fixed by the first tick).
@@ -173,7 +177,12 @@ class TickEncoder:
                     runs.append((pos, pos + size))
             pos += size
         self._run_table = np.array(runs, dtype=np.int64).reshape(-1, 2)
-        self._tags = np.frombuffer(lay.template, dtype=np.uint8).copy()
+        template = np.frombuffer(lay.template, dtype=np.uint8)
+        is_value = np.zeros(len(template), dtype=bool)
+        for i in lay.order:
+            is_value[lay.offsets[i] : lay.offsets[i] + _SIZE[types[i]]] = True
+        self._tag_pos = np.flatnonzero(~is_value).astype(np.int64)  # the tag bytes of the fixed part
+        self._tag_val = template[self._tag_pos].copy()
         head = np.zeros(1, dtype=MESSAGE_HEADER_DTYPE)
         head["op"], head["channel"] = 5, channel_id
         self._head = np.frombuffer(head.tobytes(), dtype=np.uint8)
@@ -184,7 +193,8 @@ class TickEncoder:
         idx = [i for i, _ in lay.strings]
         self._pick_str = operator.itemgetter(*idx) if idx else None
         self._single_str = len(idx) == 1
-        self._str_cache: dict[Any, bytes] = {}
+        self._str_cache: dict[Any, np.ndarray] = {}
+        self._run_cache: dict[tuple[int, int], np.ndarray] = {}
 
     def _strings(self, values: tuple[Any, ...]) -> bytes:
         out = bytearray()
@@ -213,12 +223,8 @@ class TickEncoder:
         except TypeError as exc:  # a row of the wrong length
             raise RecordingError("<tick>", f"cannot encode a tick row ({exc})") from None
 
-    def _fill(self, out: np.ndarray, packed: np.ndarray, t: np.ndarray, ns: np.ndarray, sequence0: int) -> None:
-        """The header and fixed part of every record (``out``: (n, >= header + fixed) bytes), one kernel call."""
-        _records(packed, self._run_table, self._tags, t, self._head, sequence0, out, ns)
-
     def encode(self, rows: list[list[Any]], sequence0: int) -> MessageBlock:
-        """The message records of ``rows`` (sequence numbers from ``sequence0``).
+        """The message records of ``rows`` (sequence numbers from ``sequence0``), with their index entries.
 
         Raises:
             RecordingError: A value does not fit its column's type.
@@ -226,90 +232,144 @@ class TickEncoder:
         n = len(rows)
         raw = self._packed(rows)
         P = self._pack.size
-        packed = np.frombuffer(raw, dtype=np.uint8).reshape(n, P)
+        packed = np.frombuffer(raw, dtype=np.uint8)
         t = np.ndarray((n,), dtype=self._t_dtype, buffer=raw, offset=self._t_offset, strides=(P,))
-        ns = np.empty(n, dtype=np.uint64)
         C = _HEAD + self._layout.size
         pick = self._pick_str
         keys = list(map(pick, rows)) if pick is not None else None
         if keys is None or keys.count(keys[0]) == n:  # one string tail for the whole chunk (the usual case)
-            tail = self._tail(keys[0]) if keys is not None else b""
-            R = C + len(tail)
-            out = np.empty((n, R), dtype=np.uint8)
-            if tail:
-                out[:, C:] = np.frombuffer(tail, dtype=np.uint8)
-            self._fill(out, packed, t, ns, sequence0)
-            return MessageBlock(self.channel_id, out.tobytes(), ns, np.arange(n, dtype=np.uint64) * np.uint64(R))
-        return self._with_strings(keys, packed, t, ns, sequence0)
+            tails = self._tail(keys[0]) if keys is not None else _NO_TAIL
+            bounds = self._one_run(n, len(tails))
+            size = n * (C + len(tails))
+        else:
+            tails, bounds, size = self._runs(keys, C)
+        out = np.empty(size, dtype=np.uint8)
+        index = np.empty((n, 2), dtype="<u8")
+        _tick_records(
+            packed,
+            P,
+            self._run_table,
+            self._tag_pos,
+            self._tag_val,
+            t,
+            self._head,
+            sequence0,
+            tails,
+            bounds,
+            out,
+            index,
+        )
+        return MessageBlock(self.channel_id, out.tobytes(), index[:, 0], index[:, 1], index)
 
-    def _with_strings(
-        self, keys: list[Any], packed: np.ndarray, t: np.ndarray, ns: np.ndarray, sequence0: int
-    ) -> MessageBlock:
-        """Records whose string fields change within the chunk: each run of equal strings in one copy."""
-        n, C = len(keys), _HEAD + self._layout.size
+    def _one_run(self, n: int, tail_len: int) -> np.ndarray:
+        """The run table of a chunk whose ``n`` ticks share one string tail (cached)."""
+        key = (n, tail_len)
+        runs = self._run_cache.get(key)
+        if runs is None:
+            runs = np.array([[0, n, 0, tail_len]], dtype=np.int64)
+            if len(self._run_cache) < 64:
+                self._run_cache[key] = runs
+        return runs
+
+    def _runs(self, keys: list[Any], C: int) -> tuple[np.ndarray, np.ndarray, int]:
+        """Ticks whose string fields change within the chunk: the tails and ``(first, end, tail range)`` of each run."""
+        n = len(keys)
         starts = [0]
         starts += [i for i in range(1, n) if keys[i] != keys[i - 1]]
-        tails = [self._tail(keys[i]) for i in starts]
         starts.append(n)
-        extra = np.empty(n, dtype=np.uint64)
-        for a, b, tail in zip(starts, starts[1:], tails, strict=False):
-            extra[a:b] = len(tail)
-        offsets = np.zeros(n, dtype=np.uint64)
-        np.cumsum((extra + np.uint64(C))[:-1], out=offsets[1:])
-        out = np.empty(int(offsets[-1]) + C + len(tails[-1]), dtype=np.uint8)
-        for a, b, tail in zip(starts, starts[1:], tails, strict=False):
-            R = C + len(tail)
-            seg = out[int(offsets[a]) : int(offsets[a]) + (b - a) * R].reshape(b - a, R)
-            if tail:
-                seg[:, C:] = np.frombuffer(tail, dtype=np.uint8)
-            self._fill(seg, packed[a:b], t[a:b], ns[a:b], sequence0 + a)
-        return MessageBlock(self.channel_id, out.tobytes(), ns, offsets)
+        tails: list[np.ndarray] = []
+        table: list[tuple[int, int, int, int]] = []
+        size = offset = 0
+        for a, b in zip(starts, starts[1:], strict=False):
+            tail = self._tail(keys[a])
+            tails.append(tail)
+            table.append((a, b, offset, offset + len(tail)))
+            offset += len(tail)
+            size += (b - a) * (C + len(tail))
+        return np.concatenate(tails), np.array(table, dtype=np.int64), size
 
-    def _tail(self, key: Any) -> bytes:
+    def _tail(self, key: Any) -> np.ndarray:
         """The encoded string fields of one row's strings (cached: a session has few distinct ones)."""
         cache = self._str_cache
         tail = cache.get(key)
         if tail is None:
-            tail = self._strings((key,) if self._single_str else key)
+            tail = np.frombuffer(self._strings((key,) if self._single_str else key), dtype=np.uint8)
             if len(cache) < 4096:
                 cache[key] = tail
         return tail
 
 
 @njit
-def _records(packed: Any, runs: Any, tags: Any, t: Any, head: Any, sequence0: int, out: Any, ns: Any) -> None:
-    """Each record's MCAP header and fixed part from its packed row (the string tails are already in ``out``).
+def _tick_records(
+    packed: Any,
+    P: int,
+    runs: Any,
+    tag_pos: Any,
+    tag_val: Any,
+    t: Any,
+    head: Any,
+    sequence0: int,
+    tails: Any,
+    bounds: Any,
+    out: Any,
+    index: Any,
+) -> int:
+    """The chunk's MCAP message records from the packed rows, and their message index entries.
 
     Args:
-        packed: (n, P) the rows as packed by the encoder's ``struct`` (zero tag slots, string placeholders).
+        packed: The rows as packed by the encoder's ``struct``, back to back (``P`` bytes each: zero
+            tag slots, one placeholder byte per string column).
+        P: Bytes of one packed row.
         runs: (k, 2) byte ranges of a packed row that are the message's fixed part, in order.
-        tags: The fixed part's template (the tags; values zero), OR-ed onto the copied bytes.
+        tag_pos: Byte offset of every tag byte within the fixed part.
+        tag_val: The tag bytes.
         t: (n,) the ticks' times [s] (float64 or int64), as log and publish times [ns], 0 for t <= 0.
         head: A message header with its opcode and channel set.
         sequence0: Sequence number of the first record (mod 2**32).
-        out: (n, R) the records (written).
-        ns: (n,) their log times [ns] (written).
+        tails: The encoded string fields of the runs, concatenated.
+        bounds: (m, 4) per run of ticks with the same strings: its first tick, its end (exclusive),
+            and its tail as the byte range ``tails[lo:hi]``.
+        out: The records (written), as long as their sum.
+        index: (n, 2) each record's log time [ns] and byte offset in ``out`` (written).
+
+    Returns:
+        The bytes written.
     """
-    n = packed.shape[0]
-    R = out.shape[1]
     H = len(head)
-    for k in range(n):
-        rec = out[k]
-        row = packed[k]
-        for i in range(H):
-            rec[i] = head[i]
-        dst = H
-        for r in range(runs.shape[0]):
-            for i in range(runs[r, 0], runs[r, 1]):
-                rec[dst] = row[i] | tags[dst - H]
-                dst += 1
-        v = float(t[k])
-        stamp = np.int64(v * 1e9) if v > 0.0 else np.int64(0)  # int64: numba mixes uint64 and int64 into floats
-        ns[k] = stamp
-        _put_uint(rec, 1, R - 9, 8)
-        _put_uint(rec, 11, (sequence0 + k) & 0xFFFFFFFF, 4)
-        _put_uint(rec, 15, stamp, 8)
-        _put_uint(rec, 23, stamp, 8)
+    pos = 0
+    for s in range(bounds.shape[0]):
+        tail = tails[bounds[s, 2] : bounds[s, 3]]
+        for k in range(bounds[s, 0], bounds[s, 1]):
+            start = pos
+            _copy(out[pos : pos + H], head)
+            dst = pos + H
+            row = packed[k * P : (k + 1) * P]
+            for r in range(runs.shape[0]):
+                m = runs[r, 1] - runs[r, 0]
+                _copy(out[dst : dst + m], row[runs[r, 0] : runs[r, 1]])
+                dst += m
+            fixed = out[pos + H : dst]
+            for j in range(len(tag_pos)):
+                fixed[tag_pos[j]] = tag_val[j]
+            _copy(out[dst : dst + len(tail)], tail)
+            dst += len(tail)
+            v = float(t[k])
+            stamp = np.int64(v * 1e9) if v > 0.0 else np.int64(0)  # int64: numba mixes uint64 and int64 into floats
+            _put_uint(out, start + 1, dst - start - 9, 8)
+            _put_uint(out, start + 11, (sequence0 + k) & 0xFFFFFFFF, 4)
+            _put_uint(out, start + 15, stamp, 8)
+            _put_uint(out, start + 23, stamp, 8)
+            index[k, 0] = stamp
+            index[k, 1] = start
+            pos = dst
+    return pos
+
+
+@njit
+def _copy(dst: Any, src: Any) -> None:
+    """``dst[:] = src`` for two views of the same length (a loop from 0 over views compiles to a block copy)."""
+    for i in range(len(src)):
+        dst[i] = src[i]
 
 
 @njit
