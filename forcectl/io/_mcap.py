@@ -437,10 +437,10 @@ def _message_index(channel_id: int, blocks: list[MessageBlock], start_of: dict[i
             flat += (t, o + start)
         body = struct.pack(f"<{len(flat)}Q", *flat)
         return struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 2 + 4 + len(body), channel_id, len(body)) + body
-    if len(blocks) == 1 and blocks[0].entries is not None:  # laid out with the records (the tick block)
-        b = blocks[0]
-        start = start_of[id(b)]
-        entries = b.entries if not start else b.entries + np.array([0, start], dtype="<u8")
+    given = blocks[0].entries if len(blocks) == 1 else None
+    if given is not None:  # laid out with the records (the tick block)
+        start = start_of[id(blocks[0])]
+        entries = given if not start else given + np.array([0, start], dtype="<u8")
     elif len(blocks) == 1:
         b = blocks[0]
         entries = np.empty((len(b.offsets), 2), dtype="<u8")
