@@ -20,3 +20,18 @@ def test_small_message_indexes_equal_the_numpy_layout(monkeypatch, n):
         assert got == want
         entries = np.frombuffer(got[15:], dtype="<u8").reshape(-1, 2)
         assert entries[:, 0].tolist() == times.tolist() and entries[:, 1].tolist() == (offsets + start).tolist()
+
+
+def test_entries_given_with_the_block_equal_the_numpy_layout():
+    from forcectl.io import _mcap
+
+    rng = np.random.default_rng(0)
+    entries = np.empty((40, 2), dtype="<u8")
+    entries[:, 0] = np.sort(rng.integers(0, 2**60, 40))
+    entries[:, 1] = np.cumsum(rng.integers(30, 300, 40)) - 30
+    given = _mcap.MessageBlock(2, b"x" * int(entries[-1, 1] + 300), entries[:, 0], entries[:, 1], entries)
+    plain = _mcap.MessageBlock(2, given.data, entries[:, 0].copy(), entries[:, 1].copy())
+    for start in (0, 777):
+        got = _mcap._message_index(2, [given], {id(given): start})
+        assert got == _mcap._message_index(2, [plain], {id(plain): start})
+    assert entries[0, 1] == 0  # the block's own entries are left as they were
