@@ -31,7 +31,8 @@ def test_entries_given_with_the_block_equal_the_numpy_layout():
     entries[:, 1] = np.cumsum(rng.integers(30, 300, 40)) - 30
     given = _mcap.MessageBlock(2, b"x" * int(entries[-1, 1] + 300), entries[:, 0], entries[:, 1], entries)
     plain = _mcap.MessageBlock(2, given.data, entries[:, 0].copy(), entries[:, 1].copy())
+    before = entries.copy()
     for start in (0, 777):
         got = _mcap._message_index(2, [given], {id(given): start})
         assert got == _mcap._message_index(2, [plain], {id(plain): start})
-    assert entries[0, 1] == 0  # the block's own entries are left as they were
+    assert (entries == before).all()  # the block's own entries are left as they were
