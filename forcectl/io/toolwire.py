@@ -264,8 +264,11 @@ def _double(out: Any, pos: int, key: int, value: float, f8: Any) -> int:
 
 @njit
 def _copy(out: Any, pos: int, src: Any, lo: int, hi: int) -> int:
-    for i in range(lo, hi):
-        out[pos + i - lo] = src[i]
+    """``src[lo:hi]`` into ``out`` at ``pos``; returns the end (a loop from 0 over views: a block copy)."""
+    dst = out[pos : pos + hi - lo]
+    part = src[lo:hi]
+    for i in range(hi - lo):
+        dst[i] = part[i]
     return pos + hi - lo
 
 
