@@ -161,7 +161,9 @@ class McapFileWriter:
         self.compression = compression
         self._schemas: dict[int, Schema] = {}
         self._channels: dict[int, Channel] = {}
-        self._chunk_indexes: list[ChunkIndex] = []
+        #: Per chunk written: start and end time, offset, length, message index offsets and length,
+        #: compressed and uncompressed size (the ChunkIndex records of the summary).
+        self._chunk_indexes: list[tuple[int, int, int, int, dict[int, int], int, int, int]] = []
         self._metadata_indexes: list[MetadataIndex] = []
         self._counts: defaultdict[int, int] = defaultdict(int)
         self._n_messages = 0
@@ -234,25 +236,31 @@ class McapFileWriter:
                 self.wait()
             return
         by_channel: dict[int, list[MessageBlock]] = {}
-        starts: list[int] = []
+        start_of: dict[int, int] = {}
         base = 0
         t_lo, t_hi = 1 << 64, 0
         counts = self._counts
         for b in blocks:  # each block's log times are non-decreasing: its first and last are its span
-            by_channel.setdefault(b.channel_id, []).append(b)
-            starts.append(base)
+            cid = b.channel_id
+            if cid in by_channel:
+                by_channel[cid].append(b)
+            else:
+                by_channel[cid] = [b]
+            start_of[id(b)] = base
             base += len(b.data)
-            lo, hi = int(b.log_times_ns[0]), int(b.log_times_ns[-1])
-            t_lo = lo if lo < t_lo else t_lo
-            t_hi = hi if hi > t_hi else t_hi
-            n = len(b.offsets)
-            counts[b.channel_id] += n
+            times = b.log_times_ns
+            lo, hi = int(times[0]), int(times[-1])
+            if lo < t_lo:
+                t_lo = lo
+            if hi > t_hi:
+                t_hi = hi
+            n = len(times)
+            counts[cid] += n
             self._n_messages += n
         self._t_min = t_lo if self._t_min is None else min(self._t_min, t_lo)
         self._t_max = max(self._t_max, t_hi)
-        start_of = {id(b): s for b, s in zip(blocks, starts, strict=True)}
         parts = [(cid, _message_index(cid, recs, start_of)) for cid, recs in by_channel.items()]
-        raw = blocks[0].data if len(blocks) == 1 else b"".join(b.data for b in blocks)
+        raw = blocks[0].data if len(blocks) == 1 else b"".join([b.data for b in blocks])
         self._submit(_ChunkJob(raw, t_lo, t_hi, parts))
         if wait:
             self.wait()
@@ -322,35 +330,29 @@ class McapFileWriter:
         for cid, part in job.indexes:
             offsets[cid] = pos
             pos += len(part)
-        index_bytes = b"".join(part for _, part in job.indexes)
-        self._write_out(b"".join((head, packed, index_bytes)))
+        index_bytes = b"".join([part for _, part in job.indexes])
+        self._write_out(head, packed, index_bytes)
         self._offset = pos
         if self._fsync:
             os.fsync(self._stream.fileno())
+        # the chunk index as its fields (the mcap record object is built once, in finish())
         self._chunk_indexes.append(
-            ChunkIndex(
-                message_start_time=job.t_lo,
-                message_end_time=job.t_hi,
-                chunk_start_offset=chunk_start,
-                chunk_length=chunk_length,
-                message_index_offsets=offsets,
-                message_index_length=len(index_bytes),
-                compression=self.compression,
-                compressed_size=len(packed),
-                uncompressed_size=len(raw),
-            )
+            (job.t_lo, job.t_hi, chunk_start, chunk_length, offsets, len(index_bytes), len(packed), len(raw))
         )
 
-    def _write_out(self, data: bytes) -> None:
-        """``data`` to the operating system: the file descriptor's ``write`` (else the stream's, flushed)."""
+    def _write_out(self, *parts: bytes) -> None:
+        """``parts`` to the operating system in one system call (``writev``; without a descriptor, the stream's write)."""
         fd = self._fd
         if fd is None:
-            self._stream.write(data)
+            self._stream.write(b"".join(parts))
             self._stream.flush()
             return
-        view = memoryview(data)
-        while view:
-            view = view[os.write(fd, view) :]
+        total = sum(len(p) for p in parts)
+        done = os.writev(fd, parts)
+        if done < total:  # a short write (rare on a regular file): the rest, byte-exact
+            view = memoryview(b"".join(parts))[done:]
+            while view:
+                view = view[os.write(fd, view) :]
 
     def _stop(self) -> None:
         """Wait for the chunk in flight, then end the writer's thread (its error, if any, is raised after)."""
@@ -368,6 +370,29 @@ class McapFileWriter:
             self._stop()
         except OSError:
             pass
+
+    def _chunk_index(
+        self,
+        t_lo: int,
+        t_hi: int,
+        start: int,
+        length: int,
+        offsets: dict[int, int],
+        index_length: int,
+        packed: int,
+        raw: int,
+    ) -> ChunkIndex:
+        return ChunkIndex(
+            message_start_time=t_lo,
+            message_end_time=t_hi,
+            chunk_start_offset=start,
+            chunk_length=length,
+            message_index_offsets=offsets,
+            message_index_length=index_length,
+            compression=self.compression,
+            compressed_size=packed,
+            uncompressed_size=raw,
+        )
 
     @property
     def n_chunks(self) -> int:
@@ -407,7 +432,7 @@ class McapFileWriter:
             channel_message_counts=dict(self._counts),
         )
         group(Opcode.STATISTICS, [stats])
-        group(Opcode.CHUNK_INDEX, self._chunk_indexes)
+        group(Opcode.CHUNK_INDEX, [self._chunk_index(*c) for c in self._chunk_indexes])
         group(Opcode.METADATA_INDEX, self._metadata_indexes)
         summary_offset_start = summary_start + sb.count
         for g in groups:
