@@ -30,8 +30,10 @@ as patient frame), ``F_T_0..2`` and ``F_H_0..2`` [N].
 from __future__ import annotations
 
 import math
+from bisect import bisect_left
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from operator import itemgetter
 from typing import Any
 
 import numpy as np
@@ -142,6 +144,9 @@ class SceneWriter:
         self._q_cols: list[int] = []
         self._tip_cols: list[int] | None = None
         self._force_cols: list[tuple[str, list[int]]] = []
+        self._force_flat: list[int] = []
+        self._time_key_index = -1
+        self._time_key: Callable[[Sequence[Any]], Any] = itemgetter(0)
         self._label_cols: list[tuple[str, int]] = []
         self.burr_radius_m = float(metadata.get("burr_radius_m", 1e-3) or 1e-3)
         self.meshes = list(meshes or [])
@@ -219,6 +224,7 @@ class SceneWriter:
             for name in ("F_T", "F_H")
             if all(f"{name}_{i}" in c for i in range(3))
         ]
+        self._force_flat = [i for _, cols in self._force_cols for i in cols]
         self._label_cols = [(key, c[key]) for key in ("sigma", "regime", "operating") if key in c]
         self._q_cols = []
         while f"q_{len(self._q_cols)}" in c:
@@ -264,8 +270,10 @@ class SceneWriter:
     ) -> list[MessageBlock]:
         """Tool and tip-transform messages for the ticks in ``rows`` due at ``scene_rate_hz``.
 
-        The due ticks are picked here (with their label text and, with a robot model, the tool
-        frame); their messages are written by one kernel call (:class:`~forcectl.io.toolwire.ToolWire`).
+        ``rows`` are in non-decreasing time (as the recorder's chunks). The due ticks are found by
+        bisection (a tick is due once ``1 / scene_rate_hz`` after the last one written, if its tip
+        is finite) and picked here, with their label text and, with a robot model, the tool frame;
+        their messages are written by one kernel call (:class:`~forcectl.io.toolwire.ToolWire`).
         """
         if self._tip_cols is None:
             return []
@@ -273,17 +281,20 @@ class SceneWriter:
         isfinite = math.isfinite
         next_t, period = self._next_t, self.period_s
         fixed_axes = self.tool_rotation is None or not self._q_cols
-        force_cols = [c for _, cols in self._force_cols for c in cols]
+        force_cols = self._force_flat
         values: list[float] = []
         texts: list[bytes] = []
         times: list[int] = []
-        for row in rows:
-            t = row[t_index]
-            if t < next_t:
-                continue
+        key = self._time_key if self._time_key_index == t_index else self._set_time_key(t_index)
+        n = len(rows)
+        i = bisect_left(rows, next_t, 0, n, key=key)
+        while i < n:
+            row = rows[i]
             x, y, z = row[ix], row[iy], row[iz]
             if not (isfinite(x) and isfinite(y) and isfinite(z)):
+                i += 1  # not drawn: the next tick is due in its place
                 continue
+            t = row[t_index]
             next_t = t + period
             times.append(int(t * 1e9) if t > 0 else 0)
             R_bt = _EYE3 if fixed_axes else self._tool_axes(row)
@@ -294,6 +305,7 @@ class SceneWriter:
             values += [row[c] for c in force_cols]
             if self._label_cols:
                 texts.append(self._label(row).encode())
+            i = bisect_left(rows, next_t, i + 1, n, key=key)
         self._next_t = next_t
         if not times:
             return []
@@ -301,6 +313,12 @@ class SceneWriter:
         table = np.array(values, dtype=np.float64).reshape(len(times), wire.width)
         ns = np.array(times, dtype=np.uint64)
         return wire.blocks(table, ns, texts, (channels[TF_TOPIC], channels[TOOL_TOPIC]), seq)
+
+    def _set_time_key(self, t_index: int) -> Callable[[Sequence[Any]], Any]:
+        """The rows' time getter (for the bisection), kept for the next chunk."""
+        self._time_key_index = t_index
+        self._time_key = itemgetter(t_index)
+        return self._time_key
 
     def _tool_axes(self, row: Sequence[Any]) -> NDArray[np.float64]:
         """R_base_from_tool of a row (identity without a robot model or joint columns)."""

@@ -123,3 +123,29 @@ def test_varint_matches_protobuf():
         out = []
         encoder._VarintEncoder()(out.append, v, True)  # noqa: SLF001 - the library's own varint writer
         assert varint(v) == b"".join(out)
+
+
+def test_due_ticks_are_the_first_finite_tip_a_period_after_the_last():
+    """The bisection picks the ticks of a linear scan: due once 1 / rate after the last drawn, tip finite."""
+    from forcectl.io._mcap import MESSAGE_HEADER
+
+    rng = np.random.default_rng(5)
+    rows = [_row(0.002 * k, rng) for k in range(400)]
+    for k in (0, 1, 17, 18, 19, 40, 200, 399):  # non-finite tips: skipped, the next tick takes their place
+        rows[k][1 + k % 3] = math.nan if k % 2 else math.inf
+    for k in range(120, 131):  # equal times
+        rows[k][0] = rows[120][0]
+    want, next_t = [], -math.inf
+    for k, row in enumerate(rows):
+        if row[0] >= next_t and all(math.isfinite(v) for v in row[1:4]):
+            want.append(k)
+            next_t = row[0] + 1 / 30
+    w = SceneWriter({"burr_radius_m": 1e-3}, scene_rate_hz=30.0)
+    w.set_columns(COLUMNS)
+    got = []
+    for lo in range(0, len(rows), 37):  # chunks of any size: the due time carries over
+        blocks = w.tool_blocks(rows[lo : lo + 37], 0, {TF_TOPIC: 3, TOOL_TOPIC: 4}, 1)
+        for o in blocks[0].offsets.tolist() if blocks else ():
+            ns = MESSAGE_HEADER.unpack_from(blocks[0].data, o)[4]
+            got.append(next(k for k, r in enumerate(rows) if (int(r[0] * 1e9) if r[0] > 0 else 0) == ns))
+    assert got == want and len(want) > 20
