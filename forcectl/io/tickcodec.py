@@ -293,7 +293,8 @@ class TickEncoder:
         cache = self._str_cache
         tail = cache.get(key)
         if tail is None:
-            tail = np.frombuffer(self._strings((key,) if self._single_str else key), dtype=np.uint8)
+            # writable, as a run table's concatenated tails: one kernel specialisation for both
+            tail = np.frombuffer(self._strings((key,) if self._single_str else key), dtype=np.uint8).copy()
             if len(cache) < 4096:
                 cache[key] = tail
         return tail
