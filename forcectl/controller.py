@@ -50,6 +50,7 @@ if TYPE_CHECKING:  # imported lazily: the admittance and twin packages pull in P
 __all__ = ["SituationalAwareController", "TickResult"]
 
 _HISTORY = 50
+_WRENCH = (6,)
 _NO_TIMINGS: Mapping[str, float] = MappingProxyType({})
 
 
@@ -424,22 +425,26 @@ class SituationalAwareController:
         t5 = pc()
         timings["safety"] += t5 - t4
         timings["total"] = t5 - t0
-        res = TickResult(
-            t=chk.t,
-            dq=out.dq,
-            sigma=sigma,
-            regime=self.schedule.regime,
-            operating=cls.name,
-            U=cls.U,
-            safety_limit=cls.safety_limit,
-            fallback=cls.fallback,
-            force_norm=chk.force_norm,
-            distances=d,
-            twin=twin_state,
-            drill_enabled=out.drill_enabled,
-            report=out.report,
-            tip=p,
-            timings=timings,
+        res = TickResult(  # positional (the order of the fields): a keyword call costs the tick a microsecond
+            chk.t,
+            out.dq,
+            sigma,
+            self.schedule.regime,
+            cls.name,
+            cls.U,
+            cls.safety_limit,
+            cls.fallback,
+            chk.force_norm,
+            d,
+            twin_state,
+            None,  # fault
+            False,  # stopped
+            None,  # solver_error
+            timings,
+            out.drill_enabled,
+            False,  # hold
+            out.report,
+            p,  # tip
         )
         self._history.append(res)
         return res
@@ -451,14 +456,13 @@ class SituationalAwareController:
 
         A 6-vector F_T gives its force part; the distances go to the check only without a twin.
         """
-        ft_in = F_T
-        if not (type(F_T) is np.ndarray and F_T.shape == (3,)):
-            try:
-                ft_arr = np.asarray(F_T, dtype=np.float64)
-                if ft_arr.shape == (6,):
-                    ft_in = ft_arr[:3]
-            except (TypeError, ValueError):
-                pass  # the safety check reports it
+        try:
+            ft_in: Any = np.asarray(F_T, dtype=np.float64)
+        except (TypeError, ValueError):
+            ft_in = F_T  # the safety check reports it
+        else:
+            if ft_in.shape == _WRENCH:
+                ft_in = ft_in[:3]
         return self.safety.check(t, q, F_H, ft_in, distances if self.twin is None else None, samples=samples)
 
     def _track(

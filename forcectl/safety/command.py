@@ -128,6 +128,9 @@ def finish_tick(
     return flags
 
 
+_empty = np.empty
+
+
 def _num(x: float | None) -> float:
     return math.nan if x is None else float(x)
 
@@ -164,7 +167,7 @@ class CommandFinish:
 
     def limited(self, t: float, dq_des: NDArray[np.float64], J: NDArray[np.float64], sigma: float) -> TickOutcome | int:
         """The proceeding tick's command (finite float64 inputs of the right shapes), or finish_tick's error code."""
-        out = np.empty(self._nv)
+        out = _empty(self._nv)
         latch = self._latch
         f = finish_tick(dq_des, J, out, self._S, latch.ring, latch.head, sigma)
         if f < 0:

@@ -116,8 +116,15 @@ def _input(x: Any, n: int) -> tuple[NDArray[np.float64] | None, tuple[str, Any] 
 
 _SHAPE6 = (6,)
 _SHAPE3 = (3,)
+# the flags as plain ints: an enum member's lookup costs a tick more than the test it is used in
 #: findings that take the reporting path of check()
-_RARE = REPORTED | CheckFlag.SAMPLE | CheckFlag.NOT_FRESH
+_RARE = int(REPORTED | CheckFlag.SAMPLE | CheckFlag.NOT_FRESH)
+_WINDOW = int(CheckFlag.WINDOW)
+_ALL_INPUTS = int(ALL_INPUTS)
+_NO_GIVEN: list[Any] = []  # no samples (never appended to)
+_asarray = np.asarray
+_F64 = np.float64
+_isfinite = math.isfinite
 
 
 def _valid_sigma(sigma: float | None) -> bool:
@@ -232,24 +239,16 @@ class SafetySupervisor(Engagement):
         return self.limits.force
 
     # -- the tick -----------------------------------------------------------------
-    def _tick_time(self, t: Any) -> float:
-        """The tick time as a float; a non-finite or backwards one is reported."""
-        try:
-            t_f = float(t)
-        except (TypeError, ValueError):
-            t_f = math.nan
+    def _bad_time(self, t_f: float) -> None:
+        """Report a non-finite or backwards tick time ``t_f`` (the faults are stamped with the last good one)."""
         t_prev = self._t_prev
         faults = self._faults
-        if math.isfinite(t_f):
+        if _isfinite(t_f):
             faults.t = t_f
-            if t_prev is not None and t_f < t_prev:
-                faults.bad("t", f"time went backwards from {t_prev!r}", None, t_f)
-            else:
-                self._t_prev = t_f
+            faults.bad("t", f"time went backwards from {t_prev!r}", None, t_f)
         else:
             faults.t = t_prev if t_prev is not None else 0.0
             faults.bad("t", "non-finite tick time", None, t_f)
-        return t_f
 
     def check(
         self,
@@ -280,60 +279,108 @@ class SafetySupervisor(Engagement):
         """
         faults = self._faults
         faults.begin()
-        t_f = self._tick_time(t)
-        table = self._sensors
-        given, freshness, refused = table.inputs(samples, faults)
-        qa, fa, ta, valid, errors = self._inputs(q, F_H, F_T)
-        n, seen, extra = len(given), 0, []
-        if n > 2:  # the tick kernel takes two samples: the others are checked first, one call each
-            extra = [table.check_extra(t_f, smp) for smp in given[2:]]
-            for smp in given[2:]:
-                seen |= 1 << smp[0][0]
-        s0 = given[0] if n else self._no_sample
-        s1 = given[1] if n > 1 else self._no_sample
-        spare = self._spare
-        latched = self.latch.latched
-        want_window = self._state == "engaged" and not latched
-        inputs = (spare[0] if qa is None else qa, spare[1] if fa is None else fa, spare[2] if ta is None else ta)
+        try:
+            t_f = float(t)
+        except (TypeError, ValueError):
+            t_f = math.nan
+        t_prev = self._t_prev
+        if _isfinite(t_f) and (t_prev is None or t_f >= t_prev):
+            faults.t = self._t_prev = t_f
+        else:
+            self._bad_time(t_f)
+        if samples is None:  # no sensor information: the kernel checks no sample and no freshness
+            given, kernel_samples, refused, extra = _NO_GIVEN, None, False, _NO_GIVEN
+        else:
+            given, kernel_samples, refused, extra = self._samples(t_f, samples)
+        try:
+            qa = _asarray(q, _F64)
+            fa = _asarray(F_H, _F64)
+            ta = _asarray(F_T, _F64)
+            valid = qa.shape == self._shape_q and fa.shape == _SHAPE6 and ta.shape == _SHAPE3
+        except (TypeError, ValueError):
+            valid = False
+        if not valid:  # one of them is bad: each converted (or reported) on its own
+            return self._check_bad_inputs(t_f, (q, F_H, F_T), given, kernel_samples, refused, extra, distances)
         window = self._window
         code, force_norm = check_tick(
             t_f,
-            (*inputs, valid, want_window),
-            (s0[0], s0[1], s1[0], s1[1], seen, freshness),
+            (qa, fa, ta, _ALL_INPUTS, self._state == "engaged" and not self.latch.latched),
+            kernel_samples,
             self._S,
-            table.table,
+            self._sensors.table,
             window,
         )
-        if code & _RARE or refused or extra or valid != ALL_INPUTS:
-            checked = ((qa, errors[0]), (fa, errors[1]), (ta, errors[2]))
+        if code & _RARE or refused or extra:
+            checked = ((qa, None), (fa, None), (ta, None))
             chk = self._report_check(t_f, code, force_norm, given, extra, checked, distances)
+        elif distances is None and code & _WINDOW:  # engaged, nothing found: the common tick
+            chk = TickCheck(t_f, True, qa, fa, ta, None, force_norm, window[0], window[1], False, None, "")
         else:
             dist = None if distances is None else self._distances(distances)
-            if code & CheckFlag.WINDOW and not self.latch.latched:  # engaged, nothing found (distances may trip)
+            if code & _WINDOW and not self.latch.latched:  # engaged, nothing found (the distances may trip)
                 chk = TickCheck(t_f, True, qa, fa, ta, dist, force_norm, window[0], window[1], False, None, "")
             else:
                 chk = self._decide(t_f, code, [qa, fa, ta], dist, force_norm, "")
         self._chk = chk
         return chk
 
-    def _inputs(self, q: Any, F_H: Any, F_T: Any) -> tuple[Any, Any, Any, int, tuple[Any, Any, Any]]:
-        """q, F_H, F_T as float64 arrays of their shapes (no copy when they are): arrays or None, InputBit bits, errors.
+    def _samples(self, t: float, samples: Any) -> tuple[list[SampleInput], Any, bool, list[int]]:
+        """The samples of a tick for the kernel: (normalised samples, the kernel's samples, refused, extra codes).
 
-        One validation for arrays, lists and read-only arrays; the errors
-        ((reason, value) or None per input) are worked out only when one is bad.
+        The tick kernel takes two samples; a third or further one is checked
+        here first, one call each (``extra``: their sample codes).
         """
-        try:
-            qa = np.asarray(q, dtype=np.float64)
-            fa = np.asarray(F_H, dtype=np.float64)
-            ta = np.asarray(F_T, dtype=np.float64)
-            if qa.shape == self._shape_q and fa.shape == _SHAPE6 and ta.shape == _SHAPE3:
-                return qa, fa, ta, ALL_INPUTS, (None, None, None)
-        except (TypeError, ValueError):
-            pass
-        (qo, q_err), (fo, fh_err), (to, ft_err) = _input(q, self._nv), _input(F_H, 6), _input(F_T, 3)
-        valid = (0 if qo is None else InputBit.Q) | (0 if fo is None else InputBit.F_H)
-        valid |= 0 if to is None else InputBit.F_T
-        return qo, fo, to, valid, (q_err, fh_err, ft_err)
+        table = self._sensors
+        given, freshness, refused = table.inputs(samples, self._faults)
+        n, seen = len(given), 0
+        extra: list[int] = []
+        if n > 2:
+            extra = [table.check_extra(t, smp) for smp in given[2:]]
+            for smp in given[2:]:
+                seen |= 1 << smp[0][0]
+        s0 = given[0] if n else self._no_sample
+        s1 = given[1] if n > 1 else self._no_sample
+        return given, (s0[0], s0[1], s1[0], s1[1], seen, freshness), refused, extra
+
+    def _check_bad_inputs(
+        self,
+        t_f: float,
+        raw: tuple[Any, Any, Any],
+        given: list[SampleInput],
+        kernel_samples: Any,
+        refused: bool,
+        extra: list[int],
+        distances: Any,
+    ) -> TickCheck:
+        """:meth:`check` of a tick whose q, F_H or F_T cannot be read as float64 arrays of their shapes.
+
+        Each is converted on its own; the bad ones are reported (naming the
+        signal and the shape or type found) and stand-ins are handed to the
+        kernel, which then skips them (their :class:`InputBit` is not set).
+        """
+        (qa, q_err), (fa, fh_err), (ta, ft_err) = _input(raw[0], self._nv), _input(raw[1], 6), _input(raw[2], 3)
+        valid = (0 if qa is None else InputBit.Q) | (0 if fa is None else InputBit.F_H)
+        valid |= 0 if ta is None else InputBit.F_T
+        spare = self._spare
+        want_window = self._state == "engaged" and not self.latch.latched
+        code, force_norm = check_tick(
+            t_f,
+            (
+                spare[0] if qa is None else qa,
+                spare[1] if fa is None else fa,
+                spare[2] if ta is None else ta,
+                int(valid),
+                want_window,
+            ),
+            kernel_samples,
+            self._S,
+            self._sensors.table,
+            self._window,
+        )
+        checked = ((qa, q_err), (fa, fh_err), (ta, ft_err))
+        chk = self._report_check(t_f, code, force_norm, given, extra, checked, distances)
+        self._chk = chk
+        return chk
 
     def _report_check(
         self,
@@ -450,10 +497,16 @@ class SafetySupervisor(Engagement):
         if chk is None:
             raise ConfigError("tick", None, "finish() without check(): call check() first on every tick")
         self._chk = None
-        Ja = None if J is None else self._jacobian(J)
+        Ja = None
+        if J is not None:
+            Ja = _asarray(J, _F64)
+            if Ja.shape not in self._shapes_J:
+                nv = self._nv
+                self._faults.bad("J", f"expected shape (6, {nv}) or (3, {nv})", None, Ja.shape)
+                Ja = None
         if chk.proceed and dq_des is not None and Ja is not None and not self.latch.latched:
-            d = np.asarray(dq_des, dtype=np.float64)
-            if d.shape == self._shape_q and (sigma is None or (math.isfinite(sigma) and sigma > 0)):
+            d = _asarray(dq_des, _F64)
+            if d.shape == self._shape_q and (sigma is None or (_isfinite(sigma) and sigma > 0)):
                 res = self._finish.limited(chk.t, d, Ja, math.nan if sigma is None else float(sigma))
                 if type(res) is TickOutcome:
                     return res
@@ -461,15 +514,6 @@ class SafetySupervisor(Engagement):
                     why = "non-finite or wrong-shape solution"
                     return self._finish.solver_stop(chk, Ja[:3], why, "solver output", sigma)
         return self._finish_otherwise(chk, dq_des, Ja, sigma)
-
-    def _jacobian(self, J: Any) -> NDArray[np.float64] | None:
-        """J as a float64 (6, nv) or (3, nv) array; None when reported (wrong shape)."""
-        Ja = np.asarray(J, dtype=np.float64)
-        if Ja.shape not in self._shapes_J:
-            nv = self._nv
-            self._faults.bad("J", f"expected shape (6, {nv}) or (3, {nv})", None, Ja.shape)
-            return None
-        return Ja
 
     def _finish_otherwise(
         self, chk: TickCheck, dq_des: Any, Ja: NDArray[np.float64] | None, sigma: float | None

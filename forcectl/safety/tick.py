@@ -231,7 +231,9 @@ def _one_sample(
 
 @njit
 def _samples(ck: Any, sensors: Any, t: float, samples: Any) -> int:
-    """Step 1 of :func:`check_tick`: the two samples, then the freshness of every sensor."""
+    """Step 1 of :func:`check_tick`: the two samples, then the freshness of every sensor (None: neither)."""
+    if samples is None:
+        return 0
     sample0, wrench0, sample1, wrench1, seen, freshness = samples
     code = 0
     if sample0[0] >= 0:
@@ -312,7 +314,8 @@ def check_tick(t: float, inputs: Any, samples: Any, S: Any, sensors: Any, window
             ``valid``, the :class:`InputBit` bits of the inputs of the right
             shape, has its bit), and whether the tick may proceed as far as the
             caller knows (engaged, no fault latched).
-        samples: The tick's sensor samples, a :data:`TickSamples` tuple
+        samples: None when the tick has no sensor information (no sample
+            and no freshness checked), else its sensor samples, a :data:`TickSamples` tuple
             ``(sample0, wrench0, sample1, wrench1, seen, freshness)``: each
             sample a :data:`~forcectl.safety.sensors.SampleArgs` (row -1:
             none) with its (6,) reading [N, N*m]; ``seen`` the bits of the rows
