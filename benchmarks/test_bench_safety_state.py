@@ -6,8 +6,10 @@ The baseline is ``forcectl/safety`` as of commit ``BASELINE`` (packed float
 buffers addressed by offsets, type-sniffing fast paths), read from git and
 imported beside the current package as ``forcectl._safety_baseline``; the
 first named version (commit ``FIRST_NAMED``: 19 kernel arguments, fresh arrays
-per tick) likewise as ``forcectl._safety_first_named``; all run the same
-ticks. Groups (compare medians within a group):
+per tick) likewise as ``forcectl._safety_first_named``, and the named version
+at the start of the seventh session (commit ``SESSION_START``) as
+``forcectl._safety_session_start``; all run the same ticks. Groups (compare
+medians within a group):
 
 * ``safety-state-tick``: ``SafetySupervisor.check`` + ``finish`` per tick, two
   sensors, read-only q, F_H, F_T as in a session, no distances;
@@ -35,6 +37,7 @@ from forcectl.twin.phantom import temporal_bone_phantom
 
 BASELINE = "7efab54"
 FIRST_NAMED = "5e5d02e"
+SESSION_START = "8146110"
 ROOT = Path(__file__).resolve().parents[1]
 DT = 0.002
 MODEL = RobotModel.rems()
@@ -83,6 +86,7 @@ def versions(tmp_path_factory):
     return {
         "baseline": _baseline_package(tmp),
         "first_named": _baseline_package(tmp, FIRST_NAMED, "forcectl._safety_first_named"),
+        "session_start": _baseline_package(tmp, SESSION_START, "forcectl._safety_session_start"),
         "named": sys.modules["forcectl.safety"],
     }
 
@@ -123,7 +127,7 @@ def _readonly(*xs):
     return out
 
 
-@pytest.mark.parametrize("version", ["baseline", "first_named", "named"])
+@pytest.mark.parametrize("version", ["baseline", "first_named", "session_start", "named"])
 def test_check_and_finish(benchmark, versions, version):
     benchmark.group = "safety-state-tick"
     q = np.asarray(MODEL.q_neutral, dtype=float) + np.array([0.01, -0.01, 0.0, 0.05, -0.05])
@@ -146,7 +150,7 @@ def test_check_and_finish(benchmark, versions, version):
     np.testing.assert_allclose(out.dq, dq, atol=1e-15)
 
 
-@pytest.mark.parametrize("version", ["first_named", "named"])
+@pytest.mark.parametrize("version", ["first_named", "session_start", "named"])
 def test_controller_tick_with_twin(benchmark, versions, version, phantom):
     benchmark.group = "safety-state-controller"
     q = np.array(MODEL.q_neutral, dtype=np.float64)

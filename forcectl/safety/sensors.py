@@ -195,6 +195,8 @@ _NONE_KIND, _WRENCH_KIND = int(SampleKind.NONE), int(SampleKind.WRENCH)
 _NO_WRENCH_KIND, _REFUSED_KIND = int(SampleKind.NO_WRENCH), int(SampleKind.REFUSED)
 _NO_WRENCH = np.zeros(6)
 _SHAPE6 = (6,)
+_asarray = np.asarray
+_F64 = np.float64
 _NO_WRENCH.setflags(write=False)
 
 
@@ -310,31 +312,33 @@ class SensorTable:
         refused = False
         info = self.info
         for name, smp in items:
-            if type(name) is not str:
+            entry = info.get(name)
+            if entry is None:  # a new sensor, or a name that is not a str
                 name = str(name)
-            slot = (info.get(name) or self.add(name)).slot
+                entry = info.get(name) or self.add(name)
+            slot = entry.slot
             try:
                 seq, ts, status, wrench = smp.seq, smp.t, smp.status, smp.wrench
             except AttributeError:
-                entry = self._entry(slot, smp)  # None, or not a sample
-                refused = refused or entry[2] is not None
-                out.append(entry)
+                sample = self._entry(slot, smp)  # None, or not a sample
+                refused = refused or sample[2] is not None
+                out.append(sample)
                 continue
             if seq is None:
                 out.append(((slot, _NONE_KIND, 0, False, math.nan, 0), _NO_WRENCH, None))
                 continue
-            kind, arr, why = _NO_WRENCH_KIND, _NO_WRENCH, None
-            if wrench is not None:
-                arr = np.asarray(wrench, dtype=np.float64)
+            why = None
+            if wrench is None:
+                kind, arr = _NO_WRENCH_KIND, _NO_WRENCH
+            else:
+                arr = _asarray(wrench, _F64)
                 if arr.shape == _SHAPE6:
                     kind = _WRENCH_KIND
                 else:
                     refused = True
                     kind, arr, why = _NO_WRENCH_KIND, _NO_WRENCH, ("expected a (6,) wrench", arr.shape)
-            if ts is None:
-                out.append(((slot, kind, int(seq), False, math.nan, int(status or 0)), arr, why))
-            else:
-                out.append(((slot, kind, int(seq), True, float(ts), int(status or 0)), arr, why))
+            has_ts = ts is not None
+            out.append(((slot, kind, int(seq), has_ts, float(ts) if has_ts else math.nan, int(status or 0)), arr, why))
         return out, True, refused
 
     @staticmethod
