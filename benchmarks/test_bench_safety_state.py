@@ -16,6 +16,14 @@ medians within a group):
 * ``safety-state-controller``: ``SituationalAwareController.step`` with the twin
   (phantom, tip 0.2 mm into bone), two sensor samples per tick, the supervisor
   of either version.
+
+In one process the named versions are not timed fairly against each other:
+numba's dispatcher recognises a record array argument by its dtype object,
+and an equal dtype of another copy of the module is compared field by field
+on every call (about 3 us per record argument on this machine). The working
+tree's version runs first, so its dtypes are the ones numba knows; the older
+named versions pay the comparison. ``benchmarks/safety_before_after.py`` times
+each version in its own process: its figures are the before/after ones.
 """
 
 from __future__ import annotations
@@ -127,7 +135,7 @@ def _readonly(*xs):
     return out
 
 
-@pytest.mark.parametrize("version", ["baseline", "first_named", "session_start", "named"])
+@pytest.mark.parametrize("version", ["named", "baseline", "first_named", "session_start"])
 def test_check_and_finish(benchmark, versions, version):
     benchmark.group = "safety-state-tick"
     q = np.asarray(MODEL.q_neutral, dtype=float) + np.array([0.01, -0.01, 0.0, 0.05, -0.05])
@@ -150,7 +158,7 @@ def test_check_and_finish(benchmark, versions, version):
     np.testing.assert_allclose(out.dq, dq, atol=1e-15)
 
 
-@pytest.mark.parametrize("version", ["first_named", "session_start", "named"])
+@pytest.mark.parametrize("version", ["named", "first_named", "session_start"])
 def test_controller_tick_with_twin(benchmark, versions, version, phantom):
     benchmark.group = "safety-state-controller"
     q = np.array(MODEL.q_neutral, dtype=np.float64)

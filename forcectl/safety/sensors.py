@@ -42,6 +42,7 @@ __all__ = [
     "SampleFlag",
     "SampleInput",
     "SampleKind",
+    "TickSampleArgs",
     "SensorTable",
     "nonfinite_element",
     "observe_unseen",
@@ -185,6 +186,10 @@ SampleArgs = tuple[int, int, int, bool, float, int]
 NO_SAMPLE: SampleArgs = (-1, 0, 0, False, math.nan, 0)
 
 
+#: What the tick kernel takes as a tick's samples (:data:`forcectl.safety.tick.TickSamples`):
+#: (sample0, wrench0, sample1, wrench1, the rows checked already, check freshness).
+TickSampleArgs = tuple[SampleArgs, NDArray[np.float64], SampleArgs, NDArray[np.float64], int, bool]
+
 #: One normalised sample of a tick (:meth:`SensorTable.inputs`): (:data:`SampleArgs`, its (6,)
 #: float64 wrench, Python's (reason, value) for a sample refused or a wrench unusable, or None).
 SampleInput = tuple[SampleArgs, NDArray[np.float64], "tuple[str, Any] | None"]
@@ -198,6 +203,7 @@ _SHAPE6 = (6,)
 _asarray = np.asarray
 _F64 = np.float64
 _NO_WRENCH.setflags(write=False)
+_STAND_IN = np.zeros(6)  # the wrench of an absent sample (row -1: never read; writable, as a caller's array is)
 
 
 @dataclass
@@ -291,15 +297,22 @@ class SensorTable:
             start_watchdog(self.rows()[info.slot]["watchdog"], t)
 
     # -- the tick's samples ----------------------------------------------------
-    def inputs(self, samples: Any, faults: TickFaults) -> tuple[list[SampleInput], bool, bool]:
-        """The samples of a tick as kernel inputs; whether freshness is checked; whether Python refused one.
+    def inputs(
+        self, t: float, samples: Any, faults: TickFaults
+    ) -> tuple[list[SampleInput], TickSampleArgs, bool, list[int]]:
+        """The samples of a tick for the tick kernel.
 
-        ``samples``: None (no sensor information: freshness not checked), a
-        dict ``{sensor: sample or None}``, or what :func:`readings_from`
-        takes. A ``samples`` that cannot be read is reported (no freshness check then).
+        ``samples``: a dict ``{sensor: sample or None}``, or what
+        :func:`readings_from` takes (a ``samples`` that cannot be read is
+        reported, and the tick then checks no freshness). The kernel takes two
+        samples; a third or further one is checked here first, one call of
+        :func:`tick_sample` each at tick time ``t`` [s].
+
+        Returns:
+            (the normalised samples, the kernel's :data:`TickSampleArgs`,
+            whether Python refused one, the sample codes of the third and
+            further samples).
         """
-        if samples is None:
-            return [], False, False
         if type(samples) is dict:  # other mappings through readings_from (missing fields default there)
             items: Any = samples.items()
         else:
@@ -307,7 +320,7 @@ class SensorTable:
                 items = [(r.sensor, r) for r in readings_from(samples)]
             except InputError as exc:
                 faults.bad(exc.signal, exc.reason, None, None)
-                return [], False, False
+                return [], (NO_SAMPLE, _STAND_IN, NO_SAMPLE, _STAND_IN, 0, False), False, []
         out: list[SampleInput] = []
         refused = False
         info = self.info
@@ -339,7 +352,19 @@ class SensorTable:
                     kind, arr, why = _NO_WRENCH_KIND, _NO_WRENCH, ("expected a (6,) wrench", arr.shape)
             has_ts = ts is not None
             out.append(((slot, kind, int(seq), has_ts, float(ts) if has_ts else math.nan, int(status or 0)), arr, why))
-        return out, True, refused
+        n = len(out)
+        if n == 2:
+            (a0, w0, _), (a1, w1, _) = out
+            return out, (a0, w0, a1, w1, 0, True), refused, []
+        seen = 0
+        extra: list[int] = []
+        if n > 2:
+            extra = [self.check_extra(t, smp) for smp in out[2:]]
+            for smp in out[2:]:
+                seen |= 1 << smp[0][0]
+        a0, w0 = (out[0][0], out[0][1]) if n else (NO_SAMPLE, _STAND_IN)
+        a1, w1 = (out[1][0], out[1][1]) if n > 1 else (NO_SAMPLE, _STAND_IN)
+        return out, (a0, w0, a1, w1, seen, True), refused, extra
 
     @staticmethod
     def _entry(slot: int, smp: Any) -> SampleInput:

@@ -61,7 +61,7 @@ from .latch import FaultLatch
 from .limiter import CommandLimiter
 from .params import SafetyLimits, SafetyParams
 from .reports import TickFaults
-from .sensors import NO_SAMPLE, SampleInput, SensorTable
+from .sensors import SampleInput, SensorTable
 from .tick import (
     ALL_INPUTS,
     REPORTED,
@@ -194,7 +194,6 @@ class SafetySupervisor(Engagement):
             if str(name) not in self._sensors.info:
                 self._sensors.add(str(name), rng)
         self._spare = (np.zeros(nv), np.zeros(6), np.zeros(3))  # stand-ins for invalid inputs (never read)
-        self._no_sample: SampleInput = (NO_SAMPLE, self._spare[1], None)
         #: the command window of the checked tick (lower, upper) [unit/s], handed out by check()
         self._window = (np.zeros(nv), np.zeros(nv))
         self._shape_q = (nv,)
@@ -291,7 +290,7 @@ class SafetySupervisor(Engagement):
         if samples is None:  # no sensor information: the kernel checks no sample and no freshness
             given, kernel_samples, refused, extra = _NO_GIVEN, None, False, _NO_GIVEN
         else:
-            given, kernel_samples, refused, extra = self._samples(t_f, samples)
+            given, kernel_samples, refused, extra = self._sensors.inputs(t_f, samples, faults)
         try:
             qa = _asarray(q, _F64)
             fa = _asarray(F_H, _F64)
@@ -323,24 +322,6 @@ class SafetySupervisor(Engagement):
                 chk = self._decide(t_f, code, [qa, fa, ta], dist, force_norm, "")
         self._chk = chk
         return chk
-
-    def _samples(self, t: float, samples: Any) -> tuple[list[SampleInput], Any, bool, list[int]]:
-        """The samples of a tick for the kernel: (normalised samples, the kernel's samples, refused, extra codes).
-
-        The tick kernel takes two samples; a third or further one is checked
-        here first, one call each (``extra``: their sample codes).
-        """
-        table = self._sensors
-        given, freshness, refused = table.inputs(samples, self._faults)
-        n, seen = len(given), 0
-        extra: list[int] = []
-        if n > 2:
-            extra = [table.check_extra(t, smp) for smp in given[2:]]
-            for smp in given[2:]:
-                seen |= 1 << smp[0][0]
-        s0 = given[0] if n else self._no_sample
-        s1 = given[1] if n > 1 else self._no_sample
-        return given, (s0[0], s0[1], s1[0], s1[1], seen, freshness), refused, extra
 
     def _check_bad_inputs(
         self,

@@ -45,7 +45,7 @@ from .limiter import limits_dtype
 from .limiter import window as window_of
 from .params import SafetyLimits, SafetyParams
 from .reports import TickFaults
-from .sensors import PROBLEM_BITS, SENSOR, SampleArgs, observe_unseen, tick_sample
+from .sensors import PROBLEM_BITS, SENSOR, TickSampleArgs, observe_unseen, tick_sample
 
 __all__ = [
     "TICK_CHECKS",
@@ -135,8 +135,9 @@ ALL_INPUTS = InputBit.Q | InputBit.F_H | InputBit.F_T
 #: F_T (3,) [N], the :class:`InputBit` bits of the valid ones, the tick may proceed).
 TickInputs = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], int, bool]
 #: ... and as its samples: (sample0, wrench0, sample1, wrench1, rows seen, check freshness);
-#: each sample a :data:`~forcectl.safety.sensors.SampleArgs`.
-TickSamples = tuple[SampleArgs, NDArray[np.float64], SampleArgs, NDArray[np.float64], int, bool]
+#: each sample a :data:`~forcectl.safety.sensors.SampleArgs` (made by :meth:`SensorTable.inputs
+#: <forcectl.safety.sensors.SensorTable.inputs>`).
+TickSamples = TickSampleArgs
 #: findings that latch a fault: the window is not computed on such a tick
 _FAULTS = (
     CheckFlag.Q_BAD
