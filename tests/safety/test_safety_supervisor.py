@@ -518,3 +518,23 @@ def test_finite_stop_deceleration_ramps_down_on_a_fault_keeping_the_direction():
             assert cos == pytest.approx(1.0)  # path-preserving
         prev = o.dq
     assert n_ramp >= 5 and not np.any(outs[-1].dq)
+
+
+@pytest.mark.parametrize("samples", [None, {}], ids=["none", "empty-dict"])
+def test_no_samples_checks_no_freshness_an_empty_dict_ages_every_sensor(samples):
+    """samples=None hands the tick kernel no samples: no sensor ages. An empty dict is sensor
+    information without a new sample: every registered sensor goes stale (hold), then lost (fault)."""
+    sup = make()
+    q = np.zeros(5)
+    sup.engage(0.0, q)
+    holds, fault = 0, None
+    for k in range(1, 200):  # 0.4 s without a sample
+        chk = sup.check(k * DT, q, F_H, F_T, D, samples=samples)
+        out = sup.finish(PINV @ (1.7 * G * chk.F_H), J6, sigma=1.7) if chk.proceed else sup.finish(None, J6)
+        holds += chk.hold
+        fault = fault or out.fault
+    if samples is None:
+        assert holds == 0 and fault is None and out.drill_enabled and chk.proceed
+    else:
+        assert holds > 0 and fault is not None and fault.signal in ("wrist", "drill")
+        assert "within the fault deadline" in fault.reason
