@@ -45,7 +45,7 @@ from .limiter import limits_dtype
 from .limiter import window as window_of
 from .params import SafetyLimits, SafetyParams
 from .reports import TickFaults
-from .sensors import PROBLEM_BITS, SENSOR, SampleArgs, observe_unseen, tick_sample
+from .sensors import PROBLEM_BITS, SENSOR, TickSampleArgs, observe_unseen, tick_sample
 
 __all__ = [
     "TICK_CHECKS",
@@ -135,8 +135,9 @@ ALL_INPUTS = InputBit.Q | InputBit.F_H | InputBit.F_T
 #: F_T (3,) [N], the :class:`InputBit` bits of the valid ones, the tick may proceed).
 TickInputs = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], int, bool]
 #: ... and as its samples: (sample0, wrench0, sample1, wrench1, rows seen, check freshness);
-#: each sample a :data:`~forcectl.safety.sensors.SampleArgs`.
-TickSamples = tuple[SampleArgs, NDArray[np.float64], SampleArgs, NDArray[np.float64], int, bool]
+#: each sample a :data:`~forcectl.safety.sensors.SampleArgs` (made by :meth:`SensorTable.inputs
+#: <forcectl.safety.sensors.SensorTable.inputs>`).
+TickSamples = TickSampleArgs
 #: findings that latch a fault: the window is not computed on such a tick
 _FAULTS = (
     CheckFlag.Q_BAD
@@ -231,7 +232,9 @@ def _one_sample(
 
 @njit
 def _samples(ck: Any, sensors: Any, t: float, samples: Any) -> int:
-    """Step 1 of :func:`check_tick`: the two samples, then the freshness of every sensor."""
+    """Step 1 of :func:`check_tick`: the two samples, then the freshness of every sensor (None: neither)."""
+    if samples is None:
+        return 0
     sample0, wrench0, sample1, wrench1, seen, freshness = samples
     code = 0
     if sample0[0] >= 0:
@@ -312,7 +315,8 @@ def check_tick(t: float, inputs: Any, samples: Any, S: Any, sensors: Any, window
             ``valid``, the :class:`InputBit` bits of the inputs of the right
             shape, has its bit), and whether the tick may proceed as far as the
             caller knows (engaged, no fault latched).
-        samples: The tick's sensor samples, a :data:`TickSamples` tuple
+        samples: None when the tick has no sensor information (no sample
+            and no freshness checked), else its sensor samples, a :data:`TickSamples` tuple
             ``(sample0, wrench0, sample1, wrench1, seen, freshness)``: each
             sample a :data:`~forcectl.safety.sensors.SampleArgs` (row -1:
             none) with its (6,) reading [N, N*m]; ``seen`` the bits of the rows
