@@ -97,16 +97,12 @@ class MessageBlock:
 
 
 class _ChunkJob:
-    """One chunk laid out on the caller's thread, to be compressed and written on the writer's."""
+    """One chunk's message blocks, laid out, compressed and written on the writer's thread."""
 
-    __slots__ = ("crc", "indexes", "raw", "t_hi", "t_lo")
+    __slots__ = ("blocks",)
 
-    def __init__(self, raw: bytes, t_lo: int, t_hi: int, indexes: list[tuple[int, bytes]]):
-        self.raw = raw
-        self.crc = zlib.crc32(raw)  # on the caller's thread: one GIL hand-over less on the writer's
-        self.t_lo = t_lo
-        self.t_hi = t_hi
-        self.indexes = indexes
+    def __init__(self, blocks: list[MessageBlock]):
+        self.blocks = blocks
 
 
 def message_record(channel_id: int, sequence: int, log_time_ns: int, data: bytes) -> bytes:
@@ -218,10 +214,10 @@ class McapFileWriter:
     def write_chunk(self, blocks: list[MessageBlock], *, wait: bool = False) -> None:
         """Write one chunk with the given message blocks (in order) and its message indexes, then flush.
 
-        The records, their message indexes, the chunk's times and its CRC are laid out on the
-        calling thread; compression and the file write (C calls that release the GIL) run on
-        the writer's thread. One chunk is in flight at most:
-        the next call (and every other write) waits for it first.
+        The calling thread only hands the blocks over: the chunk's records are joined, its
+        message indexes, times and CRC laid out, the records compressed and everything written
+        on the writer's thread (with ``thread=False``, before this call returns). One chunk
+        is in flight at most: the next call (and every other write) waits for it first.
 
         Args:
             blocks: The chunk's message blocks, in order.
@@ -235,33 +231,7 @@ class McapFileWriter:
             if wait:
                 self.wait()
             return
-        by_channel: dict[int, list[MessageBlock]] = {}
-        start_of: dict[int, int] = {}
-        base = 0
-        t_lo, t_hi = 1 << 64, 0
-        counts = self._counts
-        for b in blocks:  # each block's log times are non-decreasing: its first and last are its span
-            cid = b.channel_id
-            if cid in by_channel:
-                by_channel[cid].append(b)
-            else:
-                by_channel[cid] = [b]
-            start_of[id(b)] = base
-            base += len(b.data)
-            times = b.log_times_ns
-            lo, hi = int(times[0]), int(times[-1])
-            if lo < t_lo:
-                t_lo = lo
-            if hi > t_hi:
-                t_hi = hi
-            n = len(times)
-            counts[cid] += n
-            self._n_messages += n
-        self._t_min = t_lo if self._t_min is None else min(self._t_min, t_lo)
-        self._t_max = max(self._t_max, t_hi)
-        parts = [(cid, _message_index(cid, recs, start_of)) for cid, recs in by_channel.items()]
-        raw = blocks[0].data if len(blocks) == 1 else b"".join([b.data for b in blocks])
-        self._submit(_ChunkJob(raw, t_lo, t_hi, parts))
+        self._submit(_ChunkJob(blocks))
         if wait:
             self.wait()
 
@@ -308,36 +278,69 @@ class McapFileWriter:
                 self._write_job(job)
             except OSError as exc:
                 self._error = exc
+            except Exception as exc:  # a layout bug must not end the thread with the lock's waiters stuck
+                self._error = OSError(f"cannot lay out the chunk ({exc!r})")
             finally:
                 self._done.release()
 
+    def _lay_out(self, blocks: list[MessageBlock]) -> tuple[bytes, int, int, list[tuple[int, bytes]]]:
+        """The chunk's records, log time span [ns] and message indexes; the statistics' counts updated."""
+        by_channel: dict[int, list[MessageBlock]] = {}
+        start_of: dict[int, int] = {}
+        base = 0
+        t_lo, t_hi = 1 << 64, 0
+        counts = self._counts
+        for b in blocks:  # each block's log times are non-decreasing: its first and last are its span
+            cid = b.channel_id
+            if cid in by_channel:
+                by_channel[cid].append(b)
+            else:
+                by_channel[cid] = [b]
+            start_of[id(b)] = base
+            base += len(b.data)
+            times = b.log_times_ns
+            lo, hi = int(times[0]), int(times[-1])
+            if lo < t_lo:
+                t_lo = lo
+            if hi > t_hi:
+                t_hi = hi
+            n = len(times)
+            counts[cid] += n
+            self._n_messages += n
+        self._t_min = t_lo if self._t_min is None else min(self._t_min, t_lo)
+        self._t_max = max(self._t_max, t_hi)
+        parts = [(cid, _message_index(cid, recs, start_of)) for cid, recs in by_channel.items()]
+        raw = blocks[0].data if len(blocks) == 1 else b"".join([b.data for b in blocks])
+        return raw, t_lo, t_hi, parts
+
     def _write_job(self, job: _ChunkJob) -> None:
-        """Compress the chunk and write it with its message indexes in one system call (two GIL hand-overs)."""
-        raw = job.raw
+        """Lay the chunk out, compress it and write it with its message indexes in one system call."""
+        raw, t_lo, t_hi, indexes = self._lay_out(job.blocks)
+        crc = zlib.crc32(raw)
         packed = self._compress(raw)
         comp = self.compression.encode()
         chunk_start = self._offset
         # chunk record: opcode, length, start/end time, uncompressed size and CRC, compression, records
         body_len = 8 + 8 + 8 + 4 + 4 + len(comp) + 8 + len(packed)
         head = (
-            _CHUNK_HEAD.pack(Opcode.CHUNK, body_len, job.t_lo, job.t_hi, len(raw), job.crc, len(comp))
+            _CHUNK_HEAD.pack(Opcode.CHUNK, body_len, t_lo, t_hi, len(raw), crc, len(comp))
             + comp
             + struct.pack("<Q", len(packed))
         )
         chunk_length = len(head) + len(packed)
         pos = chunk_start + chunk_length
         offsets: dict[int, int] = {}
-        for cid, part in job.indexes:
+        for cid, part in indexes:
             offsets[cid] = pos
             pos += len(part)
-        index_bytes = b"".join([part for _, part in job.indexes])
+        index_bytes = b"".join([part for _, part in indexes])
         self._write_out(head, packed, index_bytes)
         self._offset = pos
         if self._fsync:
             os.fsync(self._stream.fileno())
         # the chunk index as its fields (the mcap record object is built once, in finish())
         self._chunk_indexes.append(
-            (job.t_lo, job.t_hi, chunk_start, chunk_length, offsets, len(index_bytes), len(packed), len(raw))
+            (t_lo, t_hi, chunk_start, chunk_length, offsets, len(index_bytes), len(packed), len(raw))
         )
 
     def _write_out(self, *parts: bytes) -> None:
