@@ -36,3 +36,24 @@ def test_entries_given_with_the_block_equal_the_numpy_layout():
         got = _mcap._message_index(2, [given], {id(given): start})
         assert got == _mcap._message_index(2, [plain], {id(plain): start})
     assert (entries == before).all()  # the block's own entries are left as they were
+
+
+def test_a_layout_error_on_the_writers_thread_is_raised_and_the_writer_keeps_going(monkeypatch, tmp_path):
+    """The chunk is laid out on the writer's thread: an error there reaches the caller, nothing hangs."""
+    from forcectl.io import _mcap
+
+    def broken(channel_id, blocks, start_of):
+        raise ValueError("broken index")
+
+    with open(tmp_path / "x.mcap", "wb") as f:
+        w = _mcap.McapFileWriter(f, "", thread=True)
+        w.start(profile="", library="test")
+        block = _mcap.single_block(1, 0, 5, b"abc")
+        monkeypatch.setattr(_mcap, "_message_index", broken)
+        w.write_chunk([block])
+        with pytest.raises(OSError, match="cannot lay out the chunk .*broken index"):
+            w.wait()
+        monkeypatch.undo()
+        w.write_chunk([_mcap.single_block(1, 1, 6, b"def")], wait=True)  # the thread is still there
+        assert w.n_chunks == 1
+        w.finish()
