@@ -40,7 +40,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ._mcap import MessageBlock
-from .toolwire import ToolWire
+from .toolwire import FRAME_WIDTH, ToolWire
 
 TF_TOPIC = "/forcectl/tf"
 ANATOMY_TOPIC = "/forcectl/scene/anatomy"
@@ -138,13 +138,17 @@ class SceneWriter:
         self.T_base_from_patient = T if T.shape == (4, 4) and np.all(np.isfinite(T)) else np.eye(4)
         self.R_patient_from_base = self.T_base_from_patient[:3, :3].T
         self._q_base = _quat_from_matrix(self.R_patient_from_base)
+        #: The tool frame with the base's axes (no robot model): quaternion, R_tool_from_base.
+        self._frame_base = (*self._q_base, *_EYE3_FLAT)
+        self._frame_base_row = np.array([self._frame_base], dtype=np.float64)
         self.tool_rotation = tool_rotation
         self.shaft_length_m = float(shaft_length_m)
         self.shaft_diameter_m = float(shaft_diameter_m)
         self._q_cols: list[int] = []
         self._tip_cols: list[int] | None = None
         self._force_cols: list[tuple[str, list[int]]] = []
-        self._force_flat: list[int] = []
+        #: The tip and the force components of a row (``set_columns``).
+        self._pick_points: Callable[[Sequence[Any]], tuple[Any, ...]] = tuple
         self._time_key_index = -1
         self._time_key: Callable[[Sequence[Any]], Any] = itemgetter(0)
         self._label_cols: list[tuple[str, int]] = []
@@ -224,7 +228,9 @@ class SceneWriter:
             for name in ("F_T", "F_H")
             if all(f"{name}_{i}" in c for i in range(3))
         ]
-        self._force_flat = [i for _, cols in self._force_cols for i in cols]
+        force_flat = [i for _, cols in self._force_cols for i in cols]
+        tip = self._tip_cols or []
+        self._pick_points = itemgetter(*tip, *force_flat) if tip else tuple
         self._label_cols = [(key, c[key]) for key in ("sigma", "regime", "operating") if key in c]
         self._q_cols = []
         while f"q_{len(self._q_cols)}" in c:
@@ -281,8 +287,9 @@ class SceneWriter:
         isfinite = math.isfinite
         next_t, period = self._next_t, self.period_s
         fixed_axes = self.tool_rotation is None or not self._q_cols
-        force_cols = self._force_flat
-        values: list[float] = []
+        pick = self._pick_points  # the tip and the force components of a row, in one C call
+        points: list[float] = []
+        frames: list[float] = []
         texts: list[bytes] = []
         times: list[int] = []
         key = self._time_key if self._time_key_index == t_index else self._set_time_key(t_index)
@@ -297,12 +304,13 @@ class SceneWriter:
             t = row[t_index]
             next_t = t + period
             times.append(int(t * 1e9) if t > 0 else 0)
-            R_bt = _EYE3 if fixed_axes else self._tool_axes(row)
-            if R_bt is _EYE3:  # no robot model: the tool frame has the base's axes, the same every time
-                values += (x, y, z, *self._q_base, *_EYE3_FLAT)
-            else:
-                values += (x, y, z, *_quat_from_matrix(self.R_patient_from_base @ R_bt), *R_bt.T.ravel().tolist())
-            values += [row[c] for c in force_cols]
+            points += pick(row)
+            if not fixed_axes:
+                R_bt = self._tool_axes(row)
+                if R_bt is _EYE3:
+                    frames += self._frame_base
+                else:
+                    frames += (*_quat_from_matrix(self.R_patient_from_base @ R_bt), *R_bt.T.ravel().tolist())
             if self._label_cols:
                 texts.append(self._label(row).encode())
             i = bisect_left(rows, next_t, i + 1, n, key=key)
@@ -310,9 +318,12 @@ class SceneWriter:
         if not times:
             return []
         wire = self._wire
-        table = np.array(values, dtype=np.float64).reshape(len(times), wire.width)
+        m = len(times)
+        table = np.array(points, dtype=np.float64).reshape(m, wire.width)
+        # no robot model: the tool frame has the base's axes, one row shared by every instant
+        axes = self._frame_base_row if fixed_axes else np.array(frames, dtype=np.float64).reshape(m, FRAME_WIDTH)
         ns = np.array(times, dtype=np.uint64)
-        return wire.blocks(table, ns, texts, (channels[TF_TOPIC], channels[TOOL_TOPIC]), seq)
+        return wire.blocks(table, axes, ns, texts, (channels[TF_TOPIC], channels[TOOL_TOPIC]), seq)
 
     def _set_time_key(self, t_index: int) -> Callable[[Sequence[Any]], Any]:
         """The rows' time getter (for the bisection), kept for the next chunk."""

@@ -32,10 +32,14 @@ from .._jit import njit
 from ._mcap import MESSAGE_HEADER, MessageBlock
 
 _WIRE_I64, _WIRE_LEN = 1, 2
-#: Columns of one scene instant in the kernel's input row: the tip (patient frame) [m], the
-#: tool frame's rotation quaternion (x, y, z, w), R_tool_from_base (row-major), then 3 force
-#: components [N] (base axes) per arrow.
-TIP, ROTATION, R_TOOL, FORCES = 0, 3, 7, 16
+#: Columns of one scene instant in the kernel's ``points`` row: the tip (patient frame) [m],
+#: then 3 force components [N] (base axes) per arrow.
+TIP, FORCES = 0, 3
+#: Columns of a tool frame in the kernel's ``frames`` row: the rotation quaternion (x, y, z, w)
+#: of ``patient -> tool_tip``, then R_tool_from_base (row-major).
+ROTATION, R_TOOL = 0, 4
+#: Columns of a ``frames`` row.
+FRAME_WIDTH = 13
 #: Index of each field key in the kernel's ``keys`` array.
 (
     _K_STAMP,
@@ -143,7 +147,7 @@ class ToolWire:
         self.has_text = text_style is not None
         self._style = _bytes(text_style or b"")
         self.arrow_m_per_N = float(arrow_m_per_N)
-        self.width = FORCES + 3 * self.n_arrows
+        self.width = FORCES + 3 * self.n_arrows  # columns of a ``points`` row
         self._f8 = np.zeros(1, dtype=np.float64)
         fixed = len(self._entity_fixed) + len(self._shapes) + len(self._arrow_parts) + len(self._style)
         # per message: header, length prefixes (<= 5 bytes each), timestamps, doubles; the text on top
@@ -152,7 +156,8 @@ class ToolWire:
 
     def blocks(
         self,
-        values: NDArray[np.float64],
+        points: NDArray[np.float64],
+        frames: NDArray[np.float64],
         times_ns: NDArray[np.uint64],
         texts: Sequence[bytes],
         channels: tuple[int, int],
@@ -161,7 +166,9 @@ class ToolWire:
         """The transform and tool message blocks of the scene instants in ``values``.
 
         Args:
-            values: (m, :attr:`width`) rows: tip, rotation, R_tool_from_base, forces (see :data:`TIP`).
+            points: (m, :attr:`width`) rows: the tip [m] and the forces [N] (see :data:`TIP`).
+            frames: (m, :data:`FRAME_WIDTH`) rows, the tool frame of each instant (quaternion,
+                R_tool_from_base, see :data:`ROTATION`), or one row shared by all of them.
             times_ns: Log time of each instant [ns].
             texts: The label of each instant, UTF-8 (ignored without a label style).
             channels: The transform's and the tool's MCAP channel ids.
@@ -177,7 +184,8 @@ class ToolWire:
         tf_off = np.empty(m, dtype=np.uint64)
         tool_off = np.empty(m, dtype=np.uint64)
         tf_len, tool_len = _tool_records(
-            values,
+            points,
+            frames,
             times_ns.view(np.int64),  # int64 in the kernel: numba mixes uint64 and int64 into floats
             text,
             text_off,
@@ -307,13 +315,15 @@ def _header(out: Any, start: int, end: int, channel: int, seq: int, ns: int) -> 
 
 
 @njit
-def _arrow(out: Any, pos: int, keys: Any, row: Any, col: int, length_per_N: float, f8: Any) -> tuple[int, float]:
+def _arrow(
+    out: Any, pos: int, keys: Any, row: Any, col: int, frame: Any, length_per_N: float, f8: Any
+) -> tuple[int, float]:
     """The orientation field of one force arrow (rotated into the tool frame); returns the arrow's length [m]."""
     v0, v1, v2 = row[col], row[col + 1], row[col + 2]
     r = R_TOOL
-    p0 = row[r] * v0 + row[r + 1] * v1 + row[r + 2] * v2
-    p1 = row[r + 3] * v0 + row[r + 4] * v1 + row[r + 5] * v2
-    p2 = row[r + 6] * v0 + row[r + 7] * v1 + row[r + 8] * v2
+    p0 = frame[r] * v0 + frame[r + 1] * v1 + frame[r + 2] * v2
+    p1 = frame[r + 3] * v0 + frame[r + 4] * v1 + frame[r + 5] * v2
+    p2 = frame[r + 6] * v0 + frame[r + 7] * v1 + frame[r + 8] * v2
     n = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
     length = n * length_per_N if math.isfinite(n) else 0.0
     qx, qy, qz, qw = 0.0, 0.0, 0.0, 1.0
@@ -334,7 +344,8 @@ def _arrow(out: Any, pos: int, keys: Any, row: Any, col: int, length_per_N: floa
 
 @njit
 def _tool_records(
-    values: Any,
+    points: Any,
+    frames: Any,
     times_ns: Any,
     text: Any,
     text_off: Any,
@@ -360,8 +371,10 @@ def _tool_records(
     n_arrows = (len(arrow_off) - 1) // 2
     tp = 0
     op = 0
+    shared = len(frames) == 1
     for k in range(len(times_ns)):
-        row = values[k]
+        row = points[k]
+        frame = frames[0] if shared else frames[k]
         ns = times_ns[k]
         # patient -> tool_tip
         tf_off[k] = tp
@@ -374,7 +387,7 @@ def _tool_records(
         p = _close(tf_out, s, p)
         s = _open(tf_out, p, keys[_K_ROTATION])
         q = ROTATION
-        p = _quaternion(tf_out, s + 1, keys, row[q], row[q + 1], row[q + 2], row[q + 3], f8)
+        p = _quaternion(tf_out, s + 1, keys, frame[q], frame[q + 1], frame[q + 2], frame[q + 3], f8)
         p = _close(tf_out, s, p)
         _header(tf_out, tp, p, tf_channel, seq + 2 * k, ns)
         tp = p
@@ -385,7 +398,7 @@ def _tool_records(
         p = _copy(tool_out, p, entity_fixed, 0, len(entity_fixed))
         for a in range(n_arrows):
             s = _open(tool_out, p, keys[_K_ARROWS])
-            p, length = _arrow(tool_out, s + 1, keys, row, FORCES + 3 * a, length_per_N, f8)
+            p, length = _arrow(tool_out, s + 1, keys, row, FORCES + 3 * a, frame, length_per_N, f8)
             p = _double(tool_out, p, keys[_K_SHAFT], 0.7 * length, f8)
             p = _copy(tool_out, p, arrow_parts, arrow_off[2 * a], arrow_off[2 * a + 1])
             p = _double(tool_out, p, keys[_K_HEAD], 0.3 * length, f8)
