@@ -6,13 +6,14 @@ the whole per-tick budget of a recording; see docs/benchmarks.md). This writer t
 messages as blocks of already serialised MCAP message records (the tick codec
 builds a whole chunk of tick records in one compiled kernel call) and does the
 bookkeeping once per block: message indexes from offset arrays, statistics
-from counts. Compressing a chunk and writing it (with its message indexes, in one
-system call on the file descriptor) run on a writer thread (C calls that release
-the GIL), so the thread that records never waits for zstd; one chunk is in flight
-at most. Each call that releases the GIL costs the writer's thread a hand-over of
-the GIL back from a busy recording thread, so the writer makes two (the CRC is
-computed on the caller's thread). The chunk and
-message index records are packed here; everything else (header, schemas,
+from counts. The recording thread only hands a chunk's blocks over: laying the
+chunk out (its records joined, its message indexes, times and CRC), compressing it
+and writing it (with its message indexes, in one system call on the file
+descriptor) run on a writer thread, so the thread that records never waits for
+zstd; one chunk is in flight at most. Each C call that releases the GIL (the CRC,
+the compression, the write) costs the writer's thread a hand-over of the GIL back
+from the recording thread, which is cheap while that thread sleeps or waits for the
+chunk in flight. The chunk and message index records are packed here; everything else (header, schemas,
 channels, metadata, chunk indexes, statistics, summary, footer) is written with
 the ``mcap`` package's own record classes, so the file is standard MCAP (spec:
 "MCAP format specification", version 0x30) and reads in every MCAP tool.
