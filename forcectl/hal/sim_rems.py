@@ -47,7 +47,7 @@ from ..admittance._chain import frame_pose_kernel
 from ..errors import ConfigError, InputError
 from .base import JointState, Robot
 
-__all__ = ["SimulatedREMS", "rems_advance", "rems_advance_pose", "rems_command", "rems_read"]
+__all__ = ["SimulatedREMS", "rems_advance", "rems_advance_into", "rems_advance_pose", "rems_command", "rems_read"]
 
 _NOISE_BLOCK = 1024  # encoder readings per block of noise draws
 _ROWS = 256  # states per block of the state and reading rings
@@ -140,6 +140,25 @@ def rems_advance(
             vk = 0.0
         X[j, 0, k] = qk
         X[j, 1, k] = vk
+
+
+@njit
+def rems_advance_into(
+    X: NDArray[np.float64],
+    i: int,
+    j: int,
+    u: NDArray[np.float64],
+    lim: NDArray[np.float64],
+    h: float,
+    tau: float,
+    stopped: bool,
+    stale: bool,
+    q_out: NDArray[np.float64],
+) -> None:
+    """:func:`rems_advance` ``X[i] -> X[j]``, then the new joint positions ``X[j, 0]`` into ``q_out`` (n,)."""
+    rems_advance(X, i, j, u, lim, h, tau, stopped, stale)
+    for k in range(q_out.shape[0]):
+        q_out[k] = X[j, 0, k]
 
 
 @njit
@@ -344,8 +363,17 @@ class SimulatedREMS(Robot):
         """The velocity currently applied as the actuator target (clipped), a copy."""
         return self._u.copy()
 
-    def advance(self, dt: float) -> None:
-        """Integrate the actuator lag and joint limits over ``dt`` seconds (> 0) (kernel :func:`rems_advance`)."""
+    def advance(self, dt: float, q_out: NDArray[np.float64] | None = None) -> None:
+        """Integrate the actuator lag and joint limits over ``dt`` seconds (> 0) (kernel :func:`rems_advance`).
+
+        Args:
+            dt: Step [s] (finite, > 0).
+            q_out: A writable float64 (nq,) array that receives the new true joint
+                positions (the values of :attr:`true_q`) in the same kernel call
+                (:func:`rems_advance_into`; not checked). The simulator's hot path:
+                compiled code takes a writable array faster than the read-only
+                :attr:`true_q`, and no view is made.
+        """
         h = float(dt)
         if not (h > 0 and math.isfinite(h)):
             raise InputError("dt", "step must be finite and > 0", value=dt)
@@ -354,7 +382,10 @@ class SimulatedREMS(Robot):
         j = X.k + 1
         if j == _ROWS:
             j = X.new_block()
-        rems_advance(X.w, X.k, j, self._u, self._lim, h, self.time_constant, self._stopped, stale)
+        if q_out is None:
+            rems_advance(X.w, X.k, j, self._u, self._lim, h, self.time_constant, self._stopped, stale)
+        else:
+            rems_advance_into(X.w, X.k, j, self._u, self._lim, h, self.time_constant, self._stopped, stale, q_out)
         X.k = j
         self._t += h
         self._true = None

@@ -211,6 +211,35 @@ def _true_operating(
     return int(op)
 
 
+@njit
+def _true_operating_at(
+    values: NDArray[np.float32],
+    layout: NDArray[np.uint8],
+    vfp: NDArray[np.float64],
+    x: float,
+    y: float,
+    z: float,
+    d: NDArray[np.float64],
+    g: NDArray[np.float64],
+    r: float,
+    sf: NDArray[np.float64],
+    depth: float,
+    is_bone: NDArray[np.bool_],
+    half_voxel: float,
+    F: float,
+    C: float,
+    rules: NDArray[np.uint8],
+    critical_first: bool,
+) -> int:
+    """The static fields at patient point (x, y, z) (:func:`~forcectl.twin.field_kernels.query_fields`), then :func:`_true_operating`.
+
+    One call per control tick: the fields' kernel state (``values, layout,
+    vfp``), ``d`` (n,) and ``g`` (3,) scratch, the rest as in :func:`_true_operating`.
+    """
+    query_fields(values, layout, vfp, x, y, z, d, g)
+    return _true_operating(d, r, sf, depth, is_bone, half_voxel, F, C, rules, critical_first)
+
+
 class _TrueOperating:
     """The operating structure from the true anatomy and registration (the recording's ``operating_true``).
 
@@ -240,17 +269,23 @@ class _TrueOperating:
         _, self._rules, self._critical_first = self.classifier.kernel_state
         self._d = np.empty(len(table))
         self._g = np.empty(3)
+        self._fs = self.fields.kernel_state  # static fields: their arrays are never written nor resized
 
     def operating(
         self, p_patient: NDArray[np.float64], force_norm: float, structure_forces: NDArray[np.float64], depth: float
     ) -> str:
         """The true operating structure's name ("" for none) at the tip, from the world's step (shares [N], depth [m])."""
-        d = self._d
-        fs = self.fields.kernel_state
-        x, y, z = float(p_patient[0]), float(p_patient[1]), float(p_patient[2])
-        query_fields(fs.values, fs.layout, fs.voxel_from_patient, x, y, z, d, self._g)
-        op = _true_operating(
-            d,
+        fs = self._fs
+        x, y, z = p_patient.tolist()
+        op = _true_operating_at(
+            fs.values,
+            fs.layout,
+            fs.voxel_from_patient,
+            x,
+            y,
+            z,
+            self._d,
+            self._g,
             self.r,
             structure_forces,
             depth,
@@ -446,6 +481,8 @@ class SimulatedSetup:
             self.p_pat,
             self.v_pat,
         )
+        self._q = np.zeros(model.nq)  # the true joints after the last physics step (see _true_q)
+        self._q_t = float("nan")  # the robot's time when physics_step wrote them [s]
         self._W_true = np.empty(6)
         self._D_true = np.empty(6)
         # the world's step: its state bytes, its array output and scalar result (a Contact only on request)
@@ -464,13 +501,21 @@ class SimulatedSetup:
         self.drill_enabled = bool(on)
 
     # -- physics -------------------------------------------------------------------------------------
+    def _true_q(self) -> NDArray[np.float64]:
+        """The robot's true joints: the copy :meth:`physics_step` took when it made the robot's last step, else ``true_q``.
+
+        The copy is a writable array: compiled code takes one faster than the
+        robot's read-only :attr:`~forcectl.hal.SimulatedREMS.true_q` (the values are the same).
+        """
+        return self._q if self._q_t == self.robot.t else self.robot.true_q
+
     def tip_step(self) -> bool:
         """Tool-tip pose and its patient-frame position and velocity at the true joints (False: non-finite q)."""
-        return bool(tip_kinematics(self.robot.true_q, *self._tip_args))
+        return bool(tip_kinematics(self._true_q(), *self._tip_args))
 
     def sense(self, t: float) -> None:
         """Feed the true wrist and drill wrenches at the true joints to the simulated sensors."""
-        q = self.robot.true_q
+        q = self._true_q()
         if not sensor_truth_q(
             q,
             self._tab,
@@ -500,8 +545,9 @@ class SimulatedSetup:
         pc = time.perf_counter
         c0 = pc()
         robot = self.robot
-        robot.advance(dt)
-        q = robot.true_q
+        q = self._q
+        robot.advance(dt, q)  # the new true joints into q, in the step's kernel call
+        self._q_t = robot.t
         if not tip_kinematics(q, *self._tip_args):
             raise InputError("robot.true_q", "non-finite true joint state of the simulated robot", value=q.tolist())
         c1 = pc()
