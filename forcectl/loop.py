@@ -483,7 +483,15 @@ class ControlLoop:
         tick = LoopTick(res, period, compute, q, F_H, F_T, self._engaged, extra, ws, ds, drill_on)
         self.n_ticks += 1
         self.last = tick
-        self._events(tick, res)
+        if (  # a transition or an overrun (most ticks have none: no call)
+            res.fault is not self._prev_fault
+            or res.regime != self._prev_regime
+            or res.hold != self._prev_hold
+            or res.recovery != self._prev_recovery
+            or period > self.overrun_s
+            or compute > self.overrun_s
+        ):
+            self._events(tick, res)
         if self.recorder is not None:
             self._record(tick, xv)
             if self._pending:
@@ -530,28 +538,35 @@ class ControlLoop:
             return
         res = tick.result
         ws, ds = tick.wrist, tick.drill
-        row: list[Any] = [res.t, *tick.q.tolist(), *res.dq.tolist()]
-        ext = row.extend
-        ext(ws.wrench.tolist() if ws is not None else self._zero6_list)
-        ext(ds.wrench.tolist() if ds is not None else self._zero6_list)
-        ext(tick.F_H.tolist())
-        ext(tick.F_T.tolist())
-        ext((res.force_norm, res.sigma, res.regime, res.operating or "", res.U))
         d = res.distances.tolist()
-        ext(d if len(d) == self._n_struct else (d + [math.nan] * self._n_struct)[: self._n_struct])
+        if len(d) != self._n_struct:
+            d = (d + [math.nan] * self._n_struct)[: self._n_struct]
         f = res.fault
         tw = res.twin
-        ext(
-            (
-                bool(res.force_norm > self._C),
-                tick.drill_on,
-                "" if f is None else f"{f.signal}: {f.reason}",
-            )
-        )
-        ext(tw.tip_patient.tolist() if tw is not None else self._nan3_list)
-        ext((tick.period_s, tick.compute_s, res.recovery))
-        if xv is not None:
-            ext(xv)
+        force_norm = res.force_norm
+        row: list[Any] = [  # one list display: the values in column order, no call per group
+            res.t,
+            *tick.q.tolist(),
+            *res.dq.tolist(),
+            *(ws.wrench.tolist() if ws is not None else self._zero6_list),
+            *(ds.wrench.tolist() if ds is not None else self._zero6_list),
+            *tick.F_H.tolist(),
+            *tick.F_T.tolist(),
+            force_norm,
+            res.sigma,
+            res.regime,
+            res.operating or "",
+            res.U,
+            *d,
+            bool(force_norm > self._C),
+            tick.drill_on,
+            "" if f is None else f"{f.signal}: {f.reason}",
+            *(tw.tip_patient.tolist() if tw is not None else self._nan3_list),
+            tick.period_s,
+            tick.compute_s,
+            res.recovery,
+            *(xv if xv is not None else ()),
+        ]
         if rec.n_ticks:
             rec.write_flat(row)
         else:

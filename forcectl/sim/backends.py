@@ -602,10 +602,7 @@ class SimulatedSetup:
     # -- TickExtras ------------------------------------------------------------------------------------
     def values(self, tick: TickResult) -> list[Any]:
         """The ground-truth columns of this tick (:attr:`columns` order)."""
-        if self._injuries is None:
-            self._injuries = self.world.injury_counts.tolist()
-        row: list[Any] = list(self._injuries)
-        row.append(self.operating_true(tick.force_norm))
-        row.extend(self.F_T_b.tolist())
-        row.append(self.hand.region)
-        return row
+        injuries = self._injuries
+        if injuries is None:
+            injuries = self._injuries = self.world.injury_counts.tolist()
+        return [*injuries, self.operating_true(tick.force_norm), *self.F_T_b.tolist(), self.hand.region]

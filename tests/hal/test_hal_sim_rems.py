@@ -92,3 +92,22 @@ def test_default_model_is_rems():
     r = SimulatedREMS()
     assert r.nv == 5 and r.control_rate_hz == 500.0
     assert r.joint_units == ("m", "m", "m", "rad", "rad")  # x/y/z stages, roll, tilt
+
+
+def test_advance_into_q_out_is_advance_with_the_true_joints_copied(model):
+    """advance(dt, q_out) steps exactly as advance(dt) and writes true_q into the caller's array."""
+    a, b = SimulatedREMS(model, seed=3), SimulatedREMS(model, seed=3)
+    u = 0.3 * np.asarray(model.velocity_limits)
+    q_out = np.full(model.nq, np.nan)
+    for k in range(300):  # past the ring's block of 256 rows
+        if k % 2 == 0:
+            a.command_velocity(u * math.cos(k / 40), a.t)
+            b.command_velocity(u * math.cos(k / 40), b.t)
+        a.advance(1e-3)
+        b.advance(1e-3, q_out)
+        np.testing.assert_array_equal(b.true_q, a.true_q)
+        np.testing.assert_array_equal(q_out, b.true_q)
+        assert q_out.flags.writeable and not b.true_q.flags.writeable
+    np.testing.assert_array_equal(b.read_state().q, a.read_state().q)
+    with pytest.raises(InputError, match="dt"):
+        b.advance(0.0, q_out)
