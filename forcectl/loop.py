@@ -63,9 +63,11 @@ __all__ = [
 #: Frequent event kinds are written to the recording in batches: right after the recorder wrote its
 #: EVENT_BATCH_CHUNKS-th chunk of ticks since the batch's first event (so no chunk of ticks is split,
 #: and a session waits for the recorder's writer once per batch, not once per chunk with an event).
-EVENT_BATCH_CHUNKS = 5
-#: ... and at the latest this many ticks after the batch's first event.
-EVENT_BATCH_TICKS = 500
+#: Regime, overrun and recovery are also recorded columns of their ticks (``regime``, ``period_s`` and
+#: ``compute_s``, ``recovery``): a recording cut short loses these events of its last batch, not what they report.
+EVENT_BATCH_CHUNKS = 20
+#: ... and at the latest this many ticks after the batch's first event (2 s at 500 Hz).
+EVENT_BATCH_TICKS = 1000
 _BATCHED = frozenset({"regime", "overrun", "stale", "recovery"})
 _MAX_PENDING = 64
 

@@ -314,7 +314,8 @@ class SimulatedForceSensor(ForceSensor):
     def noise_std(self, value: ArrayLike) -> None:
         noise = _channels("noise_std", value)
         self._state["noise_std"][0] = noise
-        self._state["noisy"][0] = bool(np.any(noise > 0))
+        self._noisy = bool(np.any(noise > 0))  # the record's flag, also kept here for _measure's draw count
+        self._state["noisy"][0] = self._noisy
 
     @property
     def resolution(self) -> NDArray[np.float64]:
@@ -334,7 +335,8 @@ class SimulatedForceSensor(ForceSensor):
     def bias_drift(self, value: ArrayLike) -> None:
         drift = _channels("bias_drift", value)
         self._state["bias_drift"][0] = drift
-        self._state["drifts"][0] = bool(np.any(drift > 0))
+        self._drifts = bool(np.any(drift > 0))  # the record's flag, also kept here for _measure's draw count
+        self._state["drifts"][0] = self._drifts
 
     @property
     def saturation_fraction(self) -> float:
@@ -444,8 +446,7 @@ class SimulatedForceSensor(ForceSensor):
         dt = tk - self._bias_t
         self._bias_t = tk
         rng = self._rng
-        s = self._state[0]
-        need = (6 if dt > 0 and s["drifts"] else 0) + (6 if s["noisy"] else 0)
+        need = (6 if dt > 0 and self._drifts else 0) + (6 if self._noisy else 0)
         if self.drop_rate > 0:  # uniform draws interleave with the Gaussian ones: this measurement's own
             z = rng.standard_normal(need) if need else self._z
             zi = 0
