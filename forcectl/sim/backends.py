@@ -22,13 +22,13 @@ from numpy.typing import NDArray
 
 from .._jit import njit
 from ..admittance._chain import frame_pose_kernel
-from ..classifier import classify_distances
 from ..errors import ConfigError, InputError
 from ..hal.wrench import sensor_truth_q
 from ..twin.anatomy import Anatomy
-from ..twin.field_kernels import query_fields
+from ..twin.sdf import SignedDistanceField
 from .plan import DrillingPlan
 from .surgeons import SimulatedSurgeon, SurgeonProfile
+from .truth import TrueOperating
 from .world import Contact, DrillingWorld, Material, default_materials
 from .world_kernel import world_step
 from .world_state import CONTACT_OUT, STEP_OK
@@ -189,116 +189,6 @@ def derived_data(anatomy: Anatomy, key: Any, build: Callable[[], Any]) -> Any:
     return cache[key]
 
 
-@njit
-def _true_operating(
-    d: NDArray[np.float64],
-    r: float,
-    sf: NDArray[np.float64],
-    depth: float,
-    is_bone: NDArray[np.bool_],
-    half_voxel: float,
-    F: float,
-    C: float,
-    rules: NDArray[np.uint8],
-    critical_first: bool,
-) -> int:
-    """Operating index (or -1) from the static centre distances ``d`` (overwritten with burr-surface distances)."""
-    for i in range(d.size):
-        d[i] -= r
-        if is_bone[i]:
-            d[i] = -depth if sf[i] > 0.0 else max(d[i], half_voxel)
-    op, _closest, _bad = classify_distances(d, F, C, rules, critical_first)
-    return int(op)
-
-
-@njit
-def _true_operating_at(
-    values: NDArray[np.float32],
-    layout: NDArray[np.uint8],
-    vfp: NDArray[np.float64],
-    x: float,
-    y: float,
-    z: float,
-    d: NDArray[np.float64],
-    g: NDArray[np.float64],
-    r: float,
-    sf: NDArray[np.float64],
-    depth: float,
-    is_bone: NDArray[np.bool_],
-    half_voxel: float,
-    F: float,
-    C: float,
-    rules: NDArray[np.uint8],
-    critical_first: bool,
-) -> int:
-    """The static fields at patient point (x, y, z) (:func:`~forcectl.twin.field_kernels.query_fields`), then :func:`_true_operating`.
-
-    One call per control tick: the fields' kernel state (``values, layout,
-    vfp``), ``d`` (n,) and ``g`` (3,) scratch, the rest as in :func:`_true_operating`.
-    """
-    query_fields(values, layout, vfp, x, y, z, d, g)
-    return _true_operating(d, r, sf, depth, is_bone, half_voxel, F, C, rules, critical_first)
-
-
-class _TrueOperating:
-    """The operating structure from the true anatomy and registration (the recording's ``operating_true``).
-
-    Distances from the burr surface, table order: for critical structures the
-    static signed fields of the true anatomy at the true tip (exact: they are
-    never drilled); for a bone structure ``-depth`` while the world reports the
-    burr overlapping it, else its static distance clipped to at least half a
-    voxel (the burr is in air or in a drilled cavity). The classifier is the
-    controller's rule (closest structure within its margin, |F_T| > C).
-    """
-
-    def __init__(self, anatomy: Anatomy, world: DrillingWorld, burr_radius: float, contact_threshold: float):
-        from ..classifier import StructureClassifier
-        from ..twin.sdf import SignedDistanceField
-
-        table = anatomy.structures
-        band = float(table.margins.max()) + burr_radius + 0.5e-3
-        # static: the true anatomy's fields, shared by every session on this anatomy (read only)
-        self.fields = derived_data(anatomy, ("true_fields", band), lambda: SignedDistanceField.build(anatomy, band))
-        self.classifier = StructureClassifier(table, contact_threshold)
-        self.r = float(burr_radius)
-        self.is_bone = np.array([not s.is_critical for s in table], dtype=np.bool_)
-        self.half_voxel = 0.5 * float(anatomy.spacing.min())
-        self.names = table.names
-        self.C = float(contact_threshold)
-        # the classifier's rules and mode, for its kernel (the same rule as StructureClassifier.classify)
-        _, self._rules, self._critical_first = self.classifier.kernel_state
-        self._d = np.empty(len(table))
-        self._g = np.empty(3)
-        self._fs = self.fields.kernel_state  # static fields: their arrays are never written nor resized
-
-    def operating(
-        self, p_patient: NDArray[np.float64], force_norm: float, structure_forces: NDArray[np.float64], depth: float
-    ) -> str:
-        """The true operating structure's name ("" for none) at the tip, from the world's step (shares [N], depth [m])."""
-        fs = self._fs
-        x, y, z = p_patient.tolist()
-        op = _true_operating_at(
-            fs.values,
-            fs.layout,
-            fs.voxel_from_patient,
-            x,
-            y,
-            z,
-            self._d,
-            self._g,
-            self.r,
-            structure_forces,
-            depth,
-            self.is_bone,
-            self.half_voxel,
-            float(force_norm),
-            self.C,
-            self._rules,
-            self._critical_first,
-        )
-        return self.names[op] if op >= 0 else ""
-
-
 class SimulatedSetup:
     """Simulated REMS, wrist and drill sensors, drilling world, surgeon and the controller for one session.
 
@@ -376,7 +266,9 @@ class SimulatedSetup:
         self._control(len(anatomy.structures), assist, backend, recovery, fixtures)
         # ground truth for `operating_true`: static fields of the true anatomy (exact for the critical
         # structures, which are never drilled) and the world's contact for the bone structures
-        self.truth = _TrueOperating(anatomy, self.world, burr_radius, self.controller.gain_params.contact_threshold)
+        band = TrueOperating.band(anatomy, burr_radius)
+        fields = derived_data(anatomy, ("true_fields", band), lambda: SignedDistanceField.build(anatomy, band))
+        self.truth = TrueOperating(anatomy, fields, burr_radius, self.controller.gain_params.contact_threshold)
         names = anatomy.structures.names
         self.columns: tuple[str, ...] = (
             *(f"injury_{n}" for n in names),
