@@ -188,6 +188,8 @@ def test_a_refused_hand_step_changes_nothing():
         ((p[:2], v, 0.5), InputError, "tip_position"),
         (("abc", v, 0.5), InputError, "tip_position"),
         ((p, [0.0, np.nan, 0.0], 0.5), InputError, "tip_velocity"),
+        ((np.array([0.0, np.nan, 0.0]), v, 0.5), InputError, "tip_position"),  # float64 (3,): no conversion
+        ((p, np.array([np.inf, 0.0, 0.0]), 0.5), InputError, "tip_velocity"),
         ((p, v, np.inf), ConfigError, "felt_force"),
         ((p, v, "0.5"), ConfigError, "felt_force"),
         ((p, v, [0.0, np.nan, 1.0]), InputError, "felt_force"),
