@@ -1,6 +1,7 @@
 """The ControlLoop: its per-tick overhead, the 60 s session before/after, and a wall-clock run.
 
 python -m pytest benchmarks/test_bench_loop.py --benchmark-enable -q -s
+python -m pytest benchmarks/test_bench_loop.py -k short_sessions --benchmark-enable -q -s   (10 s sessions x 4, wall and CPU)
 python -m pytest benchmarks/test_bench_loop.py -k wall_clock_quiet --benchmark-enable -q -s   (5 min per pacing mode)
 python -m pytest benchmarks/test_bench_loop.py -k wall_clock_busy --benchmark-enable -q -s    (two busy processes beside)
 FORCECTL_BENCH_WALL_S sets the run length (default 300 s), FORCECTL_BENCH_PACING the pacing modes
@@ -154,6 +155,38 @@ def test_session_before_and_after(benchmark, phantom, plan, tmp_path):
         f"load {os.getloadavg()[0]:.1f}"
     )
     benchmark.extra_info.update({"before_s": walls["before"], "after_s": walls["after"]})
+    benchmark.pedantic(lambda: None, rounds=1, iterations=1)
+
+
+@pytest.mark.benchmark(group="loop-session")
+def test_short_sessions_before_and_after(benchmark, phantom, plan, tmp_path):
+    """10 s novice sessions, recorded, best of 4, reference and run_session alternated: wall and CPU time.
+
+    Steadier than two 60 s sessions on a shared machine. CPU is ``time.process_time`` of the whole call
+    (setup and the recorder's writer thread included); wall is the session's loop, as above.
+    """
+    duration = 0.2 if benchmark.disabled else 10.0
+    rounds = 1 if benchmark.disabled else 4
+    wall = {"before": [], "after": []}
+    cpu = {"before": [], "after": []}
+    for _ in range(rounds):
+        c0 = time.process_time()
+        _, w = reference_session(phantom, "novice", plan, seed=0, duration=duration, recording=tmp_path / "r.mcap")
+        cpu["before"].append(time.process_time() - c0)
+        wall["before"].append(w)
+        c0 = time.process_time()
+        res = run_session(
+            phantom, "novice", True, seed=0, duration=duration, recording=tmp_path / "n.mcap", plan=plan, progress=False
+        )
+        cpu["after"].append(time.process_time() - c0)
+        wall["after"].append(res.wall_time_s)
+    wb, wa, cb, ca = min(wall["before"]), min(wall["after"]), min(cpu["before"]), min(cpu["after"])
+    print(
+        f"\n{duration:.0f} s sessions (best of {rounds}): wall before {wb:.2f} s, after {wa:.2f} s "
+        f"(after/before {wa / wb:.3f}); CPU before {cb:.2f} s, after {ca:.2f} s (after/before {ca / cb:.3f}); "
+        f"load {os.getloadavg()[0]:.1f}"
+    )
+    benchmark.extra_info.update({"wall_s": wall, "cpu_s": cpu})
     benchmark.pedantic(lambda: None, rounds=1, iterations=1)
 
 
