@@ -22,13 +22,13 @@ from numpy.typing import NDArray
 
 from .._jit import njit
 from ..admittance._chain import frame_pose_kernel
-from ..classifier import classify_distances
 from ..errors import ConfigError, InputError
 from ..hal.wrench import sensor_truth_q
 from ..twin.anatomy import Anatomy
-from ..twin.field_kernels import query_fields
+from ..twin.sdf import SignedDistanceField
 from .plan import DrillingPlan
 from .surgeons import SimulatedSurgeon, SurgeonProfile
+from .truth import TrueOperating
 from .world import Contact, DrillingWorld, Material, default_materials
 from .world_kernel import world_step
 from .world_state import CONTACT_OUT, STEP_OK
@@ -189,81 +189,6 @@ def derived_data(anatomy: Anatomy, key: Any, build: Callable[[], Any]) -> Any:
     return cache[key]
 
 
-@njit
-def _true_operating(
-    d: NDArray[np.float64],
-    r: float,
-    sf: NDArray[np.float64],
-    depth: float,
-    is_bone: NDArray[np.bool_],
-    half_voxel: float,
-    F: float,
-    C: float,
-    rules: NDArray[np.uint8],
-    critical_first: bool,
-) -> int:
-    """Operating index (or -1) from the static centre distances ``d`` (overwritten with burr-surface distances)."""
-    for i in range(d.size):
-        d[i] -= r
-        if is_bone[i]:
-            d[i] = -depth if sf[i] > 0.0 else max(d[i], half_voxel)
-    op, _closest, _bad = classify_distances(d, F, C, rules, critical_first)
-    return int(op)
-
-
-class _TrueOperating:
-    """The operating structure from the true anatomy and registration (the recording's ``operating_true``).
-
-    Distances from the burr surface, table order: for critical structures the
-    static signed fields of the true anatomy at the true tip (exact: they are
-    never drilled); for a bone structure ``-depth`` while the world reports the
-    burr overlapping it, else its static distance clipped to at least half a
-    voxel (the burr is in air or in a drilled cavity). The classifier is the
-    controller's rule (closest structure within its margin, |F_T| > C).
-    """
-
-    def __init__(self, anatomy: Anatomy, world: DrillingWorld, burr_radius: float, contact_threshold: float):
-        from ..classifier import StructureClassifier
-        from ..twin.sdf import SignedDistanceField
-
-        table = anatomy.structures
-        band = float(table.margins.max()) + burr_radius + 0.5e-3
-        # static: the true anatomy's fields, shared by every session on this anatomy (read only)
-        self.fields = derived_data(anatomy, ("true_fields", band), lambda: SignedDistanceField.build(anatomy, band))
-        self.classifier = StructureClassifier(table, contact_threshold)
-        self.r = float(burr_radius)
-        self.is_bone = np.array([not s.is_critical for s in table], dtype=np.bool_)
-        self.half_voxel = 0.5 * float(anatomy.spacing.min())
-        self.names = table.names
-        self.C = float(contact_threshold)
-        # the classifier's rules and mode, for its kernel (the same rule as StructureClassifier.classify)
-        _, self._rules, self._critical_first = self.classifier.kernel_state
-        self._d = np.empty(len(table))
-        self._g = np.empty(3)
-
-    def operating(
-        self, p_patient: NDArray[np.float64], force_norm: float, structure_forces: NDArray[np.float64], depth: float
-    ) -> str:
-        """The true operating structure's name ("" for none) at the tip, from the world's step (shares [N], depth [m])."""
-        d = self._d
-        fs = self.fields.kernel_state
-        x, y, z = float(p_patient[0]), float(p_patient[1]), float(p_patient[2])
-        query_fields(fs.values, fs.layout, fs.voxel_from_patient, x, y, z, d, self._g)
-        op = _true_operating(
-            d,
-            self.r,
-            structure_forces,
-            depth,
-            self.is_bone,
-            self.half_voxel,
-            float(force_norm),
-            self.C,
-            self._rules,
-            self._critical_first,
-        )
-        return self.names[op] if op >= 0 else ""
-
-
 class SimulatedSetup:
     """Simulated REMS, wrist and drill sensors, drilling world, surgeon and the controller for one session.
 
@@ -341,7 +266,9 @@ class SimulatedSetup:
         self._control(len(anatomy.structures), assist, backend, recovery, fixtures)
         # ground truth for `operating_true`: static fields of the true anatomy (exact for the critical
         # structures, which are never drilled) and the world's contact for the bone structures
-        self.truth = _TrueOperating(anatomy, self.world, burr_radius, self.controller.gain_params.contact_threshold)
+        band = TrueOperating.band(anatomy, burr_radius)
+        fields = derived_data(anatomy, ("true_fields", band), lambda: SignedDistanceField.build(anatomy, band))
+        self.truth = TrueOperating(anatomy, fields, burr_radius, self.controller.gain_params.contact_threshold)
         names = anatomy.structures.names
         self.columns: tuple[str, ...] = (
             *(f"injury_{n}" for n in names),
@@ -446,6 +373,8 @@ class SimulatedSetup:
             self.p_pat,
             self.v_pat,
         )
+        self._q = np.zeros(model.nq)  # the true joints after the last physics step (see _true_q)
+        self._q_t = float("nan")  # the robot's time when physics_step wrote them [s]
         self._W_true = np.empty(6)
         self._D_true = np.empty(6)
         # the world's step: its state bytes, its array output and scalar result (a Contact only on request)
@@ -464,13 +393,21 @@ class SimulatedSetup:
         self.drill_enabled = bool(on)
 
     # -- physics -------------------------------------------------------------------------------------
+    def _true_q(self) -> NDArray[np.float64]:
+        """The robot's true joints: the copy :meth:`physics_step` took when it made the robot's last step, else ``true_q``.
+
+        The copy is a writable array: compiled code takes one faster than the
+        robot's read-only :attr:`~forcectl.hal.SimulatedREMS.true_q` (the values are the same).
+        """
+        return self._q if self._q_t == self.robot.t else self.robot.true_q
+
     def tip_step(self) -> bool:
         """Tool-tip pose and its patient-frame position and velocity at the true joints (False: non-finite q)."""
-        return bool(tip_kinematics(self.robot.true_q, *self._tip_args))
+        return bool(tip_kinematics(self._true_q(), *self._tip_args))
 
     def sense(self, t: float) -> None:
         """Feed the true wrist and drill wrenches at the true joints to the simulated sensors."""
-        q = self.robot.true_q
+        q = self._true_q()
         if not sensor_truth_q(
             q,
             self._tab,
@@ -500,8 +437,9 @@ class SimulatedSetup:
         pc = time.perf_counter
         c0 = pc()
         robot = self.robot
-        robot.advance(dt)
-        q = robot.true_q
+        q = self._q
+        robot.advance(dt, q)  # the new true joints into q, in the step's kernel call
+        self._q_t = robot.t
         if not tip_kinematics(q, *self._tip_args):
             raise InputError("robot.true_q", "non-finite true joint state of the simulated robot", value=q.tolist())
         c1 = pc()
@@ -556,10 +494,7 @@ class SimulatedSetup:
     # -- TickExtras ------------------------------------------------------------------------------------
     def values(self, tick: TickResult) -> list[Any]:
         """The ground-truth columns of this tick (:attr:`columns` order)."""
-        if self._injuries is None:
-            self._injuries = self.world.injury_counts.tolist()
-        row: list[Any] = list(self._injuries)
-        row.append(self.operating_true(tick.force_norm))
-        row.extend(self.F_T_b.tolist())
-        row.append(self.hand.region)
-        return row
+        injuries = self._injuries
+        if injuries is None:
+            injuries = self._injuries = self.world.injury_counts.tolist()
+        return [*injuries, self.operating_true(tick.force_norm), *self.F_T_b.tolist(), self.hand.region]
