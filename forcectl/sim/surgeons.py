@@ -80,8 +80,6 @@ TREMOR_BAND_HZ = (8.0, 12.0)
 #: The surgeon's pull on the tool while withdrawing it after a force fault [N] (along the plan's approach).
 WITHDRAWAL_FORCE_N = 2.0
 _NOISE_ROWS = 1024  # drift-noise draws per block (3 each)
-_F64 = np.dtype(np.float64)
-_SHAPE3 = (3,)
 
 
 @dataclass(frozen=True)
@@ -368,19 +366,10 @@ class SimulatedSurgeon:
             tip_velocity: Burr velocity (3,) [m/s], patient frame.
             felt_force: Tool-tissue force the surgeon feels: its magnitude [N] or the (3,) vector.
         """
-        p, v = tip_position, tip_velocity
-        if not (  # the simulator's call (float64 (3,) arrays) is already what the kernel takes
-            type(p) is np.ndarray
-            and type(v) is np.ndarray
-            and p.dtype is _F64
-            and v.dtype is _F64
-            and p.shape == _SHAPE3
-            and v.shape == _SHAPE3
-        ):
-            p = vector3("tip_position", tip_position)
-            v = vector3("tip_velocity", tip_velocity)
-        tt = t if type(t) is float else _float("t", t)
-        felt = abs(felt_force) if type(felt_force) is float else _felt_value(felt_force)
+        p = vector3("tip_position", tip_position)
+        v = vector3("tip_velocity", tip_velocity)
+        tt = _float("t", t)
+        felt = _felt_value(felt_force)
         out = np.empty(6)
         while True:  # the kernel checks every value first; it asks for the random draws in the stream's order
             status, ni, region = surgeon_step(
