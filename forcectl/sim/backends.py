@@ -20,23 +20,29 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .._jit import njit
-from ..admittance._chain import frame_pose_kernel
 from ..errors import ConfigError, InputError
 from ..hal.wrench import sensor_truth_q
 from ..twin.anatomy import Anatomy
 from ..twin.sdf import SignedDistanceField
+from .physics import PHYSICS_BAD_Q, PHYSICS_HAND, physics_kernel, tip_kinematics, to_base, world_step_base
 from .plan import DrillingPlan
 from .surgeons import SimulatedSurgeon, SurgeonProfile
 from .truth import TrueOperating
 from .world import Contact, DrillingWorld, Material, default_materials
-from .world_kernel import world_step
 from .world_state import CONTACT_OUT, STEP_OK
 
 if TYPE_CHECKING:
     from ..controller import TickResult
 
-__all__ = ["CONTROL_RATE_HZ", "PHYSICS_RATE_HZ", "SENSOR_RATE_HZ", "SimulatedSetup", "placement"]
+__all__ = [
+    "CONTROL_RATE_HZ",
+    "PHYSICS_RATE_HZ",
+    "SENSOR_RATE_HZ",
+    "SimulatedSetup",
+    "placement",
+    "tip_kinematics",
+    "to_base",
+]
 
 PHYSICS_RATE_HZ = 1000.0
 CONTROL_RATE_HZ = 500.0
@@ -72,86 +78,6 @@ def placement(plan: DrillingPlan, tip_neutral_base: NDArray[np.float64]) -> NDAr
 
 
 # -- the session ------------------------------------------------------------------------------------
-
-
-@njit
-def tip_kinematics(
-    q: NDArray[np.float64],
-    tab: NDArray[np.float64],
-    G: int,
-    row: int,
-    R_pb: NDArray[np.float64],
-    t_pb: NDArray[np.float64],
-    aligned: bool,
-    rate: float,
-    p_b: NDArray[np.float64],
-    R_b: NDArray[np.float64],
-    p_pat: NDArray[np.float64],
-    v_pat: NDArray[np.float64],
-) -> bool:
-    """Tool-tip pose (base, into ``p_b``, ``R_b``), its patient-frame position and finite-difference velocity.
-
-    ``p_pat <- R_pb p_b + t_pb`` (``p_b + t_pb`` when ``aligned``), ``v_pat <-
-    (p_pat_new - p_pat_old) * rate``: one physics step's kinematics in one call.
-    Returns False for a non-finite ``q``.
-    """
-    ok: bool = frame_pose_kernel(q, tab, G, row, p_b, R_b)
-    for i in range(3):
-        if aligned:
-            x = p_b[i] + t_pb[i]
-        else:
-            x = R_pb[i, 0] * p_b[0] + R_pb[i, 1] * p_b[1] + R_pb[i, 2] * p_b[2] + t_pb[i]
-        v_pat[i] = (x - p_pat[i]) * rate
-        p_pat[i] = x
-    return ok
-
-
-@njit
-def to_base(
-    R_bp: NDArray[np.float64],
-    aligned: bool,
-    f_pat: NDArray[np.float64],
-    h_pat: NDArray[np.float64],
-    F_T_b: NDArray[np.float64],
-    F_H_b: NDArray[np.float64],
-) -> None:
-    """Tissue force (3,) and hand wrench (6,) from patient to base axes, into ``F_T_b``, ``F_H_b``."""
-    for i in range(3):
-        if aligned:
-            F_T_b[i] = f_pat[i]
-            F_H_b[i] = h_pat[i]
-            F_H_b[3 + i] = h_pat[3 + i]
-        else:
-            F_T_b[i] = R_bp[i, 0] * f_pat[0] + R_bp[i, 1] * f_pat[1] + R_bp[i, 2] * f_pat[2]
-            F_H_b[i] = R_bp[i, 0] * h_pat[0] + R_bp[i, 1] * h_pat[1] + R_bp[i, 2] * h_pat[2]
-            F_H_b[3 + i] = R_bp[i, 0] * h_pat[3] + R_bp[i, 1] * h_pat[4] + R_bp[i, 2] * h_pat[5]
-
-
-@njit
-def _world_step_base(
-    state: NDArray[np.uint8],
-    p_pat: NDArray[np.float64],
-    v_pat: NDArray[np.float64],
-    t: float,
-    dt: float,
-    drill_on: bool,
-    out: NDArray[np.float64],
-    R_bp: NDArray[np.float64],
-    aligned: bool,
-    h_pat: NDArray[np.float64],
-    F_T_b: NDArray[np.float64],
-    F_H_b: NDArray[np.float64],
-) -> tuple[int, float, float, float, float, int, int]:
-    """The world's physics step (:func:`~forcectl.sim.world_kernel.world_step`), then forces into base axes.
-
-    ``world_step`` on the world's state bytes (its result, ``out`` its array
-    output); when the step was taken, the tissue force ``out[:3]`` and the hand
-    wrench ``h_pat`` into ``F_T_b``, ``F_H_b`` (:func:`to_base`).
-    """
-    res = world_step(state, p_pat, v_pat, t, dt, drill_on, out)
-    if res[0] == STEP_OK:
-        to_base(R_bp, aligned, out, h_pat, F_T_b, F_H_b)
-    return res
 
 
 _DERIVED: dict[int, tuple[weakref.ref[Anatomy], dict[Any, Any]]] = {}
@@ -283,7 +209,7 @@ class SimulatedSetup:
         self.withdrawing = False  # the simulated surgeon pulls the tool back (recovery)
         self.felt = 0.0  # F_n of the last world step [N]: what the surgeon feels
         self.next_sensor = 0.0  # the next sensor-truth time after the tare [s]
-        self.timings = [0.0, 0.0, 0.0]  # wall seconds in physics_step: robot, surgeon, world
+        self.timings = [0.0, 0.0]  # wall seconds in physics_step: the robot's step, the rest (tip, hand, world)
 
     def _place(self, plan: DrillingPlan, registration_error_rms: float, seed: np.random.SeedSequence) -> None:
         """The anatomy under the neutral tool tip (:func:`placement`), both directions, and the twin's registration."""
@@ -384,6 +310,8 @@ class SimulatedSetup:
         self._step: tuple[int, float, float, float, float, int, int] = (STEP_OK, 0.0, 0.0, 0.0, 0.0, 0, -1)
         self._t_step: float | None = None
         self._withdrawal = self.hand.withdrawal_wrench()
+        self._hand_state = self.hand.kernel_state  # the hand's records (the physics kernel steps it)
+        self._h_pat = np.zeros(6)  # the plan's hand wrench of the last physics step, patient axes
         # injured voxels per structure: they change only on a step that reports new injury (read then, once)
         self._injuries: list[int] | None = None
 
@@ -432,7 +360,10 @@ class SimulatedSetup:
 
         The hand is the plan's, or the withdrawal pull while :attr:`withdrawing`
         (the surgeon's state advances either way); the burr removes bone only
-        while the surgeon runs it and the safety interlock allows it.
+        while the surgeon runs it and the safety interlock allows it. After the
+        robot's step, one compiled call (:func:`~forcectl.sim.physics.physics_kernel`)
+        takes the rest; a stage it did not take goes through its validated method
+        (:meth:`_untaken`).
         """
         pc = time.perf_counter
         c0 = pc()
@@ -440,32 +371,33 @@ class SimulatedSetup:
         q = self._q
         robot.advance(dt, q)  # the new true joints into q, in the step's kernel call
         self._q_t = robot.t
-        if not tip_kinematics(q, *self._tip_args):
-            raise InputError("robot.true_q", "non-finite true joint state of the simulated robot", value=q.tolist())
         c1 = pc()
         hand = self.hand
-        p_pat = self.p_pat
-        F_H_p = hand.hand_wrench(t, p_pat, self.v_pat, self.felt)
-        if self.withdrawing:
-            F_H_p = self._withdrawal
-        c2 = pc()
+        noise, ni = hand.kernel_noise
         on = self.drill_enabled and hand.drill_on
-        res = _world_step_base(
-            self._world_state,
-            p_pat,
-            self.v_pat,
+        stage, _status, ni, region, res = physics_kernel(
+            q,
+            *self._tip_args,
+            *self._hand_state,
+            noise,
+            ni,
             t,
             dt,
+            self.felt,
+            self._h_pat,
+            self.withdrawing,
+            self._withdrawal,
+            self._world_state,
             on,
             self._out,
             self.R_bp,
-            self.aligned,
-            F_H_p,
             self.F_T_b,
             self.F_H_b,
         )
-        if res[0] != STEP_OK:  # refused, the state untouched: the world's validated step raises its error
-            self.world.step(t, dt, p_pat, self.v_pat, on)
+        if stage:
+            res = self._untaken(stage, res, t, dt, on, ni, region)
+        else:
+            hand.kernel_stepped(ni, region)
         self._step = res
         self._t_step = t
         if res[5]:  # new injured voxels: the counts are read again when a row asks for them
@@ -473,8 +405,54 @@ class SimulatedSetup:
         self.felt = res[1]
         tm = self.timings
         tm[0] += c1 - c0
-        tm[1] += c2 - c1
-        tm[2] += pc() - c2
+        tm[1] += pc() - c1
+
+    def _untaken(
+        self,
+        stage: int,
+        res: tuple[int, float, float, float, float, int, int],
+        t: float,
+        dt: float,
+        on: bool,
+        ni: int,
+        region: int,
+    ) -> tuple[int, float, float, float, float, int, int]:
+        """The stages of a physics step the kernel did not take, through the validated methods.
+
+        ``stage`` is the kernel's ``PHYSICS_*`` code: non-finite joints raise; a
+        hand that did not step (a random draw due, or a refused value) steps
+        through :meth:`~forcectl.sim.surgeons.SimulatedSurgeon.hand_wrench` (which
+        draws, or raises naming the value), then the world; a refused world step
+        (its state untouched, ``res`` the kernel's world result) raises through
+        :meth:`~forcectl.sim.world.DrillingWorld.step`. Returns the world step's result.
+        """
+        p_pat, v_pat = self.p_pat, self.v_pat
+        if stage == PHYSICS_BAD_Q:
+            q = self._q
+            raise InputError("robot.true_q", "non-finite true joint state of the simulated robot", value=q.tolist())
+        if stage == PHYSICS_HAND:
+            F_H_p = self.hand.hand_wrench(t, p_pat, v_pat, self.felt)
+            if self.withdrawing:
+                F_H_p = self._withdrawal
+            res = world_step_base(
+                self._world_state,
+                p_pat,
+                v_pat,
+                t,
+                dt,
+                on,
+                self._out,
+                self.R_bp,
+                self.aligned,
+                F_H_p,
+                self.F_T_b,
+                self.F_H_b,
+            )
+        else:  # PHYSICS_WORLD: the hand stepped in the kernel, the world refused
+            self.hand.kernel_stepped(ni, region)
+        if res[0] != STEP_OK:  # refused, the state untouched: the world's validated step raises its error
+            self.world.step(t, dt, p_pat, v_pat, on)
+        return res
 
     @property
     def contact(self) -> Contact | None:

@@ -100,9 +100,10 @@ class SessionResult:
         registration: ``T_patient_from_base`` the twin used (with error).
         registration_error_rms_m: Requested RMS registration error [m].
         mean_sigma: Mean gain over the ticks.
-        timings_s: Wall-clock seconds per part ("robot", "surgeon", "world", "sensors";
-            "loop": the ControlLoop's ticks with estimation, controller, ground truth
-            and recording).
+        timings_s: Wall-clock seconds per part ("robot": the robot's steps; "physics": the
+            tool tip, the surgeon's hand and the world, one compiled call per physics step;
+            "sensors"; "loop": the ControlLoop's ticks with estimation, controller, ground
+            truth and recording).
         controller_timings_s: Controller time per part ("safety", "twin", "gains", "solver", "total").
         tick_stats: Rate-limiter statistics in real-time mode, else None.
         recovery_ticks: Control ticks spent in the recovery mode (withdrawal admitted).
@@ -589,6 +590,6 @@ def _drive(
     for timings in tick_timings:
         for key, val in timings.items():
             ctl_timing[key] = ctl_timing.get(key, 0.0) + val
-    robot_s, surgeon_s, world_s = setup.timings
-    st.timings = {"robot": robot_s, "surgeon": surgeon_s, "world": world_s, "sensors": tm_sensors, "loop": tm_loop}
+    robot_s, physics_s = setup.timings
+    st.timings = {"robot": robot_s, "physics": physics_s, "sensors": tm_sensors, "loop": tm_loop}
     return st

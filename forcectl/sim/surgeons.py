@@ -389,6 +389,35 @@ class SimulatedSurgeon:
             else:
                 self._refuse(status, tt, tip_position, tip_velocity, felt_force)
 
+    # -- compiled callers (the simulated backends step the hand in their own kernel) --------------
+    @property
+    def kernel_state(self) -> tuple[NDArray[np.uint8], NDArray[np.uint8], NDArray[np.float64]]:
+        """The hand's record, the plan's records and the waypoints, shared, never replaced.
+
+        The first three arguments of :func:`~forcectl.sim.surgeon_kernel.surgeon_step`,
+        for compiled callers that step the hand in their own kernel (the simulated
+        backends, :func:`forcectl.sim.physics.physics_kernel`). The kernel checks its
+        values itself; a caller whose call did not step (any status but ``OK``, also
+        the draws) steps through :meth:`hand_wrench` instead, which draws in the
+        stream's order. A call that stepped is reported with :meth:`kernel_stepped`.
+        """
+        return self._surgeon, self._regions, self._waypoints
+
+    @property
+    def kernel_noise(self) -> tuple[NDArray[np.float64], int]:
+        """The drift's noise triples and the index of the next unused one (``surgeon_step``'s ``noise``, ``ni``)."""
+        return self._noise, self._noise_i
+
+    def kernel_stepped(self, noise_index: int, region: int) -> None:
+        """Take the result of a ``surgeon_step`` call that stepped (status ``OK``) on :attr:`kernel_state`.
+
+        Args:
+            noise_index: The kernel's index of the next unused noise triple.
+            region: The kernel's region index after the step.
+        """
+        self._noise_i = noise_index
+        self._region = region
+
     def _refuse(self, status: int, t: float, tip_position: Any, tip_velocity: Any, felt_force: Any) -> NoReturn:
         """Raise the error of a refused step (its :class:`HandStatus`), naming the value."""
         if status == HandStatus.BAD_TIP:
