@@ -15,8 +15,9 @@ per-part seconds of ``SessionResult.timings_s`` and the controller's
 trees: the speed work keeps sessions bit for bit.
 
 Rounds alternate the two trees so that both see the same load; the summary
-gives the best and the median wall time per tree, the real-time factors and
-the ratio this/other of the medians. The other checkout is e.g.
+gives the best and the median wall time per tree, the real-time factors, the
+median CPU time and the ratios this/other of the medians (CPU time moves less
+with the machine's load than wall time). The other checkout is e.g.
 ``git archive <commit> | tar -x -C DIR``.
 """
 
@@ -87,19 +88,21 @@ def main() -> int:
             print(f"round {r + 1} {name}: wall {res['wall_s']:.2f} s, cpu {res['cpu_s']:.2f} s", flush=True)
         loads.append(os.getloadavg()[0])
     digests = {name: {str(x["digest"]) for x in rs} for name, rs in runs.items()}
-    med = {}
+    med, cpu = {}, {}
     for name, rs in runs.items():
         walls = [float(str(x["wall_s"])) for x in rs]
         med[name] = statistics.median(walls)
+        cpu[name] = statistics.median(float(str(x["cpu_s"])) for x in rs)
         parts = {k: statistics.median(float(x["parts_us"][k]) for x in rs) for k in rs[0]["parts_us"]}  # type: ignore[index]
         print(
             f"{name}: {args.duration:.0f} s session, wall best {min(walls):.2f} s median {med[name]:.2f} s "
-            f"= {args.duration / med[name]:.1f}x real time; per tick [us] "
+            f"= {args.duration / med[name]:.1f}x real time, CPU median {cpu[name]:.2f} s; per tick [us] "
             + ", ".join(f"{k} {v:.1f}" for k, v in parts.items())
         )
     same = digests["before"] == digests["after"] and len(digests["after"]) == 1
     print(
-        f"after/before (medians) {med['after'] / med['before']:.3f}; recordings identical: {same}; "
+        f"after/before (medians) wall {med['after'] / med['before']:.3f}, CPU {cpu['after'] / cpu['before']:.3f}; "
+        f"recordings identical: {same}; "
         f"load (1 min) {', '.join(f'{x:.1f}' for x in loads)}"
     )
     return 0 if same else 1

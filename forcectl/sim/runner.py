@@ -3,8 +3,8 @@
 Rates (all on one simulated clock, ``t_k = k / 1000`` s):
 
 * physics, 1 kHz: ``SimulatedREMS.advance`` (actuator lag, hardware limits),
-  tool-tip pose, the surgeon's hand wrench, :class:`~forcectl.sim.world.DrillingWorld`
-  (true contact force, erosion, injury);
+  then tool-tip pose, the surgeon's hand wrench and :class:`~forcectl.sim.world.DrillingWorld`
+  (true contact force, erosion, injury) in one compiled call (:mod:`forcectl.sim.physics`);
 * sensors, 200 Hz: the true wrist wrench (hand + drill weight + tissue reaction,
   :class:`~forcectl.hal.wrench.WrenchModel`) and drill force are fed to the simulated
   sensors (noise, bias, quantisation, 1 ms latency);
