@@ -160,7 +160,7 @@ class WallClock:
 # --------------------------------------------------------------------------- samples
 def _readonly(x: ArrayLike) -> NDArray[np.float64]:
     arr = np.array(x, dtype=np.float64)  # always a private copy
-    arr.setflags(False)  # write=False, positional: NumPy parses the keyword form at a cost per call (twice per tick)
+    arr.setflags(write=False)
     return arr
 
 
