@@ -51,6 +51,7 @@ __all__ = [
     "ClassifierRule",
     "StructureClassifier",
     "classify_distances",
+    "threshold_of",
 ]
 
 ClassifierRule = Literal["critical_first", "closest"]
@@ -112,6 +113,22 @@ def classify_distances(
                 op = _best_k(d, rules, False)
         return op, closest, -1
     return -1, closest, -1
+
+
+@njit
+def threshold_of(op: int, rules_bytes: NDArray[np.uint8]) -> float:
+    """U [N] of a classification (:func:`classify_distances`' operating index ``op`` or -1): ``ClassifierResult.U``.
+
+    The operating structure's lambda, else (no operating structure) the smallest lambda of the table.
+    """
+    rules = rules_bytes.view(RULE_DTYPE)
+    if op >= 0:
+        return float(rules[op]["threshold"])
+    U = rules[0]["threshold"]
+    for i in range(1, rules.size):
+        if rules[i]["threshold"] < U:
+            U = rules[i]["threshold"]
+    return float(U)
 
 
 class ClassifierKernelState(NamedTuple):

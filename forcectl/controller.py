@@ -25,6 +25,7 @@ Safety integration owned by the safety layer (``# safety:`` marks the calls).
 
 from __future__ import annotations
 
+import math
 import time
 from collections import deque
 from collections.abc import Mapping
@@ -38,10 +39,11 @@ from ._checks import check_positive
 from .classifier import ClassifierResult, ClassifierRule, StructureClassifier
 from .config import AdmittanceParams, GainParams, StructureTable
 from .errors import ConfigError, ForceCtlError, SafetyFault, SolverError
-from .gains import GainSchedule, Regime
+from .gains import REGIMES, GainSchedule, Regime
 from .safety import SafetyParams, SafetySupervisor, TickOutcome
 from .safety.recovery import RecoveryMode
 from .safety.supervisor import TickCheck
+from .tick_kernel import TickStatus, fused_tick
 
 if TYPE_CHECKING:  # imported lazily: the admittance and twin packages pull in Pinocchio / edt
     from .admittance import AdmittanceSolver, RobotModel
@@ -52,6 +54,7 @@ __all__ = ["SituationalAwareController", "TickResult"]
 _HISTORY = 50
 _WRENCH = (6,)
 _NO_TIMINGS: Mapping[str, float] = MappingProxyType({})
+_NO_FIXTURES = np.zeros(0, dtype=np.uint8)  # the fused tick's fixture records without fixtures
 
 
 class TickResult(NamedTuple):
@@ -404,19 +407,116 @@ class SituationalAwareController:
         timings: dict[str, float] = {"safety": pc() - t0}
         if not chk.proceed or chk.q is None or chk.F_H is None:  # proceed implies valid q and F_H
             return self._stop_tick(chk, drill_on, timings, pc, t0)
+        if self.twin is not None and self.solver.solves_in_kernel:  # stages 2-5 in one compiled call
+            return self._fused(chk, drill_on, timings, pc, t0)
+        return self._proceed(chk, drill_on, timings, pc, t0)
+
+    def _fused(self, chk: TickCheck, drill_on: bool, timings: dict[str, float], pc: Any, t0: float) -> TickResult:
+        """Stages 2-5 in one compiled call (:func:`forcectl.tick_kernel.fused_tick`), Python going on where it stops.
+
+        Each concept hands out its kernel state through its documented
+        accessor and builds its result from what the kernel wrote (the twin's
+        :meth:`~forcectl.twin.DigitalTwin.tick_state`, the supervisor's
+        :meth:`~forcectl.safety.SafetySupervisor.finished`). Where the kernel
+        stopped (:class:`~forcectl.tick_kernel.TickStatus`), the stages'
+        Python methods go on from there, so the tick's values are those of
+        :meth:`_proceed`.
+        """
+        twin, sup = self.twin, self.safety
+        tables = self.model.kernel_tables()
+        finish = sup.finish_kernel_args()
+        t, F = chk.t, chk.force_norm
+        if twin is None or tables is None or finish is None or not 0.0 <= F < math.inf:
+            return self._proceed(chk, drill_on, timings, pc, t0)
+        try:
+            mode, refresh_due = twin.begin_tick(t, drill_on=drill_on)
+        except ForceCtlError:  # the twin's update refuses it again and the tick reports it
+            return self._proceed(chk, drill_on, timings, pc, t0)
+        nv = self._nv
+        p, J, out = np.empty(3), np.empty((6, nv)), np.empty(len(twin.names) + 6)
+        dq_des, dq = np.empty(nv), np.empty(nv)
+        fixtures = self.fixtures
+        t1 = pc()
+        status, found, sigma, regime, code = fused_tick(
+            (t, chk.q, chk.F_H, chk.F_T, F, self.dt, chk.dq_lower, chk.dq_upper, self.assist),
+            (*tables, p, np.empty((3, 3)), J),
+            (mode, refresh_due, out),
+            twin.tick_kernel_state,
+            twin.classifier.kernel_state.rules,
+            self.schedule.kernel_state,
+            _NO_FIXTURES if fixtures is None else fixtures.kernel_state,
+            self.solver.kernel_state,
+            (*finish, dq_des, dq),
+        )
+        if status == TickStatus.KINEMATICS:  # nothing ran (q is finite here: not reached)
+            return self._proceed(chk, drill_on, timings, pc, t0)
+        p.setflags(write=False)
+        twin_state = twin.tick_state(out, found, F, t, refresh_due)
+        cls = twin_state.classification
+        d = self._last_d = twin_state.distances
+        timings["tick"] = pc() - t1
+        if status == TickStatus.DONE:
+            if fixtures is not None:
+                fixtures.none_active()
+            res = self._result(chk, sup.finished(dq, code), sigma, REGIMES[regime], cls, d, twin_state, p, timings)
+            timings["total"] = pc() - t0
+            return res
+        if status == TickStatus.TWIN_REFRESH or status == TickStatus.GAIN:
+            try:
+                sigma_sched = self.schedule.update(F, cls.U, t)
+            except ForceCtlError as exc:
+                return self._track_failed(chk, exc, J, twin_state, p, timings)
+            sigma = sigma_sched if self.assist else 1.0
+        elif fixtures is not None and status != TickStatus.FIXTURES:
+            fixtures.none_active()  # the kernel found that no fixture acts
+        if status == TickStatus.FINISH:
+            return self._command(chk, p, J, twin_state, cls, d, sigma, timings, pc, t0, dq_des=dq_des)
+        return self._command(chk, p, J, twin_state, cls, d, sigma, timings, pc, t0, resolve=status == TickStatus.SOLVE)
+
+    def _proceed(self, chk: TickCheck, drill_on: bool, timings: dict[str, float], pc: Any, t0: float) -> TickResult:
+        """Stages 2-5 of a proceeding tick, each through its concept's Python method."""
         situation = self._track(chk, drill_on, timings, pc)  # 2. twin (or distances) and 3. gains
         if isinstance(situation, TickResult):
             return situation
         p, J, twin_state, cls, d, sigma = situation
+        return self._command(chk, p, J, twin_state, cls, d, sigma, timings, pc, t0)
+
+    def _command(
+        self,
+        chk: TickCheck,
+        p: NDArray[np.float64],
+        J: NDArray[np.float64],
+        twin_state: TwinState | None,
+        cls: ClassifierResult,
+        d: NDArray[np.float64],
+        sigma: float,
+        timings: dict[str, float],
+        pc: Any,
+        t0: float,
+        resolve: bool = False,
+        dq_des: NDArray[np.float64] | None = None,
+    ) -> TickResult:
+        """Stages 4 and 5: the fixtures' rows and the QP, then the finish.
+
+        ``resolve``: the solver's validated path after a compiled solve that did
+        not solve (no rows); ``dq_des``: the solution is known, the finish only.
+        """
         t3 = pc()
-        try:
-            dq_des = self._admittance(chk, J, twin_state, sigma)  # 4. fixtures and the QP
-        except SolverError as exc:
-            timings["solver"] = pc() - t3
-            out = self.safety.solver_failed(exc, J, sigma=sigma)
-            return self._stopped(
-                chk.t, chk.force_norm, out, exc, timings, cls=cls, distances=d, twin_state=twin_state, tip=p
-            )
+        if dq_des is None:
+            try:
+                if resolve:  # the fused tick's compiled solve did not solve (it had no rows)
+                    assert chk.q is not None and chk.F_H is not None  # a proceeding tick has them
+                    dq_des = self.solver.resolve(
+                        chk.q, chk.F_H, sigma, self.dt, dq_lower=chk.dq_lower, dq_upper=chk.dq_upper, J=J
+                    )
+                else:
+                    dq_des = self._admittance(chk, J, twin_state, sigma)  # 4. fixtures and the QP
+            except SolverError as exc:
+                timings["solver"] = pc() - t3
+                out = self.safety.solver_failed(exc, J, sigma=sigma)
+                return self._stopped(
+                    chk.t, chk.force_norm, out, exc, timings, cls=cls, distances=d, twin_state=twin_state, tip=p
+                )
         t4 = pc()
         timings["solver"] = t4 - t3
         out = self.safety.finish(dq_des, J, sigma=sigma)  # 5. safety: the final limits, always enforced
@@ -425,11 +525,26 @@ class SituationalAwareController:
         t5 = pc()
         timings["safety"] += t5 - t4
         timings["total"] = t5 - t0
+        return self._result(chk, out, sigma, self.schedule.regime, cls, d, twin_state, p, timings)
+
+    def _result(
+        self,
+        chk: TickCheck,
+        out: TickOutcome,
+        sigma: float,
+        regime: Regime,
+        cls: ClassifierResult,
+        d: NDArray[np.float64],
+        twin_state: TwinState | None,
+        p: NDArray[np.float64],
+        timings: dict[str, float],
+    ) -> TickResult:
+        """The :class:`TickResult` of a tick that commanded the limited admittance velocity."""
         res = TickResult(  # positional (the order of the fields): a keyword call costs the tick a microsecond
             chk.t,
             out.dq,
             sigma,
-            self.schedule.regime,
+            regime,
             cls.name,
             cls.U,
             cls.safety_limit,
@@ -486,12 +601,24 @@ class SituationalAwareController:
             sigma = sigma_sched if self.assist else 1.0
             timings["gains"] = pc() - t2
         except ForceCtlError as exc:
-            sup = self.safety
-            signal = getattr(exc, "signal", getattr(exc, "parameter", "controller"))
-            sup.trip(str(signal), str(exc), element=getattr(exc, "element", None), value=getattr(exc, "value", None))
-            out = sup.finish(None, J)
-            return self._stopped(chk.t, chk.force_norm, out, timings=timings, twin_state=twin_state, tip=p)
+            return self._track_failed(chk, exc, J, twin_state, p, timings)
         return p, J, twin_state, cls, d, sigma
+
+    def _track_failed(
+        self,
+        chk: TickCheck,
+        exc: ForceCtlError,
+        J: NDArray[np.float64] | None,
+        twin_state: TwinState | None,
+        p: NDArray[np.float64] | None,
+        timings: dict[str, float],
+    ) -> TickResult:
+        """The twin, the classifier or the gain refused the tick: a latched fault naming the signal, the stop."""
+        sup = self.safety
+        signal = getattr(exc, "signal", getattr(exc, "parameter", "controller"))
+        sup.trip(str(signal), str(exc), element=getattr(exc, "element", None), value=getattr(exc, "value", None))
+        out = sup.finish(None, J)
+        return self._stopped(chk.t, chk.force_norm, out, timings=timings, twin_state=twin_state, tip=p)
 
     def _admittance(
         self, chk: TickCheck, J: NDArray[np.float64], twin_state: TwinState | None, sigma: float

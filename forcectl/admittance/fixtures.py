@@ -68,13 +68,39 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
+from .._jit import njit
+from .._records import record_bytes, records
 from ..config import StructureTable
 from ..errors import ConfigError
 
 if TYPE_CHECKING:
     from ..twin import DigitalTwin, TwinState
 
-__all__ = ["VirtualFixtures", "feed_row", "fixture_rows", "fixtures_for"]
+__all__ = ["FIXTURE_DTYPE", "VirtualFixtures", "feed_row", "fixture_rows", "fixtures_for", "fixtures_may_apply"]
+
+#: One fixture's reach (one record per structure with a fixture, table order):
+#: ``index``: the structure's table index; ``activation`` [m]: its distance row
+#: exists below this distance; ``feed_distance`` [m], ``feed_gain`` [m/(s*N)]:
+#: its feed row may exist below this distance when the gain is > 0.
+FIXTURE_DTYPE = np.dtype(
+    [("index", np.int64), ("activation", np.float64), ("feed_distance", np.float64), ("feed_gain", np.float64)]
+)
+
+
+@njit
+def fixtures_may_apply(distances: NDArray[np.float64], fixtures_bytes: NDArray[np.uint8]) -> bool:
+    """Whether :meth:`VirtualFixtures.rows` can give a row at these distances [m] (table order).
+
+    ``fixtures_bytes``: the :data:`FIXTURE_DTYPE` records as stored
+    (:attr:`VirtualFixtures.kernel_state`). False proves that ``rows`` returns
+    None (every distance at or beyond its fixture's activation and feed
+    distances, or NaN); True means it may return rows.
+    """
+    for f in fixtures_bytes.view(FIXTURE_DTYPE):
+        d = distances[f["index"]]
+        if d < f["activation"] or (d < f["feed_distance"] and f["feed_gain"] > 0.0):
+            return True
+    return False
 
 
 def fixture_rows(
@@ -176,6 +202,23 @@ class VirtualFixtures:
                         f"({bands[i] * 1e3:.3g} mm) so the field is exact there; lower it or widen the band",
                     )
         self.active: tuple[str, ...] = ()
+        self._reach = record_bytes(FIXTURE_DTYPE, len(self._idx))
+        fixture_reach = records(self._reach, FIXTURE_DTYPE)
+        for k, row in enumerate(self._rows_of):
+            fixture_reach[k] = (row[0], row[2], row[5], row[6])
+
+    @property
+    def kernel_state(self) -> NDArray[np.uint8]:
+        """The fixtures' :data:`FIXTURE_DTYPE` records as bytes (shared): for :func:`fixtures_may_apply`."""
+        return self._reach
+
+    def none_active(self) -> None:
+        """Record that no fixture acts this tick (what :meth:`rows` records when it returns None).
+
+        For a compiled caller that found :func:`fixtures_may_apply` False and so does not call :meth:`rows`.
+        """
+        self.active = ()
+        self.feed = None
 
     def __repr__(self) -> str:
         return f"VirtualFixtures({list(self.names)})"

@@ -402,6 +402,33 @@ class AdmittanceSolver:
         np.maximum(x, lower, out=x)
         return x, fval
 
+    def resolve(
+        self,
+        q: ArrayLike,
+        F_H: ArrayLike,
+        sigma: float,
+        dt: float,
+        *,
+        dq_lower: ArrayLike | None = None,
+        dq_upper: ArrayLike | None = None,
+        J: ArrayLike | None = None,
+        A_ineq: ArrayLike | None = None,
+        b_ineq: ArrayLike | None = None,
+    ) -> NDArray[np.float64]:
+        """What :meth:`solve` does after its compiled call did not solve: validate in full, then solve.
+
+        For a compiled caller whose own call of ``admittance_kernel`` on the
+        solver's :attr:`kernel_state` returned a failure code (the controller's
+        fused tick): this finishes that tick exactly as :meth:`solve` would
+        have. Arguments, result and errors as :meth:`solve`.
+        """
+        return self._solve_validated(q, F_H, sigma, dt, dq_lower, dq_upper, J, A_ineq, b_ineq)
+
+    @property
+    def solves_in_kernel(self) -> bool:
+        """True when ``admittance_kernel(..., solve=True, ...)`` solves the QP (the ``"boxqp"`` backend)."""
+        return self._fused
+
     def _solve_validated(
         self,
         q: ArrayLike,

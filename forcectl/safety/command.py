@@ -172,10 +172,17 @@ class CommandFinish:
         f = finish_tick(dq_des, J, out, self._S, latch.ring, latch.head, sigma)
         if f < 0:
             return f
-        latch.advance()
+        return self.limited_outcome(t, out, f)
+
+    def limited_outcome(self, t: float, out: NDArray[np.float64], flags: int) -> TickOutcome:
+        """The outcome of a proceeding tick whose :func:`finish_tick` wrote ``out`` and returned ``flags`` >= 0.
+
+        The ring moves on past the row the kernel wrote; ``out`` becomes read-only.
+        """
+        self._latch.advance()
         self.solver_failures = 0
         out.setflags(write=False)
-        return TickOutcome(t, out, False, False, None, True, DESCRIPTIONS[f], REPORTS[f])
+        return TickOutcome(t, out, False, False, None, True, DESCRIPTIONS[flags], REPORTS[flags])
 
     def stop(
         self,

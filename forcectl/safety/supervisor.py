@@ -496,6 +496,38 @@ class SafetySupervisor(Engagement):
                     return self._finish.solver_stop(chk, Ja[:3], why, "solver output", sigma)
         return self._finish_otherwise(chk, dq_des, Ja, sigma)
 
+    def finish_kernel_args(self) -> tuple[NDArray[Any], NDArray[Any], int] | None:
+        """``(S, ring, head)`` for a compiled caller that limits the checked tick itself, or None.
+
+        The entry point of the safety finish for compiled code (the
+        controller's fused tick, :mod:`forcectl.tick_kernel`):
+        ``flags = finish_tick(dq_des, J, out, S, ring, head, sigma)``
+        (:func:`forcectl.safety.command.finish_tick`) is the limiting part of
+        :meth:`finish` on a proceeding tick with a finite ``dq_des`` (nv,), J
+        and sigma > 0; then :meth:`finished` with ``out`` and ``flags`` when
+        ``flags >= 0``, else :meth:`finish` (nothing was changed). ``S``: the
+        tick record; ``ring``, ``head``: the fault latch's ring and its row.
+        None when the checked tick does not proceed (call :meth:`finish`).
+        """
+        chk = self._chk
+        if chk is None or not chk.proceed or self.latch.latched:
+            return None
+        latch = self.latch
+        return self._S, latch.ring, latch.head
+
+    def finished(self, out: NDArray[np.float64], flags: int) -> TickOutcome:
+        """The outcome of the checked tick limited by a compiled caller (see :meth:`finish_kernel_args`).
+
+        Args:
+            out: The command ``finish_tick`` wrote (nv,) [unit/s]; made read-only.
+            flags: Its :class:`~forcectl.safety.limiter.LimitFlag` bits (>= 0).
+        """
+        chk = self._chk
+        if chk is None or not chk.proceed or flags < 0:
+            raise ConfigError("tick", flags, "finished() needs a proceeding checked tick and finish_tick's flags >= 0")
+        self._chk = None
+        return self._finish.limited_outcome(chk.t, out, flags)
+
     def _finish_otherwise(
         self, chk: TickCheck, dq_des: Any, Ja: NDArray[np.float64] | None, sigma: float | None
     ) -> TickOutcome:

@@ -52,7 +52,7 @@ from .drilling import BurrDrilling
 from .field_kernels import query_fields
 from .sdf import DEFAULT_BAND_MARGIN, SignedDistanceField, as_point
 from .state import TwinState
-from .twin_kernel import TWIN_DTYPE, finish_distances, to_patient, twin_tick
+from .twin_kernel import TWIN_DTYPE, TwinTickResult, finish_distances, to_patient, twin_tick
 
 __all__ = ["DigitalTwin", "TwinState"]
 
@@ -247,16 +247,27 @@ class DigitalTwin:
         """The tick from validated inputs: one fused kernel call (plus the refresh when due) and the state.
 
         ``state``: the kernel's state arguments (``_tick_state`` or ``_query_state``).
-        ``refresh_due``: the refresh period has passed. A refresh runs only if bone
-        is dirty after the footprint; the kernel classifies (the fused path) unless
-        bone is already dirty before it, so only a tick that refreshes the fields
-        finishes and classifies again from Python, on the refreshed distances.
+        """
+        out = np.empty(self._n + 6)
+        found = twin_tick(x, y, z, mode, F, refresh_due, out, *state)
+        return self.tick_state(out, found, F, t, refresh_due)
+
+    def tick_state(
+        self, out: NDArray[np.float64], found: TwinTickResult, F: float, t: float, refresh_due: bool
+    ) -> TwinState:
+        """The :class:`TwinState` of a tick whose :func:`~forcectl.twin.twin_kernel.twin_tick` call ran.
+
+        For compiled callers that ran the kernel themselves (the controller's
+        fused tick) and for :meth:`update`. ``out`` and ``found``: the
+        kernel's output array and its result tuple; ``F`` [N], ``t`` [s] and
+        ``refresh_due`` as given to the kernel (``refresh_due`` from
+        :meth:`begin_tick`). When the refresh was due and bone is dirty after
+        the footprint, the kernel left the distances unfinished: the dirty
+        fields are refreshed here, then the tip queried, the distances
+        finished and classified again, on the refreshed fields.
         """
         n = self._n
-        out = np.empty(n + 6)
-        closest, touched, removed, mask, op, cc, d_cc, removals, injuries, dirty = twin_tick(
-            x, y, z, mode, F, refresh_due, out, *state
-        )
+        closest, touched, removed, mask, op, cc, d_cc, removals, injuries, dirty = found
         refreshed = refresh_due and dirty
         if refreshed:  # query again on the refreshed fields, then finish and classify
             closest, op, cc = self._refresh_and_classify(out, F, t, touched)
@@ -329,22 +340,40 @@ class DigitalTwin:
         """
         x, y, z = as_point("tip_position_base", tip_position_base)
         F = self._force(force_norm)
+        mode, refresh_due = self.begin_tick(t, drill_on=drill_on)
+        return self._run(self._tick_state, x, y, z, F, self._t, mode, refresh_due)
+
+    def begin_tick(self, t: float, *, drill_on: bool = True) -> tuple[int, bool]:
+        """Start the update at time ``t``: ``(mode, refresh_due)`` for :func:`~forcectl.twin.twin_kernel.twin_tick`.
+
+        The first part of :meth:`update` (which calls it), for a compiled caller
+        that runs the twin's kernel itself with :attr:`tick_kernel_state` and
+        then builds the state with :meth:`tick_state`: checks ``t`` and makes
+        it the twin's time. ``mode``: 2 drill (``drill_on`` and drilling
+        enabled), else 1 (contact only); ``refresh_due``: the refresh period
+        has passed since the last refresh.
+
+        Raises:
+            InputError: ``t`` is not finite or went backwards.
+        """
         tt = t if type(t) is float else real_number("t", t, "s")
         if not math.isfinite(tt):
             raise InputError("t", "must be finite [s]", value=t)
         if tt < self._t:
             raise InputError("t", f"went backwards from {self._t} s", value=tt)
         self._t = tt
-        return self._run(
-            self._tick_state,
-            x,
-            y,
-            z,
-            F,
-            tt,
-            2 if drill_on and self.drilling_enabled else 1,
-            tt - self._last_refresh >= self._period,
-        )
+        return 2 if drill_on and self.drilling_enabled else 1, tt - self._last_refresh >= self._period
+
+    @property
+    def tick_kernel_state(self) -> tuple[Any, ...]:
+        """The state arguments of :func:`~forcectl.twin.twin_kernel.twin_tick` after ``out`` (shared, not copied).
+
+        The twin's :data:`~forcectl.twin.twin_kernel.TWIN_DTYPE` record, then the
+        fields', the drilling model's and the classifier's ``kernel_state``:
+        ``twin_tick(x, y, z, mode, F, refresh_due, out, *twin.tick_kernel_state)``
+        is the kernel part of :meth:`update` (see :meth:`begin_tick`, :meth:`tick_state`).
+        """
+        return self._tick_state
 
     def query(self, tip_position_patient: ArrayLike, force_norm: float = 0.0) -> TwinState:
         """The twin's view of a tip at ``tip_position_patient`` [m, patient frame]; no state change.

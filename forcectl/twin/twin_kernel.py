@@ -20,7 +20,12 @@ from ..classifier import classify_distances
 from .burr_kernel import BURR_DTYPE, BURR_STRUCTURE_DTYPE, any_dirty, burr_footprint
 from .field_kernels import query_fields
 
-__all__ = ["TWIN_DTYPE", "finish_distances", "to_patient", "twin_tick"]
+__all__ = ["TWIN_DTYPE", "TwinTickResult", "finish_distances", "to_patient", "twin_tick"]
+
+#: What :func:`twin_tick` returns: (closest field, touched structures, removed voxels,
+#: touched mask, operating index or -1, the classifier's closest index, its distance [m],
+#: the drilling model's removal and injury change counters, whether bone is dirty now).
+TwinTickResult = tuple[int, int, int, int, int, int, float, int, int, bool]
 
 #: The digital twin's constants (one record).
 #:
@@ -81,7 +86,7 @@ def twin_tick(
     C: float,
     rules: NDArray[np.uint8],
     critical_first: bool,
-) -> tuple[int, int, int, int, int, int, float, int, int, bool]:
+) -> TwinTickResult:
     """One twin update without the refresh: transform, field query, footprint, (finish, classification).
 
     ``x, y, z``: the tip in the robot base frame [m]; ``mode``: 0 no footprint,

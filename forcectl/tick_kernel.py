@@ -1,0 +1,143 @@
+"""The controller's tick as one compiled call: kinematics, twin, gain, solve and safety finish.
+
+:func:`fused_tick` composes the documented kernel entry point of each concept,
+in the order of :meth:`forcectl.controller.SituationalAwareController.step`,
+on a tick the safety check let proceed:
+
+1. kinematics: the tool-tip pose and Jacobian at the checked q
+   (``frame_jacobian_kernel`` with :meth:`RobotModel.kernel_tables
+   <forcectl.admittance.RobotModel.kernel_tables>`);
+2. the digital twin: transform, fields, burr footprint, contact rule and
+   classification (:func:`forcectl.twin.twin_kernel.twin_tick` with
+   :attr:`DigitalTwin.tick_kernel_state <forcectl.twin.DigitalTwin.tick_kernel_state>`);
+3. the gain: :func:`forcectl.gains.gain_step` on the schedule's record, with
+   U of the operating structure (:func:`forcectl.classifier.threshold_of`);
+4. whether a virtual fixture can act (:func:`forcectl.admittance.fixtures.fixtures_may_apply`);
+5. the admittance QP within the safety window
+   (``admittance_kernel`` on :attr:`AdmittanceSolver.kernel_state
+   <forcectl.admittance.AdmittanceSolver.kernel_state>`);
+6. the safety finish: velocity and tool-tip caps, acceleration, braking, the
+   ring row (:func:`forcectl.safety.command.finish_tick` with
+   :meth:`SafetySupervisor.finish_kernel_args
+   <forcectl.safety.SafetySupervisor.finish_kernel_args>`).
+
+Each stage's state stays its owner's record; this module holds none. Where a
+stage needs Python (the twin's field refresh, fixture rows, a solver failure,
+a refused finish) the kernel stops after the stage before it and returns a
+:class:`TickStatus` that tells the controller where to go on from, with the
+stages' own Python methods; every value computed so far is in the results
+and the output arrays, and no stage after it has run. So a tick gives the
+same values whichever way it ends.
+"""
+
+from __future__ import annotations
+
+from enum import IntEnum
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ._jit import njit
+from .admittance._chain import frame_jacobian_kernel
+from .admittance._qp import admittance_kernel
+from .admittance.fixtures import fixtures_may_apply
+from .classifier import threshold_of
+from .gains import gain_regime, gain_step
+from .safety.command import finish_tick
+from .twin.twin_kernel import twin_tick
+
+__all__ = ["TickStatus", "fused_tick"]
+
+
+class TickStatus(IntEnum):
+    """How :func:`fused_tick` ended: done, or the stage the controller goes on from in Python."""
+
+    #: Every stage ran: ``dq`` is the limited command, the finish's flags are in the result.
+    DONE = 0
+    #: The kinematics refused q (non-finite): nothing else ran.
+    KINEMATICS = 1
+    #: The twin's refresh is due and bone is dirty: the twin's state is built in Python
+    #: (it refreshes the fields and classifies); gain, fixtures, solve and finish follow there.
+    TWIN_REFRESH = 2
+    #: The gain schedule refused the tick (its time is ahead): the schedule's update raises in Python.
+    GAIN = 3
+    #: A fixture may act: its rows are built in Python, then the solve and the finish.
+    FIXTURES = 4
+    #: The compiled solve did not solve (its code is in the result): the solver's
+    #: validated path goes on in Python, then the finish.
+    SOLVE = 5
+    #: ``finish_tick`` refused the solution (non-finite) or sigma is not > 0: the
+    #: supervisor's finish goes on in Python (nothing was changed).
+    FINISH = 6
+
+
+@njit
+def fused_tick(
+    inputs: Any,
+    kinematics: Any,
+    twin_args: Any,
+    twin_state: Any,
+    rules: NDArray[np.uint8],
+    gain: NDArray[np.uint8],
+    fixtures: NDArray[np.uint8],
+    solver: NDArray[np.uint8],
+    safety: Any,
+) -> tuple[int, Any, float, int, int]:
+    """One proceeding tick: stages 1-6 of the module docstring, stopping where Python must go on.
+
+    Args:
+        inputs: ``(t, q, F_H, F_T, F, dt, dq_lower, dq_upper, assist)``: the
+            checked tick's time [s], joint positions (nq,), hand wrench (6,)
+            [N, N*m], tissue force (3,) [N] and |F_T| [N] (finite, >= 0), the
+            control period [s], the safety window (nv,) [unit/s], and whether
+            sigma follows the schedule (else 1.0; the schedule still runs).
+        kinematics: ``(tab, G, row, p, R, J)``: the model's kernel tables and
+            the outputs tip (3,) [m], rotation (3, 3), Jacobian (6, nv).
+        twin_args: ``(mode, refresh_due, out)`` of :func:`twin_tick` (from
+            :meth:`DigitalTwin.begin_tick`; ``out`` (n + 6,) receives the distances,
+            the tip in the patient frame and the normal).
+        twin_state: :attr:`DigitalTwin.tick_kernel_state`.
+        rules: The twin's classifier's rules (``twin.classifier.kernel_state.rules``), for U.
+        gain: The gain schedule's record (:attr:`GainSchedule.kernel_state`).
+        fixtures: The fixtures' records (:attr:`VirtualFixtures.kernel_state`;
+            empty without fixtures).
+        solver: The solver's state bytes (:attr:`AdmittanceSolver.kernel_state`).
+        safety: ``(S, ring, head, dq_des, dq)`` from
+            :meth:`SafetySupervisor.finish_kernel_args` and the outputs: the
+            solution (nv,) and the limited command (nv,) [unit/s].
+
+    Returns:
+        ``(status, twin, sigma, regime, code)``: the :class:`TickStatus`, the
+        twin kernel's result (:data:`~forcectl.twin.twin_kernel.TwinTickResult`,
+        meaningless with ``KINEMATICS``), sigma and the
+        :class:`~forcectl.gains.GainCode` (NaN and -1 before the gain ran),
+        and the finish's limit flags (``DONE``), the solver's failure code
+        (``SOLVE``) or 0.
+    """
+    t, q, F_H, F_T, F, dt, dq_lower, dq_upper, assist = inputs
+    tab, G, row, p, R, J = kinematics
+    mode, refresh_due, out = twin_args
+    S, ring, head, dq_des, dq = safety
+    found = (0, 0, 0, 0, -1, -1, np.nan, 0, 0, False)
+    if not frame_jacobian_kernel(q, tab, G, row, p, R, J):
+        return TickStatus.KINEMATICS, found, np.nan, -1, 0
+    found = twin_tick(p[0], p[1], p[2], mode, F, refresh_due, out, *twin_state)
+    if refresh_due and found[9]:  # refreshed and classified in Python
+        return TickStatus.TWIN_REFRESH, found, np.nan, -1, 0
+    sigma_sched = gain_step(gain, F, threshold_of(found[4], rules), t)
+    if sigma_sched != sigma_sched:  # NaN: refused, nothing changed
+        return TickStatus.GAIN, found, np.nan, -1, 0
+    regime = gain_regime(gain)
+    sigma = sigma_sched if assist else 1.0
+    if fixtures_may_apply(out[: out.size - 6], fixtures):
+        return TickStatus.FIXTURES, found, sigma, regime, 0
+    code, _ = admittance_kernel(q, J, F_H, sigma, dt, dq_lower, dq_upper, solver, dq_des, True, None, None)
+    if code != 0:
+        return TickStatus.SOLVE, found, sigma, regime, code
+    if not sigma > 0.0:
+        return TickStatus.FINISH, found, sigma, regime, 0
+    flags = finish_tick(dq_des, J, dq, S, ring, head, sigma)
+    if flags < 0:
+        return TickStatus.FINISH, found, sigma, regime, 0
+    return TickStatus.DONE, found, sigma, regime, flags

@@ -1,0 +1,215 @@
+"""The controller's fused tick (one compiled call, ``forcectl.tick_kernel``) equals the tick stage by stage.
+
+``SituationalAwareController._proceed`` runs stages 2-5 through each concept's Python
+method (the path every controller without a twin or with another QP backend takes);
+with a twin and the boxqp solver ``step`` runs them in one compiled call and goes on in
+Python where the kernel stops. Both must give the same ticks, bit for bit.
+"""
+
+from __future__ import annotations
+
+import collections
+import copy
+import math
+import pickle
+
+import numpy as np
+import pytest
+
+import forcectl.controller as controller_module
+from forcectl.admittance import RobotModel
+from forcectl.admittance.fixtures import fixtures_may_apply
+from forcectl.classifier import StructureClassifier, classify_distances, threshold_of
+from forcectl.config import GainParams, StructureTable
+from forcectl.controller import SituationalAwareController
+from forcectl.errors import InputError
+from forcectl.gains import GainSchedule
+from forcectl.sim import DrillingPlan, run_session
+from forcectl.tick_kernel import TickStatus
+from forcectl.twin.phantom import temporal_bone_phantom
+from forcectl.twin.twin import DigitalTwin
+
+_FIELDS = [f for f in controller_module.TickResult._fields if f not in ("timings", "twin", "fault", "solver_error")]
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return a is not None and b is not None and np.array_equal(a, b, equal_nan=True)
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return True
+    return a == b
+
+
+def _assert_same_tick(a, b, k: int) -> None:
+    for f in _FIELDS:
+        assert _same(getattr(a, f), getattr(b, f)), (k, f, getattr(a, f), getattr(b, f))
+    assert (a.fault is None) == (b.fault is None), k
+    assert (a.twin is None) == (b.twin is None), k
+    if a.twin is not None:
+        for f in ("distances", "tip_patient", "normal", "closest", "operating", "contacts", "removed_voxels"):
+            assert _same(getattr(a.twin, f), getattr(b.twin, f)), (k, f)
+        assert a.twin.fields_refreshed == b.twin.fields_refreshed, k
+
+
+def _controllers(depth: float = 0.2e-3, **kw):
+    out = []
+    for _ in range(2):
+        m = RobotModel.rems()
+        q = np.array(m.q_neutral, dtype=np.float64)
+        tip, _ = m.tool_pose(q)
+        T = np.eye(4)
+        T[:3, 3] = np.array([0.0, 0.0, 1e-3 - depth]) - np.asarray(tip)
+        twin = DigitalTwin(temporal_bone_phantom(seed=0), registration=T, refresh_rate_hz=100.0)
+        ctl = SituationalAwareController(m, twin=twin, **kw)
+        ctl.engage(0.0, q)
+        out.append((ctl, q))
+    staged = out[1][0]
+    staged._fused = staged._proceed  # type: ignore[method-assign]  # the stage-by-stage path
+    return out
+
+
+@pytest.fixture
+def statuses(monkeypatch):
+    """Count the statuses the fused kernel returns."""
+    seen: collections.Counter[int] = collections.Counter()
+    kernel = controller_module.fused_tick
+
+    def counting(*args):
+        res = kernel(*args)
+        seen[int(res[0])] += 1
+        return res
+
+    monkeypatch.setattr(controller_module, "fused_tick", counting)
+    return seen
+
+
+def test_drilling_ticks_equal_the_staged_ticks(statuses):
+    """Drilling down into the bone (removal, refreshes, contact, decay) and back: every tick identical."""
+    (fused, q), (staged, _) = _controllers()
+    rng = np.random.default_rng(3)
+    t = 0.0
+    for k in range(600):
+        t += 0.002
+        F_H = np.array([0.0, 0.0, -2.0 if k < 400 else 1.0, 0.0, 0.0, 0.0]) + rng.normal(size=6) * 0.1
+        F_T = np.array([0.0, 0.0, 0.9 if k < 300 else 1.6]) + rng.normal(size=3) * 0.05
+        drill = k % 50 != 0
+        a = fused.step(t, q, F_H, F_T, drill_on=drill)
+        b = staged.step(t, q, F_H, F_T, drill_on=drill)
+        _assert_same_tick(a, b, k)
+        q = q + a.dq * 0.002
+    assert statuses[TickStatus.DONE] > 100
+    assert statuses[TickStatus.TWIN_REFRESH] > 0  # the twin refreshed its fields from Python
+    assert fused.twin is not None and staged.twin is not None
+    assert fused.twin.burr.removed_volume_mm3() == staged.twin.burr.removed_volume_mm3()
+    assert fused.schedule.state == staged.schedule.state
+    assert np.array_equal(fused.safety.latch.ring, staged.safety.latch.ring)
+
+
+def test_a_schedule_ahead_of_the_tick_latches_the_same_fault(statuses):
+    """The gain schedule refusing the tick (its time is ahead) stops the kernel; Python reports it."""
+    (fused, q), (staged, _) = _controllers()
+    F_H, F_T = np.array([0.0, 0.0, -1.0, 0.0, 0.0, 0.0]), np.array([0.0, 0.0, 0.9])
+    for ctl in (fused, staged):
+        ctl.step(0.002, q, F_H, F_T)
+        ctl.schedule.update(0.5, 0.8, 10.0)  # the schedule is told a later time
+    a, b = fused.step(0.004, q, F_H, F_T), staged.step(0.004, q, F_H, F_T)
+    _assert_same_tick(a, b, 0)
+    assert statuses[TickStatus.GAIN] == 1
+    assert a.fault is not None and b.fault is not None and a.fault.signal == b.fault.signal == "t"
+    assert a.stopped and a.drill_enabled is False
+
+
+def test_without_assistance_sigma_is_one_and_the_regime_reported(statuses):
+    (fused, q), (staged, _) = _controllers(assist=False)
+    F_H, F_T = np.array([0.0, 0.0, -1.0, 0.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.5])  # above cortical bone's 1.3 N
+    for k in range(1, 30):
+        a, b = fused.step(0.002 * k, q, F_H, F_T), staged.step(0.002 * k, q, F_H, F_T)
+        _assert_same_tick(a, b, k)
+    assert a.sigma == 1.0 and a.regime == "decay" and statuses[TickStatus.DONE] > 0
+
+
+def test_a_session_with_fixtures_equals_the_staged_session(statuses, monkeypatch, tmp_path):
+    """A simulated session (fixtures near the critical structures, refreshes, faults) gives the same recording."""
+    from tests.sim.test_sim_pinned import recording_digest
+
+    anatomy = temporal_bone_phantom()
+    plan = DrillingPlan.from_anatomy(anatomy)
+    kw = {"seed": 5, "duration": 0.6, "plan": plan, "progress": False}
+    run_session(anatomy, "erratic", True, recording=tmp_path / "fused.mcap", **kw)
+    fused_digest = recording_digest(tmp_path / "fused.mcap")
+    counted = dict(statuses)
+    monkeypatch.setattr(SituationalAwareController, "_fused", SituationalAwareController._proceed)
+    run_session(anatomy, "erratic", True, recording=tmp_path / "staged.mcap", **kw)
+    assert recording_digest(tmp_path / "staged.mcap") == fused_digest
+    assert counted.get(TickStatus.DONE, 0) > 0
+
+
+def test_fixtures_may_apply_false_proves_no_rows():
+    (ctl, q), _ = _controllers(depth=0.2e-3)
+    fx, twin = ctl.fixtures, ctl.twin
+    assert fx is not None and twin is not None
+    m = ctl.model
+    p, _R, J = m.tip_and_jacobian(q)
+    rng = np.random.default_rng(0)
+    lo, hi = twin.anatomy.bounds()
+    for _ in range(300):
+        x = rng.uniform(lo, hi)
+        st = twin.query(x, 0.9)
+        rows = fx.rows(st, J, np.array([0.0, 0.0, 0.9]))
+        if not fixtures_may_apply(np.array(st.distances), fx.kernel_state):
+            assert rows is None
+    assert not fixtures_may_apply(np.full(len(twin.names), math.nan), fx.kernel_state)
+
+
+def test_threshold_of_is_the_classifiers_U():
+    table = StructureTable.default()
+    cl = StructureClassifier(table)
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        d = rng.uniform(-1e-3, 3e-3, len(table))
+        F = float(rng.uniform(0.0, 2.0))
+        op, closest, _ = classify_distances(d, F, *cl.kernel_state)
+        assert threshold_of(op, cl.kernel_state.rules) == cl.classify(d, F).U
+
+
+def test_the_gain_record_copies_pickles_and_takes_new_parameters():
+    s = GainSchedule()
+    s.update(0.5, 0.8, 0.0)
+    s.update(1.0, 0.8, 0.1)
+    c, p = copy.deepcopy(s), pickle.loads(pickle.dumps(s))
+    assert c.state == s.state == p.state and c.t0 == 0.1
+    expected = s.update(1.2, 0.8, 0.2)
+    assert c.update(1.2, 0.8, 0.2) == expected and p.update(1.2, 0.8, 0.2) == expected
+    c.update(0.0, 0.8, 0.3)  # the copies own their records
+    assert s.state.t == 0.2 and s.regime == "decay" and c.regime == "free"
+    s.params = GainParams(sigma_high=2.0)
+    s.update(0.0, 0.8, 0.3)
+    assert s.sigma == 2.0 and s.regime == "free"
+    with pytest.raises(InputError, match="backwards"):
+        s.update(0.0, 0.8, 0.25)
+    assert s.state.t == 0.3  # a refused update changes nothing
+
+
+def test_approaching_a_fixtured_structure_equals_the_staged_ticks(statuses):
+    """Pushing down towards the tegmen plate: the fixtures' rows come in from Python, the same ticks."""
+    from tests.admittance.test_fixtures import DT, placed_twin
+
+    ctls = []
+    for _ in range(2):
+        m = RobotModel.rems()
+        ctl = SituationalAwareController(m, twin=placed_twin(m, 2.5e-3), dt=DT)
+        q = np.array(m.q_neutral, dtype=float)
+        ctl.engage(0.0, q)
+        ctls.append([ctl, q])
+    ctls[1][0]._fused = ctls[1][0]._proceed  # type: ignore[method-assign]
+    F_H = np.array([0.0, 0.0, -8.0, 0.0, 0.0, 0.0])
+    for k in range(1, 400):
+        F_T = np.array([0.0, 0.0, 0.5 if k > 200 else 0.0])
+        res = [c.step(k * DT, q, F_H, F_T) for c, q in ctls]
+        _assert_same_tick(res[0], res[1], k)
+        assert ctls[0][0].fixtures.active == ctls[1][0].fixtures.active
+        assert ctls[0][0].fixtures.feed == ctls[1][0].fixtures.feed
+        for c, r in zip(ctls, res, strict=True):
+            c[1] = c[1] + r.dq * DT
+    assert statuses[TickStatus.FIXTURES] > 50 and statuses[TickStatus.DONE] > 10
+    assert ctls[0][0].fixtures.active == ("tegmen",)
