@@ -13,7 +13,12 @@ times:
   ``DigitalTwin.update``, ``GainSchedule.update``, the fixtures' ``rows``,
   ``AdmittanceSolver.solve`` and the safety finish, each the median of its
   own ``perf_counter_ns`` delta over 5000 ticks, and the sum of the stages;
-* ``SituationalAwareController.step``, median of 5000 ticks;
+* ``SituationalAwareController.step``, median of 5000 ticks; in a tree with
+  the fused tick (:mod:`forcectl.tick_kernel`) also the fused call alone
+  (``fused_tick``'s dispatch and body, median of 5000), the rest of ``step``
+  (the difference) and the same tree's stage-by-stage path
+  (``SituationalAwareController._proceed``, what a controller without a twin
+  or with another QP backend runs), median of 5000 ticks;
 * ``StructureClassifier.classify`` on given distances, median of 20000 calls;
 * ``solve`` against the bare kernel on the same 64 seeded ticks with a
   read-only window and J given (as ``test_bench_solve_call_cost``), medians of
@@ -109,6 +114,28 @@ out["parts: sum of the stages"] = sum(out.values())
 for _ in range(500):
     step()
 out["step"] = median_us(step, 5000)
+if hasattr(ctl, "_proceed"):  # a tree with the fused tick (forcectl.tick_kernel)
+    import forcectl.controller as cm
+
+    kernel = cm.fused_tick
+    calls = []
+
+    def timed_kernel(*a):
+        t0 = ns()
+        r = kernel(*a)
+        calls.append(ns() - t0)
+        return r
+
+    cm.fused_tick = timed_kernel
+    median_us(step, 5000)
+    cm.fused_tick = kernel
+    out["step: the fused call alone"] = float(np.median(calls)) / 1e3
+    out["step: everything but the fused call"] = out["step"] - out["step: the fused call alone"]
+    ctl._fused = ctl._proceed  # the same tree's stage-by-stage path
+    for _ in range(500):
+        step()
+    out["step, stage by stage (no fused call)"] = median_us(step, 5000)
+    del ctl._fused
 
 cl = StructureClassifier(ctl.table)
 d = np.array([2e-3, 2e-3, 2e-3, -0.2e-3, 1e-3])
@@ -176,8 +203,11 @@ def main(argv: list[str] | None = None) -> int:
     print("| per call [us] | other | this | this / other |")
     print("|---|---|---|---|")
     for k in runs["this"][0]:
-        a = statistics.median(r[k] for r in runs["other"])
         b = statistics.median(r[k] for r in runs["this"])
+        if k not in runs["other"][0]:  # measured in this tree only
+            print(f"| {k} | - | {b:.2f} | - |")
+            continue
+        a = statistics.median(r[k] for r in runs["other"])
         ratio = f"{b / a:.3f}" if a > 0 else "-"
         print(f"| {k} | {a:.2f} | {b:.2f} | {ratio} |")
     return 0

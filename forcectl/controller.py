@@ -1,6 +1,7 @@
 """The situational-aware controller: one control tick, composing every part.
 
-Per tick (the only place that knows this order)::
+Per tick (this order; with a twin, the stages after the check run as one
+compiled call, :mod:`forcectl.tick_kernel`, in the same order)::
 
     safety.check: t, q, F_H, F_T, distances, samples  -> else stop (zero velocity); latched fault
                   (finite, shapes, ranges, freshness,     on bad input, hold on stale data
@@ -15,12 +16,10 @@ Per tick (the only place that knows this order)::
     safety.finish: velocity caps, tool-tip speed cap, acceleration, braking -> the command
 
 Faults are latched by the safety layer (:class:`forcectl.safety.SafetySupervisor`,
-``self.safety``): once a tick has faulted, every following tick commands zero
-velocity, disables the drill (``TickResult.drill_enabled``) and carries the same
-:class:`~forcectl.errors.SafetyFault` until :meth:`SituationalAwareController.reset`
-succeeds, which it does only once the cause is gone.
-
-Safety integration owned by the safety layer (``# safety:`` marks the calls).
+``self.safety``, ``# safety:`` marks its calls): once a tick has faulted, every
+following tick commands zero velocity, disables the drill
+(``TickResult.drill_enabled``) and carries the same :class:`~forcectl.errors.SafetyFault`
+until :meth:`SituationalAwareController.reset` succeeds, only once the cause is gone.
 """
 
 from __future__ import annotations
@@ -28,9 +27,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from collections.abc import Mapping
-from types import MappingProxyType
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -44,6 +41,7 @@ from .safety import SafetyParams, SafetySupervisor, TickOutcome
 from .safety.recovery import RecoveryMode
 from .safety.supervisor import TickCheck
 from .tick_kernel import TickStatus, fused_tick
+from .tick_result import TickResult
 
 if TYPE_CHECKING:  # imported lazily: the admittance and twin packages pull in Pinocchio / edt
     from .admittance import AdmittanceSolver, RobotModel
@@ -53,58 +51,7 @@ __all__ = ["SituationalAwareController", "TickResult"]
 
 _HISTORY = 50
 _WRENCH = (6,)
-_NO_TIMINGS: Mapping[str, float] = MappingProxyType({})
 _NO_FIXTURES = np.zeros(0, dtype=np.uint8)  # the fused tick's fixture records without fixtures
-
-
-class TickResult(NamedTuple):
-    """Outcome of one control tick (immutable).
-
-    Attributes:
-        t: Controller time [s].
-        dq: Commanded joint velocity (nv,) [rad/s or m/s]; zeros on a fault or stop.
-        sigma: Gain used this tick (1.0 when assistance is off).
-        regime: Gain-schedule regime ("free", "contact", "decay").
-        operating: Name of the operating structure, or None.
-        U: Force threshold in force [N].
-        safety_limit: U + safety margin [N].
-        fallback: Contact without an operating structure (conservative U used).
-        force_norm: |F_T| [N].
-        distances: Signed distances used (table order) [m], read-only.
-        twin: The twin state, when a twin supplied the distances.
-        fault: The latched fault, or None.
-        stopped: True when the command was forced to zero (fault, stale data, solver failure,
-            not engaged).
-        solver_error: The solver failure of this tick, if any.
-        timings: Seconds spent per part ("safety", "twin", "gains", "solver", "total").
-        drill_enabled: False in the FAULT state: the drill must be switched off.
-        hold: Stopped because a sensor's data is stale (not a latched fault).
-        report: What the safety layer limited or why it stopped ("" when nothing).
-        tip: Tool-tip position in the robot base frame (3,) [m], read-only; None when q was invalid.
-        recovery: The command is a fault-recovery withdrawal (:mod:`forcectl.safety.recovery`):
-            the fault stays latched, the drill off, only motion that lowers |F_T| is admitted.
-    """
-
-    t: float
-    dq: NDArray[np.float64]
-    sigma: float
-    regime: Regime
-    operating: str | None
-    U: float
-    safety_limit: float
-    fallback: bool
-    force_norm: float
-    distances: NDArray[np.float64]
-    twin: TwinState | None = None
-    fault: SafetyFault | None = None
-    stopped: bool = False
-    solver_error: SolverError | None = None
-    timings: Mapping[str, float] = _NO_TIMINGS
-    drill_enabled: bool = True
-    hold: bool = False
-    report: str = ""
-    tip: NDArray[np.float64] | None = None
-    recovery: bool = False
 
 
 class SituationalAwareController:
@@ -193,6 +140,10 @@ class SituationalAwareController:
         self._last_d: NDArray[np.float64] = no_distances  # reported when q is invalid: the last known ones
         #: The fault-recovery law (None: a latched fault always stops); see :mod:`forcectl.safety.recovery`.
         self.recovery: RecoveryMode | None = recovery
+        # the fused tick's state argument, its owners, the outputs not handed out (R, J, the solution)
+        self._tick_owners: tuple[Any, ...] = ()
+        self._tick_args: tuple[Any, ...] | None = None
+        self._scratch = (np.empty((3, 3)), np.empty((6, self._nv)), np.empty(self._nv))
 
     # -- state ------------------------------------------------------------
     @property
@@ -407,46 +358,36 @@ class SituationalAwareController:
         timings: dict[str, float] = {"safety": pc() - t0}
         if not chk.proceed or chk.q is None or chk.F_H is None:  # proceed implies valid q and F_H
             return self._stop_tick(chk, drill_on, timings, pc, t0)
-        if self.twin is not None and self.solver.solves_in_kernel:  # stages 2-5 in one compiled call
+        if self.twin is not None:  # stages 2-5 in one compiled call
             return self._fused(chk, drill_on, timings, pc, t0)
         return self._proceed(chk, drill_on, timings, pc, t0)
 
     def _fused(self, chk: TickCheck, drill_on: bool, timings: dict[str, float], pc: Any, t0: float) -> TickResult:
         """Stages 2-5 in one compiled call (:func:`forcectl.tick_kernel.fused_tick`), Python going on where it stops.
 
-        Each concept hands out its kernel state through its documented
-        accessor and builds its result from what the kernel wrote (the twin's
-        :meth:`~forcectl.twin.DigitalTwin.tick_state`, the supervisor's
-        :meth:`~forcectl.safety.SafetySupervisor.finished`). Where the kernel
-        stopped (:class:`~forcectl.tick_kernel.TickStatus`), the stages'
-        Python methods go on from there, so the tick's values are those of
-        :meth:`_proceed`.
+        The twin and the supervisor build their results from what the kernel
+        wrote; where it stopped (:class:`~forcectl.tick_kernel.TickStatus`) the
+        stages' Python methods go on, so the tick is the one :meth:`_proceed` computes.
         """
         twin, sup = self.twin, self.safety
-        tables = self.model.kernel_tables()
+        state = self._tick_state()
         finish = sup.finish_kernel_args()
         t, F = chk.t, chk.force_norm
-        if twin is None or tables is None or finish is None or not 0.0 <= F < math.inf:
+        if twin is None or state is None or finish is None or not 0.0 <= F < math.inf:
             return self._proceed(chk, drill_on, timings, pc, t0)
         try:
             mode, refresh_due = twin.begin_tick(t, drill_on=drill_on)
         except ForceCtlError:  # the twin's update refuses it again and the tick reports it
             return self._proceed(chk, drill_on, timings, pc, t0)
-        nv = self._nv
-        p, J, out = np.empty(3), np.empty((6, nv)), np.empty(len(twin.names) + 6)
-        dq_des, dq = np.empty(nv), np.empty(nv)
+        R, J, dq_des = self._scratch  # not handed out: reused
+        p, out, dq = np.empty(3), np.empty(len(twin.names) + 6), np.empty(self._nv)
         fixtures = self.fixtures
         t1 = pc()
         status, found, sigma, regime, code = fused_tick(
-            (t, chk.q, chk.F_H, chk.F_T, F, self.dt, chk.dq_lower, chk.dq_upper, self.assist),
-            (*tables, p, np.empty((3, 3)), J),
-            (mode, refresh_due, out),
-            twin.tick_kernel_state,
-            twin.classifier.kernel_state.rules,
-            self.schedule.kernel_state,
-            _NO_FIXTURES if fixtures is None else fixtures.kernel_state,
-            self.solver.kernel_state,
-            (*finish, dq_des, dq),
+            (t, chk.q, chk.F_H, chk.F_T, F, self.dt, chk.dq_lower, chk.dq_upper, self.assist, mode, refresh_due),
+            state,
+            finish,
+            (p, R, J, out, dq_des, dq),
         )
         if status == TickStatus.KINEMATICS:  # nothing ran (q is finite here: not reached)
             return self._proceed(chk, drill_on, timings, pc, t0)
@@ -472,6 +413,29 @@ class SituationalAwareController:
         if status == TickStatus.FINISH:
             return self._command(chk, p, J, twin_state, cls, d, sigma, timings, pc, t0, dq_des=dq_des)
         return self._command(chk, p, J, twin_state, cls, d, sigma, timings, pc, t0, resolve=status == TickStatus.SOLVE)
+
+    def _tick_state(self) -> tuple[Any, ...] | None:
+        """The fused tick's state argument from its owners' accessors, or None when the tick cannot be fused.
+
+        Gathered again whenever an owner (model, twin, schedule, solver,
+        fixtures) is another object: the arrays are the owners' own (shared).
+        """
+        owners = (self.model, self.twin, self.schedule, self.solver, self.fixtures)
+        if owners != self._tick_owners:
+            self._tick_owners = owners
+            tables = self.model.kernel_tables()
+            twin, fixtures = self.twin, self.fixtures
+            self._tick_args = None
+            if twin is not None and tables is not None and self.solver.solves_in_kernel:
+                self._tick_args = (
+                    tables,
+                    twin.tick_kernel_state,
+                    twin.classifier.kernel_state.rules,
+                    self.schedule.kernel_state,
+                    _NO_FIXTURES if fixtures is None else fixtures.kernel_state,
+                    self.solver.kernel_state,
+                )
+        return self._tick_args
 
     def _proceed(self, chk: TickCheck, drill_on: bool, timings: dict[str, float], pc: Any, t0: float) -> TickResult:
         """Stages 2-5 of a proceeding tick, each through its concept's Python method."""

@@ -36,7 +36,6 @@ from enum import IntEnum
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from ._jit import njit
 from .admittance._chain import frame_jacobian_kernel
@@ -73,39 +72,28 @@ class TickStatus(IntEnum):
 
 
 @njit
-def fused_tick(
-    inputs: Any,
-    kinematics: Any,
-    twin_args: Any,
-    twin_state: Any,
-    rules: NDArray[np.uint8],
-    gain: NDArray[np.uint8],
-    fixtures: NDArray[np.uint8],
-    solver: NDArray[np.uint8],
-    safety: Any,
-) -> tuple[int, Any, float, int, int]:
+def fused_tick(inputs: Any, state: Any, safety: Any, outputs: Any) -> tuple[int, Any, float, int, int]:
     """One proceeding tick: stages 1-6 of the module docstring, stopping where Python must go on.
 
     Args:
-        inputs: ``(t, q, F_H, F_T, F, dt, dq_lower, dq_upper, assist)``: the
-            checked tick's time [s], joint positions (nq,), hand wrench (6,)
-            [N, N*m], tissue force (3,) [N] and |F_T| [N] (finite, >= 0), the
-            control period [s], the safety window (nv,) [unit/s], and whether
-            sigma follows the schedule (else 1.0; the schedule still runs).
-        kinematics: ``(tab, G, row, p, R, J)``: the model's kernel tables and
-            the outputs tip (3,) [m], rotation (3, 3), Jacobian (6, nv).
-        twin_args: ``(mode, refresh_due, out)`` of :func:`twin_tick` (from
-            :meth:`DigitalTwin.begin_tick`; ``out`` (n + 6,) receives the distances,
-            the tip in the patient frame and the normal).
-        twin_state: :attr:`DigitalTwin.tick_kernel_state`.
-        rules: The twin's classifier's rules (``twin.classifier.kernel_state.rules``), for U.
-        gain: The gain schedule's record (:attr:`GainSchedule.kernel_state`).
-        fixtures: The fixtures' records (:attr:`VirtualFixtures.kernel_state`;
-            empty without fixtures).
-        solver: The solver's state bytes (:attr:`AdmittanceSolver.kernel_state`).
-        safety: ``(S, ring, head, dq_des, dq)`` from
-            :meth:`SafetySupervisor.finish_kernel_args` and the outputs: the
-            solution (nv,) and the limited command (nv,) [unit/s].
+        inputs: ``(t, q, F_H, F_T, F, dt, dq_lower, dq_upper, assist, mode,
+            refresh_due)``: the checked tick's time [s], joint positions (nq,),
+            hand wrench (6,) [N, N*m], tissue force (3,) [N] and |F_T| [N]
+            (finite, >= 0), the control period [s], the safety window (nv,)
+            [unit/s], whether sigma follows the schedule (else 1.0; the
+            schedule still runs), and the twin's ``mode`` and ``refresh_due``
+            (from :meth:`DigitalTwin.begin_tick`).
+        state: ``(kinematics, twin, rules, gain, fixtures, solver)``, each from
+            its owner's accessor: the model's :meth:`kernel_tables` ``(tab, G,
+            row)``, :attr:`DigitalTwin.tick_kernel_state`, the twin's
+            classifier's rules (``classifier.kernel_state.rules``, for U),
+            :attr:`GainSchedule.kernel_state`, :attr:`VirtualFixtures.kernel_state`
+            (empty without fixtures) and :attr:`AdmittanceSolver.kernel_state`.
+        safety: ``(S, ring, head)`` from :meth:`SafetySupervisor.finish_kernel_args`.
+        outputs: ``(p, R, J, out, dq_des, dq)``: the tip (3,) [m], its rotation
+            (3, 3) and Jacobian (6, nv), the twin's ``out`` (n + 6,: distances,
+            the tip in the patient frame, the normal), the solution and the
+            limited command (nv,) [unit/s].
 
     Returns:
         ``(status, twin, sigma, regime, code)``: the :class:`TickStatus`, the
@@ -115,10 +103,11 @@ def fused_tick(
         and the finish's limit flags (``DONE``), the solver's failure code
         (``SOLVE``) or 0.
     """
-    t, q, F_H, F_T, F, dt, dq_lower, dq_upper, assist = inputs
-    tab, G, row, p, R, J = kinematics
-    mode, refresh_due, out = twin_args
-    S, ring, head, dq_des, dq = safety
+    t, q, F_H, F_T, F, dt, dq_lower, dq_upper, assist, mode, refresh_due = inputs
+    kinematics, twin_state, rules, gain, fixtures, solver = state
+    tab, G, row = kinematics
+    S, ring, head = safety
+    p, R, J, out, dq_des, dq = outputs
     found = (0, 0, 0, 0, -1, -1, np.nan, 0, 0, False)
     if not frame_jacobian_kernel(q, tab, G, row, p, R, J):
         return TickStatus.KINEMATICS, found, np.nan, -1, 0

@@ -38,7 +38,6 @@ __all__ = ["RobotModel"]
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 _UNBOUNDED = 1e10  # |limit| at or beyond this (Pinocchio's "no limit" fill values) means unbounded
-_F64 = np.dtype(np.float64)
 
 
 def finite_vector(signal: str, x: ArrayLike, size: int) -> NDArray[np.float64]:
@@ -415,7 +414,7 @@ class RobotModel:
         floats, so it goes to :meth:`check_q`, which refuses it. The values are
         checked by the kernels.
         """
-        qa = q if type(q) is np.ndarray and q.dtype is _F64 else number_array(q)  # a float64 array as it is
+        qa = number_array(q)  # no copy for a float64 array
         return qa if qa is not None and qa.shape == self._qshape else None
 
     def jacobian(self, q: ArrayLike) -> NDArray[np.float64]:

@@ -76,7 +76,6 @@ from .solver_state import new_solver_state, solver_sections
 _SHAPE6 = (6,)
 _BOX = "joint bounds (velocity, position over dt, extra)"
 _ROWS = "joint bounds and inequality rows"
-_F64 = np.dtype(np.float64)
 
 __all__ = ["AdmittanceSolver", "SolveResult"]
 
@@ -310,29 +309,29 @@ class AdmittanceSolver:
         checks their values itself (finite, the bounds' infinities). Anything
         else (text, objects, ragged input, other shapes, a sigma or dt out of
         range) gives None and sends the caller to the full validation, which
-        names the bad signal or parameter. A float64 array is taken as it is;
-        any other number array goes through :func:`number_array`.
+        names the bad signal or parameter. Every array input goes through
+        :func:`number_array` (no copy for a float64 array).
         """
-        qa = q if type(q) is np.ndarray and q.dtype is _F64 else number_array(q)
-        Fa = F_H if type(F_H) is np.ndarray and F_H.dtype is _F64 else number_array(F_H)
+        qa = number_array(q)
+        Fa = number_array(F_H)
         if qa is None or Fa is None or qa.shape != self._qshape or Fa.shape != _SHAPE6:
             return None
         if not (isinstance(sigma, float) and 0.0 <= sigma < math.inf and isinstance(dt, float) and 0.0 < dt < math.inf):
             return None
         xl = xu = A = b = None
         if dq_lower is not None:
-            xl = dq_lower if type(dq_lower) is np.ndarray and dq_lower.dtype is _F64 else number_array(dq_lower)
+            xl = number_array(dq_lower)
             if xl is None or xl.shape != self._vshape:
                 return None
         if dq_upper is not None:
-            xu = dq_upper if type(dq_upper) is np.ndarray and dq_upper.dtype is _F64 else number_array(dq_upper)
+            xu = number_array(dq_upper)
             if xu is None or xu.shape != self._vshape:
                 return None
         Ja: NDArray[np.float64] | None
         if J is None:
             Ja = self.model.jacobian(qa)
         else:
-            Ja = J if type(J) is np.ndarray and J.dtype is _F64 else number_array(J)
+            Ja = number_array(J)
             if Ja is None or Ja.shape != self._jshape:
                 return None
         if A_ineq is not None or b_ineq is not None:  # rows: (m, nv) and (m,), m > 0 (else the full validation)
@@ -417,10 +416,8 @@ class AdmittanceSolver:
     ) -> NDArray[np.float64]:
         """What :meth:`solve` does after its compiled call did not solve: validate in full, then solve.
 
-        For a compiled caller whose own call of ``admittance_kernel`` on the
-        solver's :attr:`kernel_state` returned a failure code (the controller's
-        fused tick): this finishes that tick exactly as :meth:`solve` would
-        have. Arguments, result and errors as :meth:`solve`.
+        For a compiled caller whose own ``admittance_kernel`` call on :attr:`kernel_state`
+        returned a failure code (the controller's fused tick): the rest of :meth:`solve`.
         """
         return self._solve_validated(q, F_H, sigma, dt, dq_lower, dq_upper, J, A_ineq, b_ineq)
 

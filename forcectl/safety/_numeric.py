@@ -7,13 +7,14 @@ kernels of the freshness, force, limiter and tick modules call them.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from .._jit import njit
 
-__all__ = ["first_nonfinite", "first_nonfinite_2d", "hypot3", "mn", "mx"]
+__all__ = ["first_nonfinite", "first_nonfinite_2d", "hypot3", "mn", "mx", "vector_or_reason"]
 
 
 @njit
@@ -114,3 +115,14 @@ def mn(a: float, b: float) -> float:
 def mx(a: float, b: float) -> float:
     """np.maximum of two floats (ties and NaN as NumPy: the first operand)."""
     return a if (a >= b or a != a) else b
+
+
+def vector_or_reason(x: Any, n: int) -> tuple[NDArray[np.float64] | None, tuple[str, Any] | None]:
+    """``x`` as a float64 (n,) array (no copy when it is one), or (None, (reason, value))."""
+    try:
+        arr = np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError):
+        return None, ("cannot convert to a float array", repr(type(x).__name__))
+    if arr.shape != (n,):
+        return None, (f"expected shape ({n},)", arr.shape)
+    return arr, None

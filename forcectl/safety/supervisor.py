@@ -52,7 +52,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..errors import ConfigError, SolverError
 from ..hal.base import STATUS_SATURATED
-from ._numeric import first_nonfinite, first_nonfinite_2d
+from ._numeric import first_nonfinite, first_nonfinite_2d, vector_or_reason
 from .command import DQ_NOT_FINITE, CommandFinish, TickOutcome
 from .deadline import Clock, DeadlineMonitor
 from .engagement import Engagement, SafetyState
@@ -103,19 +103,7 @@ class LimitedRobot(Protocol):
     def q_upper(self) -> NDArray[np.float64]: ...  # noqa: D102
 
 
-def _input(x: Any, n: int) -> tuple[NDArray[np.float64] | None, tuple[str, Any] | None]:
-    """``x`` as a float64 (n,) array (no copy when it is one), or (None, (reason, value))."""
-    try:
-        arr = np.asarray(x, dtype=np.float64)
-    except (TypeError, ValueError):
-        return None, ("cannot convert to a float array", repr(type(x).__name__))
-    if arr.shape != (n,):
-        return None, (f"expected shape ({n},)", arr.shape)
-    return arr, None
-
-
-_SHAPE6 = (6,)
-_SHAPE3 = (3,)
+_SHAPE6, _SHAPE3 = (6,), (3,)
 # the flags as plain ints: an enum member's lookup costs a tick more than the test it is used in
 #: findings that take the reporting path of check()
 _RARE = int(REPORTED | CheckFlag.SAMPLE | CheckFlag.NOT_FRESH)
@@ -339,7 +327,8 @@ class SafetySupervisor(Engagement):
         signal and the shape or type found) and stand-ins are handed to the
         kernel, which then skips them (their :class:`InputBit` is not set).
         """
-        (qa, q_err), (fa, fh_err), (ta, ft_err) = _input(raw[0], self._nv), _input(raw[1], 6), _input(raw[2], 3)
+        found = [vector_or_reason(x, n) for x, n in zip(raw, (self._nv, 6, 3), strict=True)]
+        (qa, q_err), (fa, fh_err), (ta, ft_err) = found
         valid = (0 if qa is None else InputBit.Q) | (0 if fa is None else InputBit.F_H)
         valid |= 0 if ta is None else InputBit.F_T
         spare = self._spare
@@ -497,31 +486,19 @@ class SafetySupervisor(Engagement):
         return self._finish_otherwise(chk, dq_des, Ja, sigma)
 
     def finish_kernel_args(self) -> tuple[NDArray[Any], NDArray[Any], int] | None:
-        """``(S, ring, head)`` for a compiled caller that limits the checked tick itself, or None.
+        """``(S, ring, head)`` for a compiled caller that limits the checked tick itself; None unless it proceeds.
 
-        The entry point of the safety finish for compiled code (the
-        controller's fused tick, :mod:`forcectl.tick_kernel`):
-        ``flags = finish_tick(dq_des, J, out, S, ring, head, sigma)``
-        (:func:`forcectl.safety.command.finish_tick`) is the limiting part of
-        :meth:`finish` on a proceeding tick with a finite ``dq_des`` (nv,), J
-        and sigma > 0; then :meth:`finished` with ``out`` and ``flags`` when
-        ``flags >= 0``, else :meth:`finish` (nothing was changed). ``S``: the
-        tick record; ``ring``, ``head``: the fault latch's ring and its row.
-        None when the checked tick does not proceed (call :meth:`finish`).
+        ``flags = command.finish_tick(dq_des, J, out, S, ring, head, sigma)`` is
+        :meth:`finish`'s limiting part (finite dq_des and J, sigma > 0); then
+        :meth:`finished` when ``flags >= 0``, else :meth:`finish` (nothing changed).
         """
         chk = self._chk
         if chk is None or not chk.proceed or self.latch.latched:
             return None
-        latch = self.latch
-        return self._S, latch.ring, latch.head
+        return self._S, self.latch.ring, self.latch.head
 
     def finished(self, out: NDArray[np.float64], flags: int) -> TickOutcome:
-        """The outcome of the checked tick limited by a compiled caller (see :meth:`finish_kernel_args`).
-
-        Args:
-            out: The command ``finish_tick`` wrote (nv,) [unit/s]; made read-only.
-            flags: Its :class:`~forcectl.safety.limiter.LimitFlag` bits (>= 0).
-        """
+        """The outcome of the checked tick limited into ``out`` (nv,) [unit/s] with ``flags`` >= 0 by ``finish_tick``."""
         chk = self._chk
         if chk is None or not chk.proceed or flags < 0:
             raise ConfigError("tick", flags, "finished() needs a proceeding checked tick and finish_tick's flags >= 0")
