@@ -18,9 +18,12 @@ process (the machine is shared, so compare within a group, medians):
   the result) against the bare kernel called with the solver's ``kernel_state``
   (what a compiled caller pays), same ticks, same dq.
 * ``tick with the twin``: ``SituationalAwareController.step`` with the twin in bone
-  contact (the tick of a simulated session) against its parts called one after the
-  other through their public methods (safety check, kinematics, twin, gains, fixtures,
-  solve, safety finish): the difference is the controller's own cost.
+  contact (the tick of a simulated session; stages after the check in one compiled
+  call, ``forcectl.tick_kernel``) against its parts called one after the other
+  through their public methods (safety check, kinematics, twin, gains, fixtures,
+  solve, safety finish) and against the same ``step`` stage by stage
+  (``staged``: the controller's ``_proceed``, what it runs without a twin or with
+  another QP backend).
 """
 
 from __future__ import annotations
@@ -194,7 +197,7 @@ def test_bench_solve_call_cost(benchmark, rems, variant):
     benchmark(run_solve if variant == "solve" else lambda: bare(*next(cycle)))
 
 
-@pytest.mark.parametrize("variant", ["step", "parts"])
+@pytest.mark.parametrize("variant", ["step", "parts", "staged"])
 def test_bench_tick_with_twin(benchmark, rems, variant):
     from forcectl.twin.phantom import temporal_bone_phantom
     from forcectl.twin.twin import DigitalTwin
@@ -226,8 +229,10 @@ def test_bench_tick_with_twin(benchmark, rems, variant):
         dq = solver.solve(chk.q, chk.F_H, sigma, DT, dq_lower=chk.dq_lower, dq_upper=chk.dq_upper, J=J, **kw)
         return sup.finish(dq, J, sigma=sigma)
 
+    if variant == "staged":
+        ctl._fused = ctl._proceed  # type: ignore[method-assign]  # stage by stage, each through its method
     for _ in range(300):  # load every kernel; the twin settles in contact
         res = step()
     assert res.fault is None and res.operating == "cortical_bone" and not res.stopped
     benchmark.group = "controller tick with the twin"
-    benchmark(step if variant == "step" else parts)
+    benchmark(parts if variant == "parts" else step)
