@@ -392,7 +392,10 @@ class SituationalAwareController:
         if status == TickStatus.KINEMATICS:  # nothing ran (q is finite here: not reached)
             return self._proceed(chk, drill_on, timings, pc, t0)
         p.setflags(write=False)
-        twin_state = twin.tick_state(out, found, F, t, refresh_due)
+        try:
+            twin_state = twin.tick_state(out, found, F, t, refresh_due)
+        except ForceCtlError as exc:  # the refresh refused: as the twin's update would have
+            return self._track_failed(chk, exc, None, None, None, timings)
         cls = twin_state.classification
         d = self._last_d = twin_state.distances
         timings["tick"] = pc() - t1
@@ -460,11 +463,7 @@ class SituationalAwareController:
         resolve: bool = False,
         dq_des: NDArray[np.float64] | None = None,
     ) -> TickResult:
-        """Stages 4 and 5: the fixtures' rows and the QP, then the finish.
-
-        ``resolve``: the solver's validated path after a compiled solve that did
-        not solve (no rows); ``dq_des``: the solution is known, the finish only.
-        """
+        """Stages 4 and 5: rows and QP (``resolve``: after a failed compiled solve; ``dq_des``: known), the finish."""
         t3 = pc()
         if dq_des is None:
             try:

@@ -96,15 +96,16 @@ def gain_step(gain: NDArray[np.uint8], F: float, U: float, t: float) -> float:
     """Advance the schedule of the record ``gain`` (bytes of one :data:`GAIN_DTYPE`) to ``t``; return sigma.
 
     ``F``: |F_T| [N], finite and >= 0; ``U``: the operating structure's
-    threshold [N], finite and > C; ``t`` [s]: finite (the caller checks the
-    three; :meth:`GainSchedule.update` does). Returns NaN, changing nothing,
-    when ``t`` is before the record's ``t`` (time went backwards).
+    threshold [N]; ``t`` [s]: finite (the caller checks F and t;
+    :meth:`GainSchedule.update` checks all three). Returns NaN, changing
+    nothing, when ``t`` is before the record's ``t`` (time went backwards) or
+    U is not finite and > C.
     """
     g = gain.view(GAIN_DTYPE)[0]
     t_last = g["t"]
-    if t < t_last:  # False while t_last is NaN (no update yet)
-        return math.nan
     C = g["contact_threshold"]
+    if t < t_last or not C < U < math.inf:  # t < NaN is False: no update yet
+        return math.nan
     h = g["hysteresis"]
     prev = g["regime"]
     # thresholds for leaving the current regime (hysteresis lowers them)
@@ -262,6 +263,6 @@ class GainSchedule:
         if not C < U < _INF:  # also refuses NaN
             raise ConfigError("U", U, f"must be finite and > contact_threshold C ({C} N)")
         sigma = gain_step(self._state, F, U, t)
-        if sigma != sigma:  # NaN: refused, nothing changed
+        if sigma != sigma:  # NaN: refused (U was checked above: time went backwards), nothing changed
             raise InputError("t", f"time went backwards from {float(self._record()['t'])}", value=t)
         return sigma

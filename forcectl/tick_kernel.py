@@ -59,7 +59,7 @@ class TickStatus(IntEnum):
     #: The twin's refresh is due and bone is dirty: the twin's state is built in Python
     #: (it refreshes the fields and classifies); gain, fixtures, solve and finish follow there.
     TWIN_REFRESH = 2
-    #: The gain schedule refused the tick (its time is ahead): the schedule's update raises in Python.
+    #: The gain schedule refused the tick (its time is ahead, or U is not > C): its update raises in Python.
     GAIN = 3
     #: A fixture may act: its rows are built in Python, then the solve and the finish.
     FIXTURES = 4

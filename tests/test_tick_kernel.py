@@ -11,6 +11,7 @@ from __future__ import annotations
 import collections
 import copy
 import math
+import os
 import pickle
 
 import numpy as np
@@ -28,6 +29,10 @@ from forcectl.sim import DrillingPlan, run_session
 from forcectl.tick_kernel import TickStatus
 from forcectl.twin.phantom import temporal_bone_phantom
 from forcectl.twin.twin import DigitalTwin
+
+#: interpreted (NUMBA_DISABLE_JIT=1) every kernel runs as Python: fewer ticks, the same checks
+INTERPRETED = os.environ.get("NUMBA_DISABLE_JIT") == "1"
+SCALE = 10 if INTERPRETED else 1
 
 _FIELDS = [f for f in controller_module.TickResult._fields if f not in ("timings", "twin", "fault", "solver_error")]
 
@@ -88,16 +93,16 @@ def test_drilling_ticks_equal_the_staged_ticks(statuses):
     (fused, q), (staged, _) = _controllers()
     rng = np.random.default_rng(3)
     t = 0.0
-    for k in range(600):
+    for k in range(600 // SCALE):
         t += 0.002
-        F_H = np.array([0.0, 0.0, -2.0 if k < 400 else 1.0, 0.0, 0.0, 0.0]) + rng.normal(size=6) * 0.1
-        F_T = np.array([0.0, 0.0, 0.9 if k < 300 else 1.6]) + rng.normal(size=3) * 0.05
+        F_H = np.array([0.0, 0.0, -2.0 if k < 400 // SCALE else 1.0, 0.0, 0.0, 0.0]) + rng.normal(size=6) * 0.1
+        F_T = np.array([0.0, 0.0, 0.9 if k < 300 // SCALE else 1.6]) + rng.normal(size=3) * 0.05
         drill = k % 50 != 0
         a = fused.step(t, q, F_H, F_T, drill_on=drill)
         b = staged.step(t, q, F_H, F_T, drill_on=drill)
         _assert_same_tick(a, b, k)
         q = q + a.dq * 0.002
-    assert statuses[TickStatus.DONE] > 100
+    assert statuses[TickStatus.DONE] > 100 // SCALE
     assert statuses[TickStatus.TWIN_REFRESH] > 0  # the twin refreshed its fields from Python
     assert fused.twin is not None and staged.twin is not None
     assert fused.twin.burr.removed_volume_mm3() == staged.twin.burr.removed_volume_mm3()
@@ -128,8 +133,9 @@ def test_without_assistance_sigma_is_one_and_the_regime_reported(statuses):
     assert a.sigma == 1.0 and a.regime == "decay" and statuses[TickStatus.DONE] > 0
 
 
+@pytest.mark.skipif(INTERPRETED, reason="two interpreted sessions take many minutes; the ticks above run interpreted")
 def test_a_session_with_fixtures_equals_the_staged_session(statuses, monkeypatch, tmp_path):
-    """A simulated session (fixtures near the critical structures, refreshes, faults) gives the same recording."""
+    """A simulated session (the erratic surgeon, the twin's refreshes) gives the same recording, fused or not."""
     from tests.sim.test_sim_pinned import recording_digest
 
     anatomy = temporal_bone_phantom()
@@ -152,7 +158,7 @@ def test_fixtures_may_apply_false_proves_no_rows():
     p, _R, J = m.tip_and_jacobian(q)
     rng = np.random.default_rng(0)
     lo, hi = twin.anatomy.bounds()
-    for _ in range(300):
+    for _ in range(300 // SCALE):
         x = rng.uniform(lo, hi)
         st = twin.query(x, 0.9)
         rows = fx.rows(st, J, np.array([0.0, 0.0, 0.9]))
@@ -203,13 +209,27 @@ def test_approaching_a_fixtured_structure_equals_the_staged_ticks(statuses):
         ctls.append([ctl, q])
     ctls[1][0]._fused = ctls[1][0]._proceed  # type: ignore[method-assign]
     F_H = np.array([0.0, 0.0, -8.0, 0.0, 0.0, 0.0])
-    for k in range(1, 400):
-        F_T = np.array([0.0, 0.0, 0.5 if k > 200 else 0.0])
+    for k in range(1, 400 // (SCALE // 2 or 1)):
+        F_T = np.array([0.0, 0.0, 0.5 if k > 200 // (SCALE // 2 or 1) else 0.0])
         res = [c.step(k * DT, q, F_H, F_T) for c, q in ctls]
         _assert_same_tick(res[0], res[1], k)
         assert ctls[0][0].fixtures.active == ctls[1][0].fixtures.active
         assert ctls[0][0].fixtures.feed == ctls[1][0].fixtures.feed
         for c, r in zip(ctls, res, strict=True):
             c[1] = c[1] + r.dq * DT
-    assert statuses[TickStatus.FIXTURES] > 50 and statuses[TickStatus.DONE] > 10
+    assert statuses[TickStatus.FIXTURES] > 50 // SCALE and statuses[TickStatus.DONE] > 10 // SCALE
     assert ctls[0][0].fixtures.active == ("tegmen",)
+
+
+def test_a_threshold_the_schedule_refuses_latches_the_same_fault(statuses):
+    """The twin's table gives U <= the controller's C (tables that differ): the schedule's error, fused or not."""
+    import dataclasses
+
+    high = StructureTable(tuple(dataclasses.replace(s, force_threshold=1.5) for s in StructureTable.default()))
+    (fused, q), (staged, _) = _controllers(table=high, gains=GainParams(contact_threshold=0.9))
+    F_H, F_T = np.array([0.0, 0.0, -1.0, 0.0, 0.0, 0.0]), np.array([0.0, 0.0, 0.1])  # no contact: U = 0.8 N
+    # drill off: no bone removed, so no refresh either (its status would come first)
+    a, b = fused.step(0.002, q, F_H, F_T, drill_on=False), staged.step(0.002, q, F_H, F_T, drill_on=False)
+    _assert_same_tick(a, b, 0)
+    assert statuses[TickStatus.GAIN] == 1
+    assert a.fault is not None and b.fault is not None and a.fault.signal == b.fault.signal == "U"
