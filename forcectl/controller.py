@@ -1,6 +1,7 @@
 """The situational-aware controller: one control tick, composing every part.
 
-Per tick (the only place that knows this order)::
+Per tick (this order; with a twin, the stages after the check run as one
+compiled call, :mod:`forcectl.tick_kernel`, in the same order)::
 
     safety.check: t, q, F_H, F_T, distances, samples  -> else stop (zero velocity); latched fault
                   (finite, shapes, ranges, freshness,     on bad input, hold on stale data
@@ -15,21 +16,18 @@ Per tick (the only place that knows this order)::
     safety.finish: velocity caps, tool-tip speed cap, acceleration, braking -> the command
 
 Faults are latched by the safety layer (:class:`forcectl.safety.SafetySupervisor`,
-``self.safety``): once a tick has faulted, every following tick commands zero
-velocity, disables the drill (``TickResult.drill_enabled``) and carries the same
-:class:`~forcectl.errors.SafetyFault` until :meth:`SituationalAwareController.reset`
-succeeds, which it does only once the cause is gone.
-
-Safety integration owned by the safety layer (``# safety:`` marks the calls).
+``self.safety``, ``# safety:`` marks its calls): once a tick has faulted, every
+following tick commands zero velocity, disables the drill
+(``TickResult.drill_enabled``) and carries the same :class:`~forcectl.errors.SafetyFault`
+until :meth:`SituationalAwareController.reset` succeeds, only once the cause is gone.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from collections import deque
-from collections.abc import Mapping
-from types import MappingProxyType
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -38,10 +36,12 @@ from ._checks import check_positive
 from .classifier import ClassifierResult, ClassifierRule, StructureClassifier
 from .config import AdmittanceParams, GainParams, StructureTable
 from .errors import ConfigError, ForceCtlError, SafetyFault, SolverError
-from .gains import GainSchedule, Regime
+from .gains import REGIMES, GainSchedule, Regime
 from .safety import SafetyParams, SafetySupervisor, TickOutcome
 from .safety.recovery import RecoveryMode
 from .safety.supervisor import TickCheck
+from .tick_kernel import TickStatus, fused_tick
+from .tick_result import TickResult
 
 if TYPE_CHECKING:  # imported lazily: the admittance and twin packages pull in Pinocchio / edt
     from .admittance import AdmittanceSolver, RobotModel
@@ -51,57 +51,7 @@ __all__ = ["SituationalAwareController", "TickResult"]
 
 _HISTORY = 50
 _WRENCH = (6,)
-_NO_TIMINGS: Mapping[str, float] = MappingProxyType({})
-
-
-class TickResult(NamedTuple):
-    """Outcome of one control tick (immutable).
-
-    Attributes:
-        t: Controller time [s].
-        dq: Commanded joint velocity (nv,) [rad/s or m/s]; zeros on a fault or stop.
-        sigma: Gain used this tick (1.0 when assistance is off).
-        regime: Gain-schedule regime ("free", "contact", "decay").
-        operating: Name of the operating structure, or None.
-        U: Force threshold in force [N].
-        safety_limit: U + safety margin [N].
-        fallback: Contact without an operating structure (conservative U used).
-        force_norm: |F_T| [N].
-        distances: Signed distances used (table order) [m], read-only.
-        twin: The twin state, when a twin supplied the distances.
-        fault: The latched fault, or None.
-        stopped: True when the command was forced to zero (fault, stale data, solver failure,
-            not engaged).
-        solver_error: The solver failure of this tick, if any.
-        timings: Seconds spent per part ("safety", "twin", "gains", "solver", "total").
-        drill_enabled: False in the FAULT state: the drill must be switched off.
-        hold: Stopped because a sensor's data is stale (not a latched fault).
-        report: What the safety layer limited or why it stopped ("" when nothing).
-        tip: Tool-tip position in the robot base frame (3,) [m], read-only; None when q was invalid.
-        recovery: The command is a fault-recovery withdrawal (:mod:`forcectl.safety.recovery`):
-            the fault stays latched, the drill off, only motion that lowers |F_T| is admitted.
-    """
-
-    t: float
-    dq: NDArray[np.float64]
-    sigma: float
-    regime: Regime
-    operating: str | None
-    U: float
-    safety_limit: float
-    fallback: bool
-    force_norm: float
-    distances: NDArray[np.float64]
-    twin: TwinState | None = None
-    fault: SafetyFault | None = None
-    stopped: bool = False
-    solver_error: SolverError | None = None
-    timings: Mapping[str, float] = _NO_TIMINGS
-    drill_enabled: bool = True
-    hold: bool = False
-    report: str = ""
-    tip: NDArray[np.float64] | None = None
-    recovery: bool = False
+_NO_FIXTURES = np.zeros(0, dtype=np.uint8)  # the fused tick's fixture records without fixtures
 
 
 class SituationalAwareController:
@@ -190,6 +140,10 @@ class SituationalAwareController:
         self._last_d: NDArray[np.float64] = no_distances  # reported when q is invalid: the last known ones
         #: The fault-recovery law (None: a latched fault always stops); see :mod:`forcectl.safety.recovery`.
         self.recovery: RecoveryMode | None = recovery
+        # the fused tick's state argument, its owners, the outputs not handed out (R, J, the solution)
+        self._tick_owners: tuple[Any, ...] = ()
+        self._tick_args: tuple[Any, ...] | None = None
+        self._scratch = (np.empty((3, 3)), np.empty((6, self._nv)), np.empty(self._nv))
 
     # -- state ------------------------------------------------------------
     @property
@@ -404,19 +358,128 @@ class SituationalAwareController:
         timings: dict[str, float] = {"safety": pc() - t0}
         if not chk.proceed or chk.q is None or chk.F_H is None:  # proceed implies valid q and F_H
             return self._stop_tick(chk, drill_on, timings, pc, t0)
+        if self.twin is not None:  # stages 2-5 in one compiled call
+            return self._fused(chk, drill_on, timings, pc, t0)
+        return self._proceed(chk, drill_on, timings, pc, t0)
+
+    def _fused(self, chk: TickCheck, drill_on: bool, timings: dict[str, float], pc: Any, t0: float) -> TickResult:
+        """Stages 2-5 in one compiled call (:func:`forcectl.tick_kernel.fused_tick`), Python going on where it stops.
+
+        The twin and the supervisor build their results from what the kernel
+        wrote; where it stopped (:class:`~forcectl.tick_kernel.TickStatus`) the
+        stages' Python methods go on, so the tick is the one :meth:`_proceed` computes.
+        """
+        twin, sup = self.twin, self.safety
+        state = self._tick_state()
+        finish = sup.finish_kernel_args()
+        t, F = chk.t, chk.force_norm
+        if twin is None or state is None or finish is None or not 0.0 <= F < math.inf:
+            return self._proceed(chk, drill_on, timings, pc, t0)
+        try:
+            mode, refresh_due = twin.begin_tick(t, drill_on=drill_on)
+        except ForceCtlError:  # the twin's update refuses it again and the tick reports it
+            return self._proceed(chk, drill_on, timings, pc, t0)
+        R, J, dq_des = self._scratch  # not handed out: reused
+        p, out, dq = np.empty(3), np.empty(len(twin.names) + 6), np.empty(self._nv)
+        fixtures = self.fixtures
+        t1 = pc()
+        status, found, sigma, regime, code = fused_tick(
+            (t, chk.q, chk.F_H, chk.F_T, F, self.dt, chk.dq_lower, chk.dq_upper, self.assist, mode, refresh_due),
+            state,
+            finish,
+            (p, R, J, out, dq_des, dq),
+        )
+        if status == TickStatus.KINEMATICS:  # nothing ran (q is finite here: not reached)
+            return self._proceed(chk, drill_on, timings, pc, t0)
+        p.setflags(write=False)
+        try:
+            twin_state = twin.tick_state(out, found, F, t, refresh_due)
+        except ForceCtlError as exc:  # the refresh refused: as the twin's update would have
+            return self._track_failed(chk, exc, None, None, None, timings)
+        cls = twin_state.classification
+        d = self._last_d = twin_state.distances
+        timings["tick"] = pc() - t1
+        if status == TickStatus.DONE:
+            if fixtures is not None:
+                fixtures.none_active()
+            res = self._result(chk, sup.finished(dq, code), sigma, REGIMES[regime], cls, d, twin_state, p, timings)
+            timings["total"] = pc() - t0
+            return res
+        if status == TickStatus.TWIN_REFRESH or status == TickStatus.GAIN:
+            try:
+                sigma_sched = self.schedule.update(F, cls.U, t)
+            except ForceCtlError as exc:
+                return self._track_failed(chk, exc, J, twin_state, p, timings)
+            sigma = sigma_sched if self.assist else 1.0
+        elif fixtures is not None and status != TickStatus.FIXTURES:
+            fixtures.none_active()  # the kernel found that no fixture acts
+        if status == TickStatus.FINISH:
+            return self._command(chk, p, J, twin_state, cls, d, sigma, timings, pc, t0, dq_des=dq_des)
+        return self._command(chk, p, J, twin_state, cls, d, sigma, timings, pc, t0, resolve=status == TickStatus.SOLVE)
+
+    def _tick_state(self) -> tuple[Any, ...] | None:
+        """The fused tick's state argument from its owners' accessors, or None when the tick cannot be fused.
+
+        Gathered again whenever an owner (model, twin, schedule, solver,
+        fixtures) is another object: the arrays are the owners' own (shared).
+        """
+        owners = (self.model, self.twin, self.schedule, self.solver, self.fixtures)
+        if owners != self._tick_owners:
+            self._tick_owners = owners
+            tables = self.model.kernel_tables()
+            twin, fixtures = self.twin, self.fixtures
+            self._tick_args = None
+            if twin is not None and tables is not None and self.solver.solves_in_kernel:
+                self._tick_args = (
+                    tables,
+                    twin.tick_kernel_state,
+                    twin.classifier.kernel_state.rules,
+                    self.schedule.kernel_state,
+                    _NO_FIXTURES if fixtures is None else fixtures.kernel_state,
+                    self.solver.kernel_state,
+                )
+        return self._tick_args
+
+    def _proceed(self, chk: TickCheck, drill_on: bool, timings: dict[str, float], pc: Any, t0: float) -> TickResult:
+        """Stages 2-5 of a proceeding tick, each through its concept's Python method."""
         situation = self._track(chk, drill_on, timings, pc)  # 2. twin (or distances) and 3. gains
         if isinstance(situation, TickResult):
             return situation
         p, J, twin_state, cls, d, sigma = situation
+        return self._command(chk, p, J, twin_state, cls, d, sigma, timings, pc, t0)
+
+    def _command(
+        self,
+        chk: TickCheck,
+        p: NDArray[np.float64],
+        J: NDArray[np.float64],
+        twin_state: TwinState | None,
+        cls: ClassifierResult,
+        d: NDArray[np.float64],
+        sigma: float,
+        timings: dict[str, float],
+        pc: Any,
+        t0: float,
+        resolve: bool = False,
+        dq_des: NDArray[np.float64] | None = None,
+    ) -> TickResult:
+        """Stages 4 and 5: rows and QP (``resolve``: after a failed compiled solve; ``dq_des``: known), the finish."""
         t3 = pc()
-        try:
-            dq_des = self._admittance(chk, J, twin_state, sigma)  # 4. fixtures and the QP
-        except SolverError as exc:
-            timings["solver"] = pc() - t3
-            out = self.safety.solver_failed(exc, J, sigma=sigma)
-            return self._stopped(
-                chk.t, chk.force_norm, out, exc, timings, cls=cls, distances=d, twin_state=twin_state, tip=p
-            )
+        if dq_des is None:
+            try:
+                if resolve:  # the fused tick's compiled solve did not solve (it had no rows)
+                    assert chk.q is not None and chk.F_H is not None  # a proceeding tick has them
+                    dq_des = self.solver.resolve(
+                        chk.q, chk.F_H, sigma, self.dt, dq_lower=chk.dq_lower, dq_upper=chk.dq_upper, J=J
+                    )
+                else:
+                    dq_des = self._admittance(chk, J, twin_state, sigma)  # 4. fixtures and the QP
+            except SolverError as exc:
+                timings["solver"] = pc() - t3
+                out = self.safety.solver_failed(exc, J, sigma=sigma)
+                return self._stopped(
+                    chk.t, chk.force_norm, out, exc, timings, cls=cls, distances=d, twin_state=twin_state, tip=p
+                )
         t4 = pc()
         timings["solver"] = t4 - t3
         out = self.safety.finish(dq_des, J, sigma=sigma)  # 5. safety: the final limits, always enforced
@@ -425,11 +488,26 @@ class SituationalAwareController:
         t5 = pc()
         timings["safety"] += t5 - t4
         timings["total"] = t5 - t0
+        return self._result(chk, out, sigma, self.schedule.regime, cls, d, twin_state, p, timings)
+
+    def _result(
+        self,
+        chk: TickCheck,
+        out: TickOutcome,
+        sigma: float,
+        regime: Regime,
+        cls: ClassifierResult,
+        d: NDArray[np.float64],
+        twin_state: TwinState | None,
+        p: NDArray[np.float64],
+        timings: dict[str, float],
+    ) -> TickResult:
+        """The :class:`TickResult` of a tick that commanded the limited admittance velocity."""
         res = TickResult(  # positional (the order of the fields): a keyword call costs the tick a microsecond
             chk.t,
             out.dq,
             sigma,
-            self.schedule.regime,
+            regime,
             cls.name,
             cls.U,
             cls.safety_limit,
@@ -486,12 +564,24 @@ class SituationalAwareController:
             sigma = sigma_sched if self.assist else 1.0
             timings["gains"] = pc() - t2
         except ForceCtlError as exc:
-            sup = self.safety
-            signal = getattr(exc, "signal", getattr(exc, "parameter", "controller"))
-            sup.trip(str(signal), str(exc), element=getattr(exc, "element", None), value=getattr(exc, "value", None))
-            out = sup.finish(None, J)
-            return self._stopped(chk.t, chk.force_norm, out, timings=timings, twin_state=twin_state, tip=p)
+            return self._track_failed(chk, exc, J, twin_state, p, timings)
         return p, J, twin_state, cls, d, sigma
+
+    def _track_failed(
+        self,
+        chk: TickCheck,
+        exc: ForceCtlError,
+        J: NDArray[np.float64] | None,
+        twin_state: TwinState | None,
+        p: NDArray[np.float64] | None,
+        timings: dict[str, float],
+    ) -> TickResult:
+        """The twin, the classifier or the gain refused the tick: a latched fault naming the signal, the stop."""
+        sup = self.safety
+        signal = getattr(exc, "signal", getattr(exc, "parameter", "controller"))
+        sup.trip(str(signal), str(exc), element=getattr(exc, "element", None), value=getattr(exc, "value", None))
+        out = sup.finish(None, J)
+        return self._stopped(chk.t, chk.force_norm, out, timings=timings, twin_state=twin_state, tip=p)
 
     def _admittance(
         self, chk: TickCheck, J: NDArray[np.float64], twin_state: TwinState | None, sigma: float
