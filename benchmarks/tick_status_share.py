@@ -1,0 +1,71 @@
+"""Where a simulated session's controller time goes, by how the fused tick ended.
+
+python benchmarks/tick_status_share.py [SECONDS]
+
+Runs a 2 s warm-up session, then one novice session of SECONDS (default 30)
+with the controller's ``step`` timed and the fused call's status
+(:class:`forcectl.tick_kernel.TickStatus`) noted on every tick, and prints per
+status: ticks, mean ``step`` time [us] and share of the session's controller
+time. Ticks that never reach the fused call (stopped, faulted, no twin) are
+counted as "no fused call". The steady tick of the controller benchmark is the
+``DONE`` row; the others are the ticks the fused call hands back to Python.
+"""
+
+from __future__ import annotations
+
+import collections
+import sys
+import time
+from typing import Any
+
+import forcectl.controller as controller
+from forcectl.sim.runner import run_session
+from forcectl.tick_kernel import TickStatus
+
+_counts: collections.Counter[int] = collections.Counter()
+_seconds: collections.defaultdict[int, float] = collections.defaultdict(float)
+_last = {"status": -1}
+_fused = controller.fused_tick
+_step = controller.SituationalAwareController.step
+
+
+def _noting_fused(*args: Any) -> Any:
+    result = _fused(*args)
+    _last["status"] = int(result[0])
+    return result
+
+
+def _timed_step(self: Any, *args: Any, **kwargs: Any) -> Any:
+    _last["status"] = -1
+    t0 = time.perf_counter()
+    result = _step(self, *args, **kwargs)
+    _seconds[_last["status"]] += time.perf_counter() - t0
+    _counts[_last["status"]] += 1
+    return result
+
+
+def main(argv: list[str]) -> int:
+    seconds = float(argv[1]) if len(argv) > 1 else 30.0
+    controller.fused_tick = _noting_fused
+    controller.SituationalAwareController.step = _timed_step  # type: ignore[method-assign]
+    run_session(duration=2.0)
+    _counts.clear()
+    _seconds.clear()
+    t0 = time.perf_counter()
+    run_session(duration=seconds)
+    wall = time.perf_counter() - t0
+    ticks = sum(_counts.values())
+    total = sum(_seconds.values())
+    print(f"{seconds:.0f} s novice session: wall {wall:.2f} s, {ticks} ticks, step {1e6 * total / ticks:.1f} us mean")
+    for status in sorted(_counts):
+        name = "no fused call" if status < 0 else TickStatus(status).name
+        n = _counts[status]
+        mean_us = 1e6 * _seconds[status] / n
+        print(
+            f"  {name:14s} {n:6d} ticks, mean {mean_us:8.1f} us, {100 * _seconds[status] / total:5.1f} % of step time"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv))
