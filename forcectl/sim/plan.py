@@ -53,6 +53,20 @@ DEFAULT_AIR_PAD = 4e-3
 #: How far [m] a region over a critical structure follows the structure down below the level over its top.
 CONTOUR_DEPTH = 2e-3
 
+#: Parallel skeletonising lines on each side of a critical region's deep centre line (:func:`_deep_path`).
+DEEP_LINES = 2
+
+#: Rise of each parallel deep line per ``widen_step`` out from the centre line, in level steps: 0.5 puts the
+#: lines 0.7 mm apart 0.25 mm higher each, a wall sloping at about 20 degrees (saucerised), the outermost
+#: 0.5 mm above the deepest level and so still within the critical margin over a flat structure.
+DEEP_RISE = 0.5
+
+#: Bone cover [m] over a critical structure that a skeletonising region looks for: the bone within 1.5 mm
+#: (the paper's critical margin) of the structure, which the burr thins down to ``residual``; where a
+#: structure lies under less (a sheet's apex under a few tenths of a millimetre), the region moves to
+#: where the structure lies under this much bone (:func:`_thinning_bin`).
+THINNING_COVER = 1.5e-3
+
 
 @dataclass(frozen=True)
 class PlanRegion:
@@ -114,7 +128,7 @@ def _critical_anchor(
     covered = rl.floor_grid.ravel()[bins] - (own[bins] + cfg.r + max(cfg.residual, 0.3e-3))
     free = covered <= 0.2e-3 + 1e-12
     pick = bins[free] if free.any() else bins[covered <= covered.min() + 0.2e-3]
-    best = int(pick[np.argmax(own[pick])])
+    best = _thinning_bin(relief, own, pick, cfg)
     in_bin = m & (rl.flat == best)
     top_h = float(own[best])
     top = rl.pts[in_bin][int(np.argmax(rl.h[in_bin]))]
@@ -128,6 +142,32 @@ def _critical_anchor(
     else:
         along = relief.u
     return top, along, top_h
+
+
+def _thinning_bin(relief: Relief, own: NDArray[np.float64], pick: NDArray[np.int64], cfg: _Settings) -> int:
+    """The bin of ``pick`` to skeletonise at: the shallowest whose cover holds the whole thinning band.
+
+    ``own`` is the structure's top height per bin. The *cover* of a bin is the bone
+    surface height there less the structure's top. Skeletonising drills the bone
+    between ``residual`` and :data:`THINNING_COVER` over the structure (within the
+    critical margins of the paper's table, 1.5 mm), so a bin whose cover is thinner has
+    little or no bone left to thin: at a sheet's apex under 0.4 mm of bone the burr
+    would only skim the surface. Among the bins of ``pick`` whose cover is at least
+    :data:`THINNING_COVER` and whose footprint stays a burr radius and one sweep
+    half-length inside the bone's top face (so the region lies on the block, not over
+    its side), the one of least cover wins (the structure nearest the surface there;
+    the shallowest structure on a tie; failing the footprint, any bin of that cover);
+    without one, the shallowest of those within 0.2 mm of the most cover.
+    """
+    cover = relief.surf[pick] - own[pick]
+    thick = cover >= THINNING_COVER - 1e-9
+    for ok in (thick & (relief.inner[pick] >= cfg.r + cfg.sweep), thick):
+        if ok.any():
+            c = cover[ok]
+            near = pick[ok][c <= c.min() + 1e-9]
+            return int(near[np.argmax(own[near])])
+    near = pick[cover >= cover.max() - 0.2e-3]
+    return int(near[np.argmax(own[near])])
 
 
 def _footprint(
@@ -243,20 +283,49 @@ def _deep_path(
     relief: Relief,
     cfg: _Settings,
     points: int,
+    distance: Callable[[NDArray[np.float64]], NDArray[np.float64]],
 ) -> NDArray[np.float64]:
-    """The deepest centre line through ``base``: each point at ``level`` or the floor, its moves lifted over the floor."""
+    """The skeletonising lines at the deepest level through ``base``, one path: each point at its level or the floor.
+
+    The centre line at ``level``, then :data:`DEEP_LINES` parallel lines on each side
+    (``widen_step`` apart, alternating sides, one after the other as a snake): line
+    ``j`` lies :data:`DEEP_RISE` x ``level_step`` x ``|j|`` above ``level``, so the
+    exposure is widened along the structure with a sloping wall (saucerised, not
+    undercut), every line within the thinning band over the structure. A surgeon
+    sweeping the centre line alone clears it in one or two passes and then only grazes
+    the cleared channel; the lines beside it hold fresh bone near the structure. A
+    parallel line is kept only where the burr surface stays within
+    :data:`THINNING_COVER` of the structure along it (``distance``: from burr-centre
+    points (m, 3) to the structure's nearest voxel [m]): beside a tube the line would
+    leave the band. Every move is lifted over the floor.
+    """
     a = relief.a
-    out = np.array(
-        [
-            p + max(level, relief.floor(p)) * a
-            for p in (base + t * cfg.sweep * along for t in np.linspace(1, -1, points))
-        ]
-    )
+    across = np.cross(a, along)
+    ts = np.linspace(1, -1, points)
+    out = np.zeros((0, 3))
+    for j in [0] + [j * side for j in range(1, DEEP_LINES + 1) for side in (1, -1)]:
+        centre = base + j * cfg.widen_step * across
+        lev = level + DEEP_RISE * cfg.level_step * abs(j)
+        sgn = 1.0 if out.shape[0] % (2 * points) == 0 else -1.0
+        line = [p + max(lev, relief.floor(p)) * a for p in (centre + sgn * t * cfg.sweep * along for t in ts)]
+        path = _lifted(np.vstack([out, *line]), relief)
+        new = path[max(out.shape[0] - 1, 0) :]  # the line and the move onto it
+        dense = np.concatenate(
+            [p + (q - p) * np.linspace(0, 1, 11)[:, None] for p, q in zip(new[:-1], new[1:], strict=True)]
+        )
+        if j == 0 or float(np.max(distance(dense))) - cfg.r <= THINNING_COVER:
+            out = path  # a parallel line off a narrow structure (a tube's side) is left out
+    return out
+
+
+def _lifted(path: NDArray[np.float64], relief: Relief) -> NDArray[np.float64]:
+    """``path`` with every straight move raised (both ends) until it stays above the floor."""
+    out = np.array(path, dtype=np.float64)
     for i in range(out.shape[0] - 1):
         lift = relief.deficit(out[i], out[i + 1], relief.floor)
         if lift > 0.0:
-            out[i] += lift * a
-            out[i + 1] += lift * a
+            out[i] += lift * relief.a
+            out[i + 1] += lift * relief.a
     return out
 
 
@@ -292,11 +361,12 @@ def _region(
     cfg: _Settings,
     points: int = 2,
     deep_anchor: NDArray[np.float64] | None = None,
+    distance: Callable[[NDArray[np.float64]], NDArray[np.float64]] | None = None,
 ) -> PlanRegion:
     """One region: entry above the anchor, sweep levels down to ``final_h``, every move above the floor.
 
-    With ``deep_anchor`` (critical regions) the region's ``deep_path`` is the deepest
-    centre line through it (:func:`_deep_path`).
+    With ``deep_anchor`` and ``distance`` (critical regions) the region's ``deep_path``
+    is the skeletonising lines at the deepest level through it (:func:`_deep_path`).
     """
     a = relief.a
     base = anchor - (anchor @ a) * a  # lateral position
@@ -305,8 +375,9 @@ def _region(
     wps, n_final = _sweeps(base, along, _levels(surface_h, final_h, cfg), relief, cfg, floor, points)
     path = _lift_moves(np.vstack([entry[None, :], *wps]), n_final, relief, floor)
     deep = None
-    if deep_anchor is not None:
-        deep = _deep_path(deep_anchor - (deep_anchor @ a) * a, along, final_h, relief, cfg, max(2, int(points)))
+    if deep_anchor is not None and distance is not None:
+        base_deep = deep_anchor - (deep_anchor @ a) * a
+        deep = _deep_path(base_deep, along, final_h, relief, cfg, max(2, int(points)), distance)
     return PlanRegion(name, critical, path[0], path[1:], n_final, float(surface_h + cfg.r - final_h), deep)
 
 
@@ -324,8 +395,15 @@ def _skeletonise(relief: Relief, m: NDArray[np.bool_], name: str, cfg: _Settings
     base = top - (top @ relief.a) * relief.a
     floors = [relief.floor(p) for p in _footprint(base, along, np.cross(relief.a, along), cfg)]
     deepest = max(min(min(floors), final_h), final_h - CONTOUR_DEPTH)
+    from scipy.spatial import cKDTree
+
     exposed = _along_exposed(relief, top, along, final_h, cfg)
-    return _region(name, True, top, along, relief.surface_at(top), deepest, relief, cfg, 3, exposed)
+    tree = cKDTree(relief.pts[m])
+
+    def distance(pts: NDArray[np.float64]) -> NDArray[np.float64]:
+        return np.asarray(tree.query(pts)[0], dtype=np.float64)
+
+    return _region(name, True, top, along, relief.surface_at(top), deepest, relief, cfg, 3, exposed, distance)
 
 
 def _along_exposed(

@@ -24,6 +24,7 @@ __all__ = [
     "SURGEON_DTYPE",
     "advance_plan",
     "intended_speed",
+    "resistance",
     "spring_force",
     "surgeon_step",
     "tremor_and_drift",
@@ -50,7 +51,10 @@ __all__ = [
 #: The clock of the steps: ``t_last`` (time of the last step) [s]; the erratic
 #: moves (drawn by the caller, :attr:`HandStatus.DRAW_ERRATIC`): ``erratic_end``
 #: (end of the current or last one; -1 before the first) [s] and ``erratic_next``
-#: (start of the next one; inf without erratic moves) [s].
+#: (start of the next one; inf without erratic moves) [s]. The robot's resistance
+#: (:func:`resistance`): ``resistance_weight`` and ``familiar_admittance`` [m/(s*N)]
+#: from the profile, ``push`` (the hand force of the last step) [N] and ``resisted``
+#: (the perceived resistance) [N].
 SURGEON_DTYPE = np.dtype(
     [
         ("reference", np.float64, (3,)),
@@ -91,6 +95,10 @@ SURGEON_DTYPE = np.dtype(
         ("t_last", np.float64),
         ("erratic_end", np.float64),
         ("erratic_next", np.float64),
+        ("resistance_weight", np.float64),
+        ("familiar_admittance", np.float64),
+        ("push", np.float64),
+        ("resisted", np.float64),
     ],
     align=True,
 )
@@ -231,17 +239,41 @@ def _step_deep(h: Any, reg: Any) -> None:
 
 @njit
 def intended_speed(h: Any, critical: bool, erratic: bool) -> float:
-    """Stage 2: the intended speed [m/s]: free in air, the feed in contact slowed by the back-off, erratic moves."""
+    """Stage 2: the intended speed [m/s]: free in air, the feed in contact slowed by the back-off, erratic moves.
+
+    The back-off acts on the larger of the felt tool-tissue force and the perceived
+    resistance of the robot (:func:`resistance`).
+    """
     felt_now = h["felt"]
     if erratic:
         return h["erratic_speed"]
     if felt_now < h["contact_force"] or h["waypoint"] < 0 or h["retracting"] != 0:
         return h["free_speed"]
     speed = h["feed_speed"] * (h["critical_speed_factor"] if critical else 1.0)
-    excess = felt_now - (h["comfort_force_critical"] if critical else h["comfort_force"])
+    cue = max(felt_now, h["resisted"])  # the tool's force or the robot's resistance, whichever is felt more
+    excess = cue - (h["comfort_force_critical"] if critical else h["comfort_force"])
     if excess > 0.0:
         speed /= 1.0 + h["backoff"] * excess
     return speed
+
+
+@njit
+def resistance(h: Any, dt: float, v: NDArray[np.float64]) -> None:
+    """Stage 1b: the robot's resistance as the surgeon perceives it [N] (first-order lag of ``reaction_time``).
+
+    The resistance is the part of the last step's hand force that did not turn into
+    motion at the admittance the surgeon is used to (``familiar_admittance``, the
+    robot's unscaled gain G): ``max(0, push - |v| / G)``, times ``resistance_weight``.
+    With sigma = 1 the robot moves at ``G * push`` and the resistance is about zero;
+    when the assistance lowers sigma, the same push moves the tool less and the
+    surgeon feels the robot stiffen.
+    """
+    w = h["resistance_weight"]
+    if w <= 0.0 or dt <= 0.0:
+        return
+    speed = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    res = w * max(0.0, h["push"] - speed / h["familiar_admittance"])
+    h["resisted"] += (res - h["resisted"]) * min(1.0, dt / h["reaction_time"])
 
 
 @njit
@@ -401,12 +433,14 @@ def surgeon_step(
         _set_target(h, regions, waypoints)
     if dt > 0.0:  # perception of the tool-tissue force (first-order lag)
         h["felt"] += (felt - h["felt"]) * min(1.0, dt / h["reaction_time"])
+    resistance(h, dt, v)
     advance_plan(h, regions, waypoints, t, p[0], p[1], p[2])
     critical = regions[h["region"]]["critical"] != 0
     speed = intended_speed(h, critical, erratic)
     fx, fy, fz = spring_force(h, speed, dt, erratic, p, v)
     fx, fy, fz, ni = tremor_and_drift(h, t, dt, noise, ni, fx, fy, fz)
     fx, fy, fz = _bounded(fx, fy, fz, h["force_bound"])
+    h["push"] = math.sqrt(fx * fx + fy * fy + fz * fz)
     out[0] = fx
     out[1] = fy
     out[2] = fz

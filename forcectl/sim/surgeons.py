@@ -19,6 +19,15 @@ the hand wrench that gets it there. The model (patient axes, SI units):
   tool-tissue force through a first-order lag of ``reaction_time``, ``F_c`` the
   comfort force (lower over critical structures), ``b`` how much the surgeon
   backs off.
+* The robot's resistance: in hand-over-hand control the surgeon feels the robot
+  stiffen when the assistance lowers its gain (the cue the method relies on). The
+  resistance is the part of the hand force that does not turn into motion at the
+  admittance the surgeon is used to (``familiar_admittance``, the robot's unscaled
+  gain G): :math:`R = \max(0, |F_H| - |\dot p| / G)`, perceived through the same lag
+  of ``reaction_time`` and weighted by ``resistance_weight``; the back-off acts on
+  :math:`\max(\hat F, \hat R)`. With sigma = 1 the robot moves at ``G F_H`` and
+  ``R`` is about zero, so unassisted sessions barely feel it; the surgeon still pushes
+  harder as the lag grows (above), but no longer as if the robot had not changed.
 * Erratic moves: Poisson events (``erratic_rate`` per second) during which the
   surgeon ignores the back-off and moves at ``erratic_speed`` for
   ``erratic_duration`` towards the waypoint (into the anatomy).
@@ -60,6 +69,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .._checks import as_finite_vector, check_positive, finite_float
 from .._records import record_bytes, records
+from ..config import AdmittanceParams
 from ..errors import ConfigError, InputError
 from ._inputs import finite_vector3, vector3
 from .plan import DrillingPlan
@@ -105,6 +115,11 @@ class SurgeonProfile:
         erratic_speed: Intended speed during a fast move [m/s].
         erratic_duration: Length of a fast move [s].
         contact_force: Felt force above which the surgeon considers the burr in contact [N].
+        resistance_weight: Share, in [0, 1], of the robot's resistance (the hand force that
+            does not turn into motion at ``familiar_admittance``) the surgeon reads as a felt
+            force for the back-off (module docstring). 0: the robot's stiffening goes unnoticed.
+        familiar_admittance: The robot's admittance the surgeon is used to [m/(s*N)]: its
+            unscaled gain G (default the controller's default translational gain).
     """
 
     name: str
@@ -125,6 +140,8 @@ class SurgeonProfile:
     erratic_speed: float = 0.0
     erratic_duration: float = 0.0
     contact_force: float = 0.15
+    resistance_weight: float = 0.0
+    familiar_admittance: float = AdmittanceParams.translational_gain
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -138,12 +155,15 @@ class SurgeonProfile:
             "reaction_time",
             "drift_time_constant",
             "contact_force",
+            "familiar_admittance",
         )
         for f in dataclasses.fields(self):
             if f.name == "name":
                 continue
             v = finite_float(f"surgeon.{f.name}", getattr(self, f.name))
             check_positive(f"surgeon.{f.name}", v, allow_zero=f.name not in positive)
+        if self.resistance_weight > 1.0:
+            raise ConfigError("surgeon.resistance_weight", self.resistance_weight, "must be in [0, 1]")
         if self.erratic_rate > 0 and (self.erratic_speed <= 0 or self.erratic_duration <= 0):
             raise ConfigError(
                 "surgeon.erratic_speed", self.erratic_speed, "erratic moves need a speed and a duration > 0"
@@ -174,6 +194,7 @@ PROFILES: Mapping[str, SurgeonProfile] = {
         tremor_amplitude=0.03,
         drift_amplitude=0.03,
         drift_time_constant=2.0,
+        resistance_weight=1.0,
     ),
     "novice": SurgeonProfile(
         name="novice",
@@ -190,6 +211,7 @@ PROFILES: Mapping[str, SurgeonProfile] = {
         tremor_amplitude=0.08,
         drift_amplitude=0.1,
         drift_time_constant=2.0,
+        resistance_weight=1.0,
     ),
     "erratic": SurgeonProfile(
         name="erratic",
@@ -209,6 +231,7 @@ PROFILES: Mapping[str, SurgeonProfile] = {
         erratic_rate=0.4,
         erratic_speed=12e-3,
         erratic_duration=0.3,
+        resistance_weight=1.0,
     ),
 }
 """The calibrated surgeon profiles by name (``attending``, ``novice``, ...; see :func:`surgeon_profile`); not retuned after calibration."""

@@ -36,7 +36,7 @@ SESSIONS = {
 }
 
 PINNED = {
-    "phantom-erratic-with": "3bfad8088b6b32cefb285f3d06419ce15787deb041402487f3c9a9a597f3ee01",
+    "phantom-erratic-with": "75671d4c794f04a85825b0054180e5e9d6ab1bd77de9636058fc8af40a6c96ca",
     "drawn1-novice-without": "5a57c29fd546ba34999ccfd987e5f9cbe7b39221a497f044246f02165fae19c1",
 }
 

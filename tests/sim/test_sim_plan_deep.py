@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from forcectl.errors import ConfigError
-from forcectl.sim.plan import DrillingPlan, PlanRegion
+from forcectl.sim.plan import DEEP_LINES, DrillingPlan, PlanRegion
 from forcectl.sim.surgeons import PROFILES, SimulatedSurgeon
 
 G = 0.005  # admittance gain [m/(s*N)]
@@ -118,14 +118,18 @@ def test_plans_from_an_anatomy_skeletonise_along_the_exposed_structure():
 
     from forcectl.twin import drawn_anatomy
 
-    for seed in (0, 1):
+    for seed in (0, 1, 3):
         a = drawn_anatomy(seed, voxel_size=0.3e-3)
         plan = DrillingPlan.from_anatomy(a)
         for r in plan.regions:
             if not r.critical:
                 assert r.deep_path is None
                 continue
-            assert r.deep_path.shape == (3, 3)
+            # the centre line and up to DEEP_LINES parallel lines each side, three points each; a sheet at least one
+            n_lines, rest = divmod(r.deep_path.shape[0], 3)
+            assert rest == 0 and 1 <= n_lines <= 1 + 2 * DEEP_LINES
+            if r.structure != "facial_nerve":
+                assert n_lines >= 2, (seed, r.structure, n_lines)
             # along the whole deep path (its moves sampled) the burr is within the margin, never inside
             path = r.deep_path
             pts = np.concatenate(

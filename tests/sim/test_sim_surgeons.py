@@ -78,7 +78,8 @@ def test_tremor_is_in_the_physiological_band_with_the_profile_rms():
 
 
 def test_surgeon_pushes_harder_when_the_robot_slows_down_up_to_the_bound():
-    prof = quiet(PROFILES["novice"], feed_speed=3e-3, force_bound=3.0)
+    # the hand without the resistance cue (resistance_weight 0): the lag alone sets the push
+    prof = quiet(PROFILES["novice"], feed_speed=3e-3, force_bound=3.0, resistance_weight=0.0)
     felt = 0.5  # in contact, below the comfort force: no back-off
     F1, V1 = closed_loop(SimulatedSurgeon(prof, line_plan(), np.random.default_rng(0)), 1.0, felt)
     F3, V3 = closed_loop(SimulatedSurgeon(prof, line_plan(), np.random.default_rng(0)), 0.3, felt)
@@ -91,6 +92,36 @@ def test_surgeon_pushes_harder_when_the_robot_slows_down_up_to_the_bound():
     F01, V01 = closed_loop(SimulatedSurgeon(prof, line_plan(), np.random.default_rng(0)), 0.1, felt)
     assert F01[-1000:].mean() == pytest.approx(prof.force_bound, rel=1e-6)  # saturated
     assert V01[-1000:].mean() == pytest.approx(0.1 * G * prof.force_bound, rel=1e-6)
+
+
+def test_the_robot_stiffening_is_felt_as_resistance_and_backed_off_from():
+    """With sigma = 1 the resistance cue is silent; when the robot stiffens the surgeon backs off instead of pushing on."""
+    base = quiet(PROFILES["novice"], feed_speed=3e-3, force_bound=3.0)
+    assert base.resistance_weight == 1.0
+    felt = 0.5  # the tool's force below the comfort force: only the robot's resistance can cause a back-off
+    on = {
+        sig: closed_loop(SimulatedSurgeon(base, line_plan(), np.random.default_rng(0)), sig, felt) for sig in (1.0, 0.1)
+    }
+    deaf = dataclasses.replace(base, resistance_weight=0.0)
+    off = {
+        sig: closed_loop(SimulatedSurgeon(deaf, line_plan(), np.random.default_rng(0)), sig, felt) for sig in (1.0, 0.1)
+    }
+    # sigma = 1: the push moves the tool at the familiar admittance, nothing is resisted, the two hands agree
+    np.testing.assert_allclose(on[1.0][0][-1000:], off[1.0][0][-1000:], rtol=1e-6)
+    assert on[1.0][1][-1000:].mean() == pytest.approx(base.feed_speed, rel=0.05)
+    # sigma = 0.1: the deaf hand saturates at the bound; the hand that feels the robot stiffen pushes less
+    f_off, f_on = off[0.1][0][-1000:].mean(), on[0.1][0][-1000:].mean()
+    v_off, v_on = off[0.1][1][-1000:].mean(), on[0.1][1][-1000:].mean()
+    assert f_off == pytest.approx(base.force_bound, rel=1e-6)
+    assert f_on < f_off - 0.03 and v_on < v_off
+    # steady state of the back-off: speed = feed / (1 + b (R - comfort)) with R = F - v / G the resistance
+    resisted = f_on - v_on / G
+    assert resisted > base.comfort_force
+    assert v_on == pytest.approx(base.feed_speed / (1.0 + base.backoff * (resisted - base.comfort_force)), rel=0.05)
+    with pytest.raises(ConfigError, match="resistance_weight"):
+        dataclasses.replace(base, resistance_weight=1.5)
+    with pytest.raises(ConfigError, match="familiar_admittance"):
+        dataclasses.replace(base, familiar_admittance=0.0)
 
 
 def test_backing_off_on_resistance_attending_more_than_novice():
