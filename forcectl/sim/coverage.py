@@ -8,8 +8,10 @@ so a study on a new anatomy says which structures its sessions never approach.
 :func:`session_coverage` reads a session's recording: time spent in each plan
 region, time with the burr within each structure's margin (critical structures:
 ``d <= margin``; bone: in contact, ``d <= 0``), the closest approach, the injured
-voxels, and the structures a session never came near (with the reason when the
-plan's region for it was never reached in the session's time).
+voxels, the structures a session never came near (with the reason when the
+plan's region for it was never reached in the session's time), the time drilling
+with each structure as the operating structure, and the critical structures a
+session came near but never drilled there (the burr in air within the margin).
 
 :func:`structure_bands` and :func:`removed_near` measure the bone a session removed
 near each critical structure (the skeletonising): the volume [mm^3] taken from the
@@ -19,6 +21,7 @@ from the world's remaining fraction per voxel before and after the session.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -94,6 +97,12 @@ class SessionCoverage:
         closest_m: Structure -> closest distance of the burr [m] (negative: inside).
         injury_voxels: Critical structure -> injured voxels at the end.
         not_approached: Critical structure -> why the session never came within its margin.
+        drilled_time_s: Structure -> time in contact with it as the operating structure [s]
+            (the ticks its share above the limit is measured over; empty without the
+            ``operating`` and ``contact`` columns).
+        not_drilled: Critical structure -> why a session that came within its margin
+            never drilled with it as the operating structure (the burr only in air there,
+            e.g. a region over a structure under less bone than it leaves).
     """
 
     duration_s: float
@@ -102,6 +111,8 @@ class SessionCoverage:
     closest_m: Mapping[str, float]
     injury_voxels: Mapping[str, int]
     not_approached: Mapping[str, str]
+    drilled_time_s: Mapping[str, float] = dataclasses.field(default_factory=dict)
+    not_drilled: Mapping[str, str] = dataclasses.field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form."""
@@ -112,6 +123,8 @@ class SessionCoverage:
             "closest_mm": {k: v * 1e3 for k, v in self.closest_m.items()},
             "injury_voxels": dict(self.injury_voxels),
             "not_approached": dict(self.not_approached),
+            "drilled_time_s": dict(self.drilled_time_s),
+            "not_drilled": dict(self.not_drilled),
         }
 
 
@@ -150,7 +163,25 @@ def session_coverage(recording: Any, table: StructureTable) -> SessionCoverage:
                     f"{region_time[s.name]:.1f} s in its region, closest {closest[s.name] * 1e3:.2f} mm "
                     f"(margin {s.margin * 1e3:.2f} mm)"
                 )
-    return SessionCoverage(duration, region_time, near, closest, injury, missing)
+    drilled, not_drilled = _drilled(ticks, table, dt, near)
+    return SessionCoverage(duration, region_time, near, closest, injury, missing, drilled, not_drilled)
+
+
+def _drilled(
+    ticks: Any, table: StructureTable, dt: NDArray[np.float64], near: Mapping[str, float]
+) -> tuple[dict[str, float], dict[str, str]]:
+    """Time drilling with each structure as the operating structure [s]; why a structure approached was not drilled."""
+    if "operating" not in ticks or "contact" not in ticks:
+        return {}, {}
+    ops = np.asarray(ticks["operating"]).astype(str)
+    contact = np.asarray(ticks["contact"]).astype(bool)
+    drilled = {s.name: float(dt[contact & (ops == s.name)].sum()) for s in table}
+    not_drilled = {
+        s.name: f"{near[s.name]:.1f} s within its margin, never in contact there as the operating structure"
+        for s in table
+        if s.is_critical and near.get(s.name, 0.0) > 0.0 and drilled[s.name] == 0.0
+    }
+    return drilled, not_drilled
 
 
 def structure_bands(anatomy: Anatomy) -> dict[str, NDArray[np.int64]]:

@@ -113,19 +113,20 @@ def _critical_anchor(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
     """Where to skeletonise a critical structure: its anchor point, main lateral direction and top height [m].
 
-    The anchor is the shallowest part of the structure that no other critical
-    structure covers: over each lateral bin holding the structure, the floor is set
-    by this structure alone when it is within 0.2 mm of ``r + max(residual, 0.3 mm)``
-    over the structure's top there. Among those bins (or, if none, the least covered)
-    the shallowest wins. The direction is the main lateral direction of the
-    structure's top band (within 0.4 mm of that top, within 3 mm laterally): along a
-    tube, along a sheet's shallow ridge. ``m``: the structure's material points.
+    The anchor lies where no other critical structure covers the structure: over each
+    lateral bin holding it, the floor the *other* critical structures set there
+    (:func:`_others_floor`) is at most 0.2 mm above ``r + max(residual, 0.3 mm)`` over
+    the structure's top. Among those bins (or, if none, the least covered)
+    :func:`_thinning_bin` picks the one with bone to thin. The direction is the main
+    lateral direction of the structure's top face within 0.4 mm of the anchor's height
+    and 3 mm laterally: along a tube, along a sheet's shallow ridge, along the contour
+    of a sheet's flank. ``m``: the structure's material points.
     """
     rl, a = relief, relief.a
     own = np.full(rl.surf.shape, -np.inf)
     np.maximum.at(own, rl.flat[m], rl.h[m])
     bins = np.flatnonzero(np.isfinite(own))
-    covered = rl.floor_grid.ravel()[bins] - (own[bins] + cfg.r + max(cfg.residual, 0.3e-3))
+    covered = _others_floor(rl, m, cfg)[bins] - (own[bins] + cfg.r + max(cfg.residual, 0.3e-3))
     free = covered <= 0.2e-3 + 1e-12
     pick = bins[free] if free.any() else bins[covered <= covered.min() + 0.2e-3]
     best = _thinning_bin(relief, own, pick, cfg)
@@ -133,7 +134,10 @@ def _critical_anchor(
     top_h = float(own[best])
     top = rl.pts[in_bin][int(np.argmax(rl.h[in_bin]))]
     lat = rl.pts - np.outer(rl.pts @ a, a)
-    near = m & (np.linalg.norm(lat - (top - (top @ a) * a), axis=1) <= 3e-3) & (rl.h >= top_h - 0.4e-3)
+    # the structure's top face (the shallowest of its points in each bin) within 0.4 mm of the anchor's height:
+    # around an apex the top band, on a flank the contour line along the slope (not up it)
+    face = m & (rl.h >= own[rl.flat] - 0.5 * rl.cell)
+    near = face & (np.linalg.norm(lat - (top - (top @ a) * a), axis=1) <= 3e-3) & (np.abs(rl.h - top_h) <= 0.4e-3)
     lb = rl.pts[near] - rl.pts[near].mean(axis=0)
     lb = lb - np.outer(lb @ a, a)
     if lb.shape[0] > 2 and np.linalg.norm(lb) > 1e-9:
@@ -142,6 +146,25 @@ def _critical_anchor(
     else:
         along = relief.u
     return top, along, top_h
+
+
+def _others_floor(relief: Relief, m: NDArray[np.bool_], cfg: _Settings) -> NDArray[np.float64]:
+    """The floor (flat per bin) [m] that the critical structures other than ``m`` set, as the relief's floor does.
+
+    The relief's own floor takes the shallowest critical voxel within a burr radius and
+    one bin, so over a sloping sheet it is set by the sheet's own higher part next to a
+    bin; whether *another* structure covers the bin needs the floor of the others alone.
+    """
+    from scipy.ndimage import maximum_filter
+
+    rl = relief
+    others = rl.crit_pts & ~m
+    top = np.full(rl.surf.shape, -np.inf)
+    if others.any():
+        np.maximum.at(top, rl.flat[others], rl.h[others])
+    reach_bins = int(np.ceil(cfg.r / rl.cell)) + 1
+    grid = maximum_filter(top.reshape(int(rl.nb[0]), int(rl.nb[1])), size=2 * reach_bins + 1, mode="nearest")
+    return np.asarray(grid.ravel() + cfg.r + max(cfg.residual, 0.3e-3), dtype=np.float64)
 
 
 def _thinning_bin(relief: Relief, own: NDArray[np.float64], pick: NDArray[np.int64], cfg: _Settings) -> int:
@@ -294,27 +317,37 @@ def _deep_path(
     undercut), every line within the thinning band over the structure. A surgeon
     sweeping the centre line alone clears it in one or two passes and then only grazes
     the cleared channel; the lines beside it hold fresh bone near the structure. A
-    parallel line is kept only where the burr surface stays within
-    :data:`THINNING_COVER` of the structure along it (``distance``: from burr-centre
-    points (m, 3) to the structure's nearest voxel [m]): beside a tube the line would
-    leave the band. Every move is lifted over the floor.
+    parallel line, or else one half of it, is kept only where the burr surface stays
+    within :data:`THINNING_COVER` of the structure along it (``distance``: from
+    burr-centre points (m, 3) to the structure's nearest voxel [m]): beside a tube, or
+    down a sheet's flank, the line would leave the band. Every move is lifted over the floor.
     """
     a = relief.a
     across = np.cross(a, along)
     ts = np.linspace(1, -1, points)
     out = np.zeros((0, 3))
+    kept = 0
+    half = (points + 1) // 2
     for j in [0] + [j * side for j in range(1, DEEP_LINES + 1) for side in (1, -1)]:
         centre = base + j * cfg.widen_step * across
         lev = level + DEEP_RISE * cfg.level_step * abs(j)
-        sgn = 1.0 if out.shape[0] % (2 * points) == 0 else -1.0
-        line = [p + max(lev, relief.floor(p)) * a for p in (centre + sgn * t * cfg.sweep * along for t in ts)]
-        path = _lifted(np.vstack([out, *line]), relief)
-        new = path[max(out.shape[0] - 1, 0) :]  # the line and the move onto it
-        dense = np.concatenate(
-            [p + (q - p) * np.linspace(0, 1, 11)[:, None] for p, q in zip(new[:-1], new[1:], strict=True)]
-        )
-        if j == 0 or float(np.max(distance(dense))) - cfg.r <= THINNING_COVER:
-            out = path  # a parallel line off a narrow structure (a tube's side) is left out
+        sgn = 1.0 if kept % 2 == 0 else -1.0
+        # the whole line, else the half of it that stays in the band (on a flank the other half leaves it);
+        # the centre line, if no span stays in the band, the one that leaves it least
+        tried = []
+        for span in (ts, ts[:half], ts[points - half :]):
+            line = [p + max(lev, relief.floor(p)) * a for p in (centre + sgn * t * cfg.sweep * along for t in span)]
+            path = _lifted(np.vstack([out, *line]), relief)
+            new = path[max(out.shape[0] - 1, 0) :]  # the line and the move onto it
+            dense = np.concatenate(
+                [p + (q - p) * np.linspace(0, 1, 11)[:, None] for p, q in zip(new[:-1], new[1:], strict=True)]
+            )
+            tried.append((float(np.max(distance(dense))) - cfg.r, path))
+            if tried[-1][0] <= THINNING_COVER:
+                break
+        best = min(tried, key=lambda x: x[0])
+        if best[0] <= THINNING_COVER or j == 0:
+            out, kept = best[1], kept + 1  # a parallel line off a narrow structure (a tube's side) is left out
     return out
 
 

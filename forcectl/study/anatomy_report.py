@@ -183,15 +183,22 @@ def anatomy_report(data: Mapping[str, Any]) -> dict[str, Any]:
         "reduction_holds": data["reduction_holds"],
         "reduction_direction": data.get("reduction_direction", {}),
     }
-    not_approached: dict[str, dict[str, int]] = {}
-    for label, rows in data.get("coverage", {}).items():
-        for row in rows:
-            for name in row.get("not_approached", {}):
-                not_approached.setdefault(label, {}).setdefault(name, 0)
-                not_approached[label][name] += 1
+    not_approached = _count_sessions(data, "not_approached")
     report["not_approached"] = not_approached
+    report["not_drilled"] = _count_sessions(data, "not_drilled")
     report["goals"] = _goals(report, data["reduction_holds"], len(data["anatomies"]))
     return report
+
+
+def _count_sessions(data: dict[str, Any], key: str) -> dict[str, dict[str, int]]:
+    """Anatomy -> structure -> sessions whose coverage names the structure under ``key``."""
+    out: dict[str, dict[str, int]] = {}
+    for label, rows in data.get("coverage", {}).items():
+        for row in rows:
+            for name in row.get(key, {}):
+                out.setdefault(label, {}).setdefault(name, 0)
+                out[label][name] += 1
+    return out
 
 
 def _p(p: float) -> str:
@@ -307,6 +314,12 @@ def markdown_report(report: Mapping[str, Any]) -> str:
         out += [
             f"- {a}: " + ", ".join(f"{_label(n)} {k}" for n, k in per.items())
             for a, per in report["not_approached"].items()
+        ]
+    if report.get("not_drilled"):
+        out += ["", "Sessions that came within a critical structure's margin but never drilled it there:", ""]
+        out += [
+            f"- {a}: " + ", ".join(f"{_label(n)} {k}" for n, k in per.items())
+            for a, per in report["not_drilled"].items()
         ]
     return "\n".join(out) + "\n"
 

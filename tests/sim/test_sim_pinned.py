@@ -36,7 +36,7 @@ SESSIONS = {
 }
 
 PINNED = {
-    "phantom-erratic-with": "75671d4c794f04a85825b0054180e5e9d6ab1bd77de9636058fc8af40a6c96ca",
+    "phantom-erratic-with": "c462528688b6846ab568b975d18645bdeda504c61f9dcc4e96f2b9c912fa4107",
     "drawn1-novice-without": "5a57c29fd546ba34999ccfd987e5f9cbe7b39221a497f044246f02165fae19c1",
 }
 

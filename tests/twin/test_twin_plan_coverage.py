@@ -179,3 +179,73 @@ def test_surgeons_spend_time_near_every_critical_structure_of_drawn_anatomies(se
     for name in CRITICAL:
         assert cov.near_time_s[name] >= NEAR_S, (seed, profile, name, cov.near_time_s)
         assert cov.injury_voxels[name] == 0, (seed, profile, name, cov.injury_voxels)
+
+
+def _cover_at(a, name, p, approach, radius=0.5e-3):
+    """Bone cover [m] over structure ``name`` at the lateral position of ``p``: material top less the structure's top."""
+    lateral = lambda x: x - np.outer(x @ approach, approach)  # noqa: E731
+    mat = a.voxel_to_world(np.argwhere(a.labels > 0).astype(float))
+    own = a.voxel_to_world(np.argwhere(a.mask(name)).astype(float))
+    q = lateral(p[None, :])[0]
+    near_mat = np.linalg.norm(lateral(mat) - q, axis=1) <= radius
+    near_own = np.linalg.norm(lateral(own) - q, axis=1) <= radius
+    if not near_own.any():
+        return -np.inf
+    return float((mat[near_mat] @ approach).max() - (own[near_own] @ approach).max())
+
+
+def test_skeletonising_starts_where_the_structure_lies_under_bone_to_thin(anatomies):
+    from forcectl.sim.plan import THINNING_COVER
+
+    thin = 0
+    for a in anatomies:
+        plan = DrillingPlan.from_anatomy(a)
+        for r in plan.regions:
+            if not r.critical:
+                continue
+            apex_cover = a.metadata["cover"][r.structure]
+            thin += apex_cover < THINNING_COVER - 0.3e-3
+            # the centre of the deep path's first (centre) line: the region's anchor
+            anchor = r.deep_path[1]
+            cover = _cover_at(a, r.structure, anchor, plan.approach)
+            # under the anchor the structure lies under the thinning band (a voxel of tolerance), even where
+            # its apex is under a few tenths of a millimetre
+            assert cover >= THINNING_COVER - 0.35e-3, (a.source, r.structure, apex_cover, cover)
+    assert thin >= 2  # drawn 0 (tegmen 0.4 mm) and 3 (sinus 0.4 mm): the apex rule would have skimmed them
+
+
+def test_session_coverage_tells_approached_from_drilled():
+    rec, table = _recording([5e-3, 1e-3, 1e-3, 1e-3, 5e-3], ["cortical_bone"] * 2 + ["sigmoid_sinus"] * 3)
+    ticks = rec.ticks
+    ticks["contact"] = [True, True, False, False, False]  # within the sinus's margin only in air
+    ticks["operating"] = ["cortical_bone", "cortical_bone", "", "", ""]
+    cov = session_coverage(rec, table)
+    assert cov.near_time_s["sigmoid_sinus"] == pytest.approx(1.5)
+    assert cov.drilled_time_s["sigmoid_sinus"] == 0.0 and cov.drilled_time_s["cortical_bone"] == pytest.approx(1.0)
+    assert "sigmoid_sinus" not in cov.not_approached
+    assert cov.not_drilled["sigmoid_sinus"].startswith("1.5 s within its margin, never in contact")
+    assert set(cov.not_drilled) == {"sigmoid_sinus"}  # the others were never near: not_approached names them
+    ticks.loc[3, "contact"] = True
+    ticks.loc[3, "operating"] = "sigmoid_sinus"
+    cov = session_coverage(rec, table)
+    assert cov.drilled_time_s["sigmoid_sinus"] == pytest.approx(0.5) and cov.not_drilled == {}
+    assert cov.to_dict()["drilled_time_s"]["sigmoid_sinus"] == pytest.approx(0.5)
+
+
+def test_a_session_drills_every_critical_structure_even_under_thin_cover(anatomies, tmp_path):
+    """60 s of the study's surgeon on drawn anatomy 3 (sinus under 0.4 mm at its apex): each structure drilled."""
+    from forcectl.io.recording import read_recording
+    from forcectl.sim import run_session
+    from forcectl.study.anatomies import DEEP_SHARE
+
+    a = anatomies[1]
+    assert a.metadata["cover"]["sigmoid_sinus"] < 0.5e-3
+    path = tmp_path / "s.mcap"
+    res = run_session(a, "novice", False, seed=0, recording=path, deep_share=DEEP_SHARE, fixtures=False, progress=False)
+    cov = session_coverage(read_recording(path), a.structures)
+    assert cov.not_approached == {} and cov.not_drilled == {}, (cov.not_approached, cov.not_drilled)
+    for name in CRITICAL:
+        # drilled with the structure as the operating structure for over a second; never injured
+        assert cov.drilled_time_s[name] > 1.0, (name, cov.drilled_time_s)
+        assert res.injury_voxels[name] == 0
+    assert cov.drilled_time_s["cortical_bone"] > 5.0 and cov.drilled_time_s["trabecular_bone"] > 1.0
