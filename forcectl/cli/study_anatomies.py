@@ -60,6 +60,12 @@ def print_multi(result: Any, con: Any) -> None:
                 missing[name] = missing.get(name, 0) + 1
         if missing:
             con.print(f"coverage {label}: never within the margin of {missing} (sessions)", markup=False)
+        dry: dict[str, int] = {}
+        for row in rows:
+            for name in row.get("not_drilled", {}):
+                dry[name] = dry.get(name, 0) + 1
+        if dry:
+            con.print(f"coverage {label}: within the margin but never drilled there {dry} (sessions)", markup=False)
     report = result.to_json_dict()["report"]
     removed = pd.DataFrame(
         [

@@ -190,7 +190,7 @@ def anatomy_report(data: Mapping[str, Any]) -> dict[str, Any]:
     return report
 
 
-def _count_sessions(data: dict[str, Any], key: str) -> dict[str, dict[str, int]]:
+def _count_sessions(data: Mapping[str, Any], key: str) -> dict[str, dict[str, int]]:
     """Anatomy -> structure -> sessions whose coverage names the structure under ``key``."""
     out: dict[str, dict[str, int]] = {}
     for label, rows in data.get("coverage", {}).items():
@@ -309,19 +309,23 @@ def markdown_report(report: Mapping[str, Any]) -> str:
         f"- injury with assistance never above injury without: {'met' if g['injury_never_worse_with_assistance'] else 'not met: ' + ', '.join(g['injury_worse'])}",
         f"- attending above the limit < 10 % everywhere (with assistance): {'met' if g['attending_below_limit_everywhere'] else 'not met: ' + ', '.join(g['attending_over'])}",
     ]
-    if report["not_approached"]:
-        out += ["", "Sessions that never came within a critical structure's margin:", ""]
-        out += [
-            f"- {a}: " + ", ".join(f"{_label(n)} {k}" for n, k in per.items())
-            for a, per in report["not_approached"].items()
-        ]
-    if report.get("not_drilled"):
-        out += ["", "Sessions that came within a critical structure's margin but never drilled it there:", ""]
-        out += [
-            f"- {a}: " + ", ".join(f"{_label(n)} {k}" for n, k in per.items())
-            for a, per in report["not_drilled"].items()
-        ]
+    out += _coverage_lines(report)
     return "\n".join(out) + "\n"
+
+
+def _coverage_lines(report: Mapping[str, Any]) -> list[str]:
+    """The markdown lists of the sessions that never approached, or never drilled, a critical structure."""
+    out: list[str] = []
+    for key, title in (
+        ("not_approached", "Sessions that never came within a critical structure's margin:"),
+        ("not_drilled", "Sessions that came within a critical structure's margin but never drilled it there:"),
+    ):
+        if report.get(key):
+            out += ["", title, ""]
+            out += [
+                f"- {a}: " + ", ".join(f"{_label(n)} {k}" for n, k in per.items()) for a, per in report[key].items()
+            ]
+    return out
 
 
 def write_markdown(json_path: str | Path, out_path: str | Path) -> None:
