@@ -36,22 +36,39 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._checks import check_positive
-from ..errors import AnatomyError, ConfigError
+from ..errors import ConfigError
 from ..twin.anatomy import Anatomy
+from .crop import DEFAULT_AIR_PAD, DEFAULT_CROP_PAD, crop_to_plan
 from .relief import Relief, unit
 
-__all__ = ["DEFAULT_AIR_PAD", "DEFAULT_CROP_PAD", "DrillingPlan", "PlanRegion", "crop_to_plan"]
-
-#: Air and bone kept around the plan's path when a session crops its anatomy [m]: the surgeon's
-#: lead (force bound / stiffness), erratic overshoot and the fields' bands all stay well inside it.
-DEFAULT_CROP_PAD = 8e-3
-
-#: Air kept around the material when a session crops its anatomy [m]: more than the twin's field band
-#: (largest margin + burr radius + 0.5 mm = 3 mm with the defaults) and the plan's entries (3 mm above the bone).
-DEFAULT_AIR_PAD = 4e-3
+__all__ = [
+    "CONTOUR_DEPTH",
+    "DEEP_LINES",
+    "DEEP_RISE",
+    "DEFAULT_AIR_PAD",
+    "DEFAULT_CROP_PAD",
+    "THINNING_COVER",
+    "DrillingPlan",
+    "PlanRegion",
+    "crop_to_plan",
+]
 
 #: How far [m] a region over a critical structure follows the structure down below the level over its top.
 CONTOUR_DEPTH = 2e-3
+
+#: Parallel skeletonising lines on each side of a critical region's deep centre line (:func:`_deep_path`).
+DEEP_LINES = 2
+
+#: Rise of each parallel deep line per ``widen_step`` out from the centre line, in level steps: 0.5 puts the
+#: lines 0.7 mm apart 0.25 mm higher each, a wall sloping at about 20 degrees (saucerised), the outermost
+#: 0.5 mm above the deepest level and so still within the critical margin over a flat structure.
+DEEP_RISE = 0.5
+
+#: Bone cover [m] over a critical structure that a skeletonising region looks for: the bone within 1.5 mm
+#: (the paper's critical margin) of the structure, which the burr thins down to ``residual``; where a
+#: structure lies under less (a sheet's apex under a few tenths of a millimetre), the region moves to
+#: where the structure lies under this much bone (:func:`_thinning_bin`).
+THINNING_COVER = 1.5e-3
 
 
 @dataclass(frozen=True)
@@ -99,27 +116,31 @@ def _critical_anchor(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
     """Where to skeletonise a critical structure: its anchor point, main lateral direction and top height [m].
 
-    The anchor is the shallowest part of the structure that no other critical
-    structure covers: over each lateral bin holding the structure, the floor is set
-    by this structure alone when it is within 0.2 mm of ``r + max(residual, 0.3 mm)``
-    over the structure's top there. Among those bins (or, if none, the least covered)
-    the shallowest wins. The direction is the main lateral direction of the
-    structure's top band (within 0.4 mm of that top, within 3 mm laterally): along a
-    tube, along a sheet's shallow ridge. ``m``: the structure's material points.
+    The anchor lies where no other critical structure covers the structure: over each
+    lateral bin holding it, the floor the *other* critical structures set there
+    (:func:`_others_floor`) is at most 0.2 mm above ``r + max(residual, 0.3 mm)`` over
+    the structure's top. Among those bins (or, if none, the least covered)
+    :func:`_thinning_bin` picks the one with bone to thin. The direction is the main
+    lateral direction of the structure's top face within 0.4 mm of the anchor's height
+    and 3 mm laterally: along a tube, along a sheet's shallow ridge, along the contour
+    of a sheet's flank. ``m``: the structure's material points.
     """
     rl, a = relief, relief.a
     own = np.full(rl.surf.shape, -np.inf)
     np.maximum.at(own, rl.flat[m], rl.h[m])
     bins = np.flatnonzero(np.isfinite(own))
-    covered = rl.floor_grid.ravel()[bins] - (own[bins] + cfg.r + max(cfg.residual, 0.3e-3))
+    covered = _others_floor(rl, m, cfg)[bins] - (own[bins] + cfg.r + max(cfg.residual, 0.3e-3))
     free = covered <= 0.2e-3 + 1e-12
     pick = bins[free] if free.any() else bins[covered <= covered.min() + 0.2e-3]
-    best = int(pick[np.argmax(own[pick])])
+    best = _thinning_bin(relief, own, pick, cfg)
     in_bin = m & (rl.flat == best)
     top_h = float(own[best])
     top = rl.pts[in_bin][int(np.argmax(rl.h[in_bin]))]
     lat = rl.pts - np.outer(rl.pts @ a, a)
-    near = m & (np.linalg.norm(lat - (top - (top @ a) * a), axis=1) <= 3e-3) & (rl.h >= top_h - 0.4e-3)
+    # the structure's top face (the shallowest of its points in each bin) within 0.4 mm of the anchor's height:
+    # around an apex the top band, on a flank the contour line along the slope (not up it)
+    face = m & (rl.h >= own[rl.flat] - 0.5 * rl.cell)
+    near = face & (np.linalg.norm(lat - (top - (top @ a) * a), axis=1) <= 3e-3) & (np.abs(rl.h - top_h) <= 0.4e-3)
     lb = rl.pts[near] - rl.pts[near].mean(axis=0)
     lb = lb - np.outer(lb @ a, a)
     if lb.shape[0] > 2 and np.linalg.norm(lb) > 1e-9:
@@ -128,6 +149,51 @@ def _critical_anchor(
     else:
         along = relief.u
     return top, along, top_h
+
+
+def _others_floor(relief: Relief, m: NDArray[np.bool_], cfg: _Settings) -> NDArray[np.float64]:
+    """The floor (flat per bin) [m] that the critical structures other than ``m`` set, as the relief's floor does.
+
+    The relief's own floor takes the shallowest critical voxel within a burr radius and
+    one bin, so over a sloping sheet it is set by the sheet's own higher part next to a
+    bin; whether *another* structure covers the bin needs the floor of the others alone.
+    """
+    from scipy.ndimage import maximum_filter
+
+    rl = relief
+    others = rl.crit_pts & ~m
+    top = np.full(rl.surf.shape, -np.inf)
+    if others.any():
+        np.maximum.at(top, rl.flat[others], rl.h[others])
+    reach_bins = int(np.ceil(cfg.r / rl.cell)) + 1
+    grid = maximum_filter(top.reshape(int(rl.nb[0]), int(rl.nb[1])), size=2 * reach_bins + 1, mode="nearest")
+    return np.asarray(grid.ravel() + cfg.r + max(cfg.residual, 0.3e-3), dtype=np.float64)
+
+
+def _thinning_bin(relief: Relief, own: NDArray[np.float64], pick: NDArray[np.int64], cfg: _Settings) -> int:
+    """The bin of ``pick`` to skeletonise at: the shallowest whose cover holds the whole thinning band.
+
+    ``own`` is the structure's top height per bin. The *cover* of a bin is the bone
+    surface height there less the structure's top. Skeletonising drills the bone
+    between ``residual`` and :data:`THINNING_COVER` over the structure (within the
+    critical margins of the paper's table, 1.5 mm), so a bin whose cover is thinner has
+    little or no bone left to thin: at a sheet's apex under 0.4 mm of bone the burr
+    would only skim the surface. Among the bins of ``pick`` whose cover is at least
+    :data:`THINNING_COVER` and whose footprint stays a burr radius and one sweep
+    half-length inside the bone's top face (so the region lies on the block, not over
+    its side), the one of least cover wins (the structure nearest the surface there;
+    the shallowest structure on a tie; failing the footprint, any bin of that cover);
+    without one, the shallowest of those within 0.2 mm of the most cover.
+    """
+    cover = relief.surf[pick] - own[pick]
+    thick = cover >= THINNING_COVER - 1e-9
+    for ok in (thick & (relief.inner[pick] >= cfg.r + cfg.sweep), thick):
+        if ok.any():
+            c = cover[ok]
+            near = pick[ok][c <= c.min() + 1e-9]
+            return int(near[np.argmax(own[near])])
+    near = pick[cover >= cover.max() - 0.2e-3]
+    return int(near[np.argmax(own[near])])
 
 
 def _footprint(
@@ -243,20 +309,59 @@ def _deep_path(
     relief: Relief,
     cfg: _Settings,
     points: int,
+    distance: Callable[[NDArray[np.float64]], NDArray[np.float64]],
 ) -> NDArray[np.float64]:
-    """The deepest centre line through ``base``: each point at ``level`` or the floor, its moves lifted over the floor."""
+    """The skeletonising lines at the deepest level through ``base``, one path: each point at its level or the floor.
+
+    The centre line at ``level``, then :data:`DEEP_LINES` parallel lines on each side
+    (``widen_step`` apart, alternating sides, one after the other as a snake): line
+    ``j`` lies :data:`DEEP_RISE` x ``level_step`` x ``|j|`` above ``level``, so the
+    exposure is widened along the structure with a sloping wall (saucerised, not
+    undercut), every line within the thinning band over the structure. A surgeon
+    sweeping the centre line alone clears it in one or two passes and then only grazes
+    the cleared channel; the lines beside it hold fresh bone near the structure. A
+    parallel line, or else one half of it, is kept only where the burr surface stays
+    within :data:`THINNING_COVER` of the structure along it (``distance``: from
+    burr-centre points (m, 3) to the structure's nearest voxel [m]): beside a tube, or
+    down a sheet's flank, the line would leave the band. Every move is lifted over the floor.
+    """
     a = relief.a
-    out = np.array(
-        [
-            p + max(level, relief.floor(p)) * a
-            for p in (base + t * cfg.sweep * along for t in np.linspace(1, -1, points))
-        ]
-    )
+    across = np.cross(a, along)
+    ts = np.linspace(1, -1, points)
+    out = np.zeros((0, 3))
+    kept = 0
+    half = (points + 1) // 2
+    for j in [0] + [j * side for j in range(1, DEEP_LINES + 1) for side in (1, -1)]:
+        centre = base + j * cfg.widen_step * across
+        lev = level + DEEP_RISE * cfg.level_step * abs(j)
+        sgn = 1.0 if kept % 2 == 0 else -1.0
+        # the whole line, else the half of it that stays in the band (on a flank the other half leaves it);
+        # the centre line, if no span stays in the band, the one that leaves it least
+        tried = []
+        for span in (ts, ts[:half], ts[points - half :]):
+            line = [p + max(lev, relief.floor(p)) * a for p in (centre + sgn * t * cfg.sweep * along for t in span)]
+            path = _lifted(np.vstack([out, *line]), relief)
+            new = path[max(out.shape[0] - 1, 0) :]  # the line and the move onto it
+            dense = np.concatenate(
+                [p + (q - p) * np.linspace(0, 1, 11)[:, None] for p, q in zip(new[:-1], new[1:], strict=True)]
+            )
+            tried.append((float(np.max(distance(dense))) - cfg.r, path))
+            if tried[-1][0] <= THINNING_COVER:
+                break
+        best = min(tried, key=lambda x: x[0])
+        if best[0] <= THINNING_COVER or j == 0:
+            out, kept = best[1], kept + 1  # a parallel line off a narrow structure (a tube's side) is left out
+    return out
+
+
+def _lifted(path: NDArray[np.float64], relief: Relief) -> NDArray[np.float64]:
+    """``path`` with every straight move raised (both ends) until it stays above the floor."""
+    out = np.array(path, dtype=np.float64)
     for i in range(out.shape[0] - 1):
         lift = relief.deficit(out[i], out[i + 1], relief.floor)
         if lift > 0.0:
-            out[i] += lift * a
-            out[i + 1] += lift * a
+            out[i] += lift * relief.a
+            out[i + 1] += lift * relief.a
     return out
 
 
@@ -292,11 +397,12 @@ def _region(
     cfg: _Settings,
     points: int = 2,
     deep_anchor: NDArray[np.float64] | None = None,
+    distance: Callable[[NDArray[np.float64]], NDArray[np.float64]] | None = None,
 ) -> PlanRegion:
     """One region: entry above the anchor, sweep levels down to ``final_h``, every move above the floor.
 
-    With ``deep_anchor`` (critical regions) the region's ``deep_path`` is the deepest
-    centre line through it (:func:`_deep_path`).
+    With ``deep_anchor`` and ``distance`` (critical regions) the region's ``deep_path``
+    is the skeletonising lines at the deepest level through it (:func:`_deep_path`).
     """
     a = relief.a
     base = anchor - (anchor @ a) * a  # lateral position
@@ -305,8 +411,9 @@ def _region(
     wps, n_final = _sweeps(base, along, _levels(surface_h, final_h, cfg), relief, cfg, floor, points)
     path = _lift_moves(np.vstack([entry[None, :], *wps]), n_final, relief, floor)
     deep = None
-    if deep_anchor is not None:
-        deep = _deep_path(deep_anchor - (deep_anchor @ a) * a, along, final_h, relief, cfg, max(2, int(points)))
+    if deep_anchor is not None and distance is not None:
+        base_deep = deep_anchor - (deep_anchor @ a) * a
+        deep = _deep_path(base_deep, along, final_h, relief, cfg, max(2, int(points)), distance)
     return PlanRegion(name, critical, path[0], path[1:], n_final, float(surface_h + cfg.r - final_h), deep)
 
 
@@ -324,8 +431,15 @@ def _skeletonise(relief: Relief, m: NDArray[np.bool_], name: str, cfg: _Settings
     base = top - (top @ relief.a) * relief.a
     floors = [relief.floor(p) for p in _footprint(base, along, np.cross(relief.a, along), cfg)]
     deepest = max(min(min(floors), final_h), final_h - CONTOUR_DEPTH)
+    from scipy.spatial import cKDTree
+
     exposed = _along_exposed(relief, top, along, final_h, cfg)
-    return _region(name, True, top, along, relief.surface_at(top), deepest, relief, cfg, 3, exposed)
+    tree = cKDTree(relief.pts[m])
+
+    def distance(pts: NDArray[np.float64]) -> NDArray[np.float64]:
+        return np.asarray(tree.query(pts)[0], dtype=np.float64)
+
+    return _region(name, True, top, along, relief.surface_at(top), deepest, relief, cfg, 3, exposed, distance)
 
 
 def _along_exposed(
@@ -468,53 +582,3 @@ class DrillingPlan:
             if n not in regions:
                 raise ConfigError("plan.order", n, f"no region for this structure; available {sorted(regions)}")
         return cls(tuple(regions[n] for n in names), relief.a)
-
-
-def _material_box(anatomy: Anatomy) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-    """Voxel index box ``[lo, hi)`` of every voxel of a table structure."""
-    values = np.concatenate([np.asarray(v, dtype=np.int64) for v in anatomy.label_values.values()])
-    mat = np.isin(anatomy.labels, values)
-    lo, hi = np.zeros(3, dtype=np.int64), np.zeros(3, dtype=np.int64)
-    for ax in range(3):
-        occupied = np.flatnonzero(mat.any(axis=tuple(a for a in range(3) if a != ax)))
-        if occupied.size == 0:
-            raise AnatomyError(anatomy.source, "labels", "no material to crop to")
-        lo[ax], hi[ax] = occupied[0], occupied[-1] + 1
-    return lo, hi
-
-
-def crop_to_plan(
-    anatomy: Anatomy, plan: DrillingPlan, pad: float = DEFAULT_CROP_PAD, air_pad: float = DEFAULT_AIR_PAD
-) -> Anatomy:
-    """The part of ``anatomy`` near the plan's path and its material, same patient frame.
-
-    The box holds what is within ``pad`` of the plan's path (entries and waypoints)
-    and within ``air_pad`` of the material (the voxels of the table's structures). A
-    session only ever touches and senses the anatomy near the burr, and its fields
-    need the air only within their band of the material (beyond it, and outside the
-    volume, a field reads its band), so on a large volume (a real 256^3 or 512^3 scan)
-    its fields and drilling state need only this box: the session's cost then no
-    longer grows with the field of view. The anatomy itself is returned when the box
-    would not make it smaller.
-
-    Args:
-        anatomy: The anatomy.
-        plan: The drilling plan.
-        pad: Margin around the plan's path [m].
-        air_pad: Margin around the material [m]; at least the twin's field band
-            (largest margin + burr radius + 0.5 mm) for the fields to be exact.
-    """
-    pad = check_positive("pad", pad)
-    air_pad = check_positive("air_pad", air_pad)
-    pts = np.concatenate([np.vstack([r.entry[None, :], r.waypoints]) for r in plan.regions])
-    ijk = anatomy.world_to_voxel(pts)
-    n_pad = pad / anatomy.spacing
-    lo = np.floor(ijk.min(axis=0) - n_pad).astype(int)
-    hi = np.ceil(ijk.max(axis=0) + n_pad).astype(int) + 1
-    m_lo, m_hi = _material_box(anatomy)
-    n_air = np.ceil(air_pad / anatomy.spacing).astype(int)
-    lo = np.maximum(np.maximum(lo, m_lo - n_air), 0)
-    hi = np.minimum(np.minimum(hi, m_hi + n_air), np.array(anatomy.shape))
-    if np.all(lo == 0) and np.all(hi == np.array(anatomy.shape)):
-        return anatomy
-    return anatomy.cropped(lo, hi)

@@ -183,15 +183,22 @@ def anatomy_report(data: Mapping[str, Any]) -> dict[str, Any]:
         "reduction_holds": data["reduction_holds"],
         "reduction_direction": data.get("reduction_direction", {}),
     }
-    not_approached: dict[str, dict[str, int]] = {}
-    for label, rows in data.get("coverage", {}).items():
-        for row in rows:
-            for name in row.get("not_approached", {}):
-                not_approached.setdefault(label, {}).setdefault(name, 0)
-                not_approached[label][name] += 1
+    not_approached = _count_sessions(data, "not_approached")
     report["not_approached"] = not_approached
+    report["not_drilled"] = _count_sessions(data, "not_drilled")
     report["goals"] = _goals(report, data["reduction_holds"], len(data["anatomies"]))
     return report
+
+
+def _count_sessions(data: Mapping[str, Any], key: str) -> dict[str, dict[str, int]]:
+    """Anatomy -> structure -> sessions whose coverage names the structure under ``key``."""
+    out: dict[str, dict[str, int]] = {}
+    for label, rows in data.get("coverage", {}).items():
+        for row in rows:
+            for name in row.get(key, {}):
+                out.setdefault(label, {}).setdefault(name, 0)
+                out[label][name] += 1
+    return out
 
 
 def _p(p: float) -> str:
@@ -302,13 +309,23 @@ def markdown_report(report: Mapping[str, Any]) -> str:
         f"- injury with assistance never above injury without: {'met' if g['injury_never_worse_with_assistance'] else 'not met: ' + ', '.join(g['injury_worse'])}",
         f"- attending above the limit < 10 % everywhere (with assistance): {'met' if g['attending_below_limit_everywhere'] else 'not met: ' + ', '.join(g['attending_over'])}",
     ]
-    if report["not_approached"]:
-        out += ["", "Sessions that never came within a critical structure's margin:", ""]
-        out += [
-            f"- {a}: " + ", ".join(f"{_label(n)} {k}" for n, k in per.items())
-            for a, per in report["not_approached"].items()
-        ]
+    out += _coverage_lines(report)
     return "\n".join(out) + "\n"
+
+
+def _coverage_lines(report: Mapping[str, Any]) -> list[str]:
+    """The markdown lists of the sessions that never approached, or never drilled, a critical structure."""
+    out: list[str] = []
+    for key, title in (
+        ("not_approached", "Sessions that never came within a critical structure's margin:"),
+        ("not_drilled", "Sessions that came within a critical structure's margin but never drilled it there:"),
+    ):
+        if report.get(key):
+            out += ["", title, ""]
+            out += [
+                f"- {a}: " + ", ".join(f"{_label(n)} {k}" for n, k in per.items()) for a, per in report[key].items()
+            ]
+    return out
 
 
 def write_markdown(json_path: str | Path, out_path: str | Path) -> None:

@@ -36,7 +36,7 @@ SESSIONS = {
 }
 
 PINNED = {
-    "phantom-erratic-with": "3bfad8088b6b32cefb285f3d06419ce15787deb041402487f3c9a9a597f3ee01",
+    "phantom-erratic-with": "c462528688b6846ab568b975d18645bdeda504c61f9dcc4e96f2b9c912fa4107",
     "drawn1-novice-without": "5a57c29fd546ba34999ccfd987e5f9cbe7b39221a497f044246f02165fae19c1",
 }
 
