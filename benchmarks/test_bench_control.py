@@ -230,6 +230,7 @@ def test_bench_tick_with_twin(benchmark, rems, variant):
         return sup.finish(dq, J, sigma=sigma)
 
     if variant == "staged":
+        ctl._whole_tick = ctl._check_apart  # type: ignore[method-assign]  # the check as its own call
         ctl._fused = ctl._proceed  # type: ignore[method-assign]  # stage by stage, each through its method
     for _ in range(300):  # load every kernel; the twin settles in contact
         res = step()

@@ -14,8 +14,9 @@ times:
   ``AdmittanceSolver.solve`` and the safety finish, each the median of its
   own ``perf_counter_ns`` delta over 5000 ticks, and the sum of the stages;
 * ``SituationalAwareController.step``, median of 5000 ticks; in a tree with
-  the fused tick (:mod:`forcectl.tick_kernel`) also the fused call alone
-  (``fused_tick``'s dispatch and body, median of 5000), the rest of ``step``
+  the fused tick (:mod:`forcectl.tick_kernel`) also the compiled call alone
+  (``checked_tick``'s, the check included, where the tree has it, else
+  ``fused_tick``'s: dispatch and body, median of 5000), the rest of ``step``
   (the difference) and the same tree's stage-by-stage path
   (``SituationalAwareController._proceed``, what a controller without a twin
   or with another QP backend runs), median of 5000 ticks;
@@ -115,9 +116,13 @@ for _ in range(500):
     step()
 out["step"] = median_us(step, 5000)
 if hasattr(ctl, "_proceed"):  # a tree with the fused tick (forcectl.tick_kernel)
-    import forcectl.controller as cm
+    try:  # where the tree calls the kernel from
+        import forcectl.compiled_tick as cm
+    except ImportError:
+        import forcectl.controller as cm
 
-    kernel = cm.fused_tick
+    name = "checked_tick" if hasattr(cm, "checked_tick") else "fused_tick"  # the whole tick's call
+    kernel = getattr(cm, name)
     calls = []
 
     def timed_kernel(*a):
@@ -126,16 +131,17 @@ if hasattr(ctl, "_proceed"):  # a tree with the fused tick (forcectl.tick_kernel
         calls.append(ns() - t0)
         return r
 
-    cm.fused_tick = timed_kernel
+    setattr(cm, name, timed_kernel)
     median_us(step, 5000)
-    cm.fused_tick = kernel
-    out["step: the fused call alone"] = float(np.median(calls)) / 1e3
-    out["step: everything but the fused call"] = out["step"] - out["step: the fused call alone"]
-    ctl._fused = ctl._proceed  # the same tree's stage-by-stage path
+    setattr(cm, name, kernel)
+    out["step: the compiled call alone"] = float(np.median(calls)) / 1e3
+    out["step: everything but the compiled call"] = out["step"] - out["step: the compiled call alone"]
+    ctl._whole_tick = getattr(ctl, "_check_apart", None)  # the same tree's stage-by-stage path
+    ctl._fused = ctl._proceed
     for _ in range(500):
         step()
     out["step, stage by stage (no fused call)"] = median_us(step, 5000)
-    del ctl._fused
+    del ctl._fused, ctl._whole_tick
 
 cl = StructureClassifier(ctl.table)
 d = np.array([2e-3, 2e-3, 2e-3, -0.2e-3, 1e-3])

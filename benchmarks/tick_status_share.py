@@ -18,6 +18,7 @@ import sys
 import time
 from typing import Any
 
+import forcectl.compiled_tick as compiled
 import forcectl.controller as controller
 from forcectl.sim.runner import run_session
 from forcectl.tick_kernel import TickStatus
@@ -25,14 +26,19 @@ from forcectl.tick_kernel import TickStatus
 _counts: collections.Counter[int] = collections.Counter()
 _seconds: collections.defaultdict[int, float] = collections.defaultdict(float)
 _last = {"status": -1}
-_fused = controller.fused_tick
+_kernels = {name: getattr(compiled, name) for name in ("checked_tick", "fused_tick")}
 _step = controller.SituationalAwareController.step
 
 
-def _noting_fused(*args: Any) -> Any:
-    result = _fused(*args)
-    _last["status"] = int(result[0])
-    return result
+def _noting(name: str) -> Any:
+    kernel = _kernels[name]
+
+    def noting(*args: Any) -> Any:  # the last call's status: after a check in Python, the fused call's
+        result = kernel(*args)
+        _last["status"] = int(result[0])
+        return result
+
+    return noting
 
 
 def _timed_step(self: Any, *args: Any, **kwargs: Any) -> Any:
@@ -46,7 +52,8 @@ def _timed_step(self: Any, *args: Any, **kwargs: Any) -> Any:
 
 def main(argv: list[str]) -> int:
     seconds = float(argv[1]) if len(argv) > 1 else 30.0
-    controller.fused_tick = _noting_fused
+    for name in _kernels:
+        setattr(compiled, name, _noting(name))
     controller.SituationalAwareController.step = _timed_step  # type: ignore[method-assign]
     run_session(duration=2.0)
     _counts.clear()

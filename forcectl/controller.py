@@ -24,7 +24,6 @@ until :meth:`SituationalAwareController.reset` succeeds, only once the cause is 
 
 from __future__ import annotations
 
-import math
 import time
 from collections import deque
 from typing import TYPE_CHECKING, Any
@@ -34,13 +33,13 @@ from numpy.typing import ArrayLike, NDArray
 
 from ._checks import check_positive
 from .classifier import ClassifierResult, ClassifierRule, StructureClassifier
+from .compiled_tick import CompiledTick, force_part
 from .config import AdmittanceParams, GainParams, StructureTable
 from .errors import ConfigError, ForceCtlError, SafetyFault, SolverError
-from .gains import REGIMES, GainSchedule, Regime
+from .gains import GainSchedule, Regime
 from .safety import SafetyParams, SafetySupervisor, TickOutcome
 from .safety.recovery import RecoveryMode
 from .safety.supervisor import TickCheck
-from .tick_kernel import TickStatus, fused_tick
 from .tick_result import TickResult
 
 if TYPE_CHECKING:  # imported lazily: the admittance and twin packages pull in Pinocchio / edt
@@ -51,10 +50,9 @@ __all__ = ["SituationalAwareController", "TickResult"]
 
 _HISTORY = 50
 _WRENCH = (6,)
-_NO_FIXTURES = np.zeros(0, dtype=np.uint8)  # the fused tick's fixture records without fixtures
 
 
-class SituationalAwareController:
+class SituationalAwareController(CompiledTick):
     """Admittance control whose gain follows the force on the operating structure.
 
     Args:
@@ -354,91 +352,18 @@ class SituationalAwareController:
         """
         pc = time.perf_counter
         t0 = pc()
-        chk = self._check(t, q, F_H, F_T, distances, samples)  # 1. safety: every input validated
-        timings: dict[str, float] = {"safety": pc() - t0}
+        if self.twin is not None:  # the check and stages 5-9 in one compiled call
+            return self._whole_tick(t, q, F_H, F_T, samples, drill_on, pc, t0)
+        chk = self._check(t, q, F_H, F_T, distances, samples)  # 4. safety: every input validated
+        return self._after_check(chk, drill_on, {"safety": pc() - t0}, pc, t0)
+
+    def _after_check(self, chk: TickCheck, drill_on: bool, timings: dict[str, float], pc: Any, t0: float) -> TickResult:
+        """The tick after its safety check: the stop, the fused call of stages 5-9, or the stages one by one."""
         if not chk.proceed or chk.q is None or chk.F_H is None:  # proceed implies valid q and F_H
             return self._stop_tick(chk, drill_on, timings, pc, t0)
-        if self.twin is not None:  # stages 2-5 in one compiled call
+        if self.twin is not None:  # stages 5-9 in one compiled call
             return self._fused(chk, drill_on, timings, pc, t0)
         return self._proceed(chk, drill_on, timings, pc, t0)
-
-    def _fused(self, chk: TickCheck, drill_on: bool, timings: dict[str, float], pc: Any, t0: float) -> TickResult:
-        """Stages 2-5 in one compiled call (:func:`forcectl.tick_kernel.fused_tick`), Python going on where it stops.
-
-        The twin and the supervisor build their results from what the kernel
-        wrote; where it stopped (:class:`~forcectl.tick_kernel.TickStatus`) the
-        stages' Python methods go on, so the tick is the one :meth:`_proceed` computes.
-        """
-        twin, sup = self.twin, self.safety
-        state = self._tick_state()
-        finish = sup.finish_kernel_args()
-        t, F = chk.t, chk.force_norm
-        if twin is None or state is None or finish is None or not 0.0 <= F < math.inf:
-            return self._proceed(chk, drill_on, timings, pc, t0)
-        try:
-            mode, refresh_due = twin.begin_tick(t, drill_on=drill_on)
-        except ForceCtlError:  # the twin's update refuses it again and the tick reports it
-            return self._proceed(chk, drill_on, timings, pc, t0)
-        R, J, dq_des = self._scratch  # not handed out: reused
-        p, out, dq = np.empty(3), np.empty(len(twin.names) + 6), np.empty(self._nv)
-        fixtures = self.fixtures
-        t1 = pc()
-        status, found, sigma, regime, code = fused_tick(
-            (t, chk.q, chk.F_H, chk.F_T, F, self.dt, chk.dq_lower, chk.dq_upper, self.assist, mode, refresh_due),
-            state,
-            finish,
-            (p, R, J, out, dq_des, dq),
-        )
-        if status == TickStatus.KINEMATICS:  # nothing ran (q is finite here: not reached)
-            return self._proceed(chk, drill_on, timings, pc, t0)
-        p.setflags(write=False)
-        try:
-            twin_state = twin.tick_state(out, found, F, t, refresh_due)
-        except ForceCtlError as exc:  # the refresh refused: as the twin's update would have
-            return self._track_failed(chk, exc, None, None, None, timings)
-        cls = twin_state.classification
-        d = self._last_d = twin_state.distances
-        timings["tick"] = pc() - t1
-        if status == TickStatus.DONE:
-            if fixtures is not None:
-                fixtures.none_active()
-            res = self._result(chk, sup.finished(dq, code), sigma, REGIMES[regime], cls, d, twin_state, p, timings)
-            timings["total"] = pc() - t0
-            return res
-        if status == TickStatus.TWIN_REFRESH or status == TickStatus.GAIN:
-            try:
-                sigma_sched = self.schedule.update(F, cls.U, t)
-            except ForceCtlError as exc:
-                return self._track_failed(chk, exc, J, twin_state, p, timings)
-            sigma = sigma_sched if self.assist else 1.0
-        elif fixtures is not None and status != TickStatus.FIXTURES:
-            fixtures.none_active()  # the kernel found that no fixture acts
-        if status == TickStatus.FINISH:
-            return self._command(chk, p, J, twin_state, cls, d, sigma, timings, pc, t0, dq_des=dq_des)
-        return self._command(chk, p, J, twin_state, cls, d, sigma, timings, pc, t0, resolve=status == TickStatus.SOLVE)
-
-    def _tick_state(self) -> tuple[Any, ...] | None:
-        """The fused tick's state argument from its owners' accessors, or None when the tick cannot be fused.
-
-        Gathered again whenever an owner (model, twin, schedule, solver,
-        fixtures) is another object: the arrays are the owners' own (shared).
-        """
-        owners = (self.model, self.twin, self.schedule, self.solver, self.fixtures)
-        if owners != self._tick_owners:
-            self._tick_owners = owners
-            tables = self.model.kernel_tables()
-            twin, fixtures = self.twin, self.fixtures
-            self._tick_args = None
-            if twin is not None and tables is not None and self.solver.solves_in_kernel:
-                self._tick_args = (
-                    tables,
-                    twin.tick_kernel_state,
-                    twin.classifier.kernel_state.rules,
-                    self.schedule.kernel_state,
-                    _NO_FIXTURES if fixtures is None else fixtures.kernel_state,
-                    self.solver.kernel_state,
-                )
-        return self._tick_args
 
     def _proceed(self, chk: TickCheck, drill_on: bool, timings: dict[str, float], pc: Any, t0: float) -> TickResult:
         """Stages 2-5 of a proceeding tick, each through its concept's Python method."""
@@ -534,14 +459,7 @@ class SituationalAwareController:
 
         A 6-vector F_T gives its force part; the distances go to the check only without a twin.
         """
-        try:
-            ft_in: Any = np.asarray(F_T, dtype=np.float64)
-        except (TypeError, ValueError):
-            ft_in = F_T  # the safety check reports it
-        else:
-            if ft_in.shape == _WRENCH:
-                ft_in = ft_in[:3]
-        return self.safety.check(t, q, F_H, ft_in, distances if self.twin is None else None, samples=samples)
+        return self.safety.check(t, q, F_H, force_part(F_T), distances if self.twin is None else None, samples=samples)
 
     def _track(
         self, chk: TickCheck, drill_on: bool, timings: dict[str, float], pc: Any

@@ -44,9 +44,10 @@ from .admittance.fixtures import fixtures_may_apply
 from .classifier import threshold_of
 from .gains import gain_regime, gain_step
 from .safety.command import finish_tick
+from .safety.tick import check_tick, proceeds_unreported
 from .twin.twin_kernel import twin_tick
 
-__all__ = ["TickStatus", "fused_tick"]
+__all__ = ["TickStatus", "checked_tick", "fused_tick"]
 
 
 class TickStatus(IntEnum):
@@ -69,6 +70,10 @@ class TickStatus(IntEnum):
     #: ``finish_tick`` refused the solution (non-finite) or sigma is not > 0: the
     #: supervisor's finish goes on in Python (nothing was changed).
     FINISH = 6
+    #: (:func:`checked_tick` only) the safety check ran and does not let the tick go on
+    #: unreported: the supervisor's Python part decides (a stop, or the reporting path);
+    #: nothing after the check ran.
+    CHECK = 7
 
 
 @njit
@@ -96,7 +101,8 @@ def fused_tick(inputs: Any, state: Any, safety: Any, outputs: Any) -> tuple[int,
             limited command (nv,) [unit/s].
 
     Returns:
-        ``(status, twin, sigma, regime, code)``: the :class:`TickStatus`, the
+        ``(status, twin, sigma, regime, code)``: the :class:`TickStatus` (its
+        value: a plain int, which numba returns without a Python call), the
         twin kernel's result (:data:`~forcectl.twin.twin_kernel.TwinTickResult`,
         meaningless with ``KINEMATICS``), sigma and the
         :class:`~forcectl.gains.GainCode` (NaN and -1 before the gain ran),
@@ -110,23 +116,66 @@ def fused_tick(inputs: Any, state: Any, safety: Any, outputs: Any) -> tuple[int,
     p, R, J, out, dq_des, dq = outputs
     found = (0, 0, 0, 0, -1, -1, np.nan, 0, 0, False)
     if not frame_jacobian_kernel(q, tab, G, row, p, R, J):
-        return TickStatus.KINEMATICS, found, np.nan, -1, 0
+        return TickStatus.KINEMATICS.value, found, np.nan, -1, 0
     found = twin_tick(p[0], p[1], p[2], mode, F, refresh_due, out, *twin_state)
     if refresh_due and found[9]:  # refreshed and classified in Python
-        return TickStatus.TWIN_REFRESH, found, np.nan, -1, 0
+        return TickStatus.TWIN_REFRESH.value, found, np.nan, -1, 0
     sigma_sched = gain_step(gain, F, threshold_of(found[4], rules), t)
     if sigma_sched != sigma_sched:  # NaN: refused, nothing changed
-        return TickStatus.GAIN, found, np.nan, -1, 0
+        return TickStatus.GAIN.value, found, np.nan, -1, 0
     regime = gain_regime(gain)
     sigma = sigma_sched if assist else 1.0
     if fixtures_may_apply(out[: out.size - 6], fixtures):
-        return TickStatus.FIXTURES, found, sigma, regime, 0
+        return TickStatus.FIXTURES.value, found, sigma, regime, 0
     code, _ = admittance_kernel(q, J, F_H, sigma, dt, dq_lower, dq_upper, solver, dq_des, True, None, None)
     if code != 0:
-        return TickStatus.SOLVE, found, sigma, regime, code
+        return TickStatus.SOLVE.value, found, sigma, regime, code
     if not sigma > 0.0:
-        return TickStatus.FINISH, found, sigma, regime, 0
+        return TickStatus.FINISH.value, found, sigma, regime, 0
     flags = finish_tick(dq_des, J, dq, S, ring, head, sigma)
     if flags < 0:
-        return TickStatus.FINISH, found, sigma, regime, 0
-    return TickStatus.DONE, found, sigma, regime, flags
+        return TickStatus.FINISH.value, found, sigma, regime, 0
+    return TickStatus.DONE.value, found, sigma, regime, flags
+
+
+@njit
+def checked_tick(
+    check: Any, inputs: Any, state: Any, finish: Any, outputs: Any
+) -> tuple[int, Any, float, int, int, int, float]:
+    """The whole tick in one call: the safety check, then :func:`fused_tick` where the check lets it go on.
+
+    Args:
+        check: ``(t, inputs, samples, S, sensors, window)`` for
+            :func:`~forcectl.safety.tick.check_tick`, from
+            :meth:`SafetySupervisor.tick_kernel_args
+            <forcectl.safety.SafetySupervisor.tick_kernel_args>` (``inputs`` is
+            ``(q, F_H, F_T, valid, want_window)``, ``window`` the supervisor's
+            ``(lower, upper)`` arrays that receive the command window).
+        inputs: ``(dt, assist, mode, refresh_due, go_on)``: the control period
+            [s], whether sigma follows the schedule, the twin's ``mode`` and
+            ``refresh_due`` (:meth:`DigitalTwin.begin_tick`), and whether the
+            supervisor lets the kernel go on after an unreported check (from
+            ``tick_kernel_args``; False: only the check runs).
+        state: as :func:`fused_tick`'s.
+        finish: ``(ring, head)``, the rest of the finish's arguments from ``tick_kernel_args``.
+        outputs: as :func:`fused_tick`'s.
+
+    Returns:
+        ``(status, twin, sigma, regime, code, check_code, force_norm)``: the
+        first five as :func:`fused_tick`'s, with ``TickStatus.CHECK`` when only
+        the check ran (then the rest of the tick is Python's, see
+        ``SafetySupervisor.checked``), then ``check_tick``'s own result (its
+        :class:`~forcectl.safety.tick.CheckFlag` bits and |F_T| [N]).
+    """
+    t, check_inputs, samples, S, sensors, window = check
+    dt, assist, mode, refresh_due, go_on = inputs
+    q, F_H, F_T = check_inputs[0], check_inputs[1], check_inputs[2]
+    code, F = check_tick(t, check_inputs, samples, S, sensors, window)
+    if not (go_on and proceeds_unreported(code) and 0.0 <= F < np.inf):
+        found = (0, 0, 0, 0, -1, -1, np.nan, 0, 0, False)
+        return TickStatus.CHECK.value, found, np.nan, -1, 0, code, F
+    ring, head = finish
+    status, found, sigma, regime, flags = fused_tick(
+        (t, q, F_H, F_T, F, dt, window[0], window[1], assist, mode, refresh_due), state, (S, ring, head), outputs
+    )
+    return status, found, sigma, regime, flags, code, F

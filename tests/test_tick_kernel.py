@@ -17,6 +17,7 @@ import pickle
 import numpy as np
 import pytest
 
+import forcectl.compiled_tick as compiled_module
 import forcectl.controller as controller_module
 from forcectl.admittance import RobotModel
 from forcectl.admittance.fixtures import fixtures_may_apply
@@ -68,23 +69,29 @@ def _controllers(depth: float = 0.2e-3, **kw):
         ctl = SituationalAwareController(m, twin=twin, **kw)
         ctl.engage(0.0, q)
         out.append((ctl, q))
-    staged = out[1][0]
-    staged._fused = staged._proceed  # type: ignore[method-assign]  # the stage-by-stage path
+    _stage_by_stage(out[1][0])
     return out
+
+
+def _stage_by_stage(ctl) -> None:
+    """Make ``ctl`` (a controller or its class) run the check, then every stage, through the Python methods."""
+    ctl._whole_tick = ctl._check_apart  # the check as its own call
+    ctl._fused = ctl._proceed  # the stages one by one
 
 
 @pytest.fixture
 def statuses(monkeypatch):
-    """Count the statuses the fused kernel returns."""
+    """Count the statuses the fused kernels return (the whole tick's and the one after a check in Python)."""
     seen: collections.Counter[int] = collections.Counter()
-    kernel = controller_module.fused_tick
+    for name in ("fused_tick", "checked_tick"):
+        kernel = getattr(compiled_module, name)
 
-    def counting(*args):
-        res = kernel(*args)
-        seen[int(res[0])] += 1
-        return res
+        def counting(*args, kernel=kernel):
+            res = kernel(*args)
+            seen[int(res[0])] += 1
+            return res
 
-    monkeypatch.setattr(controller_module, "fused_tick", counting)
+        monkeypatch.setattr(compiled_module, name, counting)
     return seen
 
 
@@ -144,6 +151,7 @@ def test_a_session_with_fixtures_equals_the_staged_session(statuses, monkeypatch
     run_session(anatomy, "erratic", True, recording=tmp_path / "fused.mcap", **kw)
     fused_digest = recording_digest(tmp_path / "fused.mcap")
     counted = dict(statuses)
+    monkeypatch.setattr(SituationalAwareController, "_whole_tick", SituationalAwareController._check_apart)
     monkeypatch.setattr(SituationalAwareController, "_fused", SituationalAwareController._proceed)
     run_session(anatomy, "erratic", True, recording=tmp_path / "staged.mcap", **kw)
     assert recording_digest(tmp_path / "staged.mcap") == fused_digest
@@ -207,7 +215,7 @@ def test_approaching_a_fixtured_structure_equals_the_staged_ticks(statuses):
         q = np.array(m.q_neutral, dtype=float)
         ctl.engage(0.0, q)
         ctls.append([ctl, q])
-    ctls[1][0]._fused = ctls[1][0]._proceed  # type: ignore[method-assign]
+    _stage_by_stage(ctls[1][0])
     F_H = np.array([0.0, 0.0, -8.0, 0.0, 0.0, 0.0])
     for k in range(1, 400 // (SCALE // 2 or 1)):
         F_T = np.array([0.0, 0.0, 0.5 if k > 200 // (SCALE // 2 or 1) else 0.0])
@@ -233,3 +241,28 @@ def test_a_threshold_the_schedule_refuses_latches_the_same_fault(statuses):
     _assert_same_tick(a, b, 0)
     assert statuses[TickStatus.GAIN] == 1
     assert a.fault is not None and b.fault is not None and a.fault.signal == b.fault.signal == "U"
+
+
+def test_ticks_the_check_stops_equal_the_staged_ticks(statuses):
+    """The check inside the whole tick's call: a NaN force latches, a reset, 6-vectors, lists, the twin refusing t."""
+    (fused, q), (staged, _) = _controllers()
+    F_H, F_T = np.array([0.0, 0.0, -1.0, 0.0, 0.0, 0.0]), np.array([0.0, 0.0, 0.9])
+    t = 0.0
+    for k in range(1, 40):
+        t += 0.002
+        ft = np.array([np.nan, 0.0, 0.0]) if k == 10 else (np.r_[F_T, 0.0, 0.0, 0.0] if k % 3 == 0 else F_T)
+        qk = list(q) if k % 7 == 0 else q  # not an array: the check is its own call
+        if k == 20:
+            for c in (fused, staged):
+                c.reset()
+                c.engage(t, q)
+        a, b = fused.step(t, qk, F_H, ft), staged.step(t, qk, F_H, ft)
+        _assert_same_tick(a, b, k)
+        assert (a.fault is not None) == (10 <= k < 20), k
+    assert statuses[TickStatus.CHECK] > 0 and statuses[TickStatus.DONE] > 0
+    for c in (fused, staged):  # the twin's time ahead of the tick's: the check passes, the twin refuses t
+        assert c.twin is not None
+        c.twin.update(c.model.tool_pose(q)[0], 0.0, t + 1.0, drill_on=False)
+    a, b = fused.step(t + 0.002, q, F_H, F_T), staged.step(t + 0.002, q, F_H, F_T)
+    _assert_same_tick(a, b, 40)
+    assert a.fault is not None and b.fault is not None and a.fault.signal == b.fault.signal == "t"

@@ -52,7 +52,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..errors import ConfigError, SolverError
 from ..hal.base import STATUS_SATURATED
-from ._numeric import first_nonfinite, first_nonfinite_2d, vector_or_reason
+from ._numeric import first_nonfinite, first_nonfinite_2d
+from .checking import TickChecking
 from .command import DQ_NOT_FINITE, CommandFinish, TickOutcome
 from .deadline import Clock, DeadlineMonitor
 from .engagement import Engagement, SafetyState
@@ -61,18 +62,8 @@ from .latch import FaultLatch
 from .limiter import CommandLimiter
 from .params import SafetyLimits, SafetyParams
 from .reports import TickFaults
-from .sensors import SampleInput, SensorTable
-from .tick import (
-    ALL_INPUTS,
-    REPORTED,
-    CheckFlag,
-    InputBit,
-    TickCheck,
-    check_tick,
-    init_checks,
-    report_findings,
-    tick_state_dtype,
-)
+from .sensors import SensorTable
+from .tick import TickCheck, init_checks, tick_state_dtype
 
 __all__ = [
     "DEFAULT_ERROR_MASK",
@@ -103,13 +94,6 @@ class LimitedRobot(Protocol):
     def q_upper(self) -> NDArray[np.float64]: ...  # noqa: D102
 
 
-_SHAPE6, _SHAPE3 = (6,), (3,)
-# the flags as plain ints: an enum member's lookup costs a tick more than the test it is used in
-#: findings that take the reporting path of check()
-_RARE = int(REPORTED | CheckFlag.SAMPLE | CheckFlag.NOT_FRESH)
-_WINDOW = int(CheckFlag.WINDOW)
-_ALL_INPUTS = int(ALL_INPUTS)
-_NO_GIVEN: list[Any] = []  # no samples (never appended to)
 _asarray = np.asarray
 _F64 = np.float64
 _isfinite = math.isfinite
@@ -119,7 +103,7 @@ def _valid_sigma(sigma: float | None) -> bool:
     return sigma is None or (math.isfinite(sigma) and sigma > 0)
 
 
-class SafetySupervisor(Engagement):
+class SafetySupervisor(Engagement, TickChecking):
     """Validation, freshness, limits, deadline and the latched fault of one control loop.
 
     State: the tick record (a 1-element :func:`~forcectl.safety.tick.tick_state_dtype`
@@ -189,6 +173,8 @@ class SafetySupervisor(Engagement):
         self._state: SafetyState = "disengaged"
         self._t_prev: float | None = None
         self._chk: TickCheck | None = None
+        #: what tick_kernel_args() began, for checked(): (t, arrays, given, extra, refused)
+        self._pending: tuple[Any, ...] | None = None
         self._last_deadline_missed = False
 
     @classmethod
@@ -225,222 +211,7 @@ class SafetySupervisor(Engagement):
         """Hard |F_T| limit [N]."""
         return self.limits.force
 
-    # -- the tick -----------------------------------------------------------------
-    def _bad_time(self, t_f: float) -> None:
-        """Report a non-finite or backwards tick time ``t_f`` (the faults are stamped with the last good one)."""
-        t_prev = self._t_prev
-        faults = self._faults
-        if _isfinite(t_f):
-            faults.t = t_f
-            faults.bad("t", f"time went backwards from {t_prev!r}", None, t_f)
-        else:
-            faults.t = t_prev if t_prev is not None else 0.0
-            faults.bad("t", "non-finite tick time", None, t_f)
-
-    def check(
-        self,
-        t: float,
-        q: ArrayLike,
-        F_H: ArrayLike,
-        F_T: ArrayLike,
-        distances: ArrayLike | None = None,
-        *,
-        samples: Any = None,
-    ) -> TickCheck:
-        """Validate every input of a tick and decide whether it may compute.
-
-        The checks of the sensor samples, q, F_H and F_T and the command
-        window are one compiled call (:func:`forcectl.safety.tick.check_tick`;
-        a third or further sample is one more call each).
-
-        Args:
-            t: Tick time [s], finite and non-decreasing.
-            q: Measured joint positions (nv,) [unit].
-            F_H: Hand wrench (6,) [N, N*m], world axes at the tip.
-            F_T: Tool-tissue force (3,) [N].
-            distances: Signed distances to the structures [m], or None.
-            samples: Sensor samples of this tick (see :func:`readings_from`), or None.
-
-        Returns:
-            A :class:`TickCheck`; call :meth:`finish` next, in every case.
-        """
-        faults = self._faults
-        faults.begin()
-        try:
-            t_f = float(t)
-        except (TypeError, ValueError):
-            t_f = math.nan
-        t_prev = self._t_prev
-        if _isfinite(t_f) and (t_prev is None or t_f >= t_prev):
-            faults.t = self._t_prev = t_f
-        else:
-            self._bad_time(t_f)
-        if samples is None:  # no sensor information: the kernel checks no sample and no freshness
-            given, kernel_samples, refused, extra = _NO_GIVEN, None, False, _NO_GIVEN
-        else:
-            given, kernel_samples, refused, extra = self._sensors.inputs(t_f, samples, faults)
-        try:
-            qa = _asarray(q, _F64)
-            fa = _asarray(F_H, _F64)
-            ta = _asarray(F_T, _F64)
-            valid = qa.shape == self._shape_q and fa.shape == _SHAPE6 and ta.shape == _SHAPE3
-        except (TypeError, ValueError):
-            valid = False
-        if not valid:  # one of them is bad: each converted (or reported) on its own
-            return self._check_bad_inputs(t_f, (q, F_H, F_T), given, kernel_samples, refused, extra, distances)
-        window = self._window
-        code, force_norm = check_tick(
-            t_f,
-            (qa, fa, ta, _ALL_INPUTS, self._state == "engaged" and not self.latch.latched),
-            kernel_samples,
-            self._S,
-            self._sensors.table,
-            window,
-        )
-        if code & _RARE or refused or extra:
-            checked = ((qa, None), (fa, None), (ta, None))
-            chk = self._report_check(t_f, code, force_norm, given, extra, checked, distances)
-        elif distances is None and code & _WINDOW:  # engaged, nothing found: the common tick
-            chk = TickCheck(t_f, True, qa, fa, ta, None, force_norm, window[0], window[1], False, None, "")
-        else:
-            dist = None if distances is None else self._distances(distances)
-            if code & _WINDOW and not self.latch.latched:  # engaged, nothing found (the distances may trip)
-                chk = TickCheck(t_f, True, qa, fa, ta, dist, force_norm, window[0], window[1], False, None, "")
-            else:
-                chk = self._decide(t_f, code, [qa, fa, ta], dist, force_norm, "")
-        self._chk = chk
-        return chk
-
-    def _check_bad_inputs(
-        self,
-        t_f: float,
-        raw: tuple[Any, Any, Any],
-        given: list[SampleInput],
-        kernel_samples: Any,
-        refused: bool,
-        extra: list[int],
-        distances: Any,
-    ) -> TickCheck:
-        """:meth:`check` of a tick whose q, F_H or F_T cannot be read as float64 arrays of their shapes.
-
-        Each is converted on its own; the bad ones are reported (naming the
-        signal and the shape or type found) and stand-ins are handed to the
-        kernel, which then skips them (their :class:`InputBit` is not set).
-        """
-        found = [vector_or_reason(x, n) for x, n in zip(raw, (self._nv, 6, 3), strict=True)]
-        (qa, q_err), (fa, fh_err), (ta, ft_err) = found
-        valid = (0 if qa is None else InputBit.Q) | (0 if fa is None else InputBit.F_H)
-        valid |= 0 if ta is None else InputBit.F_T
-        spare = self._spare
-        want_window = self._state == "engaged" and not self.latch.latched
-        code, force_norm = check_tick(
-            t_f,
-            (
-                spare[0] if qa is None else qa,
-                spare[1] if fa is None else fa,
-                spare[2] if ta is None else ta,
-                int(valid),
-                want_window,
-            ),
-            kernel_samples,
-            self._S,
-            self._sensors.table,
-            self._window,
-        )
-        checked = ((qa, q_err), (fa, fh_err), (ta, ft_err))
-        chk = self._report_check(t_f, code, force_norm, given, extra, checked, distances)
-        self._chk = chk
-        return chk
-
-    def _report_check(
-        self,
-        t: float,
-        code: int,
-        force_norm: float,
-        given: list[SampleInput],
-        extra: list[int],
-        inputs: tuple[tuple[NDArray[np.float64] | None, tuple[str, Any] | None], ...],
-        distances: Any,
-    ) -> TickCheck:
-        """The rare path of :meth:`check`: report what was found, in the order of the checks; the decision."""
-        faults = self._faults
-        if given and (code & CheckFlag.SAMPLE or extra or any(smp[2] is not None for smp in given)):
-            self._report_samples(given, extra)
-        hold_reason = self._sensors.report_freshness(faults) if code & CheckFlag.NOT_FRESH else ""
-        vals = self._report_inputs(code, inputs)
-        dist = None if distances is None else self._distances(distances)
-        if code & REPORTED:  # a range finding needs a finite q (q_range) or none
-            q_checked = vals[0] if vals[0] is not None else self._spare[0]
-            report_findings(code, force_norm, self._S[0]["checks"], q_checked, self.limits, self.params, faults)
-        return self._decide(t, code, vals, dist, force_norm, hold_reason)
-
-    def _report_samples(self, given: list[SampleInput], extra: list[int]) -> None:
-        """Report what the sample checks found, in the order of the samples."""
-        codes = [int(c) for c in self._S[0]["checks"]["sample_code"][: min(len(given), 2)]] + extra
-        for smp, c in zip(given, codes, strict=True):
-            self._sensors.report_sample(smp, c, self._faults)
-
-    def _report_inputs(
-        self,
-        code: int,
-        inputs: tuple[tuple[NDArray[np.float64] | None, tuple[str, Any] | None], ...],
-    ) -> list[NDArray[np.float64] | None]:
-        """q, F_H, F_T as checked, or None when reported (wrong shape, NaN / Inf)."""
-        vals: list[NDArray[np.float64] | None] = [None, None, None]
-        bad = (CheckFlag.Q_BAD, CheckFlag.F_H_BAD, CheckFlag.F_T_BAD)
-        for k, signal in enumerate(("q", "F_H", "F_T")):
-            x, err = inputs[k]
-            if err is not None:
-                self._faults.bad(signal, err[0], None, err[1])
-            elif code & bad[k] and x is not None:
-                i = int(self._S[0]["checks"][f"{signal}_bad"])
-                self._faults.bad(signal, "non-finite element", i, float(x[i]))
-            else:
-                vals[k] = x
-        return vals
-
-    def _distances(self, distances: Any) -> NDArray[np.float64] | None:
-        """A private validated float copy of ``distances``; None after reporting it."""
-        try:
-            arr = np.array(distances, dtype=np.float64)
-        except (TypeError, ValueError):
-            self._faults.bad("distances", "cannot convert to a float array", None, repr(type(distances).__name__))
-            return None
-        n = self._n_structures
-        if arr.ndim != 1 or (n is not None and arr.shape[0] != n):
-            self._faults.bad("distances", f"expected shape ({n if n is not None else 'n'},)", None, arr.shape)
-            return None
-        i = first_nonfinite(arr)
-        if i >= 0:
-            self._faults.bad("distances", "non-finite element", i, float(arr[i]))
-            return None
-        return arr
-
-    def _decide(
-        self,
-        t: float,
-        code: int,
-        vals: list[NDArray[np.float64] | None],
-        dist: NDArray[np.float64] | None,
-        force_norm: float,
-        hold_reason: str,
-    ) -> TickCheck:
-        """The tick's :class:`TickCheck`: proceed, or why not."""
-        qv, fh, ft = vals
-        hold = bool(code & CheckFlag.HOLD)
-        fault = self.latch.fault
-        if fault is not None:
-            why = f"fault latched: {fault.signal}: {fault.reason}"
-            return TickCheck(t, False, qv, fh, ft, dist, force_norm, None, None, hold, fault, why)
-        if self._state != "engaged":
-            return TickCheck(t, False, qv, fh, ft, dist, force_norm, None, None, hold, None, "not engaged")
-        if hold:
-            return TickCheck(t, False, qv, fh, ft, dist, force_norm, None, None, True, None, hold_reason)
-        if qv is None or not code & CheckFlag.WINDOW:  # unreachable: an invalid q latches a fault
-            return TickCheck(t, False, qv, fh, ft, dist, force_norm, None, None, hold, None, "q invalid")
-        window = self._window
-        return TickCheck(t, True, qv, fh, ft, dist, force_norm, window[0], window[1], False, None, "")
-
+    # -- the finish ----------------------------------------------------------------
     def finish(
         self,
         dq_des: ArrayLike | None = None,

@@ -54,7 +54,9 @@ __all__ = [
     "TickCheck",
     "TickInputs",
     "TickSamples",
+    "NEEDS_REPORT",
     "check_tick",
+    "proceeds_unreported",
     "report_findings",
     "tick_state_dtype",
 ]
@@ -152,6 +154,9 @@ _FAULTS = (
 )
 #: findings the Python side reports (besides the samples and freshness)
 REPORTED = CheckFlag.SAMPLE - 1
+#: findings that take the supervisor's reporting path (the rare ticks): reported ones, samples, freshness
+NEEDS_REPORT = int(REPORTED | CheckFlag.SAMPLE | CheckFlag.NOT_FRESH)
+_WINDOW = int(CheckFlag.WINDOW)
 
 
 class TickCheck(NamedTuple):
@@ -373,6 +378,22 @@ def check_tick(t: float, inputs: Any, samples: Any, S: Any, sensors: Any, window
             out_lo[j] = lo[j]
             out_hi[j] = hi[j]
     return code, float(force_norm)  # float(): a Python float also when run uncompiled
+
+
+@njit
+def proceeds_unreported(code: int) -> bool:
+    """Whether :func:`check_tick`'s ``code`` lets the tick proceed with nothing to report.
+
+    That is the supervisor's common tick (engaged, no fault latched, every
+    input finite and in range, every sensor fresh, the window computed):
+    :meth:`SafetySupervisor.checked <forcectl.safety.SafetySupervisor.checked>`
+    builds its :class:`TickCheck` without reporting anything. A compiled
+    caller that ran :func:`check_tick` itself goes on with the tick's
+    computation only when this holds (and the supervisor said the tick's
+    samples need no Python, see
+    :meth:`SafetySupervisor.tick_kernel_args <forcectl.safety.SafetySupervisor.tick_kernel_args>`).
+    """
+    return (code & NEEDS_REPORT) == 0 and (code & _WINDOW) != 0
 
 
 def report_findings(

@@ -259,14 +259,16 @@ class DigitalTwin:
 
         For compiled callers that ran the kernel themselves (the controller's
         fused tick) and for :meth:`update`. ``out`` and ``found``: the
-        kernel's output array and its result tuple; ``F`` [N], ``t`` [s] and
+        kernel's output array and its result tuple; ``F`` [N] and
         ``refresh_due`` as given to the kernel (``refresh_due`` from
-        :meth:`begin_tick`). When the refresh was due and bone is dirty after
+        :meth:`begin_tick`), ``t`` [s] the time :meth:`begin_tick` checked,
+        which becomes the twin's time. When the refresh was due and bone is dirty after
         the footprint, the kernel left the distances unfinished: the dirty
         fields are refreshed here, then the tip queried, the distances
         finished and classified again, on the refreshed fields.
         """
         n = self._n
+        self._t = t
         closest, touched, removed, mask, op, cc, d_cc, removals, injuries, dirty = found
         refreshed = refresh_due and dirty
         if refreshed:  # query again on the refreshed fields, then finish and classify
@@ -340,29 +342,33 @@ class DigitalTwin:
         """
         x, y, z = as_point("tip_position_base", tip_position_base)
         F = self._force(force_norm)
-        mode, refresh_due = self.begin_tick(t, drill_on=drill_on)
-        return self._run(self._tick_state, x, y, z, F, self._t, mode, refresh_due)
+        tt, mode, refresh_due = self._begin(t, drill_on)
+        return self._run(self._tick_state, x, y, z, F, tt, mode, refresh_due)
 
     def begin_tick(self, t: float, *, drill_on: bool = True) -> tuple[int, bool]:
         """Start the update at time ``t``: ``(mode, refresh_due)`` for :func:`~forcectl.twin.twin_kernel.twin_tick`.
 
-        The first part of :meth:`update` (which calls it), for a compiled caller
-        that runs the twin's kernel itself with :attr:`tick_kernel_state` and
-        then builds the state with :meth:`tick_state`: checks ``t`` and makes
-        it the twin's time. ``mode``: 2 drill (``drill_on`` and drilling
-        enabled), else 1 (contact only); ``refresh_due``: the refresh period
-        has passed since the last refresh.
+        The first part of :meth:`update`, for a compiled caller that runs the
+        twin's kernel itself with :attr:`tick_kernel_state` and then builds the
+        state with :meth:`tick_state` (which makes ``t`` the twin's time; a
+        tick whose kernel did not run leaves the twin as it was). ``mode``: 2
+        drill (``drill_on`` and drilling enabled), else 1 (contact only);
+        ``refresh_due``: the refresh period has passed since the last refresh.
 
         Raises:
             InputError: ``t`` is not finite or went backwards.
         """
+        _, mode, refresh_due = self._begin(t, drill_on)
+        return mode, refresh_due
+
+    def _begin(self, t: float, drill_on: bool) -> tuple[float, int, bool]:
+        """``t`` checked (finite, not before the twin's time) as a float [s], the kernel's mode and refresh_due."""
         tt = t if type(t) is float else real_number("t", t, "s")
         if not math.isfinite(tt):
             raise InputError("t", "must be finite [s]", value=t)
         if tt < self._t:
             raise InputError("t", f"went backwards from {self._t} s", value=tt)
-        self._t = tt
-        return 2 if drill_on and self.drilling_enabled else 1, tt - self._last_refresh >= self._period
+        return tt, 2 if drill_on and self.drilling_enabled else 1, tt - self._last_refresh >= self._period
 
     @property
     def tick_kernel_state(self) -> tuple[Any, ...]:
