@@ -24,6 +24,9 @@ process (the machine is shared, so compare within a group, medians):
   solve, safety finish) and against the same ``step`` stage by stage
   (``staged``: the controller's ``_proceed``, what it runs without a twin or with
   another QP backend).
+* ``a kernel's status``: a compiled function returning a ``TickStatus`` member
+  against one returning its ``.value`` (what ``forcectl.tick_kernel`` returns):
+  numba boxes an ``IntEnum`` member through a Python call.
 """
 
 from __future__ import annotations
@@ -237,3 +240,24 @@ def test_bench_tick_with_twin(benchmark, rems, variant):
     assert res.fault is None and res.operating == "cortical_bone" and not res.stopped
     benchmark.group = "controller tick with the twin"
     benchmark(parts if variant == "parts" else step)
+
+
+@pytest.mark.parametrize("variant", ["enum-member", "int-value"])
+def test_bench_kernel_status_return(benchmark, variant):
+    import numba
+
+    from forcectl.tick_kernel import TickStatus
+
+    @numba.njit
+    def member(x: float) -> tuple[TickStatus, float]:
+        return TickStatus.DONE, x
+
+    @numba.njit
+    def value(x: float) -> tuple[int, float]:
+        return TickStatus.DONE.value, x
+
+    f = member if variant == "enum-member" else value
+    status, _ = f(1.0)
+    assert status == TickStatus.DONE and (type(status) is int) == (variant == "int-value")
+    benchmark.group = "a kernel's status"
+    benchmark(f, 1.0)

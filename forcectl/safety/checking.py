@@ -110,11 +110,12 @@ class TickChecking:
             A :class:`TickCheck`; call :meth:`finish` next, in every case.
         """
         arrays = self._arrays(q, F_H, F_T)
-        t_f, given, kernel_samples, refused, extra = self._begin_check(t, samples)
+        t_f, given, kernel_samples, refused, extra, want = self._begin_check(t, samples)
         if arrays is None:  # one of them is bad: each converted (or reported) on its own
             return self._check_bad_inputs(t_f, (q, F_H, F_T), given, kernel_samples, refused, extra, distances)
+        qa, fa, ta = arrays
         code, force_norm = check_tick(
-            t_f, (*arrays, _ALL_INPUTS, self._want_window()), kernel_samples, self._S, self._sensors.table, self._window
+            t_f, (qa, fa, ta, _ALL_INPUTS, want), kernel_samples, self._S, self._sensors.table, self._window
         )
         return self._checked(t_f, arrays, code, force_norm, given, extra, refused, distances)
 
@@ -149,11 +150,12 @@ class TickChecking:
         arrays = self._arrays(q, F_H, F_T)
         if arrays is None:
             return None
-        t_f, given, kernel_samples, refused, extra = self._begin_check(t, samples)
+        t_f, given, kernel_samples, refused, extra, want = self._begin_check(t, samples)
         self._pending = (t_f, arrays, given, extra, refused)
-        check = (t_f, (*arrays, _ALL_INPUTS, self._want_window()), kernel_samples, self._S, self._sensors.table)
+        qa, fa, ta = arrays
+        check = (t_f, (qa, fa, ta, _ALL_INPUTS, want), kernel_samples, self._S, self._sensors.table, self._window)
         latch = self.latch
-        return (*check, self._window), (latch.ring, latch.head), not (refused or extra)
+        return check, (latch.ring, latch.head), not (refused or extra)
 
     def checked(self, code: int, force_norm: float) -> TickCheck:
         """The rest of :meth:`check` after the caller's ``check_tick(*check)`` of :meth:`tick_kernel_args`.
@@ -184,15 +186,14 @@ class TickChecking:
             return qa, fa, ta
         return None
 
-    def _want_window(self) -> bool:
-        """Whether the tick may proceed as far as the supervisor knows before the check: engaged, no fault latched."""
-        return self._state == "engaged" and not self.latch.latched
-
-    def _begin_check(self, t: float, samples: Any) -> tuple[float, list[SampleInput], Any, bool, list[int]]:
+    def _begin_check(self, t: float, samples: Any) -> tuple[float, list[SampleInput], Any, bool, list[int], bool]:
         """The check's start: the tick's faults begun, its time taken (or reported), the samples read.
 
-        Returns ``(t, given, kernel_samples, refused, extra)`` (see :meth:`SensorTable.inputs
-        <forcectl.safety.sensors.SensorTable.inputs>`; nothing of them without samples).
+        Returns ``(t, given, kernel_samples, refused, extra, want_window)`` (see
+        :meth:`SensorTable.inputs <forcectl.safety.sensors.SensorTable.inputs>`;
+        nothing of them without samples), ``want_window``: whether the tick
+        may proceed as far as the supervisor knows after reading the samples
+        (engaged, no fault latched).
         """
         self._pending = None
         faults = self._faults
@@ -207,9 +208,9 @@ class TickChecking:
         else:
             self._bad_time(t_f)
         if samples is None:  # no sensor information: the kernel checks no sample and no freshness
-            return t_f, _NO_GIVEN, None, False, _NO_GIVEN
+            return t_f, _NO_GIVEN, None, False, _NO_GIVEN, self._state == "engaged" and not self.latch.latched
         given, kernel_samples, refused, extra = self._sensors.inputs(t_f, samples, faults)
-        return t_f, given, kernel_samples, refused, extra
+        return t_f, given, kernel_samples, refused, extra, self._state == "engaged" and not self.latch.latched
 
     def _checked(
         self,
