@@ -40,7 +40,8 @@ class TickResult(NamedTuple):
             not engaged).
         solver_error: The solver failure of this tick, if any.
         timings: Seconds spent per part: "safety" (the check and, stage by stage, the
-            finish), "tick" (the fused call of a tick with the twin, with its states built),
+            finish; with the twin's whole tick, the check's Python part before the call),
+            "tick" (the compiled call of a tick with the twin, with its states built),
             "twin", "gains", "solver" (where those stages ran in Python), "total".
         drill_enabled: False in the FAULT state: the drill must be switched off.
         hold: Stopped because a sensor's data is stale (not a latched fault).
