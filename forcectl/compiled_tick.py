@@ -30,7 +30,7 @@ if TYPE_CHECKING:
     from .admittance import AdmittanceSolver, RobotModel
     from .admittance.fixtures import VirtualFixtures
     from .classifier import ClassifierResult
-    from .safety import SafetySupervisor, TickOutcome
+    from .safety import SafetySupervisor
     from .safety.supervisor import TickCheck
     from .tick_result import TickResult
     from .twin import DigitalTwin, TwinState
@@ -104,8 +104,7 @@ class CompiledTick:
         ) -> TickResult: ...
         def _result(
             self,
-            chk: TickCheck,
-            out: TickOutcome,
+            command: tuple[float, float, NDArray[np.float64], bool, str],
             sigma: float,
             regime: Regime,
             cls: ClassifierResult,
@@ -146,8 +145,11 @@ class CompiledTick:
         status, found, sigma, regime, code, check_code, F = checked_tick(
             check, (self.dt, self.assist, mode, refresh_due, go_on), state, finish, (p, R, J, out, dq_des, dq)
         )
-        chk = sup.checked(check_code, F)
         timings: dict[str, float] = {"safety": t1 - t0}
+        if status == TickStatus.DONE:  # the common tick: only its TickResult is built
+            result = (found, sigma, regime, code)
+            return self._done(float(t), check_code, F, result, (p, out, dq), refresh_due, timings, t0, t1)
+        chk = sup.checked(check_code, F)
         if status == TickStatus.CHECK:  # nothing after the check ran
             timings["safety"] = pc() - t0
             return self._after_check(chk, drill_on, timings, pc, t0)
@@ -155,6 +157,49 @@ class CompiledTick:
             return self._proceed(chk, drill_on, timings, pc, t0)
         result, outputs = (found, sigma, regime, code), (p, J, out, dq_des, dq)
         return self._go_on(chk, status, result, outputs, refresh_due, timings, t0, t1)
+
+    def _done(
+        self,
+        t: float,
+        check_code: int,
+        F: float,
+        result: tuple[Any, float, int, int],
+        outputs: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]],
+        refresh_due: bool,
+        timings: dict[str, float],
+        t0: float,
+        t1: float,
+    ) -> TickResult:
+        """The :class:`TickResult` of a tick :func:`~forcectl.tick_kernel.checked_tick` finished (``TickStatus.DONE``).
+
+        The supervisor moves on past the check and the finish the kernel ran
+        (:meth:`~forcectl.safety.SafetySupervisor.finished_tick`) without
+        building the tick's :class:`~forcectl.safety.supervisor.TickCheck` and
+        :class:`~forcectl.safety.TickOutcome`, which nobody reads on this
+        tick; the result is the one :meth:`_go_on` gives. ``t``: the tick time
+        as checked [s] (the check accepted it); ``result``: the kernel's
+        ``(twin, sigma, regime, code)``; ``outputs``: ``(p, out, dq)`` as it
+        wrote them.
+        """
+        twin, sup, fixtures = self.twin, self.safety, self.fixtures
+        assert twin is not None  # the fused calls run with a twin only
+        found, sigma, regime, code = result
+        p, out, dq = outputs
+        pc = time.perf_counter
+        p.setflags(write=False)
+        try:
+            twin_state = twin.tick_state(out, found, F, t, refresh_due)
+        except ForceCtlError as exc:  # the refresh refused: as the twin's update would have
+            return self._track_failed(sup.checked(check_code, F), exc, None, None, None, timings)
+        _, report = sup.finished_tick(check_code, dq, code)
+        cls = twin_state.classification
+        d = self._last_d = twin_state.distances
+        timings["tick"] = pc() - t1
+        if fixtures is not None:
+            fixtures.none_active()
+        res = self._result((t, F, dq, True, report), sigma, REGIMES[regime], cls, d, twin_state, p, timings)
+        timings["total"] = pc() - t0
+        return res
 
     def _check_apart(
         self, t: float, q: ArrayLike, F_H: ArrayLike, F_T: ArrayLike, samples: Any, drill_on: bool, pc: Any, t0: float
@@ -226,7 +271,9 @@ class CompiledTick:
         if status == TickStatus.DONE:
             if fixtures is not None:
                 fixtures.none_active()
-            res = self._result(chk, sup.finished(dq, code), sigma, REGIMES[regime], cls, d, twin_state, p, timings)
+            finished = sup.finished(dq, code)
+            command = (t, F, finished.dq, finished.drill_enabled, finished.report)
+            res = self._result(command, sigma, REGIMES[regime], cls, d, twin_state, p, timings)
             timings["total"] = pc() - t0
             return res
         if status == TickStatus.TWIN_REFRESH or status == TickStatus.GAIN:

@@ -413,12 +413,12 @@ class SituationalAwareController(CompiledTick):
         t5 = pc()
         timings["safety"] += t5 - t4
         timings["total"] = t5 - t0
-        return self._result(chk, out, sigma, self.schedule.regime, cls, d, twin_state, p, timings)
+        command = (chk.t, chk.force_norm, out.dq, out.drill_enabled, out.report)
+        return self._result(command, sigma, self.schedule.regime, cls, d, twin_state, p, timings)
 
     def _result(
         self,
-        chk: TickCheck,
-        out: TickOutcome,
+        command: tuple[float, float, NDArray[np.float64], bool, str],
         sigma: float,
         regime: Regime,
         cls: ClassifierResult,
@@ -427,26 +427,32 @@ class SituationalAwareController(CompiledTick):
         p: NDArray[np.float64],
         timings: dict[str, float],
     ) -> TickResult:
-        """The :class:`TickResult` of a tick that commanded the limited admittance velocity."""
+        """The :class:`TickResult` of a tick that commanded the limited admittance velocity.
+
+        ``command``: ``(t, force_norm, dq, drill_enabled, report)`` of the
+        tick: its checked time [s] and |F_T| [N], then the outcome's command
+        [unit/s], drill switch and report.
+        """
+        t, force_norm, dq, drill_enabled, report = command
         res = TickResult(  # positional (the order of the fields): a keyword call costs the tick a microsecond
-            chk.t,
-            out.dq,
+            t,
+            dq,
             sigma,
             regime,
             cls.name,
             cls.U,
             cls.safety_limit,
             cls.fallback,
-            chk.force_norm,
+            force_norm,
             d,
             twin_state,
             None,  # fault
             False,  # stopped
             None,  # solver_error
             timings,
-            out.drill_enabled,
+            drill_enabled,
             False,  # hold
-            out.report,
+            report,
             p,  # tip
         )
         self._history.append(res)

@@ -174,6 +174,25 @@ class TickChecking:
         t_f, arrays, given, extra, refused = pending
         return self._checked(t_f, arrays, int(code), float(force_norm), given, extra, refused, None)
 
+    def _take_unreported(self, code: int) -> float | None:
+        """The pending tick's time [s] when its check ``code`` proceeds with nothing to report, else None.
+
+        The second part of :meth:`check` for a tick whose caller went on in
+        the check's compiled call (see :meth:`tick_kernel_args`): the tick's
+        :class:`TickCheck` would be the common one (proceeding, the window
+        given, nothing reported), so it is not built. Nothing is taken (the
+        pending tick stays for :meth:`checked`) when this does not hold.
+        """
+        pending = self._pending
+        if pending is None:
+            return None
+        t_f, _arrays, _given, extra, refused = pending
+        if code & NEEDS_REPORT or not code & _WINDOW or refused or extra:
+            return None
+        self._pending = None
+        self._chk = None
+        return t_f
+
     def _arrays(self, q: ArrayLike, F_H: ArrayLike, F_T: ArrayLike) -> _Arrays | None:
         """q, F_H, F_T as float64 arrays of their shapes (the caller's own when they are such), or None."""
         try:

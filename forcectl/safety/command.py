@@ -179,10 +179,18 @@ class CommandFinish:
 
         The ring moves on past the row the kernel wrote; ``out`` becomes read-only.
         """
+        return TickOutcome(t, out, False, False, None, True, self.limited_report(out, flags), REPORTS[flags])
+
+    def limited_report(self, out: NDArray[np.float64], flags: int) -> str:
+        """What :meth:`limited_outcome` records of a proceeding tick, without its outcome: the report.
+
+        The ring moves on past the row :func:`finish_tick` wrote; ``out``
+        becomes read-only. Returns the outcome's ``report`` for ``flags`` >= 0.
+        """
         self._latch.advance()
         self.solver_failures = 0
         out.setflags(write=False)
-        return TickOutcome(t, out, False, False, None, True, DESCRIPTIONS[flags], REPORTS[flags])
+        return DESCRIPTIONS[flags]
 
     def stop(
         self,

@@ -276,6 +276,36 @@ class SafetySupervisor(Engagement, TickChecking):
         self._chk = None
         return self._finish.limited_outcome(chk.t, out, flags)
 
+    def finished_tick(self, code: int, out: NDArray[np.float64], flags: int) -> tuple[float, str]:
+        """:meth:`checked` then :meth:`finished` of a tick checked and limited in its caller's one compiled call.
+
+        For the caller of :meth:`tick_kernel_args` whose compiled call ran
+        ``check_tick`` (check ``code``), found that the tick proceeds
+        unreported (:func:`~forcectl.safety.tick.proceeds_unreported`) and
+        limited the command into ``out`` with ``finish_tick`` (``flags`` >= 0).
+        The safety state moves on as with :meth:`checked` and :meth:`finished`;
+        the tick's :class:`TickCheck` and :class:`TickOutcome` (the common
+        tick's: proceeding, nothing reported, not stopped, drill enabled) are
+        not built.
+
+        Returns:
+            ``(t, report)``: the tick time [s] as checked and the outcome's report.
+
+        Raises:
+            ConfigError: no :meth:`tick_kernel_args` before it on this tick, a
+                ``code`` that does not proceed unreported, or ``flags`` < 0;
+                nothing has changed (call :meth:`checked`).
+        """
+        t_f = self._take_unreported(int(code)) if flags >= 0 else None
+        if t_f is None:
+            raise ConfigError(
+                "tick",
+                (code, flags),
+                "finished_tick() needs tick_kernel_args(), a check code that proceeds "
+                "unreported and finish_tick's flags >= 0",
+            )
+        return t_f, self._finish.limited_report(out, flags)
+
     def _finish_otherwise(
         self, chk: TickCheck, dq_des: Any, Ja: NDArray[np.float64] | None, sigma: float | None
     ) -> TickOutcome:
