@@ -34,11 +34,26 @@ other fault keeps the robot stopped. The mode ends with a successful
 :meth:`~forcectl.controller.SituationalAwareController.reset`, which the
 supervisor grants only once |F_T| is back under the limit.
 
+Why only along ``n`` (and not the hand's push with its into-tissue part
+removed, :math:`v \cdot n \ge 0`): the guarantee is that every admitted motion
+lowers the penetration, to first order, at the loaded contact. A motion
+perpendicular to ``n`` (an axial pull on a burr wedged sideways) slides the
+stopped burr along the wall: the force need not fall and on a curved cavity it
+can rise, with nothing the law could check. The operator therefore has to pull
+*away from the load*; any pull with a component along ``n`` is admitted, at the
+speed that component asks for. The simulated surgeon does so
+(:meth:`~forcectl.sim.surgeons.SimulatedSurgeon.withdrawal_wrench`: between the
+approach and the felt force).
+
 Limits: the direction comes from the *measured* tissue force, so a drifting or
 biased drill sensor steers the withdrawal (the drift is bounded by the sensor
 checks: a saturated or flagged sensor stops recovery); the critical-structure
 check uses only the closest structure (the twin's normal), and the withdrawal
-is the straight line along the force, not a planned path out of a cavity.
+is the straight line along the force, not a planned path out of a cavity. A
+pull perpendicular to the force (for instance exactly along the tool's axis
+while the burr is loaded sideways) is refused, and a pull at a steep angle to
+it moves the tool only at ``gain`` times its small component along ``n``: a
+hand that does not push away from the load does not free the tool.
 """
 
 from __future__ import annotations

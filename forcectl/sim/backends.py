@@ -320,6 +320,19 @@ class SimulatedSetup:
         """The safety interlock of the simulated drill motor."""
         self.drill_enabled = bool(on)
 
+    # -- the surgeon's withdrawal (the operator's fault handling) ---------------------------------------
+    def steer_withdrawal(self) -> None:
+        """Aim the withdrawal pull at the tissue force the surgeon feels now.
+
+        The pull (:meth:`~forcectl.sim.surgeons.SimulatedSurgeon.withdrawal_wrench`)
+        goes between the plan's approach and the direction of the true tissue
+        force of the last physics step (patient axes), so a burr wedged sideways is
+        pulled out of the wall and not only along the approach. The operator calls
+        this on every control tick while :attr:`withdrawing`; the physics steps use
+        the pull in place.
+        """
+        self._withdrawal[:] = self.hand.withdrawal_wrench(self.R_pb @ self.F_T_b)
+
     # -- physics -------------------------------------------------------------------------------------
     def _true_q(self) -> NDArray[np.float64]:
         """The robot's true joints: the copy :meth:`physics_step` took when it made the robot's last step, else ``true_q``.

@@ -485,7 +485,11 @@ class _Operator:
     every tick while the safety layer refuses). When the fault is one the
     recovery mode handles, the surgeon first pulls the tool back (the robot
     admits only that) and resets once the tissue force is below the contact
-    threshold, or after :data:`WITHDRAW_MAX_S` of withdrawing.
+    threshold, or after :data:`WITHDRAW_MAX_S` of withdrawing. The pull is
+    re-aimed every control tick between the plan's approach and the tissue force
+    felt now (:meth:`~forcectl.sim.backends.SimulatedSetup.steer_withdrawal`): the
+    recovery law moves the tool only along the tissue force, so a pull along the
+    approach alone would leave a burr wedged sideways loaded for good.
     """
 
     def __init__(self, setup: SimulatedSetup, loop: ControlLoop, fault_reset_s: float | None, stats: _DriveStats):
@@ -509,6 +513,8 @@ class _Operator:
             self.since = t
             st.faults += 1
             self.setup.withdrawing = self.recovery is not None and self.recovery.applies(tick.fault)
+        if self.setup.withdrawing:
+            self.setup.steer_withdrawal()  # the surgeon pulls away from the load felt now
         waited = t - self.since
         if self.reset_s is None or waited < self.reset_s - 1e-9:
             return

@@ -87,8 +87,11 @@ __all__ = [
 ]
 
 TREMOR_BAND_HZ = (8.0, 12.0)
-#: The surgeon's pull on the tool while withdrawing it after a force fault [N] (along the plan's approach).
+#: The surgeon's pull on the tool while withdrawing it after a force fault [N]
+#: (between the plan's approach and the felt tissue force: :meth:`SimulatedSurgeon.withdrawal_wrench`).
 WITHDRAWAL_FORCE_N = 2.0
+# below this length of approach + felt direction the two (nearly) cancel: pull along the approach
+_BISECTOR_MIN = 1e-6
 _NOISE_ROWS = 1024  # drift-noise draws per block (3 each)
 
 
@@ -364,18 +367,45 @@ class SimulatedSurgeon:
         return True
 
     # -- the hand ---------------------------------------------------------------
-    def withdrawal_wrench(self) -> NDArray[np.float64]:
+    def withdrawal_wrench(self, felt_force: ArrayLike | None = None) -> NDArray[np.float64]:
         """The hand wrench (6,) [N, N*m] of a surgeon pulling the tool back out (patient axes).
 
-        After a latched force fault the robot admits only withdrawal
-        (:mod:`forcectl.safety.recovery`): the surgeon pulls with
-        :data:`WITHDRAWAL_FORCE_N` along the plan's approach direction (from the
-        bone towards the surgeon), no torque. The caller keeps calling
-        :meth:`hand_wrench` meanwhile so the hand's state (reference
-        point, tremor, drift) moves on with time.
+        After a latched force fault the robot admits only withdrawal along the
+        tissue force (:mod:`forcectl.safety.recovery`). A surgeon pulls the tool
+        back the way it came *and* away from the load felt through it: the pull,
+        :data:`WITHDRAWAL_FORCE_N` [N], is along the bisector of the plan's
+        approach direction ``a`` (from the bone towards the surgeon) and the felt
+        tissue force's direction ``f / |f|``, :math:`(a + f/|f|) / |a + f/|f||`,
+        no torque. Without a felt force (None, zero, or one pointing straight
+        against the approach) the pull is along ``a`` alone.
+
+        Why not the approach alone: a burr wedged sideways against bone feels a
+        mostly lateral force; a pull along the approach is then perpendicular to
+        it, the recovery law (which moves only along the tissue force) admits
+        nothing and the burr stays loaded, so every reset is refused. The
+        bisector has a component of about ``0.7 * WITHDRAWAL_FORCE_N`` along the
+        felt force whatever the wedge, so the robot backs the burr out of the
+        wall. The caller keeps calling :meth:`hand_wrench` meanwhile so the
+        hand's state (reference point, tremor, drift) moves on with time.
+
+        Args:
+            felt_force: Tissue force on the tool (3,) [N], patient axes, or None.
+
+        Raises:
+            InputError: ``felt_force`` is not a finite 3-vector.
         """
+        a = self.plan.approach
+        d = a
+        if felt_force is not None:
+            f = finite_vector3("felt_force", felt_force)
+            fn = math.sqrt(float(f @ f))
+            if fn > 0.0:
+                s = a + f / fn
+                sn = math.sqrt(float(s @ s))
+                if sn > _BISECTOR_MIN:
+                    d = s / sn
         out = np.zeros(6)
-        out[:3] = WITHDRAWAL_FORCE_N * self.plan.approach
+        out[:3] = WITHDRAWAL_FORCE_N * d
         return out
 
     def hand_wrench(

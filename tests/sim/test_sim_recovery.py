@@ -63,3 +63,27 @@ def test_recovery_commands_respect_the_recovery_speed_cap(sessions):
     dq = rows[[f"dq_{i}" for i in range(model.nv)]].to_numpy()
     speed = [float(np.linalg.norm(model.jacobian(qk)[:3] @ dk)) for qk, dk in zip(q, dq, strict=True)]
     assert 0 < max(speed) <= 2e-3 * (1 + 1e-6)  # the commanded tool-tip speed, at the measured joints
+
+
+@pytest.mark.slow
+def test_a_burr_wedged_sideways_on_a_drawn_anatomy_is_withdrawn_and_reset(tmp_path):
+    """A stuck session of the ten-anatomy study, re-simulated as the study ran it (drawn anatomy 1, erratic, seed 1).
+
+    Its fault at 48.4 s left the burr loaded mostly sideways; the surgeon's pull along
+    the approach was perpendicular to the tissue force, the recovery law admitted
+    nothing and every reset was refused until the end (11.6 s stopped). Pulling
+    between the approach and the felt force withdraws the burr and the reset succeeds.
+    """
+    from forcectl.twin.family import drawn_anatomy
+
+    path = tmp_path / "erratic-with-s001.mcap"
+    res = run_session(
+        drawn_anatomy(1), "erratic", True, 1, 60.0, deep_share=0.5, fixtures=False, progress=False, recording=path
+    )
+    ev = read_recording(path).events
+    faults = ev[ev["kind"] == "fault"]["t"].to_numpy()
+    resets = ev[ev["kind"] == "reset"]["t"].to_numpy()
+    assert faults.size and faults[-1] == pytest.approx(48.43, abs=0.05)
+    assert resets.size and resets[-1] > faults[-1]  # the last fault was cleared before the end
+    assert res.recovery_ticks > 0
+    assert not read_recording(path).ticks["fault"].iloc[-1]  # not stopped at the end
