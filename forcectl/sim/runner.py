@@ -292,7 +292,7 @@ def run_session(
             recovery=bool(recovery),
         )
         meta = _session_metadata(setup, anatomy, plan, profile, settings) | (metadata or {})
-        recorder = _session_recorder(recording, meta, setup, anatomy, burr_radius, scene)
+        recorder = _session_recorder(recording, meta, setup, anatomy, burr_radius, scene, realtime)
     sim_clock = SessionClock()
     rt_clock = (clock if clock is not None else WallClock()) if realtime else None
     loop = _session_loop(setup, sim_clock, rt_clock, recorder, subscribers, burr_radius)
@@ -349,8 +349,14 @@ def _session_recorder(
     anatomy: Anatomy,
     burr_radius: float,
     scene: bool,
+    realtime: bool,
 ) -> Any:
-    """The session's :class:`~forcectl.io.recording.SessionRecorder` (with the Foxglove scene when ``scene``)."""
+    """The session's :class:`~forcectl.io.recording.SessionRecorder` (with the Foxglove scene when ``scene``).
+
+    Paced (``realtime``), the writer thread writes each chunk while the loop sleeps. Unpaced, the
+    loop never sleeps and that thread would take the GIL mid-tick, so the loop writes the chunks
+    itself, between ticks (the same bytes).
+    """
     from ..io.recording import SessionRecorder
 
     options: dict[str, Any] = {}
@@ -358,7 +364,7 @@ def _session_recorder(
         from ..view.drilled import scene_options
 
         options = scene_options(anatomy, burr_radius, robot=setup.model)
-    return SessionRecorder(recording, meta, **options)
+    return SessionRecorder(recording, meta, writer_thread=realtime, **options)
 
 
 def _session_metadata(

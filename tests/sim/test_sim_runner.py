@@ -320,3 +320,35 @@ def test_sessions_alternating_between_four_anatomies_keep_their_plans():
             derived_data(anatomy, "plan", lambda i=i: builds.append(("plan", i)))
             derived_data(crop, "fields", lambda i=i: builds.append(("fields", i)))
     assert sorted(builds) == sorted([("plan", i) for i in range(4)] + [("fields", i) for i in range(4)])
+
+
+def test_the_recorder_writes_in_the_loop_thread_unless_paced(phantom, plan, tmp_path, monkeypatch):
+    """Unpaced, the loop never sleeps: a writer thread would take the GIL mid-tick. Paced, it writes while the loop sleeps."""
+    import forcectl.io.recording as recording
+
+    made = []
+
+    class Spy(recording.SessionRecorder):
+        def __init__(self, *args, **kwargs):
+            made.append(kwargs.get("writer_thread", True))
+            super().__init__(*args, **kwargs)
+
+    monkeypatch.setattr(recording, "SessionRecorder", Spy)
+    unpaced = tmp_path / "unpaced.mcap"
+    run_session(phantom, "attending", True, seed=0, duration=0.05, plan=plan, recording=unpaced, progress=False)
+    paced = tmp_path / "paced.mcap"
+    run_session(
+        phantom,
+        "attending",
+        True,
+        seed=0,
+        duration=0.05,
+        plan=plan,
+        recording=paced,
+        realtime=True,
+        clock=_StepClock(1e-4),
+        progress=False,
+    )
+    assert made == [False, True]
+    a, b = read_recording(unpaced), read_recording(paced)
+    assert len(a.ticks) == len(b.ticks) == 25 and not a.truncated and not b.truncated
