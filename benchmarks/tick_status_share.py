@@ -14,6 +14,7 @@ counted as "no fused call". The steady tick of the controller benchmark is the
 from __future__ import annotations
 
 import collections
+import statistics
 import sys
 import time
 from typing import Any
@@ -22,8 +23,7 @@ import forcectl.controller as controller
 from forcectl.sim.runner import run_session
 from forcectl.tick_kernel import TickStatus
 
-_counts: collections.Counter[int] = collections.Counter()
-_seconds: collections.defaultdict[int, float] = collections.defaultdict(float)
+_seconds: collections.defaultdict[int, list[float]] = collections.defaultdict(list)
 _last = {"status": -1}
 _fused = controller.fused_tick
 _step = controller.SituationalAwareController.step
@@ -39,8 +39,7 @@ def _timed_step(self: Any, *args: Any, **kwargs: Any) -> Any:
     _last["status"] = -1
     t0 = time.perf_counter()
     result = _step(self, *args, **kwargs)
-    _seconds[_last["status"]] += time.perf_counter() - t0
-    _counts[_last["status"]] += 1
+    _seconds[_last["status"]].append(time.perf_counter() - t0)
     return result
 
 
@@ -49,20 +48,21 @@ def main(argv: list[str]) -> int:
     controller.fused_tick = _noting_fused
     controller.SituationalAwareController.step = _timed_step  # type: ignore[method-assign]
     run_session(duration=2.0)
-    _counts.clear()
     _seconds.clear()
     t0 = time.perf_counter()
     run_session(duration=seconds)
     wall = time.perf_counter() - t0
-    ticks = sum(_counts.values())
-    total = sum(_seconds.values())
+    ticks = sum(len(v) for v in _seconds.values())
+    total = sum(sum(v) for v in _seconds.values())
     print(f"{seconds:.0f} s novice session: wall {wall:.2f} s, {ticks} ticks, step {1e6 * total / ticks:.1f} us mean")
-    for status in sorted(_counts):
+    for status in sorted(_seconds):
         name = "no fused call" if status < 0 else TickStatus(status).name
-        n = _counts[status]
-        mean_us = 1e6 * _seconds[status] / n
+        us = sorted(1e6 * x for x in _seconds[status])
+        n = len(us)
+        mean_us = sum(us) / n
         print(
-            f"  {name:14s} {n:6d} ticks, mean {mean_us:8.1f} us, {100 * _seconds[status] / total:5.1f} % of step time"
+            f"  {name:14s} {n:6d} ticks, mean {mean_us:8.1f} us, median {statistics.median(us):8.1f} us, "
+            f"p99 {us[min(n - 1, int(0.99 * n))]:8.1f} us, {100 * sum(us) / 1e6 / total:5.1f} % of step time"
         )
     return 0
 
