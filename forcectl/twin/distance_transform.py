@@ -208,8 +208,10 @@ def _axis0_pass(
     """Pass 1 of :func:`region_signed_distance` (axis 0): capped squared 1-D distances to each label.
 
     On the sub-box's planes grown by ``p`` along axes 1 and 2 (flattened), by a
-    forward and a backward sweep; positions outside ``occ`` are never seeds and
-    keep the value ``p + 1`` (capped). Returns (2, b0 - a0, planes).
+    forward sweep from ``p`` planes before the sub-box to its last plane and a
+    backward sweep from ``p`` planes after it to its first; positions outside
+    ``occ`` are never seeds and keep the value ``p + 1`` (capped). Returns
+    (2, b0 - a0, planes).
     """
     n0, n1, n2 = occ.shape
     cap = np.int16(p * p + 1)
@@ -229,7 +231,8 @@ def _axis0_pass(
     for sweep in range(2):
         run_in[:] = far
         run_out[:] = far
-        for step in range(x_hi - x_lo):
+        # forward up to the sub-box's last plane, backward down to its first: beyond, nothing is stored
+        for step in range(b0 - x_lo if sweep == 0 else x_hi - a0):
             x = x_lo + step if sweep == 0 else x_hi - 1 - step
             for y in range(y_lo, y_hi):
                 line = occ[x, y, z_lo:z_hi]
