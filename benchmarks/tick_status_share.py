@@ -5,8 +5,9 @@ python benchmarks/tick_status_share.py [SECONDS]
 Runs a 2 s warm-up session, then one novice session of SECONDS (default 30)
 with the controller's ``step`` timed and the fused call's status
 (:class:`forcectl.tick_kernel.TickStatus`) noted on every tick, and prints per
-status: ticks, mean ``step`` time [us] and share of the session's controller
-time. Ticks that never reach the fused call (stopped, faulted, no twin) are
+status: ticks, mean, median and 99th percentile of ``step`` [us] and the
+share of the session's controller time (a mean far above its median comes from
+a few long ticks: preemption under load, or a kernel loaded on first use). Ticks that never reach the fused call (stopped, faulted, no twin) are
 counted as "no fused call". The steady tick of the controller benchmark is the
 ``DONE`` row; the others are the ticks the fused call hands back to Python.
 """
