@@ -39,11 +39,11 @@ class SimulatedOperator:
         fault_reset_s: Wait after a fault before withdrawing ends and the reset is tried, and between
             refused resets [s].
         withdraw_max_s: Longest withdrawal before the reset is tried anyway [s]
-            (default: the simulated sessions' :data:`~forcectl.sim.runner.WITHDRAW_MAX_S`).
+            (default: the simulated sessions' :data:`~forcectl.sim.operator.WITHDRAW_MAX_S`).
     """
 
     def __init__(self, grab_s: float = 0.3, fault_reset_s: float = 0.5, withdraw_max_s: float | None = None):
-        from ..sim.runner import WITHDRAW_MAX_S
+        from ..sim.operator import WITHDRAW_MAX_S
 
         self.grab_s = check_positive("grab_s", grab_s, allow_zero=True)
         self.fault_reset_s = check_positive("fault_reset_s", fault_reset_s)

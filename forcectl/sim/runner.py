@@ -64,19 +64,18 @@ from .backends import (
     placement,
 )
 from .coverage import removed_near, structure_bands
+from .operator import FaultTally, SessionOperator
 from .pacing import RateLimiter, SessionClock, TickStats
 from .plan import DrillingPlan, crop_to_plan
 from .surgeons import SurgeonProfile, surgeon_profile
 from .world import Material
 
 if TYPE_CHECKING:
-    from ..loop import ControlLoop, LoopTick
+    from ..loop import ControlLoop
 
 __all__ = ["RateLimiter", "SessionResult", "TickStats", "placement", "run_session"]
 
 TARE_TIME_S = 0.1  # robot still, nobody holding the tool: sensor biases are taken
-#: Longest withdrawal before the simulated operator tries the reset anyway [s].
-WITHDRAW_MAX_S = 2.0
 
 
 @dataclass(frozen=True)
@@ -222,7 +221,7 @@ def run_session(
             cause persists); None leaves the robot stopped for the rest of the session.
             After a force fault with ``recovery`` the surgeon first withdraws the tool
             and resets once the tissue force is below the contact threshold (or after
-            :data:`WITHDRAW_MAX_S` of withdrawing).
+            :data:`~forcectl.sim.operator.WITHDRAW_MAX_S` of withdrawing).
         metadata: Extra metadata stored in the recording.
         recovery: Enable the fault-recovery mode (withdrawal only after a force fault);
             False keeps the robot stopped until the reset.
@@ -429,8 +428,8 @@ def _result(
         realtime_factor=duration / stats.wall_s if stats.wall_s > 0 else math.inf,
         injury_voxels={n: ws_state.injury_voxels[n] for n in crit},
         removed_volume_mm3=dict(ws_state.removed_volume_mm3),
-        faults=stats.faults,
-        fault_ticks=stats.fault_ticks,
+        faults=stats.faults.faults,
+        fault_ticks=stats.faults.fault_ticks,
         T_base_from_patient=setup.T_bp,
         registration=np.asarray(setup.T_twin),
         registration_error_rms_m=registration_error_rms,
@@ -438,7 +437,7 @@ def _result(
         timings_s=stats.timings,
         controller_timings_s=stats.controller_timings,
         tick_stats=stats.limiter.stats() if stats.limiter is not None else None,
-        recovery_ticks=stats.recovery_ticks,
+        recovery_ticks=stats.faults.recovery_ticks,
         removed_near_mm3=near,
     )
 
@@ -474,62 +473,12 @@ def _tare_and_engage(setup: SimulatedSetup, loop: ControlLoop, sim_clock: Sessio
 @dataclass
 class _DriveStats:
     n_ticks: int = 0
-    faults: int = 0
-    fault_ticks: int = 0
-    recovery_ticks: int = 0
+    faults: FaultTally = field(default_factory=FaultTally)
     sigma_sum: float = 0.0
     wall_s: float = 0.0
     timings: dict[str, float] = field(default_factory=dict)
     controller_timings: dict[str, float] = field(default_factory=dict)
     limiter: RateLimiter | None = None
-
-
-class _Operator:
-    """The simulated operator's fault handling: withdraw after a force fault, then reset.
-
-    After a fault the surgeon waits ``fault_reset_s`` and then resets (retrying
-    every tick while the safety layer refuses). When the fault is one the
-    recovery mode handles, the surgeon first pulls the tool back (the robot
-    admits only that) and resets once the tissue force is below the contact
-    threshold, or after :data:`WITHDRAW_MAX_S` of withdrawing. The pull is
-    re-aimed every control tick between the plan's approach and the tissue force
-    felt now (:meth:`~forcectl.sim.backends.SimulatedSetup.steer_withdrawal`): the
-    recovery law moves the tool only along the tissue force, so a pull along the
-    approach alone would leave a burr wedged sideways loaded for good.
-    """
-
-    def __init__(self, setup: SimulatedSetup, loop: ControlLoop, fault_reset_s: float | None, stats: _DriveStats):
-        self.setup = setup
-        self.loop = loop
-        self.reset_s = fault_reset_s
-        self.stats = stats
-        self.since: float | None = None
-        self.C = float(setup.controller.gain_params.contact_threshold)
-        self.recovery = setup.controller.recovery
-
-    def after_tick(self, t: float, tick: LoopTick) -> None:
-        st = self.stats
-        if tick.fault is None:
-            self.since = None
-            self.setup.withdrawing = False
-            return
-        st.fault_ticks += 1
-        st.recovery_ticks += tick.recovery
-        if self.since is None:
-            self.since = t
-            st.faults += 1
-            self.setup.withdrawing = self.recovery is not None and self.recovery.applies(tick.fault)
-        if self.setup.withdrawing:
-            self.setup.steer_withdrawal()  # the surgeon pulls away from the load felt now
-        waited = t - self.since
-        if self.reset_s is None or waited < self.reset_s - 1e-9:
-            return
-        if self.setup.withdrawing and tick.force_norm >= self.C and waited < self.reset_s + WITHDRAW_MAX_S:
-            return
-        # the operator acknowledges the stop; the reset is refused while the cause persists
-        if self.loop.reset():
-            self.since = None
-            self.setup.withdrawing = False
 
 
 def _drive(
@@ -547,7 +496,7 @@ def _drive(
 ) -> _DriveStats:
     """The session: physics at 1 kHz, sensor truth at 200 Hz, the loop's tick at 500 Hz."""
     st = _DriveStats()
-    op = _Operator(setup, loop, fault_reset_s, st)
+    op = SessionOperator(setup, loop, fault_reset_s, st.faults)
     dt = 1.0 / PHYSICS_RATE_HZ
     per_control = int(round(PHYSICS_RATE_HZ / CONTROL_RATE_HZ))
     sensor_period = 1.0 / SENSOR_RATE_HZ
