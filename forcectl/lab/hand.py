@@ -8,9 +8,10 @@ surgeon who behaves like the one of the simulated sessions
   run's first tick (after the tare, so the tare sees nobody holding the tool);
 * after a latched fault the surgeon waits ``fault_reset_s``; when the fault is
   one the recovery mode handles (:mod:`forcectl.safety.recovery`, the hard
-  force limit), the hand pulls the tool back out along the plan's approach
-  (the robot admits only that) until the tissue force is below the contact
-  threshold, for at most :data:`~forcectl.sim.runner.WITHDRAW_MAX_S`;
+  force limit), the hand pulls the tool back out between the plan's approach
+  and the felt tissue force (the robot admits only motion along that force;
+  :meth:`forcectl.sim.surgeons.SimulatedSurgeon.withdrawal_wrench`) until the tissue force is below the contact
+  threshold, for at most :data:`~forcectl.sim.operator.WITHDRAW_MAX_S`;
 * then the surgeon presses the reset (:meth:`forcectl.loop.ControlLoop.reset`,
   the same action as ``r`` + Enter or :meth:`forcectl.lab.Lab.reset`),
   retrying every ``fault_reset_s`` while the safety layer refuses; the deadman

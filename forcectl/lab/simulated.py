@@ -133,6 +133,7 @@ class SimulatedLab:
         self.operator = SimulatedOperator(grab_s, fault_reset_s)
         self.drill_enabled = True
         self.felt = 0.0
+        self.felt_force = np.zeros(3)  # the last step's tissue force on the tool, patient axes [N]
         self._t0 = 0.0
         self._t = 0.0
         self._stop = threading.Event()
@@ -226,9 +227,10 @@ class SimulatedLab:
         if not op.grabbed:
             F_H_p = np.zeros(6)  # nobody holds the tool yet (tare)
         elif op.withdrawing:
-            F_H_p = hand.withdrawal_wrench()  # after a force fault: pulling the tool back out
+            F_H_p = hand.withdrawal_wrench(self.felt_force)  # after a force fault: pulling back, away from the load
         contact = self.world.step(t, _PHYSICS_DT, self.p_pat, self.v_pat, self.drill_enabled and hand.drill_on)
         self.felt = contact.normal_force
+        self.felt_force = contact.force
         to_base(self.R_bp, self.aligned, contact.force, F_H_p, self.F_T_b, self.F_H_b)
         sensor_truth_q(
             q,
