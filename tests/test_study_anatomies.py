@@ -159,3 +159,42 @@ def test_report_tables_and_goals_from_the_json(tmp_path):
     assert out.read_text() == md  # the docs' table is made from the JSON alone
     with pytest.raises(ConfigError, match="multi-anatomy"):
         anatomy_report({"per_anatomy": {}})
+
+
+def test_report_reads_each_structure_with_the_profiles_together(tmp_path):
+    """The 8-of-10 reading per structure: pairs over profile x seed, from the sessions' own shares in the JSON."""
+    from forcectl.study.anatomy_report import anatomy_report, markdown_report
+
+    multi = _multi()
+    data = multi.to_json_dict()
+    s0 = data["per_anatomy"]["x"]["sessions"][0]
+    o0 = multi.per_anatomy[0].outcome(s0["profile"], s0["condition"], s0["seed"])
+    assert s0["time_above_limit"]["facial_nerve"] == o0.metrics["facial_nerve"].time_above_limit
+    rep = anatomy_report(data)
+    r = multi.per_anatomy[0]
+    pairs = [(p, s) for p in r.profiles for s in r.seeds]
+    wo = [r.outcome(p, "without", s).metrics["facial_nerve"].time_above_limit for p, s in pairs]
+    wi = [r.outcome(p, "with", s).metrics["facial_nerve"].time_above_limit for p, s in pairs]
+    row = rep["per_anatomy"]["x"]["share_above_limit_all_profiles"]["facial_nerve"]
+    assert row["n_pairs"] == len(pairs) == 10
+    assert row["p_value"] == pytest.approx(wilcoxon(np.array(wi) - np.array(wo), zero_method="wilcox").pvalue)
+    assert row["without"] == pytest.approx(np.mean(wo)) and row["with"] == pytest.approx(np.mean(wi))
+    assert row["relative_change"] == pytest.approx((np.mean(wi) - np.mean(wo)) / np.mean(wo))
+    pooled = rep["pooled"]["share_above_limit_all_profiles"]["facial_nerve"]
+    assert pooled["n_pairs"] == 20  # profile x anatomy x seed
+    goals = rep["goals"]
+    # the synthetic effect on the nerve is significant on both anatomies; the undrilled tegmen on none
+    assert goals["all_profiles_holds"]["facial_nerve"] == 2 and goals["all_profiles_holds"]["tegmen"] == 0
+    assert "tegmen (0 of 2)" in goals["all_profiles_anatomies_failed"]
+    assert "tegmen" in goals["all_profiles_pooled_failed"] and "facial_nerve" not in goals["all_profiles_pooled_failed"]
+    md = markdown_report(rep)
+    assert "Per structure with the profiles together (pairs: profile x seed, 10 per anatomy" in md
+    assert "| anatomies with p < 0.05 (of 2) | 2 |" in md
+    assert "- the same two, per structure with the profiles together: pooled not met: " in md
+    # a JSON written before the sessions carried their shares: the reading is left out, nothing else changes
+    for study in [data["pooled"], *data["per_anatomy"].values()]:
+        for s in study["sessions"]:
+            del s["time_above_limit"]
+    old = anatomy_report(data)
+    assert old["pooled"]["share_above_limit_all_profiles"] is None and "all_profiles_holds" not in old["goals"]
+    assert "profiles together" not in markdown_report(old)

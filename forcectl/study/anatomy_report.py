@@ -12,8 +12,12 @@ question asks, per anatomy and pooled:
   (mean and most per session), the bone removed per bone type and within each
   critical structure's margin (mean mm^3 per session), the attending surgeon's
   largest share above the limit;
+* per structure with the profiles taken together (pairs over profile x seed on an
+  anatomy, profile x anatomy x seed pooled; from the sessions' own shares, so only
+  for a JSON whose sessions carry them): the same columns;
 * the goals: the reduction holds on every structure pooled (p < 0.05) and in at
-  least 80 % of the anatomies (p < 0.05 on that anatomy), injury with assistance
+  least 80 % of the anatomies (p < 0.05 on that anatomy), read per profile and
+  structure and per structure with the profiles together; injury with assistance
   never above injury without (mean per session, on every anatomy), the attending
   above the limit less than 10 % of the time everywhere (every anatomy and structure,
   with assistance).
@@ -31,6 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import ConfigError
+from .statistics import paired_wilcoxon
 
 __all__ = ["PAPER_SHARE_ABOVE_LIMIT", "anatomy_report", "markdown_report", "write_markdown"]
 
@@ -66,6 +71,36 @@ def _share_rows(study: Mapping[str, Any]) -> dict[str, dict[str, dict[str, float
                 "p_value": _num(test.get("p_value")),
                 "n_pairs": int(test.get("n_pairs", 0) or 0),
             }
+    return out
+
+
+def _all_profiles_rows(study: Mapping[str, Any]) -> dict[str, dict[str, float]] | None:
+    """Structure -> without, with, relative_change, p_value, n_pairs over the (profile, seed) pairs.
+
+    The means are over every session of a condition that drilled the structure (as
+    the per-profile means); the Wilcoxon test pairs each session without assistance
+    with the one of the same profile and seed with it. None when the sessions do not
+    carry their shares (a JSON written before they did).
+    """
+    sessions = study.get("sessions") or []
+    if not sessions or any("time_above_limit" not in s for s in sessions):
+        return None
+    by = {(s["profile"], s["condition"], s["seed"]): s["time_above_limit"] for s in sessions}
+    pairs = sorted(k[0::2] for k in by if k[1] == "without" and (k[0], "with", k[2]) in by)
+    out: dict[str, dict[str, float]] = {}
+    for n in study["structures"]:
+        without = [_num(by[(p, "without", seed)].get(n)) for p, seed in pairs]
+        with_ = [_num(by[(p, "with", seed)].get(n)) for p, seed in pairs]
+        test = paired_wilcoxon(n, without, with_)
+        m_without, m_with = _mean(without), _mean(with_)
+        rel = (m_with - m_without) / m_without if math.isfinite(m_with) and m_without > 0 else math.nan
+        out[n] = {
+            "without": m_without,
+            "with": m_with,
+            "relative_change": rel,
+            "p_value": test.p_value,
+            "n_pairs": test.n_pairs,
+        }
     return out
 
 
@@ -122,7 +157,8 @@ def _critical(study: Mapping[str, Any]) -> set[str]:
 
 def _study_report(study: Mapping[str, Any]) -> dict[str, Any]:
     rows = _share_rows(study)
-    out = {"share_above_limit": rows, **_session_tables(study)}
+    out: dict[str, Any] = {"share_above_limit": rows, "share_above_limit_all_profiles": _all_profiles_rows(study)}
+    out.update(_session_tables(study))
     att = rows.get("attending", {})
     out["attending_max_share"] = {
         c: max((r[c] for r in att.values() if math.isfinite(r[c])), default=math.nan) for c in ("without", "with")
@@ -142,6 +178,7 @@ def _goals(report: dict[str, Any], holds: Mapping[str, Mapping[str, int]], n_ana
     failed_anatomies = [
         f"{p}/{n} ({k} of {n_anatomies})" for p, per in holds.items() for n, k in per.items() if k < need
     ]
+    together = _all_profiles_goal(report, need, n_anatomies)
     worse = []
     for label, rep in report["per_anatomy"].items():
         for p, per in rep["injury"].items():
@@ -159,10 +196,29 @@ def _goals(report: dict[str, Any], holds: Mapping[str, Mapping[str, int]], n_ana
         "pooled_failed": failed_pooled,
         "reduction_in_enough_anatomies": not failed_anatomies,
         "anatomies_failed": failed_anatomies,
+        **together,
         "injury_never_worse_with_assistance": not worse,
         "injury_worse": worse,
         "attending_below_limit_everywhere": not over,
         "attending_over": over,
+    }
+
+
+def _reduced(r: Mapping[str, float]) -> bool:
+    return r["relative_change"] < 0 and math.isfinite(r["p_value"]) and r["p_value"] < ALPHA
+
+
+def _all_profiles_goal(report: Mapping[str, Any], need: int, n_anatomies: int) -> dict[str, Any]:
+    """The pooled and the 8-of-10 goals read per structure with the profiles together (empty without the rows)."""
+    pooled = report["pooled"]["share_above_limit_all_profiles"]
+    per = [report["per_anatomy"][a]["share_above_limit_all_profiles"] for a in report["anatomies"]]
+    if pooled is None or any(rows is None for rows in per):
+        return {}
+    holds = {n: sum(_reduced(rows[n]) for rows in per) for n in pooled}
+    return {
+        "all_profiles_pooled_failed": [n for n, r in pooled.items() if not _reduced(r)],
+        "all_profiles_holds": holds,
+        "all_profiles_anatomies_failed": [f"{n} ({k} of {n_anatomies})" for n, k in holds.items() if k < need],
     }
 
 
@@ -267,6 +323,7 @@ def markdown_report(report: Mapping[str, Any]) -> str:
         ["profile", *map(_label, structures)],
         [[p] + [f"{holds[p][n]} ({direction.get(p, {}).get(n, 0)})" for n in structures] for p in holds],
     )
+    out += _all_profiles_table(report, structures)
     out += [
         "",
         "Sessions with a latched fault, injured voxels per critical structure (mean per session, most in one session) and bone removed (mean mm^3 per session: per bone type, and within each critical structure's margin), pooled:",
@@ -306,11 +363,46 @@ def markdown_report(report: Mapping[str, Any]) -> str:
         "",
         f"- reduction on every structure pooled (p < 0.05): {'met' if g['pooled_reduction_everywhere'] else 'not met: ' + ', '.join(g['pooled_failed'])}",
         f"- reduction (p < 0.05) in at least {g['anatomies_needed']} of {n_a} anatomies: {'met' if g['reduction_in_enough_anatomies'] else 'not met: ' + ', '.join(g['anatomies_failed'])}",
+        *_all_profiles_goal_lines(g, n_a),
         f"- injury with assistance never above injury without: {'met' if g['injury_never_worse_with_assistance'] else 'not met: ' + ', '.join(g['injury_worse'])}",
         f"- attending above the limit < 10 % everywhere (with assistance): {'met' if g['attending_below_limit_everywhere'] else 'not met: ' + ', '.join(g['attending_over'])}",
     ]
     out += _coverage_lines(report)
     return "\n".join(out) + "\n"
+
+
+def _all_profiles_table(report: Mapping[str, Any], structures: list[str]) -> list[str]:
+    """The markdown table of the shares per structure with the profiles together (empty without the rows)."""
+    goals = report["goals"]
+    if "all_profiles_holds" not in goals:
+        return []
+    pooled = report["pooled"]["share_above_limit_all_profiles"]
+    full = max(r["n_pairs"] for r in pooled.values())
+    per = {a: report["per_anatomy"][a]["share_above_limit_all_profiles"] for a in report["anatomies"]}
+    full_a = max(r["n_pairs"] for rows in per.values() for r in rows.values())
+    rows = [["pooled"] + [_cell(pooled[n], full) for n in structures]]
+    rows += [[a] + [_cell(r[n], full_a) for n in structures] for a, r in per.items()]
+    holds = goals["all_profiles_holds"]
+    rows.append([f"anatomies with p < 0.05 (of {len(per)})"] + [str(holds[n]) for n in structures])
+    return [
+        "",
+        f"Per structure with the profiles together (pairs: profile x seed, {full_a} per anatomy; "
+        f"profile x anatomy x seed, {full} pooled), the same columns:",
+        "",
+        *_table(["anatomy", *map(_label, structures)], rows),
+    ]
+
+
+def _all_profiles_goal_lines(g: Mapping[str, Any], n_a: int) -> list[str]:
+    if "all_profiles_holds" not in g:
+        return []
+    pooled, failed = g["all_profiles_pooled_failed"], g["all_profiles_anatomies_failed"]
+    return [
+        "- the same two, per structure with the profiles together: pooled "
+        + ("met" if not pooled else "not met: " + ", ".join(pooled))
+        + f"; in at least {g['anatomies_needed']} of {n_a} anatomies "
+        + ("met" if not failed else "not met: " + ", ".join(failed)),
+    ]
 
 
 def _coverage_lines(report: Mapping[str, Any]) -> list[str]:

@@ -103,7 +103,7 @@ def _condition_json(result: StudyResult, p: str, c: str) -> dict[str, Any]:
 
 
 def _session_json(o: SessionOutcome) -> dict[str, Any]:
-    """One session's outcome: its spec, recording, faults, wall time, injury and removed volumes."""
+    """One session's outcome: its spec, recording, faults, wall time, share above the limit, injury and removed volumes."""
     return {
         "key": o.spec.key,
         "profile": o.spec.profile,
@@ -113,6 +113,7 @@ def _session_json(o: SessionOutcome) -> dict[str, Any]:
         "fault_ticks": o.fault_ticks,
         "fault_episodes": o.fault_episodes,
         "wall_time_s": o.wall_time_s,
+        "time_above_limit": {n: o.metrics[n].time_above_limit for n in o.metrics.names},
         "injury_voxels": dict(o.injury_voxels),
         "removed_volume_mm3": dict(o.removed_volume_mm3),
         "removed_near_mm3": dict(o.removed_near_mm3),
