@@ -22,7 +22,7 @@ process (the machine is shared, so compare within a group, medians):
   call, ``forcectl.tick_kernel``) against its parts called one after the other
   through their public methods (safety check, kinematics, twin, gains, fixtures,
   solve, safety finish) and against the same ``step`` stage by stage
-  (``staged``: the controller's ``_proceed``, what it runs without a twin or with
+  (``staged``: ``compiled = False``, what the controller runs without a twin or with
   another QP backend).
 * ``a kernel's status``: a compiled function returning a ``TickStatus`` member
   against one returning its ``.value`` (what ``forcectl.tick_kernel`` returns):
@@ -233,8 +233,7 @@ def test_bench_tick_with_twin(benchmark, rems, variant):
         return sup.finish(dq, J, sigma=sigma)
 
     if variant == "staged":
-        ctl._whole_tick = ctl._check_apart  # type: ignore[method-assign]  # the check as its own call
-        ctl._fused = ctl._proceed  # type: ignore[method-assign]  # stage by stage, each through its method
+        ctl.compiled = False  # the check as its own call, then stage by stage, each through its method
     for _ in range(300):  # load every kernel; the twin settles in contact
         res = step()
     assert res.fault is None and res.operating == "cortical_bone" and not res.stopped

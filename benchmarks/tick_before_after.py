@@ -18,8 +18,8 @@ times:
   (``checked_tick``'s, the check included, where the tree has it, else
   ``fused_tick``'s: dispatch and body, median of 5000), the rest of ``step``
   (the difference) and the same tree's stage-by-stage path
-  (``SituationalAwareController._proceed``, what a controller without a twin
-  or with another QP backend runs), median of 5000 ticks;
+  (``SituationalAwareController.compiled = False``, what a controller without
+  a twin or with another QP backend runs), median of 5000 ticks;
 * ``StructureClassifier.classify`` on given distances, median of 20000 calls;
 * ``solve`` against the bare kernel on the same 64 seeded ticks with a
   read-only window and J given (as ``test_bench_solve_call_cost``), medians of
@@ -136,12 +136,14 @@ if hasattr(ctl, "_proceed"):  # a tree with the fused tick (forcectl.tick_kernel
     setattr(cm, name, kernel)
     out["step: the compiled call alone"] = float(np.median(calls)) / 1e3
     out["step: everything but the compiled call"] = out["step"] - out["step: the compiled call alone"]
-    ctl._whole_tick = getattr(ctl, "_check_apart", None)  # the same tree's stage-by-stage path
-    ctl._fused = ctl._proceed
+    if hasattr(ctl, "compiled"):  # the same tree's stage-by-stage path
+        ctl.compiled = False
+    else:  # a tree whose controller is its compiled tick's mixin
+        ctl._whole_tick = getattr(ctl, "_check_apart", None)
+        ctl._fused = ctl._proceed
     for _ in range(500):
         step()
     out["step, stage by stage (no fused call)"] = median_us(step, 5000)
-    del ctl._fused, ctl._whole_tick
 
 cl = StructureClassifier(ctl.table)
 d = np.array([2e-3, 2e-3, 2e-3, -0.2e-3, 1e-3])

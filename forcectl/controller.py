@@ -33,13 +33,14 @@ from numpy.typing import ArrayLike, NDArray
 
 from ._checks import check_positive
 from .classifier import ClassifierResult, ClassifierRule, StructureClassifier
-from .compiled_tick import CompiledTick, force_part
+from .compiled_tick import CompiledTick, Handover, force_part
 from .config import AdmittanceParams, GainParams, StructureTable
 from .errors import ConfigError, ForceCtlError, SafetyFault, SolverError
-from .gains import GainSchedule, Regime
+from .gains import GainSchedule
 from .safety import SafetyParams, SafetySupervisor, TickOutcome
 from .safety.recovery import RecoveryMode
 from .safety.supervisor import TickCheck
+from .tick_kernel import TickStatus
 from .tick_result import TickResult
 
 if TYPE_CHECKING:  # imported lazily: the admittance and twin packages pull in Pinocchio / edt
@@ -52,7 +53,7 @@ _HISTORY = 50
 _WRENCH = (6,)
 
 
-class SituationalAwareController(CompiledTick):
+class SituationalAwareController:
     """Admittance control whose gain follows the force on the operating structure.
 
     Args:
@@ -78,6 +79,11 @@ class SituationalAwareController(CompiledTick):
             structure a fixture (every critical structure by default); False turns
             them off; True requires them. Active ones are in ``self.fixtures.active``.
     """
+
+    #: Run the safety check and stages 5-9 as one compiled call where the parts allow it (a
+    #: twin, a compiled robot model, the ``"boxqp"`` solver; :mod:`forcectl.compiled_tick`).
+    #: False runs every stage through its Python method: the reference the tests compare with.
+    compiled: bool = True
 
     def __init__(
         self,
@@ -138,10 +144,9 @@ class SituationalAwareController(CompiledTick):
         self._last_d: NDArray[np.float64] = no_distances  # reported when q is invalid: the last known ones
         #: The fault-recovery law (None: a latched fault always stops); see :mod:`forcectl.safety.recovery`.
         self.recovery: RecoveryMode | None = recovery
-        # the fused tick's state argument, its owners, the outputs not handed out (R, J, the solution)
-        self._tick_owners: tuple[Any, ...] = ()
-        self._tick_args: tuple[Any, ...] | None = None
-        self._scratch = (np.empty((3, 3)), np.empty((6, self._nv)), np.empty(self._nv))
+        # the compiled tick of the parts it was built from (built again when one is another object)
+        self._compiled_owners: tuple[Any, ...] = ()
+        self._compiled: CompiledTick | None = None
 
     # -- state ------------------------------------------------------------
     @property
@@ -238,7 +243,6 @@ class SituationalAwareController(CompiledTick):
             tip=tip,
             recovery=recovery,
         )
-        self._history.append(res)
         return res
 
     def _situation(
@@ -352,18 +356,70 @@ class SituationalAwareController(CompiledTick):
         """
         pc = time.perf_counter
         t0 = pc()
-        if self.twin is not None:  # the check and stages 5-9 in one compiled call
-            return self._whole_tick(t, q, F_H, F_T, samples, drill_on, pc, t0)
-        chk = self._check(t, q, F_H, F_T, distances, samples)  # 4. safety: every input validated
-        return self._after_check(chk, drill_on, {"safety": pc() - t0}, pc, t0)
+        compiled = self._compiled_tick()
+        if compiled is not None:  # 4-9: the check and stages 5-9 in one compiled call
+            done = compiled.whole_tick(t, q, F_H, F_T, samples, drill_on, self.dt, self.assist, t0)
+            res = self._go_on(done, drill_on, pc, t0) if isinstance(done, Handover) else done
+        else:
+            chk = self._check(t, q, F_H, F_T, distances, samples)  # 4. safety: every input validated
+            res = self._after_check(chk, drill_on, {"safety": pc() - t0}, pc, t0)
+        self._last_d = res.distances
+        self._history.append(res)
+        return res
+
+    def _compiled_tick(self) -> CompiledTick | None:
+        """The compiled tick of the controller's parts (:attr:`compiled`), or None: the stages one by one.
+
+        Built again whenever a part (model, twin, schedule, solver, fixtures,
+        supervisor) is another object than the one it was built from.
+        """
+        owners = (self.model, self.twin, self.schedule, self.solver, self.fixtures, self.safety)
+        if owners != self._compiled_owners:
+            self._compiled_owners = owners
+            self._compiled = CompiledTick.of(*owners)
+        return self._compiled if self.compiled else None
 
     def _after_check(self, chk: TickCheck, drill_on: bool, timings: dict[str, float], pc: Any, t0: float) -> TickResult:
-        """The tick after its safety check: the stop, the fused call of stages 5-9, or the stages one by one."""
+        """The tick after its safety check: the stop, the compiled call of stages 5-9, or the stages one by one."""
         if not chk.proceed or chk.q is None or chk.F_H is None:  # proceed implies valid q and F_H
             return self._stop_tick(chk, drill_on, timings, pc, t0)
-        if self.twin is not None:  # stages 5-9 in one compiled call
-            return self._fused(chk, drill_on, timings, pc, t0)
+        compiled = self._compiled_tick()
+        if compiled is not None:  # stages 5-9 in one compiled call
+            done = compiled.after_check(chk, drill_on, self.dt, self.assist, timings, t0)
+            if done is not None:
+                return self._go_on(done, drill_on, pc, t0) if isinstance(done, Handover) else done
         return self._proceed(chk, drill_on, timings, pc, t0)
+
+    def _go_on(self, h: Handover, drill_on: bool, pc: Any, t0: float) -> TickResult:
+        """The tick after a compiled call that stopped before its end: the stages' methods from ``h.status``.
+
+        The stages before the stop wrote what their methods would have
+        (:class:`~forcectl.tick_kernel.TickStatus` says which stage needs
+        Python); no stage after it ran.
+        """
+        chk, status, timings = h.chk, h.status, h.timings
+        if status == TickStatus.CHECK:  # nothing after the check ran
+            return self._after_check(chk, drill_on, timings, pc, t0)
+        if status == TickStatus.KINEMATICS:  # nothing after the check ran (q is finite here: not reached)
+            return self._proceed(chk, drill_on, timings, pc, t0)
+        twin_state, p, J = h.twin_state, h.tip, h.J
+        if twin_state is None:  # 5. the twin's refresh refused the tick
+            assert h.error is not None
+            return self._track_failed(chk, h.error, None, None, None, timings)
+        cls = twin_state.classification
+        d = self._last_d = twin_state.distances
+        sigma = h.sigma
+        assert p is not None and J is not None  # the kinematics ran
+        if status == TickStatus.TWIN_REFRESH or status == TickStatus.GAIN:  # 6. the gain in Python
+            try:
+                sigma_sched = self.schedule.update(chk.force_norm, cls.U, chk.t)
+            except ForceCtlError as exc:
+                return self._track_failed(chk, exc, J, twin_state, p, timings)
+            sigma = sigma_sched if self.assist else 1.0
+        if status == TickStatus.FINISH:  # 9. the compiled finish refused the solution
+            return self._command(chk, p, J, twin_state, cls, d, sigma, timings, pc, t0, dq_des=h.dq_des)
+        # 7-8: the fixtures' rows (FIXTURES; after the gain in Python), the solver's own path (SOLVE)
+        return self._command(chk, p, J, twin_state, cls, d, sigma, timings, pc, t0, resolve=status == TickStatus.SOLVE)
 
     def _proceed(self, chk: TickCheck, drill_on: bool, timings: dict[str, float], pc: Any, t0: float) -> TickResult:
         """Stages 2-5 of a proceeding tick, each through its concept's Python method."""
@@ -414,49 +470,7 @@ class SituationalAwareController(CompiledTick):
         timings["safety"] += t5 - t4
         timings["total"] = t5 - t0
         command = (chk.t, chk.force_norm, out.dq, out.drill_enabled, out.report)
-        return self._result(command, sigma, self.schedule.regime, cls, d, twin_state, p, timings)
-
-    def _result(
-        self,
-        command: tuple[float, float, NDArray[np.float64], bool, str],
-        sigma: float,
-        regime: Regime,
-        cls: ClassifierResult,
-        d: NDArray[np.float64],
-        twin_state: TwinState | None,
-        p: NDArray[np.float64],
-        timings: dict[str, float],
-    ) -> TickResult:
-        """The :class:`TickResult` of a tick that commanded the limited admittance velocity.
-
-        ``command``: ``(t, force_norm, dq, drill_enabled, report)`` of the
-        tick: its checked time [s] and |F_T| [N], then the outcome's command
-        [unit/s], drill switch and report.
-        """
-        t, force_norm, dq, drill_enabled, report = command
-        res = TickResult(  # positional (the order of the fields): a keyword call costs the tick a microsecond
-            t,
-            dq,
-            sigma,
-            regime,
-            cls.name,
-            cls.U,
-            cls.safety_limit,
-            cls.fallback,
-            force_norm,
-            d,
-            twin_state,
-            None,  # fault
-            False,  # stopped
-            None,  # solver_error
-            timings,
-            drill_enabled,
-            False,  # hold
-            report,
-            p,  # tip
-        )
-        self._history.append(res)
-        return res
+        return TickResult.commanded(command, sigma, self.schedule.regime, cls, d, twin_state, p, timings)
 
     def _check(
         self, t: float, q: ArrayLike, F_H: ArrayLike, F_T: ArrayLike, distances: ArrayLike | None, samples: Any

@@ -13,6 +13,7 @@ from .errors import SafetyFault, SolverError
 from .gains import Regime
 
 if TYPE_CHECKING:
+    from .classifier import ClassifierResult
     from .twin import TwinState
 
 __all__ = ["TickResult"]
@@ -71,3 +72,44 @@ class TickResult(NamedTuple):
     report: str = ""
     tip: NDArray[np.float64] | None = None
     recovery: bool = False
+
+    @classmethod
+    def commanded(
+        cls,
+        command: tuple[float, float, NDArray[np.float64], bool, str],
+        sigma: float,
+        regime: Regime,
+        classification: ClassifierResult,
+        distances: NDArray[np.float64],
+        twin: TwinState | None,
+        tip: NDArray[np.float64],
+        timings: Mapping[str, float],
+    ) -> TickResult:
+        """The result of a tick that commanded the limited admittance velocity (no fault, not stopped).
+
+        ``command``: ``(t, force_norm, dq, drill_enabled, report)`` of the
+        tick: its checked time [s] and |F_T| [N], then the safety outcome's
+        command [unit/s], drill switch and report.
+        """
+        t, force_norm, dq, drill_enabled, report = command
+        return cls(  # positional (the order of the fields): a keyword call costs the tick a microsecond
+            t,
+            dq,
+            sigma,
+            regime,
+            classification.name,
+            classification.U,
+            classification.safety_limit,
+            classification.fallback,
+            force_norm,
+            distances,
+            twin,
+            None,  # fault
+            False,  # stopped
+            None,  # solver_error
+            timings,
+            drill_enabled,
+            False,  # hold
+            report,
+            tip,
+        )

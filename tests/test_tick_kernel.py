@@ -74,9 +74,8 @@ def _controllers(depth: float = 0.2e-3, **kw):
 
 
 def _stage_by_stage(ctl) -> None:
-    """Make ``ctl`` (a controller or its class) run the check, then every stage, through the Python methods."""
-    ctl._whole_tick = ctl._check_apart  # the check as its own call
-    ctl._fused = ctl._proceed  # the stages one by one
+    """Make ``ctl`` run the check, then every stage, through the Python methods (no compiled tick)."""
+    ctl.compiled = False
 
 
 @pytest.fixture
@@ -151,8 +150,7 @@ def test_a_session_with_fixtures_equals_the_staged_session(statuses, monkeypatch
     run_session(anatomy, "erratic", True, recording=tmp_path / "fused.mcap", **kw)
     fused_digest = recording_digest(tmp_path / "fused.mcap")
     counted = dict(statuses)
-    monkeypatch.setattr(SituationalAwareController, "_whole_tick", SituationalAwareController._check_apart)
-    monkeypatch.setattr(SituationalAwareController, "_fused", SituationalAwareController._proceed)
+    monkeypatch.setattr(SituationalAwareController, "compiled", False)
     run_session(anatomy, "erratic", True, recording=tmp_path / "staged.mcap", **kw)
     assert recording_digest(tmp_path / "staged.mcap") == fused_digest
     assert counted.get(TickStatus.DONE, 0) > 0
