@@ -73,29 +73,24 @@ class TwinState:
         removed_voxels: int = 0,
         fields_refreshed: bool = False,
     ):
-        # one dictionary for the fifteen fields: the twin builds one state per tick, and the frozen
-        # dataclass's generated __init__ (one object.__setattr__ per field) costs twice as much
-        object.__setattr__(
-            self,
-            "__dict__",
-            {
-                "t": t,
-                "tip_patient": tip_patient,
-                "distances": distances,
-                "names": names,
-                "closest": closest,
-                "closest_distance": closest_distance,
-                "operating": operating,
-                "classification": classification,
-                "in_contact": in_contact,
-                "contacts": contacts,
-                "normal": normal,
-                "injury_voxels": injury_voxels,
-                "removed_volume_mm3": removed_volume_mm3,
-                "removed_voxels": removed_voxels,
-                "fields_refreshed": fields_refreshed,
-            },
-        )
+        # the fields stored straight into the instance's dictionary: the twin builds one state per tick,
+        # and the frozen dataclass's generated __init__ (one object.__setattr__ per field) costs twice as much
+        d = self.__dict__
+        d["t"] = t
+        d["tip_patient"] = tip_patient
+        d["distances"] = distances
+        d["names"] = names
+        d["closest"] = closest
+        d["closest_distance"] = closest_distance
+        d["operating"] = operating
+        d["classification"] = classification
+        d["in_contact"] = in_contact
+        d["contacts"] = contacts
+        d["normal"] = normal
+        d["injury_voxels"] = injury_voxels
+        d["removed_volume_mm3"] = removed_volume_mm3
+        d["removed_voxels"] = removed_voxels
+        d["fields_refreshed"] = fields_refreshed
 
     def distance(self, name: str) -> float:
         """Distance [m] from the burr surface to structure ``name``."""
