@@ -37,7 +37,7 @@ kinematics, in the same kernel call (:func:`rems_advance_pose`: what
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -48,7 +48,16 @@ from ..admittance._chain import frame_pose_kernel
 from ..errors import ConfigError, InputError
 from .base import JointState, Robot
 
-__all__ = ["SimulatedREMS", "rems_advance", "rems_advance_into", "rems_advance_pose", "rems_command", "rems_read"]
+__all__ = [
+    "RemsSteps",
+    "SimulatedREMS",
+    "rems_advance",
+    "rems_advance_into",
+    "rems_advance_pose",
+    "rems_command",
+    "rems_read",
+    "rems_step",
+]
 
 _NOISE_BLOCK = 1024  # encoder readings per block of noise draws
 _ROWS = 256  # states per block of the state and reading rings
@@ -160,6 +169,63 @@ def rems_advance_into(
     rems_advance(X, i, j, u, lim, h, tau, stopped, stale)
     for k in range(q_out.shape[0]):
         q_out[k] = X[j, 0, k]
+
+
+@njit
+def rems_step(
+    X: NDArray[np.float64],
+    i: int,
+    u: NDArray[np.float64],
+    lim: NDArray[np.float64],
+    h: float,
+    tau: float,
+    stopped: bool,
+    t: float,
+    command_t: float,
+    command_timeout_s: float,
+    q_out: NDArray[np.float64],
+) -> None:
+    """One step ``X[i] -> X[i + 1]`` of the robot at time ``t`` [s], the watchdog decided here; new q into ``q_out``.
+
+    What :meth:`SimulatedREMS.advance` does for a step of ``h`` [s] from robot
+    time ``t`` with the last command at ``command_t``: the command is stale when
+    ``t + h - command_t > command_timeout_s + 1e-12`` (the same expression, so the
+    same decision), then :func:`rems_advance_into`. The arguments are
+    :class:`RemsSteps`' (:meth:`SimulatedREMS.kernel_steps`).
+    """
+    stale = t + h - command_t > command_timeout_s + 1e-12
+    rems_advance_into(X, i, i + 1, u, lim, h, tau, stopped, stale, q_out)
+
+
+class RemsSteps(NamedTuple):
+    """What compiled code needs to step a :class:`SimulatedREMS` (:meth:`SimulatedREMS.kernel_steps`).
+
+    Step ``m`` (0, 1, ...) of a compiled caller is ``rems_step(X, row + m, u,
+    lim, h, time_constant_s, stopped, t_m, command_t_s, command_timeout_s, q)``
+    with ``t_0 = t_s`` and ``t_{m+1} = t_m + h``; the caller reports the steps it
+    took with :meth:`SimulatedREMS.kernel_stepped`.
+
+    Attributes:
+        X: The state ring's current block (rows, 2, n), rows ``row + 1 ...`` free.
+        row: The current state's row.
+        u: The commanded velocity (n,), zeroed in place by a stale step.
+        lim: Lower and upper position limits and velocity limits (3, n).
+        time_constant_s: Actuator lag ``tau`` [s].
+        stopped: The robot is stopped (velocities below 1e-9 snap to zero).
+        t_s: The robot's time [s].
+        command_t_s: The robot's time of the last command [s].
+        command_timeout_s: The watchdog's timeout [s].
+    """
+
+    X: NDArray[np.float64]
+    row: int
+    u: NDArray[np.float64]
+    lim: NDArray[np.float64]
+    time_constant_s: float
+    stopped: bool
+    t_s: float
+    command_t_s: float
+    command_timeout_s: float
 
 
 @njit
@@ -389,6 +455,44 @@ class SimulatedREMS(Robot):
             rems_advance_into(X.w, X.k, j, self._u, self._lim, h, self.time_constant, self._stopped, stale, q_out)
         X.k = j
         self._t += h
+        self._true = None
+
+    def kernel_steps(self, dt: float, n: int) -> RemsSteps:
+        """The state of the next ``n`` steps of ``dt`` [s] for a compiled caller (:func:`rems_step`); rows for them are free.
+
+        The simulated backends step the robot inside their own physics kernel
+        (:func:`forcectl.sim.physics.physics_steps`); a caller reports the steps
+        it took with :meth:`kernel_stepped`. Starting a new block of the ring
+        early, when fewer than ``n`` rows are left, changes no value (a new block
+        starts with the current state, as :meth:`advance` does when it is full).
+
+        Raises:
+            InputError: ``dt`` is not finite and > 0 (checked as in :meth:`advance`).
+        """
+        h = float(dt)
+        if not (h > 0 and math.isfinite(h)):
+            raise InputError("dt", "step must be finite and > 0", value=dt)
+        X = self._X
+        if X.k + n >= _ROWS:
+            X.new_block()
+        return RemsSteps(
+            X.w,
+            X.k,
+            self._u,
+            self._lim,
+            self.time_constant,
+            self._stopped,
+            self._t,
+            self._cmd_t,
+            self.command_timeout_s,
+        )
+
+    def kernel_stepped(self, dt: float, n: int) -> None:
+        """Take ``n`` steps of ``dt`` [s] a compiled caller made on :meth:`kernel_steps` (the clock as :meth:`advance`'s)."""
+        h = float(dt)
+        self._X.k += n
+        for _ in range(n):
+            self._t += h
         self._true = None
 
     def advance_with_pose(self, dt: float, p: NDArray[np.float64], R: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -24,7 +24,16 @@ from ..errors import ConfigError, InputError
 from ..hal.wrench import sensor_truth_q
 from ..twin.anatomy import Anatomy
 from ..twin.sdf import SignedDistanceField
-from .physics import PHYSICS_BAD_Q, PHYSICS_HAND, physics_kernel, tip_kinematics, to_base, world_step_base
+from .physics import (
+    PHYSICS_BAD_Q,
+    PHYSICS_FRAMES,
+    PHYSICS_HAND,
+    physics_kernel,
+    physics_steps,
+    tip_kinematics,
+    to_base,
+    world_step_base,
+)
 from .plan import DrillingPlan
 from .surgeons import SimulatedSurgeon, SurgeonProfile
 from .truth import TrueOperating
@@ -278,12 +287,19 @@ class SimulatedSetup:
         self._row_S = tables_S[2]
         self._mg = np.ascontiguousarray(wmodel.tool.mass * wmodel.tool.gravity, dtype=np.float64)
         self._com = np.ascontiguousarray(wmodel.tool.com, dtype=np.float64)
-        self.p_b = np.empty(3)  # tool tip, base frame (written in place each physics step)
-        self.R_b = np.empty((3, 3))
-        self.p_pat = np.zeros(3)  # tool tip, patient frame, and its finite-difference velocity
-        self.v_pat = np.zeros(3)
-        self.F_T_b = np.zeros(3)  # true tissue force and hand wrench, base axes
-        self.F_H_b = np.zeros(6)
+        # the physics step's frames and forces: one record (physics_steps reads it whole), its fields viewed
+        # once here by name (the record is never replaced, and nothing copies a setup)
+        self.frames = frames = np.zeros(1, dtype=PHYSICS_FRAMES)
+        fr = frames[0]
+        for name, value in (("R_pb", self.R_pb), ("t_pb", self.t_pb), ("R_bp", self.R_bp), ("aligned", self.aligned)):
+            fr[name] = value
+        fr["rate_hz"], fr["tip_groups"], fr["tip_row"] = PHYSICS_RATE_HZ, self._G, self._row_T
+        self.p_b = frames["p_b"][0]  # tool tip, base frame (written in place each physics step)
+        self.R_b = frames["R_b"][0]
+        self.p_pat = frames["p_pat"][0]  # tool tip, patient frame, and its finite-difference velocity
+        self.v_pat = frames["v_pat"][0]
+        self.F_T_b = frames["F_T_b"][0]  # true tissue force and hand wrench, base axes
+        self.F_H_b = frames["F_H_b"][0]
         self._S_scratch = np.empty((4, 3))
         # the tip kernel's arguments after q, bound once (one call per physics step)
         self._tip_args = (
@@ -309,9 +325,10 @@ class SimulatedSetup:
         self._shares = self._out[CONTACT_OUT["structure_forces"]]
         self._step: tuple[int, float, float, float, float, int, int] = (STEP_OK, 0.0, 0.0, 0.0, 0.0, 0, -1)
         self._t_step: float | None = None
-        self._withdrawal = self.hand.withdrawal_wrench()
+        self._withdrawal = frames["withdrawal"][0]
+        self._withdrawal[:] = self.hand.withdrawal_wrench()
         self._hand_state = self.hand.kernel_state  # the hand's records (the physics kernel steps it)
-        self._h_pat = np.zeros(6)  # the plan's hand wrench of the last physics step, patient axes
+        self._h_pat = frames["h_pat"][0]  # the plan's hand wrench of the last physics step, patient axes
         # injured voxels per structure: they change only on a step that reports new injury (read then, once)
         self._injuries: list[int] | None = None
 
@@ -419,6 +436,54 @@ class SimulatedSetup:
         tm = self.timings
         tm[0] += c1 - c0
         tm[1] += pc() - c1
+
+    def physics_steps(
+        self, t_start: float, k: int, k_end: int, dt: float, next_sensor: float, sensor_period: float
+    ) -> tuple[int, float, bool]:
+        """The physics steps ``k + 1 ... k_end`` (step ``m`` at ``t_start + m * dt`` [s]) in one compiled call.
+
+        The same steps as one :meth:`physics_step` each
+        (:func:`~forcectl.sim.physics.physics_steps`: the robot's step, the tip,
+        the hand, the world), bit for bit. The call stops after a step at which a
+        sensor sample is due (``t >= next_sensor - 1e-9``), so the caller can
+        :meth:`sense` that step's state; a stage the kernel did not take goes
+        through the validated methods (:meth:`_untaken`), as in :meth:`physics_step`.
+
+        Returns:
+            ``(k, next_sensor, sensor_due)``: the last step made, the next sensor
+            time [s] (advanced by ``sensor_period`` when a sample was due), and
+            whether one was due at step ``k``.
+        """
+        c0 = time.perf_counter()
+        robot, hand = self.robot, self.hand
+        noise, ni = hand.kernel_noise
+        on = self.drill_enabled and hand.drill_on
+        k0 = k
+        k, stage, _status, ni, region, res, injured, felt, next_sensor, due = physics_steps(
+            self.frames, self._tab, *robot.kernel_steps(dt, k_end - k), self._q, *self._hand_state, noise, ni,
+            t_start, k, k_end, dt, self.felt, self.withdrawing, self._world_state, on, self._out, next_sensor,
+            sensor_period,
+        )  # fmt: skip
+        robot.kernel_stepped(dt, k - k0)
+        self._q_t = robot.t
+        if region >= 0:
+            hand.kernel_stepped(ni, region)
+        self.felt = felt
+        if injured:  # new injured voxels: the counts are read again when a row asks for them
+            self._injuries = None
+        t = t_start + k * dt
+        if stage:  # step k through the validated methods, then its sensor check
+            res = self._untaken(stage, res, t, dt, on, ni, region)
+            if res[5]:
+                self._injuries = None
+            self.felt = res[1]
+            if t >= next_sensor - 1e-9:
+                next_sensor += sensor_period
+                due = True
+        self._step = res
+        self._t_step = t
+        self.timings[1] += time.perf_counter() - c0
+        return k, next_sensor, due
 
     def _untaken(
         self,

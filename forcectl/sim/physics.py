@@ -35,16 +35,19 @@ from numpy.typing import NDArray
 
 from .._jit import njit
 from ..admittance._chain import frame_pose_kernel
+from ..hal.sim_rems import rems_step
 from .surgeon_kernel import HandStatus, surgeon_step
 from .world_kernel import world_step
 from .world_state import STEP_OK
 
 __all__ = [
+    "PHYSICS_FRAMES",
     "PHYSICS_BAD_Q",
     "PHYSICS_HAND",
     "PHYSICS_OK",
     "PHYSICS_WORLD",
     "physics_kernel",
+    "physics_steps",
     "tip_kinematics",
     "to_base",
     "world_step_base",
@@ -60,6 +63,29 @@ PHYSICS_HAND = 2
 PHYSICS_WORLD = 3
 
 _HAND_OK = int(HandStatus.OK)
+
+#: The frames and forces a session's physics step reads and writes (one record, owned by the simulated
+#: backends, :class:`~forcectl.sim.backends.SimulatedSetup`; the arrays of :func:`physics_kernel` are its fields).
+PHYSICS_FRAMES = np.dtype(
+    [
+        ("R_pb", np.float64, (3, 3)),  # rotation base -> patient (the true placement)
+        ("t_pb", np.float64, (3,)),  # translation base -> patient [m]
+        ("R_bp", np.float64, (3, 3)),  # rotation patient -> base
+        ("aligned", np.bool_),  # R_pb is the identity (the rotations are skipped)
+        ("rate_hz", np.float64),  # physics rate [Hz] (the tip velocity's finite difference)
+        ("tip_groups", np.int64),  # the tool tip's compiled kinematics: the table's group count G ...
+        ("tip_row", np.int64),  # ... and its frame row (RobotModel.kernel_tables)
+        ("p_b", np.float64, (3,)),  # tool tip, base frame [m]
+        ("R_b", np.float64, (3, 3)),  # tool rotation, base frame
+        ("p_pat", np.float64, (3,)),  # tool tip, patient frame [m]
+        ("v_pat", np.float64, (3,)),  # its finite-difference velocity [m/s]
+        ("F_T_b", np.float64, (3,)),  # true tissue force on the tool, base axes [N]
+        ("F_H_b", np.float64, (6,)),  # the hand wrench, base axes [N, N*m]
+        ("h_pat", np.float64, (6,)),  # the plan's hand wrench of the last step, patient axes [N, N*m]
+        ("withdrawal", np.float64, (6,)),  # the withdrawal pull, patient axes [N, N*m]
+    ],
+    align=True,
+)
 
 
 @njit
@@ -208,3 +234,94 @@ def physics_kernel(
     if res[0] != STEP_OK:
         return PHYSICS_WORLD, status, ni, region, res
     return PHYSICS_OK, status, ni, region, res
+
+
+@njit
+def physics_steps(
+    frames: NDArray[np.void],
+    tab: NDArray[np.float64],
+    X: NDArray[np.float64],
+    row: int,
+    u: NDArray[np.float64],
+    lim: NDArray[np.float64],
+    tau: float,
+    stopped: bool,
+    t_robot: float,
+    command_t: float,
+    command_timeout_s: float,
+    q: NDArray[np.float64],
+    surgeon: NDArray[np.uint8],
+    regions: NDArray[np.uint8],
+    waypoints: NDArray[np.float64],
+    noise: NDArray[np.float64],
+    ni: int,
+    t_start: float,
+    k: int,
+    k_end: int,
+    dt: float,
+    felt: float,
+    withdrawing: bool,
+    state: NDArray[np.uint8],
+    drill_on: bool,
+    out: NDArray[np.float64],
+    next_sensor: float,
+    sensor_period: float,
+) -> tuple[int, int, int, int, int, tuple[int, float, float, float, float, int, int], bool, float, float, bool]:
+    """The physics steps ``k + 1 ... k_end`` of a session in one call: each the robot's step, then :func:`physics_kernel`.
+
+    Step ``m`` is at ``t = t_start + m * dt`` [s]. The robot steps by
+    :func:`~forcectl.hal.sim_rems.rems_step` on its :class:`~forcectl.hal.sim_rems.RemsSteps`
+    (``X`` to ``command_timeout_s``; the new joints into ``q``), then the tip,
+    the hand and the world step on ``frames`` (one :data:`PHYSICS_FRAMES`
+    record) and the concepts' own state, exactly as one
+    :meth:`~forcectl.sim.backends.SimulatedSetup.physics_step` per step does
+    (``felt`` [N] the last step's F_n, passed on from step to step). The call
+    stops early after a step at which a sensor sample is due (``t >= next_sensor
+    - 1e-9``; ``next_sensor`` then advances by ``sensor_period``), so the caller
+    feeds the sensors the state of that step, and at a step a stage did not take.
+
+    Returns:
+        ``(k, stage, hand status, ni, region, world result, injured, felt,
+        next_sensor, sensor_due)``: ``k`` the last step begun (the robot made
+        ``k - k_in`` steps); ``stage`` the ``PHYSICS_*`` code of step ``k``
+        (:data:`PHYSICS_OK` when every step was taken); ``ni`` and ``region`` the
+        hand's after its last step (``region`` -1 when none was taken and the
+        stage is :data:`PHYSICS_BAD_Q`); the last world result; ``injured``
+        True when a step reported new injured voxels; ``felt`` the last taken
+        step's F_n [N].
+    """
+    fr = frames[0]
+    R_pb, t_pb, R_bp = fr["R_pb"], fr["t_pb"], fr["R_bp"]
+    aligned, rate, G, tip_row = fr["aligned"], fr["rate_hz"], fr["tip_groups"], fr["tip_row"]
+    p_b, R_b, p_pat, v_pat = fr["p_b"], fr["R_b"], fr["p_pat"], fr["v_pat"]
+    F_T_b, F_H_b, h_pat, withdrawal = fr["F_T_b"], fr["F_H_b"], fr["h_pat"], fr["withdrawal"]
+    res = (STEP_OK, 0.0, 0.0, 0.0, 0.0, 0, -1)
+    injured = False
+    region_done = -1
+    ni_done = ni
+    due = False
+    stage = PHYSICS_OK
+    status = _HAND_OK
+    while k < k_end:
+        k += 1
+        t = t_start + k * dt
+        rems_step(X, row, u, lim, dt, tau, stopped, t_robot, command_t, command_timeout_s, q)
+        row += 1
+        t_robot += dt
+        stage, status, ni, region, res = physics_kernel(
+            q, tab, G, tip_row, R_pb, t_pb, aligned, rate, p_b, R_b, p_pat, v_pat, surgeon, regions, waypoints,
+            noise, ni, t, dt, felt, h_pat, withdrawing, withdrawal, state, drill_on, out, R_bp, F_T_b, F_H_b,
+        )  # fmt: skip
+        if stage != PHYSICS_OK:
+            if stage == PHYSICS_BAD_Q:
+                ni, region = ni_done, region_done
+            break
+        ni_done, region_done = ni, region
+        if res[5]:
+            injured = True
+        felt = res[1]
+        if t >= next_sensor - 1e-9:
+            next_sensor += sensor_period
+            due = True
+            break
+    return k, stage, status, ni, region, res, injured, felt, next_sensor, due

@@ -99,10 +99,10 @@ class SessionResult:
         registration: ``T_patient_from_base`` the twin used (with error).
         registration_error_rms_m: Requested RMS registration error [m].
         mean_sigma: Mean gain over the ticks.
-        timings_s: Wall-clock seconds per part ("robot": the robot's steps; "physics": the
-            tool tip, the surgeon's hand and the world, one compiled call per physics step;
-            "sensors"; "loop": the ControlLoop's ticks with estimation, controller, ground
-            truth and recording).
+        timings_s: Wall-clock seconds per part ("physics": the robot's steps, the tool tip,
+            the surgeon's hand and the world, one compiled call per control period or sensor
+            sample; "sensors"; "loop": the ControlLoop's ticks with estimation, controller,
+            ground truth and recording).
         controller_timings_s: Controller time per part ("safety", "twin", "gains", "solver", "total").
         tick_stats: Rate-limiter statistics in real-time mode, else None.
         recovery_ticks: Control ticks spent in the recovery mode (withdrawal admitted).
@@ -516,17 +516,20 @@ def _drive(
     ctl_timing = st.controller_timings
     tick_timings: list[Mapping[str, float]] = []
     wall0 = pc()
+    k = 0
     try:
-        for k in range(1, n_steps + 1):
-            t = t_start + k * dt
-            setup.physics_step(t, dt)
-            if t >= next_sensor - 1e-9:
-                c1 = pc()
-                setup.sense(t)
-                next_sensor += sensor_period
-                tm_sensors += pc() - c1
+        while k < n_steps:
+            # -- physics (1 kHz) up to the next control tick, one compiled call per sensor sample (200 Hz) --
+            k_tick = min(n_steps, k - k % per_control + per_control)
+            while k < k_tick:
+                k, next_sensor, sensor_due = setup.physics_steps(t_start, k, k_tick, dt, next_sensor, sensor_period)
+                if sensor_due:
+                    c1 = pc()
+                    setup.sense(t_start + k * dt)
+                    tm_sensors += pc() - c1
             if k % per_control:
                 continue
+            t = t_start + k * dt
             # -- control tick (500 Hz): the samples due by t are delivered, then the loop's tick --
             if limiter is not None:
                 limiter.wait()
@@ -552,5 +555,5 @@ def _drive(
         for key, val in timings.items():
             ctl_timing[key] = ctl_timing.get(key, 0.0) + val
     robot_s, physics_s = setup.timings
-    st.timings = {"robot": robot_s, "physics": physics_s, "sensors": tm_sensors, "loop": tm_loop}
+    st.timings = {"physics": robot_s + physics_s, "sensors": tm_sensors, "loop": tm_loop}
     return st

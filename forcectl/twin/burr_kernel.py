@@ -35,6 +35,7 @@ __all__ = [
     "any_dirty",
     "burr_footprint",
     "stencil",
+    "structure_counts",
 ]
 
 #: Structure id of voxels that belong to no (remaining) structure.
@@ -122,6 +123,21 @@ def any_dirty(structures_bytes: NDArray[np.uint8]) -> bool:
         if structures[i]["dirty"]:
             return True
     return False
+
+
+@njit
+def structure_counts(structures_bytes: NDArray[np.uint8], injured: bool) -> NDArray[np.int64]:
+    """Per structure, table order, the ``injured`` (True) or ``removed`` voxel counts of the records as stored (a new array).
+
+    One call where viewing the records from Python (a structured view, then its
+    field) would cost more than the counts: the twin reads them on every tick that removed bone.
+    """
+    structures = structures_bytes.view(BURR_STRUCTURE_DTYPE)
+    n = structures.shape[0]
+    out = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        out[i] = structures[i]["injured"] if injured else structures[i]["removed"]
+    return out
 
 
 @njit

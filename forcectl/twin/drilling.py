@@ -32,7 +32,7 @@ from .._mapping import ReadOnlyMapping
 from .._records import record_bytes, records
 from ..errors import ConfigError
 from .anatomy import Anatomy
-from .burr_kernel import BURR_DTYPE, BURR_STRUCTURE_DTYPE, NO_STRUCTURE, burr_footprint, stencil
+from .burr_kernel import BURR_DTYPE, BURR_STRUCTURE_DTYPE, NO_STRUCTURE, burr_footprint, stencil, structure_counts
 from .distance_transform import voxel_bbox
 from .sdf import SignedDistanceField, as_point
 
@@ -319,11 +319,13 @@ class BurrDrilling:
 
     def removed_volume_mm3(self) -> Mapping[str, float]:
         """Removed volume [mm^3] per structure name (read-only mapping, a snapshot)."""
-        return CountsMapping(self._all_index, self._structures["removed"].tolist(), self.voxel_volume_mm3)
+        return CountsMapping(
+            self._all_index, structure_counts(self._structures_bytes, False).tolist(), self.voxel_volume_mm3
+        )
 
     def injury_voxels(self) -> Mapping[str, int]:
         """Unique injured voxels per critical structure name (read-only mapping, a snapshot)."""
-        return CountsMapping(self._crit_index, self._structures["injured"].tolist(), None)
+        return CountsMapping(self._crit_index, structure_counts(self._structures_bytes, True).tolist(), None)
 
 
 class CountsMapping(Mapping[str, Any]):

@@ -111,3 +111,57 @@ def test_a_refused_hand_step_raises_its_error_through_the_setup():
     s.robot.advance(1e-3)  # the robot's own clock runs on; the hand is asked for an earlier time
     with pytest.raises(ConfigError, match="backwards"):
         s.physics_step(1e-3, 1e-3)
+
+
+def _step_by_step(s: SimulatedSetup, k_end: int, next_sensor: float, period: float) -> float:
+    """The physics as the runner made it before physics_steps: one physics_step per step, sense when due."""
+    for k in range(1, k_end + 1):
+        t = k * 1e-3
+        s.physics_step(t, 1e-3)
+        if t >= next_sensor - 1e-9:
+            s.sense(t)
+            next_sensor += period
+        if k % 2 == 0 and k % 400 < 300:  # commands at 500 Hz, with gaps past the watchdog's timeout
+            s.robot.command_velocity(np.full(s.robot.nv, 0.02 * np.sin(k / 50.0)), t)
+    return next_sensor
+
+
+def _by_periods(s: SimulatedSetup, k_end: int, next_sensor: float, period: float) -> tuple[float, int]:
+    """The same steps through physics_steps, one call per control period or sensor sample."""
+    k = calls = 0
+    while k < k_end:
+        k_tick = min(k_end, k - k % 2 + 2)
+        while k < k_tick:
+            k, next_sensor, due = s.physics_steps(0.0, k, k_tick, 1e-3, next_sensor, period)
+            calls += 1
+            if due:
+                s.sense(k * 1e-3)
+        if k % 2 == 0 and k % 400 < 300:
+            s.robot.command_velocity(np.full(s.robot.nv, 0.02 * np.sin(k / 50.0)), k * 1e-3)
+    return next_sensor, calls
+
+
+@pytest.mark.parametrize("profile", ["erratic", "novice"])
+def test_physics_steps_are_the_steps_one_by_one(profile):
+    """3001 steps with draws, watchdog stops and sensor samples: the same robot, hand, world and sensors, bit for bit."""
+    a, b = _setup(profile, 6), _setup(profile, 6)
+    for s in (a, b):
+        s.tip_step()
+    na = _step_by_step(a, 3001, 0.0, 5e-3)
+    nb, calls = _by_periods(b, 3001, 0.0, 5e-3)
+    assert na == nb
+    assert calls < 3001 * 0.75  # the steps of a control period share one call
+    assert a.robot.t == b.robot.t and np.array_equal(a.robot.true_q, b.robot.true_q)
+    assert np.array_equal(a.robot.true_state.dq, b.robot.true_state.dq)
+    for name in ("p_b", "R_b", "p_pat", "v_pat", "F_T_b", "F_H_b"):
+        assert getattr(a, name).tolist() == getattr(b, name).tolist(), name
+    assert np.array_equal(a.world.kernel_state, b.world.kernel_state)
+    assert a.felt == b.felt and a.hand.region == b.hand.region
+    assert a.hand.kernel_noise[1] == b.hand.kernel_noise[1] and a.hand.last_step_time == b.hand.last_step_time
+    ca, cb = a.contact, b.contact
+    assert (ca.t, ca.normal_force, ca.depth, ca.material) == (cb.t, cb.normal_force, cb.depth, cb.material)
+    assert ca.force.tolist() == cb.force.tolist() and ca.structure_forces.tolist() == cb.structure_forces.tolist()
+    for sa, sb in ((a.wrist, b.wrist), (a.drill, b.drill)):
+        assert sa.n_measured == sb.n_measured
+        assert sa.latest().seq == sb.latest().seq and sa.latest().wrench.tolist() == sb.latest().wrench.tolist()
+    assert a.world.injury_counts.tolist() == b.world.injury_counts.tolist()
