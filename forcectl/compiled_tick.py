@@ -46,7 +46,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .errors import ForceCtlError
 from .gains import REGIMES
-from .tick_kernel import TickStatus, checked_tick, fused_tick
+from .tick_kernel import TickStatus, checked_tick, fused_tick, tick_outputs
 from .tick_result import TickResult
 
 if TYPE_CHECKING:
@@ -65,6 +65,7 @@ _DONE = TickStatus.DONE.value
 _CHECK = TickStatus.CHECK.value
 _KINEMATICS = TickStatus.KINEMATICS.value
 _NO_FIXTURE_ACTS = (TickStatus.SOLVE.value, TickStatus.FINISH.value)  # the kernel passed the fixture test
+_outputs_of = getattr(tick_outputs, "py_func", tick_outputs)  # the same views from Python (plain slices)
 
 
 def force_part(F_T: ArrayLike) -> Any:
@@ -138,7 +139,7 @@ class CompiledTick:
             solver.kernel_state,
         )
         nv = int(model.nv)
-        self._nv, self._n_out = nv, len(twin.names) + 6
+        self._nv, self._n_block = nv, 3 + len(twin.names) + 6 + nv
         #: R (3, 3), J (6, nv), dq_des (nv,): written by the kernel, never handed out past the tick
         self._scratch = (np.empty((3, 3)), np.empty((6, nv)), np.empty(nv))
 
@@ -190,20 +191,21 @@ class CompiledTick:
         except ForceCtlError:  # only the check runs; the twin's update refuses t again and the tick reports it
             go_on = False
         R, J, dq_des = self._scratch
-        p, out, dq = np.empty(3), np.empty(self._n_out), np.empty(self._nv)
+        block = np.empty(self._n_block)  # the tick's outputs (tick_outputs), read-only after the call
         t1 = pc()
         status, found, sigma, regime, code, check_code, F = checked_tick(
-            check, (dt, assist, mode, refresh_due, go_on), self.state, finish, (p, R, J, out, dq_des, dq)
+            check, (dt, assist, mode, refresh_due, go_on), self.state, finish, (block, R, J, dq_des)
         )
+        block.setflags(write=False)
+        p, out, dq = _outputs_of(block, self._nv)
         timings: dict[str, float] = {"safety": t1 - t0}
         if status == _DONE:  # the common tick: only its TickResult is built
-            p.setflags(write=False)
             try:
                 twin_state = twin.tick_state(out, found, F, t, refresh_due)
             except ForceCtlError as exc:  # the refresh refused: as the twin's update would have
                 return Handover(_DONE, sup.checked(check_code, F), timings, error=exc)
-            _, report = sup.finished_tick(check_code, dq, code)
-            return self._commanded((float(t), F, dq, True, report), sigma, regime, twin_state, p, timings, t0, t1)
+            t_f, report = sup.finished_tick(check_code, dq, code)
+            return self._commanded((t_f, F, dq, True, report), sigma, regime, twin_state, p, timings, t0, t1)
         chk = sup.checked(check_code, F)
         if status == _CHECK:  # nothing after the check ran
             timings["safety"] = pc() - t0
@@ -232,14 +234,16 @@ class CompiledTick:
         except ForceCtlError:  # the twin's update refuses it again and the tick reports it
             return None
         R, J, dq_des = self._scratch
-        p, out, dq = np.empty(3), np.empty(self._n_out), np.empty(self._nv)
+        block = np.empty(self._n_block)  # the tick's outputs (tick_outputs), read-only after the call
         t1 = pc()
         status, found, sigma, regime, code = fused_tick(
             (t, chk.q, chk.F_H, chk.F_T, F, dt, chk.dq_lower, chk.dq_upper, assist, mode, refresh_due),
             self.state,
             finish,
-            (p, R, J, out, dq_des, dq),
+            (block, R, J, dq_des),
         )
+        block.setflags(write=False)
+        p, out, dq = _outputs_of(block, self._nv)
         if status == _KINEMATICS:  # nothing ran (q is finite here: not reached)
             return None
         return self._go_on(
@@ -267,7 +271,6 @@ class CompiledTick:
         found, sigma, regime, code = result
         p, J, out, dq_des, dq = outputs
         t, F = chk.t, chk.force_norm
-        p.setflags(write=False)
         try:
             twin_state = twin.tick_state(out, found, F, t, refresh_due)
         except ForceCtlError as exc:  # the refresh refused: as the twin's update would have
@@ -292,13 +295,18 @@ class CompiledTick:
         t0: float,
         t1: float | None,
     ) -> TickResult:
-        """The :class:`TickResult` of a tick the kernel finished (``command``: see :meth:`TickResult.commanded`)."""
+        """The :class:`TickResult` of a tick the kernel finished.
+
+        ``command``: ``(t, force_norm, dq, drill_enabled, report)``, the first
+        five arguments of :meth:`TickResult.commanded`; ``t1``: the call's
+        start [s, ``time.perf_counter``], None when the tick's "tick" timing is in.
+        """
         pc = time.perf_counter
         if t1 is not None:
             timings["tick"] = pc() - t1
         if self.fixtures is not None:
             self.fixtures.none_active()  # the kernel found that no fixture acts
         cls = twin_state.classification
-        res = TickResult.commanded(command, sigma, REGIMES[regime], cls, twin_state.distances, twin_state, p, timings)
+        res = TickResult.commanded(*command, sigma, REGIMES[regime], cls, twin_state.distances, twin_state, p, timings)
         timings["total"] = pc() - t0
         return res

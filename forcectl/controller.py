@@ -469,8 +469,10 @@ class SituationalAwareController:
         t5 = pc()
         timings["safety"] += t5 - t4
         timings["total"] = t5 - t0
-        command = (chk.t, chk.force_norm, out.dq, out.drill_enabled, out.report)
-        return TickResult.commanded(command, sigma, self.schedule.regime, cls, d, twin_state, p, timings)
+        regime = self.schedule.regime
+        return TickResult.commanded(
+            chk.t, chk.force_norm, out.dq, out.drill_enabled, out.report, sigma, regime, cls, d, twin_state, p, timings
+        )
 
     def _check(
         self, t: float, q: ArrayLike, F_H: ArrayLike, F_T: ArrayLike, distances: ArrayLike | None, samples: Any

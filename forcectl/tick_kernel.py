@@ -47,7 +47,7 @@ from .safety.command import finish_tick
 from .safety.tick import check_tick, proceeds_unreported
 from .twin.twin_kernel import twin_tick
 
-__all__ = ["TickStatus", "checked_tick", "fused_tick"]
+__all__ = ["TickStatus", "checked_tick", "fused_tick", "tick_outputs"]
 
 
 class TickStatus(IntEnum):
@@ -77,6 +77,20 @@ class TickStatus(IntEnum):
 
 
 @njit
+def tick_outputs(block: Any, nv: int) -> tuple[Any, Any, Any]:
+    """The tick's three outputs in their one ``block`` (3 + n + 6 + nv,): ``(p, out, dq)``, views.
+
+    ``p`` (3,): the tool tip [m]; ``out`` (n + 6,): the twin's output (see
+    :func:`~forcectl.twin.twin_kernel.twin_tick`); ``dq`` (nv,): the limited
+    command [unit/s]. One block per tick: the caller allocates it, makes it
+    read-only after the call and hands out these views (one allocation and one
+    read-only flag instead of three, one kernel argument instead of three).
+    """
+    m = block.size - nv
+    return block[:3], block[3:m], block[m:]
+
+
+@njit
 def fused_tick(inputs: Any, state: Any, safety: Any, outputs: Any) -> tuple[int, Any, float, int, int]:
     """One proceeding tick: stages 1-6 of the module docstring, stopping where Python must go on.
 
@@ -95,10 +109,11 @@ def fused_tick(inputs: Any, state: Any, safety: Any, outputs: Any) -> tuple[int,
             :attr:`GainSchedule.kernel_state`, :attr:`VirtualFixtures.kernel_state`
             (empty without fixtures) and :attr:`AdmittanceSolver.kernel_state`.
         safety: ``(S, ring, head)`` from :meth:`SafetySupervisor.finish_kernel_args`.
-        outputs: ``(p, R, J, out, dq_des, dq)``: the tip (3,) [m], its rotation
-            (3, 3) and Jacobian (6, nv), the twin's ``out`` (n + 6,: distances,
-            the tip in the patient frame, the normal), the solution and the
-            limited command (nv,) [unit/s].
+        outputs: ``(block, R, J, dq_des)``: the tick's outputs (:func:`tick_outputs`:
+            the tip (3,) [m], the twin's ``out`` (n + 6,: distances, the tip in the
+            patient frame, the normal) and the limited command (nv,) [unit/s]),
+            then scratch: the tip's rotation (3, 3), its Jacobian (6, nv) and the
+            solution (nv,) [unit/s].
 
     Returns:
         ``(status, twin, sigma, regime, code)``: the :class:`TickStatus` (its
@@ -113,7 +128,8 @@ def fused_tick(inputs: Any, state: Any, safety: Any, outputs: Any) -> tuple[int,
     kinematics, twin_state, rules, gain, fixtures, solver = state
     tab, G, row = kinematics
     S, ring, head = safety
-    p, R, J, out, dq_des, dq = outputs
+    block, R, J, dq_des = outputs
+    p, out, dq = tick_outputs(block, dq_des.size)
     found = (0, 0, 0, 0, -1, -1, np.nan, 0, 0, False)
     if not frame_jacobian_kernel(q, tab, G, row, p, R, J):
         return TickStatus.KINEMATICS.value, found, np.nan, -1, 0

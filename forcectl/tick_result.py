@@ -76,7 +76,11 @@ class TickResult(NamedTuple):
     @classmethod
     def commanded(
         cls,
-        command: tuple[float, float, NDArray[np.float64], bool, str],
+        t: float,
+        force_norm: float,
+        dq: NDArray[np.float64],
+        drill_enabled: bool,
+        report: str,
         sigma: float,
         regime: Regime,
         classification: ClassifierResult,
@@ -87,11 +91,10 @@ class TickResult(NamedTuple):
     ) -> TickResult:
         """The result of a tick that commanded the limited admittance velocity (no fault, not stopped).
 
-        ``command``: ``(t, force_norm, dq, drill_enabled, report)`` of the
-        tick: its checked time [s] and |F_T| [N], then the safety outcome's
-        command [unit/s], drill switch and report.
+        ``t`` and ``force_norm``: the tick's checked time [s] and |F_T| [N];
+        ``dq``, ``drill_enabled``, ``report``: the safety outcome's command
+        [unit/s], drill switch and report; the rest as the fields.
         """
-        t, force_norm, dq, drill_enabled, report = command
         return cls(  # positional (the order of the fields): a keyword call costs the tick a microsecond
             t,
             dq,

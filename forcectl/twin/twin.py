@@ -250,6 +250,7 @@ class DigitalTwin:
         """
         out = np.empty(self._n + 6)
         found = twin_tick(x, y, z, mode, F, refresh_due, out, *state)
+        out.setflags(write=False)  # the state's arrays are its views
         return self.tick_state(out, found, F, t, refresh_due)
 
     def tick_state(
@@ -259,22 +260,25 @@ class DigitalTwin:
 
         For compiled callers that ran the kernel themselves (the controller's
         fused tick) and for :meth:`update`. ``out`` and ``found``: the
-        kernel's output array and its result tuple; ``F`` [N] and
+        kernel's output array, made read-only by the caller (the state's
+        arrays are its views), and its result tuple; ``F`` [N] and
         ``refresh_due`` as given to the kernel (``refresh_due`` from
         :meth:`begin_tick`), ``t`` [s] the time :meth:`begin_tick` checked,
         which becomes the twin's time. When the refresh was due and bone is dirty after
         the footprint, the kernel left the distances unfinished: the dirty
         fields are refreshed here, then the tip queried, the distances
-        finished and classified again, on the refreshed fields.
+        finished and classified again, on the refreshed fields (into a copy
+        of ``out``, whose views the state then holds).
         """
         n = self._n
         self._t = t
         closest, touched, removed, mask, op, cc, d_cc, removals, injuries, dirty = found
         refreshed = refresh_due and dirty
         if refreshed:  # query again on the refreshed fields, then finish and classify
+            out = out.copy()
             closest, op, cc = self._refresh_and_classify(out, F, t, touched)
             d_cc = float(out[cc])
-        out.setflags(write=False)  # the views below are read-only too
+            out.setflags(write=False)  # the views below are read-only too
         cl = self.classifier
         cls = cl.result(op, cc, d_cc, F > cl.contact_threshold)
         if cc != closest:  # the contact rule made another structure the closest: its normal
