@@ -63,7 +63,7 @@ contact (``|F_T| <= C``: no direction to bound).
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -71,20 +71,84 @@ from numpy.typing import NDArray
 from .._jit import njit
 from .._records import record_bytes, records
 from ..config import StructureTable
-from ..errors import ConfigError
+from ..errors import ConfigError, InputError
+from ..twin.field_kernels import field_distance_gradient
+from ._products import dot3, rotate_back, row_times, rows_times
 
 if TYPE_CHECKING:
     from ..twin import DigitalTwin, TwinState
 
-__all__ = ["FIXTURE_DTYPE", "VirtualFixtures", "feed_row", "fixture_rows", "fixtures_for", "fixtures_may_apply"]
+__all__ = [
+    "FIXTURE_DTYPE",
+    "FIXTURE_SET_DTYPE",
+    "FixturesKernelState",
+    "VirtualFixtures",
+    "feed_row",
+    "fixture_rows",
+    "fixture_rows_kernel",
+    "fixtures_for",
+    "fixtures_may_apply",
+    "no_fixtures_kernel_state",
+]
 
-#: One fixture's reach (one record per structure with a fixture, table order):
+#: One fixture (one record per structure with a fixture, table order):
 #: ``index``: the structure's table index; ``activation`` [m]: its distance row
 #: exists below this distance; ``feed_distance`` [m], ``feed_gain`` [m/(s*N)]:
-#: its feed row may exist below this distance when the gain is > 0.
+#: its feed row may exist below this distance when the gain is > 0;
+#: ``safety_distance`` [m] and ``gain`` [1/s]: d_safe,n and k_n of its distance
+#: row; ``limit`` [N]: L_n of its feed row; ``band`` [m]: the twin's field band
+#: of the structure (no normal at or beyond it).
 FIXTURE_DTYPE = np.dtype(
-    [("index", np.int64), ("activation", np.float64), ("feed_distance", np.float64), ("feed_gain", np.float64)]
+    [
+        ("index", np.int64),
+        ("activation", np.float64),
+        ("feed_distance", np.float64),
+        ("feed_gain", np.float64),
+        ("safety_distance", np.float64),
+        ("gain", np.float64),
+        ("limit", np.float64),
+        ("band", np.float64),
+    ]
 )
+
+#: What all fixtures of one twin share (one record): ``patient_from_base``
+#: (3, 3), the rotation of the twin's registration (a normal in the patient
+#: frame is ``patient_from_base.T @ n`` in the base frame); ``contact_threshold``
+#: [N]: C of the twin's classifier (a feed row needs ``|F_T| > C``).
+FIXTURE_SET_DTYPE = np.dtype([("patient_from_base", np.float64, (3, 3)), ("contact_threshold", np.float64)])
+
+#: Fixtures whose active set the fused tick reports as a bit mask (bit k: the k-th fixture);
+#: with more, the tick hands the rows to Python (:meth:`VirtualFixtures.rows`).
+MASK_FIXTURES = 62
+
+
+class FixturesKernelState(NamedTuple):
+    """The arrays :func:`fixture_rows_kernel` reads (:attr:`VirtualFixtures.rows_kernel_state`; shared, not copied).
+
+    Attributes:
+        fixtures: The :data:`FIXTURE_DTYPE` records as bytes (:mod:`forcectl._records`).
+        fixture_set: The :data:`FIXTURE_SET_DTYPE` record as bytes.
+        values: The twin's field values (float32), as :attr:`SignedDistanceField.kernel_state
+            <forcectl.twin.sdf.SignedDistanceField.kernel_state>` hands them out (and the next two).
+        layout: The fields' :data:`~forcectl.twin.field_kernels.FIELD_DTYPE` records as bytes.
+        voxel_from_patient: The volume's voxel transform (3, 4).
+    """
+
+    fixtures: NDArray[np.uint8]
+    fixture_set: NDArray[np.uint8]
+    values: NDArray[np.float32]
+    layout: NDArray[np.uint8]
+    voxel_from_patient: NDArray[np.float64]
+
+
+def no_fixtures_kernel_state() -> tuple[Any, ...]:
+    """The rows kernel state of no fixtures, typed as ``tuple(VirtualFixtures.rows_kernel_state)``.
+
+    For a compiled caller without fixtures (the controller's fused tick):
+    :func:`fixtures_may_apply` is False on it, so nothing else reads it.
+    """
+    empty = np.zeros(0, dtype=np.uint8)
+    return (empty, record_bytes(FIXTURE_SET_DTYPE, 1), np.zeros(0, np.float32), empty, np.zeros((3, 4)))
 
 
 @njit
@@ -101,6 +165,114 @@ def fixtures_may_apply(distances: NDArray[np.float64], fixtures_bytes: NDArray[n
         if d < f["activation"] or (d < f["feed_distance"] and f["feed_gain"] > 0.0):
             return True
     return False
+
+
+@njit
+def fixture_rows_kernel(
+    distances: NDArray[np.float64],
+    tip: NDArray[np.float64],
+    F_T: NDArray[np.float64],
+    feed_ok: bool,
+    J: NDArray[np.float64],
+    state: Any,
+    A: NDArray[np.float64],
+    b: NDArray[np.float64],
+    which: NDArray[np.int64],
+) -> tuple[int, int, int]:
+    """The rows ``A dq >= b`` of one tick: the one implementation of :meth:`VirtualFixtures.rows`.
+
+    Args:
+        distances: d_n [m] of every structure, table order (``TwinState.distances``).
+        tip: The burr centre in the patient frame (3,) [m] (``TwinState.tip_patient``), finite.
+        F_T: The tool-tissue force on the tool (3,) [N], base axes.
+        feed_ok: Whether a feed row may exist: F_T is given and the burr is in contact (|F_T| > C).
+        J: Tool-tip Jacobian (6, nv), linear rows first.
+        state: ``tuple(VirtualFixtures.rows_kernel_state)``.
+        A: Receives the rows (at least k + 1, nv) for k fixtures.
+        b: Receives their right-hand sides (at least k + 1,).
+        which: Receives the fixture number (record order) of each distance row (at least k,).
+
+    Returns:
+        ``(m, k, feed)``: rows written (``A[:m]``, ``b[:m]``), of which the
+        first ``k`` are distance rows (fixtures ``which[:k]``) and, when
+        ``feed >= 0``, row ``k`` is fixture ``feed``'s feed row. The values are
+        those of the NumPy expressions of :func:`fixture_rows` and
+        :func:`feed_row` with the twin's :meth:`~forcectl.twin.DigitalTwin.surface_normal`
+        (:mod:`forcectl.admittance._products`), bit for bit.
+    """
+    fixtures_bytes, set_bytes, values, layout, vfp = state
+    fixtures = fixtures_bytes.view(FIXTURE_DTYPE)
+    R = set_bytes.view(FIXTURE_SET_DTYPE)[0]["patient_from_base"]
+    normals = np.empty((fixtures.size, 3))
+    g = np.empty(3)
+    k = 0
+    feed = -1
+    feed_d = 0.0
+    for j in range(fixtures.size):
+        f = fixtures[j]
+        di = distances[f["index"]]
+        if di < f["feed_distance"] and f["feed_gain"] > 0.0 and (feed < 0 or di < feed_d):
+            feed = j
+            feed_d = di
+        if not di < f["activation"]:  # also for NaN: no row
+            continue
+        # the twin's surface normal: the raw gradient, its norm, then the direction in the base frame
+        d_field = field_distance_gradient(values, layout, vfp, tip[0], tip[1], tip[2], f["index"], False, g)
+        gn = math.sqrt(dot3(g[0], g[1], g[2], g[0], g[1], g[2]))
+        if not (gn >= 0.2 and d_field < f["band"]):  # no gradient: inactive, never a NaN row
+            continue
+        rotate_back(R, g[0] / gn, g[1] / gn, g[2] / gn, normals[k])
+        b[k] = -f["gain"] * (di - f["safety_distance"])
+        which[k] = j
+        k += 1
+    fn = 0.0  # |F_T|, needed only for a feed row
+    if feed >= 0 and feed_ok:
+        fn = math.sqrt(dot3(F_T[0], F_T[1], F_T[2], F_T[0], F_T[1], F_T[2]))
+    if k:
+        rows_times(normals, k, J, A)
+    if not (fn > 0.0 and feed >= 0):
+        return k, k, -1
+    f = fixtures[feed]
+    slack = f["limit"] - fn
+    if 0.0 > slack:  # max(slack, 0.0) as Python's max: NaN stays
+        slack = 0.0
+    b[k] = -f["feed_gain"] * slack
+    row_times(F_T[0] / fn, F_T[1] / fn, F_T[2] / fn, J, A[k])
+    return k + 1, k, feed
+
+
+@njit
+def fixtures_tick(
+    distances: NDArray[np.float64],
+    tip: NDArray[np.float64],
+    F_T: NDArray[np.float64],
+    force_norm: float,
+    J: NDArray[np.float64],
+    state: Any,
+) -> tuple[int, NDArray[np.float64], NDArray[np.float64], int, int]:
+    """:func:`fixture_rows_kernel` as a compiled tick runs it: ``(m, A, b, active, feed)``.
+
+    For the controller's fused tick (:func:`forcectl.tick_kernel.fused_tick`),
+    after :func:`fixtures_may_apply` was True: a feed row may exist when
+    ``force_norm`` [N] (the checked |F_T|) exceeds the twin classifier's C
+    (as ``ClassifierResult.in_contact``). ``A[:m]``, ``b[:m]`` are the rows
+    (new arrays); ``active`` has bit k set for each fixture k (record order)
+    with a distance row, ``feed`` is the feed row's fixture or -1, for
+    :meth:`VirtualFixtures.found`. With more than :data:`MASK_FIXTURES`
+    fixtures ``m`` is -1 and nothing is computed (the rows are Python's).
+    """
+    nf = state[0].view(FIXTURE_DTYPE).size
+    A = np.empty((nf + 1, J.shape[1]))
+    b = np.empty(nf + 1)
+    if nf > MASK_FIXTURES:
+        return -1, A, b, 0, -1
+    which = np.empty(nf, dtype=np.int64)
+    C = state[1].view(FIXTURE_SET_DTYPE)[0]["contact_threshold"]
+    m, k, feed = fixture_rows_kernel(distances, tip, F_T, force_norm > C, J, state, A, b, which)
+    active = 0
+    for r in range(k):
+        active |= 1 << which[r]
+    return m, A, b, active, feed
 
 
 def fixture_rows(
@@ -163,35 +335,16 @@ class VirtualFixtures:
             raise ConfigError("table", table.names, f"must name the twin's structures in order {twin.names}")
         self.twin = twin
         self._names = table.names
-        idx = np.flatnonzero(table.fixture_mask)
-        self._idx = [int(i) for i in idx]
-        self.names: tuple[str, ...] = tuple(table.names[i] for i in self._idx)
-        s = [table[i] for i in self._idx]
-        self._act = np.array([x.fixture_activation_distance for x in s])
-        self._safe = np.array([x.fixture_safety_distance for x in s])
-        self._gain = np.array([x.fixture_gain for x in s])
+        idx = [int(i) for i in np.flatnonzero(table.fixture_mask)]
+        self.names: tuple[str, ...] = tuple(table.names[i] for i in idx)
         self.feed: str | None = None
-        # per fixture, what a tick reads (plain floats: no numpy scalars per tick): table index, name,
-        # d_act, d_safe, k, then the feed row's reach, gain g and the safety limit L
-        limits = table.safety_limits
-        self._rows_of = [
-            (
-                i,
-                self.names[k],
-                float(self._act[k]),
-                float(self._safe[k]),
-                float(self._gain[k]),
-                x.fixture_feed_distance,
-                x.fixture_feed_gain,
-                float(limits[i]),
-            )
-            for k, (i, x) in enumerate(zip(self._idx, s, strict=True))
-        ]
+        self.active: tuple[str, ...] = ()
         bands = twin.fields.bands
-        for k, i in enumerate(self._idx):
+        for i in idx:
+            s = table[i]
             for field, dist in (
-                ("fixture_activation_distance", float(self._act[k])),
-                ("fixture_feed_distance", s[k].fixture_feed_distance),
+                ("fixture_activation_distance", s.fixture_activation_distance),
+                ("fixture_feed_distance", s.fixture_feed_distance),
             ):
                 reach = dist + twin.burr_radius
                 if not reach < bands[i]:
@@ -201,16 +354,46 @@ class VirtualFixtures:
                         f"it + burr radius ({reach * 1e3:.3g} mm) must lie inside the twin's field band "
                         f"({bands[i] * 1e3:.3g} mm) so the field is exact there; lower it or widen the band",
                     )
-        self.active: tuple[str, ...] = ()
-        self._reach = record_bytes(FIXTURE_DTYPE, len(self._idx))
-        fixture_reach = records(self._reach, FIXTURE_DTYPE)
-        for k, row in enumerate(self._rows_of):
-            fixture_reach[k] = (row[0], row[2], row[5], row[6])
+        records_raw = record_bytes(FIXTURE_DTYPE, len(idx))
+        fixture_records = records(records_raw, FIXTURE_DTYPE)
+        limits = table.safety_limits
+        for k, i in enumerate(idx):
+            s = table[i]
+            fixture_records[k] = (
+                i,
+                s.fixture_activation_distance,
+                s.fixture_feed_distance,
+                s.fixture_feed_gain,
+                s.fixture_safety_distance,
+                s.fixture_gain,
+                limits[i],
+                bands[i],
+            )
+        set_raw = record_bytes(FIXTURE_SET_DTYPE, 1)
+        fixture_set = records(set_raw, FIXTURE_SET_DTYPE)[0]
+        fixture_set["patient_from_base"] = twin.registration[:3, :3]
+        fixture_set["contact_threshold"] = twin.classifier.kernel_state.contact_threshold
+        fields = twin.fields.kernel_state
+        self._state = FixturesKernelState(records_raw, set_raw, fields.values, fields.layout, fields.voxel_from_patient)
+        self._kernel_args = tuple(self._state)  # the kernels' argument: a plain tuple (one compiled type)
+        self._masks: dict[int, tuple[str, ...]] = {0: ()}
 
     @property
     def kernel_state(self) -> NDArray[np.uint8]:
         """The fixtures' :data:`FIXTURE_DTYPE` records as bytes (shared): for :func:`fixtures_may_apply`."""
-        return self._reach
+        return self._state.fixtures
+
+    @property
+    def rows_kernel_state(self) -> FixturesKernelState:
+        """The arrays of :func:`fixture_rows_kernel` (shared, not copied); the first is :attr:`kernel_state`.
+
+        Compiled callers pass ``tuple(rows_kernel_state)`` to :func:`fixtures_tick`
+        (:func:`no_fixtures_kernel_state` without fixtures). The fields' arrays
+        are the twin's (:attr:`SignedDistanceField.kernel_state
+        <forcectl.twin.sdf.SignedDistanceField.kernel_state>`), so the rows
+        read the fields as the drilling refreshes them.
+        """
+        return self._state
 
     def none_active(self) -> None:
         """Record that no fixture acts this tick (what :meth:`rows` records when it returns None).
@@ -220,6 +403,19 @@ class VirtualFixtures:
         self.active = ()
         self.feed = None
 
+    def found(self, active: int, feed: int) -> None:
+        """Record the fixtures of a tick whose rows :func:`fixtures_tick` built (what :meth:`rows` records).
+
+        Args:
+            active: Bit k set for each fixture k (:attr:`names` order) with a distance row.
+            feed: The fixture whose feed row was built, or -1.
+        """
+        names = self._masks.get(active)
+        if names is None:
+            names = self._masks[active] = tuple(n for k, n in enumerate(self.names) if active >> k & 1)
+        self.active = names
+        self.feed = None if feed < 0 else self.names[feed]
+
     def __repr__(self) -> str:
         return f"VirtualFixtures({list(self.names)})"
 
@@ -228,48 +424,51 @@ class VirtualFixtures:
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
         """The rows ``A dq >= b`` of this tick, or None when no fixture is active.
 
+        Computed by :func:`fixture_rows_kernel` (the compiled tick's rows too).
+
         Args:
             state: The twin's state of this tick (distances, tip in the patient
                 frame, the classification's contact).
             J: Tool-tip Jacobian (6, nv) at the measured q.
             F_T: The tool-tissue force on the tool (3,) [N], base axes, finite;
                 None: no feed row (the distance rows only).
+
+        Raises:
+            InputError: J is not a (6, nv) array, F_T not 3 numbers, or the
+                state's distances or tip not of the twin's shapes.
         """
-        d = state.distances.tolist()  # plain floats: indexed per fixture
-        normals: list[NDArray[np.float64]] = []
-        rhs: list[float] = []
-        active: list[str] = []
-        feed = None  # (d, name, g, L) of the closest structure within its feed distance
-        for i, name, act, safe, gain, feed_d, feed_g, limit in self._rows_of:
-            di = d[i]
-            if di < feed_d and feed_g > 0.0 and (feed is None or di < feed[0]):
-                feed = (di, name, feed_g, limit)
-            if not di < act:  # also False for NaN: no row
-                continue
-            sn = self.twin.surface_normal(i, state.tip_patient)
-            if sn is None:  # no gradient: inactive, never a NaN row
-                continue
-            normals.append(sn[1])
-            rhs.append(-gain * (di - safe))  # the formula of fixture_rows, one row
-            active.append(name)
-        self.active = tuple(active)
-        self.feed = None
-        k = len(normals)
-        fn = 0.0  # |F_T|, needed only for a feed row
-        if feed is not None and F_T is not None and state.classification.in_contact:
-            fn = math.sqrt(float(F_T @ F_T))
-        if fn > 0.0 and feed is not None:
-            self.feed = feed[1]
-            rhs.append(-feed[2] * max(feed[3] - fn, 0.0))  # the formula of feed_row
-        if not rhs:
+        Jm = _float_array("J", J)
+        if Jm.ndim != 2 or Jm.shape[0] != 6:
+            raise InputError("J", f"expected the (6, nv) tool Jacobian, got shape {Jm.shape}")
+        d = _float_array("state.distances", state.distances)
+        tip = _float_array("state.tip_patient", state.tip_patient)
+        if d.shape != (len(self._names),) or tip.shape != (3,) or not np.all(np.isfinite(tip)):
+            raise InputError("state", f"distances ({len(self._names)},) and a finite tip_patient (3,) expected")
+        force = _NO_FORCE if F_T is None else _float_array("F_T", F_T)
+        if force.shape != (3,):
+            raise InputError("F_T", f"expected 3 numbers [N], got shape {force.shape}")
+        nf = len(self.names)
+        A = np.empty((nf + 1, Jm.shape[1]))
+        b = np.empty(nf + 1)
+        which = np.empty(nf, dtype=np.int64)
+        feed_ok = F_T is not None and bool(state.classification.in_contact)
+        m, k, feed = fixture_rows_kernel(d, tip, force, feed_ok, Jm, self._kernel_args, A, b, which)
+        self.active = tuple(self.names[w] for w in which[:k].tolist())
+        self.feed = None if feed < 0 else self.names[feed]
+        if m == 0:
             return None
-        A = np.empty((len(rhs), J.shape[1]))
-        Jp = J[:3]
-        if k:
-            A[:k] = np.array(normals) @ Jp
-        if self.feed is not None and F_T is not None:
-            A[k] = (F_T / fn) @ Jp
-        return A, np.array(rhs)
+        return A[:m], b[:m]
+
+
+_NO_FORCE = np.zeros(3)  # F_T when a caller gives none (no feed row)
+
+
+def _float_array(signal: str, value: Any) -> NDArray[np.float64]:
+    """``value`` as a C-contiguous float64 array (no copy when it is one), or InputError naming ``signal``."""
+    try:
+        return np.ascontiguousarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(signal, "expected numbers", value=value) from None
 
 
 def fixtures_for(table: StructureTable, twin: DigitalTwin | None, enabled: bool | None) -> VirtualFixtures | None:
