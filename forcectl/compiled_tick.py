@@ -200,11 +200,12 @@ class CompiledTick:
         p, out, dq = _outputs_of(block, self._nv)
         timings: dict[str, float] = {"safety": t1 - t0}
         if status == _DONE:  # the common tick: only its TickResult is built
+            t_f = float(t)  # the tick's time as the check took it
             try:
-                twin_state = twin.tick_state(out, found, F, t, refresh_due)
+                twin_state = twin.tick_state(out, found, F, t_f, refresh_due)
             except ForceCtlError as exc:  # the refresh refused: as the twin's update would have
                 return Handover(_DONE, sup.checked(check_code, F), timings, error=exc)
-            t_f, report = sup.finished_tick(check_code, dq, code)
+            _, report = sup.finished_tick(check_code, dq, code)
             return self._commanded((t_f, F, dq, True, report), sigma, regime, twin_state, p, timings, t0, t1)
         chk = sup.checked(check_code, F)
         if status == _CHECK:  # nothing after the check ran

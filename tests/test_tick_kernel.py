@@ -264,3 +264,14 @@ def test_ticks_the_check_stops_equal_the_staged_ticks(statuses):
     a, b = fused.step(t + 0.002, q, F_H, F_T), staged.step(t + 0.002, q, F_H, F_T)
     _assert_same_tick(a, b, 40)
     assert a.fault is not None and b.fault is not None and a.fault.signal == b.fault.signal == "t"
+
+
+def test_an_integer_tick_time_is_the_checked_float_time(statuses):
+    """The whole tick takes the time as the check does (a float), for its result and the twin."""
+    (fused, q), (staged, _) = _controllers()
+    F_H, F_T = np.array([0.0, 0.0, -1.0, 0.0, 0.0, 0.0]), np.array([0.0, 0.0, 0.9])
+    a, b = fused.step(1, q, F_H, F_T, drill_on=False), staged.step(1, q, F_H, F_T, drill_on=False)
+    _assert_same_tick(a, b, 0)
+    assert statuses[TickStatus.DONE] == 1
+    assert a.twin is not None and fused.twin is not None
+    assert type(a.t) is float and type(a.twin.t) is float and type(fused.twin.t) is float
