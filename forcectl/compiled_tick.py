@@ -21,7 +21,8 @@ for the rotation, the Jacobian and the solution. Per tick it
    <forcectl.twin.DigitalTwin.tick_state>`), the supervisor's next state
    (:meth:`SafetySupervisor.finished_tick
    <forcectl.safety.SafetySupervisor.finished_tick>`, or ``checked`` /
-   ``finished``), the fixtures' "none active";
+   ``finished``), the fixtures' active rows (:meth:`VirtualFixtures.found
+   <forcectl.admittance.VirtualFixtures.found>`);
 3. returns the tick's :class:`~forcectl.tick_result.TickResult` when the
    kernel finished it (:attr:`TickStatus.DONE
    <forcectl.tick_kernel.TickStatus.DONE>`, the common tick), else a
@@ -44,6 +45,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .admittance.fixtures import no_fixtures_kernel_state
 from .errors import ForceCtlError
 from .gains import REGIMES
 from .tick_kernel import TickStatus, checked_tick, fused_tick
@@ -60,11 +62,11 @@ if TYPE_CHECKING:
 __all__ = ["CompiledTick", "Handover", "force_part"]
 
 _WRENCH = (6,)
-_NO_FIXTURES = np.zeros(0, dtype=np.uint8)  # the fused tick's fixture records without fixtures
+_NO_FIXTURES = no_fixtures_kernel_state()  # the fused tick's fixtures state without fixtures
 _DONE = TickStatus.DONE.value
 _CHECK = TickStatus.CHECK.value
 _KINEMATICS = TickStatus.KINEMATICS.value
-_NO_FIXTURE_ACTS = (TickStatus.SOLVE.value, TickStatus.FINISH.value)  # the kernel passed the fixture test
+_FIXTURES_RAN = (TickStatus.SOLVE.value, TickStatus.FINISH.value)  # the kernel ran the fixtures' stage
 
 
 def force_part(F_T: ArrayLike) -> Any:
@@ -134,7 +136,7 @@ class CompiledTick:
             twin.tick_kernel_state,
             twin.classifier.kernel_state.rules,
             schedule.kernel_state,
-            _NO_FIXTURES if fixtures is None else fixtures.kernel_state,
+            _NO_FIXTURES if fixtures is None else tuple(fixtures.rows_kernel_state),
             solver.kernel_state,
         )
         nv = int(model.nv)
@@ -192,7 +194,7 @@ class CompiledTick:
         R, J, dq_des = self._scratch
         p, out, dq = np.empty(3), np.empty(self._n_out), np.empty(self._nv)
         t1 = pc()
-        status, found, sigma, regime, code, check_code, F = checked_tick(
+        status, found, sigma, regime, code, acting, check_code, F = checked_tick(
             check, (dt, assist, mode, refresh_due, go_on), self.state, finish, (p, R, J, out, dq_des, dq)
         )
         timings: dict[str, float] = {"safety": t1 - t0}
@@ -203,13 +205,14 @@ class CompiledTick:
             except ForceCtlError as exc:  # the refresh refused: as the twin's update would have
                 return Handover(_DONE, sup.checked(check_code, F), timings, error=exc)
             _, report = sup.finished_tick(check_code, dq, code)
-            return self._commanded((float(t), F, dq, True, report), sigma, regime, twin_state, p, timings, t0, t1)
+            command = (float(t), F, dq, True, report)
+            return self._commanded(command, sigma, regime, acting, twin_state, p, timings, t0, t1)
         chk = sup.checked(check_code, F)
         if status == _CHECK:  # nothing after the check ran
             timings["safety"] = pc() - t0
             return Handover(_CHECK, chk, timings)
         return self._go_on(
-            chk, status, (found, sigma, regime, code), (p, J, out, dq_des, dq), refresh_due, timings, t0, t1
+            chk, status, (found, sigma, regime, code, acting), (p, J, out, dq_des, dq), refresh_due, timings, t0, t1
         )
 
     def after_check(
@@ -234,7 +237,7 @@ class CompiledTick:
         R, J, dq_des = self._scratch
         p, out, dq = np.empty(3), np.empty(self._n_out), np.empty(self._nv)
         t1 = pc()
-        status, found, sigma, regime, code = fused_tick(
+        status, found, sigma, regime, code, acting = fused_tick(
             (t, chk.q, chk.F_H, chk.F_T, F, dt, chk.dq_lower, chk.dq_upper, assist, mode, refresh_due),
             self.state,
             finish,
@@ -243,14 +246,14 @@ class CompiledTick:
         if status == _KINEMATICS:  # nothing ran (q is finite here: not reached)
             return None
         return self._go_on(
-            chk, status, (found, sigma, regime, code), (p, J, out, dq_des, dq), refresh_due, timings, t0, t1
+            chk, status, (found, sigma, regime, code, acting), (p, J, out, dq_des, dq), refresh_due, timings, t0, t1
         )
 
     def _go_on(
         self,
         chk: TickCheck,
         status: int,
-        result: tuple[Any, float, int, int],
+        result: tuple[Any, float, int, int, tuple[int, int]],
         outputs: tuple[NDArray[np.float64], ...],
         refresh_due: bool,
         timings: dict[str, float],
@@ -259,12 +262,12 @@ class CompiledTick:
     ) -> TickResult | Handover:
         """After a call that ran the twin: its state, then the tick's result (``DONE``) or the handover.
 
-        ``result``: the kernel's ``(twin, sigma, regime, code)``; ``outputs``:
+        ``result``: the kernel's ``(twin, sigma, regime, code, fixtures)``; ``outputs``:
         ``(p, J, out, dq_des, dq)`` as it wrote them; ``t0``, ``t1``: the
         tick's start and the call's [s, ``time.perf_counter``].
         """
         twin, sup, fixtures = self.twin, self.safety, self.fixtures
-        found, sigma, regime, code = result
+        found, sigma, regime, code, acting = result
         p, J, out, dq_des, dq = outputs
         t, F = chk.t, chk.force_norm
         p.setflags(write=False)
@@ -276,9 +279,9 @@ class CompiledTick:
         if status == _DONE:
             finished = sup.finished(dq, code)
             command = (t, F, finished.dq, finished.drill_enabled, finished.report)
-            return self._commanded(command, sigma, regime, twin_state, p, timings, t0, None)
-        if fixtures is not None and status in _NO_FIXTURE_ACTS:
-            fixtures.none_active()  # the kernel found that no fixture acts
+            return self._commanded(command, sigma, regime, acting, twin_state, p, timings, t0, None)
+        if fixtures is not None and status in _FIXTURES_RAN:
+            fixtures.found(*acting)  # the fixtures the kernel's rows had (SOLVE: Python builds them again)
         return Handover(status, chk, timings, twin_state, None, p, J, dq_des, sigma)
 
     def _commanded(
@@ -286,18 +289,22 @@ class CompiledTick:
         command: tuple[float, float, NDArray[np.float64], bool, str],
         sigma: float,
         regime: int,
+        acting: tuple[int, int],
         twin_state: TwinState,
         p: NDArray[np.float64],
         timings: dict[str, float],
         t0: float,
         t1: float | None,
     ) -> TickResult:
-        """The :class:`TickResult` of a tick the kernel finished (``command``: see :meth:`TickResult.commanded`)."""
+        """The :class:`TickResult` of a tick the kernel finished (``command``: see :meth:`TickResult.commanded`).
+
+        ``acting``: the kernel's ``(active, feed)`` of the fixtures' rows.
+        """
         pc = time.perf_counter
         if t1 is not None:
             timings["tick"] = pc() - t1
         if self.fixtures is not None:
-            self.fixtures.none_active()  # the kernel found that no fixture acts
+            self.fixtures.found(*acting)  # the fixtures whose rows the kernel's solve had
         cls = twin_state.classification
         res = TickResult.commanded(command, sigma, REGIMES[regime], cls, twin_state.distances, twin_state, p, timings)
         timings["total"] = pc() - t0

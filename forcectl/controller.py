@@ -448,13 +448,8 @@ class SituationalAwareController:
         t3 = pc()
         if dq_des is None:
             try:
-                if resolve:  # the fused tick's compiled solve did not solve (it had no rows)
-                    assert chk.q is not None and chk.F_H is not None  # a proceeding tick has them
-                    dq_des = self.solver.resolve(
-                        chk.q, chk.F_H, sigma, self.dt, dq_lower=chk.dq_lower, dq_upper=chk.dq_upper, J=J
-                    )
-                else:
-                    dq_des = self._admittance(chk, J, twin_state, sigma)  # 4. fixtures and the QP
+                # 4. fixtures and the QP (resolve: the rest of solve() after the compiled solve, on the same rows)
+                dq_des = self._admittance(chk, J, twin_state, sigma, resolve)
             except SolverError as exc:
                 timings["solver"] = pc() - t3
                 out = self.safety.solver_failed(exc, J, sigma=sigma)
@@ -522,9 +517,13 @@ class SituationalAwareController:
         return self._stopped(chk.t, chk.force_norm, out, timings=timings, twin_state=twin_state, tip=p)
 
     def _admittance(
-        self, chk: TickCheck, J: NDArray[np.float64], twin_state: TwinState | None, sigma: float
+        self, chk: TickCheck, J: NDArray[np.float64], twin_state: TwinState | None, sigma: float, resolve: bool = False
     ) -> NDArray[np.float64]:
-        """Stage 4: the fixtures' rows and the admittance QP within the safety window (raises SolverError)."""
+        """Stage 4: the fixtures' rows and the admittance QP within the safety window (raises SolverError).
+
+        ``resolve``: the compiled tick's solve did not solve with these rows:
+        :meth:`AdmittanceSolver.resolve <forcectl.admittance.AdmittanceSolver.resolve>`, the rest of ``solve``.
+        """
         A = b = None
         if self.fixtures is not None and twin_state is not None:
             found = self.fixtures.rows(twin_state, J, chk.F_T)
@@ -532,6 +531,5 @@ class SituationalAwareController:
                 A, b = found
         q, F_H = chk.q, chk.F_H
         assert q is not None and F_H is not None  # a proceeding tick has them
-        return self.solver.solve(
-            q, F_H, sigma, self.dt, dq_lower=chk.dq_lower, dq_upper=chk.dq_upper, J=J, A_ineq=A, b_ineq=b
-        )
+        solve = self.solver.resolve if resolve else self.solver.solve
+        return solve(q, F_H, sigma, self.dt, dq_lower=chk.dq_lower, dq_upper=chk.dq_upper, J=J, A_ineq=A, b_ineq=b)

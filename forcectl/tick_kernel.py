@@ -12,8 +12,10 @@ on a tick the safety check let proceed:
    :attr:`DigitalTwin.tick_kernel_state <forcectl.twin.DigitalTwin.tick_kernel_state>`);
 3. the gain: :func:`forcectl.gains.gain_step` on the schedule's record, with
    U of the operating structure (:func:`forcectl.classifier.threshold_of`);
-4. whether a virtual fixture can act (:func:`forcectl.admittance.fixtures.fixtures_may_apply`);
-5. the admittance QP within the safety window
+4. the virtual fixtures' rows where one can act (:func:`forcectl.admittance.fixtures.fixtures_may_apply`,
+   then :func:`forcectl.admittance.fixtures.fixtures_tick` with
+   :attr:`VirtualFixtures.rows_kernel_state <forcectl.admittance.VirtualFixtures.rows_kernel_state>`);
+5. the admittance QP within the safety window, with the fixtures' rows
    (``admittance_kernel`` on :attr:`AdmittanceSolver.kernel_state
    <forcectl.admittance.AdmittanceSolver.kernel_state>`);
 6. the safety finish: velocity and tool-tip caps, acceleration, braking, the
@@ -22,8 +24,8 @@ on a tick the safety check let proceed:
    <forcectl.safety.SafetySupervisor.finish_kernel_args>`).
 
 Each stage's state stays its owner's record; this module holds none. Where a
-stage needs Python (the twin's field refresh, fixture rows, a solver failure,
-a refused finish) the kernel stops after the stage before it and returns a
+stage needs Python (the twin's field refresh, a solver failure, a refused
+finish; the fixture rows only beyond the kernel's mask of fixtures) the kernel stops after the stage before it and returns a
 :class:`TickStatus` that tells the controller where to go on from, with the
 stages' own Python methods; every value computed so far is in the results
 and the output arrays, and no stage after it has run. So a tick gives the
@@ -40,7 +42,7 @@ import numpy as np
 from ._jit import njit
 from .admittance._chain import frame_jacobian_kernel
 from .admittance._qp import admittance_kernel
-from .admittance.fixtures import fixtures_may_apply
+from .admittance.fixtures import fixtures_may_apply, fixtures_tick
 from .classifier import threshold_of
 from .gains import gain_regime, gain_step
 from .safety.command import finish_tick
@@ -62,10 +64,12 @@ class TickStatus(IntEnum):
     TWIN_REFRESH = 2
     #: The gain schedule refused the tick (its time is ahead, or U is not > C): its update raises in Python.
     GAIN = 3
-    #: A fixture may act: its rows are built in Python, then the solve and the finish.
+    #: A fixture may act and there are more fixtures than the kernel reports
+    #: (:data:`~forcectl.admittance.fixtures.MASK_FIXTURES`): the rows are built
+    #: in Python, then the solve and the finish. (Otherwise the rows are built here.)
     FIXTURES = 4
     #: The compiled solve did not solve (its code is in the result): the solver's
-    #: validated path goes on in Python, then the finish.
+    #: validated path goes on in Python, with the fixtures' rows again, then the finish.
     SOLVE = 5
     #: ``finish_tick`` refused the solution (non-finite) or sigma is not > 0: the
     #: supervisor's finish goes on in Python (nothing was changed).
@@ -77,7 +81,7 @@ class TickStatus(IntEnum):
 
 
 @njit
-def fused_tick(inputs: Any, state: Any, safety: Any, outputs: Any) -> tuple[int, Any, float, int, int]:
+def fused_tick(inputs: Any, state: Any, safety: Any, outputs: Any) -> tuple[int, Any, float, int, int, Any]:
     """One proceeding tick: stages 1-6 of the module docstring, stopping where Python must go on.
 
     Args:
@@ -92,8 +96,9 @@ def fused_tick(inputs: Any, state: Any, safety: Any, outputs: Any) -> tuple[int,
             its owner's accessor: the model's :meth:`kernel_tables` ``(tab, G,
             row)``, :attr:`DigitalTwin.tick_kernel_state`, the twin's
             classifier's rules (``classifier.kernel_state.rules``, for U),
-            :attr:`GainSchedule.kernel_state`, :attr:`VirtualFixtures.kernel_state`
-            (empty without fixtures) and :attr:`AdmittanceSolver.kernel_state`.
+            :attr:`GainSchedule.kernel_state`, ``tuple(VirtualFixtures.rows_kernel_state)``
+            (:func:`~forcectl.admittance.fixtures.no_fixtures_kernel_state` without
+            fixtures) and :attr:`AdmittanceSolver.kernel_state`.
         safety: ``(S, ring, head)`` from :meth:`SafetySupervisor.finish_kernel_args`.
         outputs: ``(p, R, J, out, dq_des, dq)``: the tip (3,) [m], its rotation
             (3, 3) and Jacobian (6, nv), the twin's ``out`` (n + 6,: distances,
@@ -101,13 +106,15 @@ def fused_tick(inputs: Any, state: Any, safety: Any, outputs: Any) -> tuple[int,
             limited command (nv,) [unit/s].
 
     Returns:
-        ``(status, twin, sigma, regime, code)``: the :class:`TickStatus` (its
+        ``(status, twin, sigma, regime, code, fixtures)``: the :class:`TickStatus` (its
         value: a plain int, which numba returns without a Python call), the
         twin kernel's result (:data:`~forcectl.twin.twin_kernel.TwinTickResult`,
         meaningless with ``KINEMATICS``), sigma and the
         :class:`~forcectl.gains.GainCode` (NaN and -1 before the gain ran),
-        and the finish's limit flags (``DONE``), the solver's failure code
-        (``SOLVE``) or 0.
+        the finish's limit flags (``DONE``), the solver's failure code
+        (``SOLVE``) or 0, and ``(active, feed)`` of the fixtures' rows for
+        :meth:`VirtualFixtures.found <forcectl.admittance.VirtualFixtures.found>`
+        (``(0, -1)``, none, before the fixtures' stage and when no fixture acts).
     """
     t, q, F_H, F_T, F, dt, dq_lower, dq_upper, assist, mode, refresh_due = inputs
     kinematics, twin_state, rules, gain, fixtures, solver = state
@@ -115,33 +122,43 @@ def fused_tick(inputs: Any, state: Any, safety: Any, outputs: Any) -> tuple[int,
     S, ring, head = safety
     p, R, J, out, dq_des, dq = outputs
     found = (0, 0, 0, 0, -1, -1, np.nan, 0, 0, False)
+    acting = (0, -1)  # the fixtures' (active, feed): none
     if not frame_jacobian_kernel(q, tab, G, row, p, R, J):
-        return TickStatus.KINEMATICS.value, found, np.nan, -1, 0
+        return TickStatus.KINEMATICS.value, found, np.nan, -1, 0, acting
     found = twin_tick(p[0], p[1], p[2], mode, F, refresh_due, out, *twin_state)
     if refresh_due and found[9]:  # refreshed and classified in Python
-        return TickStatus.TWIN_REFRESH.value, found, np.nan, -1, 0
+        return TickStatus.TWIN_REFRESH.value, found, np.nan, -1, 0, acting
     sigma_sched = gain_step(gain, F, threshold_of(found[4], rules), t)
     if sigma_sched != sigma_sched:  # NaN: refused, nothing changed
-        return TickStatus.GAIN.value, found, np.nan, -1, 0
+        return TickStatus.GAIN.value, found, np.nan, -1, 0, acting
     regime = gain_regime(gain)
     sigma = sigma_sched if assist else 1.0
-    if fixtures_may_apply(out[: out.size - 6], fixtures):
-        return TickStatus.FIXTURES.value, found, sigma, regime, 0
-    code, _ = admittance_kernel(q, J, F_H, sigma, dt, dq_lower, dq_upper, solver, dq_des, True, None, None)
+    n = out.size - 6
+    if fixtures_may_apply(out[:n], fixtures[0]):
+        m, A, b, active, feed = fixtures_tick(out[:n], out[n : n + 3], F_T, F, J, fixtures)
+        if m < 0:  # more fixtures than the kernel reports: the rows are Python's
+            return TickStatus.FIXTURES.value, found, sigma, regime, 0, acting
+        acting = (active, feed)
+        if m > 0:
+            code, _ = admittance_kernel(q, J, F_H, sigma, dt, dq_lower, dq_upper, solver, dq_des, True, A[:m], b[:m])
+        else:
+            code, _ = admittance_kernel(q, J, F_H, sigma, dt, dq_lower, dq_upper, solver, dq_des, True, None, None)
+    else:
+        code, _ = admittance_kernel(q, J, F_H, sigma, dt, dq_lower, dq_upper, solver, dq_des, True, None, None)
     if code != 0:
-        return TickStatus.SOLVE.value, found, sigma, regime, code
+        return TickStatus.SOLVE.value, found, sigma, regime, code, acting
     if not sigma > 0.0:
-        return TickStatus.FINISH.value, found, sigma, regime, 0
+        return TickStatus.FINISH.value, found, sigma, regime, 0, acting
     flags = finish_tick(dq_des, J, dq, S, ring, head, sigma)
     if flags < 0:
-        return TickStatus.FINISH.value, found, sigma, regime, 0
-    return TickStatus.DONE.value, found, sigma, regime, flags
+        return TickStatus.FINISH.value, found, sigma, regime, 0, acting
+    return TickStatus.DONE.value, found, sigma, regime, flags, acting
 
 
 @njit
 def checked_tick(
     check: Any, inputs: Any, state: Any, finish: Any, outputs: Any
-) -> tuple[int, Any, float, int, int, int, float]:
+) -> tuple[int, Any, float, int, int, Any, int, float]:
     """The whole tick in one call: the safety check, then :func:`fused_tick` where the check lets it go on.
 
     Args:
@@ -161,8 +178,8 @@ def checked_tick(
         outputs: as :func:`fused_tick`'s.
 
     Returns:
-        ``(status, twin, sigma, regime, code, check_code, force_norm)``: the
-        first five as :func:`fused_tick`'s, with ``TickStatus.CHECK`` when only
+        ``(status, twin, sigma, regime, code, fixtures, check_code, force_norm)``: the
+        first six as :func:`fused_tick`'s, with ``TickStatus.CHECK`` when only
         the check ran (then the rest of the tick is Python's, see
         ``SafetySupervisor.checked``), then ``check_tick``'s own result (its
         :class:`~forcectl.safety.tick.CheckFlag` bits and |F_T| [N]).
@@ -173,9 +190,9 @@ def checked_tick(
     code, F = check_tick(t, check_inputs, samples, S, sensors, window)
     if not (go_on and proceeds_unreported(code) and 0.0 <= F < np.inf):
         found = (0, 0, 0, 0, -1, -1, np.nan, 0, 0, False)
-        return TickStatus.CHECK.value, found, np.nan, -1, 0, code, F
+        return TickStatus.CHECK.value, found, np.nan, -1, 0, (0, -1), code, F
     ring, head = finish
-    status, found, sigma, regime, flags = fused_tick(
+    status, found, sigma, regime, flags, acting = fused_tick(
         (t, q, F_H, F_T, F, dt, window[0], window[1], assist, mode, refresh_due), state, (S, ring, head), outputs
     )
-    return status, found, sigma, regime, flags, code, F
+    return status, found, sigma, regime, flags, acting, code, F

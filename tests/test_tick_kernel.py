@@ -203,7 +203,7 @@ def test_the_gain_record_copies_pickles_and_takes_new_parameters():
 
 
 def test_approaching_a_fixtured_structure_equals_the_staged_ticks(statuses):
-    """Pushing down towards the tegmen plate: the fixtures' rows come in from Python, the same ticks."""
+    """Pushing down towards the tegmen plate: the fixtures' rows are built in the compiled tick, the same ticks."""
     from tests.admittance.test_fixtures import DT, placed_twin
 
     ctls = []
@@ -215,15 +215,19 @@ def test_approaching_a_fixtured_structure_equals_the_staged_ticks(statuses):
         ctls.append([ctl, q])
     _stage_by_stage(ctls[1][0])
     F_H = np.array([0.0, 0.0, -8.0, 0.0, 0.0, 0.0])
+    with_rows = 0
     for k in range(1, 400 // (SCALE // 2 or 1)):
         F_T = np.array([0.0, 0.0, 0.5 if k > 200 // (SCALE // 2 or 1) else 0.0])
+        done = statuses[TickStatus.DONE]
         res = [c.step(k * DT, q, F_H, F_T) for c, q in ctls]
         _assert_same_tick(res[0], res[1], k)
         assert ctls[0][0].fixtures.active == ctls[1][0].fixtures.active
         assert ctls[0][0].fixtures.feed == ctls[1][0].fixtures.feed
+        with_rows += statuses[TickStatus.DONE] > done and bool(ctls[0][0].fixtures.active or ctls[0][0].fixtures.feed)
         for c, r in zip(ctls, res, strict=True):
             c[1] = c[1] + r.dq * DT
-    assert statuses[TickStatus.FIXTURES] > 50 // SCALE and statuses[TickStatus.DONE] > 10 // SCALE
+    # the ticks with rows are finished in the kernel (before, they took TickStatus.FIXTURES to Python)
+    assert with_rows > 50 // SCALE and statuses[TickStatus.FIXTURES] == 0
     assert ctls[0][0].fixtures.active == ("tegmen",)
 
 
@@ -264,3 +268,35 @@ def test_ticks_the_check_stops_equal_the_staged_ticks(statuses):
     a, b = fused.step(t + 0.002, q, F_H, F_T), staged.step(t + 0.002, q, F_H, F_T)
     _assert_same_tick(a, b, 40)
     assert a.fault is not None and b.fault is not None and a.fault.signal == b.fault.signal == "t"
+
+
+def test_rows_that_cannot_hold_take_the_solvers_path_with_the_same_rows(statuses):
+    """Inside the safety distance with a retreat faster than the joints allow: the compiled solve refuses the
+    rows (``SOLVE``), the solver's own path relaxes them, the same ticks and the same fixtures as stage by stage."""
+    import dataclasses
+
+    from forcectl.config import StructureTable
+    from tests.admittance.test_fixtures import DT, placed_twin
+
+    table = StructureTable(
+        tuple(
+            dataclasses.replace(s, fixture_gain=5000.0) if s.name == "tegmen" else s for s in StructureTable.default()
+        )
+    )
+    ctls = []
+    for _ in range(2):
+        m = RobotModel.rems()
+        ctl = SituationalAwareController(m, twin=placed_twin(m, 0.05e-3, table), table=table, dt=DT)
+        q = np.array(m.q_neutral, dtype=float)
+        ctl.engage(0.0, q)
+        ctls.append([ctl, q])
+    _stage_by_stage(ctls[1][0])
+    F_H = np.array([0.0, 0.0, -4.0, 0.0, 0.0, 0.0])
+    for k in range(1, 60 // (SCALE // 2 or 1)):
+        res = [c.step(k * DT, q, F_H, np.zeros(3)) for c, q in ctls]
+        _assert_same_tick(res[0], res[1], k)
+        assert ctls[0][0].fixtures.active == ctls[1][0].fixtures.active
+        assert ctls[0][0].fixtures.feed == ctls[1][0].fixtures.feed
+        for c, r in zip(ctls, res, strict=True):
+            c[1] = c[1] + r.dq * DT
+    assert statuses[TickStatus.SOLVE] > 0 and ctls[0][0].fixtures.active == ("tegmen",)
