@@ -45,7 +45,6 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .admittance.fixtures import no_fixtures_kernel_state
 from .errors import ForceCtlError
 from .gains import REGIMES
 from .tick_kernel import TickStatus, checked_tick, fused_tick
@@ -62,7 +61,7 @@ if TYPE_CHECKING:
 __all__ = ["CompiledTick", "Handover", "force_part"]
 
 _WRENCH = (6,)
-_NO_FIXTURES = no_fixtures_kernel_state()  # the fused tick's fixtures state without fixtures
+_NO_FIXTURES = np.zeros(0, dtype=np.uint8)  # the fused tick's fixture records without fixtures
 _DONE = TickStatus.DONE.value
 _CHECK = TickStatus.CHECK.value
 _KINEMATICS = TickStatus.KINEMATICS.value
@@ -136,7 +135,7 @@ class CompiledTick:
             twin.tick_kernel_state,
             twin.classifier.kernel_state.rules,
             schedule.kernel_state,
-            _NO_FIXTURES if fixtures is None else tuple(fixtures.rows_kernel_state),
+            _NO_FIXTURES if fixtures is None else fixtures.kernel_state,
             solver.kernel_state,
         )
         nv = int(model.nv)

@@ -13,8 +13,10 @@ on a tick the safety check let proceed:
 3. the gain: :func:`forcectl.gains.gain_step` on the schedule's record, with
    U of the operating structure (:func:`forcectl.classifier.threshold_of`);
 4. the virtual fixtures' rows where one can act (:func:`forcectl.admittance.fixtures.fixtures_may_apply`,
-   then :func:`forcectl.admittance.fixtures.fixtures_tick` with
-   :attr:`VirtualFixtures.rows_kernel_state <forcectl.admittance.VirtualFixtures.rows_kernel_state>`);
+   then :func:`forcectl.admittance.fixtures.fixtures_tick` on
+   :attr:`VirtualFixtures.kernel_state <forcectl.admittance.VirtualFixtures.kernel_state>`
+   and the twin's fields, the three arrays after the twin's record in
+   :attr:`DigitalTwin.tick_kernel_state <forcectl.twin.DigitalTwin.tick_kernel_state>`);
 5. the admittance QP within the safety window, with the fixtures' rows
    (``admittance_kernel`` on :attr:`AdmittanceSolver.kernel_state
    <forcectl.admittance.AdmittanceSolver.kernel_state>`);
@@ -96,9 +98,8 @@ def fused_tick(inputs: Any, state: Any, safety: Any, outputs: Any) -> tuple[int,
             its owner's accessor: the model's :meth:`kernel_tables` ``(tab, G,
             row)``, :attr:`DigitalTwin.tick_kernel_state`, the twin's
             classifier's rules (``classifier.kernel_state.rules``, for U),
-            :attr:`GainSchedule.kernel_state`, ``tuple(VirtualFixtures.rows_kernel_state)``
-            (:func:`~forcectl.admittance.fixtures.no_fixtures_kernel_state` without
-            fixtures) and :attr:`AdmittanceSolver.kernel_state`.
+            :attr:`GainSchedule.kernel_state`, :attr:`VirtualFixtures.kernel_state`
+            (empty without fixtures) and :attr:`AdmittanceSolver.kernel_state`.
         safety: ``(S, ring, head)`` from :meth:`SafetySupervisor.finish_kernel_args`.
         outputs: ``(p, R, J, out, dq_des, dq)``: the tip (3,) [m], its rotation
             (3, 3) and Jacobian (6, nv), the twin's ``out`` (n + 6,: distances,
@@ -134,8 +135,9 @@ def fused_tick(inputs: Any, state: Any, safety: Any, outputs: Any) -> tuple[int,
     regime = gain_regime(gain)
     sigma = sigma_sched if assist else 1.0
     n = out.size - 6
-    if fixtures_may_apply(out[:n], fixtures[0]):
-        m, A, b, active, feed = fixtures_tick(out[:n], out[n : n + 3], F_T, F, J, fixtures)
+    if fixtures_may_apply(out[:n], fixtures):
+        fields = (twin_state[1], twin_state[2], twin_state[3])  # the fields' kernel state, after the twin's record
+        m, A, b, active, feed = fixtures_tick(out[:n], out[n : n + 3], F_T, F, J, fixtures, fields)
         if m < 0:  # more fixtures than the kernel reports: the rows are Python's
             return TickStatus.FIXTURES.value, found, sigma, regime, 0, acting
         acting = (active, feed)

@@ -63,7 +63,7 @@ contact (``|F_T| <= C``: no direction to bound).
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -80,15 +80,14 @@ if TYPE_CHECKING:
 
 __all__ = [
     "FIXTURE_DTYPE",
-    "FIXTURE_SET_DTYPE",
-    "FixturesKernelState",
+    "MASK_FIXTURES",
     "VirtualFixtures",
     "feed_row",
     "fixture_rows",
     "fixture_rows_kernel",
     "fixtures_for",
     "fixtures_may_apply",
-    "no_fixtures_kernel_state",
+    "fixtures_tick",
 ]
 
 #: One fixture (one record per structure with a fixture, table order):
@@ -97,7 +96,11 @@ __all__ = [
 #: its feed row may exist below this distance when the gain is > 0;
 #: ``safety_distance`` [m] and ``gain`` [1/s]: d_safe,n and k_n of its distance
 #: row; ``limit`` [N]: L_n of its feed row; ``band`` [m]: the twin's field band
-#: of the structure (no normal at or beyond it).
+#: of the structure (no normal at or beyond it); and the same in every record,
+#: so that one array is the fixtures' whole state: ``patient_from_base`` (3, 3),
+#: the rotation of the twin's registration (a normal in the patient frame is
+#: ``patient_from_base.T @ n`` in the base frame), ``contact_threshold`` [N]:
+#: C of the twin's classifier (a feed row needs ``|F_T| > C``).
 FIXTURE_DTYPE = np.dtype(
     [
         ("index", np.int64),
@@ -108,47 +111,14 @@ FIXTURE_DTYPE = np.dtype(
         ("gain", np.float64),
         ("limit", np.float64),
         ("band", np.float64),
+        ("patient_from_base", np.float64, (3, 3)),
+        ("contact_threshold", np.float64),
     ]
 )
-
-#: What all fixtures of one twin share (one record): ``patient_from_base``
-#: (3, 3), the rotation of the twin's registration (a normal in the patient
-#: frame is ``patient_from_base.T @ n`` in the base frame); ``contact_threshold``
-#: [N]: C of the twin's classifier (a feed row needs ``|F_T| > C``).
-FIXTURE_SET_DTYPE = np.dtype([("patient_from_base", np.float64, (3, 3)), ("contact_threshold", np.float64)])
 
 #: Fixtures whose active set the fused tick reports as a bit mask (bit k: the k-th fixture);
 #: with more, the tick hands the rows to Python (:meth:`VirtualFixtures.rows`).
 MASK_FIXTURES = 62
-
-
-class FixturesKernelState(NamedTuple):
-    """The arrays :func:`fixture_rows_kernel` reads (:attr:`VirtualFixtures.rows_kernel_state`; shared, not copied).
-
-    Attributes:
-        fixtures: The :data:`FIXTURE_DTYPE` records as bytes (:mod:`forcectl._records`).
-        fixture_set: The :data:`FIXTURE_SET_DTYPE` record as bytes.
-        values: The twin's field values (float32), as :attr:`SignedDistanceField.kernel_state
-            <forcectl.twin.sdf.SignedDistanceField.kernel_state>` hands them out (and the next two).
-        layout: The fields' :data:`~forcectl.twin.field_kernels.FIELD_DTYPE` records as bytes.
-        voxel_from_patient: The volume's voxel transform (3, 4).
-    """
-
-    fixtures: NDArray[np.uint8]
-    fixture_set: NDArray[np.uint8]
-    values: NDArray[np.float32]
-    layout: NDArray[np.uint8]
-    voxel_from_patient: NDArray[np.float64]
-
-
-def no_fixtures_kernel_state() -> tuple[Any, ...]:
-    """The rows kernel state of no fixtures, typed as ``tuple(VirtualFixtures.rows_kernel_state)``.
-
-    For a compiled caller without fixtures (the controller's fused tick):
-    :func:`fixtures_may_apply` is False on it, so nothing else reads it.
-    """
-    empty = np.zeros(0, dtype=np.uint8)
-    return (empty, record_bytes(FIXTURE_SET_DTYPE, 1), np.zeros(0, np.float32), empty, np.zeros((3, 4)))
 
 
 @njit
@@ -174,7 +144,8 @@ def fixture_rows_kernel(
     F_T: NDArray[np.float64],
     feed_ok: bool,
     J: NDArray[np.float64],
-    state: Any,
+    fixtures_bytes: NDArray[np.uint8],
+    fields: Any,
     A: NDArray[np.float64],
     b: NDArray[np.float64],
     which: NDArray[np.int64],
@@ -187,7 +158,10 @@ def fixture_rows_kernel(
         F_T: The tool-tissue force on the tool (3,) [N], base axes.
         feed_ok: Whether a feed row may exist: F_T is given and the burr is in contact (|F_T| > C).
         J: Tool-tip Jacobian (6, nv), linear rows first.
-        state: ``tuple(VirtualFixtures.rows_kernel_state)``.
+        fixtures_bytes: The :data:`FIXTURE_DTYPE` records as stored (:attr:`VirtualFixtures.kernel_state`).
+        fields: ``(values, layout, voxel_from_patient)``, the twin's fields as
+            :attr:`SignedDistanceField.kernel_state <forcectl.twin.sdf.SignedDistanceField.kernel_state>`
+            hands them out (the drilling refreshes them in place).
         A: Receives the rows (at least k + 1, nv) for k fixtures.
         b: Receives their right-hand sides (at least k + 1,).
         which: Receives the fixture number (record order) of each distance row (at least k,).
@@ -200,9 +174,11 @@ def fixture_rows_kernel(
         :func:`feed_row` with the twin's :meth:`~forcectl.twin.DigitalTwin.surface_normal`
         (:mod:`forcectl.admittance._products`), bit for bit.
     """
-    fixtures_bytes, set_bytes, values, layout, vfp = state
+    values, layout, vfp = fields
     fixtures = fixtures_bytes.view(FIXTURE_DTYPE)
-    R = set_bytes.view(FIXTURE_SET_DTYPE)[0]["patient_from_base"]
+    if fixtures.size == 0:
+        return 0, 0, -1
+    R = fixtures[0]["patient_from_base"]
     normals = np.empty((fixtures.size, 3))
     g = np.empty(3)
     k = 0
@@ -248,27 +224,30 @@ def fixtures_tick(
     F_T: NDArray[np.float64],
     force_norm: float,
     J: NDArray[np.float64],
-    state: Any,
+    fixtures_bytes: NDArray[np.uint8],
+    fields: Any,
 ) -> tuple[int, NDArray[np.float64], NDArray[np.float64], int, int]:
     """:func:`fixture_rows_kernel` as a compiled tick runs it: ``(m, A, b, active, feed)``.
 
     For the controller's fused tick (:func:`forcectl.tick_kernel.fused_tick`),
-    after :func:`fixtures_may_apply` was True: a feed row may exist when
-    ``force_norm`` [N] (the checked |F_T|) exceeds the twin classifier's C
-    (as ``ClassifierResult.in_contact``). ``A[:m]``, ``b[:m]`` are the rows
-    (new arrays); ``active`` has bit k set for each fixture k (record order)
-    with a distance row, ``feed`` is the feed row's fixture or -1, for
-    :meth:`VirtualFixtures.found`. With more than :data:`MASK_FIXTURES`
-    fixtures ``m`` is -1 and nothing is computed (the rows are Python's).
+    after :func:`fixtures_may_apply` was True (so there is a record): a feed
+    row may exist when ``force_norm`` [N] (the checked |F_T|) exceeds the twin
+    classifier's C (as ``ClassifierResult.in_contact``). ``A[:m]``, ``b[:m]``
+    are the rows (new arrays); ``active`` has bit k set for each fixture k
+    (record order) with a distance row, ``feed`` is the feed row's fixture or
+    -1, for :meth:`VirtualFixtures.found`. With more than
+    :data:`MASK_FIXTURES` fixtures ``m`` is -1 and nothing is computed (the
+    rows are Python's).
     """
-    nf = state[0].view(FIXTURE_DTYPE).size
+    fixtures = fixtures_bytes.view(FIXTURE_DTYPE)
+    nf = fixtures.size
     A = np.empty((nf + 1, J.shape[1]))
     b = np.empty(nf + 1)
-    if nf > MASK_FIXTURES:
-        return -1, A, b, 0, -1
+    if nf > MASK_FIXTURES or nf == 0:  # beyond the mask: Python's rows; none: no rows
+        return -1 if nf else 0, A, b, 0, -1
     which = np.empty(nf, dtype=np.int64)
-    C = state[1].view(FIXTURE_SET_DTYPE)[0]["contact_threshold"]
-    m, k, feed = fixture_rows_kernel(distances, tip, F_T, force_norm > C, J, state, A, b, which)
+    feed_ok = force_norm > fixtures[0]["contact_threshold"]
+    m, k, feed = fixture_rows_kernel(distances, tip, F_T, feed_ok, J, fixtures_bytes, fields, A, b, which)
     active = 0
     for r in range(k):
         active |= 1 << which[r]
@@ -368,32 +347,21 @@ class VirtualFixtures:
                 s.fixture_gain,
                 limits[i],
                 bands[i],
+                twin.registration[:3, :3],
+                twin.classifier.kernel_state.contact_threshold,
             )
-        set_raw = record_bytes(FIXTURE_SET_DTYPE, 1)
-        fixture_set = records(set_raw, FIXTURE_SET_DTYPE)[0]
-        fixture_set["patient_from_base"] = twin.registration[:3, :3]
-        fixture_set["contact_threshold"] = twin.classifier.kernel_state.contact_threshold
-        fields = twin.fields.kernel_state
-        self._state = FixturesKernelState(records_raw, set_raw, fields.values, fields.layout, fields.voxel_from_patient)
-        self._kernel_args = tuple(self._state)  # the kernels' argument: a plain tuple (one compiled type)
+        self._records = records_raw
         self._masks: dict[int, tuple[str, ...]] = {0: ()}
 
     @property
     def kernel_state(self) -> NDArray[np.uint8]:
-        """The fixtures' :data:`FIXTURE_DTYPE` records as bytes (shared): for :func:`fixtures_may_apply`."""
-        return self._state.fixtures
+        """The fixtures' :data:`FIXTURE_DTYPE` records as bytes (shared): for :func:`fixtures_may_apply` and the rows.
 
-    @property
-    def rows_kernel_state(self) -> FixturesKernelState:
-        """The arrays of :func:`fixture_rows_kernel` (shared, not copied); the first is :attr:`kernel_state`.
-
-        Compiled callers pass ``tuple(rows_kernel_state)`` to :func:`fixtures_tick`
-        (:func:`no_fixtures_kernel_state` without fixtures). The fields' arrays
-        are the twin's (:attr:`SignedDistanceField.kernel_state
-        <forcectl.twin.sdf.SignedDistanceField.kernel_state>`), so the rows
-        read the fields as the drilling refreshes them.
+        With the twin's fields (:attr:`SignedDistanceField.kernel_state
+        <forcectl.twin.sdf.SignedDistanceField.kernel_state>`) this is all
+        :func:`fixture_rows_kernel` and :func:`fixtures_tick` read.
         """
-        return self._state
+        return self._records
 
     def none_active(self) -> None:
         """Record that no fixture acts this tick (what :meth:`rows` records when it returns None).
@@ -452,7 +420,8 @@ class VirtualFixtures:
         b = np.empty(nf + 1)
         which = np.empty(nf, dtype=np.int64)
         feed_ok = F_T is not None and bool(state.classification.in_contact)
-        m, k, feed = fixture_rows_kernel(d, tip, force, feed_ok, Jm, self._kernel_args, A, b, which)
+        fields = tuple(self.twin.fields.kernel_state)
+        m, k, feed = fixture_rows_kernel(d, tip, force, feed_ok, Jm, self._records, fields, A, b, which)
         self.active = tuple(self.names[w] for w in which[:k].tolist())
         self.feed = None if feed < 0 else self.names[feed]
         if m == 0:

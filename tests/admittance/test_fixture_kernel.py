@@ -25,7 +25,6 @@ from forcectl.admittance.fixtures import (
     VirtualFixtures,
     fixtures_may_apply,
     fixtures_tick,
-    no_fixtures_kernel_state,
 )
 from forcectl.config import StructureTable
 from forcectl.errors import InputError
@@ -90,11 +89,11 @@ def assert_same_rows(fx: VirtualFixtures, state, J, F_T, what: str) -> int:
     # the compiled tick's entry point: the same rows, and the same fixtures recorded through found()
     C = fx.twin.classifier.contact_threshold
     force = C * 2.0 if state.classification.in_contact else C * 0.5
-    args = tuple(fx.rows_kernel_state)
+    fields = tuple(fx.twin.fields.kernel_state)
     if not fixtures_may_apply(state.distances, fx.kernel_state):
         assert A_ref is None, what
         return 0
-    m, A, b, mask, feed_k = fixtures_tick(state.distances, state.tip_patient, F_T, force, J, args)
+    m, A, b, mask, feed_k = fixtures_tick(state.distances, state.tip_patient, F_T, force, J, fx.kernel_state, fields)
     fx.found(mask, feed_k)
     assert (fx.active, fx.feed) == (active, feed), what
     assert m == (0 if A_ref is None else len(b_ref)), what
@@ -231,14 +230,21 @@ def test_more_fixtures_than_the_mask_go_to_python():
     recs = np.zeros(n, dtype=FIXTURE_DTYPE)
     recs["index"] = np.arange(n)
     recs["activation"] = 1.0
-    state = list(no_fixtures_kernel_state())
-    state[0] = recs.view(np.uint8)
+    raw = recs.view(np.uint8)
     d = np.zeros(n)
-    assert fixtures_may_apply(d, state[0])
-    m, A, b, mask, feed = fixtures_tick(d, np.zeros(3), np.ones(3), 1.0, np.zeros((6, 5)), tuple(state))
+    fields = (np.zeros(0, np.float32), np.zeros(0, np.uint8), np.zeros((3, 4)))
+    assert fixtures_may_apply(d, raw)
+    m, A, b, mask, feed = fixtures_tick(d, np.zeros(3), np.ones(3), 1.0, np.zeros((6, 5)), raw, fields)
     assert (m, mask, feed) == (-1, 0, -1) and A.shape == (n + 1, 5) and b.shape == (n + 1,)
 
 
-def test_no_fixtures_state_never_applies():
-    state = no_fixtures_kernel_state()
-    assert not fixtures_may_apply(np.zeros(5), state[0])
+def test_a_table_without_fixtures_gives_no_rows(rems):
+    table = StructureTable(tuple(dataclasses.replace(s, fixture=False) for s in StructureTable.default()))
+    twin = placed_twin(rems, 0.5e-3, table)
+    fx = VirtualFixtures(table, twin)
+    p, _, J = rems.tip_and_jacobian(np.array(rems.q_neutral))
+    state = twin.update(p, 0.9, 0.0, drill_on=False)
+    assert fx.names == () and fx.rows(state, J, np.ones(3)) is None and (fx.active, fx.feed) == ((), None)
+    assert not fixtures_may_apply(state.distances, fx.kernel_state)
+    fields = tuple(twin.fields.kernel_state)
+    assert fixtures_tick(state.distances, state.tip_patient, np.ones(3), 0.9, J, fx.kernel_state, fields)[0] == 0
