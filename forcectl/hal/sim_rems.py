@@ -31,7 +31,11 @@ read-only view of one, no copy per snapshot); a reading is written into one
 scratch row, which the :class:`~forcectl.hal.base.JointState` constructor copies. For the simulator, :meth:`SimulatedREMS.advance_with_pose`
 also writes the tool-tip pose of the new state, through the model's compiled
 kinematics, in the same kernel call (:func:`rems_advance_pose`: what
-``advance`` + ``true_state.q`` + ``tool_pose`` do, in one call).
+``advance`` + ``true_state.q`` + ``tool_pose`` do, in one call). Compiled
+callers that step the robot inside their own kernel (the simulated backends'
+physics, :func:`forcectl.sim.physics.physics_steps`) take its state with
+:meth:`SimulatedREMS.kernel_steps` (a :class:`RemsSteps`), step it with
+:func:`rems_step` and report the steps with :meth:`SimulatedREMS.kernel_stepped`.
 """
 
 from __future__ import annotations

@@ -26,6 +26,12 @@ order: the setup then calls the hand's validated method
 steps, and the world through :func:`world_step_base`. The values are the same
 either way, bit for bit: the same kernels run on the same values in the same
 order.
+
+A session calls :func:`physics_steps` instead, once per control period: it makes
+the robot's step (:func:`~forcectl.hal.sim_rems.rems_step`) and then
+:func:`physics_kernel` for each physics step up to the next control tick,
+stopping early after a step at which a sensor sample is due. The tip's frames
+and the forces it reads and writes are one :data:`PHYSICS_FRAMES` record.
 """
 
 from __future__ import annotations

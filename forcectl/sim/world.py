@@ -264,6 +264,8 @@ def _world_state(
     """The state bytes of a new world (sections: :mod:`forcectl.sim.world_kernel`)."""
     block, occ_shape, dil = occupancy
     n, S, V, O = len(mats), int(offs.shape[0]), int(sidx.size), int(dil.size)  # noqa: E741
+    if V >= 2**31:  # the cache records index voxels with int32 (CACHE_DTYPE)
+        raise ConfigError("anatomy", f"{V} padded voxels", "the drilling world holds fewer than 2**31 voxels")
     state = np.zeros(int(state_size(n, S, V, O)), dtype=np.uint8)
     head = records(state[: WORLD_DTYPE.itemsize], WORLD_DTYPE)
     w = head[0]

@@ -143,15 +143,18 @@ STENCIL_DTYPE = np.dtype([("x", np.float64), ("y", np.float64), ("z", np.float64
 
 #: One cached material voxel: its position ``x``, ``y``, ``z`` relative to the
 #: cache centre [m], its flat ``voxel`` index, its ``structure`` and ``critical``
-#: (1 for a critical structure's voxel).
+#: (1 for a critical structure's voxel). The integers are as narrow as their
+#: values (a padded volume has fewer than 2**31 voxels, the labels are int8):
+#: every step scans the cache, so a record of 32 bytes instead of 48 keeps a
+#: third less of it in the processor's caches between steps.
 CACHE_DTYPE = np.dtype(
     [
         ("x", np.float64),
         ("y", np.float64),
         ("z", np.float64),
-        ("voxel", np.int64),
-        ("structure", np.int64),
-        ("critical", np.int64),
+        ("voxel", np.int32),
+        ("structure", np.int16),
+        ("critical", np.int8),
     ],
     align=True,
 )
