@@ -21,7 +21,8 @@ for the rotation, the Jacobian and the solution. Per tick it
    <forcectl.twin.DigitalTwin.tick_state>`), the supervisor's next state
    (:meth:`SafetySupervisor.finished_tick
    <forcectl.safety.SafetySupervisor.finished_tick>`, or ``checked`` /
-   ``finished``), the fixtures' "none active";
+   ``finished``), the fixtures' active rows (:meth:`VirtualFixtures.found
+   <forcectl.admittance.VirtualFixtures.found>`);
 3. returns the tick's :class:`~forcectl.tick_result.TickResult` when the
    kernel finished it (:attr:`TickStatus.DONE
    <forcectl.tick_kernel.TickStatus.DONE>`, the common tick), else a
@@ -64,7 +65,7 @@ _NO_FIXTURES = np.zeros(0, dtype=np.uint8)  # the fused tick's fixture records w
 _DONE = TickStatus.DONE.value
 _CHECK = TickStatus.CHECK.value
 _KINEMATICS = TickStatus.KINEMATICS.value
-_NO_FIXTURE_ACTS = (TickStatus.SOLVE.value, TickStatus.FINISH.value)  # the kernel passed the fixture test
+_FIXTURES_RAN = (TickStatus.SOLVE.value, TickStatus.FINISH.value)  # the kernel ran the fixtures' stage
 _outputs_of = getattr(tick_outputs, "py_func", tick_outputs)  # the same views from Python (plain slices)
 
 
@@ -193,7 +194,7 @@ class CompiledTick:
         R, J, dq_des = self._scratch
         block = np.empty(self._n_block)  # the tick's outputs (tick_outputs), read-only after the call
         t1 = pc()
-        status, found, sigma, regime, code, check_code, F = checked_tick(
+        status, found, sigma, regime, code, acting, check_code, F = checked_tick(
             check, (dt, assist, mode, refresh_due, go_on), self.state, finish, (block, R, J, dq_des)
         )
         block.setflags(write=False)
@@ -206,13 +207,13 @@ class CompiledTick:
             except ForceCtlError as exc:  # the refresh refused: as the twin's update would have
                 return Handover(_DONE, sup.checked(check_code, F), timings, error=exc)
             _, report = sup.finished_tick(check_code, dq, code)
-            return self._commanded((t_f, F, dq, True, report), sigma, regime, twin_state, p, timings, t0, t1)
+            return self._commanded((t_f, F, dq, True, report), sigma, regime, acting, twin_state, p, timings, t0, t1)
         chk = sup.checked(check_code, F)
         if status == _CHECK:  # nothing after the check ran
             timings["safety"] = pc() - t0
             return Handover(_CHECK, chk, timings)
         return self._go_on(
-            chk, status, (found, sigma, regime, code), (p, J, out, dq_des, dq), refresh_due, timings, t0, t1
+            chk, status, (found, sigma, regime, code, acting), (p, J, out, dq_des, dq), refresh_due, timings, t0, t1
         )
 
     def after_check(
@@ -237,7 +238,7 @@ class CompiledTick:
         R, J, dq_des = self._scratch
         block = np.empty(self._n_block)  # the tick's outputs (tick_outputs), read-only after the call
         t1 = pc()
-        status, found, sigma, regime, code = fused_tick(
+        status, found, sigma, regime, code, acting = fused_tick(
             (t, chk.q, chk.F_H, chk.F_T, F, dt, chk.dq_lower, chk.dq_upper, assist, mode, refresh_due),
             self.state,
             finish,
@@ -248,14 +249,14 @@ class CompiledTick:
         if status == _KINEMATICS:  # nothing ran (q is finite here: not reached)
             return None
         return self._go_on(
-            chk, status, (found, sigma, regime, code), (p, J, out, dq_des, dq), refresh_due, timings, t0, t1
+            chk, status, (found, sigma, regime, code, acting), (p, J, out, dq_des, dq), refresh_due, timings, t0, t1
         )
 
     def _go_on(
         self,
         chk: TickCheck,
         status: int,
-        result: tuple[Any, float, int, int],
+        result: tuple[Any, float, int, int, tuple[int, int]],
         outputs: tuple[NDArray[np.float64], ...],
         refresh_due: bool,
         timings: dict[str, float],
@@ -264,12 +265,12 @@ class CompiledTick:
     ) -> TickResult | Handover:
         """After a call that ran the twin: its state, then the tick's result (``DONE``) or the handover.
 
-        ``result``: the kernel's ``(twin, sigma, regime, code)``; ``outputs``:
+        ``result``: the kernel's ``(twin, sigma, regime, code, fixtures)``; ``outputs``:
         ``(p, J, out, dq_des, dq)`` as it wrote them; ``t0``, ``t1``: the
         tick's start and the call's [s, ``time.perf_counter``].
         """
         twin, sup, fixtures = self.twin, self.safety, self.fixtures
-        found, sigma, regime, code = result
+        found, sigma, regime, code, acting = result
         p, J, out, dq_des, dq = outputs
         t, F = chk.t, chk.force_norm
         try:
@@ -280,9 +281,9 @@ class CompiledTick:
         if status == _DONE:
             finished = sup.finished(dq, code)
             command = (t, F, finished.dq, finished.drill_enabled, finished.report)
-            return self._commanded(command, sigma, regime, twin_state, p, timings, t0, None)
-        if fixtures is not None and status in _NO_FIXTURE_ACTS:
-            fixtures.none_active()  # the kernel found that no fixture acts
+            return self._commanded(command, sigma, regime, acting, twin_state, p, timings, t0, None)
+        if fixtures is not None and status in _FIXTURES_RAN:
+            fixtures.found(*acting)  # the fixtures the kernel's rows had (SOLVE: Python builds them again)
         return Handover(status, chk, timings, twin_state, None, p, J, dq_des, sigma)
 
     def _commanded(
@@ -290,6 +291,7 @@ class CompiledTick:
         command: tuple[float, float, NDArray[np.float64], bool, str],
         sigma: float,
         regime: int,
+        acting: tuple[int, int],
         twin_state: TwinState,
         p: NDArray[np.float64],
         timings: dict[str, float],
@@ -299,14 +301,15 @@ class CompiledTick:
         """The :class:`TickResult` of a tick the kernel finished.
 
         ``command``: ``(t, force_norm, dq, drill_enabled, report)``, the first
-        five arguments of :meth:`TickResult.commanded`; ``t1``: the call's
-        start [s, ``time.perf_counter``], None when the tick's "tick" timing is in.
+        five arguments of :meth:`TickResult.commanded`; ``acting``: the kernel's
+        ``(active, feed)`` of the fixtures' rows; ``t1``: the call's start [s,
+        ``time.perf_counter``], None when the tick's "tick" timing is in.
         """
         pc = time.perf_counter
         if t1 is not None:
             timings["tick"] = pc() - t1
         if self.fixtures is not None:
-            self.fixtures.none_active()  # the kernel found that no fixture acts
+            self.fixtures.found(*acting)  # the fixtures whose rows the kernel's solve had
         cls = twin_state.classification
         res = TickResult.commanded(*command, sigma, REGIMES[regime], cls, twin_state.distances, twin_state, p, timings)
         timings["total"] = pc() - t0
