@@ -227,7 +227,8 @@ def test_approaching_a_fixtured_structure_equals_the_staged_ticks(statuses):
         for c, r in zip(ctls, res, strict=True):
             c[1] = c[1] + r.dq * DT
     # the ticks with rows are finished in the kernel (before, they took TickStatus.FIXTURES to Python)
-    assert with_rows > 50 // SCALE and statuses[TickStatus.FIXTURES] == 0
+    # interpreted: 80 ticks, the burr comes within the plate's activation distance only on the last few
+    assert with_rows > (4 if INTERPRETED else 50) and statuses[TickStatus.FIXTURES] == 0
     assert ctls[0][0].fixtures.active == ("tegmen",)
 
 
