@@ -410,11 +410,14 @@ class VirtualFixtures:
             raise InputError("J", f"expected the (6, nv) tool Jacobian, got shape {Jm.shape}")
         d = _float_array("state.distances", state.distances)
         tip = _float_array("state.tip_patient", state.tip_patient)
-        if d.shape != (len(self._names),) or tip.shape != (3,) or not np.all(np.isfinite(tip)):
+        if d.shape != (len(self._names),) or tip.shape != (3,) or not all(map(math.isfinite, tip.tolist())):
             raise InputError("state", f"distances ({len(self._names)},) and a finite tip_patient (3,) expected")
         force = _NO_FORCE if F_T is None else _float_array("F_T", F_T)
         if force.shape != (3,):
             raise InputError("F_T", f"expected 3 numbers [N], got shape {force.shape}")
+        if not fixtures_may_apply(d, self._records):  # the fused tick's test: the kernel would give no row
+            self.active, self.feed = (), None
+            return None
         nf = len(self.names)
         A = np.empty((nf + 1, Jm.shape[1]))
         b = np.empty(nf + 1)
