@@ -111,3 +111,35 @@ def test_advance_into_q_out_is_advance_with_the_true_joints_copied(model):
     np.testing.assert_array_equal(b.read_state().q, a.read_state().q)
     with pytest.raises(InputError, match="dt"):
         b.advance(0.0, q_out)
+
+
+def test_kernel_steps_are_advance_bit_for_bit(model):
+    """rems_step on kernel_steps, reported with kernel_stepped: advance's states, ring blocks and watchdog included."""
+    from forcectl.hal.sim_rems import rems_step
+
+    a, b = SimulatedREMS(model, seed=1), SimulatedREMS(model, seed=1)
+    q = np.empty(model.nq)
+    dt = 1e-3
+    for k in range(700):  # past two ring blocks (256 rows), with gaps longer than the watchdog's timeout
+        if k % 2 == 0 and k % 200 < 120:
+            dq = np.full(model.nv, 0.05 * math.sin(k / 30.0))
+            a.command_velocity(dq, a.t)
+            b.command_velocity(dq, b.t)
+        if k == 400:
+            a.stop()
+            b.stop()
+        n = 1 + k % 3
+        for _ in range(n):
+            a.advance(dt)
+        X, row, u, lim, tau, stopped, t, cmd_t, timeout = b.kernel_steps(dt, n)
+        for m in range(n):
+            rems_step(X, row + m, u, lim, dt, tau, stopped, t, cmd_t, timeout, q)
+            t += dt
+        b.kernel_stepped(dt, n)
+        assert a.t == b.t
+        assert a.true_q.tolist() == b.true_q.tolist() == q.tolist()
+        assert a.true_state.dq.tolist() == b.true_state.dq.tolist()
+        assert a.commanded_velocity.tolist() == b.commanded_velocity.tolist()
+    assert a.read_state().q.tolist() == b.read_state().q.tolist()  # the same ring and the same noise
+    with pytest.raises(InputError, match="dt"):
+        b.kernel_steps(0.0, 1)
