@@ -130,6 +130,7 @@ def _refresh_cache(
             continue
         cv = cache[m]
         cv["voxel"] = v
+        cv["f"] = f
         cv["structure"] = s
         cv["x"] = px
         cv["y"] = py
@@ -194,7 +195,6 @@ def overlap(
     structures: Any,
     cache: Any,
     active: Any,
-    fraction: NDArray[np.float64],
     injured: NDArray[np.int8],
     m: int,
     dx: float,
@@ -245,8 +245,7 @@ def overlap(
         o = d * minus_inv_h + rmh
         if o > 0.0:
             o = 0.0
-        v = cv["voxel"]
-        o += fraction[v]
+        o += cv["f"]  # fraction[voxel], kept in the record
         if o <= 0.0:
             continue
         msum += o
@@ -262,6 +261,7 @@ def overlap(
         a["distance2"] = d2
         na += 1
         if any_crit and cv["critical"] != 0 and d < r:  # every critical voxel inside the burr counts once
+            v = cv["voxel"]
             if injured[v] == 0:
                 injured[v] = 1
                 new_inj += 1
@@ -358,13 +358,13 @@ def _remove_low(w: Any, structures: Any, cache: Any, fraction: NDArray[np.float6
     hit = False
     for j in range(m):
         cv = cache[j]
-        v = cv["voxel"]
-        f = fraction[v]
+        f = cv["f"]  # fraction[voxel], kept in the record
         if f < thr and f > 0.0:
             s = structures[cv["structure"]]
             s["rest"] += f
             s["removed_voxels"] += 1
-            fraction[v] = 0.0
+            cv["f"] = 0.0
+            fraction[cv["voxel"]] = 0.0
             hit = True
     if not hit:
         return 0.0
@@ -429,8 +429,10 @@ def erode(
     for a in range(na):
         act = active[a]
         cv = cache[act["slot"]]
-        if single >= 0 or cv["critical"] == 0:
-            fraction[cv["voxel"]] -= act["overlap"] * ratio
+        if single >= 0 or cv["critical"] == 0:  # the record's copy and the section, the same value
+            f = cv["f"] - act["overlap"] * ratio
+            cv["f"] = f
+            fraction[cv["voxel"]] = f
     if single >= 0:
         structures[single]["removed_m3"] += ratio * ob_sum * vvox
     else:
@@ -536,7 +538,7 @@ def world_step(
     m, dx, dy, dz = locate_cache(w, structures, stencil, cache, fraction, labels, occupancy, c)
     if m <= 0:
         return _free_space(w, out)
-    na, msum, mx, my, mz, new_inj = overlap(w, structures, cache, active, fraction, injured, m, dx, dy, dz)
+    na, msum, mx, my, mz, new_inj = overlap(w, structures, cache, active, injured, m, dx, dy, dz)
     if msum <= 0.0:
         return _free_space(w, out)
     inv = 1.0 / msum

@@ -142,16 +142,20 @@ STRUCTURE_DTYPE = np.dtype(
 STENCIL_DTYPE = np.dtype([("x", np.float64), ("y", np.float64), ("z", np.float64), ("flat", np.int64)], align=True)
 
 #: One cached material voxel: its position ``x``, ``y``, ``z`` relative to the
-#: cache centre [m], its flat ``voxel`` index, its ``structure`` and ``critical``
-#: (1 for a critical structure's voxel). The integers are as narrow as their
-#: values (a padded volume has fewer than 2**31 voxels, the labels are int8):
-#: every step scans the cache, so a record of 32 bytes instead of 48 keeps a
-#: third less of it in the processor's caches between steps.
+#: cache centre [m], ``f``, its remaining material (a copy of ``fraction[voxel]``
+#: that every write of the voxel's fraction writes too, so both always agree),
+#: its flat ``voxel`` index, its ``structure`` and ``critical`` (1 for a critical
+#: structure's voxel). Every step scans the cache: with ``f`` in the record the
+#: scan reads one contiguous array instead of the cached voxels' entries
+#: scattered over the 13 MB ``fraction`` section, and the integers are as narrow
+#: as their values (a padded volume has fewer than 2**31 voxels, the labels are
+#: int8), 40 bytes a record.
 CACHE_DTYPE = np.dtype(
     [
         ("x", np.float64),
         ("y", np.float64),
         ("z", np.float64),
+        ("f", np.float64),
         ("voxel", np.int32),
         ("structure", np.int16),
         ("critical", np.int8),
