@@ -122,7 +122,10 @@ if hasattr(ctl, "_proceed"):  # a tree with the fused tick (forcectl.tick_kernel
         import forcectl.controller as cm
 
     name = "checked_tick" if hasattr(cm, "checked_tick") else "fused_tick"  # the whole tick's call
-    kernel = getattr(cm, name)
+    ct = ctl._compiled_tick() if hasattr(ctl, "_compiled_tick") else None
+    # a tree whose compiled tick calls the kernel through its KernelEntry (forcectl._jit) holds it
+    owner, attr = (ct, "_checked") if hasattr(ct, "_checked") else (cm, name)
+    kernel = getattr(owner, attr)
     calls = []
 
     def timed_kernel(*a):
@@ -131,9 +134,9 @@ if hasattr(ctl, "_proceed"):  # a tree with the fused tick (forcectl.tick_kernel
         calls.append(ns() - t0)
         return r
 
-    setattr(cm, name, timed_kernel)
+    setattr(owner, attr, timed_kernel)
     median_us(step, 5000)
-    setattr(cm, name, kernel)
+    setattr(owner, attr, kernel)
     out["step: the compiled call alone"] = float(np.median(calls)) / 1e3
     out["step: everything but the compiled call"] = out["step"] - out["step: the compiled call alone"]
     if hasattr(ctl, "compiled"):  # the same tree's stage-by-stage path

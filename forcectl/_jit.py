@@ -30,6 +30,14 @@ as safe as it was with the pure-Python code.
 
 ``NUMBA_DISABLE_JIT=1`` (numba's own switch) runs every kernel as plain Python,
 for debugging and line coverage; results are the same, only slower.
+
+:class:`KernelEntry` is the one way a caller skips the dispatcher's type
+resolution: numba's dispatcher types every argument of every call (each array
+of a nested tuple), which a caller that passes the same long-lived state on
+every call pays again per tick. The entry resolves the compiled overload once
+per fingerprint of the arguments whose types may change and calls the
+overload's entry point, the function the dispatcher itself calls after
+resolving: the same compiled code, the same values.
 """
 
 from __future__ import annotations
@@ -46,9 +54,11 @@ from pathlib import Path
 from typing import Any, TypeVar, cast
 
 import numba
+from numba._dispatcher import compute_fingerprint
 from numba.core.caching import CompileResultCacheImpl, FunctionCache, _CacheLocator
+from numba.core.typing.typeof import Purpose
 
-__all__ = ["KernelCache", "cache_dir", "kernel_digest", "kernel_folder", "njit", "package_root"]
+__all__ = ["KernelCache", "KernelEntry", "cache_dir", "kernel_digest", "kernel_folder", "njit", "package_root"]
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -231,3 +241,49 @@ def njit(fn: F) -> F:
     if isinstance(disp, numba.core.dispatcher.Dispatcher) and os.path.exists(inspect.getfile(fn)):
         disp._cache = KernelCache(fn)  # type: ignore[attr-defined]  # the slot cache=True would fill
     return cast(F, disp)
+
+
+class KernelEntry:
+    """One kernel called through the entry point of its compiled overload, resolved per fingerprint of ``key``.
+
+    For a caller that passes arguments whose types are fixed by its own
+    construction (state arrays it owns, scratch arrays, a fresh ``np.empty``
+    of one shape) together with some whose types may change between calls
+    (the tick's inputs: a caller's arrays may be read-only or strided):
+    ``entry(key, *args)`` runs ``kernel(*args)``, resolving the overload
+    through the dispatcher (compiled or loaded from the disk cache as for a
+    plain call) the first time ``key``'s numba fingerprint is seen, and
+    calling its entry point directly after that. ``key`` must hold every
+    argument (or the tuple holding it) whose type is not fixed by the caller;
+    the fingerprint (numba's own, computed in C) is what the dispatcher
+    computes for a tuple argument. Under ``NUMBA_DISABLE_JIT=1`` the kernel is
+    a plain function and is called as such.
+
+    Args:
+        kernel: A kernel made by :func:`njit`.
+    """
+
+    def __init__(self, kernel: Callable[..., Any]) -> None:
+        self._kernel = kernel
+        self._compiled = isinstance(kernel, numba.core.dispatcher.Dispatcher)
+        self._entries: dict[bytes, Callable[..., Any]] = {}
+
+    def __call__(self, key: Any, *args: Any) -> Any:
+        """``kernel(*args)``; ``key``: the arguments whose types may change between calls (see the class)."""
+        if not self._compiled:
+            return self._kernel(*args)
+        try:
+            fp = compute_fingerprint(key)
+        except (TypeError, ValueError, NotImplementedError):  # a type numba fingerprints in Python only
+            return self._kernel(*args)  # the dispatcher types it (or reports why it cannot)
+        entry = self._entries.get(fp)
+        if entry is None:
+            entry = self._resolve(args)
+            self._entries[fp] = entry
+        return entry(*args)
+
+    def _resolve(self, args: tuple[Any, ...]) -> Callable[..., Any]:
+        """The entry point of the overload for ``args``' types (compiled or loaded from the cache when new)."""
+        kernel = cast(Any, self._kernel)
+        sig = tuple(numba.typeof(a, Purpose.argument) for a in args)
+        return cast(Callable[..., Any], kernel.compile(sig))

@@ -15,7 +15,9 @@ for the rotation, the Jacobian and the solution. Per tick it
    update (:meth:`DigitalTwin.begin_tick
    <forcectl.twin.DigitalTwin.begin_tick>`) and makes the call
    (:func:`~forcectl.tick_kernel.checked_tick`; after a check that took
-   Python's reporting path, :func:`~forcectl.tick_kernel.fused_tick` alone);
+   Python's reporting path, :func:`~forcectl.tick_kernel.fused_tick` alone),
+   each through its :class:`~forcectl._jit.KernelEntry`: the state and the
+   outputs are this object's own, so only the tick's inputs are typed per call;
 2. lets each concept build its own result from what the kernel wrote: the
    twin's :class:`~forcectl.twin.TwinState` (:meth:`DigitalTwin.tick_state
    <forcectl.twin.DigitalTwin.tick_state>`), the supervisor's next state
@@ -45,6 +47,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ._jit import KernelEntry
 from .errors import ForceCtlError
 from .gains import REGIMES
 from .tick_kernel import TickStatus, checked_tick, fused_tick, tick_outputs
@@ -143,6 +146,10 @@ class CompiledTick:
         self._nv, self._n_block = nv, 3 + len(twin.names) + 6 + nv
         #: R (3, 3), J (6, nv), dq_des (nv,): written by the kernel, never handed out past the tick
         self._scratch = (np.empty((3, 3)), np.empty((6, nv)), np.empty(nv))
+        # the kernels' entry points: the state, the outputs and the supervisor's arrays in ``check`` and
+        # ``finish`` are their owners' long-lived arrays and t a float, so only the tick's inputs and
+        # samples and the scalars are typed per call (see KernelEntry)
+        self._checked, self._fused = KernelEntry(checked_tick), KernelEntry(fused_tick)
 
     @classmethod
     def of(
@@ -193,9 +200,10 @@ class CompiledTick:
             go_on = False
         R, J, dq_des = self._scratch
         block = np.empty(self._n_block)  # the tick's outputs (tick_outputs), read-only after the call
+        inputs = (dt, assist, mode, refresh_due, go_on)
         t1 = pc()
-        status, found, sigma, regime, code, acting, check_code, F = checked_tick(
-            check, (dt, assist, mode, refresh_due, go_on), self.state, finish, (block, R, J, dq_des)
+        status, found, sigma, regime, code, acting, check_code, F = self._checked(
+            (check[1], check[2], inputs), check, inputs, self.state, finish, (block, R, J, dq_des)
         )
         block.setflags(write=False)
         p, out, dq = _outputs_of(block, self._nv)
@@ -237,12 +245,10 @@ class CompiledTick:
             return None
         R, J, dq_des = self._scratch
         block = np.empty(self._n_block)  # the tick's outputs (tick_outputs), read-only after the call
+        inputs = (t, chk.q, chk.F_H, chk.F_T, F, dt, chk.dq_lower, chk.dq_upper, assist, mode, refresh_due)
         t1 = pc()
-        status, found, sigma, regime, code, acting = fused_tick(
-            (t, chk.q, chk.F_H, chk.F_T, F, dt, chk.dq_lower, chk.dq_upper, assist, mode, refresh_due),
-            self.state,
-            finish,
-            (block, R, J, dq_des),
+        status, found, sigma, regime, code, acting = self._fused(
+            (inputs, finish), inputs, self.state, finish, (block, R, J, dq_des)
         )
         block.setflags(write=False)
         p, out, dq = _outputs_of(block, self._nv)

@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from forcectl import _jit
 
@@ -161,3 +162,44 @@ def test_a_changed_callee_module_is_never_run_stale(tmp_path):
     st = a.stat()
     os.utime(a, ns=(st.st_atime_ns, st.st_mtime_ns + 2_000_000_000))
     assert _run(code, env, tmp_path) == "30.0", "g ran the stale compiled f"
+
+
+def _weighted(state, x, out):
+    """A kernel of a fixed state tuple and a per-call input: out = w * x + b, returns the sum."""
+    w, b = state
+    s = 0.0
+    for i in range(x.size):
+        out[i] = w[i] * x[i] + b
+        s += out[i]
+    return s
+
+
+def test_kernel_entry_calls_the_overload_of_each_input_type():
+    import numba
+
+    kernel = numba.njit(_weighted)
+    entry = _jit.KernelEntry(kernel)
+    state = (np.arange(4.0), 0.5)
+    big = np.arange(8.0) * 1.25
+    readonly = big[:4].copy()
+    readonly.setflags(write=False)
+    strided = big[::2]  # another layout: must not be called through the contiguous overload
+    for x in (big[:4].copy(), readonly, strided, big[:4].copy()):
+        out, expected = np.empty(4), np.empty(4)
+        assert entry((x,), state, x, out) == _weighted(state, x, expected)
+        assert np.array_equal(out, expected)
+    if isinstance(kernel, numba.core.dispatcher.Dispatcher):  # compiled: one overload per layout seen
+        assert len(kernel.overloads) == 3
+
+
+def test_kernel_entry_leaves_unfingerprinted_keys_and_plain_functions_to_their_call():
+    import numba
+
+    kernel = numba.njit(_weighted)
+    x, out = np.arange(3.0), np.empty(3)
+    state = (np.ones(3), 1.0)
+    assert _jit.KernelEntry(kernel)((object(),), state, x, out) == 6.0  # the dispatcher's own call
+    assert _jit.KernelEntry(_weighted)((x,), state, x, out) == 6.0  # a plain function (NUMBA_DISABLE_JIT=1)
+    if isinstance(kernel, numba.core.dispatcher.Dispatcher):  # compiled: numba's typing error, as from a plain call
+        with pytest.raises(numba.core.errors.TypingError):
+            _jit.KernelEntry(kernel)(("x",), state, "x", out)
