@@ -32,6 +32,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ._checks import check_positive
+from .admittance.warmup import warm_fixture_rows, warm_resolve
 from .classifier import ClassifierResult, ClassifierRule, StructureClassifier
 from .compiled_tick import CompiledTick, Handover, force_part
 from .config import AdmittanceParams, GainParams, StructureTable
@@ -189,10 +190,15 @@ class SituationalAwareController:
         """
         self.safety.engage(t, q)  # safety: tare check, watchdogs started, dq(k-1) = 0
         self.schedule.reset()
+        qa = np.array(q, dtype=np.float64)
+        warm_resolve(self.solver, qa, self.dt)  # the solver's rows path, loaded now rather than on a tick
         if self.twin is not None:  # distances known from the first tick on, whatever it does
-            tip, _ = self.model.tool_pose(np.asarray(q, dtype=np.float64))
+            tip, _ = self.model.tool_pose(qa)
+            tip_patient = self.twin.base_to_patient(tip)
+            if self.fixtures is not None:
+                warm_fixture_rows(self.fixtures, tip_patient, self.model.jacobian(qa))
             try:
-                self._last_d = self.twin.query(self.twin.base_to_patient(tip)).distances
+                self._last_d = self.twin.query(tip_patient).distances
             except ForceCtlError:  # the tool is outside the anatomy's volume: the first tick's update tells
                 pass
 
