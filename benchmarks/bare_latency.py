@@ -1,6 +1,7 @@
 """How late the bare machine wakes a real-time thread: the floor under the loop's periods.
 
 python benchmarks/bare_latency.py [SECONDS]
+python benchmarks/bare_latency.py --spin [SECONDS]
 
 Runs ``cyclictest`` (Debian/Ubuntu package ``rt-tests``) with nothing of
 forcectl loaded: one SCHED_FIFO thread at priority 80, memory locked, waking
@@ -12,13 +13,26 @@ wake-up latency p50 / p99 / p99.9 / max and how many wake-ups were more than
 for a loop paced at 2 ms, whatever the loop computes: when the bare thread
 shows them, the wall-clock benchmark's periods above 4 ms are the machine's,
 not the loop's. Needs root (SCHED_FIFO, mlockall).
+
+``--spin`` takes the wake-up out of the measurement: one thread that never
+sleeps, SCHED_FIFO 80, pinned to the last CPU, memory locked, with the kernel's
+real-time throttling switched off for the run (``/proc/sys/kernel/
+sched_rt_runtime_us`` set to -1 and restored afterwards, also on Ctrl-C),
+reads the monotonic clock in a tight loop for SECONDS and counts the gaps
+between two reads longer than 1, 2 and 4 ms. Nothing in the guest can preempt
+that thread, so a gap is time the virtual CPU did not run: the hypervisor's.
+When the spinning thread shows gaps above 4 ms, no pacing of the loop (sleep,
+guard or spin) can keep every period under 4 ms on this machine.
 """
 
 from __future__ import annotations
 
+import ctypes
+import os
 import shutil
 import subprocess
 import sys
+import time
 
 import numpy as np
 
@@ -43,8 +57,60 @@ def _histogram(text: str) -> np.ndarray:
     return np.repeat(np.asarray(values), np.asarray(counts))
 
 
+_RT_RUNTIME = "/proc/sys/kernel/sched_rt_runtime_us"
+
+
+def _spin_gaps_ns(seconds: int) -> tuple[np.ndarray, int]:
+    """Gaps longer than 0.5 ms between two clock reads of a spinning thread [ns], and the reads."""
+    clock = time.perf_counter_ns
+    gaps: list[int] = []
+    reads = 0
+    previous = clock()
+    end = previous + seconds * 1_000_000_000
+    while previous < end:
+        now = clock()
+        if now - previous > 500_000:
+            gaps.append(now - previous)
+        previous = now
+        reads += 1
+    return np.asarray(gaps, dtype=np.int64), reads
+
+
+def spin(seconds: int) -> int:
+    """The ``--spin`` measurement: gaps a never-sleeping real-time thread sees."""
+    cpu = max(os.sched_getaffinity(0))
+    os.sched_setaffinity(0, {cpu})
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(80))
+    mcl_current_future = 3
+    if ctypes.CDLL(None, use_errno=True).mlockall(mcl_current_future) != 0:
+        print(f"bare_latency --spin: mlockall failed (errno {ctypes.get_errno()})")
+        return 1
+    with open(_RT_RUNTIME) as f:
+        rt_runtime = f.read().strip()
+    steal_before = _steal_jiffies()
+    try:
+        with open(_RT_RUNTIME, "w") as f:
+            f.write("-1")
+        gaps_ns, reads = _spin_gaps_ns(seconds)
+    finally:
+        with open(_RT_RUNTIME, "w") as f:
+            f.write(rt_runtime)
+    steal_after = _steal_jiffies()
+    print(f"bare_latency --spin: {reads} clock reads in {seconds} s on CPU {cpu}, SCHED_FIFO 80,")
+    print(f"  real-time throttling off for the run (restored to {rt_runtime})")
+    longest_ms = gaps_ns.max() / 1e6 if gaps_ns.size else 0.0
+    print(f"  longest gap between two reads {longest_ms:.2f} ms")
+    for limit_ms in (1, 2, 4):
+        print(f"  gaps longer than {limit_ms} ms: {int((gaps_ns > limit_ms * 1_000_000).sum())}")
+    print(f"  hypervisor steal during the run: {steal_after - steal_before} jiffies")
+    return 0
+
+
 def main(argv: list[str]) -> int:
-    seconds = int(argv[1]) if len(argv) > 1 else 300
+    args = argv[1:]
+    if args[:1] == ["--spin"]:
+        return spin(int(args[1]) if len(args) > 1 else 300)
+    seconds = int(args[0]) if args else 300
     if shutil.which("cyclictest") is None:
         print("bare_latency: cyclictest not found (apt-get install rt-tests)")
         return 1
