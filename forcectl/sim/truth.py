@@ -109,7 +109,13 @@ class TrueOperating:
     def operating(
         self, p_patient: NDArray[np.float64], force_norm: float, structure_forces: NDArray[np.float64], depth: float
     ) -> str:
-        """The true operating structure's name ("" for none) at the tip, from the world's step (shares [N], depth [m])."""
+        """The true operating structure's name ("" for none) at the tip, from the world's step (shares [N], depth [m]).
+
+        Without contact (``force_norm`` not above C, NaN included) the rule names
+        no structure whatever the distances, so the fields are not queried.
+        """
+        if not force_norm > self.C:
+            return ""
         fs = self._fs
         x, y, z = p_patient.tolist()
         op = true_operating_at(
