@@ -158,6 +158,9 @@ class WallClock:
 
 
 # --------------------------------------------------------------------------- samples
+_F64 = np.dtype(np.float64)  # the native float64 descriptor (of_readonly takes arrays of it as they are)
+
+
 def _readonly(x: ArrayLike) -> NDArray[np.float64]:
     arr = np.array(x, dtype=np.float64)  # always a private copy
     arr.setflags(write=False)
@@ -189,6 +192,31 @@ class JointState:
         _JS_SEQ(self, seq)
         _JS_Q(self, _readonly(q))
         _JS_DQ(self, _readonly(dq))
+
+    @classmethod
+    def of_readonly(cls, t: float, seq: int, q: NDArray[np.float64], dq: NDArray[np.float64]) -> JointState:
+        """A reading around ``q`` and ``dq`` as they are, without the constructor's copies.
+
+        For backends that hand out rows of a buffer they never write again
+        (e.g. :class:`~forcectl.hal.SimulatedREMS`'s reading ring): both arrays
+        must already be read-only float64 (the caller guarantees that nobody
+        writes their memory later); anything else gets the constructor's copies.
+        """
+        if (
+            type(q) is not np.ndarray
+            or type(dq) is not np.ndarray
+            or q.dtype is not _F64
+            or dq.dtype is not _F64
+            or q.flags.writeable
+            or dq.flags.writeable
+        ):
+            return cls(t, seq, q, dq)
+        js = object.__new__(cls)
+        _JS_T(js, t)
+        _JS_SEQ(js, seq)
+        _JS_Q(js, q)
+        _JS_DQ(js, dq)
+        return js
 
     def __reduce__(self) -> tuple[Any, ...]:
         """Copies and pickles are made by the constructor (so their arrays are read-only too)."""
@@ -240,6 +268,30 @@ class WrenchSample:
         _WS_WRENCH(self, w)
         _WS_FRAME(self, frame)
         _WS_STATUS(self, status)
+
+    @classmethod
+    def of_readonly(
+        cls, sensor: str, t: float, seq: int, wrench: NDArray[np.float64], frame: str, status: int = STATUS_OK
+    ) -> WrenchSample:
+        """A sample around ``wrench`` as it is, without the constructor's copy.
+
+        For backends that build a new array per sample (e.g. the simulated
+        sensors): ``wrench`` must already be a read-only float64 (6,) array that
+        nobody writes later (the caller guarantees it); anything else gets the
+        constructor's copy and checks.
+        """
+        if type(wrench) is not np.ndarray or wrench.dtype is not _F64 or wrench.flags.writeable:
+            return cls(sensor, t, seq, wrench, frame, status)
+        if wrench.shape != (6,):
+            raise InputError(f"{sensor}.wrench", "expected shape (6,)", value=wrench.shape)
+        ws = object.__new__(cls)
+        _WS_SENSOR(ws, sensor)
+        _WS_T(ws, t)
+        _WS_SEQ(ws, seq)
+        _WS_WRENCH(ws, wrench)
+        _WS_FRAME(ws, frame)
+        _WS_STATUS(ws, status)
+        return ws
 
     def __reduce__(self) -> tuple[Any, ...]:
         """Copies and pickles are made by the constructor (so the wrench is read-only too)."""

@@ -27,8 +27,9 @@ Speed: the step, the encoder reading and the command are compiled kernels
 preallocated in ``__init__``; the encoder noise is drawn from the robot's
 generator in blocks, which gives the same values in the same order as one draw
 per reading. The true states are rows of a write-once ring (``true_q`` is a
-read-only view of one, no copy per snapshot); a reading is written into one
-scratch row, which the :class:`~forcectl.hal.base.JointState` constructor copies. For the simulator, :meth:`SimulatedREMS.advance_with_pose`
+read-only view of one, no copy per snapshot); so are the readings (a
+:class:`~forcectl.hal.base.JointState` of :meth:`~SimulatedREMS.read_state`
+holds read-only views of its row, :meth:`~forcectl.hal.base.JointState.of_readonly`). For the simulator, :meth:`SimulatedREMS.advance_with_pose`
 also writes the tool-tip pose of the new state, through the model's compiled
 kinematics, in the same kernel call (:func:`rems_advance_pose`: what
 ``advance`` + ``true_state.q`` + ``tool_pose`` do, in one call). Compiled
@@ -367,7 +368,7 @@ class SimulatedREMS(Robot):
             raise ConfigError(f"q0[{i}]", float(q[i]), f"outside the joint limits [{self._lo[i]}, {self._hi[i]}]")
         self._X = _Ring(self._nq)  # the true state [q, dq], one row per step
         self._X.w[0, 0] = q
-        self._reading = np.zeros((1, 2, self._nq))  # the encoder reading's scratch (JointState copies it)
+        self._readings = _Ring(self._nq)  # the encoder readings, one row each (JointStates are views of them)
         tables = getattr(model, "kernel_tables", None)
         self._kin = tables() if callable(tables) else None  # the tool frame's compiled kinematics, or None
         self._u = np.zeros(self._nq)
@@ -548,9 +549,14 @@ class SimulatedREMS(Robot):
             fresh = self._rng.standard_normal(_NOISE_BLOCK * max(need, 1))
             self._z = np.concatenate((self._z[self._zi :], fresh))
             self._zi = 0
-        X, out = self._X, self._reading
-        self._zi = rems_read(X.w, X.k, self._z, self._zi, self._enc, self._vel, out, 0)
-        return JointState(self._t, self._seq, out[0, 0], out[0, 1])  # the constructor copies: no row is kept
+        X, R = self._X, self._readings
+        k = R.k + 1
+        if k == _ROWS:
+            k = R.new_block()
+        self._zi = rems_read(X.w, X.k, self._z, self._zi, self._enc, self._vel, R.w, k)
+        R.k = k
+        r = R.r
+        return JointState.of_readonly(self._t, self._seq, r[k, 0], r[k, 1])  # rows never written again: no copy
 
     def command_velocity(self, dq: ArrayLike, t: float) -> None:
         """Command joint velocities ``dq`` at time ``t`` (see :meth:`Robot.command_velocity`).

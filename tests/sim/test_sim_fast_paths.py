@@ -13,7 +13,48 @@ import math
 import numpy as np
 import pytest
 
+from forcectl.errors import InputError
+from forcectl.hal import SimulatedREMS
+from forcectl.hal.base import JointState, WrenchSample
 from forcectl.sim.truth import true_operating_at
+
+
+def test_rems_readings_are_snapshots_across_ring_blocks():
+    robot = SimulatedREMS(seed=4)
+    twin = SimulatedREMS(seed=4)
+    robot.command_velocity(np.full(robot.nv, 0.01), 0.0)
+    twin.command_velocity(np.full(twin.nv, 0.01), 0.0)
+    kept = []
+    for _ in range(600):  # more readings than a block of the ring holds
+        robot.advance(1e-3)
+        twin.advance(1e-3)
+        js = robot.read_state()
+        kept.append((js, js.q.copy(), js.dq.copy()))
+        assert js.q.flags.writeable is False and js.dq.flags.writeable is False
+        ref = twin.read_state()  # the same draws: the same reading
+        assert js.q.tobytes() == ref.q.tobytes() and js.dq.tobytes() == ref.dq.tobytes()
+    for js, q, dq in kept:  # no later reading wrote an earlier one's row
+        assert js.q.tobytes() == q.tobytes() and js.dq.tobytes() == dq.tobytes()
+
+
+def test_of_readonly_takes_readonly_arrays_and_copies_anything_else():
+    q = np.arange(3.0)
+    q.setflags(write=False)
+    js = JointState.of_readonly(1.0, 2, q, q)
+    assert js.q is q and (js.t, js.seq) == (1.0, 2)
+    writable = np.arange(3.0)
+    js = JointState.of_readonly(1.0, 2, writable, [0.0, 1.0, 2.0])
+    assert js.q is not writable and js.q.flags.writeable is False and js.dq.flags.writeable is False
+    w = np.ones(6)
+    ws = WrenchSample.of_readonly("wrist", 0.5, 3, w, "f")
+    assert ws.wrench is not w and ws.wrench.flags.writeable is False  # writable: copied
+    w.setflags(write=False)
+    ws = WrenchSample.of_readonly("wrist", 0.5, 3, w, "f", 1)
+    assert ws.wrench is w and (ws.sensor, ws.t, ws.seq, ws.frame, ws.status) == ("wrist", 0.5, 3, "f", 1)
+    bad = np.ones(5)
+    bad.setflags(write=False)
+    with pytest.raises(InputError, match="wrist.wrench"):
+        WrenchSample.of_readonly("wrist", 0.5, 3, bad, "f")
 
 
 def test_true_operating_without_contact_is_none_and_with_contact_the_kernel(sim_setup):
