@@ -35,12 +35,18 @@ Kernel state: what the compiled kernels share is one record of
 :data:`SENSOR_STATE` (a NumPy structured dtype with named fields: the truth,
 the bias, the measurement being built, the noise, drift, saturation,
 resolution and tare parameters and the tare history's book-keeping), owned by
-the sensor that built it, plus the tare history itself (an (n, 6) ring). The
+the sensor that built it, plus the tare history itself (an (n, 6) ring); the
+record and the kernels are in :mod:`forcectl.hal.sim_sensor_kernels`. The
 properties' setters write the parameters into the record. A measurement is
 one compiled kernel (:func:`sensor_measure`: bias walk, noise, saturation,
 quantisation, tare offset, tare history) unless a fault is active (then the
 fault effects are applied between its two halves, :func:`sensor_measure_raw`
-and :func:`sensor_measure_finish`). Without random drops the Gaussian draws
+and :func:`sensor_measure_finish`). A truth that makes exactly one
+measurement due, with no fault scheduled and no random drops (a simulated
+session's sensors), is set and measured in one call
+(:func:`sensor_truth_measure`), the same values as the two steps; the
+sample then holds the kernel's output array itself (read-only, no copy).
+Without random drops the Gaussian draws
 come from the sensor's generator in blocks, which gives the same values in
 the same order as one draw per measurement (with ``drop_rate > 0`` the
 uniform draws interleave, so each measurement draws its own).
@@ -51,16 +57,22 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Sequence
-from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._checks import as_finite_vector, check_positive, finite_float
-from .._jit import njit
 from ..errors import ConfigError, InputError, SensorFault
 from .base import STATUS_OK, STATUS_SATURATED, ForceSensor, WrenchSample
 from .sensor_faults import EPS_T, Fault, FaultInjection, FaultKind
+from .sim_sensor_kernels import (
+    SENSOR_STATE,
+    sensor_measure,
+    sensor_measure_finish,
+    sensor_measure_raw,
+    sensor_set_truth,
+    sensor_truth_measure,
+)
 
 __all__ = [
     "DRILL_DEFAULTS",
@@ -76,122 +88,10 @@ __all__ = [
     "sensor_measure_finish",
     "sensor_measure_raw",
     "sensor_set_truth",
+    "sensor_truth_measure",
 ]
 
 _NOISE_BLOCK = 512  # measurements per block of Gaussian draws
-
-#: The record a simulated sensor's kernels share (one per sensor, a 1-element array; SI units, sensor frame).
-SENSOR_STATE = np.dtype(
-    [
-        ("truth", np.float64, (6,)),  # the true wrench at the newest truth time [N, N*m]
-        ("bias", np.float64, (6,)),  # the current bias (a random walk) [N, N*m]
-        ("raw", np.float64, (6,)),  # the measurement being built (faults are applied to it) [N, N*m]
-        ("noise_std", np.float64, (6,)),  # white noise standard deviation [N, N*m]
-        ("bias_drift", np.float64, (6,)),  # random-walk intensity of the bias [unit/sqrt(s)]
-        ("saturation", np.float64, (6,)),  # saturation level: saturation_fraction * calibrated range [N, N*m]
-        ("resolution", np.float64, (6,)),  # quantisation step (0: none) [N, N*m]
-        ("tare_offset", np.float64, (6,)),  # subtracted from every output since the last tare [N, N*m]
-        ("history_next", np.int64),  # the row of the tare history written next
-        ("history_filled", np.int64),  # rows of the tare history filled so far
-        ("drifts", np.bool_),  # some bias_drift > 0: the bias walk draws 6 normals
-        ("noisy", np.bool_),  # some noise_std > 0: the noise draws 6 normals
-    ]
-)
-
-
-@njit
-def sensor_measure_raw(S: NDArray[Any], z: NDArray[np.float64], zi: int, dt: float) -> int:
-    """Unclipped measurement ``raw = truth + b + n``; the bias ``b`` walks over ``dt`` first, in the record ``S[0]``.
-
-    ``S`` is the sensor's 1-element :data:`SENSOR_STATE` array. ``z[zi:]`` are
-    the next standard normal draws: 6 for the bias walk (when ``dt > 0`` and
-    the sensor ``drifts``), then 6 for the noise (when it is ``noisy``).
-    Returns the index after the draws used.
-    """
-    s = S[0]
-    bias, raw = s["bias"], s["raw"]
-    if dt > 0.0 and s["drifts"]:
-        sq = math.sqrt(dt)
-        drift = s["bias_drift"]
-        for i in range(6):
-            bias[i] += drift[i] * sq * z[zi + i]
-        zi += 6
-    truth = s["truth"]
-    for i in range(6):
-        raw[i] = truth[i] + bias[i]
-    if s["noisy"]:
-        noise = s["noise_std"]
-        for i in range(6):
-            raw[i] = raw[i] + noise[i] * z[zi + i]
-        zi += 6
-    return zi
-
-
-@njit
-def sensor_measure_finish(S: NDArray[Any], history: NDArray[np.float64], out: NDArray[np.float64]) -> bool:
-    """Saturate, quantise, store in the tare history, subtract the tare offset.
-
-    The record's ``raw`` is clipped to +- the saturation level and rounded to
-    multiples of the resolution (half to even, where > 0), in place; it is
-    stored in ``history`` (the tare history, a ring of (n, 6) rows);
-    ``out = raw - tare_offset``. Returns True when a channel exceeded the
-    saturation level.
-    """
-    s = S[0]
-    raw, sat, res = s["raw"], s["saturation"], s["resolution"]
-    saturated = False
-    for i in range(6):
-        if abs(raw[i]) > sat[i]:
-            saturated = True
-    if saturated:
-        for i in range(6):
-            lim = sat[i]
-            x = raw[i]
-            raw[i] = -lim if x < -lim else (lim if x > lim else x)
-    for i in range(6):
-        r = res[i]
-        if r > 0.0:
-            raw[i] = np.rint(raw[i] / r) * r
-    cap = history.shape[0]
-    k = s["history_next"]
-    for i in range(6):
-        history[k, i] = raw[i]
-    s["history_next"] = (k + 1) % cap
-    if s["history_filled"] < cap:
-        s["history_filled"] += 1
-    tare = s["tare_offset"]
-    for i in range(6):
-        out[i] = raw[i] - tare[i]
-    return saturated
-
-
-@njit
-def sensor_measure(
-    S: NDArray[Any],
-    history: NDArray[np.float64],
-    z: NDArray[np.float64],
-    zi: int,
-    dt: float,
-    out: NDArray[np.float64],
-) -> tuple[int, bool]:
-    """A whole measurement without faults: :func:`sensor_measure_raw` then :func:`sensor_measure_finish`.
-
-    Returns ``(index after the draws used, saturated)``.
-    """
-    zi = sensor_measure_raw(S, z, zi, dt)
-    return zi, sensor_measure_finish(S, history, out)
-
-
-@njit
-def sensor_set_truth(S: NDArray[Any], wrench: NDArray[np.float64]) -> bool:
-    """Copy a finite (6,) ``wrench`` into the record's ``truth``; False (nothing written) when a value is not finite."""
-    for i in range(6):
-        if not math.isfinite(wrench[i]):
-            return False
-    truth = S[0]["truth"]
-    for i in range(6):
-        truth[i] = wrench[i]
-    return True
 
 
 def _readonly(a: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -394,6 +294,21 @@ class SimulatedForceSensor(ForceSensor):
             raise InputError(
                 f"{self._name}.t", f"truth time must be finite and non-decreasing (previous {self._truth_t})", value=t
             )
+        tk = self._next_t
+        if (  # one grid point due, no fault scheduled, no random drops: truth and measurement in one call
+            tk <= tt + EPS_T
+            and self._t0 + (self._k + 1) * self._period > tt + EPS_T
+            and not self.drop_rate > 0
+            and not len(self.faults)
+            and type(wrench) is np.ndarray
+            and wrench.shape == (6,)
+            and wrench.dtype == np.float64
+            and self._truth_and_measure(tk, wrench)
+        ):
+            self._truth_t = tt
+            self._k += 1
+            self._next_t = self._t0 + self._k * self._period
+            return self.sample(tt)
         if not (
             type(wrench) is np.ndarray
             and wrench.shape == (6,)
@@ -441,22 +356,53 @@ class SimulatedForceSensor(ForceSensor):
         self._saturated = False
 
     # ------------------------------------------------------------------ internals
+    def _block(self, dt: float) -> NDArray[np.float64]:
+        """The block of Gaussian draws, with the draws of a measurement ``dt`` [s] after the last one from ``_zi`` on."""
+        need = (6 if dt > 0 and self._drifts else 0) + (6 if self._noisy else 0)
+        if self._zi + need > self._z.shape[0]:  # next block; the leftover draws come first
+            fresh = self._rng.standard_normal(12 * _NOISE_BLOCK)
+            self._z = np.concatenate((self._z[self._zi :], fresh))
+            self._zi = 0
+        return self._z
+
+    def _truth_and_measure(self, tk: float, wrench: NDArray[np.float64]) -> bool:
+        """The measurement at grid time ``tk`` [s] of the truth ``wrench`` (float64 (6,)) without faults or drops.
+
+        The same values as ``set_truth``'s truth and ``_measure`` (one kernel call,
+        :func:`sensor_truth_measure`); False, with no value changed, when ``wrench``
+        is not finite (a new block of draws may have been started: the draws' order stays).
+        """
+        dt = tk - self._bias_t
+        out = np.empty(6)
+        zi, sat = sensor_truth_measure(self._state, self._history, wrench, self._block(dt), self._zi, dt, out)
+        if zi < 0:
+            return False
+        self._zi = zi
+        self.n_measured += 1
+        self._bias_t = tk
+        if sat:
+            self._saturated = True
+        seq = self._seq
+        self._seq += 1
+        status = STATUS_SATURATED if self._saturated else STATUS_OK
+        out.setflags(write=False)  # the sample's own array, never written again: taken without a copy
+        self._queue.append(
+            (tk + self.latency_s, WrenchSample.of_readonly(self._name, tk, seq, out, self._frame, status))
+        )
+        return True
+
     def _measure(self, tk: float) -> None:
         self.n_measured += 1
         dt = tk - self._bias_t
         self._bias_t = tk
         rng = self._rng
-        need = (6 if dt > 0 and self._drifts else 0) + (6 if self._noisy else 0)
         if self.drop_rate > 0:  # uniform draws interleave with the Gaussian ones: this measurement's own
+            need = (6 if dt > 0 and self._drifts else 0) + (6 if self._noisy else 0)
             z = rng.standard_normal(need) if need else self._z
             zi = 0
             lost = rng.random() < self.drop_rate
         else:
-            if self._zi + need > self._z.shape[0]:  # next block; the leftover draws come first
-                fresh = rng.standard_normal(12 * _NOISE_BLOCK)
-                self._z = np.concatenate((self._z[self._zi :], fresh))
-                self._zi = 0
-            z = self._z
+            z = self._block(dt)
             zi = self._zi
             lost = False
         active = self.faults.active(tk) if len(self.faults) else None

@@ -14,9 +14,48 @@ import numpy as np
 import pytest
 
 from forcectl.errors import InputError
-from forcectl.hal import SimulatedREMS
+from forcectl.hal import Fault, SimulatedDrillSensor, SimulatedREMS, SimulatedWristSensor
 from forcectl.hal.base import JointState, WrenchSample
 from forcectl.sim.truth import true_operating_at
+
+
+def _samples(sensor, truths, dt):
+    """Feed ``truths`` every ``dt`` [s]; the distinct delivered samples as comparable tuples."""
+    out = []
+    last = None
+    for i, w in enumerate(truths):
+        s = sensor.set_truth(i * dt, w)
+        if s is not None and s is not last:
+            last = s
+            out.append((s.t, s.seq, s.status, s.wrench.tobytes(), s.sensor, s.frame))
+    return out
+
+
+@pytest.mark.parametrize("cls", [SimulatedWristSensor, SimulatedDrillSensor])
+@pytest.mark.parametrize("dt", [5e-3, 1e-3, 7e-3])  # one grid point per call, some calls none, some two
+def test_sensor_fast_path_is_the_general_path(cls, dt):
+    rng = np.random.default_rng(3)
+    truths = [rng.normal(0.0, 4.0, 6) for _ in range(1500)]  # crosses block refills; saturates the drill
+    truths[700] = np.full(6, 80.0)  # saturation on both: the latch stays set in both
+    fast = cls(seed=11)
+    general = cls(seed=11, faults=[Fault("offset", 1e6, 1.0, magnitude=1.0)])  # scheduled, never active
+    a, b = _samples(fast, truths, dt), _samples(general, truths, dt)
+    assert a == b and len(a) > 200
+    assert fast.bias.tobytes() == general.bias.tobytes()
+    assert (fast.n_measured, fast.is_saturated) == (general.n_measured, general.is_saturated)
+    assert fast.is_saturated  # the latch was reached on the fast path too
+    assert fast.latest().wrench.flags.writeable is False
+
+
+def test_sensor_fast_path_refuses_a_nonfinite_truth_as_the_general_path():
+    fast, general = SimulatedWristSensor(seed=2), SimulatedWristSensor(seed=2, faults=[Fault("nan", 1e6, 1.0)])
+    for s in (fast, general):
+        s.set_truth(0.0, np.ones(6))
+        with pytest.raises(InputError, match="wrist.truth"):
+            s.set_truth(0.005, np.array([0.0, math.nan, 0.0, 0.0, 0.0, 0.0]))
+        s.set_truth(0.010, np.ones(6))
+    assert fast.latest().wrench.tobytes() == general.latest().wrench.tobytes()
+    assert fast.latest().seq == general.latest().seq == 1
 
 
 def test_rems_readings_are_snapshots_across_ring_blocks():
