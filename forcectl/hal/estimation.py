@@ -30,10 +30,13 @@ by k predictions; a gap longer than ``max_gap_s`` restarts the filter.
 Kernel state: what the compiled kernels share is one record of
 :data:`~forcectl.hal.estimator_kernels.ESTIMATOR_STATE`, owned by the
 :class:`ForceEstimator` that built it; the record and the kernels on it
-(:func:`estimator_measure`, :func:`estimator_step`) live in
+(:func:`estimator_measure`, :func:`estimator_step`, :func:`estimator_tick`) live in
 :mod:`forcectl.hal.estimator_kernels` and are re-exported here. Without ``R_T``
 the tool rotation comes from the model's compiled kinematics
-(``RobotModel.kernel_tables``).
+(``RobotModel.kernel_tables``): with the Kalman filters, a control tick's update
+is then one :func:`estimator_tick` call (tool pose, wrench algebra, filter steps
+and extrapolation); the samples' bookkeeping (sequence numbers, gaps, status)
+stays in Python, where it costs a few comparisons per tick.
 
 The controller calls :meth:`ForceEstimator.update` at 500 Hz; between samples
 the Kalman output is extrapolated with its velocity estimate to the call time
@@ -73,6 +76,7 @@ from .estimator_kernels import (
     all_finite_3x3,
     estimator_measure,
     estimator_step,
+    estimator_tick,
 )
 from .filters import Filter, FilterKind, SteadyStateKalman, make_filter
 from .sim_sensors import DRILL_DEFAULTS, WRIST_DEFAULTS
@@ -85,6 +89,7 @@ __all__ = [
     "ForceEstimator",
     "estimator_measure",
     "estimator_step",
+    "estimator_tick",
 ]
 
 
@@ -146,26 +151,41 @@ class _Track:
 
         ``s`` is a sample other than :attr:`received` (the caller skips None and the
         sample it already passed, the common case at 500 Hz over 200 Hz samples).
+        :meth:`check`, then :meth:`commit`.
+        """
+        k = self.check(s, period)
+        self.commit(s, k)
+        return k if k > 0 else 0
+
+    def check(self, s: WrenchSample, period: float) -> int:
+        """What :meth:`accept` would make of ``s``, changing nothing: k >= 1 new and valid, 0 not fresh, -1 rejected.
+
+        Raises:
+            InputError: ``s`` is in another frame than this sensor's (``"<name>.frame"``).
         """
         if s.frame != self.frame:
             raise InputError(
                 f"{self.name}.frame", f"expected {self.name} samples in frame {self.frame!r}", value=s.frame
             )
-        self.received = s
-        self.status = int(s.status)
         if self.seq is not None and s.seq <= self.seq:
             return 0  # repeated (stuck) or out-of-order: not fresh data
         if s.status != STATUS_OK or not all_finite(s.wrench):
-            self.n_rejected += 1
-            return 0
+            return -1
         if self.seq is None:
-            k = 1
-        else:
-            k = max(1, int(round((s.t - self.t) / period)))
-            self.n_lost += max(0, s.seq - self.seq - 1)
-        self.seq = int(s.seq)
-        self.t = float(s.t)
-        return k
+            return 1
+        return max(1, int(round((s.t - self.t) / period)))
+
+    def commit(self, s: WrenchSample, k: int) -> None:
+        """Take ``s`` as the newest sample received, ``k`` its :meth:`check`."""
+        self.received = s
+        self.status = int(s.status)
+        if k < 0:
+            self.n_rejected += 1
+        elif k:
+            if self.seq is not None:
+                self.n_lost += max(0, s.seq - self.seq - 1)
+            self.seq = int(s.seq)
+            self.t = float(s.t)
 
 
 def _checked_rotation(R_T: Any) -> NDArray[np.float64]:
@@ -252,9 +272,12 @@ class ForceEstimator:
         self._fH: Filter = make_filter(
             filter, self.period_s, _hand_noise(M, wrist_noise_std), hand_process_std, cutoff_hz, 6
         )
+        # the Kalman filters' states [x, x'] (updated in place by the kernels), or None
+        self._X: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
         if isinstance(self._fT, SteadyStateKalman) and isinstance(self._fH, SteadyStateKalman):
             s["gain_T"] = self._fT.gains
             s["gain_H"] = self._fH.gains
+            self._X = (self._fT.X, self._fH.X)
         self._kalman = filter == "kalman"
         self._tared = False
         self._wrist = _Track("wrist", self.sensor_frame)
@@ -380,6 +403,8 @@ class ForceEstimator:
         """
         if not self._tared:
             raise SensorFault("wrist", "no valid tare: call ForceEstimator.tare() with the robot still and unloaded")
+        if R_T is None and self._kin is not None and self._X is not None:
+            return self._update_compiled(float(t), q, wrist, drill, self._kin, self._X)
         R = self._tool_rotation(q) if R_T is None else _checked_rotation(R_T)
         dtrack, wtrack = self._drill, self._wrist
         # a sample seen before is skipped here (the common case at 500 Hz over 200 Hz samples)
@@ -419,6 +444,84 @@ class ForceEstimator:
             self._filter_raw(R, drill, wrist, kd, kw)
             F_H = self._output(self._fH, age_w)
             F_T = self._output(self._fT, age_d)
+        return ForceEstimate(tt, F_H, F_T, age_w, age_d, wtrack.seq, dtrack.seq, wtrack.status, dtrack.status)
+
+    def _update_compiled(
+        self,
+        tt: float,
+        q: ArrayLike,
+        wrist: WrenchSample | None,
+        drill: WrenchSample | None,
+        kin: tuple[NDArray[np.float64], int, int],
+        X: tuple[NDArray[np.float64], NDArray[np.float64]],
+    ) -> ForceEstimate:
+        """:meth:`update` with the Kalman filters and the model's compiled kinematics: one :func:`estimator_tick` call.
+
+        The same estimate, errors and bookkeeping as the general path: the samples are
+        checked first and taken (:meth:`_Track.commit`) only once the kernel accepted ``q``.
+        """
+        dtrack, wtrack = self._drill, self._wrist
+        period = self.period_s
+        # a sample seen before is skipped here (the common case at 500 Hz over 200 Hz samples)
+        new_d = drill is not None and drill is not dtrack.received
+        new_w = wrist is not None and wrist is not wtrack.received
+        try:
+            kd = dtrack.check(drill, period) if new_d and drill is not None else 0
+        except InputError:
+            self._tool_rotation(q)  # a malformed q is reported first, as on the general path
+            raise
+        try:
+            kw = wtrack.check(wrist, period) if new_w and wrist is not None else 0
+        except InputError:  # a wrist sample in the wrong frame: the new drill sample still counts
+            R = self._tool_rotation(q)
+            if new_d and drill is not None:
+                dtrack.commit(drill, kd)
+                if kd > 0:
+                    self._filter_raw(R, drill, None, kd, 0)
+            raise
+        fT, fH = self._fT, self._fH
+        gap = self.max_gap_s
+        if kd > 0 and drill is not None:
+            sd = -1 if kd * period > gap or not fT.initialised else kd
+            age_d = tt - float(drill.t)
+        else:
+            sd, age_d = 0, tt - dtrack.t
+        if kw > 0 and wrist is not None:
+            sw = -1 if kw * period > gap or not fH.initialised else kw
+            age_w = tt - float(wrist.t)
+        else:
+            sw, age_w = 0, tt - wtrack.t
+        xmax = self.max_extrapolation_s
+        F_H = np.empty(6)
+        F_T = np.empty(3)
+        qq = np.asarray(q, dtype=np.float64)
+        tab, G, row = kin
+        if qq.shape != (self.nq,) or not estimator_tick(
+            self._state,
+            X[0],
+            X[1],
+            qq,
+            tab,
+            G,
+            row,
+            drill.wrench if sd and drill is not None else NO_SAMPLE,
+            wrist.wrench if sw and wrist is not None else NO_SAMPLE,
+            sd,
+            sw,
+            ((age_d if age_d < xmax else xmax) if age_d > 0.0 else 0.0) if sd or fT.initialised else -1.0,
+            ((age_w if age_w < xmax else xmax) if age_w > 0.0 else 0.0) if sw or fH.initialised else -1.0,
+            F_H,
+            F_T,
+        ):
+            self._tool_rotation(q)  # raises the InputError that names q's element
+        if new_d and drill is not None:
+            dtrack.commit(drill, kd)
+            if sd:
+                fT.initialised = True
+        if new_w and wrist is not None:
+            wtrack.commit(wrist, kw)
+            if sw:
+                fH.initialised = True
         return ForceEstimate(tt, F_H, F_T, age_w, age_d, wtrack.seq, dtrack.seq, wtrack.status, dtrack.status)
 
     def _tool_rotation(self, q: ArrayLike) -> NDArray[np.float64]:

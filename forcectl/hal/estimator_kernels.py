@@ -8,7 +8,9 @@ Kalman gains and the sample period), owned and written by that estimator
 :func:`estimator_measure` is the wrench algebra of the estimation model (see
 :mod:`forcectl.hal.estimation`), :func:`estimator_step` the estimator's hot path
 with the default filter (algebra, :func:`~forcectl.hal.filters.kalman_step` and
-extrapolation in one call). Both take the record as a 1-element array; other
+extrapolation in one call), :func:`estimator_tick` that step with the tool pose
+from the model's compiled kinematics first (the whole update of a control tick
+in one call). They take the record as a 1-element array; other
 compiled code may call them on an estimator's
 :attr:`~forcectl.hal.estimation.ForceEstimator.state`, and only the estimator
 writes its fields outside these two kernels.
@@ -23,9 +25,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .._jit import njit
+from ..admittance._chain import frame_pose_kernel
 from .filters import kalman_step
 
-__all__ = ["ESTIMATOR_STATE", "estimator_measure", "estimator_step"]
+__all__ = ["ESTIMATOR_STATE", "estimator_measure", "estimator_step", "estimator_tick"]
 
 #: The record the estimator's kernels share (one per :class:`ForceEstimator`, a 1-element array).
 ESTIMATOR_STATE = np.dtype(
@@ -40,6 +43,8 @@ ESTIMATOR_STATE = np.dtype(
         ("gain_T", np.float64, (6,)),  # Kalman gains of F_T, kalman_step's layout [k0 x3, k1 x3 (1/s)]
         ("gain_H", np.float64, (12,)),  # Kalman gains of F_H [k0 x6, k1 x6 (1/s)]
         ("period_s", np.float64),  # sensor sample period [s]
+        ("p_T_m", np.float64, (3,)),  # tool-tip position of the newest estimator_tick, world axes [m]
+        ("R_T", np.float64, (3, 3)),  # tool rotation of the newest estimator_tick (tool axes -> world axes)
     ]
 )
 
@@ -153,3 +158,36 @@ def estimator_step(
         F_T[i] = XT[i] + tau_t * XT[3 + i] if tau_t >= 0.0 else 0.0
     for i in range(6):
         F_H[i] = XH[i] + tau_h * XH[6 + i] if tau_h >= 0.0 else 0.0
+
+
+@njit
+def estimator_tick(
+    S: NDArray[Any],
+    XT: NDArray[np.float64],
+    XH: NDArray[np.float64],
+    q: NDArray[np.float64],
+    tab: NDArray[np.float64],
+    G: int,
+    row: int,
+    D: NDArray[np.float64],
+    W: NDArray[np.float64],
+    steps_d: int,
+    steps_w: int,
+    tau_t: float,
+    tau_h: float,
+    F_H: NDArray[np.float64],
+    F_T: NDArray[np.float64],
+) -> bool:
+    """A control tick's whole estimate: the tool pose at ``q``, then :func:`estimator_step`.
+
+    ``q`` (nq,) float64 and ``(tab, G, row)`` the model's compiled kinematics of the
+    tool frame (``RobotModel.kernel_tables``); the pose goes to the record's ``p_T_m``
+    and ``R_T``. The other arguments are :func:`estimator_step`'s. Returns False,
+    and changes nothing, when ``q`` has a non-finite element.
+    """
+    s = S[0]
+    R_T = s["R_T"]
+    if not frame_pose_kernel(q, tab, G, row, s["p_T_m"], R_T):
+        return False
+    estimator_step(S, XT, XH, R_T, D, W, steps_d, steps_w, tau_t, tau_h, F_H, F_T)
+    return True

@@ -321,3 +321,71 @@ def test_given_tool_rotation_is_checked(wm, filt):
         np.testing.assert_array_equal(a.F_H, b.F_H)
         np.testing.assert_array_equal(a.F_T, b.F_T)
         assert np.all(np.isfinite(a.F_H)) and np.all(np.isfinite(a.F_T))
+
+
+def _estimates_equal(a, b):
+    np.testing.assert_allclose(a.F_T, b.F_T, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(a.F_H, b.F_H, rtol=0, atol=1e-12)
+    assert (a.t, a.wrist_age_s, a.drill_age_s) == (b.t, b.wrist_age_s, b.drill_age_s)
+    assert (a.wrist_seq, a.drill_seq, a.wrist_status, a.drill_status) == (
+        b.wrist_seq,
+        b.drill_seq,
+        b.wrist_status,
+        b.drill_status,
+    )
+
+
+def test_one_kernel_update_equals_the_general_path(wm):
+    """Without R_T the Kalman update is one estimator_tick call: the same estimates and bookkeeping as with R_T.
+
+    The sample stream has everything the bookkeeping handles: repeats, lost samples,
+    a flagged and a non-finite sample, a gap that restarts the filters and calls between samples.
+    """
+    rng = np.random.default_rng(7)
+    q = random_q(rng)
+    fast, general = tared(wm, q), tared(wm, q)
+    assert fast._kin is not None  # the model is compiled: update() takes the kernel path
+    R = np.asarray(MODEL.tool_pose(q)[1])
+    seq, t_s = 0, 0.0
+    w = d = None
+    for i in range(1, 400):
+        t = i * 0.002
+        if i % 5 in (0, 3) and not 250 <= i < 300:  # new samples at 200 Hz; none for 0.1 s (> max_gap_s)
+            seq += 1 if i % 97 else 4  # every 97th: three lost
+            t_s = t - 0.001  # timestamps a millisecond old
+            wrench_w = wm.wrist(q, rng.standard_normal(6), rng.standard_normal(3))
+            status = STATUS_GAUGE_ERROR if i == 120 else 0
+            if i == 140:
+                wrench_w = wrench_w * math.nan
+            w = sample("wrist", t_s, seq, wrench_w, status)
+            d = sample("drill", t_s, seq, np.r_[rng.standard_normal(3), 0.0, 0.0, 0.0])
+        _estimates_equal(fast.update(t, q, w, d), general.update(t, q, w, d, R_T=R))
+    assert fast.n_lost == general.n_lost and fast.n_rejected == general.n_rejected
+    assert fast.n_rejected["wrist"] == 2 and fast.n_lost["wrist"] > 0
+
+
+def test_one_kernel_update_takes_nothing_from_a_refused_call(wm):
+    """A non-finite q raises before any sample is taken: the next valid call uses them, as the general path does."""
+    q = MODEL.q_neutral.copy()
+    fast, general = tared(wm, q), tared(wm, q)
+    R = np.asarray(MODEL.tool_pose(q)[1])
+    w = sample("wrist", 0.005, 1, wm.wrist(q, np.r_[1.0, 0, 0, 0, 0, 0], np.zeros(3)))
+    d = sample("drill", 0.005, 1, np.r_[0.2, 0.0, 0.1, 0.0, 0.0, 0.0])
+    bad = q.copy()
+    bad[2] = math.nan
+    for est in (fast, general):
+        with pytest.raises(InputError, match="q") as info:
+            est.update(0.006, bad, w, d)
+        assert info.value.element == 2
+        with pytest.raises(InputError, match="q"):
+            est.update(0.006, q[:3], w, d)
+    assert fast.state["R_T"][0].tolist() == [[0.0] * 3] * 3  # the kernel changed nothing
+    _estimates_equal(fast.update(0.006, q, w, d), general.update(0.006, q, w, d, R_T=R))
+    np.testing.assert_allclose(fast.state["R_T"][0], R, rtol=0, atol=1e-15)
+    # a wrist sample in the wrong frame: the new drill sample still counts, on both paths
+    d2 = sample("drill", 0.010, 2, np.r_[0.4, 0.0, 0.1, 0.0, 0.0, 0.0])
+    w2 = sample("drill", 0.010, 2, np.zeros(6))
+    for est, kw in ((fast, {}), (general, {"R_T": R})):
+        with pytest.raises(InputError, match=r"wrist\.frame"):
+            est.update(0.011, q, w2, d2, **kw)
+    _estimates_equal(fast.update(0.012, q, w, d2), general.update(0.012, q, w, d2, R_T=R))
