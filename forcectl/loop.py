@@ -216,8 +216,9 @@ class ControlLoop:
         self._names = (wrist.name, drill.name)
         self._subs: list[Subscription] = []
         self._pending: list[LoopEvent] = []
-        self._pending_since = 0  # tick count when the oldest pending event came
-        self._chunks_seen = 0  # the recorder's chunk count after the last event write
+        # the pending events are written when the recorder has this many chunks, or at this tick count
+        self._due_chunks = EVENT_BATCH_CHUNKS
+        self._due_tick = EVENT_BATCH_TICKS
         self._engaged = False
         self._drill_request = True
         self._drill_on: bool | None = None  # unknown until the first tick switches it
@@ -303,8 +304,7 @@ class ControlLoop:
         ev = LoopEvent(tt, kind, detail, fields)
         if self.recorder is not None:
             if not self._pending:
-                self._pending_since = self.n_ticks
-                self._chunks_seen = self.recorder.n_chunks
+                self._batch_due(self.recorder.n_chunks)
             self._pending.append(ev)
             if kind not in _BATCHED or len(self._pending) >= _MAX_PENDING:
                 self.flush_events()
@@ -312,12 +312,13 @@ class ControlLoop:
             s.offer(ev)
         return ev
 
-    def _flush_batched(self) -> None:
-        """Write the batched events right after the recorder's EVENT_BATCH_CHUNKS-th chunk of ticks since the first (none split), or when overdue."""
-        rec = self.recorder
-        chunks = rec.n_chunks if rec is not None else 0
-        if chunks - self._chunks_seen >= EVENT_BATCH_CHUNKS or self.n_ticks - self._pending_since >= EVENT_BATCH_TICKS:
-            self.flush_events()
+    def _batch_due(self, chunks: int) -> None:
+        """A batch of events starts now: written once the recorder has ``chunks + EVENT_BATCH_CHUNKS`` chunks, or overdue.
+
+        The tick compares its counts with these two (no call per tick while events wait).
+        """
+        self._due_chunks = chunks + EVENT_BATCH_CHUNKS
+        self._due_tick = self.n_ticks + EVENT_BATCH_TICKS
 
     def flush_events(self) -> None:
         """Write the pending events to the recording (in time order)."""
@@ -326,8 +327,7 @@ class ControlLoop:
         if rec is None or rec.closed:
             return
         rec.write_events([(ev.t, ev.kind, ev.detail, ev.fields) for ev in pending])
-        self._chunks_seen = rec.n_chunks
-        self._pending_since = self.n_ticks
+        self._batch_due(rec.n_chunks)
 
     # -- operator actions --------------------------------------------------------
     def tare(
@@ -494,10 +494,11 @@ class ControlLoop:
             or compute > self.overrun_s
         ):
             self._events(tick, res)
-        if self.recorder is not None:
+        rec = self.recorder
+        if rec is not None:
             self._record(tick, xv)
-            if self._pending:
-                self._flush_batched()
+            if self._pending and (rec.n_chunks >= self._due_chunks or self.n_ticks >= self._due_tick):
+                self.flush_events()  # the batch's EVENT_BATCH_CHUNKS-th chunk of ticks is written (none split), or overdue
         for s in self._subs:
             s.offer(tick)
         return tick
