@@ -72,13 +72,13 @@ from .base import STATUS_OK, WrenchSample
 from .estimator_kernels import (
     ESTIMATOR_STATE,
     NO_SAMPLE,
-    all_finite,
     all_finite_3x3,
     estimator_measure,
     estimator_step,
     estimator_tick,
 )
 from .filters import Filter, FilterKind, SteadyStateKalman, make_filter
+from .sample_track import SampleTrack
 from .sim_sensors import DRILL_DEFAULTS, WRIST_DEFAULTS
 from .wrench import STANDARD_GRAVITY, ToolLoad
 
@@ -129,63 +129,6 @@ class ForceEstimate(NamedTuple):
 
 def _skew(v: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
-
-class _Track:
-    """Book-keeping for one sensor: newest valid sample, gaps, status."""
-
-    __slots__ = ("name", "frame", "seq", "t", "status", "received", "n_rejected", "n_lost")
-
-    def __init__(self, name: str, frame: str):
-        self.name = name
-        self.frame = frame
-        self.seq: int | None = None
-        self.t = -math.inf
-        self.status = STATUS_OK
-        self.received: WrenchSample | None = None
-        self.n_rejected = 0
-        self.n_lost = 0
-
-    def accept(self, s: WrenchSample, period: float) -> int:
-        """0: nothing new; k >= 1: a new valid sample, k sample periods after the previous.
-
-        ``s`` is a sample other than :attr:`received` (the caller skips None and the
-        sample it already passed, the common case at 500 Hz over 200 Hz samples).
-        :meth:`check`, then :meth:`commit`.
-        """
-        k = self.check(s, period)
-        self.commit(s, k)
-        return k if k > 0 else 0
-
-    def check(self, s: WrenchSample, period: float) -> int:
-        """What :meth:`accept` would make of ``s``, changing nothing: k >= 1 new and valid, 0 not fresh, -1 rejected.
-
-        Raises:
-            InputError: ``s`` is in another frame than this sensor's (``"<name>.frame"``).
-        """
-        if s.frame != self.frame:
-            raise InputError(
-                f"{self.name}.frame", f"expected {self.name} samples in frame {self.frame!r}", value=s.frame
-            )
-        if self.seq is not None and s.seq <= self.seq:
-            return 0  # repeated (stuck) or out-of-order: not fresh data
-        if s.status != STATUS_OK or not all_finite(s.wrench):
-            return -1
-        if self.seq is None:
-            return 1
-        return max(1, int(round((s.t - self.t) / period)))
-
-    def commit(self, s: WrenchSample, k: int) -> None:
-        """Take ``s`` as the newest sample received, ``k`` its :meth:`check`."""
-        self.received = s
-        self.status = int(s.status)
-        if k < 0:
-            self.n_rejected += 1
-        elif k:
-            if self.seq is not None:
-                self.n_lost += max(0, s.seq - self.seq - 1)
-            self.seq = int(s.seq)
-            self.t = float(s.t)
 
 
 def _checked_rotation(R_T: Any) -> NDArray[np.float64]:
@@ -280,8 +223,8 @@ class ForceEstimator:
             self._X = (self._fT.X, self._fH.X)
         self._kalman = filter == "kalman"
         self._tared = False
-        self._wrist = _Track("wrist", self.sensor_frame)
-        self._drill = _Track("drill", self.tool_frame)
+        self._wrist = SampleTrack("wrist", self.sensor_frame)
+        self._drill = SampleTrack("drill", self.tool_frame)
         # the model's compiled kinematics, called directly for R_T (RobotModel.kernel_tables), or None
         tables = getattr(model, "kernel_tables", None)
         self._kin = tables() if callable(tables) else None
@@ -371,8 +314,8 @@ class ForceEstimator:
         self._tared = True
         self._fT.reset()
         self._fH.reset()
-        self._wrist = _Track("wrist", self.sensor_frame)
-        self._drill = _Track("drill", self.tool_frame)
+        self._wrist = SampleTrack("wrist", self.sensor_frame)
+        self._drill = SampleTrack("drill", self.tool_frame)
 
     # ------------------------------------------------------------------ hot path
     def update(
@@ -458,7 +401,7 @@ class ForceEstimator:
         """:meth:`update` with the Kalman filters and the model's compiled kinematics: one :func:`estimator_tick` call.
 
         The same estimate, errors and bookkeeping as the general path: the samples are
-        checked first and taken (:meth:`_Track.commit`) only once the kernel accepted ``q``.
+        checked first and taken (:meth:`SampleTrack.commit`) only once the kernel accepted ``q``.
         """
         dtrack, wtrack = self._drill, self._wrist
         period = self.period_s
