@@ -146,9 +146,9 @@ class CompiledTick:
         self._nv, self._n_block = nv, 3 + len(twin.names) + 6 + nv
         #: R (3, 3), J (6, nv), dq_des (nv,): written by the kernel, never handed out past the tick
         self._scratch = (np.empty((3, 3)), np.empty((6, nv)), np.empty(nv))
-        # the kernels' entry points: the state, the outputs and the supervisor's arrays in ``check`` and
-        # ``finish`` are their owners' long-lived arrays and t a float, so only the tick's inputs and
-        # samples and the scalars are typed per call (see KernelEntry)
+        # the kernels' entry points: the state and the outputs are this object's own (their types never
+        # change), so only what the call gets from the supervisor and the controller is typed per call
+        # (see KernelEntry)
         self._checked, self._fused = KernelEntry(checked_tick), KernelEntry(fused_tick)
 
     @classmethod
@@ -203,7 +203,7 @@ class CompiledTick:
         inputs = (dt, assist, mode, refresh_due, go_on)
         t1 = pc()
         status, found, sigma, regime, code, acting, check_code, F = self._checked(
-            (check[1], check[2], inputs), check, inputs, self.state, finish, (block, R, J, dq_des)
+            (check, inputs, finish), check, inputs, self.state, finish, (block, R, J, dq_des)
         )
         block.setflags(write=False)
         p, out, dq = _outputs_of(block, self._nv)
