@@ -21,7 +21,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import ConfigError, InputError
-from ..hal.wrench import sensor_truth_q
 from ..twin.anatomy import Anatomy
 from ..twin.sdf import SignedDistanceField
 from .physics import (
@@ -30,6 +29,7 @@ from .physics import (
     PHYSICS_HAND,
     physics_kernel,
     physics_steps,
+    sensor_truth_frames,
     tip_kinematics,
     to_base,
     world_step_base,
@@ -284,9 +284,8 @@ class SimulatedSetup:
         if tables is None or tables_S is None:
             raise ConfigError("robot_model", model.source, "the simulator needs the compiled serial-chain kinematics")
         self._tab, self._G, self._row_T = tables
-        self._row_S = tables_S[2]
-        self._mg = np.ascontiguousarray(wmodel.tool.mass * wmodel.tool.gravity, dtype=np.float64)
-        self._com = np.ascontiguousarray(wmodel.tool.com, dtype=np.float64)
+        if tables_S[0] is not self._tab or tables_S[1] != self._G:
+            raise ConfigError("robot_model", model.source, "the tool and the wrist sensor need one kinematics table")
         # the physics step's frames and forces: one record (physics_steps reads it whole), its fields viewed
         # once here by name (the record is never replaced, and nothing copies a setup)
         self.frames = frames = np.zeros(1, dtype=PHYSICS_FRAMES)
@@ -294,13 +293,15 @@ class SimulatedSetup:
         for name, value in (("R_pb", self.R_pb), ("t_pb", self.t_pb), ("R_bp", self.R_bp), ("aligned", self.aligned)):
             fr[name] = value
         fr["rate_hz"], fr["tip_groups"], fr["tip_row"] = PHYSICS_RATE_HZ, self._G, self._row_T
+        fr["sensor_row"] = tables_S[2]
+        fr["tool_weight"] = np.ascontiguousarray(wmodel.tool.mass * wmodel.tool.gravity, dtype=np.float64)
+        fr["tool_com"] = np.ascontiguousarray(wmodel.tool.com, dtype=np.float64)
         self.p_b = frames["p_b"][0]  # tool tip, base frame (written in place each physics step)
         self.R_b = frames["R_b"][0]
         self.p_pat = frames["p_pat"][0]  # tool tip, patient frame, and its finite-difference velocity
         self.v_pat = frames["v_pat"][0]
         self.F_T_b = frames["F_T_b"][0]  # true tissue force and hand wrench, base axes
         self.F_H_b = frames["F_H_b"][0]
-        self._S_scratch = np.empty((4, 3))
         # the tip kernel's arguments after q, bound once (one call per physics step)
         self._tip_args = (
             self._tab,
@@ -317,8 +318,8 @@ class SimulatedSetup:
         )
         self._q = np.zeros(model.nq)  # the true joints after the last physics step (see _true_q)
         self._q_t = float("nan")  # the robot's time when physics_step wrote them [s]
-        self._W_true = np.empty(6)
-        self._D_true = np.empty(6)
+        self._W_true = frames["W_true"][0]  # both sensors' truth of the last sensor sample (sense, physics_steps)
+        self._D_true = frames["D_true"][0]
         # the world's step: its state bytes, its array output and scalar result (a Contact only on request)
         self._world_state = self.world.kernel_state
         self._out = np.zeros(6 + len(self.world.table))
@@ -364,24 +365,14 @@ class SimulatedSetup:
         return bool(tip_kinematics(self._true_q(), *self._tip_args))
 
     def sense(self, t: float) -> None:
-        """Feed the true wrist and drill wrenches at the true joints to the simulated sensors."""
+        """Feed the true wrist and drill wrenches at the true joints to the simulated sensors (at time ``t`` [s])."""
         q = self._true_q()
-        if not sensor_truth_q(
-            q,
-            self._tab,
-            self._G,
-            self._row_S,
-            self.p_b,
-            self.R_b,
-            self.F_H_b,
-            self.F_T_b,
-            self._mg,
-            self._com,
-            self._S_scratch,
-            self._W_true,
-            self._D_true,
-        ):
+        if not sensor_truth_frames(self.frames, q, self._tab):
             raise InputError("robot.true_q", "non-finite true joint state of the simulated robot", value=q.tolist())
+        self.feed_sensors(t)
+
+    def feed_sensors(self, t: float) -> None:
+        """Feed the sensors the true wrenches of the last sensor sample (:meth:`physics_steps`' or :meth:`sense`'s)."""
         self.wrist.set_truth(t, self._W_true)
         self.drill.set_truth(t, self._D_true)
 
@@ -439,27 +430,31 @@ class SimulatedSetup:
 
     def physics_steps(
         self, t_start: float, k: int, k_end: int, dt: float, next_sensor: float, sensor_period: float
-    ) -> tuple[int, float, bool]:
+    ) -> tuple[int, float, float | None]:
         """The physics steps ``k + 1 ... k_end`` (step ``m`` at ``t_start + m * dt`` [s]) in one compiled call.
 
         The same steps as one :meth:`physics_step` each
         (:func:`~forcectl.sim.physics.physics_steps`: the robot's step, the tip,
-        the hand, the world), bit for bit. The call stops after a step at which a
-        sensor sample is due (``t >= next_sensor - 1e-9``), so the caller can
-        :meth:`sense` that step's state; a stage the kernel did not take goes
-        through the validated methods (:meth:`_untaken`), as in :meth:`physics_step`.
+        the hand, the world), bit for bit. At a step at which a sensor sample is
+        due (``t >= next_sensor - 1e-9``) the call also takes both sensors' true
+        wrenches of that step (what :meth:`sense` would take there), for
+        :meth:`feed_sensors` after the call; it stops after that step when
+        another sample could fall due before ``k_end``. A stage the kernel did not
+        take goes through the validated methods (:meth:`_untaken`), as in
+        :meth:`physics_step`.
 
         Returns:
-            ``(k, next_sensor, sensor_due)``: the last step made, the next sensor
+            ``(k, next_sensor, sensor_t)``: the last step made, the next sensor
             time [s] (advanced by ``sensor_period`` when a sample was due), and
-            whether one was due at step ``k``.
+            the time [s] of the step whose sample was due (``t_start + m * dt``;
+            its truth taken, to be fed with :meth:`feed_sensors`), or None.
         """
         c0 = time.perf_counter()
         robot, hand = self.robot, self.hand
         noise, ni = hand.kernel_noise
         on = self.drill_enabled and hand.drill_on
         k0 = k
-        k, stage, _status, ni, region, res, injured, felt, next_sensor, due = physics_steps(
+        k, stage, _status, ni, region, res, injured, felt, next_sensor, sensor_k = physics_steps(
             self.frames, self._tab, *robot.kernel_steps(dt, k_end - k), self._q, *self._hand_state, noise, ni,
             t_start, k, k_end, dt, self.felt, self.withdrawing, self._world_state, on, self._out, next_sensor,
             sensor_period,
@@ -477,13 +472,15 @@ class SimulatedSetup:
             if res[5]:
                 self._injuries = None
             self.felt = res[1]
-            if t >= next_sensor - 1e-9:
+            if t >= next_sensor - 1e-9:  # the kernel stopped before this step's truth: take it here
                 next_sensor += sensor_period
-                due = True
+                if not sensor_truth_frames(self.frames, self._q, self._tab):
+                    raise InputError("robot.true_q", "non-finite true joint state", value=self._q.tolist())
+                sensor_k = k
         self._step = res
         self._t_step = t
         self.timings[1] += time.perf_counter() - c0
-        return k, next_sensor, due
+        return k, next_sensor, (t_start + sensor_k * dt if sensor_k >= 0 else None)
 
     def _untaken(
         self,

@@ -29,9 +29,11 @@ order.
 
 A session calls :func:`physics_steps` instead, once per control period: it makes
 the robot's step (:func:`~forcectl.hal.sim_rems.rems_step`) and then
-:func:`physics_kernel` for each physics step up to the next control tick,
-stopping early after a step at which a sensor sample is due. The tip's frames
-and the forces it reads and writes are one :data:`PHYSICS_FRAMES` record.
+:func:`physics_kernel` for each physics step up to the next control tick; at
+a step at which a sensor sample is due it also computes both sensors' true
+wrenches of that step (:func:`sensor_truth_frames`), which the caller feeds to
+the sensors after the call. The tip's frames, the forces it reads and writes
+and the sensor truth are one :data:`PHYSICS_FRAMES` record.
 """
 
 from __future__ import annotations
@@ -42,6 +44,7 @@ from numpy.typing import NDArray
 from .._jit import njit
 from ..admittance._chain import frame_pose_kernel
 from ..hal.sim_rems import rems_step
+from ..hal.wrench import sensor_truth_q
 from .surgeon_kernel import HandStatus, surgeon_step
 from .world_kernel import world_step
 from .world_state import STEP_OK
@@ -54,6 +57,7 @@ __all__ = [
     "PHYSICS_WORLD",
     "physics_kernel",
     "physics_steps",
+    "sensor_truth_frames",
     "tip_kinematics",
     "to_base",
     "world_step_base",
@@ -89,9 +93,31 @@ PHYSICS_FRAMES = np.dtype(
         ("F_H_b", np.float64, (6,)),  # the hand wrench, base axes [N, N*m]
         ("h_pat", np.float64, (6,)),  # the plan's hand wrench of the last step, patient axes [N, N*m]
         ("withdrawal", np.float64, (6,)),  # the withdrawal pull, patient axes [N, N*m]
+        ("sensor_row", np.int64),  # the wrist sensor frame's row of the kinematics table (tip_groups groups)
+        ("tool_weight", np.float64, (3,)),  # m g of the tool below the wrist sensor, base axes [N]
+        ("tool_com", np.float64, (3,)),  # its centre of mass, wrist-sensor frame [m]
+        ("sensor_pose", np.float64, (4, 3)),  # scratch: the wrist sensor's position and rotation, base frame
+        ("W_true", np.float64, (6,)),  # the true wrist wrench of the last sensor sample, sensor frame [N, N*m]
+        ("D_true", np.float64, (6,)),  # the true drill wrench of the last sensor sample, tool frame [N, N*m]
     ],
     align=True,
 )
+
+
+@njit
+def sensor_truth_frames(frames: NDArray[np.void], q: NDArray[np.float64], tab: NDArray[np.float64]) -> bool:
+    """Both sensors' true wrenches at the joints ``q`` into the record's ``W_true`` and ``D_true``.
+
+    :func:`~forcectl.hal.wrench.sensor_truth_q` on the record's tool-tip pose and
+    forces (``p_b``, ``R_b``, ``F_H_b``, ``F_T_b``) of the physics step that made
+    ``q``. Returns False, writing nothing, for a non-finite ``q``.
+    """
+    fr = frames[0]
+    S = fr["sensor_pose"]
+    return sensor_truth_q(
+        q, tab, fr["tip_groups"], fr["sensor_row"], fr["p_b"], fr["R_b"], fr["F_H_b"], fr["F_T_b"],
+        fr["tool_weight"], fr["tool_com"], S, fr["W_true"], fr["D_true"],
+    )  # fmt: skip
 
 
 @njit
@@ -272,7 +298,7 @@ def physics_steps(
     out: NDArray[np.float64],
     next_sensor: float,
     sensor_period: float,
-) -> tuple[int, int, int, int, int, tuple[int, float, float, float, float, int, int], bool, float, float, bool]:
+) -> tuple[int, int, int, int, int, tuple[int, float, float, float, float, int, int], bool, float, float, int]:
     """The physics steps ``k + 1 ... k_end`` of a session in one call: each the robot's step, then :func:`physics_kernel`.
 
     Step ``m`` is at ``t = t_start + m * dt`` [s]. The robot steps by
@@ -281,20 +307,24 @@ def physics_steps(
     the hand and the world step on ``frames`` (one :data:`PHYSICS_FRAMES`
     record) and the concepts' own state, exactly as one
     :meth:`~forcectl.sim.backends.SimulatedSetup.physics_step` per step does
-    (``felt`` [N] the last step's F_n, passed on from step to step). The call
-    stops early after a step at which a sensor sample is due (``t >= next_sensor
-    - 1e-9``; ``next_sensor`` then advances by ``sensor_period``), so the caller
-    feeds the sensors the state of that step, and at a step a stage did not take.
+    (``felt`` [N] the last step's F_n, passed on from step to step). At a step
+    at which a sensor sample is due (``t >= next_sensor - 1e-9``; ``next_sensor``
+    then advances by ``sensor_period``) both sensors' true wrenches of that
+    step go into the record (:func:`sensor_truth_frames`), for the caller to
+    feed the sensors after the call. The call stops after that step if another
+    sample could fall due before ``k_end`` (one sample per call), and at a step
+    a stage did not take.
 
     Returns:
         ``(k, stage, hand status, ni, region, world result, injured, felt,
-        next_sensor, sensor_due)``: ``k`` the last step begun (the robot made
+        next_sensor, sensor_k)``: ``k`` the last step begun (the robot made
         ``k - k_in`` steps); ``stage`` the ``PHYSICS_*`` code of step ``k``
         (:data:`PHYSICS_OK` when every step was taken); ``ni`` and ``region`` the
         hand's after its last step (``region`` -1 when none was taken and the
         stage is :data:`PHYSICS_BAD_Q`); the last world result; ``injured``
         True when a step reported new injured voxels; ``felt`` the last taken
-        step's F_n [N].
+        step's F_n [N]; ``sensor_k`` the step whose sample was due (its truth in
+        the record), -1 for none.
     """
     fr = frames[0]
     R_pb, t_pb, R_bp = fr["R_pb"], fr["t_pb"], fr["R_bp"]
@@ -305,7 +335,7 @@ def physics_steps(
     injured = False
     region_done = -1
     ni_done = ni
-    due = False
+    sensor_k = -1
     stage = PHYSICS_OK
     status = _HAND_OK
     while k < k_end:
@@ -328,6 +358,8 @@ def physics_steps(
         felt = res[1]
         if t >= next_sensor - 1e-9:
             next_sensor += sensor_period
-            due = True
-            break
-    return k, stage, status, ni, region, res, injured, felt, next_sensor, due
+            sensor_truth_frames(frames, q, tab)  # q is finite: the step was taken
+            sensor_k = k
+            if t_start + k_end * dt >= next_sensor - 1e-9:  # the next sample could fall in this call
+                break
+    return k, stage, status, ni, region, res, injured, felt, next_sensor, sensor_k

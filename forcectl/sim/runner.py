@@ -519,13 +519,13 @@ def _drive(
     k = 0
     try:
         while k < n_steps:
-            # -- physics (1 kHz) up to the next control tick, one compiled call per sensor sample (200 Hz) --
+            # -- physics (1 kHz) up to the next control tick in one compiled call; the sensor truth (200 Hz) --
             k_tick = min(n_steps, k - k % per_control + per_control)
             while k < k_tick:
-                k, next_sensor, sensor_due = setup.physics_steps(t_start, k, k_tick, dt, next_sensor, sensor_period)
-                if sensor_due:
+                k, next_sensor, sensor_t = setup.physics_steps(t_start, k, k_tick, dt, next_sensor, sensor_period)
+                if sensor_t is not None:  # the sample's truth was taken at its step: the sensors measure it
                     c1 = pc()
-                    setup.sense(t_start + k * dt)
+                    setup.feed_sensors(sensor_t)
                     tm_sensors += pc() - c1
             if k % per_control:
                 continue

@@ -127,30 +127,36 @@ def _step_by_step(s: SimulatedSetup, k_end: int, next_sensor: float, period: flo
 
 
 def _by_periods(s: SimulatedSetup, k_end: int, next_sensor: float, period: float) -> tuple[float, int]:
-    """The same steps through physics_steps, one call per control period or sensor sample."""
+    """The same steps through physics_steps, one call per control period (the sensors fed after it)."""
     k = calls = 0
     while k < k_end:
         k_tick = min(k_end, k - k % 2 + 2)
         while k < k_tick:
-            k, next_sensor, due = s.physics_steps(0.0, k, k_tick, 1e-3, next_sensor, period)
+            k, next_sensor, sensor_t = s.physics_steps(0.0, k, k_tick, 1e-3, next_sensor, period)
             calls += 1
-            if due:
-                s.sense(k * 1e-3)
+            if sensor_t is not None:
+                s.feed_sensors(sensor_t)
         if k % 2 == 0 and k % 400 < 300:
             s.robot.command_velocity(np.full(s.robot.nv, 0.02 * np.sin(k / 50.0)), k * 1e-3)
     return next_sensor, calls
 
 
-@pytest.mark.parametrize("profile", ["erratic", "novice"])
-def test_physics_steps_are_the_steps_one_by_one(profile):
-    """3001 steps with draws, watchdog stops and sensor samples: the same robot, hand, world and sensors, bit for bit."""
+@pytest.mark.parametrize(("profile", "period"), [("erratic", 5e-3), ("novice", 5e-3), ("novice", 1e-3)])
+def test_physics_steps_are_the_steps_one_by_one(profile, period):
+    """3001 steps with draws, watchdog stops and sensor samples: the same robot, hand, world and sensors, bit for bit.
+
+    At 1 kHz samples, two fall due in each control period's call: it stops after the first.
+    """
     a, b = _setup(profile, 6), _setup(profile, 6)
     for s in (a, b):
         s.tip_step()
-    na = _step_by_step(a, 3001, 0.0, 5e-3)
-    nb, calls = _by_periods(b, 3001, 0.0, 5e-3)
+    na = _step_by_step(a, 3001, 0.0, period)
+    nb, calls = _by_periods(b, 3001, 0.0, period)
     assert na == nb
-    assert calls < 3001 * 0.75  # the steps of a control period share one call
+    if period > 2e-3:  # the steps of a control period share one call, sensor samples included
+        assert calls < 3001 * 0.52
+    else:
+        assert calls >= 3000
     assert a.robot.t == b.robot.t and np.array_equal(a.robot.true_q, b.robot.true_q)
     assert np.array_equal(a.robot.true_state.dq, b.robot.true_state.dq)
     for name in ("p_b", "R_b", "p_pat", "v_pat", "F_T_b", "F_H_b"):
