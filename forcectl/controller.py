@@ -191,11 +191,13 @@ class SituationalAwareController:
         self.safety.engage(t, q)  # safety: tare check, watchdogs started, dq(k-1) = 0
         self.schedule.reset()
         qa = np.array(q, dtype=np.float64)
-        warm_resolve(self.solver, qa, self.dt)  # the solver's rows path, loaded now rather than on a tick
+        warm = self._compiled_tick() is not None  # its handovers' kernels, loaded now rather than on a tick
+        if warm:
+            warm_resolve(self.solver, qa, self.dt)
         if self.twin is not None:  # distances known from the first tick on, whatever it does
             tip, _ = self.model.tool_pose(qa)
             tip_patient = self.twin.base_to_patient(tip)
-            if self.fixtures is not None:
+            if warm and self.fixtures is not None:
                 warm_fixture_rows(self.fixtures, tip_patient, self.model.jacobian(qa))
             try:
                 self._last_d = self.twin.query(tip_patient).distances

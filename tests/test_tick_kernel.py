@@ -19,6 +19,7 @@ import pytest
 
 import forcectl.compiled_tick as compiled_module
 import forcectl.controller as controller_module
+from forcectl._jit import KernelEntry
 from forcectl.admittance import RobotModel
 from forcectl.admittance.fixtures import fixtures_may_apply
 from forcectl.classifier import StructureClassifier, classify_distances, threshold_of
@@ -80,17 +81,20 @@ def _stage_by_stage(ctl) -> None:
 
 @pytest.fixture
 def statuses(monkeypatch):
-    """Count the statuses the fused kernels return (the whole tick's and the one after a check in Python)."""
-    seen: collections.Counter[int] = collections.Counter()
-    for name in ("fused_tick", "checked_tick"):
-        kernel = getattr(compiled_module, name)
+    """Count the statuses the fused kernels return (the whole tick's and the one after a check in Python).
 
-        def counting(*args, kernel=kernel):
-            res = kernel(*args)
+    Counted at the compiled tick's entries (``KernelEntry``), so the ticks run through the
+    overloads' entry points as without the count.
+    """
+    seen: collections.Counter[int] = collections.Counter()
+
+    class CountingEntry(KernelEntry):
+        def __call__(self, key, *args):
+            res = super().__call__(key, *args)
             seen[int(res[0])] += 1
             return res
 
-        monkeypatch.setattr(compiled_module, name, counting)
+    monkeypatch.setattr(compiled_module, "KernelEntry", CountingEntry)
     return seen
 
 

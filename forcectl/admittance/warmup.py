@@ -42,11 +42,18 @@ def _windows(nv: int) -> tuple[tuple[NDArray[np.float64], NDArray[np.float64]], 
 def warm_resolve(solver: AdmittanceSolver, q: NDArray[np.float64], dt: float) -> None:
     """Run :meth:`AdmittanceSolver.resolve` with rows (binding, then contradictory) on a copy of ``solver``.
 
+    Only for a solver that solves in the compiled tick (:attr:`AdmittanceSolver.solves_in_kernel
+    <forcectl.admittance.AdmittanceSolver.solves_in_kernel>`, the ``"boxqp"`` backend): the
+    tick of another backend solves stage by stage, and its backend (a user's, say) need
+    not be copyable; nothing is done for it.
+
     Args:
         solver: The solver whose kernels to load (not changed).
         q: A configuration (nq,) within the joint limits [unit], e.g. the one engaged at.
         dt: The control period [s].
     """
+    if not solver.solves_in_kernel:
+        return
     scratch = copy.deepcopy(solver)
     model = scratch.model
     nv = int(model.nv)

@@ -83,3 +83,19 @@ def test_engage_loads_the_resolve_paths_kernels():
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert proc.stdout.strip().splitlines()[-1] == "[]", proc.stdout
+
+
+def test_a_solver_of_another_backend_is_not_copied(monkeypatch):
+    """Only the compiled tick's solver has a resolve path to load: another backend's solver is left alone."""
+    import forcectl.admittance.warmup as warmup
+
+    def refuse(_obj):
+        raise AssertionError("warm_resolve copied a solver that does not solve in the compiled tick")
+
+    monkeypatch.setattr(warmup.copy, "deepcopy", refuse)
+    m = RobotModel.rems()
+    solver = AdmittanceSolver(m, backend="daqp")
+    assert not solver.solves_in_kernel
+    warm_resolve(solver, np.array(m.q_neutral, dtype=np.float64), 0.002)  # nothing to load, nothing copied
+    with pytest.raises(AssertionError, match="copied"):
+        warm_resolve(AdmittanceSolver(m), np.array(m.q_neutral, dtype=np.float64), 0.002)
