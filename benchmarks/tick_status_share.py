@@ -9,7 +9,10 @@ status: ticks, mean, median and 99th percentile of ``step`` [us] and the
 share of the session's controller time (a mean far above its median comes from
 a few long ticks: preemption under load, or a kernel loaded on first use). Ticks that never reach the fused call (stopped, faulted, no twin) are
 counted as "no fused call". The steady tick of the controller benchmark is the
-``DONE`` row; the others are the ticks the fused call hands back to Python.
+``DONE`` row; the others are the ticks the fused call hands back to Python. The
+status is noted at the compiled tick's kernel entries (a subclass of
+:class:`forcectl._jit.KernelEntry`), so the ticks run through the overloads'
+entry points as in a session without the count.
 """
 
 from __future__ import annotations
@@ -22,24 +25,22 @@ from typing import Any
 
 import forcectl.compiled_tick as compiled
 import forcectl.controller as controller
+from forcectl._jit import KernelEntry
 from forcectl.sim.runner import run_session
 from forcectl.tick_kernel import TickStatus
 
 _seconds: collections.defaultdict[int, list[float]] = collections.defaultdict(list)
 _last = {"status": -1}
-_kernels = {name: getattr(compiled, name) for name in ("checked_tick", "fused_tick")}
 _step = controller.SituationalAwareController.step
 
 
-def _noting(name: str) -> Any:
-    kernel = _kernels[name]
+class _NotingEntry(KernelEntry):
+    """The compiled tick's entry, noting the last call's status (after a check in Python: the fused call's)."""
 
-    def noting(*args: Any) -> Any:  # the last call's status: after a check in Python, the fused call's
-        result = kernel(*args)
+    def __call__(self, key: Any, *args: Any) -> Any:
+        result = super().__call__(key, *args)
         _last["status"] = int(result[0])
         return result
-
-    return noting
 
 
 def _timed_step(self: Any, *args: Any, **kwargs: Any) -> Any:
@@ -52,8 +53,7 @@ def _timed_step(self: Any, *args: Any, **kwargs: Any) -> Any:
 
 def main(argv: list[str]) -> int:
     seconds = float(argv[1]) if len(argv) > 1 else 30.0
-    for name in _kernels:
-        setattr(compiled, name, _noting(name))
+    compiled.KernelEntry = _NotingEntry  # type: ignore[misc]  # the entries CompiledTick.of builds
     controller.SituationalAwareController.step = _timed_step  # type: ignore[method-assign]
     run_session(duration=2.0)
     _seconds.clear()
