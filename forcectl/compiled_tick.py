@@ -60,8 +60,9 @@ if TYPE_CHECKING:
     from .safety import SafetySupervisor
     from .safety.supervisor import TickCheck
     from .twin import DigitalTwin, TwinState
+    from .twin.state import TwinTick
 
-__all__ = ["CompiledTick", "Handover", "force_part"]
+__all__ = ["CompiledTick", "Handover", "KernelOutputs", "force_part"]
 
 _WRENCH = (6,)
 _NO_FIXTURES = np.zeros(0, dtype=np.uint8)  # the fused tick's fixture records without fixtures
@@ -106,6 +107,62 @@ class Handover(NamedTuple):
     J: NDArray[np.float64] | None = None
     dq_des: NDArray[np.float64] | None = None
     sigma: float = math.nan
+
+
+class KernelOutputs:
+    """The outputs of a tick the compiled call finished, read from its output block on first access (a :class:`~forcectl.tick_result.TickOutputs`).
+
+    The block (:func:`~forcectl.tick_kernel.tick_outputs`) is read-only once
+    the call returned, and the twin's part is the tick's :class:`TwinTick`,
+    fixed when the tick ran: every attribute is the tick's, whenever it is read.
+
+    Args:
+        block: The tick's output block (3 + n + 6 + nv,), read-only.
+        dq: Its command part (nv,) [unit/s].
+        twin: The twin's tick (:meth:`DigitalTwin.tick_view <forcectl.twin.DigitalTwin.tick_view>`).
+    """
+
+    __slots__ = ("_block", "_twin", "dq")
+
+    def __init__(self, block: NDArray[np.float64], dq: NDArray[np.float64], twin: TwinTick):
+        self._block = block
+        self.dq = dq
+        self._twin = twin
+
+    @property
+    def tip(self) -> NDArray[np.float64]:
+        """Tool-tip position in the robot base frame (3,) [m], read-only."""
+        return self._block[:3]
+
+    @property
+    def distances(self) -> NDArray[np.float64]:
+        """The twin's distances (n,) [m], read-only."""
+        return self._twin.distances
+
+    @property
+    def twin(self) -> TwinState:
+        """The twin's state of the tick."""
+        return self._twin.state
+
+    @property
+    def operating(self) -> str | None:
+        """The operating structure's name, or None."""
+        return self._twin.classification.name
+
+    @property
+    def U(self) -> float:
+        """Force threshold in force [N]."""
+        return self._twin.classification.U
+
+    @property
+    def safety_limit(self) -> float:
+        """U + safety margin [N]."""
+        return self._twin.classification.safety_limit
+
+    @property
+    def fallback(self) -> bool:
+        """Contact without an operating structure."""
+        return self._twin.classification.fallback
 
 
 class CompiledTick:
@@ -206,16 +263,24 @@ class CompiledTick:
             (check, inputs, finish), check, inputs, self.state, finish, (block, R, J, dq_des)
         )
         block.setflags(write=False)
-        p, out, dq = _outputs_of(block, self._nv)
         timings: dict[str, float] = {"safety": t1 - t0}
-        if status == _DONE:  # the common tick: only its TickResult is built
+        if status == _DONE:  # the common tick: its TickResult, reading the block when asked
             t_f = float(t)  # the tick's time as the check took it
+            m = self._n_block - self._nv
             try:
-                twin_state = twin.tick_state(out, found, F, t_f, refresh_due)
+                view = twin.tick_view(block[3:m], found, F, t_f, refresh_due)
             except ForceCtlError as exc:  # the refresh refused: as the twin's update would have
                 return Handover(_DONE, sup.checked(check_code, F), timings, error=exc)
+            dq = block[m:]
             _, report = sup.finished_tick(check_code, dq, code)
-            return self._commanded((t_f, F, dq, True, report), sigma, regime, acting, twin_state, p, timings, t0, t1)
+            if self.fixtures is not None:
+                self.fixtures.found(*acting)  # the fixtures whose rows the kernel's solve had
+            timings["tick"] = pc() - t1
+            outputs = KernelOutputs(block, dq, view)
+            res = TickResult.of_command(t_f, F, True, report, sigma, REGIMES[regime], outputs, timings)
+            timings["total"] = pc() - t0
+            return res
+        p, out, dq = _outputs_of(block, self._nv)
         chk = sup.checked(check_code, F)
         if status == _CHECK:  # nothing after the check ran
             timings["safety"] = pc() - t0

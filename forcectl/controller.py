@@ -42,7 +42,7 @@ from .safety import SafetyParams, SafetySupervisor, TickOutcome
 from .safety.recovery import RecoveryMode
 from .safety.supervisor import TickCheck
 from .tick_kernel import TickStatus
-from .tick_result import TickResult
+from .tick_result import TickResult, TickValues
 
 if TYPE_CHECKING:  # imported lazily: the admittance and twin packages pull in Pinocchio / edt
     from .admittance import AdmittanceSolver, RobotModel
@@ -142,7 +142,8 @@ class SituationalAwareController:
         self._U_min = float(table.thresholds.min())  # U reported on a stop before any classification
         no_distances = np.full(len(table), np.nan)
         no_distances.setflags(write=False)
-        self._last_d: NDArray[np.float64] = no_distances  # reported when q is invalid: the last known ones
+        # the distances reported when q is invalid: the last known ones, as found (an array) or the last tick's
+        self._last_d: NDArray[np.float64] | TickResult = no_distances
         #: The fault-recovery law (None: a latched fault always stops); see :mod:`forcectl.safety.recovery`.
         self.recovery: RecoveryMode | None = recovery
         # the compiled tick of the parts it was built from (built again when one is another object)
@@ -228,19 +229,15 @@ class SituationalAwareController:
         recovery: bool = False,
     ) -> TickResult:
         U = cls.U if cls is not None else self._U_min
-        d = distances if distances is not None else self._last_d
+        d = distances if distances is not None else self._known_distances()
+        operating, fallback = (cls.name, cls.fallback) if cls is not None else (None, False)
+        values = TickValues(out.dq, operating, U, U + self.table.safety_margin, fallback, d, twin_state, tip)
         res = TickResult(
             t=t,
-            dq=out.dq,
             sigma=self.schedule.sigma,
             regime=self.schedule.regime,
-            operating=cls.name if cls is not None else None,
-            U=U,
-            safety_limit=U + self.table.safety_margin,
-            fallback=cls.fallback if cls is not None else False,
             force_norm=force_norm,
-            distances=d,
-            twin=twin_state,
+            outputs=values,
             fault=out.fault,
             stopped=not recovery,
             solver_error=solver_error,
@@ -248,10 +245,14 @@ class SituationalAwareController:
             drill_enabled=out.drill_enabled,
             hold=out.hold,
             report=out.report,
-            tip=tip,
             recovery=recovery,
         )
         return res
+
+    def _known_distances(self) -> NDArray[np.float64]:
+        """The last known distances [m]: the last ones found, else the last tick's (NaN before any)."""
+        last = self._last_d
+        return last.distances if isinstance(last, TickResult) else last
 
     def _situation(
         self, q: NDArray[np.float64], force_norm: float, t: float, distances: NDArray[np.float64] | None, drill_on: bool
@@ -371,7 +372,7 @@ class SituationalAwareController:
         else:
             chk = self._check(t, q, F_H, F_T, distances, samples)  # 4. safety: every input validated
             res = self._after_check(chk, drill_on, {"safety": pc() - t0}, pc, t0)
-        self._last_d = res.distances
+        self._last_d = res  # its distances, read when needed (_known_distances)
         self._history.append(res)
         return res
 

@@ -1,10 +1,22 @@
-"""The outcome of one control tick: :class:`TickResult` (built by :meth:`SituationalAwareController.step`)."""
+"""The outcome of one control tick: :class:`TickResult` (built by :meth:`SituationalAwareController.step`).
+
+A tick's scalars (time, gain, regime, |F_T|, the safety state) are the
+result's own fields; its arrays and what the classifier decided (``dq``,
+``distances``, ``tip``, ``twin``, ``operating``, ``U``, ``safety_limit``,
+``fallback``) are read from its :attr:`TickResult.outputs`, an object with
+those attributes (:class:`TickOutputs`): :class:`TickValues` where the tick's
+Python stages computed them, the compiled tick's
+:class:`~forcectl.compiled_tick.KernelOutputs` where its one compiled call
+wrote them, which builds each on first access from the tick's read-only
+output block. So a tick whose caller reads only some of them builds only
+those.
+"""
 
 from __future__ import annotations
 
 from collections.abc import Mapping
 from types import MappingProxyType
-from typing import TYPE_CHECKING, NamedTuple
+from typing import TYPE_CHECKING, NamedTuple, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -16,9 +28,50 @@ if TYPE_CHECKING:
     from .classifier import ClassifierResult
     from .twin import TwinState
 
-__all__ = ["TickResult"]
+__all__ = ["FIELDS", "TickOutputs", "TickResult", "TickValues"]
 
 _NO_TIMINGS: Mapping[str, float] = MappingProxyType({})
+
+
+class TickOutputs(Protocol):
+    """What a :class:`TickResult` reads from its outputs (see the attributes of :class:`TickResult`)."""
+
+    @property
+    def dq(self) -> NDArray[np.float64]: ...  # noqa: D102
+
+    @property
+    def operating(self) -> str | None: ...  # noqa: D102
+
+    @property
+    def U(self) -> float: ...  # noqa: D102
+
+    @property
+    def safety_limit(self) -> float: ...  # noqa: D102
+
+    @property
+    def fallback(self) -> bool: ...  # noqa: D102
+
+    @property
+    def distances(self) -> NDArray[np.float64]: ...  # noqa: D102
+
+    @property
+    def twin(self) -> TwinState | None: ...  # noqa: D102
+
+    @property
+    def tip(self) -> NDArray[np.float64] | None: ...  # noqa: D102
+
+
+class TickValues(NamedTuple):
+    """A tick's outputs as computed (the tick's Python stages): the attributes of :class:`TickResult` of the same names."""
+
+    dq: NDArray[np.float64]
+    operating: str | None
+    U: float
+    safety_limit: float
+    fallback: bool
+    distances: NDArray[np.float64]
+    twin: TwinState | None = None
+    tip: NDArray[np.float64] | None = None
 
 
 class TickResult(NamedTuple):
@@ -26,16 +79,11 @@ class TickResult(NamedTuple):
 
     Attributes:
         t: Controller time [s].
-        dq: Commanded joint velocity (nv,) [rad/s or m/s]; zeros on a fault or stop.
         sigma: Gain used this tick (1.0 when assistance is off).
         regime: Gain-schedule regime ("free", "contact", "decay").
-        operating: Name of the operating structure, or None.
-        U: Force threshold in force [N].
-        safety_limit: U + safety margin [N].
-        fallback: Contact without an operating structure (conservative U used).
         force_norm: |F_T| [N].
-        distances: Signed distances used (table order) [m], read-only.
-        twin: The twin state, when a twin supplied the distances.
+        outputs: The tick's arrays and classification (:class:`TickOutputs`),
+            read through the properties below.
         fault: The latched fault, or None.
         stopped: True when the command was forced to zero (fault, stale data, solver failure,
             not engaged).
@@ -47,22 +95,15 @@ class TickResult(NamedTuple):
         drill_enabled: False in the FAULT state: the drill must be switched off.
         hold: Stopped because a sensor's data is stale (not a latched fault).
         report: What the safety layer limited or why it stopped ("" when nothing).
-        tip: Tool-tip position in the robot base frame (3,) [m], read-only; None when q was invalid.
         recovery: The command is a fault-recovery withdrawal (:mod:`forcectl.safety.recovery`):
             the fault stays latched, the drill off, only motion that lowers |F_T| is admitted.
     """
 
     t: float
-    dq: NDArray[np.float64]
     sigma: float
     regime: Regime
-    operating: str | None
-    U: float
-    safety_limit: float
-    fallback: bool
     force_norm: float
-    distances: NDArray[np.float64]
-    twin: TwinState | None = None
+    outputs: TickOutputs
     fault: SafetyFault | None = None
     stopped: bool = False
     solver_error: SolverError | None = None
@@ -70,8 +111,47 @@ class TickResult(NamedTuple):
     drill_enabled: bool = True
     hold: bool = False
     report: str = ""
-    tip: NDArray[np.float64] | None = None
     recovery: bool = False
+
+    @property
+    def dq(self) -> NDArray[np.float64]:
+        """Commanded joint velocity (nv,) [rad/s or m/s], read-only; zeros on a fault or stop."""
+        return self.outputs.dq
+
+    @property
+    def operating(self) -> str | None:
+        """Name of the operating structure, or None."""
+        return self.outputs.operating
+
+    @property
+    def U(self) -> float:
+        """Force threshold in force [N]."""
+        return self.outputs.U
+
+    @property
+    def safety_limit(self) -> float:
+        """U + safety margin [N]."""
+        return self.outputs.safety_limit
+
+    @property
+    def fallback(self) -> bool:
+        """Contact without an operating structure (conservative U used)."""
+        return self.outputs.fallback
+
+    @property
+    def distances(self) -> NDArray[np.float64]:
+        """Signed distances used (table order) [m], read-only."""
+        return self.outputs.distances
+
+    @property
+    def twin(self) -> TwinState | None:
+        """The twin state, when a twin supplied the distances."""
+        return self.outputs.twin
+
+    @property
+    def tip(self) -> NDArray[np.float64] | None:
+        """Tool-tip position in the robot base frame (3,) [m], read-only; None when q was invalid."""
+        return self.outputs.tip
 
     @classmethod
     def commanded(
@@ -93,26 +173,49 @@ class TickResult(NamedTuple):
 
         ``t`` and ``force_norm``: the tick's checked time [s] and |F_T| [N];
         ``dq``, ``drill_enabled``, ``report``: the safety outcome's command
-        [unit/s], drill switch and report; the rest as the fields.
+        [unit/s], drill switch and report; the rest as the attributes.
         """
-        return cls(  # positional (the order of the fields): a keyword call costs the tick a microsecond
-            t,
-            dq,
-            sigma,
-            regime,
-            classification.name,
-            classification.U,
-            classification.safety_limit,
-            classification.fallback,
-            force_norm,
-            distances,
-            twin,
-            None,  # fault
-            False,  # stopped
-            None,  # solver_error
-            timings,
-            drill_enabled,
-            False,  # hold
-            report,
-            tip,
-        )
+        c = classification
+        values = TickValues(dq, c.name, c.U, c.safety_limit, c.fallback, distances, twin, tip)
+        return cls.of_command(t, force_norm, drill_enabled, report, sigma, regime, values, timings)
+
+    @classmethod
+    def of_command(
+        cls,
+        t: float,
+        force_norm: float,
+        drill_enabled: bool,
+        report: str,
+        sigma: float,
+        regime: Regime,
+        outputs: TickOutputs,
+        timings: Mapping[str, float],
+    ) -> TickResult:
+        """The result of a commanding tick (as :meth:`commanded`) whose arrays and classification are ``outputs``."""
+        # positional (the order of the fields): a keyword call costs the tick a microsecond
+        return cls(t, sigma, regime, force_norm, outputs, None, False, None, timings, drill_enabled, False, report)
+
+
+#: Every attribute of a :class:`TickResult` (its fields but ``outputs``, and what it reads from them).
+FIELDS: tuple[str, ...] = (
+    "t",
+    "dq",
+    "sigma",
+    "regime",
+    "operating",
+    "U",
+    "safety_limit",
+    "fallback",
+    "force_norm",
+    "distances",
+    "twin",
+    "fault",
+    "stopped",
+    "solver_error",
+    "timings",
+    "drill_enabled",
+    "hold",
+    "report",
+    "tip",
+    "recovery",
+)

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 import forcectl.compiled_tick as compiled_module
-import forcectl.controller as controller_module
+import forcectl.tick_result as tick_result_module
 from forcectl._jit import KernelEntry
 from forcectl.admittance import RobotModel
 from forcectl.admittance.fixtures import fixtures_may_apply
@@ -36,7 +36,7 @@ from forcectl.twin.twin import DigitalTwin
 INTERPRETED = os.environ.get("NUMBA_DISABLE_JIT") == "1"
 SCALE = 10 if INTERPRETED else 1
 
-_FIELDS = [f for f in controller_module.TickResult._fields if f not in ("timings", "twin", "fault", "solver_error")]
+_FIELDS = [f for f in tick_result_module.FIELDS if f not in ("timings", "twin", "fault", "solver_error")]
 
 
 def _same(a, b) -> bool:

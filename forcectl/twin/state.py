@@ -1,9 +1,10 @@
-"""What the digital twin reports at one instant: :class:`TwinState`."""
+"""What the digital twin reports at one instant: :class:`TwinState`, and :class:`TwinTick`, a tick's state built on request."""
 
 from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -11,7 +12,11 @@ from numpy.typing import NDArray
 from ..classifier import ClassifierResult
 from ..errors import ConfigError
 
-__all__ = ["TwinState"]
+if TYPE_CHECKING:
+    from ..classifier import StructureClassifier
+    from .twin_kernel import TwinTickResult
+
+__all__ = ["TwinState", "TwinTick"]
 
 
 @dataclass(frozen=True, init=False)
@@ -103,3 +108,112 @@ class TwinState:
     def total_injury_voxels(self) -> int:
         """Sum of the injured voxels over all critical structures."""
         return int(sum(self.injury_voxels.values()))
+
+
+class TwinTick:
+    """One tick of the twin, fixed when it happened: its :class:`TwinState` and classification built on first access.
+
+    Made by :meth:`DigitalTwin.tick_view <forcectl.twin.DigitalTwin.tick_view>`
+    once the tick has changed the twin (its time, a due refresh, the removal
+    and injury snapshots, the normal of another closest structure). It holds
+    only what that tick fixed: the kernel's read-only output ``out`` (n + 6,:
+    distances, tip in the patient frame, normal), its result tuple, the
+    classifier's decision inputs and the snapshots, so the state it builds
+    later is the state of that tick, whatever the twin did since. A caller
+    that reads nothing of it (the controller's compiled tick, whose result is
+    read when asked) builds nothing.
+
+    Args:
+        t: Time of the update [s].
+        out: The kernel's output (read-only).
+        found: The kernel's result (:data:`~forcectl.twin.twin_kernel.TwinTickResult`;
+            after a refresh, with the refreshed closest, operating and
+            classified-closest indices and distance).
+        in_contact: |F_T| > C of the tick.
+        contacts: Names of the structures the footprint covered.
+        normal: The closest structure's normal when it is not ``out``'s own (3,) (read-only), else None.
+        snapshots: ``(injury_voxels, removed_volume_mm3, fields_refreshed)`` of the tick.
+        owner: ``(names, classifier)`` of the twin (fixed at its construction).
+    """
+
+    __slots__ = (
+        "_classification",
+        "_found",
+        "_in_contact",
+        "_normal",
+        "_owner",
+        "_snapshots",
+        "_state",
+        "contacts",
+        "out",
+        "t",
+    )
+
+    def __init__(
+        self,
+        t: float,
+        out: NDArray[np.float64],
+        found: TwinTickResult,
+        in_contact: bool,
+        contacts: tuple[str, ...],
+        normal: NDArray[np.float64] | None,
+        snapshots: tuple[Mapping[str, int], Mapping[str, float], bool],
+        owner: tuple[tuple[str, ...], StructureClassifier],
+    ):
+        self.t = t
+        self.out = out
+        self._found = found
+        self._in_contact = in_contact
+        self.contacts = contacts
+        self._normal = normal
+        self._snapshots = snapshots
+        self._owner = owner
+        self._classification: ClassifierResult | None = None
+        self._state: TwinState | None = None
+
+    @property
+    def distances(self) -> NDArray[np.float64]:
+        """Signed distances from the burr surface [m], table order (n,), read-only (see :class:`TwinState`)."""
+        return self.out[: len(self._owner[0])]
+
+    @property
+    def classification(self) -> ClassifierResult:
+        """The classifier's result of the tick (built once)."""
+        cls = self._classification
+        if cls is None:
+            f = self._found
+            cls = self._classification = self._owner[1].result(f[4], f[5], f[6], self._in_contact)
+        return cls
+
+    @property
+    def state(self) -> TwinState:
+        """The tick's :class:`TwinState` (built once)."""
+        s = self._state
+        if s is None:
+            s = self._state = self._build()
+        return s
+
+    def _build(self) -> TwinState:
+        out, f = self.out, self._found
+        names, _ = self._owner
+        n = len(names)
+        cls = self.classification
+        injury, removed, refreshed = self._snapshots
+        normal = self._normal if self._normal is not None else out[n + 3 :]
+        return TwinState(
+            self.t,
+            out[n : n + 3],
+            out[:n],
+            names,
+            cls.closest_name,
+            cls.closest_distance,
+            cls.name,
+            cls,
+            f[1] > 0,
+            self.contacts,
+            normal,
+            injury,
+            removed,
+            f[2],
+            refreshed,
+        )

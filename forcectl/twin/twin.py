@@ -51,10 +51,10 @@ from .anatomy import Anatomy
 from .drilling import BurrDrilling
 from .field_kernels import query_fields
 from .sdf import DEFAULT_BAND_MARGIN, SignedDistanceField, as_point
-from .state import TwinState
+from .state import TwinState, TwinTick
 from .twin_kernel import TWIN_DTYPE, TwinTickResult, finish_distances, to_patient, twin_tick
 
-__all__ = ["DigitalTwin", "TwinState"]
+__all__ = ["DigitalTwin", "TwinState", "TwinTick"]
 
 
 def _readonly(a: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -153,6 +153,7 @@ class DigitalTwin:
         self._injury: Mapping[str, int] = ReadOnlyMapping({})
         self._removed: Mapping[str, float] = ReadOnlyMapping({})
         self._contacts: dict[int, tuple[str, ...]] = {0: ()}
+        self._owner = (self.names, self.classifier)  # what a TwinTick reads of the twin (fixed)
         self._pack()
 
     def _pack(self) -> None:
@@ -258,57 +259,54 @@ class DigitalTwin:
     ) -> TwinState:
         """The :class:`TwinState` of a tick whose :func:`~forcectl.twin.twin_kernel.twin_tick` call ran.
 
-        For compiled callers that ran the kernel themselves (the controller's
-        fused tick) and for :meth:`update`. ``out`` and ``found``: the
-        kernel's output array, made read-only by the caller (the state's
-        arrays are its views), and its result tuple; ``F`` [N] and
-        ``refresh_due`` as given to the kernel (``refresh_due`` from
-        :meth:`begin_tick`), ``t`` [s] the time :meth:`begin_tick` checked,
-        which becomes the twin's time. When the refresh was due and bone is dirty after
-        the footprint, the kernel left the distances unfinished: the dirty
-        fields are refreshed here, then the tip queried, the distances
-        finished and classified again, on the refreshed fields (into a copy
-        of ``out``, whose views the state then holds).
+        :meth:`tick_view`'s state (arguments and effects as there); :meth:`update` returns it.
         """
-        n = self._n
+        return self.tick_view(out, found, F, t, refresh_due).state
+
+    def tick_view(
+        self, out: NDArray[np.float64], found: TwinTickResult, F: float, t: float, refresh_due: bool
+    ) -> TwinTick:
+        """The tick of a :func:`~forcectl.twin.twin_kernel.twin_tick` call that ran: the twin moved on, the state on request.
+
+        For compiled callers that ran the kernel themselves (the controller's
+        fused tick) and for :meth:`update` (through :meth:`tick_state`).
+        ``out`` and ``found``: the kernel's output array, made read-only by
+        the caller (the state's arrays are its views), and its result tuple;
+        ``F`` [N] and ``refresh_due`` as given to the kernel (``refresh_due``
+        from :meth:`begin_tick`), ``t`` [s] the time :meth:`begin_tick`
+        checked, which becomes the twin's time. When the refresh was due and
+        bone is dirty after the footprint, the kernel left the distances
+        unfinished: the dirty fields are refreshed here, then the tip
+        queried, the distances finished and classified again, on the
+        refreshed fields (into a copy of ``out``, whose views the state then
+        holds). Everything the state needs from the twin's changing parts
+        (the removal and injury snapshots, the normal of a closest structure
+        other than the kernel's) is taken now; the :class:`TwinTick` builds
+        the :class:`TwinState` from it when asked.
+        """
         self._t = t
         closest, touched, removed, mask, op, cc, d_cc, removals, injuries, dirty = found
         refreshed = refresh_due and dirty
         if refreshed:  # query again on the refreshed fields, then finish and classify
             out = out.copy()
             closest, op, cc = self._refresh_and_classify(out, F, t, touched)
-            d_cc = float(out[cc])
+            found = (closest, touched, removed, mask, op, cc, float(out[cc]), removals, injuries, dirty)
             out.setflags(write=False)  # the views below are read-only too
-        cl = self.classifier
-        cls = cl.result(op, cc, d_cc, F > cl.contact_threshold)
+        nrm = None  # the kernel's own: the closest structure's
         if cc != closest:  # the contact rule made another structure the closest: its normal
+            n = self._n
             _, nrm = self.fields.distance_and_gradient(out[n : n + 3], cc)
             nrm.setflags(write=False)
-        else:
-            nrm = out[n + 3 :]
         if removals != self._removed_version:  # snapshots only when their counts changed
             self._removed = self.burr.removed_volume_mm3()
             self._removed_version = removals
         if injuries != self._injury_version:
             self._injury = self.burr.injury_voxels()
             self._injury_version = injuries
-        return TwinState(
-            t,
-            out[n : n + 3],
-            out[:n],
-            self.names,
-            cls.closest_name,
-            cls.closest_distance,
-            cls.name,
-            cls,
-            touched > 0,
-            self._contacts.get(mask) or self._contact_names(touched, mask) if touched else (),
-            nrm,
-            self._injury,
-            self._removed,
-            removed,
-            refreshed,
-        )
+        contacts = self._contacts.get(mask) or self._contact_names(touched, mask) if touched else ()
+        in_contact = F > self.classifier.contact_threshold
+        snapshots = (self._injury, self._removed, refreshed)
+        return TwinTick(t, out, found, in_contact, contacts, nrm, snapshots, self._owner)
 
     def _refresh_and_classify(self, out: NDArray[np.float64], F: float, t: float, touched: int) -> tuple[int, int, int]:
         """Refresh the dirty fields, then query, finish and classify again into ``out``: (closest, op, cc)."""
