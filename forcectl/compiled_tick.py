@@ -70,6 +70,8 @@ _DONE = TickStatus.DONE.value
 _CHECK = TickStatus.CHECK.value
 _KINEMATICS = TickStatus.KINEMATICS.value
 _FIXTURES_RAN = (TickStatus.SOLVE.value, TickStatus.FINISH.value)  # the kernel ran the fixtures' stage
+_CHUNK = 64  # output blocks allocated at once (CompiledTick._next_block)
+_NO_BLOCK = np.empty((0, 0))  # no chunk yet
 _outputs_of = getattr(tick_outputs, "py_func", tick_outputs)  # the same views from Python (plain slices)
 
 
@@ -203,6 +205,9 @@ class CompiledTick:
         self._nv, self._n_block = nv, 3 + len(twin.names) + 6 + nv
         #: R (3, 3), J (6, nv), dq_des (nv,): written by the kernel, never handed out past the tick
         self._scratch = (np.empty((3, 3)), np.empty((6, nv)), np.empty(nv))
+        #: the ticks' output blocks: rows of a write-once chunk (see _next_block)
+        self._blocks: tuple[NDArray[np.float64], NDArray[np.float64]] = (_NO_BLOCK, _NO_BLOCK)
+        self._next_row = 0
         # the kernels' entry points: the state and the outputs are this object's own (their types never
         # change), so only what the call gets from the supervisor and the controller is typed per call
         # (see KernelEntry)
@@ -223,6 +228,32 @@ class CompiledTick:
         if twin is None or tables is None or not solver.solves_in_kernel:
             return None
         return cls(model, twin, schedule, solver, fixtures, safety, tables)
+
+    def __getstate__(self) -> dict[str, Any]:
+        """A copy (or pickle) starts a chunk of its own: two views of one chunk would be copied apart."""
+        state = self.__dict__.copy()
+        state["_blocks"], state["_next_row"] = (_NO_BLOCK, _NO_BLOCK), 0
+        return state
+
+    def _next_block(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """This tick's output block (:func:`~forcectl.tick_kernel.tick_outputs`): ``(writable, read-only)`` views.
+
+        One row of a chunk of :data:`_CHUNK` rows, each written by one tick's
+        kernel call only, the kernel through the writable view, everyone else
+        through the read-only one: the tick's outputs are read-only without a
+        flag set per tick and one allocation serves many ticks; the chunk
+        lives as long as a result holds one of its rows.
+        """
+        k = self._next_row
+        rows, frozen = self._blocks
+        if k >= len(rows):
+            rows = np.empty((_CHUNK, self._n_block))
+            frozen = rows.view()
+            frozen.setflags(write=False)
+            self._blocks = rows, frozen
+            k = 0
+        self._next_row = k + 1
+        return rows[k], frozen[k]
 
     def whole_tick(
         self,
@@ -256,13 +287,16 @@ class CompiledTick:
         except ForceCtlError:  # only the check runs; the twin's update refuses t again and the tick reports it
             go_on = False
         R, J, dq_des = self._scratch
-        block = np.empty(self._n_block)  # the tick's outputs (tick_outputs), read-only after the call
+        block, frozen = self._next_block()
         inputs = (dt, assist, mode, refresh_due, go_on)
         t1 = pc()
+        # the key: the arrays that come from the caller (q, F_H, F_T and the samples); every other array is
+        # the supervisor's or this object's own, of types fixed at construction, and the scalars' numba
+        # types are fixed by the Python types the supervisor and the twin give them
         status, found, sigma, regime, code, acting, check_code, F = self._checked(
-            (check, inputs, finish), check, inputs, self.state, finish, (block, R, J, dq_des)
+            (check[1], check[2]), check, inputs, self.state, finish, (block, R, J, dq_des)
         )
-        block.setflags(write=False)
+        block = frozen
         timings: dict[str, float] = {"safety": t1 - t0}
         if status == _DONE:  # the common tick: its TickResult, reading the block when asked
             t_f = float(t)  # the tick's time as the check took it
@@ -277,7 +311,8 @@ class CompiledTick:
                 self.fixtures.found(*acting)  # the fixtures whose rows the kernel's solve had
             timings["tick"] = pc() - t1
             outputs = KernelOutputs(block, dq, view)
-            res = TickResult.of_command(t_f, F, True, report, sigma, REGIMES[regime], outputs, timings)
+            # positional, the order of the fields (as TickResult.commanded, with the outputs read when asked)
+            res = TickResult(t_f, sigma, REGIMES[regime], F, outputs, None, False, None, timings, True, False, report)
             timings["total"] = pc() - t0
             return res
         p, out, dq = _outputs_of(block, self._nv)
@@ -309,13 +344,13 @@ class CompiledTick:
         except ForceCtlError:  # the twin's update refuses it again and the tick reports it
             return None
         R, J, dq_des = self._scratch
-        block = np.empty(self._n_block)  # the tick's outputs (tick_outputs), read-only after the call
+        block, frozen = self._next_block()
         inputs = (t, chk.q, chk.F_H, chk.F_T, F, dt, chk.dq_lower, chk.dq_upper, assist, mode, refresh_due)
         t1 = pc()
         status, found, sigma, regime, code, acting = self._fused(
             (inputs, finish), inputs, self.state, finish, (block, R, J, dq_des)
         )
-        block.setflags(write=False)
+        block = frozen
         p, out, dq = _outputs_of(block, self._nv)
         if status == _KINEMATICS:  # nothing ran (q is finite here: not reached)
             return None

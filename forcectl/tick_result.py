@@ -177,23 +177,8 @@ class TickResult(NamedTuple):
         """
         c = classification
         values = TickValues(dq, c.name, c.U, c.safety_limit, c.fallback, distances, twin, tip)
-        return cls.of_command(t, force_norm, drill_enabled, report, sigma, regime, values, timings)
-
-    @classmethod
-    def of_command(
-        cls,
-        t: float,
-        force_norm: float,
-        drill_enabled: bool,
-        report: str,
-        sigma: float,
-        regime: Regime,
-        outputs: TickOutputs,
-        timings: Mapping[str, float],
-    ) -> TickResult:
-        """The result of a commanding tick (as :meth:`commanded`) whose arrays and classification are ``outputs``."""
         # positional (the order of the fields): a keyword call costs the tick a microsecond
-        return cls(t, sigma, regime, force_norm, outputs, None, False, None, timings, drill_enabled, False, report)
+        return cls(t, sigma, regime, force_norm, values, None, False, None, timings, drill_enabled, False, report)
 
 
 #: Every attribute of a :class:`TickResult` (its fields but ``outputs``, and what it reads from them).

@@ -160,6 +160,24 @@ def test_a_session_with_fixtures_equals_the_staged_session(statuses, monkeypatch
     assert counted.get(TickStatus.DONE, 0) > 0
 
 
+def test_results_keep_their_values_and_a_copied_controller_ticks_as_the_original(statuses):
+    """The results read the compiled tick's output blocks when asked: later ticks and copies change none of them."""
+    (ctl, q), (staged, _) = _controllers()
+    F_H, F_T = np.array([0.0, 0.0, -1.0, 0.0, 0.0, 0.0]), np.array([0.0, 0.0, 0.9])
+    n = 70 // SCALE + 1  # past one chunk of output blocks when compiled
+    first = [(ctl.step(0.002 * k, q, F_H, F_T), staged.step(0.002 * k, q, F_H, F_T)) for k in range(1, n)]
+    copied = copy.deepcopy(ctl)
+    for k in range(n, 2 * n):
+        a, b = ctl.step(0.002 * k, q, F_H, F_T), copied.step(0.002 * k, q, F_H, F_T)
+        _assert_same_tick(a, b, k)
+        _assert_same_tick(a, staged.step(0.002 * k, q, F_H, F_T), k)
+        q = q + a.dq * 0.002
+    for k, (a, b) in enumerate(first):  # read only now, after the later ticks wrote their own blocks
+        _assert_same_tick(a, b, k)
+        assert not a.dq.flags.writeable and not a.distances.flags.writeable and not a.twin.normal.flags.writeable
+    assert statuses[TickStatus.DONE] > n
+
+
 def test_fixtures_may_apply_false_proves_no_rows():
     (ctl, q), _ = _controllers(depth=0.2e-3)
     fx, twin = ctl.fixtures, ctl.twin

@@ -16,7 +16,19 @@ if TYPE_CHECKING:
     from ..classifier import StructureClassifier
     from .twin_kernel import TwinTickResult
 
-__all__ = ["TwinState", "TwinTick"]
+__all__ = ["TickFixed", "TwinState", "TwinTick", "state_of_tick"]
+
+#: What a twin's tick fixed (:class:`TwinTick`'s arguments but the owner): ``(t, out, found, in_contact,
+#: contacts, normal, snapshots)``.
+TickFixed = tuple[
+    float,
+    NDArray[np.float64],
+    "TwinTickResult",
+    bool,
+    tuple[str, ...],
+    "NDArray[np.float64] | None",
+    "tuple[Mapping[str, int], Mapping[str, float], bool]",
+]
 
 
 @dataclass(frozen=True, init=False)
@@ -190,30 +202,41 @@ class TwinTick:
         """The tick's :class:`TwinState` (built once)."""
         s = self._state
         if s is None:
-            s = self._state = self._build()
+            names = self._owner[0]
+            found, cls = self._found, self.classification
+            s = self._state = state_of_tick(
+                self.t, self.out, found, cls, self.contacts, self._normal, self._snapshots, names
+            )
         return s
 
-    def _build(self) -> TwinState:
-        out, f = self.out, self._found
-        names, _ = self._owner
-        n = len(names)
-        cls = self.classification
-        injury, removed, refreshed = self._snapshots
-        normal = self._normal if self._normal is not None else out[n + 3 :]
-        return TwinState(
-            self.t,
-            out[n : n + 3],
-            out[:n],
-            names,
-            cls.closest_name,
-            cls.closest_distance,
-            cls.name,
-            cls,
-            f[1] > 0,
-            self.contacts,
-            normal,
-            injury,
-            removed,
-            f[2],
-            refreshed,
-        )
+
+def state_of_tick(
+    t: float,
+    out: NDArray[np.float64],
+    found: TwinTickResult,
+    classification: ClassifierResult,
+    contacts: tuple[str, ...],
+    normal: NDArray[np.float64] | None,
+    snapshots: tuple[Mapping[str, int], Mapping[str, float], bool],
+    names: tuple[str, ...],
+) -> TwinState:
+    """The :class:`TwinState` of one tick from what it fixed (the arguments of :class:`TwinTick`, and its classification)."""
+    n = len(names)
+    injury, removed, refreshed = snapshots
+    return TwinState(
+        t,
+        out[n : n + 3],
+        out[:n],
+        names,
+        classification.closest_name,
+        classification.closest_distance,
+        classification.name,
+        classification,
+        found[1] > 0,
+        contacts,
+        normal if normal is not None else out[n + 3 :],
+        injury,
+        removed,
+        found[2],
+        refreshed,
+    )

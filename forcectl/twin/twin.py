@@ -51,7 +51,7 @@ from .anatomy import Anatomy
 from .drilling import BurrDrilling
 from .field_kernels import query_fields
 from .sdf import DEFAULT_BAND_MARGIN, SignedDistanceField, as_point
-from .state import TwinState, TwinTick
+from .state import TickFixed, TwinState, TwinTick, state_of_tick
 from .twin_kernel import TWIN_DTYPE, TwinTickResult, finish_distances, to_patient, twin_tick
 
 __all__ = ["DigitalTwin", "TwinState", "TwinTick"]
@@ -259,9 +259,12 @@ class DigitalTwin:
     ) -> TwinState:
         """The :class:`TwinState` of a tick whose :func:`~forcectl.twin.twin_kernel.twin_tick` call ran.
 
-        :meth:`tick_view`'s state (arguments and effects as there); :meth:`update` returns it.
+        :meth:`tick_view`'s state, built at once (arguments and effects as
+        there); :meth:`update` returns it.
         """
-        return self.tick_view(out, found, F, t, refresh_due).state
+        t, out, found, in_contact, contacts, nrm, snapshots = self._advance(out, found, F, t, refresh_due)
+        cls = self.classifier.result(found[4], found[5], found[6], in_contact)
+        return state_of_tick(t, out, found, cls, contacts, nrm, snapshots, self.names)
 
     def tick_view(
         self, out: NDArray[np.float64], found: TwinTickResult, F: float, t: float, refresh_due: bool
@@ -269,21 +272,26 @@ class DigitalTwin:
         """The tick of a :func:`~forcectl.twin.twin_kernel.twin_tick` call that ran: the twin moved on, the state on request.
 
         For compiled callers that ran the kernel themselves (the controller's
-        fused tick) and for :meth:`update` (through :meth:`tick_state`).
-        ``out`` and ``found``: the kernel's output array, made read-only by
-        the caller (the state's arrays are its views), and its result tuple;
-        ``F`` [N] and ``refresh_due`` as given to the kernel (``refresh_due``
-        from :meth:`begin_tick`), ``t`` [s] the time :meth:`begin_tick`
-        checked, which becomes the twin's time. When the refresh was due and
-        bone is dirty after the footprint, the kernel left the distances
-        unfinished: the dirty fields are refreshed here, then the tip
-        queried, the distances finished and classified again, on the
-        refreshed fields (into a copy of ``out``, whose views the state then
-        holds). Everything the state needs from the twin's changing parts
-        (the removal and injury snapshots, the normal of a closest structure
-        other than the kernel's) is taken now; the :class:`TwinTick` builds
-        the :class:`TwinState` from it when asked.
+        fused tick). ``out`` and ``found``: the kernel's output array, made
+        read-only by the caller (the state's arrays are its views), and its
+        result tuple; ``F`` [N] and ``refresh_due`` as given to the kernel
+        (``refresh_due`` from :meth:`begin_tick`), ``t`` [s] the time
+        :meth:`begin_tick` checked, which becomes the twin's time. When the
+        refresh was due and bone is dirty after the footprint, the kernel
+        left the distances unfinished: the dirty fields are refreshed here,
+        then the tip queried, the distances finished and classified again,
+        on the refreshed fields (into a copy of ``out``, whose views the
+        state then holds). Everything the state needs from the twin's
+        changing parts (the removal and injury snapshots, the normal of a
+        closest structure other than the kernel's) is taken now; the
+        :class:`TwinTick` builds the :class:`TwinState` from it when asked.
         """
+        return TwinTick(*self._advance(out, found, F, t, refresh_due), self._owner)
+
+    def _advance(
+        self, out: NDArray[np.float64], found: TwinTickResult, F: float, t: float, refresh_due: bool
+    ) -> TickFixed:
+        """The tick's effects on the twin (see :meth:`tick_view`) and what they fixed: :class:`TwinTick`'s arguments."""
         self._t = t
         closest, touched, removed, mask, op, cc, d_cc, removals, injuries, dirty = found
         refreshed = refresh_due and dirty
@@ -305,8 +313,7 @@ class DigitalTwin:
             self._injury_version = injuries
         contacts = self._contacts.get(mask) or self._contact_names(touched, mask) if touched else ()
         in_contact = F > self.classifier.contact_threshold
-        snapshots = (self._injury, self._removed, refreshed)
-        return TwinTick(t, out, found, in_contact, contacts, nrm, snapshots, self._owner)
+        return t, out, found, in_contact, contacts, nrm, (self._injury, self._removed, refreshed)
 
     def _refresh_and_classify(self, out: NDArray[np.float64], F: float, t: float, touched: int) -> tuple[int, int, int]:
         """Refresh the dirty fields, then query, finish and classify again into ``out``: (closest, op, cc)."""
