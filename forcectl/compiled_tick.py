@@ -70,6 +70,7 @@ _DONE = TickStatus.DONE.value
 _CHECK = TickStatus.CHECK.value
 _KINEMATICS = TickStatus.KINEMATICS.value
 _FIXTURES_RAN = (TickStatus.SOLVE.value, TickStatus.FINISH.value)  # the kernel ran the fixtures' stage
+_asarray, _F64 = np.asarray, np.float64
 _CHUNK = 64  # output blocks allocated at once (CompiledTick._next_block)
 _NO_BLOCK = np.empty((0, 0))  # no chunk yet
 _outputs_of = getattr(tick_outputs, "py_func", tick_outputs)  # the same views from Python (plain slices)
@@ -78,7 +79,7 @@ _outputs_of = getattr(tick_outputs, "py_func", tick_outputs)  # the same views f
 def force_part(F_T: ArrayLike) -> Any:
     """F_T as the safety check takes it: a float64 array, a 6-vector's force part; as given when not convertible."""
     try:
-        ft: Any = np.asarray(F_T, dtype=np.float64)
+        ft: Any = _asarray(F_T, _F64)  # the dtype positional: a keyword costs the tick a tenth of a microsecond
     except (TypeError, ValueError):
         return F_T  # the safety check reports it
     return ft[:3] if ft.shape == _WRENCH else ft
@@ -203,6 +204,7 @@ class CompiledTick:
         )
         nv = int(model.nv)
         self._nv, self._n_block = nv, 3 + len(twin.names) + 6 + nv
+        self._m = self._n_block - nv  # where the command starts in the block
         #: R (3, 3), J (6, nv), dq_des (nv,): written by the kernel, never handed out past the tick
         self._scratch = (np.empty((3, 3)), np.empty((6, nv)), np.empty(nv))
         #: the ticks' output blocks: rows of a write-once chunk (see _next_block)
@@ -300,7 +302,7 @@ class CompiledTick:
         timings: dict[str, float] = {"safety": t1 - t0}
         if status == _DONE:  # the common tick: its TickResult, reading the block when asked
             t_f = float(t)  # the tick's time as the check took it
-            m = self._n_block - self._nv
+            m = self._m
             try:
                 view = twin.tick_view(block[3:m], found, F, t_f, refresh_due)
             except ForceCtlError as exc:  # the refresh refused: as the twin's update would have

@@ -189,7 +189,8 @@ class CommandFinish:
         """
         self._latch.advance()
         self.solver_failures = 0
-        out.setflags(write=False)
+        if out.flags.writeable:  # the compiled tick's command is a view of its read-only outputs already
+            out.setflags(write=False)
         return DESCRIPTIONS[flags]
 
     def stop(
