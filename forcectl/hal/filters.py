@@ -8,8 +8,8 @@ folds in a sample that came ``steps`` periods after the previous one,
 
 * :class:`SteadyStateKalman` (``"kalman"``): a constant-velocity Kalman
   filter, state ``[x, x']``, ``F = [[1, T], [0, 1]]``, ``H = [1, 0]``, white
-  acceleration noise ``Q`` (filterpy's ``Q_discrete_white_noise`` with
-  variance ``process_std^2``) and ``R = noise_std^2``. Its gain is computed once
+  acceleration noise ``Q`` (:func:`white_noise_q`: filterpy's
+  ``Q_discrete_white_noise(2, T, var=process_std^2)``, the same numbers) and ``R = noise_std^2``. Its gain is computed once
   from the discrete algebraic Riccati equation (:func:`kalman_design`: the limit
   of filterpy's ``predict()+update()``), so a sample costs
   ``x <- F^k x; x <- x + K (z - H x)`` (:func:`kalman_step`, a compiled kernel
@@ -25,7 +25,6 @@ import math
 from typing import Literal, Protocol
 
 import numpy as np
-import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
 from .._checks import check_positive
@@ -41,6 +40,7 @@ __all__ = [
     "kalman_design",
     "kalman_step",
     "make_filter",
+    "white_noise_q",
 ]
 
 FilterKind = Literal["kalman", "lowpass", "none"]
@@ -96,6 +96,24 @@ def kalman_step(X: NDArray[np.float64], K: NDArray[np.float64], dt: float, z: ND
         X[n + i] = (-k1 * x + (1.0 - k1 * h) * v) + k1 * z[i]
 
 
+def white_noise_q(dt: float, var: float) -> NDArray[np.float64]:
+    """The process covariance of one constant-velocity axis under white acceleration noise.
+
+    ``var * [[T^4/4, T^3/2], [T^3/2, T^2]]``, computed with the operations of
+    filterpy's ``Q_discrete_white_noise(dim=2, dt=T, var=var)`` in their order, so
+    the two agree to the last bit (tested); filterpy itself is not imported: its
+    ``filterpy.common`` loads ``scipy.stats``, which a session does not need.
+
+    Args:
+        dt: Sample period T [s].
+        var: Variance of the white acceleration noise [(signal unit / s^2)^2].
+
+    Returns:
+        The (2, 2) covariance [signal unit^2, signal unit^2 / s, signal unit^2 / s^2].
+    """
+    return np.array([[0.25 * dt**4, 0.5 * dt**3], [0.5 * dt**3, dt**2]], dtype=np.float64) * var
+
+
 def kalman_design(
     dt: float, noise_std: float, process_std: float
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
@@ -112,11 +130,11 @@ def kalman_design(
         (2,) and the steady-state *prior* covariance (2, 2), from the DARE
         ``P = F P F^T - F P H^T (H P H^T + R)^-1 H P F^T + Q``.
     """
-    from filterpy.common import Q_discrete_white_noise
+    import scipy.linalg  # here, not at import: only a filter's design needs it
 
     F = np.array([[1.0, dt], [0.0, 1.0]])
     H = np.array([[1.0, 0.0]])
-    Q = np.asarray(Q_discrete_white_noise(dim=2, dt=dt, var=process_std**2), dtype=np.float64)
+    Q = white_noise_q(dt, process_std**2)
     R = np.array([[noise_std**2]])
     P = scipy.linalg.solve_discrete_are(F.T, H.T, Q, R)
     K = (P @ H.T / (H @ P @ H.T + R)).ravel()

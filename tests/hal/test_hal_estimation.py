@@ -8,7 +8,7 @@ from forcectl.errors import ConfigError, InputError, SensorFault
 from forcectl.hal import SimulatedDrillSensor, SimulatedWristSensor, WrenchSample
 from forcectl.hal.base import STATUS_GAUGE_ERROR
 from forcectl.hal.estimation import ForceEstimator
-from forcectl.hal.filters import LowPass, SteadyStateKalman, kalman_design
+from forcectl.hal.filters import LowPass, SteadyStateKalman, kalman_design, white_noise_q
 from forcectl.hal.wrench import ToolLoad, WrenchModel
 
 MODEL = RobotModel.rems()
@@ -97,6 +97,32 @@ def test_tissue_reaction_removed_from_wrist(wm):
     np.testing.assert_allclose(w, wm.wrist(q, np.zeros(6), np.zeros(3)), atol=1e-12)
     e = est.update(T, q, sample("wrist", T, 1, w), sample("drill", T, 1, wm.drill(q, F_T)))
     np.testing.assert_allclose(e.F_H, F_H, atol=1e-12)
+
+
+@pytest.mark.parametrize("dt", [T, 0.001, 1.0 / 7.0, np.float64(0.005), 2.5])
+@pytest.mark.parametrize("var", [200.0**2, 1.0, 3.3e-5])
+def test_white_noise_q_is_filterpys_to_the_last_bit(dt, var):
+    from filterpy.common import Q_discrete_white_noise
+
+    ref = np.asarray(Q_discrete_white_noise(dim=2, dt=dt, var=var), dtype=np.float64)
+    q = white_noise_q(dt, var)
+    assert q.dtype == np.float64 and q.shape == (2, 2)
+    assert q.tobytes() == ref.tobytes()
+
+
+def test_importing_the_simulator_loads_neither_filterpy_nor_scipy_stats():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, forcectl.sim\n"
+        "from forcectl.hal.estimation import ForceEstimator\n"
+        "from forcectl.hal.filters import SteadyStateKalman\n"
+        "SteadyStateKalman(0.005, 0.02, 200.0, 3)\n"
+        "print(sorted(m for m in ('filterpy', 'scipy.stats') if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
 
 
 def test_filterpy_converges_to_the_steady_state_gain():
