@@ -215,12 +215,12 @@ class ForceEstimator:
         self._fH: Filter = make_filter(
             filter, self.period_s, _hand_noise(M, wrist_noise_std), hand_process_std, cutoff_hz, 6
         )
-        # the Kalman filters' states [x, x'] (updated in place by the kernels), or None
-        self._X: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+        # with two Kalman filters, their states [x, x'] are the record's X_T and X_H (updated in place by the kernels)
+        self._in_record = False
         if isinstance(self._fT, SteadyStateKalman) and isinstance(self._fH, SteadyStateKalman):
             s["gain_T"] = self._fT.gains
             s["gain_H"] = self._fH.gains
-            self._X = (self._fT.X, self._fH.X)
+            self._bind_filter_states()
         self._kalman = filter == "kalman"
         self._tared = False
         self._wrist = SampleTrack("wrist", self.sensor_frame)
@@ -230,6 +230,27 @@ class ForceEstimator:
         self._kin = tables() if callable(tables) else None
         self._p_T = np.empty(3)  # scratch of the kinematics kernel
         self._R_T = np.empty((3, 3))
+
+    def _bind_filter_states(self) -> None:
+        """The Kalman filters' states become views of the record's ``X_T`` and ``X_H`` (their values kept).
+
+        :func:`estimator_tick` then steps them without taking them as arguments, and the
+        filters' own methods (:meth:`SteadyStateKalman.update`, ``reset``, ``value``) see
+        the same numbers. A copy or a pickle of the estimator binds its copies again.
+        """
+        fT, fH = cast(SteadyStateKalman, self._fT), cast(SteadyStateKalman, self._fH)
+        rec = self._state
+        rec["X_T"][0] = fT.X
+        rec["X_H"][0] = fH.X
+        fT.X = rec["X_T"][0]
+        fH.X = rec["X_H"][0]
+        self._in_record = True
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        """A copy or an unpickled estimator: its filters' states are its own record's views again."""
+        self.__dict__.update(state)
+        if self._in_record:
+            self._bind_filter_states()
 
     # ------------------------------------------------------------------ properties
     @property
@@ -346,8 +367,8 @@ class ForceEstimator:
         """
         if not self._tared:
             raise SensorFault("wrist", "no valid tare: call ForceEstimator.tare() with the robot still and unloaded")
-        if R_T is None and self._kin is not None and self._X is not None:
-            return self._update_compiled(float(t), q, wrist, drill, self._kin, self._X)
+        if R_T is None and self._kin is not None and self._in_record:
+            return self._update_compiled(float(t), q, wrist, drill, self._kin)
         R = self._tool_rotation(q) if R_T is None else _checked_rotation(R_T)
         dtrack, wtrack = self._drill, self._wrist
         # a sample seen before is skipped here (the common case at 500 Hz over 200 Hz samples)
@@ -396,7 +417,6 @@ class ForceEstimator:
         wrist: WrenchSample | None,
         drill: WrenchSample | None,
         kin: tuple[NDArray[np.float64], int, int],
-        X: tuple[NDArray[np.float64], NDArray[np.float64]],
     ) -> ForceEstimate:
         """:meth:`update` with the Kalman filters and the model's compiled kinematics: one :func:`estimator_tick` call.
 
@@ -435,14 +455,11 @@ class ForceEstimator:
         else:
             sw, age_w = 0, tt - wtrack.t
         xmax = self.max_extrapolation_s
-        F_H = np.empty(6)
-        F_T = np.empty(3)
+        F = np.empty(9)  # [F_H, F_T]: one output array, so one argument fewer to unbox
         qq = np.asarray(q, dtype=np.float64)
         tab, G, row = kin
         if qq.shape != (self.nq,) or not estimator_tick(
             self._state,
-            X[0],
-            X[1],
             qq,
             tab,
             G,
@@ -453,8 +470,7 @@ class ForceEstimator:
             sw,
             ((age_d if age_d < xmax else xmax) if age_d > 0.0 else 0.0) if sd or fT.initialised else -1.0,
             ((age_w if age_w < xmax else xmax) if age_w > 0.0 else 0.0) if sw or fH.initialised else -1.0,
-            F_H,
-            F_T,
+            F,
         ):
             self._tool_rotation(q)  # raises the InputError that names q's element
         if new_d and drill is not None:
@@ -465,7 +481,7 @@ class ForceEstimator:
             wtrack.commit(wrist, kw)
             if sw:
                 fH.initialised = True
-        return ForceEstimate(tt, F_H, F_T, age_w, age_d, wtrack.seq, dtrack.seq, wtrack.status, dtrack.status)
+        return ForceEstimate(tt, F[:6], F[6:], age_w, age_d, wtrack.seq, dtrack.seq, wtrack.status, dtrack.status)
 
     def _tool_rotation(self, q: ArrayLike) -> NDArray[np.float64]:
         """The tool rotation at ``q``: the compiled kinematics, else the model; InputError naming ``q``."""

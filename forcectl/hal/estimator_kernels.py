@@ -3,7 +3,7 @@
 One :data:`ESTIMATOR_STATE` record per :class:`~forcectl.hal.estimation.ForceEstimator`
 (a NumPy structured dtype with named fields: the biases, the sensor-to-tip
 map ``M``, the tool weight and centre of mass, the newest raw estimates, the
-Kalman gains and the sample period), owned and written by that estimator
+Kalman gains, the Kalman filters' states and the sample period), owned and written by that estimator
 (:meth:`~forcectl.hal.estimation.ForceEstimator.tare` and ``__init__``).
 :func:`estimator_measure` is the wrench algebra of the estimation model (see
 :mod:`forcectl.hal.estimation`), :func:`estimator_step` the estimator's hot path
@@ -45,6 +45,8 @@ ESTIMATOR_STATE = np.dtype(
         ("period_s", np.float64),  # sensor sample period [s]
         ("p_T_m", np.float64, (3,)),  # tool-tip position of the newest estimator_tick, world axes [m]
         ("R_T", np.float64, (3, 3)),  # tool rotation of the newest estimator_tick (tool axes -> world axes)
+        ("X_T", np.float64, (6,)),  # the F_T Kalman filter's state [x (3), x' (3)] [N, N/s] (SteadyStateKalman.X views it)
+        ("X_H", np.float64, (12,)),  # the F_H Kalman filter's state [x (6), x' (6)] (likewise)
     ]
 )
 
@@ -163,8 +165,6 @@ def estimator_step(
 @njit
 def estimator_tick(
     S: NDArray[Any],
-    XT: NDArray[np.float64],
-    XH: NDArray[np.float64],
     q: NDArray[np.float64],
     tab: NDArray[np.float64],
     G: int,
@@ -175,19 +175,21 @@ def estimator_tick(
     steps_w: int,
     tau_t: float,
     tau_h: float,
-    F_H: NDArray[np.float64],
-    F_T: NDArray[np.float64],
+    F: NDArray[np.float64],
 ) -> bool:
-    """A control tick's whole estimate: the tool pose at ``q``, then :func:`estimator_step`.
+    """A control tick's whole estimate: the tool pose at ``q``, then :func:`estimator_step` on the record's filters.
 
     ``q`` (nq,) float64 and ``(tab, G, row)`` the model's compiled kinematics of the
     tool frame (``RobotModel.kernel_tables``); the pose goes to the record's ``p_T_m``
-    and ``R_T``. The other arguments are :func:`estimator_step`'s. Returns False,
-    and changes nothing, when ``q`` has a non-finite element.
+    and ``R_T``. The filter states are the record's ``X_T`` and ``X_H``; the estimate
+    goes to ``F`` (9,) as ``[F_H (6), F_T (3)]``. The other arguments are
+    :func:`estimator_step`'s. Returns False, and changes nothing, when ``q`` has a
+    non-finite element. (Fewer array arguments than :func:`estimator_step`: each
+    one is unboxed on every call from Python.)
     """
     s = S[0]
     R_T = s["R_T"]
     if not frame_pose_kernel(q, tab, G, row, s["p_T_m"], R_T):
         return False
-    estimator_step(S, XT, XH, R_T, D, W, steps_d, steps_w, tau_t, tau_h, F_H, F_T)
+    estimator_step(S, s["X_T"], s["X_H"], R_T, D, W, steps_d, steps_w, tau_t, tau_h, F[:6], F[6:])
     return True

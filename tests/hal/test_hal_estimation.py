@@ -415,3 +415,39 @@ def test_one_kernel_update_takes_nothing_from_a_refused_call(wm):
         with pytest.raises(InputError, match=r"wrist\.frame"):
             est.update(0.011, q, w2, d2, **kw)
     _estimates_equal(fast.update(0.012, q, w, d2), general.update(0.012, q, w, d2, R_T=R))
+
+
+def test_the_kalman_states_are_the_records_also_in_copies_and_pickles(wm):
+    """The filters step on the record's X_T / X_H; a deep copy or a pickle binds its own, and runs on alike."""
+    import copy
+    import pickle
+
+    rng = np.random.default_rng(3)
+    q = random_q(rng)
+    est = tared(wm, q)
+    fT, fH = est.filters
+    assert np.shares_memory(fT.X, est.state) and np.shares_memory(fH.X, est.state)
+
+    def feed(e, i0, n):
+        out = []
+        for i in range(i0, i0 + n):
+            t = i * 0.005
+            w = sample("wrist", t, i, wm.wrist(q, np.r_[0.5, 0.1, 0.0, 0.0, 0.0, 0.0] * i, np.zeros(3)))
+            d = sample("drill", t, i, np.r_[0.01 * i, 0.0, 0.02, 0.0, 0.0, 0.0])
+            out.append(e.update(t + 0.001, q, w, d))
+        return out
+
+    feed(est, 1, 20)
+    copies = [copy.deepcopy(est), pickle.loads(pickle.dumps(est))]
+    for c in copies:
+        cT, cH = c.filters
+        assert np.shares_memory(cT.X, c.state) and np.shares_memory(cH.X, c.state)
+        assert not np.shares_memory(cT.X, est.state)
+        np.testing.assert_array_equal(c.state["X_T"][0], est.state["X_T"][0])
+    ref = feed(est, 21, 20)
+    for c in copies:
+        for a, b in zip(feed(c, 21, 20), ref, strict=True):
+            _estimates_equal(a, b)
+            assert a.F_H.tobytes() == b.F_H.tobytes() and a.F_T.tobytes() == b.F_T.tobytes()
+    np.testing.assert_array_equal(fT.X, est.state["X_T"][0])
+    assert np.any(fT.X != 0.0) and np.any(fH.X != 0.0)
