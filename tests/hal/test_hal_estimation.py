@@ -8,7 +8,7 @@ from forcectl.errors import ConfigError, InputError, SensorFault
 from forcectl.hal import SimulatedDrillSensor, SimulatedWristSensor, WrenchSample
 from forcectl.hal.base import STATUS_GAUGE_ERROR
 from forcectl.hal.estimation import ForceEstimator
-from forcectl.hal.filters import LowPass, SteadyStateKalman, kalman_design
+from forcectl.hal.filters import LowPass, SteadyStateKalman, kalman_design, white_noise_q
 from forcectl.hal.wrench import ToolLoad, WrenchModel
 
 MODEL = RobotModel.rems()
@@ -97,6 +97,32 @@ def test_tissue_reaction_removed_from_wrist(wm):
     np.testing.assert_allclose(w, wm.wrist(q, np.zeros(6), np.zeros(3)), atol=1e-12)
     e = est.update(T, q, sample("wrist", T, 1, w), sample("drill", T, 1, wm.drill(q, F_T)))
     np.testing.assert_allclose(e.F_H, F_H, atol=1e-12)
+
+
+@pytest.mark.parametrize("dt", [T, 0.001, 1.0 / 7.0, np.float64(0.005), 2.5])
+@pytest.mark.parametrize("var", [200.0**2, 1.0, 3.3e-5])
+def test_white_noise_q_is_filterpys_to_the_last_bit(dt, var):
+    from filterpy.common import Q_discrete_white_noise
+
+    ref = np.asarray(Q_discrete_white_noise(dim=2, dt=dt, var=var), dtype=np.float64)
+    q = white_noise_q(dt, var)
+    assert q.dtype == np.float64 and q.shape == (2, 2)
+    assert q.tobytes() == ref.tobytes()
+
+
+def test_importing_the_simulator_loads_neither_filterpy_nor_scipy_stats():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, forcectl.sim\n"
+        "from forcectl.hal.estimation import ForceEstimator\n"
+        "from forcectl.hal.filters import SteadyStateKalman\n"
+        "SteadyStateKalman(0.005, 0.02, 200.0, 3)\n"
+        "print(sorted(m for m in ('filterpy', 'scipy.stats') if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
 
 
 def test_filterpy_converges_to_the_steady_state_gain():
@@ -389,3 +415,39 @@ def test_one_kernel_update_takes_nothing_from_a_refused_call(wm):
         with pytest.raises(InputError, match=r"wrist\.frame"):
             est.update(0.011, q, w2, d2, **kw)
     _estimates_equal(fast.update(0.012, q, w, d2), general.update(0.012, q, w, d2, R_T=R))
+
+
+def test_the_kalman_states_are_the_records_also_in_copies_and_pickles(wm):
+    """The filters step on the record's X_T / X_H; a deep copy or a pickle binds its own, and runs on alike."""
+    import copy
+    import pickle
+
+    rng = np.random.default_rng(3)
+    q = random_q(rng)
+    est = tared(wm, q)
+    fT, fH = est.filters
+    assert np.shares_memory(fT.X, est.state) and np.shares_memory(fH.X, est.state)
+
+    def feed(e, i0, n):
+        out = []
+        for i in range(i0, i0 + n):
+            t = i * 0.005
+            w = sample("wrist", t, i, wm.wrist(q, np.r_[0.5, 0.1, 0.0, 0.0, 0.0, 0.0] * i, np.zeros(3)))
+            d = sample("drill", t, i, np.r_[0.01 * i, 0.0, 0.02, 0.0, 0.0, 0.0])
+            out.append(e.update(t + 0.001, q, w, d))
+        return out
+
+    feed(est, 1, 20)
+    copies = [copy.deepcopy(est), pickle.loads(pickle.dumps(est))]
+    for c in copies:
+        cT, cH = c.filters
+        assert np.shares_memory(cT.X, c.state) and np.shares_memory(cH.X, c.state)
+        assert not np.shares_memory(cT.X, est.state)
+        np.testing.assert_array_equal(c.state["X_T"][0], est.state["X_T"][0])
+    ref = feed(est, 21, 20)
+    for c in copies:
+        for a, b in zip(feed(c, 21, 20), ref, strict=True):
+            _estimates_equal(a, b)
+            assert a.F_H.tobytes() == b.F_H.tobytes() and a.F_T.tobytes() == b.F_T.tobytes()
+    np.testing.assert_array_equal(fT.X, est.state["X_T"][0])
+    assert np.any(fT.X != 0.0) and np.any(fH.X != 0.0)
