@@ -33,7 +33,8 @@ from .._records import record_bytes, records
 from ..errors import ConfigError
 from .anatomy import Anatomy
 from .burr_kernel import BURR_DTYPE, BURR_STRUCTURE_DTYPE, NO_STRUCTURE, burr_footprint, stencil, structure_counts
-from .distance_transform import voxel_bbox
+from .distance_transform import MAX_WINDOW, voxel_bbox, window
+from .refresh_kernel import REFRESH_DTYPE, refresh_fields
 from .sdf import SignedDistanceField, as_point
 
 __all__ = ["BurrContact", "BurrDrilling", "BurrKernelState", "CountsMapping"]
@@ -143,9 +144,35 @@ class BurrDrilling:
         iso = bool(np.ptp(sp) <= 1e-9 * sp.max())
         # (per field: each has its own band)
         self._pads = [np.ceil((b + 0.5 * sp.max()) / sp - 1e-9).astype(int) + (0 if iso else 1) for b in fields.bands]
+        self._plan_refresh(iso)
         self._touched: dict[int, tuple[int, ...]] = {}
         self._all_index = {name: i for i, name in enumerate(self._names)}
         self._crit_index = {name: i for i, name in enumerate(self._names) if self._critical[i]}
+
+    def _plan_refresh(self, iso: bool) -> None:
+        """The :data:`~forcectl.twin.refresh_kernel.REFRESH_DTYPE` records: which fields one compiled call refreshes.
+
+        Those whose Python path (:meth:`_refresh_one`) is the band-limited kernel on the
+        structure ids in place: an exclusive structure on an isotropic grid, its window
+        within the kernel's.
+        """
+        h = self._refresh_h = float(self.fields.anatomy.spacing[0])
+        self._plan_bytes = record_bytes(REFRESH_DTYPE, len(self._names))
+        plan = records(self._plan_bytes, REFRESH_DTYPE)
+        for i, band in enumerate(self.fields.bands):
+            p = window(band, h)
+            plan[i]["pad"] = self._pads[i]
+            plan[i]["window"] = p
+            plan[i]["compiled"] = self._exclusive[i] and iso and self.fields.isotropic and p <= MAX_WINDOW
+
+    @property
+    def refresh_plan(self) -> NDArray[np.uint8]:
+        """The :data:`~forcectl.twin.refresh_kernel.REFRESH_DTYPE` records (as stored, shared): how each field is refreshed.
+
+        Clearing a record's ``compiled`` sends that field's refresh through the
+        Python path (:meth:`refresh`), the path the compiled call replaces.
+        """
+        return self._plan_bytes
 
     @property
     def kernel_state(self) -> BurrKernelState:
@@ -226,8 +253,16 @@ class BurrDrilling:
         occupancy there, cropped to the bounding box of the structure's remaining
         voxels grown by the band, plus ``R``).
         Never a whole-volume rebuild unless the dirty region covers the volume.
+        The fields refreshed by the band-limited kernel on the structure ids in place
+        are refreshed in one compiled call (:func:`~forcectl.twin.refresh_kernel.refresh_fields`,
+        the same kernel on the same values); the others from Python.
         """
-        done = 0
+        values, layout, _ = self.fields.kernel_state
+        done, pending = refresh_fields(
+            self._structures_bytes, self._plan_bytes, self._sid, values, layout, self._refresh_h
+        )
+        if not pending:
+            return done
         for idx in range(len(self._names)):
             box = self.dirty_box(idx)
             if box is None:

@@ -111,3 +111,34 @@ def test_refresh_beyond_the_kernels_window_falls_back_to_edt_exactly():
     assert drill.refresh() >= 1
     ref = SignedDistanceField.build(an, bands, occupancies=[drill.occupancy(n) for n in names])
     np.testing.assert_array_equal(sdf.field(3), ref.field(3))
+
+
+def test_compiled_refresh_is_the_python_path_bit_for_bit():
+    """refresh_fields (one call for the exclusive bone fields) writes what the per-field Python path writes."""
+    import copy
+
+    from forcectl._records import records
+    from forcectl.twin.refresh_kernel import REFRESH_DTYPE
+
+    an = temporal_bone_phantom(seed=0)
+    bands = [3e-3, 3e-3, 3e-3, 1.5e-3, 1.5e-3]
+    fast = BurrDrilling(an, SignedDistanceField.build(an, bands), burr_radius=1e-3)
+    plan = records(fast.refresh_plan, REFRESH_DTYPE)
+    bone = [i for i, st in enumerate(an.structures) if not st.is_critical]
+    assert plan["compiled"][bone].all()  # the phantom's bone fields take the compiled call
+    general = copy.deepcopy(fast)
+    records(general.refresh_plan, REFRESH_DTYPE)["compiled"] = False  # every field through the Python path
+    rng = np.random.default_rng(4)
+    c = np.array([0.0, 0.0, -0.3e-3])
+    for _ in range(8):
+        for _ in range(25):
+            c = c + rng.normal(0.0, 0.08e-3, size=3) + np.array([0.0, 0.0, -0.01e-3])
+            fast.drill(c)
+            general.drill(c)
+        dirty = [i for i in range(5) if fast.dirty_box(i) is not None]
+        assert dirty and [general.dirty_box(i) for i in dirty] == [fast.dirty_box(i) for i in dirty]
+        assert fast.refresh() == general.refresh() == len(dirty)
+        assert not fast.dirty and not general.dirty
+        for idx in range(5):
+            assert fast.fields.field(idx).tobytes() == general.fields.field(idx).tobytes()
+    assert fast.refresh() == 0  # nothing dirty: nothing refreshed
