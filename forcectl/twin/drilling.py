@@ -164,6 +164,10 @@ class BurrDrilling:
             plan[i]["pad"] = self._pads[i]
             plan[i]["window"] = p
             plan[i]["compiled"] = self._exclusive[i] and iso and self.fields.isotropic and p <= MAX_WINDOW
+        # nothing is dirty yet: the call only loads the compiled refresh (from the disk cache, or compiles it), so
+        # the first refresh of a session does not stall its tick for that (tens of milliseconds)
+        values, layout, _ = self.fields.kernel_state
+        refresh_fields(self._structures_bytes, self._plan_bytes, self._sid, values, layout, h)
 
     @property
     def refresh_plan(self) -> NDArray[np.uint8]:

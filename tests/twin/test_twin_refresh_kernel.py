@@ -142,3 +142,26 @@ def test_compiled_refresh_is_the_python_path_bit_for_bit():
         for idx in range(5):
             assert fast.fields.field(idx).tobytes() == general.fields.field(idx).tobytes()
     assert fast.refresh() == 0  # nothing dirty: nothing refreshed
+
+
+def test_a_drilling_model_loads_its_compiled_refresh_before_the_first_refresh():
+    """Constructing BurrDrilling loads refresh_fields (a fresh process): a session's first refresh does not load it."""
+    import os
+    import subprocess
+    import sys
+
+    if os.environ.get("NUMBA_DISABLE_JIT") == "1":
+        pytest.skip("no compiled kernels to load")
+    code = (
+        "from forcectl.twin.refresh_kernel import refresh_fields\n"
+        "from forcectl.twin.phantom import temporal_bone_phantom\n"
+        "from forcectl.twin.sdf import SignedDistanceField\n"
+        "from forcectl.twin.drilling import BurrDrilling\n"
+        "an = temporal_bone_phantom(seed=0)\n"
+        "fields = SignedDistanceField.build(an, 1.5e-3)\n"
+        "before = len(refresh_fields.overloads)\n"
+        "BurrDrilling(an, fields, burr_radius=1e-3)\n"
+        "print(before, len(refresh_fields.overloads))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=os.environ)
+    assert out.stdout.split() == ["0", "1"]
