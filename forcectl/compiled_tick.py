@@ -60,8 +60,9 @@ if TYPE_CHECKING:
     from .safety import SafetySupervisor
     from .safety.supervisor import TickCheck
     from .twin import DigitalTwin, TwinState
+    from .twin.state import TwinTick
 
-__all__ = ["CompiledTick", "Handover", "force_part"]
+__all__ = ["CompiledTick", "Handover", "KernelOutputs", "force_part"]
 
 _WRENCH = (6,)
 _NO_FIXTURES = np.zeros(0, dtype=np.uint8)  # the fused tick's fixture records without fixtures
@@ -69,13 +70,16 @@ _DONE = TickStatus.DONE.value
 _CHECK = TickStatus.CHECK.value
 _KINEMATICS = TickStatus.KINEMATICS.value
 _FIXTURES_RAN = (TickStatus.SOLVE.value, TickStatus.FINISH.value)  # the kernel ran the fixtures' stage
+_asarray, _F64 = np.asarray, np.float64
+_CHUNK = 64  # output blocks allocated at once (CompiledTick._next_block)
+_NO_BLOCK = np.empty((0, 0))  # no chunk yet
 _outputs_of = getattr(tick_outputs, "py_func", tick_outputs)  # the same views from Python (plain slices)
 
 
 def force_part(F_T: ArrayLike) -> Any:
     """F_T as the safety check takes it: a float64 array, a 6-vector's force part; as given when not convertible."""
     try:
-        ft: Any = np.asarray(F_T, dtype=np.float64)
+        ft: Any = _asarray(F_T, _F64)  # the dtype positional: a keyword costs the tick a tenth of a microsecond
     except (TypeError, ValueError):
         return F_T  # the safety check reports it
     return ft[:3] if ft.shape == _WRENCH else ft
@@ -106,6 +110,62 @@ class Handover(NamedTuple):
     J: NDArray[np.float64] | None = None
     dq_des: NDArray[np.float64] | None = None
     sigma: float = math.nan
+
+
+class KernelOutputs:
+    """The outputs of a tick the compiled call finished, read from its output block on first access (a :class:`~forcectl.tick_result.TickOutputs`).
+
+    The block (:func:`~forcectl.tick_kernel.tick_outputs`) is read-only once
+    the call returned, and the twin's part is the tick's :class:`TwinTick`,
+    fixed when the tick ran: every attribute is the tick's, whenever it is read.
+
+    Args:
+        block: The tick's output block (3 + n + 6 + nv,), read-only.
+        dq: Its command part (nv,) [unit/s].
+        twin: The twin's tick (:meth:`DigitalTwin.tick_view <forcectl.twin.DigitalTwin.tick_view>`).
+    """
+
+    __slots__ = ("_block", "_twin", "dq")
+
+    def __init__(self, block: NDArray[np.float64], dq: NDArray[np.float64], twin: TwinTick):
+        self._block = block
+        self.dq = dq
+        self._twin = twin
+
+    @property
+    def tip(self) -> NDArray[np.float64]:
+        """Tool-tip position in the robot base frame (3,) [m], read-only."""
+        return self._block[:3]
+
+    @property
+    def distances(self) -> NDArray[np.float64]:
+        """The twin's distances (n,) [m], read-only."""
+        return self._twin.distances
+
+    @property
+    def twin(self) -> TwinState:
+        """The twin's state of the tick."""
+        return self._twin.state
+
+    @property
+    def operating(self) -> str | None:
+        """The operating structure's name, or None."""
+        return self._twin.classification.name
+
+    @property
+    def U(self) -> float:
+        """Force threshold in force [N]."""
+        return self._twin.classification.U
+
+    @property
+    def safety_limit(self) -> float:
+        """U + safety margin [N]."""
+        return self._twin.classification.safety_limit
+
+    @property
+    def fallback(self) -> bool:
+        """Contact without an operating structure."""
+        return self._twin.classification.fallback
 
 
 class CompiledTick:
@@ -144,8 +204,12 @@ class CompiledTick:
         )
         nv = int(model.nv)
         self._nv, self._n_block = nv, 3 + len(twin.names) + 6 + nv
+        self._m = self._n_block - nv  # where the command starts in the block
         #: R (3, 3), J (6, nv), dq_des (nv,): written by the kernel, never handed out past the tick
         self._scratch = (np.empty((3, 3)), np.empty((6, nv)), np.empty(nv))
+        #: the ticks' output blocks: rows of a write-once chunk (see _next_block)
+        self._blocks: tuple[NDArray[np.float64], NDArray[np.float64]] = (_NO_BLOCK, _NO_BLOCK)
+        self._next_row = 0
         # the kernels' entry points: the state and the outputs are this object's own (their types never
         # change), so only what the call gets from the supervisor and the controller is typed per call
         # (see KernelEntry)
@@ -166,6 +230,32 @@ class CompiledTick:
         if twin is None or tables is None or not solver.solves_in_kernel:
             return None
         return cls(model, twin, schedule, solver, fixtures, safety, tables)
+
+    def __getstate__(self) -> dict[str, Any]:
+        """A copy (or pickle) starts a chunk of its own: two views of one chunk would be copied apart."""
+        state = self.__dict__.copy()
+        state["_blocks"], state["_next_row"] = (_NO_BLOCK, _NO_BLOCK), 0
+        return state
+
+    def _next_block(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """This tick's output block (:func:`~forcectl.tick_kernel.tick_outputs`): ``(writable, read-only)`` views.
+
+        One row of a chunk of :data:`_CHUNK` rows, each written by one tick's
+        kernel call only, the kernel through the writable view, everyone else
+        through the read-only one: the tick's outputs are read-only without a
+        flag set per tick and one allocation serves many ticks; the chunk
+        lives as long as a result holds one of its rows.
+        """
+        k = self._next_row
+        rows, frozen = self._blocks
+        if k >= len(rows):
+            rows = np.empty((_CHUNK, self._n_block))
+            frozen = rows.view()
+            frozen.setflags(write=False)
+            self._blocks = rows, frozen
+            k = 0
+        self._next_row = k + 1
+        return rows[k], frozen[k]
 
     def whole_tick(
         self,
@@ -199,23 +289,35 @@ class CompiledTick:
         except ForceCtlError:  # only the check runs; the twin's update refuses t again and the tick reports it
             go_on = False
         R, J, dq_des = self._scratch
-        block = np.empty(self._n_block)  # the tick's outputs (tick_outputs), read-only after the call
+        block, frozen = self._next_block()
         inputs = (dt, assist, mode, refresh_due, go_on)
         t1 = pc()
+        # the key: the arrays that come from the caller (q, F_H, F_T and the samples); every other array is
+        # the supervisor's or this object's own, of types fixed at construction, and the scalars' numba
+        # types are fixed by the Python types the supervisor and the twin give them
         status, found, sigma, regime, code, acting, check_code, F = self._checked(
-            (check, inputs, finish), check, inputs, self.state, finish, (block, R, J, dq_des)
+            (check[1], check[2]), check, inputs, self.state, finish, (block, R, J, dq_des)
         )
-        block.setflags(write=False)
-        p, out, dq = _outputs_of(block, self._nv)
+        block = frozen
         timings: dict[str, float] = {"safety": t1 - t0}
-        if status == _DONE:  # the common tick: only its TickResult is built
+        if status == _DONE:  # the common tick: its TickResult, reading the block when asked
             t_f = float(t)  # the tick's time as the check took it
+            m = self._m
             try:
-                twin_state = twin.tick_state(out, found, F, t_f, refresh_due)
+                view = twin.tick_view(block[3:m], found, F, t_f, refresh_due)
             except ForceCtlError as exc:  # the refresh refused: as the twin's update would have
                 return Handover(_DONE, sup.checked(check_code, F), timings, error=exc)
+            dq = block[m:]
             _, report = sup.finished_tick(check_code, dq, code)
-            return self._commanded((t_f, F, dq, True, report), sigma, regime, acting, twin_state, p, timings, t0, t1)
+            if self.fixtures is not None:
+                self.fixtures.found(*acting)  # the fixtures whose rows the kernel's solve had
+            timings["tick"] = pc() - t1
+            outputs = KernelOutputs(block, dq, view)
+            # positional, the order of the fields (as TickResult.commanded, with the outputs read when asked)
+            res = TickResult(t_f, sigma, REGIMES[regime], F, outputs, None, False, None, timings, True, False, report)
+            timings["total"] = pc() - t0
+            return res
+        p, out, dq = _outputs_of(block, self._nv)
         chk = sup.checked(check_code, F)
         if status == _CHECK:  # nothing after the check ran
             timings["safety"] = pc() - t0
@@ -244,13 +346,13 @@ class CompiledTick:
         except ForceCtlError:  # the twin's update refuses it again and the tick reports it
             return None
         R, J, dq_des = self._scratch
-        block = np.empty(self._n_block)  # the tick's outputs (tick_outputs), read-only after the call
+        block, frozen = self._next_block()
         inputs = (t, chk.q, chk.F_H, chk.F_T, F, dt, chk.dq_lower, chk.dq_upper, assist, mode, refresh_due)
         t1 = pc()
         status, found, sigma, regime, code, acting = self._fused(
             (inputs, finish), inputs, self.state, finish, (block, R, J, dq_des)
         )
-        block.setflags(write=False)
+        block = frozen
         p, out, dq = _outputs_of(block, self._nv)
         if status == _KINEMATICS:  # nothing ran (q is finite here: not reached)
             return None
