@@ -148,6 +148,11 @@ class KernelOutputs:
         return self._twin.state
 
     @property
+    def tip_patient(self) -> NDArray[np.float64]:
+        """The burr centre in the patient frame (3,) [m], read-only (the twin state's, without building it)."""
+        return self._twin.tip_patient
+
+    @property
     def operating(self) -> str | None:
         """The operating structure's name, or None."""
         return self._twin.classification.name

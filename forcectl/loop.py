@@ -545,7 +545,7 @@ class ControlLoop:
         if len(d) != self._n_struct:
             d = (d + [math.nan] * self._n_struct)[: self._n_struct]
         f = res.fault
-        tw = res.twin
+        tip = res.tip_patient  # not res.twin: the compiled tick's twin state is built only when read
         force_norm = res.force_norm
         row: list[Any] = [  # one list display: the values in column order, no call per group
             res.t,
@@ -564,7 +564,7 @@ class ControlLoop:
             bool(force_norm > self._C),
             tick.drill_on,
             "" if f is None else f"{f.signal}: {f.reason}",
-            *(tw.tip_patient.tolist() if tw is not None else self._nan3_list),
+            *(tip.tolist() if tip is not None else self._nan3_list),
             tick.period_s,
             tick.compute_s,
             res.recovery,

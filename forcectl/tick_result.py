@@ -60,6 +60,9 @@ class TickOutputs(Protocol):
     @property
     def tip(self) -> NDArray[np.float64] | None: ...  # noqa: D102
 
+    @property
+    def tip_patient(self) -> NDArray[np.float64] | None: ...  # noqa: D102
+
 
 class TickValues(NamedTuple):
     """A tick's outputs as computed (the tick's Python stages): the attributes of :class:`TickResult` of the same names."""
@@ -72,6 +75,12 @@ class TickValues(NamedTuple):
     distances: NDArray[np.float64]
     twin: TwinState | None = None
     tip: NDArray[np.float64] | None = None
+
+    @property
+    def tip_patient(self) -> NDArray[np.float64] | None:
+        """The twin state's ``tip_patient`` (3,) [m], or None without a twin."""
+        twin = self.twin
+        return None if twin is None else twin.tip_patient
 
 
 class TickResult(NamedTuple):
@@ -153,6 +162,11 @@ class TickResult(NamedTuple):
         """Tool-tip position in the robot base frame (3,) [m], read-only; None when q was invalid."""
         return self.outputs.tip
 
+    @property
+    def tip_patient(self) -> NDArray[np.float64] | None:
+        """The burr centre in the patient frame (3,) [m], read-only: ``twin.tip_patient`` without building the twin state; None without a twin."""
+        return self.outputs.tip_patient
+
     @classmethod
     def commanded(
         cls,
@@ -202,5 +216,6 @@ FIELDS: tuple[str, ...] = (
     "hold",
     "report",
     "tip",
+    "tip_patient",
     "recovery",
 )

@@ -189,6 +189,12 @@ class TwinTick:
         return self.out[: len(self._owner[0])]
 
     @property
+    def tip_patient(self) -> NDArray[np.float64]:
+        """Burr centre in the patient frame (3,) [m], read-only: the state's ``tip_patient``, without building the state."""
+        n = len(self._owner[0])
+        return self.out[n : n + 3]
+
+    @property
     def classification(self) -> ClassifierResult:
         """The classifier's result of the tick (built once)."""
         cls = self._classification
