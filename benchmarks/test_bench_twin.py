@@ -14,9 +14,12 @@ import numpy as np
 import pytest
 import scipy.ndimage as ndi
 
+from forcectl._records import records
+from forcectl.twin.burr_kernel import BURR_STRUCTURE_DTYPE
 from forcectl.twin.distance_transform import signed_distance
 from forcectl.twin.drilling import BurrDrilling
 from forcectl.twin.phantom import temporal_bone_phantom
+from forcectl.twin.refresh_kernel import REFRESH_DTYPE
 from forcectl.twin.sdf import SignedDistanceField, structure_bands
 from forcectl.twin.twin import DigitalTwin
 
@@ -178,9 +181,11 @@ def test_burr_removal_baseline_bruteforce(benchmark, phantom):
 
 
 # -- dirty refresh after a 1 mm stroke -----------------------------------------------------
-def _refresh_after_strokes(benchmark, phantom, band):
+def _refresh_after_strokes(benchmark, phantom, band, stroke=1e-3, python_path=False):
     sdf = SignedDistanceField.build(phantom, band)
     drill = BurrDrilling(phantom, sdf, burr_radius=1e-3)
+    if python_path:  # every field through the per-field Python path the compiled refresh replaces
+        records(drill.refresh_plan, REFRESH_DTYPE)["compiled"] = False
     starts = iter(range(10**6))
 
     def setup():
@@ -188,7 +193,7 @@ def _refresh_after_strokes(benchmark, phantom, band):
         x0 = -9e-3 + (k % 9) * 2e-3
         y0 = -9e-3 + ((k // 9) % 9) * 2e-3
         z0 = -0.5e-3 - (k // 81) * 1.5e-3
-        for s in np.linspace(0.0, 1e-3, 21):  # 1 mm stroke, 0.05 mm per physics tick
+        for s in np.linspace(0.0, stroke, 21):  # 1 mm stroke: 0.05 mm per physics tick
             drill.drill([x0 + s, y0, z0])
         return (), {}
 
@@ -206,6 +211,16 @@ def test_dirty_refresh_after_1mm_stroke_structure_bands(benchmark, phantom):
     _refresh_after_strokes(benchmark, phantom, structure_bands(phantom, 1e-3))
 
 
+def test_dirty_refresh_after_short_stroke(benchmark, phantom):
+    """A 0.1 mm stroke (what a 50 Hz refresh sees of a novice's feed), per-structure bands: the compiled call."""
+    _refresh_after_strokes(benchmark, phantom, structure_bands(phantom, 1e-3), stroke=0.1e-3)
+
+
+def test_dirty_refresh_after_short_stroke_baseline_python_path(benchmark, phantom):
+    """Baseline: the same refresh through the per-field Python path (the plan's ``compiled`` cleared)."""
+    _refresh_after_strokes(benchmark, phantom, structure_bands(phantom, 1e-3), stroke=0.1e-3, python_path=True)
+
+
 def test_dirty_refresh_baseline_edt_compute_box(benchmark, phantom):
     """Baseline: the former refresh, edt over the compute box (dirty box grown by two bands) per dirty field."""
     bands = structure_bands(phantom, 1e-3)
@@ -214,6 +229,7 @@ def test_dirty_refresh_baseline_edt_compute_box(benchmark, phantom):
     starts = iter(range(10**6))
     sp = phantom.spacing
     sh = phantom.shape
+    scratch = [sdf.field(i).copy() for i in range(sdf.n_structures)]
 
     def setup():
         k = next(starts)
@@ -240,12 +256,13 @@ def test_dirty_refresh_baseline_edt_compute_box(benchmark, phantom):
             f_lo, f_hi = sdf.box(idx)
             lo = np.maximum(r_lo, f_lo)
             hi = np.minimum(r_hi, f_hi)
-            sdf._fields[idx].data[tuple(slice(a - b, c - b) for a, b, c in zip(lo, f_lo, hi, strict=True))] = phi[
+            # written to a copy of the field (the write costs the same; the twin's fields stay as they are)
+            scratch[idx][tuple(slice(a - b, c - b) for a, b, c in zip(lo, f_lo, hi, strict=True))] = phi[
                 tuple(slice(a - b, c - b) for a, b, c in zip(lo, c_lo, hi, strict=True))
             ]
             n += 1
-        drill._dirty[:, 0] = 0  # marked clean by hand (this baseline bypasses drill.refresh)
-        drill._any_dirty = False
+        # marked clean by hand (this baseline bypasses drill.refresh)
+        records(drill.kernel_state.structures, BURR_STRUCTURE_DTYPE)["dirty"] = False
         return n
 
     n = benchmark.pedantic(refresh_by_edt, setup=setup, rounds=30 if not benchmark.disabled else 1, iterations=1)
