@@ -22,7 +22,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -358,33 +358,61 @@ class BurrDrilling:
 
     def removed_volume_mm3(self) -> Mapping[str, float]:
         """Removed volume [mm^3] per structure name (read-only mapping, a snapshot)."""
-        return CountsMapping(
-            self._all_index, structure_counts(self._structures_bytes, False).tolist(), self.voxel_volume_mm3
-        )
+        return CountsMapping.of_records(self._all_index, self._structures_bytes, False, self.voxel_volume_mm3)
 
     def injury_voxels(self) -> Mapping[str, int]:
         """Unique injured voxels per critical structure name (read-only mapping, a snapshot)."""
-        return CountsMapping(self._crit_index, structure_counts(self._structures_bytes, True).tolist(), None)
+        return CountsMapping.of_records(self._crit_index, self._structures_bytes, True, None)
 
 
 class CountsMapping(Mapping[str, Any]):
     """Immutable name -> count (or count x scale) mapping over a snapshot of per-structure counts.
 
     Cheap to make once per tick: it shares the name -> index table and keeps the
-    counts as a list; values are computed on access (``int(count)``, or
-    ``float(count) * scale`` when ``scale`` is given). Equal to any mapping with
-    the same items; item assignment raises TypeError; picklable.
+    counts as a list, or (:meth:`of_records`) a copy of the drilling model's
+    structure records, read into the list on first access; values are computed
+    on access (``int(count)``, or ``float(count) * scale`` when ``scale`` is
+    given). Equal to any mapping with the same items; item assignment raises
+    TypeError; picklable.
     """
 
-    __slots__ = ("_counts", "_index", "_scale")
+    __slots__ = ("_counts", "_index", "_injured", "_records", "_scale")
 
     def __init__(self, index: dict[str, int], counts: list[int], scale: float | None):
         self._index = index
-        self._counts = counts
+        self._counts: list[int] | None = counts
         self._scale = scale
+        self._records: NDArray[np.uint8] | None = None
+        self._injured = False
+
+    @classmethod
+    def of_records(
+        cls, index: dict[str, int], structures_bytes: NDArray[np.uint8], injured: bool, scale: float | None
+    ) -> CountsMapping:
+        """The counts of the structure records as they are now (their bytes copied, the counts read on first access).
+
+        ``injured``: the ``injured`` (True) or ``removed`` counts
+        (:func:`~forcectl.twin.burr_kernel.structure_counts`). A tick that takes
+        a snapshot and never reads it pays a copy of a few hundred bytes, not the
+        kernel call.
+        """
+        m = cls.__new__(cls)
+        m._index = index
+        m._counts = None
+        m._scale = scale
+        m._records = structures_bytes.copy()
+        m._injured = injured
+        return m
+
+    def _values(self) -> list[int]:
+        counts = self._counts
+        if counts is None:  # of_records' snapshot, read once
+            counts = self._counts = structure_counts(cast(NDArray[np.uint8], self._records), self._injured).tolist()
+            self._records = None
+        return counts
 
     def __getitem__(self, key: str) -> Any:
-        c = self._counts[self._index[key]]
+        c = self._values()[self._index[key]]
         return int(c) if self._scale is None else float(c) * self._scale
 
     def __iter__(self) -> Iterator[str]:

@@ -89,6 +89,30 @@ def test_injury_counts_unique_voxels_and_removed_volume(anatomy):
     assert drill.injury_voxels()["facial_nerve"] == int(drill.injured_mask.sum())
 
 
+def test_count_snapshots_keep_the_counts_of_their_step(anatomy):
+    """removed_volume_mm3 / injury_voxels are snapshots: read after more drilling, they still give their step's counts."""
+    import pickle
+
+    sdf, drill = fresh(anatomy)
+    top = (anatomy.shape[2] - 10) * H
+    c = np.array([6.0e-3, 6.0e-3, top - 2.4e-3])
+    drill.drill(c)
+    vol, inj = drill.removed_volume_mm3(), drill.injury_voxels()  # not read yet
+    removed, injured = drill.removed_voxels, drill.injury_counts
+    moved = drill.drill(c + np.array([0.0, 0.4e-3, 0.0]))
+    assert moved.removed_voxels > 0 and moved.new_injury_voxels > 0
+    v = drill.voxel_volume_mm3
+    assert dict(vol) == {n: float(removed[i]) * v for i, n in enumerate(NAMES)}
+    assert dict(inj) == {n: int(injured[i]) for i, n in enumerate(NAMES) if n in inj}
+    assert set(inj) == {"facial_nerve", "tegmen", "sigmoid_sinus"} and len(vol) == len(NAMES)
+    later = drill.injury_voxels()
+    assert later["facial_nerve"] == inj["facial_nerve"] + moved.new_injury_voxels
+    assert later != inj and drill.removed_volume_mm3() != vol
+    assert pickle.loads(pickle.dumps(vol)) == vol and pickle.loads(pickle.dumps(later)) == later
+    with pytest.raises(TypeError):
+        vol["cortical_bone"] = 0.0  # type: ignore[index]
+
+
 def test_contact_has_no_side_effects_and_reports_structures(anatomy):
     sdf, drill = fresh(anatomy)
     top = (anatomy.shape[2] - 10) * H
