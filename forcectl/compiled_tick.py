@@ -19,21 +19,26 @@ for the rotation, the Jacobian and the solution. Per tick it
    each through its :class:`~forcectl._jit.KernelEntry`: the state and the
    outputs are this object's own, so only the tick's inputs are typed per call;
 2. lets each concept build its own result from what the kernel wrote: the
-   twin's :class:`~forcectl.twin.TwinState` (:meth:`DigitalTwin.tick_state
-   <forcectl.twin.DigitalTwin.tick_state>`), the supervisor's next state
-   (:meth:`SafetySupervisor.finished_tick
+   twin's tick (:meth:`DigitalTwin.tick_view
+   <forcectl.twin.DigitalTwin.tick_view>`, a
+   :class:`~forcectl.twin.state.TwinTick` that builds the
+   :class:`~forcectl.twin.TwinState` when asked; :meth:`DigitalTwin.tick_state
+   <forcectl.twin.DigitalTwin.tick_state>` on the handover paths), the
+   supervisor's next state (:meth:`SafetySupervisor.finished_tick
    <forcectl.safety.SafetySupervisor.finished_tick>`, or ``checked`` /
    ``finished``), the fixtures' active rows (:meth:`VirtualFixtures.found
    <forcectl.admittance.VirtualFixtures.found>`);
 3. returns the tick's :class:`~forcectl.tick_result.TickResult` when the
    kernel finished it (:attr:`TickStatus.DONE
-   <forcectl.tick_kernel.TickStatus.DONE>`, the common tick), else a
-   :class:`Handover`: the status the kernel stopped at and what it computed,
-   from which the controller's stage methods go on
-   (:meth:`SituationalAwareController._go_on
+   <forcectl.tick_kernel.TickStatus.DONE>`, the common tick: its arrays and
+   classification are its :class:`KernelOutputs`, read from the tick's
+   read-only output block when asked), else a :class:`Handover`: the status
+   the kernel stopped at and what it computed, from which the controller's
+   stage methods go on (:meth:`SituationalAwareController._go_on
    <forcectl.controller.SituationalAwareController._go_on>`), so a tick's
    values are the ones the controller computes stage by stage.
 
+The output blocks are the rows of a write-once chunk (:meth:`CompiledTick._next_block`).
 The order of the stages is the controller's and the kernel's; this module
 only moves values between them and their owners.
 """

@@ -88,9 +88,10 @@ def tick_outputs(block: Any, nv: int) -> tuple[Any, Any, Any]:
 
     ``p`` (3,): the tool tip [m]; ``out`` (n + 6,): the twin's output (see
     :func:`~forcectl.twin.twin_kernel.twin_tick`); ``dq`` (nv,): the limited
-    command [unit/s]. One block per tick: the caller allocates it, makes it
-    read-only after the call and hands out these views (one allocation and one
-    read-only flag instead of three, one kernel argument instead of three).
+    command [unit/s]. One block per tick, written by this tick's call only:
+    the caller hands out read-only views of it after the call (one kernel
+    argument instead of three; the compiled tick's blocks are the rows of a
+    write-once chunk, see :class:`~forcectl.compiled_tick.CompiledTick`).
     """
     m = block.size - nv
     return block[:3], block[3:m], block[m:]
