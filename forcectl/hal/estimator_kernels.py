@@ -45,7 +45,11 @@ ESTIMATOR_STATE = np.dtype(
         ("period_s", np.float64),  # sensor sample period [s]
         ("p_T_m", np.float64, (3,)),  # tool-tip position of the newest estimator_tick, world axes [m]
         ("R_T", np.float64, (3, 3)),  # tool rotation of the newest estimator_tick (tool axes -> world axes)
-        ("X_T", np.float64, (6,)),  # the F_T Kalman filter's state [x (3), x' (3)] [N, N/s] (SteadyStateKalman.X views it)
+        (
+            "X_T",
+            np.float64,
+            (6,),
+        ),  # the F_T Kalman filter's state [x (3), x' (3)] [N, N/s] (SteadyStateKalman.X views it)
         ("X_H", np.float64, (12,)),  # the F_H Kalman filter's state [x (6), x' (6)] (likewise)
     ]
 )
