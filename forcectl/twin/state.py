@@ -18,8 +18,13 @@ if TYPE_CHECKING:
 
 __all__ = ["TickFixed", "TwinState", "TwinTick", "state_of_tick"]
 
-#: What a twin's tick fixed (:class:`TwinTick`'s arguments but the owner): ``(t, out, found, in_contact,
-#: contacts, normal, snapshots)``.
+#: What a twin's tick fixed, in this order: ``t`` [s], ``out`` (the kernel's read-only output, n + 6,:
+#: distances, tip in the patient frame, normal), ``found`` (the kernel's result,
+#: :data:`~forcectl.twin.twin_kernel.TwinTickResult`; after a refresh, with the refreshed closest,
+#: operating and classified-closest indices and distance), ``in_contact`` (|F_T| > C), ``contacts``
+#: (the names of the structures the footprint covered), ``normal`` (the closest structure's normal
+#: (3,) when it is not ``out``'s own, else None), then the tick's ``injury_voxels``,
+#: ``removed_volume_mm3`` and ``fields_refreshed``.
 TickFixed = tuple[
     float,
     NDArray[np.float64],
@@ -27,7 +32,9 @@ TickFixed = tuple[
     bool,
     tuple[str, ...],
     "NDArray[np.float64] | None",
-    "tuple[Mapping[str, int], Mapping[str, float], bool]",
+    Mapping[str, int],
+    Mapping[str, float],
+    bool,
 ]
 
 
@@ -128,73 +135,43 @@ class TwinTick:
     Made by :meth:`DigitalTwin.tick_view <forcectl.twin.DigitalTwin.tick_view>`
     once the tick has changed the twin (its time, a due refresh, the removal
     and injury snapshots, the normal of another closest structure). It holds
-    only what that tick fixed: the kernel's read-only output ``out`` (n + 6,:
-    distances, tip in the patient frame, normal), its result tuple, the
-    classifier's decision inputs and the snapshots, so the state it builds
-    later is the state of that tick, whatever the twin did since. A caller
-    that reads nothing of it (the controller's compiled tick, whose result is
-    read when asked) builds nothing.
+    only what that tick fixed (:data:`TickFixed`: the kernel's read-only
+    output, its result tuple, the classifier's decision inputs and the
+    snapshots), so the state it builds later is the state of that tick,
+    whatever the twin did since. A caller that reads nothing of it (the
+    controller's compiled tick, whose result is read when asked) builds
+    nothing.
 
     Args:
-        t: Time of the update [s].
-        out: The kernel's output (read-only).
-        found: The kernel's result (:data:`~forcectl.twin.twin_kernel.TwinTickResult`;
-            after a refresh, with the refreshed closest, operating and
-            classified-closest indices and distance).
-        in_contact: |F_T| > C of the tick.
-        contacts: Names of the structures the footprint covered.
-        normal: The closest structure's normal when it is not ``out``'s own (3,) (read-only), else None.
-        snapshots: ``(injury_voxels, removed_volume_mm3, fields_refreshed)`` of the tick.
+        fixed: What the tick fixed (:data:`TickFixed`).
         owner: ``(names, classifier)`` of the twin (fixed at its construction).
     """
 
-    __slots__ = (
-        "_classification",
-        "_found",
-        "_in_contact",
-        "_normal",
-        "_owner",
-        "_snapshots",
-        "_state",
-        "contacts",
-        "out",
-        "t",
-    )
+    __slots__ = ("_classification", "_fixed", "_owner", "_state")
 
-    def __init__(
-        self,
-        t: float,
-        out: NDArray[np.float64],
-        found: TwinTickResult,
-        in_contact: bool,
-        contacts: tuple[str, ...],
-        normal: NDArray[np.float64] | None,
-        snapshots: tuple[Mapping[str, int], Mapping[str, float], bool],
-        owner: tuple[tuple[str, ...], StructureClassifier],
-    ):
-        self.t = t
-        self.out = out
-        self._found = found
-        self._in_contact = in_contact
-        self.contacts = contacts
-        self._normal = normal
-        self._snapshots = snapshots
+    def __init__(self, fixed: TickFixed, owner: tuple[tuple[str, ...], StructureClassifier]):
+        self._fixed = fixed
         self._owner = owner
         self._classification: ClassifierResult | None = None
         self._state: TwinState | None = None
 
     @property
+    def t(self) -> float:
+        """Time of the update [s]."""
+        return self._fixed[0]
+
+    @property
     def distances(self) -> NDArray[np.float64]:
         """Signed distances from the burr surface [m], table order (n,), read-only (see :class:`TwinState`)."""
-        return self.out[: len(self._owner[0])]
+        return self._fixed[1][: len(self._owner[0])]
 
     @property
     def classification(self) -> ClassifierResult:
         """The classifier's result of the tick (built once)."""
         cls = self._classification
         if cls is None:
-            f = self._found
-            cls = self._classification = self._owner[1].result(f[4], f[5], f[6], self._in_contact)
+            f, in_contact = self._fixed[2], self._fixed[3]
+            cls = self._classification = self._owner[1].result(f[4], f[5], f[6], in_contact)
         return cls
 
     @property
@@ -202,27 +179,14 @@ class TwinTick:
         """The tick's :class:`TwinState` (built once)."""
         s = self._state
         if s is None:
-            names = self._owner[0]
-            found, cls = self._found, self.classification
-            s = self._state = state_of_tick(
-                self.t, self.out, found, cls, self.contacts, self._normal, self._snapshots, names
-            )
+            s = self._state = state_of_tick(self._fixed, self.classification, self._owner[0])
         return s
 
 
-def state_of_tick(
-    t: float,
-    out: NDArray[np.float64],
-    found: TwinTickResult,
-    classification: ClassifierResult,
-    contacts: tuple[str, ...],
-    normal: NDArray[np.float64] | None,
-    snapshots: tuple[Mapping[str, int], Mapping[str, float], bool],
-    names: tuple[str, ...],
-) -> TwinState:
-    """The :class:`TwinState` of one tick from what it fixed (the arguments of :class:`TwinTick`, and its classification)."""
+def state_of_tick(fixed: TickFixed, classification: ClassifierResult, names: tuple[str, ...]) -> TwinState:
+    """The :class:`TwinState` of one tick from what it fixed (:data:`TickFixed`) and its classification."""
+    t, out, found, _, contacts, normal, injury, removed, refreshed = fixed
     n = len(names)
-    injury, removed, refreshed = snapshots
     return TwinState(
         t,
         out[n : n + 3],

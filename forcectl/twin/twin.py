@@ -262,9 +262,9 @@ class DigitalTwin:
         :meth:`tick_view`'s state, built at once (arguments and effects as
         there); :meth:`update` returns it.
         """
-        t, out, found, in_contact, contacts, nrm, snapshots = self._advance(out, found, F, t, refresh_due)
-        cls = self.classifier.result(found[4], found[5], found[6], in_contact)
-        return state_of_tick(t, out, found, cls, contacts, nrm, snapshots, self.names)
+        fixed = self._advance(out, found, F, t, refresh_due)
+        f = fixed[2]  # the kernel's result (refreshed)
+        return state_of_tick(fixed, self.classifier.result(f[4], f[5], f[6], fixed[3]), self.names)
 
     def tick_view(
         self, out: NDArray[np.float64], found: TwinTickResult, F: float, t: float, refresh_due: bool
@@ -286,7 +286,7 @@ class DigitalTwin:
         closest structure other than the kernel's) is taken now; the
         :class:`TwinTick` builds the :class:`TwinState` from it when asked.
         """
-        return TwinTick(*self._advance(out, found, F, t, refresh_due), self._owner)
+        return TwinTick(self._advance(out, found, F, t, refresh_due), self._owner)
 
     def _advance(
         self, out: NDArray[np.float64], found: TwinTickResult, F: float, t: float, refresh_due: bool
@@ -313,7 +313,7 @@ class DigitalTwin:
             self._injury_version = injuries
         contacts = self._contacts.get(mask) or self._contact_names(touched, mask) if touched else ()
         in_contact = F > self.classifier.contact_threshold
-        return t, out, found, in_contact, contacts, nrm, (self._injury, self._removed, refreshed)
+        return t, out, found, in_contact, contacts, nrm, self._injury, self._removed, refreshed
 
     def _refresh_and_classify(self, out: NDArray[np.float64], F: float, t: float, touched: int) -> tuple[int, int, int]:
         """Refresh the dirty fields, then query, finish and classify again into ``out``: (closest, op, cc)."""
