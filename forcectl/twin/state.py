@@ -169,7 +169,7 @@ class TwinTick:
     def tip_patient(self) -> NDArray[np.float64]:
         """Burr centre in the patient frame (3,) [m], read-only: the state's ``tip_patient``, without building the state."""
         n = len(self._owner[0])
-        return self.out[n : n + 3]
+        return self._fixed[1][n : n + 3]
 
     @property
     def classification(self) -> ClassifierResult:
