@@ -257,6 +257,16 @@ class StructureClassifier:
         """
         return ClassifierKernelState(self.contact_threshold, self._rules, self._critical_first)
 
+    def operating(self, op: int) -> tuple[str | None, float]:
+        """The name and U [N] of :meth:`result`'s decision ``op`` (operating index or -1), without building the result.
+
+        ``(name, U)`` of the operating structure, or ``(None, the fallback U)`` for -1:
+        :meth:`result`'s ``name`` and ``U``, for a caller that needs only those.
+        """
+        if op >= 0:
+            return self._names[op], self._thresholds[op]
+        return None, self._fallback_U
+
     def result(self, op: int, closest: int, closest_distance: float, in_contact: bool) -> ClassifierResult:
         """The :class:`ClassifierResult` of a decided tick (operating index or -1, closest index).
 

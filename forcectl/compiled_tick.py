@@ -155,12 +155,12 @@ class KernelOutputs:
     @property
     def operating(self) -> str | None:
         """The operating structure's name, or None."""
-        return self._twin.classification.name
+        return self._twin.operating[0]
 
     @property
     def U(self) -> float:
         """Force threshold in force [N]."""
-        return self._twin.classification.U
+        return self._twin.operating[1]
 
     @property
     def safety_limit(self) -> float:

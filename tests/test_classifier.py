@@ -97,3 +97,14 @@ def test_input_validation():
 def test_contact_threshold_must_be_below_every_threshold():
     with pytest.raises(ConfigError, match="contact_threshold"):
         StructureClassifier(StructureTable.default(), contact_threshold=0.9)
+
+
+@pytest.mark.parametrize("in_contact", [False, True])
+def test_operating_is_the_results_name_and_U_for_every_decision(in_contact):
+    """``operating(op)`` is ``result(op, ...)``'s name and U, the very objects (the recorder reads them so)."""
+    c = clf()
+    for op in range(-1, len(c.table.names)):
+        r = c.result(op, 0, 1e-3, in_contact)
+        name, U = c.operating(op)
+        assert name is r.name and U is r.U
+        assert (name is None) == (op < 0)

@@ -150,6 +150,7 @@ class TwinTick:
 
     __slots__ = (
         "_classification",
+        "_decided",
         "_found",
         "_in_contact",
         "_normal",
@@ -181,6 +182,7 @@ class TwinTick:
         self._snapshots = snapshots
         self._owner = owner
         self._classification: ClassifierResult | None = None
+        self._decided: tuple[str | None, float] | None = None
         self._state: TwinState | None = None
 
     @property
@@ -193,6 +195,16 @@ class TwinTick:
         """Burr centre in the patient frame (3,) [m], read-only: the state's ``tip_patient``, without building the state."""
         n = len(self._owner[0])
         return self.out[n : n + 3]
+
+    @property
+    def operating(self) -> tuple[str | None, float]:
+        """The classification's operating structure name (or None) and U [N], without building the classification."""
+        decided = self._decided
+        if decided is None:
+            cls = self._classification
+            decided = (cls.name, cls.U) if cls is not None else self._owner[1].operating(self._found[4])
+            self._decided = decided
+        return decided
 
     @property
     def classification(self) -> ClassifierResult:
