@@ -220,7 +220,7 @@ class ForceEstimator:
         if isinstance(self._fT, SteadyStateKalman) and isinstance(self._fH, SteadyStateKalman):
             s["gain_T"] = self._fT.gains
             s["gain_H"] = self._fH.gains
-            self._bind_filter_states()
+            self._keep_filter_states_in_record()
         self._kalman = filter == "kalman"
         self._tared = False
         self._wrist = SampleTrack("wrist", self.sensor_frame)
@@ -231,26 +231,17 @@ class ForceEstimator:
         self._p_T = np.empty(3)  # scratch of the kinematics kernel
         self._R_T = np.empty((3, 3))
 
-    def _bind_filter_states(self) -> None:
-        """The Kalman filters' states become views of the record's ``X_T`` and ``X_H`` (their values kept).
+    def _keep_filter_states_in_record(self) -> None:
+        """The Kalman filters keep their states in the record's ``X_T`` and ``X_H`` (their values kept).
 
         :func:`estimator_tick` then steps them without taking them as arguments, and the
         filters' own methods (:meth:`SteadyStateKalman.update`, ``reset``, ``value``) see
-        the same numbers. A copy or a pickle of the estimator binds its copies again.
+        the same numbers (:meth:`SteadyStateKalman.keep_state_in`).
         """
         fT, fH = cast(SteadyStateKalman, self._fT), cast(SteadyStateKalman, self._fH)
-        rec = self._state
-        rec["X_T"][0] = fT.X
-        rec["X_H"][0] = fH.X
-        fT.X = rec["X_T"][0]
-        fH.X = rec["X_H"][0]
+        fT.keep_state_in(self._state, "X_T")
+        fH.keep_state_in(self._state, "X_H")
         self._in_record = True
-
-    def __setstate__(self, state: dict[str, Any]) -> None:
-        """A copy or an unpickled estimator: its filters' states are its own record's views again."""
-        self.__dict__.update(state)
-        if self._in_record:
-            self._bind_filter_states()
 
     # ------------------------------------------------------------------ properties
     @property

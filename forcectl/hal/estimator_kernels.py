@@ -45,7 +45,7 @@ ESTIMATOR_STATE = np.dtype(
         ("period_s", np.float64),  # sensor sample period [s]
         ("p_T_m", np.float64, (3,)),  # tool-tip position of the newest estimator_tick, world axes [m]
         ("R_T", np.float64, (3, 3)),  # tool rotation of the newest estimator_tick (tool axes -> world axes)
-        ("X_T", np.float64, (6,)),  # F_T's Kalman state [x (3), x' (3)] [N, N/s] (the filter's X is a view)
+        ("X_T", np.float64, (6,)),  # F_T's Kalman state [x (3), x' (3)] [N, N/s] (the filter keeps its X here)
         ("X_H", np.float64, (12,)),  # F_H's Kalman state [x (6), x' (6)] [N, N*m, per s] (likewise)
     ]
 )

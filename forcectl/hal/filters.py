@@ -22,7 +22,8 @@ folds in a sample that came ``steps`` periods after the previous one,
 from __future__ import annotations
 
 import math
-from typing import Literal, Protocol
+from collections.abc import Mapping
+from typing import Any, Literal, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -183,8 +184,39 @@ class SteadyStateKalman:
         # tests check kalman_step against; the filter itself steps with kalman_step on the gains _K
         self._A: dict[int, NDArray[np.float64]] = {}
         self._gains = np.ascontiguousarray(self.K.ravel())  # [k0_1..k0_n, k1_1..k1_n], kalman_step's layout
-        self.X = np.zeros(2 * n2)
+        # the state X lives in row 0 of _store (its own (1, 2n) array), or in the field _field of
+        # a 1-element record array that another object owns too (keep_state_in)
+        self._store: NDArray[Any] = np.zeros((1, 2 * n2))
+        self._field: str | None = None
         self.initialised = False
+
+    @property
+    def X(self) -> NDArray[np.float64]:
+        """The state ``[x_1..x_n, x'_1..x'_n]`` (2n,), a view that the steps update in place."""
+        field = self._field
+        return self._store[0] if field is None else self._store[field][0]
+
+    @X.setter
+    def X(self, value: ArrayLike) -> None:
+        self.X[:] = value
+
+    def keep_state_in(self, record: NDArray[Any], field: str) -> None:
+        """Keep the state in ``record[field][0]`` from now on (its current values carried over).
+
+        ``record`` is a 1-element structured array whose ``field`` is (2n,) float64; a
+        compiled caller that steps the state inside its own record then shares it
+        with the filter's methods. The filter holds the record itself, not a view of
+        it: a deep copy or a pickle of an object that holds both the record and the
+        filter copies the record once, so the copy's filter keeps its state in the
+        copy's record with nothing to re-point.
+        """
+        fields: Mapping[str, Any] = record.dtype.fields or {}
+        kind = fields[field][0] if field in fields else None
+        if record.shape != (1,) or kind is None or kind.shape != (2 * self.n,) or kind.base != np.float64:
+            want = f"a 1-element record array with a ({2 * self.n},) float64 field {field!r}"
+            raise ConfigError("record", f"shape {record.shape}, dtype {record.dtype}", f"must be {want}")
+        record[field][0] = self.X
+        self._store, self._field = record, field
 
     def transition(self, steps: int) -> NDArray[np.float64]:
         """``A_k = (I - K H) F^k`` for all axes (2n, 2n), cached per k."""

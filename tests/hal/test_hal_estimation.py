@@ -418,7 +418,7 @@ def test_one_kernel_update_takes_nothing_from_a_refused_call(wm):
 
 
 def test_the_kalman_states_are_the_records_also_in_copies_and_pickles(wm):
-    """The filters step on the record's X_T / X_H; a deep copy or a pickle binds its own, and runs on alike."""
+    """The filters step on the record's X_T / X_H; a deep copy or a pickle keeps its own in its own record, and runs on alike."""
     import copy
     import pickle
 
@@ -451,3 +451,32 @@ def test_the_kalman_states_are_the_records_also_in_copies_and_pickles(wm):
             assert a.F_H.tobytes() == b.F_H.tobytes() and a.F_T.tobytes() == b.F_T.tobytes()
     np.testing.assert_array_equal(fT.X, est.state["X_T"][0])
     assert np.any(fT.X != 0.0) and np.any(fH.X != 0.0)
+
+
+def test_a_kalman_filter_keeps_its_state_in_a_record_field_and_refuses_a_wrong_one():
+    """keep_state_in carries the values over, the filter's steps write the field, and a copy of record and filter stays shared."""
+    import copy
+
+    from forcectl.hal.filters import SteadyStateKalman
+
+    f = SteadyStateKalman(0.005, 0.01, 5.0, 3)
+    f.update(np.array([1.0, 2.0, 3.0]))
+    f.update(np.array([1.5, 2.0, 2.5]))
+    before = f.X.copy()
+    rec = np.zeros(1, dtype=[("a", np.float64), ("X", np.float64, (6,))])
+    f.keep_state_in(rec, "X")
+    np.testing.assert_array_equal(rec["X"][0], before)
+    f.update(np.array([2.0, 2.0, 2.0]))
+    np.testing.assert_array_equal(rec["X"][0], f.X)
+    assert not np.array_equal(rec["X"][0], before)
+    f.X = np.arange(6.0)  # assignment writes the field in place
+    np.testing.assert_array_equal(rec["X"][0], np.arange(6.0))
+    rec2, f2 = copy.deepcopy((rec, f))
+    f2.update(np.zeros(3))
+    np.testing.assert_array_equal(rec2["X"][0], f2.X)
+    np.testing.assert_array_equal(rec["X"][0], np.arange(6.0))
+    bad = np.zeros(1, dtype=[("X", np.float64, (4,))])
+    with pytest.raises(ConfigError, match=r"record.*\(6,\) float64 field 'X'"):
+        f.keep_state_in(bad, "X")
+    with pytest.raises(ConfigError, match=r"field 'Y'"):
+        f.keep_state_in(rec, "Y")
