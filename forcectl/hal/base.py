@@ -158,7 +158,7 @@ class WallClock:
 
 
 # --------------------------------------------------------------------------- samples
-_F64 = np.dtype(np.float64)  # the native float64 descriptor (of_readonly takes arrays of it as they are)
+_F64 = np.dtype(np.float64)  # native float64 (copy=False takes arrays of it as they are)
 
 
 def _readonly(x: ArrayLike) -> NDArray[np.float64]:
@@ -167,19 +167,34 @@ def _readonly(x: ArrayLike) -> NDArray[np.float64]:
     return arr
 
 
+def _taken(name: str, x: ArrayLike) -> NDArray[np.float64]:
+    """``x`` as it is (a reading's ``copy=False``): it must be a read-only float64 array; InputError naming ``name`` otherwise."""
+    if not isinstance(x, np.ndarray) or x.dtype != _F64 or x.flags.writeable:
+        what = f"{type(x).__name__}" if not isinstance(x, np.ndarray) else f"{x.dtype}, writeable={x.flags.writeable}"
+        raise InputError(name, "copy=False takes a read-only float64 array as it is", value=what)
+    return x
+
+
 @dataclass(frozen=True, slots=True, init=False)
 class JointState:
     """A joint state reading.
 
     The constructor copies ``q`` and ``dq`` into private read-only float64
-    arrays (it is called once per control tick, so it sets its slots directly
-    instead of through the frozen dataclass's generated ``__init__``).
+    arrays. A backend that hands out rows of a buffer it never writes again
+    (e.g. :class:`~forcectl.hal.SimulatedREMS`'s reading ring) passes
+    ``copy=False``: the arrays are then taken as they are and must already be
+    read-only float64 (the backend guarantees nobody writes their memory
+    later). The constructor sets its slots directly instead of through the
+    frozen dataclass's generated ``__init__`` (it is called once per tick).
 
     Attributes:
         t: Time of the reading [s].
         seq: Sequence number (strictly increasing per robot).
         q: Joint positions [rad or m], read-only (nq,).
         dq: Joint velocities [rad/s or m/s], read-only (nv,).
+
+    Raises:
+        InputError: with ``copy=False``, ``q`` or ``dq`` is not a read-only float64 array.
     """
 
     t: float
@@ -187,36 +202,11 @@ class JointState:
     q: NDArray[np.float64]
     dq: NDArray[np.float64]
 
-    def __init__(self, t: float, seq: int, q: ArrayLike, dq: ArrayLike) -> None:
+    def __init__(self, t: float, seq: int, q: ArrayLike, dq: ArrayLike, *, copy: bool = True) -> None:
         _JS_T(self, t)
         _JS_SEQ(self, seq)
-        _JS_Q(self, _readonly(q))
-        _JS_DQ(self, _readonly(dq))
-
-    @classmethod
-    def of_readonly(cls, t: float, seq: int, q: NDArray[np.float64], dq: NDArray[np.float64]) -> JointState:
-        """A reading around ``q`` and ``dq`` as they are, without the constructor's copies.
-
-        For backends that hand out rows of a buffer they never write again
-        (e.g. :class:`~forcectl.hal.SimulatedREMS`'s reading ring): both arrays
-        must already be read-only float64 (the caller guarantees that nobody
-        writes their memory later); anything else gets the constructor's copies.
-        """
-        if (
-            type(q) is not np.ndarray
-            or type(dq) is not np.ndarray
-            or q.dtype is not _F64
-            or dq.dtype is not _F64
-            or q.flags.writeable
-            or dq.flags.writeable
-        ):
-            return cls(t, seq, q, dq)
-        js = object.__new__(cls)
-        _JS_T(js, t)
-        _JS_SEQ(js, seq)
-        _JS_Q(js, q)
-        _JS_DQ(js, dq)
-        return js
+        _JS_Q(self, _readonly(q) if copy else _taken("joint_state.q", q))
+        _JS_DQ(self, _readonly(dq) if copy else _taken("joint_state.dq", dq))
 
     def __reduce__(self) -> tuple[Any, ...]:
         """Copies and pickles are made by the constructor (so their arrays are read-only too)."""
@@ -234,8 +224,11 @@ class WrenchSample:
     The wrench is *not* validated here: a sensor may deliver NaN, saturated or
     flagged data, and the consumer (estimator, safety layer) must check it.
     The constructor copies it into a private read-only float64 array and
-    checks its shape (it sets its slots directly instead of through the frozen
-    dataclass's generated ``__init__``: sensors build one per sample).
+    checks its shape; a backend that builds a new array per sample (e.g. the
+    simulated sensors) passes ``copy=False``: the wrench is then taken as it
+    is and must already be a read-only float64 array nobody writes later. The
+    constructor sets its slots directly instead of through the frozen
+    dataclass's generated ``__init__`` (sensors build one per sample).
 
     Attributes:
         sensor: Name of the sensor that produced it ("wrist", "drill").
@@ -248,7 +241,8 @@ class WrenchSample:
         status: Status word (bit flags ``STATUS_*``); 0 means valid.
 
     Raises:
-        InputError: ``wrench`` is not of shape (6,).
+        InputError: ``wrench`` is not of shape (6,), or with ``copy=False`` not
+            a read-only float64 array.
     """
 
     sensor: str
@@ -258,8 +252,18 @@ class WrenchSample:
     frame: str
     status: int = STATUS_OK
 
-    def __init__(self, sensor: str, t: float, seq: int, wrench: ArrayLike, frame: str, status: int = STATUS_OK) -> None:
-        w = _readonly(wrench)
+    def __init__(
+        self,
+        sensor: str,
+        t: float,
+        seq: int,
+        wrench: ArrayLike,
+        frame: str,
+        status: int = STATUS_OK,
+        *,
+        copy: bool = True,
+    ) -> None:
+        w = _readonly(wrench) if copy else _taken(f"{sensor}.wrench", wrench)
         if w.shape != (6,):
             raise InputError(f"{sensor}.wrench", "expected shape (6,)", value=w.shape)
         _WS_SENSOR(self, sensor)
@@ -268,30 +272,6 @@ class WrenchSample:
         _WS_WRENCH(self, w)
         _WS_FRAME(self, frame)
         _WS_STATUS(self, status)
-
-    @classmethod
-    def of_readonly(
-        cls, sensor: str, t: float, seq: int, wrench: NDArray[np.float64], frame: str, status: int = STATUS_OK
-    ) -> WrenchSample:
-        """A sample around ``wrench`` as it is, without the constructor's copy.
-
-        For backends that build a new array per sample (e.g. the simulated
-        sensors): ``wrench`` must already be a read-only float64 (6,) array that
-        nobody writes later (the caller guarantees it); anything else gets the
-        constructor's copy and checks.
-        """
-        if type(wrench) is not np.ndarray or wrench.dtype is not _F64 or wrench.flags.writeable:
-            return cls(sensor, t, seq, wrench, frame, status)
-        if wrench.shape != (6,):
-            raise InputError(f"{sensor}.wrench", "expected shape (6,)", value=wrench.shape)
-        ws = object.__new__(cls)
-        _WS_SENSOR(ws, sensor)
-        _WS_T(ws, t)
-        _WS_SEQ(ws, seq)
-        _WS_WRENCH(ws, wrench)
-        _WS_FRAME(ws, frame)
-        _WS_STATUS(ws, status)
-        return ws
 
     def __reduce__(self) -> tuple[Any, ...]:
         """Copies and pickles are made by the constructor (so the wrench is read-only too)."""

@@ -29,7 +29,8 @@ generator in blocks, which gives the same values in the same order as one draw
 per reading. The true states are rows of a write-once ring (``true_q`` is a
 read-only view of one, no copy per snapshot); so are the readings (a
 :class:`~forcectl.hal.base.JointState` of :meth:`~SimulatedREMS.read_state`
-holds read-only views of its row, :meth:`~forcectl.hal.base.JointState.of_readonly`). For the simulator, :meth:`SimulatedREMS.advance_with_pose`
+holds read-only views of its row: it is built with ``copy=False``). For the
+simulator, :meth:`SimulatedREMS.advance_with_pose`
 also writes the tool-tip pose of the new state, through the model's compiled
 kinematics, in the same kernel call (:func:`rems_advance_pose`: what
 ``advance`` + ``true_state.q`` + ``tool_pose`` do, in one call). Compiled
@@ -556,7 +557,7 @@ class SimulatedREMS(Robot):
         self._zi = rems_read(X.w, X.k, self._z, self._zi, self._enc, self._vel, R.w, k)
         R.k = k
         r = R.r
-        return JointState.of_readonly(self._t, self._seq, r[k, 0], r[k, 1])  # rows never written again: no copy
+        return JointState(self._t, self._seq, r[k, 0], r[k, 1], copy=False)  # rows never written again: no copy
 
     def command_velocity(self, dq: ArrayLike, t: float) -> None:
         """Command joint velocities ``dq`` at time ``t`` (see :meth:`Robot.command_velocity`).

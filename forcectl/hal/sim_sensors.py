@@ -387,7 +387,7 @@ class SimulatedForceSensor(ForceSensor):
         status = STATUS_SATURATED if self._saturated else STATUS_OK
         out.setflags(write=False)  # the sample's own array, never written again: taken without a copy
         self._queue.append(
-            (tk + self.latency_s, WrenchSample.of_readonly(self._name, tk, seq, out, self._frame, status))
+            (tk + self.latency_s, WrenchSample(self._name, tk, seq, out, self._frame, status, copy=False))
         )
         return True
 

@@ -8,6 +8,7 @@ without contact. Each is checked here against the path it shortcuts.
 
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
@@ -76,24 +77,37 @@ def test_rems_readings_are_snapshots_across_ring_blocks():
         assert js.q.tobytes() == q.tobytes() and js.dq.tobytes() == dq.tobytes()
 
 
-def test_of_readonly_takes_readonly_arrays_and_copies_anything_else():
+def test_copy_false_takes_readonly_arrays_as_they_are_and_refuses_anything_else():
     q = np.arange(3.0)
     q.setflags(write=False)
-    js = JointState.of_readonly(1.0, 2, q, q)
-    assert js.q is q and (js.t, js.seq) == (1.0, 2)
+    js = JointState(1.0, 2, q, q, copy=False)
+    assert js.q is q and js.dq is q and (js.t, js.seq) == (1.0, 2)
     writable = np.arange(3.0)
-    js = JointState.of_readonly(1.0, 2, writable, [0.0, 1.0, 2.0])
+    js = JointState(1.0, 2, writable, [0.0, 1.0, 2.0])  # the default copies
     assert js.q is not writable and js.q.flags.writeable is False and js.dq.flags.writeable is False
+    with pytest.raises(InputError, match=r"joint_state\.q.*writeable=True"):
+        JointState(1.0, 2, writable, q, copy=False)
+    with pytest.raises(InputError, match=r"joint_state\.dq.*list"):
+        JointState(1.0, 2, q, [0.0, 1.0, 2.0], copy=False)
     w = np.ones(6)
-    ws = WrenchSample.of_readonly("wrist", 0.5, 3, w, "f")
-    assert ws.wrench is not w and ws.wrench.flags.writeable is False  # writable: copied
+    ws = WrenchSample("wrist", 0.5, 3, w, "f")
+    assert ws.wrench is not w and ws.wrench.flags.writeable is False  # the default copies
+    with pytest.raises(InputError, match=r"wrist\.wrench.*writeable=True"):
+        WrenchSample("wrist", 0.5, 3, w, "f", copy=False)
     w.setflags(write=False)
-    ws = WrenchSample.of_readonly("wrist", 0.5, 3, w, "f", 1)
+    ws = WrenchSample("wrist", 0.5, 3, w, "f", 1, copy=False)
     assert ws.wrench is w and (ws.sensor, ws.t, ws.seq, ws.frame, ws.status) == ("wrist", 0.5, 3, "f", 1)
+    as_f32 = np.ones(6, dtype=np.float32)
+    as_f32.setflags(write=False)
+    with pytest.raises(InputError, match=r"wrist\.wrench.*float32"):
+        WrenchSample("wrist", 0.5, 3, as_f32, "f", copy=False)
     bad = np.ones(5)
     bad.setflags(write=False)
     with pytest.raises(InputError, match="wrist.wrench"):
-        WrenchSample.of_readonly("wrist", 0.5, 3, bad, "f")
+        WrenchSample("wrist", 0.5, 3, bad, "f", copy=False)
+    copied = copy.deepcopy(ws)  # copies and pickles go through the copying constructor
+    assert (copied.sensor, copied.t, copied.seq, copied.frame, copied.status) == ("wrist", 0.5, 3, "f", 1)
+    assert copied.wrench is not w and copied.wrench.tobytes() == w.tobytes() and copied.wrench.flags.writeable is False
 
 
 def test_true_operating_without_contact_is_none_and_with_contact_the_kernel(sim_setup):
