@@ -147,12 +147,13 @@ class TwinTick:
         owner: ``(names, classifier)`` of the twin (fixed at its construction).
     """
 
-    __slots__ = ("_classification", "_fixed", "_owner", "_state")
+    __slots__ = ("_classification", "_decided", "_fixed", "_owner", "_state")
 
     def __init__(self, fixed: TickFixed, owner: tuple[tuple[str, ...], StructureClassifier]):
         self._fixed = fixed
         self._owner = owner
         self._classification: ClassifierResult | None = None
+        self._decided: tuple[str | None, float] | None = None
         self._state: TwinState | None = None
 
     @property
@@ -164,6 +165,22 @@ class TwinTick:
     def distances(self) -> NDArray[np.float64]:
         """Signed distances from the burr surface [m], table order (n,), read-only (see :class:`TwinState`)."""
         return self._fixed[1][: len(self._owner[0])]
+
+    @property
+    def tip_patient(self) -> NDArray[np.float64]:
+        """Burr centre in the patient frame (3,) [m], read-only: the state's ``tip_patient``, without building the state."""
+        n = len(self._owner[0])
+        return self._fixed[1][n : n + 3]
+
+    @property
+    def operating(self) -> tuple[str | None, float]:
+        """The classification's operating structure name (or None) and U [N], without building the classification."""
+        decided = self._decided
+        if decided is None:
+            cls = self._classification
+            decided = (cls.name, cls.U) if cls is not None else self._owner[1].operating(self._fixed[2][4])
+            self._decided = decided
+        return decided
 
     @property
     def classification(self) -> ClassifierResult:
