@@ -309,24 +309,23 @@ class CompiledTick:
             (check[1], check[2]), check, inputs, self.state, finish, (block, R, J, dq_des)
         )
         block = frozen
-        timings: dict[str, float] = {"safety": t1 - t0}
         if status == _DONE:  # the common tick: its TickResult, reading the block when asked
             t_f = float(t)  # the tick's time as the check took it
             m = self._m
             try:
                 view = twin.tick_view(block[3:m], found, F, t_f, refresh_due)
             except ForceCtlError as exc:  # the refresh refused: as the twin's update would have
-                return Handover(_DONE, sup.checked(check_code, F), timings, error=exc)
+                return Handover(_DONE, sup.checked(check_code, F), {"safety": t1 - t0}, error=exc)
             dq = block[m:]
             _, report = sup.finished_tick(check_code, dq, code)
             if self.fixtures is not None:
                 self.fixtures.found(*acting)  # the fixtures whose rows the kernel's solve had
-            timings["tick"] = pc() - t1
             outputs = KernelOutputs(block, dq, view)
+            t2 = pc()  # one reading for "tick" (the call and what Python made of it) and "total"
+            timings = {"safety": t1 - t0, "tick": t2 - t1, "total": t2 - t0}
             # positional, the order of the fields (as TickResult.commanded, with the outputs read when asked)
-            res = TickResult(t_f, sigma, REGIMES[regime], F, outputs, None, False, None, timings, True, False, report)
-            timings["total"] = pc() - t0
-            return res
+            return TickResult(t_f, sigma, REGIMES[regime], F, outputs, None, False, None, timings, True, False, report)
+        timings: dict[str, float] = {"safety": t1 - t0}
         p, out, dq = _outputs_of(block, self._nv)
         chk = sup.checked(check_code, F)
         if status == _CHECK:  # nothing after the check ran
