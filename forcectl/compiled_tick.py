@@ -322,9 +322,9 @@ class CompiledTick:
                 self.fixtures.found(*acting)  # the fixtures whose rows the kernel's solve had
             outputs = KernelOutputs(block, dq, view)
             t2 = pc()  # one reading for "tick" (the call and what Python made of it) and "total"
-            timings = {"safety": t1 - t0, "tick": t2 - t1, "total": t2 - t0}
+            spent = {"safety": t1 - t0, "tick": t2 - t1, "total": t2 - t0}
             # positional, the order of the fields (as TickResult.commanded, with the outputs read when asked)
-            return TickResult(t_f, sigma, REGIMES[regime], F, outputs, None, False, None, timings, True, False, report)
+            return TickResult(t_f, sigma, REGIMES[regime], F, outputs, None, False, None, spent, True, False, report)
         timings: dict[str, float] = {"safety": t1 - t0}
         p, out, dq = _outputs_of(block, self._nv)
         chk = sup.checked(check_code, F)
