@@ -51,8 +51,6 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .._checks import check_positive
-from ..errors import ConfigError
 from ..hal.base import Clock
 from ..twin.anatomy import Anatomy
 from .backends import (
@@ -66,8 +64,16 @@ from .backends import (
 from .coverage import removed_near, structure_bands
 from .operator import FaultTally, SessionOperator
 from .pacing import RateLimiter, SessionClock, TickStats
-from .plan import DrillingPlan, crop_to_plan
-from .surgeons import SurgeonProfile, surgeon_profile
+from .plan import DrillingPlan
+from .session_setup import (
+    anatomy_and_plan,
+    checked_inputs,
+    session_metadata,
+    session_recorder,
+    simulated_setup,
+)
+from .session_setup import session_anatomy as session_anatomy  # importable from here, as before
+from .surgeons import SurgeonProfile
 from .world import Material
 
 if TYPE_CHECKING:
@@ -131,13 +137,6 @@ class SessionResult:
     tick_stats: TickStats | None = None
     recovery_ticks: int = 0
     removed_near_mm3: dict[str, float] = field(default_factory=dict)
-
-
-def session_anatomy(anatomy: Anatomy, plan: DrillingPlan) -> Anatomy:
-    """The anatomy a session runs on: cropped to the plan's path (once per anatomy and plan; see crop_to_plan)."""
-    path_key = np.concatenate([r.waypoints for r in plan.regions]).tobytes() + plan.approach.tobytes()
-    cropped: Anatomy = derived_data(anatomy, ("crop", path_key), lambda: crop_to_plan(anatomy, plan))
-    return cropped
 
 
 def _progress_enabled(progress: bool | None, duration: float) -> bool:
@@ -232,81 +231,87 @@ def run_session(
             :class:`~forcectl.view.app.ViewSubscriber`), each on its own bounded queue; one with an
             ``on_metadata(dict)`` method gets the session metadata (registration, burr) first.
     """
-    from ..hal import WallClock
-
-    duration = check_positive("duration", duration)
-    if fault_reset_s is not None:
-        fault_reset_s = check_positive("fault_reset_s", fault_reset_s)
-    registration_error_rms = check_positive("registration_error_rms", registration_error_rms, allow_zero=True)
-    profile = surgeon_profile(surgeon)
-    if force_bound_scale != 1.0:
-        profile = profile.scaled(force_bound=force_bound_scale)
-    hardness_scale = check_positive("hardness_scale", hardness_scale)
-    if anatomy is None:
-        from ..twin.phantom import temporal_bone_phantom
-
-        anatomy = temporal_bone_phantom()
-    if not isinstance(anatomy, Anatomy):
-        raise ConfigError("anatomy", type(anatomy).__name__, "expected a forcectl.twin.Anatomy or None (phantom)")
-    if plan is None:
-        anat = anatomy
-        plan = derived_data(
-            anat, ("plan", burr_radius), lambda: DrillingPlan.from_anatomy(anat, burr_radius=burr_radius)
-        )
-    anatomy = session_anatomy(anatomy, plan)
-    setup = SimulatedSetup(
-        anatomy,
-        profile,
-        plan,
-        assist=assist,
-        seed=seed,
-        registration_error_rms=registration_error_rms,
-        burr_radius=burr_radius,
-        materials=materials,
+    duration, fault_reset_s, registration_error_rms, profile, hardness_scale = checked_inputs(
+        duration, fault_reset_s, registration_error_rms, surgeon, force_bound_scale, hardness_scale
+    )
+    anatomy, plan = anatomy_and_plan(anatomy, plan, burr_radius)
+    settings = dict(  # the run's own settings, by metadata key
+        assist=bool(assist),
+        seed=int(seed),
+        duration_s=duration,
+        registration_error_rms_m=registration_error_rms,
+        burr_radius_m=burr_radius,
         removal_coefficient=removal_coefficient,
         hardness_scale=hardness_scale,
-        region_time=region_time,
+        force_bound_scale=force_bound_scale,
+        region_time_s=region_time,
         deep_share=deep_share,
-        backend=backend,
         twin_refresh_hz=twin_refresh_hz,
-        recovery=recovery,
-        fixtures=fixtures,
+        fault_reset_s=fault_reset_s,
+        recovery=bool(recovery),
     )
+    setup = simulated_setup(anatomy, profile, plan, settings, materials, backend, fixtures)
     initial_fraction = setup.world.remaining_fraction()  # for the bone removed near each structure
     recorder = None
     if recording is not None:
-        settings = dict(
-            assist=bool(assist),
-            seed=int(seed),
-            duration_s=duration,
-            registration_error_rms_m=registration_error_rms,
-            burr_radius_m=burr_radius,
-            removal_coefficient=removal_coefficient,
-            hardness_scale=hardness_scale,
-            force_bound_scale=force_bound_scale,
-            region_time_s=region_time,
-            deep_share=deep_share,
-            twin_refresh_hz=twin_refresh_hz,
-            fault_reset_s=fault_reset_s,
-            recovery=bool(recovery),
-        )
-        meta = _session_metadata(setup, anatomy, plan, profile, settings) | (metadata or {})
-        recorder = _session_recorder(recording, meta, setup, anatomy, burr_radius, scene, realtime)
+        meta = session_metadata(setup, anatomy, plan, profile, settings) | (metadata or {})
+        recorder = session_recorder(recording, meta, setup, anatomy, burr_radius, scene, realtime)
+    stats = _run_loop(setup, recorder, subscribers, realtime, clock, progress, profile, settings)
+    return _result(
+        setup, anatomy, profile, stats, initial_fraction, recording, registration_error_rms, assist, seed, duration
+    )
+
+
+def _run_loop(
+    setup: SimulatedSetup,
+    recorder: Any,
+    subscribers: Sequence[Any],
+    realtime: bool,
+    clock: Clock | None,
+    progress: bool | None,
+    profile: SurgeonProfile,
+    settings: Mapping[str, Any],
+) -> _DriveStats:
+    """The session's loop: built, tared and engaged, driven for the duration, then closed with the recorder.
+
+    Args:
+        setup: The simulated backends.
+        recorder: The session's recorder, or None; closed at the end (also on an error).
+        subscribers: Loop subscribers.
+        realtime: Pace the ticks on ``clock`` (default ``WallClock``).
+        clock: Clock for the real-time mode, or None.
+        progress: Show progress on stderr (see :func:`run_session`).
+        profile: The surgeon's profile (the progress label).
+        settings: The run's own settings by metadata key (``assist``, ``seed``, ``duration_s``,
+            ``fault_reset_s`` [s], ``burr_radius_m`` [m] are read).
+
+    Returns:
+        The loop's statistics.
+    """
+    from ..hal import WallClock
+
     sim_clock = SessionClock()
     rt_clock = (clock if clock is not None else WallClock()) if realtime else None
-    loop = _session_loop(setup, sim_clock, rt_clock, recorder, subscribers, burr_radius)
+    loop = _session_loop(setup, sim_clock, rt_clock, recorder, subscribers, settings["burr_radius_m"])
     try:
         t_start = _tare_and_engage(setup, loop, sim_clock)
-        stats = _drive(
-            setup, loop, sim_clock, rt_clock, t_start, duration, fault_reset_s, progress, profile, assist, seed
+        return _drive(
+            setup,
+            loop,
+            sim_clock,
+            rt_clock,
+            t_start,
+            settings["duration_s"],
+            settings["fault_reset_s"],
+            progress,
+            profile,
+            settings["assist"],
+            settings["seed"],
         )
     finally:
         loop.close()
         if recorder is not None:
             recorder.close()
-    return _result(
-        setup, anatomy, profile, stats, initial_fraction, recording, registration_error_rms, assist, seed, duration
-    )
 
 
 def _session_loop(
@@ -339,63 +344,6 @@ def _session_loop(
             on_metadata({"T_base_from_patient": setup.T_bp.tolist(), "burr_radius_m": burr_radius})
         loop.subscribe(sub, queue_size=1024)
     return loop
-
-
-def _session_recorder(
-    recording: str | os.PathLike[str],
-    meta: dict[str, Any],
-    setup: SimulatedSetup,
-    anatomy: Anatomy,
-    burr_radius: float,
-    scene: bool,
-    realtime: bool,
-) -> Any:
-    """The session's :class:`~forcectl.io.recording.SessionRecorder` (with the Foxglove scene when ``scene``).
-
-    Paced (``realtime``), the writer thread writes each chunk while the loop sleeps. Unpaced, the
-    loop never sleeps and that thread would take the GIL mid-tick, so the loop writes the chunks
-    itself, between ticks (the same bytes).
-    """
-    from ..io.recording import SessionRecorder
-
-    options: dict[str, Any] = {}
-    if scene:  # the anatomy, the drilled bone and the tool for Foxglove's 3D panel (needs the view extra)
-        from ..view.drilled import scene_options
-
-        options = scene_options(anatomy, burr_radius, robot=setup.model)
-    return SessionRecorder(recording, meta, writer_thread=realtime, **options)
-
-
-def _session_metadata(
-    setup: SimulatedSetup, anatomy: Anatomy, plan: DrillingPlan, profile: SurgeonProfile, options: dict[str, Any]
-) -> dict[str, Any]:
-    """The recording's metadata of a session (``options``: the run's own settings, by metadata key)."""
-    return {
-        "surgeon": profile.name,
-        "surgeon_profile": {k: getattr(profile, k) for k in profile.__dataclass_fields__},
-        "assist": options["assist"],
-        "condition": ("with" if options["assist"] else "without")
-        + ("+fixtures" if setup.controller.fixtures is not None else ""),
-        "fixtures": setup.controller.fixtures is not None,
-        "seed": options["seed"],
-        "duration_s": options["duration_s"],
-        "anatomy": anatomy.source,
-        "structures": list(anatomy.structures.names),
-        "registration_error_rms_m": options["registration_error_rms_m"],
-        "T_base_from_patient": setup.T_bp.tolist(),
-        "T_patient_from_base_twin": np.asarray(setup.T_twin).tolist(),
-        "rates_hz": {"physics": PHYSICS_RATE_HZ, "control": CONTROL_RATE_HZ, "sensors": SENSOR_RATE_HZ},
-        "burr_radius_m": options["burr_radius_m"],
-        "removal_coefficient": options["removal_coefficient"],
-        "hardness_scale": options["hardness_scale"],
-        "force_bound_scale": options["force_bound_scale"],
-        "plan": list(plan.names),
-        "region_time_s": options["region_time_s"],
-        "deep_share": options["deep_share"],
-        "twin_refresh_hz": options["twin_refresh_hz"],
-        "fault_reset_s": options["fault_reset_s"],
-        "recovery": options["recovery"],
-    }
 
 
 def _result(
