@@ -33,6 +33,7 @@ from .spec import (
     DEFAULT_PROFILES,
     NOMINAL_VARIANT,
     SENSITIVITY_PARAMETERS,
+    Condition,
     SessionSpec,
     check_conditions,
     specs_for,
@@ -195,6 +196,54 @@ def run_study(
     Raises:
         ConfigError: Bad profiles, seeds, duration or options.
     """
+    profiles, seed_list, duration, conds = _checked_study_inputs(
+        profiles, seeds, duration, conditions, workers, min_pairs
+    )
+    fn = session_fn if session_fn is not None else default_session_fn()
+    anatomy, table = _study_anatomy_and_table(anatomy, table, session_fn)
+    kwargs: dict[str, Any] = {
+        "anatomy": anatomy,
+        "table": table,
+        "out_dir": str(out_dir) if out_dir is not None else None,
+        "operating_column": operating_column,
+        "session_fn": fn,
+        "reuse": bool(reuse_recordings),
+    }
+    notes: list[str] = []
+    variants = _variants(fn, tuple(sorted((session_options or {}).items())), sensitivity, sensitivity_scales, notes)
+    all_specs: list[SessionSpec] = []
+    for variant, opts in variants:
+        all_specs += specs_for(profiles, seed_list, duration, opts, variant, conds)
+    start = time.perf_counter()
+    outcomes, n_workers = _run_all(all_specs, kwargs, scheduler, workers, serial, progress, notes, "sessions")
+    wall = time.perf_counter() - start
+    return _study_result(outcomes, variants, table, min_pairs, notes, n_workers, wall)
+
+
+def _checked_study_inputs(
+    profiles: Sequence[str],
+    seeds: int | Sequence[int],
+    duration: float,
+    conditions: Sequence[str],
+    workers: int | None,
+    min_pairs: int,
+) -> tuple[tuple[str, ...], tuple[int, ...], float, tuple[Condition, ...]]:
+    """The study's checked profiles, seeds, duration and conditions, in :func:`run_study`'s order of checks.
+
+    Args:
+        profiles: Surgeon profile names (distinct, at least one).
+        seeds: Number of seeds (0..N-1, at least 1) or the seeds themselves (distinct).
+        duration: Simulated duration per session [s].
+        conditions: The conditions (:func:`~forcectl.study.spec.check_conditions`).
+        workers: Local cluster size (a positive integer) or None.
+        min_pairs: Fewest non-zero paired differences for a p-value (>= 1).
+
+    Returns:
+        ``(profiles, seeds, duration [s], conditions)`` as tuples of the checked values.
+
+    Raises:
+        ConfigError: Bad profiles, seeds, duration, conditions, workers or min_pairs.
+    """
     profiles = tuple(str(p) for p in profiles)
     if not profiles or len(set(profiles)) != len(profiles):
         raise ConfigError("profiles", list(profiles), "expected distinct profile names")
@@ -212,7 +261,23 @@ def run_study(
         raise ConfigError("workers", workers, "must be a positive integer")
     if min_pairs < 1:
         raise ConfigError("min_pairs", min_pairs, "must be >= 1")
-    fn = session_fn if session_fn is not None else default_session_fn()
+    return profiles, seed_list, duration, conds
+
+
+def _study_anatomy_and_table(
+    anatomy: Any, table: StructureTable | None, session_fn: SessionFn | None
+) -> tuple[Any, StructureTable]:
+    """The anatomy every session gets and the structure table of the metrics.
+
+    Args:
+        anatomy: An :class:`AnatomySource`, an in-memory anatomy, a path or "phantom", or None.
+        table: Structure table of the metrics, or None (the anatomy's, else the paper's).
+        session_fn: The caller's session function, or None (the default one).
+
+    Returns:
+        ``(anatomy, table)``: a path or "phantom" parsed into an :class:`AnatomySource`, None
+        the default phantom's source for the default session function (else None).
+    """
     if isinstance(anatomy, (str, Path)):
         anatomy = AnatomySource.parse(anatomy, structures=table)
     if anatomy is None and session_fn is None:
@@ -224,17 +289,32 @@ def run_study(
         else:
             table = getattr(anatomy, "structures", None)
         table = table if table is not None else StructureTable.default()
-    base_options = tuple(sorted((session_options or {}).items()))
-    kwargs: dict[str, Any] = {
-        "anatomy": anatomy,
-        "table": table,
-        "out_dir": str(out_dir) if out_dir is not None else None,
-        "operating_column": operating_column,
-        "session_fn": fn,
-        "reuse": bool(reuse_recordings),
-    }
+    return anatomy, table
+
+
+def _variants(
+    fn: SessionFn,
+    base_options: tuple[tuple[str, Any], ...],
+    sensitivity: bool,
+    sensitivity_scales: Sequence[float],
+    notes: list[str],
+) -> list[tuple[str, tuple[tuple[str, Any], ...]]]:
+    """The study's variants: the nominal one, then the sensitivity ones the session function accepts.
+
+    Args:
+        fn: The session function.
+        base_options: The sessions' extra keyword arguments, sorted by name.
+        sensitivity: Add the sensitivity variants (each parameter scaled by each scale).
+        sensitivity_scales: The scales of the sensitivity check (positive).
+        notes: The study's notes; a skipped sensitivity parameter is noted here.
+
+    Returns:
+        ``(variant name, sorted session options)`` per variant, the nominal one first.
+
+    Raises:
+        ConfigError: A scale that is not positive.
+    """
     variants: list[tuple[str, tuple[tuple[str, Any], ...]]] = [(NOMINAL_VARIANT, base_options)]
-    notes: list[str] = []
     if sensitivity:
         for name, kw in SENSITIVITY_PARAMETERS.items():
             if not sensitivity_supported(fn, name):
@@ -244,12 +324,32 @@ def run_study(
                 scale = check_positive("sensitivity_scales", scale)
                 opts = tuple(sorted({**dict(base_options), kw: float(scale)}.items()))
                 variants.append((f"{name} x{scale:g}", opts))
-    all_specs: list[SessionSpec] = []
-    for variant, opts in variants:
-        all_specs += specs_for(profiles, seed_list, duration, opts, variant, conds)
-    start = time.perf_counter()
-    outcomes, n_workers = _run_all(all_specs, kwargs, scheduler, workers, serial, progress, notes, "sessions")
-    wall = time.perf_counter() - start
+    return variants
+
+
+def _study_result(
+    outcomes: Sequence[SessionOutcome],
+    variants: Sequence[tuple[str, tuple[tuple[str, Any], ...]]],
+    table: StructureTable,
+    min_pairs: int,
+    notes: Sequence[str],
+    n_workers: int,
+    wall: float,
+) -> StudyResult:
+    """The study's result: the nominal variant's, with the sensitivity variants' in ``sensitivity``.
+
+    Args:
+        outcomes: Every session's outcome, in spec order.
+        variants: The study's variants (:func:`_variants`), the nominal one first.
+        table: Structure table of the metrics.
+        min_pairs: Fewest non-zero paired differences for a p-value.
+        notes: The study's notes (on the nominal result only).
+        n_workers: Workers that ran the sessions.
+        wall: Wall-clock time of all the sessions [s].
+
+    Returns:
+        The study result.
+    """
     results = [
         assemble_study(
             [o for o in outcomes if o.spec.variant == variant],
