@@ -7,7 +7,7 @@ import json
 import math
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -243,8 +243,6 @@ def run_session_spec(
     session completed (:func:`forcectl.io.atomic.atomic_output`): a failed or
     interrupted session never leaves a damaged file under that name.
     """
-    from ..io.recording import read_recording
-
     fn = session_fn if session_fn is not None else default_session_fn()
     start = time.perf_counter()
     if isinstance(anatomy, AnatomySource):
@@ -258,43 +256,15 @@ def run_session_spec(
             folder = Path(out_dir)
             folder.mkdir(parents=True, exist_ok=True)
         path = folder / f"{spec.key}.mcap"
-        rec = _reusable(path, spec, anatomy) if reuse and out_dir is not None else None
-        removed: dict[str, float] = {}
-        near: dict[str, float] = {}
-        if rec is None:
-            with atomic_output(path) as tmp:
-                res = fn(
-                    anatomy=anatomy,
-                    assist=spec.assist,
-                    seed=spec.seed,
-                    duration=spec.duration,
-                    recording=tmp,
-                    **_session_kwargs(fn, spec, table),
-                )
-            removed = {str(k): float(v) for k, v in dict(getattr(res, "removed_volume_mm3", None) or {}).items()}
-            near = {str(k): float(v) for k, v in dict(getattr(res, "removed_near_mm3", None) or {}).items()}
-            rec = read_recording(path)
-            if out_dir is not None:
-                _write_volume(path, spec, removed, near)
-        else:
-            removed, near = _read_volume(path, spec)
+        reusable = _reusable(path, spec, anatomy) if reuse and out_dir is not None else None
+        rec, removed, near = _recorded(fn, spec, anatomy, table, path, reusable, keep=out_dir is not None)
         metrics = compute_metrics(rec, table, operating_column=operating_column, label=spec.key)
         ticks = rec.ticks
-        injury = {}
-        for s in table:
-            col = f"injury_{s.name}"
-            if s.is_critical and col in ticks.columns and len(ticks):
-                injury[s.name] = int(np.nanmax(ticks[col].to_numpy(dtype=np.float64)))
-            elif s.is_critical:
-                injury[s.name] = 0
+        injury = _injury_voxels(ticks, table)
         fault_ticks, fault_episodes = fault_counts(ticks)
         kept = str(path) if out_dir is not None else None
         chatter, closest = _fixture_measures(rec, table, spec.key)
-    penetration = {
-        s.name: max(s.margin - closest[s.name], 0.0) if math.isfinite(closest.get(s.name, math.nan)) else math.nan
-        for s in table
-        if s.is_critical
-    }
+    penetration = _margin_penetration(table, closest)
     return SessionOutcome(
         spec,
         metrics,
@@ -309,6 +279,73 @@ def run_session_spec(
         removed_volume_mm3=removed,
         removed_near_mm3=near,
     )
+
+
+def _recorded(
+    fn: SessionFn,
+    spec: SessionSpec,
+    anatomy: Any,
+    table: StructureTable,
+    path: Path,
+    reusable: Any,
+    *,
+    keep: bool,
+) -> tuple[Any, dict[str, float], dict[str, float]]:
+    """The session's recording and removed bone: ``reusable`` with its sidecar, else a session run by ``fn``.
+
+    Args:
+        fn: The session function.
+        spec: The session.
+        anatomy: Passed to the session function.
+        table: The metrics' structure table (for the session's keyword arguments).
+        path: The recording's path (written through :func:`forcectl.io.atomic.atomic_output`).
+        reusable: A complete recording of ``spec`` already at ``path`` (:func:`_reusable`), or None.
+        keep: The recording is kept: write the removed volumes' sidecar beside it.
+
+    Returns:
+        ``(recording, removed volume per structure [mm^3], removed near each critical structure [mm^3])``.
+    """
+    from ..io.recording import read_recording
+
+    if reusable is not None:
+        removed, near = _read_volume(path, spec)
+        return reusable, removed, near
+    with atomic_output(path) as tmp:
+        res = fn(
+            anatomy=anatomy,
+            assist=spec.assist,
+            seed=spec.seed,
+            duration=spec.duration,
+            recording=tmp,
+            **_session_kwargs(fn, spec, table),
+        )
+    removed = {str(k): float(v) for k, v in dict(getattr(res, "removed_volume_mm3", None) or {}).items()}
+    near = {str(k): float(v) for k, v in dict(getattr(res, "removed_near_mm3", None) or {}).items()}
+    rec = read_recording(path)
+    if keep:
+        _write_volume(path, spec, removed, near)
+    return rec, removed, near
+
+
+def _injury_voxels(ticks: Any, table: StructureTable) -> dict[str, int]:
+    """Injured voxels per critical structure: the largest count in the recording, 0 without its column or rows."""
+    injury = {}
+    for s in table:
+        col = f"injury_{s.name}"
+        if s.is_critical and col in ticks.columns and len(ticks):
+            injury[s.name] = int(np.nanmax(ticks[col].to_numpy(dtype=np.float64)))
+        elif s.is_critical:
+            injury[s.name] = 0
+    return injury
+
+
+def _margin_penetration(table: StructureTable, closest: Mapping[str, float]) -> dict[str, float]:
+    """How deep [m] the burr went into each critical structure's margin (NaN when never measured)."""
+    return {
+        s.name: max(s.margin - closest[s.name], 0.0) if math.isfinite(closest.get(s.name, math.nan)) else math.nan
+        for s in table
+        if s.is_critical
+    }
 
 
 def _fixture_measures(rec: Any, table: StructureTable, key: str) -> tuple[ChatterMetrics | None, dict[str, float]]:
