@@ -255,6 +255,117 @@ def _read_volume(stack: _Stack, dec: _Decoder, max_voxels: int) -> NDArray[np.in
     return vol if vol.max(initial=0) >= 255 else vol.astype(np.uint8)
 
 
+def _table_segments(
+    src: str,
+    ct: ColorTable,
+    dec: _Decoder,
+    mapping: Mapping[Any, Target] | None,
+    table: StructureTable,
+) -> list[Segment]:
+    """The segments of the stack: one per table colour (label i + 1), then the unknown colours.
+
+    Args:
+        src: Name of the stack in error messages.
+        ct: The colour table the slices were decoded with.
+        dec: The decoder after reading every slice (its unknown colours).
+        mapping: Colour name, RGB triple or "#rrggbb" -> target, or None for the
+            table's ``default_mapping`` (else names equal to structure names).
+        table: The control table the targets name.
+
+    Returns:
+        The table colours' segments with their targets, followed by one unknown
+        segment per colour outside the table.
+    """
+    segments = [Segment(n, i + 1, 0) for i, n in enumerate(dec.names)]
+
+    def key_of(key: Any) -> list[Segment]:
+        nm = color_key(key, ct)
+        return [s for s in segments if s.name == nm]
+
+    if mapping is None and ct.default_mapping:
+        for seg in segments:
+            seg.target = check_target(src, seg.name, ct.default_mapping.get(seg.name), table)
+    else:
+        resolve_mapping(src, segments, mapping, table, key_of, default_by_name(table))
+        for seg in segments:
+            seg.known = True  # every colour of the table is known; only colours outside it are unknown
+    return segments + dec.unknown_segments()
+
+
+def _color_report(dec: _Decoder) -> dict[str, Any]:
+    """The colour matching's entries of the load report.
+
+    Args:
+        dec: The decoder after reading every slice.
+
+    Returns:
+        ``nearest_color_voxels`` and ``nearest_color_counts`` (voxels assigned to
+        a table colour by nearest match, in total and per colour name),
+        ``dropped_voxels`` (unknown colours emptied by ``allow_drop``) and
+        ``max_color_distance`` (largest RGB distance, 0..255 units, of a nearest match).
+    """
+    names = dec.names
+    return {
+        "nearest_color_voxels": int(dec.near_counts.sum()),
+        "nearest_color_counts": {
+            names[i - 1]: int(dec.near_counts[i]) for i in range(1, len(names) + 1) if dec.near_counts[i]
+        },
+        "dropped_voxels": dec.dropped,
+        "max_color_distance": dec.max_dist,
+    }
+
+
+def _stack_anatomy(
+    stack: _Stack,
+    vol: NDArray[np.integer[Any]],
+    ct: ColorTable,
+    dec: _Decoder,
+    mapping: Mapping[Any, Target] | None,
+    table: StructureTable,
+    cortical_thickness: float,
+    missing_structures: str,
+    masks: Mapping[str, ArrayLike] | None,
+    strict: bool,
+) -> Anatomy:
+    """The Anatomy of a decoded stack: its segments' targets, its geometry and the colour report.
+
+    Args:
+        stack: The stack's files and geometry (spacing and origin [m], convention).
+        vol: The label volume (columns, rows, slices) read by :func:`_read_volume`.
+        ct: The colour table the slices were decoded with.
+        dec: The decoder after reading every slice.
+        mapping: Colour name, RGB triple or "#rrggbb" -> target (see :func:`load_png_stack`).
+        table: The control table.
+        cortical_thickness: Depth [m] of the cortical split of "bone".
+        missing_structures: "error" or "drop".
+        masks: Structures supplied separately.
+        strict: Make unknown colours fatal.
+
+    Returns:
+        The assembled anatomy.
+    """
+    affine = np.eye(4)
+    affine[:3, :3] = np.diag(stack.spacing)
+    affine[:3, 3] = stack.origin
+    segments = _table_segments(stack.src, ct, dec, mapping, table)
+    extra = _color_report(dec)
+    return assemble(
+        src=stack.src,
+        fmt="png",
+        layers=[vol],
+        segments=segments,
+        affine=affine,
+        convention=stack.convention,
+        table=table,
+        cortical_thickness=cortical_thickness,
+        missing_structures=missing_structures,
+        masks=masks,
+        extra_report=extra,
+        notes=list(stack.notes),
+        strict=strict,
+    )
+
+
 def load_png_stack(
     folder: str | Path,
     colors: str | Path | Mapping[str, Sequence[int]] | ColorTable = "jhu-temporal-bone",
@@ -316,44 +427,4 @@ def load_png_stack(
     stack = _stack(path, spacing, origin, convention, unit)
     dec = _Decoder(ct, tol, allow_drop, strict)
     vol = _read_volume(stack, dec, max_voxels)
-    affine = np.eye(4)
-    affine[:3, :3] = np.diag(stack.spacing)
-    affine[:3, 3] = stack.origin
-    segments = [Segment(n, i + 1, 0) for i, n in enumerate(dec.names)]
-
-    def key_of(key: Any) -> list[Segment]:
-        nm = color_key(key, ct)
-        return [s for s in segments if s.name == nm]
-
-    if mapping is None and ct.default_mapping:
-        for seg in segments:
-            seg.target = check_target(stack.src, seg.name, ct.default_mapping.get(seg.name), table)
-    else:
-        resolve_mapping(stack.src, segments, mapping, table, key_of, default_by_name(table))
-        for seg in segments:
-            seg.known = True  # every colour of the table is known; only colours outside it are unknown
-    segments += dec.unknown_segments()
-    names = dec.names
-    extra = {
-        "nearest_color_voxels": int(dec.near_counts.sum()),
-        "nearest_color_counts": {
-            names[i - 1]: int(dec.near_counts[i]) for i in range(1, len(names) + 1) if dec.near_counts[i]
-        },
-        "dropped_voxels": dec.dropped,
-        "max_color_distance": dec.max_dist,
-    }
-    return assemble(
-        src=stack.src,
-        fmt="png",
-        layers=[vol],
-        segments=segments,
-        affine=affine,
-        convention=stack.convention,
-        table=table,
-        cortical_thickness=ct_depth,
-        missing_structures=missing_structures,
-        masks=masks,
-        extra_report=extra,
-        notes=list(stack.notes),
-        strict=strict,
-    )
+    return _stack_anatomy(stack, vol, ct, dec, mapping, table, ct_depth, missing_structures, masks, strict)
