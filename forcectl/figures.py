@@ -277,6 +277,119 @@ def _mark_missing(
     return marks
 
 
+def _set_panels(
+    axes: Any,
+    groups: Mapping[str, Sequence[SessionMetrics]],
+    names: Sequence[str],
+    labels: Sequence[str],
+    x: NDArray,
+    width: float,
+    drilled: Mapping[str, NDArray[np.bool_]],
+) -> set[str]:
+    """The first three panels of :func:`plot_force_sets`: mean |F_T| [N] per structure in each set.
+
+    Args:
+        axes: The figure's four axes (the first three are drawn).
+        groups: Condition label -> sessions' metrics.
+        names: Structure names, in bar order.
+        labels: Tick labels of the structures.
+        x: Centre of each structure's group of bars (axis units).
+        width: Width of one bar (axis units).
+        drilled: Condition label -> whether each structure has drilling time.
+
+    Returns:
+        The marks written instead of missing bars (:data:`NOT_DRILLED`, :data:`EMPTY_SET`).
+    """
+    marked: set[str] = set()
+    for j, set_name in enumerate(SET_NAMES):
+        ax = axes[j]
+        for g, (label, ms) in enumerate(groups.items()):
+            mean, std, counts = _bar_stats(ms, names, set_name)
+            xs = x + (g - (len(groups) - 1) / 2) * width
+            ok = counts > 0
+            c = _CONDITION_COLOURS.get(label)
+            ax.bar(xs[ok], mean[ok], width, yerr=std[ok], capsize=2, color=c, label=f"{label} ({len(ms)} sessions)")
+            marked |= _mark_missing(ax, xs, ~ok, drilled[label], c)
+        ax.set_title(_SET_TITLES.get(set_name, set_name))
+        ax.set_ylabel("mean |F_T| [N]")
+        ax.set_xlabel("operating structure")
+        ax.set_xticks(x, labels, fontsize=7)
+        ax.set_ylim(bottom=0.0)
+    return marked
+
+
+def _time_above_panel(
+    ax: Any,
+    groups: Mapping[str, Sequence[SessionMetrics]],
+    names: Sequence[str],
+    labels: Sequence[str],
+    x: NDArray,
+    width: float,
+    drilled: Mapping[str, NDArray[np.bool_]],
+) -> set[str]:
+    """The last panel of :func:`plot_force_sets`: share [%] of drilling time above the safety limit.
+
+    Args:
+        ax: The panel's axes.
+        groups: Condition label -> sessions' metrics (pooled per condition).
+        names: Structure names, in bar order.
+        labels: Tick labels of the structures.
+        x: Centre of each structure's group of bars (axis units).
+        width: Width of one bar (axis units).
+        drilled: Condition label -> whether each structure has drilling time.
+
+    Returns:
+        The marks written instead of missing bars.
+    """
+    marked: set[str] = set()
+    for g, (label, ms) in enumerate(groups.items()):
+        pooled = pool_metrics(ms)
+        share = np.array([pooled[n].time_above_limit for n in names]) * 100.0
+        xs = x + (g - (len(groups) - 1) / 2) * width
+        ok = np.isfinite(share)
+        c = _CONDITION_COLOURS.get(label)
+        ax.bar(xs[ok], share[ok], width, color=c)
+        marked |= _mark_missing(ax, xs, ~ok, drilled[label], c)
+    ax.set_title("time above the safety limit")
+    ax.set_ylabel("share of drilling time above limit [%]")
+    ax.set_xlabel("operating structure")
+    finite = [
+        v for v in (pool_metrics(ms)[n].time_above_limit for ms in groups.values() for n in names) if math.isfinite(v)
+    ]
+    top = max(finite, default=0.0) * 100.0
+    ax.set_ylim(0, min(100.0, max(5.0, 1.2 * top)))
+    ax.set_xticks(x, labels, fontsize=7)
+    return marked
+
+
+def _force_sets_legend_and_caption(fig: Any, axes: Any, n_groups: int, title: str, marked: set[str]) -> None:
+    """Legend (conditions and the safety limit), title and caption of :func:`plot_force_sets`.
+
+    Args:
+        fig: The figure.
+        axes: Its four axes (the legend entries come from the first and third).
+        n_groups: Number of conditions.
+        title: The figure title.
+        marked: The marks written instead of missing bars (each gets its note in the caption).
+    """
+    h0, l0 = axes[0].get_legend_handles_labels()
+    h2, l2 = axes[2].get_legend_handles_labels()
+    lim = [h for h, lab in zip(h2, l2, strict=True) if lab.startswith("safety limit")]
+    fig.legend(h0 + lim, l0 + [lim[0].get_label()] * len(lim), loc="upper right", ncol=n_groups + 1, frameon=False)
+    fig.suptitle(title, x=0.01, ha="left")
+    note = ""
+    if NOT_DRILLED in marked:
+        note += f' "{NOT_DRILLED}": no drilling time on the structure in that condition (no data, not zero).'
+    if EMPTY_SET in marked:
+        note += f' "{EMPTY_SET}": drilled, but no tick with |F_T| in that set (an empty set, not a zero force).'
+    _caption(
+        fig,
+        "Bars: mean over sessions of each session's mean |F_T| in the set; error bars: ±1 sample standard deviation "
+        "over sessions (none for a single session). Right: share of drilling time on the structure with |F_T| above "
+        "its safety limit, pooled over sessions." + note,
+    )
+
+
 def plot_force_sets(
     groups: Mapping[str, Sequence[SessionMetrics]],
     stem: str | Path,
@@ -314,59 +427,15 @@ def plot_force_sets(
     width = 0.8 / len(groups)
     fig, axes = _figure(plt, 1, 4, figsize=(15, 4.6))
     labels = [n.replace("_", "\n") for n in names]
-    marked: set[str] = set()
     drilled = {
         label: np.array([any(m[n].drilling_time_s > 0 for m in ms) for n in names]) for label, ms in groups.items()
     }
-    for j, set_name in enumerate(SET_NAMES):
-        ax = axes[j]
-        for g, (label, ms) in enumerate(groups.items()):
-            mean, std, counts = _bar_stats(ms, names, set_name)
-            xs = x + (g - (len(groups) - 1) / 2) * width
-            ok = counts > 0
-            c = _CONDITION_COLOURS.get(label)
-            ax.bar(xs[ok], mean[ok], width, yerr=std[ok], capsize=2, color=c, label=f"{label} ({len(ms)} sessions)")
-            marked |= _mark_missing(ax, xs, ~ok, drilled[label], c)
-        ax.set_title(_SET_TITLES.get(set_name, set_name))
-        ax.set_ylabel("mean |F_T| [N]")
-        ax.set_xlabel("operating structure")
-        ax.set_xticks(x, labels, fontsize=7)
-        ax.set_ylim(bottom=0.0)
+    marked = _set_panels(axes, groups, names, labels, x, width, drilled)
     limits = [first[n].safety_limit for n in names]
     axes[2].scatter(x, limits, marker="_", s=300, color="black", label="safety limit λ + 0.2 N", zorder=3)
-    ax = axes[3]
-    for g, (label, ms) in enumerate(groups.items()):
-        pooled = pool_metrics(ms)
-        share = np.array([pooled[n].time_above_limit for n in names]) * 100.0
-        xs = x + (g - (len(groups) - 1) / 2) * width
-        ok = np.isfinite(share)
-        c = _CONDITION_COLOURS.get(label)
-        ax.bar(xs[ok], share[ok], width, color=c)
-        marked |= _mark_missing(ax, xs, ~ok, drilled[label], c)
-    ax.set_title("time above the safety limit")
-    ax.set_ylabel("share of drilling time above limit [%]")
-    ax.set_xlabel("operating structure")
-    finite = [
-        v for v in (pool_metrics(ms)[n].time_above_limit for ms in groups.values() for n in names) if math.isfinite(v)
-    ]
-    top = max(finite, default=0.0) * 100.0
-    ax.set_ylim(0, min(100.0, max(5.0, 1.2 * top)))
-    ax.set_xticks(x, labels, fontsize=7)
-    h0, l0 = axes[0].get_legend_handles_labels()
-    h2, l2 = axes[2].get_legend_handles_labels()
-    lim = [h for h, lab in zip(h2, l2, strict=True) if lab.startswith("safety limit")]
-    fig.legend(h0 + lim, l0 + [lim[0].get_label()] * len(lim), loc="upper right", ncol=len(groups) + 1, frameon=False)
-    fig.suptitle(_title("Force metrics per structure", subject, title), x=0.01, ha="left")
-    note = ""
-    if NOT_DRILLED in marked:
-        note += f' "{NOT_DRILLED}": no drilling time on the structure in that condition (no data, not zero).'
-    if EMPTY_SET in marked:
-        note += f' "{EMPTY_SET}": drilled, but no tick with |F_T| in that set (an empty set, not a zero force).'
-    _caption(
-        fig,
-        "Bars: mean over sessions of each session's mean |F_T| in the set; error bars: ±1 sample standard deviation "
-        "over sessions (none for a single session). Right: share of drilling time on the structure with |F_T| above "
-        "its safety limit, pooled over sessions." + note,
+    marked |= _time_above_panel(axes[3], groups, names, labels, x, width, drilled)
+    _force_sets_legend_and_caption(
+        fig, axes, len(groups), _title("Force metrics per structure", subject, title), marked
     )
     fig.tight_layout(rect=(0, 0.06, 1, 0.93))
     return _save(fig, stem)
