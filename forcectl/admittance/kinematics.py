@@ -73,6 +73,67 @@ def _optional_vector(name: str, value: ArrayLike | None, default: NDArray[np.flo
     return arr
 
 
+def _model_joints(
+    m: pin.Model,
+) -> tuple[tuple[str, ...], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.intp]]:
+    """Names, limits and configuration indices of a model's velocity coordinates, read from the model.
+
+    Args:
+        m: The Pinocchio model.
+
+    Returns:
+        ``(names, lower, upper, velocity, q_index)``: the joint name of each
+        velocity coordinate (``"name[k]"`` for the k-th of a multi-DOF joint),
+        its position limits [m or rad] (infinite where the model has none or
+        Pinocchio's "no limit" fill values, or where q and v differ in size),
+        its velocity limit [m/s or rad/s] and its index in q (-1 where the joint's
+        q and v differ in size).
+    """
+    names: list[str] = []
+    lo = np.full(m.nv, -math.inf)
+    hi = np.full(m.nv, math.inf)
+    vel = np.full(m.nv, math.inf)
+    qidx = np.full(m.nv, -1, dtype=np.intp)
+    for j in range(1, m.njoints):
+        joint = m.joints[j]
+        for k in range(joint.nv):
+            iv = joint.idx_v + k
+            names.append(m.names[j] if joint.nv == 1 else f"{m.names[j]}[{k}]")
+            vel[iv] = m.velocityLimit[iv]
+            if joint.nq == joint.nv:
+                iq = joint.idx_q + k
+                qidx[iv] = iq
+                lo[iv] = m.lowerPositionLimit[iq] if m.lowerPositionLimit[iq] > -_UNBOUNDED else -math.inf
+                hi[iv] = m.upperPositionLimit[iq] if m.upperPositionLimit[iq] < _UNBOUNDED else math.inf
+    return tuple(names), lo, hi, vel, qidx
+
+
+def _neutral_configuration(source: str, m: pin.Model, q_neutral: ArrayLike | None) -> NDArray[np.float64]:
+    """The model's neutral configuration (nq,), a read-only float64 copy.
+
+    Args:
+        source: Name of the model in error messages.
+        m: The Pinocchio model.
+        q_neutral: The given neutral configuration (nq,), or None for ``pinocchio.neutral``.
+
+    Returns:
+        The neutral configuration [m or rad], read-only.
+
+    Raises:
+        ModelError: ``q_neutral`` is not a finite vector of size nq.
+    """
+    if q_neutral is None:
+        qn = pin.neutral(m)
+    else:
+        try:
+            qn = as_finite_vector("q_neutral", q_neutral, int(m.nq))
+        except InputError as exc:
+            raise ModelError(source, str(exc)) from None
+    out = np.array(qn, dtype=np.float64, copy=True)
+    out.setflags(write=False)
+    return out
+
+
 class RobotModel:
     """Kinematics of a fixed-base robot with a tool tip frame.
 
@@ -134,23 +195,8 @@ class RobotModel:
         self.nq = int(m.nq)
         self.nv = int(m.nv)
 
-        names: list[str] = []
-        lo = np.full(self.nv, -math.inf)
-        hi = np.full(self.nv, math.inf)
-        vel = np.full(self.nv, math.inf)
-        qidx = np.full(self.nv, -1, dtype=np.intp)
-        for j in range(1, m.njoints):
-            joint = m.joints[j]
-            for k in range(joint.nv):
-                iv = joint.idx_v + k
-                names.append(m.names[j] if joint.nv == 1 else f"{m.names[j]}[{k}]")
-                vel[iv] = m.velocityLimit[iv]
-                if joint.nq == joint.nv:
-                    iq = joint.idx_q + k
-                    qidx[iv] = iq
-                    lo[iv] = m.lowerPositionLimit[iq] if m.lowerPositionLimit[iq] > -_UNBOUNDED else -math.inf
-                    hi[iv] = m.upperPositionLimit[iq] if m.upperPositionLimit[iq] < _UNBOUNDED else math.inf
-        self.joint_names = tuple(names)
+        names, lo, hi, vel, qidx = _model_joints(m)
+        self.joint_names = names
         lo = _optional_vector("q_lower", q_lower, lo, self.nv)
         hi = _optional_vector("q_upper", q_upper, hi, self.nv)
         vel = _optional_vector("velocity_limits", velocity_limits, vel, self.nv)
@@ -159,15 +205,7 @@ class RobotModel:
         except ModelError as exc:
             raise ModelError(self.source, exc.detail) from None
 
-        if q_neutral is None:
-            qn = pin.neutral(m)
-        else:
-            try:
-                qn = as_finite_vector("q_neutral", q_neutral, self.nq)
-            except InputError as exc:
-                raise ModelError(self.source, str(exc)) from None
-        self._q_neutral = np.array(qn, dtype=np.float64, copy=True)
-        self._q_neutral.setflags(write=False)
+        self._q_neutral = _neutral_configuration(self.source, m, q_neutral)
         # compiled kinematics (None: a joint type the kernels do not cover, Pinocchio is used)
         self._chain = chain_tables(m)
         self._qshape = (self.nq,)
