@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from ..._checks import check_positive
 from ...config import StructureTable
@@ -77,30 +77,12 @@ def load_slicer_segmentation(
     ct = check_positive("cortical_thickness", cortical_thickness)
     data, header, src = read_nrrd(path, max_voxels)
     data = integer_volume(data, src, "type")
-    if data.ndim == 4:
-        kinds = [str(k).lower() for k in header.get("kinds", [])]
-        if kinds and kinds[0] not in ("list", "none", "???", "vector"):
-            raise AnatomyError(
-                src, "kinds", f"4-D segmentation must have its layers on the first axis, got kinds {kinds}"
-            )
-        layers = [data[i] for i in range(data.shape[0])]
-        spatial = [1, 2, 3]
-    elif data.ndim == 3:
-        layers = [data]
-        spatial = [0, 1, 2]
-    else:
-        raise AnatomyError(src, "dimension", f"expected a 3-D or 4-D segmentation, got {data.ndim}-D")
+    layers, spatial = _layers(data, header, src)
     affine, native, notes = nrrd_geometry(header, src, spatial)
     affine, conv = convert_convention(affine, native, convention, src)
 
     segments, ids = _segments_of(header, len(layers), src, notes)
-
-    def key_of(key: Any) -> list[Segment]:
-        named = [s for s in segments if s.name == key]
-        return named or ([ids[key]] if key in ids else [])
-
-    resolve_mapping(src, segments, mapping, table, key_of, default_by_name(table))
-    _nearest_known(segments)
+    _map_segments(src, segments, ids, mapping, table)
     return assemble(
         src=src,
         fmt="seg.nrrd",
@@ -116,6 +98,66 @@ def load_slicer_segmentation(
         notes=notes,
         strict=strict,
     )
+
+
+def _layers(data: NDArray[Any], header: Mapping[str, Any], src: str) -> tuple[list[NDArray[Any]], list[int]]:
+    """The label layers of a 3-D or 4-D segmentation and its spatial axes.
+
+    Args:
+        data: The file's integer data.
+        header: The NRRD header (its ``kinds`` place the layers of a 4-D file).
+        src: Name of the file in error messages.
+
+    Returns:
+        ``(layers, spatial)``: one 3-D label volume per layer and the indices of
+        the data's spatial axes.
+
+    Raises:
+        AnatomyError: A 4-D file whose first axis is not a list of layers, or data
+            neither 3-D nor 4-D.
+    """
+    if data.ndim == 4:
+        kinds = [str(k).lower() for k in header.get("kinds", [])]
+        if kinds and kinds[0] not in ("list", "none", "???", "vector"):
+            raise AnatomyError(
+                src, "kinds", f"4-D segmentation must have its layers on the first axis, got kinds {kinds}"
+            )
+        layers = [data[i] for i in range(data.shape[0])]
+        spatial = [1, 2, 3]
+    elif data.ndim == 3:
+        layers = [data]
+        spatial = [0, 1, 2]
+    else:
+        raise AnatomyError(src, "dimension", f"expected a 3-D or 4-D segmentation, got {data.ndim}-D")
+    return layers, spatial
+
+
+def _map_segments(
+    src: str,
+    segments: list[Segment],
+    ids: Mapping[str, Segment],
+    mapping: Mapping[str, Target] | None,
+    table: StructureTable,
+) -> None:
+    """Give each segment its target from the mapping, and each unknown one its nearest known segment.
+
+    Args:
+        src: Name of the file in error messages.
+        segments: The file's segments (updated in place).
+        ids: ``Segment<i>_ID`` -> segment.
+        mapping: Segment name or ID -> target, or None for names equal to structure names.
+        table: The control table the targets name.
+
+    Raises:
+        AnatomyError: The mapping names a segment not in the file, or an invalid target.
+    """
+
+    def key_of(key: Any) -> list[Segment]:
+        named = [s for s in segments if s.name == key]
+        return named or ([ids[key]] if key in ids else [])
+
+    resolve_mapping(src, segments, mapping, table, key_of, default_by_name(table))
+    _nearest_known(segments)
 
 
 def _segment_color(raw: Any) -> tuple[float, float, float] | None:
