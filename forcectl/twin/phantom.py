@@ -198,6 +198,67 @@ def _unit(v: NDArray[np.float64]) -> NDArray[np.float64]:
     return v / np.linalg.norm(v)
 
 
+def _top_points(
+    centerlines: dict[str, NDArray[np.float64]],
+    radii: dict[str, float],
+    tegmen_point: NDArray[np.float64],
+    tegmen_normal: NDArray[np.float64],
+    tegmen_extent: tuple[tuple[float, float], tuple[float, float]],
+    tegmen_thickness: float,
+) -> dict[str, NDArray[np.float64]]:
+    """The shallowest point [m] of each critical structure, read-only.
+
+    Args:
+        centerlines: Tube name -> sampled centre line (n, 3) [m].
+        radii: Tube name -> radius [m].
+        tegmen_point: A point [m] of the tegmen plate's mid-plane.
+        tegmen_normal: Unit normal of the plate (deeper towards +y).
+        tegmen_extent: ((x_min, x_max), (y_min, y_max)) [m] of the plate.
+        tegmen_thickness: Thickness [m] of the plate.
+
+    Returns:
+        Structure name -> its highest point: the top of each tube above its highest
+        centre-line point, and the plate's upper face at its low-y edge.
+    """
+    top: dict[str, NDArray[np.float64]] = {}
+    for name, cl in centerlines.items():
+        c = cl[int(np.argmax(cl[:, 2]))]
+        top[name] = c + np.array([0.0, 0.0, radii[name]])
+    # the highest point of the tilted plate: its upper face at the low-y edge
+    y_hi_face = tegmen_extent[1][0]
+    n = tegmen_normal
+    # plane n.(q - p0) = +t/2 -> z at (x=0, y)
+    z_face = tegmen_point[2] + (0.5 * tegmen_thickness - n[1] * (y_hi_face - tegmen_point[1])) / n[2]
+    top["tegmen"] = np.array([0.0, y_hi_face, z_face])
+    for v in top.values():
+        v.setflags(write=False)
+    return top
+
+
+def _targets(
+    top: dict[str, NDArray[np.float64]], p: PhantomParams, fx: float, fy: float
+) -> dict[str, NDArray[np.float64]]:
+    """A drilling target [m] per structure, read-only.
+
+    Args:
+        top: Critical structure name -> its shallowest point [m].
+        p: The phantom's parameters.
+        fx: Half-width of the bone block along x over the default 11 mm.
+        fy: Half-width of the bone block along y over the default 11 mm.
+
+    Returns:
+        Structure name -> target: 1 mm above each critical structure's top, the middle
+        of the cortical shell under the surface centre, and a point in trabecular bone.
+    """
+    z0 = PHANTOM_SURFACE_Z
+    targets: dict[str, NDArray[np.float64]] = {name: top[name] + np.array([0.0, 0.0, 1.0 * _MM]) for name in _CRITICAL}
+    targets["cortical_bone"] = np.array([0.0, 0.0, z0 - 0.5 * p.cortical_thickness])
+    targets["trabecular_bone"] = np.array([-1.0 * fx * _MM, -5.0 * fy * _MM, z0 - p.cortical_thickness - 1.5 * _MM])
+    for v in targets.values():
+        v.setflags(write=False)
+    return targets
+
+
 def phantom_geometry(seed: int = 0, params: PhantomParams | None = None) -> PhantomGeometry:
     """The analytic geometry of :func:`temporal_bone_phantom` for ``seed`` and ``params``.
 
@@ -245,24 +306,8 @@ def phantom_geometry(seed: int = 0, params: PhantomParams | None = None) -> Phan
     for arr in centerlines.values():
         arr.setflags(write=False)
 
-    top: dict[str, NDArray[np.float64]] = {}
-    for name, cl in centerlines.items():
-        c = cl[int(np.argmax(cl[:, 2]))]
-        top[name] = c + np.array([0.0, 0.0, radii[name]])
-    # the highest point of the tilted plate: its upper face at the low-y edge
-    y_hi_face = tegmen_extent[1][0]
-    n = tegmen_normal
-    # plane n.(q - p0) = +t/2 -> z at (x=0, y)
-    z_face = tegmen_point[2] + (0.5 * p.tegmen_thickness - n[1] * (y_hi_face - tegmen_point[1])) / n[2]
-    top["tegmen"] = np.array([0.0, y_hi_face, z_face])
-    for v in top.values():
-        v.setflags(write=False)
-
-    targets: dict[str, NDArray[np.float64]] = {name: top[name] + np.array([0.0, 0.0, 1.0 * _MM]) for name in _CRITICAL}
-    targets["cortical_bone"] = np.array([0.0, 0.0, z0 - 0.5 * p.cortical_thickness])
-    targets["trabecular_bone"] = np.array([-1.0 * fx * _MM, -5.0 * fy * _MM, z0 - p.cortical_thickness - 1.5 * _MM])
-    for v in targets.values():
-        v.setflags(write=False)
+    top = _top_points(centerlines, radii, tegmen_point, tegmen_normal, tegmen_extent, p.tegmen_thickness)
+    targets = _targets(top, p, fx, fy)
     bone_min.setflags(write=False)
     bone_max.setflags(write=False)
     tegmen_point.setflags(write=False)
