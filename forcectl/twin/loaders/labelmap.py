@@ -67,21 +67,7 @@ def load_label_map(
     table = structures or StructureTable.default()
     ct = check_positive("cortical_thickness", cortical_thickness)
     p = Path(path)
-    name = p.name.lower()
-    notes: list[str] = []
-    if name.endswith((".nii", ".nii.gz")):
-        src = str(p)
-        data, affine, native = _read_nifti(p, notes, max_voxels)
-        fmt = "nifti"
-    elif name.endswith((".nrrd", ".nhdr")):
-        raw, header, src = read_nrrd(p, max_voxels)
-        data = integer_volume(raw, src, "type")
-        if data.ndim != 3:
-            raise AnatomyError(src, "dimension", f"expected a 3-D label map, got {data.ndim}-D")
-        affine, native, notes = nrrd_geometry(header, src, [0, 1, 2])
-        fmt = "nrrd"
-    else:
-        raise AnatomyError(str(p), "file", "unknown extension; expected .nrrd, .nhdr, .nii or .nii.gz")
+    data, affine, native, notes, src, fmt = _read_labels(p, max_voxels)
     affine, conv = convert_convention(affine, native, convention, src)
     if not isinstance(mapping, Mapping):
         raise AnatomyError(src, "mapping", "a label map needs a mapping {label value: structure}")
@@ -111,6 +97,41 @@ def load_label_map(
         notes=notes,
         strict=strict,
     )
+
+
+def _read_labels(
+    p: Path, max_voxels: int
+) -> tuple[NDArray[np.integer[Any]], NDArray[np.float64], str, list[str], str, str]:
+    """The label volume of a NRRD or NIfTI file, by its extension, with its geometry.
+
+    Args:
+        p: The file (``.nrrd``, ``.nhdr``, ``.nii`` or ``.nii.gz``).
+        max_voxels: Largest volume accepted (checked from the header, before any data is read).
+
+    Returns:
+        ``(data, affine, native, notes, src, fmt)``: the 3-D integer labels, the
+        voxel-to-patient affine [m], the file's convention ("LPS" / "RAS"), notes
+        for the report, the file's name in messages and the format ("nifti", "nrrd").
+
+    Raises:
+        AnatomyError: Unknown extension, unreadable file, or not a 3-D integer volume.
+    """
+    name = p.name.lower()
+    notes: list[str] = []
+    if name.endswith((".nii", ".nii.gz")):
+        src = str(p)
+        data, affine, native = _read_nifti(p, notes, max_voxels)
+        fmt = "nifti"
+    elif name.endswith((".nrrd", ".nhdr")):
+        raw, header, src = read_nrrd(p, max_voxels)
+        data = integer_volume(raw, src, "type")
+        if data.ndim != 3:
+            raise AnatomyError(src, "dimension", f"expected a 3-D label map, got {data.ndim}-D")
+        affine, native, notes = nrrd_geometry(header, src, [0, 1, 2])
+        fmt = "nrrd"
+    else:
+        raise AnatomyError(str(p), "file", "unknown extension; expected .nrrd, .nhdr, .nii or .nii.gz")
+    return data, affine, native, notes, src, fmt
 
 
 def _nifti_image(p: Path, max_voxels: int) -> Any:
