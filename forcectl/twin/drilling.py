@@ -378,12 +378,21 @@ class CountsMapping(Mapping[str, Any]):
 
     __slots__ = ("_counts", "_index", "_injured", "_records", "_scale")
 
-    def __init__(self, index: dict[str, int], counts: list[int], scale: float | None):
+    def __init__(
+        self,
+        index: dict[str, int],
+        counts: list[int] | None,
+        scale: float | None,
+        records: NDArray[np.uint8] | None = None,
+        injured: bool = False,
+    ):
+        if (counts is None) == (records is None):
+            raise ValueError("CountsMapping takes either counts or records (the structure records' bytes), not both")
         self._index = index
-        self._counts: list[int] | None = counts
+        self._counts = counts
         self._scale = scale
-        self._records: NDArray[np.uint8] | None = None
-        self._injured = False
+        self._records = records  # the structure records' bytes, read into _counts on first access
+        self._injured = injured
 
     @classmethod
     def of_records(
@@ -396,13 +405,7 @@ class CountsMapping(Mapping[str, Any]):
         a snapshot and never reads it pays a copy of a few hundred bytes, not the
         kernel call.
         """
-        m = cls.__new__(cls)
-        m._index = index
-        m._counts = None
-        m._scale = scale
-        m._records = structures_bytes.copy()
-        m._injured = injured
-        return m
+        return cls(index, None, scale, records=structures_bytes.copy(), injured=injured)
 
     def _values(self) -> list[int]:
         counts = self._counts
