@@ -191,8 +191,18 @@ def test_a_rebooted_box_needs_the_reset_and_the_sequence_continues():
             time.sleep(0.4)  # the reboot is over
             assert not emu.streaming
             assert s.counters().ignored_while_stalled == 0 and s.latest() is held  # it streams no more
+            c0 = s.counters()
             s.reset()  # a new start request: the box's RDT sequence restarts at 1
-            assert s.latest().seq == held.seq + 1 and s.counters().out_of_order == 0
+            # the first sample after the reset is held.seq + 1 and each later one follows it: the
+            # newest seq is held.seq plus the samples delivered (and numbers lost) since; the
+            # stream goes on meanwhile, so counters and sample are read until no sample came between
+            for _ in range(1000):
+                c1, newest, c2 = s.counters(), s.latest(), s.counters()
+                if c1 == c2:
+                    break
+            assert c1 == c2 and c1.delivered > c0.delivered
+            assert newest.seq == held.seq + (c1.delivered - c0.delivered) + (c1.lost - c0.lost)
+            assert c1.out_of_order == 0
         finally:
             s.close()
 
