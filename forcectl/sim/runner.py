@@ -206,8 +206,9 @@ def run_session(
             every tick and the critical-structure fields never change, so the
             operating structure does not depend on this rate; only the reported
             distance to bone away from contact lags the removal by at most one
-            period. A refresh costs about 0.3 ms (the band-limited kernel over the
-            drilled region): about 3 ms per simulated second at 10 Hz, 15 ms at 50 Hz.
+            period. Each refresh runs the band-limited kernel over the drilled region,
+            so a session's refresh cost grows with this rate (figures: the benchmarks
+            page of the documentation).
         realtime: Pace the control ticks on ``clock`` with a :class:`RateLimiter`
             (hardware-in-the-loop style); default False (as fast as possible). Each tick
             is also timed for the safety layer's deadline monitor (longer than 2 periods:
